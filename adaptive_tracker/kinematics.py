@@ -1,0 +1,140 @@
+"""Kinematic models: forward kinematics, Jacobian J(q, a), regressor Y_k(q, q_dot).
+
+The law needs only two things of an arm (Eq. 3 and its integral form):
+
+* ``param_matrix(q)``: Phi(q), with the end-effector position x = Phi(q) a.
+  Positions are linear in the length parameters of any serial arm whose
+  uncertain parameters are DH lengths (a_i, d_i) and whose angles are known,
+  so a spatial DH arm fits the same interface.  Then
+  Y_k(q, q_dot) = dPhi/dt, J(q, a) q_dot = Y_k(q, q_dot) a (Eq. 3), and the
+  exact integral of Y_k over a control period is Phi(q_k) - Phi(q_{k-1}).
+* ``jacobian(q, a)``: J(q, a) = d(Phi(q) a)/dq.
+
+Matrices are lists of rows of floats: for arms of a few joints, scalar Python
+is several times faster than numpy's per-call overhead (docs/performance.md).
+"""
+
+from abc import ABC, abstractmethod
+import math
+from typing import List, Sequence, Tuple
+
+Matrix = List[List[float]]
+
+
+class ModelError(ValueError):
+    """An argument does not fit the model (wrong length, not finite)."""
+
+
+def check_vector(name: str, v: Sequence[float], n: int) -> None:
+    """Raise ModelError unless ``v`` has ``n`` finite entries."""
+    try:
+        length = len(v)
+    except TypeError:
+        raise ModelError(f'{name} must be a sequence of {n} numbers, got {v!r}') from None
+    if length != n:
+        raise ModelError(f'{name} must have {n} entries, got {length}')
+    for x in v:
+        if not math.isfinite(x):
+            raise ModelError(f'{name} must be finite, got {list(v)}')
+
+
+class ArmModel(ABC):
+    """A serial arm whose task position is linear in its parameters: x = Phi(q) a."""
+
+    n: int   # joints
+    m: int   # task-space dimension
+    l: int   # kinematic parameters  # noqa: E741  (the paper's symbol)
+
+    @abstractmethod
+    def param_matrix(self, q: Sequence[float]) -> Matrix:
+        """Return Phi(q), m x l, with fk(q, a) = Phi(q) a."""
+
+    @abstractmethod
+    def jacobian(self, q: Sequence[float], a: Sequence[float]) -> Matrix:
+        """Return J(q, a) = d fk / dq, m x n (Eq. 2)."""
+
+    @abstractmethod
+    def regressor(self, q: Sequence[float], qdot: Sequence[float]) -> Matrix:
+        """Return Y_k(q, q_dot), m x l, with J(q, a) q_dot = Y_k a (Eq. 3)."""
+
+    @abstractmethod
+    def jacobian_dot(self, q: Sequence[float], qdot: Sequence[float],
+                     a: Sequence[float]) -> Matrix:
+        """Return sum_i dJ/dq_i qdot_i at fixed a, m x n (the q part of dJ/dt)."""
+
+    def fk(self, q: Sequence[float], a: Sequence[float]) -> Tuple[float, ...]:
+        """Return the end-effector position x = f(q, a) = Phi(q) a (Eq. 1)."""
+        check_vector('a', a, self.l)
+        return tuple(sum(p * ai for p, ai in zip(row, a)) for row in self.param_matrix(q))
+
+
+class PlanarArm(ArmModel):
+    """Planar serial arm of n revolute joints; parameters a = link lengths (Fig. 2).
+
+    With theta_i = q_1 + ... + q_i, x = sum_i a_i (cos theta_i, sin theta_i).
+    """
+
+    m = 2
+
+    def __init__(self, n: int = 4):
+        if not isinstance(n, int) or isinstance(n, bool) or n < 2:
+            raise ModelError(f'a planar arm needs an integer n >= 2 joints, got {n!r}')
+        self.n = n
+        self.l = n  # noqa: E741
+
+    def _angles(self, q: Sequence[float]) -> Tuple[List[float], List[float]]:
+        check_vector('q', q, self.n)
+        c, s, th = [], [], 0.0
+        for qi in q:
+            th += qi
+            c.append(math.cos(th))
+            s.append(math.sin(th))
+        return c, s
+
+    def param_matrix(self, q):
+        """Return Phi(q) = [[cos theta_i], [sin theta_i]]."""
+        c, s = self._angles(q)
+        return [c, s]
+
+    def jacobian(self, q, a):
+        """Return J(q, a): column j sums a_i (-sin theta_i, cos theta_i) over i >= j."""
+        check_vector('a', a, self.l)
+        c, s = self._angles(q)
+        return _suffix_sums([-ai * si for ai, si in zip(a, s)],
+                            [ai * ci for ai, ci in zip(a, c)])
+
+    def regressor(self, q, qdot):
+        """Return Y_k(q, q_dot): column i is omega_i (-sin theta_i, cos theta_i)."""
+        check_vector('qdot', qdot, self.n)
+        c, s = self._angles(q)
+        w = _prefix(qdot)
+        return [[-si * wi for si, wi in zip(s, w)], [ci * wi for ci, wi in zip(c, w)]]
+
+    def jacobian_dot(self, q, qdot, a):
+        """Return dJ/dq . q_dot: column j sums -a_i omega_i (cos, sin) theta_i, i >= j."""
+        check_vector('a', a, self.l)
+        check_vector('qdot', qdot, self.n)
+        c, s = self._angles(q)
+        w = _prefix(qdot)
+        return _suffix_sums([-ai * ci * wi for ai, ci, wi in zip(a, c, w)],
+                            [-ai * si * wi for ai, si, wi in zip(a, s, w)])
+
+
+def _prefix(v: Sequence[float]) -> List[float]:
+    out, acc = [], 0.0
+    for x in v:
+        acc += x
+        out.append(acc)
+    return out
+
+
+def _suffix_sums(r0: List[float], r1: List[float]) -> Matrix:
+    n = len(r0)
+    o0, o1 = [0.0] * n, [0.0] * n
+    a0 = a1 = 0.0
+    for j in range(n - 1, -1, -1):
+        a0 += r0[j]
+        a1 += r1[j]
+        o0[j] = a0
+        o1[j] = a1
+    return [o0, o1]

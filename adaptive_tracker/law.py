@@ -1,0 +1,446 @@
+"""The adaptive tracking law of Xu & Zhou, Eqs. (26a)-(26d) and (27), in discrete time.
+
+docs/derivation.md derives every line; in short, per control tick k at time t_k:
+
+* e = x - x_d (Eq. 7) from the measured end-effector position.
+* Delta x_hat = J_hat q_dot_j - x_dot_d (Eq. 14) is carried as the controller
+  state ``r``.  Eq. (26b) with the total dJ_hat/dt gives, in the range of J_hat,
+  d/dt Delta x_hat = -(k1 + k2) Delta x_hat - (k1 k2 + k3) e, a linear system
+  that is stepped exactly (zero-order hold, matrix exponential) over the
+  actual elapsed time: no rate limit from it and no drift with late ticks.
+* The command over the next period [t_k, t_k + h] is the one whose estimated
+  displacement J_hat(q_mid) q_dot h equals the reference model's: the change of
+  x_d plus the integral of Delta x_hat.  J_hat is taken at the predicted
+  midpoint q_mid, which removes the half-period lag of a held command.
+* Eq. (26c) adds (I - J_hat^+ J_hat) K (q_ini - q) with K from Eq. (27).
+* Eq. (26d): the regressor integral over the last period is exactly
+  Phi(q_k) - Phi(q_{k-1}) (``DPhi``); its e-feedback and the filter term are
+  stepped semi-implicitly (two m x m solves), which is the paper's law as the
+  period goes to zero and cannot overshoot at low rates.
+
+J_hat^+ is damped near singularities and the command is scaled to the joint
+velocity limit; a_hat is projected into a box around the nominal lengths.
+"""
+
+from dataclasses import dataclass, fields, replace
+import enum
+import math
+from typing import Mapping, Optional, Sequence, Tuple
+
+from adaptive_tracker import params as _params
+from adaptive_tracker.filters import PositionHighPass
+from adaptive_tracker.kinematics import ArmModel, check_vector, ModelError
+from adaptive_tracker.paths import Path, ramp
+
+
+class LawError(ValueError):
+    """A configuration, an input or the internal state of the law is not acceptable."""
+
+
+class Status(enum.Enum):
+    """Where the law is in its cycle."""
+
+    WAITING = 'waiting'    # not primed: the next step primes from the measurement
+    TRACKING = 'tracking'
+    FAULT = 'fault'        # non-finite internal state: reset() is needed
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    """Gains and switches; names, defaults and ranges are those of params.CONTROLLER_PARAMS."""
+
+    k1: float = 50.0
+    k2: float = 10.0
+    k3: float = 50.0
+    gamma: float = 10.0
+    k_max: float = 10.0
+    lam: float = 40.0
+    adaptation: bool = True
+    repeatability: bool = True
+    smooth_start: bool = True
+    smooth_start_duration: float = 0.5
+    max_joint_velocity: float = 5.0
+    damping: float = 1e-3
+    singular_threshold: float = 0.02
+    a_bound_ratio: float = 0.5
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            spec = _params.spec(_params.CONTROLLER_PARAMS, f.name)
+            if spec.kind == 'double' and isinstance(value, int) and not isinstance(value, bool):
+                object.__setattr__(self, f.name, float(value))
+                value = float(value)
+            why = spec.check(value)
+            if why:
+                raise LawError(why)
+
+    @classmethod
+    def from_params(cls, values: Mapping[str, object]) -> 'LawConfig':
+        """Build from a {parameter name: value} map, skipping names that are not law settings."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in values.items() if k in names})
+
+    @classmethod
+    def paper(cls, **changes) -> 'LawConfig':
+        """Return the setup of Sec. 4.1 (no smooth start), with ``changes``."""
+        return replace(cls(smooth_start=False), **changes)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one step returns: the command and its diagnostics."""
+
+    qdot_cmd: Tuple[float, ...]   # joint velocity command, rad/s, held over the next period
+    e: Tuple[float, ...]          # tracking error x - x_d, m (Eq. 7)
+    dx_hat: Tuple[float, ...]     # Delta x_hat, m/s (Eq. 14)
+    a_hat: Tuple[float, ...]      # estimated lengths, m
+    V: float                      # known part of the Lyapunov function (docs/derivation.md)
+    K: float                      # repeatability weight (Eq. 27)
+    path_time: float              # s, the t of x_d(t)
+    x_d: Tuple[float, ...]
+    saturated: bool               # the command was scaled to max_joint_velocity
+    sigma_min: float              # smallest singular value of J_hat, m
+    status: Status
+
+
+def repeat_weight(s: float, period: float, k_max: float) -> float:
+    """Eq. (27): K = 0 in the first half of each period, K_max (1 - cos) in the second."""
+    tau = s % period
+    if tau < 0.5 * period:
+        return 0.0
+    return k_max * (1.0 - math.cos(math.pi * (tau - 0.5 * period) / period))
+
+
+class ErrorModel:
+    """Exact step of d/dt [e, r] = [[0, 1], [-c0, -c1]] [e, r], r = Delta x_hat.
+
+    c1 = k1 + k2, c0 = k1 k2 + k3.  ``coeffs(h)`` returns the second rows of
+    exp(A h) and of its integral over [0, h], from the eigenvalues of A
+    (complex arithmetic covers the under-damped case).
+    """
+
+    def __init__(self, c0: float, c1: float):
+        self.c0, self.c1 = c0, c1
+        disc = complex(c1 * c1 - 4.0 * c0) ** 0.5
+        self.l1, self.l2 = (-c1 + disc) / 2.0, (-c1 - disc) / 2.0
+
+    def coeffs(self, h: float) -> Tuple[float, float, float, float]:
+        """Return (E21, E22, I21, I22): r(h) = E21 e0 + E22 r0, int r = I21 e0 + I22 r0."""
+        c0, l1, l2 = self.c0, self.l1, self.l2
+        if abs(l1 - l2) > 1e-6 * abs(l1):
+            x1, x2 = _cexp(l1 * h), _cexp(l2 * h)
+            d = (x1 - x2) / (l1 - l2)                 # e^{A h} = x2 I + d (A - l2 I)
+            i1, i2 = (x1 - 1.0) / l1, (x2 - 1.0) / l2
+            di = (i1 - i2) / (l1 - l2)                # int_0^h of the same
+            e22 = x2 + d * (-self.c1 - l2)
+            i22 = i2 + di * (-self.c1 - l2)
+            return (-c0 * d).real, e22.real, (-c0 * di).real, i22.real
+        lam = l1.real   # repeated root: e^{At} = e^{lam t} (I + (A - lam I) t)
+        x = math.exp(lam * h)
+        e21 = -c0 * h * x
+        e22 = x * (1.0 + (-self.c1 - lam) * h)
+        i0 = (x - 1.0) / lam                          # int e^{lam t}
+        i1 = (x * (lam * h - 1.0) + 1.0) / (lam * lam)  # int t e^{lam t}
+        return e21, e22, -c0 * i1, i0 + (-self.c1 - lam) * i1
+
+    def spectral_radius(self, h: float, rho: float) -> float:
+        """Largest |eigenvalue| of one sampled period when J J_hat^+ = rho I (gain mismatch)."""
+        e21, e22, i21, i22 = self.coeffs(h)
+        a, b, c, d = 1.0 + rho * i21, rho * i22, e21, e22
+        tr, det = a + d, a * d - b * c
+        root = complex(tr * tr - 4.0 * det) ** 0.5
+        return max(abs((tr + root) / 2.0), abs((tr - root) / 2.0))
+
+
+def _cexp(z: complex) -> complex:
+    return math.exp(z.real) * complex(math.cos(z.imag), math.sin(z.imag))
+
+
+RHO_RANGE = (0.5, 2.0)
+
+
+def stable_rate_range(config: LawConfig, rate_hz: float) -> Optional[str]:
+    """Return why ``config`` is not stable at ``rate_hz`` (naming the stable rates), or None.
+
+    The sampled error loop must stay stable for a Jacobian gain mismatch
+    J J_hat^+ = rho I with rho in RHO_RANGE (an estimate half or twice too
+    long), and the null-space step K_max h must stay below 2.
+    """
+    model = ErrorModel(config.k1 * config.k2 + config.k3, config.k1 + config.k2)
+    rhos = (RHO_RANGE[0], 1.0, RHO_RANGE[1])
+
+    def ok(rate):
+        h = 1.0 / rate
+        return (config.k_max * h < 2.0
+                and all(model.spectral_radius(h, r) < 1.0 - 1e-9 for r in rhos))
+
+    if ok(rate_hz):
+        return None
+    hi = 1e6
+    if not ok(hi):
+        return (f'gains k1={config.k1:g}, k2={config.k2:g}, k3={config.k3:g} are unstable '
+                'at any rate')
+    lo = rate_hz
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    return (f'unstable at rate_hz={rate_hz:g} with k1={config.k1:g}, k2={config.k2:g}, '
+            f'k3={config.k3:g}, k_max={config.k_max:g}: stable for rate_hz >= {hi:.3g}')
+
+
+class AdaptiveLaw:
+    """Discrete-time adaptive tracking controller, Eqs. (26a)-(26d), (27); no ROS.
+
+    Parameters
+    ----------
+    model : ArmModel            the kinematic structure; its parameters are estimated
+    path : Path                 the reference x_d(s)
+    a_nominal : sequence of l   a_hat(0) = a_k^n, m
+    q_ini : sequence of n       home pose of Eq. (23), rad
+    config : LawConfig
+    rate_hz : float             the nominal control rate; each step uses the actual elapsed time
+    """
+
+    MAX_GAP_PERIODS = 10   # a gap longer than this re-primes the law (a stall, a paused clock)
+
+    def __init__(self, model: ArmModel, path: Path, a_nominal: Sequence[float],
+                 q_ini: Sequence[float], config: LawConfig, rate_hz: float):
+        if not isinstance(model, ArmModel):
+            raise LawError(f'model must be an ArmModel, got {type(model).__name__}')
+        if not isinstance(path, Path):
+            raise LawError(f'path must be a Path, got {type(path).__name__}')
+        try:
+            check_vector('a_nominal', a_nominal, model.l)
+            check_vector('q_ini', q_ini, model.n)
+        except ModelError as err:
+            raise LawError(str(err)) from None
+        if min(a_nominal) <= 0.0:
+            raise LawError(f'a_nominal must be > 0, got {list(a_nominal)}')
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise LawError(f'rate_hz must be a finite number > 0, got {rate_hz!r}')
+        self.model, self.path = model, path
+        self.a_nominal = tuple(float(v) for v in a_nominal)
+        self.q_ini = tuple(float(v) for v in q_ini)
+        self.rate_hz = float(rate_hz)
+        self.h = 1.0 / self.rate_hz
+        self.config = None
+        self.set_config(config)
+        self.reset()
+
+    # ----------------------------------------------------------------- control
+    def set_config(self, config: LawConfig) -> None:
+        """Apply new gains; raise LawError and keep the old ones if not stable at this rate."""
+        if not isinstance(config, LawConfig):
+            raise LawError(f'config must be a LawConfig, got {type(config).__name__}')
+        why = stable_rate_range(config, self.rate_hz)
+        if why:
+            raise LawError(why)
+        c = config
+        self._em = ErrorModel(c.k1 * c.k2 + c.k3, c.k1 + c.k2)
+        self._nominal = self._em.coeffs(self.h)
+        b = c.a_bound_ratio
+        self._a_lo = [a * (1.0 - b) for a in self.a_nominal]
+        self._a_hi = [a * (1.0 + b) for a in self.a_nominal]
+        self.config = config
+        if self._primed_state():
+            self.a_hat = self._project(self.a_hat)
+            for f in (self._fz, self._fZ):
+                f.lam = c.lam
+
+    def reset(self) -> None:
+        """Return a_hat to nominal and restart the filters and the path time."""
+        self.a_hat = list(self.a_nominal)
+        self._path_time = 0.0
+        self.status = Status.WAITING
+
+    def hold(self) -> None:
+        """Mark the arm as stopped: freeze the path time and re-prime at the next step."""
+        if self.status is Status.TRACKING:
+            self.status = Status.WAITING
+
+    def lyapunov(self, e, dx_hat, a_true=None) -> float:
+        """V = |Delta x_hat + k1 e|^2 / 2 + k3 |e|^2 / 2 + |a - a_hat|^2 / 2 (docs, Eq. V)."""
+        k1, k3 = self.config.k1, self.config.k3
+        v = 0.0
+        for ei, ri in zip(e, dx_hat):
+            si = ri + k1 * ei
+            v += 0.5 * si * si + 0.5 * k3 * ei * ei
+        if a_true is not None:
+            v += 0.5 * sum((a - b) ** 2 for a, b in zip(a_true, self.a_hat))
+        return v
+
+    def step(self, t: float, q: Sequence[float], qdot: Sequence[float],
+             x: Sequence[float]) -> StepResult:
+        """Take the measurement at time ``t`` (s) and return the command for the next period."""
+        m = self.model
+        try:
+            check_vector('q', q, m.n)
+            check_vector('qdot', qdot, m.n)
+            check_vector('x', x, m.m)
+            check_vector('t', (t,), 1)
+        except ModelError as err:
+            raise LawError(str(err)) from None
+        if self.status is Status.FAULT:
+            raise LawError('the law is in FAULT after a non-finite internal state; call reset()')
+        if self.status is Status.TRACKING:
+            dt = t - self._t_prev
+            if not 0.0 < dt <= self.MAX_GAP_PERIODS * self.h:
+                self.status = Status.WAITING
+        try:
+            if self.status is Status.WAITING:
+                out = self._prime(t, q, qdot, x)
+            else:
+                out = self._track(t, q, x, dt)
+        except (OverflowError, ZeroDivisionError, ValueError) as err:
+            self.status = Status.FAULT
+            raise LawError(f'numerical failure in the law step: {err}') from None
+        if not all(math.isfinite(v) for v in (*out.qdot_cmd, *out.a_hat, out.V)):
+            self.status = Status.FAULT
+            raise LawError('non-finite value in the law state; halted')
+        return out
+
+    # ---------------------------------------------------------------- internals
+    def _primed_state(self) -> bool:
+        return getattr(self, '_fz', None) is not None
+
+    def _path(self, t: float):
+        """Path time s(t) and x_d, x_dot_d, x_ddot_d; the ramp restarts at each priming."""
+        tau = t - self._t_origin
+        if self.config.smooth_start:
+            s, sd, sdd = ramp(tau, self.config.smooth_start_duration)
+        else:
+            s, sd, sdd = tau, 1.0, 0.0
+        s += self._s_origin
+        p, dp, ddp = self.path.evaluate(s)
+        return s, p, tuple(d * sd for d in dp), tuple(
+            dd * sd * sd + d * sdd for d, dd in zip(dp, ddp))
+
+    def _prime(self, t, q, qdot, x) -> StepResult:
+        """Start from the measurement: filters at zero, Delta x_hat = J_hat q_dot - x_dot_d."""
+        self._t_origin, self._s_origin = t, self._path_time
+        s, xd, vd, _ = self._path(t)
+        e = [xi - xdi for xi, xdi in zip(x, xd)]
+        phi = self.model.param_matrix(q)
+        flat = [v for row in phi for v in row]
+        self._fZ = PositionHighPass(self.config.lam, flat)
+        self._fz = PositionHighPass(self.config.lam, list(x))
+        J = self.model.jacobian(q, self.a_hat)
+        r = [sum(Jij * qj for Jij, qj in zip(row, qdot)) - vdi for row, vdi in zip(J, vd)]
+        self._u = list(qdot)
+        self.status = Status.TRACKING
+        return self._finish(t, q, flat, s, xd, e, r)
+
+    def _track(self, t, q, x, dt) -> StepResult:
+        c = self.config
+        # Delta x_hat over the elapsed period, from the stored (e, r).
+        e21, e22, _, _ = self._nominal if abs(dt - self.h) < 1e-12 else self._em.coeffs(dt)
+        r = [e21 * ei + e22 * ri for ei, ri in zip(self._e, self._r)]
+        s, xd, vd, _ = self._path(t)
+        e = [xi - xdi for xi, xdi in zip(x, xd)]
+        phi = self.model.param_matrix(q)
+        flat = [v for row in phi for v in row]
+        W = self._fZ.update(flat, dt)            # lambda (Phi - Z), row-major m x l
+        y = self._fz.update(list(x), dt)         # lambda (x - z)
+        if c.adaptation:
+            self._adapt(flat, W, y, e, r, dt)
+        return self._finish(t, q, flat, s, xd, e, r)
+
+    def _adapt(self, flat, W, y, e, r, dt) -> None:
+        """Eq. (26d) over one period, semi-implicit in its stiff terms (docs/derivation.md)."""
+        c, mm, ll = self.config, self.model.m, self.model.l
+        k1, k3 = c.k1, c.k3
+        dphi = [a - b for a, b in zip(flat, self._phi)]        # int Y_k dt over the period
+        g = [k1 * (ri + k1 * ei) + k3 * ei for ei, ri in zip(e, r)]
+        g = _solve_gram(dphi, mm, ll, (k1 * k1 + k3), g)      # (I + c DPhi DPhi^T)^-1 g
+        a = [self.a_hat[j] + sum(dphi[i * ll + j] * g[i] for i in range(mm)) for j in range(ll)]
+        if c.gamma > 0.0:
+            cg = dt * c.gamma
+            res = [sum(W[i * ll + j] * a[j] for j in range(ll)) - y[i] for i in range(mm)]
+            res = _solve_gram(W, mm, ll, cg, res)               # (I + c W W^T)^-1 (W a - y)
+            a = [a[j] - cg * sum(W[i * ll + j] * res[i] for i in range(mm)) for j in range(ll)]
+        self.a_hat = self._project(a)
+
+    def _project(self, a):
+        return [min(max(v, lo), hi) for v, lo, hi in zip(a, self._a_lo, self._a_hi)]
+
+    def _finish(self, t, q, flat, s, xd, e, r) -> StepResult:
+        """Command for [t, t + h]: Eqs. (26a)-(26c) with the exact reference model."""
+        c, mdl, h = self.config, self.model, self.h
+        n = mdl.n
+        _, _, i21, i22 = self._nominal
+        s_next, xd_next, _, _ = self._path(t + h)
+        # Desired estimated velocity over the period: (x_d(t+h) - x_d(t) + int r) / h.
+        v = [(xn - x0 + i21 * ei + i22 * ri) / h for xn, x0, ei, ri in zip(xd_next, xd, e, r)]
+        u_prev = self._u
+        q_mid = [qi + 0.5 * h * ui for qi, ui in zip(q, u_prev)]
+        J = mdl.jacobian(q_mid, self.a_hat)
+        K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
+            if c.repeatability else 0.0
+        w = [K * (qi0 - qi) for qi0, qi in zip(self.q_ini, q_mid)]
+        # u = w + J^+ (v - J w): range part (26b) plus null-space part (26c), one solve.
+        rhs = [vi - sum(Jij * wj for Jij, wj in zip(row, w)) for row, vi in zip(J, v)]
+        lam_vec, sigma_min = _damped_solve(J, rhs, c.damping, c.singular_threshold)
+        u = [w[j] + sum(J[i][j] * lam_vec[i] for i in range(len(J))) for j in range(n)]
+        peak = max(abs(ui) for ui in u)
+        saturated = peak > c.max_joint_velocity
+        if saturated:
+            k = c.max_joint_velocity / peak
+            u = [ui * k for ui in u]
+        self._u = u
+        self._t_prev, self._phi, self._e, self._r = t, flat, e, r
+        self._path_time = s
+        return StepResult(tuple(u), tuple(e), tuple(r), tuple(self.a_hat),
+                          self.lyapunov(e, r), K, s, tuple(xd), saturated, sigma_min,
+                          self.status)
+
+
+def _solve_gram(M, mm, ll, c, b):
+    """Solve (I + c M M^T) z = b for M m x l (row-major), by Cholesky of the m x m matrix."""
+    G = [[(1.0 if i == k else 0.0) + c * sum(M[i * ll + j] * M[k * ll + j] for j in range(ll))
+          for k in range(mm)] for i in range(mm)]
+    return _cholesky_solve(G, b)
+
+
+def _cholesky_solve(A, b):
+    n = len(A)
+    if n == 2:
+        a, bb, d = A[0][0], A[0][1], A[1][1]
+        det = a * d - bb * bb
+        return [(d * b[0] - bb * b[1]) / det, (a * b[1] - bb * b[0]) / det]
+    L = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = A[i][j] - sum(L[i][k] * L[j][k] for k in range(j))
+            L[i][j] = math.sqrt(acc) if i == j else acc / L[j][j]
+    z = [0.0] * n
+    for i in range(n):
+        z[i] = (b[i] - sum(L[i][k] * z[k] for k in range(i))) / L[i][i]
+    for i in range(n - 1, -1, -1):
+        z[i] = (z[i] - sum(L[k][i] * z[k] for k in range(i + 1, n))) / L[i][i]
+    return z
+
+
+def _damped_solve(J, rhs, mu_max, eps):
+    """Solve (J J^T + mu^2 I) z = rhs; mu rises continuously as sigma_min(J) falls below eps.
+
+    mu^2 = mu_max^2 (1 - (sigma_min / eps)^2) for sigma_min < eps, else 0
+    (Nakamura and Hanafusa's damped least squares with Maciejewski's schedule).
+    Returns (z, sigma_min); J^+ rhs = J^T z.
+    """
+    mm = len(J)
+    G = [[sum(a * b for a, b in zip(J[i], J[k])) for k in range(mm)] for i in range(mm)]
+    if mm == 2:
+        a, b, d = G[0][0], G[0][1], G[1][1]
+        lmin = 0.5 * (a + d) - math.sqrt(0.25 * (a - d) ** 2 + b * b)
+    else:
+        import numpy as np
+        lmin = float(np.linalg.eigvalsh(np.array(G))[0])
+    sigma = math.sqrt(max(lmin, 0.0))
+    if sigma < eps:
+        mu2 = mu_max * mu_max * (1.0 - (sigma / eps) ** 2)
+        for i in range(mm):
+            G[i][i] += mu2
+    if sigma == 0.0 and mu_max == 0.0:
+        raise LawError('J_hat is singular and damping is 0')
+    return _cholesky_solve(G, rhs), sigma

@@ -1,0 +1,192 @@
+"""One table of every node parameter: type, default, range, unit, description.
+
+This is the single source of truth (in the spirit of ros2_controllers'
+generate_parameter_library): the nodes declare and validate from it, the
+YAML files in ``config/`` and the parameter tables in ``README.md`` are
+checked against it by ``test/test_params_table.py``, and
+``python -m adaptive_tracker.params`` prints the README tables.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Any, Optional, Sequence, Tuple
+
+# Paper, Sec. 4.1.
+PAPER_A_TRUE = (0.3, 0.3, 0.1, 0.2)
+PAPER_A_NOMINAL = (0.25, 0.25, 0.12, 0.18)
+PAPER_Q_INI = (0.0, 0.0, math.pi / 2, 0.0)
+DEFAULT_JOINTS = ('joint1', 'joint2', 'joint3', 'joint4')
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: the facts a node declaration, a YAML file and the docs share."""
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ''
+    lo: Optional[float] = None   # inclusive bounds; for arrays, of every element
+    hi: Optional[float] = None
+    read_only: bool = False
+    choices: Optional[Tuple[str, ...]] = None
+
+    @property
+    def kind(self) -> str:
+        """Type name: 'double', 'integer', 'bool', 'string', 'double[]' or 'string[]'."""
+        d = self.default
+        if isinstance(d, bool):
+            return 'bool'
+        if isinstance(d, int):
+            return 'integer'
+        if isinstance(d, float):
+            return 'double'
+        if isinstance(d, str):
+            return 'string'
+        if isinstance(d, tuple) and d and isinstance(d[0], str):
+            return 'string[]'
+        return 'double[]'
+
+    def check(self, value: Any) -> Optional[str]:
+        """Return why ``value`` is not acceptable, or None if it is.
+
+        Integers are accepted for doubles (``ros2 param set /n k1 2`` sends one).
+        """
+        kind = self.kind
+        if kind == 'bool':
+            return None if isinstance(value, bool) else f'{self.name} must be a bool'
+        if kind == 'string':
+            if not isinstance(value, str):
+                return f'{self.name} must be a string'
+            if self.choices and value not in self.choices:
+                return f'{self.name} must be one of {", ".join(self.choices)}, got {value!r}'
+            return None
+        if kind == 'string[]':
+            if not all(isinstance(v, str) and v for v in value) or not len(value):
+                return f'{self.name} must be a non-empty list of non-empty strings'
+            if len(set(value)) != len(value):
+                return f'{self.name} has duplicate entries'
+            return None
+        values = [value] if kind in ('double', 'integer') else list(value)
+        if kind == 'double[]' and not values:
+            return f'{self.name} must not be empty'
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                return f'{self.name} must be a number, got {v!r}'
+            if kind == 'integer' and not isinstance(v, int):
+                return f'{self.name} must be an integer'
+            if not math.isfinite(v):
+                return f'{self.name} must be finite, got {v}'
+            if self.lo is not None and v < self.lo:
+                return f'{self.name} must be >= {self.lo:g} {self.unit}'.rstrip()
+            if self.hi is not None and v > self.hi:
+                return f'{self.name} must be <= {self.hi:g} {self.unit}'.rstrip()
+        return None
+
+
+P = ParamSpec
+CONTROLLER_PARAMS: Sequence[ParamSpec] = (
+    # structure (read-only)
+    P('rate_hz', 500.0, 'Control rate of the law step timer', 'Hz', 10.0, 2000.0,
+      read_only=True),
+    P('joint_names', DEFAULT_JOINTS, 'Joint order of the command vector; joint_states are '
+      'matched by name', read_only=True),
+    P('a_nominal', PAPER_A_NOMINAL, 'Nominal link lengths a_k^n, the start value of a_hat',
+      'm', 1e-3, 10.0, read_only=True),
+    P('q_ini', PAPER_Q_INI, 'Home pose q_ini the repeatability term returns to (Eq. 23)',
+      'rad', -2 * math.pi, 2 * math.pi, read_only=True),
+    P('path', 'circle', 'Reference path', choices=('circle', 'cardioid'), read_only=True),
+    P('path_center', (0.4, 0.3), 'Path centre offset (circle: centre; cardioid: offset)',
+      'm', -10.0, 10.0, read_only=True),
+    P('path_size', 0.2, 'Circle radius; cardioid scale (0.1 in the paper)', 'm', 1e-4, 10.0,
+      read_only=True),
+    P('path_omega', 2.0, 'Angular rate of the path; period T = 2*pi/path_omega', 'rad/s',
+      1e-3, 100.0, read_only=True),
+    P('frame_id', 'base_link', 'Frame expected on ee_pose and stamped on outputs',
+      read_only=True),
+    # gains (live)
+    P('k1', 50.0, 'Gain k1 of Eqs. (26b), (26d)', '1/s', 1e-6, 1e4),
+    P('k2', 10.0, 'Gain k2 of Eq. (26b)', '1/s', 1e-6, 1e4),
+    P('k3', 50.0, 'Gain k3 of Eqs. (26b), (26d)', '1/s^2', 0.0, 1e6),
+    P('gamma', 10.0, 'Gain Gamma_1 of the filtered-prediction term of Eq. (26d)', '', 0.0,
+      1e4),
+    P('k_max', 10.0, 'Peak repeatability weight K_max of Eq. (27)', '1/s', 0.0, 1e3),
+    P('lam', 40.0, 'Filter constant lambda of Eqs. (4), (12)', '1/s', 1e-3, 1e4),
+    P('adaptation', True, 'Update a_hat by Eq. (26d); off holds a_hat'),
+    P('repeatability', True, 'Null-space return to q_ini, Eqs. (26c), (27)'),
+    P('smooth_start', True, 'Ramp the path time from zero speed (off: the paper)'),
+    P('smooth_start_duration', 0.5, 'Length of the path-time ramp', 's', 1e-3, 100.0),
+    # safety
+    P('max_joint_velocity', 5.0, 'Limit of every joint velocity command; the whole vector '
+      'is scaled so its direction is kept', 'rad/s', 1e-3, 100.0),
+    P('measurement_timeout', 0.05, 'Joint state or pose older than this stops the arm',
+      's', 1e-3, 10.0),
+    P('damping', 1e-3, 'Peak damping mu of the damped pseudo-inverse near singularities',
+      'm', 0.0, 1.0),
+    P('singular_threshold', 0.02, 'Smallest singular value of J_hat below which damping '
+      'rises', 'm', 1e-6, 1.0),
+    P('a_bound_ratio', 0.5, 'Projection bound: each a_hat stays within this fraction of its '
+      'nominal value', '', 0.01, 0.99),
+)
+
+PLANT_PARAMS: Sequence[ParamSpec] = (
+    P('rate_hz', 1000.0, 'Integration and publication rate', 'Hz', 10.0, 5000.0,
+      read_only=True),
+    P('joint_names', DEFAULT_JOINTS, 'Joint names published in joint_states', read_only=True),
+    P('a_true', PAPER_A_TRUE, 'True link lengths a_k of the simulated arm', 'm', 1e-3, 10.0,
+      read_only=True),
+    P('q0', PAPER_Q_INI, 'Initial joint positions', 'rad', -2 * math.pi, 2 * math.pi,
+      read_only=True),
+    P('frame_id', 'base_link', 'frame_id of ee_pose', read_only=True),
+    P('command_timeout', 0.05, 'A command older than this counts as zero', 's', 1e-3, 10.0),
+    P('noise_joint_std', 0.0, 'Std of noise added to published joint positions', 'rad', 0.0,
+      1.0),
+    P('noise_ee_std', 0.0, 'Std of noise added to the published end-effector position', 'm',
+      0.0, 1.0),
+    P('delay', 0.0, 'Added delay of published measurements', 's', 0.0, 1.0),
+    P('dropout', 0.0, 'Probability that a measurement is not published', '', 0.0, 1.0),
+    P('seed', 0, 'Seed of the noise and dropout generator', '', 0, 2**31 - 1),
+)
+del P
+
+TABLES = {'adaptive_tracker': CONTROLLER_PARAMS, 'kinematic_plant': PLANT_PARAMS}
+
+
+def spec(table: Sequence[ParamSpec], name: str) -> ParamSpec:
+    """Return the spec called ``name`` from ``table``; KeyError names the known ones."""
+    for s in table:
+        if s.name == name:
+            return s
+    raise KeyError(f'unknown parameter {name!r}; known: {", ".join(s.name for s in table)}')
+
+
+def defaults(table: Sequence[ParamSpec]) -> dict:
+    """Return {name: default} of a table."""
+    return {s.name: s.default for s in table}
+
+
+def markdown_table(table: Sequence[ParamSpec]) -> str:
+    """Render a table as the Markdown rows used in README.md."""
+    rows = ['| name | type | default | range | unit | live | description |',
+            '|---|---|---|---|---|---|---|']
+    for s in table:
+        d = s.default
+        if isinstance(d, tuple):
+            d = '[' + ', '.join(f'{v:.6g}' if isinstance(v, float) else str(v) for v in d) + ']'
+        elif isinstance(d, float):
+            d = f'{d:g}'
+        rng = ''
+        if s.choices:
+            rng = ' \\| '.join(s.choices)
+        elif s.lo is not None or s.hi is not None:
+            lo = '' if s.lo is None else f'{s.lo:g}'
+            hi = '' if s.hi is None else f'{s.hi:g}'
+            rng = f'[{lo}, {hi}]'
+        rows.append(f'| `{s.name}` | {s.kind} | {d} | {rng} | {s.unit} | '
+                    f'{"no" if s.read_only else "yes"} | {s.description} |')
+    return '\n'.join(rows)
+
+
+if __name__ == '__main__':
+    for node, table in TABLES.items():
+        print(f'### `{node}`\n\n{markdown_table(table)}\n')

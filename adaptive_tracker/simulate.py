@@ -1,0 +1,192 @@
+"""Offline closed loop: the law against a kinematic plant, the paper's cases, metrics, CLI.
+
+``python -m adaptive_tracker.simulate`` (or the ``simulate`` executable) prints
+one table of the paper's cases: circle and cardioid x adaptation on/off x
+repeatability on/off, at a chosen rate.  ``--plot DIR`` writes the figures of
+Figs. 3-5 (needs matplotlib).
+"""
+
+import argparse
+from dataclasses import dataclass, field
+import math
+import random
+import sys
+from typing import Dict, List, Optional, Sequence
+
+from adaptive_tracker import params
+from adaptive_tracker.kinematics import ArmModel, PlanarArm
+from adaptive_tracker.law import AdaptiveLaw, LawConfig, LawError
+from adaptive_tracker.paths import make_path
+
+
+def plant_step(q: Sequence[float], u: Sequence[float], dt: float) -> List[float]:
+    """Kinematic plant q_dot = u with u held over dt: exact, q + u dt."""
+    return [qi + ui * dt for qi, ui in zip(q, u)]
+
+
+@dataclass
+class Faults:
+    """Measurement faults: noise (rad, m), delay (s), dropout probability, seed."""
+
+    noise_joint_std: float = 0.0
+    noise_ee_std: float = 0.0
+    delay: float = 0.0
+    dropout: float = 0.0
+    seed: int = 0
+
+
+@dataclass
+class Trace:
+    """Per-tick record of a run."""
+
+    t: List[float] = field(default_factory=list)
+    s: List[float] = field(default_factory=list)
+    e: List[tuple] = field(default_factory=list)
+    q: List[list] = field(default_factory=list)
+    u: List[tuple] = field(default_factory=list)
+    a_hat: List[tuple] = field(default_factory=list)
+    dx_hat: List[tuple] = field(default_factory=list)
+    V: List[float] = field(default_factory=list)
+    K: List[float] = field(default_factory=list)
+
+
+def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
+        rate_hz: float = 1000.0, smooth_start: bool = False, periods: int = 3,
+        config: Optional[LawConfig] = None, model: Optional[ArmModel] = None,
+        a_true: Sequence[float] = params.PAPER_A_TRUE,
+        a_nominal: Sequence[float] = params.PAPER_A_NOMINAL,
+        q_ini: Sequence[float] = params.PAPER_Q_INI, faults: Optional[Faults] = None,
+        jitter: float = 0.0, path=None) -> Trace:
+    """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
+
+    The plant integrates each command exactly over the actual period; ``jitter``
+    draws each period uniformly from [1 - jitter, 1 + jitter] / rate_hz.
+    """
+    model = model or PlanarArm(len(a_true))
+    path = path or make_path(path_name)
+    cfg = config or LawConfig.paper()
+    cfg = LawConfig(**{**cfg.__dict__, 'adaptation': adapt, 'repeatability': repeat,
+                       'smooth_start': smooth_start})
+    law = AdaptiveLaw(model, path, a_nominal, q_ini, cfg, rate_hz)
+    f = faults or Faults()
+    rng = random.Random(f.seed)
+    h = 1.0 / rate_hz
+    q, u, t = list(q_ini), [0.0] * model.n, 0.0
+    tr = Trace()
+    delayed = []                                   # (time, q, u, x) measurements in flight
+    end = periods * path.period
+    meas = None
+    while True:
+        x = model.fk(q, a_true)
+        delayed.append((t, list(q), list(u), x))
+        while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
+            delayed.pop(0)
+        if f.dropout == 0.0 or rng.random() >= f.dropout or meas is None:
+            _, qm, um, xm = delayed[0]
+            if f.noise_joint_std:
+                qm = [v + rng.gauss(0.0, f.noise_joint_std) for v in qm]
+            if f.noise_ee_std:
+                xm = tuple(v + rng.gauss(0.0, f.noise_ee_std) for v in xm)
+            meas = (qm, um, xm)
+        res = law.step(t, *meas)
+        xd = res.x_d
+        tr.t.append(t)
+        tr.s.append(res.path_time)
+        tr.e.append(tuple(xi - xdi for xi, xdi in zip(x, xd)))   # true error, not measured
+        tr.q.append(list(q))
+        tr.u.append(res.qdot_cmd)
+        tr.a_hat.append(res.a_hat)
+        tr.dx_hat.append(res.dx_hat)
+        tr.V.append(law.lyapunov(res.e, res.dx_hat, a_true))
+        tr.K.append(res.K)
+        if res.path_time >= end - 1e-9:
+            break
+        u = list(res.qdot_cmd)
+        dt = h * (1.0 + jitter * (2.0 * rng.random() - 1.0)) if jitter else h
+        q = plant_step(q, u, dt)
+        t += dt
+    return tr
+
+
+def metrics(tr: Trace, period: float, q_ini: Sequence[float], a_true: Sequence[float]) -> Dict:
+    """Max |e_x|, |e_y|, |e| (whole run, after the first period), RMS |e|, |q(NT) - q_ini|."""
+    en = [math.hypot(*e) for e in tr.e]
+    after = [v for v, s in zip(en, tr.s) if s >= period - 1e-9]
+    q_err = []
+    for n in range(1, int(round(tr.s[-1] / period + 1e-6)) + 1):
+        k = next(i for i, s in enumerate(tr.s) if s >= n * period - 1e-9)
+        # q is linear within a period (held command): interpolate to s = NT exactly
+        w = 0.0 if k == 0 else (n * period - tr.s[k - 1]) / (tr.s[k] - tr.s[k - 1])
+        q_nt = [a + w * (b - a) for a, b in zip(tr.q[k - 1], tr.q[k])]
+        q_err.append(math.dist(q_nt, q_ini))
+    a = tr.a_hat[-1]
+    return {
+        'max_ex': max(abs(e[0]) for e in tr.e), 'max_ey': max(abs(e[1]) for e in tr.e),
+        'max_e': max(en), 'max_e_after': max(after) if after else float('nan'),
+        'rms_e': math.sqrt(sum(v * v for v in en) / len(en)), 'q_err_NT': q_err,
+        'a_hat': tuple(a), 'a_err': math.dist(a, a_true),
+        'max_qdot': max(max(abs(v) for v in u) for u in tr.u),
+    }
+
+
+def run_case(path_name: str = 'circle', **kw) -> Dict:
+    """Run one case and return its metrics (keys as in ``metrics``)."""
+    path = kw.pop('path', None) or make_path(path_name)
+    a_true = kw.get('a_true', params.PAPER_A_TRUE)
+    q_ini = kw.get('q_ini', params.PAPER_Q_INI)
+    tr = run(path_name, path=path, **kw)
+    return metrics(tr, path.period, q_ini, a_true)
+
+
+CASES = [(p, a, r) for p in ('circle', 'cardioid') for a in (False, True) for r in (False, True)]
+
+
+def format_table(rows) -> str:
+    """Render [(label, metrics)] as the fixed-width table the CLI prints."""
+    head = (f'{"case":30} {"max|ex|":>8} {"max|ey|":>8} {"max|e|":>8} {"after T":>8} '
+            f'{"RMS|e|":>8} {"|q(T)-qi|":>9} {"|q(2T)-qi|":>10} {"|q(3T)-qi|":>10} '
+            f'{"|a^-a|":>8}  a_hat')
+    lines = [head, '  (errors in mm, joint errors in rad, lengths in m)']
+    for label, m in rows:
+        qe = (list(m['q_err_NT']) + [float('nan')] * 3)[:3]
+        lines.append(
+            f'{label:30} {m["max_ex"] * 1e3:8.4f} {m["max_ey"] * 1e3:8.4f} '
+            f'{m["max_e"] * 1e3:8.4f} {m["max_e_after"] * 1e3:8.4f} {m["rms_e"] * 1e3:8.4f} '
+            f'{qe[0]:9.2e} {qe[1]:10.2e} {qe[2]:10.2e} {m["a_err"]:8.5f}  '
+            + '[' + ', '.join(f'{v:.5f}' for v in m['a_hat']) + ']')
+    return '\n'.join(lines)
+
+
+def main(argv=None) -> int:
+    """Command line: the table of the paper's cases, optionally the figures."""
+    ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n')[0])
+    ap.add_argument('--rate', type=float, default=1000.0, help='controller rate, Hz')
+    ap.add_argument('--periods', type=int, default=3)
+    ap.add_argument('--smooth-start', action='store_true',
+                    help='ramp the path time from zero speed (default off: the paper)')
+    ap.add_argument('--path', choices=('circle', 'cardioid', 'both'), default='both')
+    ap.add_argument('--plot', metavar='DIR', help='write PNG figures like Figs. 3-5')
+    args = ap.parse_args(argv)
+    rows = []
+    try:
+        for p, a, r in CASES:
+            if args.path not in ('both', p):
+                continue
+            m = run_case(p, adapt=a, repeat=r, rate_hz=args.rate, periods=args.periods,
+                         smooth_start=args.smooth_start)
+            rows.append((f'{p} adapt={"on" if a else "off"} repeat={"on" if r else "off"}', m))
+    except LawError as err:
+        print(f'simulate: {err}', file=sys.stderr)
+        return 2
+    print(f'Offline simulation, {args.rate:g} Hz, {args.periods} periods, smooth start '
+          f'{"on" if args.smooth_start else "off"}')
+    print(format_table(rows))
+    if args.plot:
+        from adaptive_tracker.plots import write_figures
+        for name in write_figures(args.plot, rate_hz=args.rate):
+            print('wrote', name)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

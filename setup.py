@@ -1,0 +1,36 @@
+"""ament_python packaging for adaptive_tracker (built with colcon)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'adaptive_tracker'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        # glob, so parameter files and launch files added later are installed too.
+        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
+    ],
+    install_requires=['setuptools', 'numpy'],
+    extras_require={'plot': ['matplotlib']},
+    zip_safe=True,
+    maintainer='adaptive_tracker developers',
+    maintainer_email='dev@example.com',
+    description='Task-space adaptive tracking control with a ROS-free core and rclpy nodes.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'simulate = adaptive_tracker.simulate:main',
+            'controller = adaptive_tracker.controller_node:main',
+            'plant = adaptive_tracker.plant_node:main',
+            'demo = adaptive_tracker.demo:main',
+        ],
+    },
+)

@@ -1,0 +1,24 @@
+"""Test session set-up: DDS isolation before anything imports rclpy, and shared fixtures."""
+
+import os
+
+import pytest
+
+# Each test session gets its own DDS domain (0-101 is the safe range on Linux) so concurrent
+# sessions on one machine never see each other's nodes. ADAPTIVE_TRACKER_TEST_DOMAIN forces one.
+os.environ['ROS_DOMAIN_ID'] = os.environ.get(
+    'ADAPTIVE_TRACKER_TEST_DOMAIN', str(1 + os.getpid() % 100))
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+
+@pytest.fixture
+def ctx():
+    """Yield a fresh, initialised rclpy.Context; shut it down afterwards."""
+    import rclpy  # lazily: the core tests must not need ROS
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
