@@ -14,6 +14,8 @@ damp : 'qj' | 'q'         the joint velocity of the -(k1 + k2) q_dot damping ter
 gamma_on : 'filter' | 'all'  Gamma scales only the filter term of (26d), or the whole law.
 """
 
+import warnings
+
 import numpy as np
 
 from adaptive_tracker.kinematics import PlanarArm
@@ -86,18 +88,27 @@ class ContinuousLaw:
 
 def simulate_rk4(law: ContinuousLaw, t_end: float, dt: float):
     """Integrate with classical RK4; return arrays t, e, V, q, a_hat (stops if it diverges)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', RuntimeWarning)     # overflow while diverging
+        return _rk4(law, t_end, dt)
+
+
+def _rk4(law, t_end, dt):
     X = law.initial()
     n_steps = int(round(t_end / dt))
     ts, es, Vs, qs, As = [], [], [], [], []
     for i in range(n_steps + 1):
         t = i * dt
-        k1, (e, _, V, _) = law.rhs(t, X)
+        try:
+            k1, (e, _, V, _) = law.rhs(t, X)
+        except ValueError:        # the state left the model's domain (non-finite): diverged
+            break
         ts.append(t)
         es.append(e)
         Vs.append(V)
         qs.append(X[:law.n].copy())
         As.append(X[2 * law.n:3 * law.n].copy())
-        if i == n_steps or not np.all(np.isfinite(X)) or np.abs(X).max() > 1e6:
+        if i == n_steps or np.abs(X).max() > 1e6:
             break
         k2, _ = law.rhs(t + dt / 2, X + dt / 2 * k1)
         k3, _ = law.rhs(t + dt / 2, X + dt / 2 * k2)
@@ -123,3 +134,55 @@ def simulate_euler_held(law: ContinuousLaw, t_end: float, rate_hz: float):
             break
         X = X + h * dX            # q moves by the held command u = dX[:n]: exact
     return np.array(ts), np.array(es)
+
+
+VARIANTS = (
+    ('chosen: jdot=total, damp=qj, Gamma on filter term', {}),
+    ("paper's Appendix dJ/dt (q part only)", dict(jdot='q')),
+    ('damping on the whole command q_dot', dict(damp='q')),
+    ('Gamma scaling the whole of (26d)', dict(gamma_on='all')),
+)
+
+
+def compare_variants(path_name='circle', t_end=None, dt=2.5e-4):
+    """Run each ambiguity choice of the continuous law; return rows of metrics."""
+    from adaptive_tracker import params
+    from adaptive_tracker.paths import make_path
+    path = make_path(path_name)
+    t_end = t_end or 1.25 * path.period
+    rows = []
+    for label, kw in VARIANTS:
+        law = ContinuousLaw(path, params.PAPER_A_TRUE, params.PAPER_A_NOMINAL,
+                            params.PAPER_Q_INI, LawConfig.paper(), **kw)
+        t, e, V, q, _ = simulate_rk4(law, t_end, dt)
+        en = np.linalg.norm(e, axis=1)
+        done = t[-1] >= t_end - 1e-9
+        k_t = int(round(path.period / dt))
+        late = en[(t >= 0.5 * path.period)]
+        rows.append(dict(
+            label=label, diverged_at=None if done else float(t[-1]),
+            max_e=float(en.max()), max_e_late=float(late.max()) if len(late) else float('nan'),
+            dV_max=float(np.diff(V).max()), V0=float(V[0]),
+            q_err_T=float(np.linalg.norm(q[k_t] - law.q_ini)) if len(q) > k_t else float('nan')))
+    return rows
+
+
+def main(argv=None):
+    """Print the table of docs/derivation.md: the paper's ambiguities, measured."""
+    import argparse
+    ap = argparse.ArgumentParser(prog='python -m adaptive_tracker.continuous')
+    ap.add_argument('--path', default='circle', choices=('circle', 'cardioid'))
+    ap.add_argument('--dt', type=float, default=2.5e-4, help='RK4 step, s')
+    args = ap.parse_args(argv)
+    print(f'Continuous-time law, {args.path}, RK4 dt={args.dt:g} s, 1.25 periods, '
+          'adaptation and repeatability on')
+    print(f'{"variant":52} {"max|e| mm":>10} {"t>T/2 mm":>9} {"max dV":>10} '
+          f'{"|q(T)-qi|":>10}  diverged')
+    for r in compare_variants(args.path, dt=args.dt):
+        print(f'{r["label"]:52} {r["max_e"] * 1e3:10.4f} {r["max_e_late"] * 1e3:9.4f} '
+              f'{r["dV_max"]:10.2e} {r["q_err_T"]:10.2e}  '
+              f'{"at t=%.4f s" % r["diverged_at"] if r["diverged_at"] is not None else "no"}')
+
+
+if __name__ == '__main__':
+    main()
