@@ -83,8 +83,12 @@ class LawConfig:
 
     @classmethod
     def paper(cls, **changes) -> 'LawConfig':
-        """Return the setup of Sec. 4.1 (no smooth start), with ``changes``."""
-        return replace(cls(smooth_start=False), **changes)
+        """Return the setup of Sec. 4.1, with ``changes``.
+
+        No smooth start, and estimate bounds wide enough (90 %) never to act: the
+        paper's start transient pulls a_hat_1, a_hat_2 down to 0.06 m.
+        """
+        return replace(cls(smooth_start=False, a_bound_ratio=0.9), **changes)
 
 
 @dataclass(frozen=True)
