@@ -157,6 +157,48 @@ def format_table(rows) -> str:
     return '\n'.join(lines)
 
 
+def report() -> str:
+    """Return the extra tables of docs/results.md: rates, smooth start, Euler, faults."""
+    from adaptive_tracker.continuous import ContinuousLaw, simulate_euler_held
+    lines = ['Rate sweep (adaptation and repeatability on, smooth start off; mm, rad)',
+             f'{"path":9} {"rate Hz":>8} {"max|e|":>8} {"after T":>8} {"max|q(NT)-qi|":>14}']
+    for p in ('circle', 'cardioid'):
+        for rate in (100.0, 250.0, 500.0, 1000.0):
+            m = run_case(p, rate_hz=rate)
+            lines.append(f'{p:9} {rate:8g} {m["max_e"] * 1e3:8.4f} '
+                         f'{m["max_e_after"] * 1e3:8.4f} {max(m["q_err_NT"]):14.2e}')
+    lines += ['', 'Smooth start at 1 kHz: whole-run peak |e| (mm) without -> with',
+              f'{"path":9} {"paper":>8} {"smooth":>8} {"after T paper":>14} {"smooth":>8}']
+    for p in ('circle', 'cardioid'):
+        a, b = run_case(p), run_case(p, smooth_start=True)
+        lines.append(f'{p:9} {a["max_e"] * 1e3:8.4f} {b["max_e"] * 1e3:8.4f} '
+                     f'{a["max_e_after"] * 1e3:14.4f} {b["max_e_after"] * 1e3:8.4f}')
+    lines += ['', 'Naive discretisation: forward Euler of (26b), (26d), command held '
+              '(repeatability off)', f'{"path":9} {"rate Hz":>8}  result']
+    for p in ('circle', 'cardioid'):
+        for rate in (250.0, 500.0, 1000.0, 2000.0):
+            law = ContinuousLaw(make_path(p), params.PAPER_A_TRUE, params.PAPER_A_NOMINAL,
+                                params.PAPER_Q_INI, LawConfig.paper(repeatability=False))
+            t, e = simulate_euler_held(law, 3 * law.path.period, rate)
+            en = [math.hypot(*v) for v in e]
+            done = t[-1] >= 3 * law.path.period - 1e-9
+            lines.append(f'{p:9} {rate:8g}  ' + (
+                f'stable, max|e| {max(en) * 1e3:.4f} mm' if done
+                else f'diverged at t = {t[-1]:.3f} s'))
+    lines += ['', 'Measurement faults at 1 kHz, smooth start on: 0.1 mm / 0.1 mrad noise, '
+              '5 ms delay, 10 % dropped', f'{"path":9} {"faults":28} {"max|e|":>8} '
+              f'{"after T":>8} {"RMS|e|":>8}']
+    for p in ('circle', 'cardioid'):
+        for label, f in (('none', Faults()),
+                         ('noise', Faults(noise_joint_std=1e-4, noise_ee_std=1e-4)),
+                         ('delay 5 ms', Faults(delay=5e-3)), ('dropout 10 %', Faults(dropout=0.1)),
+                         ('all three', Faults(1e-4, 1e-4, 5e-3, 0.1))):
+            m = run_case(p, smooth_start=True, faults=f, config=LawConfig())
+            lines.append(f'{p:9} {label:28} {m["max_e"] * 1e3:8.4f} '
+                         f'{m["max_e_after"] * 1e3:8.4f} {m["rms_e"] * 1e3:8.4f}')
+    return '\n'.join(lines)
+
+
 def main(argv=None) -> int:
     """Command line: the table of the paper's cases, optionally the figures."""
     ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n')[0])
@@ -166,7 +208,12 @@ def main(argv=None) -> int:
                     help='ramp the path time from zero speed (default off: the paper)')
     ap.add_argument('--path', choices=('circle', 'cardioid', 'both'), default='both')
     ap.add_argument('--plot', metavar='DIR', help='write PNG figures like Figs. 3-5')
+    ap.add_argument('--report', action='store_true',
+                    help='print the extra tables of docs/results.md instead')
     args = ap.parse_args(argv)
+    if args.report:
+        print(report())
+        return 0
     rows = []
     try:
         for p, a, r in CASES:
