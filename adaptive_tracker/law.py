@@ -22,6 +22,7 @@ J_hat^+ is damped near singularities and the command is scaled to the joint
 velocity limit; a_hat is projected into a box around the nominal lengths.
 """
 
+import collections
 from dataclasses import dataclass, fields, replace
 import enum
 import math
@@ -229,6 +230,7 @@ class AdaptiveLaw:
         self.rate_hz = float(rate_hz)
         self.h = 1.0 / self.rate_hz
         self.config = None
+        self._hist = collections.deque(maxlen=256)   # (start time, command) sent
         self.set_config(config)
         self.reset()
 
@@ -275,16 +277,37 @@ class AdaptiveLaw:
         return v
 
     def step(self, t: float, q: Sequence[float], qdot: Sequence[float],
-             x: Sequence[float]) -> StepResult:
-        """Take the measurement at time ``t`` (s) and return the command for the next period."""
+             x: Sequence[float], t_q: Optional[float] = None,
+             t_x: Optional[float] = None) -> StepResult:
+        """Take the measurement and return the command for the period starting at ``t`` (s).
+
+        ``t_q`` and ``t_x`` are the times at which q (with q_dot) and x were
+        measured, if older than ``t`` (transport delay, a slower sensor): the law
+        moves them to ``t`` by the commands it sent since, q + int u dt and
+        x + (Phi(q(t)) - Phi(q(t_x))) a_hat, so a delay does not bias e.
+        """
         m = self.model
         try:
             check_vector('q', q, m.n)
             check_vector('qdot', qdot, m.n)
             check_vector('x', x, m.m)
             check_vector('t', (t,), 1)
+            for name, v in (('t_q', t_q), ('t_x', t_x)):
+                if v is not None:
+                    check_vector(name, (v,), 1)
         except ModelError as err:
             raise LawError(str(err)) from None
+        if self.status is not Status.TRACKING:
+            self._hist.clear()
+            self._hist.append((-math.inf, list(qdot)))
+        tq = t if t_q is None else min(t_q, t)
+        tx = t if t_x is None else min(t_x, t)
+        q_now = self._advance(q, tq, t) if tq < t else list(q)
+        q_x = self._advance(q, tq, tx) if tx != tq else list(q)
+        snap = (tx, q_x, list(x))            # a consistent measurement at time tx
+        if tx < t:
+            x = [xi + sum((p1 - p0) * aj for p1, p0, aj in zip(r1, r0, self.a_hat))
+                 for xi, r1, r0 in zip(x, m.param_matrix(q_now), m.param_matrix(q_x))]
         if self.status is Status.FAULT:
             raise LawError('the law is in FAULT after a non-finite internal state; call reset()')
         if self.status is Status.TRACKING:
@@ -293,9 +316,9 @@ class AdaptiveLaw:
                 self.status = Status.WAITING
         try:
             if self.status is Status.WAITING:
-                out = self._prime(t, q, qdot, x)
+                out = self._prime(t, q_now, qdot, x, snap)
             else:
-                out = self._track(t, q, x, dt)
+                out = self._track(t, q_now, x, dt, snap)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
             self.status = Status.FAULT
             raise LawError(f'numerical failure in the law step: {err}') from None
@@ -305,12 +328,27 @@ class AdaptiveLaw:
         return out
 
     # ---------------------------------------------------------------- internals
+    def _advance(self, q, t0, t1):
+        """Return q moved from time t0 to t1 by the held commands sent (t1 < t0: backwards)."""
+        sign, lo, hi = (1.0, t0, t1) if t1 >= t0 else (-1.0, t1, t0)
+        out = list(q)
+        hist = self._hist
+        for k, (ts, u) in enumerate(hist):
+            te = hist[k + 1][0] if k + 1 < len(hist) else math.inf
+            if k == 0:
+                ts = -math.inf            # the oldest command stands for all before it
+            dt = min(hi, te) - max(lo, ts)
+            if dt > 0.0:
+                for j, uj in enumerate(u):
+                    out[j] += sign * uj * dt
+        return out
+
     def _primed_state(self) -> bool:
         return getattr(self, '_fz', None) is not None
 
     def _path(self, t: float):
         """Path time s(t) and x_d, x_dot_d, x_ddot_d; the ramp restarts at each priming."""
-        tau = t - self._t_origin
+        tau = max(t - self._t_origin, 0.0)
         if self.config.smooth_start:
             s, sd, sdd = ramp(tau, self.config.smooth_start_duration)
         else:
@@ -320,43 +358,49 @@ class AdaptiveLaw:
         return s, p, tuple(d * sd for d in dp), tuple(
             dd * sd * sd + d * sdd for d, dd in zip(dp, ddp))
 
-    def _prime(self, t, q, qdot, x) -> StepResult:
+    def _prime(self, t, q, qdot, x, snap) -> StepResult:
         """Start from the measurement: filters at zero, Delta x_hat = J_hat q_dot - x_dot_d."""
         self._t_origin, self._s_origin = t, self._path_time
         s, xd, vd, _ = self._path(t)
         e = [xi - xdi for xi, xdi in zip(x, xd)]
-        phi = self.model.param_matrix(q)
-        flat = [v for row in phi for v in row]
-        self._fZ = PositionHighPass(self.config.lam, flat)
-        self._fz = PositionHighPass(self.config.lam, list(x))
+        self._tm, q_m, x_m = snap
+        self._phi = [v for row in self.model.param_matrix(q_m) for v in row]
+        self._fZ = PositionHighPass(self.config.lam, self._phi)
+        self._fz = PositionHighPass(self.config.lam, x_m)
         J = self.model.jacobian(q, self.a_hat)
         r = [sum(Jij * qj for Jij, qj in zip(row, qdot)) - vdi for row, vdi in zip(J, vd)]
         self._u = list(qdot)
         self.status = Status.TRACKING
-        return self._finish(t, q, flat, s, xd, e, r)
+        return self._finish(t, q, s, xd, e, r)
 
-    def _track(self, t, q, x, dt) -> StepResult:
-        c = self.config
+    def _track(self, t, q, x, dt, snap) -> StepResult:
         # Delta x_hat over the elapsed period, from the stored (e, r).
         e21, e22, _, _ = self._nominal if abs(dt - self.h) < 1e-12 else self._em.coeffs(dt)
         r = [e21 * ei + e22 * ri for ei, ri in zip(self._e, self._r)]
         s, xd, vd, _ = self._path(t)
         e = [xi - xdi for xi, xdi in zip(x, xd)]
-        phi = self.model.param_matrix(q)
-        flat = [v for row in phi for v in row]
-        W = self._fZ.update(flat, dt)            # lambda (Phi - Z), row-major m x l
-        y = self._fz.update(list(x), dt)         # lambda (x - z)
-        if c.adaptation:
-            self._adapt(flat, W, y, e, r, dt)
-        return self._finish(t, q, flat, s, xd, e, r)
+        tm, q_m, x_m = snap
+        dtm = tm - self._tm
+        if dtm > 1e-9:                   # a new measurement: filters and (26d) in its time
+            flat = [v for row in self.model.param_matrix(q_m) for v in row]
+            W = self._fZ.update(flat, dtm)           # lambda (Phi - Z), row-major m x l
+            y = self._fz.update(x_m, dtm)            # lambda (x - z)
+            if self.config.adaptation:
+                e_m = e if tm == t else [
+                    xi - xdi for xi, xdi in zip(x_m, self._path(tm)[1])]
+                self._adapt(flat, W, y, e_m, r, dtm, t - tm)
+            self._phi, self._tm = flat, tm
+        return self._finish(t, q, s, xd, e, r)
 
-    def _adapt(self, flat, W, y, e, r, dt) -> None:
+    def _adapt(self, flat, W, y, e, r, dt, age) -> None:
         """Eq. (26d) over one period, semi-implicit in its stiff terms (docs/derivation.md)."""
         c, mm, ll = self.config, self.model.m, self.model.l
         k1, k3 = c.k1, c.k3
         dphi = [a - b for a, b in zip(flat, self._phi)]        # int Y_k dt over the period
         g = [k1 * (ri + k1 * ei) + k3 * ei for ei, ri in zip(e, r)]
-        g = _solve_gram(dphi, mm, ll, (k1 * k1 + k3), g)      # (I + c DPhi DPhi^T)^-1 g
+        # (I + c DPhi DPhi^T)^-1 g, with DPhi stretched over the loop's latency age + dt
+        stretch = (1.0 + age / dt) ** 2
+        g = _solve_gram(dphi, mm, ll, (k1 * k1 + k3) * stretch, g)
         a = [self.a_hat[j] + sum(dphi[i * ll + j] * g[i] for i in range(mm)) for j in range(ll)]
         if c.gamma > 0.0:
             cg = dt * c.gamma
@@ -368,7 +412,7 @@ class AdaptiveLaw:
     def _project(self, a):
         return [min(max(v, lo), hi) for v, lo, hi in zip(a, self._a_lo, self._a_hi)]
 
-    def _finish(self, t, q, flat, s, xd, e, r) -> StepResult:
+    def _finish(self, t, q, s, xd, e, r) -> StepResult:
         """Command for [t, t + h]: Eqs. (26a)-(26c) with the exact reference model."""
         c, mdl, h = self.config, self.model, self.h
         n = mdl.n
@@ -392,7 +436,8 @@ class AdaptiveLaw:
             k = c.max_joint_velocity / peak
             u = [ui * k for ui in u]
         self._u = u
-        self._t_prev, self._phi, self._e, self._r = t, flat, e, r
+        self._hist.append((t, u))
+        self._t_prev, self._e, self._r = t, e, r
         self._path_time = s
         return StepResult(tuple(u), tuple(e), tuple(r), tuple(self.a_hat),
                           self.lyapunov(e, r), K, s, tuple(xd), saturated, sigma_min,

@@ -56,11 +56,12 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         a_true: Sequence[float] = params.PAPER_A_TRUE,
         a_nominal: Sequence[float] = params.PAPER_A_NOMINAL,
         q_ini: Sequence[float] = params.PAPER_Q_INI, faults: Optional[Faults] = None,
-        jitter: float = 0.0, path=None) -> Trace:
+        jitter: float = 0.0, path=None, compensate: bool = True) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
     draws each period uniformly from [1 - jitter, 1 + jitter] / rate_hz.
+    Measurements carry their time; ``compensate=False`` hides it from the law.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
@@ -82,13 +83,14 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
             delayed.pop(0)
         if f.dropout == 0.0 or rng.random() >= f.dropout or meas is None:
-            _, qm, um, xm = delayed[0]
+            tm, qm, um, xm = delayed[0]
             if f.noise_joint_std:
                 qm = [v + rng.gauss(0.0, f.noise_joint_std) for v in qm]
             if f.noise_ee_std:
                 xm = tuple(v + rng.gauss(0.0, f.noise_ee_std) for v in xm)
-            meas = (qm, um, xm)
-        res = law.step(t, *meas)
+            meas = (qm, um, xm, tm)
+        qm, um, xm, tm = meas
+        res = law.step(t, qm, um, xm, t_q=tm, t_x=tm) if compensate else law.step(t, qm, um, xm)
         xd = res.x_d
         tr.t.append(t)
         tr.s.append(res.path_time)

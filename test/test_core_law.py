@@ -230,3 +230,21 @@ def test_saturation_scales_the_whole_vector():
         t += 0.002
     assert res.saturated
     assert max(abs(v) for v in res.qdot_cmd) == pytest.approx(0.05)
+
+
+def test_measurement_delay_is_compensated_by_the_stamps():
+    from adaptive_tracker.simulate import Faults
+    f = Faults(delay=5e-3)
+    blind = run_case('circle', smooth_start=True, faults=f, compensate=False)
+    aware = run_case('circle', smooth_start=True, faults=f)
+    assert blind['max_e_after'] > 1e-3                 # a 5 ms-old x against x_d(now)
+    assert aware['max_e_after'] < 0.1e-3
+
+
+@pytest.mark.parametrize('path', ['circle', 'cardioid'])
+def test_noise_delay_and_dropout_together_stay_bounded(path):
+    from adaptive_tracker.simulate import Faults
+    m = run_case(path, smooth_start=True, config=LawConfig(),
+                 faults=Faults(noise_joint_std=1e-4, noise_ee_std=1e-4, delay=5e-3, dropout=0.1))
+    assert m['max_e'] < 2e-3 and m['max_e_after'] < 0.5e-3
+    assert m['a_err'] < 0.01
