@@ -173,7 +173,24 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog='python -m adaptive_tracker.continuous')
     ap.add_argument('--path', default='circle', choices=('circle', 'cardioid'))
     ap.add_argument('--dt', type=float, default=2.5e-4, help='RK4 step, s')
+    ap.add_argument('--baseline', action='store_true',
+                    help='instead: three periods without and with adaptation (no repeatability)')
     args = ap.parse_args(argv)
+    if args.baseline:
+        from adaptive_tracker import params
+        from adaptive_tracker.paths import make_path
+        path = make_path(args.path)
+        for adapt in (False, True):
+            law = ContinuousLaw(path, params.PAPER_A_TRUE, params.PAPER_A_NOMINAL,
+                                params.PAPER_Q_INI,
+                                LawConfig.paper(adaptation=adapt, repeatability=False))
+            t, e, _, _, _ = simulate_rk4(law, 3 * path.period, args.dt)
+            en = np.linalg.norm(e, axis=1)
+            print(f'continuous law, {args.path}, RK4 dt={args.dt:g} s, adaptation '
+                  f'{"on " if adapt else "off"}: max|e_x| {abs(e[:, 0]).max() * 1e3:.4f} mm, '
+                  f'max|e_y| {abs(e[:, 1]).max() * 1e3:.4f} mm, after T '
+                  f'{en[t >= path.period].max() * 1e3:.4f} mm')
+        return
     print(f'Continuous-time law, {args.path}, RK4 dt={args.dt:g} s, 1.25 periods, '
           'adaptation and repeatability on')
     print(f'{"variant":52} {"max|e| mm":>10} {"t>T/2 mm":>9} {"max dV":>10} '

@@ -15,7 +15,9 @@ is several times faster than numpy's per-call overhead (docs/performance.md).
 """
 
 from abc import ABC, abstractmethod
+from itertools import accumulate
 import math
+from operator import mul
 from typing import List, Sequence, Tuple
 
 Matrix = List[List[float]]
@@ -62,6 +64,14 @@ class ArmModel(ABC):
                      a: Sequence[float]) -> Matrix:
         """Return sum_i dJ/dq_i qdot_i at fixed a, m x n (the q part of dJ/dt)."""
 
+    def param_matrix_unchecked(self, q: Sequence[float]) -> Matrix:
+        """Return Phi(q) without checking q (the law checks its inputs once per step)."""
+        return self.param_matrix(q)
+
+    def jacobian_unchecked(self, q: Sequence[float], a: Sequence[float]) -> Matrix:
+        """Return J(q, a) without checking the arguments."""
+        return self.jacobian(q, a)
+
     def fk(self, q: Sequence[float], a: Sequence[float]) -> Tuple[float, ...]:
         """Return the end-effector position x = f(q, a) = Phi(q) a (Eq. 1)."""
         check_vector('a', a, self.l)
@@ -84,12 +94,12 @@ class PlanarArm(ArmModel):
 
     def _angles(self, q: Sequence[float]) -> Tuple[List[float], List[float]]:
         check_vector('q', q, self.n)
-        c, s, th = [], [], 0.0
-        for qi in q:
-            th += qi
-            c.append(math.cos(th))
-            s.append(math.sin(th))
-        return c, s
+        return self.param_matrix_unchecked(q)
+
+    def param_matrix_unchecked(self, q):
+        """Return [cos theta_i], [sin theta_i] without checking q."""
+        th = list(accumulate(q))
+        return [list(map(math.cos, th)), list(map(math.sin, th))]
 
     def param_matrix(self, q):
         """Return Phi(q) = [[cos theta_i], [sin theta_i]]."""
@@ -99,9 +109,13 @@ class PlanarArm(ArmModel):
     def jacobian(self, q, a):
         """Return J(q, a): column j sums a_i (-sin theta_i, cos theta_i) over i >= j."""
         check_vector('a', a, self.l)
-        c, s = self._angles(q)
-        return _suffix_sums([-ai * si for ai, si in zip(a, s)],
-                            [ai * ci for ai, ci in zip(a, c)])
+        check_vector('q', q, self.n)
+        return self.jacobian_unchecked(q, a)
+
+    def jacobian_unchecked(self, q, a):
+        """Return J(q, a) without checking the arguments."""
+        c, s = self.param_matrix_unchecked(q)
+        return _suffix_sums([-v for v in map(mul, a, s)], list(map(mul, a, c)))
 
     def regressor(self, q, qdot):
         """Return Y_k(q, q_dot): column i is omega_i (-sin theta_i, cos theta_i)."""
@@ -121,20 +135,8 @@ class PlanarArm(ArmModel):
 
 
 def _prefix(v: Sequence[float]) -> List[float]:
-    out, acc = [], 0.0
-    for x in v:
-        acc += x
-        out.append(acc)
-    return out
+    return list(accumulate(v))
 
 
 def _suffix_sums(r0: List[float], r1: List[float]) -> Matrix:
-    n = len(r0)
-    o0, o1 = [0.0] * n, [0.0] * n
-    a0 = a1 = 0.0
-    for j in range(n - 1, -1, -1):
-        a0 += r0[j]
-        a1 += r1[j]
-        o0[j] = a0
-        o1[j] = a1
-    return [o0, o1]
+    return [list(accumulate(r0[::-1]))[::-1], list(accumulate(r1[::-1]))[::-1]]

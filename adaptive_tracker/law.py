@@ -26,7 +26,8 @@ import collections
 from dataclasses import dataclass, fields, replace
 import enum
 import math
-from typing import Mapping, Optional, Sequence, Tuple
+from operator import mul
+from typing import Mapping, NamedTuple, Optional, Sequence, Tuple
 
 from adaptive_tracker import params as _params
 from adaptive_tracker.filters import PositionHighPass
@@ -92,8 +93,7 @@ class LawConfig:
         return replace(cls(smooth_start=False, a_bound_ratio=0.9), **changes)
 
 
-@dataclass(frozen=True)
-class StepResult:
+class StepResult(NamedTuple):
     """What one step returns: the command and its diagnostics."""
 
     qdot_cmd: Tuple[float, ...]   # joint velocity command, rad/s, held over the next period
@@ -231,6 +231,7 @@ class AdaptiveLaw:
         self.h = 1.0 / self.rate_hz
         self.config = None
         self._hist = collections.deque(maxlen=256)   # (start time, command) sent
+        self._fast = model.m == 2      # the unrolled path; the generic one serves any m
         self.set_config(config)
         self.reset()
 
@@ -287,27 +288,34 @@ class AdaptiveLaw:
         x + (Phi(q(t)) - Phi(q(t_x))) a_hat, so a delay does not bias e.
         """
         m = self.model
-        try:
-            check_vector('q', q, m.n)
-            check_vector('qdot', qdot, m.n)
-            check_vector('x', x, m.m)
-            check_vector('t', (t,), 1)
-            for name, v in (('t_q', t_q), ('t_x', t_x)):
-                if v is not None:
-                    check_vector(name, (v,), 1)
-        except ModelError as err:
-            raise LawError(str(err)) from None
+        try:   # one sum per vector is finite iff every entry is (or it overflowed: reject)
+            ok = (len(q) == m.n and len(qdot) == m.n and len(x) == m.m and math.isfinite(
+                sum(q) + sum(qdot) + sum(x) + t + (t_q or 0.0) + (t_x or 0.0)))
+        except TypeError:
+            ok = False
+        if not ok:
+            try:
+                check_vector('q', q, m.n)
+                check_vector('qdot', qdot, m.n)
+                check_vector('x', x, m.m)
+                for name, v in (('t', t), ('t_q', t_q), ('t_x', t_x)):
+                    if v is not None:
+                        check_vector(name, (v,), 1)
+            except (ModelError, TypeError) as err:
+                raise LawError(str(err)) from None
+            raise LawError('inputs overflow: ' + repr((t, q, qdot, x)))
         if self.status is not Status.TRACKING:
             self._hist.clear()
             self._hist.append((-math.inf, list(qdot)))
         tq = t if t_q is None else min(t_q, t)
         tx = t if t_x is None else min(t_x, t)
         q_now = self._advance(q, tq, t) if tq < t else list(q)
-        q_x = self._advance(q, tq, tx) if tx != tq else list(q)
+        q_x = self._advance(q, tq, tx) if tx != tq else q
         snap = (tx, q_x, list(x))            # a consistent measurement at time tx
         if tx < t:
             x = [xi + sum((p1 - p0) * aj for p1, p0, aj in zip(r1, r0, self.a_hat))
-                 for xi, r1, r0 in zip(x, m.param_matrix(q_now), m.param_matrix(q_x))]
+                 for xi, r1, r0 in zip(x, m.param_matrix_unchecked(q_now),
+                                       m.param_matrix_unchecked(q_x))]
         if self.status is Status.FAULT:
             raise LawError('the law is in FAULT after a non-finite internal state; call reset()')
         if self.status is Status.TRACKING:
@@ -317,12 +325,14 @@ class AdaptiveLaw:
         try:
             if self.status is Status.WAITING:
                 out = self._prime(t, q_now, qdot, x, snap)
+            elif self._fast:
+                out = self._track2(t, q_now, x, dt, snap)
             else:
                 out = self._track(t, q_now, x, dt, snap)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
             self.status = Status.FAULT
             raise LawError(f'numerical failure in the law step: {err}') from None
-        if not all(math.isfinite(v) for v in (*out.qdot_cmd, *out.a_hat, out.V)):
+        if not math.isfinite(sum(out.qdot_cmd) + sum(out.a_hat) + out.V):
             self.status = Status.FAULT
             raise LawError('non-finite value in the law state; halted')
         return out
@@ -358,13 +368,24 @@ class AdaptiveLaw:
         return s, p, tuple(d * sd for d in dp), tuple(
             dd * sd * sd + d * sdd for d, dd in zip(dp, ddp))
 
+    def _position(self, t: float):
+        """Path time s(t) and x_d(s) only."""
+        tau = t - self._t_origin
+        if tau < 0.0:
+            tau = 0.0
+        if self.config.smooth_start:
+            s = ramp(tau, self.config.smooth_start_duration)[0] + self._s_origin
+        else:
+            s = tau + self._s_origin
+        return s, self.path.position(s)
+
     def _prime(self, t, q, qdot, x, snap) -> StepResult:
         """Start from the measurement: filters at zero, Delta x_hat = J_hat q_dot - x_dot_d."""
         self._t_origin, self._s_origin = t, self._path_time
         s, xd, vd, _ = self._path(t)
         e = [xi - xdi for xi, xdi in zip(x, xd)]
         self._tm, q_m, x_m = snap
-        self._phi = [v for row in self.model.param_matrix(q_m) for v in row]
+        self._phi = [v for row in self.model.param_matrix_unchecked(q_m) for v in row]
         self._fZ = PositionHighPass(self.config.lam, self._phi)
         self._fz = PositionHighPass(self.config.lam, x_m)
         J = self.model.jacobian(q, self.a_hat)
@@ -382,7 +403,7 @@ class AdaptiveLaw:
         tm, q_m, x_m = snap
         dtm = tm - self._tm
         if dtm > 1e-9:                   # a new measurement: filters and (26d) in its time
-            flat = [v for row in self.model.param_matrix(q_m) for v in row]
+            flat = [v for row in self.model.param_matrix_unchecked(q_m) for v in row]
             W = self._fZ.update(flat, dtm)           # lambda (Phi - Z), row-major m x l
             y = self._fz.update(x_m, dtm)            # lambda (x - z)
             if self.config.adaptation:
@@ -409,6 +430,105 @@ class AdaptiveLaw:
             a = [a[j] - cg * sum(W[i * ll + j] * res[i] for i in range(mm)) for j in range(ll)]
         self.a_hat = self._project(a)
 
+    def _track2(self, t, q, x, dt, snap) -> StepResult:
+        """``_track`` for m = 2, unrolled (same arithmetic; test_core_law checks to 1e-12)."""
+        c = self.config
+        e21, e22, _, _ = self._nominal if abs(dt - self.h) < 1e-12 else self._em.coeffs(dt)
+        (e0, e1), (r0, r1) = self._e, self._r
+        r0, r1 = e21 * e0 + e22 * r0, e21 * e1 + e22 * r1
+        s, xd = self._position(t)
+        e0, e1 = x[0] - xd[0], x[1] - xd[1]
+        tm, q_m, x_m = snap
+        dtm = tm - self._tm
+        if dtm > 1e-9:
+            P0, P1 = self.model.param_matrix_unchecked(q_m)
+            flat = P0 + P1
+            W = self._fZ.update(flat, dtm)
+            y0, y1 = self._fz.update(x_m, dtm)
+            if c.adaptation:
+                if tm == t:
+                    m0, m1 = e0, e1
+                else:
+                    xdm = self._position(tm)[1]
+                    m0, m1 = x_m[0] - xdm[0], x_m[1] - xdm[1]
+                k1, k3, ll = c.k1, c.k3, self.model.l
+                old = self._phi
+                D0 = [a - b for a, b in zip(P0, old)]
+                D1 = [a - b for a, b in zip(P1, old[ll:])]
+                g0 = k1 * (r0 + k1 * m0) + k3 * m0
+                g1 = k1 * (r1 + k1 * m1) + k3 * m1
+                cc = (k1 * k1 + k3) * (1.0 + (t - tm) / dtm) ** 2
+                a11 = 1.0 + cc * sum(map(mul, D0, D0))
+                a12 = cc * sum(map(mul, D0, D1))
+                a22 = 1.0 + cc * sum(map(mul, D1, D1))
+                det = a11 * a22 - a12 * a12
+                h0, h1 = (a22 * g0 - a12 * g1) / det, (a11 * g1 - a12 * g0) / det
+                a = [aj + d0 * h0 + d1 * h1 for aj, d0, d1 in zip(self.a_hat, D0, D1)]
+                if c.gamma > 0.0:
+                    cg = dtm * c.gamma
+                    W0, W1 = W[:ll], W[ll:]
+                    b0 = sum(map(mul, W0, a)) - y0
+                    b1 = sum(map(mul, W1, a)) - y1
+                    a11 = 1.0 + cg * sum(map(mul, W0, W0))
+                    a12 = cg * sum(map(mul, W0, W1))
+                    a22 = 1.0 + cg * sum(map(mul, W1, W1))
+                    det = a11 * a22 - a12 * a12
+                    z0 = cg * (a22 * b0 - a12 * b1) / det
+                    z1 = cg * (a11 * b1 - a12 * b0) / det
+                    a = [aj - w0 * z0 - w1 * z1 for aj, w0, w1 in zip(a, W0, W1)]
+                self.a_hat = [lo if v < lo else hi if v > hi else v
+                              for v, lo, hi in zip(a, self._a_lo, self._a_hi)]
+            self._phi, self._tm = flat, tm
+        return self._finish2(t, q, s, xd, e0, e1, r0, r1)
+
+    def _finish2(self, t, q, s, xd, e0, e1, r0, r1) -> StepResult:
+        """``_finish`` for m = 2, unrolled."""
+        c, h = self.config, self.h
+        _, _, i21, i22 = self._nominal
+        s_next, xdn = self._position(t + h)
+        v0 = (xdn[0] - xd[0] + i21 * e0 + i22 * r0) / h
+        v1 = (xdn[1] - xd[1] + i21 * e1 + i22 * r1) / h
+        hh = 0.5 * h
+        q_mid = [qi + hh * ui for qi, ui in zip(q, self._u)]
+        J0, J1 = self.model.jacobian_unchecked(q_mid, self.a_hat)
+        K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
+            if c.repeatability else 0.0
+        if K:
+            w = [K * (qi0 - qi) for qi0, qi in zip(self.q_ini, q_mid)]
+            v0 -= sum(map(mul, J0, w))
+            v1 -= sum(map(mul, J1, w))
+        g00, g01, g11 = sum(map(mul, J0, J0)), sum(map(mul, J0, J1)), sum(map(mul, J1, J1))
+        lmin = 0.5 * (g00 + g11) - math.sqrt(0.25 * (g00 - g11) ** 2 + g01 * g01)
+        sigma = math.sqrt(lmin) if lmin > 0.0 else 0.0
+        eps = c.singular_threshold
+        if sigma < eps:
+            if sigma == 0.0 and c.damping == 0.0:
+                raise LawError('J_hat is singular and damping is 0')
+            mu2 = c.damping * c.damping * (1.0 - (sigma / eps) ** 2)
+            g00 += mu2
+            g11 += mu2
+        det = g00 * g11 - g01 * g01
+        z0, z1 = (g11 * v0 - g01 * v1) / det, (g00 * v1 - g01 * v0) / det
+        if K:
+            u = [wj + a * z0 + b * z1 for wj, a, b in zip(w, J0, J1)]
+        else:
+            u = [a * z0 + b * z1 for a, b in zip(J0, J1)]
+        peak = max(map(abs, u))
+        saturated = peak > c.max_joint_velocity
+        if saturated:
+            k = c.max_joint_velocity / peak
+            u = [ui * k for ui in u]
+        self._u = u
+        self._hist.append((t, u))
+        e, r = (e0, e1), (r0, r1)
+        self._t_prev, self._e, self._r = t, e, r
+        self._path_time = s
+        k1 = c.k1
+        s0, s1 = r0 + k1 * e0, r1 + k1 * e1
+        V = 0.5 * (s0 * s0 + s1 * s1) + 0.5 * c.k3 * (e0 * e0 + e1 * e1)
+        return StepResult(tuple(u), e, r, tuple(self.a_hat), V, K, s, xd, saturated, sigma,
+                          self.status)
+
     def _project(self, a):
         return [min(max(v, lo), hi) for v, lo, hi in zip(a, self._a_lo, self._a_hi)]
 
@@ -422,7 +542,7 @@ class AdaptiveLaw:
         v = [(xn - x0 + i21 * ei + i22 * ri) / h for xn, x0, ei, ri in zip(xd_next, xd, e, r)]
         u_prev = self._u
         q_mid = [qi + 0.5 * h * ui for qi, ui in zip(q, u_prev)]
-        J = mdl.jacobian(q_mid, self.a_hat)
+        J = mdl.jacobian_unchecked(q_mid, self.a_hat)
         K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
         w = [K * (qi0 - qi) for qi0, qi in zip(self.q_ini, q_mid)]

@@ -40,6 +40,15 @@ class Path:
         """Return T, the period of the cyclic motion (Eq. 27)."""
         return 2.0 * math.pi / self.omega
 
+    def position(self, s: float) -> Vec:
+        """Return p(s) alone (the law's hot path needs no derivatives)."""
+        w, r = self.omega, self.size
+        cx, cy = self.center
+        if self.name == 'circle':
+            return cx + r * math.cos(w * s), cy + r * math.sin(w * s)
+        return (cx + r * (2 * math.sin(w * s) - math.sin(2 * w * s)),
+                cy + r * (2 * math.cos(w * s) - math.cos(2 * w * s)))
+
     def evaluate(self, s: float) -> Tuple[Vec, Vec, Vec]:
         """Return p(s), dp/ds, d2p/ds2."""
         w, r = self.omega, self.size

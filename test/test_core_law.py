@@ -248,3 +248,38 @@ def test_noise_delay_and_dropout_together_stay_bounded(path):
                  faults=Faults(noise_joint_std=1e-4, noise_ee_std=1e-4, delay=5e-3, dropout=0.1))
     assert m['max_e'] < 2e-3 and m['max_e_after'] < 0.5e-3
     assert m['a_err'] < 0.01
+
+
+@pytest.mark.parametrize('n', [2, 4, 7, 20])
+def test_unrolled_path_equals_generic_path(n):
+    """The m = 2 fast path and the generic any-m path: same command to 1e-12."""
+    rng = np.random.default_rng(n)
+    arm = PlanarArm(n)
+    a_true = rng.uniform(0.05, 0.3, n)
+    a_nom = a_true * rng.uniform(0.8, 1.2, n)
+    q0 = rng.uniform(-1, 1, n)
+    path = make_path('circle', center=tuple(np.array(arm.fk(q0, a_true)) - [0.05, 0.0]),
+                     size=0.05, omega=2.0)
+    cfg = LawConfig(max_joint_velocity=0.3 / n, a_bound_ratio=0.1, smooth_start=False)
+    fast = AdaptiveLaw(arm, path, a_nom, q0, cfg, 500.0)
+    slow = AdaptiveLaw(arm, path, a_nom, q0, cfg, 500.0)
+    slow._fast = False
+    q, u, t = q0.copy(), np.zeros(n), 0.0
+    seen_sat = seen_proj = False
+    for k in range(400):
+        dt = 0.002 * (3.0 if k == 200 else rng.uniform(0.8, 1.2))    # a late tick at k = 200
+        x = np.array(arm.fk(q, a_true)) + rng.normal(0, 1e-4, 2)
+        age = 0.004 if k % 3 else 0.0
+        args = (t, list(q), list(u), list(x), t - age, t - age)
+        rf, rs = fast.step(*args), slow.step(*args)
+        for name in ('qdot_cmd', 'a_hat', 'e', 'dx_hat'):
+            np.testing.assert_allclose(getattr(rf, name), getattr(rs, name), rtol=1e-12,
+                                       atol=1e-12, err_msg=name)
+        assert rf.V == pytest.approx(rs.V, rel=1e-12, abs=1e-15)
+        seen_sat |= rf.saturated
+        seen_proj |= any(abs(a - lo) < 1e-15 or abs(a - hi) < 1e-15 for a, lo, hi in
+                         zip(rf.a_hat, a_nom * 0.9, a_nom * 1.1))
+        u = np.array(rf.qdot_cmd)
+        q = q + u * dt
+        t += dt
+    assert (seen_sat, seen_proj) == (True, True)
