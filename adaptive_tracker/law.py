@@ -62,8 +62,8 @@ class LawConfig:
     smooth_start: bool = True
     smooth_start_duration: float = 0.5
     max_joint_velocity: float = 5.0
-    damping: float = 1e-3
-    singular_threshold: float = 0.02
+    damping: float = 0.01
+    singular_threshold: float = 0.05
     a_bound_ratio: float = 0.5
 
     def __post_init__(self):
@@ -207,7 +207,7 @@ class AdaptiveLaw:
     rate_hz : float             the nominal control rate; each step uses the actual elapsed time
     """
 
-    MAX_GAP_PERIODS = 10   # a gap longer than this re-primes the law (a stall, a paused clock)
+    MAX_GAP = 0.25   # s; a longer gap between ticks is taken for a clock jump, not a stall
 
     def __init__(self, model: ArmModel, path: Path, a_nominal: Sequence[float],
                  q_ini: Sequence[float], config: LawConfig, rate_hz: float):
@@ -304,6 +304,15 @@ class AdaptiveLaw:
             except (ModelError, TypeError) as err:
                 raise LawError(str(err)) from None
             raise LawError('inputs overflow: ' + repr((t, q, qdot, x)))
+        if self.status is Status.FAULT:
+            raise LawError('the law is in FAULT after a non-finite internal state; call reset()')
+        if self.status is Status.TRACKING:
+            dt = t - self._t_prev
+            if not 0.0 < dt <= self.MAX_GAP:
+                # The clock jumped (backwards, or by more than any stall): the arm did not.
+                # Re-base every stored time so this tick counts as one nominal period.
+                self._rebase(dt - self.h)
+                dt = self.h
         if self.status is not Status.TRACKING:
             self._hist.clear()
             self._hist.append((-math.inf, list(qdot)))
@@ -316,12 +325,6 @@ class AdaptiveLaw:
             x = [xi + sum((p1 - p0) * aj for p1, p0, aj in zip(r1, r0, self.a_hat))
                  for xi, r1, r0 in zip(x, m.param_matrix_unchecked(q_now),
                                        m.param_matrix_unchecked(q_x))]
-        if self.status is Status.FAULT:
-            raise LawError('the law is in FAULT after a non-finite internal state; call reset()')
-        if self.status is Status.TRACKING:
-            dt = t - self._t_prev
-            if not 0.0 < dt <= self.MAX_GAP_PERIODS * self.h:
-                self.status = Status.WAITING
         try:
             if self.status is Status.WAITING:
                 out = self._prime(t, q_now, qdot, x, snap)
@@ -338,6 +341,14 @@ class AdaptiveLaw:
         return out
 
     # ---------------------------------------------------------------- internals
+    def _rebase(self, offset: float) -> None:
+        """Move every stored time by ``offset`` (a jump of the caller's clock)."""
+        self._t_origin += offset
+        self._t_prev += offset
+        self._tm += offset
+        self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
+                                       maxlen=self._hist.maxlen)
+
     def _advance(self, q, t0, t1):
         """Return q moved from time t0 to t1 by the held commands sent (t1 < t0: backwards)."""
         sign, lo, hi = (1.0, t0, t1) if t1 >= t0 else (-1.0, t1, t0)

@@ -121,10 +121,10 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'is scaled so its direction is kept', 'rad/s', 1e-3, 100.0),
     P('measurement_timeout', 0.05, 'Joint state or pose older than this stops the arm',
       's', 1e-3, 10.0),
-    P('damping', 1e-3, 'Peak damping mu of the damped pseudo-inverse near singularities',
+    P('damping', 0.01, 'Peak damping mu of the damped pseudo-inverse near singularities',
       'm', 0.0, 1.0),
-    P('singular_threshold', 0.02, 'Smallest singular value of J_hat below which damping '
-      'rises', 'm', 1e-6, 1.0),
+    P('singular_threshold', 0.05, 'Smallest singular value of J_hat below which damping '
+      'rises (the paper paths stay above 0.069)', 'm', 1e-6, 1.0),
     P('a_bound_ratio', 0.5, 'Projection bound: each a_hat stays within this fraction of its '
       'nominal value', '', 0.01, 0.99),
 )

@@ -56,12 +56,17 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         a_true: Sequence[float] = params.PAPER_A_TRUE,
         a_nominal: Sequence[float] = params.PAPER_A_NOMINAL,
         q_ini: Sequence[float] = params.PAPER_Q_INI, faults: Optional[Faults] = None,
-        jitter: float = 0.0, path=None, compensate: bool = True) -> Trace:
+        jitter: float = 0.0, path=None, compensate: bool = True,
+        stall: Optional[tuple] = None, clock_jump: Optional[tuple] = None) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
     draws each period uniformly from [1 - jitter, 1 + jitter] / rate_hz.
     Measurements carry their time; ``compensate=False`` hides it from the law.
+    Timing faults: ``stall=(t0, extra)`` makes the first tick after t0 come
+    ``extra`` seconds late (the plant keeps the held command meanwhile);
+    ``clock_jump=(t0, delta)`` shifts the law's clock by ``delta`` (negative: back)
+    from t0 on, as a reset of ``use_sim_time`` would.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
@@ -90,7 +95,11 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
                 xm = tuple(v + rng.gauss(0.0, f.noise_ee_std) for v in xm)
             meas = (qm, um, xm, tm)
         qm, um, xm, tm = meas
-        res = law.step(t, qm, um, xm, t_q=tm, t_x=tm) if compensate else law.step(t, qm, um, xm)
+        off = clock_jump[1] if clock_jump and t >= clock_jump[0] else 0.0
+        if compensate:
+            res = law.step(t + off, qm, um, xm, t_q=tm + off, t_x=tm + off)
+        else:
+            res = law.step(t + off, qm, um, xm)
         xd = res.x_d
         tr.t.append(t)
         tr.s.append(res.path_time)
@@ -101,10 +110,12 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         tr.dx_hat.append(res.dx_hat)
         tr.V.append(law.lyapunov(res.e, res.dx_hat, a_true))
         tr.K.append(res.K)
-        if res.path_time >= end - 1e-9:
+        if res.path_time >= end - 1e-9 or t > 3.0 * end:
             break
         u = list(res.qdot_cmd)
         dt = h * (1.0 + jitter * (2.0 * rng.random() - 1.0)) if jitter else h
+        if stall and t < stall[0] <= t + dt:
+            dt += stall[1]
         q = plant_step(q, u, dt)
         t += dt
     return tr

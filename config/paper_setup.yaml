@@ -1,16 +1,20 @@
-# The paper's setup (Xu & Zhou, Sec. 4.1) for both nodes; values = adaptive_tracker/params.py.
-# Load with: --ros-args --params-file config/paper_setup.yaml
+# The paper's setup (Xu & Zhou, Sec. 4.1-4.2: circle), for both nodes:
+#   --ros-args --params-file config/paper_setup.yaml
+# Every value equals the default in adaptive_tracker/params.py (checked by
+# test/test_params_table.py); see README.md for units, ranges and meanings.
+# Doubles may be written as integers (k1: 50): the nodes coerce them.
+
 adaptive_tracker:
   ros__parameters:
     rate_hz: 500.0
     joint_names: ['joint1', 'joint2', 'joint3', 'joint4']
     a_nominal: [0.25, 0.25, 0.12, 0.18]
     q_ini: [0.0, 0.0, 1.5707963267948966, 0.0]
-    path: 'circle'
+    path: circle
     path_center: [0.4, 0.3]
     path_size: 0.2
     path_omega: 2.0
-    frame_id: 'base_link'
+    frame_id: base_link
     k1: 50.0
     k2: 10.0
     k3: 50.0
@@ -23,16 +27,17 @@ adaptive_tracker:
     smooth_start_duration: 0.5
     max_joint_velocity: 5.0
     measurement_timeout: 0.05
-    damping: 0.001
-    singular_threshold: 0.02
+    damping: 0.01
+    singular_threshold: 0.05
     a_bound_ratio: 0.5
+
 kinematic_plant:
   ros__parameters:
     rate_hz: 1000.0
     joint_names: ['joint1', 'joint2', 'joint3', 'joint4']
     a_true: [0.3, 0.3, 0.1, 0.2]
     q0: [0.0, 0.0, 1.5707963267948966, 0.0]
-    frame_id: 'base_link'
+    frame_id: base_link
     command_timeout: 0.05
     noise_joint_std: 0.0
     noise_ee_std: 0.0
