@@ -114,8 +114,16 @@ class PlanarArm(ArmModel):
 
     def jacobian_unchecked(self, q, a):
         """Return J(q, a) without checking the arguments."""
-        c, s = self.param_matrix_unchecked(q)
-        return _suffix_sums([-v for v in map(mul, a, s)], list(map(mul, a, c)))
+        th = list(accumulate(q))
+        c = list(map(mul, a, map(math.cos, th)))
+        s = list(map(mul, a, map(math.sin, th)))
+        c.reverse()
+        s.reverse()
+        j0 = [-v for v in accumulate(s)]
+        j1 = list(accumulate(c))
+        j0.reverse()
+        j1.reverse()
+        return [j0, j1]
 
     def regressor(self, q, qdot):
         """Return Y_k(q, q_dot): column i is omega_i (-sin theta_i, cos theta_i)."""
