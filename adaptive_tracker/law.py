@@ -266,6 +266,10 @@ class AdaptiveLaw:
         if self.status is Status.TRACKING:
             self.status = Status.WAITING
 
+    def desired(self, t: float) -> Tuple[float, ...]:
+        """Return x_d at time ``t`` on the current path-time clock (after the first step)."""
+        return tuple(self._position(t)[1])
+
     def lyapunov(self, e, dx_hat, a_true=None) -> float:
         """V = |Delta x_hat + k1 e|^2 / 2 + k3 |e|^2 / 2 + |a - a_hat|^2 / 2 (docs, Eq. V)."""
         k1, k3 = self.config.k1, self.config.k3

@@ -1,0 +1,444 @@
+"""Node ``adaptive_tracker``: the adaptive task-space tracking law between ROS topics.
+
+Inputs, best effort keep-last-1 (fresh data beats queued data in a control loop):
+``joint_states`` (sensor_msgs/JointState, matched to ``joint_names`` by name) and
+``ee_pose`` (geometry_msgs/PoseStamped, the measured end-effector position). Each message is
+validated and turned into tuples in its callback; a bad one is dropped and counted by kind.
+
+A timer at ``rate_hz`` takes the newest valid measurement, runs one
+:meth:`AdaptiveLaw.step <adaptive_tracker.law.AdaptiveLaw.step>` and publishes
+``joint_velocity_commands`` (std_msgs/Float64MultiArray in ``joint_names`` order, reliable
+depth 10), ``link_length_estimate`` (a_hat), ``tracking_error`` (e) and ``desired_pose``.
+``/diagnostics`` reports the state at 1 Hz; ``~/reset`` restarts the law, ``~/enable``
+pauses it.
+
+Timing policy (README, "Nodes"):
+
+* Every tick steps the law at the node clock's now, with the pose and q interpolated to the
+  pose's stamp (:class:`~adaptive_tracker.conversions.JointHistory`) and that stamp as
+  ``t_q = t_x``: the law's filters and update compare x, q and x_d of one instant, and it
+  moves the measurement to now by the commands it sent since, so transport delay does not
+  bias e.
+* No new pose since the last step: the law steps on the prediction alone (counted as
+  ``ticks_without_new_pose``).
+* Freshness is judged by the node clock at reception: a joint state or pose older than
+  ``measurement_timeout`` gives zero commands and ``law.hold()`` (path time frozen; the law
+  re-primes from the measured state when data returns, so the command restarts from the
+  measured velocity without a jump). A tick that is itself late is not judged (samples may
+  be queued behind it); gaps shorter than the timeout are stepped through, because the arm
+  kept moving with the last command meanwhile.
+* The node clock going backwards (``use_sim_time`` reset): zero command, hold, and the
+  samples from before the jump are discarded.
+* A LawError from the step (non-finite state): zero commands until ``~/reset``.
+"""
+
+from array import array
+import enum
+import math
+import time
+from typing import Dict, Optional
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Duration
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool, Trigger
+
+from adaptive_tracker.conversions import (
+    f64,
+    InputRejected,
+    JointHistory,
+    JointStateReader,
+    PoseReader,
+    Reject,
+    set_stamp,
+)
+from adaptive_tracker.kinematics import ModelError, PlanarArm
+from adaptive_tracker.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range
+from adaptive_tracker.node_support import (
+    check_parameters,
+    coerce_parameters,
+    ConfigError,
+    declare_table,
+    plain,
+    run_node,
+)
+from adaptive_tracker.params import CONTROLLER_PARAMS
+from adaptive_tracker.paths import make_path, PathError
+
+#: Best effort, keep last 1: the law wants the newest sample, never a queued one.
+SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                        history=HistoryPolicy.KEEP_LAST, depth=1,
+                        durability=DurabilityPolicy.VOLATILE)
+#: Commands: reliable, so the last (zero) command reaches the arm.
+COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST, depth=10)
+
+JOINT_STATE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_LENGTH, Reject.MISSING_VELOCITY,
+                       Reject.UNKNOWN_NAME, Reject.MISSING_NAME, Reject.DUPLICATE_NAME,
+                       Reject.OLD_STAMP)
+POSE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_FRAME, Reject.OLD_STAMP)
+LATE_TICK = 1.5  # a tick later than this many periods counts as late in the diagnostics
+
+
+class NodeState(enum.Enum):
+    """What the controller is doing; ERROR in diagnostics for STALE and HALTED."""
+
+    WAITING = 'waiting for the first valid joint_states and ee_pose'
+    RUNNING = 'tracking'
+    STALE = 'measurement older than measurement_timeout: zero command'
+    DISABLED = 'disabled by ~/enable: zero command'
+    HALTED = 'law halted: zero command until ~/reset'
+
+
+class ControllerNode(Node):
+    """The adaptive tracking controller; parameters from ``params.CONTROLLER_PARAMS``."""
+
+    def __init__(self, **kwargs):
+        super().__init__('adaptive_tracker', **kwargs)
+        self._table = {s.name: s for s in CONTROLLER_PARAMS}
+        self._law: Optional[AdaptiveLaw] = None
+        self._pending = None
+        self.add_pre_set_parameters_callback(coerce_parameters(self._table))
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._values = declare_table(self, CONTROLLER_PARAMS)
+        v = self._values
+        self._law = self._make_law(v)
+        self._set_timeout(v['measurement_timeout'])
+        self._period = 1.0 / v['rate_hz']
+        n = len(v['joint_names'])
+
+        self._js_reader = JointStateReader(v['joint_names'])
+        self._pose_reader = PoseReader(v['frame_id'])
+        self._js_history = JointHistory()
+        self._js = None      # received at [s] of the newest valid joint state
+        self._pose = None    # ((x, y), received at [s], stamp [ns]) of the newest valid pose
+        self._t_step = -math.inf   # law time of the last step
+        self._enabled = True
+        self._state = NodeState.WAITING
+        self._halt_reason = ''
+        self._last = None    # newest StepResult
+        self._counts: Dict[str, int] = {f'joint_states.{k.value}': 0 for k in JOINT_STATE_REJECTS}
+        self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
+        self._n_ticks = self._n_late = self._n_saturated = 0
+        self._n_stale = self._n_clock_jumps = self._n_held = 0
+        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0}
+
+        self._zero = f64([0.0] * n)
+        self._cmd = Float64MultiArray()
+        self._a_msg = Float64MultiArray()
+        self._e_msg = Float64MultiArray()
+        self._xd_msg = PoseStamped()
+        self._xd_msg.header.frame_id = v['frame_id']
+        self._xd_msg.pose.orientation.w = 1.0
+
+        self._pub_cmd = self.create_publisher(
+            Float64MultiArray, 'joint_velocity_commands', COMMAND_QOS)
+        self._pub_a = self.create_publisher(Float64MultiArray, 'link_length_estimate', 10)
+        self._pub_e = self.create_publisher(Float64MultiArray, 'tracking_error', 10)
+        self._pub_xd = self.create_publisher(PoseStamped, 'desired_pose', 10)
+        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state, SENSOR_QOS)
+        self.create_subscription(PoseStamped, 'ee_pose', self._on_pose, SENSOR_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(SetBool, '~/enable', self._on_enable)
+        # Times handed to the law are seconds since this epoch: full float precision for dt.
+        self._epoch_ns = self.get_clock().now().nanoseconds
+        self._t_last = 0.0
+        self._timer = self.create_timer(self._period, self._on_tick)
+        self.create_timer(1.0, self._on_diagnostics)
+        self.get_logger().info(
+            f'{n} joints {list(v["joint_names"])}, {v["rate_hz"]:g} Hz, path {v["path"]} '
+            f'(T = {self._law.path.period:.4g} s); waiting for joint_states and ee_pose')
+
+    # ------------------------------------------------------------------ set-up
+    def _make_law(self, v) -> AdaptiveLaw:
+        try:
+            model = PlanarArm(len(v['joint_names']))
+            path = make_path(v['path'], center=v['path_center'], size=v['path_size'],
+                             omega=v['path_omega'])
+        except (ModelError, PathError) as err:
+            raise ConfigError(str(err)) from None
+        for name in ('a_nominal', 'q_ini'):
+            if len(v[name]) != model.n:
+                raise ConfigError(f'{name} has {len(v[name])} entries but joint_names has '
+                                  f'{model.n}')
+        if len(v['path_center']) != 2:
+            raise ConfigError(f'path_center must have 2 entries, got {len(v["path_center"])}')
+        try:
+            return AdaptiveLaw(model, path, v['a_nominal'], v['q_ini'],
+                               LawConfig.from_params(v), v['rate_hz'])
+        except LawError as err:
+            raise ConfigError(str(err)) from None
+
+    def _set_timeout(self, timeout: float) -> None:
+        """Measurements older than ``timeout`` stop the arm; shorter gaps are stepped through.
+
+        During a gap (a stalled tick, lost messages) the arm keeps moving with the last
+        command, so the law must continue with the elapsed time rather than re-prime (which
+        would freeze the path while the arm moved on: a 48 ms stall gave 20 mm). Beyond the
+        timeout the node stops the arm and holds the law, which then re-primes.
+        """
+        self._timeout = timeout
+
+    def _validate_parameters(self, parameters) -> SetParametersResult:
+        """Refuse with a reason unless every value fits the table and the law is stable."""
+        why = check_parameters(self._table, parameters)
+        if why is None and self._law is not None:      # after start-up: the law must accept
+            candidate = dict(self._values)
+            candidate.update({p.name: plain(p.value) for p in parameters
+                              if p.name in self._table})
+            try:
+                cfg = LawConfig.from_params(candidate)
+                why = stable_rate_range(cfg, self._law.rate_hz)
+            except LawError as err:
+                why = str(err)
+            if why is None:
+                self._pending = (candidate, cfg)
+        if why:
+            return SetParametersResult(successful=False, reason=why)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters) -> None:
+        """Apply what ``_validate_parameters`` accepted (rclpy calls this after storing)."""
+        if self._pending is None:     # declaration at start-up
+            return
+        candidate, cfg = self._pending
+        self._pending = None
+        self._values = candidate
+        if cfg != self._law.config:
+            self._law.set_config(cfg)
+        self._set_timeout(candidate['measurement_timeout'])
+        self.get_logger().info('set ' + ', '.join(
+            f'{p.name}={plain(p.value)}' for p in parameters))
+
+    # ------------------------------------------------------------------- inputs
+    def _reject(self, topic: str, err: InputRejected) -> None:
+        self._counts[f'{topic}.{err.kind.value}'] += 1
+        self._window['rejected'] += 1
+        self.get_logger().warning(f'dropped {topic}: {err}', throttle_duration_sec=2.0)
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        try:
+            q, qdot, t_ns = self._js_reader.read(msg)
+        except InputRejected as err:
+            self._reject('joint_states', err)
+            return
+        self._js_history.add(t_ns, q, qdot)
+        self._js = (self._clock.now().nanoseconds - self._epoch_ns) * 1e-9
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        try:
+            x, t_ns = self._pose_reader.read(msg)
+        except InputRejected as err:
+            self._reject('ee_pose', err)
+            return
+        epoch = self._epoch_ns
+        self._pose = (x, (self._clock.now().nanoseconds - epoch) * 1e-9, t_ns)
+
+    # --------------------------------------------------------------- hot path
+    def _on_tick(self) -> None:
+        """One control period: newest measurement -> law.step -> publish."""
+        t_ns = self._clock.now().nanoseconds
+        t = (t_ns - self._epoch_ns) * 1e-9
+        gap = t - self._t_last
+        self._t_last = t
+        js, pose = self._js, self._pose
+        if js is None or pose is None:
+            return                                   # no command before the first valid pair
+        self._n_ticks += 1
+        if gap > LATE_TICK * self._period:
+            self._n_late += 1
+            if gap > self._window['max_gap']:
+                self._window['max_gap'] = gap
+        if gap < 0.0:                                # clock jumped back (e.g. sim time reset)
+            self._n_clock_jumps += 1
+            self._t_step = -math.inf
+            self._js_reader.reset_order()
+            self._pose_reader.reset_order()
+            self._js_history.clear()
+            self._js = -math.inf                     # stale until samples of the new time
+            self._pose = (pose[0], -math.inf, pose[2])  # line arrive: zeros meanwhile
+            self._stop()
+            return
+        if not self._enabled or self._state is NodeState.HALTED:
+            self._pub_cmd.publish(self._zero_msg())
+            return
+        timeout = self._timeout
+        age = t - min(js, pose[1])
+        if age > timeout:
+            if gap > 2.0 * self._period and age < 2.0 * timeout:
+                return      # this tick is late: newer samples may wait behind it; decide next
+            if self._state is not NodeState.STALE:
+                self._n_stale += 1
+                self._state = NodeState.STALE
+            self._stop()
+            return
+        t_x = (pose[2] - self._epoch_ns) * 1e-9    # when x was measured
+        if t_x <= self._t_step:               # no new pose: the law predicts from the old one
+            self._n_held += 1
+        self._t_step = t_x
+        try:
+            q, qdot = self._js_history.at(pose[2])  # q at the same instant as x
+            res = self._law.step(t, q, qdot, pose[0], t_q=t_x, t_x=t_x)
+        except LawError as err:
+            self._halt(str(err))
+            return
+        self._state = NodeState.RUNNING
+        self._last = res
+        if res.saturated:
+            self._n_saturated += 1
+            self._window['saturated'] += 1
+        cmd = self._cmd
+        cmd.data = array('d', res.qdot_cmd)
+        self._pub_cmd.publish(cmd)
+        self._a_msg.data = array('d', res.a_hat)
+        self._pub_a.publish(self._a_msg)
+        # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
+        xd = self._law.desired(t_x)
+        x = pose[0]
+        self._e_msg.data = array('d', (x[0] - xd[0], x[1] - xd[1]))
+        self._pub_e.publish(self._e_msg)
+        msg = self._xd_msg
+        set_stamp(msg.header.stamp, pose[2])
+        p = msg.pose.position
+        p.x, p.y = xd[0], xd[1]
+        self._pub_xd.publish(msg)
+
+    def _zero_msg(self) -> Float64MultiArray:
+        self._cmd.data = self._zero
+        return self._cmd
+
+    def _stop(self) -> None:
+        """Zero command; the law holds (path time frozen) and re-primes when data returns."""
+        self._law.hold()
+        self._pub_cmd.publish(self._zero_msg())
+
+    def _halt(self, reason: str) -> None:
+        self._state = NodeState.HALTED
+        self._halt_reason = reason
+        self._pub_cmd.publish(self._zero_msg())
+        self.get_logger().error(f'halted with zero commands: {reason}; call ~/reset')
+
+    # ------------------------------------------------------------------ services
+    def _on_reset(self, request, response):
+        self._law.reset()
+        self._js_reader.reset_order()
+        self._pose_reader.reset_order()
+        if self._state is NodeState.HALTED:
+            self._state = NodeState.WAITING
+            self._halt_reason = ''
+        response.success = True
+        response.message = ('a_hat back to nominal; filters and path time restart from the '
+                            'current pose at the next valid measurement')
+        self.get_logger().info('reset: ' + response.message)
+        return response
+
+    def _on_enable(self, request, response):
+        self._enabled = bool(request.data)
+        if self._enabled:
+            response.message = 'enabled: the law re-primes from the current pose, path time ' \
+                'resumes where it was held'
+        else:
+            self._law.hold()
+            if self._js is not None and self._pose is not None:
+                self._pub_cmd.publish(self._zero_msg())
+            response.message = 'disabled: zero commands, path time held'
+        response.success = True
+        self.get_logger().info(response.message)
+        return response
+
+    # --------------------------------------------------------------- diagnostics
+    @property
+    def law(self) -> AdaptiveLaw:
+        """Return the law this node steps (for inspection; change it through parameters)."""
+        return self._law
+
+    def state(self) -> NodeState:
+        """Return what the controller is doing (DISABLED overrides the others)."""
+        if not self._enabled and self._state is not NodeState.HALTED:
+            return NodeState.DISABLED
+        return self._state
+
+    def counts(self) -> Dict[str, int]:
+        """Return the counters reported in diagnostics (rejected inputs by kind, events)."""
+        out = {f'rejected.{k}': v for k, v in self._counts.items()}
+        out.update({'ticks': self._n_ticks, 'late_ticks': self._n_late,
+                    'saturated_commands': self._n_saturated, 'stale_events': self._n_stale,
+                    'ticks_without_new_pose': self._n_held,
+                    'clock_jumps_back': self._n_clock_jumps})
+        return out
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """Build the DiagnosticStatus of the last period (and reset its window counters)."""
+        state = self.state()
+        w = self._window
+        res = self._last
+        level, notes = DiagnosticStatus.OK, []
+        if state in (NodeState.STALE, NodeState.HALTED):
+            level = DiagnosticStatus.ERROR
+        elif state in (NodeState.WAITING, NodeState.DISABLED):
+            level = DiagnosticStatus.WARN
+        if w['rejected']:
+            notes.append(f'{w["rejected"]} inputs rejected')
+        if w['saturated']:
+            notes.append(f'{w["saturated"]} commands saturated')
+        if res is not None and state is NodeState.RUNNING and \
+                res.sigma_min < self._values['singular_threshold']:
+            notes.append(f'near singular (sigma_min {res.sigma_min:.3g} m)')
+        if notes and level == DiagnosticStatus.OK:
+            level = DiagnosticStatus.WARN
+        message = state.value + (f': {self._halt_reason}' if state is NodeState.HALTED else '')
+        if notes:
+            message += '; ' + ', '.join(notes)
+        values = {'state': state.name.lower(), 'law_status': self._law.status.value}
+        if res is not None:
+            values.update({
+                'error_norm_m': f'{math.hypot(*res.e):.6g}',
+                'a_hat_m': '[' + ', '.join(f'{a:.6g}' for a in res.a_hat) + ']',
+                'sigma_min_m': f'{res.sigma_min:.6g}',
+                'path_time_s': f'{res.path_time:.6g}',
+                'repeat_weight_K': f'{res.K:.6g}',
+            })
+        values.update({k: str(v) for k, v in self.counts().items()})
+        values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
+        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0}
+        return DiagnosticStatus(
+            level=level, name=f'{self.get_name()}: adaptive tracking controller',
+            message=message, hardware_id=self.get_fully_qualified_name(),
+            values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+    def _on_diagnostics(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self._clock.now().to_msg()
+        msg.status = [self.diagnostic_status()]
+        self._pub_diag.publish(msg)
+
+    # ------------------------------------------------------------------- shutdown
+    def on_shutdown(self) -> None:
+        """Send a zero command and wait (up to 1 s) until reliable subscribers have it."""
+        t0 = time.monotonic()
+        acked = False
+        for _ in range(10):
+            self._pub_cmd.publish(self._zero_msg())
+            acked = self._pub_cmd.wait_for_all_acked(Duration(seconds=0.1))
+            if acked:
+                break
+        self.get_logger().info(
+            f'stopped: sent a zero command ({"acknowledged" if acked else "not acknowledged"}'
+            f' by all subscribers after {time.monotonic() - t0:.3f} s)')
+
+
+def main(args=None) -> int:
+    """Entry point of the ``controller`` executable."""
+    return run_node(ControllerNode, args, logger_name='adaptive_tracker')
+
+
+if __name__ == '__main__':
+    import sys
+    sys.exit(main())

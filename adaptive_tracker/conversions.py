@@ -1,0 +1,227 @@
+"""Messages to and from plain tuples: validated on the way in, cheap on the way out.
+
+No numpy: for 2-6 numbers a Python loop is faster than building arrays. The readers validate
+every field the law will see and raise :class:`InputRejected` naming the kind of fault, so
+that a node can count the kinds separately and drop the message; nothing non-finite,
+mis-sized or mis-ordered gets through.
+"""
+
+from array import array
+import collections
+import enum
+import math
+from typing import Optional, Sequence, Tuple
+
+
+class Reject(enum.Enum):
+    """Why an input message was dropped (the key used in counters and diagnostics)."""
+
+    NON_FINITE = 'non_finite'
+    WRONG_LENGTH = 'wrong_length'
+    MISSING_VELOCITY = 'missing_velocity'
+    UNKNOWN_NAME = 'unknown_name'
+    MISSING_NAME = 'missing_name'
+    DUPLICATE_NAME = 'duplicate_name'
+    OLD_STAMP = 'old_stamp'
+    WRONG_FRAME = 'wrong_frame'
+
+
+class InputRejected(ValueError):
+    """A message that must not reach the law; ``kind`` says why, the text gives details."""
+
+    def __init__(self, kind: Reject, detail: str):
+        super().__init__(f'{kind.value}: {detail}')
+        self.kind = kind
+
+
+def stamp_ns(stamp) -> int:
+    """Return a ``builtin_interfaces/Time`` as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def set_stamp(stamp, t_ns: int) -> None:
+    """Write integer nanoseconds ``t_ns`` into a ``builtin_interfaces/Time``."""
+    stamp.sec, stamp.nanosec = divmod(t_ns, 1_000_000_000)
+
+
+def _all_finite(values) -> bool:
+    for v in values:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+class JointStateReader:
+    """Map ``sensor_msgs/JointState`` onto a fixed joint order, refusing anything doubtful.
+
+    Joint order comes from ``msg.name``, never from the position in the arrays. The message
+    must name exactly the joints in ``joint_names`` (in any order): a missing joint, a joint
+    we do not control or a repeated name all mean a mis-wired source. The name-to-index map
+    is cached, so the common case (the same name list every time) costs one tuple compare.
+    """
+
+    def __init__(self, joint_names: Sequence[str]):
+        self.joint_names = tuple(joint_names)
+        self._wanted = frozenset(self.joint_names)
+        self._names: Optional[Tuple[str, ...]] = None
+        self._index: Tuple[int, ...] = ()
+        self._last_stamp_ns = -1
+
+    def reset_order(self) -> None:
+        """Forget the last stamp, so an older stamp is accepted (e.g. after a clock reset)."""
+        self._last_stamp_ns = -1
+
+    def _index_for(self, names: Tuple[str, ...]) -> Tuple[int, ...]:
+        if names == self._names:
+            return self._index
+        if len(set(names)) != len(names):
+            raise InputRejected(Reject.DUPLICATE_NAME, f'repeated joint names in {names}')
+        unknown = [n for n in names if n not in self._wanted]
+        if unknown:
+            raise InputRejected(Reject.UNKNOWN_NAME, f'unknown joints {unknown}')
+        missing = [n for n in self.joint_names if n not in names]
+        if missing:
+            raise InputRejected(Reject.MISSING_NAME, f'missing joints {missing}')
+        where = {n: i for i, n in enumerate(names)}
+        self._names = names
+        self._index = tuple(where[n] for n in self.joint_names)
+        return self._index
+
+    def read(self, msg) -> Tuple[Tuple[float, ...], Tuple[float, ...], int]:
+        """Return ``(q, qdot, stamp_ns)`` in ``joint_names`` order, or raise InputRejected."""
+        names = tuple(msg.name)
+        position = msg.position
+        velocity = msg.velocity
+        n = len(names)
+        if len(position) != n:
+            raise InputRejected(
+                Reject.WRONG_LENGTH, f'{n} names but {len(position)} positions')
+        if len(velocity) == 0:
+            raise InputRejected(Reject.MISSING_VELOCITY, 'no velocities')
+        if len(velocity) != n:
+            raise InputRejected(
+                Reject.WRONG_LENGTH, f'{n} names but {len(velocity)} velocities')
+        index = self._index_for(names)
+        q = tuple([position[i] for i in index])
+        qdot = tuple([velocity[i] for i in index])
+        if not (_all_finite(q) and _all_finite(qdot)):
+            raise InputRejected(Reject.NON_FINITE, 'NaN or Inf in position or velocity')
+        t_ns = stamp_ns(msg.header.stamp)
+        if t_ns < self._last_stamp_ns:
+            raise InputRejected(
+                Reject.OLD_STAMP,
+                f'stamp {t_ns * 1e-9:.6f} s older than the last '
+                f'{self._last_stamp_ns * 1e-9:.6f} s')
+        self._last_stamp_ns = t_ns
+        return q, qdot, t_ns
+
+
+class PoseReader:
+    """Read the planar position (x, y) from ``geometry_msgs/PoseStamped``, refusing bad ones.
+
+    Checks the ``frame_id`` against the expected frame, every position component for NaN/Inf
+    and that stamps never go backwards.
+    """
+
+    def __init__(self, frame_id: str):
+        self.frame_id = frame_id
+        self._last_stamp_ns = -1
+
+    def reset_order(self) -> None:
+        """Forget the last stamp, so an older stamp is accepted (e.g. after a clock reset)."""
+        self._last_stamp_ns = -1
+
+    def read(self, msg) -> Tuple[Tuple[float, float], int]:
+        """Return ``((x, y), stamp_ns)`` or raise InputRejected."""
+        if msg.header.frame_id != self.frame_id:
+            raise InputRejected(
+                Reject.WRONG_FRAME,
+                f'frame_id {msg.header.frame_id!r}, expected {self.frame_id!r}')
+        p = msg.pose.position
+        x, y, z = p.x, p.y, p.z
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            raise InputRejected(Reject.NON_FINITE, 'NaN or Inf in position')
+        t_ns = stamp_ns(msg.header.stamp)
+        if t_ns < self._last_stamp_ns:
+            raise InputRejected(
+                Reject.OLD_STAMP,
+                f'stamp {t_ns * 1e-9:.6f} s older than the last '
+                f'{self._last_stamp_ns * 1e-9:.6f} s')
+        self._last_stamp_ns = t_ns
+        return (x, y), t_ns
+
+
+class JointHistory:
+    """The last few joint states, to evaluate q at the stamp of a pose measurement.
+
+    The law needs q and x of the same instant (its filters compare Phi(q) with x): a
+    joint state 1 ms newer than the pose biased a_hat by about 0.01 m in the live loop.
+    :meth:`at` interpolates between the two joint states around the requested stamp, or
+    extrapolates from the nearest with its velocity.
+    """
+
+    def __init__(self, size: int = 16):
+        self._h = collections.deque(maxlen=size)
+
+    def clear(self) -> None:
+        """Forget all samples."""
+        self._h.clear()
+
+    def add(self, t_ns: int, q: Tuple[float, ...], qdot: Tuple[float, ...]) -> None:
+        """Store a validated sample (stamps never decrease: the reader ensures it)."""
+        self._h.append((t_ns, q, qdot))
+
+    def at(self, t_ns: int) -> Tuple[Tuple[float, ...], Tuple[float, ...]]:
+        """Return (q, qdot) at ``t_ns``; the history must not be empty."""
+        h = self._h
+        newer = None
+        for sample in reversed(h):
+            if sample[0] <= t_ns:
+                t0, q0, v0 = sample
+                if t0 == t_ns:
+                    return q0, v0
+                if newer is None:           # after the newest: extrapolate
+                    dt = (t_ns - t0) * 1e-9
+                    return tuple([qi + vi * dt for qi, vi in zip(q0, v0)]), v0
+                t1, q1, v1 = newer
+                w = (t_ns - t0) / (t1 - t0)
+                return tuple([a + w * (b - a) for a, b in zip(q0, q1)]), v1
+            newer = sample
+        t1, q1, v1 = h[0]                   # before the oldest: extrapolate back
+        dt = (t_ns - t1) * 1e-9
+        return tuple([qi + vi * dt for qi, vi in zip(q1, v1)]), v1
+
+
+def read_command(data: Sequence[float], n: int) -> Tuple[float, ...]:
+    """Validate a velocity command (Float64MultiArray data) of ``n`` joints."""
+    if len(data) != n:
+        raise InputRejected(Reject.WRONG_LENGTH, f'{len(data)} values, expected {n}')
+    u = tuple(data)
+    if not _all_finite(u):
+        raise InputRejected(Reject.NON_FINITE, 'NaN or Inf in command')
+    return u
+
+
+def f64(values: Sequence[float]) -> array:
+    """Return ``values`` as ``array('d')``, the fast way to fill a float64[] field.
+
+    rclpy checks a list or tuple element by element in Python; an array('d') it takes as is.
+    """
+    return array('d', values)
+
+
+def fill_joint_state(msg, t_ns: int, position: Sequence[float],
+                     velocity: Sequence[float]) -> None:
+    """Write stamp, position and velocity into a JointState whose names are already set."""
+    set_stamp(msg.header.stamp, t_ns)
+    msg.position = array('d', position)
+    msg.velocity = array('d', velocity)
+
+
+def fill_pose(msg, t_ns: int, x: float, y: float, z: float = 0.0) -> None:
+    """Write stamp and position into a PoseStamped (orientation left as set)."""
+    set_stamp(msg.header.stamp, t_ns)
+    p = msg.pose.position
+    p.x = float(x)
+    p.y = float(y)
+    p.z = float(z)

@@ -1,0 +1,196 @@
+"""What both nodes share: parameters declared from the table, and a signal-safe main loop.
+
+Parameters
+    :func:`declare_table` declares every row of a ``params`` table with a
+    ``ParameterDescriptor`` (description with unit, range, read-only) after
+    coercing integer overrides from YAML or the command line to doubles; a
+    pre-set callback (:func:`coerce_parameters`) does the same for
+    ``ros2 param set /node k1 2``.
+
+Shutdown
+    rclpy's default SIGINT handler shuts the context down before ``finally``
+    runs, so a node could not send its last zero command. :func:`run_node`
+    initialises rclpy without its handlers, installs its own for SIGINT and
+    SIGTERM that only set a flag, spins until the flag is set, then lets the
+    node publish its last messages (``node.on_shutdown()``) while the context
+    is still valid, destroys it and returns the exit code.
+"""
+
+from array import array
+import os
+import signal
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+
+from adaptive_tracker.params import ParamSpec
+
+# Parameters rclpy or a launch system may set on any node: not ours to refuse.
+FOREIGN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+
+
+class ConfigError(ValueError):
+    """A parameter given at start-up is unknown or not acceptable; the message names it."""
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """Return the ROS descriptor of one table row: description (with unit), range, read-only."""
+    text = spec.description + (f' [{spec.unit}]' if spec.unit else '')
+    d = ParameterDescriptor(description=text, read_only=spec.read_only)
+    if spec.choices:
+        d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+    kind = spec.kind
+    if spec.lo is not None and spec.hi is not None:
+        if kind == 'integer':
+            d.integer_range = [IntegerRange(
+                from_value=int(spec.lo), to_value=int(spec.hi), step=0)]
+        elif kind in ('double', 'double[]'):
+            # rclpy enforces the range for scalar doubles; for arrays the node checks every
+            # element, and the range here tells `ros2 param describe` users.
+            d.floating_point_range = [FloatingPointRange(
+                from_value=float(spec.lo), to_value=float(spec.hi), step=0.0)]
+            if kind == 'double[]':
+                d.additional_constraints = 'range applies to every element'
+    return d
+
+
+def coerce(spec: Optional[ParamSpec], param: Parameter) -> Parameter:
+    """Return ``param`` as a double (array) if it is an integer (array) and the table says double.
+
+    Anything else is returned unchanged.
+    """
+    if spec is None:
+        return param
+    kind, ptype = spec.kind, param.type_
+    if kind == 'double' and ptype == Parameter.Type.INTEGER:
+        return Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
+    if kind == 'double[]' and ptype == Parameter.Type.INTEGER_ARRAY:
+        return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY,
+                         array('d', [float(v) for v in param.value]))
+    return param
+
+
+def plain(value: Any) -> Any:
+    """Return a parameter value as the table's Python type (arrays become tuples)."""
+    if isinstance(value, (list, tuple, array)):
+        return tuple(value)
+    return value
+
+
+def coerce_parameters(table: Dict[str, ParamSpec]) -> Callable[[List[Parameter]], List[Parameter]]:
+    """Return a pre-set callback that accepts an integer for a double (``ros2 param set``)."""
+    def callback(parameters: List[Parameter]) -> List[Parameter]:
+        return [coerce(table.get(p.name), p) for p in parameters]
+    return callback
+
+
+def check_parameters(table: Dict[str, ParamSpec],
+                     parameters: Iterable[Parameter]) -> Optional[str]:
+    """Return why any of ``parameters`` is not acceptable by the table, or None."""
+    for p in parameters:
+        spec = table.get(p.name)
+        if spec is None:
+            if p.name in FOREIGN_PARAMETERS:
+                continue
+            return f'unknown parameter {p.name!r}'
+        if p.type_ == Parameter.Type.NOT_SET:
+            return f'{p.name} cannot be unset'
+        why = spec.check(plain(p.value))
+        if why:
+            return why
+    return None
+
+
+def declare_table(node, table: Sequence[ParamSpec]) -> Dict[str, Any]:
+    """Declare every row of ``table`` on ``node``; return {name: value} as Python values.
+
+    Overrides (``--params-file``, ``-p``, ``parameter_overrides=``) that name no row are
+    refused (a misspelt gain must not silently run with its default), and integer overrides
+    of double parameters are coerced. Raises ConfigError naming the parameter.
+    """
+    by_name = {s.name: s for s in table}
+    overrides = node._parameter_overrides      # rclpy keeps no public accessor for these
+    unknown = sorted(n for n in overrides
+                     if n not in by_name and n not in FOREIGN_PARAMETERS
+                     and not n.startswith('qos_overrides.'))
+    if unknown:
+        raise ConfigError(f'unknown parameter(s) for node {node.get_name()}: '
+                          f'{", ".join(unknown)}; known: {", ".join(by_name)}')
+    for name, p in list(overrides.items()):
+        overrides[name] = coerce(by_name.get(name), p)
+    values = {}
+    for spec in table:
+        default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        try:
+            p = node.declare_parameter(spec.name, default, descriptor(spec))
+        except Exception as err:  # rclpy raises several types; all mean: refused value
+            raise ConfigError(f'parameter {spec.name}: {err}') from None
+        values[spec.name] = plain(p.value)
+    return values
+
+
+def make_executor(context=None):
+    """Return the executor the node processes spin: rclpy's EventsExecutor by default.
+
+    Measured here (2 shared vCPUs), plant at 1 kHz and controller at 500 Hz closing the loop:
+    SingleThreadedExecutor 44 % + 67 % CPU, EventsExecutor 31 % + 33 %; in one process
+    97 % against 46 %. On a loaded machine the difference decides whether ticks are late.
+    ``ADAPTIVE_TRACKER_EXECUTOR=single`` selects the SingleThreadedExecutor.
+    """
+    if os.environ.get('ADAPTIVE_TRACKER_EXECUTOR', 'events') == 'single':
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; truthy once a signal arrived."""
+
+    def __init__(self):
+        self.signum = 0
+
+    def __call__(self, signum, frame):
+        """Record ``signum`` (the signal handler)."""
+        self.signum = signum
+
+    def __bool__(self):
+        return self.signum != 0
+
+
+def run_node(make_node: Callable[[], Any], args=None, *, logger_name: str) -> int:
+    """Initialise rclpy, spin ``make_node()`` until SIGINT/SIGTERM, shut down cleanly.
+
+    The node may define ``on_shutdown()``: called after the last spin while its publishers
+    still work (the controller sends its zero command there). Returns the exit code:
+    0 after a signal, 1 if the node refused its configuration.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopFlag()
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        executor = make_executor()
+        executor.add_node(node)
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except ConfigError as err:
+        rclpy.logging.get_logger(logger_name).fatal(str(err))
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            hook = getattr(node, 'on_shutdown', None)
+            if hook is not None and rclpy.ok():
+                hook()
+            node.destroy_node()
+        rclpy.try_shutdown()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return code

@@ -1,0 +1,236 @@
+"""Node ``kinematic_plant``: a simulated planar arm that integrates joint velocity commands.
+
+The arm is kinematic, q_dot = u, with the true link lengths ``a_true``, starting at ``q0``.
+The newest ``joint_velocity_commands`` (std_msgs/Float64MultiArray, in ``joint_names``
+order) acts from the moment it arrives until the next one, or until it is older than
+``command_timeout``: then the arm stops (a dead controller cannot drive it). The integration
+is exact for piecewise-constant commands (:func:`adaptive_tracker.simulate.plant_step`, the
+one plant function the offline simulator also uses), over the time that actually elapsed.
+
+At ``rate_hz`` it publishes ``joint_states`` (position, the velocity it applied, names,
+stamp) and ``ee_pose`` (FK with ``a_true``, frame ``frame_id``), both stamped with the time
+the sample was taken. Fault injection: Gaussian noise on positions (``noise_joint_std``,
+``noise_ee_std``), a delay (``delay``: the published sample is the one from ``delay`` ago),
+random dropout of each message (``dropout``), all from one generator seeded by ``seed``.
+"""
+
+import collections
+import random
+from typing import Dict
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from adaptive_tracker.conversions import (
+    fill_joint_state,
+    fill_pose,
+    InputRejected,
+    read_command,
+    Reject,
+)
+from adaptive_tracker.kinematics import PlanarArm
+from adaptive_tracker.node_support import (
+    check_parameters,
+    coerce_parameters,
+    ConfigError,
+    declare_table,
+    plain,
+    run_node,
+)
+from adaptive_tracker.params import PLANT_PARAMS
+from adaptive_tracker.simulate import plant_step
+
+#: Measurements: reliable keep-last-1, which best-effort readers (the controller) and
+#: reliable ones (RViz, robot_state_publisher) can both subscribe to; nothing is queued.
+MEASUREMENT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                             history=HistoryPolicy.KEEP_LAST, depth=1)
+#: Commands: reliable, keep last 1: only the newest command matters.
+COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST, depth=1)
+
+
+class PlantNode(Node):
+    """The kinematic arm; parameters from ``params.PLANT_PARAMS``."""
+
+    def __init__(self, **kwargs):
+        super().__init__('kinematic_plant', **kwargs)
+        self._table = {s.name: s for s in PLANT_PARAMS}
+        self._started = False
+        self.add_pre_set_parameters_callback(coerce_parameters(self._table))
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        v = self._values = declare_table(self, PLANT_PARAMS)
+        names = v['joint_names']
+        n = len(names)
+        for name in ('a_true', 'q0'):
+            if len(v[name]) != n:
+                raise ConfigError(f'{name} has {len(v[name])} entries but joint_names has {n}')
+        self._arm = PlanarArm(n)
+        self._a_true = v['a_true']
+        self._n = n
+        self._zero = (0.0,) * n
+        self._rng = random.Random(v['seed'])
+        self._epoch_ns = self.get_clock().now().nanoseconds
+        self._q = list(v['q0'])
+        self._u = self._zero
+        self._u_time = float('-inf')   # when the newest command arrived [s since epoch]
+        self._t = 0.0                  # time up to which q is integrated
+        self._queue = collections.deque()  # delayed samples (t_ns, q, u, x)
+        self._ignored: Dict[str, int] = {
+            Reject.WRONG_LENGTH.value: 0, Reject.NON_FINITE.value: 0}
+        self._n_commands = self._n_expired = 0
+        self._was_fresh = False
+
+        self._js_msg = JointState()
+        self._js_msg.name = list(names)
+        self._pose_msg = PoseStamped()
+        self._pose_msg.header.frame_id = v['frame_id']
+        self._pose_msg.pose.orientation.w = 1.0
+        self._pub_js = self.create_publisher(JointState, 'joint_states', MEASUREMENT_QOS)
+        self._pub_pose = self.create_publisher(PoseStamped, 'ee_pose', MEASUREMENT_QOS)
+        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Float64MultiArray, 'joint_velocity_commands',
+                                 self._on_command, COMMAND_QOS)
+        self.create_timer(1.0 / v['rate_hz'], self._on_tick)
+        self.create_timer(1.0, self._on_diagnostics)
+        self._started = True
+        self.get_logger().info(
+            f'{n}-link arm, a_true {list(self._a_true)} m, q0 {list(v["q0"])} rad, '
+            f'{v["rate_hz"]:g} Hz')
+
+    # --------------------------------------------------------------- parameters
+    def _validate_parameters(self, parameters) -> SetParametersResult:
+        why = check_parameters(self._table, parameters)
+        if why:
+            return SetParametersResult(successful=False, reason=why)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters) -> None:
+        if not self._started:
+            return
+        for p in parameters:
+            self._values[p.name] = plain(p.value)
+            if p.name == 'seed':
+                self._rng.seed(p.value)
+            if p.name == 'delay':
+                self._queue.clear()
+        self.get_logger().info('set ' + ', '.join(
+            f'{p.name}={plain(p.value)}' for p in parameters))
+
+    # ------------------------------------------------------------------ plant
+    def _now(self) -> float:
+        return (self._clock.now().nanoseconds - self._epoch_ns) * 1e-9
+
+    def _advance(self, t: float) -> None:
+        """Integrate q_dot = u from the last integration time to ``t``; u lapses at timeout."""
+        dt = t - self._t
+        if dt < 0.0:                  # clock went back: stand still, forget the command
+            self._t = t
+            self._u_time = float('-inf')
+            return
+        lapse = self._u_time + self._values['command_timeout'] - self._t
+        h = dt if lapse >= dt else max(lapse, 0.0)
+        if h > 0.0:
+            self._q = plant_step(self._q, self._u, h)
+        self._t = t
+
+    def applied_velocity(self, t: float):
+        """Return the velocity the arm moves with at ``t``: the command, or zero if stale."""
+        if t - self._u_time <= self._values['command_timeout']:
+            return self._u
+        return self._zero
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        try:
+            u = read_command(msg.data, self._n)
+        except InputRejected as err:
+            self._ignored[err.kind.value] += 1
+            self.get_logger().warning(f'ignored command: {err}', throttle_duration_sec=2.0)
+            return
+        t = self._now()
+        self._advance(t)              # the old command acted until now
+        self._u, self._u_time = u, t
+        self._n_commands += 1
+
+    def _on_tick(self) -> None:
+        t_ns = self._clock.now().nanoseconds
+        t = (t_ns - self._epoch_ns) * 1e-9
+        self._advance(t)
+        u = self.applied_velocity(t)
+        fresh = u is self._u and self._u_time > float('-inf')
+        if self._was_fresh and not fresh:
+            self._n_expired += 1
+        self._was_fresh = fresh
+        q = tuple(self._q)
+        sample = (t_ns, q, u, self._arm.fk(q, self._a_true))
+        v = self._values
+        delay = v['delay']
+        if delay > 0.0:
+            queue = self._queue
+            queue.append(sample)
+            due = t_ns - int(delay * 1e9)
+            while len(queue) > 1 and queue[1][0] <= due:
+                queue.popleft()
+            if queue[0][0] > due:
+                return                 # nothing old enough yet
+            sample = queue[0]
+        self._publish(sample, v)
+
+    def _publish(self, sample, v) -> None:
+        t_ns, q, u, x = sample
+        rng = self._rng
+        dropout = v['dropout']
+        if not dropout or rng.random() >= dropout:
+            std = v['noise_joint_std']
+            if std:
+                q = [qi + rng.gauss(0.0, std) for qi in q]
+            fill_joint_state(self._js_msg, t_ns, q, u)
+            self._pub_js.publish(self._js_msg)
+        if not dropout or rng.random() >= dropout:
+            std = v['noise_ee_std']
+            if std:
+                x = [xi + rng.gauss(0.0, std) for xi in x]
+            fill_pose(self._pose_msg, t_ns, x[0], x[1])
+            self._pub_pose.publish(self._pose_msg)
+
+    # --------------------------------------------------------------- diagnostics
+    def _on_diagnostics(self) -> None:
+        fresh = self._was_fresh
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK if fresh else DiagnosticStatus.WARN,
+            name=f'{self.get_name()}: kinematic plant',
+            message='moving with the newest command' if fresh else
+            'no fresh command: standing still',
+            hardware_id=self.get_fully_qualified_name())
+        values = {'q_rad': '[' + ', '.join(f'{v:.6g}' for v in self._q) + ']',
+                  'commands_received': self._n_commands, 'commands_expired': self._n_expired}
+        values.update({f'ignored.{k}': c for k, c in self._ignored.items()})
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        msg = DiagnosticArray()
+        msg.header.stamp = self._clock.now().to_msg()
+        msg.status = [status]
+        self._pub_diag.publish(msg)
+
+    @property
+    def q(self):
+        """Return the current joint positions (rad), integrated up to the last event."""
+        return tuple(self._q)
+
+    def ignored(self) -> Dict[str, int]:
+        """Return counts of ignored commands by kind."""
+        return dict(self._ignored)
+
+
+def main(args=None) -> int:
+    """Entry point of the ``plant`` executable."""
+    return run_node(PlantNode, args, logger_name='kinematic_plant')
+
+
+if __name__ == '__main__':
+    import sys
+    sys.exit(main())

@@ -1,0 +1,43 @@
+# The paper's cardioid (Sec. 4.4): x_d = 0.1 (2 sin 2t - sin 4t) + 0.6,
+# y_d = 0.1 (2 cos 2t - cos 4t) + 0.2; everything else as config/paper_setup.yaml.
+
+adaptive_tracker:
+  ros__parameters:
+    rate_hz: 500.0
+    joint_names: ['joint1', 'joint2', 'joint3', 'joint4']
+    a_nominal: [0.25, 0.25, 0.12, 0.18]
+    q_ini: [0.0, 0.0, 1.5707963267948966, 0.0]
+    path: cardioid
+    path_center: [0.6, 0.2]
+    path_size: 0.1
+    path_omega: 2.0
+    frame_id: base_link
+    k1: 50.0
+    k2: 10.0
+    k3: 50.0
+    gamma: 10.0
+    k_max: 10.0
+    lam: 40.0
+    adaptation: true
+    repeatability: true
+    smooth_start: true
+    smooth_start_duration: 0.5
+    max_joint_velocity: 5.0
+    measurement_timeout: 0.05
+    damping: 0.01
+    singular_threshold: 0.05
+    a_bound_ratio: 0.5
+
+kinematic_plant:
+  ros__parameters:
+    rate_hz: 1000.0
+    joint_names: ['joint1', 'joint2', 'joint3', 'joint4']
+    a_true: [0.3, 0.3, 0.1, 0.2]
+    q0: [0.0, 0.0, 1.5707963267948966, 0.0]
+    frame_id: base_link
+    command_timeout: 0.05
+    noise_joint_std: 0.0
+    noise_ee_std: 0.0
+    delay: 0.0
+    dropout: 0.0
+    seed: 0

@@ -1,0 +1,588 @@
+"""In-process node tests: plant and controller in one executor, real topics, services, params.
+
+Each test gets a fresh Context (the ``ctx`` fixture) and one executor for all its nodes: the
+EventsExecutor the node processes use (``ADAPTIVE_TRACKER_EXECUTOR=single`` runs the same
+tests on the SingleThreadedExecutor). Synchronisation is by condition (``spin_until``) with
+generous deadlines; the loop runs in real time, about 3.2 s of wall time per circle period.
+"""
+
+import math
+import time
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from hypothesis import given, HealthCheck, settings
+from hypothesis import strategies as st
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool, Trigger
+
+from adaptive_tracker import params
+from adaptive_tracker.controller_node import ControllerNode, NodeState
+from adaptive_tracker.conversions import set_stamp
+from adaptive_tracker.demo import live_metrics, PathTimer, Recorder
+from adaptive_tracker.kinematics import PlanarArm
+from adaptive_tracker.law import LawConfig, LawError, stable_rate_range, Status
+from adaptive_tracker.node_support import make_executor
+from adaptive_tracker.paths import make_path
+from adaptive_tracker.plant_node import PlantNode
+from rosutil import spin_until
+
+JOINTS = params.DEFAULT_JOINTS
+A_TRUE = params.PAPER_A_TRUE
+A_NOM = params.PAPER_A_NOMINAL
+Q_INI = params.PAPER_Q_INI
+CIRCLE = make_path('circle')
+VMAX = 5.0   # max_joint_velocity default
+DEADLINE = 60.0
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Harness:
+    """One executor with the nodes of a test; probes; helpers to wait on conditions."""
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.executor = make_executor(ctx)
+        self.nodes = []
+        self.probe = self.add(rclpy.create_node('probe', context=ctx))
+        self.rec = Recorder(self.probe, self.executor)
+        self.rec.timer = PathTimer(CIRCLE)
+        self.commands = []          # every joint_velocity_commands message, in order
+        self.a_hats = []
+        self.diag = []              # every controller DiagnosticStatus received
+        self.probe.create_subscription(
+            Float64MultiArray, 'joint_velocity_commands',
+            lambda m: self.commands.append(tuple(m.data)), RELIABLE)
+        self.probe.create_subscription(
+            Float64MultiArray, 'link_length_estimate',
+            lambda m: self.a_hats.append(tuple(m.data)), RELIABLE)
+        self.probe.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
+
+    def _on_diag(self, msg):
+        for s in msg.status:
+            if s.name.startswith('adaptive_tracker'):
+                self.diag.append(s)
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def until(self, predicate, timeout=DEADLINE):
+        return spin_until(self.executor, predicate, timeout)
+
+    def spin_for(self, seconds):
+        spin_until(self.executor, lambda: False, seconds)
+
+    def result(self, future, timeout=DEADLINE):
+        assert self.until(future.done, timeout), 'no answer within the deadline'
+        return future.result()
+
+    def call(self, srv_type, name, request):
+        client = self.probe.create_client(srv_type, name)
+        assert self.until(lambda: client.service_is_ready(), DEADLINE), f'{name} not up'
+        return self.result(client.call_async(request))
+
+    def close(self):
+        for node in reversed(self.nodes):
+            node.destroy_node()
+        self.executor.shutdown()
+
+
+@pytest.fixture
+def h(ctx):
+    harness = Harness(ctx)
+    try:
+        yield harness
+    finally:
+        harness.close()
+
+
+def controller(h, **overrides):
+    return h.add(ControllerNode(context=h.ctx, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()]))
+
+
+def plant(h, remap=None, **overrides):
+    cli = ['--ros-args']
+    for src, dst in (remap or {}).items():
+        cli += ['-r', f'{src}:={dst}']
+    return h.add(PlantNode(context=h.ctx, cli_args=cli if remap else None, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()]))
+
+
+def every(action, period=0.005):
+    """Return a callable that runs ``action`` at most once per ``period`` seconds.
+
+    Publishing on every spin would queue events faster than the executor takes them (it
+    handles one per spin_once) and starve everything else; tests publish at <= 200 Hz.
+    """
+    last = [-math.inf]
+
+    def call():
+        now = time.monotonic()
+        if now - last[0] >= period:
+            last[0] = now
+            action()
+    return call
+
+
+def finite_and_bounded(commands, n=4, vmax=VMAX):
+    return all(len(c) == n and all(math.isfinite(v) and abs(v) <= vmax + 1e-9 for v in c)
+               for c in commands)
+
+
+def running(h, ctrl, path_time=0.3):
+    """Wait until the controller tracks and the path time passed ``path_time``."""
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING and ctrl._last is not None
+                   and ctrl._last.path_time > path_time), f'not tracking: {ctrl.state()}'
+
+
+# --------------------------------------------------------------------------- the loop
+def test_loop_tracks_circle_with_joint_states_in_another_order(h):
+    """Plant -> relay (reverses the joint order) -> controller -> plant: < 1 mm after T."""
+    relay = h.add(rclpy.create_node('relay', context=h.ctx))
+    pub = relay.create_publisher(JointState, 'joint_states', 10)
+
+    def reverse(msg):
+        out = JointState(header=msg.header)
+        out.name = list(reversed(msg.name))
+        out.position = list(reversed(msg.position))
+        out.velocity = list(reversed(msg.velocity))
+        pub.publish(out)
+
+    relay.create_subscription(JointState, 'plant/joint_states', reverse, 10)
+    plant(h, remap={'joint_states': 'plant/joint_states'})
+    ctrl = controller(h)
+    rec = h.rec
+    assert h.until(lambda: rec.path_time() >= 1.25 * CIRCLE.period), 'loop did not run'
+    m = live_metrics(rec.record, CIRCLE, Q_INI, A_TRUE, periods=1)
+    print(f'in-process loop: max |e| {m["max_e"] * 1e3:.3f} mm, after T '
+          f'{m["max_e_after"] * 1e3:.3f} mm, RMS {m["rms_e"] * 1e3:.3f} mm, '
+          f'|a_hat - a| {m["a_err"]:.4f} m, counts {ctrl.counts()}')
+    assert m['max_e_after'] < 1e-3
+    assert m['a_err'] < math.dist(A_NOM, A_TRUE)          # a_hat moved toward the truth
+    assert all(len(c) == len(JOINTS) for c in h.commands)
+    assert finite_and_bounded(h.commands)
+    assert ctrl.counts()['rejected.joint_states.unknown_name'] == 0
+
+
+def test_loop_stays_bounded_with_noise_delay_and_dropout(h):
+    """Issue 4's faults: 0.1 mm / 0.1 mrad noise, 5 ms delay, 10 % of messages dropped."""
+    plant(h, noise_ee_std=1e-4, noise_joint_std=1e-4, delay=0.005, dropout=0.1, seed=3)
+    ctrl = controller(h)
+    rec = h.rec
+    assert h.until(lambda: rec.path_time() >= 1.25 * CIRCLE.period), 'loop did not run'
+    m = live_metrics(rec.record, CIRCLE, Q_INI, A_TRUE, periods=1)
+    print(f'faults: max |e| {m["max_e"] * 1e3:.3f} mm, after T {m["max_e_after"] * 1e3:.3f} mm, '
+          f'RMS {m["rms_e"] * 1e3:.3f} mm, |a_hat - a| {m["a_err"]:.4f} m, '
+          f'no new pose {ctrl.counts()["ticks_without_new_pose"]}, '
+          f'stale {ctrl.counts()["stale_events"]}')
+    # The law moves each stamped sample to now by the commands it sent since; offline the
+    # same faults leave 0.24 mm after the first period (docs/results.md).
+    assert m['max_e_after'] < 1e-3
+    assert ctrl.counts()['stale_events'] == 0
+    assert finite_and_bounded(h.commands)
+
+
+def test_law_failure_halts_with_zeros_until_reset(h):
+    plant(h)
+    ctrl = controller(h)
+    running(h, ctrl, 0.3)
+    real_step = ctrl.law.step
+
+    def failing(*args, **kwargs):
+        raise LawError('non-finite value in the law state; halted')
+
+    ctrl.law.step = failing
+    assert h.until(lambda: ctrl.state() is NodeState.HALTED)
+    n = len(h.commands)
+    assert h.until(lambda: len(h.commands) > n + 20)
+    assert all(not any(c) for c in h.commands[n + 2:])
+    assert h.until(lambda: h.diag and h.diag[-1].level == DiagnosticStatus.ERROR
+                   and 'non-finite' in h.diag[-1].message, 5.0)
+    ctrl.law.step = real_step
+    assert h.call(Trigger, '/adaptive_tracker/reset', Trigger.Request()).success
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING)
+
+
+def test_no_command_before_joint_state_and_pose(h):
+    ctrl = controller(h)
+    src = h.add(rclpy.create_node('source', context=h.ctx))
+    pub_js = src.create_publisher(JointState, 'joint_states', 10)
+    pub_pose = src.create_publisher(PoseStamped, 'ee_pose', 10)
+    # Joint states alone, for half a second: nothing may be commanded.
+    send_js = every(lambda: pub_js.publish(good_joint_state(src)))
+    send_pose = every(lambda: pub_pose.publish(good_pose(src)))
+    assert not h.until(lambda: send_js() or h.commands, 0.5)
+    assert ctrl.counts()['ticks'] == 0 and ctrl.state() is NodeState.WAITING
+    # With the pose too, the law primes and commands start.
+    assert h.until(lambda: send_js() or send_pose() or h.commands, 30.0)
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING, 30.0)
+
+
+# ------------------------------------------------------------------------ parameters
+def set_params(h, client, parameters, atomically=False):
+    future = (client.set_parameters_atomically if atomically else client.set_parameters)(
+        parameters)
+    res = h.result(future)
+    return [res.result] if atomically else res.results
+
+
+def test_parameters_through_the_parameter_services(h):
+    ctrl = controller(h)
+    client = AsyncParameterClient(h.probe, 'adaptive_tracker')
+    assert client.wait_for_services(timeout_sec=DEADLINE)
+
+    ok, = set_params(h, client, [Parameter('k1', value=30.0)])
+    assert ok.successful and ctrl.law.config.k1 == 30.0     # the next step uses it
+
+    ok, = set_params(h, client, [Parameter('k2', value=20)])   # `ros2 param set ... k2 20`
+    assert ok.successful and ctrl.law.config.k2 == 20.0
+    got = h.result(client.get_parameters(['k2'])).values[0]
+    assert got.type == Parameter.Type.DOUBLE.value and got.double_value == 20.0
+
+    before = ctrl.law.config
+    bad, = set_params(h, client, [Parameter('k1', value=-1.0)])
+    assert not bad.successful and 'k1' in bad.reason
+    bad, = set_params(h, client, [Parameter('lam', value=1e9)])
+    assert not bad.successful and 'lam' in bad.reason
+    assert stable_rate_range(LawConfig(k3=1e6), 500.0)       # in range but unstable at 500 Hz
+    bad, = set_params(h, client, [Parameter('k3', value=1e6)])
+    assert not bad.successful and 'unstable' in bad.reason and 'rate_hz' in bad.reason
+    bad, = set_params(h, client, [Parameter('path', value='square')])
+    assert not bad.successful
+    bad, = set_params(h, client, [Parameter('adaptation', value=3)])
+    assert not bad.successful
+    assert ctrl.law.config == before                            # nothing changed
+
+    for name, value in (('rate_hz', 100.0), ('joint_names', ['a', 'b', 'c', 'd']),
+                        ('a_nominal', [0.3, 0.3, 0.1, 0.2])):
+        bad, = set_params(h, client, [Parameter(name, value=value)])
+        assert not bad.successful and 'read-only' in bad.reason, (name, bad.reason)
+
+    res, = set_params(h, client, [Parameter('k1', value=40.0), Parameter('k3', value=-5.0)],
+                      atomically=True)
+    assert not res.successful and 'k3' in res.reason
+    assert ctrl.law.config.k1 == 30.0                           # all or nothing
+
+    ok, = set_params(h, client, [Parameter('measurement_timeout', value=0.1)])
+    assert ok.successful and ctrl._timeout == 0.1
+    ok, = set_params(h, client, [Parameter('adaptation', value=False)])
+    assert ok.successful and ctrl.law.config.adaptation is False
+
+
+def test_plant_parameters(h):
+    pl = plant(h)
+    client = AsyncParameterClient(h.probe, 'kinematic_plant')
+    assert client.wait_for_services(timeout_sec=DEADLINE)
+    ok, = set_params(h, client, [Parameter('noise_ee_std', value=0)])   # integer for double
+    assert ok.successful and pl.get_parameter('noise_ee_std').value == 0.0
+    ok, = set_params(h, client, [Parameter('seed', value=7)])
+    assert ok.successful
+    bad, = set_params(h, client, [Parameter('dropout', value=1.5)])
+    assert not bad.successful and 'dropout' in bad.reason
+    bad, = set_params(h, client, [Parameter('a_true', value=[1.0, 1.0, 1.0, 1.0])])
+    assert not bad.successful and 'read-only' in bad.reason
+
+
+# -------------------------------------------------------------------------- services
+def test_reset_and_enable_services(h):
+    plant(h)
+    ctrl = controller(h)
+    running(h, ctrl, 1.0)
+    assert h.until(lambda: h.a_hats and math.dist(h.a_hats[-1], A_NOM) > 2e-3)  # moved
+
+    n = len(h.a_hats)
+    res = h.call(Trigger, '/adaptive_tracker/reset', Trigger.Request())
+    assert res.success and 'nominal' in res.message
+    # The first step after reset primes: a_hat nominal and path time 0 from where the arm is.
+    assert h.until(lambda: any(math.dist(a, A_NOM) < 1e-9 for a in h.a_hats[n:]))
+    assert h.until(lambda: ctrl._last.path_time < 0.2)
+
+    res = h.call(SetBool, '/adaptive_tracker/enable', SetBool.Request(data=False))
+    assert res.success and 'disabled' in res.message
+    n = len(h.commands)
+    assert h.until(lambda: len(h.commands) > n + 50)
+    assert all(not any(c) for c in h.commands[n + 5:])        # zeros (a few were in flight)
+    assert ctrl.law.status is Status.WAITING and ctrl.state() is NodeState.DISABLED
+    assert h.until(lambda: h.diag and h.diag[-1].values[0].value == 'disabled', 5.0)
+    assert h.diag[-1].level == DiagnosticStatus.WARN
+    assert h.until(lambda: h.rec.record.joint_velocity is not None
+                   and not any(h.rec.record.joint_velocity))   # the arm stands still
+
+    res = h.call(SetBool, '/adaptive_tracker/enable', SetBool.Request(data=True))
+    assert res.success
+    n = len(h.commands)
+    assert h.until(lambda: any(any(c) for c in h.commands[n:]))
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING)
+    assert finite_and_bounded(h.commands)
+
+
+# ------------------------------------------------------------------------- bad input
+def good_joint_state(node, q=Q_INI):
+    msg = JointState()
+    msg.name = list(JOINTS)
+    msg.position = [float(v) for v in q]
+    msg.velocity = [0.0] * len(JOINTS)
+    set_stamp(msg.header.stamp, node.get_clock().now().nanoseconds)
+    return msg
+
+
+def good_pose(node, q=Q_INI):
+    msg = PoseStamped()
+    msg.header.frame_id = 'base_link'
+    x, y = PlanarArm(4).fk(q, A_TRUE)
+    msg.pose.position.x, msg.pose.position.y = x, y
+    msg.pose.orientation.w = 1.0
+    set_stamp(msg.header.stamp, node.get_clock().now().nanoseconds)
+    return msg
+
+
+FAR = [3.0, -2.0, 1.0, 2.5]   # joint values that would wreck tracking if they got through
+
+
+def _js(**change):
+    def make(node):
+        msg = good_joint_state(node, FAR)
+        for k, v in change.items():
+            setattr(msg, k, v)
+        return msg
+    return make
+
+
+def _old_js(node):
+    msg = good_joint_state(node, FAR)
+    set_stamp(msg.header.stamp, node.get_clock().now().nanoseconds - 1_000_000_000)
+    return msg
+
+
+def _pose(**change):
+    def make(node):
+        msg = good_pose(node)
+        msg.pose.position.x = 5.0
+        for k, v in change.items():
+            obj, attr = {'frame_id': (msg.header, 'frame_id'), 'x': (msg.pose.position, 'x'),
+                         'z': (msg.pose.position, 'z')}[k]
+            setattr(obj, attr, v)
+        return msg
+    return make
+
+
+def _old_pose(node):
+    msg = _pose()(node)
+    set_stamp(msg.header.stamp, node.get_clock().now().nanoseconds - 1_000_000_000)
+    return msg
+
+
+BAD_INPUTS = {
+    'nan_position': ('joint_states', 'non_finite', _js(position=[0.0, math.nan, 1.5, 0.0])),
+    'inf_velocity': ('joint_states', 'non_finite', _js(velocity=[0.0, 0.0, math.inf, 0.0])),
+    'wrong_length': ('joint_states', 'wrong_length', _js(position=[0.0, 0.0, 1.5])),
+    'missing_velocity': ('joint_states', 'missing_velocity', _js(velocity=[])),
+    'unknown_name': ('joint_states', 'unknown_name',
+                     _js(name=['joint1', 'joint2', 'joint3', 'wrist'])),
+    'missing_name': ('joint_states', 'missing_name', _js(
+        name=['joint1', 'joint2', 'joint3'], position=[0.0] * 3, velocity=[0.0] * 3)),
+    'duplicate_name': ('joint_states', 'duplicate_name',
+                       _js(name=['joint1', 'joint1', 'joint3', 'joint4'])),
+    'old_joint_stamp': ('joint_states', 'old_stamp', _old_js),
+    'nan_pose': ('ee_pose', 'non_finite', _pose(x=math.nan)),
+    'inf_pose_z': ('ee_pose', 'non_finite', _pose(z=-math.inf)),
+    'wrong_frame': ('ee_pose', 'wrong_frame', _pose(frame_id='camera')),
+    'old_pose_stamp': ('ee_pose', 'old_stamp', _old_pose),
+}
+
+
+@pytest.mark.parametrize('case', sorted(BAD_INPUTS))
+def test_bad_input_is_dropped_counted_and_reported(h, case):
+    topic, kind, make = BAD_INPUTS[case]
+    plant(h)
+    ctrl = controller(h)
+    injector = h.add(rclpy.create_node('injector', context=h.ctx))
+    msg_type = JointState if topic == 'joint_states' else PoseStamped
+    pub = injector.create_publisher(msg_type, topic, 10)
+    running(h, ctrl, 0.5)
+    key = f'rejected.{topic}.{kind}'
+
+    send = every(lambda: pub.publish(make(injector)), 0.01)
+
+    def inject():
+        send()
+        return ctrl.counts()[key] > 0
+
+    assert h.until(inject, 30.0), f'{case} was never counted as {key}'
+    counts = ctrl.counts()
+    assert sum(v for k, v in counts.items() if k.startswith('rejected.')) == counts[key]
+    # Reported in /diagnostics, and the loop carries on as if nothing happened.
+    assert h.until(lambda: h.diag and any(
+        kv.key == key and int(kv.value) > 0 for kv in h.diag[-1].values), 10.0)
+    n = len(h.commands)
+    assert h.until(lambda: len(h.commands) > n + 100)
+    assert ctrl.state() is NodeState.RUNNING
+    assert finite_and_bounded(h.commands)
+    assert counts['saturated_commands'] == 0                    # nothing far-away got in
+    assert math.hypot(*ctrl._last.e) < 2e-3
+
+
+def test_stale_input_stops_the_arm_and_resume_is_smooth(h):
+    pl = plant(h)
+    ctrl = controller(h)
+    running(h, ctrl, 1.0)
+    pl.set_parameters([Parameter('dropout', value=1.0)])      # the measurements stop
+    assert h.until(lambda: ctrl.state() is NodeState.STALE)
+    n = len(h.commands)
+    assert h.until(lambda: len(h.commands) > n + 20)
+    assert all(not any(c) for c in h.commands[n + 2:])
+    assert ctrl.law.status is Status.WAITING                   # held: path time frozen
+    assert h.until(lambda: h.diag and h.diag[-1].level == DiagnosticStatus.ERROR, 5.0)
+    assert 'measurement older' in h.diag[-1].message
+    s_frozen = ctrl._last.path_time
+    h.spin_for(0.2)
+    assert ctrl._last.path_time == s_frozen
+
+    n = len(h.commands)
+    pl.set_parameters([Parameter('dropout', value=0.0)])
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING)
+    assert h.until(lambda: sum(1 for c in h.commands[n:] if any(c)) > 100)
+    moving = [c for c in h.commands[n:] if any(c)]
+    steps = [max(abs(a - b) for a, b in zip(u, v)) for u, v in zip(moving, moving[1:])]
+    print(f'resume: first command {max(map(abs, moving[0])):.4f} rad/s, largest change '
+          f'between commands {max(steps):.4f} rad/s')
+    assert max(map(abs, moving[0])) < 0.05                      # starts from rest: no jump
+    assert max(steps) < 0.5
+    assert ctrl.counts()['stale_events'] == 1
+    assert finite_and_bounded(h.commands)
+
+
+# ----------------------------------------------------------------------------- plant
+def test_plant_applies_fresh_commands_only(h):
+    pl = plant(h)
+    cmd_node = h.add(rclpy.create_node('commander', context=h.ctx))
+    pub = cmd_node.create_publisher(Float64MultiArray, 'joint_velocity_commands', 10)
+    rec = h.rec.record
+    assert h.until(lambda: rec.joint_velocity is not None)
+    u = (0.1, -0.2, 0.3, 0.0)
+    send = every(lambda: pub.publish(Float64MultiArray(data=list(u))))
+    assert h.until(lambda: send() or rec.joint_velocity == u, 30.0)
+    # One command, then silence: after command_timeout (0.05 s) the arm stands still.
+    assert h.until(lambda: rec.joint_velocity == (0.0,) * 4)
+    q = pl.q
+    h.spin_for(0.2)
+    assert pl.q == q and rec.joint_velocity == (0.0,) * 4
+
+    for i, bad in enumerate(([1.0, 2.0], [0.1, math.nan, 0.0, 0.0], [math.inf] * 4)):
+        send = every(lambda b=bad: pub.publish(Float64MultiArray(data=b)), 0.05)
+        assert h.until(lambda n=i, s=send: s() or sum(pl.ignored().values()) > n, 30.0)
+    ignored = pl.ignored()
+    assert ignored['wrong_length'] >= 1 and ignored['non_finite'] >= 2
+    h.spin_for(0.1)
+    assert pl.q == q
+
+
+# ------------------------------------------------------------------- clock and timing
+def test_clock_jump_back_stops_then_resumes_and_late_tick_has_no_spike(h):
+    """Sim time: the test drives /clock, so every tick comes where the test puts it."""
+    ctrl = controller(h, use_sim_time=True)
+    src = h.add(rclpy.create_node('sim', context=h.ctx))
+    clock = src.create_publisher(Clock, '/clock', 10)
+    pub_js = src.create_publisher(JointState, 'joint_states', 10)
+    pub_pose = src.create_publisher(PoseStamped, 'ee_pose', 10)
+
+    def advance(t_ns):
+        """Send a measurement stamped t, then the clock t; return True if a tick ran at t."""
+        js, pose = good_joint_state(src), good_pose(src)
+        for m in (js, pose):
+            set_stamp(m.header.stamp, t_ns)
+        send = every(lambda: pub_js.publish(js) or pub_pose.publish(pose))
+        h.until(lambda: send() or (ctrl._pose is not None and ctrl._pose[2] == t_ns), 2.0)
+        stamp = Clock(clock=Time(sec=t_ns // 10**9, nanosec=t_ns % 10**9))
+        tick = every(lambda: clock.publish(stamp))
+        return h.until(lambda: tick() or abs(ctrl._t_last - t_ns * 1e-9) < 1e-6, 2.0)
+
+    t, step = 100 * 10**9, 2_000_000
+    start = every(lambda: clock.publish(Clock(clock=Time(sec=100))))
+    assert h.until(lambda: start() or ctrl.get_clock().now().nanoseconds == t)
+    for _ in range(100):
+        t += step
+        advance(t)
+    assert ctrl.state() is NodeState.RUNNING, ctrl.counts()
+    n = len(h.commands)
+    t += 30_000_000
+    assert advance(t)                            # a 30 ms stall: stepped through, no spike
+    for _ in range(5):
+        t += step
+        advance(t)
+    assert h.until(lambda: len(h.commands) >= n + 6)
+    cmds = h.commands[n - 1:]
+    assert ctrl.counts()['stale_events'] == 0 and ctrl.law.status is Status.TRACKING
+    assert max(max(abs(a - b) for a, b in zip(u, v)) for u, v in zip(cmds, cmds[1:])) < 0.5
+
+    t = 50 * 10**9                               # the clock jumps back 50 s
+    while ctrl.counts()['clock_jumps_back'] == 0:
+        t += step
+        advance(t)
+        assert t < 51 * 10**9, 'the jump was not noticed'
+    assert h.until(lambda: h.commands and not any(h.commands[-1]))
+    for _ in range(20):
+        t += step
+        advance(t)
+    assert ctrl.state() is NodeState.RUNNING and ctrl.law.status is Status.TRACKING
+    assert ctrl.counts()['clock_jumps_back'] == 1
+    assert finite_and_bounded(h.commands)
+
+
+# -------------------------------------------------------------------------- property
+names = st.lists(st.sampled_from(JOINTS + ('joint5', '')), min_size=0, max_size=6)
+numbers = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.floats(-4.0, 4.0)
+events = st.lists(st.one_of(
+    st.tuples(st.just('js'), names, st.lists(numbers, max_size=6),
+              st.lists(numbers, max_size=6), st.integers(-10**9, 10**9)),
+    st.tuples(st.just('pose'), st.sampled_from(['base_link', 'world', '']), numbers, numbers,
+              numbers, st.integers(-10**9, 10**9)),
+    st.tuples(st.just('tick'))), min_size=1, max_size=30)
+
+
+def test_random_messages_never_give_a_bad_command(ctx):
+    node = ControllerNode(context=ctx)
+    sent = []
+    node._pub_cmd.publish = lambda msg: sent.append(tuple(msg.data))
+    clock = node.get_clock()
+
+    @settings(max_examples=300, deadline=None,
+              suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(events)
+    def check(evs):
+        node._on_reset(Trigger.Request(), Trigger.Response())
+        for ev in evs:
+            now = clock.now().nanoseconds
+            if ev[0] == 'js':
+                _, nm, pos, vel, dt = ev
+                msg = JointState(name=nm, position=pos, velocity=vel)
+                set_stamp(msg.header.stamp, max(0, now + dt))
+                node._on_joint_state(msg)
+                node._on_joint_state(good_joint_state(node))
+            elif ev[0] == 'pose':
+                _, frame, x, y, z, dt = ev
+                msg = PoseStamped()
+                msg.header.frame_id = frame
+                msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = x, y, z
+                set_stamp(msg.header.stamp, max(0, now + dt))
+                node._on_pose(msg)
+            else:
+                node._on_tick()
+        assert finite_and_bounded(sent)
+
+    try:
+        check()
+        assert sent, 'no command was ever produced'
+    finally:
+        node.destroy_node()

@@ -1,0 +1,155 @@
+"""One table, three consumers: the nodes' declarations, config/*.yaml and README.md agree."""
+
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+from rcl_interfaces.msg import ParameterType
+import yaml
+
+from adaptive_tracker import params
+from adaptive_tracker.paths import PAPER_PATHS
+
+REPO = Path(__file__).resolve().parents[1]
+FOREIGN = {'use_sim_time', 'start_type_description_service'}   # rclpy's own
+CARDIOID = {'path': 'cardioid', 'path_center': tuple(PAPER_PATHS['cardioid']['center']),
+            'path_size': PAPER_PATHS['cardioid']['size']}
+TYPES = {'bool': ParameterType.PARAMETER_BOOL, 'integer': ParameterType.PARAMETER_INTEGER,
+         'double': ParameterType.PARAMETER_DOUBLE, 'string': ParameterType.PARAMETER_STRING,
+         'double[]': ParameterType.PARAMETER_DOUBLE_ARRAY,
+         'string[]': ParameterType.PARAMETER_STRING_ARRAY}
+
+
+def load(name):
+    return yaml.safe_load((REPO / 'config' / name).read_text())
+
+
+def same(value, default):
+    if isinstance(default, tuple):
+        return isinstance(value, list) and len(value) == len(default) and all(
+            same(v, d) for v, d in zip(value, default))
+    if isinstance(default, float) and not isinstance(value, bool):
+        return isinstance(value, (int, float)) and float(value) == default
+    return type(value) is type(default) and value == default
+
+
+@pytest.mark.parametrize('name', ['paper_setup.yaml', 'paper_cardioid.yaml'])
+def test_config_has_every_parameter_of_both_nodes_and_each_passes_the_table(name):
+    data = load(name)
+    assert set(data) == set(params.TABLES)
+    for node, table in params.TABLES.items():
+        values = data[node]['ros__parameters']
+        assert list(values) == [s.name for s in table], node     # same names, table order
+        for s in table:
+            value = values[s.name]
+            value = tuple(value) if isinstance(value, list) else value
+            assert s.check(value) is None, (node, s.name, s.check(value))
+
+
+def test_paper_setup_yaml_is_the_table_defaults():
+    data = load('paper_setup.yaml')
+    for node, table in params.TABLES.items():
+        for s in table:
+            assert same(data[node]['ros__parameters'][s.name], s.default), (node, s.name)
+
+
+def test_paper_cardioid_yaml_differs_only_in_the_path():
+    data = load('paper_cardioid.yaml')
+    for node, table in params.TABLES.items():
+        for s in table:
+            want = CARDIOID.get(s.name, s.default) if node == 'adaptive_tracker' else s.default
+            assert same(data[node]['ros__parameters'][s.name], want), (node, s.name)
+
+
+def _section(text, title):
+    start = text.index(f'\n## {title}')
+    end = text.find('\n## ', start + 1)
+    return text[start:end if end >= 0 else len(text)]
+
+
+def test_readme_parameter_tables_are_exactly_the_generated_ones():
+    readme = (REPO / 'README.md').read_text()
+    generated = subprocess.run([sys.executable, '-m', 'adaptive_tracker.params'], cwd=REPO,
+                               capture_output=True, text=True, check=True).stdout
+    for table in params.TABLES.values():
+        assert params.markdown_table(table) in readme
+    rows = [line for line in _section(readme, 'Parameters').splitlines() if line.startswith('|')]
+    assert rows == [line for line in generated.splitlines() if line.startswith('|')]
+
+
+@pytest.mark.parametrize('node_name', sorted(params.TABLES))
+def test_node_declares_exactly_the_table(ctx, node_name):
+    from adaptive_tracker.controller_node import ControllerNode
+    from adaptive_tracker.plant_node import PlantNode
+
+    node = {'adaptive_tracker': ControllerNode, 'kinematic_plant': PlantNode}[node_name](
+        context=ctx)
+    try:
+        table = params.TABLES[node_name]
+        declared = set(node._parameters) - FOREIGN
+        assert declared == {s.name for s in table}
+        for s in table:
+            d = node.describe_parameter(s.name)
+            assert d.type == TYPES[s.kind], s.name
+            assert d.read_only == s.read_only, s.name
+            assert d.description.startswith(s.description), s.name
+            if s.unit:
+                assert d.description.endswith(f'[{s.unit}]'), s.name
+            if s.kind in ('double', 'double[]') and s.lo is not None:
+                r, = d.floating_point_range
+                assert (r.from_value, r.to_value) == (s.lo, s.hi), s.name
+            if s.kind == 'integer' and s.lo is not None:
+                r, = d.integer_range
+                assert (r.from_value, r.to_value) == (s.lo, s.hi), s.name
+            if s.choices:
+                assert all(c in d.additional_constraints for c in s.choices)
+            value = node.get_parameter(s.name).value
+            assert same(list(value) if s.kind.endswith('[]') else value, s.default), s.name
+    finally:
+        node.destroy_node()
+
+
+def _with_yaml(ctx, tmp_path, text, node_cls=None):
+    from adaptive_tracker.controller_node import ControllerNode
+
+    path = tmp_path / 'params.yaml'
+    path.write_text(text)
+    return (node_cls or ControllerNode)(context=ctx,
+                                        cli_args=['--ros-args', '--params-file', str(path)])
+
+
+def test_yaml_integers_are_accepted_for_doubles(ctx, tmp_path):
+    node = _with_yaml(ctx, tmp_path, 'adaptive_tracker:\n  ros__parameters:\n'
+                      '    k1: 20\n    max_joint_velocity: 3\n    path_center: [1, 0]\n')
+    try:
+        for name, want in (('k1', 20.0), ('max_joint_velocity', 3.0)):
+            p = node.get_parameter(name)
+            assert p.type_.value == ParameterType.PARAMETER_DOUBLE and p.value == want
+        assert list(node.get_parameter('path_center').value) == [1.0, 0.0]
+        assert node.law.config.k1 == 20.0 and node.law.path.center == (1.0, 0.0)
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('line, names', [
+    ('k_1: 5.0', 'k_1'),                 # misspelt: refused, not silently ignored
+    ('k1: -3.0', 'k1'),
+    ('path: square', 'path'),
+    ('a_nominal: [0.25, 0.25, 0.12]', 'a_nominal'),
+    ('k3: 1000000.0', 'k3'),             # in range, unstable at 500 Hz
+])
+def test_bad_yaml_fails_at_start_naming_the_parameter(ctx, tmp_path, line, names):
+    from adaptive_tracker.node_support import ConfigError
+
+    with pytest.raises(ConfigError, match=names):
+        _with_yaml(ctx, tmp_path, f'adaptive_tracker:\n  ros__parameters:\n    {line}\n')
+
+
+def test_bad_plant_yaml_fails_at_start(ctx, tmp_path):
+    from adaptive_tracker.node_support import ConfigError
+    from adaptive_tracker.plant_node import PlantNode
+
+    with pytest.raises(ConfigError, match='q0'):
+        _with_yaml(ctx, tmp_path, 'kinematic_plant:\n  ros__parameters:\n    q0: [0.0, 0.0]\n',
+                   PlantNode)
