@@ -259,12 +259,19 @@ class AdaptiveLaw:
         """Return a_hat to nominal and restart the filters and the path time."""
         self.a_hat = list(self.a_nominal)
         self._path_time = 0.0
+        self._resume = False
         self.status = Status.WAITING
 
     def hold(self) -> None:
-        """Mark the arm as stopped: freeze the path time and re-prime at the next step."""
+        """Mark the arm as stopped: re-prime at the next step, on the path where the arm is.
+
+        The arm may coast for a while after the last command (a plant holds it until its
+        timeout), so the path resumes at the point nearest the arm within a quarter period
+        around where it stopped, not at the frozen path time.
+        """
         if self.status is Status.TRACKING:
             self.status = Status.WAITING
+            self._resume = True
 
     def desired(self, t: float) -> Tuple[float, ...]:
         """Return x_d at time ``t`` on the current path-time clock (after the first step)."""
@@ -394,8 +401,26 @@ class AdaptiveLaw:
             s = tau + self._s_origin
         return s, self.path.position(s)
 
+    def _nearest_path_time(self, x, s0: float) -> float:
+        """Return s in [s0 - T/8, s0 + T/4] minimising |p(s) - x| (grid, then Newton)."""
+        T, p = self.path.period, self.path
+        grid = [s0 + T * (k / 64.0 - 0.125) for k in range(25)]
+        s = min(grid, key=lambda v: math.dist(p.position(v), x))
+        for _ in range(3):                 # Newton on f(s) = (p(s) - x) . p'(s)
+            pos, d1, d2 = p.evaluate(s)
+            r = [a - b for a, b in zip(pos, x)]
+            f = sum(a * b for a, b in zip(r, d1))
+            df = sum(a * a for a in d1) + sum(a * b for a, b in zip(r, d2))
+            if df <= 0.0:
+                break
+            s = min(max(s - f / df, grid[0]), grid[-1])
+        return s
+
     def _prime(self, t, q, qdot, x, snap) -> StepResult:
         """Start from the measurement: filters at zero, Delta x_hat = J_hat q_dot - x_dot_d."""
+        if self._resume:
+            self._path_time = self._nearest_path_time(x, self._path_time)
+            self._resume = False
         self._t_origin, self._s_origin = t, self._path_time
         s, xd, vd, _ = self._path(t)
         e = [xi - xdi for xi, xdi in zip(x, xd)]

@@ -88,3 +88,33 @@ def test_random_measurements_never_produce_a_bad_command(steps):
         assert len(res.qdot_cmd) == 4
         assert all(math.isfinite(u) and abs(u) <= cfg.max_joint_velocity + 1e-12
                    for u in res.qdot_cmd)
+
+
+def resume_after_coast(coast):
+    """Hold at t = 1.5 s; the plant coasts ``coast`` s on the last command, then rests."""
+    arm, cfg = PlanarArm(4), LawConfig()
+    law = AdaptiveLaw(arm, make_path('circle'), A_NOM, Q_INI, cfg, 500.0)
+    q, u, t, h = list(Q_INI), [0.0] * 4, 0.0, 0.002
+    errs, held = [], False
+    while t < 3.0:
+        if 1.5 <= t < 1.6:                      # stale: the node sends zeros and holds
+            if not held:
+                law.hold()
+                held = True
+            v = u if t < 1.5 + coast else [0.0] * 4
+            q = [qi + vi * h for qi, vi in zip(q, v)]
+            t += h
+            continue
+        res = law.step(t, q, [0.0] * 4 if held and t < 1.6 + h else u, arm.fk(q, A_TRUE))
+        errs.append((t, math.hypot(*res.e), max(map(abs, res.qdot_cmd))))
+        u = list(res.qdot_cmd)
+        q = [qi + ui * h for qi, ui in zip(q, u)]
+        t += h
+    return max(e for t, e, _ in errs if t > 1.6), law
+
+
+@pytest.mark.parametrize('coast', [0.0, 0.02, 0.05])
+def test_resume_after_a_stop_starts_where_the_arm_is(coast):
+    worst, law = resume_after_coast(coast)
+    print(f'coast {coast * 1e3:.0f} ms: max |e| after resume {worst * 1e3:.3f} mm')
+    assert worst < 1e-3
