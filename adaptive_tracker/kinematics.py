@@ -72,6 +72,13 @@ class ArmModel(ABC):
         """Return J(q, a) without checking the arguments."""
         return self.jacobian(q, a)
 
+    def jacobian_gram(self, q: Sequence[float], a: Sequence[float], w=None):
+        """Return J(q, a) (m = 2), the entries (00, 01, 11) of J J^T and J w (0 if no w)."""
+        J0, J1 = self.jacobian_unchecked(q, a)
+        g = (sum(map(mul, J0, J0)), sum(map(mul, J0, J1)), sum(map(mul, J1, J1)))
+        jw = (0.0, 0.0) if w is None else (sum(map(mul, J0, w)), sum(map(mul, J1, w)))
+        return [J0, J1], g, jw
+
     def fk(self, q: Sequence[float], a: Sequence[float]) -> Tuple[float, ...]:
         """Return the end-effector position x = f(q, a) = Phi(q) a (Eq. 1)."""
         check_vector('a', a, self.l)
@@ -98,8 +105,15 @@ class PlanarArm(ArmModel):
 
     def param_matrix_unchecked(self, q):
         """Return [cos theta_i], [sin theta_i] without checking q."""
-        th = list(accumulate(q))
-        return [list(map(math.cos, th)), list(map(math.sin, th))]
+        n = len(q)
+        c, s = [0.0] * n, [0.0] * n
+        cos, sin = math.cos, math.sin
+        th = 0.0
+        for j in range(n):          # an explicit loop beats accumulate + map for small n
+            th += q[j]
+            c[j] = cos(th)
+            s[j] = sin(th)
+        return [c, s]
 
     def param_matrix(self, q):
         """Return Phi(q) = [[cos theta_i], [sin theta_i]]."""
@@ -114,16 +128,40 @@ class PlanarArm(ArmModel):
 
     def jacobian_unchecked(self, q, a):
         """Return J(q, a) without checking the arguments."""
-        th = list(accumulate(q))
-        c = list(map(mul, a, map(math.cos, th)))
-        s = list(map(mul, a, map(math.sin, th)))
-        c.reverse()
-        s.reverse()
-        j0 = [-v for v in accumulate(s)]
-        j1 = list(accumulate(c))
-        j0.reverse()
-        j1.reverse()
-        return [j0, j1]
+        return self.jacobian_gram(q, a)[0]
+
+    def jacobian_gram(self, q, a, w=None):
+        """Return J(q, a), the entries (00, 01, 11) of J J^T and J w (zeros if w is None).
+
+        One forward pass (angles, a_i (-sin, cos) theta_i) and one backward pass (the
+        suffix sums, with J J^T accumulated on the way): the law's hot path.  Explicit
+        loops: for n = 4 they take 1.0 us where accumulate + map take 1.7 us.
+        """
+        n = len(q)
+        J0, J1 = [0.0] * n, [0.0] * n
+        cos, sin = math.cos, math.sin
+        th = 0.0
+        for j in range(n):
+            th += q[j]
+            aj = a[j]
+            J0[j] = -aj * sin(th)
+            J1[j] = aj * cos(th)
+        A0 = A1 = g00 = g01 = g11 = 0.0
+        for j in range(n - 1, -1, -1):
+            A0 += J0[j]
+            A1 += J1[j]
+            J0[j] = A0
+            J1[j] = A1
+            g00 += A0 * A0
+            g01 += A0 * A1
+            g11 += A1 * A1
+        jw0 = jw1 = 0.0
+        if w is not None:
+            for j in range(n):
+                wj = w[j]
+                jw0 += J0[j] * wj
+                jw1 += J1[j] * wj
+        return [J0, J1], (g00, g01, g11), (jw0, jw1)
 
     def regressor(self, q, qdot):
         """Return Y_k(q, q_dot): column i is omega_i (-sin theta_i, cos theta_i)."""

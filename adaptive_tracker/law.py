@@ -26,7 +26,6 @@ import collections
 from dataclasses import dataclass, fields, replace
 import enum
 import math
-from operator import mul
 from typing import Mapping, NamedTuple, Optional, Sequence, Tuple
 
 from adaptive_tracker import params as _params
@@ -107,6 +106,9 @@ class StepResult(NamedTuple):
     saturated: bool               # the command was scaled to max_joint_velocity
     sigma_min: float              # smallest singular value of J_hat, m
     status: Status
+
+
+_TRACKING, _FAULT = Status.TRACKING, Status.FAULT   # module constants: cheaper than Status.X
 
 
 def repeat_weight(s: float, period: float, k_max: float) -> float:
@@ -232,6 +234,7 @@ class AdaptiveLaw:
         self.config = None
         self._hist = collections.deque(maxlen=256)   # (start time, command) sent
         self._fast = model.m == 2      # the unrolled path; the generic one serves any m
+        self._last_position = (math.nan, None)   # (s, x_d(s)) of the last _position
         self.set_config(config)
         self.reset()
 
@@ -250,6 +253,9 @@ class AdaptiveLaw:
         self._a_lo = [a * (1.0 - b) for a in self.a_nominal]
         self._a_hi = [a * (1.0 + b) for a in self.a_nominal]
         self.config = config
+        self._gains_adapt = (c.k1, c.k3, c.gamma, c.adaptation)
+        self._gains_finish = (c.k1, c.k3, c.k_max, c.repeatability, c.max_joint_velocity,
+                              c.damping, c.singular_threshold)
         if self._primed_state():
             self.a_hat = self._project(self.a_hat)
             for f in (self._fz, self._fZ):
@@ -315,29 +321,35 @@ class AdaptiveLaw:
             except (ModelError, TypeError) as err:
                 raise LawError(str(err)) from None
             raise LawError('inputs overflow: ' + repr((t, q, qdot, x)))
-        if self.status is Status.FAULT:
+        status = self.status
+        if status is _FAULT:
             raise LawError('the law is in FAULT after a non-finite internal state; call reset()')
-        if self.status is Status.TRACKING:
+        if status is _TRACKING:
             dt = t - self._t_prev
             if not 0.0 < dt <= self.MAX_GAP:
                 # The clock jumped (backwards, or by more than any stall): the arm did not.
                 # Re-base every stored time so this tick counts as one nominal period.
                 self._rebase(dt - self.h)
                 dt = self.h
-        if self.status is not Status.TRACKING:
+        else:
             self._hist.clear()
             self._hist.append((-math.inf, list(qdot)))
-        tq = t if t_q is None else min(t_q, t)
-        tx = t if t_x is None else min(t_x, t)
-        q_now = self._advance(q, tq, t) if tq < t else list(q)
-        q_x = self._advance(q, tq, tx) if tx != tq else q
-        snap = (tx, q_x, list(x))            # a consistent measurement at time tx
-        if tx < t:
-            x = [xi + sum((p1 - p0) * aj for p1, p0, aj in zip(r1, r0, self.a_hat))
-                 for xi, r1, r0 in zip(x, m.param_matrix_unchecked(q_now),
-                                       m.param_matrix_unchecked(q_x))]
+        if t_q is None and t_x is None:      # the common case: q and x measured at t
+            q_now = list(q)
+            x = list(x)
+            snap = (t, q_now, x)
+        else:
+            tq = t if t_q is None else min(t_q, t)
+            tx = t if t_x is None else min(t_x, t)
+            q_now = self._advance(q, tq, t) if tq < t else list(q)
+            q_x = self._advance(q, tq, tx) if tx != tq else q
+            snap = (tx, q_x, list(x))        # a consistent measurement at time tx
+            if tx < t:
+                x = [xi + sum((p1 - p0) * aj for p1, p0, aj in zip(r1, r0, self.a_hat))
+                     for xi, r1, r0 in zip(x, m.param_matrix_unchecked(q_now),
+                                           m.param_matrix_unchecked(q_x))]
         try:
-            if self.status is Status.WAITING:
+            if status is not _TRACKING:
                 out = self._prime(t, q_now, qdot, x, snap)
             elif self._fast:
                 out = self._track2(t, q_now, x, dt, snap)
@@ -361,18 +373,26 @@ class AdaptiveLaw:
                                        maxlen=self._hist.maxlen)
 
     def _advance(self, q, t0, t1):
-        """Return q moved from time t0 to t1 by the held commands sent (t1 < t0: backwards)."""
+        """Return q moved from time t0 to t1 by the held commands sent (t1 < t0: backwards).
+
+        Walks the history from the newest command back to the first one that started
+        before the interval: the cost is the commands in [t0, t1], not the history length.
+        """
         sign, lo, hi = (1.0, t0, t1) if t1 >= t0 else (-1.0, t1, t0)
         out = list(q)
-        hist = self._hist
-        for k, (ts, u) in enumerate(hist):
-            te = hist[k + 1][0] if k + 1 < len(hist) else math.inf
+        te = math.inf
+        k = len(self._hist)
+        for ts, u in reversed(self._hist):
+            k -= 1
             if k == 0:
                 ts = -math.inf            # the oldest command stands for all before it
             dt = min(hi, te) - max(lo, ts)
             if dt > 0.0:
                 for j, uj in enumerate(u):
                     out[j] += sign * uj * dt
+            if ts <= lo:
+                break
+            te = ts
         return out
 
     def _primed_state(self) -> bool:
@@ -391,7 +411,7 @@ class AdaptiveLaw:
             dd * sd * sd + d * sdd for d, dd in zip(dp, ddp))
 
     def _position(self, t: float):
-        """Path time s(t) and x_d(s) only."""
+        """Path time s(t) and x_d(s) only; x_d of the last s is reused (ticks of h repeat it)."""
         tau = t - self._t_origin
         if tau < 0.0:
             tau = 0.0
@@ -399,27 +419,15 @@ class AdaptiveLaw:
             s = ramp(tau, self.config.smooth_start_duration)[0] + self._s_origin
         else:
             s = tau + self._s_origin
-        return s, self.path.position(s)
-
-    def _nearest_path_time(self, x, s0: float) -> float:
-        """Return s in [s0 - T/8, s0 + T/4] minimising |p(s) - x| (grid, then Newton)."""
-        T, p = self.path.period, self.path
-        grid = [s0 + T * (k / 64.0 - 0.125) for k in range(25)]
-        s = min(grid, key=lambda v: math.dist(p.position(v), x))
-        for _ in range(3):                 # Newton on f(s) = (p(s) - x) . p'(s)
-            pos, d1, d2 = p.evaluate(s)
-            r = [a - b for a, b in zip(pos, x)]
-            f = sum(a * b for a, b in zip(r, d1))
-            df = sum(a * a for a in d1) + sum(a * b for a, b in zip(r, d2))
-            if df <= 0.0:
-                break
-            s = min(max(s - f / df, grid[0]), grid[-1])
-        return s
+        last = self._last_position
+        if last[0] != s:
+            last = self._last_position = (s, self.path.position(s))
+        return last
 
     def _prime(self, t, q, qdot, x, snap) -> StepResult:
         """Start from the measurement: filters at zero, Delta x_hat = J_hat q_dot - x_dot_d."""
         if self._resume:
-            self._path_time = self._nearest_path_time(x, self._path_time)
+            self._path_time = self.path.nearest(x, self._path_time)
             self._resume = False
         self._t_origin, self._s_origin = t, self._path_time
         s, xd, vd, _ = self._path(t)
@@ -471,8 +479,11 @@ class AdaptiveLaw:
         self.a_hat = self._project(a)
 
     def _track2(self, t, q, x, dt, snap) -> StepResult:
-        """``_track`` for m = 2, unrolled (same arithmetic; test_core_law checks to 1e-12)."""
-        c = self.config
+        """``_track`` for m = 2: the filters and Eq. (26d) in one pass over the parameters.
+
+        Same arithmetic as _track + _adapt (test_core_law and test_reference check to 1e-12);
+        the 2 x 2 systems in closed form, the gains unpacked once, no PositionHighPass calls.
+        """
         e21, e22, _, _ = self._nominal if abs(dt - self.h) < 1e-12 else self._em.coeffs(dt)
         (e0, e1), (r0, r1) = self._e, self._r
         r0, r1 = e21 * e0 + e22 * r0, e21 * e1 + e22 * r1
@@ -480,92 +491,136 @@ class AdaptiveLaw:
         e0, e1 = x[0] - xd[0], x[1] - xd[1]
         tm, q_m, x_m = snap
         dtm = tm - self._tm
-        if dtm > 1e-9:
+        if dtm > 1e-9:                   # a new measurement: filters and (26d) in its time
             P0, P1 = self.model.param_matrix_unchecked(q_m)
-            flat = P0 + P1
-            W = self._fZ.update(flat, dtm)
-            y0, y1 = self._fz.update(x_m, dtm)
-            if c.adaptation:
+            ll = len(P0)
+            fZ, fz = self._fZ, self._fz
+            lam = fZ.lam
+            b = math.exp(-lam * dtm)      # PositionHighPass.update, both filters, in place
+            ob = 1.0 - b
+            Z, zx, old = fZ.z, fz.z, self._phi
+            xm0, xm1 = x_m[0], x_m[1]
+            z0 = b * zx[0] + ob * xm0
+            z1 = b * zx[1] + ob * xm1
+            zx[0], zx[1] = z0, z1
+            k1, k3, gamma, adaptation = self._gains_adapt
+            if not adaptation:
+                for j in range(2 * ll):
+                    Z[j] = b * Z[j] + ob * (P0[j] if j < ll else P1[j - ll])
+            else:
                 if tm == t:
                     m0, m1 = e0, e1
                 else:
                     xdm = self._position(tm)[1]
                     m0, m1 = x_m[0] - xdm[0], x_m[1] - xdm[1]
-                k1, k3, ll = c.k1, c.k3, self.model.l
-                old = self._phi
-                D0 = [a - b for a, b in zip(P0, old)]
-                D1 = [a - b for a, b in zip(P1, old[ll:])]
+                D0, D1, W0, W1 = [0.0] * ll, [0.0] * ll, [0.0] * ll, [0.0] * ll
+                d00 = d01 = d11 = 0.0
+                for j in range(ll):
+                    p0, p1 = P0[j], P1[j]
+                    zc = b * Z[j] + ob * p0
+                    zs = b * Z[ll + j] + ob * p1
+                    Z[j], Z[ll + j] = zc, zs
+                    W0[j], W1[j] = lam * (p0 - zc), lam * (p1 - zs)   # lambda (Phi - Z)
+                    d0, d1 = p0 - old[j], p1 - old[ll + j]            # int Y_k dt
+                    D0[j], D1[j] = d0, d1
+                    d00 += d0 * d0
+                    d01 += d0 * d1
+                    d11 += d1 * d1
                 g0 = k1 * (r0 + k1 * m0) + k3 * m0
                 g1 = k1 * (r1 + k1 * m1) + k3 * m1
                 cc = (k1 * k1 + k3) * (1.0 + (t - tm) / dtm) ** 2
-                a11 = 1.0 + cc * sum(map(mul, D0, D0))
-                a12 = cc * sum(map(mul, D0, D1))
-                a22 = 1.0 + cc * sum(map(mul, D1, D1))
+                a11, a12, a22 = 1.0 + cc * d00, cc * d01, 1.0 + cc * d11
                 det = a11 * a22 - a12 * a12
                 h0, h1 = (a22 * g0 - a12 * g1) / det, (a11 * g1 - a12 * g0) / det
-                a = [aj + d0 * h0 + d1 * h1 for aj, d0, d1 in zip(self.a_hat, D0, D1)]
-                if c.gamma > 0.0:
-                    cg = dtm * c.gamma
-                    W0, W1 = W[:ll], W[ll:]
-                    b0 = sum(map(mul, W0, a)) - y0
-                    b1 = sum(map(mul, W1, a)) - y1
-                    a11 = 1.0 + cg * sum(map(mul, W0, W0))
-                    a12 = cg * sum(map(mul, W0, W1))
-                    a22 = 1.0 + cg * sum(map(mul, W1, W1))
+                a_hat, lo, hi = self.a_hat, self._a_lo, self._a_hi
+                a = [0.0] * ll
+                if gamma > 0.0:
+                    cg = dtm * gamma
+                    b0 = -lam * (xm0 - z0)    # W a - y, with y = lambda (x - z)
+                    b1 = -lam * (xm1 - z1)
+                    w00 = w01 = w11 = 0.0
+                    for j in range(ll):
+                        aj = a_hat[j] + D0[j] * h0 + D1[j] * h1
+                        a[j] = aj
+                        w0, w1 = W0[j], W1[j]
+                        b0 += w0 * aj
+                        b1 += w1 * aj
+                        w00 += w0 * w0
+                        w01 += w0 * w1
+                        w11 += w1 * w1
+                    a11, a12, a22 = 1.0 + cg * w00, cg * w01, 1.0 + cg * w11
                     det = a11 * a22 - a12 * a12
                     z0 = cg * (a22 * b0 - a12 * b1) / det
                     z1 = cg * (a11 * b1 - a12 * b0) / det
-                    a = [aj - w0 * z0 - w1 * z1 for aj, w0, w1 in zip(a, W0, W1)]
-                self.a_hat = [lo if v < lo else hi if v > hi else v
-                              for v, lo, hi in zip(a, self._a_lo, self._a_hi)]
-            self._phi, self._tm = flat, tm
+                    for j in range(ll):
+                        v = a[j] - W0[j] * z0 - W1[j] * z1
+                        a[j] = lo[j] if v < lo[j] else hi[j] if v > hi[j] else v
+                else:
+                    for j in range(ll):
+                        v = a_hat[j] + D0[j] * h0 + D1[j] * h1
+                        a[j] = lo[j] if v < lo[j] else hi[j] if v > hi[j] else v
+                self.a_hat = a
+            self._phi, self._tm = P0 + P1, tm
         return self._finish2(t, q, s, xd, e0, e1, r0, r1)
 
     def _finish2(self, t, q, s, xd, e0, e1, r0, r1) -> StepResult:
-        """``_finish`` for m = 2, unrolled."""
-        c, h = self.config, self.h
+        """``_finish`` for m = 2: J_hat, J_hat J_hat^T and J_hat w from one model call."""
+        h = self.h
+        k1, k3, k_max, repeatability, vmax, mu, eps = self._gains_finish
         _, _, i21, i22 = self._nominal
         s_next, xdn = self._position(t + h)
         v0 = (xdn[0] - xd[0] + i21 * e0 + i22 * r0) / h
         v1 = (xdn[1] - xd[1] + i21 * e1 + i22 * r1) / h
         hh = 0.5 * h
-        q_mid = [qi + hh * ui for qi, ui in zip(q, self._u)]
-        J0, J1 = self.model.jacobian_unchecked(q_mid, self.a_hat)
-        K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
-            if c.repeatability else 0.0
+        up = self._u
+        n = len(up)
+        q_mid = [0.0] * n
+        for j in range(n):
+            q_mid[j] = q[j] + hh * up[j]
+        K = repeat_weight(0.5 * (s + s_next), self.path.period, k_max) if repeatability else 0.0
         if K:
-            w = [K * (qi0 - qi) for qi0, qi in zip(self.q_ini, q_mid)]
-            v0 -= sum(map(mul, J0, w))
-            v1 -= sum(map(mul, J1, w))
-        g00, g01, g11 = sum(map(mul, J0, J0)), sum(map(mul, J0, J1)), sum(map(mul, J1, J1))
+            qi = self.q_ini
+            w = [0.0] * n
+            for j in range(n):
+                w[j] = K * (qi[j] - q_mid[j])
+        else:
+            w = None
+        (J0, J1), (g00, g01, g11), (jw0, jw1) = self.model.jacobian_gram(q_mid, self.a_hat, w)
+        v0 -= jw0
+        v1 -= jw1
         lmin = 0.5 * (g00 + g11) - math.sqrt(0.25 * (g00 - g11) ** 2 + g01 * g01)
         sigma = math.sqrt(lmin) if lmin > 0.0 else 0.0
-        eps = c.singular_threshold
         if sigma < eps:
-            if sigma == 0.0 and c.damping == 0.0:
+            if sigma == 0.0 and mu == 0.0:
                 raise LawError('J_hat is singular and damping is 0')
-            mu2 = c.damping * c.damping * (1.0 - (sigma / eps) ** 2)
+            mu2 = mu * mu * (1.0 - (sigma / eps) ** 2)
             g00 += mu2
             g11 += mu2
         det = g00 * g11 - g01 * g01
         z0, z1 = (g11 * v0 - g01 * v1) / det, (g00 * v1 - g01 * v0) / det
-        if K:
-            u = [wj + a * z0 + b * z1 for wj, a, b in zip(w, J0, J1)]
-        else:
-            u = [a * z0 + b * z1 for a, b in zip(J0, J1)]
-        peak = max(map(abs, u))
-        saturated = peak > c.max_joint_velocity
+        u = [0.0] * n
+        peak = 0.0
+        for j in range(n):
+            uj = J0[j] * z0 + J1[j] * z1
+            if w is not None:
+                uj += w[j]
+            u[j] = uj
+            if uj > peak:
+                peak = uj
+            elif -uj > peak:
+                peak = -uj
+        saturated = peak > vmax
         if saturated:
-            k = c.max_joint_velocity / peak
-            u = [ui * k for ui in u]
+            k = vmax / peak
+            for j in range(n):
+                u[j] *= k
         self._u = u
         self._hist.append((t, u))
         e, r = (e0, e1), (r0, r1)
         self._t_prev, self._e, self._r = t, e, r
         self._path_time = s
-        k1 = c.k1
         s0, s1 = r0 + k1 * e0, r1 + k1 * e1
-        V = 0.5 * (s0 * s0 + s1 * s1) + 0.5 * c.k3 * (e0 * e0 + e1 * e1)
+        V = 0.5 * (s0 * s0 + s1 * s1) + 0.5 * k3 * (e0 * e0 + e1 * e1)
         return StepResult(tuple(u), e, r, tuple(self.a_hat), V, K, s, xd, saturated, sigma,
                           self.status)
 

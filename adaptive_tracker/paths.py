@@ -49,6 +49,21 @@ class Path:
         return (cx + r * (2 * math.sin(w * s) - math.sin(2 * w * s)),
                 cy + r * (2 * math.cos(w * s) - math.cos(2 * w * s)))
 
+    def nearest(self, x, s0: float) -> float:
+        """Return s in [s0 - T/8, s0 + T/4] minimising |p(s) - x| (grid, then Newton)."""
+        T = self.period
+        grid = [s0 + T * (k / 64.0 - 0.125) for k in range(25)]
+        s = min(grid, key=lambda v: math.dist(self.position(v), x))
+        for _ in range(3):                 # Newton on f(s) = (p(s) - x) . p'(s)
+            pos, d1, d2 = self.evaluate(s)
+            r = [a - b for a, b in zip(pos, x)]
+            f = sum(a * b for a, b in zip(r, d1))
+            df = sum(a * a for a in d1) + sum(a * b for a, b in zip(r, d2))
+            if df <= 0.0:
+                break
+            s = min(max(s - f / df, grid[0]), grid[-1])
+        return s
+
     def evaluate(self, s: float) -> Tuple[Vec, Vec, Vec]:
         """Return p(s), dp/ds, d2p/ds2."""
         w, r = self.omega, self.size
