@@ -1,0 +1,758 @@
+"""Benchmark: prints the figures of docs/performance.md from one run; it asserts nothing.
+
+``python -m adaptive_tracker.bench`` (``bash scripts/bench``, ``make bench``) measures, in
+this order, on this machine:
+
+(a) one control step, median and p99 in us, for planar arms of n = 4, 7, 20 joints:
+    ``AdaptiveLaw.step`` (the fast law), ``ReferenceLaw.step`` (reference.py, plain numpy)
+    and ``NaiveLaw.step`` (below: the textbook numpy transcription with ``np.linalg.pinv``),
+    all fed the same measurements of one closed-loop run, with the ratios;
+(b) offline simulation: ``simulate.run`` for three periods at 1 kHz (wall time, steps/s),
+    and ``batch.monte_carlo`` for 1000 runs of one period, vectorised over runs;
+(c) message conversion: JointState and PoseStamped in (helper readers of conversions.py),
+    Float64MultiArray out, and rclpy's own conversion cost (serialize_message, publish);
+(d) the live loop: plant and controller as two processes, and a trivial 1 kHz rclpy timer
+    as a third (the platform floor, in the same run), for each executor and rate; see
+    ``live_phase`` for what is measured and how.
+
+``--quick`` shortens everything (about 25 s instead of 4-5 min); ``--skip live`` etc.
+leave sections out.  ROS_DOMAIN_ID is drawn in 1..100 unless set, and discovery is kept
+on localhost.
+"""
+
+import argparse
+from array import array
+import gc
+import json
+import math
+import os
+import platform
+import random
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Dict, List, Sequence
+
+import numpy as np
+
+from adaptive_tracker import params
+from adaptive_tracker.batch import monte_carlo, paper_arm
+from adaptive_tracker.kinematics import PlanarArm
+from adaptive_tracker.law import AdaptiveLaw, LawConfig, LawError, StepResult
+from adaptive_tracker.paths import make_path
+from adaptive_tracker.reference import ReferenceLaw
+from adaptive_tracker.simulate import plant_step, run
+
+SIZES = (4, 7, 20)
+
+
+# ------------------------------------------------------------------ the numpy baseline
+class NaiveLaw(ReferenceLaw):
+    """The law as a first numpy transcription would write it: np.linalg.pinv, fresh arrays.
+
+    State, priming and adaptation are ReferenceLaw's; the command is the paper's (26b)-(26c)
+    with sigma_min from a full SVD and the (damped) pseudo-inverse from ``np.linalg.pinv``
+    of [J; mu I] (damped least squares is the pseudo-inverse of the stacked matrix).
+    """
+
+    def _finish(self, t, q, s, xd, e, r) -> StepResult:
+        from adaptive_tracker.law import repeat_weight
+        c, h, n = self.config, self.h, self.model.n
+        _, _, i21, i22 = self.nominal
+        s_next, xd_next, _ = self.reference(t + h)
+        v = (xd_next - xd + i21 * e + i22 * r) / h
+        q_mid = q + 0.5 * h * self.u
+        J = self.jacobian(q_mid, self.a_hat)
+        sigma = float(np.linalg.svd(J)[1][-1])
+        mu2 = c.damping ** 2 * (1.0 - (sigma / c.singular_threshold) ** 2) \
+            if sigma < c.singular_threshold else 0.0
+        if mu2 > 0.0:
+            J_pinv = np.linalg.pinv(np.vstack([J, math.sqrt(mu2) * np.eye(n)]))[:, :len(J)]
+        else:
+            J_pinv = np.linalg.pinv(J)
+        K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
+            if c.repeatability else 0.0
+        u = J_pinv @ v + (np.eye(n) - J_pinv @ J) @ (K * (self.q_ini - q_mid))
+        peak = float(np.max(np.abs(u)))
+        saturated = peak > c.max_joint_velocity
+        if saturated:
+            u = u * (c.max_joint_velocity / peak)
+        self.u = u
+        self.history = (self.history + [(t, u)])[-self.HISTORY:]
+        self.t_prev, self.e, self.r = t, e, r
+        self.path_time = s
+        return StepResult(tuple(u.tolist()), tuple(e.tolist()), tuple(r.tolist()),
+                          tuple(self.a_hat.tolist()), self.lyapunov(e, r), K, s,
+                          tuple(xd.tolist()), saturated, sigma, self.status)
+
+
+# ------------------------------------------------------------------------ helpers
+def pct(values: Sequence[float], p: float) -> float:
+    """Return the p-th percentile (0-100) of ``values``, nearest rank."""
+    v = sorted(values)
+    if not v:
+        return math.nan
+    return v[min(len(v) - 1, max(0, int(math.ceil(p / 100.0 * len(v))) - 1))]
+
+
+def machine() -> Dict[str, str]:
+    """Return what the figures depend on: CPUs, CPU model, Python, numpy, load."""
+    model = 'unknown'
+    try:
+        with open('/proc/cpuinfo') as f:
+            for line in f:
+                if line.startswith('model name'):
+                    model = line.split(':', 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        load = '%.2f %.2f %.2f' % os.getloadavg()
+    except OSError:
+        load = '?'
+    return {'nproc': str(os.cpu_count()), 'cpu': model,
+            'python': platform.python_version(), 'numpy': np.__version__, 'load': load}
+
+
+def header(title: str) -> None:
+    """Print a section title."""
+    print(f'\n== {title}')
+
+
+# ------------------------------------------------------------------- (a) one step
+def step_inputs(n: int, steps: int):
+    """Return (law args, measurements) of a closed loop run by the fast law, n joints."""
+    a_true, a_nom, q_ini = paper_arm(n)
+    args = (PlanarArm(n), make_path('circle'), a_nom, q_ini, LawConfig.paper(), 1000.0)
+    law = AdaptiveLaw(*args)
+    arm = args[0]
+    q, u, t, meas = list(q_ini), [0.0] * n, 0.0, []
+    for _ in range(steps):
+        x = arm.fk(q, a_true)
+        meas.append((t, list(q), list(u), list(x)))
+        u = list(law.step(t, q, u, x).qdot_cmd)
+        q = plant_step(q, u, 1e-3)
+        t += 1e-3
+    return args, meas
+
+
+def time_steps(law, meas, as_array: bool) -> List[float]:
+    """Return the wall time of each ``law.step`` over ``meas``, in us; and the commands."""
+    pc = time.perf_counter_ns
+    out, cmds = [], []
+    for t, q, u, x in meas:
+        if as_array:
+            q, u, x = np.array(q), np.array(u), np.array(x)
+        t0 = pc()
+        res = law.step(t, q, u, x)
+        out.append((pc() - t0) * 1e-3)
+        cmds.append(res.qdot_cmd)
+    return out, cmds
+
+
+def bench_step(steps: int) -> Dict:
+    """Section (a): per-step time of the three implementations, same inputs, n = 4, 7, 20."""
+    header(f'(a) one control step, {steps} steps of a 1 kHz circle run per arm (us)')
+    print(f'{"n":>3} {"AdaptiveLaw":>21} {"ReferenceLaw":>21} {"NaiveLaw (pinv)":>21} '
+          f'{"naive/fast":>10} {"ref/fast":>8} {"max|du|":>8}')
+    print(f'{"":3} {"median":>10} {"p99":>10} {"median":>10} {"p99":>10} {"median":>10} '
+          f'{"p99":>10}')
+    rows = {}
+    for n in SIZES:
+        args, meas = step_inputs(n, steps)
+        res = {}
+        cmds = {}
+        for name, cls, as_array in (('fast', AdaptiveLaw, False),
+                                    ('reference', ReferenceLaw, True),
+                                    ('naive', NaiveLaw, True)):
+            times, cmds[name] = time_steps(cls(*args), meas, as_array)
+            times = times[1:]                    # the priming step is not a control step
+            res[name] = (statistics.median(times), pct(times, 99))
+        du = max(float(np.abs(np.subtract(cmds['fast'], cmds[k])).max())
+                 for k in ('reference', 'naive'))
+        f, r, nv = res['fast'], res['reference'], res['naive']
+        print(f'{n:3d} {f[0]:10.1f} {f[1]:10.1f} {r[0]:10.1f} {r[1]:10.1f} {nv[0]:10.1f} '
+              f'{nv[1]:10.1f} {nv[0] / f[0]:9.1f}x {r[0] / f[0]:7.1f}x {du:8.1e}')
+        rows[n] = {'fast': f, 'reference': r, 'naive': nv, 'max_du': du}
+    print('  max|du|: largest difference of any command component from the fast law, rad/s')
+    return rows
+
+
+def bench_delayed(steps: int) -> Dict:
+    """Time the fast step with measurements one tick old (t_q = t_x = t - h)."""
+    args, meas = step_inputs(4, steps)
+    law = AdaptiveLaw(*args)
+    pc = time.perf_counter_ns
+    times = []
+    prev = meas[0]
+    for m in meas:
+        t0 = pc()
+        law.step(m[0], prev[1], prev[2], prev[3], t_q=prev[0], t_x=prev[0])
+        times.append((pc() - t0) * 1e-3)
+        prev = m
+    times = times[1:]
+    out = (statistics.median(times), pct(times, 99))
+    print(f'  n = 4 with one-tick-old measurements (t_q, t_x given): median {out[0]:.1f} us, '
+          f'p99 {out[1]:.1f} us')
+    return {'delayed_fast': out}
+
+
+# ------------------------------------------------------------ (b) offline simulation
+def bench_offline(repeats: int, n_runs: int) -> Dict:
+    """Section (b): simulate.run for three periods; a vectorised Monte-Carlo batch."""
+    header('(b) offline simulation')
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        tr = run('circle', periods=3, rate_hz=1000.0)
+        walls.append(time.perf_counter() - t0)
+    ticks = len(tr.t)
+    best, med = min(walls), statistics.median(walls)
+    print(f'  simulate.run, circle, 3 periods at 1 kHz ({ticks} steps): '
+          f'median {med:.3f} s, best {best:.3f} s of {repeats}; {ticks / med:,.0f} steps/s')
+    t0 = time.perf_counter()
+    res = monte_carlo(n_runs, 0.1, 0, periods=1)
+    wall = time.perf_counter() - t0
+    steps = n_runs * len(res.t)
+    print(f'  batch.monte_carlo, {n_runs} runs x 1 period ({len(res.t)} ticks), a_true '
+          f'+-10 % of {list(params.PAPER_A_TRUE)}: {wall:.2f} s; {steps / wall:,.0f} '
+          f'run-steps/s')
+    after = res.max_e_after[res.finite] * 1e3
+    print(f'    per-run max|e| after s = {res.settle:.2f} s: median {np.median(after):.3f} mm, '
+          f'p99 {np.percentile(after, 99):.3f} mm; {int(res.finite.sum())}/{n_runs} finite')
+    return {'sim3_median_s': med, 'sim3_best_s': best, 'sim3_steps': ticks,
+            'batch_runs': n_runs, 'batch_s': wall}
+
+
+# ---------------------------------------------------------- (c) message conversion
+def bench_messages(reps: int) -> Dict:
+    """Section (c): the cost of turning messages into tuples and a command into a message."""
+    header(f'(c) message conversion, best of 5 x {reps} (us per call)')
+    from geometry_msgs.msg import PoseStamped
+    import rclpy
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    try:
+        from adaptive_tracker import conversions as conv
+    except ImportError:       # helper-2's module not there: plain field access
+        conv = None
+    names = list(params.DEFAULT_JOINTS)
+    q, u = list(params.PAPER_Q_INI), [0.1, -0.2, 0.3, -0.4]
+    js, pose, cmd = JointState(), PoseStamped(), Float64MultiArray()
+    js.name = names
+    pose.header.frame_id = 'base_link'
+    pose.pose.orientation.w = 1.0
+    stamp = [time.time_ns()]
+
+    def timed(fn) -> float:
+        best = math.inf
+        for _ in range(5):
+            t0 = time.perf_counter_ns()
+            for _ in range(reps):
+                fn()
+            best = min(best, (time.perf_counter_ns() - t0) / reps * 1e-3)
+        return best
+
+    rows = {}
+    if conv is not None:
+        jr, pr = conv.JointStateReader(names), conv.PoseReader('base_link')
+
+        def fill_js():
+            stamp[0] += 1000
+            conv.fill_joint_state(js, stamp[0], q, u)
+
+        def fill_pose():
+            conv.fill_pose(pose, stamp[0], 0.6, 0.3)
+
+        fill_js()
+        fill_pose()
+        rows['JointState in: JointStateReader.read'] = timed(lambda: jr.read(js))
+        rows['PoseStamped in: PoseReader.read'] = timed(lambda: pr.read(pose))
+        if hasattr(conv, 'JointHistory'):
+            hist = conv.JointHistory()
+            for k in range(16):
+                hist.add(stamp[0] + k, tuple(q), tuple(u))
+            rows['JointHistory.at (q at the pose stamp)'] = timed(
+                lambda: hist.at(stamp[0] + 7))
+        rows['fill JointState (plant side)'] = timed(fill_js)
+        rows['fill PoseStamped (plant side)'] = timed(fill_pose)
+    else:
+        js.position, js.velocity = q, u
+        rows['JointState in: tuple(position), tuple(velocity)'] = timed(
+            lambda: (tuple(js.position), tuple(js.velocity)))
+        rows['PoseStamped in: (p.x, p.y)'] = timed(
+            lambda: (pose.pose.position.x, pose.pose.position.y))
+    res = tuple(u)
+
+    def set_array():
+        cmd.data = array('d', res)
+
+    def set_list():
+        cmd.data = list(res)
+
+    rows["Float64MultiArray out: data = array('d', u)"] = timed(set_array)
+    rows['Float64MultiArray out: data = list(u)'] = timed(set_list)
+    set_array()
+    rows['serialize_message(Float64MultiArray)'] = timed(lambda: serialize_message(cmd))
+    rows['serialize_message(JointState)'] = timed(lambda: serialize_message(js))
+    rows['serialize_message(PoseStamped)'] = timed(lambda: serialize_message(pose))
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node('bench_messages', context=context)
+        pub = node.create_publisher(Float64MultiArray, 'bench_cmd', 10)
+        rows['publish(Float64MultiArray), no subscriber'] = timed(lambda: pub.publish(cmd))
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    rows.update(publish_matched(500 if reps < 10000 else 2000))
+    for k, v in rows.items():
+        print(f'  {k:62} {v:7.2f}')
+    return rows
+
+
+def publish_matched(count: int) -> Dict[str, float]:
+    """Median publish() time of a Float64MultiArray with a subscriber in another process."""
+    import rclpy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ)
+    env['PYTHONPATH'] = here + os.pathsep + env.get('PYTHONPATH', '')
+    sub = subprocess.Popen([sys.executable, '-m', 'adaptive_tracker.bench', '--child',
+                            'subscriber', '--out', os.devnull, '--end',
+                            str(time.monotonic_ns() + int(30e9))], env=env,
+                           start_new_session=True, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    rows = {}
+    try:
+        node = rclpy.create_node('bench_publisher', context=context)
+        pubs = {}
+        for topic, rel, depth in (('bench_reliable', ReliabilityPolicy.RELIABLE, 10),
+                                  ('bench_best_effort', ReliabilityPolicy.BEST_EFFORT, 1)):
+            pubs[topic] = node.create_publisher(Float64MultiArray, topic, QoSProfile(
+                reliability=rel, history=HistoryPolicy.KEEP_LAST, depth=depth))
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not all(
+                p.get_subscription_count() for p in pubs.values()):
+            time.sleep(0.05)
+        time.sleep(0.5)
+        msg = Float64MultiArray()
+        msg.data = array('d', [0.1, -0.2, 0.3, -0.4])
+        for topic, label in (('bench_reliable', 'reliable depth 10'),
+                             ('bench_best_effort', 'best effort depth 1')):
+            if not pubs[topic].get_subscription_count():
+                continue
+            times = []
+            for _ in range(count):
+                t0 = time.perf_counter_ns()
+                pubs[topic].publish(msg)
+                times.append((time.perf_counter_ns() - t0) * 1e-3)
+                time.sleep(0.001)
+            rows[f'publish, subscriber in another process, {label}'] = \
+                statistics.median(times)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+        os.killpg(sub.pid, signal.SIGTERM)       # our own child's group only
+        sub.wait()
+    return rows
+
+
+# --------------------------------------------------------------- (d) the live loop
+def _child(argv) -> int:
+    """Run one instrumented node until a monotonic deadline; write what it saw as JSON."""
+    ap = argparse.ArgumentParser()
+    ap.add_argument('--child', required=True,
+                    choices=('controller', 'plant', 'floor', 'subscriber'))
+    ap.add_argument('--out', required=True)
+    ap.add_argument('--end', type=int, required=True, help='CLOCK_MONOTONIC ns to stop at')
+    ap.add_argument('--rate', type=float, default=1000.0)
+    ap.add_argument('--executor', choices=('single', 'events'), default='single')
+    ap.add_argument('--trigger', choices=('timer', 'measurement'), default='timer')
+    ap.add_argument('--command-qos', choices=('reliable10', 'besteffort1'), default='reliable10')
+    ap.add_argument('--extras-every', type=int, default=1,
+                    help='controller: publish a_hat, e and x_d every Nth time only')
+    a = ap.parse_args(argv)
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.task import Future
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    mono, wall = time.monotonic_ns, time.time_ns
+    rec = {'ticks': [], 'steps': [], 'recv': [], 'busy': [], 'pub': [], 'law': []}
+    overrides = [Parameter('rate_hz', value=float(a.rate))]
+    if a.command_qos == 'besteffort1':
+        qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                         history=HistoryPolicy.KEEP_LAST, depth=1)
+    else:
+        qos = None
+    if a.child == 'subscriber':
+        from std_msgs.msg import Float64MultiArray
+        node = rclpy.create_node('bench_subscriber')
+        for topic, rel in (('bench_reliable', ReliabilityPolicy.RELIABLE),
+                           ('bench_best_effort', ReliabilityPolicy.BEST_EFFORT)):
+            node.create_subscription(Float64MultiArray, topic, lambda msg: None, QoSProfile(
+                reliability=rel, history=HistoryPolicy.KEEP_LAST, depth=1))
+    elif a.child == 'floor':
+        node = rclpy.create_node('bench_floor')
+        ticks = rec['ticks']
+        node.create_timer(1.0 / a.rate, lambda: ticks.append(mono()))
+    elif a.child == 'plant':
+        from adaptive_tracker import plant_node
+        if qos is not None:
+            plant_node.COMMAND_QOS = qos
+
+        class Plant(plant_node.PlantNode):
+            def _on_command(self, msg):
+                rec['recv'].append((wall(), list(msg.data)))   # receipt of each command
+                super()._on_command(msg)
+
+            def _on_tick(self):
+                rec['ticks'].append(mono())
+                super()._on_tick()
+
+        node = Plant(parameter_overrides=overrides)
+    else:
+        from adaptive_tracker import controller_node
+        if qos is not None:
+            controller_node.COMMAND_QOS = qos
+
+        class Recorder:
+            """Stands in for the command publisher: notes when each command left."""
+
+            def __init__(self, pub):
+                self._pub = pub
+                self.last_ns = 0
+
+            def publish(self, msg):
+                self.last_ns = wall()           # before: the plant may have it on return
+                t0 = mono()
+                self._pub.publish(msg)
+                rec['pub'].append(mono() - t0)
+
+            def __getattr__(self, name):
+                return getattr(self._pub, name)
+
+        class Every:
+            """Stands in for a publisher that should send only every Nth message."""
+
+            def __init__(self, pub, every):
+                self._pub, self._every, self._k = pub, every, 0
+
+            def publish(self, msg):
+                self._k += 1
+                if self._k >= self._every:
+                    self._k = 0
+                    self._pub.publish(msg)
+
+            def __getattr__(self, name):
+                return getattr(self._pub, name)
+
+        class Controller(controller_node.ControllerNode):
+            def __init__(self, **kw):
+                super().__init__(**kw)
+                self._pub_cmd = Recorder(self._pub_cmd)
+                law_step = self._law.step
+
+                def timed_step(*args, **kw):
+                    t0 = mono()
+                    try:
+                        return law_step(*args, **kw)
+                    finally:
+                        rec['law'].append(mono() - t0)
+
+                self._law.step = timed_step
+                if a.extras_every > 1:
+                    for name in ('_pub_a', '_pub_e', '_pub_xd'):
+                        setattr(self, name, Every(getattr(self, name), a.extras_every))
+                self._bench_stamp = None
+                if a.trigger == 'measurement':
+                    self._timer.cancel()
+
+            def _on_pose(self, msg):
+                rec['recv'].append((msg.header.stamp.sec * 1_000_000_000
+                                    + msg.header.stamp.nanosec, wall()))
+                super()._on_pose(msg)
+                if a.trigger == 'measurement':
+                    self._on_tick()
+
+            def _on_tick(self):
+                t0 = mono()
+                rec['ticks'].append(t0)
+                before = self._t_step
+                super()._on_tick()
+                rec['busy'].append(mono() - t0)
+                if self._t_step != before and self._pose is not None:
+                    # a new law step: (stamp of the measurement it used, command sent, data)
+                    rec['steps'].append((self._pose[2], self._pub_cmd.last_ns,
+                                         list(self._cmd.data)))
+
+        node = Controller(parameter_overrides=overrides)
+    if a.executor == 'events':
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+    else:
+        executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    done = Future()
+    remaining = max(0.1, (a.end - mono()) * 1e-9)
+    node.create_timer(remaining, lambda: done.done() or done.set_result(True))
+    gc.collect()
+    executor.spin_until_future_complete(done, timeout_sec=remaining + 5.0)
+    with open(a.out, 'w') as f:
+        json.dump(rec, f)
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def proc_cpu_s(pid: int) -> float:
+    """Return utime + stime of process ``pid`` in seconds, from /proc/<pid>/stat."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def period_stats(ticks: List[int], lo: int, hi: int, rate: float) -> Dict:
+    """Period p50/p99/max (ms), error vs nominal p50/p99/max (us), share over 1.5 nominal."""
+    t = [v for v in ticks if lo <= v <= hi]
+    d = [(b - a) * 1e-6 for a, b in zip(t, t[1:])]        # ms
+    if len(d) < 10:
+        return {'n': len(d)}
+    nominal = 1e3 / rate
+    err = [abs(v - nominal) * 1e3 for v in d]
+    return {'n': len(d), 'p50': pct(d, 50), 'p99': pct(d, 99), 'max': max(d),
+            'err_p50': pct(err, 50), 'err_p99': pct(err, 99), 'err_max': max(err),
+            'over': sum(v > 1.5 * nominal for v in d) / len(d)}
+
+
+def live_phase(rate: float, executor: str, trigger: str, seconds: float, warmup: float,
+               env: Dict[str, str], command_qos: str = 'reliable10',
+               extras_every: int = 1, async_publish: bool = False) -> Dict:
+    """Plant, controller and a trivial timer as three processes; measure one window.
+
+    Each process records CLOCK_MONOTONIC at every timer callback (and the controller at
+    every step); the window is [start + warmup, start + warmup + seconds].  Latency:
+    the plant stamps joint_states and ee_pose with the time it sampled them; the
+    controller records, for every new law step, the stamp of the pose it used and the
+    command it sent; the plant records the wall-clock receipt time of every command.
+    Matching the command's values (the first receipt after it was sent) gives
+    stamp -> command received, across processes on one clock (CLOCK_REALTIME).  CPU is
+    utime + stime from /proc/<pid>/stat over the window.
+    """
+    tmp = tempfile.mkdtemp(prefix='at_bench_')
+    env = dict(env)
+    if async_publish:        # Fast DDS: publish() hands the sample to a sender thread
+        env['RMW_FASTRTPS_PUBLICATION_MODE'] = 'ASYNCHRONOUS'
+    start = time.monotonic_ns()
+    w0 = start + int(warmup * 1e9)
+    w1 = w0 + int(seconds * 1e9)
+    end = w1 + int(0.3e9)
+    procs = {}
+    for role in ('plant', 'controller', 'floor'):
+        out = os.path.join(tmp, role + '.json')
+        cmd = [sys.executable, '-m', 'adaptive_tracker.bench', '--child', role, '--out', out,
+               '--end', str(end), '--rate', str(1000.0 if role == 'floor' else rate),
+               '--executor', executor, '--trigger', trigger, '--command-qos', command_qos,
+               '--extras-every', str(extras_every)]
+        procs[role] = (subprocess.Popen(cmd, env=env, start_new_session=True,
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE),
+                       out)
+    cpu0, cpu1 = {}, {}
+    time.sleep(max(0.0, (w0 - time.monotonic_ns()) * 1e-9))
+    for role, (p, _) in procs.items():
+        cpu0[role] = (proc_cpu_s(p.pid), time.monotonic())
+    time.sleep(max(0.0, (w1 - time.monotonic_ns()) * 1e-9))
+    for role, (p, _) in procs.items():
+        cpu1[role] = (proc_cpu_s(p.pid), time.monotonic())
+    recs, errors = {}, {}
+    for role, (p, out) in procs.items():
+        try:
+            _, err = p.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)     # our own child's group only
+            _, err = p.communicate()
+        if p.returncode != 0 or not os.path.exists(out):
+            errors[role] = err.decode(errors='replace')[-2000:]
+            continue
+        with open(out) as f:
+            recs[role] = json.load(f)
+    shutil.rmtree(tmp, ignore_errors=True)
+    res = {'rate': rate, 'executor': executor, 'trigger': trigger, 'seconds': seconds,
+           'command_qos': command_qos, 'extras_every': extras_every,
+           'async_publish': async_publish, 'errors': errors}
+    for role in procs:
+        (c0, t0), (c1, t1) = cpu0[role], cpu1[role]
+        res.setdefault('cpu', {})[role] = (c1 - c0) / (t1 - t0)
+    if errors:
+        return res
+    res['controller'] = period_stats(recs['controller']['ticks'], w0, w1, rate)
+    res['plant'] = period_stats(recs['plant']['ticks'], w0, w1, rate)
+    res['floor'] = period_stats(recs['floor']['ticks'], w0, w1, 1000.0)
+    for key in ('busy', 'pub', 'law'):
+        v = recs['controller'][key]
+        res[key + '_us'] = (pct(v, 50) * 1e-3, pct(v, 99) * 1e-3)
+    # latency, all on CLOCK_REALTIME ns; only steps inside the window (by their stamp)
+    wall_w0 = time.time_ns() - (time.monotonic_ns() - w0)
+    wall_w1 = wall_w0 + (w1 - w0)
+    recv = recs['plant']['recv']
+    by_value = {}
+    for t_ns, data in recv:
+        by_value.setdefault(tuple(data), []).append(t_ns)
+    e2e, out_leg = [], []
+    for stamp, sent, data in recs['controller']['steps']:
+        if not wall_w0 <= stamp <= wall_w1:
+            continue
+        got = [t for t in by_value.get(tuple(data), ()) if t >= sent]
+        if got:
+            e2e.append((min(got) - stamp) * 1e-3)
+            out_leg.append((min(got) - sent) * 1e-3)
+    in_leg = [(r - s) * 1e-3 for s, r in recs['controller']['recv'] if wall_w0 <= s <= wall_w1]
+    n_steps = sum(wall_w0 <= s <= wall_w1 for s, _, _ in recs['controller']['steps'])
+    res['latency_us'] = {
+        'stamp_to_controller': (pct(in_leg, 50), pct(in_leg, 99), len(in_leg)),
+        'publish_to_plant': (pct(out_leg, 50), pct(out_leg, 99), len(out_leg)),
+        'stamp_to_command_at_plant': (pct(e2e, 50), pct(e2e, 99), len(e2e)),
+        'steps': n_steps}
+    return res
+
+
+def print_phase(r: Dict) -> None:
+    """Print one live phase as a small table."""
+    trig = 'on its timer' if r['trigger'] == 'timer' else 'on each ee_pose'
+    extras = '' if r['extras_every'] == 1 else \
+        f', a_hat/e/x_d published every {r["extras_every"]}th step'
+    if r.get('async_publish'):
+        extras += ', Fast DDS asynchronous publication'
+    print(f'\n  {r["rate"]:g} Hz, {r["executor"]} executor, controller steps {trig}, '
+          f'commands {r["command_qos"]}{extras}, {r["seconds"]:g} s window')
+    if r['errors']:
+        for role, err in r['errors'].items():
+            print(f'    {role} failed: ' + err.strip().replace('\n', '\n      '))
+        return
+    print(f'    {"timer":30} {"p50":>7} {"p99":>7} {"max":>7}   {"|err| p50":>9} '
+          f'{"p99":>7} {"max":>7}  {">1.5x":>7} {"CPU":>6}')
+    print(f'    {"":30} {"ms":>7} {"ms":>7} {"ms":>7}   {"us":>9} {"us":>7} {"us":>7}')
+    for role, label in (('controller', 'controller (period)'), ('plant', 'plant'),
+                        ('floor', 'trivial 1 kHz timer (floor)')):
+        s = r[role]
+        if s.get('n', 0) < 10:
+            print(f'    {label:30} too few ticks ({s.get("n", 0)})')
+            continue
+        print(f'    {label:30} {s["p50"]:7.3f} {s["p99"]:7.3f} {s["max"]:7.2f}   '
+              f'{s["err_p50"]:9.1f} {s["err_p99"]:7.1f} {s["err_max"]:7.0f}  '
+              f'{s["over"] * 100:6.2f}% {r["cpu"][role] * 100:5.1f}%')
+    lat = r['latency_us']
+    b, p, law = r['busy_us'], r['pub_us'], r['law_us']
+    print(f'    controller callback p50 {b[0]:.0f} us, p99 {b[1]:.0f} us; in it: law.step p50 '
+          f'{law[0]:.0f}, p99 {law[1]:.0f} us; command publish() p50 {p[0]:.0f}, p99 '
+          f'{p[1]:.0f} us; {lat["steps"]} law steps in the window')
+    for key, label in (('stamp_to_controller', 'measurement stamp -> ee_pose at controller'),
+                       ('publish_to_plant', 'command sent -> received by plant'),
+                       ('stamp_to_command_at_plant',
+                        'measurement stamp -> its command at plant')):
+        p50, p99, n = lat[key]
+        print(f'    {label:46} p50 {p50:7.0f} us  p99 {p99:7.0f} us  (n={n})')
+    c, f = r['controller'], r['floor']
+    if f.get('n', 0) >= 10 and c.get('n', 0) >= 10 and r['trigger'] == 'timer':
+        ratio = f'p99 period {c["p99"] / f["p99"]:.2f}x, ' if r['rate'] == 1000.0 else ''
+        print(f'    controller vs floor: {ratio}|err| p99 {c["err_p99"]:.0f} vs '
+              f'{f["err_p99"]:.0f} us ({c["err_p99"] / f["err_p99"]:.2f}x), over 1.5x '
+              f'{c["over"] * 100:.2f}% vs {f["over"] * 100:.2f}%')
+
+
+def bench_live(quick: bool, seconds: float) -> List[Dict]:
+    """Section (d): the phases of the live loop."""
+    domain = os.environ.get('ROS_DOMAIN_ID')
+    header(f'(d) live loop: plant, controller, trivial timer as 3 processes '
+           f'(ROS_DOMAIN_ID={domain}, discovery LOCALHOST)')
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ)
+    env['PYTHONPATH'] = here + os.pathsep + env.get('PYTHONPATH', '')
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    try:
+        import adaptive_tracker.controller_node  # noqa: F401
+        import adaptive_tracker.plant_node  # noqa: F401
+    except Exception as err:  # helper-2's nodes missing or broken: say so, measure the rest
+        print(f'  skipped: the nodes do not import ({type(err).__name__}: {err})')
+        return []
+    # (rate, executor, trigger, command QoS, extras every Nth step, asynchronous publication)
+    if quick:
+        phases = [(1000.0, 'single', 'timer', 'reliable10', 1, False),
+                  (1000.0, 'events', 'timer', 'reliable10', 1, False),
+                  (1000.0, 'events', 'measurement', 'reliable10', 1, False)]
+    else:
+        phases = [(1000.0, 'single', 'timer', 'reliable10', 1, False),
+                  (1000.0, 'events', 'timer', 'reliable10', 1, False),
+                  (1000.0, 'single', 'measurement', 'reliable10', 1, False),
+                  (1000.0, 'events', 'measurement', 'reliable10', 1, False),
+                  (1000.0, 'events', 'timer', 'besteffort1', 1, False),
+                  (1000.0, 'events', 'timer', 'reliable10', 1, True),
+                  (1000.0, 'events', 'timer', 'reliable10', 20, False),
+                  (1000.0, 'events', 'measurement', 'reliable10', 20, False),
+                  (500.0, 'single', 'timer', 'reliable10', 1, False),
+                  (500.0, 'events', 'timer', 'reliable10', 1, False)]
+    out = []
+    for rate, ex, trig, qos, every, asynchronous in phases:
+        r = live_phase(rate, ex, trig, seconds, 2.0 if quick else 3.0, env, qos, every,
+                       asynchronous)
+        print_phase(r)
+        out.append(r)
+    return out
+
+
+# ------------------------------------------------------------------------ main
+def main(argv=None) -> int:
+    """Command line of the benchmark (see the module docstring)."""
+    argv = sys.argv[1:] if argv is None else argv
+    if '--child' in argv:
+        return _child(argv)
+    ap = argparse.ArgumentParser(prog='bench', description=__doc__.split('\n')[0])
+    ap.add_argument('--quick', action='store_true', help='short version (about 25 s)')
+    ap.add_argument('--skip', default='', help='comma list of: step, offline, messages, live')
+    ap.add_argument('--live-seconds', type=float, default=None,
+                    help='window of each live phase (default 10, quick 3)')
+    ap.add_argument('--json', metavar='FILE', help='also write every figure as JSON')
+    args = ap.parse_args(argv)
+    os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 100)))
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    skip = {s.strip() for s in args.skip.split(',') if s.strip()}
+    q = args.quick
+    info = machine()
+    print(f'adaptive_tracker benchmark: {info["nproc"]} CPUs, {info["cpu"]}, Python '
+          f'{info["python"]}, numpy {info["numpy"]}, load average {info["load"]}')
+    print('command: python -m adaptive_tracker.bench ' + ' '.join(argv))
+    out = {'machine': info, 'argv': argv}
+    try:
+        if 'step' not in skip:
+            out['step'] = bench_step(1000 if q else 3000)
+            out['step'].update(bench_delayed(1000 if q else 3000))
+        if 'offline' not in skip:
+            out['offline'] = bench_offline(3 if q else 5, 200 if q else 1000)
+        if 'messages' not in skip:
+            out['messages'] = bench_messages(2000 if q else 20000)
+        if 'live' not in skip:
+            out['live'] = bench_live(q, args.live_seconds or (3.0 if q else 10.0))
+    except LawError as err:
+        print(f'bench: {err}', file=sys.stderr)
+        return 2
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(out, f, indent=1, default=str)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,296 @@
+"""A plain numpy transcription of :class:`adaptive_tracker.law.AdaptiveLaw`: the test oracle.
+
+Same state, same priming, same semi-implicit adaptation, same damped pseudo-inverse, same
+saturation and projection as ``AdaptiveLaw.step``, written the obvious way: fresh arrays,
+``np.linalg.solve`` for the m x m systems, ``np.linalg.svd`` for sigma_min(J_hat), and the
+command in the paper's form (26b)-(26c),
+
+    q_dot = J^+ v + (I - J^+ J) K (q_ini - q_mid),   J^+ = J^T (J J^T + mu^2 I)^-1,
+
+where the fast law solves the equivalent w + J^+ (v - J w) once.  The planar kinematics are
+the textbook formulas (cumulative angles, a lower-triangular sum for J); other arm models go
+through their own ``param_matrix`` / ``jacobian``.  Nothing here is tuned for speed:
+``test/test_reference.py`` pins the fast law to it, and ``adaptive_tracker.bench`` times it.
+
+The scalar pieces that are not linear algebra (the exact error-model coefficients, the
+repeatability weight, the path and its ramp, the configuration checks) are shared with
+``law.py``: they are the definition of the algorithm, not an implementation choice.
+"""
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from adaptive_tracker.kinematics import ArmModel, PlanarArm
+from adaptive_tracker.law import (
+    ErrorModel,
+    LawConfig,
+    LawError,
+    repeat_weight,
+    stable_rate_range,
+    Status,
+    StepResult,
+)
+from adaptive_tracker.paths import Path, ramp
+
+
+def planar_phi(q: np.ndarray) -> np.ndarray:
+    """Phi(q) = [[cos theta_i], [sin theta_i]], theta_i = q_1 + ... + q_i (2 x n)."""
+    theta = np.cumsum(q)
+    return np.vstack([np.cos(theta), np.sin(theta)])
+
+
+def planar_jacobian(q: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """J(q, a)[:, j] = sum_{i >= j} a_i (-sin theta_i, cos theta_i) (2 x n)."""
+    theta = np.cumsum(q)
+    d = np.vstack([-a * np.sin(theta), a * np.cos(theta)])
+    return d @ np.tril(np.ones((len(q), len(q))))
+
+
+class ReferenceLaw:
+    """The discrete adaptive law of ``law.py`` in straightforward numpy.
+
+    Parameters are those of :class:`adaptive_tracker.law.AdaptiveLaw`; ``step`` returns the
+    same :class:`adaptive_tracker.law.StepResult`.
+    """
+
+    MAX_GAP = 0.25         # s; a longer gap (or a negative one) is a clock jump
+    HISTORY = 256          # commands kept for moving old measurements to the step time
+
+    def __init__(self, model: ArmModel, path: Path, a_nominal: Sequence[float],
+                 q_ini: Sequence[float], config: LawConfig, rate_hz: float):
+        if not isinstance(model, ArmModel):
+            raise LawError(f'model must be an ArmModel, got {type(model).__name__}')
+        if not isinstance(path, Path):
+            raise LawError(f'path must be a Path, got {type(path).__name__}')
+        self.model, self.path = model, path
+        self.a_nominal = np.array(a_nominal, dtype=float)
+        self.q_ini = np.array(q_ini, dtype=float)
+        if self.a_nominal.shape != (model.l,) or self.q_ini.shape != (model.n,):
+            raise LawError(f'a_nominal needs {model.l} and q_ini {model.n} entries')
+        if not (np.all(np.isfinite(self.a_nominal)) and np.all(np.isfinite(self.q_ini))):
+            raise LawError('a_nominal and q_ini must be finite')
+        if self.a_nominal.min() <= 0.0:
+            raise LawError(f'a_nominal must be > 0, got {list(a_nominal)}')
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise LawError(f'rate_hz must be a finite number > 0, got {rate_hz!r}')
+        self.rate_hz = float(rate_hz)
+        self.h = 1.0 / self.rate_hz
+        self.set_config(config)
+        self.reset()
+
+    def set_config(self, config: LawConfig) -> None:
+        """Apply new gains (refused if not stable at this rate); a_hat is re-projected."""
+        if not isinstance(config, LawConfig):
+            raise LawError(f'config must be a LawConfig, got {type(config).__name__}')
+        why = stable_rate_range(config, self.rate_hz)
+        if why:
+            raise LawError(why)
+        self.config = config
+        self.error_model = ErrorModel(config.k1 * config.k2 + config.k3, config.k1 + config.k2)
+        self.nominal = self.error_model.coeffs(self.h)
+        self.a_lo = self.a_nominal * (1.0 - config.a_bound_ratio)
+        self.a_hi = self.a_nominal * (1.0 + config.a_bound_ratio)
+        if hasattr(self, 'a_hat') and getattr(self, 'Z', None) is not None:
+            self.a_hat = np.clip(self.a_hat, self.a_lo, self.a_hi)
+
+    def reset(self) -> None:
+        """Return a_hat to nominal and restart the filters and the path time."""
+        self.a_hat = self.a_nominal.copy()
+        self.path_time = 0.0
+        self.resume = False
+        self.status = Status.WAITING
+        self.Z = self.z = None
+        self.history = []
+
+    def hold(self) -> None:
+        """Re-prime at the next step, at the path point nearest the arm."""
+        if self.status is Status.TRACKING:
+            self.status = Status.WAITING
+            self.resume = True
+
+    def lyapunov(self, e, dx_hat, a_true=None) -> float:
+        """V = |Delta x_hat + k1 e|^2 / 2 + k3 |e|^2 / 2 (+ |a - a_hat|^2 / 2)."""
+        e, r = np.asarray(e, float), np.asarray(dx_hat, float)
+        k1, k3 = self.config.k1, self.config.k3
+        v = 0.5 * float(np.sum((r + k1 * e) ** 2)) + 0.5 * k3 * float(np.sum(e ** 2))
+        if a_true is not None:
+            v += 0.5 * float(np.sum((np.asarray(a_true, float) - self.a_hat) ** 2))
+        return v
+
+    # ----------------------------------------------------------------- model
+    def phi(self, q: np.ndarray) -> np.ndarray:
+        """Phi(q), m x l."""
+        if isinstance(self.model, PlanarArm):
+            return planar_phi(q)
+        return np.array(self.model.param_matrix(list(q)), dtype=float)
+
+    def jacobian(self, q: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """J_hat(q, a), m x n."""
+        if isinstance(self.model, PlanarArm):
+            return planar_jacobian(q, a)
+        return np.array(self.model.jacobian(list(q), list(a)), dtype=float)
+
+    def reference(self, t: float):
+        """Path time s(t), x_d, x_dot_d (the ramp restarts at each priming)."""
+        tau = max(t - self.t_origin, 0.0)
+        if self.config.smooth_start:
+            s, sd, _ = ramp(tau, self.config.smooth_start_duration)
+        else:
+            s, sd = tau, 1.0
+        s += self.s_origin
+        p, dp, _ = self.path.evaluate(s)
+        return s, np.array(p), np.array(dp) * sd
+
+    # ------------------------------------------------------------------ step
+    def step(self, t: float, q, qdot, x, t_q=None, t_x=None) -> StepResult:
+        """Take the measurement and return the command for the period starting at ``t`` (s).
+
+        ``t_q`` and ``t_x`` are the times q (with q_dot) and x were measured, if older
+        than ``t``: q is moved to ``t`` by the commands sent since (their history), and x
+        by (Phi(q(t)) - Phi(q(t_x))) a_hat.
+        """
+        q, qdot, x = (np.array(v, dtype=float) for v in (q, qdot, x))
+        m = self.model
+        if q.shape != (m.n,) or qdot.shape != (m.n,) or x.shape != (m.m,):
+            raise LawError(f'q, qdot need {m.n} and x {m.m} entries')
+        times = [t] + [v for v in (t_q, t_x) if v is not None]
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot)) and np.all(np.isfinite(x))
+                and all(math.isfinite(v) for v in times)):
+            raise LawError('q, qdot, x and the times must be finite')
+        if self.status is Status.FAULT:
+            raise LawError('the law is in FAULT after a non-finite internal state; call reset()')
+        dt = None
+        if self.status is Status.TRACKING:
+            dt = t - self.t_prev
+            if not 0.0 < dt <= self.MAX_GAP:     # a clock jump: this tick is one period
+                offset = dt - self.h
+                self.t_origin += offset
+                self.t_prev += offset
+                self.t_meas += offset
+                self.history = [(ts + offset, u) for ts, u in self.history]
+                dt = self.h
+        if self.status is not Status.TRACKING:
+            self.history = [(-math.inf, qdot.copy())]
+        tq = t if t_q is None else min(t_q, t)
+        tx = t if t_x is None else min(t_x, t)
+        q_now = self.advance(q, tq, t) if tq < t else q
+        q_x = self.advance(q, tq, tx) if tx != tq else q
+        snap = (tx, q_x, x)                          # a consistent measurement at time tx
+        if tx < t:
+            x = x + (self.phi(q_now) - self.phi(q_x)) @ self.a_hat
+        with np.errstate(all='ignore'):
+            if self.status is Status.WAITING:
+                out = self._prime(t, q_now, qdot, x, snap)
+            else:
+                out = self._track(t, q_now, x, dt, snap)
+        if not (np.all(np.isfinite(out.qdot_cmd)) and np.all(np.isfinite(out.a_hat))
+                and math.isfinite(out.V)):
+            self.status = Status.FAULT
+            raise LawError('non-finite value in the law state; halted')
+        return out
+
+    def advance(self, q, t0, t1):
+        """Return q moved from t0 to t1 by the held commands sent (backwards if t1 < t0).
+
+        Command k acts from its start time to the next one's; the oldest kept one stands
+        for all time before it.
+        """
+        starts = np.array([-math.inf] + [ts for ts, _ in self.history[1:]])
+        ends = np.append(starts[1:], math.inf)
+        commands = np.array([u for _, u in self.history])
+        lo, hi = min(t0, t1), max(t0, t1)
+        overlap = np.minimum(hi, ends) - np.maximum(lo, starts)
+        moved = np.where(overlap > 0.0, overlap, 0.0) @ commands
+        return q + moved if t1 >= t0 else q - moved
+
+    def _prime(self, t, q, qdot, x, snap) -> StepResult:
+        """Prime: filters at zero output, Delta x_hat = J_hat q_dot - x_dot_d, u_prev = q_dot."""
+        if self.resume:
+            self.path_time = self.path.nearest(list(x), self.path_time)
+            self.resume = False
+        self.t_origin, self.s_origin = t, self.path_time
+        s, xd, vd = self.reference(t)
+        e = x - xd
+        self.t_meas, q_m, x_m = snap
+        self.phi_prev = self.phi(q_m)
+        self.Z = self.phi_prev.copy()      # low-pass states of Phi and x, started at the input
+        self.z = x_m.copy()
+        r = self.jacobian(q, self.a_hat) @ qdot - vd
+        self.u = qdot.copy()
+        self.status = Status.TRACKING
+        return self._finish(t, q, s, xd, e, r)
+
+    def _track(self, t, q, x, dt, snap) -> StepResult:
+        c = self.config
+        if abs(dt - self.h) < 1e-12:
+            e21, e22, _, _ = self.nominal
+        else:
+            e21, e22, _, _ = self.error_model.coeffs(dt)
+        r = e21 * self.e + e22 * self.r             # exact step of the error model
+        s, xd, vd = self.reference(t)
+        e = x - xd
+        tm, q_m, x_m = snap
+        dtm = tm - self.t_meas
+        if dtm > 1e-9:                   # a new measurement: filters and (26d) over its period
+            phi = self.phi(q_m)
+            b = math.exp(-c.lam * dtm)              # filters of Eqs. (4), (6), exact ZOH
+            self.Z = b * self.Z + (1.0 - b) * phi
+            self.z = b * self.z + (1.0 - b) * x_m
+            W = c.lam * (phi - self.Z)
+            y = c.lam * (x_m - self.z)
+            if c.adaptation:
+                e_m = e if tm == t else x_m - self.reference(tm)[1]
+                self._adapt(phi, W, y, e_m, r, dtm, t - tm)
+            self.phi_prev, self.t_meas = phi, tm
+        return self._finish(t, q, s, xd, e, r)
+
+    def _adapt(self, phi, W, y, e, r, dt, age) -> None:
+        """Eq. (26d) over one period, semi-implicit: two (I + c M M^T) solves.
+
+        DPhi is stretched over the loop latency: its gain is (1 + age / dt)^2.
+        """
+        c = self.config
+        mm = self.model.m
+        dphi = phi - self.phi_prev
+        g = c.k1 * (r + c.k1 * e) + c.k3 * e
+        G = np.eye(mm) + (c.k1 ** 2 + c.k3) * (1.0 + age / dt) ** 2 * dphi @ dphi.T
+        a = self.a_hat + dphi.T @ np.linalg.solve(G, g)
+        if c.gamma > 0.0:
+            cg = dt * c.gamma
+            G = np.eye(mm) + cg * W @ W.T
+            a = a - cg * W.T @ np.linalg.solve(G, W @ a - y)
+        self.a_hat = np.clip(a, self.a_lo, self.a_hi)
+
+    def _finish(self, t, q, s, xd, e, r) -> StepResult:
+        """Eqs. (26a)-(26c): J_hat at the predicted midpoint, damped J^+, saturation."""
+        c, h = self.config, self.h
+        _, _, i21, i22 = self.nominal
+        s_next, xd_next, _ = self.reference(t + h)
+        v = (xd_next - xd + i21 * e + i22 * r) / h
+        q_mid = q + 0.5 * h * self.u
+        J = self.jacobian(q_mid, self.a_hat)
+        sigma = float(np.linalg.svd(J, compute_uv=False)[-1])
+        mu2 = c.damping ** 2 * (1.0 - (sigma / c.singular_threshold) ** 2) \
+            if sigma < c.singular_threshold else 0.0
+        if sigma == 0.0 and c.damping == 0.0:
+            self.status = Status.FAULT
+            raise LawError('numerical failure in the law step: J_hat is singular and damping '
+                           'is 0')
+        J_pinv = J.T @ np.linalg.inv(J @ J.T + mu2 * np.eye(len(J)))
+        K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
+            if c.repeatability else 0.0
+        null = np.eye(self.model.n) - J_pinv @ J
+        u = J_pinv @ v + null @ (K * (self.q_ini - q_mid))
+        peak = float(np.max(np.abs(u)))
+        saturated = peak > c.max_joint_velocity
+        if saturated:
+            u = u * (c.max_joint_velocity / peak)
+        self.u = u
+        self.history = (self.history + [(t, u)])[-self.HISTORY:]
+        self.t_prev, self.e, self.r = t, e, r
+        self.path_time = s
+        return StepResult(tuple(u.tolist()), tuple(e.tolist()), tuple(r.tolist()),
+                          tuple(self.a_hat.tolist()), self.lyapunov(e, r), K, s,
+                          tuple(xd.tolist()), saturated, sigma, self.status)

@@ -1,0 +1,88 @@
+"""The vectorised batch simulator against the scalar closed loop, run by run."""
+
+import numpy as np
+import pytest
+
+from adaptive_tracker import params
+from adaptive_tracker.batch import draw_lengths, monte_carlo, paper_arm, run_batch, summary
+from adaptive_tracker.kinematics import PlanarArm
+from adaptive_tracker.law import LawConfig, LawError
+from adaptive_tracker.simulate import run
+
+FIELDS = ('e', 'q', 'u', 'a_hat', 'dx_hat', 'V')
+
+
+def assert_same_as_scalar(res, a_true, path='circle', **kw):
+    for i, a in enumerate(a_true):
+        tr = run(path, a_true=tuple(a), **kw)
+        assert len(tr.t) == len(res.t)
+        np.testing.assert_allclose(res.t, tr.t, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(res.s, tr.s, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(res.trace['K'], tr.K)
+        for name in FIELDS:
+            np.testing.assert_allclose(res.trace[name][:, i], np.array(getattr(tr, name)),
+                                       rtol=1e-9, atol=1e-9, err_msg=f'run {i}: {name}')
+
+
+@pytest.mark.parametrize('path, kw', [
+    ('circle', dict()),
+    ('cardioid', dict(smooth_start=True)),
+    ('circle', dict(repeat=False)),
+    ('circle', dict(adapt=False)),
+    ('circle', dict(rate_hz=250.0, config=LawConfig.paper(gamma=0.0))),
+])
+def test_batch_equals_scalar_runs(path, kw):
+    a_true = draw_lengths(3, 0.1, seed=len(kw))
+    res = run_batch(a_true, path, periods=0.4, record=True, **kw)
+    assert_same_as_scalar(res, a_true, path, periods=0.4, **kw)
+
+
+def test_batch_equals_scalar_with_saturation_and_projection():
+    cfg = LawConfig.paper(max_joint_velocity=0.5, a_bound_ratio=0.05, singular_threshold=0.5,
+                          damping=0.05)
+    a_true = draw_lengths(2, 0.1, seed=5)
+    res = run_batch(a_true, periods=0.2, record=True, config=cfg)
+    assert (res.n_saturated > 0).all()
+    lo = np.array(params.PAPER_A_NOMINAL) * 0.95
+    hi = np.array(params.PAPER_A_NOMINAL) * 1.05
+    assert np.isclose(res.trace['a_hat'], lo).any() or np.isclose(res.trace['a_hat'], hi).any()
+    assert_same_as_scalar(res, a_true, periods=0.2, config=cfg)
+
+
+def test_batch_of_a_seven_link_arm_equals_scalar():
+    a_true, a_nom, q_ini = paper_arm(7)
+    runs = np.array(a_true) * draw_lengths(2, 0.05, seed=1, center=[1.0] * 7)
+    res = run_batch(runs, periods=0.2, record=True, a_nominal=a_nom, q_ini=q_ini)
+    assert_same_as_scalar(res, runs, periods=0.2, a_nominal=a_nom, q_ini=q_ini,
+                          model=PlanarArm(7))
+
+
+def test_paper_arm_starts_at_the_papers_pose():
+    for n in (4, 7, 20):
+        a_true, a_nom, q_ini = paper_arm(n)
+        assert len(a_true) == len(a_nom) == len(q_ini) == n
+        np.testing.assert_allclose(PlanarArm(n).fk(q_ini, a_true), (0.6, 0.3), atol=1e-12)
+        np.testing.assert_allclose(sum(a_nom), sum(params.PAPER_A_NOMINAL), atol=1e-12)
+
+
+def test_monte_carlo_reports_per_run_errors():
+    res = monte_carlo(40, spread=0.1, seed=3, periods=1)
+    assert res.max_e.shape == res.max_e_after.shape == (40,)
+    assert res.finite.all()
+    assert (res.max_e_after <= res.max_e).all()
+    # with +-10 % lengths the start error is centimetres; half a period later, millimetres
+    assert np.median(res.max_e) > 5e-3
+    assert np.median(res.max_e_after) < 3e-3
+    assert res.trace is None
+    assert 'max |e|' in summary(res)
+    # one of the draws, run alone: the same per-run metric
+    tr = run('circle', a_true=tuple(draw_lengths(40, 0.1, 3)[17]), periods=1)
+    after = [np.hypot(*e) for e, s in zip(tr.e, tr.s) if s >= res.settle - 1e-9]
+    assert res.max_e_after[17] == pytest.approx(max(after), rel=1e-9)
+
+
+def test_batch_refuses_mismatched_shapes_and_unstable_gains():
+    with pytest.raises(LawError, match='must have 4 entries'):
+        run_batch(np.ones((2, 4)), a_nominal=(0.3, 0.3, 0.3))
+    with pytest.raises(LawError, match='unstable'):
+        run_batch(np.ones((2, 4)), rate_hz=10.0, config=LawConfig.paper(k1=2000.0, k2=2000.0))
