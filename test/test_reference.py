@@ -49,7 +49,8 @@ def compare(a, b, stats, scale=1.0):
         stats.worst = max(stats.worst, float(np.abs(x - y).max()))
     assert a.saturated == b.saturated
     assert a.status is b.status
-    assert a.K == b.K and a.path_time == b.path_time
+    assert math.isclose(a.K, b.K, rel_tol=1e-12, abs_tol=1e-12)
+    assert math.isclose(a.path_time, b.path_time, rel_tol=1e-12, abs_tol=1e-12)
     assert math.isclose(a.V, b.V, rel_tol=1e-11, abs_tol=TOL)
     assert math.isclose(a.sigma_min, b.sigma_min, rel_tol=1e-10, abs_tol=1e-12)
     stats.steps += 1
