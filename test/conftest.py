@@ -2,6 +2,7 @@
 
 import os
 
+from hypothesis import settings
 import pytest
 
 # Each test session gets its own DDS domain (0-101 is the safe range on Linux) so concurrent
@@ -9,6 +10,12 @@ import pytest
 os.environ['ROS_DOMAIN_ID'] = os.environ.get(
     'ADAPTIVE_TRACKER_TEST_DOMAIN', str(1 + os.getpid() % 100))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+# In CI the property tests draw the same examples every run, so a red run is reproducible
+# and never a lottery; locally they explore new ones each time.
+settings.register_profile('ci', derandomize=True, print_blob=True)
+if os.environ.get('CI'):
+    settings.load_profile('ci')
 
 
 @pytest.fixture
