@@ -77,17 +77,7 @@ class NaiveLaw(ReferenceLaw):
         K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
         u = J_pinv @ v + (np.eye(n) - J_pinv @ J) @ (K * (self.q_ini - q_mid))
-        peak = float(np.max(np.abs(u)))
-        saturated = peak > c.max_joint_velocity
-        if saturated:
-            u = u * (c.max_joint_velocity / peak)
-        self.u = u
-        self.history = (self.history + [(t, u)])[-self.HISTORY:]
-        self.t_prev, self.e, self.r = t, e, r
-        self.path_time = s
-        return StepResult(tuple(u.tolist()), tuple(e.tolist()), tuple(r.tolist()),
-                          tuple(self.a_hat.tolist()), self.lyapunov(e, r), K, s,
-                          tuple(xd.tolist()), saturated, sigma, self.status)
+        return self._command(t, s, xd, e, r, K, sigma, u)
 
 
 # ------------------------------------------------------------------------ helpers
@@ -239,7 +229,7 @@ def bench_messages(reps: int) -> Dict:
     from std_msgs.msg import Float64MultiArray
     try:
         from adaptive_tracker import conversions as conv
-    except ImportError:       # helper-2's module not there: plain field access
+    except ImportError:       # without the conversions module: plain field access
         conv = None
     names = list(params.DEFAULT_JOINTS)
     q, u = list(params.PAPER_Q_INI), [0.1, -0.2, 0.3, -0.4]
@@ -685,7 +675,7 @@ def bench_live(quick: bool, seconds: float) -> List[Dict]:
     try:
         import adaptive_tracker.controller_node  # noqa: F401
         import adaptive_tracker.plant_node  # noqa: F401
-    except Exception as err:  # helper-2's nodes missing or broken: say so, measure the rest
+    except Exception as err:  # the nodes do not import: say so, measure the rest
         print(f'  skipped: the nodes do not import ({type(err).__name__}: {err})')
         return []
     # (rate, executor, trigger, command QoS, extras every Nth step, asynchronous publication)

@@ -51,7 +51,27 @@ def _all_finite(values) -> bool:
     return True
 
 
-class JointStateReader:
+class _StampOrder:
+    """Stamps of one input must never go backwards."""
+
+    _last_stamp_ns = -1
+
+    def reset_order(self) -> None:
+        """Forget the last stamp, so an older stamp is accepted (e.g. after a clock reset)."""
+        self._last_stamp_ns = -1
+
+    def _in_order(self, stamp) -> int:
+        t_ns = stamp_ns(stamp)
+        if t_ns < self._last_stamp_ns:
+            raise InputRejected(
+                Reject.OLD_STAMP,
+                f'stamp {t_ns * 1e-9:.6f} s older than the last '
+                f'{self._last_stamp_ns * 1e-9:.6f} s')
+        self._last_stamp_ns = t_ns
+        return t_ns
+
+
+class JointStateReader(_StampOrder):
     """Map ``sensor_msgs/JointState`` onto a fixed joint order, refusing anything doubtful.
 
     Joint order comes from ``msg.name``, never from the position in the arrays. The message
@@ -65,11 +85,6 @@ class JointStateReader:
         self._wanted = frozenset(self.joint_names)
         self._names: Optional[Tuple[str, ...]] = None
         self._index: Tuple[int, ...] = ()
-        self._last_stamp_ns = -1
-
-    def reset_order(self) -> None:
-        """Forget the last stamp, so an older stamp is accepted (e.g. after a clock reset)."""
-        self._last_stamp_ns = -1
 
     def _index_for(self, names: Tuple[str, ...]) -> Tuple[int, ...]:
         if names == self._names:
@@ -106,17 +121,11 @@ class JointStateReader:
         qdot = tuple([velocity[i] for i in index])
         if not (_all_finite(q) and _all_finite(qdot)):
             raise InputRejected(Reject.NON_FINITE, 'NaN or Inf in position or velocity')
-        t_ns = stamp_ns(msg.header.stamp)
-        if t_ns < self._last_stamp_ns:
-            raise InputRejected(
-                Reject.OLD_STAMP,
-                f'stamp {t_ns * 1e-9:.6f} s older than the last '
-                f'{self._last_stamp_ns * 1e-9:.6f} s')
-        self._last_stamp_ns = t_ns
+        t_ns = self._in_order(msg.header.stamp)
         return q, qdot, t_ns
 
 
-class PoseReader:
+class PoseReader(_StampOrder):
     """Read the planar position (x, y) from ``geometry_msgs/PoseStamped``, refusing bad ones.
 
     Checks the ``frame_id`` against the expected frame, every position component for NaN/Inf
@@ -125,11 +134,6 @@ class PoseReader:
 
     def __init__(self, frame_id: str):
         self.frame_id = frame_id
-        self._last_stamp_ns = -1
-
-    def reset_order(self) -> None:
-        """Forget the last stamp, so an older stamp is accepted (e.g. after a clock reset)."""
-        self._last_stamp_ns = -1
 
     def read(self, msg) -> Tuple[Tuple[float, float], int]:
         """Return ``((x, y), stamp_ns)`` or raise InputRejected."""
@@ -141,13 +145,7 @@ class PoseReader:
         x, y, z = p.x, p.y, p.z
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise InputRejected(Reject.NON_FINITE, 'NaN or Inf in position')
-        t_ns = stamp_ns(msg.header.stamp)
-        if t_ns < self._last_stamp_ns:
-            raise InputRejected(
-                Reject.OLD_STAMP,
-                f'stamp {t_ns * 1e-9:.6f} s older than the last '
-                f'{self._last_stamp_ns * 1e-9:.6f} s')
-        self._last_stamp_ns = t_ns
+        t_ns = self._in_order(msg.header.stamp)
         return (x, y), t_ns
 
 

@@ -7,6 +7,19 @@ from adaptive_tracker import params
 from adaptive_tracker.simulate import run
 
 
+def _finish(fig, ax, title, path, xlabel=True):
+    """Label, legend and grid every axis; title and save the figure."""
+    for a in ax.flat:
+        if xlabel:
+            a.set_xlabel('t [s]')
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=8)
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+
+
 def write_figures(out_dir, rate_hz=1000.0):
     """Write fig3_circle_adaptation.png, fig4_circle_repeatability.png, fig5_cardioid.png."""
     import matplotlib
@@ -37,15 +50,8 @@ def write_figures(out_dir, rate_hz=1000.0):
     for j in range(4):
         ax[1, 1].plot(on.t, [a[j] for a in on.a_hat], label=f'a_hat_{j + 1}')
     ax[1, 1].set_title('(d) estimated lengths [m]')
-    for a in ax.flat:
-        a.set_xlabel('t [s]')
-        if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=8)
-        a.grid(alpha=0.3)
-    fig.suptitle(f'Circle, {rate_hz:g} Hz (cf. Fig. 3)')
-    fig.tight_layout()
     names.append(os.path.join(out_dir, 'fig3_circle_adaptation.png'))
-    fig.savefig(names[-1], dpi=90)
+    _finish(fig, ax, f'Circle, {rate_hz:g} Hz (cf. Fig. 3)', names[-1])
     plt.close(fig)
 
     fig, ax = plt.subplots(2, 2, figsize=(11, 7))
@@ -61,15 +67,8 @@ def write_figures(out_dir, rate_hz=1000.0):
     ax[1, 1].plot(on.t, q_err(on), label='without repeatability')
     ax[1, 1].plot(rep.t, q_err(rep), label='with repeatability')
     ax[1, 1].set_title('(d) |q - q_ini| [rad]')
-    for a in ax.flat:
-        a.set_xlabel('t [s]')
-        if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=8)
-        a.grid(alpha=0.3)
-    fig.suptitle(f'Circle with repeatability, {rate_hz:g} Hz (cf. Fig. 4)')
-    fig.tight_layout()
     names.append(os.path.join(out_dir, 'fig4_circle_repeatability.png'))
-    fig.savefig(names[-1], dpi=90)
+    _finish(fig, ax, f'Circle with repeatability, {rate_hz:g} Hz (cf. Fig. 4)', names[-1])
     plt.close(fig)
 
     card = run('cardioid', adapt=True, repeat=True, rate_hz=rate_hz)
@@ -97,13 +96,7 @@ def write_figures(out_dir, rate_hz=1000.0):
     for j in range(4):
         ax[1, 1].plot(card.t, [a[j] for a in card.a_hat], label=f'a_hat_{j + 1}')
     ax[1, 1].set_title('(d) estimated lengths [m]')
-    for a in ax.flat:
-        if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=8)
-        a.grid(alpha=0.3)
-    fig.suptitle(f'Cardioid, {rate_hz:g} Hz (cf. Fig. 5)')
-    fig.tight_layout()
     names.append(os.path.join(out_dir, 'fig5_cardioid.png'))
-    fig.savefig(names[-1], dpi=90)
+    _finish(fig, ax, f'Cardioid, {rate_hz:g} Hz (cf. Fig. 5)', names[-1], xlabel=False)
     plt.close(fig)
     return names

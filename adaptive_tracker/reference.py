@@ -283,6 +283,11 @@ class ReferenceLaw:
             if c.repeatability else 0.0
         null = np.eye(self.model.n) - J_pinv @ J
         u = J_pinv @ v + null @ (K * (self.q_ini - q_mid))
+        return self._command(t, s, xd, e, r, K, sigma, u)
+
+    def _command(self, t, s, xd, e, r, K, sigma, u) -> StepResult:
+        """Scale u to the velocity limit, store the state, build the result."""
+        c = self.config
         peak = float(np.max(np.abs(u)))
         saturated = peak > c.max_joint_velocity
         if saturated:
