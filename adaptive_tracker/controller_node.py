@@ -110,6 +110,7 @@ class ControllerNode(Node):
         v = self._values
         self._law = self._make_law(v)
         self._set_timeout(v['measurement_timeout'])
+        self._latency = v['command_latency']
         self._period = 1.0 / v['rate_hz']
         n = len(v['joint_names'])
 
@@ -214,6 +215,7 @@ class ControllerNode(Node):
         if cfg != self._law.config:
             self._law.set_config(cfg)
         self._set_timeout(candidate['measurement_timeout'])
+        self._latency = candidate['command_latency']
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
 
@@ -285,7 +287,8 @@ class ControllerNode(Node):
         self._t_step = t_x
         try:
             q, qdot = self._js_history.at(pose[2])  # q at the same instant as x
-            res = self._law.step(t, q, qdot, pose[0], t_q=t_x, t_x=t_x)
+            # plan for when the command will act: command_latency after now
+            res = self._law.step(t + self._latency, q, qdot, pose[0], t_q=t_x, t_x=t_x)
         except LawError as err:
             self._halt(str(err))
             return

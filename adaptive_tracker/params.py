@@ -121,6 +121,8 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'is scaled so its direction is kept', 'rad/s', 1e-3, 100.0),
     P('measurement_timeout', 0.05, 'Joint state or pose older than this stops the arm',
       's', 1e-3, 10.0),
+    P('command_latency', 0.0005, 'Time from publishing a command to the arm acting on it; '
+      'each command is planned for the period starting that much later', 's', 0.0, 0.1),
     P('damping', 0.01, 'Peak damping mu of the damped pseudo-inverse near singularities',
       'm', 0.0, 1.0),
     P('singular_threshold', 0.05, 'Smallest singular value of J_hat below which damping '
