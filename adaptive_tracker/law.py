@@ -131,10 +131,21 @@ class ErrorModel:
         self.c0, self.c1 = c0, c1
         disc = complex(c1 * c1 - 4.0 * c0) ** 0.5
         self.l1, self.l2 = (-c1 + disc) / 2.0, (-c1 - disc) / 2.0
+        # over-damped (the paper's gains): real arithmetic, about 3x cheaper than complex
+        self._r1, self._r2 = self.l1.real, self.l2.real
+        self._real = (c1 * c1 > 4.0 * c0 and self._r1 - self._r2 > 1e-6 * abs(self._r1))
 
     def coeffs(self, h: float) -> Tuple[float, float, float, float]:
         """Return (E21, E22, I21, I22): r(h) = E21 e0 + E22 r0, int r = I21 e0 + I22 r0."""
         c0, l1, l2 = self.c0, self.l1, self.l2
+        if self._real:
+            r1, r2 = self._r1, self._r2
+            m1, m2 = math.expm1(r1 * h), math.expm1(r2 * h)
+            d = (m1 - m2) / (r1 - r2)
+            i1, i2 = m1 / r1, m2 / r2
+            di = (i1 - i2) / (r1 - r2)
+            k = -self.c1 - r2
+            return -c0 * d, 1.0 + m2 + d * k, -c0 * di, i2 + di * k
         if abs(l1 - l2) > 1e-6 * abs(l1):
             x1, x2 = _cexp(l1 * h), _cexp(l2 * h)
             d = (x1 - x2) / (l1 - l2)                 # e^{A h} = x2 I + d (A - l2 I)
