@@ -264,6 +264,7 @@ class AdaptiveLaw:
         self._a_lo = [a * (1.0 - b) for a in self.a_nominal]
         self._a_hi = [a * (1.0 + b) for a in self.a_nominal]
         self.config = config
+        self._ramp_duration = c.smooth_start_duration if c.smooth_start else 0.0
         self._gains_adapt = (c.k1, c.k3, c.gamma, c.adaptation)
         self._gains_finish = (c.k1, c.k3, c.k_max, c.repeatability, c.max_joint_velocity,
                               c.damping, c.singular_threshold)
@@ -426,10 +427,8 @@ class AdaptiveLaw:
         tau = t - self._t_origin
         if tau < 0.0:
             tau = 0.0
-        if self.config.smooth_start:
-            s = ramp(tau, self.config.smooth_start_duration)[0] + self._s_origin
-        else:
-            s = tau + self._s_origin
+        D = self._ramp_duration                  # 0 without the smooth start
+        s = (tau - 0.5 * D if tau >= D else ramp(tau, D)[0]) + self._s_origin
         last = self._last_position
         if last[0] != s:
             last = self._last_position = (s, self.path.position(s))
