@@ -20,6 +20,10 @@ docs/derivation.md derives every line; in short, per control tick k at time t_k:
 
 J_hat^+ is damped near singularities and the command is scaled to the joint
 velocity limit; a_hat is projected into a box around the nominal lengths.
+Stamped measurements (``t_q``, ``t_x``) are moved to the step's time by the
+commands sent since; the filters and (26d) run at the measurement's own time.
+A clock jump re-bases the stored times; after ``hold()`` the law resumes at the
+path point nearest the arm.
 """
 
 import collections
