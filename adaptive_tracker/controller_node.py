@@ -22,7 +22,7 @@ Timing policy (README, "Nodes"):
 * No new pose since the last step: the law steps on the prediction alone (counted as
   ``ticks_without_new_pose``).
 * Freshness is judged by the node clock at reception: a joint state or pose older than
-  ``measurement_timeout`` gives zero commands and ``law.hold()`` (path time frozen; the law
+  ``measurement_timeout`` gives zero commands and ``law.hold()`` (the law
   re-primes from the measured state when data returns, so the command restarts from the
   measured velocity without a jump). A tick that is itself late is not judged (samples may
   be queued behind it); gaps shorter than the timeout are stepped through, because the arm
@@ -318,7 +318,7 @@ class ControllerNode(Node):
         return self._cmd
 
     def _stop(self) -> None:
-        """Zero command; the law holds (path time frozen) and re-primes when data returns."""
+        """Zero command; the law holds and re-primes, on the path where the arm is, on new data."""
         self._law.hold()
         self._pub_cmd.publish(self._zero_msg())
 
@@ -345,8 +345,8 @@ class ControllerNode(Node):
     def _on_enable(self, request, response):
         self._enabled = bool(request.data)
         if self._enabled:
-            response.message = 'enabled: the law re-primes from the current pose, path time ' \
-                'resumes where it was held'
+            response.message = 'enabled: the law re-primes from the current pose, at the ' \
+                'path point nearest the arm'
         else:
             self._law.hold()
             if self._js is not None and self._pose is not None:
