@@ -13,7 +13,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
 EXECUTABLES = ('simulate', 'controller', 'plant', 'demo')
-CORE_MODULES = ('kinematics', 'paths', 'law', 'filters', 'simulate', 'params')
+CORE_MODULES = ('kinematics', 'paths', 'law', 'filters', 'simulate', 'params', 'continuous',
+                'reference', 'batch', 'plots')
 # Python import name -> rosdep key, for non-ROS imports (ROS packages are their own key).
 ROSDEP_KEYS = {
     'numpy': 'python3-numpy',
