@@ -150,7 +150,9 @@ def test_repeatability_returns_joints_home_each_period(path, rate):
 def test_repeatability_leaves_the_tracking_error_unchanged(path):
     a, b = run(path, repeat=False), run(path, repeat=True)
     n = min(len(a.e), len(b.e))
-    assert np.abs(np.array(a.e[:n]) - np.array(b.e[:n])).max() < 0.1e-3
+    diff = np.abs(np.array(a.e[:n]) - np.array(b.e[:n])).max()
+    print(f'{path}: max |e_on - e_off| {diff * 1e3:.4f} mm')
+    assert diff < 0.1e-3
 
 
 def test_stable_at_100_hz():
