@@ -417,10 +417,7 @@ class AdaptiveLaw:
     def _path(self, t: float):
         """Path time s(t) and x_d, x_dot_d, x_ddot_d; the ramp restarts at each priming."""
         tau = max(t - self._t_origin, 0.0)
-        if self.config.smooth_start:
-            s, sd, sdd = ramp(tau, self.config.smooth_start_duration)
-        else:
-            s, sd, sdd = tau, 1.0, 0.0
+        s, sd, sdd = ramp(tau, self._ramp_duration)   # duration 0: no ramp, s = tau
         s += self._s_origin
         p, dp, ddp = self.path.evaluate(s)
         return s, p, tuple(d * sd for d in dp), tuple(
