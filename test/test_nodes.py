@@ -147,6 +147,13 @@ def running(h, ctrl, path_time=0.3):
 
 
 # --------------------------------------------------------------------------- the loop
+def track_one_period(h):
+    """Run the loop to 1.25 circle periods; return the live metrics of the first period."""
+    rec = h.rec
+    assert h.until(lambda: rec.path_time() >= 1.25 * CIRCLE.period), 'loop did not run'
+    return live_metrics(rec.record, CIRCLE, Q_INI, A_TRUE, periods=1)
+
+
 def test_loop_tracks_circle_with_joint_states_in_another_order(h):
     """Plant -> relay (reverses the joint order) -> controller -> plant: < 1 mm after T."""
     relay = h.add(rclpy.create_node('relay', context=h.ctx))
@@ -162,9 +169,7 @@ def test_loop_tracks_circle_with_joint_states_in_another_order(h):
     relay.create_subscription(JointState, 'plant/joint_states', reverse, 10)
     plant(h, remap={'joint_states': 'plant/joint_states'})
     ctrl = controller(h)
-    rec = h.rec
-    assert h.until(lambda: rec.path_time() >= 1.25 * CIRCLE.period), 'loop did not run'
-    m = live_metrics(rec.record, CIRCLE, Q_INI, A_TRUE, periods=1)
+    m = track_one_period(h)
     print(f'in-process loop: max |e| {m["max_e"] * 1e3:.3f} mm, after T '
           f'{m["max_e_after"] * 1e3:.3f} mm, RMS {m["rms_e"] * 1e3:.3f} mm, '
           f'|a_hat - a| {m["a_err"]:.4f} m, counts {ctrl.counts()}')
@@ -179,9 +184,7 @@ def test_loop_stays_bounded_with_noise_delay_and_dropout(h):
     """Issue 4's faults: 0.1 mm / 0.1 mrad noise, 5 ms delay, 10 % of messages dropped."""
     plant(h, noise_ee_std=1e-4, noise_joint_std=1e-4, delay=0.005, dropout=0.1, seed=3)
     ctrl = controller(h)
-    rec = h.rec
-    assert h.until(lambda: rec.path_time() >= 1.25 * CIRCLE.period), 'loop did not run'
-    m = live_metrics(rec.record, CIRCLE, Q_INI, A_TRUE, periods=1)
+    m = track_one_period(h)
     print(f'faults: max |e| {m["max_e"] * 1e3:.3f} mm, after T {m["max_e_after"] * 1e3:.3f} mm, '
           f'RMS {m["rms_e"] * 1e3:.3f} mm, |a_hat - a| {m["a_err"]:.4f} m, '
           f'no new pose {ctrl.counts()["ticks_without_new_pose"]}, '
