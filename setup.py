@@ -27,10 +27,10 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'simulate = adaptive_tracker.simulate:main',
-            'controller = adaptive_tracker.controller_node:main',
-            'plant = adaptive_tracker.plant_node:main',
-            'demo = adaptive_tracker.demo:main',
+            'simulate = adaptive_tracker.sim.simulate:main',
+            'controller = adaptive_tracker.nodes.controller:main',
+            'plant = adaptive_tracker.nodes.kinematic_plant:main',
+            'demo = adaptive_tracker.tools.demo:main',
         ],
     },
 )

@@ -1,6 +1,6 @@
 # The paper's setup (Xu & Zhou, Sec. 4.1-4.2: circle), for both nodes:
 #   --ros-args --params-file config/paper_setup.yaml
-# Every value equals the default in adaptive_tracker/params.py (checked by
+# Every value equals the default in adaptive_tracker/core/params.py (checked by
 # test/test_params_table.py); see README.md for units, ranges and meanings.
 # Doubles may be written as integers (k1: 50): the nodes coerce them.
 

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from adaptive_tracker import params
-from adaptive_tracker.batch import draw_lengths, monte_carlo, paper_arm, run_batch, summary
-from adaptive_tracker.kinematics import PlanarArm
-from adaptive_tracker.law import LawConfig, LawError
-from adaptive_tracker.simulate import run
+from adaptive_tracker.core import params
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.law import LawConfig, LawError
+from adaptive_tracker.sim.batch import draw_lengths, monte_carlo, paper_arm, run_batch, summary
+from adaptive_tracker.sim.simulate import run
 
 FIELDS = ('e', 'q', 'u', 'a_hat', 'dx_hat', 'V')
 

@@ -7,8 +7,8 @@ from hypothesis import strategies as st
 import numpy as np
 import pytest
 
-from adaptive_tracker.kinematics import ModelError, PlanarArm
-from adaptive_tracker.paths import make_path, PathError, ramp
+from adaptive_tracker.core.kinematics import ModelError, PlanarArm
+from adaptive_tracker.core.paths import make_path, PathError, ramp
 
 angles = st.floats(-math.pi, math.pi)
 lengths = st.floats(0.05, 1.0)

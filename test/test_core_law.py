@@ -5,13 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from adaptive_tracker import params
-from adaptive_tracker.continuous import ContinuousLaw, simulate_rk4
-from adaptive_tracker.filters import PositionHighPass
-from adaptive_tracker.kinematics import PlanarArm
-from adaptive_tracker.law import AdaptiveLaw, ErrorModel, LawConfig, LawError, Status
-from adaptive_tracker.paths import make_path
-from adaptive_tracker.simulate import run, run_case
+from adaptive_tracker.core import params
+from adaptive_tracker.core.filters import PositionHighPass
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.law import AdaptiveLaw, ErrorModel, LawConfig, LawError, Status
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_rk4
+from adaptive_tracker.sim.simulate import run, run_case
 
 A_TRUE, A_NOM, Q_INI = params.PAPER_A_TRUE, params.PAPER_A_NOMINAL, params.PAPER_Q_INI
 
@@ -235,7 +235,7 @@ def test_saturation_scales_the_whole_vector():
 
 
 def test_measurement_delay_is_compensated_by_the_stamps():
-    from adaptive_tracker.simulate import Faults
+    from adaptive_tracker.sim.simulate import Faults
     f = Faults(delay=5e-3)
     blind = run_case('circle', smooth_start=True, faults=f, compensate=False)
     aware = run_case('circle', smooth_start=True, faults=f)
@@ -245,7 +245,7 @@ def test_measurement_delay_is_compensated_by_the_stamps():
 
 @pytest.mark.parametrize('path', ['circle', 'cardioid'])
 def test_noise_delay_and_dropout_together_stay_bounded(path):
-    from adaptive_tracker.simulate import Faults
+    from adaptive_tracker.sim.simulate import Faults
     m = run_case(path, smooth_start=True, config=LawConfig(),
                  faults=Faults(noise_joint_std=1e-4, noise_ee_std=1e-4, delay=5e-3, dropout=0.1))
     assert m['max_e'] < 2e-3 and m['max_e_after'] < 0.5e-3

@@ -6,11 +6,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 import pytest
 
-from adaptive_tracker import params
-from adaptive_tracker.kinematics import PlanarArm
-from adaptive_tracker.law import AdaptiveLaw, LawConfig, LawError
-from adaptive_tracker.paths import make_path
-from adaptive_tracker.simulate import run
+from adaptive_tracker.core import params
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.sim.simulate import run
 
 A_TRUE, A_NOM, Q_INI = params.PAPER_A_TRUE, params.PAPER_A_NOMINAL, params.PAPER_Q_INI
 

@@ -24,15 +24,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
-from adaptive_tracker import params
-from adaptive_tracker.controller_node import ControllerNode, NodeState
-from adaptive_tracker.conversions import set_stamp
-from adaptive_tracker.demo import live_metrics, PathTimer, Recorder
-from adaptive_tracker.kinematics import PlanarArm
-from adaptive_tracker.law import LawConfig, LawError, stable_rate_range, Status
-from adaptive_tracker.node_support import make_executor
-from adaptive_tracker.paths import make_path
-from adaptive_tracker.plant_node import PlantNode
+from adaptive_tracker.core import params
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.law import LawConfig, LawError, stable_rate_range, Status
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.nodes.controller import ControllerNode, NodeState
+from adaptive_tracker.nodes.conversions import set_stamp
+from adaptive_tracker.nodes.kinematic_plant import PlantNode
+from adaptive_tracker.nodes.support import make_executor
+from adaptive_tracker.tools.observer import live_metrics, PathTimer, Recorder
 from rosutil import spin_until
 
 JOINTS = params.DEFAULT_JOINTS

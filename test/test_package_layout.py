@@ -13,8 +13,13 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
 EXECUTABLES = ('simulate', 'controller', 'plant', 'demo')
-CORE_MODULES = ('kinematics', 'paths', 'law', 'filters', 'simulate', 'params', 'continuous',
-                'reference', 'batch', 'plots')
+#: Which layer may import which (docs: adaptive_tracker/__init__.py).
+LAYERS = {
+    'core': set(),
+    'sim': {'core'},
+    'nodes': {'core'},
+    'tools': {'core', 'sim', 'nodes', 'tools'},
+}
 # Python import name -> rosdep key, for non-ROS imports (ROS packages are their own key).
 ROSDEP_KEYS = {
     'numpy': 'python3-numpy',
@@ -46,6 +51,31 @@ def _console_scripts():
 
 def _package_xml():
     return ET.parse(REPO / 'package.xml').getroot()
+
+
+def _modules():
+    """Every module of the package, walked from the source tree: {dotted name: path}."""
+    out = {}
+    for path in sorted((REPO / PKG).rglob('*.py')):
+        parts = path.relative_to(REPO).with_suffix('').parts
+        if parts[-1] == '__init__':
+            parts = parts[:-1]
+        out['.'.join(parts)] = path
+    return out
+
+
+def _package_imports(path):
+    """Dotted names of the package's modules imported by one file (lazy imports too)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split('.')[0] == PKG)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module \
+                and node.module.split('.')[0] == PKG:
+            found.add(node.module)
+            found.update(f'{node.module}.{a.name}' for a in node.names)
+    modules = _modules()
+    return {name for name in found if name in modules}
 
 
 def _imported_top_level(path):
@@ -110,7 +140,7 @@ def test_package_xml_format_3_and_matches_setup_py():
 def test_package_xml_declares_every_runtime_import():
     exec_depends = {e.text for e in _package_xml().findall('exec_depend')}
     optional = {name for deps in _setup_kwargs()['extras_require'].values() for name in deps}
-    sources = sorted((REPO / PKG).glob('*.py')) + sorted((REPO / 'launch').glob('*.py'))
+    sources = sorted(_modules().values()) + sorted((REPO / 'launch').glob('*.py'))
     missing = {}
     for path in sources:
         for name in _imported_top_level(path):
@@ -154,8 +184,65 @@ def test_launch_default_params_file_exists_in_config():
     assert (REPO / 'config' / 'paper_setup.yaml').is_file()
 
 
-def test_core_modules_import_no_rclpy():
-    modules = ', '.join(f'{PKG}.{m}' for m in CORE_MODULES)
+def test_every_module_belongs_to_a_layer():
+    modules = _modules()
+    assert len(modules) > 10, modules
+    stray = [m for m in modules if m != PKG and m.split('.')[1] not in LAYERS]
+    assert not stray, f'modules outside core/, sim/, nodes/, tools/: {stray}'
+
+
+def test_layers_import_only_the_layers_below_them():
+    bad = []
+    for name, path in _modules().items():
+        if name == PKG or name.count('.') < 2:
+            continue
+        layer = name.split('.')[1]
+        for dep in _package_imports(path):
+            dep_layer = dep.split('.')[1] if dep.count('.') else None
+            if dep_layer is not None and dep_layer != layer and dep_layer not in LAYERS[layer]:
+                bad.append(f'{name} imports {dep}')
+    assert not bad, bad
+
+
+def test_the_import_graph_has_no_cycle():
+    graph = {name: _package_imports(path) - {name} for name, path in _modules().items()}
+    done, stack = set(), []
+
+    def visit(node):
+        if node in stack:
+            cycle = stack[stack.index(node):] + [node]
+            raise AssertionError('import cycle: ' + ' -> '.join(cycle))
+        if node in done:
+            return
+        stack.append(node)
+        for dep in sorted(graph.get(node, ())):
+            visit(dep)
+        stack.pop()
+        done.add(node)
+
+    for name in sorted(graph):
+        visit(name)
+
+
+def test_the_cycle_check_finds_a_cycle(tmp_path, monkeypatch):
+    """The two checks above are not vacuous: a planted cycle and a planted upward import fail."""
+    pkg = tmp_path / PKG
+    for sub in ('core', 'sim'):
+        (pkg / sub).mkdir(parents=True)
+        (pkg / sub / '__init__.py').write_text('')
+    (pkg / '__init__.py').write_text('')
+    (pkg / 'core' / 'a.py').write_text(f'from {PKG}.sim import b\n')
+    (pkg / 'sim' / 'b.py').write_text(f'from {PKG}.core import a\n')
+    monkeypatch.setattr(sys.modules[__name__], 'REPO', tmp_path)
+    with pytest.raises(AssertionError, match='import cycle'):
+        test_the_import_graph_has_no_cycle()
+    with pytest.raises(AssertionError, match='core.a imports'):
+        test_layers_import_only_the_layers_below_them()
+
+
+def test_core_and_sim_import_no_rclpy():
+    modules = ', '.join(name for name in _modules()
+                        if name.split('.')[1:2] in (['core'], ['sim']))
     code = (f'import sys; import {modules}; '
             "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy'); "
             "assert not bad, bad")

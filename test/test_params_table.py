@@ -8,8 +8,8 @@ import pytest
 from rcl_interfaces.msg import ParameterType
 import yaml
 
-from adaptive_tracker import params
-from adaptive_tracker.paths import PAPER_PATHS
+from adaptive_tracker.core import params
+from adaptive_tracker.core.paths import PAPER_PATHS
 
 REPO = Path(__file__).resolve().parents[1]
 FOREIGN = {'use_sim_time', 'start_type_description_service'}   # rclpy's own
@@ -70,7 +70,7 @@ def _section(text, title):
 
 def test_readme_parameter_tables_are_exactly_the_generated_ones():
     readme = (REPO / 'README.md').read_text()
-    generated = subprocess.run([sys.executable, '-m', 'adaptive_tracker.params'], cwd=REPO,
+    generated = subprocess.run([sys.executable, '-m', 'adaptive_tracker.core.params'], cwd=REPO,
                                capture_output=True, text=True, check=True).stdout
     for table in params.TABLES.values():
         assert params.markdown_table(table) in readme
@@ -80,8 +80,8 @@ def test_readme_parameter_tables_are_exactly_the_generated_ones():
 
 @pytest.mark.parametrize('node_name', sorted(params.TABLES))
 def test_node_declares_exactly_the_table(ctx, node_name):
-    from adaptive_tracker.controller_node import ControllerNode
-    from adaptive_tracker.plant_node import PlantNode
+    from adaptive_tracker.nodes.controller import ControllerNode
+    from adaptive_tracker.nodes.kinematic_plant import PlantNode
 
     node = {'adaptive_tracker': ControllerNode, 'kinematic_plant': PlantNode}[node_name](
         context=ctx)
@@ -111,7 +111,7 @@ def test_node_declares_exactly_the_table(ctx, node_name):
 
 
 def _with_yaml(ctx, tmp_path, text, node_cls=None):
-    from adaptive_tracker.controller_node import ControllerNode
+    from adaptive_tracker.nodes.controller import ControllerNode
 
     path = tmp_path / 'params.yaml'
     path.write_text(text)
@@ -140,15 +140,15 @@ def test_yaml_integers_are_accepted_for_doubles(ctx, tmp_path):
     ('k3: 1000000.0', 'k3'),             # in range, unstable at 500 Hz
 ])
 def test_bad_yaml_fails_at_start_naming_the_parameter(ctx, tmp_path, line, names):
-    from adaptive_tracker.node_support import ConfigError
+    from adaptive_tracker.nodes.support import ConfigError
 
     with pytest.raises(ConfigError, match=names):
         _with_yaml(ctx, tmp_path, f'adaptive_tracker:\n  ros__parameters:\n    {line}\n')
 
 
 def test_bad_plant_yaml_fails_at_start(ctx, tmp_path):
-    from adaptive_tracker.node_support import ConfigError
-    from adaptive_tracker.plant_node import PlantNode
+    from adaptive_tracker.nodes.kinematic_plant import PlantNode
+    from adaptive_tracker.nodes.support import ConfigError
 
     with pytest.raises(ConfigError, match='q0'):
         _with_yaml(ctx, tmp_path, 'kinematic_plant:\n  ros__parameters:\n    q0: [0.0, 0.0]\n',

@@ -17,8 +17,9 @@ import sys
 
 import pytest
 
-from adaptive_tracker import demo, params
-from adaptive_tracker.paths import make_path
+from adaptive_tracker.core import params
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.tools import demo, observer
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
@@ -67,7 +68,7 @@ def installed():
 def loop(installed, tmp_path):
     """Controller (disabled) and plant running; yields (recorder, {name: process})."""
     domain = int(os.environ['ROS_DOMAIN_ID'])
-    rec = demo.Recorder.standalone(domain, name='process_test_recorder')
+    rec = observer.Recorder.standalone(domain, name='process_test_recorder')
     procs = []
     try:
         demo.start_loop(rec, demo.find_params_file('paper_setup.yaml'), domain, tmp_path,
@@ -91,11 +92,11 @@ def _stop(proc, sig):
 
 def test_processes_track_below_1mm_and_stop_on_sigint(loop):
     rec, procs = loop
-    rec.timer = demo.PathTimer(CIRCLE)
+    rec.timer = observer.PathTimer(CIRCLE)
     assert rec.call_enable(True, 30.0)
     assert rec.spin_until(lambda: rec.path_time() >= 1.25 * CIRCLE.period, 60.0), \
         procs['controller'].tail()
-    m = demo.live_metrics(rec.record, CIRCLE, params.PAPER_Q_INI, params.PAPER_A_TRUE, 1)
+    m = observer.live_metrics(rec.record, CIRCLE, params.PAPER_Q_INI, params.PAPER_A_TRUE, 1)
     print(f'two processes: max |e| {m["max_e"] * 1e3:.3f} mm, after T '
           f'{m["max_e_after"] * 1e3:.3f} mm, RMS {m["rms_e"] * 1e3:.3f} mm over '
           f'{m["samples"]} steps; |a_hat - a| {m["a_err"]:.4f} m')
@@ -134,7 +135,7 @@ def test_killed_controller_stops_the_plant(loop):
     rec, procs = loop
     assert rec.call_enable(True, 30.0)
     r = rec.record
-    rec.timer = demo.PathTimer(CIRCLE)
+    rec.timer = observer.PathTimer(CIRCLE)
     assert rec.spin_until(lambda: rec.path_time() > 1.0, 30.0)
     assert any(r.joint_velocity)
     procs['controller'].send(signal.SIGKILL)

@@ -12,11 +12,11 @@ from hypothesis import strategies as st
 import numpy as np
 import pytest
 
-from adaptive_tracker.batch import paper_arm
-from adaptive_tracker.kinematics import PlanarArm
-from adaptive_tracker.law import AdaptiveLaw, LawConfig, LawError
-from adaptive_tracker.paths import make_path
-from adaptive_tracker.reference import planar_jacobian, ReferenceLaw
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.sim.batch import paper_arm
+from adaptive_tracker.sim.reference import planar_jacobian, ReferenceLaw
 
 TOL = 1e-12
 SIZES = (4, 7, 20)

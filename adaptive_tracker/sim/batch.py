@@ -1,17 +1,17 @@
 """Many independent closed loops at once: the discrete law and the plant vectorised over runs.
 
 ``run_batch(a_true)`` with ``a_true`` of shape (N, l) simulates N copies of
-:func:`adaptive_tracker.simulate.run` (planar arm, kinematic plant q_dot = u held over each
+:func:`adaptive_tracker.sim.simulate.run` (planar arm, kinematic plant q_dot = u held over each
 period, no measurement faults) in lock step: every run has the same clock, path time, x_d
 and repeatability weight, so those are computed once per tick, and every per-run quantity
 (q, u, a_hat, the filter states, e, Delta x_hat) is an (N, ...) array.  The law is
-:meth:`AdaptiveLaw.step <adaptive_tracker.law.AdaptiveLaw.step>` line by line (priming,
+:meth:`AdaptiveLaw.step <adaptive_tracker.core.law.AdaptiveLaw.step>` line by line (priming,
 exact error-model step, semi-implicit Eq. (26d), projection, damped pseudo-inverse at the
 predicted midpoint, saturation), with the 2 x 2 solves in closed form: the test
 ``test/test_batch.py`` pins it to the scalar traces run by run.
 
 ``monte_carlo(n_runs)`` draws the true lengths uniformly within +-``spread`` of the paper's
-and returns per-run metrics; ``python -m adaptive_tracker.batch`` prints their summary.
+and returns per-run metrics; ``python -m adaptive_tracker.sim.batch`` prints their summary.
 """
 
 import argparse
@@ -23,9 +23,15 @@ from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
-from adaptive_tracker import params
-from adaptive_tracker.law import ErrorModel, LawConfig, LawError, repeat_weight, stable_rate_range
-from adaptive_tracker.paths import make_path, ramp
+from adaptive_tracker.core import params
+from adaptive_tracker.core.law import (
+    ErrorModel,
+    LawConfig,
+    LawError,
+    repeat_weight,
+    stable_rate_range,
+)
+from adaptive_tracker.core.paths import make_path, ramp
 
 
 def paper_arm(n: int) -> Tuple[Tuple[float, ...], Tuple[float, ...], Tuple[float, ...]]:
@@ -96,7 +102,7 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
               record: bool = False, path=None) -> BatchResult:
     """Simulate one closed loop per row of ``a_true`` (N x l) until path time ``periods`` T.
 
-    Arguments mean what they mean for :func:`adaptive_tracker.simulate.run`; ``settle``
+    Arguments mean what they mean for :func:`adaptive_tracker.sim.simulate.run`; ``settle``
     (s of path time, default: one period, or half of it for a one-period run) is where
     ``max_e_after`` starts; ``record`` keeps the per-tick traces (memory K x N x n).
     """

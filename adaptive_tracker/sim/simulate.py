@@ -1,6 +1,6 @@
 """Offline closed loop: the law against a kinematic plant, the paper's cases, metrics, CLI.
 
-``python -m adaptive_tracker.simulate`` (or the ``simulate`` executable) prints
+``python -m adaptive_tracker.sim.simulate`` (or the ``simulate`` executable) prints
 one table of the paper's cases: circle and cardioid x adaptation on/off x
 repeatability on/off, at a chosen rate.  ``--plot DIR`` writes the figures of
 Figs. 3-5 (needs matplotlib).
@@ -13,15 +13,13 @@ import random
 import sys
 from typing import Dict, List, Optional, Sequence
 
-from adaptive_tracker import params
-from adaptive_tracker.kinematics import ArmModel, PlanarArm
-from adaptive_tracker.law import AdaptiveLaw, LawConfig, LawError
-from adaptive_tracker.paths import make_path
-
-
-def plant_step(q: Sequence[float], u: Sequence[float], dt: float) -> List[float]:
-    """Kinematic plant q_dot = u with u held over dt: exact, q + u dt."""
-    return [qi + ui * dt for qi, ui in zip(q, u)]
+from adaptive_tracker.core import params
+from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.plant import plant_step
+from adaptive_tracker.sim import plots
+from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
 
 
 @dataclass
@@ -172,7 +170,6 @@ def format_table(rows) -> str:
 
 def report() -> str:
     """Return the extra tables of docs/results.md: rates, smooth start, Euler, faults."""
-    from adaptive_tracker.continuous import ContinuousLaw, simulate_euler_held
     lines = ['Rate sweep (adaptation and repeatability on, smooth start off; mm, rad)',
              f'{"path":9} {"rate Hz":>8} {"max|e|":>8} {"after T":>8} {"max|q(NT)-qi|":>14}']
     for p in ('circle', 'cardioid'):
@@ -242,8 +239,9 @@ def main(argv=None) -> int:
           f'{"on" if args.smooth_start else "off"}')
     print(format_table(rows))
     if args.plot:
-        from adaptive_tracker.plots import write_figures
-        for name in write_figures(args.plot, rate_hz=args.rate):
+        runs = {k: run(p, adapt=a, repeat=r, rate_hz=args.rate)
+                for k, (p, a, r) in plots.FIGURE_RUNS.items()}
+        for name in plots.write_figures(args.plot, runs, rate_hz=args.rate):
             print('wrote', name)
     return 0
 

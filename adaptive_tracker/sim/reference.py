@@ -1,4 +1,4 @@
-"""A plain numpy transcription of :class:`adaptive_tracker.law.AdaptiveLaw`: the test oracle.
+"""A plain numpy transcription of :class:`adaptive_tracker.core.law.AdaptiveLaw`: the test oracle.
 
 Same state, same priming, same semi-implicit adaptation, same damped pseudo-inverse, same
 saturation and projection as ``AdaptiveLaw.step``, written the obvious way: fresh arrays,
@@ -10,7 +10,7 @@ command in the paper's form (26b)-(26c),
 where the fast law solves the equivalent w + J^+ (v - J w) once.  The planar kinematics are
 the textbook formulas (cumulative angles, a lower-triangular sum for J); other arm models go
 through their own ``param_matrix`` / ``jacobian``.  Nothing here is tuned for speed:
-``test/test_reference.py`` pins the fast law to it, and ``adaptive_tracker.bench`` times it.
+``test/test_reference.py`` pins the fast law to it, and ``adaptive_tracker.tools.bench`` times it.
 
 The scalar pieces that are not linear algebra (the exact error-model coefficients, the
 repeatability weight, the path and its ramp, the configuration checks) are shared with
@@ -22,8 +22,8 @@ from typing import Sequence
 
 import numpy as np
 
-from adaptive_tracker.kinematics import ArmModel, PlanarArm
-from adaptive_tracker.law import (
+from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
+from adaptive_tracker.core.law import (
     ErrorModel,
     LawConfig,
     LawError,
@@ -32,7 +32,7 @@ from adaptive_tracker.law import (
     Status,
     StepResult,
 )
-from adaptive_tracker.paths import Path, ramp
+from adaptive_tracker.core.paths import Path, ramp
 
 
 def planar_phi(q: np.ndarray) -> np.ndarray:
@@ -51,8 +51,8 @@ def planar_jacobian(q: np.ndarray, a: np.ndarray) -> np.ndarray:
 class ReferenceLaw:
     """The discrete adaptive law of ``law.py`` in straightforward numpy.
 
-    Parameters are those of :class:`adaptive_tracker.law.AdaptiveLaw`; ``step`` returns the
-    same :class:`adaptive_tracker.law.StepResult`.
+    Parameters are those of :class:`adaptive_tracker.core.law.AdaptiveLaw`; ``step`` returns the
+    same :class:`adaptive_tracker.core.law.StepResult`.
     """
 
     MAX_GAP = 0.25         # s; a longer gap (or a negative one) is a clock jump

@@ -4,7 +4,7 @@ This is the single source of truth (in the spirit of ros2_controllers'
 generate_parameter_library): the nodes declare and validate from it, the
 YAML files in ``config/`` and the parameter tables in ``README.md`` are
 checked against it by ``test/test_params_table.py``, and
-``python -m adaptive_tracker.params`` prints the README tables.
+``python -m adaptive_tracker.core.params`` prints the README tables.
 """
 
 from dataclasses import dataclass

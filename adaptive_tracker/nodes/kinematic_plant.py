@@ -4,7 +4,7 @@ The arm is kinematic, q_dot = u, with the true link lengths ``a_true``, starting
 The newest ``joint_velocity_commands`` (std_msgs/Float64MultiArray, in ``joint_names``
 order) acts from the moment it arrives until the next one, or until it is older than
 ``command_timeout``: then the arm stops (a dead controller cannot drive it). The integration
-is exact for piecewise-constant commands (:func:`adaptive_tracker.simulate.plant_step`, the
+is exact for piecewise-constant commands (:func:`adaptive_tracker.core.plant.plant_step`, the
 one plant function the offline simulator also uses), over the time that actually elapsed.
 
 At ``rate_hz`` it publishes ``joint_states`` (position, the velocity it applied, names,
@@ -26,15 +26,17 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from adaptive_tracker.conversions import (
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.params import PLANT_PARAMS
+from adaptive_tracker.core.plant import plant_step
+from adaptive_tracker.nodes.conversions import (
     fill_joint_state,
     fill_pose,
     InputRejected,
     read_command,
     Reject,
 )
-from adaptive_tracker.kinematics import PlanarArm
-from adaptive_tracker.node_support import (
+from adaptive_tracker.nodes.support import (
     check_parameters,
     coerce_parameters,
     ConfigError,
@@ -42,8 +44,6 @@ from adaptive_tracker.node_support import (
     plain,
     run_node,
 )
-from adaptive_tracker.params import PLANT_PARAMS
-from adaptive_tracker.simulate import plant_step
 
 #: Measurements: reliable keep-last-1, which best-effort readers (the controller) and
 #: reliable ones (RViz, robot_state_publisher) can both subscribe to; nothing is queued.

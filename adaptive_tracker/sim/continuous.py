@@ -18,8 +18,8 @@ import warnings
 
 import numpy as np
 
-from adaptive_tracker.kinematics import PlanarArm
-from adaptive_tracker.law import LawConfig, repeat_weight
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.law import LawConfig, repeat_weight
 
 
 class ContinuousLaw:
@@ -146,8 +146,8 @@ VARIANTS = (
 
 def compare_variants(path_name='circle', t_end=None, dt=2.5e-4):
     """Run each ambiguity choice of the continuous law; return rows of metrics."""
-    from adaptive_tracker import params
-    from adaptive_tracker.paths import make_path
+    from adaptive_tracker.core import params
+    from adaptive_tracker.core.paths import make_path
     path = make_path(path_name)
     t_end = t_end or 1.25 * path.period
     rows = []
@@ -170,15 +170,15 @@ def compare_variants(path_name='circle', t_end=None, dt=2.5e-4):
 def main(argv=None):
     """Print the table of docs/derivation.md: the paper's ambiguities, measured."""
     import argparse
-    ap = argparse.ArgumentParser(prog='python -m adaptive_tracker.continuous')
+    ap = argparse.ArgumentParser(prog='python -m adaptive_tracker.sim.continuous')
     ap.add_argument('--path', default='circle', choices=('circle', 'cardioid'))
     ap.add_argument('--dt', type=float, default=2.5e-4, help='RK4 step, s')
     ap.add_argument('--baseline', action='store_true',
                     help='instead: three periods without and with adaptation (no repeatability)')
     args = ap.parse_args(argv)
     if args.baseline:
-        from adaptive_tracker import params
-        from adaptive_tracker.paths import make_path
+        from adaptive_tracker.core import params
+        from adaptive_tracker.core.paths import make_path
         path = make_path(args.path)
         for adapt in (False, True):
             law = ContinuousLaw(path, params.PAPER_A_TRUE, params.PAPER_A_NOMINAL,

@@ -27,7 +27,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from adaptive_tracker.params import ParamSpec
+from adaptive_tracker.core.params import ParamSpec
 
 # Parameters rclpy or a launch system may set on any node: not ours to refuse.
 FOREIGN_PARAMETERS = ('use_sim_time', 'start_type_description_service')

@@ -1,6 +1,6 @@
 """Benchmark: prints the figures of docs/performance.md from one run; it asserts nothing.
 
-``python -m adaptive_tracker.bench`` (``bash scripts/bench``, ``make bench``) measures, in
+``python -m adaptive_tracker.tools.bench`` (``bash scripts/bench``, ``make bench``) measures, in
 this order, on this machine:
 
 (a) one control step, median and p99 in us, for planar arms of n = 4, 7, 20 joints:
@@ -39,13 +39,14 @@ from typing import Dict, List, Sequence
 
 import numpy as np
 
-from adaptive_tracker import params
-from adaptive_tracker.batch import monte_carlo, paper_arm
-from adaptive_tracker.kinematics import PlanarArm
-from adaptive_tracker.law import AdaptiveLaw, LawConfig, LawError, StepResult
-from adaptive_tracker.paths import make_path
-from adaptive_tracker.reference import ReferenceLaw
-from adaptive_tracker.simulate import plant_step, run
+from adaptive_tracker.core import params
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, StepResult
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.plant import plant_step
+from adaptive_tracker.sim.batch import monte_carlo, paper_arm
+from adaptive_tracker.sim.reference import ReferenceLaw
+from adaptive_tracker.sim.simulate import run
 
 SIZES = (4, 7, 20)
 
@@ -60,7 +61,7 @@ class NaiveLaw(ReferenceLaw):
     """
 
     def _finish(self, t, q, s, xd, e, r) -> StepResult:
-        from adaptive_tracker.law import repeat_weight
+        from adaptive_tracker.core.law import repeat_weight
         c, h, n = self.config, self.h, self.model.n
         _, _, i21, i22 = self.nominal
         s_next, xd_next, _ = self.reference(t + h)
@@ -228,7 +229,7 @@ def bench_messages(reps: int) -> Dict:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     try:
-        from adaptive_tracker import conversions as conv
+        from adaptive_tracker.nodes import conversions as conv
     except ImportError:       # without the conversions module: plain field access
         conv = None
     names = list(params.DEFAULT_JOINTS)
@@ -314,7 +315,7 @@ def publish_matched(count: int) -> Dict[str, float]:
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ)
     env['PYTHONPATH'] = here + os.pathsep + env.get('PYTHONPATH', '')
-    sub = subprocess.Popen([sys.executable, '-m', 'adaptive_tracker.bench', '--child',
+    sub = subprocess.Popen([sys.executable, '-m', 'adaptive_tracker.tools.bench', '--child',
                             'subscriber', '--out', os.devnull, '--end',
                             str(time.monotonic_ns() + int(30e9))], env=env,
                            start_new_session=True, stdout=subprocess.DEVNULL,
@@ -399,7 +400,7 @@ def _child(argv) -> int:
         ticks = rec['ticks']
         node.create_timer(1.0 / a.rate, lambda: ticks.append(mono()))
     elif a.child == 'plant':
-        from adaptive_tracker import plant_node
+        from adaptive_tracker.nodes import kinematic_plant as plant_node
         if qos is not None:
             plant_node.COMMAND_QOS = qos
 
@@ -414,7 +415,7 @@ def _child(argv) -> int:
 
         node = Plant(parameter_overrides=overrides)
     else:
-        from adaptive_tracker import controller_node
+        from adaptive_tracker.nodes import controller as controller_node
         if qos is not None:
             controller_node.COMMAND_QOS = qos
 
@@ -553,7 +554,7 @@ def live_phase(rate: float, executor: str, trigger: str, seconds: float, warmup:
     procs = {}
     for role in ('plant', 'controller', 'floor'):
         out = os.path.join(tmp, role + '.json')
-        cmd = [sys.executable, '-m', 'adaptive_tracker.bench', '--child', role, '--out', out,
+        cmd = [sys.executable, '-m', 'adaptive_tracker.tools.bench', '--child', role, '--out', out,
                '--end', str(end), '--rate', str(1000.0 if role == 'floor' else rate),
                '--executor', executor, '--trigger', trigger, '--command-qos', command_qos,
                '--extras-every', str(extras_every)]
@@ -673,8 +674,8 @@ def bench_live(quick: bool, seconds: float) -> List[Dict]:
     env['PYTHONPATH'] = here + os.pathsep + env.get('PYTHONPATH', '')
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     try:
-        import adaptive_tracker.controller_node  # noqa: F401
-        import adaptive_tracker.plant_node  # noqa: F401
+        import adaptive_tracker.nodes.controller  # noqa: F401
+        import adaptive_tracker.nodes.kinematic_plant  # noqa: F401
     except Exception as err:  # the nodes do not import: say so, measure the rest
         print(f'  skipped: the nodes do not import ({type(err).__name__}: {err})')
         return []
@@ -723,7 +724,7 @@ def main(argv=None) -> int:
     info = machine()
     print(f'adaptive_tracker benchmark: {info["nproc"]} CPUs, {info["cpu"]}, Python '
           f'{info["python"]}, numpy {info["numpy"]}, load average {info["load"]}')
-    print('command: python -m adaptive_tracker.bench ' + ' '.join(argv))
+    print('command: python -m adaptive_tracker.tools.bench ' + ' '.join(argv))
     out = {'machine': info, 'argv': argv}
     try:
         if 'step' not in skip:

@@ -32,10 +32,10 @@ import enum
 import math
 from typing import Mapping, NamedTuple, Optional, Sequence, Tuple
 
-from adaptive_tracker import params as _params
-from adaptive_tracker.filters import PositionHighPass
-from adaptive_tracker.kinematics import ArmModel, check_vector, ModelError
-from adaptive_tracker.paths import Path, ramp
+from adaptive_tracker.core import params as _params
+from adaptive_tracker.core.filters import PositionHighPass
+from adaptive_tracker.core.kinematics import ArmModel, check_vector, ModelError
+from adaptive_tracker.core.paths import Path, ramp
 
 
 class LawError(ValueError):

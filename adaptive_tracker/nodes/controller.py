@@ -6,7 +6,7 @@ Inputs, best effort keep-last-1 (fresh data beats queued data in a control loop)
 validated and turned into tuples in its callback; a bad one is dropped and counted by kind.
 
 A timer at ``rate_hz`` takes the newest valid measurement, runs one
-:meth:`AdaptiveLaw.step <adaptive_tracker.law.AdaptiveLaw.step>` and publishes
+:meth:`AdaptiveLaw.step <adaptive_tracker.core.law.AdaptiveLaw.step>` and publishes
 ``joint_velocity_commands`` (std_msgs/Float64MultiArray in ``joint_names`` order, reliable
 depth 10), ``link_length_estimate`` (a_hat), ``tracking_error`` (e) and ``desired_pose``.
 ``/diagnostics`` reports the state at 1 Hz; ``~/reset`` restarts the law, ``~/enable``
@@ -15,7 +15,7 @@ pauses it.
 Timing policy (README, "Nodes"):
 
 * Every tick steps the law at the node clock's now, with the pose and q interpolated to the
-  pose's stamp (:class:`~adaptive_tracker.conversions.JointHistory`) and that stamp as
+  pose's stamp (:class:`~adaptive_tracker.nodes.conversions.JointHistory`) and that stamp as
   ``t_q = t_x``: the law's filters and update compare x, q and x_d of one instant, and it
   moves the measurement to now by the commands it sent since, so transport delay does not
   bias e.
@@ -48,7 +48,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
-from adaptive_tracker.conversions import (
+from adaptive_tracker.core.kinematics import ModelError, PlanarArm
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range
+from adaptive_tracker.core.params import CONTROLLER_PARAMS
+from adaptive_tracker.core.paths import make_path, PathError
+from adaptive_tracker.nodes.conversions import (
     f64,
     InputRejected,
     JointHistory,
@@ -57,9 +61,7 @@ from adaptive_tracker.conversions import (
     Reject,
     set_stamp,
 )
-from adaptive_tracker.kinematics import ModelError, PlanarArm
-from adaptive_tracker.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range
-from adaptive_tracker.node_support import (
+from adaptive_tracker.nodes.support import (
     check_parameters,
     coerce_parameters,
     ConfigError,
@@ -67,8 +69,6 @@ from adaptive_tracker.node_support import (
     plain,
     run_node,
 )
-from adaptive_tracker.params import CONTROLLER_PARAMS
-from adaptive_tracker.paths import make_path, PathError
 
 #: Best effort, keep last 1: the law wants the newest sample, never a queued one.
 SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,

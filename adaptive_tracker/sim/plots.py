@@ -3,8 +3,8 @@
 import math
 import os
 
-from adaptive_tracker import params
-from adaptive_tracker.simulate import run
+from adaptive_tracker.core import params
+from adaptive_tracker.core.kinematics import PlanarArm
 
 
 def _finish(fig, ax, title, path, xlabel=True):
@@ -20,8 +20,19 @@ def _finish(fig, ax, title, path, xlabel=True):
     fig.savefig(path, dpi=90)
 
 
-def write_figures(out_dir, rate_hz=1000.0):
-    """Write fig3_circle_adaptation.png, fig4_circle_repeatability.png, fig5_cardioid.png."""
+#: The runs :func:`write_figures` draws: name -> (path, adaptation, repeatability).
+FIGURE_RUNS = {
+    'off': ('circle', False, False), 'on': ('circle', True, False),
+    'rep': ('circle', True, True), 'card': ('cardioid', True, True),
+    'card_off': ('cardioid', True, False),
+}
+
+
+def write_figures(out_dir, runs, rate_hz=1000.0):
+    """Write fig3_circle_adaptation.png, fig4_circle_repeatability.png, fig5_cardioid.png.
+
+    ``runs`` maps each name of :data:`FIGURE_RUNS` to its simulated trace.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -35,9 +46,7 @@ def write_figures(out_dir, rate_hz=1000.0):
     def mm(tr, i):
         return [e[i] * 1e3 for e in tr.e]
 
-    off = run('circle', adapt=False, repeat=False, rate_hz=rate_hz)
-    on = run('circle', adapt=True, repeat=False, rate_hz=rate_hz)
-    rep = run('circle', adapt=True, repeat=True, rate_hz=rate_hz)
+    off, on, rep, card, card_off = (runs[k] for k in ('off', 'on', 'rep', 'card', 'card_off'))
     fig, ax = plt.subplots(2, 2, figsize=(11, 7))
     for i, lab in enumerate(('e_x', 'e_y')):
         ax[0, 0].plot(off.t, mm(off, i), label=lab)
@@ -71,9 +80,6 @@ def write_figures(out_dir, rate_hz=1000.0):
     _finish(fig, ax, f'Circle with repeatability, {rate_hz:g} Hz (cf. Fig. 4)', names[-1])
     plt.close(fig)
 
-    card = run('cardioid', adapt=True, repeat=True, rate_hz=rate_hz)
-    card_off = run('cardioid', adapt=True, repeat=False, rate_hz=rate_hz)
-    from adaptive_tracker.kinematics import PlanarArm
     arm = PlanarArm(4)
     fig, ax = plt.subplots(2, 2, figsize=(11, 7))
     xs = [arm.fk(q, params.PAPER_A_TRUE) for q in card.q]

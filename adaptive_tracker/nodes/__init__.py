@@ -1,0 +1,1 @@
+"""The rclpy nodes (controller, kinematic plant), message conversions and node support."""

@@ -1,0 +1,1 @@
+"""Offline simulation on the core: closed loop, Monte-Carlo, continuous reference, plots."""

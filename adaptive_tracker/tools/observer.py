@@ -1,0 +1,285 @@
+"""Observe a running loop from outside: record its topics, recover the path time, measure.
+
+:class:`Recorder` subscribes to the loop's topics on an rclpy node (its own, or one of the
+caller's); :class:`PathTimer` recovers the controller's path time from ``desired_pose``;
+:func:`live_metrics` pairs ``desired_pose`` with ``ee_pose`` at equal stamps and returns the
+figures of :func:`adaptive_tracker.sim.simulate.metrics`. The live demo and the node tests
+use it; it imports rclpy lazily so that the metrics run on a plain record too.
+"""
+
+from dataclasses import dataclass, field
+import math
+import time
+from typing import Dict, List, Optional, Sequence, Tuple
+
+
+# ------------------------------------------------------------------------- path time
+class PathTimer:
+    """Recover the path time s from x_d = p(s), given that s never decreases.
+
+    The law's path time advances at most as fast as its clock (the smooth start only slows
+    it), so between two samples stamped ``dt`` apart it grew by at most ``dt``: the search
+    is a grid over ``[s_prev, s_prev + dt + margin]``, refined by golden section. The paths
+    are one-to-one over a period and the window is capped at half a period, so the minimum
+    is unique. The first call searches ``[0, T)``.
+    """
+
+    def __init__(self, path, margin: float = 0.01, grid: int = 24):
+        self.path = path
+        self.margin = margin
+        self.grid = grid
+        self.s: Optional[float] = None
+        self.stamp: Optional[int] = None
+
+    def _dist2(self, s: float, xd) -> float:
+        p = self.path.evaluate(s)[0]
+        return (p[0] - xd[0]) ** 2 + (p[1] - xd[1]) ** 2
+
+    def update(self, stamp_ns: int, xd) -> float:
+        """Return the path time of the desired position ``xd`` stamped ``stamp_ns``."""
+        T = self.path.period
+        if self.s is None:
+            lo, width, grid = 0.0, T, 1000
+        else:
+            dt = max(0.0, (stamp_ns - self.stamp) * 1e-9)
+            lo, width, grid = self.s, min(dt + self.margin, 0.5 * T), self.grid
+        step = width / grid
+        best = min(range(grid + 1), key=lambda k: self._dist2(lo + k * step, xd))
+        a = max(lo, lo + (best - 1) * step)
+        b = lo + (best + 1) * step
+        g = (math.sqrt(5.0) - 1.0) / 2.0
+        c, d = b - g * (b - a), a + g * (b - a)
+        fc, fd = self._dist2(c, xd), self._dist2(d, xd)
+        while b - a > 1e-9:
+            if fc < fd:
+                b, d, fd = d, c, fc
+                c = b - g * (b - a)
+                fc = self._dist2(c, xd)
+            else:
+                a, c, fc = c, d, fd
+                d = a + g * (b - a)
+                fd = self._dist2(d, xd)
+        s = 0.5 * (a + b)
+        if self.s is not None:
+            s = max(s, self.s)
+        self.s, self.stamp = s, stamp_ns
+        return s
+
+
+def path_times(path, desired: Sequence[Tuple[int, Tuple[float, float]]]) -> List[float]:
+    """Return the path time of every (stamp, x_d) sample, in order."""
+    timer = PathTimer(path)
+    return [timer.update(t, xd) for t, xd in desired]
+
+
+# -------------------------------------------------------------------------- recorder
+@dataclass
+class Record:
+    """What the recorder collected (stamps in ns)."""
+
+    desired: List[Tuple[int, Tuple[float, float]]] = field(default_factory=list)
+    pose: Dict[int, Tuple[float, float]] = field(default_factory=dict)
+    joints: Dict[int, Tuple[float, ...]] = field(default_factory=dict)
+    joint_velocity: Optional[Tuple[float, ...]] = None
+    a_hat: Optional[Tuple[float, ...]] = None
+    command: Optional[Tuple[float, ...]] = None
+    n_commands: int = 0
+    diagnostics: Dict[str, object] = field(default_factory=dict)
+
+
+class Recorder:
+    """Subscriptions on an rclpy node that record the loop's topics.
+
+    Every sample of ``desired_pose``, ``ee_pose`` and ``joint_states`` (reliable, deep
+    queues); only the newest ``link_length_estimate`` and ``joint_velocity_commands``
+    (reliable keep-last-1: the final value always arrives) and ``/diagnostics``.
+    :meth:`standalone` makes its own Context, node and executor (the demo); the node tests
+    attach one to a node of theirs.
+    """
+
+    def __init__(self, node, executor, joint_names: Optional[Sequence[str]] = None,
+                 context=None):
+        from adaptive_tracker.core.params import DEFAULT_JOINTS
+
+        self.node, self.executor, self.context = node, executor, context
+        self.record = Record()
+        self.timer: Optional[PathTimer] = None
+        self.joint_names = tuple(joint_names or DEFAULT_JOINTS)
+        self._subscribe()
+
+    @classmethod
+    def standalone(cls, domain: int, name: str = 'adaptive_tracker_demo') -> 'Recorder':
+        """Return a recorder with its own Context in ``domain``, node and executor."""
+        import rclpy
+
+        from adaptive_tracker.nodes.support import make_executor
+
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain)
+        node = rclpy.create_node(name, context=context)
+        executor = make_executor(context)
+        executor.add_node(node)
+        return cls(node, executor, context=context)
+
+    def _subscribe(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        from adaptive_tracker.nodes.conversions import stamp_ns
+
+        rec = self.record
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        last = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        node = self.node
+
+        def on_desired(msg):
+            p = msg.pose.position
+            rec.desired.append((stamp_ns(msg.header.stamp), (p.x, p.y)))
+
+        def on_pose(msg):
+            rec.pose[stamp_ns(msg.header.stamp)] = (msg.pose.position.x, msg.pose.position.y)
+
+        def on_joints(msg):
+            if len(msg.position) != len(msg.name):
+                return
+            where = {n: i for i, n in enumerate(msg.name)}
+            try:
+                idx = [where[n] for n in self.joint_names]
+            except KeyError:
+                return
+            rec.joints[stamp_ns(msg.header.stamp)] = tuple(msg.position[i] for i in idx)
+            if len(msg.velocity) == len(msg.name):
+                rec.joint_velocity = tuple(msg.velocity[i] for i in idx)
+
+        def on_command(msg):
+            rec.command = tuple(msg.data)
+            rec.n_commands += 1
+
+        def on_diag(msg):
+            for st in msg.status:
+                rec.diagnostics[st.name] = (
+                    st.level, st.message, {kv.key: kv.value for kv in st.values})
+
+        node.create_subscription(PoseStamped, 'desired_pose', on_desired, deep)
+        node.create_subscription(PoseStamped, 'ee_pose', on_pose, deep)
+        node.create_subscription(JointState, 'joint_states', on_joints, deep)
+        node.create_subscription(
+            Float64MultiArray, 'link_length_estimate',
+            lambda m: setattr(rec, 'a_hat', tuple(m.data)), last)
+        node.create_subscription(Float64MultiArray, 'joint_velocity_commands', on_command,
+                                 last)
+        node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+
+    def path_time(self) -> float:
+        """Return the path time of the newest ``desired_pose`` (-inf before the first)."""
+        if self.timer is None or not self.record.desired:
+            return -math.inf
+        t, xd = self.record.desired[-1]
+        if self.timer.stamp != t:
+            self.timer.update(t, xd)
+        return self.timer.s
+
+    def spin_until(self, predicate, timeout_s: float) -> bool:
+        """Spin until ``predicate()`` is true or ``timeout_s`` passes; return it."""
+        deadline = time.monotonic() + timeout_s
+        while not predicate() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+        return bool(predicate())
+
+    def node_names(self) -> List[str]:
+        """Return the fully qualified names of the other nodes seen in the domain."""
+        own = self.node.get_fully_qualified_name()
+        return sorted(f'{ns.rstrip("/")}/{n}' for n, ns in
+                      self.node.get_node_names_and_namespaces() if f'{ns.rstrip("/")}/{n}' != own)
+
+    def wait_for_nodes(self, names: Sequence[str], timeout_s: float) -> List[str]:
+        """Wait until every name in ``names`` is discovered; return all names seen."""
+        self.spin_until(lambda: all(n in self.node_names() for n in names), timeout_s)
+        return self.node_names()
+
+    def call_enable(self, enable: bool, timeout_s: float,
+                    node_name: str = '/adaptive_tracker') -> bool:
+        """Call the controller's ``~/enable`` service; return True once it answered."""
+        from std_srvs.srv import SetBool
+
+        client = self.node.create_client(SetBool, f'{node_name}/enable')
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                return False
+            future = client.call_async(SetBool.Request(data=enable))
+            return self.spin_until(future.done, timeout_s) and future.result().success
+        finally:
+            self.node.destroy_client(client)
+
+    def wait_for_publishers(self, topics: Sequence[str], timeout_s: float) -> bool:
+        """Wait until every topic in ``topics`` has a publisher in the graph."""
+        node = self.node
+        return self.spin_until(lambda: all(node.count_publishers(t) > 0 for t in topics),
+                               timeout_s)
+
+    def get_parameters(self, node_name: str, names: Sequence[str],
+                       timeout_s: float = 30.0) -> Dict[str, object]:
+        """Read parameters of a running node through its parameter services."""
+        from rclpy.parameter import parameter_value_to_python
+        from rclpy.parameter_client import AsyncParameterClient
+
+        from adaptive_tracker.nodes.support import plain
+
+        client = AsyncParameterClient(self.node, node_name)
+        if not client.wait_for_services(timeout_sec=timeout_s):
+            raise RuntimeError(f'parameter services of {node_name} not available')
+        future = client.get_parameters(list(names))
+        self.spin_until(future.done, timeout_s)
+        if not future.done():
+            raise RuntimeError(f'no answer from {node_name} for get_parameters')
+        values = [plain(parameter_value_to_python(v)) for v in future.result().values]
+        return dict(zip(names, values))
+
+    def close(self) -> None:
+        """Destroy the node and shut its context down (standalone recorders only)."""
+        import rclpy
+
+        if self.context is None:
+            return
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+# --------------------------------------------------------------------------- metrics
+def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Sequence[float],
+                 periods: int) -> Dict[str, object]:
+    """Return the metrics of ``simulate.metrics`` from a live record.
+
+    Each ``desired_pose`` sample (stamp, x_d) is paired with the ``ee_pose`` of the same
+    stamp; q(NT) is the joint state at the first sample whose path time is >= N T.
+    """
+    T = path.period
+    s_all = path_times(path, rec.desired)
+    samples = [(s, rec.pose[t], xd) for (t, xd), s in zip(rec.desired, s_all) if t in rec.pose]
+    if not samples:
+        raise RuntimeError('no desired_pose sample matched an ee_pose stamp')
+    e = [(x[0] - xd[0], x[1] - xd[1]) for _, x, xd in samples]
+    en = [math.hypot(*v) for v in e]
+    after = [v for v, (s, _, _) in zip(en, samples) if s >= T - 1e-9]
+    q_err = []
+    stamps = sorted(rec.joints)
+    for n in range(1, periods + 1):
+        hit = next((t for (t, _), s in zip(rec.desired, s_all) if s >= n * T - 1e-9), None)
+        if hit is None or not stamps:
+            q_err.append(float('nan'))
+            continue
+        t_q = hit if hit in rec.joints else min(stamps, key=lambda t: abs(t - hit))
+        q_err.append(math.dist(rec.joints[t_q], q_ini))
+    a = rec.a_hat or (float('nan'),) * len(a_true)
+    return {
+        'max_ex': max(abs(v[0]) for v in e), 'max_ey': max(abs(v[1]) for v in e),
+        'max_e': max(en), 'max_e_after': max(after) if after else float('nan'),
+        'rms_e': math.sqrt(sum(v * v for v in en) / len(en)), 'q_err_NT': q_err,
+        'a_hat': tuple(a), 'a_err': math.dist(a, a_true),
+        'samples': len(samples), 'desired_samples': len(rec.desired),
+        'path_time': s_all[-1],
+    }
