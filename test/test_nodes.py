@@ -142,8 +142,8 @@ def finite_and_bounded(commands, n=4, vmax=VMAX):
 
 def running(h, ctrl, path_time=0.3):
     """Wait until the controller tracks and the path time passed ``path_time``."""
-    assert h.until(lambda: ctrl.state() is NodeState.RUNNING and ctrl._last is not None
-                   and ctrl._last.path_time > path_time), f'not tracking: {ctrl.state()}'
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING and ctrl.last_step is not None
+                   and ctrl.last_step.path_time > path_time), f'not tracking: {ctrl.state()}'
 
 
 # --------------------------------------------------------------------------- the loop
@@ -310,7 +310,7 @@ def test_reset_and_enable_services(h):
     assert res.success and 'nominal' in res.message
     # The first step after reset primes: a_hat nominal and path time 0 from where the arm is.
     assert h.until(lambda: any(math.dist(a, A_NOM) < 1e-9 for a in h.a_hats[n:]))
-    assert h.until(lambda: ctrl._last.path_time < 0.2)
+    assert h.until(lambda: ctrl.last_step.path_time < 0.2)
 
     res = h.call(SetBool, '/adaptive_tracker/enable', SetBool.Request(data=False))
     assert res.success and 'disabled' in res.message
@@ -434,7 +434,7 @@ def test_bad_input_is_dropped_counted_and_reported(h, case):
     assert ctrl.state() is NodeState.RUNNING
     assert finite_and_bounded(h.commands)
     assert counts['saturated_commands'] == 0                    # nothing far-away got in
-    assert math.hypot(*ctrl._last.e) < 2e-3
+    assert math.hypot(*ctrl.last_step.e) < 2e-3
 
 
 def test_stale_input_stops_the_arm_and_resume_is_smooth(h):
@@ -449,9 +449,9 @@ def test_stale_input_stops_the_arm_and_resume_is_smooth(h):
     assert ctrl.law.status is Status.WAITING                   # held: path time frozen
     assert h.until(lambda: h.diag and h.diag[-1].level == DiagnosticStatus.ERROR, 5.0)
     assert 'measurement older' in h.diag[-1].message
-    s_frozen = ctrl._last.path_time
+    s_frozen = ctrl.last_step.path_time
     h.spin_for(0.2)
-    assert ctrl._last.path_time == s_frozen
+    assert ctrl.last_step.path_time == s_frozen
 
     n = len(h.commands)
     pl.set_parameters([Parameter('dropout', value=0.0)])

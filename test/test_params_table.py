@@ -87,7 +87,7 @@ def test_node_declares_exactly_the_table(ctx, node_name):
         context=ctx)
     try:
         table = params.TABLES[node_name]
-        declared = set(node._parameters) - FOREIGN
+        declared = set(node.list_parameters([], 0).names) - FOREIGN
         assert declared == {s.name for s in table}
         for s in table:
             d = node.describe_parameter(s.name)
@@ -153,3 +153,25 @@ def test_bad_plant_yaml_fails_at_start(ctx, tmp_path):
     with pytest.raises(ConfigError, match='q0'):
         _with_yaml(ctx, tmp_path, 'kinematic_plant:\n  ros__parameters:\n    q0: [0.0, 0.0]\n',
                    PlantNode)
+
+
+def test_parameter_overrides_still_reach_rclpy(ctx):
+    """The one private-API workaround: an integer override of a double arrives as a double.
+
+    If rclpy renames or drops ``Node._parameter_overrides``, parameter_overrides() raises and
+    this test names the function to update; if the write stops taking effect, k1 arrives as
+    the integer and the declaration refuses it.
+    """
+    from rclpy.parameter import Parameter
+
+    from adaptive_tracker.nodes.controller import ControllerNode
+    from adaptive_tracker.nodes.support import parameter_overrides
+
+    node = ControllerNode(context=ctx, parameter_overrides=[Parameter('k1', value=40)])
+    try:
+        assert set(parameter_overrides(node)) >= {'k1'}
+        value = node.get_parameter('k1').value
+        assert value == 40.0 and isinstance(value, float)
+    finally:
+        node.destroy_node()
+

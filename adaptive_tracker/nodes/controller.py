@@ -36,7 +36,7 @@ from array import array
 import enum
 import math
 import time
-from typing import Dict, Optional
+from typing import Dict, NamedTuple, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
@@ -85,6 +85,14 @@ POSE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_FRAME, Reject.OLD_STAMP)
 LATE_TICK = 1.5  # a tick later than this many periods counts as late in the diagnostics
 
 
+class PoseSample(NamedTuple):
+    """The newest valid ee_pose: position, node-clock time of receipt, stamp."""
+
+    x: Tuple[float, ...]    # m, in frame_id
+    received: float         # s since the node's epoch, when the callback took it
+    stamp_ns: int           # header.stamp, when the pose was measured
+
+
 class NodeState(enum.Enum):
     """What the controller is doing; ERROR in diagnostics for STALE and HALTED."""
 
@@ -109,7 +117,8 @@ class ControllerNode(Node):
         self._values = declare_table(self, CONTROLLER_PARAMS)
         v = self._values
         self._law = self._make_law(v)
-        self._set_timeout(v['measurement_timeout'])
+        self._clock_ros = self.get_clock()
+        self._timeout = v['measurement_timeout']
         self._latency = v['command_latency']
         self._period = 1.0 / v['rate_hz']
         n = len(v['joint_names'])
@@ -117,8 +126,8 @@ class ControllerNode(Node):
         self._js_reader = JointStateReader(v['joint_names'])
         self._pose_reader = PoseReader(v['frame_id'])
         self._js_history = JointHistory()
-        self._js = None      # received at [s] of the newest valid joint state
-        self._pose = None    # ((x, y), received at [s], stamp [ns]) of the newest valid pose
+        self._joints_received: Optional[float] = None   # s, receipt of the newest joint state
+        self._pose: Optional[PoseSample] = None
         self._t_step = -math.inf   # law time of the last step
         self._enabled = True
         self._state = NodeState.WAITING
@@ -177,16 +186,6 @@ class ControllerNode(Node):
         except LawError as err:
             raise ConfigError(str(err)) from None
 
-    def _set_timeout(self, timeout: float) -> None:
-        """Measurements older than ``timeout`` stop the arm; shorter gaps are stepped through.
-
-        During a gap (a stalled tick, lost messages) the arm keeps moving with the last
-        command, so the law must continue with the elapsed time rather than re-prime (which
-        would freeze the path while the arm moved on: a 48 ms stall gave 20 mm). Beyond the
-        timeout the node stops the arm and holds the law, which then re-primes.
-        """
-        self._timeout = timeout
-
     def _validate_parameters(self, parameters) -> SetParametersResult:
         """Refuse with a reason unless every value fits the table and the law is stable."""
         why = check_parameters(self._table, parameters)
@@ -214,7 +213,7 @@ class ControllerNode(Node):
         self._values = candidate
         if cfg != self._law.config:
             self._law.set_config(cfg)
-        self._set_timeout(candidate['measurement_timeout'])
+        self._timeout = candidate['measurement_timeout']
         self._latency = candidate['command_latency']
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
@@ -232,7 +231,7 @@ class ControllerNode(Node):
             self._reject('joint_states', err)
             return
         self._js_history.add(t_ns, q, qdot)
-        self._js = (self._clock.now().nanoseconds - self._epoch_ns) * 1e-9
+        self._joints_received = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
@@ -240,18 +239,18 @@ class ControllerNode(Node):
         except InputRejected as err:
             self._reject('ee_pose', err)
             return
-        epoch = self._epoch_ns
-        self._pose = (x, (self._clock.now().nanoseconds - epoch) * 1e-9, t_ns)
+        received = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
+        self._pose = PoseSample(x, received, t_ns)
 
     # --------------------------------------------------------------- hot path
     def _on_tick(self) -> None:
         """One control period: newest measurement -> law.step -> publish."""
-        t_ns = self._clock.now().nanoseconds
+        t_ns = self._clock_ros.now().nanoseconds
         t = (t_ns - self._epoch_ns) * 1e-9
         gap = t - self._t_last
         self._t_last = t
-        js, pose = self._js, self._pose
-        if js is None or pose is None:
+        joints_received, pose = self._joints_received, self._pose
+        if joints_received is None or pose is None:
             return                                   # no command before the first valid pair
         self._n_ticks += 1
         if gap > LATE_TICK * self._period:
@@ -264,15 +263,16 @@ class ControllerNode(Node):
             self._js_reader.reset_order()
             self._pose_reader.reset_order()
             self._js_history.clear()
-            self._js = -math.inf                     # stale until samples of the new time
-            self._pose = (pose[0], -math.inf, pose[2])  # line arrive: zeros meanwhile
+            # stale until samples of the new time line arrive: zeros meanwhile
+            self._joints_received = -math.inf
+            self._pose = pose._replace(received=-math.inf)
             self._stop()
             return
         if not self._enabled or self._state is NodeState.HALTED:
             self._pub_cmd.publish(self._zero_msg())
             return
         timeout = self._timeout
-        age = t - min(js, pose[1])
+        age = t - min(joints_received, pose.received)
         if age > timeout:
             if gap > 2.0 * self._period and age < 2.0 * timeout:
                 return      # this tick is late: newer samples may wait behind it; decide next
@@ -281,14 +281,14 @@ class ControllerNode(Node):
                 self._state = NodeState.STALE
             self._stop()
             return
-        t_x = (pose[2] - self._epoch_ns) * 1e-9    # when x was measured
+        t_x = (pose.stamp_ns - self._epoch_ns) * 1e-9    # when x was measured
         if t_x <= self._t_step:               # no new pose: the law predicts from the old one
             self._n_held += 1
         self._t_step = t_x
         try:
-            q, qdot = self._js_history.at(pose[2])  # q at the same instant as x
+            q, qdot = self._js_history.at(pose.stamp_ns)  # q at the same instant as x
             # plan for when the command will act: command_latency after now
-            res = self._law.step(t + self._latency, q, qdot, pose[0], t_q=t_x, t_x=t_x)
+            res = self._law.step(t + self._latency, q, qdot, pose.x, t_q=t_x, t_x=t_x)
         except LawError as err:
             self._halt(str(err))
             return
@@ -304,11 +304,11 @@ class ControllerNode(Node):
         self._pub_a.publish(self._a_msg)
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
         xd = self._law.desired(t_x)
-        x = pose[0]
+        x = pose.x
         self._e_msg.data = array('d', (x[0] - xd[0], x[1] - xd[1]))
         self._pub_e.publish(self._e_msg)
         msg = self._xd_msg
-        set_stamp(msg.header.stamp, pose[2])
+        set_stamp(msg.header.stamp, pose.stamp_ns)
         p = msg.pose.position
         p.x, p.y = xd[0], xd[1]
         self._pub_xd.publish(msg)
@@ -349,7 +349,7 @@ class ControllerNode(Node):
                 'path point nearest the arm'
         else:
             self._law.hold()
-            if self._js is not None and self._pose is not None:
+            if self._joints_received is not None and self._pose is not None:
                 self._pub_cmd.publish(self._zero_msg())
             response.message = 'disabled: zero commands, path time held'
         response.success = True
@@ -361,6 +361,11 @@ class ControllerNode(Node):
     def law(self) -> AdaptiveLaw:
         """Return the law this node steps (for inspection; change it through parameters)."""
         return self._law
+
+    @property
+    def last_step(self):
+        """Return the newest StepResult of the law (None before the first step)."""
+        return self._last
 
     def state(self) -> NodeState:
         """Return what the controller is doing (DISABLED overrides the others)."""
@@ -418,7 +423,7 @@ class ControllerNode(Node):
 
     def _on_diagnostics(self) -> None:
         msg = DiagnosticArray()
-        msg.header.stamp = self._clock.now().to_msg()
+        msg.header.stamp = self._clock_ros.now().to_msg()
         msg.status = [self.diagnostic_status()]
         self._pub_diag.publish(msg)
 

@@ -75,7 +75,8 @@ class PlantNode(Node):
         self._n = n
         self._zero = (0.0,) * n
         self._rng = random.Random(v['seed'])
-        self._epoch_ns = self.get_clock().now().nanoseconds
+        self._clock_ros = self.get_clock()
+        self._epoch_ns = self._clock_ros.now().nanoseconds
         self._q = list(v['q0'])
         self._u = self._zero
         self._u_time = float('-inf')   # when the newest command arrived [s since epoch]
@@ -124,7 +125,7 @@ class PlantNode(Node):
 
     # ------------------------------------------------------------------ plant
     def _now(self) -> float:
-        return (self._clock.now().nanoseconds - self._epoch_ns) * 1e-9
+        return (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
 
     def _advance(self, t: float) -> None:
         """Integrate q_dot = u from the last integration time to ``t``; u lapses at timeout."""
@@ -158,7 +159,7 @@ class PlantNode(Node):
         self._n_commands += 1
 
     def _on_tick(self) -> None:
-        t_ns = self._clock.now().nanoseconds
+        t_ns = self._clock_ros.now().nanoseconds
         t = (t_ns - self._epoch_ns) * 1e-9
         self._advance(t)
         u = self.applied_velocity(t)
@@ -212,7 +213,7 @@ class PlantNode(Node):
         values.update({f'ignored.{k}': c for k, c in self._ignored.items()})
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray()
-        msg.header.stamp = self._clock.now().to_msg()
+        msg.header.stamp = self._clock_ros.now().to_msg()
         msg.status = [status]
         self._pub_diag.publish(msg)
 

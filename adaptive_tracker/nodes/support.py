@@ -105,6 +105,23 @@ def check_parameters(table: Dict[str, ParamSpec],
     return None
 
 
+def parameter_overrides(node) -> Dict[str, Parameter]:
+    """Return the node's start-up overrides (``--params-file``, ``-p``, ``parameter_overrides=``).
+
+    The one use of private rclpy API in the package: rclpy (7.1.6, ROS 2 Jazzy) offers no
+    public accessor for the overrides, and they must be read before ``declare_parameter`` to
+    refuse misspelt names and written to coerce YAML integers to doubles, which the typed
+    declaration would otherwise reject. ``test_params_table.py::
+    test_parameter_overrides_still_reach_rclpy`` fails loudly if rclpy changes underneath.
+    """
+    overrides = getattr(node, '_parameter_overrides', None)
+    if not isinstance(overrides, dict):
+        raise ConfigError('this rclpy has no Node._parameter_overrides dict (written for rclpy '
+                          '7.1.6): adaptive_tracker.nodes.support.parameter_overrides needs '
+                          'updating')
+    return overrides
+
+
 def declare_table(node, table: Sequence[ParamSpec]) -> Dict[str, Any]:
     """Declare every row of ``table`` on ``node``; return {name: value} as Python values.
 
@@ -113,7 +130,7 @@ def declare_table(node, table: Sequence[ParamSpec]) -> Dict[str, Any]:
     of double parameters are coerced. Raises ConfigError naming the parameter.
     """
     by_name = {s.name: s for s in table}
-    overrides = node._parameter_overrides      # rclpy keeps no public accessor for these
+    overrides = parameter_overrides(node)
     unknown = sorted(n for n in overrides
                      if n not in by_name and n not in FOREIGN_PARAMETERS
                      and not n.startswith('qos_overrides.'))
