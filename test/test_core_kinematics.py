@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from adaptive_tracker.core.kinematics import ModelError, PlanarArm
-from adaptive_tracker.core.paths import make_path, PathError, ramp
+from adaptive_tracker.core.paths import make_path, PathClock, PathError, TiltedCircle
 
 angles = st.floats(-math.pi, math.pi)
 lengths = st.floats(0.05, 1.0)
@@ -103,13 +103,46 @@ def test_bad_path_raises():
         make_path('circle', size=-1.0)
 
 
-def test_ramp_starts_at_rest_and_joins_smoothly():
-    s, sd, sdd = ramp(0.0, 0.5)
-    assert (s, sd, sdd) == (0.0, 0.0, 0.0)
-    s, sd, sdd = ramp(0.5, 0.5)
-    assert (s, sd, sdd) == (0.25, 1.0, 0.0)
+def test_path_clock_ramp_starts_at_rest_and_joins_smoothly():
+    clock = PathClock(make_path('circle'), duration=0.5)
+    clock.restart(2.0, 1.0)                       # at t = 2 s, from path time 1 s
+    assert clock.rates(2.0) == (1.0, 0.0, 0.0)
+    assert clock.rates(1.0) == (1.0, 0.0, 0.0)    # before the start the path waits
+    assert clock.rates(2.5) == (1.25, 1.0, 0.0)
     eps = 1e-7
-    for tau in np.linspace(0.01, 0.49, 7):
-        assert ramp(tau, 0.5)[1] == pytest.approx(
-            (ramp(tau + eps, 0.5)[0] - ramp(tau - eps, 0.5)[0]) / (2 * eps), abs=1e-6)
-    assert ramp(0.5 - 1e-9, 0.5)[0] == pytest.approx(0.25, abs=1e-8)
+    for t in np.linspace(2.01, 2.49, 7):
+        tau, td, tdd = clock.rates(t)
+        assert td == pytest.approx((clock.tau(t + eps) - clock.tau(t - eps)) / (2 * eps),
+                                   abs=1e-6)
+        assert tdd == pytest.approx((clock.rates(t + eps)[1] - clock.rates(t - eps)[1])
+                                    / (2 * eps), abs=1e-5)
+    assert clock.tau(2.5 - 1e-9) == pytest.approx(1.25, abs=1e-8)
+    clock.shift(-1.0)                            # the caller's clock jumped back by 1 s
+    assert clock.tau(1.5) == 1.25
+
+
+def test_path_clock_without_ramp_is_the_path_itself():
+    path = make_path('cardioid')
+    clock = PathClock(path)
+    clock.restart(0.0, 0.0)
+    for t in (0.0, 0.3, 2.0):
+        tau, p, v, a = clock.evaluate(t)
+        assert tau == t and (p, v, a) == path.evaluate(t)
+        assert clock.position(t) == (t, path.position(t))
+
+
+def test_tilted_circle_derivatives_and_start():
+    p = TiltedCircle.through((0.3, 0.0, 0.5), radius=0.1, omega=2.0, tilt=0.6)
+    np.testing.assert_allclose(p.position(0.0), (0.3, 0.0, 0.5), atol=1e-15)
+    eps = 1e-6
+    for s in np.linspace(0, p.period, 9):
+        x0, v, a = (np.array(w) for w in p.evaluate(s))
+        xp, vp, _ = (np.array(w) for w in p.evaluate(s + eps))
+        xm, vm, _ = (np.array(w) for w in p.evaluate(s - eps))
+        np.testing.assert_allclose(v, (xp - xm) / (2 * eps), atol=1e-8)
+        np.testing.assert_allclose(a, (vp - vm) / (2 * eps), atol=1e-7)
+        assert np.linalg.norm(x0 - p.center) == pytest.approx(0.1)
+        np.testing.assert_allclose(p.position(s), x0, atol=0)
+    assert p.nearest((0.3, 0.01, 0.5), 0.0) == pytest.approx(0.05, abs=1e-3)
+    with pytest.raises(PathError, match='centre of 3'):
+        TiltedCircle((0.0, 0.0), 0.1, 1.0)

@@ -94,7 +94,7 @@ def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False):
             a = fast.step(t, list(q), list(u), list(x))
             b = ref.step(t, q, u, x)
         compare(a, b, stats, scale=max(1.0, float(np.abs(b.qdot_cmd).max())))
-        stats.primes += ref.t_origin == t          # the reference restarts its ramp here
+        stats.primes += ref.clock.t0 == t          # the reference restarts its ramp here
         lo, hi = ref.a_lo, ref.a_hi
         stats.projected += bool(np.any(np.isclose(a.a_hat, lo, rtol=0, atol=1e-15)
                                        | np.isclose(a.a_hat, hi, rtol=0, atol=1e-15)))

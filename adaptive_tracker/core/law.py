@@ -35,7 +35,7 @@ from typing import Mapping, NamedTuple, Optional, Sequence, Tuple
 from adaptive_tracker.core import params as _params
 from adaptive_tracker.core.filters import PositionHighPass
 from adaptive_tracker.core.kinematics import ArmModel, check_vector, ModelError
-from adaptive_tracker.core.paths import Path, ramp
+from adaptive_tracker.core.paths import Path, PathClock
 
 
 class LawError(ValueError):
@@ -249,7 +249,7 @@ class AdaptiveLaw:
         self.config = None
         self._hist = collections.deque(maxlen=256)   # (start time, command) sent
         self._fast = model.m == 2      # the unrolled path; the generic one serves any m
-        self._last_position = (math.nan, None)   # (s, x_d(s)) of the last _position
+        self._clock = PathClock(path)
         self.set_config(config)
         self.reset()
 
@@ -268,7 +268,7 @@ class AdaptiveLaw:
         self._a_lo = [a * (1.0 - b) for a in self.a_nominal]
         self._a_hi = [a * (1.0 + b) for a in self.a_nominal]
         self.config = config
-        self._ramp_duration = c.smooth_start_duration if c.smooth_start else 0.0
+        self._clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
         self._gains_adapt = (c.k1, c.k3, c.gamma, c.adaptation)
         self._gains_finish = (c.k1, c.k3, c.k_max, c.repeatability, c.max_joint_velocity,
                               c.damping, c.singular_threshold)
@@ -382,7 +382,7 @@ class AdaptiveLaw:
     # ---------------------------------------------------------------- internals
     def _rebase(self, offset: float) -> None:
         """Move every stored time by ``offset`` (a jump of the caller's clock)."""
-        self._t_origin += offset
+        self._clock.shift(offset)
         self._t_prev += offset
         self._tm += offset
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
@@ -415,32 +415,17 @@ class AdaptiveLaw:
         return getattr(self, '_fz', None) is not None
 
     def _path(self, t: float):
-        """Path time s(t) and x_d, x_dot_d, x_ddot_d; the ramp restarts at each priming."""
-        tau = max(t - self._t_origin, 0.0)
-        s, sd, sdd = ramp(tau, self._ramp_duration)   # duration 0: no ramp, s = tau
-        s += self._s_origin
-        p, dp, ddp = self.path.evaluate(s)
-        return s, p, tuple(d * sd for d in dp), tuple(
-            dd * sd * sd + d * sdd for d, dd in zip(dp, ddp))
+        return self._clock.evaluate(t)
 
     def _position(self, t: float):
-        """Path time s(t) and x_d(s) only; x_d of the last s is reused (ticks of h repeat it)."""
-        tau = t - self._t_origin
-        if tau < 0.0:
-            tau = 0.0
-        D = self._ramp_duration                  # 0 without the smooth start
-        s = (tau - 0.5 * D if tau >= D else ramp(tau, D)[0]) + self._s_origin
-        last = self._last_position
-        if last[0] != s:
-            last = self._last_position = (s, self.path.position(s))
-        return last
+        return self._clock.position(t)
 
     def _prime(self, t, q, qdot, x, snap) -> StepResult:
         """Start from the measurement: filters at zero, Delta x_hat = J_hat q_dot - x_dot_d."""
         if self._resume:
             self._path_time = self.path.nearest(x, self._path_time)
             self._resume = False
-        self._t_origin, self._s_origin = t, self._path_time
+        self._clock.restart(t, self._path_time)
         s, xd, vd, _ = self._path(t)
         e = [xi - xdi for xi, xdi in zip(x, xd)]
         self._tm, q_m, x_m = snap

@@ -31,7 +31,7 @@ from adaptive_tracker.core.law import (
     repeat_weight,
     stable_rate_range,
 )
-from adaptive_tracker.core.paths import make_path, ramp
+from adaptive_tracker.core.paths import make_path, PathClock
 
 
 def paper_arm(n: int) -> Tuple[Tuple[float, ...], Tuple[float, ...], Tuple[float, ...]]:
@@ -131,13 +131,11 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
     if settle is None:
         settle = period if periods > 1 else 0.5 * period
 
+    clock = PathClock(path, c.smooth_start_duration if smooth_start else 0.0)
+
     def reference(t):
-        if smooth_start:
-            s, sd, _ = ramp(t, c.smooth_start_duration)
-        else:
-            s, sd = t, 1.0
-        p, dp, _ = path.evaluate(s)
-        return s, np.array(p), np.array(dp) * sd
+        tau, p, dp, _ = clock.evaluate(t)
+        return tau, np.array(p), np.array(dp)
 
     q = np.tile(q0, (n_runs, 1))
     u = np.zeros((n_runs, n))

@@ -32,7 +32,7 @@ from adaptive_tracker.core.law import (
     Status,
     StepResult,
 )
-from adaptive_tracker.core.paths import Path, ramp
+from adaptive_tracker.core.paths import Path, PathClock
 
 
 def planar_phi(q: np.ndarray) -> np.ndarray:
@@ -77,6 +77,7 @@ class ReferenceLaw:
             raise LawError(f'rate_hz must be a finite number > 0, got {rate_hz!r}')
         self.rate_hz = float(rate_hz)
         self.h = 1.0 / self.rate_hz
+        self.clock = PathClock(path)
         self.set_config(config)
         self.reset()
 
@@ -88,6 +89,7 @@ class ReferenceLaw:
         if why:
             raise LawError(why)
         self.config = config
+        self.clock.duration = config.smooth_start_duration if config.smooth_start else 0.0
         self.error_model = ErrorModel(config.k1 * config.k2 + config.k3, config.k1 + config.k2)
         self.nominal = self.error_model.coeffs(self.h)
         self.a_lo = self.a_nominal * (1.0 - config.a_bound_ratio)
@@ -133,15 +135,9 @@ class ReferenceLaw:
         return np.array(self.model.jacobian(list(q), list(a)), dtype=float)
 
     def reference(self, t: float):
-        """Path time s(t), x_d, x_dot_d (the ramp restarts at each priming)."""
-        tau = max(t - self.t_origin, 0.0)
-        if self.config.smooth_start:
-            s, sd, _ = ramp(tau, self.config.smooth_start_duration)
-        else:
-            s, sd = tau, 1.0
-        s += self.s_origin
-        p, dp, _ = self.path.evaluate(s)
-        return s, np.array(p), np.array(dp) * sd
+        """Path time tau(t), x_d, x_dot_d (the ramp restarts at each priming)."""
+        tau, p, dp, _ = self.clock.evaluate(t)
+        return tau, np.array(p), np.array(dp)
 
     # ------------------------------------------------------------------ step
     def step(self, t: float, q, qdot, x, t_q=None, t_x=None) -> StepResult:
@@ -166,7 +162,7 @@ class ReferenceLaw:
             dt = t - self.t_prev
             if not 0.0 < dt <= self.MAX_GAP:     # a clock jump: this tick is one period
                 offset = dt - self.h
-                self.t_origin += offset
+                self.clock.shift(offset)
                 self.t_prev += offset
                 self.t_meas += offset
                 self.history = [(ts + offset, u) for ts, u in self.history]
@@ -210,7 +206,7 @@ class ReferenceLaw:
         if self.resume:
             self.path_time = self.path.nearest(list(x), self.path_time)
             self.resume = False
-        self.t_origin, self.s_origin = t, self.path_time
+        self.clock.restart(t, self.path_time)
         s, xd, vd = self.reference(t)
         e = x - xd
         self.t_meas, q_m, x_m = snap
