@@ -17,7 +17,7 @@ setup(
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
-    install_requires=['setuptools', 'numpy'],
+    install_requires=['setuptools', 'numpy', 'numba'],
     extras_require={'plot': ['matplotlib']},
     zip_safe=True,
     maintainer='adaptive_tracker developers',

@@ -7,30 +7,71 @@ from hypothesis import strategies as st
 import numpy as np
 import pytest
 
-from adaptive_tracker.core.kinematics import ModelError, PlanarArm
+from adaptive_tracker.core.kinematics import (
+    DHArm,
+    JOINT,
+    ModelError,
+    panda,
+    PANDA_READY,
+    PlanarArm,
+    SerialArm,
+    TRANSLATE,
+)
 from adaptive_tracker.core.paths import make_path, PathClock, PathError, TiltedCircle
+from adaptive_tracker.sim.reference import dh_frames, dh_jacobian, dh_phi, dh_table
 
 angles = st.floats(-math.pi, math.pi)
 lengths = st.floats(0.05, 1.0)
-rates = st.floats(-3.0, 3.0)
+rates = st.one_of(st.floats(-3.0, -0.1), st.floats(0.1, 3.0))   # every joint moves
+
+
+signed_lengths = st.one_of(st.just(0.0), st.floats(-0.5, -0.02), st.floats(0.02, 0.5))
+
+
+@st.composite
+def dh_arm(draw, n):
+    """A DH arm of n joints: twists of 0, +-pi/2 or any angle, lengths zero or not, either sign."""
+    vec = lambda s: draw(st.lists(s, min_size=n, max_size=n))  # noqa: E731
+    alpha = vec(st.one_of(st.sampled_from([0.0, math.pi / 2, -math.pi / 2]), angles))
+    a, d = vec(signed_lengths), vec(signed_lengths)
+    a[-1] = a[-1] or 0.3          # a link that a joint turns: the end effector moves
+    return DHArm(alpha, a, d, vec(angles), draw(signed_lengths),
+                 draw(st.sampled_from(['standard', 'modified'])))
 
 
 @st.composite
 def arm_state(draw):
+    """A planar or DH arm, a pose, joint rates and lengths."""
     n = draw(st.integers(2, 8))
-    vec = lambda s: draw(st.lists(s, min_size=n, max_size=n))  # noqa: E731
-    return PlanarArm(n), np.array(vec(angles)), np.array(vec(rates)), np.array(vec(lengths))
+    arm = PlanarArm(n) if draw(st.booleans()) else draw(dh_arm(n))
+    vec = lambda s, k: draw(st.lists(s, min_size=k, max_size=k))  # noqa: E731
+    return arm, np.array(vec(angles, n)), np.array(vec(rates, n)), np.array(vec(lengths, arm.l))
+
+
+SEEN = {'planar': 0, 'standard': 0, 'modified': 0}
+
+
+def seen(arm):
+    """Count the kinds of arm drawn, so a test can show it met each of them."""
+    SEEN['planar' if isinstance(arm, PlanarArm) else arm.table['convention']] += 1
 
 
 @settings(max_examples=60, deadline=None)
 @given(arm_state())
 def test_jacobian_equals_finite_differences_of_fk(state):
     arm, q, _, a = state
+    seen(arm)
     eps = 1e-6
     fd = np.column_stack([
         (np.array(arm.fk(q + eps * d, a)) - np.array(arm.fk(q - eps * d, a))) / (2 * eps)
         for d in np.eye(arm.n)])
     np.testing.assert_allclose(np.array(arm.jacobian(q, a)), fd, atol=1e-8)
+    assert np.abs(fd).max() > 1e-3                  # a joint moves the end effector
+
+
+def test_the_property_tests_met_every_kind_of_arm():
+    """Runs after the test above (file order): it drew planar arms and both DH conventions."""
+    assert min(SEEN.values()) >= 5, SEEN
 
 
 @settings(max_examples=60, deadline=None)
@@ -39,6 +80,7 @@ def test_regressor_is_linear_in_parameters_eq3(state):
     arm, q, qdot, a = state
     J, Y = np.array(arm.jacobian(q, a)), np.array(arm.regressor(q, qdot))
     np.testing.assert_allclose(J @ qdot, Y @ a, atol=1e-12)
+    assert np.abs(Y).max() > 1e-6                   # some length turns
     # Y_k is the time derivative of Phi: x = Phi(q) a.
     eps = 1e-6
     dphi = (np.array(arm.param_matrix(q + eps * qdot))
@@ -54,6 +96,44 @@ def test_jacobian_dot_equals_finite_difference(state):
     fd = (np.array(arm.jacobian(q + eps * qdot, a))
           - np.array(arm.jacobian(q - eps * qdot, a))) / (2 * eps)
     np.testing.assert_allclose(np.array(arm.jacobian_dot(q, qdot, a)), fd, atol=1e-8)
+    assert np.abs(fd).max() > 1e-6                  # J changes along the motion
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 8).flatmap(dh_arm), st.data())
+def test_dh_arm_equals_the_textbook_transforms(arm, data):
+    """Phi, fk and J of the chain kernels against Spong's / Craig's homogeneous transforms."""
+    q = np.array(data.draw(st.lists(angles, min_size=arm.n, max_size=arm.n)))
+    a = np.array(arm.lengths) * data.draw(st.floats(0.5, 2.0))
+    np.testing.assert_allclose(arm.param_matrix(q), dh_phi(arm, q), atol=1e-12)
+    np.testing.assert_allclose(arm.fk(q, arm.lengths), dh_frames(arm.table, q)[2], atol=1e-12)
+    np.testing.assert_allclose(arm.fk(q, a), dh_frames(dh_table(arm, a), q)[2], atol=1e-12)
+    np.testing.assert_allclose(arm.jacobian(q, a), dh_jacobian(arm, q, a), atol=1e-12)
+    assert np.all(np.array(arm.lengths) > 0.0)
+
+
+def test_panda_parameters_and_ready_pose():
+    arm = panda()
+    assert (arm.n, arm.m, arm.l) == (7, 3, 7)
+    assert arm.param_names == ('d1', 'd3', 'a3', 'a4', 'd5', 'a6', 'flange')
+    assert arm.lengths == (0.333, 0.316, 0.0825, 0.0825, 0.384, 0.088, 0.107)
+    # the flange at Franka's "ready" pose: 0.307 m ahead of the base, 0.590 m up
+    np.testing.assert_allclose(arm.fk(PANDA_READY, arm.lengths), (0.3069, 0.0, 0.5903),
+                               atol=1e-4)
+    assert np.linalg.svd(arm.jacobian(PANDA_READY, arm.lengths), compute_uv=False)[-1] > 0.1
+
+
+def test_standard_and_modified_tables_of_one_arm_agree():
+    """A planar arm written as a standard and as a modified DH table: the same position."""
+    lengths, q = [0.3, 0.2, 0.1], [0.4, -0.7, 1.1]
+    std = DHArm([0.0] * 3, lengths, [0.0] * 3)
+    mod = DHArm([0.0] * 3, [0.0] + lengths[:2], [0.0] * 3, flange=0.0, convention='modified')
+    x = PlanarArm(3).fk(q, lengths)
+    np.testing.assert_allclose(std.fk(q, lengths)[:2], x, atol=1e-15)
+    # in the modified table the last link is a tool offset: x of joint 3's frame is fixed
+    np.testing.assert_allclose(mod.fk(q, lengths[:2]), std.fk(q, lengths)[:2] + (0.0,)
+                               - 0.1 * np.array([math.cos(sum(q)), math.sin(sum(q)), 0.0]),
+                               atol=1e-15)
 
 
 def test_paper_home_pose_is_x_ini():
@@ -75,6 +155,39 @@ def test_bad_arguments_raise_clear_errors(bad, match):
 def test_arm_needs_two_joints():
     with pytest.raises(ModelError, match='n >= 2'):
         PlanarArm(1)
+
+
+@pytest.mark.parametrize('kw, match', [
+    (dict(alpha=[0.0], a=[0.1, 0.2], d=[0.0]), 'one entry per joint, got 1, 2, 1'),
+    (dict(alpha=[math.nan], a=[0.1], d=[0.0]), 'DH table must be finite'),
+    (dict(alpha=[0.0], a=[0.0], d=[0.0]), 'no non-zero length'),
+    (dict(alpha=[0.0], a=[0.1], d=[0.0], convention='craig'), "convention must be 'standard'"),
+])
+def test_bad_dh_table_raises(kw, match):
+    with pytest.raises(ModelError, match=match):
+        DHArm(**kw)
+
+
+@pytest.mark.parametrize('chain, match', [
+    ([(JOINT, 2, 0, 0.0)], 'uses 0 of 1 lengths'),
+    ([(JOINT, 2, 0, 0.0), (JOINT, 2, 0, 0.0), (TRANSLATE, 0, 0, 1.0)], 'new integer'),
+    ([(JOINT, 2, 0, 0.0), (TRANSLATE, 0, 0, 0.5)], 'sign \\+1 or -1'),
+    ([(JOINT, 2, 0, 0.0), (TRANSLATE, 3, 0, 1.0)], 'axis 0, 1 or 2'),
+    ([(JOINT, 2, 0, 0.0), (1, 0, 0.5, 0.5), (TRANSLATE, 0, 0, 1.0)], 'cos, sin'),
+])
+def test_bad_chain_raises(chain, match):
+    with pytest.raises(ModelError, match=match):
+        SerialArm(chain, 1, 2, 1)
+
+
+def test_dh_arm_checks_its_arguments():
+    arm = panda()
+    with pytest.raises(ModelError, match='q must have 7 entries, got 6'):
+        arm.jacobian([0.0] * 6, arm.lengths)
+    with pytest.raises(ModelError, match='a must be finite'):
+        arm.fk(PANDA_READY, [math.inf] + list(arm.lengths[1:]))
+    with pytest.raises(ModelError, match='qdot must have 7 entries'):
+        arm.regressor(PANDA_READY, [0.0])
 
 
 @pytest.mark.parametrize('name', ['circle', 'cardioid'])

@@ -23,6 +23,7 @@ LAYERS = {
 # Python import name -> rosdep key, for non-ROS imports (ROS packages are their own key).
 ROSDEP_KEYS = {
     'numpy': 'python3-numpy',
+    'numba': 'python3-numba',
     'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib',
     'scipy': 'python3-scipy',

@@ -2,25 +2,37 @@
 
 The law needs only two things of an arm (Eq. 3 and its integral form):
 
-* ``param_matrix(q)``: Phi(q), with the end-effector position x = Phi(q) a.
-  Positions are linear in the length parameters of any serial arm whose
-  uncertain parameters are DH lengths (a_i, d_i) and whose angles are known,
-  so a spatial DH arm fits the same interface.  Then
-  Y_k(q, q_dot) = dPhi/dt, J(q, a) q_dot = Y_k(q, q_dot) a (Eq. 3), and the
-  exact integral of Y_k over a control period is Phi(q_k) - Phi(q_{k-1}).
+* ``param_matrix(q)``: Phi(q), with the end-effector position x = Phi(q) a.  Then
+  Y_k(q, q_dot) = dPhi/dt, J(q, a) q_dot = Y_k(q, q_dot) a (Eq. 3), and the exact
+  integral of Y_k over a control period is Phi(q_k) - Phi(q_{k-1}).
 * ``jacobian(q, a)``: J(q, a) = d(Phi(q) a)/dq.
 
-Matrices are lists of rows of floats: for arms of a few joints, scalar Python
-is several times faster than numpy's per-call overhead (docs/performance.md).
+Every model here is a ``SerialArm``: a chain of elementary transforms, each a rotation of
+the moving frame about one of its own axes (fixed, or by a joint angle) or a translation
+along one of its axes by one of the uncertain lengths a_p.  Positions of such a chain are
+linear in the lengths, so the planar arm of the paper and spatial Denavit-Hartenberg arms
+(lengths a_i, d_i uncertain; angles alpha_i and joint offsets known) share one set of
+kernels.  The kernels are compiled by numba and cached on disk (docs/performance.md); the
+law calls them from its own compiled step, and the methods below wrap them for Python
+callers (arguments checked, matrices as lists of rows).
 """
 
 from abc import ABC, abstractmethod
-from itertools import accumulate
 import math
-from operator import mul
 from typing import List, Sequence, Tuple
 
+import numba
+import numpy as np
+
 Matrix = List[List[float]]
+
+# numba.njit(cache=True): compiled at the first call, then loaded from __pycache__.
+jit = numba.njit(cache=True)
+
+# One row of a chain is (op, axis, u, v); axis 0, 1, 2 is the moving frame's x, y or z.
+TRANSLATE = 0   # along axis by v * a[u]: v = +1 or -1, the sign of the length in the table
+ROTATE = 1      # a fixed rotation about axis: u = cos, v = sin of its angle
+JOINT = 2       # revolute joint u about axis by q[u] + v (v: the joint's offset)
 
 
 class ModelError(ValueError):
@@ -64,125 +76,331 @@ class ArmModel(ABC):
                      a: Sequence[float]) -> Matrix:
         """Return sum_i dJ/dq_i qdot_i at fixed a, m x n (the q part of dJ/dt)."""
 
-    def param_matrix_unchecked(self, q: Sequence[float]) -> Matrix:
-        """Return Phi(q) without checking q (the law checks its inputs once per step)."""
-        return self.param_matrix(q)
-
-    def jacobian_unchecked(self, q: Sequence[float], a: Sequence[float]) -> Matrix:
-        """Return J(q, a) without checking the arguments."""
-        return self.jacobian(q, a)
-
-    def jacobian_gram(self, q: Sequence[float], a: Sequence[float], w=None):
-        """Return J(q, a) (m = 2), the entries (00, 01, 11) of J J^T and J w (0 if no w)."""
-        J0, J1 = self.jacobian_unchecked(q, a)
-        g = (sum(map(mul, J0, J0)), sum(map(mul, J0, J1)), sum(map(mul, J1, J1)))
-        jw = (0.0, 0.0) if w is None else (sum(map(mul, J0, w)), sum(map(mul, J1, w)))
-        return [J0, J1], g, jw
-
     def fk(self, q: Sequence[float], a: Sequence[float]) -> Tuple[float, ...]:
         """Return the end-effector position x = f(q, a) = Phi(q) a (Eq. 1)."""
         check_vector('a', a, self.l)
         return tuple(sum(p * ai for p, ai in zip(row, a)) for row in self.param_matrix(q))
 
 
-class PlanarArm(ArmModel):
-    """Planar serial arm of n revolute joints; parameters a = link lengths (Fig. 2).
+# ------------------------------------------------------------------ compiled kernels
+# The moving frame is R Rz(theta): R (columns: its axes in the base frame) and a pending turn
+# theta about its z axis, kept as (theta, cos theta, sin theta).  Joints about z add to theta
+# instead of multiplying R: a planar arm's directions are then (cos, sin) of the summed
+# angles exactly, and rounding does not build up along a chain of parallel joints.
 
-    With theta_i = q_1 + ... + q_i, x = sum_i a_i (cos theta_i, sin theta_i).
+@jit
+def _turn(R, axis, c, s):
+    """Rotate the frame R about its own ``axis`` by the angle of cosine c, sine s."""
+    i, j = (axis + 1) % 3, (axis + 2) % 3
+    for r in range(3):
+        ri, rj = R[r, i], R[r, j]
+        R[r, i] = c * ri + s * rj
+        R[r, j] = c * rj - s * ri
+
+
+@jit
+def _settle(R, turn):
+    """Apply the pending turn about z to R."""
+    if turn[0] != 0.0:
+        _turn(R, 2, turn[1], turn[2])
+        turn[0], turn[1], turn[2] = 0.0, 1.0, 0.0
+
+
+@jit
+def _direction(R, turn, axis, out):
+    """Write the moving frame's ``axis``, in the base frame, into out."""
+    c, s = turn[1], turn[2]
+    for r in range(3):
+        if axis == 0:
+            out[r] = c * R[r, 0] + s * R[r, 1]
+        elif axis == 1:
+            out[r] = c * R[r, 1] - s * R[r, 0]
+        else:
+            out[r] = R[r, 2]
+
+
+@jit
+def _move(R, turn, op, axis, u, v, q, w):
+    """Apply a ROTATE or JOINT row; for a joint, w = its axis in the base frame before it."""
+    if op == JOINT and axis == 2:
+        _direction(R, turn, 2, w)
+        turn[0] += q[int(u)] + v
+        turn[1], turn[2] = math.cos(turn[0]), math.sin(turn[0])
+        return
+    _settle(R, turn)
+    if op == JOINT:
+        _direction(R, turn, axis, w)
+        angle = q[int(u)] + v
+        _turn(R, axis, math.cos(angle), math.sin(angle))
+    else:
+        _turn(R, axis, u, v)
+
+
+@jit
+def _cross_into(w, d, out, col):
+    """out[:, col] = (w x d)[:m] for the m rows of out."""
+    c = (w[1] * d[2] - w[2] * d[1], w[2] * d[0] - w[0] * d[2], w[0] * d[1] - w[1] * d[0])
+    for r in range(out.shape[0]):
+        out[r, col] = c[r]
+
+
+@jit
+def chain_param_matrix(chain, q, phi):
+    """Phi(q) into phi (m x l): column p is the direction, in the base frame, of length p."""
+    m = phi.shape[0]
+    phi[:, :] = 0.0
+    R, turn = np.eye(3), np.array([0.0, 1.0, 0.0])
+    d = np.empty(3)
+    for k in range(chain.shape[0]):
+        op, axis, u, v = int(chain[k, 0]), int(chain[k, 1]), chain[k, 2], chain[k, 3]
+        if op == TRANSLATE:
+            _direction(R, turn, axis, d)
+            p = int(u)
+            for r in range(m):
+                phi[r, p] += v * d[r]
+        else:
+            _move(R, turn, op, axis, u, v, q, d)
+
+
+@jit
+def chain_jacobian(chain, q, a, J):
+    """J(q, a) into J (m x n): column j = w_j x (sum of the lengths after joint j), w_j its axis.
+
+    The sum runs backwards from the end effector, as x - o_j (o_j a point on joint j's axis)
+    would lose digits to cancellation far from the base.
+    """
+    steps = np.zeros((chain.shape[0], 3))     # each row's displacement of the origin
+    w = np.empty((chain.shape[0], 3))         # each joint row's axis
+    R, turn = np.eye(3), np.array([0.0, 1.0, 0.0])
+    for k in range(chain.shape[0]):
+        op, axis, u, v = int(chain[k, 0]), int(chain[k, 1]), chain[k, 2], chain[k, 3]
+        if op == TRANSLATE:
+            _direction(R, turn, axis, steps[k])
+            steps[k] *= v * a[int(u)]
+        else:
+            _move(R, turn, op, axis, u, v, q, w[k])
+    after = np.zeros(3)
+    for k in range(chain.shape[0] - 1, -1, -1):
+        if chain[k, 0] == TRANSLATE:
+            after += steps[k]
+        elif chain[k, 0] == JOINT:
+            _cross_into(w[k], after, J, int(chain[k, 2]))
+
+
+@jit
+def chain_rates(chain, q, qdot, a, Y, Jdot):
+    """Y_k(q, q_dot) into Y (m x l) and (sum_i dJ/dq_i q_dot_i)(q, a) into Jdot (m x n).
+
+    With omega the angular velocity of the moving frame: a length along a frame axis d turns
+    with it, d' = omega x d (a column of Y_k); joint j's column w_j x s_j (s_j the lengths
+    after it) changes at (omega_j x w_j) x s_j + w_j x s_j', omega_j the frame's rate there.
+    """
+    k_rows = chain.shape[0]
+    steps, rates = np.zeros((k_rows, 3)), np.zeros((k_rows, 3))
+    w, wdot = np.empty((k_rows, 3)), np.empty((k_rows, 3))
+    R, turn = np.eye(3), np.array([0.0, 1.0, 0.0])
+    omega, d = np.zeros(3), np.empty(3)
+    Y[:, :] = 0.0
+    for k in range(k_rows):
+        op, axis, u, v = int(chain[k, 0]), int(chain[k, 1]), chain[k, 2], chain[k, 3]
+        if op == TRANSLATE:
+            p = int(u)
+            _direction(R, turn, axis, d)
+            dd = np.cross(omega, v * d)
+            for r in range(Y.shape[0]):
+                Y[r, p] += dd[r]
+            steps[k] = a[p] * v * d
+            rates[k] = a[p] * dd
+        else:
+            _move(R, turn, op, axis, u, v, q, w[k])
+            if op == JOINT:
+                wdot[k] = np.cross(omega, w[k])
+                omega += qdot[int(u)] * w[k]
+    after, after_rate = np.zeros(3), np.zeros(3)
+    col = np.empty((3, 1))
+    for k in range(k_rows - 1, -1, -1):
+        if chain[k, 0] == TRANSLATE:
+            after += steps[k]
+            after_rate += rates[k]
+        elif chain[k, 0] == JOINT:
+            j = int(chain[k, 2])
+            _cross_into(wdot[k], after, col, 0)
+            total = col[:, 0] + np.cross(w[k], after_rate)
+            for r in range(Jdot.shape[0]):
+                Jdot[r, j] = total[r]
+
+
+# --------------------------------------------------------------------------- models
+class SerialArm(ArmModel):
+    """A serial arm of revolute joints given by its chain of elementary transforms.
+
+    ``chain`` rows are (op, axis, u, v) with op TRANSLATE, ROTATE or JOINT (see above), in
+    order from the base to the end effector; x is the position of the last frame's origin,
+    its first m coordinates in the base frame.  Every joint and every length must appear;
+    a length may appear more than once (its columns add up).
     """
 
-    m = 2
+    def __init__(self, chain: Sequence[Sequence[float]], n: int, m: int, l: int):  # noqa: E741
+        for name, v, lo in (('n', n, 1), ('m', m, 1), ('l', l, 1)):
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                raise ModelError(f'{name} must be an integer >= {lo}, got {v!r}')
+        if m > 3:
+            raise ModelError(f'a position has at most 3 coordinates, got m = {m}')
+        table = np.array(chain, dtype=float)
+        if table.ndim != 2 or table.shape[1] != 4 or not np.all(np.isfinite(table)):
+            raise ModelError('chain must be rows of 4 finite numbers (op, axis, u, v)')
+        joints, lengths = set(), set()
+        for op, axis, u, v in table:
+            if op not in (TRANSLATE, ROTATE, JOINT) or axis not in (0, 1, 2):
+                raise ModelError(f'chain row {(op, axis, u, v)}: op must be 0, 1 or 2 and '
+                                 'axis 0, 1 or 2')
+            index = int(u)
+            if op == JOINT:
+                if index != u or not 0 <= index < n or index in joints:
+                    raise ModelError(f'joint index {u} must be a new integer in [0, {n})')
+                joints.add(index)
+            elif op == TRANSLATE:
+                if index != u or not 0 <= index < l or v not in (1.0, -1.0):
+                    raise ModelError(f'length index {u} must be an integer in [0, {l}) with '
+                                     f'sign +1 or -1, got sign {v}')
+                lengths.add(index)
+            elif abs(u * u + v * v - 1.0) > 1e-12:
+                raise ModelError(f'a fixed rotation needs (cos, sin) of an angle, got {(u, v)}')
+        if len(joints) != n or len(lengths) != l:
+            raise ModelError(f'the chain moves {len(joints)} of {n} joints and uses '
+                             f'{len(lengths)} of {l} lengths')
+        self.chain = np.ascontiguousarray(table)
+        self.n, self.m = n, m
+        self.l = l  # noqa: E741
+
+    def _q(self, q) -> np.ndarray:
+        check_vector('q', q, self.n)
+        return np.asarray(q, dtype=float)
+
+    def _a(self, a) -> np.ndarray:
+        check_vector('a', a, self.l)
+        return np.asarray(a, dtype=float)
+
+    def param_matrix(self, q):
+        """Return Phi(q), m x l."""
+        phi = np.empty((self.m, self.l))
+        chain_param_matrix(self.chain, self._q(q), phi)
+        return phi.tolist()
+
+    def jacobian(self, q, a):
+        """Return J(q, a), m x n."""
+        a = self._a(a)
+        J = np.empty((self.m, self.n))
+        chain_jacobian(self.chain, self._q(q), a, J)
+        return J.tolist()
+
+    def _rates(self, q, qdot, a):
+        check_vector('qdot', qdot, self.n)
+        Y, Jdot = np.empty((self.m, self.l)), np.empty((self.m, self.n))
+        chain_rates(self.chain, self._q(q), np.asarray(qdot, dtype=float), a, Y, Jdot)
+        return Y, Jdot
+
+    def regressor(self, q, qdot):
+        """Return Y_k(q, q_dot), m x l (Eq. 3)."""
+        return self._rates(q, qdot, np.zeros(self.l))[0].tolist()
+
+    def jacobian_dot(self, q, qdot, a):
+        """Return sum_i dJ/dq_i q_dot_i at lengths a, m x n."""
+        a = self._a(a)
+        return self._rates(q, qdot, a)[1].tolist()
+
+
+class PlanarArm(SerialArm):
+    """Planar serial arm of n revolute joints; parameters a = link lengths (Fig. 2).
+
+    With theta_i = q_1 + ... + q_i, x = sum_i a_i (cos theta_i, sin theta_i): the chain is
+    joint i about z, then link i along the new x.
+    """
 
     def __init__(self, n: int = 4):
         if not isinstance(n, int) or isinstance(n, bool) or n < 2:
             raise ModelError(f'a planar arm needs an integer n >= 2 joints, got {n!r}')
-        self.n = n
-        self.l = n  # noqa: E741
-
-    def _angles(self, q: Sequence[float]) -> Tuple[List[float], List[float]]:
-        check_vector('q', q, self.n)
-        return self.param_matrix_unchecked(q)
-
-    def param_matrix_unchecked(self, q):
-        """Return [cos theta_i], [sin theta_i] without checking q."""
-        n = len(q)
-        c, s = [0.0] * n, [0.0] * n
-        cos, sin = math.cos, math.sin
-        th = 0.0
-        for j in range(n):          # an explicit loop beats accumulate + map for small n
-            th += q[j]
-            c[j] = cos(th)
-            s[j] = sin(th)
-        return [c, s]
-
-    def param_matrix(self, q):
-        """Return Phi(q) = [[cos theta_i], [sin theta_i]]."""
-        c, s = self._angles(q)
-        return [c, s]
-
-    def jacobian(self, q, a):
-        """Return J(q, a): column j sums a_i (-sin theta_i, cos theta_i) over i >= j."""
-        check_vector('a', a, self.l)
-        check_vector('q', q, self.n)
-        return self.jacobian_unchecked(q, a)
-
-    def jacobian_unchecked(self, q, a):
-        """Return J(q, a) without checking the arguments."""
-        return self.jacobian_gram(q, a)[0]
-
-    def jacobian_gram(self, q, a, w=None):
-        """Return J(q, a), the entries (00, 01, 11) of J J^T and J w (zeros if w is None).
-
-        One forward pass (angles, a_i (-sin, cos) theta_i) and one backward pass (the
-        suffix sums, with J J^T accumulated on the way): the law's hot path.  Explicit
-        loops: for n = 4 they take 1.0 us where accumulate + map take 1.7 us.
-        """
-        n = len(q)
-        J0, J1 = [0.0] * n, [0.0] * n
-        cos, sin = math.cos, math.sin
-        th = 0.0
-        for j in range(n):
-            th += q[j]
-            aj = a[j]
-            J0[j] = -aj * sin(th)
-            J1[j] = aj * cos(th)
-        A0 = A1 = g00 = g01 = g11 = 0.0
-        for j in range(n - 1, -1, -1):
-            A0 += J0[j]
-            A1 += J1[j]
-            J0[j] = A0
-            J1[j] = A1
-            g00 += A0 * A0
-            g01 += A0 * A1
-            g11 += A1 * A1
-        jw0 = jw1 = 0.0
-        if w is not None:
-            for j in range(n):
-                wj = w[j]
-                jw0 += J0[j] * wj
-                jw1 += J1[j] * wj
-        return [J0, J1], (g00, g01, g11), (jw0, jw1)
-
-    def regressor(self, q, qdot):
-        """Return Y_k(q, q_dot): column i is omega_i (-sin theta_i, cos theta_i)."""
-        check_vector('qdot', qdot, self.n)
-        c, s = self._angles(q)
-        w = _prefix(qdot)
-        return [[-si * wi for si, wi in zip(s, w)], [ci * wi for ci, wi in zip(c, w)]]
-
-    def jacobian_dot(self, q, qdot, a):
-        """Return dJ/dq . q_dot: column j sums -a_i omega_i (cos, sin) theta_i, i >= j."""
-        check_vector('a', a, self.l)
-        check_vector('qdot', qdot, self.n)
-        c, s = self._angles(q)
-        w = _prefix(qdot)
-        return _suffix_sums([-ai * ci * wi for ai, ci, wi in zip(a, c, w)],
-                            [-ai * si * wi for ai, si, wi in zip(a, s, w)])
+        chain = []
+        for i in range(n):
+            chain += [(JOINT, 2, i, 0.0), (TRANSLATE, 0, i, 1.0)]
+        super().__init__(chain, n, 2, n)
 
 
-def _prefix(v: Sequence[float]) -> List[float]:
-    return list(accumulate(v))
+class DHArm(SerialArm):
+    """Spatial arm of revolute joints from a Denavit-Hartenberg table; a = its non-zero lengths.
+
+    ``convention='standard'`` (e.g. UR5): T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i).
+    ``convention='modified'`` (Craig, e.g. Franka Panda): row i holds alpha_{i-1}, a_{i-1},
+    d_i and T_i = Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(theta_i) Tz(d_i).
+    theta_i = q_i + offset_i; ``flange`` is a last length along the final z axis.
+
+    The parameters are the lengths (a_i, d_i, flange) that are non-zero in the table, in
+    chain order (``param_names``), as magnitudes (``lengths``, all > 0, as the law's
+    estimate box needs): a negative table entry keeps its sign in Phi.  A zero entry is
+    structure, not a parameter.  Angles alpha_i and the offsets are known.  Joint i of the
+    table (1-based in the names) is q[i - 1].  Prismatic joints are not modelled: their
+    displacement would add a known term to x = Phi(q) a, which the interface has no room for.
+    """
+
+    def __init__(self, alpha: Sequence[float], a: Sequence[float], d: Sequence[float],
+                 offset: Sequence[float] = None, flange: float = 0.0,
+                 convention: str = 'standard'):
+        n = len(alpha)
+        offset = [0.0] * n if offset is None else offset
+        if not n or not len(a) == len(d) == len(offset) == n:
+            raise ModelError('alpha, a, d and offset need one entry per joint, got '
+                             f'{len(alpha)}, {len(a)}, {len(d)}, {len(offset)}')
+        table = [*alpha, *a, *d, *offset, flange]
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in table):
+            raise ModelError(f'the DH table must be finite numbers, got {table}')
+        if convention not in ('standard', 'modified'):
+            raise ModelError(f"convention must be 'standard' or 'modified', got {convention!r}")
+        chain, names, lengths, entries = [], [], [], []
+
+        def length(axis, value, name, entry):
+            if value != 0.0:
+                chain.append((TRANSLATE, axis, len(lengths), math.copysign(1.0, value)))
+                names.append(name)
+                lengths.append(abs(float(value)))
+                entries.append(entry)
+
+        def twist(angle):
+            if angle != 0.0:
+                chain.append((ROTATE, 0, math.cos(angle), math.sin(angle)))
+
+        for i in range(n):
+            if convention == 'standard':
+                length(2, d[i], f'd{i + 1}', ('d', i))
+                chain.append((JOINT, 2, i, float(offset[i])))
+                length(0, a[i], f'a{i + 1}', ('a', i))
+                twist(alpha[i])
+            else:
+                twist(alpha[i])
+                length(0, a[i], f'a{i}', ('a', i))
+                chain.append((JOINT, 2, i, float(offset[i])))
+                length(2, d[i], f'd{i + 1}', ('d', i))
+        length(2, flange, 'flange', ('flange', 0))
+        if not lengths:
+            raise ModelError('the DH table has no non-zero length to estimate')
+        super().__init__(chain, n, 3, len(lengths))
+        self.table = dict(alpha=tuple(alpha), a=tuple(a), d=tuple(d), offset=tuple(offset),
+                          flange=flange, convention=convention)
+        self.param_names = tuple(names)
+        self.param_entries = tuple(entries)   # (table column, row) of each parameter
+        self.lengths = tuple(lengths)
 
 
-def _suffix_sums(r0: List[float], r1: List[float]) -> Matrix:
-    return [list(accumulate(r0[::-1]))[::-1], list(accumulate(r1[::-1]))[::-1]]
+# Franka Panda (Franka's published modified-DH table, flange 0.107 m): 7 joints, 7 lengths
+# d1, d3, a3, a4 (-0.0825), d5, a6, flange.
+PANDA_DH = dict(alpha=(0.0, -math.pi / 2, math.pi / 2, math.pi / 2, -math.pi / 2, math.pi / 2,
+                       math.pi / 2),
+                a=(0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088),
+                d=(0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.0),
+                flange=0.107, convention='modified')
+# A pose well inside the Panda's joint limits and away from singularities ("ready").
+PANDA_READY = (0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4)
+
+
+def panda() -> DHArm:
+    """Return the Panda-like 7-joint arm (``PANDA_DH``); its lengths are ``.lengths``."""
+    return DHArm(**PANDA_DH)

@@ -30,6 +30,7 @@ import collections
 from dataclasses import dataclass, fields, replace
 import enum
 import math
+import operator
 from typing import Mapping, NamedTuple, Optional, Sequence, Tuple
 
 from adaptive_tracker.core import params as _params
@@ -362,8 +363,8 @@ class AdaptiveLaw:
             snap = (tx, q_x, list(x))        # a consistent measurement at time tx
             if tx < t:
                 x = [xi + sum((p1 - p0) * aj for p1, p0, aj in zip(r1, r0, self.a_hat))
-                     for xi, r1, r0 in zip(x, m.param_matrix_unchecked(q_now),
-                                           m.param_matrix_unchecked(q_x))]
+                     for xi, r1, r0 in zip(x, m.param_matrix(q_now),
+                                           m.param_matrix(q_x))]
         try:
             if status is not _TRACKING:
                 out = self._prime(t, q_now, qdot, x, snap)
@@ -429,7 +430,7 @@ class AdaptiveLaw:
         s, xd, vd, _ = self._path(t)
         e = [xi - xdi for xi, xdi in zip(x, xd)]
         self._tm, q_m, x_m = snap
-        self._phi = [v for row in self.model.param_matrix_unchecked(q_m) for v in row]
+        self._phi = [v for row in self.model.param_matrix(q_m) for v in row]
         self._fZ = PositionHighPass(self.config.lam, self._phi)
         self._fz = PositionHighPass(self.config.lam, x_m)
         J = self.model.jacobian(q, self.a_hat)
@@ -447,7 +448,7 @@ class AdaptiveLaw:
         tm, q_m, x_m = snap
         dtm = tm - self._tm
         if dtm > 1e-9:                   # a new measurement: filters and (26d) in its time
-            flat = [v for row in self.model.param_matrix_unchecked(q_m) for v in row]
+            flat = [v for row in self.model.param_matrix(q_m) for v in row]
             W = self._fZ.update(flat, dtm)           # lambda (Phi - Z), row-major m x l
             y = self._fz.update(x_m, dtm)            # lambda (x - z)
             if self.config.adaptation:
@@ -488,7 +489,7 @@ class AdaptiveLaw:
         tm, q_m, x_m = snap
         dtm = tm - self._tm
         if dtm > 1e-9:                   # a new measurement: filters and (26d) in its time
-            P0, P1 = self.model.param_matrix_unchecked(q_m)
+            P0, P1 = self.model.param_matrix(q_m)
             ll = len(P0)
             fZ, fz = self._fZ, self._fz
             lam = fZ.lam
@@ -581,7 +582,11 @@ class AdaptiveLaw:
                 w[j] = K * (qi[j] - q_mid[j])
         else:
             w = None
-        (J0, J1), (g00, g01, g11), (jw0, jw1) = self.model.jacobian_gram(q_mid, self.a_hat, w)
+        J0, J1 = self.model.jacobian(q_mid, self.a_hat)
+        g00, g01, g11 = (sum(map(operator.mul, r0, r1))
+                         for r0, r1 in ((J0, J0), (J0, J1), (J1, J1)))
+        jw0, jw1 = (0.0, 0.0) if w is None else (sum(map(operator.mul, J0, w)),
+                                                 sum(map(operator.mul, J1, w)))
         v0 -= jw0
         v1 -= jw1
         lmin = 0.5 * (g00 + g11) - math.sqrt(0.25 * (g00 - g11) ** 2 + g01 * g01)
@@ -633,7 +638,7 @@ class AdaptiveLaw:
         v = [(xn - x0 + i21 * ei + i22 * ri) / h for xn, x0, ei, ri in zip(xd_next, xd, e, r)]
         u_prev = self._u
         q_mid = [qi + 0.5 * h * ui for qi, ui in zip(q, u_prev)]
-        J = mdl.jacobian_unchecked(q_mid, self.a_hat)
+        J = mdl.jacobian(q_mid, self.a_hat)
         K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
         w = [K * (qi0 - qi) for qi0, qi in zip(self.q_ini, q_mid)]

@@ -8,7 +8,8 @@ command in the paper's form (26b)-(26c),
     q_dot = J^+ v + (I - J^+ J) K (q_ini - q_mid),   J^+ = J^T (J J^T + mu^2 I)^-1,
 
 where the fast law solves the equivalent w + J^+ (v - J w) once.  The planar kinematics are
-the textbook formulas (cumulative angles, a lower-triangular sum for J); other arm models go
+the textbook formulas (cumulative angles, a lower-triangular sum for J), a DH arm's are
+Spong's and Craig's homogeneous transforms with the geometric Jacobian; other arm models go
 through their own ``param_matrix`` / ``jacobian``.  Nothing here is tuned for speed:
 ``test/test_reference.py`` pins the fast law to it, and ``adaptive_tracker.tools.bench`` times it.
 
@@ -22,7 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
-from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
+from adaptive_tracker.core.kinematics import ArmModel, DHArm, PlanarArm
 from adaptive_tracker.core.law import (
     ErrorModel,
     LawConfig,
@@ -46,6 +47,79 @@ def planar_jacobian(q: np.ndarray, a: np.ndarray) -> np.ndarray:
     theta = np.cumsum(q)
     d = np.vstack([-a * np.sin(theta), a * np.cos(theta)])
     return d @ np.tril(np.ones((len(q), len(q))))
+
+
+def _rot_x(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def _shift(x: float = 0.0, z: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    T[0, 3], T[2, 3] = x, z
+    return T
+
+
+def dh_frames(table: dict, q: np.ndarray):
+    """Return the joint axes, the points on them and the flange position of a DH arm.
+
+    The textbook homogeneous transforms (Spong's standard DH, Craig's modified DH) of the
+    table of a :class:`DHArm`; each joint turns about its frame's z axis: z_{i-1} at o_{i-1}
+    in the standard convention, z_i at o_i in the modified one.
+    """
+    T = np.eye(4)
+    axes, points = [], []
+    for i, qi in enumerate(q):
+        theta = qi + table['offset'][i]
+        alpha, a, d = table['alpha'][i], table['a'][i], table['d'][i]
+        if table['convention'] == 'standard':
+            axes.append(T[:3, 2].copy())
+            points.append(T[:3, 3].copy())
+            T = T @ _rot_z(theta) @ _shift(z=d) @ _shift(x=a) @ _rot_x(alpha)
+        else:
+            T = T @ _rot_x(alpha) @ _shift(x=a) @ _rot_z(theta)
+            axes.append(T[:3, 2].copy())
+            points.append(T[:3, 3].copy())
+            T = T @ _shift(z=d)
+    T = T @ _shift(z=table['flange'])
+    return np.array(axes), np.array(points), T[:3, 3].copy()
+
+
+def dh_phi(model: DHArm, q: np.ndarray) -> np.ndarray:
+    """Phi(q), 3 x l: column p is the flange position with length p = 1 and every other 0."""
+    cols = []
+    for key, row in model.param_entries:
+        table = dict(model.table, a=np.zeros(model.n), d=np.zeros(model.n), flange=0.0)
+        value = model.table[key] if key == 'flange' else model.table[key][row]
+        if key == 'flange':
+            table['flange'] = np.sign(value)
+        else:
+            table[key][row] = np.sign(value)
+        cols.append(dh_frames(table, q)[2])
+    return np.array(cols).T
+
+
+def dh_table(model: DHArm, a: np.ndarray) -> dict:
+    """Return the model's DH table with its non-zero lengths replaced by the magnitudes a."""
+    table = dict(model.table, a=np.array(model.table['a'], float),
+                 d=np.array(model.table['d'], float))
+    for (key, row), value in zip(model.param_entries, a):
+        if key == 'flange':
+            table['flange'] = np.sign(model.table['flange']) * value
+        else:
+            table[key][row] = np.sign(table[key][row]) * value
+    return table
+
+
+def dh_jacobian(model: DHArm, q: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """J(q, a), 3 x n: the geometric Jacobian of revolute joints, z_j x (x - o_j)."""
+    axes, points, x = dh_frames(dh_table(model, a), q)
+    return np.cross(axes, x - points).T
 
 
 class ReferenceLaw:
@@ -126,12 +200,16 @@ class ReferenceLaw:
         """Phi(q), m x l."""
         if isinstance(self.model, PlanarArm):
             return planar_phi(q)
+        if isinstance(self.model, DHArm):
+            return dh_phi(self.model, q)
         return np.array(self.model.param_matrix(list(q)), dtype=float)
 
     def jacobian(self, q: np.ndarray, a: np.ndarray) -> np.ndarray:
         """J_hat(q, a), m x n."""
         if isinstance(self.model, PlanarArm):
             return planar_jacobian(q, a)
+        if isinstance(self.model, DHArm):
+            return dh_jacobian(self.model, q, a)
         return np.array(self.model.jacobian(list(q), list(a)), dtype=float)
 
     def reference(self, t: float):
