@@ -7,10 +7,11 @@ import pytest
 
 from adaptive_tracker.core import params
 from adaptive_tracker.core.filters import PositionHighPass
-from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.kinematics import panda, PANDA_READY, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, ErrorModel, LawConfig, LawError, Status
-from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.paths import make_path, TiltedCircle
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_rk4
+from adaptive_tracker.sim.reference import ReferenceLaw
 from adaptive_tracker.sim.simulate import run, run_case
 
 A_TRUE, A_NOM, Q_INI = params.PAPER_A_TRUE, params.PAPER_A_NOMINAL, params.PAPER_Q_INI
@@ -252,36 +253,43 @@ def test_noise_delay_and_dropout_together_stay_bounded(path):
     assert m['a_err'] < 0.01
 
 
-@pytest.mark.parametrize('n', [2, 4, 7, 20])
-def test_unrolled_path_equals_generic_path(n):
-    """The m = 2 fast path and the generic any-m path: same command to 1e-12."""
-    rng = np.random.default_rng(n)
-    arm = PlanarArm(n)
-    a_true = rng.uniform(0.05, 0.3, n)
-    a_nom = a_true * rng.uniform(0.8, 1.2, n)
-    q0 = rng.uniform(-1, 1, n)
-    path = make_path('circle', center=tuple(np.array(arm.fk(q0, a_true)) - [0.05, 0.0]),
-                     size=0.05, omega=2.0)
+@pytest.mark.parametrize('arm', [PlanarArm(2), PlanarArm(4), PlanarArm(7), PlanarArm(20),
+                                 panda()], ids=['planar2', 'planar4', 'planar7', 'planar20',
+                                                'panda7'])
+def test_law_equals_the_numpy_oracle_with_every_branch_active(arm):
+    """The compiled law and ReferenceLaw: same command to 1e-12, with saturation and projection.
+
+    Noisy x, a late tick, measurements 4 ms old on two ticks in three (the stamps), a_hat
+    pressed against its box; the run must show the saturated and the projected branches.
+    """
+    rng = np.random.default_rng(arm.n + arm.m)
+    n, m = arm.n, arm.m
+    a_true = rng.uniform(0.05, 0.3, arm.l)
+    a_nom = a_true * rng.uniform(0.8, 1.2, arm.l)
+    q0 = rng.uniform(-1, 1, n) if m == 2 else np.array(PANDA_READY) + rng.normal(0, 0.1, n)
+    x0 = np.array(arm.fk(q0, a_true))
+    path = (make_path('circle', center=tuple(x0 - [0.05, 0.0]), size=0.05, omega=2.0)
+            if m == 2 else TiltedCircle.through(x0, radius=0.05, omega=2.0, tilt=0.7))
     cfg = LawConfig(max_joint_velocity=0.3 / n, a_bound_ratio=0.1, smooth_start=False)
-    fast = AdaptiveLaw(arm, path, a_nom, q0, cfg, 500.0)
-    slow = AdaptiveLaw(arm, path, a_nom, q0, cfg, 500.0)
-    slow._fast = False
+    law = AdaptiveLaw(arm, path, a_nom, q0, cfg, 500.0)
+    oracle = ReferenceLaw(arm, path, a_nom, q0, cfg, 500.0)
     q, u, t = q0.copy(), np.zeros(n), 0.0
-    seen_sat = seen_proj = False
+    saturated = projected = 0
     for k in range(400):
         dt = 0.002 * (3.0 if k == 200 else rng.uniform(0.8, 1.2))    # a late tick at k = 200
-        x = np.array(arm.fk(q, a_true)) + rng.normal(0, 1e-4, 2)
+        x = np.array(arm.fk(q, a_true)) + rng.normal(0, 1e-4, m)
         age = 0.004 if k % 3 else 0.0
-        args = (t, list(q), list(u), list(x), t - age, t - age)
-        rf, rs = fast.step(*args), slow.step(*args)
+        res = law.step(t, list(q), list(u), list(x), t - age, t - age)
+        ref = oracle.step(t, q, u, x, t - age, t - age)
         for name in ('qdot_cmd', 'a_hat', 'e', 'dx_hat'):
-            np.testing.assert_allclose(getattr(rf, name), getattr(rs, name), rtol=1e-12,
+            np.testing.assert_allclose(getattr(res, name), getattr(ref, name), rtol=1e-12,
                                        atol=1e-12, err_msg=name)
-        assert rf.V == pytest.approx(rs.V, rel=1e-12, abs=1e-15)
-        seen_sat |= rf.saturated
-        seen_proj |= any(abs(a - lo) < 1e-15 or abs(a - hi) < 1e-15 for a, lo, hi in
-                         zip(rf.a_hat, a_nom * 0.9, a_nom * 1.1))
-        u = np.array(rf.qdot_cmd)
+        assert res.V == pytest.approx(ref.V, rel=1e-11, abs=1e-15)   # as test_reference
+        saturated += res.saturated
+        projected += any(abs(a - lo) < 1e-15 or abs(a - hi) < 1e-15 for a, lo, hi in
+                         zip(res.a_hat, a_nom * 0.9, a_nom * 1.1))
+        u = np.array(res.qdot_cmd)
         q = q + u * dt
         t += dt
-    assert (seen_sat, seen_proj) == (True, True)
+    print(f'{n} joints: {saturated} saturated and {projected} projected steps of 400')
+    assert saturated > 40 and projected > 40

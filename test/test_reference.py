@@ -2,7 +2,8 @@
 
 Both are driven with the same measurements; every step must give the same command, a_hat,
 e and Delta x_hat to 1e-12, through priming, late ticks, re-priming after a gap, a hold,
-saturation, projection and damping, for planar arms of 4, 7 and 20 joints.
+saturation, projection and damping, for planar arms of 4, 7 and 20 joints (m = 2) and the
+7-joint Panda-like DH arm along a circle in a tilted plane (m = 3).
 """
 
 import math
@@ -12,14 +13,16 @@ from hypothesis import strategies as st
 import numpy as np
 import pytest
 
-from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.kinematics import panda, PANDA_READY, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
-from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.paths import make_path, TiltedCircle
 from adaptive_tracker.sim.batch import paper_arm
 from adaptive_tracker.sim.reference import planar_jacobian, ReferenceLaw
 
 TOL = 1e-12
 SIZES = (4, 7, 20)
+ARMS = [('planar', n) for n in SIZES] + [('panda', 7)]
+ARM_IDS = [f'{kind}{n}' for kind, n in ARMS]
 
 # Settings that make each special branch of the law active most of the time.
 SCENARIOS = {
@@ -57,14 +60,29 @@ def compare(a, b, stats, scale=1.0):
     stats.saturated += a.saturated
 
 
-def make_pair(n, scenario='paper', rng=None, path='circle', rate=1000.0):
-    """Return (fast, reference, a_true): the same law twice and the true lengths."""
-    a_true, a_nom, q_ini = paper_arm(n)
+def make_pair(n, scenario='paper', rng=None, path='circle', rate=1000.0, kind='planar'):
+    """Return (fast, reference, a_true): the same law twice and the true lengths.
+
+    ``kind`` 'planar': the paper's path for an n-link arm.  'panda': the Panda-like arm on a
+    circle that starts where the arm is at its home pose, in a plane tilted by 0.5 rad
+    (``path`` 'circle') or 1.2 rad ('cardioid').
+    """
+    if kind == 'planar':
+        arm, (a_true, a_nom, q_ini) = PlanarArm(n), paper_arm(n)
+    else:
+        arm = panda()
+        a_true = a_nom = arm.lengths
+        q_ini = PANDA_READY
     if rng is not None:                      # perturb the nominal lengths and the home pose
-        a_nom = tuple(np.array(a_nom) * rng.uniform(0.8, 1.2, n))
-        q_ini = tuple(np.array(q_ini) + rng.normal(0.0, 0.1, n))
+        a_nom = tuple(np.array(a_nom) * rng.uniform(0.8, 1.2, arm.l))
+        q_ini = tuple(np.array(q_ini) + rng.normal(0.0, 0.1, arm.n))
+    if kind == 'planar':
+        reference = make_path(path)
+    else:
+        reference = TiltedCircle.through(arm.fk(q_ini, a_true), radius=0.1, omega=2.0,
+                                         tilt=0.5 if path == 'circle' else 1.2)
     cfg = LawConfig.paper(**SCENARIOS[scenario])
-    args = (PlanarArm(n), make_path(path), a_nom, q_ini, cfg, rate)
+    args = (arm, reference, a_nom, q_ini, cfg, rate)
     return AdaptiveLaw(*args), ReferenceLaw(*args), a_true
 
 
@@ -83,7 +101,7 @@ def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False):
     past = []                                            # (t, q, qdot, x) at every tick
     stats = Stats()
     for k in range(steps):
-        x = np.array(arm.fk(list(q), a_true)) + rng.normal(0.0, 1e-4, 2)   # sensor noise
+        x = np.array(arm.fk(list(q), a_true)) + rng.normal(0.0, 1e-4, arm.m)   # sensor noise
         past.append((t, q, u, x))
         if delay:
             tq, qm, um, _ = past[max(0, len(past) - 1 - rng.integers(0, 4))]
@@ -116,11 +134,11 @@ def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False):
 
 
 @pytest.mark.parametrize('scenario', sorted(SCENARIOS))
-@pytest.mark.parametrize('n', SIZES)
+@pytest.mark.parametrize('kind, n', ARMS, ids=ARM_IDS)
 @pytest.mark.parametrize('delay', [False, True], ids=['fresh', 'delayed'])
-def test_fast_law_equals_reference_in_closed_loop(n, scenario, delay):
-    rng = np.random.default_rng(1000 * n + len(scenario) + delay)
-    fast, ref, a_true = make_pair(n, scenario, rng)
+def test_fast_law_equals_reference_in_closed_loop(kind, n, scenario, delay):
+    rng = np.random.default_rng(1000 * n + len(scenario) + delay + len(kind))
+    fast, ref, a_true = make_pair(n, scenario, rng, kind=kind)
     stats = closed_loop(fast, ref, a_true, rng, delay=delay)
     assert stats.primes == 2                 # at the start and after hold()
     if scenario == 'saturating':
@@ -131,18 +149,20 @@ def test_fast_law_equals_reference_in_closed_loop(n, scenario, delay):
         assert stats.damped == stats.steps
 
 
-@pytest.mark.parametrize('n', SIZES)
-def test_fast_law_equals_reference_for_random_states(n):
+@pytest.mark.parametrize('kind, n', ARMS, ids=ARM_IDS)
+def test_fast_law_equals_reference_for_random_states(kind, n):
     """Unrelated random measurements (not from a plant), at a 250 Hz law with late ticks."""
-    rng = np.random.default_rng(n)
+    rng = np.random.default_rng(n + len(kind))
     for trial in range(5):
         fast, ref, _ = make_pair(n, ('paper', 'damped', 'saturating')[trial % 3], rng,
-                                 path=('circle', 'cardioid')[trial % 2], rate=250.0)
+                                 path=('circle', 'cardioid')[trial % 2], rate=250.0,
+                                 kind=kind)
         stats, t = Stats(), rng.uniform(0.0, 10.0)
+        centre = np.array(fast.path.position(0.0))
         for _ in range(20):
             q = rng.uniform(-math.pi, math.pi, n)
             qdot = rng.normal(0.0, 1.0, n)
-            x = rng.uniform(-0.5, 0.5, 2) + (0.5, 0.3)
+            x = rng.uniform(-0.5, 0.5, len(centre)) + centre
             a, b = fast.step(t, list(q), list(qdot), list(x)), ref.step(t, q, qdot, x)
             compare(a, b, stats, scale=max(1.0, float(np.abs(b.qdot_cmd).max())))
             t += rng.choice([1.0, 0.5, 2.5]) / 250.0
@@ -150,13 +170,14 @@ def test_fast_law_equals_reference_for_random_states(n):
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), n=st.sampled_from(SIZES),
+@given(seed=st.integers(0, 2**32 - 1), arm=st.sampled_from(ARMS),
        scenario=st.sampled_from(sorted(SCENARIOS)), path=st.sampled_from(['circle', 'cardioid']),
        rate=st.sampled_from([100.0, 500.0, 1000.0]), delay=st.booleans())
-def test_fast_law_equals_reference_hypothesis(seed, n, scenario, path, rate, delay):
+def test_fast_law_equals_reference_hypothesis(seed, arm, scenario, path, rate, delay):
     rng = np.random.default_rng(seed)
-    fast, ref, a_true = make_pair(n, scenario, rng, path=path, rate=rate)
-    closed_loop(fast, ref, a_true, rng, steps=60, delay=delay)
+    fast, ref, a_true = make_pair(arm[1], scenario, rng, path=path, rate=rate, kind=arm[0])
+    stats = closed_loop(fast, ref, a_true, rng, steps=60, delay=delay)
+    assert stats.steps == 60 and stats.primes == 2
 
 
 def test_reference_configuration_change_reprojects_a_hat_like_the_fast_law():

@@ -17,6 +17,24 @@ offset of x cancels), the property the update law (26d) relies on.
 import math
 from typing import List
 
+import numpy as np
+
+from adaptive_tracker.core.kinematics import jit
+
+
+@jit
+def high_pass(low, signal, lam, h, out):
+    """Advance the low-pass state ``low`` by h s to ``signal``; out = lambda (signal - low).
+
+    Any shape (the law passes Phi as m x l, x as m); ``low`` is updated in place.
+    """
+    b = math.exp(-lam * h)
+    flat_low, flat_in, flat_out = low.reshape(-1), signal.reshape(-1), out.reshape(-1)
+    for i in range(flat_low.size):
+        low_i = b * flat_low[i] + (1.0 - b) * flat_in[i]
+        flat_low[i] = low_i
+        flat_out[i] = lam * (flat_in[i] - low_i)
+
 
 class PositionHighPass:
     """Lambda p / (p + lambda) of a vector signal, started at zero output."""
@@ -25,15 +43,10 @@ class PositionHighPass:
 
     def __init__(self, lam: float, x0: List[float]):
         self.lam = lam
-        self.z = list(x0)
+        self.z = np.array(x0, dtype=float)
 
     def update(self, x: List[float], h: float) -> List[float]:
         """Advance by ``h`` seconds to input ``x``; return lambda (x - z)."""
-        b = math.exp(-self.lam * h)
-        lam, z = self.lam, self.z
-        out = []
-        for i, xi in enumerate(x):
-            zi = b * z[i] + (1.0 - b) * xi
-            z[i] = zi
-            out.append(lam * (xi - zi))
-        return out
+        out = np.empty_like(self.z)
+        high_pass(self.z, np.asarray(x, dtype=float), self.lam, h, out)
+        return out.tolist()

@@ -4,7 +4,7 @@ docs/derivation.md derives every line; in short, per control tick k at time t_k:
 
 * e = x - x_d (Eq. 7) from the measured end-effector position.
 * Delta x_hat = J_hat q_dot_j - x_dot_d (Eq. 14) is carried as the controller
-  state ``r``.  Eq. (26b) with the total dJ_hat/dt gives, in the range of J_hat,
+  state ``dx_hat``.  Eq. (26b) with the total dJ_hat/dt gives, in the range of J_hat,
   d/dt Delta x_hat = -(k1 + k2) Delta x_hat - (k1 k2 + k3) e, a linear system
   that is stepped exactly (zero-order hold, matrix exponential) over the
   actual elapsed time: no rate limit from it and no drift with late ticks.
@@ -14,7 +14,7 @@ docs/derivation.md derives every line; in short, per control tick k at time t_k:
   midpoint q_mid, which removes the half-period lag of a held command.
 * Eq. (26c) adds (I - J_hat^+ J_hat) K (q_ini - q) with K from Eq. (27).
 * Eq. (26d): the regressor integral over the last period is exactly
-  Phi(q_k) - Phi(q_{k-1}) (``DPhi``); its e-feedback and the filter term are
+  Phi(q_k) - Phi(q_{k-1}) (``dPhi``); its e-feedback and the filter term are
   stepped semi-implicitly (two m x m solves), which is the paper's law as the
   period goes to zero and cannot overshoot at low rates.
 
@@ -24,18 +24,34 @@ Stamped measurements (``t_q``, ``t_x``) are moved to the step's time by the
 commands sent since; the filters and (26d) run at the measurement's own time.
 A clock jump re-bases the stored times; after ``hold()`` the law resumes at the
 path point nearest the arm.
+
+One implementation serves every arm: ``_tick`` (numba, compiled once and cached on disk,
+docs/performance.md) does the arithmetic of a tick for any task dimension m, any number of
+joints n and of lengths l, with the arm's kinematics from its chain (core/kinematics.py).
+``AdaptiveLaw.step`` checks the inputs, keeps the clocks (path time, command history,
+stamps) and packs the result.  Path time, the time along x_d, is ``tau``
+(core/paths.PathClock); ``s`` is only the paper's s = Delta x_hat + k1 e.
 """
 
 import collections
 from dataclasses import dataclass, fields, replace
 import enum
 import math
-import operator
-from typing import Mapping, NamedTuple, Optional, Sequence, Tuple
+from typing import List, Mapping, NamedTuple, Optional, Sequence, Tuple
+
+import numpy as np
 
 from adaptive_tracker.core import params as _params
-from adaptive_tracker.core.filters import PositionHighPass
-from adaptive_tracker.core.kinematics import ArmModel, check_vector, ModelError
+from adaptive_tracker.core.filters import high_pass
+from adaptive_tracker.core.kinematics import (
+    ArmModel,
+    chain_jacobian,
+    chain_param_matrix,
+    check_vector,
+    jit,
+    ModelError,
+    SerialArm,
+)
 from adaptive_tracker.core.paths import Path, PathClock
 
 
@@ -106,7 +122,7 @@ class StepResult(NamedTuple):
     a_hat: Tuple[float, ...]      # estimated lengths, m
     V: float                      # known part of the Lyapunov function (docs/derivation.md)
     K: float                      # repeatability weight (Eq. 27)
-    path_time: float              # s, the t of x_d(t)
+    path_time: float              # s, the path time tau of x_d = p(tau)
     x_d: Tuple[float, ...]
     saturated: bool               # the command was scaled to max_joint_velocity
     sigma_min: float              # smallest singular value of J_hat, m
@@ -115,34 +131,60 @@ class StepResult(NamedTuple):
 
 _TRACKING, _FAULT = Status.TRACKING, Status.FAULT   # module constants: cheaper than Status.X
 
+# A tick whose length is within this of the nominal period reuses the nominal coefficients:
+# float noise in summed clock times, never a real timing difference.
+SAME_PERIOD = 1e-12                 # s
+# A measurement is new when its time is past the last one's by more than this; finer than
+# any stamp, coarser than the rounding of a re-based time.
+NEW_MEASUREMENT = 1e-9              # s
+# Closer roots of the error model are treated as repeated: the divided differences of the
+# distinct-root formulas lose about log10(1 / this) digits.
+DISTINCT_ROOTS = 1e-6               # relative
+RHO_RANGE = (0.5, 2.0)              # J J_hat^+ = rho I that the rate check must survive
+STABILITY_MARGIN = 1e-9             # spectral radius < 1 - this counts as stable
+MAX_RATE = 1e6                      # Hz; the top of the stable-rate search
+RATE_BISECTIONS = 60                # halvings of log(MAX_RATE / rate): far below 1 Hz
+# Commands kept for moving stamped measurements to the step time: at 1 kHz they cover
+# more than MAX_GAP; the oldest kept command stands for all before it.
+HISTORY = 256
+# Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
+JACOBI_SWEEPS = 16
 
-def repeat_weight(s: float, period: float, k_max: float) -> float:
+# The kernel's gains, in this order (AdaptiveLaw.set_config builds the array).
+GAINS = ('k1', 'k3', 'gamma', 'lam', 'damping', 'singular_threshold', 'max_joint_velocity',
+         'h', 'i21', 'i22', 'adaptation')
+# What a tick reports besides its arrays.
+OK, SINGULAR = 0, 1
+
+
+def repeat_weight(tau: float, period: float, k_max: float) -> float:
     """Eq. (27): K = 0 in the first half of each period, K_max (1 - cos) in the second."""
-    tau = s % period
-    if tau < 0.5 * period:
+    phase = tau % period
+    if phase < 0.5 * period:
         return 0.0
-    return k_max * (1.0 - math.cos(math.pi * (tau - 0.5 * period) / period))
+    return k_max * (1.0 - math.cos(math.pi * (phase - 0.5 * period) / period))
 
 
 class ErrorModel:
-    """Exact step of d/dt [e, r] = [[0, 1], [-c0, -c1]] [e, r], r = Delta x_hat.
+    """Exact step of d/dt [e, dx_hat] = [[0, 1], [-c0, -c1]] [e, dx_hat] (Eq. 17').
 
     c1 = k1 + k2, c0 = k1 k2 + k3.  ``coeffs(h)`` returns the second rows of
-    exp(A h) and of its integral over [0, h], from the eigenvalues of A
-    (complex arithmetic covers the under-damped case).
+    exp(A h) and of its integral over [0, h], from the roots of A's characteristic
+    polynomial (complex arithmetic covers the under-damped case).
     """
 
     def __init__(self, c0: float, c1: float):
         self.c0, self.c1 = c0, c1
         disc = complex(c1 * c1 - 4.0 * c0) ** 0.5
-        self.l1, self.l2 = (-c1 + disc) / 2.0, (-c1 - disc) / 2.0
+        self.root1, self.root2 = (-c1 + disc) / 2.0, (-c1 - disc) / 2.0
         # over-damped (the paper's gains): real arithmetic, about 3x cheaper than complex
-        self._r1, self._r2 = self.l1.real, self.l2.real
-        self._real = (c1 * c1 > 4.0 * c0 and self._r1 - self._r2 > 1e-6 * abs(self._r1))
+        self._r1, self._r2 = self.root1.real, self.root2.real
+        self._real = (c1 * c1 > 4.0 * c0
+                      and self._r1 - self._r2 > DISTINCT_ROOTS * abs(self._r1))
 
     def coeffs(self, h: float) -> Tuple[float, float, float, float]:
-        """Return (E21, E22, I21, I22): r(h) = E21 e0 + E22 r0, int r = I21 e0 + I22 r0."""
-        c0, l1, l2 = self.c0, self.l1, self.l2
+        """Return (E21, E22, I21, I22): dx_hat(h) = E21 e0 + E22 dx_hat0, int dx_hat likewise."""
+        c0, p1, p2 = self.c0, self.root1, self.root2
         if self._real:
             r1, r2 = self._r1, self._r2
             m1, m2 = math.expm1(r1 * h), math.expm1(r2 * h)
@@ -151,21 +193,21 @@ class ErrorModel:
             di = (i1 - i2) / (r1 - r2)
             k = -self.c1 - r2
             return -c0 * d, 1.0 + m2 + d * k, -c0 * di, i2 + di * k
-        if abs(l1 - l2) > 1e-6 * abs(l1):
-            x1, x2 = _cexp(l1 * h), _cexp(l2 * h)
-            d = (x1 - x2) / (l1 - l2)                 # e^{A h} = x2 I + d (A - l2 I)
-            i1, i2 = (x1 - 1.0) / l1, (x2 - 1.0) / l2
-            di = (i1 - i2) / (l1 - l2)                # int_0^h of the same
-            e22 = x2 + d * (-self.c1 - l2)
-            i22 = i2 + di * (-self.c1 - l2)
+        if abs(p1 - p2) > DISTINCT_ROOTS * abs(p1):
+            x1, x2 = _cexp(p1 * h), _cexp(p2 * h)
+            d = (x1 - x2) / (p1 - p2)                 # e^{A h} = x2 I + d (A - p2 I)
+            i1, i2 = (x1 - 1.0) / p1, (x2 - 1.0) / p2
+            di = (i1 - i2) / (p1 - p2)                # int_0^h of the same
+            e22 = x2 + d * (-self.c1 - p2)
+            i22 = i2 + di * (-self.c1 - p2)
             return (-c0 * d).real, e22.real, (-c0 * di).real, i22.real
-        lam = l1.real   # repeated root: e^{At} = e^{lam t} (I + (A - lam I) t)
-        x = math.exp(lam * h)
+        root = p1.real   # repeated root: e^{At} = e^{root t} (I + (A - root I) t)
+        x = math.exp(root * h)
         e21 = -c0 * h * x
-        e22 = x * (1.0 + (-self.c1 - lam) * h)
-        i0 = (x - 1.0) / lam                          # int e^{lam t}
-        i1 = (x * (lam * h - 1.0) + 1.0) / (lam * lam)  # int t e^{lam t}
-        return e21, e22, -c0 * i1, i0 + (-self.c1 - lam) * i1
+        e22 = x * (1.0 + (-self.c1 - root) * h)
+        i0 = (x - 1.0) / root                           # int e^{root t}
+        i1 = (x * (root * h - 1.0) + 1.0) / (root * root)  # int t e^{root t}
+        return e21, e22, -c0 * i1, i0 + (-self.c1 - root) * i1
 
     def spectral_radius(self, h: float, rho: float) -> float:
         """Largest |eigenvalue| of one sampled period when J J_hat^+ = rho I (gain mismatch)."""
@@ -178,9 +220,6 @@ class ErrorModel:
 
 def _cexp(z: complex) -> complex:
     return math.exp(z.real) * complex(math.cos(z.imag), math.sin(z.imag))
-
-
-RHO_RANGE = (0.5, 2.0)
 
 
 def stable_rate_range(config: LawConfig, rate_hz: float) -> Optional[str]:
@@ -196,20 +235,253 @@ def stable_rate_range(config: LawConfig, rate_hz: float) -> Optional[str]:
     def ok(rate):
         h = 1.0 / rate
         return (config.k_max * h < 2.0
-                and all(model.spectral_radius(h, r) < 1.0 - 1e-9 for r in rhos))
+                and all(model.spectral_radius(h, r) < 1.0 - STABILITY_MARGIN for r in rhos))
 
     if ok(rate_hz):
         return None
-    hi = 1e6
+    hi = MAX_RATE
     if not ok(hi):
         return (f'gains k1={config.k1:g}, k2={config.k2:g}, k3={config.k3:g} are unstable '
                 'at any rate')
     lo = rate_hz
-    for _ in range(60):
+    for _ in range(RATE_BISECTIONS):
         mid = math.sqrt(lo * hi)
         lo, hi = (lo, mid) if ok(mid) else (mid, hi)
     return (f'unstable at rate_hz={rate_hz:g} with k1={config.k1:g}, k2={config.k2:g}, '
             f'k3={config.k3:g}, k_max={config.k_max:g}: stable for rate_hz >= {hi:.3g}')
+
+
+# ------------------------------------------------------------------ the compiled tick
+@jit
+def _cholesky_solve(G, b):
+    """Solve G z = b in place of b, G symmetric positive definite m x m (overwritten)."""
+    m = G.shape[0]
+    for j in range(m):                                   # G = L L^T, L in the lower half
+        for k in range(j):
+            G[j, j] -= G[j, k] * G[j, k]
+        G[j, j] = math.sqrt(G[j, j])
+        for i in range(j + 1, m):
+            for k in range(j):
+                G[i, j] -= G[i, k] * G[j, k]
+            G[i, j] /= G[j, j]
+    for i in range(m):                                   # L y = b
+        for k in range(i):
+            b[i] -= G[i, k] * b[k]
+        b[i] /= G[i, i]
+    for i in range(m - 1, -1, -1):                       # L^T z = y
+        for k in range(i + 1, m):
+            b[i] -= G[k, i] * b[k]
+        b[i] /= G[i, i]
+
+
+@jit
+def _gram(M, shift, c, G):
+    """G = shift I + c M M^T for M m x l."""
+    m = M.shape[0]
+    for i in range(m):
+        for k in range(i + 1):
+            acc = 0.0
+            for j in range(M.shape[1]):
+                acc += M[i, j] * M[k, j]
+            G[i, k] = G[k, i] = (shift if i == k else 0.0) + c * acc
+
+
+@jit
+def _smallest_eigenvalue(G):
+    """Smallest eigenvalue of the symmetric m x m G (cyclic Jacobi on a copy)."""
+    A = G.copy()
+    m = A.shape[0]
+    for _ in range(JACOBI_SWEEPS):
+        off = 0.0
+        for i in range(m):
+            for j in range(i + 1, m):
+                off += A[i, j] * A[i, j]
+        if off == 0.0:
+            break
+        for p in range(m):
+            for r in range(p + 1, m):
+                if A[p, r] == 0.0:
+                    continue
+                theta = (A[r, r] - A[p, p]) / (2.0 * A[p, r])
+                t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(m):                       # A <- A R, then R^T A
+                    akp, akr = A[k, p], A[k, r]
+                    A[k, p], A[k, r] = c * akp - s * akr, s * akp + c * akr
+                for k in range(m):
+                    apk, ark = A[p, k], A[r, k]
+                    A[p, k], A[r, k] = c * apk - s * ark, s * apk + c * ark
+    smallest = A[0, 0]
+    for i in range(1, m):
+        smallest = min(smallest, A[i, i])
+    return smallest
+
+
+@jit
+def _lyapunov(e, dx_hat, k1, k3):
+    """V without the estimate term: |s|^2 / 2 + k3 |e|^2 / 2, s = Delta x_hat + k1 e (Eq. 19)."""
+    V = 0.0
+    for i in range(e.shape[0]):
+        s = dx_hat[i] + k1 * e[i]
+        V += 0.5 * s * s + 0.5 * k3 * e[i] * e[i]
+    return V
+
+
+@jit
+def _adapt(gains, a_hat, box, dPhi, W, y, e, dx_hat, dt, age):
+    """Eq. (26d) over one measurement period dt, semi-implicit (docs/derivation.md, Sec. 7).
+
+    a <- a_hat + dPhi^T (I + c dPhi dPhi^T)^-1 (k1 s + k3 e),  s = Delta x_hat + k1 e,
+    with c = (k1^2 + k3) (1 + age / dt)^2 (dPhi = int Y_k dt stretched over the loop's
+    latency age); then the filter term by backward Euler,
+    a <- a - cg W^T (I + cg W W^T)^-1 (W a - y),  cg = Gamma dt;  then the projection.
+    """
+    k1, k3, gamma = gains[0], gains[1], gains[2]
+    m, n_par = dPhi.shape
+    G = np.empty((m, m))
+    g = np.empty(m)
+    for i in range(m):
+        g[i] = k1 * (dx_hat[i] + k1 * e[i]) + k3 * e[i]
+    _gram(dPhi, 1.0, (k1 * k1 + k3) * (1.0 + age / dt) ** 2, G)
+    _cholesky_solve(G, g)
+    a = a_hat.copy()
+    for j in range(n_par):
+        for i in range(m):
+            a[j] += dPhi[i, j] * g[i]
+    if gamma > 0.0:
+        cg = dt * gamma
+        for i in range(m):                      # W a - y
+            acc = 0.0
+            for j in range(n_par):
+                acc += W[i, j] * a[j]
+            g[i] = acc - y[i]
+        _gram(W, 1.0, cg, G)
+        _cholesky_solve(G, g)
+        for j in range(n_par):
+            acc = 0.0
+            for i in range(m):
+                acc += W[i, j] * g[i]
+            a[j] -= cg * acc
+    for j in range(n_par):                      # projection into the box around a_nominal
+        a_hat[j] = min(max(a[j], box[0, j]), box[1, j])
+
+
+@jit
+def _command(chain, gains, a_hat, q, u, q_ini, K, v):
+    """Eqs. (26a)-(26c): u = w + J_hat^+ (v - J_hat w), w = K (q_ini - q_mid), J_hat at q_mid.
+
+    v is the estimated velocity the reference model asks for over the period; one solve
+    gives the range part (26b) and the null-space part (26c).  J_hat^+ = J_hat^T (J_hat
+    J_hat^T + mu^2 I)^-1 with mu^2 = damping^2 (1 - (sigma_min / threshold)^2) below the
+    threshold; u is scaled as a whole to the joint velocity limit.  ``u`` holds the
+    previous command on entry and the new one on return.
+    Returns (sigma_min, saturated, OK or SINGULAR).
+    """
+    mu_max, threshold, vmax, h = gains[4], gains[5], gains[6], gains[7]
+    m, n = v.shape[0], q.shape[0]
+    q_mid = np.empty(n)
+    w = np.empty(n)
+    for j in range(n):
+        q_mid[j] = q[j] + 0.5 * h * u[j]
+        w[j] = K * (q_ini[j] - q_mid[j])
+    J_hat = np.empty((m, n))
+    chain_jacobian(chain, q_mid, a_hat, J_hat)
+    rhs = v.copy()
+    for i in range(m):                           # v - J_hat w
+        acc = 0.0
+        for j in range(n):
+            acc += J_hat[i, j] * w[j]
+        rhs[i] -= acc
+    G = np.empty((m, m))
+    _gram(J_hat, 0.0, 1.0, G)                    # J_hat J_hat^T
+    smallest = _smallest_eigenvalue(G)
+    sigma = math.sqrt(smallest) if smallest > 0.0 else 0.0
+    if sigma < threshold:
+        if sigma == 0.0 and mu_max == 0.0:
+            return sigma, False, SINGULAR
+        mu2 = mu_max * mu_max * (1.0 - (sigma / threshold) ** 2)
+        for i in range(m):
+            G[i, i] += mu2
+    _cholesky_solve(G, rhs)
+    peak = 0.0
+    for j in range(n):
+        acc = 0.0
+        for i in range(m):
+            acc += J_hat[i, j] * rhs[i]
+        u[j] = acc + w[j]
+        peak = max(peak, abs(u[j]))
+    saturated = peak > vmax
+    if saturated:
+        scale = vmax / peak
+        for j in range(n):
+            u[j] *= scale
+    return sigma, saturated, OK
+
+
+@jit
+def _moved(chain, a_hat, q, q_m, x_m, phi_m, x):
+    """Move x_m, measured at q_m, to q: x = x_m + (Phi(q) - Phi(q_m)) a_hat.
+
+    Exact up to a - a_hat, since positions are linear in the lengths; phi_m = Phi(q_m).
+    """
+    phi = np.empty_like(phi_m)
+    chain_param_matrix(chain, q, phi)
+    for i in range(x.shape[0]):
+        acc = 0.0
+        for j in range(phi.shape[1]):
+            acc += (phi[i, j] - phi_m[i, j]) * a_hat[j]
+        x[i] = x_m[i] + acc
+
+
+@jit
+def _tick(chain, gains, a_hat, box, e, dx_hat, x_low, phi_low, phi_prev, u, q_ini,
+          q, q_m, x_m, x_d, x_d_next, x_d_m, xdot_d, e21, e22, dt_m, age, K, prime):
+    """One control tick: Eqs. (7), (14) or (17'), (4), (6), (26d), (26a)-(26c).
+
+    Measurements: q (and its rate, in ``u`` when priming) at the tick's time t, q_m and
+    x_m at the measurement's time t_m = t - age.  x_d, x_d_next, x_d_m: x_d at t, t + h and
+    t_m; xdot_d at t (priming only).  State arrays are updated in place: e, dx_hat, the
+    low-passed x and Phi, Phi of the last measurement, a_hat and u (the command).
+    Returns (V, sigma_min, saturated, OK or SINGULAR).
+    """
+    k1, k3, lam, h, i21, i22 = gains[0], gains[1], gains[3], gains[7], gains[8], gains[9]
+    m, n_par = phi_low.shape
+    phi = np.empty((m, n_par))
+    chain_param_matrix(chain, q_m, phi)
+    x = x_m.copy()
+    if age > 0.0:     # x moved to t by the commands sent since t_m
+        _moved(chain, a_hat, q, q_m, x_m, phi, x)
+    if prime:         # filters at zero output; Eq. (14): Delta x_hat = J_hat q_dot - x_dot_d
+        phi_low[:, :] = phi
+        x_low[:] = x_m
+        phi_prev[:, :] = phi
+        J_hat = np.empty((m, u.shape[0]))
+        chain_jacobian(chain, q, a_hat, J_hat)
+        for i in range(m):
+            acc = 0.0
+            for j in range(u.shape[0]):
+                acc += J_hat[i, j] * u[j]
+            dx_hat[i] = acc - xdot_d[i]
+            e[i] = x[i] - x_d[i]                          # Eq. (7)
+    else:
+        for i in range(m):
+            dx_hat[i] = e21 * e[i] + e22 * dx_hat[i]      # Eq. (17'), exact over the tick
+            e[i] = x[i] - x_d[i]                          # Eq. (7)
+        if dt_m > NEW_MEASUREMENT:                        # filters and (26d) in its time
+            W = np.empty((m, n_par))
+            y = np.empty(m)
+            high_pass(phi_low, phi, lam, dt_m, W)         # Eq. (6): W = lambda (Phi - Z)
+            high_pass(x_low, x_m, lam, dt_m, y)           # Eq. (4): y = lambda (x - z)
+            if gains[10] != 0.0:
+                e_m = e.copy() if age == 0.0 else x_m - x_d_m
+                _adapt(gains, a_hat, box, phi - phi_prev, W, y, e_m, dx_hat, dt_m, age)
+            phi_prev[:, :] = phi
+    v = np.empty(m)   # the reference model's displacement over [t, t + h], per second
+    for i in range(m):
+        v[i] = (x_d_next[i] - x_d[i] + i21 * e[i] + i22 * dx_hat[i]) / h
+    sigma, saturated, code = _command(chain, gains, a_hat, q, u, q_ini, K, v)
+    return _lyapunov(e, dx_hat, k1, k3), sigma, saturated, code
 
 
 class AdaptiveLaw:
@@ -217,8 +489,8 @@ class AdaptiveLaw:
 
     Parameters
     ----------
-    model : ArmModel            the kinematic structure; its parameters are estimated
-    path : Path                 the reference x_d(s)
+    model : SerialArm           the kinematic structure; its lengths are estimated
+    path : Path                 the reference x_d = p(tau)
     a_nominal : sequence of l   a_hat(0) = a_k^n, m
     q_ini : sequence of n       home pose of Eq. (23), rad
     config : LawConfig
@@ -229,8 +501,9 @@ class AdaptiveLaw:
 
     def __init__(self, model: ArmModel, path: Path, a_nominal: Sequence[float],
                  q_ini: Sequence[float], config: LawConfig, rate_hz: float):
-        if not isinstance(model, ArmModel):
-            raise LawError(f'model must be an ArmModel, got {type(model).__name__}')
+        if not isinstance(model, SerialArm):
+            raise LawError(f'model must be a SerialArm (an ArmModel with a chain), got '
+                           f'{type(model).__name__}')
         if not isinstance(path, Path):
             raise LawError(f'path must be a Path, got {type(path).__name__}')
         try:
@@ -247,10 +520,15 @@ class AdaptiveLaw:
         self.q_ini = tuple(float(v) for v in q_ini)
         self.rate_hz = float(rate_hz)
         self.h = 1.0 / self.rate_hz
-        self.config = None
-        self._hist = collections.deque(maxlen=256)   # (start time, command) sent
-        self._fast = model.m == 2      # the unrolled path; the generic one serves any m
+        m, n, n_par = model.m, model.n, model.l
+        self._a_hat, self._box = np.empty(n_par), np.empty((2, n_par))
+        self._e, self._dx_hat, self._x_low = np.zeros(m), np.zeros(m), np.zeros(m)
+        self._phi_low, self._phi_prev = np.zeros((m, n_par)), np.zeros((m, n_par))
+        self._u, self._q_ini = np.zeros(n), np.array(self.q_ini)
+        self._hist = collections.deque(maxlen=HISTORY)   # (start time, command) sent
         self._clock = PathClock(path)
+        self.config = None
+        self._primed = False
         self.set_config(config)
         self.reset()
 
@@ -263,25 +541,23 @@ class AdaptiveLaw:
         if why:
             raise LawError(why)
         c = config
-        self._em = ErrorModel(c.k1 * c.k2 + c.k3, c.k1 + c.k2)
-        self._nominal = self._em.coeffs(self.h)
+        self._error_model = ErrorModel(c.k1 * c.k2 + c.k3, c.k1 + c.k2)
+        self._nominal = self._error_model.coeffs(self.h)
+        _, _, i21, i22 = self._nominal
+        values = dict(vars(c), h=self.h, i21=i21, i22=i22)
+        self._gains = np.array([float(values[name]) for name in GAINS])
         b = c.a_bound_ratio
-        self._a_lo = [a * (1.0 - b) for a in self.a_nominal]
-        self._a_hi = [a * (1.0 + b) for a in self.a_nominal]
+        self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
+        self._box[1] = [a * (1.0 + b) for a in self.a_nominal]
         self.config = config
         self._clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
-        self._gains_adapt = (c.k1, c.k3, c.gamma, c.adaptation)
-        self._gains_finish = (c.k1, c.k3, c.k_max, c.repeatability, c.max_joint_velocity,
-                              c.damping, c.singular_threshold)
-        if self._primed_state():
-            self.a_hat = self._project(self.a_hat)
-            for f in (self._fz, self._fZ):
-                f.lam = c.lam
+        if self._primed:
+            np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
 
     def reset(self) -> None:
         """Return a_hat to nominal and restart the filters and the path time."""
-        self.a_hat = list(self.a_nominal)
-        self._path_time = 0.0
+        self._a_hat[:] = self.a_nominal
+        self._tau = 0.0
         self._resume = False
         self.status = Status.WAITING
 
@@ -289,27 +565,29 @@ class AdaptiveLaw:
         """Mark the arm as stopped: re-prime at the next step, on the path where the arm is.
 
         The arm may coast for a while after the last command (a plant holds it until its
-        timeout), so the path resumes at the point nearest the arm within a quarter period
-        around where it stopped, not at the frozen path time.
+        timeout), so the path resumes at the point nearest the arm near where it stopped
+        (``Path.nearest``), not at the frozen path time.
         """
         if self.status is Status.TRACKING:
             self.status = Status.WAITING
             self._resume = True
 
+    @property
+    def a_hat(self) -> List[float]:
+        """The current estimate a_hat, m (a copy)."""
+        return self._a_hat.tolist()
+
     def desired(self, t: float) -> Tuple[float, ...]:
         """Return x_d at time ``t`` on the current path-time clock (after the first step)."""
-        return tuple(self._position(t)[1])
+        return tuple(self._clock.position(t)[1])
 
     def lyapunov(self, e, dx_hat, a_true=None) -> float:
         """V = |Delta x_hat + k1 e|^2 / 2 + k3 |e|^2 / 2 + |a - a_hat|^2 / 2 (docs, Eq. V)."""
-        k1, k3 = self.config.k1, self.config.k3
-        v = 0.0
-        for ei, ri in zip(e, dx_hat):
-            si = ri + k1 * ei
-            v += 0.5 * si * si + 0.5 * k3 * ei * ei
+        V = _lyapunov(np.asarray(e, dtype=float), np.asarray(dx_hat, dtype=float),
+                      self.config.k1, self.config.k3)
         if a_true is not None:
-            v += 0.5 * sum((a - b) ** 2 for a, b in zip(a_true, self.a_hat))
-        return v
+            V += 0.5 * sum((a - b) ** 2 for a, b in zip(a_true, self._a_hat.tolist()))
+        return V
 
     def step(self, t: float, q: Sequence[float], qdot: Sequence[float],
              x: Sequence[float], t_q: Optional[float] = None,
@@ -341,37 +619,24 @@ class AdaptiveLaw:
         status = self.status
         if status is _FAULT:
             raise LawError('the law is in FAULT after a non-finite internal state; call reset()')
-        if status is _TRACKING:
+        prime = status is not _TRACKING
+        if prime:
+            self._hist.clear()
+            self._hist.append((-math.inf, list(qdot)))
+        else:
             dt = t - self._t_prev
             if not 0.0 < dt <= self.MAX_GAP:
                 # The clock jumped (backwards, or by more than any stall): the arm did not.
                 # Re-base every stored time so this tick counts as one nominal period.
                 self._rebase(dt - self.h)
                 dt = self.h
-        else:
-            self._hist.clear()
-            self._hist.append((-math.inf, list(qdot)))
-        if t_q is None and t_x is None:      # the common case: q and x measured at t
-            q_now = list(q)
-            x = list(x)
-            snap = (t, q_now, x)
-        else:
-            tq = t if t_q is None else min(t_q, t)
-            tx = t if t_x is None else min(t_x, t)
-            q_now = self._advance(q, tq, t) if tq < t else list(q)
-            q_x = self._advance(q, tq, tx) if tx != tq else q
-            snap = (tx, q_x, list(x))        # a consistent measurement at time tx
-            if tx < t:
-                x = [xi + sum((p1 - p0) * aj for p1, p0, aj in zip(r1, r0, self.a_hat))
-                     for xi, r1, r0 in zip(x, m.param_matrix(q_now),
-                                           m.param_matrix(q_x))]
+        # The measurement (q_m, x_m) at t_m, and q moved to t by the commands sent since.
+        t_q = t if t_q is None else min(t_q, t)
+        t_m = t if t_x is None else min(t_x, t)
+        q_now = self._advance(q, t_q, t) if t_q < t else q
+        q_m = self._advance(q, t_q, t_m) if t_m != t_q else q
         try:
-            if status is not _TRACKING:
-                out = self._prime(t, q_now, qdot, x, snap)
-            elif self._fast:
-                out = self._track2(t, q_now, x, dt, snap)
-            else:
-                out = self._track(t, q_now, x, dt, snap)
+            out = self._compute(t, q_now, qdot, q_m, x, t_m, prime, None if prime else dt)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
             self.status = Status.FAULT
             raise LawError(f'numerical failure in the law step: {err}') from None
@@ -381,11 +646,63 @@ class AdaptiveLaw:
         return out
 
     # ---------------------------------------------------------------- internals
+    def _compute(self, t, q, qdot, q_m, x_m, t_m, prime, dt) -> StepResult:
+        """Gather the path's values and the error model's for ``_tick``; store; report."""
+        clock = self._clock
+        q = np.array(q, dtype=float)
+        q_m = q if t_m == t else np.array(q_m, dtype=float)
+        x_m = np.array(x_m, dtype=float)
+        if prime:
+            if self._resume:     # the path point nearest where the arm is now
+                x = x_m.copy()
+                if t_m < t:
+                    phi_m = np.empty_like(self._phi_low)
+                    chain_param_matrix(self.model.chain, q_m, phi_m)
+                    _moved(self.model.chain, self._a_hat, q, q_m, x_m, phi_m, x)
+                self._tau = self.path.nearest(x.tolist(), self._tau)
+                self._resume = False
+            clock.restart(t, self._tau)
+            tau, x_d, xdot_d, _ = clock.evaluate(t)
+            self._u[:] = qdot
+            e21 = e22 = 0.0
+        else:
+            tau, x_d = clock.position(t)
+            xdot_d = x_d
+            e21, e22, _, _ = self._nominal if abs(dt - self.h) < SAME_PERIOD \
+                else self._error_model.coeffs(dt)
+        c = self.config
+        x_d_m = x_d if t_m == t or not c.adaptation else clock.position(t_m)[1]
+        tau_next, x_d_next = clock.position(t + self.h)
+        # Eq. (27) at the middle of the coming period
+        K = repeat_weight(0.5 * (tau + tau_next), self.path.period, c.k_max) \
+            if c.repeatability else 0.0
+        dt_m = 0.0 if prime else t_m - self._t_m
+        x_d_arr = np.array(x_d)
+        V, sigma, saturated, code = _tick(
+            self.model.chain, self._gains, self._a_hat, self._box, self._e, self._dx_hat,
+            self._x_low, self._phi_low, self._phi_prev, self._u, self._q_ini, q, q_m, x_m,
+            x_d_arr, np.array(x_d_next), x_d_arr if x_d_m is x_d else np.array(x_d_m),
+            x_d_arr if xdot_d is x_d else np.array(xdot_d), e21, e22, dt_m, t - t_m, K,
+            prime)
+        if code == SINGULAR:
+            raise LawError('J_hat is singular and damping is 0')
+        if prime or dt_m > NEW_MEASUREMENT:
+            self._t_m = t_m
+        self._primed = True
+        self.status = Status.TRACKING
+        u = self._u.tolist()
+        self._hist.append((t, u))
+        self._t_prev = t
+        self._tau = tau
+        return StepResult(tuple(u), tuple(self._e.tolist()), tuple(self._dx_hat.tolist()),
+                          tuple(self._a_hat.tolist()), V, K, tau, tuple(x_d), saturated,
+                          sigma, self.status)
+
     def _rebase(self, offset: float) -> None:
         """Move every stored time by ``offset`` (a jump of the caller's clock)."""
         self._clock.shift(offset)
         self._t_prev += offset
-        self._tm += offset
+        self._t_m += offset
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 
@@ -397,315 +714,17 @@ class AdaptiveLaw:
         """
         sign, lo, hi = (1.0, t0, t1) if t1 >= t0 else (-1.0, t1, t0)
         out = list(q)
-        te = math.inf
+        end = math.inf
         k = len(self._hist)
-        for ts, u in reversed(self._hist):
+        for start, u in reversed(self._hist):
             k -= 1
             if k == 0:
-                ts = -math.inf            # the oldest command stands for all before it
-            dt = min(hi, te) - max(lo, ts)
-            if dt > 0.0:
+                start = -math.inf            # the oldest command stands for all before it
+            overlap = min(hi, end) - max(lo, start)
+            if overlap > 0.0:
                 for j, uj in enumerate(u):
-                    out[j] += sign * uj * dt
-            if ts <= lo:
+                    out[j] += sign * uj * overlap
+            if start <= lo:
                 break
-            te = ts
+            end = start
         return out
-
-    def _primed_state(self) -> bool:
-        return getattr(self, '_fz', None) is not None
-
-    def _path(self, t: float):
-        return self._clock.evaluate(t)
-
-    def _position(self, t: float):
-        return self._clock.position(t)
-
-    def _prime(self, t, q, qdot, x, snap) -> StepResult:
-        """Start from the measurement: filters at zero, Delta x_hat = J_hat q_dot - x_dot_d."""
-        if self._resume:
-            self._path_time = self.path.nearest(x, self._path_time)
-            self._resume = False
-        self._clock.restart(t, self._path_time)
-        s, xd, vd, _ = self._path(t)
-        e = [xi - xdi for xi, xdi in zip(x, xd)]
-        self._tm, q_m, x_m = snap
-        self._phi = [v for row in self.model.param_matrix(q_m) for v in row]
-        self._fZ = PositionHighPass(self.config.lam, self._phi)
-        self._fz = PositionHighPass(self.config.lam, x_m)
-        J = self.model.jacobian(q, self.a_hat)
-        r = [sum(Jij * qj for Jij, qj in zip(row, qdot)) - vdi for row, vdi in zip(J, vd)]
-        self._u = list(qdot)
-        self.status = Status.TRACKING
-        return self._finish(t, q, s, xd, e, r)
-
-    def _track(self, t, q, x, dt, snap) -> StepResult:
-        # Delta x_hat over the elapsed period, from the stored (e, r).
-        e21, e22, _, _ = self._nominal if abs(dt - self.h) < 1e-12 else self._em.coeffs(dt)
-        r = [e21 * ei + e22 * ri for ei, ri in zip(self._e, self._r)]
-        s, xd, vd, _ = self._path(t)
-        e = [xi - xdi for xi, xdi in zip(x, xd)]
-        tm, q_m, x_m = snap
-        dtm = tm - self._tm
-        if dtm > 1e-9:                   # a new measurement: filters and (26d) in its time
-            flat = [v for row in self.model.param_matrix(q_m) for v in row]
-            W = self._fZ.update(flat, dtm)           # lambda (Phi - Z), row-major m x l
-            y = self._fz.update(x_m, dtm)            # lambda (x - z)
-            if self.config.adaptation:
-                e_m = e if tm == t else [
-                    xi - xdi for xi, xdi in zip(x_m, self._path(tm)[1])]
-                self._adapt(flat, W, y, e_m, r, dtm, t - tm)
-            self._phi, self._tm = flat, tm
-        return self._finish(t, q, s, xd, e, r)
-
-    def _adapt(self, flat, W, y, e, r, dt, age) -> None:
-        """Eq. (26d) over one period, semi-implicit in its stiff terms (docs/derivation.md)."""
-        c, mm, ll = self.config, self.model.m, self.model.l
-        k1, k3 = c.k1, c.k3
-        dphi = [a - b for a, b in zip(flat, self._phi)]        # int Y_k dt over the period
-        g = [k1 * (ri + k1 * ei) + k3 * ei for ei, ri in zip(e, r)]
-        # (I + c DPhi DPhi^T)^-1 g, with DPhi stretched over the loop's latency age + dt
-        stretch = (1.0 + age / dt) ** 2
-        g = _solve_gram(dphi, mm, ll, (k1 * k1 + k3) * stretch, g)
-        a = [self.a_hat[j] + sum(dphi[i * ll + j] * g[i] for i in range(mm)) for j in range(ll)]
-        if c.gamma > 0.0:
-            cg = dt * c.gamma
-            res = [sum(W[i * ll + j] * a[j] for j in range(ll)) - y[i] for i in range(mm)]
-            res = _solve_gram(W, mm, ll, cg, res)               # (I + c W W^T)^-1 (W a - y)
-            a = [a[j] - cg * sum(W[i * ll + j] * res[i] for i in range(mm)) for j in range(ll)]
-        self.a_hat = self._project(a)
-
-    def _track2(self, t, q, x, dt, snap) -> StepResult:
-        """``_track`` for m = 2: the filters and Eq. (26d) in one pass over the parameters.
-
-        Same arithmetic as _track + _adapt (test_core_law and test_reference check to 1e-12);
-        the 2 x 2 systems in closed form, the gains unpacked once, no PositionHighPass calls.
-        """
-        e21, e22, _, _ = self._nominal if abs(dt - self.h) < 1e-12 else self._em.coeffs(dt)
-        (e0, e1), (r0, r1) = self._e, self._r
-        r0, r1 = e21 * e0 + e22 * r0, e21 * e1 + e22 * r1
-        s, xd = self._position(t)
-        e0, e1 = x[0] - xd[0], x[1] - xd[1]
-        tm, q_m, x_m = snap
-        dtm = tm - self._tm
-        if dtm > 1e-9:                   # a new measurement: filters and (26d) in its time
-            P0, P1 = self.model.param_matrix(q_m)
-            ll = len(P0)
-            fZ, fz = self._fZ, self._fz
-            lam = fZ.lam
-            b = math.exp(-lam * dtm)      # PositionHighPass.update, both filters, in place
-            ob = 1.0 - b
-            Z, zx, old = fZ.z, fz.z, self._phi
-            xm0, xm1 = x_m[0], x_m[1]
-            z0 = b * zx[0] + ob * xm0
-            z1 = b * zx[1] + ob * xm1
-            zx[0], zx[1] = z0, z1
-            k1, k3, gamma, adaptation = self._gains_adapt
-            if not adaptation:
-                for j in range(2 * ll):
-                    Z[j] = b * Z[j] + ob * (P0[j] if j < ll else P1[j - ll])
-            else:
-                if tm == t:
-                    m0, m1 = e0, e1
-                else:
-                    xdm = self._position(tm)[1]
-                    m0, m1 = x_m[0] - xdm[0], x_m[1] - xdm[1]
-                D0, D1, W0, W1 = [0.0] * ll, [0.0] * ll, [0.0] * ll, [0.0] * ll
-                d00 = d01 = d11 = 0.0
-                for j in range(ll):
-                    p0, p1 = P0[j], P1[j]
-                    zc = b * Z[j] + ob * p0
-                    zs = b * Z[ll + j] + ob * p1
-                    Z[j], Z[ll + j] = zc, zs
-                    W0[j], W1[j] = lam * (p0 - zc), lam * (p1 - zs)   # lambda (Phi - Z)
-                    d0, d1 = p0 - old[j], p1 - old[ll + j]            # int Y_k dt
-                    D0[j], D1[j] = d0, d1
-                    d00 += d0 * d0
-                    d01 += d0 * d1
-                    d11 += d1 * d1
-                g0 = k1 * (r0 + k1 * m0) + k3 * m0
-                g1 = k1 * (r1 + k1 * m1) + k3 * m1
-                cc = (k1 * k1 + k3) * (1.0 + (t - tm) / dtm) ** 2
-                a11, a12, a22 = 1.0 + cc * d00, cc * d01, 1.0 + cc * d11
-                det = a11 * a22 - a12 * a12
-                h0, h1 = (a22 * g0 - a12 * g1) / det, (a11 * g1 - a12 * g0) / det
-                a_hat, lo, hi = self.a_hat, self._a_lo, self._a_hi
-                a = [0.0] * ll
-                if gamma > 0.0:
-                    cg = dtm * gamma
-                    b0 = -lam * (xm0 - z0)    # W a - y, with y = lambda (x - z)
-                    b1 = -lam * (xm1 - z1)
-                    w00 = w01 = w11 = 0.0
-                    for j in range(ll):
-                        aj = a_hat[j] + D0[j] * h0 + D1[j] * h1
-                        a[j] = aj
-                        w0, w1 = W0[j], W1[j]
-                        b0 += w0 * aj
-                        b1 += w1 * aj
-                        w00 += w0 * w0
-                        w01 += w0 * w1
-                        w11 += w1 * w1
-                    a11, a12, a22 = 1.0 + cg * w00, cg * w01, 1.0 + cg * w11
-                    det = a11 * a22 - a12 * a12
-                    z0 = cg * (a22 * b0 - a12 * b1) / det
-                    z1 = cg * (a11 * b1 - a12 * b0) / det
-                    for j in range(ll):
-                        v = a[j] - W0[j] * z0 - W1[j] * z1
-                        a[j] = lo[j] if v < lo[j] else hi[j] if v > hi[j] else v
-                else:
-                    for j in range(ll):
-                        v = a_hat[j] + D0[j] * h0 + D1[j] * h1
-                        a[j] = lo[j] if v < lo[j] else hi[j] if v > hi[j] else v
-                self.a_hat = a
-            self._phi, self._tm = P0 + P1, tm
-        return self._finish2(t, q, s, xd, e0, e1, r0, r1)
-
-    def _finish2(self, t, q, s, xd, e0, e1, r0, r1) -> StepResult:
-        """``_finish`` for m = 2: J_hat, J_hat J_hat^T and J_hat w from one model call."""
-        h = self.h
-        k1, k3, k_max, repeatability, vmax, mu, eps = self._gains_finish
-        _, _, i21, i22 = self._nominal
-        s_next, xdn = self._position(t + h)
-        v0 = (xdn[0] - xd[0] + i21 * e0 + i22 * r0) / h
-        v1 = (xdn[1] - xd[1] + i21 * e1 + i22 * r1) / h
-        hh = 0.5 * h
-        up = self._u
-        n = len(up)
-        q_mid = [0.0] * n
-        for j in range(n):
-            q_mid[j] = q[j] + hh * up[j]
-        K = repeat_weight(0.5 * (s + s_next), self.path.period, k_max) if repeatability else 0.0
-        if K:
-            qi = self.q_ini
-            w = [0.0] * n
-            for j in range(n):
-                w[j] = K * (qi[j] - q_mid[j])
-        else:
-            w = None
-        J0, J1 = self.model.jacobian(q_mid, self.a_hat)
-        g00, g01, g11 = (sum(map(operator.mul, r0, r1))
-                         for r0, r1 in ((J0, J0), (J0, J1), (J1, J1)))
-        jw0, jw1 = (0.0, 0.0) if w is None else (sum(map(operator.mul, J0, w)),
-                                                 sum(map(operator.mul, J1, w)))
-        v0 -= jw0
-        v1 -= jw1
-        lmin = 0.5 * (g00 + g11) - math.sqrt(0.25 * (g00 - g11) ** 2 + g01 * g01)
-        sigma = math.sqrt(lmin) if lmin > 0.0 else 0.0
-        if sigma < eps:
-            if sigma == 0.0 and mu == 0.0:
-                raise LawError('J_hat is singular and damping is 0')
-            mu2 = mu * mu * (1.0 - (sigma / eps) ** 2)
-            g00 += mu2
-            g11 += mu2
-        det = g00 * g11 - g01 * g01
-        z0, z1 = (g11 * v0 - g01 * v1) / det, (g00 * v1 - g01 * v0) / det
-        u = [0.0] * n
-        peak = 0.0
-        for j in range(n):
-            uj = J0[j] * z0 + J1[j] * z1
-            if w is not None:
-                uj += w[j]
-            u[j] = uj
-            if uj > peak:
-                peak = uj
-            elif -uj > peak:
-                peak = -uj
-        saturated = peak > vmax
-        if saturated:
-            k = vmax / peak
-            for j in range(n):
-                u[j] *= k
-        self._u = u
-        self._hist.append((t, u))
-        e, r = (e0, e1), (r0, r1)
-        self._t_prev, self._e, self._r = t, e, r
-        self._path_time = s
-        s0, s1 = r0 + k1 * e0, r1 + k1 * e1
-        V = 0.5 * (s0 * s0 + s1 * s1) + 0.5 * k3 * (e0 * e0 + e1 * e1)
-        return StepResult(tuple(u), e, r, tuple(self.a_hat), V, K, s, xd, saturated, sigma,
-                          self.status)
-
-    def _project(self, a):
-        return [min(max(v, lo), hi) for v, lo, hi in zip(a, self._a_lo, self._a_hi)]
-
-    def _finish(self, t, q, s, xd, e, r) -> StepResult:
-        """Command for [t, t + h]: Eqs. (26a)-(26c) with the exact reference model."""
-        c, mdl, h = self.config, self.model, self.h
-        n = mdl.n
-        _, _, i21, i22 = self._nominal
-        s_next, xd_next, _, _ = self._path(t + h)
-        # Desired estimated velocity over the period: (x_d(t+h) - x_d(t) + int r) / h.
-        v = [(xn - x0 + i21 * ei + i22 * ri) / h for xn, x0, ei, ri in zip(xd_next, xd, e, r)]
-        u_prev = self._u
-        q_mid = [qi + 0.5 * h * ui for qi, ui in zip(q, u_prev)]
-        J = mdl.jacobian(q_mid, self.a_hat)
-        K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
-            if c.repeatability else 0.0
-        w = [K * (qi0 - qi) for qi0, qi in zip(self.q_ini, q_mid)]
-        # u = w + J^+ (v - J w): range part (26b) plus null-space part (26c), one solve.
-        rhs = [vi - sum(Jij * wj for Jij, wj in zip(row, w)) for row, vi in zip(J, v)]
-        lam_vec, sigma_min = _damped_solve(J, rhs, c.damping, c.singular_threshold)
-        u = [w[j] + sum(J[i][j] * lam_vec[i] for i in range(len(J))) for j in range(n)]
-        peak = max(abs(ui) for ui in u)
-        saturated = peak > c.max_joint_velocity
-        if saturated:
-            k = c.max_joint_velocity / peak
-            u = [ui * k for ui in u]
-        self._u = u
-        self._hist.append((t, u))
-        self._t_prev, self._e, self._r = t, e, r
-        self._path_time = s
-        return StepResult(tuple(u), tuple(e), tuple(r), tuple(self.a_hat),
-                          self.lyapunov(e, r), K, s, tuple(xd), saturated, sigma_min,
-                          self.status)
-
-
-def _solve_gram(M, mm, ll, c, b):
-    """Solve (I + c M M^T) z = b for M m x l (row-major), by Cholesky of the m x m matrix."""
-    G = [[(1.0 if i == k else 0.0) + c * sum(M[i * ll + j] * M[k * ll + j] for j in range(ll))
-          for k in range(mm)] for i in range(mm)]
-    return _cholesky_solve(G, b)
-
-
-def _cholesky_solve(A, b):
-    n = len(A)
-    if n == 2:
-        a, bb, d = A[0][0], A[0][1], A[1][1]
-        det = a * d - bb * bb
-        return [(d * b[0] - bb * b[1]) / det, (a * b[1] - bb * b[0]) / det]
-    L = [[0.0] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i + 1):
-            acc = A[i][j] - sum(L[i][k] * L[j][k] for k in range(j))
-            L[i][j] = math.sqrt(acc) if i == j else acc / L[j][j]
-    z = [0.0] * n
-    for i in range(n):
-        z[i] = (b[i] - sum(L[i][k] * z[k] for k in range(i))) / L[i][i]
-    for i in range(n - 1, -1, -1):
-        z[i] = (z[i] - sum(L[k][i] * z[k] for k in range(i + 1, n))) / L[i][i]
-    return z
-
-
-def _damped_solve(J, rhs, mu_max, eps):
-    """Solve (J J^T + mu^2 I) z = rhs; mu rises continuously as sigma_min(J) falls below eps.
-
-    mu^2 = mu_max^2 (1 - (sigma_min / eps)^2) for sigma_min < eps, else 0
-    (Nakamura and Hanafusa's damped least squares with Maciejewski's schedule).
-    Returns (z, sigma_min); J^+ rhs = J^T z.
-    """
-    mm = len(J)
-    G = [[sum(a * b for a, b in zip(J[i], J[k])) for k in range(mm)] for i in range(mm)]
-    if mm == 2:
-        a, b, d = G[0][0], G[0][1], G[1][1]
-        lmin = 0.5 * (a + d) - math.sqrt(0.25 * (a - d) ** 2 + b * b)
-    else:
-        import numpy as np
-        lmin = float(np.linalg.eigvalsh(np.array(G))[0])
-    sigma = math.sqrt(max(lmin, 0.0))
-    if sigma < eps:
-        mu2 = mu_max * mu_max * (1.0 - (sigma / eps) ** 2)
-        for i in range(mm):
-            G[i][i] += mu2
-    if sigma == 0.0 and mu_max == 0.0:
-        raise LawError('J_hat is singular and damping is 0')
-    return _cholesky_solve(G, rhs), sigma
