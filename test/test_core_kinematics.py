@@ -23,44 +23,34 @@ from adaptive_tracker.sim.reference import dh_frames, dh_jacobian, dh_phi, dh_ta
 angles = st.floats(-math.pi, math.pi)
 lengths = st.floats(0.05, 1.0)
 rates = st.one_of(st.floats(-3.0, -0.1), st.floats(0.1, 3.0))   # every joint moves
-
-
 signed_lengths = st.one_of(st.just(0.0), st.floats(-0.5, -0.02), st.floats(0.02, 0.5))
+KINDS = ['planar', 'standard', 'modified']    # each property runs for each kind of arm
 
 
 @st.composite
-def dh_arm(draw, n):
+def dh_arm(draw, n, convention):
     """A DH arm of n joints: twists of 0, +-pi/2 or any angle, lengths zero or not, either sign."""
     vec = lambda s: draw(st.lists(s, min_size=n, max_size=n))  # noqa: E731
     alpha = vec(st.one_of(st.sampled_from([0.0, math.pi / 2, -math.pi / 2]), angles))
     a, d = vec(signed_lengths), vec(signed_lengths)
     a[-1] = a[-1] or 0.3          # a link that a joint turns: the end effector moves
-    return DHArm(alpha, a, d, vec(angles), draw(signed_lengths),
-                 draw(st.sampled_from(['standard', 'modified'])))
+    return DHArm(alpha, a, d, vec(angles), draw(signed_lengths), convention)
 
 
 @st.composite
-def arm_state(draw):
-    """A planar or DH arm, a pose, joint rates and lengths."""
+def arm_state(draw, kind):
+    """An arm of the kind, a pose, joint rates and lengths."""
     n = draw(st.integers(2, 8))
-    arm = PlanarArm(n) if draw(st.booleans()) else draw(dh_arm(n))
+    arm = PlanarArm(n) if kind == 'planar' else draw(dh_arm(n, kind))
     vec = lambda s, k: draw(st.lists(s, min_size=k, max_size=k))  # noqa: E731
     return arm, np.array(vec(angles, n)), np.array(vec(rates, n)), np.array(vec(lengths, arm.l))
 
 
-SEEN = {'planar': 0, 'standard': 0, 'modified': 0}
-
-
-def seen(arm):
-    """Count the kinds of arm drawn, so a test can show it met each of them."""
-    SEEN['planar' if isinstance(arm, PlanarArm) else arm.table['convention']] += 1
-
-
-@settings(max_examples=60, deadline=None)
-@given(arm_state())
-def test_jacobian_equals_finite_differences_of_fk(state):
-    arm, q, _, a = state
-    seen(arm)
+@pytest.mark.parametrize('kind', KINDS)
+@settings(max_examples=40, deadline=None)
+@given(data=st.data())
+def test_jacobian_equals_finite_differences_of_fk(kind, data):
+    arm, q, _, a = data.draw(arm_state(kind))
     eps = 1e-6
     fd = np.column_stack([
         (np.array(arm.fk(q + eps * d, a)) - np.array(arm.fk(q - eps * d, a))) / (2 * eps)
@@ -69,15 +59,11 @@ def test_jacobian_equals_finite_differences_of_fk(state):
     assert np.abs(fd).max() > 1e-3                  # a joint moves the end effector
 
 
-def test_the_property_tests_met_every_kind_of_arm():
-    """Runs after the test above (file order): it drew planar arms and both DH conventions."""
-    assert min(SEEN.values()) >= 5, SEEN
-
-
-@settings(max_examples=60, deadline=None)
-@given(arm_state())
-def test_regressor_is_linear_in_parameters_eq3(state):
-    arm, q, qdot, a = state
+@pytest.mark.parametrize('kind', KINDS)
+@settings(max_examples=40, deadline=None)
+@given(data=st.data())
+def test_regressor_is_linear_in_parameters_eq3(kind, data):
+    arm, q, qdot, a = data.draw(arm_state(kind))
     J, Y = np.array(arm.jacobian(q, a)), np.array(arm.regressor(q, qdot))
     np.testing.assert_allclose(J @ qdot, Y @ a, atol=1e-12)
     assert np.abs(Y).max() > 1e-6                   # some length turns
@@ -88,10 +74,11 @@ def test_regressor_is_linear_in_parameters_eq3(state):
     np.testing.assert_allclose(Y, dphi, atol=1e-8)
 
 
-@settings(max_examples=60, deadline=None)
-@given(arm_state())
-def test_jacobian_dot_equals_finite_difference(state):
-    arm, q, qdot, a = state
+@pytest.mark.parametrize('kind', KINDS)
+@settings(max_examples=40, deadline=None)
+@given(data=st.data())
+def test_jacobian_dot_equals_finite_difference(kind, data):
+    arm, q, qdot, a = data.draw(arm_state(kind))
     eps = 1e-6
     fd = (np.array(arm.jacobian(q + eps * qdot, a))
           - np.array(arm.jacobian(q - eps * qdot, a))) / (2 * eps)
@@ -99,10 +86,12 @@ def test_jacobian_dot_equals_finite_difference(state):
     assert np.abs(fd).max() > 1e-6                  # J changes along the motion
 
 
-@settings(max_examples=60, deadline=None)
-@given(st.integers(2, 8).flatmap(dh_arm), st.data())
-def test_dh_arm_equals_the_textbook_transforms(arm, data):
+@pytest.mark.parametrize('convention', ['standard', 'modified'])
+@settings(max_examples=40, deadline=None)
+@given(data=st.data())
+def test_dh_arm_equals_the_textbook_transforms(convention, data):
     """Phi, fk and J of the chain kernels against Spong's / Craig's homogeneous transforms."""
+    arm = data.draw(st.integers(2, 8).flatmap(lambda n: dh_arm(n, convention)))
     q = np.array(data.draw(st.lists(angles, min_size=arm.n, max_size=arm.n)))
     a = np.array(arm.lengths) * data.draw(st.floats(0.5, 2.0))
     np.testing.assert_allclose(arm.param_matrix(q), dh_phi(arm, q), atol=1e-12)

@@ -12,7 +12,7 @@ from adaptive_tracker.core.law import AdaptiveLaw, ErrorModel, LawConfig, LawErr
 from adaptive_tracker.core.paths import make_path, TiltedCircle
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_rk4
 from adaptive_tracker.sim.reference import ReferenceLaw
-from adaptive_tracker.sim.simulate import run, run_case
+from adaptive_tracker.sim.simulate import metrics, run, run_case
 
 A_TRUE, A_NOM, Q_INI = params.PAPER_A_TRUE, params.PAPER_A_NOMINAL, params.PAPER_Q_INI
 
@@ -79,6 +79,21 @@ def test_v_is_non_increasing_along_a_finely_stepped_continuous_run():
     assert len(V) == 3001
     assert V[-1] < 0.5 * V[0]
     assert dV.max() <= 1e-9 * V[0]
+
+
+@pytest.mark.parametrize('path', ['circle', 'cardioid'])
+def test_v_of_the_discrete_law_never_increases_at_1_khz(path):
+    """The law's own V (lyapunov with a_true) along its closed loop, repeatability off.
+
+    The analysis assumes J_hat J_hat^+ = I and no null-space motion; at 1 kHz the discrete
+    law keeps V non-increasing like the continuous one.
+    """
+    tr = run(path, repeat=False, periods=1)
+    V = np.array(tr.V)
+    print(f'{path}: V {V[0]:.4g} -> {V[-1]:.4g}, largest step change {np.diff(V).max():.3g}')
+    assert len(V) > 3000
+    assert V[-1] < 1e-2 * V[0]
+    assert np.diff(V).max() <= 1e-9 * V[0]
 
 
 def test_paper_appendix_jdot_without_a_hat_dot_lets_v_grow():
@@ -293,3 +308,32 @@ def test_law_equals_the_numpy_oracle_with_every_branch_active(arm):
         t += dt
     print(f'{n} joints: {saturated} saturated and {projected} projected steps of 400')
     assert saturated > 40 and projected > 40
+
+
+def spatial_run(adapt, repeat=True, periods=3):
+    """The Panda-like arm on a circle in a plane tilted by 0.5 rad, nominal lengths 10-20 % off."""
+    arm = panda()
+    a_nom = tuple(np.array(arm.lengths) * (1.1, 0.9, 1.15, 0.85, 1.1, 0.9, 1.2))
+    path = TiltedCircle.through(arm.fk(PANDA_READY, arm.lengths), radius=0.1, omega=2.0,
+                                tilt=0.5)
+    tr = run(path=path, model=arm, a_true=arm.lengths, a_nominal=a_nom, q_ini=PANDA_READY,
+             adapt=adapt, repeat=repeat, periods=periods)
+    return tr, metrics(tr, path.period, PANDA_READY, arm.lengths)
+
+
+def test_seven_joint_spatial_arm_converges():
+    _, off = spatial_run(adapt=False)
+    _, on = spatial_run(adapt=True)
+    print(f'max |e| after T: {off["max_e_after"] * 1e3:.4f} mm without adaptation, '
+          f'{on["max_e_after"] * 1e3:.4f} mm with')
+    assert off['max_e_after'] > 2e-3                     # a wrong J_hat: millimetres
+    assert on['max_e_after'] < 0.1 * off['max_e_after']
+    assert max(on['q_err_NT']) < 5e-3                    # repeatability holds in 3-D too
+
+
+def test_v_of_the_seven_joint_arm_never_increases():
+    tr, _ = spatial_run(adapt=True, repeat=False, periods=1)
+    V = np.array(tr.V)
+    print(f'V {V[0]:.4g} -> {V[-1]:.4g}, largest step change {np.diff(V).max():.3g}')
+    assert len(V) > 3000 and V[-1] < 0.1 * V[0]
+    assert np.diff(V).max() <= 1e-9 * V[0]

@@ -70,24 +70,37 @@ def test_projection_keeps_a_hat_in_its_bounds_under_an_adversarial_measurement()
 numbers = st.one_of(st.floats(-1e3, 1e3), st.sampled_from([math.nan, math.inf, -math.inf]),
                     st.floats(allow_nan=True, allow_infinity=True))
 vec = lambda n: st.lists(numbers, min_size=n - 1, max_size=n + 1)  # noqa: E731
+good = lambda n: st.lists(st.floats(-1e3, 1e3), min_size=n, max_size=n)  # noqa: E731
+# Half the measurements are well formed (any size of value), half are anything at all.
+measurement = st.one_of(st.tuples(good(4), good(4), good(2)), st.tuples(vec(4), vec(4), vec(2)))
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.floats(0.0001, 0.05), vec(4), vec(4), vec(2)),
-                min_size=1, max_size=8))
-def test_random_measurements_never_produce_a_bad_command(steps):
+def test_random_measurements_never_produce_a_bad_command():
+    """Arbitrary steps: each is refused with a LawError or gives a finite, limited command."""
     cfg = LawConfig()
-    law = AdaptiveLaw(PlanarArm(4), make_path('cardioid'), A_NOM, Q_INI, cfg, 500.0)
-    t = 0.0
-    for dt, q, qdot, x in steps:
-        t += dt
-        try:
-            res = law.step(t, q, qdot, x)
-        except LawError:
-            continue
-        assert len(res.qdot_cmd) == 4
-        assert all(math.isfinite(u) and abs(u) <= cfg.max_joint_velocity + 1e-12
-                   for u in res.qdot_cmd)
+    counts = {'accepted': 0, 'refused': 0}
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.lists(st.tuples(st.floats(0.0001, 0.05), measurement), min_size=1, max_size=8))
+    def check(steps):
+        law = AdaptiveLaw(PlanarArm(4), make_path('cardioid'), A_NOM, Q_INI, cfg, 500.0)
+        t = 0.0
+        for dt, (q, qdot, x) in steps:
+            t += dt
+            try:
+                res = law.step(t, q, qdot, x)
+            except LawError:
+                counts['refused'] += 1
+                continue
+            counts['accepted'] += 1
+            assert len(res.qdot_cmd) == 4
+            assert all(math.isfinite(u) and abs(u) <= cfg.max_joint_velocity + 1e-12
+                       for u in res.qdot_cmd)
+
+    check()
+    print(counts)
+    assert counts['accepted'] > 0.25 * (counts['accepted'] + counts['refused'])
+    assert counts['refused'] > 0.25 * (counts['accepted'] + counts['refused'])
 
 
 def resume_after_coast(coast):
