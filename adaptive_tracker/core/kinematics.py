@@ -28,6 +28,8 @@ Matrix = List[List[float]]
 
 # numba.njit(cache=True): compiled at the first call, then loaded from __pycache__.
 jit = numba.njit(cache=True)
+# Small helpers of the kernels, inlined into them (a call passing array views costs more).
+inline = numba.njit(cache=True, inline='always')
 
 # One row of a chain is (op, axis, u, v); axis 0, 1, 2 is the moving frame's x, y or z.
 TRANSLATE = 0   # along axis by v * a[u]: v = +1 or -1, the sign of the length in the table
@@ -84,11 +86,11 @@ class ArmModel(ABC):
 
 # ------------------------------------------------------------------ compiled kernels
 # The moving frame is R Rz(theta): R (columns: its axes in the base frame) and a pending turn
-# theta about its z axis, kept as (theta, cos theta, sin theta).  Joints about z add to theta
-# instead of multiplying R: a planar arm's directions are then (cos, sin) of the summed
+# theta about its z axis, carried as (theta, cos theta, sin theta).  Joints about z add to
+# theta instead of multiplying R: a planar arm's directions are then (cos, sin) of the summed
 # angles exactly, and rounding does not build up along a chain of parallel joints.
 
-@jit
+@inline
 def _turn(R, axis, c, s):
     """Rotate the frame R about its own ``axis`` by the angle of cosine c, sine s."""
     i, j = (axis + 1) % 3, (axis + 2) % 3
@@ -98,50 +100,38 @@ def _turn(R, axis, c, s):
         R[r, j] = c * rj - s * ri
 
 
-@jit
-def _settle(R, turn):
-    """Apply the pending turn about z to R."""
-    if turn[0] != 0.0:
-        _turn(R, 2, turn[1], turn[2])
-        turn[0], turn[1], turn[2] = 0.0, 1.0, 0.0
-
-
-@jit
-def _direction(R, turn, axis, out):
-    """Write the moving frame's ``axis``, in the base frame, into out."""
-    c, s = turn[1], turn[2]
-    for r in range(3):
-        if axis == 0:
+@inline
+def _direction(R, c, s, axis, out):
+    """Write the moving frame's ``axis`` (frame R Rz(theta), c, s of theta) into out."""
+    if axis == 0:
+        for r in range(3):
             out[r] = c * R[r, 0] + s * R[r, 1]
-        elif axis == 1:
+    elif axis == 1:
+        for r in range(3):
             out[r] = c * R[r, 1] - s * R[r, 0]
-        else:
+    else:
+        for r in range(3):
             out[r] = R[r, 2]
 
 
-@jit
-def _move(R, turn, op, axis, u, v, q, w):
-    """Apply a ROTATE or JOINT row; for a joint, w = its axis in the base frame before it."""
+@inline
+def _move(R, theta, c, s, row, q, w):
+    """Apply a ROTATE or JOINT row; a joint's axis before it goes to w.  Return theta, c, s."""
+    op, axis, u, v = int(row[0]), int(row[1]), row[2], row[3]
     if op == JOINT and axis == 2:
-        _direction(R, turn, 2, w)
-        turn[0] += q[int(u)] + v
-        turn[1], turn[2] = math.cos(turn[0]), math.sin(turn[0])
-        return
-    _settle(R, turn)
+        _direction(R, c, s, 2, w)
+        theta += q[int(u)] + v
+        return theta, math.cos(theta), math.sin(theta)
+    if theta != 0.0:                  # settle the pending turn first
+        _turn(R, 2, c, s)
+        theta, c, s = 0.0, 1.0, 0.0
     if op == JOINT:
-        _direction(R, turn, axis, w)
+        _direction(R, c, s, axis, w)
         angle = q[int(u)] + v
         _turn(R, axis, math.cos(angle), math.sin(angle))
     else:
         _turn(R, axis, u, v)
-
-
-@jit
-def _cross_into(w, d, out, col):
-    """out[:, col] = (w x d)[:m] for the m rows of out."""
-    c = (w[1] * d[2] - w[2] * d[1], w[2] * d[0] - w[0] * d[2], w[0] * d[1] - w[1] * d[0])
-    for r in range(out.shape[0]):
-        out[r, col] = c[r]
+    return theta, c, s
 
 
 @jit
@@ -149,17 +139,16 @@ def chain_param_matrix(chain, q, phi):
     """Phi(q) into phi (m x l): column p is the direction, in the base frame, of length p."""
     m = phi.shape[0]
     phi[:, :] = 0.0
-    R, turn = np.eye(3), np.array([0.0, 1.0, 0.0])
-    d = np.empty(3)
+    R, d = np.eye(3), np.empty(3)
+    theta, c, s = 0.0, 1.0, 0.0
     for k in range(chain.shape[0]):
-        op, axis, u, v = int(chain[k, 0]), int(chain[k, 1]), chain[k, 2], chain[k, 3]
-        if op == TRANSLATE:
-            _direction(R, turn, axis, d)
-            p = int(u)
+        if chain[k, 0] == TRANSLATE:
+            _direction(R, c, s, int(chain[k, 1]), d)
+            p, sign = int(chain[k, 2]), chain[k, 3]
             for r in range(m):
-                phi[r, p] += v * d[r]
+                phi[r, p] += sign * d[r]
         else:
-            _move(R, turn, op, axis, u, v, q, d)
+            theta, c, s = _move(R, theta, c, s, chain[k], q, d)
 
 
 @jit
@@ -169,22 +158,38 @@ def chain_jacobian(chain, q, a, J):
     The sum runs backwards from the end effector, as x - o_j (o_j a point on joint j's axis)
     would lose digits to cancellation far from the base.
     """
-    steps = np.zeros((chain.shape[0], 3))     # each row's displacement of the origin
-    w = np.empty((chain.shape[0], 3))         # each joint row's axis
-    R, turn = np.eye(3), np.array([0.0, 1.0, 0.0])
-    for k in range(chain.shape[0]):
-        op, axis, u, v = int(chain[k, 0]), int(chain[k, 1]), chain[k, 2], chain[k, 3]
-        if op == TRANSLATE:
-            _direction(R, turn, axis, steps[k])
-            steps[k] *= v * a[int(u)]
-        else:
-            _move(R, turn, op, axis, u, v, q, w[k])
-    after = np.zeros(3)
-    for k in range(chain.shape[0] - 1, -1, -1):
+    rows = chain.shape[0]
+    steps = np.empty((rows, 3))        # a TRANSLATE row's displacement of the origin
+    w = np.empty((rows, 3))            # a JOINT row's axis
+    R = np.eye(3)
+    theta, c, s = 0.0, 1.0, 0.0
+    for k in range(rows):
         if chain[k, 0] == TRANSLATE:
-            after += steps[k]
+            _direction(R, c, s, int(chain[k, 1]), steps[k])
+            length = chain[k, 3] * a[int(chain[k, 2])]
+            for r in range(3):
+                steps[k, r] *= length
+        else:
+            theta, c, s = _move(R, theta, c, s, chain[k], q, w[k])
+    s0 = s1 = s2 = 0.0
+    for k in range(rows - 1, -1, -1):
+        if chain[k, 0] == TRANSLATE:
+            s0 += steps[k, 0]
+            s1 += steps[k, 1]
+            s2 += steps[k, 2]
         elif chain[k, 0] == JOINT:
-            _cross_into(w[k], after, J, int(chain[k, 2]))
+            j = int(chain[k, 2])
+            w0, w1, w2 = w[k, 0], w[k, 1], w[k, 2]
+            J[0, j] = w1 * s2 - w2 * s1
+            J[1, j] = w2 * s0 - w0 * s2
+            if J.shape[0] > 2:
+                J[2, j] = w0 * s1 - w1 * s0
+
+
+@inline
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
 
 
 @jit
@@ -195,39 +200,35 @@ def chain_rates(chain, q, qdot, a, Y, Jdot):
     with it, d' = omega x d (a column of Y_k); joint j's column w_j x s_j (s_j the lengths
     after it) changes at (omega_j x w_j) x s_j + w_j x s_j', omega_j the frame's rate there.
     """
-    k_rows = chain.shape[0]
-    steps, rates = np.zeros((k_rows, 3)), np.zeros((k_rows, 3))
-    w, wdot = np.empty((k_rows, 3)), np.empty((k_rows, 3))
-    R, turn = np.eye(3), np.array([0.0, 1.0, 0.0])
-    omega, d = np.zeros(3), np.empty(3)
+    rows, m = chain.shape[0], Y.shape[0]
+    steps, rates = np.zeros((rows, 3)), np.zeros((rows, 3))
+    w, wdot = np.empty((rows, 3)), np.empty((rows, 3))
+    R, omega, d = np.eye(3), np.zeros(3), np.empty(3)
+    theta, c, s = 0.0, 1.0, 0.0
     Y[:, :] = 0.0
-    for k in range(k_rows):
-        op, axis, u, v = int(chain[k, 0]), int(chain[k, 1]), chain[k, 2], chain[k, 3]
-        if op == TRANSLATE:
-            p = int(u)
-            _direction(R, turn, axis, d)
-            dd = np.cross(omega, v * d)
-            for r in range(Y.shape[0]):
-                Y[r, p] += dd[r]
-            steps[k] = a[p] * v * d
-            rates[k] = a[p] * dd
+    for k in range(rows):
+        if chain[k, 0] == TRANSLATE:
+            _direction(R, c, s, int(chain[k, 1]), d)
+            p, sign = int(chain[k, 2]), chain[k, 3]
+            turning = _cross(omega, sign * d)
+            for r in range(m):
+                Y[r, p] += turning[r]
+            steps[k] = a[p] * sign * d
+            rates[k] = a[p] * turning
         else:
-            _move(R, turn, op, axis, u, v, q, w[k])
-            if op == JOINT:
-                wdot[k] = np.cross(omega, w[k])
-                omega += qdot[int(u)] * w[k]
+            theta, c, s = _move(R, theta, c, s, chain[k], q, w[k])
+            if chain[k, 0] == JOINT:
+                wdot[k] = _cross(omega, w[k])
+                omega += qdot[int(chain[k, 2])] * w[k]
     after, after_rate = np.zeros(3), np.zeros(3)
-    col = np.empty((3, 1))
-    for k in range(k_rows - 1, -1, -1):
+    for k in range(rows - 1, -1, -1):
         if chain[k, 0] == TRANSLATE:
             after += steps[k]
             after_rate += rates[k]
         elif chain[k, 0] == JOINT:
-            j = int(chain[k, 2])
-            _cross_into(wdot[k], after, col, 0)
-            total = col[:, 0] + np.cross(w[k], after_rate)
+            col = _cross(wdot[k], after) + _cross(w[k], after_rate)
             for r in range(Jdot.shape[0]):
-                Jdot[r, j] = total[r]
+                Jdot[r, int(chain[k, 2])] = col[r]
 
 
 # --------------------------------------------------------------------------- models

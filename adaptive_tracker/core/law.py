@@ -435,19 +435,47 @@ def _moved(chain, a_hat, q, q_m, x_m, phi_m, x):
 
 
 @jit
-def _tick(chain, gains, a_hat, box, e, dx_hat, x_low, phi_low, phi_prev, u, q_ini,
-          q, q_m, x_m, x_d, x_d_next, x_d_m, xdot_d, e21, e22, dt_m, age, K, prime):
+def state_views(state, m, n, l):  # noqa: E741
+    """Name the parts of the law's state, one buffer (one argument of the compiled tick).
+
+    Returns views (a_hat, box, e, dx_hat, x_low, phi_low, phi_prev, u, q_ini): the estimate,
+    its bounds (2 x l), e and Delta x_hat of the last tick, the low-passed x and Phi (m x l),
+    Phi at the last measurement, the command (n) and the home pose.
+    """
+    ml = m * l
+    a_hat, box = state[:l], state[l:3 * l].reshape(2, l)
+    e, dx_hat, x_low = state[3 * l:3 * l + m], state[3 * l + m:3 * l + 2 * m], \
+        state[3 * l + 2 * m:3 * l + 3 * m]
+    rest = state[3 * l + 3 * m:]
+    phi_low, phi_prev = rest[:ml].reshape(m, l), rest[ml:2 * ml].reshape(m, l)
+    u, q_ini = rest[2 * ml:2 * ml + n], rest[2 * ml + n:2 * ml + 2 * n]
+    return a_hat, box, e, dx_hat, x_low, phi_low, phi_prev, u, q_ini
+
+
+def state_size(m: int, n: int, l: int) -> int:  # noqa: E741
+    """Return the length of the state buffer of ``state_views``."""
+    return 3 * l + 3 * m + 2 * m * l + 2 * n
+
+
+@jit
+def _tick(chain, gains, state, inputs, m, n, l):  # noqa: E741
     """One control tick: Eqs. (7), (14) or (17'), (4), (6), (26d), (26a)-(26c).
 
-    Measurements: q (and its rate, in ``u`` when priming) at the tick's time t, q_m and
-    x_m at the measurement's time t_m = t - age.  x_d, x_d_next, x_d_m: x_d at t, t + h and
-    t_m; xdot_d at t (priming only).  State arrays are updated in place: e, dx_hat, the
-    low-passed x and Phi, Phi of the last measurement, a_hat and u (the command).
+    ``inputs`` = (q, q_m, x_m, x_d, x_d_next, x_d_m, xdot_d, e21, e22, dt_m, age, K, prime):
+    q (and its rate, in the command u when priming) at the tick's time t; q_m and x_m at
+    the measurement's time t_m = t - age (dt_m after the last one); x_d at t, t + h and t_m,
+    xdot_d at t (priming only); the error model's step for the tick (e21, e22); Eq. (27)'s
+    K; prime 1 to start afresh.  The state (``state_views``) is updated in place.
     Returns (V, sigma_min, saturated, OK or SINGULAR).
     """
+    a_hat, box, e, dx_hat, x_low, phi_low, phi_prev, u, q_ini = state_views(state, m, n, l)
+    q, q_m, at = inputs[:n], inputs[n:2 * n], inputs[2 * n:]   # at: the task-space inputs
+    x_m, x_d, x_d_next, x_d_m, xdot_d = (at[:m], at[m:2 * m], at[2 * m:3 * m],
+                                         at[3 * m:4 * m], at[4 * m:5 * m])
+    e21, e22, dt_m, age, K, prime = at[5 * m], at[5 * m + 1], at[5 * m + 2], \
+        at[5 * m + 3], at[5 * m + 4], at[5 * m + 5] != 0.0
     k1, k3, lam, h, i21, i22 = gains[0], gains[1], gains[3], gains[7], gains[8], gains[9]
-    m, n_par = phi_low.shape
-    phi = np.empty((m, n_par))
+    phi = np.empty((m, l))
     chain_param_matrix(chain, q_m, phi)
     x = x_m.copy()
     if age > 0.0:     # x moved to t by the commands sent since t_m
@@ -456,11 +484,11 @@ def _tick(chain, gains, a_hat, box, e, dx_hat, x_low, phi_low, phi_prev, u, q_in
         phi_low[:, :] = phi
         x_low[:] = x_m
         phi_prev[:, :] = phi
-        J_hat = np.empty((m, u.shape[0]))
+        J_hat = np.empty((m, n))
         chain_jacobian(chain, q, a_hat, J_hat)
         for i in range(m):
             acc = 0.0
-            for j in range(u.shape[0]):
+            for j in range(n):
                 acc += J_hat[i, j] * u[j]
             dx_hat[i] = acc - xdot_d[i]
             e[i] = x[i] - x_d[i]                          # Eq. (7)
@@ -469,7 +497,7 @@ def _tick(chain, gains, a_hat, box, e, dx_hat, x_low, phi_low, phi_prev, u, q_in
             dx_hat[i] = e21 * e[i] + e22 * dx_hat[i]      # Eq. (17'), exact over the tick
             e[i] = x[i] - x_d[i]                          # Eq. (7)
         if dt_m > NEW_MEASUREMENT:                        # filters and (26d) in its time
-            W = np.empty((m, n_par))
+            W = np.empty((m, l))
             y = np.empty(m)
             high_pass(phi_low, phi, lam, dt_m, W)         # Eq. (6): W = lambda (Phi - Z)
             high_pass(x_low, x_m, lam, dt_m, y)           # Eq. (4): y = lambda (x - z)
@@ -520,11 +548,11 @@ class AdaptiveLaw:
         self.q_ini = tuple(float(v) for v in q_ini)
         self.rate_hz = float(rate_hz)
         self.h = 1.0 / self.rate_hz
-        m, n, n_par = model.m, model.n, model.l
-        self._a_hat, self._box = np.empty(n_par), np.empty((2, n_par))
-        self._e, self._dx_hat, self._x_low = np.zeros(m), np.zeros(m), np.zeros(m)
-        self._phi_low, self._phi_prev = np.zeros((m, n_par)), np.zeros((m, n_par))
-        self._u, self._q_ini = np.zeros(n), np.array(self.q_ini)
+        self._dims = (model.m, model.n, model.l)
+        self._state = np.zeros(state_size(*self._dims))
+        (self._a_hat, self._box, self._e, self._dx_hat, self._x_low, self._phi_low,
+         self._phi_prev, self._u, q_ini_view) = state_views(self._state, *self._dims)
+        q_ini_view[:] = self.q_ini
         self._hist = collections.deque(maxlen=HISTORY)   # (start time, command) sent
         self._clock = PathClock(path)
         self.config = None
@@ -649,16 +677,15 @@ class AdaptiveLaw:
     def _compute(self, t, q, qdot, q_m, x_m, t_m, prime, dt) -> StepResult:
         """Gather the path's values and the error model's for ``_tick``; store; report."""
         clock = self._clock
-        q = np.array(q, dtype=float)
-        q_m = q if t_m == t else np.array(q_m, dtype=float)
-        x_m = np.array(x_m, dtype=float)
         if prime:
             if self._resume:     # the path point nearest where the arm is now
-                x = x_m.copy()
+                x = np.array(x_m, dtype=float)
                 if t_m < t:
                     phi_m = np.empty_like(self._phi_low)
-                    chain_param_matrix(self.model.chain, q_m, phi_m)
-                    _moved(self.model.chain, self._a_hat, q, q_m, x_m, phi_m, x)
+                    q_m_arr = np.array(q_m, dtype=float)
+                    chain_param_matrix(self.model.chain, q_m_arr, phi_m)
+                    _moved(self.model.chain, self._a_hat, np.array(q, dtype=float), q_m_arr,
+                           np.array(x_m, dtype=float), phi_m, x)
                 self._tau = self.path.nearest(x.tolist(), self._tau)
                 self._resume = False
             clock.restart(t, self._tau)
@@ -677,13 +704,10 @@ class AdaptiveLaw:
         K = repeat_weight(0.5 * (tau + tau_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
         dt_m = 0.0 if prime else t_m - self._t_m
-        x_d_arr = np.array(x_d)
-        V, sigma, saturated, code = _tick(
-            self.model.chain, self._gains, self._a_hat, self._box, self._e, self._dx_hat,
-            self._x_low, self._phi_low, self._phi_prev, self._u, self._q_ini, q, q_m, x_m,
-            x_d_arr, np.array(x_d_next), x_d_arr if x_d_m is x_d else np.array(x_d_m),
-            x_d_arr if xdot_d is x_d else np.array(xdot_d), e21, e22, dt_m, t - t_m, K,
-            prime)
+        inputs = np.array((*q, *q_m, *x_m, *x_d, *x_d_next, *x_d_m, *xdot_d, e21, e22, dt_m,
+                           t - t_m, K, prime))
+        V, sigma, saturated, code = _tick(self.model.chain, self._gains, self._state, inputs,
+                                          *self._dims)
         if code == SINGULAR:
             raise LawError('J_hat is singular and damping is 0')
         if prime or dt_m > NEW_MEASUREMENT:
@@ -728,3 +752,27 @@ class AdaptiveLaw:
                 break
             end = start
         return out
+
+
+def compile_kernels() -> None:
+    """Run every compiled kernel once, so numba compiles it or loads it from its cache.
+
+    scripts/bootstrap calls this for the tree and for install/, so that no node and no test
+    waits for a compilation (docs/performance.md gives the times).
+    """
+    from adaptive_tracker.core.filters import PositionHighPass
+    from adaptive_tracker.core.kinematics import DHArm, PlanarArm
+    from adaptive_tracker.core.paths import make_path, TiltedCircle
+    for arm, path in ((PlanarArm(2), make_path('circle')),
+                      (DHArm([0.0, 1.0], [0.3, 0.2], [0.1, 0.0]),
+                       TiltedCircle((0.3, 0.0, 0.1), 0.05, 1.0))):
+        q, a = [0.1] * arm.n, [0.2] * arm.l
+        arm.regressor(q, q)
+        arm.jacobian_dot(q, q, a)
+        law = AdaptiveLaw(arm, path, a, q, LawConfig(), 100.0)
+        x = arm.fk(q, a)
+        law.step(0.0, q, q, x)
+        law.step(0.01, q, q, x, t_q=0.005, t_x=0.005)
+        law.lyapunov(x, x)
+    PositionHighPass(1.0, [0.0]).update([1.0], 0.01)
+
