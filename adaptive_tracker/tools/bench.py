@@ -3,10 +3,13 @@
 ``python -m adaptive_tracker.tools.bench`` (``bash scripts/bench``, ``make bench``) measures, in
 this order, on this machine:
 
-(a) one control step, median and p99 in us, for planar arms of n = 4, 7, 20 joints:
+(a) one control step, median and p99 in us, for planar arms of n = 4, 7, 20 joints (m = 2)
+    and the Panda-like 7-joint DH arm on a circle in a tilted plane (m = 3):
     ``AdaptiveLaw.step`` (the fast law), ``ReferenceLaw.step`` (reference.py, plain numpy)
     and ``NaiveLaw.step`` (below: the textbook numpy transcription with ``np.linalg.pinv``),
-    all fed the same measurements of one closed-loop run, with the ratios;
+    all fed the same measurements of one closed-loop run, with the ratios; then the start-up
+    cost of the compiled step (numba): import, first step with an empty cache (compiling;
+    not with ``--quick``) and with a filled one, in fresh processes, and numba's install size;
 (b) offline simulation: ``simulate.run`` for three periods at 1 kHz (wall time, steps/s),
     and ``batch.monte_carlo`` for 1000 runs of one period, vectorised over runs;
 (c) message conversion: JointState and PoseStamped in (helper readers of conversions.py),
@@ -40,15 +43,19 @@ from typing import Dict, List, Sequence
 import numpy as np
 
 from adaptive_tracker.core import params
-from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.kinematics import panda, PANDA_READY, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, StepResult
-from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.paths import make_path, TiltedCircle
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.sim.batch import monte_carlo, paper_arm
 from adaptive_tracker.sim.reference import ReferenceLaw
 from adaptive_tracker.sim.simulate import run
 
-SIZES = (4, 7, 20)
+# Child processes import the package from this tree first (adaptive_tracker/tools/bench.py).
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+# (label, arm kind, joints): the step is timed for each
+CASES = (('n=4 m=2', 'planar', 4), ('n=7 m=2', 'planar', 7), ('n=20 m=2', 'planar', 20),
+         ('n=7 m=3', 'panda', 7))
 
 
 # ------------------------------------------------------------------ the numpy baseline
@@ -115,13 +122,28 @@ def header(title: str) -> None:
 
 
 # ------------------------------------------------------------------- (a) one step
-def step_inputs(n: int, steps: int):
+def law_args(kind: str, n: int):
+    """Return (law args, a_true) of a benchmark arm: the paper's planar arm, or the Panda.
+
+    The Panda-like arm (nominal lengths 10-20 % off) tracks a circle of 0.1 m in a plane
+    tilted by 0.5 rad that starts where it stands, at its ready pose.
+    """
+    if kind == 'planar':
+        a_true, a_nom, q_ini = paper_arm(n)
+        return (PlanarArm(n), make_path('circle'), a_nom, q_ini, LawConfig.paper(),
+                1000.0), a_true
+    arm = panda()
+    a_nom = tuple(np.array(arm.lengths) * (1.1, 0.9, 1.15, 0.85, 1.1, 0.9, 1.2))
+    path = TiltedCircle.through(arm.fk(PANDA_READY, arm.lengths), 0.1, 2.0, tilt=0.5)
+    return (arm, path, a_nom, PANDA_READY, LawConfig.paper(), 1000.0), arm.lengths
+
+
+def step_inputs(n: int, steps: int, kind: str = 'planar'):
     """Return (law args, measurements) of a closed loop run by the fast law, n joints."""
-    a_true, a_nom, q_ini = paper_arm(n)
-    args = (PlanarArm(n), make_path('circle'), a_nom, q_ini, LawConfig.paper(), 1000.0)
+    args, a_true = law_args(kind, n)
     law = AdaptiveLaw(*args)
     arm = args[0]
-    q, u, t, meas = list(q_ini), [0.0] * n, 0.0, []
+    q, u, t, meas = list(args[3]), [0.0] * n, 0.0, []
     for _ in range(steps):
         x = arm.fk(q, a_true)
         meas.append((t, list(q), list(u), list(x)))
@@ -146,15 +168,15 @@ def time_steps(law, meas, as_array: bool) -> List[float]:
 
 
 def bench_step(steps: int) -> Dict:
-    """Section (a): per-step time of the three implementations, same inputs, n = 4, 7, 20."""
+    """Section (a): per-step time of the three implementations, same inputs, each case."""
     header(f'(a) one control step, {steps} steps of a 1 kHz circle run per arm (us)')
-    print(f'{"n":>3} {"AdaptiveLaw":>21} {"ReferenceLaw":>21} {"NaiveLaw (pinv)":>21} '
+    print(f'{"arm":>8} {"AdaptiveLaw":>21} {"ReferenceLaw":>21} {"NaiveLaw (pinv)":>21} '
           f'{"naive/fast":>10} {"ref/fast":>8} {"max|du|":>8}')
-    print(f'{"":3} {"median":>10} {"p99":>10} {"median":>10} {"p99":>10} {"median":>10} '
+    print(f'{"":8} {"median":>10} {"p99":>10} {"median":>10} {"p99":>10} {"median":>10} '
           f'{"p99":>10}')
     rows = {}
-    for n in SIZES:
-        args, meas = step_inputs(n, steps)
+    for label, kind, n in CASES:
+        args, meas = step_inputs(n, steps, kind)
         res = {}
         cmds = {}
         for name, cls, as_array in (('fast', AdaptiveLaw, False),
@@ -166,9 +188,9 @@ def bench_step(steps: int) -> Dict:
         du = max(float(np.abs(np.subtract(cmds['fast'], cmds[k])).max())
                  for k in ('reference', 'naive'))
         f, r, nv = res['fast'], res['reference'], res['naive']
-        print(f'{n:3d} {f[0]:10.1f} {f[1]:10.1f} {r[0]:10.1f} {r[1]:10.1f} {nv[0]:10.1f} '
+        print(f'{label:>8} {f[0]:10.1f} {f[1]:10.1f} {r[0]:10.1f} {r[1]:10.1f} {nv[0]:10.1f} '
               f'{nv[1]:10.1f} {nv[0] / f[0]:9.1f}x {r[0] / f[0]:7.1f}x {du:8.1e}')
-        rows[n] = {'fast': f, 'reference': r, 'naive': nv, 'max_du': du}
+        rows[label] = {'fast': f, 'reference': r, 'naive': nv, 'max_du': du}
     print('  max|du|: largest difference of any command component from the fast law, rad/s')
     return rows
 
@@ -190,6 +212,71 @@ def bench_delayed(steps: int) -> Dict:
     print(f'  n = 4 with one-tick-old measurements (t_q, t_x given): median {out[0]:.1f} us, '
           f'p99 {out[1]:.1f} us')
     return {'delayed_fast': out}
+
+
+STARTUP_CODE = """
+import json, sys, time
+t0 = time.perf_counter()
+from adaptive_tracker.core.law import AdaptiveLaw
+from adaptive_tracker.tools.bench import law_args
+t1 = time.perf_counter()
+out = {'import_s': t1 - t0}
+for kind, n in (('planar', 4), ('panda', 7)):
+    args, a_true = law_args(kind, n)
+    law = AdaptiveLaw(*args)
+    q = list(args[3])
+    t2 = time.perf_counter()
+    law.step(0.0, q, [0.0] * n, args[0].fk(q, a_true))
+    out[kind + '_first_step_s'] = time.perf_counter() - t2
+print(json.dumps(out))
+"""
+
+
+def startup_run(cache_dir=None) -> Dict[str, float]:
+    """Import the law and take one step per arm in a fresh process; seconds of each part.
+
+    ``cache_dir``: numba's cache directory (NUMBA_CACHE_DIR); None: the package's own.
+    """
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env['NUMBA_CACHE_DIR'] = cache_dir
+    env['PYTHONPATH'] = REPO_ROOT + os.pathsep + env.get('PYTHONPATH', '')
+    proc = subprocess.run([sys.executable, '-c', STARTUP_CODE], env=env, capture_output=True,
+                          text=True, timeout=600, check=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def install_size_mb(*modules: str) -> float:
+    """Return the size on disk of the packages' directories, MB."""
+    import importlib
+    total = 0
+    for name in modules:
+        top = os.path.dirname(importlib.import_module(name).__file__)
+        for root, _, files in os.walk(top):
+            total += sum(os.path.getsize(os.path.join(root, f)) for f in files)
+    return total / 1e6
+
+
+def bench_startup(cold: bool) -> Dict:
+    """Time the start of the compiled step in fresh processes: empty cache (``cold``), filled.
+
+    Without ``cold`` only the package's own cache is used (filled by this run's steps).
+    """
+    import numba
+    print(f'  start-up (fresh process; numba {numba.__version__}, numba + llvmlite installed: '
+          f'{install_size_mb("numba", "llvmlite"):.0f} MB):')
+
+    def show(label, r):
+        print(f'    {label:24} import {r["import_s"]:.2f} s, first step planar n=4 '
+              f'{r["planar_first_step_s"]:.2f} s, Panda n=7 {r["panda_first_step_s"]:.2f} s')
+        return r
+
+    if not cold:
+        return {'startup': {'cached': show('filled cache', startup_run())}}
+    with tempfile.TemporaryDirectory(prefix='at_numba_cache_') as cache:
+        out = {'cold': show('empty cache (compiles)', startup_run(cache))}
+        out['cached'] = show('filled cache', startup_run(cache))
+    return {'startup': out}
 
 
 # ------------------------------------------------------------ (b) offline simulation
@@ -312,9 +399,8 @@ def publish_matched(count: int) -> Dict[str, float]:
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64MultiArray
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ)
-    env['PYTHONPATH'] = here + os.pathsep + env.get('PYTHONPATH', '')
+    env['PYTHONPATH'] = REPO_ROOT + os.pathsep + env.get('PYTHONPATH', '')
     sub = subprocess.Popen([sys.executable, '-m', 'adaptive_tracker.tools.bench', '--child',
                             'subscriber', '--out', os.devnull, '--end',
                             str(time.monotonic_ns() + int(30e9))], env=env,
@@ -669,9 +755,8 @@ def bench_live(quick: bool, seconds: float) -> List[Dict]:
     domain = os.environ.get('ROS_DOMAIN_ID')
     header(f'(d) live loop: plant, controller, trivial timer as 3 processes '
            f'(ROS_DOMAIN_ID={domain}, discovery LOCALHOST)')
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ)
-    env['PYTHONPATH'] = here + os.pathsep + env.get('PYTHONPATH', '')
+    env['PYTHONPATH'] = REPO_ROOT + os.pathsep + env.get('PYTHONPATH', '')
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     try:
         import adaptive_tracker.nodes.controller  # noqa: F401
@@ -730,6 +815,7 @@ def main(argv=None) -> int:
         if 'step' not in skip:
             out['step'] = bench_step(1000 if q else 3000)
             out['step'].update(bench_delayed(1000 if q else 3000))
+            out['step'].update(bench_startup(cold=not q))
         if 'offline' not in skip:
             out['offline'] = bench_offline(3 if q else 5, 200 if q else 1000)
         if 'messages' not in skip:
