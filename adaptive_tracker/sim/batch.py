@@ -141,7 +141,7 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
     u = np.zeros((n_runs, n))
     a_hat = np.tile(a_nom, (n_runs, 1))
     t, t_prev = 0.0, 0.0
-    ts, ss = [], []
+    ts, taus = [], []
     max_e = np.zeros(n_runs)
     max_e_after = np.zeros(n_runs)
     sum_e2 = np.zeros(n_runs)
@@ -156,25 +156,25 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
             cos, sin = _fk_parts(q)
             x = np.stack([np.einsum('ij,ij->i', a_true, cos),
                           np.einsum('ij,ij->i', a_true, sin)], axis=1)
-            s, xd, vd = reference(t)
+            tau, xd, vd = reference(t)
             e = x - xd
             if first:                              # prime: filters at zero output
                 Z0, Z1 = cos.copy(), sin.copy()
                 z = x.copy()
                 # J_hat(q) q_dot - x_dot_d with q_dot = u = 0 at the start
-                r = np.zeros((n_runs, 2)) - vd
+                dx_hat = np.zeros((n_runs, 2)) - vd
                 first = False
             else:
                 dt = t - t_prev
                 e21, e22, _, _ = nominal if abs(dt - h) < 1e-12 else em.coeffs(dt)
-                r = e21 * e_prev + e22 * r
+                dx_hat = e21 * e_prev + e22 * dx_hat
                 b = math.exp(-lam * dt)
                 Z0 = b * Z0 + (1.0 - b) * cos
                 Z1 = b * Z1 + (1.0 - b) * sin
                 z = b * z + (1.0 - b) * x
                 if adapt:
                     d0, d1 = cos - phi0, sin - phi1
-                    g = k1 * (r + k1 * e) + k3 * e
+                    g = k1 * (dx_hat + k1 * e) + k3 * e
                     g0, g1 = _solve_gram(d0, d1, k1 * k1 + k3, g[:, 0], g[:, 1])
                     a = a_hat + d0 * g0[:, None] + d1 * g1[:, None]
                     if c.gamma > 0.0:
@@ -187,12 +187,12 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
                         a = a - cg * (W0 * res0[:, None] + W1 * res1[:, None])
                     a_hat = np.clip(a, a_lo, a_hi)
             # command for [t, t + h]: Eqs. (26a)-(26c)
-            s_next, xd_next, _ = reference(t + h)
-            v = (xd_next - xd + i21 * e + i22 * r) / h
+            tau_next, xd_next, _ = reference(t + h)
+            v = (xd_next - xd + i21 * e + i22 * dx_hat) / h
             q_mid = q + 0.5 * h * u
             cm, sm = _fk_parts(q_mid)
             J0, J1 = _suffix(-a_hat * sm), _suffix(a_hat * cm)
-            K = repeat_weight(0.5 * (s + s_next), period, c.k_max) if repeat else 0.0
+            K = repeat_weight(0.5 * (tau + tau_next), period, c.k_max) if repeat else 0.0
             w = K * (q0 - q_mid)
             rhs0 = v[:, 0] - np.einsum('ij,ij->i', J0, w)
             rhs1 = v[:, 1] - np.einsum('ij,ij->i', J1, w)
@@ -213,22 +213,22 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
             # metrics (true error; no measurement faults here)
             en = np.hypot(e[:, 0], e[:, 1])
             np.maximum(max_e, en, out=max_e)
-            if s >= settle - 1e-9:
+            if tau >= settle - 1e-9:
                 np.maximum(max_e_after, en, out=max_e_after)
             sum_e2 += en * en
             np.maximum(max_qdot, np.abs(u_new).max(axis=1), out=max_qdot)
             finite &= np.isfinite(u_new).all(axis=1) & np.isfinite(a_hat).all(axis=1)
             ts.append(t)
-            ss.append(s)
+            taus.append(tau)
             if record:
-                si = r + k1 * e
+                si = dx_hat + k1 * e
                 V = 0.5 * (si * si).sum(axis=1) + 0.5 * k3 * (e * e).sum(axis=1) \
                     + 0.5 * ((a_true - a_hat) ** 2).sum(axis=1)
                 for key, val in (('e', e), ('q', q), ('u', u_new), ('a_hat', a_hat),
-                                 ('dx_hat', r), ('V', V)):
+                                 ('dx_hat', dx_hat), ('V', V)):
                     rec[key].append(val.copy())
                 rec['K'].append(K)
-            if s >= end - 1e-9:
+            if tau >= end - 1e-9:
                 break
             u = u_new
             phi0, phi1, e_prev, t_prev = cos, sin, e, t
@@ -236,7 +236,7 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
             t += h
     trace = {k: np.array(v) for k, v in rec.items()} if record else None
     return BatchResult(
-        t=np.array(ts), s=np.array(ss), max_e=max_e, max_e_after=max_e_after,
+        t=np.array(ts), s=np.array(taus), max_e=max_e, max_e_after=max_e_after,
         rms_e=np.sqrt(sum_e2 / len(ts)), a_hat=a_hat,
         a_err=np.linalg.norm(a_hat - a_true, axis=1), q_end=q, max_qdot=max_qdot,
         n_saturated=n_sat, finite=finite, settle=settle, trace=trace)

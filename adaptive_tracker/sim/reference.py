@@ -188,9 +188,9 @@ class ReferenceLaw:
 
     def lyapunov(self, e, dx_hat, a_true=None) -> float:
         """V = |Delta x_hat + k1 e|^2 / 2 + k3 |e|^2 / 2 (+ |a - a_hat|^2 / 2)."""
-        e, r = np.asarray(e, float), np.asarray(dx_hat, float)
+        e, dx_hat = np.asarray(e, float), np.asarray(dx_hat, float)
         k1, k3 = self.config.k1, self.config.k3
-        v = 0.5 * float(np.sum((r + k1 * e) ** 2)) + 0.5 * k3 * float(np.sum(e ** 2))
+        v = 0.5 * float(np.sum((dx_hat + k1 * e) ** 2)) + 0.5 * k3 * float(np.sum(e ** 2))
         if a_true is not None:
             v += 0.5 * float(np.sum((np.asarray(a_true, float) - self.a_hat) ** 2))
         return v
@@ -285,16 +285,16 @@ class ReferenceLaw:
             self.path_time = self.path.nearest(list(x), self.path_time)
             self.resume = False
         self.clock.restart(t, self.path_time)
-        s, xd, vd = self.reference(t)
+        tau, xd, vd = self.reference(t)
         e = x - xd
         self.t_meas, q_m, x_m = snap
         self.phi_prev = self.phi(q_m)
         self.Z = self.phi_prev.copy()      # low-pass states of Phi and x, started at the input
         self.z = x_m.copy()
-        r = self.jacobian(q, self.a_hat) @ qdot - vd
+        dx_hat = self.jacobian(q, self.a_hat) @ qdot - vd
         self.u = qdot.copy()
         self.status = Status.TRACKING
-        return self._finish(t, q, s, xd, e, r)
+        return self._finish(t, q, tau, xd, e, dx_hat)
 
     def _track(self, t, q, x, dt, snap) -> StepResult:
         c = self.config
@@ -302,8 +302,8 @@ class ReferenceLaw:
             e21, e22, _, _ = self.nominal
         else:
             e21, e22, _, _ = self.error_model.coeffs(dt)
-        r = e21 * self.e + e22 * self.r             # exact step of the error model
-        s, xd, vd = self.reference(t)
+        dx_hat = e21 * self.e + e22 * self.dx_hat   # exact step of the error model
+        tau, xd, vd = self.reference(t)
         e = x - xd
         tm, q_m, x_m = snap
         dtm = tm - self.t_meas
@@ -316,11 +316,11 @@ class ReferenceLaw:
             y = c.lam * (x_m - self.z)
             if c.adaptation:
                 e_m = e if tm == t else x_m - self.reference(tm)[1]
-                self._adapt(phi, W, y, e_m, r, dtm, t - tm)
+                self._adapt(phi, W, y, e_m, dx_hat, dtm, t - tm)
             self.phi_prev, self.t_meas = phi, tm
-        return self._finish(t, q, s, xd, e, r)
+        return self._finish(t, q, tau, xd, e, dx_hat)
 
-    def _adapt(self, phi, W, y, e, r, dt, age) -> None:
+    def _adapt(self, phi, W, y, e, dx_hat, dt, age) -> None:
         """Eq. (26d) over one period, semi-implicit: two (I + c M M^T) solves.
 
         DPhi is stretched over the loop latency: its gain is (1 + age / dt)^2.
@@ -328,7 +328,7 @@ class ReferenceLaw:
         c = self.config
         mm = self.model.m
         dphi = phi - self.phi_prev
-        g = c.k1 * (r + c.k1 * e) + c.k3 * e
+        g = c.k1 * (dx_hat + c.k1 * e) + c.k3 * e
         G = np.eye(mm) + (c.k1 ** 2 + c.k3) * (1.0 + age / dt) ** 2 * dphi @ dphi.T
         a = self.a_hat + dphi.T @ np.linalg.solve(G, g)
         if c.gamma > 0.0:
@@ -337,12 +337,12 @@ class ReferenceLaw:
             a = a - cg * W.T @ np.linalg.solve(G, W @ a - y)
         self.a_hat = np.clip(a, self.a_lo, self.a_hi)
 
-    def _finish(self, t, q, s, xd, e, r) -> StepResult:
+    def _finish(self, t, q, tau, xd, e, dx_hat) -> StepResult:
         """Eqs. (26a)-(26c): J_hat at the predicted midpoint, damped J^+, saturation."""
         c, h = self.config, self.h
         _, _, i21, i22 = self.nominal
-        s_next, xd_next, _ = self.reference(t + h)
-        v = (xd_next - xd + i21 * e + i22 * r) / h
+        tau_next, xd_next, _ = self.reference(t + h)
+        v = (xd_next - xd + i21 * e + i22 * dx_hat) / h
         q_mid = q + 0.5 * h * self.u
         J = self.jacobian(q_mid, self.a_hat)
         sigma = float(np.linalg.svd(J, compute_uv=False)[-1])
@@ -353,13 +353,13 @@ class ReferenceLaw:
             raise LawError('numerical failure in the law step: J_hat is singular and damping '
                            'is 0')
         J_pinv = J.T @ np.linalg.inv(J @ J.T + mu2 * np.eye(len(J)))
-        K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
+        K = repeat_weight(0.5 * (tau + tau_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
         null = np.eye(self.model.n) - J_pinv @ J
         u = J_pinv @ v + null @ (K * (self.q_ini - q_mid))
-        return self._command(t, s, xd, e, r, K, sigma, u)
+        return self._command(t, tau, xd, e, dx_hat, K, sigma, u)
 
-    def _command(self, t, s, xd, e, r, K, sigma, u) -> StepResult:
+    def _command(self, t, tau, xd, e, dx_hat, K, sigma, u) -> StepResult:
         """Scale u to the velocity limit, store the state, build the result."""
         c = self.config
         peak = float(np.max(np.abs(u)))
@@ -368,8 +368,8 @@ class ReferenceLaw:
             u = u * (c.max_joint_velocity / peak)
         self.u = u
         self.history = (self.history + [(t, u)])[-self.HISTORY:]
-        self.t_prev, self.e, self.r = t, e, r
-        self.path_time = s
-        return StepResult(tuple(u.tolist()), tuple(e.tolist()), tuple(r.tolist()),
-                          tuple(self.a_hat.tolist()), self.lyapunov(e, r), K, s,
+        self.t_prev, self.e, self.dx_hat = t, e, dx_hat
+        self.path_time = tau
+        return StepResult(tuple(u.tolist()), tuple(e.tolist()), tuple(dx_hat.tolist()),
+                          tuple(self.a_hat.tolist()), self.lyapunov(e, dx_hat), K, tau,
                           tuple(xd.tolist()), saturated, sigma, self.status)

@@ -67,12 +67,12 @@ class NaiveLaw(ReferenceLaw):
     of [J; mu I] (damped least squares is the pseudo-inverse of the stacked matrix).
     """
 
-    def _finish(self, t, q, s, xd, e, r) -> StepResult:
+    def _finish(self, t, q, tau, xd, e, dx_hat) -> StepResult:
         from adaptive_tracker.core.law import repeat_weight
         c, h, n = self.config, self.h, self.model.n
         _, _, i21, i22 = self.nominal
-        s_next, xd_next, _ = self.reference(t + h)
-        v = (xd_next - xd + i21 * e + i22 * r) / h
+        tau_next, xd_next, _ = self.reference(t + h)
+        v = (xd_next - xd + i21 * e + i22 * dx_hat) / h
         q_mid = q + 0.5 * h * self.u
         J = self.jacobian(q_mid, self.a_hat)
         sigma = float(np.linalg.svd(J)[1][-1])
@@ -82,10 +82,10 @@ class NaiveLaw(ReferenceLaw):
             J_pinv = np.linalg.pinv(np.vstack([J, math.sqrt(mu2) * np.eye(n)]))[:, :len(J)]
         else:
             J_pinv = np.linalg.pinv(J)
-        K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
+        K = repeat_weight(0.5 * (tau + tau_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
         u = J_pinv @ v + (np.eye(n) - J_pinv @ J) @ (K * (self.q_ini - q_mid))
-        return self._command(t, s, xd, e, r, K, sigma, u)
+        return self._command(t, tau, xd, e, dx_hat, K, sigma, u)
 
 
 # ------------------------------------------------------------------------ helpers
