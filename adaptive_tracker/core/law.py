@@ -304,14 +304,14 @@ def _smallest_eigenvalue(G):
                     continue
                 theta = (A[r, r] - A[p, p]) / (2.0 * A[p, r])
                 t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
-                c = 1.0 / math.sqrt(t * t + 1.0)
-                s = t * c
+                cr = 1.0 / math.sqrt(t * t + 1.0)        # the rotation's cosine and sine
+                sr = t * cr
                 for k in range(m):                       # A <- A R, then R^T A
                     akp, akr = A[k, p], A[k, r]
-                    A[k, p], A[k, r] = c * akp - s * akr, s * akp + c * akr
+                    A[k, p], A[k, r] = cr * akp - sr * akr, sr * akp + cr * akr
                 for k in range(m):
                     apk, ark = A[p, k], A[r, k]
-                    A[p, k], A[r, k] = c * apk - s * ark, s * apk + c * ark
+                    A[p, k], A[r, k] = cr * apk - sr * ark, sr * apk + cr * ark
     smallest = A[0, 0]
     for i in range(1, m):
         smallest = min(smallest, A[i, i])
@@ -469,11 +469,11 @@ def _tick(chain, gains, state, inputs, m, n, l):  # noqa: E741
     Returns (V, sigma_min, saturated, OK or SINGULAR).
     """
     a_hat, box, e, dx_hat, x_low, phi_low, phi_prev, u, q_ini = state_views(state, m, n, l)
-    q, q_m, at = inputs[:n], inputs[n:2 * n], inputs[2 * n:]   # at: the task-space inputs
-    x_m, x_d, x_d_next, x_d_m, xdot_d = (at[:m], at[m:2 * m], at[2 * m:3 * m],
-                                         at[3 * m:4 * m], at[4 * m:5 * m])
-    e21, e22, dt_m, age, K, prime = at[5 * m], at[5 * m + 1], at[5 * m + 2], \
-        at[5 * m + 3], at[5 * m + 4], at[5 * m + 5] != 0.0
+    q, q_m, task = inputs[:n], inputs[n:2 * n], inputs[2 * n:]
+    x_m, x_d, x_d_next, x_d_m, xdot_d = (task[:m], task[m:2 * m], task[2 * m:3 * m],
+                                         task[3 * m:4 * m], task[4 * m:5 * m])
+    e21, e22, dt_m, age, K, prime = task[5 * m], task[5 * m + 1], task[5 * m + 2], \
+        task[5 * m + 3], task[5 * m + 4], task[5 * m + 5] != 0.0
     k1, k3, lam, h, i21, i22 = gains[0], gains[1], gains[3], gains[7], gains[8], gains[9]
     phi = np.empty((m, l))
     chain_param_matrix(chain, q_m, phi)
