@@ -602,7 +602,7 @@ class AdaptiveLaw:
 
     @property
     def a_hat(self) -> List[float]:
-        """The current estimate a_hat, m (a copy)."""
+        """The current estimate a_hat, in metres (a copy)."""
         return self._a_hat.tolist()
 
     def desired(self, t: float) -> Tuple[float, ...]:
