@@ -218,9 +218,8 @@ STARTUP_CODE = """
 import json, sys, time
 t0 = time.perf_counter()
 from adaptive_tracker.core.law import AdaptiveLaw
+out = {'import_s': time.perf_counter() - t0}
 from adaptive_tracker.tools.bench import law_args
-t1 = time.perf_counter()
-out = {'import_s': t1 - t0}
 for kind, n in (('planar', 4), ('panda', 7)):
     args, a_true = law_args(kind, n)
     law = AdaptiveLaw(*args)
@@ -267,7 +266,7 @@ def bench_startup(cold: bool) -> Dict:
           f'{install_size_mb("numba", "llvmlite"):.0f} MB):')
 
     def show(label, r):
-        print(f'    {label:24} import {r["import_s"]:.2f} s, first step planar n=4 '
+        print(f'    {label:24} import core.law {r["import_s"]:.2f} s, first step planar n=4 '
               f'{r["planar_first_step_s"]:.2f} s, Panda n=7 {r["panda_first_step_s"]:.2f} s')
         return r
 
