@@ -86,52 +86,52 @@ class ArmModel(ABC):
 
 # ------------------------------------------------------------------ compiled kernels
 # The moving frame is R Rz(theta): R (columns: its axes in the base frame) and a pending turn
-# theta about its z axis, carried as (theta, cos theta, sin theta).  Joints about z add to
+# theta about its z axis, carried as (theta, cos_t, sin_t).  Joints about z add to
 # theta instead of multiplying R: a planar arm's directions are then (cos, sin) of the summed
 # angles exactly, and rounding does not build up along a chain of parallel joints.
 
 @inline
-def _turn(R, axis, c, s):
-    """Rotate the frame R about its own ``axis`` by the angle of cosine c, sine s."""
+def _turn(R, axis, cos_t, sin_t):
+    """Rotate the frame R about its own ``axis`` by the angle of cosine cos_t, sine sin_t."""
     i, j = (axis + 1) % 3, (axis + 2) % 3
     for r in range(3):
         ri, rj = R[r, i], R[r, j]
-        R[r, i] = c * ri + s * rj
-        R[r, j] = c * rj - s * ri
+        R[r, i] = cos_t * ri + sin_t * rj
+        R[r, j] = cos_t * rj - sin_t * ri
 
 
 @inline
-def _direction(R, c, s, axis, out):
-    """Write the moving frame's ``axis`` (frame R Rz(theta), c, s of theta) into out."""
+def _direction(R, cos_t, sin_t, axis, out):
+    """Write the moving frame's ``axis`` (frame R Rz(theta), cos_t, sin_t of theta) into out."""
     if axis == 0:
         for r in range(3):
-            out[r] = c * R[r, 0] + s * R[r, 1]
+            out[r] = cos_t * R[r, 0] + sin_t * R[r, 1]
     elif axis == 1:
         for r in range(3):
-            out[r] = c * R[r, 1] - s * R[r, 0]
+            out[r] = cos_t * R[r, 1] - sin_t * R[r, 0]
     else:
         for r in range(3):
             out[r] = R[r, 2]
 
 
 @inline
-def _move(R, theta, c, s, row, q, w):
-    """Apply a ROTATE or JOINT row; a joint's axis before it goes to w.  Return theta, c, s."""
+def _move(R, theta, cos_t, sin_t, row, q, w):
+    """Apply a ROTATE or JOINT row (a joint's axis before it goes to w); return the new turn."""
     op, axis, u, v = int(row[0]), int(row[1]), row[2], row[3]
     if op == JOINT and axis == 2:
-        _direction(R, c, s, 2, w)
+        _direction(R, cos_t, sin_t, 2, w)
         theta += q[int(u)] + v
         return theta, math.cos(theta), math.sin(theta)
     if theta != 0.0:                  # settle the pending turn first
-        _turn(R, 2, c, s)
-        theta, c, s = 0.0, 1.0, 0.0
+        _turn(R, 2, cos_t, sin_t)
+        theta, cos_t, sin_t = 0.0, 1.0, 0.0
     if op == JOINT:
-        _direction(R, c, s, axis, w)
+        _direction(R, cos_t, sin_t, axis, w)
         angle = q[int(u)] + v
         _turn(R, axis, math.cos(angle), math.sin(angle))
     else:
         _turn(R, axis, u, v)
-    return theta, c, s
+    return theta, cos_t, sin_t
 
 
 @jit
@@ -140,15 +140,15 @@ def chain_param_matrix(chain, q, phi):
     m = phi.shape[0]
     phi[:, :] = 0.0
     R, d = np.eye(3), np.empty(3)
-    theta, c, s = 0.0, 1.0, 0.0
+    theta, cos_t, sin_t = 0.0, 1.0, 0.0
     for k in range(chain.shape[0]):
         if chain[k, 0] == TRANSLATE:
-            _direction(R, c, s, int(chain[k, 1]), d)
+            _direction(R, cos_t, sin_t, int(chain[k, 1]), d)
             p, sign = int(chain[k, 2]), chain[k, 3]
             for r in range(m):
                 phi[r, p] += sign * d[r]
         else:
-            theta, c, s = _move(R, theta, c, s, chain[k], q, d)
+            theta, cos_t, sin_t = _move(R, theta, cos_t, sin_t, chain[k], q, d)
 
 
 @jit
@@ -162,28 +162,28 @@ def chain_jacobian(chain, q, a, J):
     steps = np.empty((rows, 3))        # a TRANSLATE row's displacement of the origin
     w = np.empty((rows, 3))            # a JOINT row's axis
     R = np.eye(3)
-    theta, c, s = 0.0, 1.0, 0.0
+    theta, cos_t, sin_t = 0.0, 1.0, 0.0
     for k in range(rows):
         if chain[k, 0] == TRANSLATE:
-            _direction(R, c, s, int(chain[k, 1]), steps[k])
+            _direction(R, cos_t, sin_t, int(chain[k, 1]), steps[k])
             length = chain[k, 3] * a[int(chain[k, 2])]
             for r in range(3):
                 steps[k, r] *= length
         else:
-            theta, c, s = _move(R, theta, c, s, chain[k], q, w[k])
-    s0 = s1 = s2 = 0.0
+            theta, cos_t, sin_t = _move(R, theta, cos_t, sin_t, chain[k], q, w[k])
+    sum0 = sum1 = sum2 = 0.0
     for k in range(rows - 1, -1, -1):
         if chain[k, 0] == TRANSLATE:
-            s0 += steps[k, 0]
-            s1 += steps[k, 1]
-            s2 += steps[k, 2]
+            sum0 += steps[k, 0]
+            sum1 += steps[k, 1]
+            sum2 += steps[k, 2]
         elif chain[k, 0] == JOINT:
             j = int(chain[k, 2])
             w0, w1, w2 = w[k, 0], w[k, 1], w[k, 2]
-            J[0, j] = w1 * s2 - w2 * s1
-            J[1, j] = w2 * s0 - w0 * s2
+            J[0, j] = w1 * sum2 - w2 * sum1
+            J[1, j] = w2 * sum0 - w0 * sum2
             if J.shape[0] > 2:
-                J[2, j] = w0 * s1 - w1 * s0
+                J[2, j] = w0 * sum1 - w1 * sum0
 
 
 @inline
@@ -197,18 +197,19 @@ def chain_rates(chain, q, qdot, a, Y, Jdot):
     """Y_k(q, q_dot) into Y (m x l) and (sum_i dJ/dq_i q_dot_i)(q, a) into Jdot (m x n).
 
     With omega the angular velocity of the moving frame: a length along a frame axis d turns
-    with it, d' = omega x d (a column of Y_k); joint j's column w_j x s_j (s_j the lengths
-    after it) changes at (omega_j x w_j) x s_j + w_j x s_j', omega_j the frame's rate there.
+    with it, d' = omega x d (a column of Y_k); joint j's column w_j x t_j (t_j the sum of the
+    lengths after it) changes at (omega_j x w_j) x t_j + w_j x t_j', omega_j the frame's rate
+    there.
     """
     rows, m = chain.shape[0], Y.shape[0]
     steps, rates = np.zeros((rows, 3)), np.zeros((rows, 3))
     w, wdot = np.empty((rows, 3)), np.empty((rows, 3))
     R, omega, d = np.eye(3), np.zeros(3), np.empty(3)
-    theta, c, s = 0.0, 1.0, 0.0
+    theta, cos_t, sin_t = 0.0, 1.0, 0.0
     Y[:, :] = 0.0
     for k in range(rows):
         if chain[k, 0] == TRANSLATE:
-            _direction(R, c, s, int(chain[k, 1]), d)
+            _direction(R, cos_t, sin_t, int(chain[k, 1]), d)
             p, sign = int(chain[k, 2]), chain[k, 3]
             turning = _cross(omega, sign * d)
             for r in range(m):
@@ -216,7 +217,7 @@ def chain_rates(chain, q, qdot, a, Y, Jdot):
             steps[k] = a[p] * sign * d
             rates[k] = a[p] * turning
         else:
-            theta, c, s = _move(R, theta, c, s, chain[k], q, w[k])
+            theta, cos_t, sin_t = _move(R, theta, cos_t, sin_t, chain[k], q, w[k])
             if chain[k, 0] == JOINT:
                 wdot[k] = _cross(omega, w[k])
                 omega += qdot[int(chain[k, 2])] * w[k]
