@@ -248,3 +248,36 @@ def test_tilted_circle_derivatives_and_start():
     assert p.nearest((0.3, 0.01, 0.5), 0.0) == pytest.approx(0.05, abs=1e-3)
     with pytest.raises(PathError, match='centre of 3'):
         TiltedCircle((0.0, 0.0), 0.1, 1.0)
+
+
+STALE_CHECK = """
+import sys
+sys.path.insert(0, sys.argv[1])
+import callee, caller
+from adaptive_tracker.core.kinematics import refresh_stale_kernels
+if sys.argv[2] == 'refresh':
+    refresh_stale_kernels((caller.g,), (callee,), 'caller.depends')
+print(caller.g(1.0))
+"""
+
+
+def test_a_kernel_is_rebuilt_when_a_kernel_it_calls_changes(tmp_path):
+    """numba's cache sees only a function's own file; refresh_stale_kernels covers the rest."""
+    import subprocess
+    import sys
+    (tmp_path / 'callee.py').write_text(
+        'import numba\n@numba.njit(cache=True)\ndef f(x):\n    return x + 1.0\n')
+    (tmp_path / 'caller.py').write_text(
+        'import numba\nfrom callee import f\n@numba.njit(cache=True)\ndef g(x):\n'
+        '    return f(x)\n')
+
+    def g_of_1(mode):
+        out = subprocess.run([sys.executable, '-c', STALE_CHECK, str(tmp_path), mode],
+                             capture_output=True, text=True, timeout=300, check=True)
+        return float(out.stdout.split()[-1])
+
+    assert g_of_1('refresh') == 2.0                 # compiled, cached, digest recorded
+    (tmp_path / 'callee.py').write_text(
+        'import numba\n@numba.njit(cache=True)\ndef f(x):\n    return x + 2.0\n')
+    assert g_of_1('plain') == 2.0                   # numba alone: the old f, from the cache
+    assert g_of_1('refresh') == 3.0                 # the digest changed: g compiled afresh

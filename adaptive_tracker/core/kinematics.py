@@ -18,7 +18,9 @@ callers (arguments checked, matrices as lists of rows).
 """
 
 from abc import ABC, abstractmethod
+import hashlib
 import math
+import os
 from typing import List, Sequence, Tuple
 
 import numba
@@ -30,6 +32,34 @@ Matrix = List[List[float]]
 jit = numba.njit(cache=True)
 # Small helpers of the kernels, inlined into them (a call passing array views costs more).
 inline = numba.njit(cache=True, inline='always')
+
+
+def refresh_stale_kernels(kernels, dependencies, name: str) -> None:
+    """Drop the cached code of ``kernels`` if a module they call into has changed since.
+
+    numba keys its on-disk cache on each function's own source file only, so a kernel that
+    calls kernels of another file would keep running their old compiled code after an edit
+    there.  The digest of the ``dependencies``' sources is kept beside the cache as ``name``;
+    when it differs, ``recompile()`` (with no compiled signature yet, it flushes the cache)
+    makes the next call compile afresh.  Call it at import, before the kernels run.
+    """
+    digest = hashlib.sha256(b''.join(open(m.__file__, 'rb').read()
+                                     for m in dependencies)).hexdigest()
+    stamp = os.path.join(kernels[0].stats.cache_path, name)
+    try:
+        with open(stamp) as f:
+            if f.read() == digest:
+                return
+    except OSError:
+        pass
+    for kernel in kernels:
+        kernel.recompile()
+    try:
+        os.makedirs(os.path.dirname(stamp), exist_ok=True)
+        with open(stamp, 'w') as f:
+            f.write(digest)
+    except OSError:     # a read-only cache: numba itself falls back to another directory
+        pass
 
 # One row of a chain is (op, axis, u, v); axis 0, 1, 2 is the moving frame's x, y or z.
 TRANSLATE = 0   # along axis by v * a[u]: v = +1 or -1, the sign of the length in the table

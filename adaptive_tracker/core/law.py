@@ -41,6 +41,7 @@ from typing import List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
+from adaptive_tracker.core import filters, kinematics
 from adaptive_tracker.core import params as _params
 from adaptive_tracker.core.filters import high_pass
 from adaptive_tracker.core.kinematics import (
@@ -50,6 +51,7 @@ from adaptive_tracker.core.kinematics import (
     check_vector,
     jit,
     ModelError,
+    refresh_stale_kernels,
     SerialArm,
 )
 from adaptive_tracker.core.paths import Path, PathClock
@@ -510,6 +512,11 @@ def _tick(chain, gains, state, inputs, m, n, l):  # noqa: E741
         v[i] = (x_d_next[i] - x_d[i] + i21 * e[i] + i22 * dx_hat[i]) / h
     sigma, saturated, code = _command(chain, gains, a_hat, q, u, q_ini, K, v)
     return _lyapunov(e, dx_hat, k1, k3), sigma, saturated, code
+
+
+# The compiled tick contains the kinematics and filter kernels it calls: rebuild it when they
+# change (numba checks only this file).
+refresh_stale_kernels((_tick, _command, _moved), (kinematics, filters), 'law.depends')
 
 
 class AdaptiveLaw:
