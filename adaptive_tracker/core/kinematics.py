@@ -21,6 +21,7 @@ from abc import ABC, abstractmethod
 import hashlib
 import math
 import os
+import pathlib
 from typing import List, Sequence, Tuple
 
 import numba
@@ -43,7 +44,7 @@ def refresh_stale_kernels(kernels, dependencies, name: str) -> None:
     when it differs, ``recompile()`` (with no compiled signature yet, it flushes the cache)
     makes the next call compile afresh.  Call it at import, before the kernels run.
     """
-    digest = hashlib.sha256(b''.join(open(m.__file__, 'rb').read()
+    digest = hashlib.sha256(b''.join(pathlib.Path(m.__file__).read_bytes()
                                      for m in dependencies)).hexdigest()
     stamp = os.path.join(kernels[0].stats.cache_path, name)
     try:
@@ -60,6 +61,7 @@ def refresh_stale_kernels(kernels, dependencies, name: str) -> None:
             f.write(digest)
     except OSError:     # a read-only cache: numba itself falls back to another directory
         pass
+
 
 # One row of a chain is (op, axis, u, v); axis 0, 1, 2 is the moving frame's x, y or z.
 TRANSLATE = 0   # along axis by v * a[u]: v = +1 or -1, the sign of the length in the table
