@@ -4,7 +4,7 @@ Four layers, each importing only those below it (``test_package_layout`` checks 
 source):
 
 * :mod:`adaptive_tracker.core`: kinematic models, paths, filters, the law, the parameter table,
-  the plant integration step. numpy at most; no rclpy.
+  the plant integration step. numpy and numba (the compiled law) at most; no rclpy.
 * :mod:`adaptive_tracker.sim`: the offline simulator, Monte-Carlo batches, the continuous-time
   reference, the numpy test oracle, plots. Uses core.
 * :mod:`adaptive_tracker.nodes`: the rclpy nodes, message conversions, node support. Uses core.
