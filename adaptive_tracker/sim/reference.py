@@ -8,7 +8,8 @@ command in the paper's form (26b)-(26c),
     q_dot = J^+ v + (I - J^+ J) K (q_ini - q_mid),   J^+ = J^T (J J^T + mu^2 I)^-1,
 
 where the fast law solves the equivalent w + J^+ (v - J w) once.  The planar kinematics are
-the textbook formulas (cumulative angles, a lower-triangular sum for J); other arm models go
+the textbook formulas (cumulative angles, a lower-triangular sum for J), a DH arm's are
+Spong's and Craig's homogeneous transforms with the geometric Jacobian; other arm models go
 through their own ``param_matrix`` / ``jacobian``.  Nothing here is tuned for speed:
 ``test/test_reference.py`` pins the fast law to it, and ``adaptive_tracker.tools.bench`` times it.
 
@@ -22,7 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
-from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
+from adaptive_tracker.core.kinematics import ArmModel, DHArm, PlanarArm
 from adaptive_tracker.core.law import (
     ErrorModel,
     LawConfig,
@@ -32,7 +33,7 @@ from adaptive_tracker.core.law import (
     Status,
     StepResult,
 )
-from adaptive_tracker.core.paths import Path, ramp
+from adaptive_tracker.core.paths import Path, PathClock
 
 
 def planar_phi(q: np.ndarray) -> np.ndarray:
@@ -46,6 +47,79 @@ def planar_jacobian(q: np.ndarray, a: np.ndarray) -> np.ndarray:
     theta = np.cumsum(q)
     d = np.vstack([-a * np.sin(theta), a * np.cos(theta)])
     return d @ np.tril(np.ones((len(q), len(q))))
+
+
+def _rot_x(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def _shift(x: float = 0.0, z: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    T[0, 3], T[2, 3] = x, z
+    return T
+
+
+def dh_frames(table: dict, q: np.ndarray):
+    """Return the joint axes, the points on them and the flange position of a DH arm.
+
+    The textbook homogeneous transforms (Spong's standard DH, Craig's modified DH) of the
+    table of a :class:`DHArm`; each joint turns about its frame's z axis: z_{i-1} at o_{i-1}
+    in the standard convention, z_i at o_i in the modified one.
+    """
+    T = np.eye(4)
+    axes, points = [], []
+    for i, qi in enumerate(q):
+        theta = qi + table['offset'][i]
+        alpha, a, d = table['alpha'][i], table['a'][i], table['d'][i]
+        if table['convention'] == 'standard':
+            axes.append(T[:3, 2].copy())
+            points.append(T[:3, 3].copy())
+            T = T @ _rot_z(theta) @ _shift(z=d) @ _shift(x=a) @ _rot_x(alpha)
+        else:
+            T = T @ _rot_x(alpha) @ _shift(x=a) @ _rot_z(theta)
+            axes.append(T[:3, 2].copy())
+            points.append(T[:3, 3].copy())
+            T = T @ _shift(z=d)
+    T = T @ _shift(z=table['flange'])
+    return np.array(axes), np.array(points), T[:3, 3].copy()
+
+
+def dh_phi(model: DHArm, q: np.ndarray) -> np.ndarray:
+    """Phi(q), 3 x l: column p is the flange position with length p = 1 and every other 0."""
+    cols = []
+    for key, row in model.param_entries:
+        table = dict(model.table, a=np.zeros(model.n), d=np.zeros(model.n), flange=0.0)
+        value = model.table[key] if key == 'flange' else model.table[key][row]
+        if key == 'flange':
+            table['flange'] = np.sign(value)
+        else:
+            table[key][row] = np.sign(value)
+        cols.append(dh_frames(table, q)[2])
+    return np.array(cols).T
+
+
+def dh_table(model: DHArm, a: np.ndarray) -> dict:
+    """Return the model's DH table with its non-zero lengths replaced by the magnitudes a."""
+    table = dict(model.table, a=np.array(model.table['a'], float),
+                 d=np.array(model.table['d'], float))
+    for (key, row), value in zip(model.param_entries, a):
+        if key == 'flange':
+            table['flange'] = np.sign(model.table['flange']) * value
+        else:
+            table[key][row] = np.sign(table[key][row]) * value
+    return table
+
+
+def dh_jacobian(model: DHArm, q: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """J(q, a), 3 x n: the geometric Jacobian of revolute joints, z_j x (x - o_j)."""
+    axes, points, x = dh_frames(dh_table(model, a), q)
+    return np.cross(axes, x - points).T
 
 
 class ReferenceLaw:
@@ -77,6 +151,7 @@ class ReferenceLaw:
             raise LawError(f'rate_hz must be a finite number > 0, got {rate_hz!r}')
         self.rate_hz = float(rate_hz)
         self.h = 1.0 / self.rate_hz
+        self.clock = PathClock(path)
         self.set_config(config)
         self.reset()
 
@@ -88,6 +163,7 @@ class ReferenceLaw:
         if why:
             raise LawError(why)
         self.config = config
+        self.clock.duration = config.smooth_start_duration if config.smooth_start else 0.0
         self.error_model = ErrorModel(config.k1 * config.k2 + config.k3, config.k1 + config.k2)
         self.nominal = self.error_model.coeffs(self.h)
         self.a_lo = self.a_nominal * (1.0 - config.a_bound_ratio)
@@ -112,9 +188,9 @@ class ReferenceLaw:
 
     def lyapunov(self, e, dx_hat, a_true=None) -> float:
         """V = |Delta x_hat + k1 e|^2 / 2 + k3 |e|^2 / 2 (+ |a - a_hat|^2 / 2)."""
-        e, r = np.asarray(e, float), np.asarray(dx_hat, float)
+        e, dx_hat = np.asarray(e, float), np.asarray(dx_hat, float)
         k1, k3 = self.config.k1, self.config.k3
-        v = 0.5 * float(np.sum((r + k1 * e) ** 2)) + 0.5 * k3 * float(np.sum(e ** 2))
+        v = 0.5 * float(np.sum((dx_hat + k1 * e) ** 2)) + 0.5 * k3 * float(np.sum(e ** 2))
         if a_true is not None:
             v += 0.5 * float(np.sum((np.asarray(a_true, float) - self.a_hat) ** 2))
         return v
@@ -124,24 +200,22 @@ class ReferenceLaw:
         """Phi(q), m x l."""
         if isinstance(self.model, PlanarArm):
             return planar_phi(q)
+        if isinstance(self.model, DHArm):
+            return dh_phi(self.model, q)
         return np.array(self.model.param_matrix(list(q)), dtype=float)
 
     def jacobian(self, q: np.ndarray, a: np.ndarray) -> np.ndarray:
         """J_hat(q, a), m x n."""
         if isinstance(self.model, PlanarArm):
             return planar_jacobian(q, a)
+        if isinstance(self.model, DHArm):
+            return dh_jacobian(self.model, q, a)
         return np.array(self.model.jacobian(list(q), list(a)), dtype=float)
 
     def reference(self, t: float):
-        """Path time s(t), x_d, x_dot_d (the ramp restarts at each priming)."""
-        tau = max(t - self.t_origin, 0.0)
-        if self.config.smooth_start:
-            s, sd, _ = ramp(tau, self.config.smooth_start_duration)
-        else:
-            s, sd = tau, 1.0
-        s += self.s_origin
-        p, dp, _ = self.path.evaluate(s)
-        return s, np.array(p), np.array(dp) * sd
+        """Path time tau(t), x_d, x_dot_d (the ramp restarts at each priming)."""
+        tau, p, dp, _ = self.clock.evaluate(t)
+        return tau, np.array(p), np.array(dp)
 
     # ------------------------------------------------------------------ step
     def step(self, t: float, q, qdot, x, t_q=None, t_x=None) -> StepResult:
@@ -166,7 +240,7 @@ class ReferenceLaw:
             dt = t - self.t_prev
             if not 0.0 < dt <= self.MAX_GAP:     # a clock jump: this tick is one period
                 offset = dt - self.h
-                self.t_origin += offset
+                self.clock.shift(offset)
                 self.t_prev += offset
                 self.t_meas += offset
                 self.history = [(ts + offset, u) for ts, u in self.history]
@@ -210,17 +284,17 @@ class ReferenceLaw:
         if self.resume:
             self.path_time = self.path.nearest(list(x), self.path_time)
             self.resume = False
-        self.t_origin, self.s_origin = t, self.path_time
-        s, xd, vd = self.reference(t)
+        self.clock.restart(t, self.path_time)
+        tau, xd, vd = self.reference(t)
         e = x - xd
         self.t_meas, q_m, x_m = snap
         self.phi_prev = self.phi(q_m)
         self.Z = self.phi_prev.copy()      # low-pass states of Phi and x, started at the input
         self.z = x_m.copy()
-        r = self.jacobian(q, self.a_hat) @ qdot - vd
+        dx_hat = self.jacobian(q, self.a_hat) @ qdot - vd
         self.u = qdot.copy()
         self.status = Status.TRACKING
-        return self._finish(t, q, s, xd, e, r)
+        return self._finish(t, q, tau, xd, e, dx_hat)
 
     def _track(self, t, q, x, dt, snap) -> StepResult:
         c = self.config
@@ -228,8 +302,8 @@ class ReferenceLaw:
             e21, e22, _, _ = self.nominal
         else:
             e21, e22, _, _ = self.error_model.coeffs(dt)
-        r = e21 * self.e + e22 * self.r             # exact step of the error model
-        s, xd, vd = self.reference(t)
+        dx_hat = e21 * self.e + e22 * self.dx_hat   # exact step of the error model
+        tau, xd, vd = self.reference(t)
         e = x - xd
         tm, q_m, x_m = snap
         dtm = tm - self.t_meas
@@ -242,11 +316,11 @@ class ReferenceLaw:
             y = c.lam * (x_m - self.z)
             if c.adaptation:
                 e_m = e if tm == t else x_m - self.reference(tm)[1]
-                self._adapt(phi, W, y, e_m, r, dtm, t - tm)
+                self._adapt(phi, W, y, e_m, dx_hat, dtm, t - tm)
             self.phi_prev, self.t_meas = phi, tm
-        return self._finish(t, q, s, xd, e, r)
+        return self._finish(t, q, tau, xd, e, dx_hat)
 
-    def _adapt(self, phi, W, y, e, r, dt, age) -> None:
+    def _adapt(self, phi, W, y, e, dx_hat, dt, age) -> None:
         """Eq. (26d) over one period, semi-implicit: two (I + c M M^T) solves.
 
         DPhi is stretched over the loop latency: its gain is (1 + age / dt)^2.
@@ -254,7 +328,7 @@ class ReferenceLaw:
         c = self.config
         mm = self.model.m
         dphi = phi - self.phi_prev
-        g = c.k1 * (r + c.k1 * e) + c.k3 * e
+        g = c.k1 * (dx_hat + c.k1 * e) + c.k3 * e
         G = np.eye(mm) + (c.k1 ** 2 + c.k3) * (1.0 + age / dt) ** 2 * dphi @ dphi.T
         a = self.a_hat + dphi.T @ np.linalg.solve(G, g)
         if c.gamma > 0.0:
@@ -263,12 +337,12 @@ class ReferenceLaw:
             a = a - cg * W.T @ np.linalg.solve(G, W @ a - y)
         self.a_hat = np.clip(a, self.a_lo, self.a_hi)
 
-    def _finish(self, t, q, s, xd, e, r) -> StepResult:
+    def _finish(self, t, q, tau, xd, e, dx_hat) -> StepResult:
         """Eqs. (26a)-(26c): J_hat at the predicted midpoint, damped J^+, saturation."""
         c, h = self.config, self.h
         _, _, i21, i22 = self.nominal
-        s_next, xd_next, _ = self.reference(t + h)
-        v = (xd_next - xd + i21 * e + i22 * r) / h
+        tau_next, xd_next, _ = self.reference(t + h)
+        v = (xd_next - xd + i21 * e + i22 * dx_hat) / h
         q_mid = q + 0.5 * h * self.u
         J = self.jacobian(q_mid, self.a_hat)
         sigma = float(np.linalg.svd(J, compute_uv=False)[-1])
@@ -279,13 +353,13 @@ class ReferenceLaw:
             raise LawError('numerical failure in the law step: J_hat is singular and damping '
                            'is 0')
         J_pinv = J.T @ np.linalg.inv(J @ J.T + mu2 * np.eye(len(J)))
-        K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
+        K = repeat_weight(0.5 * (tau + tau_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
         null = np.eye(self.model.n) - J_pinv @ J
         u = J_pinv @ v + null @ (K * (self.q_ini - q_mid))
-        return self._command(t, s, xd, e, r, K, sigma, u)
+        return self._command(t, tau, xd, e, dx_hat, K, sigma, u)
 
-    def _command(self, t, s, xd, e, r, K, sigma, u) -> StepResult:
+    def _command(self, t, tau, xd, e, dx_hat, K, sigma, u) -> StepResult:
         """Scale u to the velocity limit, store the state, build the result."""
         c = self.config
         peak = float(np.max(np.abs(u)))
@@ -294,8 +368,8 @@ class ReferenceLaw:
             u = u * (c.max_joint_velocity / peak)
         self.u = u
         self.history = (self.history + [(t, u)])[-self.HISTORY:]
-        self.t_prev, self.e, self.r = t, e, r
-        self.path_time = s
-        return StepResult(tuple(u.tolist()), tuple(e.tolist()), tuple(r.tolist()),
-                          tuple(self.a_hat.tolist()), self.lyapunov(e, r), K, s,
+        self.t_prev, self.e, self.dx_hat = t, e, dx_hat
+        self.path_time = tau
+        return StepResult(tuple(u.tolist()), tuple(e.tolist()), tuple(dx_hat.tolist()),
+                          tuple(self.a_hat.tolist()), self.lyapunov(e, dx_hat), K, tau,
                           tuple(xd.tolist()), saturated, sigma, self.status)
