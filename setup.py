@@ -17,7 +17,8 @@ setup(
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
-    install_requires=['setuptools', 'numpy'],
+    # mcap / mcap-ros2-support: the recorder and analyze (rosdep keys in package.xml)
+    install_requires=['setuptools', 'numpy', 'PyYAML', 'mcap', 'mcap-ros2-support'],
     extras_require={'plot': ['matplotlib']},
     zip_safe=True,
     maintainer='adaptive_tracker developers',
