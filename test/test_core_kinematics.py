@@ -56,6 +56,16 @@ def test_jacobian_dot_equals_finite_difference(state):
     np.testing.assert_allclose(np.array(arm.jacobian_dot(q, qdot, a)), fd, atol=1e-8)
 
 
+@settings(max_examples=30, deadline=None)
+@given(arm_state())
+def test_joint_positions_start_at_the_base_end_at_fk_and_are_a_apart(state):
+    arm, q, _, a = state
+    p = np.array(arm.joint_positions(q, a))
+    assert p.shape == (arm.n + 1, 2) and not p[0].any()
+    np.testing.assert_allclose(p[-1], arm.fk(q, a), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(p, axis=0), axis=1), a, atol=1e-12)
+
+
 def test_paper_home_pose_is_x_ini():
     x = PlanarArm(4).fk([0, 0, math.pi / 2, 0], [0.3, 0.3, 0.1, 0.2])
     np.testing.assert_allclose(x, [0.6, 0.3], atol=1e-15)    # Sec. 4.1

@@ -120,6 +120,19 @@ class PlanarArm(ArmModel):
         c, s = self._angles(q)
         return [c, s]
 
+    def joint_positions(self, q: Sequence[float], a: Sequence[float]) -> List[Tuple[float, float]]:
+        """Return p_0 = 0 and p_i = p_(i-1) + a_i (cos theta_i, sin theta_i): base to tip.
+
+        The last point is fk(q, a); the figures and the RViz markers draw the arm with them.
+        """
+        check_vector('a', a, self.l)
+        c, s = self._angles(q)
+        out = [(0.0, 0.0)]
+        for ci, si, ai in zip(c, s, a):
+            px, py = out[-1]
+            out.append((px + ai * ci, py + ai * si))
+        return out
+
     def jacobian(self, q, a):
         """Return J(q, a): column j sums a_i (-sin theta_i, cos theta_i) over i >= j."""
         check_vector('a', a, self.l)

@@ -85,11 +85,7 @@ def write_figures(out_dir, runs, rate_hz=1000.0):
     xs = [arm.fk(q, params.PAPER_A_TRUE) for q in card.q]
     ax[0, 0].plot([x[0] for x in xs], [x[1] for x in xs], 'k', lw=1)
     for k in range(0, len(card.q), max(1, len(card.q) // 12)):
-        th, px, py = 0.0, [0.0], [0.0]
-        for qi, ai in zip(card.q[k], params.PAPER_A_TRUE):
-            th += qi
-            px.append(px[-1] + ai * math.cos(th))
-            py.append(py[-1] + ai * math.sin(th))
+        px, py = zip(*arm.joint_positions(card.q[k], params.PAPER_A_TRUE))
         ax[0, 0].plot(px, py, 'b-', alpha=0.3)
     ax[0, 0].set_aspect('equal')
     ax[0, 0].set_title('(a) motion [m]')
