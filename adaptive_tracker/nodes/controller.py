@@ -47,11 +47,13 @@ from rclpy.time import Duration
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import MarkerArray
 
 from adaptive_tracker.core.kinematics import ModelError, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
 from adaptive_tracker.core.paths import make_path, PathError
+from adaptive_tracker.nodes import markers
 from adaptive_tracker.nodes.conversions import (
     f64,
     InputRejected,
@@ -162,6 +164,10 @@ class ControllerNode(Node):
         self._t_last = 0.0
         self._timer = self.create_timer(self._period, self._on_tick)
         self.create_timer(1.0, self._on_diagnostics)
+        # RViz markers (nodes/markers.py) on a timer of their own, off the control tick
+        self._markers = markers.LoopMarkers(self._law.path, v['frame_id'], n)
+        self._pub_markers = self.create_publisher(MarkerArray, '~/markers', 1)
+        self.create_timer(0.1, self._on_markers)
         self.get_logger().info(
             f'{n} joints {list(v["joint_names"])}, {v["rate_hz"]:g} Hz, path {v["path"]} '
             f'(T = {self._law.path.period:.4g} s); waiting for joint_states and ee_pose')
@@ -241,6 +247,7 @@ class ControllerNode(Node):
             return
         received = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
         self._pose = PoseSample(x, received, t_ns)
+        self._markers.trace.add(t_ns, x)
 
     # --------------------------------------------------------------- hot path
     def _on_tick(self) -> None:
@@ -420,6 +427,16 @@ class ControllerNode(Node):
             level=level, name=f'{self.get_name()}: adaptive tracking controller',
             message=message, hardware_id=self.get_fully_qualified_name(),
             values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+    def _on_markers(self) -> None:
+        """Publish the markers at 10 Hz while anyone subscribes: the arm is drawn with a_hat."""
+        if self._pub_markers.get_subscription_count() == 0:
+            return
+        pose, res = self._pose, self._last
+        arm = ()
+        if pose is not None and res is not None and len(self._js_history):
+            arm = (self._js_history.at(pose.stamp_ns)[0], res.a_hat, pose.x)
+        self._pub_markers.publish(self._markers.build(self._clock_ros.now().to_msg(), *arm))
 
     def _on_diagnostics(self) -> None:
         msg = DiagnosticArray()

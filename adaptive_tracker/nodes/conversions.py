@@ -165,6 +165,9 @@ class JointHistory:
         """Forget all samples."""
         self._h.clear()
 
+    def __len__(self) -> int:
+        return len(self._h)
+
     def add(self, t_ns: int, q: Tuple[float, ...], qdot: Tuple[float, ...]) -> None:
         """Store a validated sample (stamps never decrease: the reader ensures it)."""
         self._h.append((t_ns, q, qdot))

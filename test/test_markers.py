@@ -1,0 +1,117 @@
+"""RViz markers on the controller's ``~/markers``, received over real topics in-process."""
+
+import math
+
+from geometry_msgs.msg import PoseStamped
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import Marker, MarkerArray
+
+from adaptive_tracker.core import params
+from adaptive_tracker.nodes.controller import ControllerNode
+from adaptive_tracker.nodes.kinematic_plant import PlantNode
+from adaptive_tracker.nodes.support import make_executor
+from rosutil import spin_until
+
+DEADLINE = 60.0
+DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+@pytest.fixture
+def loop(ctx):
+    """An executor, a probe node that keeps every MarkerArray, and the nodes added to it."""
+    executor = make_executor(ctx)
+    probe = rclpy.create_node('marker_probe', context=ctx)
+    executor.add_node(probe)
+    got = []
+    probe.create_subscription(MarkerArray, '/adaptive_tracker/markers', got.append, 10)
+    nodes = [probe]
+
+    def add(node):
+        nodes.append(node)
+        executor.add_node(node)
+        return node
+
+    try:
+        yield executor, probe, got, add
+    finally:
+        for node in reversed(nodes):
+            node.destroy_node()
+        executor.shutdown()
+
+
+def by_ns(msg, ns, kind=None):
+    found = [m for m in msg.markers if m.ns == ns and (kind is None or m.type == kind)]
+    assert len(found) == 1, (ns, [(m.ns, m.type) for m in msg.markers])
+    return found[0]
+
+
+def circle(s, center=(0.4, 0.3), radius=0.2, omega=2.0):
+    return (center[0] + radius * math.cos(omega * s), center[1] + radius * math.sin(omega * s))
+
+
+def cardioid(s, center=(0.6, 0.2), r=0.1, omega=2.0):
+    w = omega * s
+    return (center[0] + r * (2 * math.sin(w) - math.sin(2 * w)),
+            center[1] + r * (2 * math.cos(w) - math.cos(2 * w)))
+
+
+@pytest.mark.parametrize('overrides, curve', [
+    ({}, circle),
+    ({'path': 'cardioid', 'path_center': [0.6, 0.2], 'path_size': 0.1}, cardioid),
+    ({'path_center': [0.1, -0.2], 'path_size': 0.05, 'path_omega': 4.0},
+     lambda s: circle(s, (0.1, -0.2), 0.05, 4.0)),
+])
+def test_path_strip_is_one_period_of_the_configured_path(loop, overrides, curve):
+    executor, _, got, add = loop
+    add(ControllerNode(context=executor.context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in {'frame_id': 'world', **overrides}.items()]))
+    assert spin_until(executor, lambda: got, DEADLINE), 'no MarkerArray on ~/markers'
+    strip = by_ns(got[-1], 'desired_path')
+    assert strip.type == Marker.LINE_STRIP and strip.header.frame_id == 'world'
+    omega = overrides.get('path_omega', 2.0)
+    n = len(strip.points) - 1
+    assert n >= 100
+    worst = max(math.dist((p.x, p.y), curve(k * 2 * math.pi / omega / n))
+                for k, p in enumerate(strip.points))
+    assert worst < 1e-9, worst
+    assert all(p.z == 0.0 for p in strip.points)
+    # no measurement yet: no arm, no tip, an empty trace
+    assert {m.ns for m in got[-1].markers} == {'desired_path', 'measured_trace'}
+    assert not by_ns(got[-1], 'measured_trace').points
+
+
+def test_trace_and_arm_come_from_the_measurements_and_a_hat(loop):
+    executor, probe, got, add = loop
+    poses, a_hats = set(), []
+    probe.create_subscription(
+        Float64MultiArray, 'link_length_estimate', lambda m: a_hats.append(tuple(m.data)), DEEP)
+    probe.create_subscription(
+        PoseStamped, 'ee_pose', lambda m: poses.add((m.pose.position.x, m.pose.position.y)),
+        DEEP)
+    add(PlantNode(context=executor.context))
+    add(ControllerNode(context=executor.context))
+
+    def traced():
+        return got and len(by_ns(got[-1], 'measured_trace').points) >= 50 and any(
+            m.ns == 'estimated_arm' for m in got[-1].markers)
+
+    assert spin_until(executor, traced, DEADLINE), 'the loop did not run long enough'
+    msg = got[-1]
+    trace = by_ns(msg, 'measured_trace').points
+    assert len(trace) <= 151
+    assert all((p.x, p.y) in poses for p in trace)          # measured samples, as published
+    tip = by_ns(msg, 'measured_tip').pose.position
+    assert (tip.x, tip.y) in poses
+    arm = by_ns(msg, 'estimated_arm', Marker.LINE_STRIP).points
+    joints = by_ns(msg, 'estimated_arm', Marker.SPHERE_LIST).points
+    assert [(p.x, p.y) for p in arm] == [(p.x, p.y) for p in joints]
+    assert len(arm) == len(params.DEFAULT_JOINTS) + 1 and (arm[0].x, arm[0].y) == (0.0, 0.0)
+    lengths = [math.dist((a.x, a.y), (b.x, b.y)) for a, b in zip(arm, arm[1:])]
+    # drawn with an a_hat the controller published (the one of its last step)
+    assert min(max(abs(u - v) for u, v in zip(lengths, a)) for a in a_hats) < 1e-9
+    # the estimated arm ends near the measured tip: the model error fk(q, a_hat) - x
+    assert math.dist((arm[-1].x, arm[-1].y), (tip.x, tip.y)) < 0.05
