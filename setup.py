@@ -32,6 +32,7 @@ setup(
             'controller = adaptive_tracker.nodes.controller:main',
             'plant = adaptive_tracker.nodes.kinematic_plant:main',
             'demo = adaptive_tracker.tools.demo:main',
+            'recorder = adaptive_tracker.tools.recorder:main',
         ],
     },
 )

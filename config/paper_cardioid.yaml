@@ -42,3 +42,13 @@ kinematic_plant:
     delay: 0.0
     dropout: 0.0
     seed: 0
+
+recorder:
+  ros__parameters:
+    output: .
+    topics: ['joint_states', 'ee_pose', 'joint_velocity_commands', 'link_length_estimate',
+             'tracking_error', 'desired_pose', '/diagnostics']
+    max_file_size_mb: 0.0
+    compression: zstd
+    flush_period: 1.0
+    params_file: ''

@@ -1,4 +1,4 @@
-# The paper's setup (Xu & Zhou, Sec. 4.1-4.2: circle), for both nodes:
+# The paper's setup (Xu & Zhou, Sec. 4.1-4.2: circle), for the plant, the controller and the recorder:
 #   --ros-args --params-file config/paper_setup.yaml
 # Every value equals the default in adaptive_tracker/core/params.py (checked by
 # test/test_params_table.py); see README.md for units, ranges and meanings.
@@ -45,3 +45,13 @@ kinematic_plant:
     delay: 0.0
     dropout: 0.0
     seed: 0
+
+recorder:
+  ros__parameters:
+    output: .
+    topics: ['joint_states', 'ee_pose', 'joint_velocity_commands', 'link_length_estimate',
+             'tracking_error', 'desired_pose', '/diagnostics']
+    max_file_size_mb: 0.0
+    compression: zstd
+    flush_period: 1.0
+    params_file: ''

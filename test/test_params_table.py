@@ -79,12 +79,18 @@ def test_readme_parameter_tables_are_exactly_the_generated_ones():
 
 
 @pytest.mark.parametrize('node_name', sorted(params.TABLES))
-def test_node_declares_exactly_the_table(ctx, node_name):
+def test_node_declares_exactly_the_table(ctx, tmp_path, node_name):
+    from rclpy.parameter import Parameter
+
     from adaptive_tracker.nodes.controller import ControllerNode
     from adaptive_tracker.nodes.kinematic_plant import PlantNode
+    from adaptive_tracker.tools.recorder import RecorderNode
 
-    node = {'adaptive_tracker': ControllerNode, 'kinematic_plant': PlantNode}[node_name](
-        context=ctx)
+    # the recorder's default output is the working directory: record into tmp_path instead
+    overrides = {'output': str(tmp_path)} if node_name == 'recorder' else {}
+    node = {'adaptive_tracker': ControllerNode, 'kinematic_plant': PlantNode,
+            'recorder': RecorderNode}[node_name](
+        context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
     try:
         table = params.TABLES[node_name]
         declared = set(node.list_parameters([], 0).names) - FOREIGN
@@ -105,7 +111,8 @@ def test_node_declares_exactly_the_table(ctx, node_name):
             if s.choices:
                 assert all(c in d.additional_constraints for c in s.choices)
             value = node.get_parameter(s.name).value
-            assert same(list(value) if s.kind.endswith('[]') else value, s.default), s.name
+            want = overrides.get(s.name, s.default)
+            assert same(list(value) if s.kind.endswith('[]') else value, want), s.name
     finally:
         node.destroy_node()
 

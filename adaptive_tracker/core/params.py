@@ -149,9 +149,30 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
     P('dropout', 0.0, 'Probability that a measurement is not published', '', 0.0, 1.0),
     P('seed', 0, 'Seed of the noise and dropout generator', '', 0, 2**31 - 1),
 )
+
+#: The loop's topics, relative like the nodes' own names (a namespace moves them all).
+LOOP_TOPICS = ('joint_states', 'ee_pose', 'joint_velocity_commands', 'link_length_estimate',
+               'tracking_error', 'desired_pose', '/diagnostics')
+
+RECORDER_PARAMS: Sequence[ParamSpec] = (
+    P('output', '.', 'MCAP file to write (a name ending in .mcap), or a directory, created if '
+      'needed, that gets recorder_YYYYmmdd-HHMMSS.mcap', read_only=True),
+    P('topics', LOOP_TOPICS, 'Topics to record; name:pkg/msg/Type sets the type, otherwise it '
+      "comes from the loop's own table or, once a publisher appears, from the graph",
+      read_only=True),
+    P('max_file_size_mb', 0.0, 'Start a new file (NAME_1.mcap, NAME_2.mcap, ...) once this '
+      'size is reached; 0: one file', 'MB', 0.0, 1e6, read_only=True),
+    P('compression', 'zstd', 'Chunk compression', choices=('zstd', 'lz4', 'none'),
+      read_only=True),
+    P('flush_period', 1.0, 'Close the chunk in progress and write it this often: a killed '
+      'recorder loses at most this much', 's', 0.05, 60.0, read_only=True),
+    P('params_file', '', 'Parameter file attached to the recording, from which analyze '
+      'takes the loop parameters; empty: none', read_only=True),
+)
 del P
 
-TABLES = {'adaptive_tracker': CONTROLLER_PARAMS, 'kinematic_plant': PLANT_PARAMS}
+TABLES = {'adaptive_tracker': CONTROLLER_PARAMS, 'kinematic_plant': PLANT_PARAMS,
+          'recorder': RECORDER_PARAMS}
 
 
 def spec(table: Sequence[ParamSpec], name: str) -> ParamSpec:

@@ -150,6 +150,11 @@ def declare_table(node, table: Sequence[ParamSpec]) -> Dict[str, Any]:
     return values
 
 
+def events_executor() -> bool:
+    """Return True unless ``ADAPTIVE_TRACKER_EXECUTOR=single`` asks for the single-threaded one."""
+    return os.environ.get('ADAPTIVE_TRACKER_EXECUTOR', 'events') != 'single'
+
+
 def make_executor(context=None):
     """Return the executor the node processes spin: rclpy's EventsExecutor by default.
 
@@ -158,7 +163,7 @@ def make_executor(context=None):
     97 % against 46 %. On a loaded machine the difference decides whether ticks are late.
     ``ADAPTIVE_TRACKER_EXECUTOR=single`` selects the SingleThreadedExecutor.
     """
-    if os.environ.get('ADAPTIVE_TRACKER_EXECUTOR', 'events') == 'single':
+    if not events_executor():
         return SingleThreadedExecutor(context=context)
     from rclpy.experimental import EventsExecutor
     return EventsExecutor(context=context)

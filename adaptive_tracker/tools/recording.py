@@ -32,11 +32,10 @@ import struct
 import time
 from typing import Any, Callable, Dict, Iterable, List, Optional, Tuple
 
-from mcap.exceptions import EndOfFile, InvalidMagic, McapError
+from mcap.exceptions import EndOfFile, InvalidMagic
 from mcap.records import Attachment, Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
-import zstandard
 
 PROFILE = 'ros2'
 ROS_DISTRO = 'jazzy'            # the rosbag2 metadata record: tells readers the QoS format
@@ -214,6 +213,11 @@ class McapSink:
         self._stream.close()
         self._writer = None
 
+    @property
+    def closed(self) -> bool:
+        """Return True once :meth:`close` finished the last file."""
+        return self._writer is None
+
     def close(self) -> None:
         """Write summary and footer and close the file (idempotent)."""
         if self._writer is not None:
@@ -225,10 +229,6 @@ class McapSink:
 #: cut of a test file, for zstd, lz4 and uncompressed chunks): a short read of a field or of
 #: the padding. A cut chunk is never decompressed, so it costs no more than its messages.
 TRUNCATED = (EndOfFile, struct.error)
-#: What it raises on damaged bytes (flipped bytes in a test file showed these): a chunk CRC
-#: that does not match, a zstd or lz4 frame (RuntimeError) that does not decode, a length
-#: field gone huge.
-DAMAGED = (McapError, ValueError, MemoryError, RuntimeError, zstandard.ZstdError)
 
 
 @dataclass
@@ -285,7 +285,9 @@ def _read_one(path: Path, rec: Recording, keep: Callable[[str], bool]) -> None:
                 raise RecordingError(f'{path} is not an MCAP file') from None
             except TRUNCATED:
                 break                    # the file ends inside a record: keep what came before
-            except DAMAGED as err:
+            except Exception as err:
+                # Anything else from the library means damaged bytes: flipped bytes in a test
+                # file gave a chunk CRC mismatch, zstd and lz4 frame errors, a huge length.
                 raise RecordingError(f'{path} is damaged: {err}') from None
             if isinstance(r, Message):
                 ch = channels.get(r.channel_id)
