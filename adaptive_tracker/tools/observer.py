@@ -12,6 +12,8 @@ import math
 import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from adaptive_tracker.nodes.conversions import stamp_ns
+
 
 # ------------------------------------------------------------------------- path time
 class PathTimer:
@@ -75,26 +77,72 @@ def path_times(path, desired: Sequence[Tuple[int, Tuple[float, float]]]) -> List
 # -------------------------------------------------------------------------- recorder
 @dataclass
 class Record:
-    """What the recorder collected (stamps in ns)."""
+    """What the recorder collected (stamps in ns), filled by the ``add_*`` methods.
+
+    ``a_hats`` and ``commands`` pair each value with the number of ``desired_pose`` samples
+    received before it: the controller publishes command, a_hat and desired_pose in that
+    order each tick, so entry (k, v) belongs to the tick of ``desired[k]``. Messages may be
+    live rclpy messages or ones decoded from a recording (same fields).
+    """
 
     desired: List[Tuple[int, Tuple[float, float]]] = field(default_factory=list)
     pose: Dict[int, Tuple[float, float]] = field(default_factory=dict)
     joints: Dict[int, Tuple[float, ...]] = field(default_factory=dict)
     joint_velocity: Optional[Tuple[float, ...]] = None
     a_hat: Optional[Tuple[float, ...]] = None
+    a_hats: List[Tuple[int, Tuple[float, ...]]] = field(default_factory=list)
     command: Optional[Tuple[float, ...]] = None
+    commands: List[Tuple[int, Tuple[float, ...]]] = field(default_factory=list)
     n_commands: int = 0
     diagnostics: Dict[str, object] = field(default_factory=dict)
+
+    def add_desired(self, msg) -> None:
+        """Add a ``desired_pose``."""
+        p = msg.pose.position
+        self.desired.append((stamp_ns(msg.header.stamp), (p.x, p.y)))
+
+    def add_pose(self, msg) -> None:
+        """Add an ``ee_pose``."""
+        self.pose[stamp_ns(msg.header.stamp)] = (msg.pose.position.x, msg.pose.position.y)
+
+    def add_joints(self, msg, joint_names: Sequence[str]) -> None:
+        """Add a ``joint_states``, positions in ``joint_names`` order (others are skipped)."""
+        if len(msg.position) != len(msg.name):
+            return
+        where = {n: i for i, n in enumerate(msg.name)}
+        try:
+            idx = [where[n] for n in joint_names]
+        except KeyError:
+            return
+        self.joints[stamp_ns(msg.header.stamp)] = tuple(msg.position[i] for i in idx)
+        if len(msg.velocity) == len(msg.name):
+            self.joint_velocity = tuple(msg.velocity[i] for i in idx)
+
+    def add_a_hat(self, msg) -> None:
+        """Add a ``link_length_estimate``."""
+        self.a_hat = tuple(msg.data)
+        self.a_hats.append((len(self.desired), self.a_hat))
+
+    def add_command(self, msg) -> None:
+        """Add a ``joint_velocity_commands``."""
+        self.command = tuple(msg.data)
+        self.commands.append((len(self.desired), self.command))
+        self.n_commands += 1
+
+    def add_diagnostics(self, msg) -> None:
+        """Keep the newest status of each name: (level, message, {key: value})."""
+        for st in msg.status:
+            self.diagnostics[st.name] = (
+                st.level, st.message, {kv.key: kv.value for kv in st.values})
 
 
 class Recorder:
     """Subscriptions on an rclpy node that record the loop's topics.
 
-    Every sample of ``desired_pose``, ``ee_pose`` and ``joint_states`` (reliable, deep
-    queues); only the newest ``link_length_estimate`` and ``joint_velocity_commands``
-    (reliable keep-last-1: the final value always arrives) and ``/diagnostics``.
-    :meth:`standalone` makes its own Context, node and executor (the demo); the node tests
-    attach one to a node of theirs.
+    Every sample of ``desired_pose``, ``ee_pose``, ``joint_states``, ``link_length_estimate``
+    and ``joint_velocity_commands`` (reliable, deep queues: the final command always
+    arrives), and ``/diagnostics``. :meth:`standalone` makes its own Context, node and
+    executor (the demo); the node tests attach one to a node of theirs.
     """
 
     def __init__(self, node, executor, joint_names: Optional[Sequence[str]] = None,
@@ -128,50 +176,18 @@ class Recorder:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        from adaptive_tracker.nodes.conversions import stamp_ns
-
         rec = self.record
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        last = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         node = self.node
-
-        def on_desired(msg):
-            p = msg.pose.position
-            rec.desired.append((stamp_ns(msg.header.stamp), (p.x, p.y)))
-
-        def on_pose(msg):
-            rec.pose[stamp_ns(msg.header.stamp)] = (msg.pose.position.x, msg.pose.position.y)
-
-        def on_joints(msg):
-            if len(msg.position) != len(msg.name):
-                return
-            where = {n: i for i, n in enumerate(msg.name)}
-            try:
-                idx = [where[n] for n in self.joint_names]
-            except KeyError:
-                return
-            rec.joints[stamp_ns(msg.header.stamp)] = tuple(msg.position[i] for i in idx)
-            if len(msg.velocity) == len(msg.name):
-                rec.joint_velocity = tuple(msg.velocity[i] for i in idx)
-
-        def on_command(msg):
-            rec.command = tuple(msg.data)
-            rec.n_commands += 1
-
-        def on_diag(msg):
-            for st in msg.status:
-                rec.diagnostics[st.name] = (
-                    st.level, st.message, {kv.key: kv.value for kv in st.values})
-
-        node.create_subscription(PoseStamped, 'desired_pose', on_desired, deep)
-        node.create_subscription(PoseStamped, 'ee_pose', on_pose, deep)
-        node.create_subscription(JointState, 'joint_states', on_joints, deep)
-        node.create_subscription(
-            Float64MultiArray, 'link_length_estimate',
-            lambda m: setattr(rec, 'a_hat', tuple(m.data)), last)
-        node.create_subscription(Float64MultiArray, 'joint_velocity_commands', on_command,
-                                 last)
-        node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+        node.create_subscription(PoseStamped, 'desired_pose', rec.add_desired, deep)
+        node.create_subscription(PoseStamped, 'ee_pose', rec.add_pose, deep)
+        node.create_subscription(JointState, 'joint_states',
+                                 lambda m: rec.add_joints(m, self.joint_names), deep)
+        node.create_subscription(Float64MultiArray, 'link_length_estimate', rec.add_a_hat,
+                                 deep)
+        node.create_subscription(Float64MultiArray, 'joint_velocity_commands',
+                                 rec.add_command, deep)
+        node.create_subscription(DiagnosticArray, '/diagnostics', rec.add_diagnostics, 10)
 
     def path_time(self) -> float:
         """Return the path time of the newest ``desired_pose`` (-inf before the first)."""
@@ -250,16 +266,25 @@ class Recorder:
 
 
 # --------------------------------------------------------------------------- metrics
-def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Sequence[float],
-                 periods: int) -> Dict[str, object]:
+def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Sequence[float]],
+                 periods: int, end: Optional[float] = None) -> Dict[str, object]:
     """Return the metrics of ``simulate.metrics`` from a live record.
 
     Each ``desired_pose`` sample (stamp, x_d) is paired with the ``ee_pose`` of the same
-    stamp; q(NT) is the joint state at the first sample whose path time is >= N T.
+    stamp; q(NT) is the joint state at the first sample whose path time is >= N T. With
+    ``end`` (path time, s) the record stops at the first sample at or past it, and a_hat is
+    the one of that tick, so a run measured live and its recording give the same figures.
+    ``a_true`` None: the truth is unknown and ``a_err`` is nan.
     """
     T = path.period
     s_all = path_times(path, rec.desired)
-    samples = [(s, rec.pose[t], xd) for (t, xd), s in zip(rec.desired, s_all) if t in rec.pose]
+    desired = rec.desired
+    a = rec.a_hat
+    if end is not None:
+        k_end = next((k for k, s in enumerate(s_all) if s >= end - 1e-9), len(s_all) - 1)
+        desired, s_all = desired[:k_end + 1], s_all[:k_end + 1]
+        a = next((v for k, v in reversed(rec.a_hats) if k <= k_end), a)
+    samples = [(s, rec.pose[t], xd) for (t, xd), s in zip(desired, s_all) if t in rec.pose]
     if not samples:
         raise RuntimeError('no desired_pose sample matched an ee_pose stamp')
     e = [(x[0] - xd[0], x[1] - xd[1]) for _, x, xd in samples]
@@ -268,18 +293,19 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Sequence[flo
     q_err = []
     stamps = sorted(rec.joints)
     for n in range(1, periods + 1):
-        hit = next((t for (t, _), s in zip(rec.desired, s_all) if s >= n * T - 1e-9), None)
+        hit = next((t for (t, _), s in zip(desired, s_all) if s >= n * T - 1e-9), None)
         if hit is None or not stamps:
             q_err.append(float('nan'))
             continue
         t_q = hit if hit in rec.joints else min(stamps, key=lambda t: abs(t - hit))
         q_err.append(math.dist(rec.joints[t_q], q_ini))
-    a = rec.a_hat or (float('nan'),) * len(a_true)
+    n_links = len(a) if a else len(a_true or ())
+    a = a or (float('nan'),) * n_links
     return {
         'max_ex': max(abs(v[0]) for v in e), 'max_ey': max(abs(v[1]) for v in e),
         'max_e': max(en), 'max_e_after': max(after) if after else float('nan'),
         'rms_e': math.sqrt(sum(v * v for v in en) / len(en)), 'q_err_NT': q_err,
-        'a_hat': tuple(a), 'a_err': math.dist(a, a_true),
-        'samples': len(samples), 'desired_samples': len(rec.desired),
+        'a_hat': tuple(a), 'a_err': math.dist(a, a_true) if a_true else float('nan'),
+        'samples': len(samples), 'desired_samples': len(desired),
         'path_time': s_all[-1],
     }
