@@ -33,6 +33,7 @@ setup(
             'plant = adaptive_tracker.nodes.kinematic_plant:main',
             'demo = adaptive_tracker.tools.demo:main',
             'recorder = adaptive_tracker.tools.recorder:main',
+            'analyze = adaptive_tracker.tools.analyze:main',
         ],
     },
 )

@@ -12,7 +12,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
-EXECUTABLES = ('simulate', 'controller', 'plant', 'demo', 'recorder')
+EXECUTABLES = ('simulate', 'controller', 'plant', 'demo', 'recorder', 'analyze')
 #: Which layer may import which (docs: adaptive_tracker/__init__.py).
 LAYERS = {
     'core': set(),

@@ -1,12 +1,15 @@
 """The ``recorder`` node: a live loop into MCAP, read back with mcap-ros2-support.
 
 In-process: plant, controller, recorder and a probe that counts every message it receives,
-in one executor, for 1.25 circle periods (about 4 s of wall time). As processes: the
+in one executor, for 1.25 circle periods (about 4 s of wall time); ``analyze`` on the file
+gives the observer's figures. As processes: the
 installed ``recorder`` executable stopped by SIGINT, SIGTERM or SIGKILL while the test
 publishes. The files are read with ``mcap_ros2.reader.read_ros2_messages``, not with the
 package's own reader.
 """
 
+import contextlib
+import io
 import os
 from pathlib import Path
 import signal
@@ -26,8 +29,8 @@ from adaptive_tracker.core.paths import make_path
 from adaptive_tracker.nodes.controller import ControllerNode
 from adaptive_tracker.nodes.kinematic_plant import PlantNode
 from adaptive_tracker.nodes.support import ConfigError, make_executor
-from adaptive_tracker.tools import recording
-from adaptive_tracker.tools.observer import PathTimer, Recorder
+from adaptive_tracker.tools import analyze, recording
+from adaptive_tracker.tools.observer import live_metrics, PathTimer, Recorder
 from adaptive_tracker.tools.recorder import KNOWN_TYPES, RecorderNode
 from rosutil import spin_until
 
@@ -36,6 +39,8 @@ with warnings.catch_warnings():          # the module warns that it is deprecate
     from mcap_ros2.reader import read_ros2_messages
 
 CIRCLE = make_path('circle')
+PARAMS = Path(__file__).resolve().parents[1] / 'config' / 'paper_setup.yaml'
+KEYS = ('max_ex', 'max_ey', 'max_e', 'max_e_after', 'rms_e', 'a_err')
 DEADLINE = 60.0
 DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 SCHEMAS = {f'/{t.lstrip("/")}': KNOWN_TYPES[t.lstrip('/')] for t in params.LOOP_TOPICS}
@@ -64,7 +69,8 @@ def loop(ctx, tmp_path):
     lp = Loop()
     lp.executor, lp.path = executor, tmp_path / 'run.mcap'
     lp.recorder = add(RecorderNode(context=ctx, parameter_overrides=[
-        Parameter('output', value=str(lp.path)), Parameter('flush_period', value=0.5)]))
+        Parameter('output', value=str(lp.path)), Parameter('flush_period', value=0.5),
+        Parameter('params_file', value=str(PARAMS))]))
     probe = add(rclpy.create_node('count_probe', context=ctx))
     lp.counts = {t: 0 for t in SCHEMAS}
     for topic, type_name in SCHEMAS.items():
@@ -134,6 +140,29 @@ def test_live_loop_recording_reads_back_with_every_topic_schema_count_and_stamp(
             assert all(b > a if strictly else b >= a for a, b in zip(stamps, stamps[1:]))
     # (how many there are depends on the load: the one executor serves all four nodes)
     assert min(len(v) for k, v in by_topic.items() if k != '/diagnostics') > 500
+
+    # analyze: the figures of the live observer, from the file, over the first period
+    live = live_metrics(lp.observer.record, CIRCLE, params.PAPER_Q_INI, params.PAPER_A_TRUE, 1,
+                        end=CIRCLE.period)
+    got, _, info = analyze.analyze([lp.path], periods=1)
+    assert info['params_from'] == 'the attached params.yaml'
+    assert info['a_true'] == params.PAPER_A_TRUE
+    for key in KEYS + ('q_err_NT',):
+        a, b = (live[key], got[key]) if key != 'q_err_NT' else (live[key][0], got[key][0])
+        print(f'{key}: live {a:.6g}, analyze {b:.6g}')
+        assert abs(a - b) <= 0.05 * abs(a), key
+
+    # a cut copy: a warning first, then the figures of what is complete
+    data = lp.path.read_bytes()
+    cut = lp.path.with_name('cut.mcap')
+    cut.write_bytes(data[:int(0.8 * len(data))])
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = analyze.main([str(cut), '--periods', '1', '--out', str(lp.path.parent)])
+    text = out.getvalue()
+    assert code == 0, err.getvalue()
+    assert text.startswith('analyze: WARNING: ') and 'was not finished' in text.splitlines()[0]
+    assert 'max |e| after T [mm]' in text and (lp.path.parent / 'cut.png').is_file()
 
 
 # ---------------------------------------------------------------------- processes

@@ -161,21 +161,25 @@ ROWS = (('max_ex', 'max |e_x|', 'mm', 1e3), ('max_ey', 'max |e_y|', 'mm', 1e3),
         ('rms_e', 'RMS |e|', 'mm', 1e3))
 
 
-def format_comparison(live: Dict, offline: Dict) -> str:
-    """Render live and offline metrics side by side."""
-    lines = [f'{"":22} {"live":>12} {"offline":>12}']
+def format_table(columns: Dict[str, Dict]) -> str:
+    """Render {column label: metrics} side by side (the demo's table; analyze's too)."""
+    ms = list(columns.values())
+    lines = [f'{"":22}' + ''.join(f' {c:>12}' for c in columns)]
     for key, label, unit, k in ROWS:
-        name = f'{label} [{unit}]'
-        lines.append(f'{name:22} {live[key] * k:12.4f} {offline[key] * k:12.4f}')
+        lines.append(f'{f"{label} [{unit}]":22}' + ''.join(f' {m[key] * k:12.4f}' for m in ms))
     for n in range(3):
-        lv = (list(live['q_err_NT']) + [math.nan] * 3)[n]
-        ov = (list(offline['q_err_NT']) + [math.nan] * 3)[n]
-        lines.append(f'{f"|q({n + 1}T) - q_ini| [rad]":22} {lv:12.3e} {ov:12.3e}')
-    lines.append(f'{"|a_hat - a| [m]":22} {live["a_err"]:12.5f} {offline["a_err"]:12.5f}')
-    for label, m in (('live', live), ('offline', offline)):
+        lines.append(f'{f"|q({n + 1}T) - q_ini| [rad]":22}' + ''.join(
+            f' {(list(m["q_err_NT"]) + [math.nan] * 3)[n]:12.3e}' for m in ms))
+    lines.append(f'{"|a_hat - a| [m]":22}' + ''.join(f' {m["a_err"]:12.5f}' for m in ms))
+    for label, m in columns.items():
         lines.append(f'a_hat {label:8} [m]    [' + ', '.join(f'{v:.5f}' for v in m['a_hat']) +
                      ']')
     return '\n'.join(lines)
+
+
+def format_comparison(live: Dict, offline: Dict) -> str:
+    """Render live and offline metrics side by side."""
+    return format_table({'live': live, 'offline': offline})
 
 
 def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: int) -> Dict:
