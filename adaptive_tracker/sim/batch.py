@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import math
 import sys
 import time
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Callable, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -32,6 +32,7 @@ from adaptive_tracker.core.law import (
     stable_rate_range,
 )
 from adaptive_tracker.core.paths import make_path, ramp
+from adaptive_tracker.sim.progress import Progress
 
 
 def paper_arm(n: int) -> Tuple[Tuple[float, ...], Tuple[float, ...], Tuple[float, ...]]:
@@ -99,12 +100,14 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
               config: Optional[LawConfig] = None,
               a_nominal: Sequence[float] = params.PAPER_A_NOMINAL,
               q_ini: Sequence[float] = params.PAPER_Q_INI, settle: Optional[float] = None,
-              record: bool = False, path=None) -> BatchResult:
+              record: bool = False, path=None,
+              progress: Optional[Callable[[float], None]] = None) -> BatchResult:
     """Simulate one closed loop per row of ``a_true`` (N x l) until path time ``periods`` T.
 
     Arguments mean what they mean for :func:`adaptive_tracker.sim.simulate.run`; ``settle``
     (s of path time, default: one period, or half of it for a one-period run) is where
-    ``max_e_after`` starts; ``record`` keeps the per-tick traces (memory K x N x n).
+    ``max_e_after`` starts; ``record`` keeps the per-tick traces (memory K x N x n);
+    ``progress`` is called with the fraction of the path time done, every 100 ticks.
     """
     a_true = np.atleast_2d(np.asarray(a_true, dtype=float))
     n_runs, n = a_true.shape
@@ -232,6 +235,8 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
                 rec['K'].append(K)
             if s >= end - 1e-9:
                 break
+            if progress is not None and len(ts) % 100 == 0:
+                progress(s / end)
             u = u_new
             phi0, phi1, e_prev, t_prev = cos, sin, e, t
             q = q + u * h
@@ -288,12 +293,15 @@ def main(argv=None) -> int:
     ap.add_argument('--seed', type=int, default=0)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
+    bar = Progress(100, f'batch of {args.runs} runs:')
     try:
         res = monte_carlo(args.runs, args.spread, args.seed, path_name=args.path,
-                          periods=args.periods, rate_hz=args.rate)
+                          periods=args.periods, rate_hz=args.rate, progress=bar.fraction)
     except LawError as err:
         print(f'batch: {err}', file=sys.stderr)
         return 2
+    finally:
+        bar.close()
     wall = time.perf_counter() - t0
     print(f'Monte-Carlo batch: {args.path}, {args.rate:g} Hz, {args.periods:g} period(s), '
           f'a_true within +-{args.spread:.0%} of {list(params.PAPER_A_TRUE)}; {wall:.2f} s')

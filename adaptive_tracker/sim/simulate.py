@@ -20,6 +20,7 @@ from adaptive_tracker.core.paths import make_path
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.sim import plots
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
+from adaptive_tracker.sim.progress import Progress
 
 
 @dataclass
@@ -168,25 +169,37 @@ def format_table(rows) -> str:
     return '\n'.join(lines)
 
 
-def report() -> str:
-    """Return the extra tables of docs/results.md: rates, smooth start, Euler, faults."""
+REPORT_CASES = 30   # simulations report() runs: 8 rates, 4 smooth starts, 8 Euler, 10 faults
+
+
+def report(progress: Optional[Progress] = None) -> str:
+    """Return the extra tables of docs/results.md: rates, smooth start, Euler, faults.
+
+    ``progress`` (REPORT_CASES steps) is told about each simulation as it starts.
+    """
+    step = progress.step if progress else (lambda what: None)
     lines = ['Rate sweep (adaptation and repeatability on, smooth start off; mm, rad)',
              f'{"path":9} {"rate Hz":>8} {"max|e|":>8} {"after T":>8} {"max|q(NT)-qi|":>14}']
     for p in ('circle', 'cardioid'):
         for rate in (100.0, 250.0, 500.0, 1000.0):
+            step(f'{p} at {rate:g} Hz')
             m = run_case(p, rate_hz=rate)
             lines.append(f'{p:9} {rate:8g} {m["max_e"] * 1e3:8.4f} '
                          f'{m["max_e_after"] * 1e3:8.4f} {max(m["q_err_NT"]):14.2e}')
     lines += ['', 'Smooth start at 1 kHz: whole-run peak |e| (mm) without -> with',
               f'{"path":9} {"paper":>8} {"smooth":>8} {"after T paper":>14} {"smooth":>8}']
     for p in ('circle', 'cardioid'):
-        a, b = run_case(p), run_case(p, smooth_start=True)
+        step(f'{p}, paper start')
+        a = run_case(p)
+        step(f'{p}, smooth start')
+        b = run_case(p, smooth_start=True)
         lines.append(f'{p:9} {a["max_e"] * 1e3:8.4f} {b["max_e"] * 1e3:8.4f} '
                      f'{a["max_e_after"] * 1e3:14.4f} {b["max_e_after"] * 1e3:8.4f}')
     lines += ['', 'Naive discretisation: forward Euler of (26b), (26d), command held '
               '(repeatability off)', f'{"path":9} {"rate Hz":>8}  result']
     for p in ('circle', 'cardioid'):
         for rate in (250.0, 500.0, 1000.0, 2000.0):
+            step(f'{p}, forward Euler at {rate:g} Hz')
             law = ContinuousLaw(make_path(p), params.PAPER_A_TRUE, params.PAPER_A_NOMINAL,
                                 params.PAPER_Q_INI, LawConfig.paper(repeatability=False))
             t, e = simulate_euler_held(law, 3 * law.path.period, rate)
@@ -203,6 +216,7 @@ def report() -> str:
                          ('noise', Faults(noise_joint_std=1e-4, noise_ee_std=1e-4)),
                          ('delay 5 ms', Faults(delay=5e-3)), ('dropout 10 %', Faults(dropout=0.1)),
                          ('all three', Faults(1e-4, 1e-4, 5e-3, 0.1))):
+            step(f'{p}, faults: {label}')
             m = run_case(p, smooth_start=True, faults=f, config=LawConfig())
             lines.append(f'{p:9} {label:28} {m["max_e"] * 1e3:8.4f} '
                          f'{m["max_e_after"] * 1e3:8.4f} {m["rms_e"] * 1e3:8.4f}')
@@ -222,7 +236,12 @@ def main(argv=None) -> int:
                     help='print the extra tables of docs/results.md instead')
     args = ap.parse_args(argv)
     if args.report:
-        print(report())
+        progress = Progress(REPORT_CASES, 'report')
+        try:
+            text = report(progress)
+        finally:
+            progress.close()
+        print(text)
         return 0
     rows = []
     try:
