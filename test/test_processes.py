@@ -7,6 +7,7 @@ process measures the loop from the plant's ``ee_pose`` and the controller's
 (the issue asks for 2 s).
 """
 
+import contextlib
 import io
 import math
 import os
@@ -19,7 +20,7 @@ import pytest
 
 from adaptive_tracker.core import params
 from adaptive_tracker.core.paths import make_path
-from adaptive_tracker.tools import demo, observer
+from adaptive_tracker.tools import analyze, demo, observer
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
@@ -128,6 +129,38 @@ def test_main_job_live_loop_agrees_with_offline_simulator(installed, tmp_path):
     print(out.getvalue())
     assert code == 0, out.getvalue()
     assert 'Live loop (two processes over DDS) vs offline simulator' in out.getvalue()
+
+
+def _first_column(text):
+    """{row label: first value} of a table printed by demo.format_table."""
+    labels = {f'{label} [{unit}]' for _, label, unit, _ in demo.ROWS} | {
+        f'|q({n}T) - q_ini| [rad]' for n in (1, 2, 3)} | {'|a_hat - a| [m]'}
+    return {line[:22].strip(): float(line[22:].split()[0]) for line in text.splitlines()
+            if line[:22].strip() in labels}
+
+
+def test_main_job_records_the_run_and_analyze_prints_its_table(installed, tmp_path):
+    """Two periods with --record: the recorder process, then analyze on its file."""
+    out = io.StringIO()
+    demo.run_demo('circle', 2, int(os.environ['ROS_DOMAIN_ID']), tmp_path, 120.0, out=out,
+                  exclusive=False, record_dir=tmp_path / 'rec')
+    text = out.getvalue()
+    print(text)        # tracking is not asserted here: the test above does, without recorder
+    assert '[ok] recorder exits with code 0 on SIGINT and finishes' in text
+    assert (tmp_path / 'run.png').stat().st_size > 10_000
+    recording, = (tmp_path / 'rec').glob('*.mcap')
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert analyze.main([str(recording), '--periods', '2']) == 0
+    print(printed.getvalue())
+    live, recorded = _first_column(text), _first_column(printed.getvalue())
+    assert len(live) == 9 and set(live) == set(recorded)
+    for label, v in live.items():
+        if math.isnan(v):                   # |q(3T) - q_ini| of two periods
+            assert math.isnan(recorded[label]), label
+        else:
+            assert abs(recorded[label] - v) <= 0.05 * abs(v), (label, v, recorded[label])
+    assert recording.with_suffix('.png').stat().st_size > 10_000
 
 
 def test_killed_controller_stops_the_plant(loop):

@@ -72,15 +72,22 @@ def loop_parameters(text: str, source: str) -> Tuple[Dict[str, object], Optional
     return ctrl, a_true
 
 
+def topic(namespace: str, name: str) -> str:
+    """Return the recorded name of a loop topic: ``name`` in ``namespace`` unless absolute."""
+    if name.startswith('/'):
+        return name
+    ns = namespace.strip('/')
+    return f'/{ns}/{name}' if ns else f'/{name}'
+
+
 def fill_record(recording: Recording, namespace: str,
                 joint_names: Sequence[str]) -> Tuple[Record, Dict[str, int]]:
     """Return the observer Record of the loop's topics under ``namespace``, and the counts."""
-    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
-    add = {f'{ns}/desired_pose': Record.add_desired, f'{ns}/ee_pose': Record.add_pose,
-           f'{ns}/joint_states': lambda r, m: r.add_joints(m, joint_names),
-           f'{ns}/link_length_estimate': Record.add_a_hat,
-           f'{ns}/joint_velocity_commands': Record.add_command,
-           '/diagnostics': Record.add_diagnostics}
+    fill = {'desired_pose': Record.add_desired, 'ee_pose': Record.add_pose,
+            'joint_states': lambda r, m: r.add_joints(m, joint_names),
+            'link_length_estimate': Record.add_a_hat,
+            'joint_velocity_commands': Record.add_command, '/diagnostics': Record.add_diagnostics}
+    add = {topic(namespace, name): fn for name, fn in fill.items()}
     rec = Record()
     counts = {topic: 0 for topic in add}
     for m in recording.messages:
@@ -118,7 +125,7 @@ def analyze(files: Sequence[Path], params_file: Optional[Path] = None,
 
     info: ctrl (controller parameters), a_true, periods, counts, source of the parameters.
     """
-    recording = read_recording(files)
+    recording = read_recording(files, [topic(namespace, t) for t in TOPICS + ('/diagnostics',)])
     for note in recording.unfinished:
         say(f'analyze: WARNING: {note}')
     if params_file is not None:
@@ -158,7 +165,7 @@ def analyze(files: Sequence[Path], params_file: Optional[Path] = None,
 def main(argv=None) -> int:
     """Command line: print the table of a recorded run and write its figure."""
     from adaptive_tracker.tools.demo import format_table
-    from adaptive_tracker.tools.figures import write_run_figure
+    from adaptive_tracker.tools.figures import write_figure
 
     ap = argparse.ArgumentParser(prog='analyze', description=__doc__.split('\n')[0])
     ap.add_argument('recording', nargs='+', help='MCAP file(s), or a directory of them')
@@ -195,14 +202,10 @@ def main(argv=None) -> int:
     out = args.out or files[0].with_suffix('.png')
     if out.suffix != '.png':
         out = out / f'{files[0].stem}.png'
-    try:
-        write_run_figure(out, rec, ctrl, info['a_true'], periods,
-                         f'Recorded run {files[0].name}: {ctrl["path"]}, {periods} periods',
-                         table)
-    except ImportError:
-        print('analyze: matplotlib is not installed: no figure')
-        return 0
-    print(f'analyze: figure {out}')
+    figure = write_figure(out, rec, ctrl, info['a_true'], periods,
+                          f'Recorded run {files[0].name}: {ctrl["path"]}, {periods} periods',
+                          table)
+    print(f'analyze: figure {figure}')
     return 0
 
 

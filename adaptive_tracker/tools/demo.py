@@ -9,6 +9,13 @@ the demo prints the live tracking figures next to those of
 running nodes), sends SIGINT to both processes and checks that they exit with code 0 and
 that the controller's last command was zero.
 
+``--record DIR`` adds the ``recorder`` node as a third process, started first and stopped
+last, so the recording holds the whole run and ``analyze`` computes the same table from it.
+A process rather than a node in this one: it is what a user runs, signals and all, and the
+MCAP writing (a quarter of a core at the loop's rate) does not slow this process's own
+subscriptions. Every run writes its figure (:mod:`adaptive_tracker.tools.figures`) and the
+node logs into its output folder (``--out``, default ``runs/<path>-<date>-<time>``).
+
 The path time is not published: the recorder recovers it from ``desired_pose``, which
 carries x_d(s) exactly, by inverting the (periodic, one-to-one per period) path locally
 (:class:`adaptive_tracker.tools.observer.PathTimer`). ``desired_pose`` is stamped with the
@@ -26,10 +33,10 @@ import random
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from adaptive_tracker.tools.figures import write_figure
 from adaptive_tracker.tools.observer import live_metrics, PathTimer, Recorder
 
 REPO = Path(__file__).resolve().parents[2]
@@ -75,7 +82,8 @@ def node_command(executable: str) -> List[str]:
             return [str(exe)]
     except (ImportError, LookupError, ValueError):
         pass
-    module = {'plant': 'nodes.kinematic_plant', 'controller': 'nodes.controller'}[executable]
+    module = {'plant': 'nodes.kinematic_plant', 'controller': 'nodes.controller',
+              'recorder': 'tools.recorder'}[executable]
     return [sys.executable, '-m', f'{PKG}.{module}']
 
 
@@ -129,8 +137,8 @@ class NodeProcess:
 
 
 def start_node(executable: str, params_file: Path, domain: int, log_dir: Path,
-               extra_args: Sequence[str] = ()) -> NodeProcess:
-    """Start ``plant`` or ``controller`` with ``--ros-args --params-file params_file``."""
+               extra_args: Sequence[str] = (), nice: int = 0) -> NodeProcess:
+    """Start a node executable with ``--ros-args --params-file params_file``."""
     log = log_dir / f'{executable}.log'
     cmd = node_command(executable) + ['--ros-args', '--params-file', str(params_file),
                                       *extra_args]
@@ -138,7 +146,8 @@ def start_node(executable: str, params_file: Path, domain: int, log_dir: Path,
     try:
         popen = subprocess.Popen(cmd, env=ros_env(domain), stdout=out,
                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 start_new_session=True)
+                                 start_new_session=True,
+                                 preexec_fn=(lambda: os.nice(nice)) if nice else None)
     finally:
         out.close()
     return NodeProcess(executable, popen, log)
@@ -232,9 +241,10 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
 
 
 def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_s: float,
-             out=sys.stdout, exclusive: bool = True) -> int:
+             out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None) -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
+    ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
     ``exclusive``: refuse a domain that other nodes use (tests share their session's).
     """
     from adaptive_tracker.core.paths import make_path
@@ -251,6 +261,7 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     rec = Recorder.standalone(domain)
     procs: List[NodeProcess] = []
     failures: List[str] = []
+    recorder = recording = None
     try:
         if exclusive:
             rec.spin_until(lambda: bool(rec.node_names()), 0.5)
@@ -259,6 +270,17 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 say(f'demo: ROS domain {domain} is in use by {foreign}; set '
                     'ADAPTIVE_TRACKER_DEMO_DOMAIN to a free one')
                 return 2
+        if record_dir is not None:
+            stamp = time.strftime('%Y%m%d-%H%M%S')
+            Path(record_dir).mkdir(parents=True, exist_ok=True)
+            recording = Path(record_dir).resolve() / f'{path_name}_{stamp}.mcap'
+            # niced: on a loaded machine the loop's processes come first
+            recorder = start_node('recorder', params_file, domain, log_dir, [
+                '-p', f'output:={recording}', '-p', f'params_file:={params_file}'], nice=10)
+            if '/recorder' not in rec.wait_for_nodes(['/recorder'], 60.0):
+                say(f'--- recorder (exit {recorder.popen.poll()}) ---\n{recorder.tail()}')
+                say('demo: the recorder did not come up')
+                return 1
         try:
             start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive)
         except LoopError as err:
@@ -288,7 +310,7 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
             say(f'demo: the path time did not reach {end:.3f} s within {deadline_s:g} s')
             return 1
         rec.spin_until(lambda: False, 0.2)   # the last messages of the final tick
-        live = live_metrics(rec.record, path, ctrl['q_ini'], plant['a_true'], periods)
+        live = live_metrics(rec.record, path, ctrl['q_ini'], plant['a_true'], periods, end=end)
         say(f'demo: {periods} periods in {wall:.2f} s of wall time; {live["samples"]} '
             f'controller steps matched to plant samples')
         say('demo: offline simulator, same parameters ...')
@@ -296,7 +318,11 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         say()
         say(f'Live loop (two processes over DDS) vs offline simulator: {path_name}, '
             f'{periods} periods')
-        say(format_comparison(live, offline))
+        table = format_comparison(live, offline)
+        say(table)
+        figure = write_figure(log_dir / 'run.png', rec.record, ctrl, plant['a_true'], periods,
+                              f'Live run: {path_name}, {periods} periods', table)
+        say(f'demo: figure {figure}')
         diag = next((v for k, v in rec.record.diagnostics.items()
                      if k.startswith('adaptive_tracker')), None)
         if diag is not None:
@@ -330,13 +356,20 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         last = rec.record.command
         checks.append((last is not None and all(v == 0.0 for v in last),
                        f'last controller command is zero ({last})'))
+        if recorder is not None:       # last: it records the stop too
+            code, seconds = recorder.stop(signal.SIGINT, 10.0)
+            checks.append((code == 0 and 'closed' in recorder.tail(),
+                           f'recorder exits with code 0 on SIGINT and finishes {recording} '
+                           f'(code {code}, {seconds:.2f} s)'))
+            say(f'demo: the same table from the recording: python -m '
+                f'adaptive_tracker.tools.analyze {recording} --periods {periods}')
         for ok, text in checks:
             say(f'[{"ok" if ok else "FAIL"}] {text}')
             if not ok:
                 failures.append(text)
         return 1 if failures else 0
     finally:
-        for p in procs:
+        for p in procs + ([recorder] if recorder else []):
             if p.popen.poll() is None:
                 p.stop(signal.SIGINT, 10.0)
             p.kill()
@@ -352,16 +385,22 @@ def main(argv=None) -> int:
                     help='ROS_DOMAIN_ID (default: ADAPTIVE_TRACKER_DEMO_DOMAIN or random)')
     ap.add_argument('--deadline', type=float, default=120.0,
                     help='give up if the path time has not reached the end after this, s')
+    ap.add_argument('--out', type=Path, metavar='DIR',
+                    help='node logs and the figure (default: runs/<path>-<date>-<time>)')
+    ap.add_argument('--record', type=Path, metavar='DIR',
+                    help='record the loop to DIR/<path>_<date>-<time>.mcap (recorder node)')
     args = ap.parse_args(argv)
     if args.periods < 1:
         ap.error('--periods must be >= 1')
     domain = pick_domain() if args.domain is None else args.domain
-    with tempfile.TemporaryDirectory(prefix='adaptive_tracker_demo_') as tmp:
-        try:
-            return run_demo(args.path, args.periods, domain, Path(tmp), args.deadline)
-        except KeyboardInterrupt:
-            print('demo: interrupted; nodes stopped', file=sys.stderr)
-            return 130
+    out = args.out or Path('runs') / f'{args.path}-{time.strftime("%Y%m%d-%H%M%S")}'
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        return run_demo(args.path, args.periods, domain, out, args.deadline,
+                        record_dir=args.record)
+    except KeyboardInterrupt:
+        print('demo: interrupted; nodes stopped', file=sys.stderr)
+        return 130
 
 
 if __name__ == '__main__':

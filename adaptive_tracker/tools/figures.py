@@ -149,3 +149,11 @@ def write_run_figure(file: Path, rec: Record, ctrl: Dict[str, object],
     fig.savefig(file, dpi=90)
     plt.close(fig)
     return file
+
+
+def write_figure(file: Path, *args, **kwargs) -> str:
+    """Call :func:`write_run_figure`; return the file, or why there is none (no matplotlib)."""
+    try:
+        return str(write_run_figure(file, *args, **kwargs))
+    except ImportError:
+        return 'not written: matplotlib (the plot extra) is not installed'
