@@ -13,7 +13,11 @@ this order, on this machine:
     Float64MultiArray out, and rclpy's own conversion cost (serialize_message, publish);
 (d) the live loop: plant and controller as two processes, and a trivial 1 kHz rclpy timer
     as a third (the platform floor, in the same run), for each executor and rate; see
-    ``live_phase`` for what is measured and how.
+    ``live_phase`` for what is measured and how;
+(e) recording: the demo's loop (paper setup) without and with the ``recorder`` process
+    (niced as the demo starts it) on each executor: CPU of each process, the controller's
+    late ticks and the plant's expired commands over the window, messages recorded per
+    second, file size, and the time ``analyze`` takes to read the file back.
 
 ``--quick`` shortens everything (about 25 s instead of 4-5 min); ``--skip live`` etc.
 leave sections out.  ROS_DOMAIN_ID is drawn in 1..100 unless set, and discovery is kept
@@ -26,6 +30,7 @@ import gc
 import json
 import math
 import os
+from pathlib import Path
 import platform
 import random
 import shutil
@@ -704,6 +709,78 @@ def bench_live(quick: bool, seconds: float) -> List[Dict]:
     return out
 
 
+def _loop_counters(record) -> tuple:
+    """Return (ticks, late ticks, expired commands) from the newest diagnostics."""
+    d = next((v[2] for k, v in record.diagnostics.items()
+              if k.startswith('adaptive_tracker')), {})
+    p = next((v[2] for k, v in record.diagnostics.items()
+              if k.startswith('kinematic_plant')), {})
+    return (int(d.get('ticks', 0)), int(d.get('late_ticks', 0)),
+            int(p.get('commands_expired', 0)))
+
+
+def bench_recording(seconds: float) -> List[Dict]:
+    """Section (e): the live loop without and with the recorder (see the module docstring)."""
+    from adaptive_tracker.tools import analyze, demo, observer
+
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    header(f'(e) recording: the demo loop without and with the recorder process, '
+           f'{seconds:g} s windows (ROS_DOMAIN_ID={domain})')
+    params_file = demo.find_params_file('paper_setup.yaml')
+    out = []
+    for mode in ('none', 'events', 'single'):
+        tmp = tempfile.mkdtemp(prefix='bench_recording_')
+        log_dir = Path(tmp)
+        rec = observer.Recorder.standalone(domain, name='bench_recording')
+        procs: List = []
+        recorder = None
+        saved = os.environ.get('ADAPTIVE_TRACKER_EXECUTOR')
+        try:
+            if mode != 'none':
+                os.environ['ADAPTIVE_TRACKER_EXECUTOR'] = mode     # the recorder's only
+                try:
+                    recorder = demo.start_node('recorder', params_file, domain, log_dir, [
+                        '-p', f'output:={log_dir / "run.mcap"}'], nice=10)
+                finally:
+                    os.environ.pop('ADAPTIVE_TRACKER_EXECUTOR')
+                    if saved is not None:
+                        os.environ['ADAPTIVE_TRACKER_EXECUTOR'] = saved
+                rec.wait_for_nodes(['/recorder'], 60.0)
+            demo.start_loop(rec, params_file, domain, log_dir, procs, exclusive=False)
+            rec.call_enable(True, 30.0)
+            rec.spin_until(lambda: False, 2.0)                    # past the start transient
+            pids = {p.name: p.popen.pid for p in procs + ([recorder] if recorder else [])}
+            c0, cpu0, t0 = _loop_counters(rec.record), \
+                {k: proc_cpu_s(v) for k, v in pids.items()}, time.monotonic()
+            rec.spin_until(lambda: False, seconds)
+            c1, cpu1, dt = _loop_counters(rec.record), \
+                {k: proc_cpu_s(v) for k, v in pids.items()}, time.monotonic() - t0
+            r = {'mode': mode, 'cpu': {k: (cpu1[k] - cpu0[k]) / dt for k in pids},
+                 'ticks': c1[0] - c0[0], 'late': c1[1] - c0[1], 'expired': c1[2] - c0[2]}
+        finally:
+            for p in procs + ([recorder] if recorder else []):
+                p.stop(signal.SIGINT, 10.0)
+                p.kill()
+            rec.close()
+        if recorder is not None:
+            t = time.perf_counter()
+            _, _, info = analyze.analyze([log_dir / 'run.mcap'], params_file=params_file,
+                                         say=lambda text: None)
+            r['analyze_s'] = time.perf_counter() - t
+            r['messages'] = sum(info['counts'].values())
+            r['mb'] = (log_dir / 'run.mcap').stat().st_size / 1e6
+        shutil.rmtree(tmp, ignore_errors=True)
+        late = r['late'] / r['ticks'] if r['ticks'] else float('nan')
+        print(f'  recorder {mode:6}: CPU ' + ', '.join(
+            f'{k} {v * 100:.0f} %' for k, v in r['cpu'].items())
+            + f'; controller late ticks {late * 100:.1f} % of {r["ticks"]}, plant expired '
+            f'commands {r["expired"]}'
+            + (f'; file {r["mb"]:.2f} MB, analyze read {r["messages"]} messages in '
+               f'{r["analyze_s"]:.1f} s' if recorder else ''))
+        out.append(r)
+    return out
+
+
 # ------------------------------------------------------------------------ main
 def main(argv=None) -> int:
     """Command line of the benchmark (see the module docstring)."""
@@ -712,7 +789,8 @@ def main(argv=None) -> int:
         return _child(argv)
     ap = argparse.ArgumentParser(prog='bench', description=__doc__.split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='short version (about 25 s)')
-    ap.add_argument('--skip', default='', help='comma list of: step, offline, messages, live')
+    ap.add_argument('--skip', default='',
+                    help='comma list of: step, offline, messages, live, recording')
     ap.add_argument('--live-seconds', type=float, default=None,
                     help='window of each live phase (default 10, quick 3)')
     ap.add_argument('--json', metavar='FILE', help='also write every figure as JSON')
@@ -736,6 +814,8 @@ def main(argv=None) -> int:
             out['messages'] = bench_messages(2000 if q else 20000)
         if 'live' not in skip:
             out['live'] = bench_live(q, args.live_seconds or (3.0 if q else 10.0))
+        if 'recording' not in skip:
+            out['recording'] = bench_recording(args.live_seconds or (3.0 if q else 10.0))
     except LawError as err:
         print(f'bench: {err}', file=sys.stderr)
         return 2
