@@ -255,3 +255,28 @@ def test_an_existing_file_is_never_overwritten(ctx, tmp_path):
         RecorderNode(context=ctx, parameter_overrides=[
             Parameter('output', value=str(tmp_path / 'x.mcap'))])
     assert (tmp_path / 'x.mcap').read_bytes() == b'keep'
+
+
+def test_a_topic_outside_the_loop_is_recorded_once_the_graph_shows_its_type(ctx, tmp_path):
+    from std_msgs.msg import String
+
+    executor = make_executor(ctx)
+    rec = RecorderNode(context=ctx, parameter_overrides=[
+        Parameter('output', value=str(tmp_path / 'g.mcap')),
+        Parameter('topics', value=['joint_states', 'reference_chatter'])])
+    node = rclpy.create_node('chatter', context=ctx)
+    for n in (rec, node):
+        executor.add_node(n)
+    pub = node.create_publisher(String, 'reference_chatter', DEEP)
+    try:
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0, DEADLINE)
+        for k in range(20):
+            pub.publish(String(data=f'm{k}'))
+        assert spin_until(executor, lambda: rec.counts.get('/reference_chatter') == 20,
+                          DEADLINE)
+    finally:
+        for n in (node, rec):
+            n.destroy_node()          # the recorder finishes its file here
+        executor.shutdown()
+    got = [(m.schema.name, m.ros_msg.data) for m in read_ros2_messages(str(tmp_path / 'g.mcap'))]
+    assert got == [('std_msgs/msg/String', f'm{k}') for k in range(20)]
