@@ -39,7 +39,7 @@ class AnalyzeError(ValueError):
 def node_section(data: dict, node: str) -> Optional[dict]:
     """Return ``ros__parameters`` of ``node`` in a ROS parameter file (or of ``/**``)."""
     for key in (node, f'/{node}', '/**'):
-        section = (data or {}).get(key)
+        section = data.get(key) if isinstance(data, dict) else None
         if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
             return section['ros__parameters']
     return None

@@ -152,6 +152,7 @@ class RecorderNode(Node):
             raise ConfigError(f'output: {err}') from None
         self._types: Dict[str, str] = {}        # resolved topic name -> type
         self._registered = set()
+        self._warned = set()                    # topics whose type mismatch was reported
         self._pending = [name for name, t in topics if t is None]
         for name, type_name in topics:
             if type_name:
@@ -165,16 +166,15 @@ class RecorderNode(Node):
 
     # ------------------------------------------------------------- subscriptions
     def _subscribe(self, name: str, type_name: str, cls) -> None:
-        offers = self.get_publishers_info_by_topic(self.resolve_topic_name(name))
+        topic = self.resolve_topic_name(name)
+        if topic in self._types:
+            raise ConfigError(f'topics: {name} is {topic}, which is listed already')
         best_effort = any(o.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-                          for o in offers)
+                          for o in self.get_publishers_info_by_topic(topic))
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH,
                          reliability=ReliabilityPolicy.BEST_EFFORT if best_effort
                          else ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-        topic = self.resolve_topic_name(name)
-        if topic in self._types:
-            raise ConfigError(f'topics: {name} is {topic}, which is listed already')
         self._types[topic] = type_name
         self._sink.add_channel(topic, type_name)
         self.create_subscription(cls, name, self._writer_for(topic), qos, raw=True)
@@ -218,10 +218,11 @@ class RecorderNode(Node):
             self.get_logger().info(f'recording {name} ({types[0]}), found in the graph')
         for topic, type_name in self._types.items():
             offered = graph.get(topic, [type_name])
-            if type_name not in offered and topic not in self._registered:
+            if type_name not in offered and topic not in self._warned:
+                self._warned.add(topic)
                 self.get_logger().warning(
                     f'{topic} is published as {offered[0]}, recorded as {type_name}: nothing '
-                    f'will arrive; give topics "{topic}:{offered[0]}"', once=True)
+                    f'will arrive; give topics "{topic}:{offered[0]}"')
 
     # -------------------------------------------------------------------- files
     def _flush(self) -> None:

@@ -192,7 +192,9 @@ class McapSink:
 
     def write(self, topic: str, data: bytes, log_time: int, publish_time: int,
               sequence: int = 0) -> None:
-        """Add one CDR message of a declared topic (times in ns)."""
+        """Add one CDR message of a declared topic (times in ns); dropped once closed."""
+        if self._writer is None:
+            return
         cid = self._channel_ids.get(topic)
         if cid is None:
             cid = self._channel_id(topic)

@@ -1,0 +1,104 @@
+"""analyze on a synthetic recording whose figures are known exactly."""
+
+import contextlib
+import io
+import math
+from pathlib import Path
+
+from geometry_msgs.msg import PoseStamped
+import pytest
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from adaptive_tracker.core import params
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.tools import analyze
+from adaptive_tracker.tools.recording import McapSink
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'paper_setup.yaml'
+CIRCLE = make_path('circle')
+E = (1e-4, 0.0)            # m, the constant tracking error of the synthetic run
+DQ = 1e-3                  # rad, |q - q_ini| at every sample
+DA = 2e-3                  # m, |a_hat - a_true|
+
+
+def synthetic(path: Path, attach: bool = True) -> Path:
+    """1.1 periods at 100 Hz of the loop's messages, as the controller orders them."""
+    sink = McapSink(path, attachments={'params.yaml': CONFIG.read_bytes()} if attach else {})
+    types = {'/joint_states': 'sensor_msgs/msg/JointState',
+             '/ee_pose': 'geometry_msgs/msg/PoseStamped',
+             '/joint_velocity_commands': 'std_msgs/msg/Float64MultiArray',
+             '/link_length_estimate': 'std_msgs/msg/Float64MultiArray',
+             '/desired_pose': 'geometry_msgs/msg/PoseStamped'}
+    for topic, type_name in types.items():
+        sink.add_channel(topic, type_name)
+    q = [params.PAPER_Q_INI[0] + DQ] + list(params.PAPER_Q_INI[1:])
+    a_hat = [params.PAPER_A_TRUE[0] + DA] + list(params.PAPER_A_TRUE[1:])
+    t0 = 1_700_000_000 * 10**9
+    for k in range(int(1.1 * CIRCLE.period * 100) + 1):
+        t = t0 + k * 10_000_000
+        xd = CIRCLE.position(k * 0.01)
+        js = JointState(name=list(params.DEFAULT_JOINTS), position=q, velocity=[0.0] * 4)
+        pose, desired = PoseStamped(), PoseStamped()
+        for m in (js, pose, desired):
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(t, 10**9)
+        pose.pose.position.x, pose.pose.position.y = xd[0] + E[0], xd[1] + E[1]
+        desired.pose.position.x, desired.pose.position.y = xd
+        for i, (topic, msg) in enumerate((
+                ('/joint_states', js), ('/ee_pose', pose),
+                ('/joint_velocity_commands', Float64MultiArray(data=[0.1] * 4)),
+                ('/link_length_estimate', Float64MultiArray(data=a_hat)),
+                ('/desired_pose', desired))):
+            sink.write(topic, serialize_message(msg), t + 1000 + i, t + 1000 + i)
+    sink.close()
+    return path
+
+
+def test_figures_of_a_known_run(tmp_path):
+    m, rec, info = analyze.analyze([synthetic(tmp_path / 's.mcap')], say=print)
+    assert info['periods'] == 1 and info['params_from'] == 'the attached params.yaml'
+    assert info['a_true'] == params.PAPER_A_TRUE
+    for key in ('max_ex', 'max_e', 'max_e_after', 'rms_e'):
+        assert m[key] == pytest.approx(E[0], rel=1e-6), key
+    assert m['max_ey'] < 1e-12
+    assert m['q_err_NT'] == pytest.approx([DQ], rel=1e-9)
+    assert m['a_err'] == pytest.approx(DA, rel=1e-9)
+    # a_hat and the command of each tick come before its desired_pose: tick k is index k
+    assert [k for k, _ in rec.a_hats[:3]] == [0, 1, 2] == [k for k, _ in rec.commands[:3]]
+
+
+def test_truth_from_the_command_line_or_unknown(tmp_path):
+    file = synthetic(tmp_path / 's.mcap')
+    m, _, info = analyze.analyze([file], a_true=[0.3 + 2 * DA, 0.3, 0.1, 0.2])
+    assert info['a_true_from'] == '--a-true' and m['a_err'] == pytest.approx(DA, rel=1e-9)
+    plain = tmp_path / 'plain.yaml'
+    plain.write_text('adaptive_tracker:\n  ros__parameters:\n    path: circle\n')
+    m, _, info = analyze.analyze([file], params_file=plain)
+    assert info['a_true'] is None and math.isnan(m['a_err'])
+
+
+@pytest.mark.parametrize('text, match', [
+    ('kinematic_plant:\n  ros__parameters:\n    seed: 1\n', 'no adaptive_tracker'),
+    ('adaptive_tracker:\n  ros__parameters:\n    k_1: 5.0\n', "unknown parameter 'k_1'"),
+    ('adaptive_tracker:\n  ros__parameters:\n    path: square\n', 'path must be one of'),
+    ('[1, 2', 'is not YAML'),
+])
+def test_bad_parameter_files_are_refused_naming_the_problem(tmp_path, text, match):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(text)
+    with pytest.raises(analyze.AnalyzeError, match=match):
+        analyze.analyze([synthetic(tmp_path / 's.mcap')], params_file=bad)
+
+
+def test_command_line_without_parameters_says_what_to_give(tmp_path):
+    file = synthetic(tmp_path / 'noparams.mcap', attach=False)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert analyze.main([str(file)]) == 2
+    assert 'give the one the controller ran with, --params FILE' in err.getvalue()
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert analyze.main([str(tmp_path), '--params', str(CONFIG)]) == 0   # a directory
+    assert f'analyze: figure {tmp_path / "noparams.png"}' in out.getvalue()
+    assert (tmp_path / 'noparams.png').stat().st_size > 10_000
