@@ -3,7 +3,7 @@
 In-process: plant, controller, recorder and a probe that counts every message it receives,
 in one executor, for 1.25 circle periods (about 4 s of wall time); ``analyze`` on the file
 gives the observer's figures. As processes: the
-installed ``recorder`` executable stopped by SIGINT, SIGTERM or SIGKILL while the test
+installed ``recorder`` executable stopped by SIGTERM or SIGKILL while the test
 publishes. The files are read with ``mcap_ros2.reader.read_ros2_messages``, not with the
 package's own reader.
 """
@@ -175,7 +175,8 @@ def recorder_exe():
     return exe
 
 
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+# SIGINT: the demo stops its recorder so (test_processes.py, record test)
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGKILL])
 def test_recorder_process_stopped_by_a_signal_leaves_a_readable_file(
         ctx, tmp_path, recorder_exe, sig):
     out = tmp_path / 'proc.mcap'
