@@ -10,8 +10,8 @@ Writing, :class:`McapSink` (the ``recorder`` node hands it every message):
 * Channels with message encoding ``cdr`` and rosbag2's metadata ``offered_qos_profiles`` (the
   publishers' QoS as YAML) and ``topic_type_hash`` (``RIHS01_...`` from ``share/<pkg>/msg/
   <Type>.json``); a ``rosbag2`` Metadata record with ``ROS_DISTRO``;
-* Messages as the CDR bytes received (no re-serialisation), with log time (receipt, system
-  clock, ns) and publish time (the publisher's source timestamp);
+* Messages as the CDR bytes received (no re-serialisation), with the log and publish times
+  the recorder gives (ns);
 * chunks compressed with zstd or lz4 (both come with ``mcap``); :meth:`McapSink.flush` closes
   the chunk in progress and hands it to the OS, so a killed recorder loses only what came
   after the last flush; :meth:`McapSink.close` writes the summary and footer. With
@@ -254,13 +254,6 @@ class Recording:
     channels: Dict[str, Channel] = field(default_factory=dict)
     schemas: Dict[str, Schema] = field(default_factory=dict)
     unfinished: List[str] = field(default_factory=list)   # one note per unfinished file
-
-    def topics(self) -> Dict[str, int]:
-        """Return {topic: message count}."""
-        out: Dict[str, int] = {}
-        for m in self.messages:
-            out[m.topic] = out.get(m.topic, 0) + 1
-        return out
 
 
 def _read_one(path: Path, rec: Recording, keep: Callable[[str], bool]) -> None:
