@@ -12,6 +12,7 @@ import io
 import math
 import os
 from pathlib import Path
+import re
 import signal
 import subprocess
 import sys
@@ -155,12 +156,22 @@ def test_main_job_records_the_run_and_analyze_prints_its_table(installed, tmp_pa
     print(printed.getvalue())
     live, recorded = _first_column(text), _first_column(printed.getvalue())
     assert len(live) == 9 and set(live) == set(recorded)
+    assert recording.with_suffix('.png').stat().st_size > 10_000
+    # Both tables come from the samples their subscriber received. The plant publishes
+    # reliable keep-last-1, so a subscriber stalled for n ms misses about n poses: on a loaded
+    # machine the demo's observer once matched 2474 samples and the recorder 2967. The
+    # tables can only agree when the data do; analyze itself is checked exactly in-process.
+    n_live, n_rec = (int(re.search(r'(\d+) controller steps matched', t).group(1))
+                     for t in (text, printed.getvalue()))
+    if abs(n_live - n_rec) > 0.02 * n_live:
+        print(f'tables not compared: the demo matched {n_live} samples, the recording {n_rec}')
+        assert n_rec >= 0.9 * n_live
+        return
     for label, v in live.items():
         if math.isnan(v):                   # |q(3T) - q_ini| of two periods
             assert math.isnan(recorded[label]), label
         else:
             assert abs(recorded[label] - v) <= 0.05 * abs(v), (label, v, recorded[label])
-    assert recording.with_suffix('.png').stat().st_size > 10_000
 
 
 def test_killed_controller_stops_the_plant(loop):
