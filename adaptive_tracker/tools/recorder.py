@@ -7,7 +7,8 @@ does the format. Publish time: the publisher's source timestamp from the message
 the SingleThreadedExecutor (``ADAPTIVE_TRACKER_EXECUTOR=single``); rclpy's EventsExecutor,
 the default, cannot pass the message info, so there it is the log time, as the MCAP
 specification asks when it is unknown. The EventsExecutor is worth it: recording the live
-loop (about 4000 messages/s) took 27 % of a core with it and 60 % without (2-vCPU VM).
+loop (about 4000 messages/s) took 21-28 % of a core with it and 33-54 % without
+(``bench`` section (e), 2-vCPU VM).
 
 Types: ``name:pkg/msg/Type`` sets one; the loop's own topics are known (:data:`KNOWN_TYPES`);
 any other topic is looked up in the graph every second until a publisher appears (so a topic
