@@ -15,10 +15,12 @@ any other topic is looked up in the graph every second until a publisher appears
 added to the loop later is recorded once it exists). An unknown type, a bad output path or a
 file that exists already refuse the start naming the parameter.
 
-QoS: reliable, volatile, keep last 1000 (a reliable publisher then loses nothing to a busy
-recorder), or best effort when a publisher offers only that at subscription time (a reliable
-reader would receive nothing from it). The channel's ``offered_qos_profiles`` are the
-publishers' QoS as the graph reports them when the first message arrives.
+QoS: reliable, volatile, keep last 1000 (the recorder's own queue drops nothing; what a
+keep-last-N writer replaced before the recorder took it is gone, e.g. plant samples during a
+stall of the recorder), or best effort when a publisher offers only that at subscription
+time (a reliable reader would receive nothing from it). The channel's
+``offered_qos_profiles`` are the publishers' QoS as the graph reports them when the first
+message arrives.
 
 SIGINT/SIGTERM (:func:`adaptive_tracker.nodes.support.run_node`): the spin ends, the file gets
 its summary and footer, exit code 0. A recorder killed with SIGKILL leaves a file without a
