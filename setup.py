@@ -17,7 +17,8 @@ setup(
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
-    install_requires=['setuptools', 'numpy', 'numba'],
+    # mcap / mcap-ros2-support: the recorder and analyze (rosdep keys in package.xml)
+    install_requires=['setuptools', 'numpy', 'numba', 'PyYAML', 'mcap', 'mcap-ros2-support'],
     extras_require={'plot': ['matplotlib']},
     zip_safe=True,
     maintainer='adaptive_tracker developers',
@@ -31,6 +32,8 @@ setup(
             'controller = adaptive_tracker.nodes.controller:main',
             'plant = adaptive_tracker.nodes.kinematic_plant:main',
             'demo = adaptive_tracker.tools.demo:main',
+            'recorder = adaptive_tracker.tools.recorder:main',
+            'analyze = adaptive_tracker.tools.analyze:main',
         ],
     },
 )

@@ -12,7 +12,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
-EXECUTABLES = ('simulate', 'controller', 'plant', 'demo')
+EXECUTABLES = ('simulate', 'controller', 'plant', 'demo', 'recorder', 'analyze')
 #: Which layer may import which (docs: adaptive_tracker/__init__.py).
 LAYERS = {
     'core': set(),
@@ -27,6 +27,8 @@ ROSDEP_KEYS = {
     'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib',
     'scipy': 'python3-scipy',
+    'mcap': 'python3-mcap-pip',
+    'mcap_ros2': 'python3-mcap-ros2-support-pip',
 }
 
 

@@ -7,10 +7,12 @@ process measures the loop from the plant's ``ee_pose`` and the controller's
 (the issue asks for 2 s).
 """
 
+import contextlib
 import io
 import math
 import os
 from pathlib import Path
+import re
 import signal
 import subprocess
 import sys
@@ -19,7 +21,7 @@ import pytest
 
 from adaptive_tracker.core import params
 from adaptive_tracker.core.paths import make_path
-from adaptive_tracker.tools import demo, observer
+from adaptive_tracker.tools import analyze, demo, observer
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
@@ -128,6 +130,48 @@ def test_main_job_live_loop_agrees_with_offline_simulator(installed, tmp_path):
     print(out.getvalue())
     assert code == 0, out.getvalue()
     assert 'Live loop (two processes over DDS) vs offline simulator' in out.getvalue()
+
+
+def _first_column(text):
+    """{row label: first value} of a table printed by demo.format_table."""
+    labels = {f'{label} [{unit}]' for _, label, unit, _ in demo.ROWS} | {
+        f'|q({n}T) - q_ini| [rad]' for n in (1, 2, 3)} | {'|a_hat - a| [m]'}
+    return {line[:22].strip(): float(line[22:].split()[0]) for line in text.splitlines()
+            if line[:22].strip() in labels}
+
+
+def test_main_job_records_the_run_and_analyze_prints_its_table(installed, tmp_path):
+    """Two periods with --record: the recorder process, then analyze on its file."""
+    out = io.StringIO()
+    demo.run_demo('circle', 2, int(os.environ['ROS_DOMAIN_ID']), tmp_path, 120.0, out=out,
+                  exclusive=False, record_dir=tmp_path / 'rec')
+    text = out.getvalue()
+    print(text)        # tracking is not asserted here: the test above does, without recorder
+    assert '[ok] recorder exits with code 0 on SIGINT and finishes' in text
+    assert (tmp_path / 'run.png').stat().st_size > 10_000
+    recording, = (tmp_path / 'rec').glob('*.mcap')
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert analyze.main([str(recording), '--periods', '2']) == 0
+    print(printed.getvalue())
+    live, recorded = _first_column(text), _first_column(printed.getvalue())
+    assert len(live) == 9 and set(live) == set(recorded)
+    assert recording.with_suffix('.png').stat().st_size > 10_000
+    # Both tables come from the samples their subscriber received. The plant publishes
+    # reliable keep-last-1, so a subscriber stalled for n ms misses about n poses: on a loaded
+    # machine the demo's observer once matched 2474 samples and the recorder 2967. The
+    # tables can only agree when the data do; analyze itself is checked exactly in-process.
+    n_live, n_rec = (int(re.search(r'(\d+) controller steps matched', t).group(1))
+                     for t in (text, printed.getvalue()))
+    if abs(n_live - n_rec) > 0.02 * n_live:
+        print(f'tables not compared: the demo matched {n_live} samples, the recording {n_rec}')
+        assert n_rec >= 0.9 * n_live
+        return
+    for label, v in live.items():
+        if math.isnan(v):                   # |q(3T) - q_ini| of two periods
+            assert math.isnan(recorded[label]), label
+        else:
+            assert abs(recorded[label] - v) <= 0.05 * abs(v), (label, v, recorded[label])
 
 
 def test_killed_controller_stops_the_plant(loop):

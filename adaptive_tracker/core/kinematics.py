@@ -359,6 +359,19 @@ class PlanarArm(SerialArm):
             chain += [(JOINT, 2, i, 0.0), (TRANSLATE, 0, i, 1.0)]
         super().__init__(chain, n, 2, n)
 
+    def joint_positions(self, q: Sequence[float], a: Sequence[float]) -> List[Tuple[float, float]]:
+        """Return p_0 = 0 and p_i = p_(i-1) + a_i (cos theta_i, sin theta_i): base to tip.
+
+        The last point is fk(q, a); the figures and the RViz markers draw the arm with them.
+        """
+        check_vector('a', a, self.l)
+        c, s = self.param_matrix(q)
+        out = [(0.0, 0.0)]
+        for ci, si, ai in zip(c, s, a):
+            px, py = out[-1]
+            out.append((px + ai * ci, py + ai * si))
+        return out
+
 
 class DHArm(SerialArm):
     """Spatial arm of revolute joints from a Denavit-Hartenberg table; a = its non-zero lengths.
