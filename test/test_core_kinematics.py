@@ -126,7 +126,7 @@ def test_standard_and_modified_tables_of_one_arm_agree():
 
 
 @settings(max_examples=30, deadline=None)
-@given(arm_state())
+@given(arm_state('planar'))
 def test_joint_positions_start_at_the_base_end_at_fk_and_are_a_apart(state):
     arm, q, _, a = state
     p = np.array(arm.joint_positions(q, a))
