@@ -12,6 +12,8 @@ adaptive_tracker:
     path_size: 0.1
     path_omega: 2.0
     frame_id: base_link
+    command_claim_wait: 4.0
+    lock_parameters: false
     k1: 50.0
     k2: 10.0
     k3: 50.0
@@ -36,6 +38,7 @@ kinematic_plant:
     a_true: [0.3, 0.3, 0.1, 0.2]
     q0: [0.0, 0.0, 1.5707963267948966, 0.0]
     frame_id: base_link
+    exclusive_commands: true
     command_timeout: 0.05
     noise_joint_std: 0.0
     noise_ee_std: 0.0

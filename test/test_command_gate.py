@@ -169,3 +169,216 @@ def test_rclpy_message_info_has_no_publisher_gid(ctx):
                 events.spin_once(timeout_sec=0.01)
     finally:
         node.destroy_node()
+
+
+# ------------------------------------------------------------- nodes in one process
+JOINTS = 4
+VMAX = (5.0,) * JOINTS
+
+
+class Nodes:
+    """One executor for the nodes of a test; waits on conditions, never on sleeps."""
+
+    def __init__(self, ctx):
+        from adaptive_tracker.nodes.support import make_executor
+
+        self.ctx = ctx
+        self.executor = make_executor(ctx)
+        self.nodes = []
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def until(self, predicate, timeout=30.0):
+        from rosutil import spin_until
+        return spin_until(self.executor, predicate, timeout)
+
+    def close(self):
+        for node in reversed(self.nodes):
+            node.destroy_node()
+        self.executor.shutdown()
+
+
+@pytest.fixture
+def nodes(ctx):
+    harness = Nodes(ctx)
+    try:
+        yield harness
+    finally:
+        harness.close()
+
+
+def _plant(nodes, **overrides):
+    from rclpy.parameter import Parameter
+
+    from adaptive_tracker.nodes.kinematic_plant import PlantNode
+    return nodes.add(PlantNode(context=nodes.ctx, parameter_overrides=[
+        Parameter(k, value=v) for k, v in overrides.items()]))
+
+
+def _controller(nodes, name=None, **overrides):
+    from rclpy.parameter import Parameter
+
+    from adaptive_tracker.nodes.controller import ControllerNode
+    overrides.setdefault('command_claim_wait', 0.0)
+    return nodes.add(ControllerNode(
+        context=nodes.ctx, cli_args=['--ros-args', '-r', f'__node:={name}'] if name else None,
+        parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()]))
+
+
+def _sender(nodes, name, tagged):
+    """A node that sends commands on joint_velocity_commands, named by its GID or not."""
+    import rclpy
+    from std_msgs.msg import Float64MultiArray
+
+    from adaptive_tracker.nodes.command_gate import create_own_publisher, sender_layout
+    node = nodes.add(rclpy.create_node(name, context=nodes.ctx))
+    pub, gid = create_own_publisher(node, Float64MultiArray, 'joint_velocity_commands', 10)
+    layout = sender_layout(gid, JOINTS) if tagged else None
+
+    def send(u):
+        msg = Float64MultiArray(data=list(u))
+        if layout is not None:
+            msg.layout = layout
+        pub.publish(msg)
+    return node, gid, send
+
+
+def _every(action, period=0.005):
+    """Run ``action`` at most once per ``period`` s (tests publish at <= 200 Hz)."""
+    import time
+    last = [-1.0]
+
+    def call():
+        if time.monotonic() - last[0] >= period:
+            last[0] = time.monotonic()
+            action()
+    return call
+
+
+def test_own_publisher_gid_is_its_graph_entry_and_tags_commands(nodes):
+    from std_msgs.msg import Float64MultiArray
+
+    from adaptive_tracker.nodes.command_gate import publishers_on, sender_of
+    node, gid, _ = _sender(nodes, 'tagger', tagged=True)
+    assert publishers_on(node, '/joint_velocity_commands') == {gid: '/tagger'}
+    assert len(bytes.fromhex(gid)) == 16
+    ctrl = _controller(nodes)
+    ours = publishers_on(node, '/joint_velocity_commands')
+    assert ours[ctrl._pub_cmd.gid] == '/adaptive_tracker' and len(ours) == 2
+    msg = Float64MultiArray(data=[0.0] * JOINTS)
+    ctrl._pub_cmd._claim.state = Claim.OWNED
+    ctrl._pub_cmd.publish(msg)
+    assert sender_of(msg) == ctrl._pub_cmd.gid and msg.layout.dim[0].size == JOINTS
+    assert sender_of(Float64MultiArray(data=[0.0])) == ANONYMOUS
+
+
+def test_plant_obeys_one_commander_names_strangers_and_hands_over_by_the_rule(nodes):
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    plant = _plant(nodes)
+    _, gid, command = _sender(nodes, 'commander', tagged=True)
+    _, _, intrude = _sender(nodes, 'intruder', tagged=False)
+    u = (0.1, -0.2, 0.3, 0.0)
+    send = _every(lambda: command(u))
+    assert nodes.until(lambda: send() or plant.applied_velocity(plant._t) == u)
+    assert plant._commands.gate.commander == gid
+    both = _every(lambda: command(u) or intrude(VMAX))
+    gate = plant._commands.gate
+    assert nodes.until(lambda: both() or sum(gate.ignored.values()) >= 20)
+    assert plant.applied_velocity(plant._t) == u                 # the stranger moved nothing
+    level, note, values = plant._commands.diagnostics()
+    assert level == DiagnosticStatus.ERROR and 'from untagged /intruder' in note, note
+    assert int(values['not_commander.untagged /intruder']) >= 20
+    assert values['commander'] == f'/commander (gid {gid})'
+    # The commander falls silent: the stranger gets the arm only once it stood still.
+    stop = _every(lambda: intrude(VMAX))
+    assert nodes.until(lambda: stop() or gate.handovers == 1)
+    assert gate.commander == ANONYMOUS
+    assert nodes.until(lambda: stop() or plant.applied_velocity(plant._t) == VMAX)
+
+
+def test_exclusive_commands_false_obeys_every_publisher(nodes):
+    plant = _plant(nodes, exclusive_commands=False)
+    _, _, command = _sender(nodes, 'commander', tagged=True)
+    _, _, intrude = _sender(nodes, 'intruder', tagged=False)
+    both = _every(lambda: command((0.1,) * JOINTS) or intrude(VMAX))
+    assert nodes.until(lambda: both() or plant.applied_velocity(plant._t) == VMAX)
+    assert plant._commands.gate.ignored == {}
+
+
+def _published(nodes):
+    """Record every command on joint_velocity_commands, by sender."""
+    import rclpy
+    from std_msgs.msg import Float64MultiArray
+
+    from adaptive_tracker.nodes.command_gate import sender_of
+    seen = []
+    probe = nodes.add(rclpy.create_node('command_probe', context=nodes.ctx))
+    probe.create_subscription(Float64MultiArray, 'joint_velocity_commands',
+                              lambda m: seen.append((sender_of(m), tuple(m.data))), 100)
+    return seen
+
+
+def test_second_controller_stands_down_sends_nothing_and_says_why(nodes):
+    from std_srvs.srv import SetBool
+
+    from adaptive_tracker.nodes.controller import NodeState
+    seen = _published(nodes)
+    _plant(nodes)
+    first = _controller(nodes)
+    assert nodes.until(lambda: first.state() is NodeState.RUNNING)
+    second = _controller(nodes, name='second', command_claim_wait=0.5)
+    assert nodes.until(lambda: second.state() is NodeState.STOOD_DOWN)
+    status = second.diagnostic_status()
+    assert status.level == status.ERROR
+    assert f'/adaptive_tracker (gid {first._pub_cmd.gid}) already publishes' in status.message
+    assert nodes.until(lambda: 'also publishes' in first.diagnostic_status().message)
+    n = len(seen)
+    assert nodes.until(lambda: len(seen) > n + 200)                 # first one goes on
+    assert {s for s, _ in seen} == {first._pub_cmd.gid}             # second sent nothing
+    res = second._on_enable(SetBool.Request(data=True), SetBool.Response())
+    assert not res.success and 'already publishes' in res.message and 'Stop the other' in \
+        res.message
+    nodes.executor.remove_node(first)
+    nodes.nodes.remove(first)
+    first.destroy_node()
+    assert nodes.until(lambda: not second._pub_cmd._others)
+    res = second._on_enable(SetBool.Request(data=True), SetBool.Response())
+    assert res.success
+    assert nodes.until(lambda: second.state() is NodeState.RUNNING)
+
+
+def test_two_controllers_started_together_both_stand_down(nodes):
+    from adaptive_tracker.nodes.controller import NodeState
+    seen = _published(nodes)
+    _plant(nodes)
+    one = _controller(nodes, command_claim_wait=1.0)
+    two = _controller(nodes, name='two', command_claim_wait=1.0)
+    assert nodes.until(lambda: one.state() is two.state() is NodeState.STOOD_DOWN)
+    import time
+    end = two._pub_cmd._claim.t0 + 1.2                              # past both waits
+    assert nodes.until(lambda: time.monotonic() > end)
+    assert one.state() is two.state() is NodeState.STOOD_DOWN and seen == []
+    assert '/two' in one.diagnostic_status().message
+    assert '/adaptive_tracker' in two.diagnostic_status().message
+
+
+def test_lock_parameters_refuses_every_change(nodes):
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    ctrl = _controller(nodes, lock_parameters=True, k1=20.0)     # start-up values apply
+    assert ctrl.law.config.k1 == 20.0
+    probe = nodes.add(rclpy.create_node('param_probe', context=nodes.ctx))
+    client = AsyncParameterClient(probe, 'adaptive_tracker')
+    assert client.wait_for_services(timeout_sec=30.0)
+    for name, value in (('k1', 30.0), ('max_joint_velocity', 1.0), ('use_sim_time', True)):
+        future = client.set_parameters([Parameter(name, value=value)])
+        assert nodes.until(future.done)
+        res, = future.result().results
+        assert not res.successful and 'lock_parameters' in res.reason, (name, res.reason)
+    assert ctrl.law.config.k1 == 20.0 and ctrl.get_parameter('max_joint_velocity').value == 5.0

@@ -107,6 +107,9 @@ def h(ctx):
 
 
 def controller(h, **overrides):
+    # One process, one DDS participant: the graph is complete at once, so the start-up watch
+    # for other commanders (command_claim_wait) has nothing to wait for.
+    overrides.setdefault('command_claim_wait', 0.0)
     return h.add(ControllerNode(context=h.ctx, parameter_overrides=[
         Parameter(k, value=v) for k, v in overrides.items()]))
 

@@ -104,6 +104,11 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       1e-3, 100.0, read_only=True),
     P('frame_id', 'base_link', 'Frame expected on ee_pose and stamped on outputs',
       read_only=True),
+    P('command_claim_wait', 4.0, 'Watch period after start-up: another publisher on '
+      'joint_velocity_commands seen by then makes this controller stand down; nothing is sent '
+      'before it ends', 's', 0.0, 60.0, read_only=True),
+    P('lock_parameters', False, 'Refuse every parameter change after start-up (gains fixed '
+      'for a production cell)', read_only=True),
     # gains (live)
     P('k1', 50.0, 'Gain k1 of Eqs. (26b), (26d)', '1/s', 1e-6, 1e4),
     P('k2', 10.0, 'Gain k2 of Eq. (26b)', '1/s', 1e-6, 1e4),
@@ -140,6 +145,9 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
     P('q0', PAPER_Q_INI, 'Initial joint positions', 'rad', -2 * math.pi, 2 * math.pi,
       read_only=True),
     P('frame_id', 'base_link', 'frame_id of ee_pose', read_only=True),
+    P('exclusive_commands', True, 'Obey one commander at a time: others are ignored and '
+      'reported until it has gone and the arm is at rest (false: obey every publisher)',
+      read_only=True),
     P('command_timeout', 0.05, 'A command older than this counts as zero', 's', 1e-3, 10.0),
     P('noise_joint_std', 0.0, 'Std of noise added to published joint positions', 'rad', 0.0,
       1.0),

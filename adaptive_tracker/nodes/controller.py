@@ -30,6 +30,12 @@ Timing policy (README, "Nodes"):
 * The node clock going backwards (``use_sim_time`` reset): zero command, hold, and the
   samples from before the jump are discarded.
 * A LawError from the step (non-finite state): zero commands until ``~/reset``.
+
+One commander per arm (:class:`~adaptive_tracker.nodes.command_gate.CommandClaim`): for
+``command_claim_wait`` after start-up the node watches the graph and sends nothing; another
+publisher on its command topic seen by then makes it stand down (ERROR naming it, nothing
+sent until ``~/enable true`` finds the topic free); otherwise the control timer starts.
+``lock_parameters`` refuses every parameter change after start-up.
 """
 
 from array import array
@@ -48,10 +54,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
+from adaptive_tracker.core.command_gate import Claim
 from adaptive_tracker.core.kinematics import ModelError, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
 from adaptive_tracker.core.paths import make_path, PathError
+from adaptive_tracker.nodes.command_gate import CommandClaim, WHAT_TO_DO
 from adaptive_tracker.nodes.conversions import (
     f64,
     InputRejected,
@@ -94,13 +102,15 @@ class PoseSample(NamedTuple):
 
 
 class NodeState(enum.Enum):
-    """What the controller is doing; ERROR in diagnostics for STALE and HALTED."""
+    """What the controller is doing; ERROR in diagnostics for STALE, HALTED, STOOD_DOWN."""
 
     WAITING = 'waiting for the first valid joint_states and ee_pose'
     RUNNING = 'tracking'
     STALE = 'measurement older than measurement_timeout: zero command'
     DISABLED = 'disabled by ~/enable: zero command'
     HALTED = 'law halted: zero command until ~/reset'
+    WATCHING = 'watching the graph before the first command'
+    STOOD_DOWN = 'stood down, sending nothing'
 
 
 class ControllerNode(Node):
@@ -147,8 +157,9 @@ class ControllerNode(Node):
         self._xd_msg.header.frame_id = v['frame_id']
         self._xd_msg.pose.orientation.w = 1.0
 
-        self._pub_cmd = self.create_publisher(
-            Float64MultiArray, 'joint_velocity_commands', COMMAND_QOS)
+        # Sends nothing until it owns the topic; then the control timer starts (_on_claimed).
+        self._pub_cmd = CommandClaim(self, Float64MultiArray, 'joint_velocity_commands',
+                                     COMMAND_QOS, n, v['command_claim_wait'], self._on_claimed)
         self._pub_a = self.create_publisher(Float64MultiArray, 'link_length_estimate', 10)
         self._pub_e = self.create_publisher(Float64MultiArray, 'tracking_error', 10)
         self._pub_xd = self.create_publisher(PoseStamped, 'desired_pose', 10)
@@ -160,7 +171,7 @@ class ControllerNode(Node):
         # Times handed to the law are seconds since this epoch: full float precision for dt.
         self._epoch_ns = self.get_clock().now().nanoseconds
         self._t_last = 0.0
-        self._timer = self.create_timer(self._period, self._on_tick)
+        self._timer = self.create_timer(self._period, self._on_tick, autostart=False)
         self.create_timer(1.0, self._on_diagnostics)
         self.get_logger().info(
             f'{n} joints {list(v["joint_names"])}, {v["rate_hz"]:g} Hz, path {v["path"]} '
@@ -188,6 +199,10 @@ class ControllerNode(Node):
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
         """Refuse with a reason unless every value fits the table and the law is stable."""
+        if self._law is not None and self._values['lock_parameters']:
+            return SetParametersResult(successful=False, reason=(
+                'lock_parameters is true: parameters are read-only after start-up; restart '
+                'the node with the new values'))
         why = check_parameters(self._table, parameters)
         if why is None and self._law is not None:      # after start-up: the law must accept
             candidate = dict(self._values)
@@ -217,6 +232,11 @@ class ControllerNode(Node):
         self._latency = candidate['command_latency']
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
+
+    def _on_claimed(self) -> None:
+        """Start the control timer: this controller owns its command topic."""
+        self._t_last = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
+        self._timer.reset()
 
     # ------------------------------------------------------------------- inputs
     def _reject(self, topic: str, err: InputRejected) -> None:
@@ -343,6 +363,12 @@ class ControllerNode(Node):
         return response
 
     def _on_enable(self, request, response):
+        why = self._pub_cmd.resume() if request.data else None
+        if why:
+            response.success = False
+            response.message = f'not enabled: {why}. {WHAT_TO_DO}'
+            self.get_logger().error(response.message)
+            return response
         self._enabled = bool(request.data)
         if self._enabled:
             response.message = 'enabled: the law re-primes from the current pose, at the ' \
@@ -368,9 +394,14 @@ class ControllerNode(Node):
         return self._last
 
     def state(self) -> NodeState:
-        """Return what the controller is doing (DISABLED overrides the others)."""
+        """Return what the controller is doing (STOOD_DOWN, then DISABLED override the others)."""
+        claim = self._pub_cmd.state
+        if claim is Claim.STOOD_DOWN:
+            return NodeState.STOOD_DOWN
         if not self._enabled and self._state is not NodeState.HALTED:
             return NodeState.DISABLED
+        if claim is Claim.WATCHING:
+            return NodeState.WATCHING
         return self._state
 
     def counts(self) -> Dict[str, int]:
@@ -388,10 +419,13 @@ class ControllerNode(Node):
         w = self._window
         res = self._last
         level, notes = DiagnosticStatus.OK, []
-        if state in (NodeState.STALE, NodeState.HALTED):
+        if state in (NodeState.STALE, NodeState.HALTED, NodeState.STOOD_DOWN):
             level = DiagnosticStatus.ERROR
-        elif state in (NodeState.WAITING, NodeState.DISABLED):
+        elif state in (NodeState.WAITING, NodeState.DISABLED, NodeState.WATCHING):
             level = DiagnosticStatus.WARN
+        claim = self._pub_cmd.describe()
+        if claim and state not in (NodeState.STOOD_DOWN, NodeState.WATCHING):
+            notes.append(claim)
         if w['rejected']:
             notes.append(f'{w["rejected"]} inputs rejected')
         if w['saturated']:
@@ -402,6 +436,8 @@ class ControllerNode(Node):
         if notes and level == DiagnosticStatus.OK:
             level = DiagnosticStatus.WARN
         message = state.value + (f': {self._halt_reason}' if state is NodeState.HALTED else '')
+        if state in (NodeState.STOOD_DOWN, NodeState.WATCHING):
+            message += f': {claim}'
         if notes:
             message += '; ' + ', '.join(notes)
         values = {'state': state.name.lower(), 'law_status': self._law.status.value}
@@ -414,6 +450,7 @@ class ControllerNode(Node):
                 'repeat_weight_K': f'{res.K:.6g}',
             })
         values.update({k: str(v) for k, v in self.counts().items()})
+        values.update(self._pub_cmd.diagnostic_values())
         values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0}
         return DiagnosticStatus(
@@ -430,6 +467,9 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------- shutdown
     def on_shutdown(self) -> None:
         """Send a zero command and wait (up to 1 s) until reliable subscribers have it."""
+        if self._pub_cmd.state is not Claim.OWNED:
+            self.get_logger().info('stopped: sent nothing (this controller never commanded)')
+            return
         t0 = time.monotonic()
         acked = False
         for _ in range(10):

@@ -12,6 +12,11 @@ stamp) and ``ee_pose`` (FK with ``a_true``, frame ``frame_id``), both stamped wi
 the sample was taken. Fault injection: Gaussian noise on positions (``noise_joint_std``,
 ``noise_ee_std``), a delay (``delay``: the published sample is the one from ``delay`` ago),
 random dropout of each message (``dropout``), all from one generator seeded by ``seed``.
+
+One commander at a time (``exclusive_commands``, :class:`~adaptive_tracker.nodes.command_gate.
+GatedCommands`): commands from any other publisher are ignored, counted by sender and
+reported at ERROR, until the commander has gone (left the graph, or silent for
+``command_timeout``) and the arm has stood still for one period.
 """
 
 import collections
@@ -29,6 +34,7 @@ from std_msgs.msg import Float64MultiArray
 from adaptive_tracker.core.kinematics import PlanarArm
 from adaptive_tracker.core.params import PLANT_PARAMS
 from adaptive_tracker.core.plant import plant_step
+from adaptive_tracker.nodes.command_gate import GatedCommands
 from adaptive_tracker.nodes.conversions import (
     fill_joint_state,
     fill_pose,
@@ -49,9 +55,12 @@ from adaptive_tracker.nodes.support import (
 #: reliable ones (RViz, robot_state_publisher) can both subscribe to; nothing is queued.
 MEASUREMENT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST, depth=1)
-#: Commands: reliable, keep last 1: only the newest command matters.
+#: Commands: reliable, keep last 10. One queue holds the samples of every publisher on the
+#: topic: at depth 1 a stranger publishing just after each command displaced the
+#: commander's, which then looked silent and lost the arm (seen in
+#: test_command_gate.py). Queued commands are applied in order, each from its arrival.
 COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_LAST, depth=1)
+                         history=HistoryPolicy.KEEP_LAST, depth=10)
 
 
 class PlantNode(Node):
@@ -86,6 +95,7 @@ class PlantNode(Node):
             Reject.WRONG_LENGTH.value: 0, Reject.NON_FINITE.value: 0}
         self._n_commands = self._n_expired = 0
         self._was_fresh = False
+        self._at_rest = True           # the velocity applied at the last tick was zero
 
         self._js_msg = JointState()
         self._js_msg.name = list(names)
@@ -95,8 +105,10 @@ class PlantNode(Node):
         self._pub_js = self.create_publisher(JointState, 'joint_states', MEASUREMENT_QOS)
         self._pub_pose = self.create_publisher(PoseStamped, 'ee_pose', MEASUREMENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(Float64MultiArray, 'joint_velocity_commands',
-                                 self._on_command, COMMAND_QOS)
+        sub = self.create_subscription(Float64MultiArray, 'joint_velocity_commands',
+                                       self._on_command, COMMAND_QOS)
+        self._commands = GatedCommands(self, sub.topic_name, v['command_timeout'],
+                                       v['exclusive_commands'])
         self.create_timer(1.0 / v['rate_hz'], self._on_tick)
         self.create_timer(1.0, self._on_diagnostics)
         self._started = True
@@ -120,6 +132,8 @@ class PlantNode(Node):
                 self._rng.seed(p.value)
             if p.name == 'delay':
                 self._queue.clear()
+            if p.name == 'command_timeout':
+                self._commands.gate.timeout = p.value
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
 
@@ -154,6 +168,8 @@ class PlantNode(Node):
             self.get_logger().warning(f'ignored command: {err}', throttle_duration_sec=2.0)
             return
         t = self._now()
+        if not self._commands.accept(msg, t, self._at_rest):
+            return                    # not from the commander: counted and reported
         self._advance(t)              # the old command acted until now
         self._u, self._u_time = u, t
         self._n_commands += 1
@@ -167,6 +183,7 @@ class PlantNode(Node):
         if self._was_fresh and not fresh:
             self._n_expired += 1
         self._was_fresh = fresh
+        self._at_rest = not any(u)
         q = tuple(self._q)
         sample = (t_ns, q, u, self._arm.fk(q, self._a_true))
         v = self._values
@@ -202,15 +219,17 @@ class PlantNode(Node):
     # --------------------------------------------------------------- diagnostics
     def _on_diagnostics(self) -> None:
         fresh = self._was_fresh
+        level, note, gate_values = self._commands.diagnostics()
+        message = 'moving with the newest command' if fresh else 'no fresh command: standing still'
         status = DiagnosticStatus(
-            level=DiagnosticStatus.OK if fresh else DiagnosticStatus.WARN,
+            level=max(level, DiagnosticStatus.OK if fresh else DiagnosticStatus.WARN),
             name=f'{self.get_name()}: kinematic plant',
-            message='moving with the newest command' if fresh else
-            'no fresh command: standing still',
+            message=message + (f'; {note}' if note else ''),
             hardware_id=self.get_fully_qualified_name())
         values = {'q_rad': '[' + ', '.join(f'{v:.6g}' for v in self._q) + ']',
                   'commands_received': self._n_commands, 'commands_expired': self._n_expired}
         values.update({f'ignored.{k}': c for k, c in self._ignored.items()})
+        values.update(gate_values)
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self._clock_ros.now().to_msg()

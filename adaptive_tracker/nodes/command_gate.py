@@ -1,0 +1,266 @@
+"""The one-commander rule on ROS topics: the sender tag, the graph, and both nodes' sides.
+
+The decisions are :mod:`adaptive_tracker.core.command_gate` (ROS-free); this module feeds
+them from messages and the ROS graph and reports them.
+
+Who sent a command
+    rclpy 7.1.6 (Jazzy) does not tell a subscription which publisher sent a message: its
+    MessageInfo holds time stamps and sequence numbers, no ``publisher_gid`` (that field
+    came to rclpy in ros2/rclpy#1466, in Rolling), and its EventsExecutor, which the nodes
+    spin, raises SystemError for a callback that takes message info at all (both measured:
+    ``test_command_gate.py::test_rclpy_message_info_has_no_publisher_gid``). So a
+    commander names itself: the first dimension label of the Float64MultiArray layout is
+    ``sender=<GID>``, the GID (hex) of its own publisher exactly as the graph lists it
+    (``get_publishers_info_by_topic``). The plant, and a JointGroupVelocityController, read
+    only ``data``; the label changes nothing for them. The plant turns a GID into the
+    publishing node's name through the same graph. A command without the tag is
+    :data:`~adaptive_tracker.core.command_gate.ANONYMOUS`: told apart from the named
+    commander, not from other untagged senders.
+
+Why polling
+    rclpy 7.1.6 offers no graph-change callback in Python (no graph guard condition or
+    event), so both sides read ``get_publishers_info_by_topic`` from a 10 Hz timer on the
+    steady clock (48 us a call measured here: 0.05 % of a core), which also keeps working
+    when ``use_sim_time`` stops the ROS clock.
+"""
+
+import time
+from typing import Callable, Dict, Iterable, Optional, Set, Tuple
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock
+from rclpy.clock_type import ClockType
+from std_msgs.msg import MultiArrayDimension, MultiArrayLayout
+
+from adaptive_tracker.core.command_gate import (
+    ANONYMOUS,
+    Claim,
+    CommandGate,
+    OTHERS,
+    TopicClaim,
+)
+from adaptive_tracker.nodes.support import ConfigError
+
+SENDER_TAG = 'sender='
+GRAPH_PERIOD = 0.1   # s between graph reads
+#: rmw's placeholder while a remote node's name has not been discovered yet (about 80 ms
+#: after its endpoints, measured).
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+WHAT_TO_DO = ('Stop the other node, or give this controller an arm of its own '
+              '(--ros-args -r __ns:=/arm2), then call ~/enable true or restart this one.')
+
+
+def node_label(name: str, namespace: str) -> str:
+    """Return a node's fully qualified name as the graph reports it."""
+    if name == UNKNOWN_NODE:
+        return 'an unnamed node'
+    return f'{namespace.rstrip("/")}/{name}'
+
+
+def publishers_on(node, topic: str) -> Dict[str, str]:
+    """Return {GID hex: node name} of every publisher on the fully qualified ``topic``."""
+    return {bytes(i.endpoint_gid).hex(): node_label(i.node_name, i.node_namespace)
+            for i in node.get_publishers_info_by_topic(topic)}
+
+
+def sender_layout(gid: str, n: int) -> MultiArrayLayout:
+    """Return the layout that names the sender ``gid`` of an ``n``-joint command."""
+    return MultiArrayLayout(dim=[MultiArrayDimension(label=SENDER_TAG + gid, size=n, stride=n)])
+
+
+def sender_of(msg) -> str:
+    """Return the sender a Float64MultiArray names in its layout, or ANONYMOUS."""
+    dim = msg.layout.dim
+    if dim and dim[0].label.startswith(SENDER_TAG):
+        return dim[0].label[len(SENDER_TAG):]
+    return ANONYMOUS
+
+
+def create_own_publisher(node, msg_type, topic: str, qos) -> Tuple[object, str]:
+    """Create a publisher on ``topic``; return it and its GID as the graph lists it.
+
+    rclpy has no accessor for a publisher's GID, but a local publisher enters the node's
+    graph as it is created (measured), so it is the one new entry under this node's name.
+    A same-named node elsewhere adding one in that instant would make two: then retry.
+    """
+    resolved = node.resolve_topic_name(topic)
+    me = node.get_fully_qualified_name()
+    for _ in range(3):
+        before = set(publishers_on(node, resolved))
+        pub = node.create_publisher(msg_type, topic, qos)
+        new = [g for g, name in publishers_on(node, resolved).items()
+               if g not in before and name == me]
+        if len(new) == 1:
+            return pub, new[0]
+        node.destroy_publisher(pub)
+    raise ConfigError(f'cannot find the publisher of this node on {resolved} in the graph')
+
+
+def _steady_timer(node, callback):
+    return node.create_timer(GRAPH_PERIOD, callback,
+                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+class CommandClaim:
+    """A controller's command publisher under the first-come rule (:class:`TopicClaim`).
+
+    :meth:`publish` tags every message with this publisher's GID and sends it only while
+    the claim is owned: nothing while watching the graph after start-up (``wait`` s) and
+    nothing after a stand-down. ``on_owned()`` is called when the claim becomes owned.
+    """
+
+    def __init__(self, node, msg_type, topic: str, qos, n: int, wait: float,
+                 on_owned: Callable[[], None]):
+        self._node = node
+        self.publisher, self.gid = create_own_publisher(node, msg_type, topic, qos)
+        self.topic = self.publisher.topic_name
+        self._layout = sender_layout(self.gid, n)
+        self._claim = TopicClaim(wait, time.monotonic())
+        self._on_owned = on_owned
+        self._others: Dict[str, str] = {}
+        self._reported: Set[str] = set()
+        _steady_timer(node, self.check)
+
+    @property
+    def state(self) -> Claim:
+        """Return where this controller stands on its command topic."""
+        return self._claim.state
+
+    def publish(self, msg) -> None:
+        """Publish ``msg`` with the sender tag if the claim is owned; drop it otherwise."""
+        if self._claim.state is Claim.OWNED:
+            msg.layout = self._layout
+            self.publisher.publish(msg)
+
+    def wait_for_all_acked(self, timeout) -> bool:
+        """Wait until reliable subscribers acknowledged everything published (rclpy's)."""
+        return self.publisher.wait_for_all_acked(timeout)
+
+    def _names(self, gids: Iterable[str]) -> str:
+        return ', '.join(f'{self._others.get(g, "a node that has left")} (gid {g})'
+                         for g in sorted(gids))
+
+    def describe(self) -> str:
+        """Return what the claim means for the diagnostics message ('' when nothing to say)."""
+        c = self._claim
+        if c.state is Claim.STOOD_DOWN:
+            return (f'{self._names(c.blockers)} already publishes on {self.topic}: two '
+                    'controllers would fight, so this one sends nothing')
+        if c.state is Claim.WATCHING:
+            return f'watching {self.topic} for {c.wait:g} s before the first command'
+        if c.newcomers:
+            return (f'{self._names(c.newcomers)} also publishes on {self.topic} (started '
+                    'later; the arm obeys one commander)')
+        return ''
+
+    def check(self) -> None:
+        """Read the graph and update the claim (the timer's callback; also called directly)."""
+        self._others = {g: name for g, name in publishers_on(self._node, self.topic).items()
+                        if g != self.gid}
+        before = self._claim.state
+        state = self._claim.update(time.monotonic(), self._others)
+        log = self._node.get_logger()
+        if state is not before and state is Claim.OWNED:
+            log.info(f'no other publisher on {self.topic} within {self._claim.wait:g} s of '
+                     'start: commanding')
+            self._on_owned()
+        elif state is not before:
+            log.error(f'{self.describe()}. {WHAT_TO_DO}')
+        new = set(self._claim.newcomers) - self._reported
+        if new:
+            log.warning(f'{self._names(new)} also publishes on {self.topic}; this controller '
+                        'came first and goes on (the arm reports in /diagnostics whom it obeys)')
+        self._reported = new | (self._reported & set(self._others))
+
+    def resume(self) -> Optional[str]:
+        """After a stand-down, own the topic if it is free now; return why not, or None."""
+        if self._claim.state is not Claim.STOOD_DOWN:
+            return None
+        self.check()
+        if self._claim.resume(self._others):
+            self._node.get_logger().info(f'{self.topic} is free again: commanding')
+            self._on_owned()
+            return None
+        return self.describe()
+
+    def diagnostic_values(self) -> Dict[str, str]:
+        """Return the claim's key/values for the controller's diagnostics."""
+        return {'command_gid': self.gid, 'command_claim': self._claim.state.name.lower(),
+                'command_topic_others': self._names(self._others)}
+
+
+class GatedCommands:
+    """The arm's side: every command passes a :class:`CommandGate`; strangers are named.
+
+    ``accept(msg, t, at_rest)`` decides and logs; the graph, read at 10 Hz, tells the gate
+    when the commander's publisher has left and gives the names for the diagnostics.
+    """
+
+    def __init__(self, node, topic: str, timeout: float, exclusive: bool):
+        self.gate = CommandGate(timeout, exclusive)
+        self.topic = topic
+        self._node = node
+        self._graph: Dict[str, str] = {}
+        self._tagged: Set[str] = set()     # senders (in the graph) that named themselves
+        self._read_at = -1.0               # time.monotonic() of the last graph read
+        _steady_timer(node, self.refresh)
+
+    def refresh(self) -> None:
+        """Read the publishers on the command topic (the timer's callback)."""
+        self._graph = publishers_on(self._node, self.topic)
+        self._read_at = time.monotonic()
+        self._tagged &= set(self._graph)
+        self.gate.update_graph(self._graph)
+
+    def name(self, sender: Optional[str]) -> str:
+        """Return who ``sender`` is, by the graph (read again if it is not there yet)."""
+        if sender is None:
+            return 'nobody yet'
+        if sender == OTHERS:
+            return 'further senders'
+        if sender not in self._graph and time.monotonic() - self._read_at > 0.01:
+            self.refresh()
+        if sender == ANONYMOUS:
+            others = sorted(name for g, name in self._graph.items()
+                            if g != self.gate.commander and g not in self._tagged)
+            return 'untagged ' + ' or '.join(others) if others else 'an untagged sender'
+        return f'{self._graph.get(sender, "a node not in the graph")} (gid {sender})'
+
+    def accept(self, msg, t: float, at_rest: bool) -> bool:
+        """Return True if the command ``msg`` arriving at ``t`` is to be obeyed."""
+        sender = sender_of(msg)
+        if sender != ANONYMOUS and sender in self._graph:
+            self._tagged.add(sender)
+        gate = self.gate
+        before = gate.commander
+        if not gate.offer(sender, t, at_rest):
+            self._node.get_logger().error(
+                f'ignored commands on {self.topic} from {self.name(sender)}: '
+                f'{self.name(gate.commander)} commands this arm (exclusive_commands)',
+                throttle_duration_sec=2.0)
+            return False
+        if gate.commander != before:
+            self._node.get_logger().warning(
+                f'commands on {self.topic} now obeyed from {self.name(sender)} only' +
+                (f'; {self.name(before)} had gone and the arm was at rest'
+                 if before is not None else ''))
+        return True
+
+    def diagnostics(self) -> Tuple[bytes, str, Dict[str, str]]:
+        """Return (level, note, key/values) since the last call, for the plant's status."""
+        gate = self.gate
+        window = gate.take_window()
+        values = {'exclusive_commands': str(gate.exclusive).lower(),
+                  'commander': self.name(gate.commander) if gate.exclusive else 'anyone',
+                  'handovers': str(gate.handovers),
+                  'ignored.not_commander': str(sum(gate.ignored.values()))}
+        values.update({f'not_commander.{self.name(s)}': str(c) for s, c in gate.ignored.items()})
+        if window:
+            return DiagnosticStatus.ERROR, 'ignored ' + ', '.join(
+                f'{c} commands from {self.name(s)}' for s, c in window.items()) + \
+                f' (the commander is {self.name(gate.commander)})', values
+        untagged = [g for g in self._graph if g not in self._tagged]
+        if gate.exclusive and gate.commander == ANONYMOUS and len(untagged) > 1:
+            return DiagnosticStatus.WARN, ('the commander is untagged and cannot be told '
+                                           f'apart from {self.name(ANONYMOUS)}'), values
+        return DiagnosticStatus.OK, '', values
