@@ -42,6 +42,7 @@ kinematic_plant:
     q0: [0.0, 0.0, 1.5707963267948966, 0.0]
     frame_id: base_link
     exclusive_commands: true
+    handover_silence: 1.0
     command_timeout: 0.05
     noise_joint_std: 0.0
     noise_ee_std: 0.0

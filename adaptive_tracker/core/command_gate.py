@@ -35,7 +35,9 @@ class CommandGate:
     ----------
     timeout : float
         s; a commander that sent nothing for longer has gone (the plant's
-        ``command_timeout``, after which the arm stops anyway).
+        ``handover_silence``, 1 s: the arm stops after ``command_timeout``, 0.05 s, but a
+        controller stalled for longer than that on a loaded machine is not gone, and
+        with 0.05 s a stranger publishing meanwhile took the arm: README).
     exclusive : bool
         False accepts every command (``exclusive_commands: false``, for users who
         multiplex on purpose).

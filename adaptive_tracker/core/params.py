@@ -148,6 +148,9 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
     P('exclusive_commands', True, 'Obey one commander at a time: others are ignored and '
       'reported until it has gone and the arm is at rest (false: obey every publisher)',
       read_only=True),
+    P('handover_silence', 1.0, 'A commander silent this long, or gone from the graph, may be '
+      'replaced by another publisher once the arm is at rest', 's', 1e-3, 60.0,
+      read_only=True),
     P('command_timeout', 0.05, 'A command older than this counts as zero', 's', 1e-3, 10.0),
     P('noise_joint_std', 0.0, 'Std of noise added to published joint positions', 'rad', 0.0,
       1.0),

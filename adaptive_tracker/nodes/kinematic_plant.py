@@ -16,7 +16,7 @@ random dropout of each message (``dropout``), all from one generator seeded by `
 One commander at a time (``exclusive_commands``, :class:`~adaptive_tracker.nodes.command_gate.
 GatedCommands`): commands from any other publisher are ignored, counted by sender and
 reported at ERROR, until the commander has gone (left the graph, or silent for
-``command_timeout``) and the arm has stood still for one period.
+``handover_silence``) and the arm has stood still for one period.
 """
 
 import collections
@@ -107,7 +107,7 @@ class PlantNode(Node):
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         sub = self.create_subscription(Float64MultiArray, 'joint_velocity_commands',
                                        self._on_command, COMMAND_QOS)
-        self._commands = GatedCommands(self, sub.topic_name, v['command_timeout'],
+        self._commands = GatedCommands(self, sub.topic_name, v['handover_silence'],
                                        v['exclusive_commands'])
         self.create_timer(1.0 / v['rate_hz'], self._on_tick)
         self.create_timer(1.0, self._on_diagnostics)
@@ -132,8 +132,6 @@ class PlantNode(Node):
                 self._rng.seed(p.value)
             if p.name == 'delay':
                 self._queue.clear()
-            if p.name == 'command_timeout':
-                self._commands.gate.timeout = p.value
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
 
