@@ -19,7 +19,7 @@ import pytest
 
 from adaptive_tracker.core import params
 from adaptive_tracker.core.paths import make_path
-from adaptive_tracker.tools import demo, observer
+from adaptive_tracker.tools import demo, intrusion, observer
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
@@ -35,7 +35,7 @@ def _installed_root():
 def _stale_files(prefix):
     site = prefix / 'lib' / f'python{sys.version_info[0]}.{sys.version_info[1]}' / \
         'site-packages' / PKG
-    pairs = [(src, site / src.name) for src in (REPO / PKG).glob('*.py')]
+    pairs = [(src, site / src.relative_to(REPO / PKG)) for src in (REPO / PKG).rglob('*.py')]
     pairs += [(src, prefix / 'share' / PKG / 'config' / src.name)
               for src in (REPO / 'config').glob('*.yaml')]
     return [str(src.relative_to(REPO)) for src, dst in pairs
@@ -146,3 +146,115 @@ def test_killed_controller_stops_the_plant(loop):
     assert r.joints[max(r.joints)] == q_stopped                  # the arm stands still
     assert math.dist(q_stopped, params.PAPER_Q_INI) > 0.1         # it had moved
     _stop(procs['plant'], signal.SIGINT)
+
+
+# ------------------------------------------------------------------ one commander
+VMAX = (5.0,) * 4          # the intruder's max-velocity command: max_joint_velocity, all joints
+
+
+def test_a_second_commander_is_ignored_named_and_gets_the_arm_only_by_the_rule(
+        installed, tmp_path):
+    """Issue 18: a third process sends 5 rad/s on every joint at 200 Hz for 2 s, then random
+    commands for 1 s, then 5 rad/s until the end; then the real controller is killed."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    run = intrusion.Intrusion(int(os.environ['ROS_DOMAIN_ID']), tmp_path,
+                              [('max', 2.0), ('random', 1.0), ('max', 0.0)])
+    try:
+        run.start(exclusive=False)
+        windows = run.intrude(2 * CIRCLE.period)
+        print(intrusion.format_windows(windows))
+        rec, r = run.rec, run.rec.record
+        foreign = run.intruder_commands()
+        t_from = windows[0].start_ns
+        # Nothing the intruder sent ever moved the arm: no applied velocity is one of its.
+        assert not any(v in foreign for t, v in r.velocities.items() if t >= t_from)
+        for w in windows:
+            assert w.max_e < 1e-3, w                    # the issue's 170 mm case: <= 1 mm
+            # Same path phase one period earlier; the median, because single late ticks of a
+            # loaded machine (not the intruder: see above) set the max (README).
+            assert w.median_e <= 1.1 * w.earlier_median_e, w
+        assert rec.spin_until(lambda: any(
+            level == DiagnosticStatus.ERROR and 'from untagged /intruder' in message
+            for level, message, _ in run.plant_status), 10.0), run.plant_status
+        counted = [int(v['not_commander.untagged /intruder']) for _, _, v in run.plant_status
+                   if 'not_commander.untagged /intruder' in v]
+        assert counted and counted[-1] > 0
+        assert not any(v.get('commander', '').startswith('untagged') for _, _, v in
+                       run.plant_status)                # the controller kept the arm
+
+        # Kill the real controller (no last command): the arm stops within command_timeout,
+        # stands still, and only then does the intruder get it.
+        n = len(r.velocities)
+        run.procs['controller'].send(signal.SIGKILL)
+        assert rec.spin_until(lambda: any(v == VMAX for v in list(r.velocities.values())[n:]),
+                              30.0), 'the intruder never got the arm'
+        stamps = sorted(r.velocities)
+        h = next(t for t in stamps[n:] if r.velocities[t] == VMAX)          # handover
+        c = max(t for t in stamps if t < h and any(r.velocities[t]))        # last command
+        rest = [t for t in stamps if c < t < h]
+        assert rest and all(not any(r.velocities[t]) for t in rest)          # stood still
+        assert all(r.joints[t] == r.joints[rest[0]] for t in rest)
+        v_c = r.velocities[c]
+        assert v_c not in foreign                              # the controller's last command
+        f = c                      # first sample of the run the last command drove
+        while stamps.index(f) > 0 and r.velocities[stamps[stamps.index(f) - 1]] == v_c:
+            f = stamps[stamps.index(f) - 1]
+        # Exact whatever the machine's load: q_dot = u, so distance / speed is how long the
+        # last command acted from its first sample on (the plant cuts it at the timeout).
+        acted = math.dist(r.joints[rest[0]], r.joints[f]) / math.hypot(*v_c)
+        timeout = params.spec(params.PLANT_PARAMS, 'command_timeout').default
+        print(f'killed controller: its last command acted {acted * 1e3:.2f} ms from its first '
+              f'sample (command_timeout {timeout * 1e3:g} ms); the arm stood still for '
+              f'{len(rest)} samples ({(h - rest[0]) * 1e-6:.1f} ms of stamps), then the '
+              'intruder had it')
+        assert acted <= timeout * (1 + 1e-6)
+        silence = params.spec(params.PLANT_PARAMS, 'handover_silence').default
+        assert (h - c) * 1e-9 >= silence - timeout     # the last command came <= timeout
+        #                                               before c: silent >= handover_silence
+        assert rec.spin_until(lambda: run.plant_status and run.plant_status[-1][2].get(
+            'handovers') == '1', 10.0)
+        assert run.plant_status[-1][2]['commander'].startswith('untagged /intruder')
+    finally:
+        run.close()
+
+
+def test_a_second_controller_beside_a_running_one_sends_nothing_and_says_why(loop, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+
+    from adaptive_tracker.nodes.command_gate import sender_of
+
+    rec, procs = loop
+    statuses, senders = [], set()
+    rec.node.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: statuses.extend((s.level, s.message, {kv.key: kv.value for kv in s.values})
+                                  for s in m.status if s.name.startswith('adaptive_tracker')),
+        100)
+    rec.node.create_subscription(Float64MultiArray, 'joint_velocity_commands',
+                                 lambda m: senders.add(sender_of(m)),
+                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    assert rec.call_enable(True, 30.0)
+    assert rec.spin_until(lambda: senders and statuses, 30.0)
+    first, = senders
+    second = demo.start_node('controller', demo.find_params_file('paper_setup.yaml'),
+                             int(os.environ['ROS_DOMAIN_ID']), tmp_path, label='controller2')
+    try:
+        def stood_down():
+            return [(level, message) for level, message, v in statuses
+                    if v.get('state') == 'stood_down' and v.get('command_gid') != first]
+        assert rec.spin_until(stood_down, 60.0), statuses[-3:]
+        level, message = stood_down()[0]
+        print(f'second controller: level {level}, "{message}"')
+        assert level == DiagnosticStatus.ERROR and f'(gid {first}) already publishes' in message
+        # Past its watch period too, nothing came from it: every command is the first one's.
+        assert rec.spin_until(lambda: 'Stop the other node' in second.tail(), 30.0)
+        wait = params.spec(params.CONTROLLER_PARAMS, 'command_claim_wait').default
+        assert rec.spin_until(lambda: len(stood_down()) > wait + 1, 30.0)   # > wait s old
+        assert senders == {first}
+        code, _ = second.stop(signal.SIGINT, EXIT_BOUND)
+        assert code == 0 and 'sent nothing' in second.tail()
+    finally:
+        second.kill()

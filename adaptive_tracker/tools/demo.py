@@ -129,9 +129,14 @@ class NodeProcess:
 
 
 def start_node(executable: str, params_file: Path, domain: int, log_dir: Path,
-               extra_args: Sequence[str] = ()) -> NodeProcess:
-    """Start ``plant`` or ``controller`` with ``--ros-args --params-file params_file``."""
-    log = log_dir / f'{executable}.log'
+               extra_args: Sequence[str] = (), label: str = '') -> NodeProcess:
+    """Start ``plant`` or ``controller`` with ``--ros-args --params-file params_file``.
+
+    ``extra_args`` follow the parameter file (e.g. ``-p exclusive_commands:=false``);
+    ``label`` names the process and its log (default: the executable).
+    """
+    label = label or executable
+    log = log_dir / f'{label}.log'
     cmd = node_command(executable) + ['--ros-args', '--params-file', str(params_file),
                                       *extra_args]
     out = open(log, 'wb')
@@ -141,7 +146,7 @@ def start_node(executable: str, params_file: Path, domain: int, log_dir: Path,
                                  start_new_session=True)
     finally:
         out.close()
-    return NodeProcess(executable, popen, log)
+    return NodeProcess(label, popen, log)
 
 
 def pick_domain() -> int:
@@ -206,7 +211,8 @@ class LoopError(RuntimeError):
 
 
 def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
-               procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0):
+               procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0,
+               plant_args: Sequence[str] = ()):
     """Start controller (disabled) and plant; return once ``rec`` receives all their topics.
 
     The controller is disabled through ``~/enable`` before the plant exists, so the arm
@@ -217,7 +223,7 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
     procs.append(start_node('controller', params_file, domain, log_dir))
     if not rec.call_enable(False, timeout_s):
         raise LoopError(f'the controller did not offer ~/enable within {timeout_s:g} s')
-    procs.append(start_node('plant', params_file, domain, log_dir))
+    procs.append(start_node('plant', params_file, domain, log_dir, plant_args))
     r = rec.record
     if not rec.spin_until(lambda: r.pose and r.joints and r.command is not None, timeout_s):
         raise LoopError(f'no data from the plant and controller within {timeout_s:g} s')

@@ -81,6 +81,7 @@ class Record:
     pose: Dict[int, Tuple[float, float]] = field(default_factory=dict)
     joints: Dict[int, Tuple[float, ...]] = field(default_factory=dict)
     joint_velocity: Optional[Tuple[float, ...]] = None
+    velocities: Dict[int, Tuple[float, ...]] = field(default_factory=dict)  # applied, by stamp
     a_hat: Optional[Tuple[float, ...]] = None
     command: Optional[Tuple[float, ...]] = None
     n_commands: int = 0
@@ -153,6 +154,7 @@ class Recorder:
             rec.joints[stamp_ns(msg.header.stamp)] = tuple(msg.position[i] for i in idx)
             if len(msg.velocity) == len(msg.name):
                 rec.joint_velocity = tuple(msg.velocity[i] for i in idx)
+                rec.velocities[stamp_ns(msg.header.stamp)] = rec.joint_velocity
 
         def on_command(msg):
             rec.command = tuple(msg.data)

@@ -1,0 +1,278 @@
+"""Issue 18's measurement: the live loop while a stranger publishes on the command topic.
+
+``python -m adaptive_tracker.tools.intrusion [--exclusive-commands false]`` starts plant and
+controller as two processes (:func:`adaptive_tracker.tools.demo.start_loop`, the paper's
+circle), a recorder in this process and :mod:`adaptive_tracker.tools.intruder` as a third
+process. When the path time reaches ``--start-periods`` periods the intruder runs its
+phases; the default is the case of the issue, 5 rad/s on every joint at 200 Hz for 2 s.
+The error is ``ee_pose - desired_pose`` at equal stamps. For each phase the tool prints
+max and RMS |e| during it and over the same path phase one period earlier (undisturbed:
+the error depends on where on the circle the arm is, so that is the fair comparison), the
+error over the 0.5 s after, and what the plant and controller reported in /diagnostics.
+``--exclusive-commands false`` starts the plant obeying every publisher: the issue's
+"before". ``test_processes.py`` runs the same class and asserts on it.
+"""
+
+import argparse
+from dataclasses import dataclass
+import math
+from pathlib import Path
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from typing import Dict, List, Optional, Sequence, Tuple
+
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.tools import demo
+from adaptive_tracker.tools.observer import path_times, PathTimer, Recorder
+
+CIRCLE = make_path('circle')
+PARAMS = 'paper_setup.yaml'
+AFTER_S = 0.5     # s of record kept after the last phase
+JOINTS, VELOCITY = 4, 5.0   # the intruder's defaults: every joint at max_joint_velocity
+
+
+@dataclass
+class Window:
+    """The error over stamps [start_ns, end_ns], and over the same path phase a period earlier."""
+
+    name: str
+    start_ns: int
+    end_ns: int
+    samples: int = 0
+    max_e: float = math.nan          # m
+    rms_e: float = math.nan
+    median_e: float = math.nan
+    earlier_samples: int = 0
+    earlier_max_e: float = math.nan
+    earlier_rms_e: float = math.nan
+    earlier_median_e: float = math.nan
+
+
+def _stats(values: Sequence[float]) -> Tuple[int, float, float, float]:
+    """Return count, max, RMS and median of ``values``."""
+    if not values:
+        return 0, math.nan, math.nan, math.nan
+    return (len(values), max(values), math.sqrt(sum(v * v for v in values) / len(values)),
+            statistics.median(values))
+
+
+class Intrusion:
+    """Loop, recorder and intruder processes; the test and the command line drive it."""
+
+    def __init__(self, domain: int, log_dir: Path, phases: Sequence[Tuple[str, float]],
+                 plant_args: Sequence[str] = (), rate: float = 200.0, seed: int = 0):
+        self.domain, self.log_dir = domain, log_dir
+        self.phases = list(phases)
+        self.plant_args, self.rate, self.seed = list(plant_args), rate, seed
+        self.procs: Dict[str, demo.NodeProcess] = {}
+        self.rec = Recorder.standalone(domain, name='intrusion_recorder')
+        self.rec.timer = PathTimer(CIRCLE)
+        self.plant_status: List[Tuple[int, str, Dict[str, str]]] = []   # every one
+        self.controller_status: List[Tuple[int, str, Dict[str, str]]] = []
+        self.lines: List[str] = []     # the intruder's output
+        self._subscribe()
+
+    def _subscribe(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        def on_diag(msg):
+            for st in msg.status:
+                item = (st.level, st.message, {kv.key: kv.value for kv in st.values})
+                if st.name.startswith('kinematic_plant'):
+                    self.plant_status.append(item)
+                elif st.name.startswith('adaptive_tracker'):
+                    self.controller_status.append(item)
+
+        self.rec.node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 100)
+
+    # ---------------------------------------------------------------- processes
+    def start(self, timeout_s: float = 60.0, exclusive: bool = True) -> None:
+        """Start the loop (controller disabled) and the intruder; return once it is ready.
+
+        ``exclusive``: refuse a domain that other nodes use (tests share their session's).
+        """
+        rec = self.rec
+        if exclusive and rec.spin_until(lambda: bool(rec.node_names()), 0.5):
+            raise demo.LoopError(f'ROS domain {self.domain} is in use by {rec.node_names()}; '
+                                 'pass --domain with a free one')
+        procs: List[demo.NodeProcess] = []
+        try:
+            demo.start_loop(rec, demo.find_params_file(PARAMS), self.domain, self.log_dir,
+                            procs, exclusive=exclusive, timeout_s=timeout_s,
+                            plant_args=self.plant_args)
+        finally:
+            self.procs.update({p.name: p for p in procs})
+        cmd = [sys.executable, '-m', 'adaptive_tracker.tools.intruder', '--go-on-stdin',
+               '--wait-for', '/kinematic_plant', '--rate', f'{self.rate:g}',
+               '--seed', str(self.seed), '--joints', str(JOINTS), '--velocity', f'{VELOCITY:g}']
+        for name, seconds in self.phases:
+            cmd += ['--phase', f'{name}={seconds:g}']
+        popen = subprocess.Popen(cmd, env=demo.ros_env(self.domain), stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                 start_new_session=True)
+        self.procs['intruder'] = demo.NodeProcess('intruder', popen, self.log_dir / 'none')
+        threading.Thread(target=self._read, args=(popen.stdout,), daemon=True).start()
+        if not self.rec.spin_until(lambda: self._line('ready'), timeout_s):
+            raise demo.LoopError(f'the intruder was not ready within {timeout_s:g} s: '
+                                 f'{self.lines}')
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            self.lines.append(line.strip())
+
+    def _line(self, word: str, nth: int = 0) -> Optional[List[str]]:
+        found = [line.split() for line in self.lines if line.split()[:1] == [word]]
+        return found[nth] if len(found) > nth else None
+
+    def path_time(self) -> float:
+        """Return the controller's path time (from the newest desired_pose)."""
+        return self.rec.path_time()
+
+    def intrude(self, start_path_time: float, timeout_s: float = 120.0) -> List[Window]:
+        """Enable the loop, start the phases at ``start_path_time``, return their windows.
+
+        Returns when every timed phase is over (and ``AFTER_S`` more has been recorded if
+        the intruder stopped); a last phase of 0 s is left running.
+        """
+        rec = self.rec
+        if not rec.call_enable(True, 30.0):
+            raise demo.LoopError('the controller did not answer ~/enable')
+        if not rec.spin_until(lambda: self.path_time() >= start_path_time, timeout_s):
+            raise demo.LoopError(f'path time {self.path_time():.3f} s did not reach '
+                                 f'{start_path_time:.3f} s within {timeout_s:g} s')
+        intruder = self.procs['intruder'].popen
+        intruder.stdin.write('go\n')
+        intruder.stdin.flush()
+        endless = self.phases[-1][1] <= 0.0
+        n = len(self.phases)
+        done = (lambda: self._line('phase', n - 1)) if endless else (lambda: self._line('end'))
+        if not rec.spin_until(done, timeout_s):
+            raise demo.LoopError(f'the intruder did not finish its phases: {self.lines}')
+        bounds = [int(self._line('phase', k)[2]) for k in range(n)]
+        if not endless:
+            bounds.append(int(self._line('end')[1]))
+            after = bounds[-1] + int(AFTER_S * 1e9)
+            rec.spin_until(lambda: rec.record.desired and rec.record.desired[-1][0] > after,
+                           timeout_s)
+        windows = [Window(f'{name} ({seconds:g} s)', bounds[k], bounds[k + 1])
+                   for k, (name, seconds) in enumerate(self.phases) if k + 1 < len(bounds)]
+        if not endless:
+            windows.append(Window(f'after ({AFTER_S:g} s)', bounds[-1], after))
+        return self.measure(windows)
+
+    def measure(self, windows: List[Window]) -> List[Window]:
+        """Fill in the errors of ``windows`` from the record (ee_pose - desired_pose)."""
+        record = self.rec.record
+        desired = list(record.desired)
+        s_all = path_times(CIRCLE, desired)
+        samples = [(t, s, math.hypot(record.pose[t][0] - xd[0], record.pose[t][1] - xd[1]))
+                   for (t, xd), s in zip(desired, s_all) if t in record.pose]
+        T = CIRCLE.period
+        for w in windows:
+            inside = [(s, e) for t, s, e in samples if w.start_ns <= t <= w.end_ns]
+            w.samples, w.max_e, w.rms_e, w.median_e = _stats([e for _, e in inside])
+            if inside:
+                lo, hi = inside[0][0] - T, inside[-1][0] - T
+                w.earlier_samples, w.earlier_max_e, w.earlier_rms_e, w.earlier_median_e = \
+                    _stats([e for _, s, e in samples if lo <= s <= hi])
+        return windows
+
+    def intruder_commands(self) -> set:
+        """Return every command the intruder can have sent (its generator is seeded)."""
+        from adaptive_tracker.tools.intruder import command
+
+        sent = next((int(line.split()[1]) for line in self.lines if line.startswith('sent')),
+                    None)
+        rng = random.Random(self.seed)
+        n = sent if sent is not None else int(self.rate * 3600)
+        out = {tuple(command('max', JOINTS, VELOCITY, rng))}
+        out.update(tuple(command('random', JOINTS, VELOCITY, rng)) for _ in range(n))
+        return out
+
+    def close(self) -> None:
+        """Stop every process (SIGINT, then SIGKILL) and the recorder."""
+        for p in self.procs.values():
+            p.stop(signal.SIGINT, 10.0)
+            p.kill()
+        self.rec.close()
+
+
+def format_windows(windows: Sequence[Window]) -> str:
+    """Render the windows as a table in mm."""
+    lines = [f'{"|e| [mm]":16} {"samples":>7} {"max":>9} {"RMS":>8} {"median":>8}   '
+             f'{"same phase one period earlier:":>30} {"max":>7} {"RMS":>7} {"median":>7}']
+    for w in windows:
+        lines.append(f'{w.name:16} {w.samples:7d} {w.max_e * 1e3:9.4f} {w.rms_e * 1e3:8.4f} '
+                     f'{w.median_e * 1e3:8.4f}   {w.earlier_samples:30d} '
+                     f'{w.earlier_max_e * 1e3:7.4f} {w.earlier_rms_e * 1e3:7.4f} '
+                     f'{w.earlier_median_e * 1e3:7.4f}')
+    return '\n'.join(lines)
+
+
+def _worst(statuses):
+    return max(statuses, key=lambda s: s[0], default=None)
+
+
+def main(argv=None) -> int:
+    """Command line: run the measurement and print it."""
+    ap = argparse.ArgumentParser(prog='intrusion', description=__doc__.split('\n')[0])
+    ap.add_argument('--exclusive-commands', choices=('true', 'false'), default='true',
+                    help="the plant's exclusive_commands (false: the issue's before)")
+    ap.add_argument('--phase', action='append', default=None,
+                    help='intruder phase PATTERN=SECONDS (default: max=2)')
+    ap.add_argument('--rate', type=float, default=200.0, help='intruder rate, Hz')
+    ap.add_argument('--start-periods', type=float, default=2.0,
+                    help='path time, in periods, at which the intruder starts')
+    ap.add_argument('--domain', type=int, default=None)
+    args = ap.parse_args(argv)
+    from adaptive_tracker.tools.intruder import parse_phase
+
+    phases = [parse_phase(p) for p in (args.phase or ['max=2'])]
+    if any(seconds <= 0.0 for _, seconds in phases):
+        ap.error('every phase needs a duration here')
+    domain = demo.pick_domain() if args.domain is None else args.domain
+    print(f'intrusion: ROS_DOMAIN_ID={domain}, plant exclusive_commands='
+          f'{args.exclusive_commands}; intruder at {args.rate:g} Hz from path time '
+          f'{args.start_periods:g} T: ' + ', '.join(f'{n} {s:g} s' for n, s in phases),
+          flush=True)
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix='adaptive_tracker_intrusion_') as tmp:
+        run = Intrusion(domain, Path(tmp), phases, rate=args.rate,
+                        plant_args=['-p', f'exclusive_commands:={args.exclusive_commands}'])
+        try:
+            run.start()
+            windows = run.intrude(args.start_periods * CIRCLE.period)
+        except demo.LoopError as err:
+            print(f'intrusion: {err}')
+            for p in run.procs.values():
+                print(f'--- {p.name} ---\n{p.tail()}')
+            return 1
+        finally:
+            run.close()
+    print(f'intrusion: done in {time.monotonic() - t0:.1f} s of wall time; error = ee_pose - '
+          'desired_pose at equal stamps')
+    print(format_windows(windows))
+    # the plant's worst status (the intruder is reported at ERROR), the controller's last
+    for who, status in (('plant, worst', _worst(run.plant_status)),
+                        ('controller, last', (run.controller_status or [None])[-1])):
+        if status is not None:
+            level, message, values = status
+            extra = {k: v for k, v in values.items()
+                     if k.startswith(('not_commander', 'commander', 'handovers', 'state'))}
+            print(f'{who} /diagnostics status: level {int.from_bytes(level, "big")} '
+                  f'"{message}"; {extra}')
+    if run.plant_status:
+        print(f'plant handovers (commander replaced): {run.plant_status[-1][2]["handovers"]}')
+    sent = next((line for line in run.lines if line.startswith('sent')), '')
+    print(f'intruder: {sent}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
