@@ -11,6 +11,7 @@ this order, on this machine:
     and ``batch.monte_carlo`` for 1000 runs of one period, vectorised over runs;
 (c) message conversion: JointState and PoseStamped in (helper readers of conversions.py),
     Float64MultiArray out, and rclpy's own conversion cost (serialize_message, publish);
+    the one-commander rule's costs: a graph read, a log line, the plant's decision;
 (d) the live loop: plant and controller as two processes, and a trivial 1 kHz rclpy timer
     as a third (the platform floor, in the same run), for each executor and rate; see
     ``live_phase`` for what is measured and how.
@@ -298,6 +299,7 @@ def bench_messages(reps: int) -> Dict:
         node = rclpy.create_node('bench_messages', context=context)
         pub = node.create_publisher(Float64MultiArray, 'bench_cmd', 10)
         rows['publish(Float64MultiArray), no subscriber'] = timed(lambda: pub.publish(cmd))
+        rows.update(bench_gate(node, max(20, reps // 100)))
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
@@ -305,6 +307,60 @@ def bench_messages(reps: int) -> Dict:
     for k, v in rows.items():
         print(f'  {k:62} {v:7.2f}')
     return rows
+
+
+def bench_gate(node, reps: int) -> Dict[str, float]:
+    """Return what the one-commander rule's choices cost (nodes/command_gate.py), in us.
+
+    A graph read is what both nodes do at 10 Hz; a log line (to /dev/null here) is why the
+    plant throttles its report of ignored commands itself, before calling rclpy; the
+    decision runs on every command.
+    """
+    from std_msgs.msg import Float64MultiArray
+
+    from adaptive_tracker.core.command_gate import CommandGate
+    from adaptive_tracker.nodes.command_gate import (
+        create_own_publisher,
+        publishers_on,
+        sender_layout,
+        sender_of,
+    )
+
+    _, gid = create_own_publisher(node, Float64MultiArray, 'bench_gate', 10)
+    topic = node.resolve_topic_name('bench_gate')
+    msg = Float64MultiArray(data=[0.1] * 4, layout=sender_layout(gid, 4))
+    gate = CommandGate(1.0)
+    clock = [0.0]
+
+    def decide():
+        clock[0] += 1e-3
+        gate.offer(sender_of(msg), clock[0], True)
+
+    def per_call(fn, n) -> float:
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter_ns()
+            for _ in range(n):
+                fn()
+            best = min(best, (time.perf_counter_ns() - t0) / n * 1e-3)
+        return best
+
+    log = node.get_logger()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 2)
+    try:
+        plain = per_call(lambda: log.warning('bench line'), reps)
+        throttled = per_call(lambda: log.warning('bench line', throttle_duration_sec=60.0), reps)
+    finally:
+        os.dup2(saved, 2)
+        os.close(devnull)
+        os.close(saved)
+    return {'graph read: get_publishers_info_by_topic': per_call(
+                lambda: publishers_on(node, topic), reps),
+            'rclpy log line (stderr to /dev/null)': plain,
+            'rclpy log line, throttled (suppressed)': throttled,
+            'plant decision: sender_of + CommandGate.offer': per_call(decide, 100 * reps)}
 
 
 def publish_matched(count: int) -> Dict[str, float]:

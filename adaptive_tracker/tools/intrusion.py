@@ -224,6 +224,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='intrusion', description=__doc__.split('\n')[0])
     ap.add_argument('--exclusive-commands', choices=('true', 'false'), default='true',
                     help="the plant's exclusive_commands (false: the issue's before)")
+    ap.add_argument('--handover-silence', type=float, default=None,
+                    help="the plant's handover_silence, s (default: the parameter file's)")
     ap.add_argument('--phase', action='append', default=None,
                     help='intruder phase PATTERN=SECONDS (default: max=2)')
     ap.add_argument('--rate', type=float, default=200.0, help='intruder rate, Hz')
@@ -237,14 +239,16 @@ def main(argv=None) -> int:
     if any(seconds <= 0.0 for _, seconds in phases):
         ap.error('every phase needs a duration here')
     domain = demo.pick_domain() if args.domain is None else args.domain
-    print(f'intrusion: ROS_DOMAIN_ID={domain}, plant exclusive_commands='
-          f'{args.exclusive_commands}; intruder at {args.rate:g} Hz from path time '
+    plant_args = ['-p', f'exclusive_commands:={args.exclusive_commands}']
+    if args.handover_silence is not None:
+        plant_args += ['-p', f'handover_silence:={args.handover_silence}']
+    print(f'intrusion: ROS_DOMAIN_ID={domain}, plant {" ".join(plant_args[1::2])}; '
+          f'intruder at {args.rate:g} Hz from path time '
           f'{args.start_periods:g} T: ' + ', '.join(f'{n} {s:g} s' for n, s in phases),
           flush=True)
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix='adaptive_tracker_intrusion_') as tmp:
-        run = Intrusion(domain, Path(tmp), phases, rate=args.rate,
-                        plant_args=['-p', f'exclusive_commands:={args.exclusive_commands}'])
+        run = Intrusion(domain, Path(tmp), phases, rate=args.rate, plant_args=plant_args)
         try:
             run.start()
             windows = run.intrude(args.start_periods * CIRCLE.period)
