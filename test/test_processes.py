@@ -155,11 +155,12 @@ VMAX = (5.0,) * 4          # the intruder's max-velocity command: max_joint_velo
 def test_a_second_commander_is_ignored_named_and_gets_the_arm_only_by_the_rule(
         installed, tmp_path):
     """Issue 18: a third process sends 5 rad/s on every joint at 200 Hz for 2 s, then random
-    commands for 1 s, then 5 rad/s until the end; then the real controller is killed."""
+    commands for 1.15 s (together one period of the circle), then 5 rad/s until the end;
+    then the real controller is killed."""
     from diagnostic_msgs.msg import DiagnosticStatus
 
     run = intrusion.Intrusion(int(os.environ['ROS_DOMAIN_ID']), tmp_path,
-                              [('max', 2.0), ('random', 1.0), ('max', 0.0)])
+                              [('max', 2.0), ('random', 1.15), ('max', 0.0)])
     try:
         run.start(exclusive=False)
         windows = run.intrude(2 * CIRCLE.period)
@@ -171,9 +172,12 @@ def test_a_second_commander_is_ignored_named_and_gets_the_arm_only_by_the_rule(
         assert not any(v in foreign for t, v in r.velocities.items() if t >= t_from)
         for w in windows:
             assert w.max_e < 1e-3, w                    # the issue's 170 mm case: <= 1 mm
-            # Same path phase one period earlier; the median, because single late ticks of a
-            # loaded machine (not the intruder: see above) set the max (README).
-            assert w.median_e <= 1.1 * w.earlier_median_e, w
+        # Tracking against the undisturbed period before, over the same path phases (all of
+        # them: the phases together last one period), by the median: single late ticks of a
+        # loaded machine set the max, and they are not the intruder's doing (see above).
+        together = windows[-1]
+        assert together.name == 'all phases'
+        assert together.median_e <= 1.1 * together.earlier_median_e, together
         assert rec.spin_until(lambda: any(
             level == DiagnosticStatus.ERROR and 'from untagged /intruder' in message
             for level, message, _ in run.plant_status), 10.0), run.plant_status

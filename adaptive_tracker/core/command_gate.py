@@ -13,7 +13,7 @@ ignored and counted per sender.
 :class:`TopicClaim` (a controller's side) decides from the publishers it sees on its command
 topic whether it may command at all: first come, first served, with a watch period after
 start-up, because DDS discovery of a node that is already running takes time (0.2 ms to
-2.9 s measured on the development VM).
+2.72 s over 20 runs on the development VM: ``tools/security --discovery-runs 20``).
 """
 
 import enum

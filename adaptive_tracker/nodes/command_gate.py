@@ -20,8 +20,8 @@ Who sent a command
 Why polling
     rclpy 7.1.6 offers no graph-change callback in Python (no graph guard condition or
     event), so both sides read ``get_publishers_info_by_topic`` from a 10 Hz timer on the
-    steady clock (48 us a call measured here: 0.05 % of a core), which also keeps working
-    when ``use_sim_time`` stops the ROS clock.
+    steady clock (the cost of a read: ``tools/bench``, section c), which also keeps
+    working when ``use_sim_time`` stops the ROS clock.
 """
 
 import time
@@ -43,9 +43,10 @@ from adaptive_tracker.nodes.support import ConfigError
 
 SENDER_TAG = 'sender='
 GRAPH_PERIOD = 0.1   # s between graph reads
-#: s between two log lines about ignored commands. Throttled here, not by rclpy: one rclpy
-#: log call took 0.6-0.9 ms (throttled or not, measured), which at 200 ignored commands a
-#: second delayed the plant's 1 kHz ticks enough to double the tracking error.
+#: s between two log lines about ignored commands. Throttled here, before calling rclpy: an
+#: rclpy log call costs about a millisecond even when its own throttle suppresses it
+#: (tools/bench, section c), and at 200 ignored commands a second that stalls the plant's
+#: 1 kHz ticks.
 LOG_PERIOD = 2.0
 #: rmw's placeholder while a remote node's name has not been discovered yet (about 80 ms
 #: after its endpoints, measured).

@@ -16,6 +16,7 @@ error over the 0.5 s after, and what the plant and controller reported in /diagn
 import argparse
 from dataclasses import dataclass
 import math
+import os
 from pathlib import Path
 import random
 import signal
@@ -162,6 +163,8 @@ class Intrusion:
                            timeout_s)
         windows = [Window(f'{name} ({seconds:g} s)', bounds[k], bounds[k + 1])
                    for k, (name, seconds) in enumerate(self.phases) if k + 1 < len(bounds)]
+        if len(windows) > 1:
+            windows.append(Window('all phases', bounds[0], bounds[len(windows)]))
         if not endless:
             windows.append(Window(f'after ({AFTER_S:g} s)', bounds[-1], after))
         return self.measure(windows)
@@ -259,8 +262,9 @@ def main(argv=None) -> int:
             return 1
         finally:
             run.close()
-    print(f'intrusion: done in {time.monotonic() - t0:.1f} s of wall time; error = ee_pose - '
-          'desired_pose at equal stamps')
+    print(f'intrusion: done in {time.monotonic() - t0:.1f} s of wall time, {os.cpu_count()} '
+          f'CPUs, load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}; error = '
+          'ee_pose - desired_pose at equal stamps')
     print(format_windows(windows))
     # the plant's worst status (the intruder is reported at ERROR), the controller's last
     for who, status in (('plant, worst', _worst(run.plant_status)),

@@ -159,7 +159,7 @@ def main(argv=None) -> int:
                     help='also time discovery of a running publisher by N new processes')
     ap.add_argument('--wait', type=float, default=6.0,
                     help='s to wait for discovery (a running node was found after up to '
-                         '2.9 s here)')
+                         '2.72 s here)')
     args = ap.parse_args(argv)
     # a domain of its own (0 is everyone's default), discovery on this host unless set
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
