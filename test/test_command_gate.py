@@ -342,6 +342,12 @@ def test_second_controller_stands_down_sends_nothing_and_says_why(nodes):
     res = second._on_enable(SetBool.Request(data=True), SetBool.Response())
     assert not res.success and 'already publishes' in res.message and 'Stop the other' in \
         res.message
+    # The first one leaves. Its timers stop first, and what they queued is handled while it
+    # still exists: the EventsExecutor may run a queued callback of a node it removed.
+    for timer in first.timers:
+        timer.cancel()
+    for _ in range(20):
+        nodes.executor.spin_once(timeout_sec=0.01)
     nodes.executor.remove_node(first)
     nodes.nodes.remove(first)
     first.destroy_node()

@@ -40,11 +40,10 @@ JOINTS, VELOCITY = 4, 5.0   # the intruder's defaults: every joint at max_joint_
 
 @dataclass
 class Window:
-    """The error over stamps [start_ns, end_ns], and over the same path phase a period earlier."""
+    """The error over stamp spans (start, end ns), and over the same path phases earlier."""
 
     name: str
-    start_ns: int
-    end_ns: int
+    spans: List[Tuple[int, int]]
     samples: int = 0
     max_e: float = math.nan          # m
     rms_e: float = math.nan
@@ -135,11 +134,14 @@ class Intrusion:
         """Return the controller's path time (from the newest desired_pose)."""
         return self.rec.path_time()
 
-    def intrude(self, start_path_time: float, timeout_s: float = 120.0) -> List[Window]:
+    def intrude(self, start_path_time: float, groups: Optional[Sequence[str]] = None,
+                timeout_s: float = 120.0) -> List[Window]:
         """Enable the loop, start the phases at ``start_path_time``, return their windows.
 
-        Returns when every timed phase is over (and ``AFTER_S`` more has been recorded if
-        the intruder stopped); a last phase of 0 s is left running.
+        ``groups`` names the window each phase belongs to (phases of one name are pooled;
+        default: one window per phase); an 'all phases' window spans the timed ones. Returns
+        when every timed phase is over (and ``AFTER_S`` more has been recorded if the
+        intruder stopped); a last phase of 0 s is left running.
         """
         rec = self.rec
         if not rec.call_enable(True, 30.0):
@@ -161,12 +163,15 @@ class Intrusion:
             after = bounds[-1] + int(AFTER_S * 1e9)
             rec.spin_until(lambda: rec.record.desired and rec.record.desired[-1][0] > after,
                            timeout_s)
-        windows = [Window(f'{name} ({seconds:g} s)', bounds[k], bounds[k + 1])
-                   for k, (name, seconds) in enumerate(self.phases) if k + 1 < len(bounds)]
-        if len(windows) > 1:
-            windows.append(Window('all phases', bounds[0], bounds[len(windows)]))
+        names = list(groups or [f'{p} ({s:g} s)' for p, s in self.phases])
+        spans: Dict[str, List[Tuple[int, int]]] = {}
+        for k in range(len(bounds) - 1):
+            spans.setdefault(names[k], []).append((bounds[k], bounds[k + 1]))
+        windows = [Window(name, sp) for name, sp in spans.items()]
+        if len(bounds) > 2:
+            windows.append(Window('all phases', [(bounds[0], bounds[-1])]))
         if not endless:
-            windows.append(Window(f'after ({AFTER_S:g} s)', bounds[-1], after))
+            windows.append(Window(f'after ({AFTER_S:g} s)', [(bounds[-1], after)]))
         return self.measure(windows)
 
     def measure(self, windows: List[Window]) -> List[Window]:
@@ -178,12 +183,16 @@ class Intrusion:
                    for (t, xd), s in zip(desired, s_all) if t in record.pose]
         T = CIRCLE.period
         for w in windows:
-            inside = [(s, e) for t, s, e in samples if w.start_ns <= t <= w.end_ns]
-            w.samples, w.max_e, w.rms_e, w.median_e = _stats([e for _, e in inside])
-            if inside:
-                lo, hi = inside[0][0] - T, inside[-1][0] - T
-                w.earlier_samples, w.earlier_max_e, w.earlier_rms_e, w.earlier_median_e = \
-                    _stats([e for _, s, e in samples if lo <= s <= hi])
+            now, earlier = [], []
+            for start, end in w.spans:
+                inside = [(s, e) for t, s, e in samples if start <= t <= end]
+                now += [e for _, e in inside]
+                if inside:
+                    lo, hi = inside[0][0] - T, inside[-1][0] - T
+                    earlier += [e for _, s, e in samples if lo <= s <= hi]
+            w.samples, w.max_e, w.rms_e, w.median_e = _stats(now)
+            w.earlier_samples, w.earlier_max_e, w.earlier_rms_e, w.earlier_median_e = \
+                _stats(earlier)
         return windows
 
     def intruder_commands(self) -> set:
@@ -208,14 +217,30 @@ class Intrusion:
 
 def format_windows(windows: Sequence[Window]) -> str:
     """Render the windows as a table in mm."""
-    lines = [f'{"|e| [mm]":16} {"samples":>7} {"max":>9} {"RMS":>8} {"median":>8}   '
+    lines = [f'{"|e| [mm]":18} {"samples":>7} {"max":>9} {"RMS":>8} {"median":>8}   '
              f'{"same phase one period earlier:":>30} {"max":>7} {"RMS":>7} {"median":>7}']
     for w in windows:
-        lines.append(f'{w.name:16} {w.samples:7d} {w.max_e * 1e3:9.4f} {w.rms_e * 1e3:8.4f} '
+        lines.append(f'{w.name:18} {w.samples:7d} {w.max_e * 1e3:9.4f} {w.rms_e * 1e3:8.4f} '
                      f'{w.median_e * 1e3:8.4f}   {w.earlier_samples:30d} '
                      f'{w.earlier_max_e * 1e3:7.4f} {w.earlier_rms_e * 1e3:7.4f} '
                      f'{w.earlier_median_e * 1e3:7.4f}')
     return '\n'.join(lines)
+
+
+def slices(phases, groups, n: int, seconds: float, pattern: str = 'mixed'):
+    """Return ``phases`` and ``groups`` followed by ``n`` pairs of slices: commands, idle.
+
+    The command slices send max and random in turn (``pattern='idle'``: nothing, the null
+    experiment); pooled as 'commanding slices' and 'idle slices'. Interleaved at a quarter
+    second, the two pools see the same machine load and, over two periods, every path
+    phase: a fair comparison of tracking with and without the intruder.
+    """
+    phases, groups = list(phases), list(groups)
+    for k in range(n):
+        on = ('max', 'random')[k % 2] if pattern == 'mixed' else 'idle'
+        phases += [(on, seconds), ('idle', seconds)]
+        groups += ['commanding slices', 'idle slices']
+    return phases, groups
 
 
 def _worst(statuses):
@@ -232,6 +257,11 @@ def main(argv=None) -> int:
     ap.add_argument('--phase', action='append', default=None,
                     help='intruder phase PATTERN=SECONDS (default: max=2)')
     ap.add_argument('--rate', type=float, default=200.0, help='intruder rate, Hz')
+    ap.add_argument('--slices', type=int, default=0,
+                    help='then N pairs of slices: commands (max and random in turn), idle')
+    ap.add_argument('--slice-s', type=float, default=0.25, help='length of a slice, s')
+    ap.add_argument('--slice-pattern', choices=('mixed', 'idle'), default='mixed',
+                    help='what the command slices send (idle: a null experiment)')
     ap.add_argument('--start-periods', type=float, default=2.0,
                     help='path time, in periods, at which the intruder starts')
     ap.add_argument('--domain', type=int, default=None)
@@ -241,6 +271,8 @@ def main(argv=None) -> int:
     phases = [parse_phase(p) for p in (args.phase or ['max=2'])]
     if any(seconds <= 0.0 for _, seconds in phases):
         ap.error('every phase needs a duration here')
+    groups = [f'{n} ({s:g} s)' for n, s in phases]
+    phases, groups = slices(phases, groups, args.slices, args.slice_s, args.slice_pattern)
     domain = demo.pick_domain() if args.domain is None else args.domain
     plant_args = ['-p', f'exclusive_commands:={args.exclusive_commands}']
     if args.handover_silence is not None:
@@ -254,7 +286,7 @@ def main(argv=None) -> int:
         run = Intrusion(domain, Path(tmp), phases, rate=args.rate, plant_args=plant_args)
         try:
             run.start()
-            windows = run.intrude(args.start_periods * CIRCLE.period)
+            windows = run.intrude(args.start_periods * CIRCLE.period, groups)
         except demo.LoopError as err:
             print(f'intrusion: {err}')
             for p in run.procs.values():
