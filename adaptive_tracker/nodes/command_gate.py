@@ -1,7 +1,11 @@
 """The one-commander rule on ROS topics: the sender tag, the graph, and both nodes' sides.
 
 The decisions are :mod:`adaptive_tracker.core.command_gate` (ROS-free); this module feeds
-them from messages and the ROS graph and reports them.
+them from messages and the ROS graph and reports them. A plant node (the kinematic one, and
+the physics plant to come) uses :class:`GatedCommands` in three places: built with its
+command subscription's topic, ``accept(msg, t, at_rest)`` for every valid command before
+applying it, and ``diagnostics()`` merged into its status. A controller publishes through
+:class:`CommandClaim`.
 
 Who sent a command
     rclpy 7.1.6 (Jazzy) does not tell a subscription which publisher sent a message: its

@@ -5,10 +5,11 @@ controller as two processes (:func:`adaptive_tracker.tools.demo.start_loop`, the
 circle), a recorder in this process and :mod:`adaptive_tracker.tools.intruder` as a third
 process. When the path time reaches ``--start-periods`` periods the intruder runs its
 phases; the default is the case of the issue, 5 rad/s on every joint at 200 Hz for 2 s.
-The error is ``ee_pose - desired_pose`` at equal stamps. For each phase the tool prints
-max and RMS |e| during it and over the same path phase one period earlier (undisturbed:
-the error depends on where on the circle the arm is, so that is the fair comparison), the
-error over the 0.5 s after, and what the plant and controller reported in /diagnostics.
+The error is ``ee_pose - desired_pose`` at equal stamps. For each phase (and all phases
+together, and with ``--slices`` the pooled interleaved slices) the tool prints max, RMS and
+median |e| during it and over the same path phases one period earlier (undisturbed: the
+error depends on where on the circle the arm is, so that is the fair comparison), the error
+over the 0.5 s after, and what the plant and controller reported in /diagnostics.
 ``--exclusive-commands false`` starts the plant obeying every publisher: the issue's
 "before". ``test_processes.py`` runs the same class and asserts on it.
 """
@@ -202,9 +203,12 @@ class Intrusion:
         sent = next((int(line.split()[1]) for line in self.lines if line.startswith('sent')),
                     None)
         rng = random.Random(self.seed)
-        n = sent if sent is not None else int(self.rate * 3600)
+        if sent is None:       # still running: its random phases bound the draws
+            if any(p == 'random' and s <= 0.0 for p, s in self.phases):
+                raise RuntimeError('an endless random phase: stop the intruder first')
+            sent = int(2 * self.rate * sum(s for p, s in self.phases if p == 'random')) + 100
         out = {tuple(command('max', JOINTS, VELOCITY, rng))}
-        out.update(tuple(command('random', JOINTS, VELOCITY, rng)) for _ in range(n))
+        out.update(tuple(command('random', JOINTS, VELOCITY, rng)) for _ in range(sent))
         return out
 
     def close(self) -> None:
