@@ -291,12 +291,15 @@ def test_plant_obeys_one_commander_names_strangers_and_hands_over_by_the_rule(no
     assert plant.applied_velocity(plant._t) == u                 # the stranger moved nothing
     level, note, values = plant._commands.diagnostics()
     assert level == DiagnosticStatus.ERROR and 'from untagged /intruder' in note, note
+    assert note.endswith(f'the commander is /commander (gid {gid})'), note
     assert int(values['not_commander.untagged /intruder']) >= 20
     assert values['commander'] == f'/commander (gid {gid})'
     # The commander falls silent: the stranger gets the arm only once it stood still.
     stop = _every(lambda: intrude(VMAX))
     assert nodes.until(lambda: stop() or gate.handovers == 1)
     assert gate.commander == ANONYMOUS
+    _, note, _ = plant._commands.diagnostics()
+    assert 'the commander is now untagged' in note, note
     assert nodes.until(lambda: stop() or plant.applied_velocity(plant._t) == VMAX)
 
 

@@ -213,6 +213,7 @@ class GatedCommands:
         self._tagged: Set[str] = set()     # senders (in the graph) that named themselves
         self._read_at = -1.0               # time.monotonic() of the last graph read
         self._logged_at = -LOG_PERIOD      # ... of the last log line about ignored commands
+        self._handovers_reported = 0
         _steady_timer(node, self.refresh)
 
     def refresh(self) -> None:
@@ -259,20 +260,33 @@ class GatedCommands:
         return True
 
     def diagnostics(self) -> Tuple[bytes, str, Dict[str, str]]:
-        """Return (level, note, key/values) since the last call, for the plant's status."""
+        """Return (level, note, key/values) since the last call, for the plant's status.
+
+        ERROR if commands were ignored; WARN if the commander changed (someone else has the
+        arm now), or an untagged commander cannot be told from another untagged publisher.
+        """
         gate = self.gate
         window = gate.take_window()
+        commander = self.name(gate.commander)
         values = {'exclusive_commands': str(gate.exclusive).lower(),
-                  'commander': self.name(gate.commander) if gate.exclusive else 'anyone',
+                  'commander': commander if gate.exclusive else 'anyone',
                   'handovers': str(gate.handovers),
                   'ignored.not_commander': str(sum(gate.ignored.values()))}
         values.update({f'not_commander.{self.name(s)}': str(c) for s, c in gate.ignored.items()})
+        level, notes = DiagnosticStatus.OK, []
+        if gate.handovers > self._handovers_reported:
+            self._handovers_reported = gate.handovers
+            level = DiagnosticStatus.WARN
+            notes.append(f'the commander is now {commander}')
+        elif window:
+            notes.append(f'the commander is {commander}')
         if window:
-            return DiagnosticStatus.ERROR, 'ignored ' + ', '.join(
-                f'{c} commands from {self.name(s)}' for s, c in window.items()) + \
-                f' (the commander is {self.name(gate.commander)})', values
+            level = DiagnosticStatus.ERROR
+            notes.insert(0, 'ignored ' + ', '.join(f'{c} commands from {self.name(s)}'
+                                                  for s, c in window.items()))
         untagged = [g for g in self._graph if g not in self._tagged]
         if gate.exclusive and gate.commander == ANONYMOUS and len(untagged) > 1:
-            return DiagnosticStatus.WARN, ('the commander is untagged and cannot be told '
-                                           f'apart from {self.name(ANONYMOUS)}'), values
-        return DiagnosticStatus.OK, '', values
+            level = max(level, DiagnosticStatus.WARN)
+            notes.append(f'the untagged commander cannot be told apart from '
+                         f'{self.name(ANONYMOUS)}')
+        return level, '; '.join(notes), values
