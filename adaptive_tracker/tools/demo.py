@@ -218,7 +218,8 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
     The controller is disabled through ``~/enable`` before the plant exists, so the arm
     stays at q0 and the path does not start until the caller enables it, when the
     recorder is matched with every topic: the start transient is recorded too. Started
-    processes are appended to ``procs`` (the caller stops them). Raises LoopError.
+    processes are appended to ``procs`` (the caller stops them). ``plant_args`` go to the
+    plant's command line (e.g. ``-p exclusive_commands:=false``). Raises LoopError.
     """
     procs.append(start_node('controller', params_file, domain, log_dir))
     if not rec.call_enable(False, timeout_s):
