@@ -137,9 +137,15 @@ class NodeProcess:
 
 
 def start_node(executable: str, params_file: Path, domain: int, log_dir: Path,
-               extra_args: Sequence[str] = (), nice: int = 0) -> NodeProcess:
-    """Start a node executable with ``--ros-args --params-file params_file``."""
-    log = log_dir / f'{executable}.log'
+               extra_args: Sequence[str] = (), nice: int = 0, label: str = '') -> NodeProcess:
+    """Start a node executable with ``--ros-args --params-file params_file``.
+
+    ``extra_args`` follow the parameter file (e.g. ``-p exclusive_commands:=false``);
+    ``label`` names the process and its log (default: the executable); ``nice`` lowers the
+    process's priority.
+    """
+    label = label or executable
+    log = log_dir / f'{label}.log'
     cmd = node_command(executable) + ['--ros-args', '--params-file', str(params_file),
                                       *extra_args]
     out = open(log, 'wb')
@@ -150,7 +156,7 @@ def start_node(executable: str, params_file: Path, domain: int, log_dir: Path,
                                  preexec_fn=(lambda: os.nice(nice)) if nice else None)
     finally:
         out.close()
-    return NodeProcess(executable, popen, log)
+    return NodeProcess(label, popen, log)
 
 
 def pick_domain() -> int:
@@ -219,18 +225,20 @@ class LoopError(RuntimeError):
 
 
 def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
-               procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0):
+               procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0,
+               plant_args: Sequence[str] = ()):
     """Start controller (disabled) and plant; return once ``rec`` receives all their topics.
 
     The controller is disabled through ``~/enable`` before the plant exists, so the arm
     stays at q0 and the path does not start until the caller enables it, when the
     recorder is matched with every topic: the start transient is recorded too. Started
-    processes are appended to ``procs`` (the caller stops them). Raises LoopError.
+    processes are appended to ``procs`` (the caller stops them). ``plant_args`` go to the
+    plant's command line (e.g. ``-p exclusive_commands:=false``). Raises LoopError.
     """
     procs.append(start_node('controller', params_file, domain, log_dir))
     if not rec.call_enable(False, timeout_s):
         raise LoopError(f'the controller did not offer ~/enable within {timeout_s:g} s')
-    procs.append(start_node('plant', params_file, domain, log_dir))
+    procs.append(start_node('plant', params_file, domain, log_dir, plant_args))
     r = rec.record
     if not rec.spin_until(lambda: r.pose and r.joints and r.command is not None, timeout_s):
         raise LoopError(f'no data from the plant and controller within {timeout_s:g} s')

@@ -89,6 +89,7 @@ class Record:
     pose: Dict[int, Tuple[float, float]] = field(default_factory=dict)
     joints: Dict[int, Tuple[float, ...]] = field(default_factory=dict)
     joint_velocity: Optional[Tuple[float, ...]] = None
+    velocities: Dict[int, Tuple[float, ...]] = field(default_factory=dict)  # applied, by stamp
     a_hat: Optional[Tuple[float, ...]] = None
     a_hats: List[Tuple[int, Tuple[float, ...]]] = field(default_factory=list)
     command: Optional[Tuple[float, ...]] = None
@@ -117,6 +118,7 @@ class Record:
         self.joints[stamp_ns(msg.header.stamp)] = tuple(msg.position[i] for i in idx)
         if len(msg.velocity) == len(msg.name):
             self.joint_velocity = tuple(msg.velocity[i] for i in idx)
+            self.velocities[stamp_ns(msg.header.stamp)] = self.joint_velocity
 
     def add_a_hat(self, msg) -> None:
         """Add a ``link_length_estimate``."""
