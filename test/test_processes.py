@@ -35,7 +35,7 @@ def _installed_root():
 def _stale_files(prefix):
     site = prefix / 'lib' / f'python{sys.version_info[0]}.{sys.version_info[1]}' / \
         'site-packages' / PKG
-    pairs = [(src, site / src.name) for src in (REPO / PKG).glob('*.py')]
+    pairs = [(src, site / src.relative_to(REPO / PKG)) for src in (REPO / PKG).rglob('*.py')]
     pairs += [(src, prefix / 'share' / PKG / 'config' / src.name)
               for src in (REPO / 'config').glob('*.yaml')]
     return [str(src.relative_to(REPO)) for src, dst in pairs
