@@ -423,6 +423,17 @@ class AdaptiveLaw:
         return s, p, tuple(d * sd for d in dp), tuple(
             dd * sd * sd + d * sdd for d, dd in zip(dp, ddp))
 
+    def _ramp_speed(self, t: float) -> float:
+        """Return ds/dt of the path-time ramp at ``t``, 1 after it.
+
+        Eq. (27)'s weight K is scaled by it: the null-space motion is a velocity of the
+        time-scaled reference like x_dot_d, so after a re-prime at a path time where K > 0
+        it ramps in with the path instead of jumping (docs/derivation.md, section 8).
+        """
+        tau = t - self._t_origin
+        D = self._ramp_duration
+        return ramp(max(tau, 0.0), D)[1] if tau < D else 1.0
+
     def _position(self, t: float):
         """Path time s(t) and x_d(s) only; x_d of the last s is reused (ticks of h repeat it)."""
         tau = t - self._t_origin
@@ -590,6 +601,7 @@ class AdaptiveLaw:
             q_mid[j] = q[j] + hh * up[j]
         K = repeat_weight(0.5 * (s + s_next), self.path.period, k_max) if repeatability else 0.0
         if K:
+            K *= self._ramp_speed(t + hh)
             qi = self.q_ini
             w = [0.0] * n
             for j in range(n):
@@ -651,6 +663,7 @@ class AdaptiveLaw:
         J = mdl.jacobian_unchecked(q_mid, self.a_hat)
         K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
+        K *= self._ramp_speed(t + 0.5 * h)
         w = [K * (qi0 - qi) for qi0, qi in zip(self.q_ini, q_mid)]
         # u = w + J^+ (v - J w): range part (26b) plus null-space part (26c), one solve.
         rhs = [vi - sum(Jij * wj for Jij, wj in zip(row, w)) for row, vi in zip(J, v)]

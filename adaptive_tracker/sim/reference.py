@@ -281,6 +281,8 @@ class ReferenceLaw:
         J_pinv = J.T @ np.linalg.inv(J @ J.T + mu2 * np.eye(len(J)))
         K = repeat_weight(0.5 * (s + s_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
+        if c.smooth_start:                       # Eq. (27) time-scaled with the path
+            K *= ramp(max(t + 0.5 * h - self.t_origin, 0.0), c.smooth_start_duration)[1]
         null = np.eye(self.model.n) - J_pinv @ J
         u = J_pinv @ v + null @ (K * (self.q_ini - q_mid))
         return self._command(t, s, xd, e, r, K, sigma, u)
