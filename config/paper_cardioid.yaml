@@ -24,6 +24,7 @@ adaptive_tracker:
     smooth_start_duration: 0.5
     max_joint_velocity: 5.0
     measurement_timeout: 0.05
+    arm_command_timeout: 0.05
     command_latency: 0.0005
     damping: 0.01
     singular_threshold: 0.05

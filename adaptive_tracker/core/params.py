@@ -16,6 +16,7 @@ PAPER_A_TRUE = (0.3, 0.3, 0.1, 0.2)
 PAPER_A_NOMINAL = (0.25, 0.25, 0.12, 0.18)
 PAPER_Q_INI = (0.0, 0.0, math.pi / 2, 0.0)
 DEFAULT_JOINTS = ('joint1', 'joint2', 'joint3', 'joint4')
+COMMAND_TIMEOUT = 0.05   # s: the plant's command_timeout, and what the controller expects
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,10 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'is scaled so its direction is kept', 'rad/s', 1e-3, 100.0),
     P('measurement_timeout', 0.05, 'Joint state or pose older than this stops the arm',
       's', 1e-3, 10.0),
+    P('arm_command_timeout', COMMAND_TIMEOUT, 'How long the arm keeps executing a command '
+      "when no newer one comes (its driver's timeout; the plant's command_timeout). After a "
+      'stall, joint_states decide whether it did; this decides when they cannot (the arm too '
+      'slow to tell)', 's', 1e-3, 10.0),
     P('command_latency', 0.0005, 'Time from publishing a command to the arm acting on it; '
       'each command is planned for the period starting that much later', 's', 0.0, 0.1),
     P('damping', 0.01, 'Peak damping mu of the damped pseudo-inverse near singularities',
@@ -140,7 +145,8 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
     P('q0', PAPER_Q_INI, 'Initial joint positions', 'rad', -2 * math.pi, 2 * math.pi,
       read_only=True),
     P('frame_id', 'base_link', 'frame_id of ee_pose', read_only=True),
-    P('command_timeout', 0.05, 'A command older than this counts as zero', 's', 1e-3, 10.0),
+    P('command_timeout', COMMAND_TIMEOUT, 'A command older than this counts as zero', 's',
+      1e-3, 10.0),
     P('noise_joint_std', 0.0, 'Std of noise added to published joint positions', 'rad', 0.0,
       1.0),
     P('noise_ee_std', 0.0, 'Std of noise added to the published end-effector position', 'm',
