@@ -24,46 +24,47 @@ command that motion again to an arm at rest. So the monitor re-primes on a sampl
 the stop, or on a current one, and otherwise waits for a newer sample.
 
 :meth:`StallMonitor.judge`, for a tick at ``now`` whose held command u was sent at
-``t_start`` (held for ``now - t_start``), and the newest measurement, taken at ``t_m``:
+``t_start`` (held for ``now - t_start``) after the command u_prev, and the newest sample,
+taken at ``t_m``:
 
-1. Nothing measured since ``t_start``: WAIT. The node skips the tick; the samples of the
-   gap may be queued behind it, and the node's staleness timeout bounds the waiting.
-2. If max|u| >= ``SPEED_FLOOR``, the sample tells. It shows the arm stopped if the
-   measured velocity lost more than half of u (the plant reports the velocity it applies,
-   zero after its timeout; a braking driver's measured velocity falls), or if the
-   displacement since ``t_start`` falls short of u's by more than
-   ``max(SHORTFALL_PERIODS periods, SHORTFALL_FRACTION of the span)`` (a driver that echoes
-   the command as its velocity): STOPPED. A stopped arm stays where the sample shows it,
-   so the re-prime is right however old the sample. If it shows the arm executing u:
+1. Taken before ``t_start``: WAIT. The node skips the tick; the samples of the gap may be
+   queued behind it, and the node's staleness timeout bounds the waiting.
+2. The arm executes u, or u_prev until u reaches it, so it moves at least as fast as the
+   slower of the two. If that is at least ``SPEED_FLOOR`` and the sample's largest joint
+   speed is less than half of it, the sample shows the arm stopped (the plant reports the
+   velocity it applies, zero after its timeout; a braking driver's measured velocity
+   falls): STOPPED. A stopped arm stays where the sample shows it (no newer command reached
+   it), so the re-prime is right however old the sample.
+3. Otherwise the arm was moving at ``t_m`` (or too slowly to tell). A sample is current if
+   taken at most ``LATE_PERIODS`` periods before ``now``.
 
-   * the sample is older than ``LATE_PERIODS`` periods: WAIT, the arm may have stopped
-     after it;
-   * the gap is longer than the law's ``MAX_GAP``: STOPPED, because the law would take the
-     gap for a clock jump and freeze the path time; it re-primes from the current motion;
-   * else STEP, whether or not ``arm_command_timeout`` expected a stop by now (the driver
-     holds longer than that).
-3. Slower than ``SPEED_FLOOR``, the sample cannot tell: ``arm_command_timeout`` decides,
-   STOPPED if the command has been held longer (or longer than ``MAX_GAP``), else STEP.
-   Near rest a re-prime costs nothing and a wrong step-through little.
+   * ``now - t_start`` > the law's ``MAX_GAP``: the law would take the gap for a clock jump
+     and freeze the path time, so it cannot step through: STOPPED on a current sample (the
+     re-prime starts from the arm's motion), else WAIT;
+   * held no longer than ``arm_command_timeout``: the arm still executes: STEP;
+   * longer, on a current sample of a moving arm: it still executes, its driver holds
+     longer than the parameter says: STEP;
+   * longer, on a current sample of a slow arm: the parameter decides, STOPPED (near rest
+     a re-prime costs nothing);
+   * longer, on an older sample: WAIT, the arm may have stopped after it.
+
+A driver that stops sooner than ``arm_command_timeout`` is seen when a sample taken after
+its stop is at hand at the late tick (after a stall of the controller alone, the newest
+sample is a millisecond old).
 
 Scalar Python, no numpy, no ROS: the node and the offline simulator use it alike. Times are
-seconds on one clock (the node's tick times and the measurement stamps), vectors are joint
-values in rad or rad/s.
+seconds on one clock (the node's tick times and the measurement stamps), velocities rad/s.
 """
 
 import enum
 import math
-from typing import Optional, Sequence, Tuple
+from typing import Sequence
 
-#: rad/s; below this largest joint speed neither a velocity reading nor a displacement over
-#: a stall can tell a slow arm from a stopped one (1 % of the default velocity limit).
+#: rad/s; below this joint speed a velocity reading cannot tell a slow arm from a stopped
+#: one (1 % of the default velocity limit).
 SPEED_FLOOR = 0.05
-#: The displacement test tolerates a shortfall of this many control periods ...
-SHORTFALL_PERIODS = 2.0
-#: ... or of this fraction of the time covered, whichever is longer (interpolation of the
-#: start position and sampling put a few ms of slack into a long span).
-SHORTFALL_FRACTION = 0.1
-#: A tick later than this many periods after the last command is judged.
+#: A tick later than this many periods after the last command is judged; a sample taken at
+#: most this many periods before the tick is current.
 LATE_PERIODS = 1.5
 
 
@@ -75,12 +76,12 @@ class Verdict(enum.Enum):
     """What the node does with a tick."""
 
     STEP = 'step'          # on time, or the arm kept executing the held command
-    WAIT = 'wait'          # late, and no measurement since the held command began to act
+    WAIT = 'wait'          # late, and no sample can tell yet
     STOPPED = 'stopped'    # the arm stopped executing: law.hold(), then step (re-prime)
 
 
 class StallMonitor:
-    """Judge late ticks from the held command and the newest measurement (module docstring).
+    """Judge late ticks from the commands sent and the newest sample (module docstring).
 
     Parameters
     ----------
@@ -100,53 +101,36 @@ class StallMonitor:
         self.max_gap = float(max_gap)
         self._late = LATE_PERIODS * self.period
         self.t_start = -math.inf                     # when the held command was sent
-        self._u: Optional[Tuple[float, ...]] = None   # the held command; None: nothing held
+        self._speed = self._speed_prev = 0.0         # largest |u| of it and of the one before
+        self._held = False
 
     def sent(self, t_start: float, u: Sequence[float]) -> None:
         """Record the command sent at ``t_start``."""
         self.t_start = t_start
-        self._u = tuple(u)
+        self._speed_prev, self._speed = self._speed, max(abs(v) for v in u)
+        self._held = True
 
     def late(self, now: float) -> bool:
         """Return True if a command is held and ``now`` is late enough to judge."""
-        return self._u is not None and now - self.t_start > self._late
+        return self._held and now - self.t_start > self._late
 
-    def judge(self, now: float, t_m: float, q_m: Sequence[float], qdot_m: Sequence[float],
-              q_start: Sequence[float]) -> Verdict:
+    def judge(self, now: float, t_m: float, qdot_m: Sequence[float]) -> Verdict:
         """Return what to do at ``now`` (call only if :meth:`late`).
 
-        ``t_m``, ``q_m``, ``qdot_m``: time, joint positions and velocities of the newest
-        measurement; ``q_start``: the joint positions at ``t_start`` (from the joint-state
-        history).
+        ``t_m`` and ``qdot_m``: time and joint velocities of the newest sample.
         """
-        u = self._u
-        if u is None:
-            return Verdict.STEP
-        span = t_m - self.t_start
-        if span <= 0.0:
+        if t_m <= self.t_start:
             return Verdict.WAIT
-        held = now - self.t_start
-        if max(abs(v) for v in u) < SPEED_FLOOR:
-            return Verdict.STOPPED if held > min(self.arm_command_timeout, self.max_gap) \
-                else Verdict.STEP
-        if not self.executing(u, span, q_m, qdot_m, q_start):
+        expected = min(self._speed, self._speed_prev)
+        moving = expected >= SPEED_FLOOR
+        if moving and max(abs(v) for v in qdot_m) < 0.5 * expected:
             return Verdict.STOPPED
-        if now - t_m > self._late:
-            return Verdict.WAIT
-        return Verdict.STOPPED if held > self.max_gap else Verdict.STEP
-
-    def executing(self, u: Sequence[float], span: float, q_m: Sequence[float],
-                  qdot_m: Sequence[float], q_start: Sequence[float]) -> bool:
-        """Return True if the measurement shows the arm moving with ``u`` for all of ``span``.
-
-        The velocity test: max|qdot_m - u| <= max|u| / 2. The displacement test: the part
-        of q_m - q_start along u, divided by |u|^2, is the time the arm moved with u; it
-        must fall short of ``span`` by no more than the tolerance.
-        """
-        speed = max(abs(v) for v in u)
-        if max(abs(a - b) for a, b in zip(qdot_m, u)) > 0.5 * speed:
-            return False
-        uu = sum(v * v for v in u)
-        moved = sum((a - b) * v for a, b, v in zip(q_m, q_start, u)) / uu
-        tolerance = max(SHORTFALL_PERIODS * self.period, SHORTFALL_FRACTION * span)
-        return moved >= span - tolerance
+        current = now - t_m <= self._late
+        held = now - self.t_start
+        if held > self.max_gap:
+            return Verdict.STOPPED if current else Verdict.WAIT
+        if held <= self.arm_command_timeout:
+            return Verdict.STEP
+        if current:
+            return Verdict.STEP if moving else Verdict.STOPPED
+        return Verdict.WAIT
