@@ -25,8 +25,13 @@ Timing policy (README, "Nodes"):
   ``measurement_timeout`` gives zero commands and ``law.hold()`` (the law
   re-primes from the measured state when data returns, so the command restarts from the
   measured velocity without a jump). A tick that is itself late is not judged (samples may
-  be queued behind it); gaps shorter than the timeout are stepped through, because the arm
-  kept moving with the last command meanwhile.
+  be queued behind it).
+* A tick late after the last command (a stall of this process, of the machine, or of the
+  sim clock): :class:`~adaptive_tracker.core.stall.StallMonitor` judges from the joint
+  states whether the arm kept executing the held command (``arm_command_timeout`` where
+  they cannot tell). If it did, the law steps through the gap; if it stopped,
+  ``law.hold()`` and the law re-primes where the arm is; until a sample can tell, the tick
+  is skipped.
 * The node clock going backwards (``use_sim_time`` reset): zero command, hold, and the
   samples from before the jump are discarded.
 * A LawError from the step (non-finite state): zero commands until ``~/reset``.
@@ -49,9 +54,10 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 
 from adaptive_tracker.core.kinematics import ModelError, PlanarArm
-from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
 from adaptive_tracker.core.paths import make_path, PathError
+from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.nodes.conversions import (
     f64,
     InputRejected,
@@ -121,6 +127,7 @@ class ControllerNode(Node):
         self._timeout = v['measurement_timeout']
         self._latency = v['command_latency']
         self._period = 1.0 / v['rate_hz']
+        self._stall = StallMonitor(v['arm_command_timeout'], self._period, AdaptiveLaw.MAX_GAP)
         n = len(v['joint_names'])
 
         self._js_reader = JointStateReader(v['joint_names'])
@@ -129,6 +136,7 @@ class ControllerNode(Node):
         self._joints_received: Optional[float] = None   # s, receipt of the newest joint state
         self._pose: Optional[PoseSample] = None
         self._t_step = -math.inf   # law time of the last step
+        self._stopped_ns = -1      # stamp of the last stop: a re-prime needs a newer sample
         self._enabled = True
         self._state = NodeState.WAITING
         self._halt_reason = ''
@@ -136,8 +144,8 @@ class ControllerNode(Node):
         self._counts: Dict[str, int] = {f'joint_states.{k.value}': 0 for k in JOINT_STATE_REJECTS}
         self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
         self._n_ticks = self._n_late = self._n_saturated = 0
-        self._n_stale = self._n_clock_jumps = self._n_held = 0
-        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0}
+        self._n_stale = self._n_clock_jumps = self._n_held = self._n_stalls = 0
+        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0}
 
         self._zero = f64([0.0] * n)
         self._cmd = Float64MultiArray()
@@ -215,6 +223,7 @@ class ControllerNode(Node):
             self._law.set_config(cfg)
         self._timeout = candidate['measurement_timeout']
         self._latency = candidate['command_latency']
+        self._stall.arm_command_timeout = candidate['arm_command_timeout']
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
 
@@ -281,14 +290,25 @@ class ControllerNode(Node):
                 self._state = NodeState.STALE
             self._stop()
             return
+        if pose.stamp_ns < self._stopped_ns and self._law.status is not Status.TRACKING:
+            return     # taken before the stop (queued behind a stall): it shows a moving arm
         t_x = (pose.stamp_ns - self._epoch_ns) * 1e-9    # when x was measured
+        t_law = t + self._latency        # plan for when the command will act
+        q, qdot = self._js_history.at(pose.stamp_ns)      # q at the same instant as x
+        stall = self._stall
+        if self._law.status is Status.TRACKING and stall.late(t):
+            verdict = stall.judge(t, t_x, qdot)
+            if verdict is Verdict.WAIT:
+                return            # no sample can tell yet what the arm did: decide next tick
+            if verdict is Verdict.STOPPED:     # the arm stood still: take it where it is
+                self._n_stalls += 1
+                self._window['stalls'] += 1
+                self._law.hold()
         if t_x <= self._t_step:               # no new pose: the law predicts from the old one
             self._n_held += 1
         self._t_step = t_x
         try:
-            q, qdot = self._js_history.at(pose.stamp_ns)  # q at the same instant as x
-            # plan for when the command will act: command_latency after now
-            res = self._law.step(t + self._latency, q, qdot, pose.x, t_q=t_x, t_x=t_x)
+            res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
         except LawError as err:
             self._halt(str(err))
             return
@@ -300,6 +320,7 @@ class ControllerNode(Node):
         cmd = self._cmd
         cmd.data = array('d', res.qdot_cmd)
         self._pub_cmd.publish(cmd)
+        stall.sent(t, res.qdot_cmd)
         self._a_msg.data = array('d', res.a_hat)
         self._pub_a.publish(self._a_msg)
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
@@ -321,6 +342,7 @@ class ControllerNode(Node):
         """Zero command; the law holds and re-primes, on the path where the arm is, on new data."""
         self._law.hold()
         self._pub_cmd.publish(self._zero_msg())
+        self._stopped_ns = self._clock_ros.now().nanoseconds
 
     def _halt(self, reason: str) -> None:
         self._state = NodeState.HALTED
@@ -379,7 +401,7 @@ class ControllerNode(Node):
         out.update({'ticks': self._n_ticks, 'late_ticks': self._n_late,
                     'saturated_commands': self._n_saturated, 'stale_events': self._n_stale,
                     'ticks_without_new_pose': self._n_held,
-                    'clock_jumps_back': self._n_clock_jumps})
+                    'clock_jumps_back': self._n_clock_jumps, 'arm_stalls': self._n_stalls})
         return out
 
     def diagnostic_status(self) -> DiagnosticStatus:
@@ -396,6 +418,8 @@ class ControllerNode(Node):
             notes.append(f'{w["rejected"]} inputs rejected')
         if w['saturated']:
             notes.append(f'{w["saturated"]} commands saturated')
+        if w['stalls']:
+            notes.append(f'{w["stalls"]} stalls with the arm stopped: re-primed')
         if res is not None and state is NodeState.RUNNING and \
                 res.sigma_min < self._values['singular_threshold']:
             notes.append(f'near singular (sigma_min {res.sigma_min:.3g} m)')
@@ -415,7 +439,7 @@ class ControllerNode(Node):
             })
         values.update({k: str(v) for k, v in self.counts().items()})
         values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
-        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0}
+        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0}
         return DiagnosticStatus(
             level=level, name=f'{self.get_name()}: adaptive tracking controller',
             message=message, hardware_id=self.get_fully_qualified_name(),
