@@ -10,7 +10,7 @@ from adaptive_tracker.core import params
 from adaptive_tracker.core.kinematics import PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
 from adaptive_tracker.core.paths import make_path
-from adaptive_tracker.sim.simulate import run
+from adaptive_tracker.sim.simulate import run, smooth_start_acceleration
 
 A_TRUE, A_NOM, Q_INI = params.PAPER_A_TRUE, params.PAPER_A_NOMINAL, params.PAPER_Q_INI
 
@@ -118,3 +118,86 @@ def test_resume_after_a_stop_starts_where_the_arm_is(coast):
     worst, law = resume_after_coast(coast)
     print(f'coast {coast * 1e3:.0f} ms: max |e| after resume {worst * 1e3:.3f} mm')
     assert worst < 1e-3
+
+
+# ------------------------------------------------------------- stalls the arm stops in
+H500 = 0.002
+A_MAX = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
+CIRCLE = make_path('circle')
+
+
+def stall_run(phase, extra, **kw):
+    """500 Hz, one stall at ``phase`` of the second period, the plant stops after 50 ms."""
+    t0 = 0.25 + (1.0 + phase) * CIRCLE.period      # path time lags by D/2 after the ramp
+    tr = run('circle', smooth_start=True, config=LawConfig(), periods=2, rate_hz=500.0,
+             stall=(t0, extra), **{'plant_timeout': 0.05, **kw})
+    k = next(i for i, t in enumerate(tr.t) if t > t0)
+    return tr, k
+
+
+def after_stall(tr, k, plant_timeout=0.05, window=1.0):
+    """Largest |e| (m) and |du| / (A_MAX dt) from the resume tick k on, and the coast drift.
+
+    The plant applied the previous command until the tick, or nothing if it timed out: a
+    command after a stop is judged over one period, as a start from rest.
+    """
+    ratio, end = 0.0, tr.t[k] + window
+    for i in range(k, len(tr.t)):
+        if tr.t[i] > end:
+            break
+        dt = tr.t[i] - tr.t[i - 1]
+        stopped = plant_timeout is not None and dt > plant_timeout
+        prev = [0.0] * 4 if stopped else tr.u[i - 1]
+        du = max(abs(a - b) for a, b in zip(tr.u[i], prev))
+        ratio = max(ratio, du / (A_MAX * (H500 if stopped else dt)))
+    x = PlanarArm(4).fk(tr.q[k], A_TRUE)               # where the coast left the arm
+    drift = abs(math.dist(x, CIRCLE.center) - CIRCLE.size)
+    err = max(math.hypot(*e) for e, t in zip(tr.e[k:], tr.t[k:]) if t <= end)
+    return err, ratio, drift
+
+
+@pytest.mark.parametrize('extra', [0.03, 0.06, 0.1, 0.2, 0.4])
+def test_a_stall_the_arm_stops_in_gives_no_lurch(extra):
+    """Issue 15 offline: the law alone chases the path that ran on, with the monitor not."""
+    tr, k = stall_run(0.3, extra, arm_command_timeout=0.05)
+    err0, ratio0, _ = after_stall(*stall_run(0.3, extra))
+    err, ratio, drift = after_stall(tr, k)
+    print(f'stall {extra * 1e3:.0f} ms at 0.3 T, plant stops after 50 ms: law alone max|e| '
+          f'{err0 * 1e3:.3f} mm, |du|/(a_max dt) {ratio0:.2f}; with the monitor '
+          f'{err * 1e3:.3f} mm, {ratio:.2f} (coast drift {drift * 1e3:.3f} mm)')
+    if extra > 0.05:
+        assert err0 > 3e-3 and ratio0 > 10.0           # the lurch of the issue
+    assert err < 0.5e-3 and ratio < 1.0
+    assert max(max(map(abs, u)) for u in tr.u) <= LawConfig().max_joint_velocity
+
+
+@pytest.mark.parametrize('phase', [k / 12 for k in range(12)])
+def test_after_a_stop_the_error_is_the_coast_and_the_restart_a_smooth_start(phase):
+    """Anywhere on the path: the error is where the 50 ms coast left the arm, and no more.
+
+    The restart stays within the smooth start's acceleration also where the repeatability
+    weight K is on (the law ramps K with the path speed after a re-prime).
+    """
+    err, ratio, drift = after_stall(*stall_run(phase, 0.1, arm_command_timeout=0.05))
+    print(f'phase {phase:.3f} T: coast drift {drift * 1e3:.3f} mm, max|e| after '
+          f'{err * 1e3:.3f} mm, |du|/(a_max dt) {ratio:.2f}')
+    assert err < drift + 0.1e-3
+    assert ratio < 1.0
+
+
+@pytest.mark.parametrize('plant_timeout, extra, re_primes', [
+    (0.02, 0.04, True),      # the driver stops sooner than arm_command_timeout says
+    (None, 0.1, False),      # it holds the command for ever: the arm kept moving
+    (0.2, 0.1, False)])
+def test_the_arm_decides_not_the_parameter(plant_timeout, extra, re_primes):
+    """A driver that holds longer is stepped through as by the law alone; one that stops
+    sooner re-primes. Held for 100 ms, the arm's straight drive in joint space leaves the
+    circle by what the figures show: no controller can undo that after the fact."""
+    tr, k = stall_run(0.3, extra, plant_timeout=plant_timeout, arm_command_timeout=0.05)
+    alone, _ = stall_run(0.3, extra, plant_timeout=plant_timeout)
+    err, ratio, drift = after_stall(tr, k, plant_timeout)
+    print(f'driver timeout {plant_timeout}, stall {extra * 1e3:.0f} ms: max|e| '
+          f'{err * 1e3:.3f} mm, |du|/(a_max dt) {ratio:.2f}, drift {drift * 1e3:.3f} mm')
+    assert (tr.u != alone.u) is re_primes
+    if re_primes:
+        assert err < drift + 0.1e-3 and ratio < 1.0

@@ -106,3 +106,12 @@ def ramp(tau: float, duration: float) -> Tuple[float, float, float]:
     k = math.pi / duration
     return 0.5 * tau - 0.5 * math.sin(k * tau) / k, 0.5 * (1.0 - math.cos(k * tau)), \
         0.5 * k * math.sin(k * tau)
+
+
+def ramp_peak_acceleration(duration: float) -> float:
+    """Return the largest d2s/dtau2 of :func:`ramp`: pi / (2 D), at tau = D / 2 (0 if no ramp).
+
+    d2s/dtau2 = (pi / (2 D)) sin(pi tau / D) on [0, D]; with ds/dtau <= 1, a reference
+    q_dot = u(s) ds/dtau accelerates at most by max|u| pi / (2 D) + max|du/ds|.
+    """
+    return 0.5 * math.pi / duration if duration > 0.0 else 0.0

@@ -15,9 +15,10 @@ from typing import Dict, List, Optional, Sequence
 
 from adaptive_tracker.core import params
 from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
-from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
-from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, Status
+from adaptive_tracker.core.paths import make_path, ramp_peak_acceleration
 from adaptive_tracker.core.plant import plant_step
+from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.sim import plots
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
 
@@ -55,16 +56,22 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         a_nominal: Sequence[float] = params.PAPER_A_NOMINAL,
         q_ini: Sequence[float] = params.PAPER_Q_INI, faults: Optional[Faults] = None,
         jitter: float = 0.0, path=None, compensate: bool = True,
-        stall: Optional[tuple] = None, clock_jump: Optional[tuple] = None) -> Trace:
+        stall: Optional[tuple] = None, clock_jump: Optional[tuple] = None,
+        plant_timeout: Optional[float] = None,
+        arm_command_timeout: Optional[float] = None) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
     draws each period uniformly from [1 - jitter, 1 + jitter] / rate_hz.
     Measurements carry their time; ``compensate=False`` hides it from the law.
     Timing faults: ``stall=(t0, extra)`` makes the first tick after t0 come
-    ``extra`` seconds late (the plant keeps the held command meanwhile);
+    ``extra`` seconds late; the plant keeps the held command meanwhile, for at most
+    ``plant_timeout`` seconds if that is given (as the plant node's ``command_timeout``:
+    then it stands still, and its measured velocity is zero).
     ``clock_jump=(t0, delta)`` shifts the law's clock by ``delta`` (negative: back)
-    from t0 on, as a reset of ``use_sim_time`` would.
+    from t0 on, as a reset of ``use_sim_time`` would. ``arm_command_timeout`` judges late
+    ticks with a :class:`~adaptive_tracker.core.stall.StallMonitor`, as the controller
+    node does (None: the law alone).
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
@@ -76,13 +83,16 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     rng = random.Random(f.seed)
     h = 1.0 / rate_hz
     q, u, t = list(q_ini), [0.0] * model.n, 0.0
+    applied = u                                    # the velocity the plant moves with
+    monitor = None if arm_command_timeout is None else StallMonitor(
+        arm_command_timeout, h, AdaptiveLaw.MAX_GAP)
     tr = Trace()
     delayed = []                                   # (time, q, u, x) measurements in flight
     end = periods * path.period
     meas = None
     while True:
         x = model.fk(q, a_true)
-        delayed.append((t, list(q), list(u), x))
+        delayed.append((t, list(q), list(applied), x))
         while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
             delayed.pop(0)
         if f.dropout == 0.0 or rng.random() >= f.dropout or meas is None:
@@ -94,10 +104,15 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
             meas = (qm, um, xm, tm)
         qm, um, xm, tm = meas
         off = clock_jump[1] if clock_jump and t >= clock_jump[0] else 0.0
+        if monitor and law.status is Status.TRACKING and monitor.late(t) and \
+                monitor.judge(t, tm, um) is Verdict.STOPPED:
+            law.hold()        # offline every tick has a measurement: WAIT steps anyway
         if compensate:
             res = law.step(t + off, qm, um, xm, t_q=tm + off, t_x=tm + off)
         else:
             res = law.step(t + off, qm, um, xm)
+        if monitor:
+            monitor.sent(t, res.qdot_cmd)
         xd = res.x_d
         tr.t.append(t)
         tr.s.append(res.path_time)
@@ -114,7 +129,9 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         dt = h * (1.0 + jitter * (2.0 * rng.random() - 1.0)) if jitter else h
         if stall and t < stall[0] <= t + dt:
             dt += stall[1]
-        q = plant_step(q, u, dt)
+        lapse = plant_timeout is not None and dt > plant_timeout
+        q = plant_step(q, u, plant_timeout if lapse else dt)
+        applied = [0.0] * model.n if lapse else u
         t += dt
     return tr
 
@@ -138,6 +155,31 @@ def metrics(tr: Trace, period: float, q_ini: Sequence[float], a_true: Sequence[f
         'a_hat': tuple(a), 'a_err': math.dist(a, a_true),
         'max_qdot': max(max(abs(v) for v in u) for u in tr.u),
     }
+
+
+def smooth_start_acceleration(path_name: str = 'circle', **kw) -> float:
+    """Return the peak joint acceleration a smooth start may give anywhere on the path, rad/s^2.
+
+    A smooth start at path point s0 commands q_dot = u(s) s' with s(tau) from
+    :func:`~adaptive_tracker.core.paths.ramp`, so q_ddot = u(s) s'' + (du/ds) s'^2 with
+    s' <= 1 and s'' <= pi / (2 D): at most max|u| pi / (2 D) + max|du/ds|. u(s) is taken
+    from one period of this setup at full path speed (``kw`` as for :func:`run`, smooth
+    start on), so the bound covers a start at any s0 and includes the feedback and the
+    null-space motion of ordinary tracking. A command that changes by more than this
+    acceleration times the time between two commands is a lurch, not a smooth start.
+    """
+    path = kw.pop('path', None) or make_path(path_name)
+    cfg = kw.pop('config', None) or LawConfig()
+    rate_hz = kw.pop('rate_hz', 1000.0)
+    D = cfg.smooth_start_duration
+    periods = int(math.ceil((0.5 * D + path.period) / path.period)) + 1
+    tr = run(path_name, path=path, config=cfg, rate_hz=rate_hz, smooth_start=True,
+             periods=periods, **kw)
+    full = [(s, u) for s, u in zip(tr.s, tr.u) if s >= 0.5 * D]    # the ramp is over
+    u_peak = max(max(map(abs, u)) for _, u in full)
+    du_ds = max(max(abs(a - b) for a, b in zip(u1, u0)) / (s1 - s0)
+                for (s0, u0), (s1, u1) in zip(full, full[1:]))
+    return u_peak * ramp_peak_acceleration(D) + du_ds
 
 
 def run_case(path_name: str = 'circle', **kw) -> Dict:
