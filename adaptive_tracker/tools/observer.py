@@ -81,8 +81,10 @@ class Record:
     pose: Dict[int, Tuple[float, float]] = field(default_factory=dict)
     joints: Dict[int, Tuple[float, ...]] = field(default_factory=dict)
     joint_velocity: Optional[Tuple[float, ...]] = None
+    velocities: List[Tuple[int, Tuple[float, ...]]] = field(default_factory=list)
     a_hat: Optional[Tuple[float, ...]] = None
     command: Optional[Tuple[float, ...]] = None
+    commands: List[Tuple[float, ...]] = field(default_factory=list)
     n_commands: int = 0
     diagnostics: Dict[str, object] = field(default_factory=dict)
 
@@ -90,9 +92,10 @@ class Record:
 class Recorder:
     """Subscriptions on an rclpy node that record the loop's topics.
 
-    Every sample of ``desired_pose``, ``ee_pose`` and ``joint_states`` (reliable, deep
-    queues); only the newest ``link_length_estimate`` and ``joint_velocity_commands``
-    (reliable keep-last-1: the final value always arrives) and ``/diagnostics``.
+    Every sample of ``desired_pose``, ``ee_pose``, ``joint_states`` (with the velocity the
+    plant applied, in order of arrival) and ``joint_velocity_commands`` (reliable, deep
+    queues); only the newest ``link_length_estimate`` (reliable keep-last-1: the final value
+    always arrives) and ``/diagnostics``.
     :meth:`standalone` makes its own Context, node and executor (the demo); the node tests
     attach one to a node of theirs.
     """
@@ -150,12 +153,15 @@ class Recorder:
                 idx = [where[n] for n in self.joint_names]
             except KeyError:
                 return
-            rec.joints[stamp_ns(msg.header.stamp)] = tuple(msg.position[i] for i in idx)
+            t = stamp_ns(msg.header.stamp)
+            rec.joints[t] = tuple(msg.position[i] for i in idx)
             if len(msg.velocity) == len(msg.name):
                 rec.joint_velocity = tuple(msg.velocity[i] for i in idx)
+                rec.velocities.append((t, rec.joint_velocity))
 
         def on_command(msg):
             rec.command = tuple(msg.data)
+            rec.commands.append(rec.command)
             rec.n_commands += 1
 
         def on_diag(msg):
@@ -170,7 +176,7 @@ class Recorder:
             Float64MultiArray, 'link_length_estimate',
             lambda m: setattr(rec, 'a_hat', tuple(m.data)), last)
         node.create_subscription(Float64MultiArray, 'joint_velocity_commands', on_command,
-                                 last)
+                                 deep)
         node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
 
     def path_time(self) -> float:
@@ -283,3 +289,46 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Sequence[flo
         'samples': len(samples), 'desired_samples': len(rec.desired),
         'path_time': s_all[-1],
     }
+
+
+def errors_at_equal_stamps(rec: Record, start: int = 0) -> List[float]:
+    """Return |ee_pose - desired_pose| (m) of every ``desired_pose`` from index ``start`` on.
+
+    Each sample is paired with the ``ee_pose`` of the same stamp; unmatched ones are skipped.
+    """
+    out = []
+    for t, xd in rec.desired[start:]:
+        x = rec.pose.get(t)
+        if x is not None:
+            out.append(math.hypot(x[0] - xd[0], x[1] - xd[1]))
+    return out
+
+
+def velocity_changes(samples: Sequence[Tuple[int, Tuple[float, ...]]],
+                     period: float) -> List[Tuple[int, float, float]]:
+    """Return (index, |du|, dt) for every change of the applied velocity in ``samples``.
+
+    ``samples`` are (stamp ns, velocity the plant applied) in order. The plant applies each
+    command from its arrival until the next one, so the samples show a staircase: a change
+    first seen at sample j came from commands that arrived after sample i - 1 (the one
+    before the first sample showing the old value) and by sample j, so the commands changed
+    by |du| (largest joint) within dt = t_j - t_{i-1}, whatever samples were lost. A change
+    to zero (a stop: the plant's command timeout or a zero command) is not listed; a change
+    from zero (a start from rest) gets dt = t_j - t_{j-1} + ``period``: the first command
+    after a stop must be no larger than one period of a smooth start gives.
+    """
+    out = []
+    first = 0                      # index of the first sample showing the current value
+    for j in range(1, len(samples)):
+        (t1, u1), (t0, u0) = samples[j], samples[j - 1]
+        if u1 == u0:
+            continue
+        if any(u1):
+            du = max(abs(a - b) for a, b in zip(u1, u0))
+            if any(u0):
+                dt = (t1 - samples[max(first - 1, 0)][0]) * 1e-9
+            else:
+                dt = (t1 - t0) * 1e-9 + period
+            out.append((j, du, dt))
+        first = j
+    return out

@@ -1,0 +1,208 @@
+"""Freeze the live loop's processes while it tracks, and measure what the arm does afterwards.
+
+``python -m adaptive_tracker.tools.freeze`` starts plant and controller as two processes
+(as :mod:`adaptive_tracker.tools.demo` does, ``config/paper_setup.yaml``) and then, one
+freeze a period, each at the same point of the path (``PHASE``), stops the controller, the
+plant or both with SIGSTOP for each duration and continues them with SIGCONT. A
+garbage-collector pause, a swap-in or CPU starvation stops a process the same way. With
+For each freeze it
+prints, from the freeze over ``SETTLE`` s of path time:
+
+* the largest |ee_pose - desired_pose| at equal stamps (the plant's truth against the
+  controller's reference, as in the demo);
+* the largest velocity the plant applied and the largest command received;
+* the largest change of the applied velocity against what the acceleration of a smooth
+  start allows over the time the change took
+  (:func:`adaptive_tracker.sim.simulate.smooth_start_acceleration`,
+  :func:`adaptive_tracker.tools.observer.velocity_changes`): above 1 is a lurch.
+
+``test/test_processes.py`` runs the same cases with assertions.
+"""
+
+import argparse
+from dataclasses import dataclass
+import math
+from pathlib import Path
+import signal
+import sys
+import tempfile
+import time
+from typing import Dict, List, Sequence, Tuple
+
+from adaptive_tracker.tools.demo import (
+    find_params_file,
+    LoopError,
+    NodeProcess,
+    pick_domain,
+    start_loop,
+)
+from adaptive_tracker.tools.observer import (
+    errors_at_equal_stamps,
+    PathTimer,
+    Recorder,
+    velocity_changes,
+)
+
+#: What a freeze stops: the controller, the plant, or the whole machine (both at once).
+TARGETS = {'controller': ('controller',), 'plant': ('plant',), 'both': ('controller', 'plant')}
+DURATIONS = (0.03, 0.06, 0.1, 0.2, 0.4)     # s; the plant's command_timeout is 0.05 s
+#: Each freeze starts at this fraction of a period of the path. The arm coasts on its last
+#: command until the plant's command_timeout and leaves the circle meanwhile by what depends
+#: on where it happens: 0.24-0.44 mm from 0.25 T to 0.5 T, up to 2.2 mm around 0.75 T
+#: (test_core_safety.py, the phases of ``test_after_a_stop_the_error_is_the_coast_...``).
+#: The recorder may lag the loop by a few hundred ms, which moves a freeze later in that span.
+PHASE = 0.3
+SETTLE = 0.75     # s of path time measured after each freeze (the resume ramp takes 0.5 s)
+
+
+@dataclass
+class FreezeResult:
+    """What one freeze did; lengths in m, velocities in rad/s, times in s."""
+
+    target: str
+    seconds: float            # asked
+    frozen: float             # measured between SIGSTOP and SIGCONT
+    max_error: float          # largest |ee_pose - desired_pose| from the freeze on
+    max_applied: float        # largest |velocity| the plant applied
+    max_command: float        # largest |command| received
+    accel_ratio: float        # largest |du| / (a_max dt) of the applied velocity
+    step: float               # that change |du| ...
+    step_dt: float            # ... and the time dt it took
+    samples: int              # error samples in the window
+
+
+def cases(targets: Sequence[str] = tuple(TARGETS),
+          durations: Sequence[float] = DURATIONS) -> List[Tuple[str, float]]:
+    """Return the (target, seconds) freezes in the order they run."""
+    return [(t, d) for t in targets for d in durations]
+
+
+def freeze(procs: Dict[str, NodeProcess], target: str, seconds: float) -> float:
+    """SIGSTOP the processes of ``target``, sleep ``seconds``, SIGCONT; return the time held."""
+    group = [procs[n] for n in TARGETS[target]]
+    for p in group:
+        p.send(signal.SIGSTOP)
+    t0 = time.monotonic()
+    try:
+        time.sleep(seconds)
+    finally:
+        for p in reversed(group):
+            p.send(signal.SIGCONT)
+    return time.monotonic() - t0
+
+
+def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tuple[str, float]],
+                a_max: float, period: float, phase: float = PHASE, settle: float = SETTLE,
+                timeout_s: float = 60.0) -> List[FreezeResult]:
+    """Freeze one after the other, each at ``phase`` of a path period; measure ``settle`` after.
+
+    The loop must be tracking (``rec.timer`` set). ``a_max`` is the smooth start's peak
+    joint acceleration (rad/s^2), ``period`` the controller period (s). Waits are on the
+    path time recovered from ``desired_pose``, with ``timeout_s`` deadlines; raises
+    LoopError if the loop stops.
+    """
+    r = rec.record
+    T = rec.timer.path.period
+    out = []
+
+    def reach(s_target, what):
+        if not rec.spin_until(lambda: rec.path_time() >= s_target, timeout_s):
+            raise LoopError(f'the path time did not reach {s_target:.3f} s within '
+                            f'{timeout_s:g} s {what}')
+
+    for target, seconds in todo:
+        s = rec.path_time()
+        reach((math.floor(s / T - phase) + 1.0 + phase) * T, 'before a freeze')
+        i0, j0, k0 = len(r.desired), len(r.velocities), len(r.commands)
+        s0 = rec.path_time()
+        frozen = freeze(procs, target, seconds)
+        reach(s0 + settle, f'after freezing the {target} for {seconds:g} s')
+        errors = errors_at_equal_stamps(r, i0)
+        applied = r.velocities[max(j0 - 1, 0):]
+        changes = velocity_changes(applied, period)
+        worst = max(changes, key=lambda c: c[1] / (a_max * c[2]), default=(0, 0.0, math.inf))
+        out.append(FreezeResult(
+            target, seconds, frozen, max(errors, default=math.nan),
+            max((max(map(abs, u)) for _, u in applied), default=0.0),
+            max((max(map(abs, u)) for u in r.commands[k0:]), default=0.0),
+            worst[1] / (a_max * worst[2]), worst[1], worst[2], len(errors)))
+    return out
+
+
+def format_results(results: Sequence[FreezeResult], a_max: float, period: float) -> str:
+    """Render the results as the table the CLI and the test print."""
+    lines = [f'smooth start: peak joint acceleration a_max = {a_max:.3g} rad/s^2, '
+             f'{a_max * period:.4f} rad/s per {period * 1e3:g} ms tick',
+             f'{"frozen":11} {"for ms":>7} {"max|e| mm":>10} {"max|u| applied":>15} '
+             f'{"max|cmd|":>9} {"|du|/(a_max dt)":>16} {"|du| rad/s":>11} {"dt ms":>7}']
+    for x in results:
+        lines.append(f'{x.target:11} {x.frozen * 1e3:7.1f} {x.max_error * 1e3:10.3f} '
+                     f'{x.max_applied:15.3f} {x.max_command:9.3f} {x.accel_ratio:16.2f} '
+                     f'{x.step:11.4f} {x.step_dt * 1e3:7.1f}')
+    return '\n'.join(lines)
+
+
+def diagnostics_line(rec: Recorder) -> str:
+    """Return the controller's newest diagnostics counters of timing, one line."""
+    for name, (_, message, values) in rec.record.diagnostics.items():
+        if name.startswith('adaptive_tracker'):
+            keys = ('late_ticks', 'stale_events', 'arm_stalls', 'clock_jumps_back')
+            return f'controller: {message}; ' + ', '.join(
+                f'{k} {values[k]}' for k in keys if k in values)
+    return 'controller: no diagnostics received'
+
+
+def main(argv=None) -> int:
+    """Command line: run the freezes on a fresh loop and print the table."""
+    from adaptive_tracker.core.law import LawConfig
+    from adaptive_tracker.core.paths import make_path
+    from adaptive_tracker.sim.simulate import smooth_start_acceleration
+
+    ap = argparse.ArgumentParser(prog='freeze', description=__doc__.split('\n')[0])
+    ap.add_argument('--targets', default=','.join(TARGETS),
+                    help='comma-separated, of: ' + ', '.join(TARGETS))
+    ap.add_argument('--ms', default=','.join(f'{d * 1e3:g}' for d in DURATIONS),
+                    help='comma-separated freeze durations, ms')
+    ap.add_argument('--domain', type=int, default=None)
+    args = ap.parse_args(argv)
+    targets = args.targets.split(',')
+    if any(t not in TARGETS for t in targets):
+        ap.error(f'--targets: each of {", ".join(TARGETS)}')
+    todo = cases(targets, [float(v) * 1e-3 for v in args.ms.split(',')])
+    domain = pick_domain() if args.domain is None else args.domain
+    period = 1.0 / 500.0
+    a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
+    rec = Recorder.standalone(domain, name='adaptive_tracker_freeze')
+    rec.timer = PathTimer(make_path('circle'))
+    procs: List[NodeProcess] = []
+    with tempfile.TemporaryDirectory(prefix='adaptive_tracker_freeze_') as tmp:
+        try:
+            start(rec, domain, Path(tmp), procs)
+            results = run_freezes(rec, {p.name: p for p in procs}, todo, a_max, period)
+            print(format_results(results, a_max, period))
+            print(diagnostics_line(rec))
+            return 0
+        except LoopError as err:
+            for p in procs:
+                print(f'--- {p.name} (exit {p.popen.poll()}) ---\n{p.tail()}')
+            print(f'freeze: {err}', file=sys.stderr)
+            return 1
+        finally:
+            for p in procs:
+                p.stop(signal.SIGINT, 10.0)
+                p.kill()
+            rec.close()
+
+
+def start(rec: Recorder, domain: int, log_dir: Path, procs: List[NodeProcess],
+          exclusive: bool = True) -> None:
+    """Start the loop and enable the controller; return once the path time runs."""
+    start_loop(rec, find_params_file('paper_setup.yaml'), domain, log_dir, procs,
+               exclusive=exclusive)
+    if not rec.call_enable(True, 30.0) or not rec.spin_until(
+            lambda: rec.path_time() > 0.0, 60.0):
+        raise LoopError('the loop did not start tracking')
+
+
+if __name__ == '__main__':
+    sys.exit(main())
