@@ -38,6 +38,7 @@ Timing policy (README, "Nodes"):
 """
 
 from array import array
+import copy
 import enum
 import math
 import time
@@ -80,7 +81,9 @@ from adaptive_tracker.nodes.support import (
 SENSOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                         history=HistoryPolicy.KEEP_LAST, depth=1,
                         durability=DurabilityPolicy.VOLATILE)
-#: Commands: reliable, so the last (zero) command reaches the arm.
+#: Commands: reliable, so the last (zero) command reaches the arm; ``lifespan`` is set to
+#: arm_command_timeout when publishing: the middleware never delivers (or resends) a command
+#: the arm would no longer execute.
 COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=10)
 
@@ -155,8 +158,10 @@ class ControllerNode(Node):
         self._xd_msg.header.frame_id = v['frame_id']
         self._xd_msg.pose.orientation.w = 1.0
 
+        command_qos = copy.copy(COMMAND_QOS)
+        command_qos.lifespan = Duration(seconds=v['arm_command_timeout'])
         self._pub_cmd = self.create_publisher(
-            Float64MultiArray, 'joint_velocity_commands', COMMAND_QOS)
+            Float64MultiArray, 'joint_velocity_commands', command_qos)
         self._pub_a = self.create_publisher(Float64MultiArray, 'link_length_estimate', 10)
         self._pub_e = self.create_publisher(Float64MultiArray, 'tracking_error', 10)
         self._pub_xd = self.create_publisher(PoseStamped, 'desired_pose', 10)

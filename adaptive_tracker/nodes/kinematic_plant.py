@@ -3,12 +3,12 @@
 The arm is kinematic, q_dot = u, with the true link lengths ``a_true``, starting at ``q0``.
 The newest ``joint_velocity_commands`` (std_msgs/Float64MultiArray, in ``joint_names``
 order) acts from the moment it arrives until the next one, or until it is older than
-``command_timeout``: then the arm stops (a dead controller cannot drive it). A command taken
-when the last tick is longer ago than that has waited in the queue through a stall of this
-process (its event comes before the timer's after the stall): it is dated at the last tick,
-so it counts as expired and the arm waits for the next. The integration is exact for
-piecewise-constant commands (:func:`adaptive_tracker.core.plant.plant_step`, the one plant
-function the offline simulator also uses), over the time that actually elapsed.
+``command_timeout``: then the arm stops (a dead controller cannot drive it). The middleware
+drops a command older than that before the plant takes it (lifespan QoS, from the
+``command_timeout`` at start-up): after a stall of the plant, or a late resend, a command
+from before it never moves the arm. The integration is exact for piecewise-constant
+commands (:func:`adaptive_tracker.core.plant.plant_step`, the one plant function the
+offline simulator also uses), over the time that actually elapsed.
 
 At ``rate_hz`` it publishes ``joint_states`` (position, the velocity it applied, names,
 stamp) and ``ee_pose`` (FK with ``a_true``, frame ``frame_id``), both stamped with the time
@@ -18,12 +18,14 @@ random dropout of each message (``dropout``), all from one generator seeded by `
 """
 
 import collections
+import copy
 import random
 from typing import Dict
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -52,7 +54,8 @@ from adaptive_tracker.nodes.support import (
 #: reliable ones (RViz, robot_state_publisher) can both subscribe to; nothing is queued.
 MEASUREMENT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                              history=HistoryPolicy.KEEP_LAST, depth=1)
-#: Commands: reliable, keep last 1: only the newest command matters.
+#: Commands: reliable, keep last 1: only the newest command matters; ``lifespan`` is set
+#: to command_timeout when subscribing.
 COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=1)
 
@@ -84,7 +87,6 @@ class PlantNode(Node):
         self._u = self._zero
         self._u_time = float('-inf')   # when the newest command arrived [s since epoch]
         self._t = 0.0                  # time up to which q is integrated
-        self._t_tick = 0.0             # time of the last tick
         self._queue = collections.deque()  # delayed samples (t_ns, q, u, x)
         self._ignored: Dict[str, int] = {
             Reject.WRONG_LENGTH.value: 0, Reject.NON_FINITE.value: 0}
@@ -99,8 +101,10 @@ class PlantNode(Node):
         self._pub_js = self.create_publisher(JointState, 'joint_states', MEASUREMENT_QOS)
         self._pub_pose = self.create_publisher(PoseStamped, 'ee_pose', MEASUREMENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        command_qos = copy.copy(COMMAND_QOS)
+        command_qos.lifespan = Duration(seconds=v['command_timeout'])
         self.create_subscription(Float64MultiArray, 'joint_velocity_commands',
-                                 self._on_command, COMMAND_QOS)
+                                 self._on_command, command_qos)
         self.create_timer(1.0 / v['rate_hz'], self._on_tick)
         self.create_timer(1.0, self._on_diagnostics)
         self._started = True
@@ -159,14 +163,12 @@ class PlantNode(Node):
             return
         t = self._now()
         self._advance(t)              # the old command acted until now
-        stalled = t - self._t_tick > self._values['command_timeout']
-        self._u, self._u_time = u, self._t_tick if stalled else t
+        self._u, self._u_time = u, t
         self._n_commands += 1
 
     def _on_tick(self) -> None:
         t_ns = self._clock_ros.now().nanoseconds
         t = (t_ns - self._epoch_ns) * 1e-9
-        self._t_tick = t
         self._advance(t)
         u = self.applied_velocity(t)
         fresh = u is self._u and self._u_time > float('-inf')
