@@ -29,6 +29,7 @@ import tempfile
 import time
 from typing import Dict, List, Sequence, Tuple
 
+from adaptive_tracker.core.params import COMMAND_TIMEOUT
 from adaptive_tracker.tools.demo import (
     find_params_file,
     LoopError,
@@ -50,9 +51,9 @@ DURATIONS = (0.03, 0.06, 0.1, 0.2, 0.4)     # s; the plant's command_timeout is 
 #: command until the plant's command_timeout and leaves the circle meanwhile by what depends
 #: on where it happens: 0.24-0.44 mm from 0.25 T to 0.5 T, up to 2.2 mm around 0.75 T
 #: (test_core_safety.py, the phases of ``test_after_a_stop_the_error_is_the_coast_...``).
-#: The recorder may lag the loop by a few hundred ms, which moves a freeze later in that span.
 PHASE = 0.3
-SETTLE = 0.75     # s of path time measured after each freeze (the resume ramp takes 0.5 s)
+SETTLE = 0.6      # s of path time measured after each freeze (the resume ramp takes 0.25)
+CAUGHT_UP = 0.02  # s: the recorder's newest desired_pose is this recent before a freeze
 
 
 @dataclass
@@ -110,16 +111,20 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
             raise LoopError(f'the path time did not reach {s_target:.3f} s within '
                             f'{timeout_s:g} s {what}')
 
+    def caught_up():
+        return r.desired and time.time_ns() - r.desired[-1][0] < CAUGHT_UP * 1e9
+
     for target, seconds in todo:
         s = rec.path_time()
         reach((math.floor(s / T - phase) + 1.0 + phase) * T, 'before a freeze')
+        rec.spin_until(caught_up, 1.0)   # a lagging recorder would freeze late in the period
         i0, j0, k0 = len(r.desired), len(r.velocities), len(r.commands)
         s0 = rec.path_time()
         frozen = freeze(procs, target, seconds)
         reach(s0 + settle, f'after freezing the {target} for {seconds:g} s')
         errors = errors_at_equal_stamps(r, i0)
         applied = r.velocities[max(j0 - 1, 0):]
-        changes = velocity_changes(applied, period)
+        changes = velocity_changes(applied, period, COMMAND_TIMEOUT)
         worst = max(changes, key=lambda c: c[1] / (a_max * c[2]), default=(0, 0.0, math.inf))
         out.append(FreezeResult(
             target, seconds, frozen, max(errors, default=math.nan),

@@ -304,31 +304,47 @@ def errors_at_equal_stamps(rec: Record, start: int = 0) -> List[float]:
     return out
 
 
-def velocity_changes(samples: Sequence[Tuple[int, Tuple[float, ...]]],
-                     period: float) -> List[Tuple[int, float, float]]:
+def velocity_changes(samples: Sequence[Tuple[int, Tuple[float, ...]]], period: float,
+                     stop_after: float) -> List[Tuple[int, float, float]]:
     """Return (index, |du|, dt) for every change of the applied velocity in ``samples``.
 
     ``samples`` are (stamp ns, velocity the plant applied) in order. The plant applies each
     command from its arrival until the next one, so the samples show a staircase: a change
     first seen at sample j came from commands that arrived after sample i - 1 (the one
     before the first sample showing the old value) and by sample j, so the commands changed
-    by |du| (largest joint) within dt = t_j - t_{i-1}, whatever samples were lost. A change
-    to zero (a stop: the plant's command timeout or a zero command) is not listed; a change
-    from zero (a start from rest) gets dt = t_j - t_{j-1} + ``period``: the first command
-    after a stop must be no larger than one period of a smooth start gives.
+    by |du| (largest joint) within dt = t_j - t_{i-1}, whatever samples were lost.
+
+    Stops are the plant's, not commands: a change to zero (its command timeout, or a zero
+    command) is not listed. After a stop the first command must be no larger than one
+    ``period`` (the controller's) of a smooth start gives: dt = t_j - t_{j-1} + period. A
+    stop is a run of zeros that lasts at least ``period``, or a gap between two samples
+    longer than ``stop_after`` (the plant's command timeout: the plant itself stood still
+    and its command ran out unseen). A shorter zero is the timeout running out just before
+    a late command arrived; that command is compared with the one before the zero.
     """
     out = []
     first = 0                      # index of the first sample showing the current value
+    moving = None                  # (value, its first index) before the current zeros
     for j in range(1, len(samples)):
         (t1, u1), (t0, u0) = samples[j], samples[j - 1]
         if u1 == u0:
             continue
-        if any(u1):
-            du = max(abs(a - b) for a, b in zip(u1, u0))
+        if not any(u1):
             if any(u0):
-                dt = (t1 - samples[max(first - 1, 0)][0]) * 1e-9
+                moving = (u0, first)
+        else:
+            if (t1 - t0) * 1e-9 > stop_after:
+                u0 = (0.0,) * len(u1)          # the plant stood still: it stopped unseen
+            if any(u0):
+                out.append((j, _largest(u1, u0), (t1 - samples[max(first - 1, 0)][0]) * 1e-9))
+            elif moving is not None and (t0 - samples[first][0]) * 1e-9 < period:
+                u_m, i = moving
+                out.append((j, _largest(u1, u_m), (t1 - samples[max(i - 1, 0)][0]) * 1e-9))
             else:
-                dt = (t1 - t0) * 1e-9 + period
-            out.append((j, du, dt))
+                out.append((j, _largest(u1, u0), (t1 - t0) * 1e-9 + period))
         first = j
     return out
+
+
+def _largest(u, v) -> float:
+    return max(abs(a - b) for a, b in zip(u, v))

@@ -1,0 +1,41 @@
+"""The freeze metrics of tools/observer.py on hand-made records: no ROS needed."""
+
+import pytest
+
+from adaptive_tracker.tools.observer import errors_at_equal_stamps, Record, velocity_changes
+
+MS = 1_000_000
+U, V, Z = (0.7, -0.2), (0.72, -0.2), (0.0, 0.0)
+
+
+def test_errors_pair_desired_and_measured_poses_by_stamp():
+    rec = Record(desired=[(1, (0.0, 0.0)), (2, (1.0, 1.0)), (3, (0.0, 0.0))],
+                 pose={1: (0.003, 0.004), 3: (0.0, 0.001)})
+    assert errors_at_equal_stamps(rec) == pytest.approx([0.005, 0.001])
+    assert errors_at_equal_stamps(rec, 1) == pytest.approx([0.001])
+
+
+W = (0.69, -0.2)
+
+
+def changes(s):
+    return velocity_changes(s, 0.002, 0.05)
+
+
+def test_a_change_counts_over_the_time_the_old_command_was_applied():
+    # the old value first seen at 1 ms (it arrived after the sample at 0), the new at 5 ms
+    s = [(0, W), (1 * MS, U), (3 * MS, U), (5 * MS, V)]
+    assert changes(s)[1:] == [(3, pytest.approx(0.02), pytest.approx(0.005))]
+
+
+def test_a_stop_is_not_listed_and_the_restart_is_judged_as_from_rest():
+    s = [(0, U), (1 * MS, U), (30 * MS, Z), (40 * MS, Z), (41 * MS, (0.01, 0.0))]
+    assert changes(s) == [(4, pytest.approx(0.01), pytest.approx(0.003))]
+    # the plant itself stood still longer than its timeout: the stop happened unseen
+    s = [(0, U), (1 * MS, U), (70 * MS, (0.01, 0.0))]
+    assert changes(s) == [(2, pytest.approx(0.01), pytest.approx(0.071))]
+
+
+def test_a_zero_shorter_than_a_period_is_the_timeout_racing_a_late_command():
+    s = [(0, U), (1 * MS, U), (30 * MS, U), (30 * MS + 900_000, Z), (31 * MS, V)]
+    assert changes(s) == [(4, pytest.approx(0.02), pytest.approx(0.031))]
