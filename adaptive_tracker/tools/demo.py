@@ -206,24 +206,36 @@ class LoopError(RuntimeError):
 
 
 def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
-               procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0):
+               procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0,
+               namespace: str = ''):
     """Start controller (disabled) and plant; return once ``rec`` receives all their topics.
 
     The controller is disabled through ``~/enable`` before the plant exists, so the arm
     stays at q0 and the path does not start until the caller enables it, when the
     recorder is matched with every topic: the start transient is recorded too. Started
-    processes are appended to ``procs`` (the caller stops them). Raises LoopError.
+    processes are appended to ``procs`` (the caller stops them). ``namespace`` (e.g.
+    ``/freeze_123``) runs both nodes in it, with a copy of ``params_file`` keyed by their
+    full names in ``log_dir``: another loop that shares the ROS domain cannot cross-talk
+    (``rec`` must be in the namespace too). Raises LoopError.
     """
-    procs.append(start_node('controller', params_file, domain, log_dir))
-    if not rec.call_enable(False, timeout_s):
+    extra: Sequence[str] = ()
+    if namespace:
+        extra = ('-r', f'__ns:={namespace}')
+        text = params_file.read_text()
+        for node in ('adaptive_tracker', 'kinematic_plant'):
+            text = text.replace(f'\n{node}:', f'\n{namespace}/{node}:')
+        params_file = log_dir / params_file.name
+        params_file.write_text(text)
+    procs.append(start_node('controller', params_file, domain, log_dir, extra))
+    if not rec.call_enable(False, timeout_s, node_name=f'{namespace}/adaptive_tracker'):
         raise LoopError(f'the controller did not offer ~/enable within {timeout_s:g} s')
-    procs.append(start_node('plant', params_file, domain, log_dir))
+    procs.append(start_node('plant', params_file, domain, log_dir, extra))
     r = rec.record
     if not rec.spin_until(lambda: r.pose and r.joints and r.command is not None, timeout_s):
         raise LoopError(f'no data from the plant and controller within {timeout_s:g} s')
-    seen = rec.wait_for_nodes(['/kinematic_plant', '/adaptive_tracker'], timeout_s)
-    if exclusive and (seen.count('/kinematic_plant') != 1
-                      or seen.count('/adaptive_tracker') != 1):
+    names = [f'{namespace}/kinematic_plant', f'{namespace}/adaptive_tracker']
+    seen = rec.wait_for_nodes(names, timeout_s)
+    if exclusive and any(seen.count(n) != 1 for n in names):
         raise LoopError(f'expected one plant and one controller in domain {domain}, saw {seen}')
 
 

@@ -22,6 +22,7 @@ prints, from the freeze over ``SETTLE`` s of path time:
 import argparse
 from dataclasses import dataclass
 import math
+import os
 from pathlib import Path
 import signal
 import sys
@@ -177,12 +178,13 @@ def main(argv=None) -> int:
     domain = pick_domain() if args.domain is None else args.domain
     period = 1.0 / 500.0
     a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
-    rec = Recorder.standalone(domain, name='adaptive_tracker_freeze')
+    namespace = f'/freeze_{os.getpid()}'
+    rec = Recorder.standalone(domain, name='adaptive_tracker_freeze', namespace=namespace)
     rec.timer = PathTimer(make_path('circle'))
     procs: List[NodeProcess] = []
     with tempfile.TemporaryDirectory(prefix='adaptive_tracker_freeze_') as tmp:
         try:
-            start(rec, domain, Path(tmp), procs)
+            start(rec, domain, Path(tmp), procs, namespace)
             results = run_freezes(rec, {p.name: p for p in procs}, todo, a_max, period)
             print(format_results(results, a_max, period))
             print(diagnostics_line(rec))
@@ -200,11 +202,11 @@ def main(argv=None) -> int:
 
 
 def start(rec: Recorder, domain: int, log_dir: Path, procs: List[NodeProcess],
-          exclusive: bool = True) -> None:
-    """Start the loop and enable the controller; return once the path time runs."""
+          namespace: str) -> None:
+    """Start the loop in ``namespace`` and enable the controller; return once it tracks."""
     start_loop(rec, find_params_file('paper_setup.yaml'), domain, log_dir, procs,
-               exclusive=exclusive)
-    if not rec.call_enable(True, 30.0) or not rec.spin_until(
+               namespace=namespace)
+    if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker') or not rec.spin_until(
             lambda: rec.path_time() > 0.0, 60.0):
         raise LoopError('the loop did not start tracking')
 

@@ -111,15 +111,19 @@ class Recorder:
         self._subscribe()
 
     @classmethod
-    def standalone(cls, domain: int, name: str = 'adaptive_tracker_demo') -> 'Recorder':
-        """Return a recorder with its own Context in ``domain``, node and executor."""
+    def standalone(cls, domain: int, name: str = 'adaptive_tracker_demo',
+                   namespace: str = '') -> 'Recorder':
+        """Return a recorder with its own Context in ``domain``, node and executor.
+
+        ``namespace``: that of the loop's nodes, whose relative topics it records.
+        """
         import rclpy
 
         from adaptive_tracker.nodes.support import make_executor
 
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain)
-        node = rclpy.create_node(name, context=context)
+        node = rclpy.create_node(name, context=context, namespace=namespace or None)
         executor = make_executor(context)
         executor.add_node(node)
         return cls(node, executor, context=context)
