@@ -3,12 +3,14 @@
 The arm is kinematic, q_dot = u, with the true link lengths ``a_true``, starting at ``q0``.
 The newest ``joint_velocity_commands`` (std_msgs/Float64MultiArray, in ``joint_names``
 order) acts from the moment it arrives until the next one, or until it is older than
-``command_timeout``: then the arm stops (a dead controller cannot drive it). The middleware
-drops a command older than that before the plant takes it (lifespan QoS, from the
-``command_timeout`` at start-up): after a stall of the plant, or a late resend, a command
-from before it never moves the arm. The integration is exact for piecewise-constant
-commands (:func:`adaptive_tracker.core.plant.plant_step`, the one plant function the
-offline simulator also uses), over the time that actually elapsed.
+``command_timeout``: then the arm stops (a dead controller cannot drive it). A command from
+before a stall never moves the arm: the middleware drops one older than that (lifespan QoS,
+from the ``command_timeout`` at start-up), and one taken when the last tick is longer ago
+than that (it waited in the queue while this process stood still, and the middleware's
+purge may not have run yet) is dated at that tick, so it counts as expired. The
+integration is exact for piecewise-constant commands
+(:func:`adaptive_tracker.core.plant.plant_step`, the one plant function the offline
+simulator also uses), over the time that actually elapsed.
 
 At ``rate_hz`` it publishes ``joint_states`` (position, the velocity it applied, names,
 stamp) and ``ee_pose`` (FK with ``a_true``, frame ``frame_id``), both stamped with the time
@@ -87,6 +89,7 @@ class PlantNode(Node):
         self._u = self._zero
         self._u_time = float('-inf')   # when the newest command arrived [s since epoch]
         self._t = 0.0                  # time up to which q is integrated
+        self._t_tick = 0.0             # time of the last tick
         self._queue = collections.deque()  # delayed samples (t_ns, q, u, x)
         self._ignored: Dict[str, int] = {
             Reject.WRONG_LENGTH.value: 0, Reject.NON_FINITE.value: 0}
@@ -163,12 +166,14 @@ class PlantNode(Node):
             return
         t = self._now()
         self._advance(t)              # the old command acted until now
-        self._u, self._u_time = u, t
+        stalled = t - self._t_tick > self._values['command_timeout']
+        self._u, self._u_time = u, self._t_tick if stalled else t
         self._n_commands += 1
 
     def _on_tick(self) -> None:
         t_ns = self._clock_ros.now().nanoseconds
         t = (t_ns - self._epoch_ns) * 1e-9
+        self._t_tick = t
         self._advance(t)
         u = self.applied_velocity(t)
         fresh = u is self._u and self._u_time > float('-inf')
