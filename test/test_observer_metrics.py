@@ -2,7 +2,12 @@
 
 import pytest
 
-from adaptive_tracker.tools.observer import errors_at_equal_stamps, Record, velocity_changes
+from adaptive_tracker.tools.observer import (
+    errors_at_equal_stamps,
+    longest_hold,
+    Record,
+    velocity_changes,
+)
 
 MS = 1_000_000
 U, V, Z = (0.7, -0.2), (0.72, -0.2), (0.0, 0.0)
@@ -39,3 +44,10 @@ def test_a_stop_is_not_listed_and_the_restart_is_judged_as_from_rest():
 def test_a_zero_shorter_than_a_period_is_the_timeout_racing_a_late_command():
     s = [(0, U), (1 * MS, U), (30 * MS, U), (30 * MS + 900_000, Z), (31 * MS, V)]
     assert changes(s) == [(4, pytest.approx(0.02), pytest.approx(0.031))]
+
+
+def test_the_longest_hold_leaves_out_the_freeze_and_the_stops():
+    s = [(0, U), (2 * MS, V), (4 * MS, W), (34 * MS, U), (36 * MS, Z), (90 * MS, V),
+         (92 * MS, U)]
+    assert longest_hold(s) == pytest.approx(0.030)             # W held from 4 to 34 ms
+    assert longest_hold(s, skip=(10 * MS, 20 * MS)) == pytest.approx(0.002)

@@ -40,6 +40,7 @@ from adaptive_tracker.tools.demo import (
 )
 from adaptive_tracker.tools.observer import (
     errors_at_equal_stamps,
+    longest_hold,
     PathTimer,
     Recorder,
     velocity_changes,
@@ -55,6 +56,13 @@ DURATIONS = (0.03, 0.06, 0.1, 0.2, 0.4)     # s; the plant's command_timeout is 
 PHASE = 0.3
 SETTLE = 0.6      # s of path time measured after each freeze (the resume ramp takes 0.25)
 CAUGHT_UP = 0.02  # s: the recorder's newest desired_pose is this recent before a freeze
+#: A command held this long outside the injected freeze means the machine stalled the loop
+#: as well (a loaded VM); such an attempt does not measure the freeze and is repeated.
+DISTURBED = 0.02
+RETRIES = 2
+#: After SIGCONT the controller first takes the samples queued during its freeze: its next
+#: commands may come this much later, which is the freeze's doing, not the machine's.
+RESUME = 0.05
 
 
 @dataclass
@@ -71,6 +79,13 @@ class FreezeResult:
     step: float               # that change |du| ...
     step_dt: float            # ... and the time dt it took
     samples: int              # error samples in the window
+    natural_hold: float       # longest command held outside the freeze (a stall of the machine)
+    attempt: int = 1
+
+    @property
+    def disturbed(self) -> bool:
+        """Return True if the machine stalled the loop too, so the freeze was not measured."""
+        return self.natural_hold > DISTURBED
 
 
 def cases(targets: Sequence[str] = tuple(TARGETS),
@@ -95,13 +110,14 @@ def freeze(procs: Dict[str, NodeProcess], target: str, seconds: float) -> float:
 
 def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tuple[str, float]],
                 a_max: float, period: float, phase: float = PHASE, settle: float = SETTLE,
-                timeout_s: float = 60.0) -> List[FreezeResult]:
+                timeout_s: float = 60.0, retries: int = RETRIES) -> List[FreezeResult]:
     """Freeze one after the other, each at ``phase`` of a path period; measure ``settle`` after.
 
     The loop must be tracking (``rec.timer`` set). ``a_max`` is the smooth start's peak
-    joint acceleration (rad/s^2), ``period`` the controller period (s). Waits are on the
-    path time recovered from ``desired_pose``, with ``timeout_s`` deadlines; raises
-    LoopError if the loop stops.
+    joint acceleration (rad/s^2), ``period`` the controller period (s). An attempt the
+    machine disturbed (:attr:`FreezeResult.disturbed`) is repeated up to ``retries`` times;
+    every attempt is returned. Waits are on the path time recovered from ``desired_pose``,
+    with ``timeout_s`` deadlines; raises LoopError if the loop stops.
     """
     r = rec.record
     T = rec.timer.path.period
@@ -116,22 +132,31 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
         return r.desired and time.time_ns() - r.desired[-1][0] < CAUGHT_UP * 1e9
 
     for target, seconds in todo:
-        s = rec.path_time()
-        reach((math.floor(s / T - phase) + 1.0 + phase) * T, 'before a freeze')
-        rec.spin_until(caught_up, 1.0)   # a lagging recorder would freeze late in the period
-        i0, j0, k0 = len(r.desired), len(r.velocities), len(r.commands)
-        s0 = rec.path_time()
-        frozen = freeze(procs, target, seconds)
-        reach(s0 + settle, f'after freezing the {target} for {seconds:g} s')
-        errors = errors_at_equal_stamps(r, i0)
-        applied = r.velocities[max(j0 - 1, 0):]
-        changes = velocity_changes(applied, period, COMMAND_TIMEOUT)
-        worst = max(changes, key=lambda c: c[1] / (a_max * c[2]), default=(0, 0.0, math.inf))
-        out.append(FreezeResult(
-            target, seconds, frozen, max(errors, default=math.nan),
-            max((max(map(abs, u)) for _, u in applied), default=0.0),
-            max((max(map(abs, u)) for u in r.commands[k0:]), default=0.0),
-            worst[1] / (a_max * worst[2]), worst[1], worst[2], len(errors)))
+        for attempt in range(1, retries + 2):
+            s = rec.path_time()
+            reach((math.floor(s / T - phase) + 1.0 + phase) * T, 'before a freeze')
+            rec.spin_until(caught_up, 1.0)   # a lagging recorder would freeze late
+            i0, j0, k0 = len(r.desired), len(r.velocities), len(r.commands)
+            s0 = rec.path_time()
+            t_stop = time.time_ns()
+            frozen = freeze(procs, target, seconds)
+            t_cont = time.time_ns()
+            reach(s0 + settle, f'after freezing the {target} for {seconds:g} s')
+            errors = errors_at_equal_stamps(r, i0)
+            applied = r.velocities[max(j0 - 1, 0):]
+            changes = velocity_changes(applied, period, COMMAND_TIMEOUT)
+            worst = max(changes, key=lambda c: c[1] / (a_max * c[2]),
+                        default=(0, 0.0, math.inf))
+            skip = (t_stop - int(2 * period * 1e9), t_cont + int(RESUME * 1e9))
+            result = FreezeResult(
+                target, seconds, frozen, max(errors, default=math.nan),
+                max((max(map(abs, u)) for _, u in applied), default=0.0),
+                max((max(map(abs, u)) for u in r.commands[k0:]), default=0.0),
+                worst[1] / (a_max * worst[2]), worst[1], worst[2], len(errors),
+                longest_hold(applied, skip), attempt)
+            out.append(result)
+            if not result.disturbed:
+                break
     return out
 
 
@@ -140,11 +165,13 @@ def format_results(results: Sequence[FreezeResult], a_max: float, period: float)
     lines = [f'smooth start: peak joint acceleration a_max = {a_max:.3g} rad/s^2, '
              f'{a_max * period:.4f} rad/s per {period * 1e3:g} ms tick',
              f'{"frozen":11} {"for ms":>7} {"max|e| mm":>10} {"max|u| applied":>15} '
-             f'{"max|cmd|":>9} {"|du|/(a_max dt)":>16} {"|du| rad/s":>11} {"dt ms":>7}']
+             f'{"max|cmd|":>9} {"|du|/(a_max dt)":>16} {"|du| rad/s":>11} {"dt ms":>7} '
+             f'{"other hold ms":>14}']
     for x in results:
         lines.append(f'{x.target:11} {x.frozen * 1e3:7.1f} {x.max_error * 1e3:10.3f} '
                      f'{x.max_applied:15.3f} {x.max_command:9.3f} {x.accel_ratio:16.2f} '
-                     f'{x.step:11.4f} {x.step_dt * 1e3:7.1f}')
+                     f'{x.step:11.4f} {x.step_dt * 1e3:7.1f} {x.natural_hold * 1e3:14.1f}'
+                     + ('  disturbed by the machine: repeated' if x.disturbed else ''))
     return '\n'.join(lines)
 
 

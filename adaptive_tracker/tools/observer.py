@@ -350,5 +350,22 @@ def velocity_changes(samples: Sequence[Tuple[int, Tuple[float, ...]]], period: f
     return out
 
 
+def longest_hold(samples: Sequence[Tuple[int, Tuple[float, ...]]],
+                 skip: Tuple[int, int] = (0, 0)) -> float:
+    """Return the longest time (s) one nonzero applied velocity was held in ``samples``.
+
+    The controller sends a new command every period, so a long hold is a stall of the
+    controller (or of the plant). Holds that overlap ``skip`` (stamps in ns, the injected
+    freeze) are left out.
+    """
+    longest, start, value = 0.0, None, None
+    for t, u in samples:
+        if u != value:
+            if start is not None and any(value) and (t < skip[0] or start > skip[1]):
+                longest = max(longest, (t - start) * 1e-9)
+            start, value = t, u
+    return longest
+
+
 def _largest(u, v) -> float:
     return max(abs(a - b) for a, b in zip(u, v))
