@@ -492,6 +492,21 @@ def test_plant_applies_fresh_commands_only(h):
     assert pl.q == q
 
 
+def test_a_command_that_waited_longer_than_the_timeout_is_never_applied(h):
+    """Lifespan QoS: a command that waits in the plant's queue (the plant stalled) expires."""
+    pl = plant(h)
+    pub = h.add(rclpy.create_node('commander', context=h.ctx)).create_publisher(
+        Float64MultiArray, 'joint_velocity_commands', 10)
+    rec = h.rec.record
+    assert h.until(lambda: rec.joint_velocity is not None and pub.get_subscription_count() >= 2)
+    pub.publish(Float64MultiArray(data=[0.1, -0.2, 0.3, 0.0]))
+    time.sleep(0.2)             # nobody takes it: the plant's process stands still this long
+    h.spin_for(0.3)
+    assert pl._n_commands == 0 and pl.q == Q_INI
+    send = every(lambda: pub.publish(Float64MultiArray(data=[0.1, -0.2, 0.3, 0.0])))
+    assert h.until(lambda: send() or pl._n_commands > 0)          # a fresh one is applied
+
+
 # ------------------------------------------------------------------- clock and timing
 def test_clock_jump_back_stops_then_resumes_and_late_tick_has_no_spike(h):
     """Sim time: the test drives /clock, so every tick comes where the test puts it."""
@@ -590,3 +605,102 @@ def test_random_messages_never_give_a_bad_command(ctx):
         assert sent, 'no command was ever produced'
     finally:
         node.destroy_node()
+
+
+# ------------------------------------------------------------------- sim-time pauses
+class Lockstep:
+    """Plant and controller on the test's /clock, in 1 ms steps, each finished before the next.
+
+    A step sets the clock, then waits until the plant's joint state of the new time has
+    arrived, the controller has ticked (every other step) and the plant has its newest
+    command: sim time is then the same for both nodes and nothing is in flight, so the
+    loop is deterministic (unless the machine stalls this process longer than the
+    command's lifespan, command_timeout of wall time: then the command expires, as it
+    would for a real arm).
+    """
+
+    STEP = 1_000_000     # ns
+
+    def __init__(self, h, t0):
+        self.h = h
+        self.pl = plant(h, use_sim_time=True)
+        self.ctrl = controller(h, use_sim_time=True)
+        self.pub = h.add(rclpy.create_node('sim_clock', context=h.ctx)).create_publisher(
+            Clock, '/clock', 10)
+        self.sent = (None, -math.inf)              # newest command, wall time it was sent
+        publish = self.ctrl._pub_cmd.publish
+
+        def noting(msg):
+            self.sent = (tuple(msg.data), time.monotonic())
+            publish(msg)
+        self.ctrl._pub_cmd.publish = noting
+        assert h.until(lambda: self.pl._pub_js.get_subscription_count() >= 2
+                       and self.ctrl._pub_cmd.get_subscription_count() >= 2)
+        self.set(t0)
+
+    def set(self, t):
+        """Set the clock to ``t`` ns and finish that step."""
+        msg = Clock(clock=Time(sec=t // 10**9, nanosec=t % 10**9))
+        send = every(lambda: self.pub.publish(msg), 0.002)
+        pl, ctrl, rec = self.pl, self.ctrl, self.h.rec.record
+        assert self.h.until(lambda: send() or all(
+            n.get_clock().now().nanoseconds == t for n in (pl, ctrl)), 10.0)
+        self.t = t
+        assert self.h.until(lambda: t in rec.joints, 10.0)
+        if t % (2 * self.STEP) == 0:                      # the controller's 500 Hz tick
+            assert self.h.until(lambda: ctrl._t_last == (t - ctrl._epoch_ns) * 1e-9, 10.0)
+        assert self.h.until(lambda: self.sent[0] in (None, tuple(pl._u)) or
+                            time.monotonic() - self.sent[1] > params.COMMAND_TIMEOUT, 10.0)
+
+    def path_time(self):
+        res = self.ctrl.last_step
+        return -1.0 if res is None else res.path_time
+
+    def run_to(self, s, limit_s=10.0):
+        """Step until the controller's path time reaches ``s``; at most ``limit_s`` of sim time."""
+        end = self.t + int(limit_s * 1e9)
+        while self.path_time() < s:
+            assert self.t < end, f'path time {self.path_time():.3f} s, not {s:.3f} s'
+            self.set(self.t + self.STEP)
+
+
+def test_sim_time_pause_and_jumps_give_no_lurch(h):
+    """use_sim_time: /clock stopped and resumed where it stood, or resumed after a jump.
+
+    A pause of the simulation: nothing moves in sim time, the loop goes on as if nothing
+    happened. A clock that resumes later (a stall of the clock source, or of the machine,
+    in sim time) is a gap for both nodes: the plant stops after command_timeout, and the
+    controller must take the arm where it is.
+    """
+    from adaptive_tracker.core.law import LawConfig
+    from adaptive_tracker.sim.simulate import smooth_start_acceleration
+    from adaptive_tracker.tools.observer import errors_at_equal_stamps, velocity_changes
+
+    a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
+    sim = Lockstep(h, 100 * 10**9)
+    rec, T = h.rec.record, CIRCLE.period
+    wall = time.monotonic()
+    figures = []
+    for label, jump in (('pause', 0), ('jump 30 ms', 30), ('jump 100 ms', 100),
+                        ('jump 400 ms', 400)):
+        s = sim.path_time()
+        sim.run_to((math.floor(s / T - 0.3) + 1.3) * T)  # 0.3 T into the next period
+        i0, j0, s0 = len(rec.desired), len(rec.velocities), sim.path_time()
+        if jump:
+            sim.set(sim.t + jump * 1_000_000)
+        else:
+            h.spin_for(0.2)                               # /clock silent: sim time stands
+        sim.run_to(s0 + 0.75)
+        errors = errors_at_equal_stamps(rec, i0)
+        applied = rec.velocities[j0 - 1:]
+        ratio = max(du / (a_max * dt) for _, du, dt in velocity_changes(
+            applied, 0.002, params.COMMAND_TIMEOUT))
+        vmax = max(max(map(abs, u)) for _, u in applied)
+        figures.append((label, max(errors), ratio, vmax))
+    print(f'lockstep sim time, {time.monotonic() - wall:.1f} s of wall time: ' + '; '.join(
+        f'{lb}: max|e| {e * 1e3:.3f} mm, |du|/(a_max dt) {r:.2f}, max|u| {v:.3f} rad/s'
+        for lb, e, r, v in figures) + f'; counts {sim.ctrl.counts()["arm_stalls"]} stalls')
+    for label, err, ratio, vmax in figures:
+        assert err <= 1e-3, label
+        assert ratio < 1.0, label
+        assert vmax <= VMAX, label

@@ -4,7 +4,7 @@ The ``plant`` and ``controller`` installed by colcon (what ``ros2 run`` starts),
 process group of its own, with ``config/paper_setup.yaml``. A recorder node in the test
 process measures the loop from the plant's ``ee_pose`` and the controller's
 ``desired_pose`` (same stamps). Exit within 10 s is asserted; the measured time is printed
-(the issue asks for 2 s).
+(the issue asks for 2 s). The freezes (issue 15) are those of ``tools/freeze.py``.
 """
 
 import io
@@ -18,8 +18,10 @@ import sys
 import pytest
 
 from adaptive_tracker.core import params
+from adaptive_tracker.core.law import LawConfig
 from adaptive_tracker.core.paths import make_path
-from adaptive_tracker.tools import demo, observer
+from adaptive_tracker.sim.simulate import smooth_start_acceleration
+from adaptive_tracker.tools import demo, freeze, observer
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
@@ -64,15 +66,14 @@ def installed():
     return prefix
 
 
-@pytest.fixture
-def loop(installed, tmp_path):
-    """Controller (disabled) and plant running; yields (recorder, {name: process})."""
+def _loop(tmp_path, namespace=''):
     domain = int(os.environ['ROS_DOMAIN_ID'])
-    rec = observer.Recorder.standalone(domain, name='process_test_recorder')
+    rec = observer.Recorder.standalone(domain, name='process_test_recorder',
+                                       namespace=namespace)
     procs = []
     try:
         demo.start_loop(rec, demo.find_params_file('paper_setup.yaml'), domain, tmp_path,
-                        procs, exclusive=False)
+                        procs, exclusive=False, namespace=namespace)
         yield rec, {p.name: p for p in procs}
     except demo.LoopError as err:
         pytest.fail(f'{err}\n' + '\n'.join(f'--- {p.name} ---\n{p.tail()}' for p in procs))
@@ -81,6 +82,19 @@ def loop(installed, tmp_path):
             p.stop(signal.SIGINT, EXIT_BOUND)
             p.kill()
         rec.close()
+
+
+@pytest.fixture
+def loop(installed, tmp_path):
+    """Controller (disabled) and plant running; yields (recorder, {name: process})."""
+    yield from _loop(tmp_path)
+
+
+@pytest.fixture
+def private_loop(installed, tmp_path):
+    """As ``loop``, in a namespace of its own: over a minute of tracking, another session's
+    loop that happens to share the ROS domain must not cross-talk with this one."""
+    yield from _loop(tmp_path, f'/freeze_{os.getpid()}')
 
 
 def _stop(proc, sig):
@@ -146,3 +160,36 @@ def test_killed_controller_stops_the_plant(loop):
     assert r.joints[max(r.joints)] == q_stopped                  # the arm stands still
     assert math.dist(q_stopped, params.PAPER_Q_INI) > 0.1         # it had moved
     _stop(procs['plant'], signal.SIGINT)
+
+
+def test_frozen_controller_plant_or_both_do_not_lurch(private_loop):
+    """Issue 15: SIGSTOP for 30-400 ms of the controller, the plant, and both, while tracking.
+
+    One freeze a period, at 0.3 T (tools/freeze.py says why), measured over 0.75 s of path
+    time after it: |ee_pose - desired_pose| at equal stamps <= 1 mm, no applied velocity or
+    command above max_joint_velocity, and no change of the applied velocity larger than the
+    smooth start's acceleration allows over the time it took. Waits are on the path time;
+    nothing asserts wall-clock time.
+    """
+    rec, procs = private_loop
+    rec.timer = observer.PathTimer(CIRCLE)
+    assert rec.call_enable(True, 30.0, f'{rec.node.get_namespace()}/adaptive_tracker')
+    assert rec.spin_until(lambda: rec.path_time() > 0.0, 60.0), procs['controller'].tail()
+    vmax = LawConfig().max_joint_velocity
+    a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
+    results = freeze.run_freezes(rec, procs, freeze.cases(), a_max, 1.0 / 500.0)
+    rec.spin_until(lambda: False, 1.2)                    # one more diagnostics message
+    print(freeze.format_results(results, a_max, 1.0 / 500.0))
+    print(freeze.diagnostics_line(rec))
+    measured = {}
+    for r in results:                                     # the last attempt of each case
+        measured[r.target, r.seconds] = r
+    for r in measured.values():
+        case = f'{r.target} frozen {r.frozen * 1e3:.0f} ms'
+        assert not r.disturbed, f'{case}: the machine stalled the loop in every attempt too'
+        assert r.samples > 100, case
+        assert r.max_error <= 1e-3, case
+        assert max(r.max_applied, r.max_command) <= vmax, case
+        assert r.accel_ratio < 1.0, case
+    assert all(p.popen.poll() is None for p in procs.values())
+
