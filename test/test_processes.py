@@ -4,7 +4,7 @@ The ``plant`` and ``controller`` installed by colcon (what ``ros2 run`` starts),
 process group of its own, with ``config/paper_setup.yaml``. A recorder node in the test
 process measures the loop from the plant's ``ee_pose`` and the controller's
 ``desired_pose`` (same stamps). Exit within 10 s is asserted; the measured time is printed
-(the issue asks for 2 s).
+(the issue asks for 2 s). The freezes (issue 15) are those of ``tools/freeze.py``.
 """
 
 import contextlib
@@ -20,8 +20,10 @@ import sys
 import pytest
 
 from adaptive_tracker.core import params
+from adaptive_tracker.core.law import LawConfig
 from adaptive_tracker.core.paths import make_path
-from adaptive_tracker.tools import analyze, demo, intrusion, observer
+from adaptive_tracker.sim.simulate import smooth_start_acceleration
+from adaptive_tracker.tools import analyze, demo, freeze, intrusion, observer
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
@@ -66,15 +68,14 @@ def installed():
     return prefix
 
 
-@pytest.fixture
-def loop(installed, tmp_path):
-    """Controller (disabled) and plant running; yields (recorder, {name: process})."""
+def _loop(tmp_path, namespace=''):
     domain = int(os.environ['ROS_DOMAIN_ID'])
-    rec = observer.Recorder.standalone(domain, name='process_test_recorder')
+    rec = observer.Recorder.standalone(domain, name='process_test_recorder',
+                                       namespace=namespace)
     procs = []
     try:
         demo.start_loop(rec, demo.find_params_file('paper_setup.yaml'), domain, tmp_path,
-                        procs, exclusive=False)
+                        procs, exclusive=False, namespace=namespace)
         yield rec, {p.name: p for p in procs}
     except demo.LoopError as err:
         pytest.fail(f'{err}\n' + '\n'.join(f'--- {p.name} ---\n{p.tail()}' for p in procs))
@@ -83,6 +84,19 @@ def loop(installed, tmp_path):
             p.stop(signal.SIGINT, EXIT_BOUND)
             p.kill()
         rec.close()
+
+
+@pytest.fixture
+def loop(installed, tmp_path):
+    """Controller (disabled) and plant running; yields (recorder, {name: process})."""
+    yield from _loop(tmp_path)
+
+
+@pytest.fixture
+def private_loop(installed, tmp_path):
+    """As ``loop``, in a namespace of its own: over a minute of tracking, another session's
+    loop that happens to share the ROS domain must not cross-talk with this one."""
+    yield from _loop(tmp_path, f'/freeze_{os.getpid()}')
 
 
 def _stop(proc, sig):
@@ -214,7 +228,7 @@ def test_a_second_commander_is_ignored_named_and_gets_the_arm_only_by_the_rule(
         foreign = run.intruder_commands()
         t_from = windows[0].spans[0][0]
         # Nothing the intruder sent ever moved the arm: no applied velocity is one of its.
-        assert not any(v in foreign for t, v in r.velocities.items() if t >= t_from)
+        assert not any(v in foreign for t, v in r.velocities if t >= t_from)
         for w in windows:
             assert w.max_e < 1e-3, w                    # the issue's 170 mm case: <= 1 mm
         # Tracking against the undisturbed period before, over the same path phases (all of
@@ -239,18 +253,19 @@ def test_a_second_commander_is_ignored_named_and_gets_the_arm_only_by_the_rule(
         # stands still, and only then does the intruder get it.
         n = len(r.velocities)
         run.procs['controller'].send(signal.SIGKILL)
-        assert rec.spin_until(lambda: any(v == VMAX for v in list(r.velocities.values())[n:]),
+        assert rec.spin_until(lambda: any(v == VMAX for _, v in r.velocities[n:]),
                               30.0), 'the intruder never got the arm'
-        stamps = sorted(r.velocities)
-        h = next(t for t in stamps[n:] if r.velocities[t] == VMAX)          # handover
-        c = max(t for t in stamps if t < h and any(r.velocities[t]))        # last command
+        vel = dict(r.velocities)
+        stamps = sorted(vel)
+        h = next(t for t in stamps[n:] if vel[t] == VMAX)          # handover
+        c = max(t for t in stamps if t < h and any(vel[t]))        # last command
         rest = [t for t in stamps if c < t < h]
-        assert rest and all(not any(r.velocities[t]) for t in rest)          # stood still
+        assert rest and all(not any(vel[t]) for t in rest)          # stood still
         assert all(r.joints[t] == r.joints[rest[0]] for t in rest)
-        v_c = r.velocities[c]
+        v_c = vel[c]
         assert v_c not in foreign                              # the controller's last command
         f = c                      # first sample of the run the last command drove
-        while stamps.index(f) > 0 and r.velocities[stamps[stamps.index(f) - 1]] == v_c:
+        while stamps.index(f) > 0 and vel[stamps[stamps.index(f) - 1]] == v_c:
             f = stamps[stamps.index(f) - 1]
         # Exact whatever the machine's load: q_dot = u, so distance / speed is how long the
         # last command acted from its first sample on (the plant cuts it at the timeout).
@@ -310,3 +325,36 @@ def test_a_second_controller_beside_a_running_one_sends_nothing_and_says_why(loo
         assert code == 0 and 'sent nothing' in second.tail()
     finally:
         second.kill()
+
+
+def test_frozen_controller_plant_or_both_do_not_lurch(private_loop):
+    """Issue 15: SIGSTOP for 30-400 ms of the controller, the plant, and both, while tracking.
+
+    One freeze a period, at 0.3 T (tools/freeze.py says why), measured over 0.75 s of path
+    time after it: |ee_pose - desired_pose| at equal stamps <= 1 mm, no applied velocity or
+    command above max_joint_velocity, and no change of the applied velocity larger than the
+    smooth start's acceleration allows over the time it took. Waits are on the path time;
+    nothing asserts wall-clock time.
+    """
+    rec, procs = private_loop
+    rec.timer = observer.PathTimer(CIRCLE)
+    assert rec.call_enable(True, 30.0, f'{rec.node.get_namespace()}/adaptive_tracker')
+    assert rec.spin_until(lambda: rec.path_time() > 0.0, 60.0), procs['controller'].tail()
+    vmax = LawConfig().max_joint_velocity
+    a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
+    results = freeze.run_freezes(rec, procs, freeze.cases(), a_max, 1.0 / 500.0)
+    rec.spin_until(lambda: False, 1.2)                    # one more diagnostics message
+    print(freeze.format_results(results, a_max, 1.0 / 500.0))
+    print(freeze.diagnostics_line(rec))
+    measured = {}
+    for r in results:                                     # the last attempt of each case
+        measured[r.target, r.seconds] = r
+    for r in measured.values():
+        case = f'{r.target} frozen {r.frozen * 1e3:.0f} ms'
+        assert not r.disturbed, f'{case}: the machine stalled the loop in every attempt too'
+        assert r.samples > 100, case
+        assert r.max_error <= 1e-3, case
+        assert max(r.max_applied, r.max_command) <= vmax, case
+        assert r.accel_ratio < 1.0, case
+    assert all(p.popen.poll() is None for p in procs.values())
+

@@ -707,9 +707,11 @@ class AdaptiveLaw:
         c = self.config
         x_d_m = x_d if t_m == t or not c.adaptation else clock.position(t_m)[1]
         tau_next, x_d_next = clock.position(t + self.h)
-        # Eq. (27) at the middle of the coming period
+        # Eq. (27) at the middle of the coming period, time-scaled with the path: after a
+        # re-prime where K > 0 the null-space motion ramps in with the path speed, like
+        # x_dot_d, instead of jumping (docs/derivation.md, section 8)
         K = repeat_weight(0.5 * (tau + tau_next), self.path.period, c.k_max) \
-            if c.repeatability else 0.0
+            * clock.rates(t + 0.5 * self.h)[1] if c.repeatability else 0.0
         dt_m = 0.0 if prime else t_m - self._t_m
         inputs = np.array((*q, *q_m, *x_m, *x_d, *x_d_next, *x_d_m, *xdot_d, e21, e22, dt_m,
                            t - t_m, K, prime))

@@ -234,3 +234,13 @@ class PathClock:
         p, dp, ddp = self.path.evaluate(tau)
         return (tau, p, tuple(d * td for d in dp),
                 tuple(dd * td * td + d * tdd for d, dd in zip(dp, ddp)))
+
+
+def ramp_peak_acceleration(duration: float) -> float:
+    """Return the largest d2tau/dt2 of the smooth-start ramp: pi / (2 D), at D / 2 (0 if none).
+
+    d2tau/dt2 = (pi / (2 D)) sin(pi t / D) on [0, D] (:meth:`PathClock.rates`); with
+    dtau/dt <= 1, a reference q_dot = u(tau) dtau/dt accelerates at most by
+    max|u| pi / (2 D) + max|du/dtau|.
+    """
+    return 0.5 * math.pi / duration if duration > 0.0 else 0.0

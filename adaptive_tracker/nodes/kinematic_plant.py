@@ -3,9 +3,14 @@
 The arm is kinematic, q_dot = u, with the true link lengths ``a_true``, starting at ``q0``.
 The newest ``joint_velocity_commands`` (std_msgs/Float64MultiArray, in ``joint_names``
 order) acts from the moment it arrives until the next one, or until it is older than
-``command_timeout``: then the arm stops (a dead controller cannot drive it). The integration
-is exact for piecewise-constant commands (:func:`adaptive_tracker.core.plant.plant_step`, the
-one plant function the offline simulator also uses), over the time that actually elapsed.
+``command_timeout``: then the arm stops (a dead controller cannot drive it). A command from
+before a stall never moves the arm: the middleware drops one older than that (lifespan QoS,
+from the ``command_timeout`` at start-up), and one taken when the last tick is longer ago
+than that (it waited in the queue while this process stood still, and the middleware's
+purge may not have run yet) is dated at that tick, so it counts as expired. The
+integration is exact for piecewise-constant commands
+(:func:`adaptive_tracker.core.plant.plant_step`, the one plant function the offline
+simulator also uses), over the time that actually elapsed.
 
 At ``rate_hz`` it publishes ``joint_states`` (position, the velocity it applied, names,
 stamp) and ``ee_pose`` (FK with ``a_true``, frame ``frame_id``), both stamped with the time
@@ -20,12 +25,14 @@ reported at ERROR, until the commander has gone (left the graph, or silent for
 """
 
 import collections
+import copy
 import random
 from typing import Dict
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -59,6 +66,8 @@ MEASUREMENT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 #: topic: at depth 1 a stranger publishing just after each command displaced the
 #: commander's, which then looked silent and lost the arm (seen in
 #: test_command_gate.py). Queued commands are applied in order, each from its arrival.
+#: ``lifespan`` is set to command_timeout when subscribing: an expired command is never
+#: delivered.
 COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=10)
 
@@ -90,6 +99,7 @@ class PlantNode(Node):
         self._u = self._zero
         self._u_time = float('-inf')   # when the newest command arrived [s since epoch]
         self._t = 0.0                  # time up to which q is integrated
+        self._t_tick = 0.0             # time of the last tick
         self._queue = collections.deque()  # delayed samples (t_ns, q, u, x)
         self._ignored: Dict[str, int] = {
             Reject.WRONG_LENGTH.value: 0, Reject.NON_FINITE.value: 0}
@@ -105,8 +115,10 @@ class PlantNode(Node):
         self._pub_js = self.create_publisher(JointState, 'joint_states', MEASUREMENT_QOS)
         self._pub_pose = self.create_publisher(PoseStamped, 'ee_pose', MEASUREMENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        command_qos = copy.copy(COMMAND_QOS)
+        command_qos.lifespan = Duration(seconds=v['command_timeout'])
         sub = self.create_subscription(Float64MultiArray, 'joint_velocity_commands',
-                                       self._on_command, COMMAND_QOS)
+                                       self._on_command, command_qos)
         self._commands = GatedCommands(self, sub.topic_name, v['handover_silence'],
                                        v['exclusive_commands'])
         self.create_timer(1.0 / v['rate_hz'], self._on_tick)
@@ -169,12 +181,14 @@ class PlantNode(Node):
         if not self._commands.accept(msg, t, self._at_rest):
             return                    # not from the commander: counted and reported
         self._advance(t)              # the old command acted until now
-        self._u, self._u_time = u, t
+        stalled = t - self._t_tick > self._values['command_timeout']
+        self._u, self._u_time = u, self._t_tick if stalled else t
         self._n_commands += 1
 
     def _on_tick(self) -> None:
         t_ns = self._clock_ros.now().nanoseconds
         t = (t_ns - self._epoch_ns) * 1e-9
+        self._t_tick = t
         self._advance(t)
         u = self.applied_velocity(t)
         fresh = u is self._u and self._u_time > float('-inf')

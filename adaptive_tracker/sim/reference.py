@@ -355,6 +355,7 @@ class ReferenceLaw:
         J_pinv = J.T @ np.linalg.inv(J @ J.T + mu2 * np.eye(len(J)))
         K = repeat_weight(0.5 * (tau + tau_next), self.path.period, c.k_max) \
             if c.repeatability else 0.0
+        K *= self.clock.rates(t + 0.5 * h)[1]    # Eq. (27) time-scaled with the path
         null = np.eye(self.model.n) - J_pinv @ J
         u = J_pinv @ v + null @ (K * (self.q_ini - q_mid))
         return self._command(t, tau, xd, e, dx_hat, K, sigma, u)

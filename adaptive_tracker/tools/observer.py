@@ -89,7 +89,7 @@ class Record:
     pose: Dict[int, Tuple[float, float]] = field(default_factory=dict)
     joints: Dict[int, Tuple[float, ...]] = field(default_factory=dict)
     joint_velocity: Optional[Tuple[float, ...]] = None
-    velocities: Dict[int, Tuple[float, ...]] = field(default_factory=dict)  # applied, by stamp
+    velocities: List[Tuple[int, Tuple[float, ...]]] = field(default_factory=list)  # applied
     a_hat: Optional[Tuple[float, ...]] = None
     a_hats: List[Tuple[int, Tuple[float, ...]]] = field(default_factory=list)
     command: Optional[Tuple[float, ...]] = None
@@ -118,7 +118,7 @@ class Record:
         self.joints[stamp_ns(msg.header.stamp)] = tuple(msg.position[i] for i in idx)
         if len(msg.velocity) == len(msg.name):
             self.joint_velocity = tuple(msg.velocity[i] for i in idx)
-            self.velocities[stamp_ns(msg.header.stamp)] = self.joint_velocity
+            self.velocities.append((stamp_ns(msg.header.stamp), self.joint_velocity))
 
     def add_a_hat(self, msg) -> None:
         """Add a ``link_length_estimate``."""
@@ -141,10 +141,11 @@ class Record:
 class Recorder:
     """Subscriptions on an rclpy node that record the loop's topics.
 
-    Every sample of ``desired_pose``, ``ee_pose``, ``joint_states``, ``link_length_estimate``
-    and ``joint_velocity_commands`` (reliable, deep queues: the final command always
-    arrives), and ``/diagnostics``. :meth:`standalone` makes its own Context, node and
-    executor (the demo); the node tests attach one to a node of theirs.
+    Every sample of ``desired_pose``, ``ee_pose``, ``joint_states`` (with the velocity the
+    plant applied, (stamp, velocity) in order of arrival), ``link_length_estimate`` and
+    ``joint_velocity_commands`` (reliable, deep queues: the final command always arrives),
+    and ``/diagnostics``. :meth:`standalone` makes its own Context, node and executor (the
+    demo); the node tests attach one to a node of theirs.
     """
 
     def __init__(self, node, executor, joint_names: Optional[Sequence[str]] = None,
@@ -158,15 +159,19 @@ class Recorder:
         self._subscribe()
 
     @classmethod
-    def standalone(cls, domain: int, name: str = 'adaptive_tracker_demo') -> 'Recorder':
-        """Return a recorder with its own Context in ``domain``, node and executor."""
+    def standalone(cls, domain: int, name: str = 'adaptive_tracker_demo',
+                   namespace: str = '') -> 'Recorder':
+        """Return a recorder with its own Context in ``domain``, node and executor.
+
+        ``namespace``: that of the loop's nodes, whose relative topics it records.
+        """
         import rclpy
 
         from adaptive_tracker.nodes.support import make_executor
 
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain)
-        node = rclpy.create_node(name, context=context)
+        node = rclpy.create_node(name, context=context, namespace=namespace or None)
         executor = make_executor(context)
         executor.add_node(node)
         return cls(node, executor, context=context)
@@ -311,3 +316,79 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
         'samples': len(samples), 'desired_samples': len(desired),
         'path_time': s_all[-1],
     }
+
+
+def errors_at_equal_stamps(rec: Record, start: int = 0) -> List[float]:
+    """Return |ee_pose - desired_pose| (m) of every ``desired_pose`` from index ``start`` on.
+
+    Each sample is paired with the ``ee_pose`` of the same stamp; unmatched ones are skipped.
+    """
+    out = []
+    for t, xd in rec.desired[start:]:
+        x = rec.pose.get(t)
+        if x is not None:
+            out.append(math.hypot(x[0] - xd[0], x[1] - xd[1]))
+    return out
+
+
+def velocity_changes(samples: Sequence[Tuple[int, Tuple[float, ...]]], period: float,
+                     stop_after: float) -> List[Tuple[int, float, float]]:
+    """Return (index, |du|, dt) for every change of the applied velocity in ``samples``.
+
+    ``samples`` are (stamp ns, velocity the plant applied) in order. The plant applies each
+    command from its arrival until the next one, so the samples show a staircase: a change
+    first seen at sample j came from commands that arrived after sample i - 1 (the one
+    before the first sample showing the old value) and by sample j, so the commands changed
+    by |du| (largest joint) within dt = t_j - t_{i-1}, whatever samples were lost.
+
+    Stops are the plant's, not commands: a change to zero (its command timeout, or a zero
+    command) is not listed. After a stop the first command must be no larger than one
+    ``period`` (the controller's) of a smooth start gives: dt = t_j - t_{j-1} + period. A
+    stop is a run of zeros that lasts at least ``period``, or a gap between two samples
+    longer than ``stop_after`` (the plant's command timeout: the plant itself stood still
+    and its command ran out unseen). A shorter zero is the timeout running out just before
+    a late command arrived; that command is compared with the one before the zero.
+    """
+    out = []
+    first = 0                      # index of the first sample showing the current value
+    moving = None                  # (value, its first index) before the current zeros
+    for j in range(1, len(samples)):
+        (t1, u1), (t0, u0) = samples[j], samples[j - 1]
+        if u1 == u0:
+            continue
+        if not any(u1):
+            if any(u0):
+                moving = (u0, first)
+        else:
+            if (t1 - t0) * 1e-9 > stop_after:
+                u0 = (0.0,) * len(u1)          # the plant stood still: it stopped unseen
+            if any(u0):
+                out.append((j, _largest(u1, u0), (t1 - samples[max(first - 1, 0)][0]) * 1e-9))
+            elif moving is not None and (t0 - samples[first][0]) * 1e-9 < period:
+                u_m, i = moving
+                out.append((j, _largest(u1, u_m), (t1 - samples[max(i - 1, 0)][0]) * 1e-9))
+            else:
+                out.append((j, _largest(u1, u0), (t1 - t0) * 1e-9 + period))
+        first = j
+    return out
+
+
+def longest_hold(samples: Sequence[Tuple[int, Tuple[float, ...]]],
+                 skip: Tuple[int, int] = (0, 0)) -> float:
+    """Return the longest time (s) one nonzero applied velocity was held in ``samples``.
+
+    The controller sends a new command every period, so a long hold is a stall of the
+    controller (or of the plant). Holds that overlap ``skip`` (stamps in ns, the injected
+    freeze) are left out.
+    """
+    longest, start, value = 0.0, None, None
+    for t, u in samples:
+        if u != value:
+            if start is not None and any(value) and (t < skip[0] or start > skip[1]):
+                longest = max(longest, (t - start) * 1e-9)
+            start, value = t, u
+    return longest
+
+
+def _largest(u, v) -> float:
+    return max(abs(a - b) for a, b in zip(u, v))
