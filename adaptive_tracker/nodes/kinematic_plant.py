@@ -4,11 +4,12 @@ The arm is kinematic, q_dot = u, with the true link lengths ``a_true``, starting
 The newest ``joint_velocity_commands`` (std_msgs/Float64MultiArray, in ``joint_names``
 order) acts from the moment it arrives until the next one, or until it is older than
 ``command_timeout``: then the arm stops (a dead controller cannot drive it). A command from
-before a stall never moves the arm: the middleware drops one older than that (lifespan QoS,
-from the ``command_timeout`` at start-up), and one taken when the last tick is longer ago
-than that (it waited in the queue while this process stood still, and the middleware's
-purge may not have run yet) is dated at that tick, so it counts as expired. The
-integration is exact for piecewise-constant commands
+before or during a stall of this process never moves the arm: the middleware drops one
+older than that (lifespan QoS, from the ``command_timeout`` at start-up), and one taken
+before the first tick after the stall or in the ``BACKLOG`` periods after it (the queued
+ones, which the middleware delivers one by one after the resume, before its purge has run)
+is dated at the stall's start, so it counts as expired. The integration is exact for
+piecewise-constant commands
 (:func:`adaptive_tracker.core.plant.plant_step`, the one plant function the offline
 simulator also uses), over the time that actually elapsed.
 
@@ -21,6 +22,7 @@ random dropout of each message (``dropout``), all from one generator seeded by `
 
 import collections
 import copy
+import math
 import random
 from typing import Dict
 
@@ -60,6 +62,7 @@ MEASUREMENT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 #: to command_timeout when subscribing.
 COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=1)
+BACKLOG = 5   # periods after a stall of the plant in which commands taken are from the queue
 
 
 class PlantNode(Node):
@@ -90,6 +93,8 @@ class PlantNode(Node):
         self._u_time = float('-inf')   # when the newest command arrived [s since epoch]
         self._t = 0.0                  # time up to which q is integrated
         self._t_tick = 0.0             # time of the last tick
+        self._stall = (-math.inf, -math.inf)   # the last stall of this process: from, to
+        self._backlog = BACKLOG / v['rate_hz']
         self._queue = collections.deque()  # delayed samples (t_ns, q, u, x)
         self._ignored: Dict[str, int] = {
             Reject.WRONG_LENGTH.value: 0, Reject.NON_FINITE.value: 0}
@@ -166,13 +171,21 @@ class PlantNode(Node):
             return
         t = self._now()
         self._advance(t)              # the old command acted until now
-        stalled = t - self._t_tick > self._values['command_timeout']
-        self._u, self._u_time = u, self._t_tick if stalled else t
+        self._u, self._u_time = u, self._arrival(t)
         self._n_commands += 1
+
+    def _arrival(self, t: float) -> float:
+        """Return when a command taken at ``t`` arrived, at the earliest it may have."""
+        if t - self._t_tick > self._values['command_timeout']:
+            return self._t_tick               # before the first tick after a stall
+        start, end = self._stall
+        return start if t - end < self._backlog else t
 
     def _on_tick(self) -> None:
         t_ns = self._clock_ros.now().nanoseconds
         t = (t_ns - self._epoch_ns) * 1e-9
+        if t - self._t_tick > self._values['command_timeout']:
+            self._stall = (self._t_tick, t)     # this process (or its clock) stood still
         self._t_tick = t
         self._advance(t)
         u = self.applied_velocity(t)
