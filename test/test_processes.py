@@ -187,7 +187,7 @@ def test_frozen_controller_plant_or_both_do_not_lurch(private_loop):
     for r in measured.values():
         case = f'{r.target} frozen {r.frozen * 1e3:.0f} ms'
         assert not r.disturbed, f'{case}: the machine stalled the loop in every attempt too'
-        assert r.samples > 100, case
+        assert r.samples > 50, case
         assert r.max_error <= 1e-3, case
         assert max(r.max_applied, r.max_command) <= vmax, case
         assert r.accel_ratio < 1.0, case

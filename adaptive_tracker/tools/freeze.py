@@ -54,6 +54,7 @@ DURATIONS = (0.03, 0.06, 0.1, 0.2, 0.4)     # s; the plant's command_timeout is 
 #: on where it happens: 0.24-0.44 mm from 0.25 T to 0.5 T, up to 2.2 mm around 0.75 T
 #: (test_core_safety.py, the phases of ``test_after_a_stop_the_error_is_the_coast_...``).
 PHASE = 0.3
+LATE_PHASE = 0.05   # of a period: a freeze the recorder's lag put later waits for the next
 SETTLE = 0.6      # s of path time measured after each freeze (the resume ramp takes 0.25)
 CAUGHT_UP = 0.02  # s: the recorder's newest desired_pose is this recent before a freeze
 #: A command held this long outside the injected freeze means the machine stalled the loop
@@ -133,9 +134,12 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
 
     for target, seconds in todo:
         for attempt in range(1, retries + 2):
-            s = rec.path_time()
-            reach((math.floor(s / T - phase) + 1.0 + phase) * T, 'before a freeze')
-            rec.spin_until(caught_up, 1.0)   # a lagging recorder would freeze late
+            for _ in range(10):       # a lagging recorder would freeze late in the period
+                s = rec.path_time()
+                reach((math.floor(s / T - phase) + 1.0 + phase) * T, 'before a freeze')
+                rec.spin_until(caught_up, 1.0)
+                if (rec.path_time() / T - phase) % 1.0 < LATE_PHASE:
+                    break
             i0, j0, k0 = len(r.desired), len(r.velocities), len(r.commands)
             s0 = rec.path_time()
             t_stop = time.time_ns()
