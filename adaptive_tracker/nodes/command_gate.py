@@ -141,6 +141,10 @@ class CommandClaim:
             msg.layout = self._layout
             self.publisher.publish(msg)
 
+    def get_subscription_count(self) -> int:
+        """Return the number of subscriptions matched with the command publisher."""
+        return self.publisher.get_subscription_count()
+
     def wait_for_all_acked(self, timeout) -> bool:
         """Wait until reliable subscribers acknowledged everything published (rclpy's)."""
         return self.publisher.wait_for_all_acked(timeout)

@@ -54,6 +54,7 @@ DURATIONS = (0.03, 0.06, 0.1, 0.2, 0.4)     # s; the plant's command_timeout is 
 #: on where it happens: 0.24-0.44 mm from 0.25 T to 0.5 T, up to 2.2 mm around 0.75 T
 #: (test_core_safety.py, the phases of ``test_after_a_stop_the_error_is_the_coast_...``).
 PHASE = 0.3
+LATE_PHASE = 0.05   # of a period: a freeze the recorder's lag put later waits for the next
 SETTLE = 0.6      # s of path time measured after each freeze (the resume ramp takes 0.25)
 CAUGHT_UP = 0.02  # s: the recorder's newest desired_pose is this recent before a freeze
 #: A command held this long outside the injected freeze means the machine stalled the loop
@@ -75,7 +76,7 @@ class FreezeResult:
     max_error: float          # largest |ee_pose - desired_pose| from the freeze on
     max_applied: float        # largest |velocity| the plant applied
     max_command: float        # largest |command| received
-    accel_ratio: float        # largest |du| / (a_max dt) of the applied velocity
+    accel_ratio: float        # largest |du| / (a_max max(dt, period)): per controller tick
     step: float               # that change |du| ...
     step_dt: float            # ... and the time dt it took
     samples: int              # error samples in the window
@@ -133,9 +134,12 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
 
     for target, seconds in todo:
         for attempt in range(1, retries + 2):
-            s = rec.path_time()
-            reach((math.floor(s / T - phase) + 1.0 + phase) * T, 'before a freeze')
-            rec.spin_until(caught_up, 1.0)   # a lagging recorder would freeze late
+            for _ in range(10):       # a lagging recorder would freeze late in the period
+                s = rec.path_time()
+                reach((math.floor(s / T - phase) + 1.0 + phase) * T, 'before a freeze')
+                rec.spin_until(caught_up, 1.0)
+                if (rec.path_time() / T - phase) % 1.0 < LATE_PHASE:
+                    break
             i0, j0, k0 = len(r.desired), len(r.velocities), len(r.commands)
             s0 = rec.path_time()
             t_stop = time.time_ns()
@@ -145,14 +149,16 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
             errors = errors_at_equal_stamps(r, i0)
             applied = r.velocities[max(j0 - 1, 0):]
             changes = velocity_changes(applied, period, COMMAND_TIMEOUT)
-            worst = max(changes, key=lambda c: c[1] / (a_max * c[2]),
+            # per controller tick, as the issue asks: two commands closer than one period
+            # (a tick delayed behind the freeze, then the next on time) count as one tick
+            worst = max(changes, key=lambda c: c[1] / (a_max * max(c[2], period)),
                         default=(0, 0.0, math.inf))
             skip = (t_stop - int(2 * period * 1e9), t_cont + int(RESUME * 1e9))
             result = FreezeResult(
                 target, seconds, frozen, max(errors, default=math.nan),
                 max((max(map(abs, u)) for _, u in applied), default=0.0),
                 max((max(map(abs, u)) for _, u in r.commands[k0:]), default=0.0),
-                worst[1] / (a_max * worst[2]), worst[1], worst[2], len(errors),
+                worst[1] / (a_max * max(worst[2], period)), worst[1], worst[2], len(errors),
                 longest_hold(applied, skip), attempt)
             out.append(result)
             if not result.disturbed:
