@@ -561,7 +561,7 @@ class AdaptiveLaw:
          self._phi_prev, self._u, q_ini_view) = state_views(self._state, *self._dims)
         q_ini_view[:] = self.q_ini
         self._hist = collections.deque(maxlen=HISTORY)   # (start time, command) sent
-        self._clock = PathClock(path)
+        self._path_clock = PathClock(path)
         self.config = None
         self._primed = False
         self.set_config(config)
@@ -585,7 +585,7 @@ class AdaptiveLaw:
         self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
         self._box[1] = [a * (1.0 + b) for a in self.a_nominal]
         self.config = config
-        self._clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
+        self._path_clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
         if self._primed:
             np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
 
@@ -614,7 +614,7 @@ class AdaptiveLaw:
 
     def desired(self, t: float) -> Tuple[float, ...]:
         """Return x_d at time ``t`` on the current path-time clock (after the first step)."""
-        return tuple(self._clock.position(t)[1])
+        return tuple(self._path_clock.position(t)[1])
 
     def lyapunov(self, e, dx_hat, a_true=None) -> float:
         """V = |Delta x_hat + k1 e|^2 / 2 + k3 |e|^2 / 2 + |a - a_hat|^2 / 2 (docs, Eq. V)."""
@@ -683,7 +683,7 @@ class AdaptiveLaw:
     # ---------------------------------------------------------------- internals
     def _compute(self, t, q, qdot, q_m, x_m, t_m, prime, dt) -> StepResult:
         """Gather the path's values and the error model's for ``_tick``; store; report."""
-        clock = self._clock
+        clock = self._path_clock
         if prime:
             if self._resume:     # the path point nearest where the arm is now
                 x = np.array(x_m, dtype=float)
@@ -733,7 +733,7 @@ class AdaptiveLaw:
 
     def _rebase(self, offset: float) -> None:
         """Move every stored time by ``offset`` (a jump of the caller's clock)."""
-        self._clock.shift(offset)
+        self._path_clock.shift(offset)
         self._t_prev += offset
         self._t_m += offset
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
