@@ -9,9 +9,8 @@ older than that (lifespan QoS, from the ``command_timeout`` at start-up), and on
 before the first tick after the stall or in the ``BACKLOG`` periods after it (the queued
 ones, which the middleware delivers one by one after the resume, before its purge has run)
 is dated at the stall's start, so it counts as expired. The integration is exact for
-piecewise-constant commands
-(:func:`adaptive_tracker.core.plant.plant_step`, the one plant function the offline
-simulator also uses), over the time that actually elapsed.
+piecewise-constant commands (:func:`adaptive_tracker.core.plant.plant_step`, the one plant
+function the offline simulator also uses), over the time that actually elapsed.
 
 At ``rate_hz`` it publishes ``joint_states`` (position, the velocity it applied, names,
 stamp) and ``ee_pose`` (FK with ``a_true``, frame ``frame_id``), both stamped with the time
