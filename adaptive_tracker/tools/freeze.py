@@ -151,14 +151,15 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
             changes = velocity_changes(applied, period, COMMAND_TIMEOUT)
             # per controller tick, as the issue asks: two commands closer than one period
             # (a tick delayed behind the freeze, then the next on time) count as one tick
-            worst = max(changes, key=lambda c: c[1] / (a_max * max(c[2], period)),
-                        default=(0, 0.0, math.inf))
+            def ratio(change):
+                return change[1] / (a_max * max(change[2], period))
+            worst = max(changes, key=ratio, default=(0, 0.0, math.inf))
             skip = (t_stop - int(2 * period * 1e9), t_cont + int(RESUME * 1e9))
             result = FreezeResult(
                 target, seconds, frozen, max(errors, default=math.nan),
                 max((max(map(abs, u)) for _, u in applied), default=0.0),
                 max((max(map(abs, u)) for _, u in r.commands[k0:]), default=0.0),
-                worst[1] / (a_max * max(worst[2], period)), worst[1], worst[2], len(errors),
+                ratio(worst), worst[1], worst[2], len(errors),
                 longest_hold(applied, skip), attempt)
             out.append(result)
             if not result.disturbed:
