@@ -15,6 +15,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         # glob, so parameter files and launch files added later are installed too.
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        # robot descriptions: DH YAML and the URDF generated from it (core/robots.py)
+        ('share/' + package_name + '/config/robots', sorted(glob('config/robots/*'))),
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
     # mcap / mcap-ros2-support: the recorder and analyze (rosdep keys in package.xml)
