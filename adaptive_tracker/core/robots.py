@@ -22,10 +22,10 @@ No ROS here (core/): the nodes pass ``robot`` / ``robot_description`` through.
 
 from dataclasses import dataclass, field
 import math
-import re
 import os
 from pathlib import Path
 import random
+import re
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -97,7 +97,7 @@ class Structure:
             'the tip'
 
     def as_dict(self) -> Dict[str, object]:
-        """The same as data (for /diagnostics key/values and JSON)."""
+        """Return the same as data (for /diagnostics key/values and JSON)."""
         return {'unobservable': list(self.unobservable),
                 'merged': {p: list(o) for p, o in self.merged},
                 'uncommanded': list(self.uncommanded)}
@@ -175,7 +175,7 @@ class Robot:
         return out
 
     def theta(self, true_offsets=None, tool: float = 0.0) -> Tuple[float, ...]:
-        """The law's parameter vector for given offsets and tool (magnitudes, chain signs)."""
+        """Return the law's parameters for these offsets and tool (magnitudes, chain signs)."""
         values = self.offsets(self.offset_nominal if true_offsets is None else true_offsets)
         if not math.isfinite(tool):
             raise RobotError(f'tool must be finite, got {tool}')
@@ -195,7 +195,8 @@ class Robot:
                 return float(row[3])
         raise AssertionError(p)
 
-    def true_arm(self, true_offsets=None, tool: float = 0.0) -> Tuple[SerialArm, Tuple[float, ...]]:
+    def true_arm(self, true_offsets=None,
+                 tool: float = 0.0) -> Tuple[SerialArm, Tuple[float, ...]]:
         """Return the plant's truth: (SerialArm, theta_true) with x = Phi(q) theta_true.
 
         ``true_offsets``: the description's offsets (``offset_names``, signed as in the
@@ -243,7 +244,7 @@ def _steps_frame(steps, q, values) -> np.ndarray:
 
 def _compile(name: str, steps: List[Step], n: int, m: int, tool: bool,
              joint_names: Sequence[str], tip_axis: int = 2):
-    """Steps -> (SerialArm, param names, nominal, members, structure); merging found from Phi.
+    """Compile steps to (SerialArm, names, nominal, members, structure), merging from Phi.
 
     1. Every named translation is a candidate parameter, in chain order.
     2. Their Phi columns (unsigned directions) are compared at random q; equal ones are one
@@ -347,7 +348,7 @@ DH_COLUMNS = ('a', 'd', 'alpha')
 
 def dh_steps(rows: Sequence[Mapping[str, float]], convention: str,
              flange: float = 0.0) -> List[Step]:
-    """Steps of a DH table, named as ``DHArm`` names them (d1, a1, ..., flange).
+    """Return the steps of a DH table, named as ``DHArm`` names them (d1, a1, ..., flange).
 
     standard (UR):   T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)
     modified (Craig, Franka): row i holds a_{i-1}, alpha_{i-1}:
@@ -383,7 +384,7 @@ _PI = re.compile(r'^\s*(-?)\s*(\d+(?:\.\d*)?)?\s*\*?\s*pi\s*(?:/\s*(\d+(?:\.\d*)
 
 
 def _number(where: str, value, positive=False) -> float:
-    """A finite number; a string 'pi', '-pi/2', '3*pi/4' is read as such (DH angles)."""
+    """Return a finite number; a string 'pi', '-pi/2', '3*pi/4' is read as such (DH angles)."""
     if isinstance(value, str):
         match = _PI.match(value)
         if not match:
@@ -510,7 +511,7 @@ def _read_yaml(path: Path):
 
 # --------------------------------------------------------------------------- loading
 def robots_dir() -> Path:
-    """The folder of the shipped descriptions (source tree, or the colcon install's share/)."""
+    """Return the folder of the shipped descriptions (source tree or colcon share/)."""
     here = Path(__file__).resolve()
     candidates = [here.parents[2] / 'config' / 'robots']
     if len(here.parents) > 5:
