@@ -483,20 +483,21 @@ def robot_from_dh(spec: Mapping, source: str = '') -> Robot:
     arm, pnames, nominal, members, structure = _compile(name, steps, n, m, tool, names)
     offset_names = tuple(st[3] for st in steps if st[0] == 'translate')
     offset_nominal = tuple(st[2] for st in steps if st[0] == 'translate')
-    link_names = [f'{name}_link{i + 1}' for i in range(n)]
+    base_link = str(spec.get('base_link', f'{name}_link0'))
+    link_names = [f'{name}_link{i + 1}' for i in range(n)]     # link i: child of joint i
     inertials = None
     if masses:
         inertials = tuple(LinkInertial(ln, mk) for ln, mk in zip(link_names, masses))
         if 'base_mass' in spec:
-            inertials = (LinkInertial(f'{name}_link0', _number(f'{where}: base_mass',
-                                                               spec['base_mass'], True)),
+            inertials = (LinkInertial(base_link, _number(f'{where}: base_mass',
+                                                         spec['base_mass'], True)),
                          ) + inertials
     return Robot(name=name, arm=arm, joint_names=tuple(names), param_names=pnames,
                  nominal=nominal, q_ini=q_ini, qdot_max=tuple(vel), q_min=tuple(lo),
                  q_max=tuple(hi), effort_max=tuple(eff) if eff else None,
                  structure=structure, link_inertials=inertials, offset_names=offset_names,
                  offset_nominal=offset_nominal, tool=tool,
-                 base_link=str(spec.get('base_link', f'{name}_link0')),
+                 base_link=base_link,
                  tip_link=str(spec.get('tip_link', f'{name}_tip')), source=source,
                  _members=members, _steps=tuple(steps))
 

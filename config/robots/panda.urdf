@@ -1,0 +1,108 @@
+<?xml version="1.0"?>
+<!-- Generated from the DH description of panda by adaptive_tracker.core.urdf.dh_to_urdf; do not edit (test_robots.py checks it). -->
+<robot name="panda">
+  <link name="panda_link0">
+    <inertial>
+      <mass value="0.63"/>
+    </inertial>
+  </link>
+  <link name="panda_link1">
+    <inertial>
+      <mass value="4.971"/>
+    </inertial>
+  </link>
+  <joint name="panda_joint1" type="revolute">
+    <parent link="panda_link0"/>
+    <child link="panda_link1"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.8973" upper="2.8973" velocity="2.175" effort="87.0"/>
+  </joint>
+  <link name="panda_link2">
+    <inertial>
+      <mass value="0.647"/>
+    </inertial>
+  </link>
+  <joint name="panda_joint2" type="revolute">
+    <parent link="panda_link1"/>
+    <child link="panda_link2"/>
+    <origin xyz="0 0 0.333" rpy="-1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-1.7628" upper="1.7628" velocity="2.175" effort="87.0"/>
+  </joint>
+  <link name="panda_link3">
+    <inertial>
+      <mass value="3.229"/>
+    </inertial>
+  </link>
+  <joint name="panda_joint3" type="revolute">
+    <parent link="panda_link2"/>
+    <child link="panda_link3"/>
+    <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.8973" upper="2.8973" velocity="2.175" effort="87.0"/>
+  </joint>
+  <link name="panda_link4">
+    <inertial>
+      <mass value="3.588"/>
+    </inertial>
+  </link>
+  <joint name="panda_joint4" type="revolute">
+    <parent link="panda_link3"/>
+    <child link="panda_link4"/>
+    <origin xyz="0.0825 0 0.316" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-3.0718" upper="-0.0698" velocity="2.175" effort="87.0"/>
+  </joint>
+  <link name="panda_link5">
+    <inertial>
+      <mass value="1.226"/>
+    </inertial>
+  </link>
+  <joint name="panda_joint5" type="revolute">
+    <parent link="panda_link4"/>
+    <child link="panda_link5"/>
+    <origin xyz="-0.0825 0 0" rpy="-1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.8973" upper="2.8973" velocity="2.61" effort="12.0"/>
+  </joint>
+  <link name="panda_link6">
+    <inertial>
+      <mass value="1.667"/>
+    </inertial>
+  </link>
+  <joint name="panda_joint6" type="revolute">
+    <parent link="panda_link5"/>
+    <child link="panda_link6"/>
+    <origin xyz="0 0 0.384" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-0.0175" upper="3.7525" velocity="2.61" effort="12.0"/>
+  </joint>
+  <link name="panda_link7">
+    <inertial>
+      <mass value="0.736"/>
+    </inertial>
+  </link>
+  <joint name="panda_joint7" type="revolute">
+    <parent link="panda_link6"/>
+    <child link="panda_link7"/>
+    <origin xyz="0.088 0 0" rpy="1.5707963267948966 0 0"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-2.8973" upper="2.8973" velocity="2.61" effort="12.0"/>
+  </joint>
+  <link name="panda_link8"/>
+  <joint name="panda_tip_joint" type="fixed">
+    <parent link="panda_link7"/>
+    <child link="panda_link8"/>
+    <origin xyz="0 0 0.107" rpy="0 0 0"/>
+  </joint>
+  <adaptive_tracker tool="true" q_ini="0.0 -0.7853981633974483 0.0 -2.356194490192345 0.0 1.5707963267948966 0.7853981633974483">
+    <offset joint="panda_joint2" axis="z" name="d1"/>
+    <offset joint="panda_joint4" axis="z" name="d3"/>
+    <offset joint="panda_joint4" axis="x" name="a3"/>
+    <offset joint="panda_joint5" axis="x" name="a4"/>
+    <offset joint="panda_joint6" axis="z" name="d5"/>
+    <offset joint="panda_joint7" axis="x" name="a6"/>
+    <offset joint="panda_tip_joint" axis="z" name="flange"/>
+  </adaptive_tracker>
+</robot>
