@@ -28,6 +28,10 @@
        for them yet, so these follow its `-pip` naming and need a local rosdep entry. -->
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <!-- URDF robot descriptions (core/urdf.py): yourdfpy from pip (no rosdistro key yet),
+       lxml for the strict well-formedness check before it -->
+  <exec_depend>python3-yourdfpy-pip</exec_depend>
+  <exec_depend>python3-lxml</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>ros2launch</exec_depend>
@@ -35,6 +39,8 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <!-- the independent engine that checks the URDF chains (test_robots.py) -->
+  <test_depend>python3-mujoco-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

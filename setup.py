@@ -19,8 +19,10 @@ setup(
         ('share/' + package_name + '/config/robots', sorted(glob('config/robots/*'))),
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),
     ],
-    # mcap / mcap-ros2-support: the recorder and analyze (rosdep keys in package.xml)
-    install_requires=['setuptools', 'numpy', 'numba', 'PyYAML', 'mcap', 'mcap-ros2-support'],
+    # mcap / mcap-ros2-support: the recorder and analyze; yourdfpy, lxml: URDF robot
+    # descriptions (rosdep keys in package.xml)
+    install_requires=['setuptools', 'numpy', 'numba', 'PyYAML', 'mcap', 'mcap-ros2-support',
+                      'yourdfpy', 'lxml'],
     extras_require={'plot': ['matplotlib']},
     zip_safe=True,
     maintainer='adaptive_tracker developers',

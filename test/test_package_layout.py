@@ -29,6 +29,8 @@ ROSDEP_KEYS = {
     'scipy': 'python3-scipy',
     'mcap': 'python3-mcap-pip',
     'mcap_ros2': 'python3-mcap-ros2-support-pip',
+    'yourdfpy': 'python3-yourdfpy-pip',
+    'lxml': 'python3-lxml',
 }
 
 

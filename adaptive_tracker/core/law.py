@@ -530,12 +530,15 @@ class AdaptiveLaw:
     q_ini : sequence of n       home pose of Eq. (23), rad
     config : LawConfig
     rate_hz : float             the nominal control rate; each step uses the actual elapsed time
+    held_params : indices       parameters held at a_nominal (unobservable ones, Robot.structure)
+    idle_joints : indices       joints commanded 0 (no effect on the position, Robot.structure)
     """
 
     MAX_GAP = 0.25   # s; a longer gap between ticks is taken for a clock jump, not a stall
 
     def __init__(self, model: ArmModel, path: Path, a_nominal: Sequence[float],
-                 q_ini: Sequence[float], config: LawConfig, rate_hz: float):
+                 q_ini: Sequence[float], config: LawConfig, rate_hz: float, *,
+                 held_params: Sequence[int] = (), idle_joints: Sequence[int] = ()):
         if not isinstance(model, SerialArm):
             raise LawError(f'model must be a SerialArm (an ArmModel with a chain), got '
                            f'{type(model).__name__}')
@@ -550,6 +553,11 @@ class AdaptiveLaw:
             raise LawError(f'a_nominal must be > 0, got {list(a_nominal)}')
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
             raise LawError(f'rate_hz must be a finite number > 0, got {rate_hz!r}')
+        for name, idx, size in (('held_params', held_params, model.l),
+                                ('idle_joints', idle_joints, model.n)):
+            if not all(isinstance(i, int) and 0 <= i < size for i in idx):
+                raise LawError(f'{name} must be indices in [0, {size}), got {list(idx)}')
+        self._held, self._idle = tuple(held_params), tuple(idle_joints)
         self.model, self.path = model, path
         self.a_nominal = tuple(float(v) for v in a_nominal)
         self.q_ini = tuple(float(v) for v in q_ini)
@@ -584,6 +592,8 @@ class AdaptiveLaw:
         b = c.a_bound_ratio
         self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
         self._box[1] = [a * (1.0 + b) for a in self.a_nominal]
+        for p in self._held:             # a zero-width box: the projection holds them
+            self._box[:, p] = self.a_nominal[p]
         self.config = config
         self._path_clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
         if self._primed:
@@ -723,6 +733,8 @@ class AdaptiveLaw:
             self._t_m = t_m
         self._primed = True
         self.status = Status.TRACKING
+        for j in self._idle:
+            self._u[j] = 0.0
         u = self._u.tolist()
         self._hist.append((t, u))
         self._t_prev = t

@@ -153,6 +153,12 @@ class Robot:
         """Task-space dimension."""
         return self.arm.m
 
+    def law_kwargs(self) -> Dict[str, Tuple[int, ...]]:
+        """AdaptiveLaw keywords for the structure: unobservable held, idle joints at 0."""
+        return {'held_params': tuple(self.param_names.index(p)
+                                     for p in self.structure.unobservable),
+                'idle_joints': self.structure.uncommanded_index}
+
     def offsets(self, values: Union[Mapping[str, float], Sequence[float]]) -> Dict[str, float]:
         """Return {offset name: signed value} from a mapping by name or a sequence in order."""
         names = self.offset_names

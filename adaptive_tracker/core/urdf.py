@@ -300,7 +300,7 @@ def _fmt(v: float) -> str:
 
 
 def dh_to_urdf(robot: Robot) -> str:
-    """Write the URDF of a Robot built from a DH table (its steps), exact to the last bit.
+    """Return the URDF of a Robot built from a DH table (its steps), kinematics only.
 
     Each joint's origin holds the translations and twists since the previous joint (a
     DH row's d_i and a_i: xyz = (a_i, 0, d_i), rpy = (alpha_i, 0, 0)); the steps after
@@ -328,16 +328,13 @@ def dh_to_urdf(robot: Robot) -> str:
              'it). -->',
              f'<robot name="{robot.name}">']
     offsets = []
-    masses = {li.link: li.mass for li in (robot.link_inertials or ())}
     link_names = [robot.base_link] + [f'{robot.name}_link{i + 1}' for i in range(robot.n)] \
         + [robot.tip_link]
 
     def link(ln):
-        if ln in masses:
-            lines.append(f'  <link name="{ln}">\n    <inertial>\n      <mass value='
-                         f'"{_fmt(masses[ln])}"/>\n    </inertial>\n  </link>')
-        else:
-            lines.append(f'  <link name="{ln}"/>')
+        # no <inertial>: the DH description has masses only, and URDF needs an inertia
+        # tensor with them (Robot.link_inertials carries the masses)
+        lines.append(f'  <link name="{ln}"/>')
 
     link(link_names[0])
     for i, (seg, joint) in enumerate(segments):

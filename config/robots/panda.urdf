@@ -1,16 +1,8 @@
 <?xml version="1.0"?>
 <!-- Generated from the DH description of panda by adaptive_tracker.core.urdf.dh_to_urdf; do not edit (test_robots.py checks it). -->
 <robot name="panda">
-  <link name="panda_link0">
-    <inertial>
-      <mass value="0.63"/>
-    </inertial>
-  </link>
-  <link name="panda_link1">
-    <inertial>
-      <mass value="4.971"/>
-    </inertial>
-  </link>
+  <link name="panda_link0"/>
+  <link name="panda_link1"/>
   <joint name="panda_joint1" type="revolute">
     <parent link="panda_link0"/>
     <child link="panda_link1"/>
@@ -18,11 +10,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-2.8973" upper="2.8973" velocity="2.175" effort="87.0"/>
   </joint>
-  <link name="panda_link2">
-    <inertial>
-      <mass value="0.647"/>
-    </inertial>
-  </link>
+  <link name="panda_link2"/>
   <joint name="panda_joint2" type="revolute">
     <parent link="panda_link1"/>
     <child link="panda_link2"/>
@@ -30,11 +18,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-1.7628" upper="1.7628" velocity="2.175" effort="87.0"/>
   </joint>
-  <link name="panda_link3">
-    <inertial>
-      <mass value="3.229"/>
-    </inertial>
-  </link>
+  <link name="panda_link3"/>
   <joint name="panda_joint3" type="revolute">
     <parent link="panda_link2"/>
     <child link="panda_link3"/>
@@ -42,11 +26,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-2.8973" upper="2.8973" velocity="2.175" effort="87.0"/>
   </joint>
-  <link name="panda_link4">
-    <inertial>
-      <mass value="3.588"/>
-    </inertial>
-  </link>
+  <link name="panda_link4"/>
   <joint name="panda_joint4" type="revolute">
     <parent link="panda_link3"/>
     <child link="panda_link4"/>
@@ -54,11 +34,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-3.0718" upper="-0.0698" velocity="2.175" effort="87.0"/>
   </joint>
-  <link name="panda_link5">
-    <inertial>
-      <mass value="1.226"/>
-    </inertial>
-  </link>
+  <link name="panda_link5"/>
   <joint name="panda_joint5" type="revolute">
     <parent link="panda_link4"/>
     <child link="panda_link5"/>
@@ -66,11 +42,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-2.8973" upper="2.8973" velocity="2.61" effort="12.0"/>
   </joint>
-  <link name="panda_link6">
-    <inertial>
-      <mass value="1.667"/>
-    </inertial>
-  </link>
+  <link name="panda_link6"/>
   <joint name="panda_joint6" type="revolute">
     <parent link="panda_link5"/>
     <child link="panda_link6"/>
@@ -78,11 +50,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-0.0175" upper="3.7525" velocity="2.61" effort="12.0"/>
   </joint>
-  <link name="panda_link7">
-    <inertial>
-      <mass value="0.736"/>
-    </inertial>
-  </link>
+  <link name="panda_link7"/>
   <joint name="panda_joint7" type="revolute">
     <parent link="panda_link6"/>
     <child link="panda_link7"/>

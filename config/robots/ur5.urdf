@@ -2,11 +2,7 @@
 <!-- Generated from the DH description of ur5 by adaptive_tracker.core.urdf.dh_to_urdf; do not edit (test_robots.py checks it). -->
 <robot name="ur5">
   <link name="base_link"/>
-  <link name="ur5_link1">
-    <inertial>
-      <mass value="3.7"/>
-    </inertial>
-  </link>
+  <link name="ur5_link1"/>
   <joint name="shoulder_pan_joint" type="revolute">
     <parent link="base_link"/>
     <child link="ur5_link1"/>
@@ -14,11 +10,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-6.283185307179586" upper="6.283185307179586" velocity="3.141592653589793" effort="0"/>
   </joint>
-  <link name="ur5_link2">
-    <inertial>
-      <mass value="8.393"/>
-    </inertial>
-  </link>
+  <link name="ur5_link2"/>
   <joint name="shoulder_lift_joint" type="revolute">
     <parent link="ur5_link1"/>
     <child link="ur5_link2"/>
@@ -26,11 +18,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-6.283185307179586" upper="6.283185307179586" velocity="3.141592653589793" effort="0"/>
   </joint>
-  <link name="ur5_link3">
-    <inertial>
-      <mass value="2.275"/>
-    </inertial>
-  </link>
+  <link name="ur5_link3"/>
   <joint name="elbow_joint" type="revolute">
     <parent link="ur5_link2"/>
     <child link="ur5_link3"/>
@@ -38,11 +26,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-6.283185307179586" upper="6.283185307179586" velocity="3.141592653589793" effort="0"/>
   </joint>
-  <link name="ur5_link4">
-    <inertial>
-      <mass value="1.219"/>
-    </inertial>
-  </link>
+  <link name="ur5_link4"/>
   <joint name="wrist_1_joint" type="revolute">
     <parent link="ur5_link3"/>
     <child link="ur5_link4"/>
@@ -50,11 +34,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-6.283185307179586" upper="6.283185307179586" velocity="3.141592653589793" effort="0"/>
   </joint>
-  <link name="ur5_link5">
-    <inertial>
-      <mass value="1.219"/>
-    </inertial>
-  </link>
+  <link name="ur5_link5"/>
   <joint name="wrist_2_joint" type="revolute">
     <parent link="ur5_link4"/>
     <child link="ur5_link5"/>
@@ -62,11 +42,7 @@
     <axis xyz="0 0 1"/>
     <limit lower="-6.283185307179586" upper="6.283185307179586" velocity="3.141592653589793" effort="0"/>
   </joint>
-  <link name="ur5_link6">
-    <inertial>
-      <mass value="0.1879"/>
-    </inertial>
-  </link>
+  <link name="ur5_link6"/>
   <joint name="wrist_3_joint" type="revolute">
     <parent link="ur5_link5"/>
     <child link="ur5_link6"/>
