@@ -245,6 +245,7 @@ def _steps_frame(steps, q, values) -> np.ndarray:
         else:
             angle = q[st[2]] + st[3]
             T[:3, :3] = T[:3, :3] @ _rotation(st[1], math.cos(angle), math.sin(angle))
+    T[:3, 3] += T[:3, 2] * values.get(TOOL, 0.0)      # the tool, along the tip z axis
     return T
 
 
