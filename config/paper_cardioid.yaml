@@ -3,6 +3,10 @@
 
 adaptive_tracker:
   ros__parameters:
+    robot: planar4
+    robot_description: ''
+    base_link: ''
+    tip_link: ''
     rate_hz: 500.0
     joint_names: ['joint1', 'joint2', 'joint3', 'joint4']
     a_nominal: [0.25, 0.25, 0.12, 0.18]
@@ -34,9 +38,15 @@ adaptive_tracker:
 
 kinematic_plant:
   ros__parameters:
+    robot: planar4
+    robot_description: ''
+    base_link: ''
+    tip_link: ''
     rate_hz: 1000.0
     joint_names: ['joint1', 'joint2', 'joint3', 'joint4']
     a_true: [0.3, 0.3, 0.1, 0.2]
+    true_offsets: [0.3, 0.3, 0.1, 0.2]
+    tool: 0.0
     q0: [0.0, 0.0, 1.5707963267948966, 0.0]
     frame_id: base_link
     exclusive_commands: true

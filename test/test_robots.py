@@ -168,7 +168,7 @@ def test_committed_urdf_is_generated_from_the_dh_yaml(name):
     committed = (robots_dir() / f'{name}.urdf').read_text()
     assert committed == dh_to_urdf(robot), (
         f'config/robots/{name}.urdf is stale: regenerate with python -m '
-        'adaptive_tracker.core.urdf')
+        'adaptive_tracker.core.robots')
 
 
 @pytest.mark.parametrize('name', SPATIAL)

@@ -86,16 +86,31 @@ class ParamSpec:
 
 
 P = ParamSpec
+#: The robot description, shared by controller and plant (core/robots.py, docs/robots.md).
+ROBOT_PARAMS: Sequence[ParamSpec] = (
+    P('robot', 'planar4', 'Robot: a shipped name (planar4, panda, ur5) or a path to a DH '
+      'YAML or URDF file; ignored when robot_description is set', read_only=True),
+    P('robot_description', '', 'URDF XML of the robot (as robot_state_publisher takes it); '
+      'empty: use robot', read_only=True),
+    P('base_link', '', 'First link of the URDF chain; empty: the root link', read_only=True),
+    P('tip_link', '', 'Last link of the URDF chain (the tool flange); empty: the single leaf '
+      'below base_link', read_only=True),
+)
+#: Parameters that default to the robot's value when not set explicitly.
+FROM_ROBOT = {'joint_names': 'joint_names', 'a_nominal': 'nominal', 'q_ini': 'q_ini',
+              'q0': 'q_ini'}
 CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     # structure (read-only)
+    *ROBOT_PARAMS,
     P('rate_hz', 500.0, 'Control rate of the law step timer', 'Hz', 10.0, 2000.0,
       read_only=True),
     P('joint_names', DEFAULT_JOINTS, 'Joint order of the command vector; joint_states are '
-      'matched by name', read_only=True),
-    P('a_nominal', PAPER_A_NOMINAL, 'Nominal link lengths a_k^n, the start value of a_hat',
-      'm', 1e-3, 10.0, read_only=True),
-    P('q_ini', PAPER_Q_INI, 'Home pose q_ini the repeatability term returns to (Eq. 23)',
-      'rad', -2 * math.pi, 2 * math.pi, read_only=True),
+      "matched by name. Not set: the robot's", read_only=True),
+    P('a_nominal', PAPER_A_NOMINAL, "Nominal lengths a_k^n (the robot's parameters, "
+      "magnitudes), the start value of a_hat. Not set: the robot's", 'm', 1e-3, 10.0,
+      read_only=True),
+    P('q_ini', PAPER_Q_INI, 'Home pose q_ini the repeatability term returns to (Eq. 23). '
+      "Not set: the robot's", 'rad', -2 * math.pi, 2 * math.pi, read_only=True),
     P('path', 'circle', 'Reference path', choices=('circle', 'cardioid'), read_only=True),
     P('path_center', (0.4, 0.3), 'Path centre offset (circle: centre; cardioid: offset)',
       'm', -10.0, 10.0, read_only=True),
@@ -142,13 +157,20 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
 )
 
 PLANT_PARAMS: Sequence[ParamSpec] = (
+    *ROBOT_PARAMS,
     P('rate_hz', 1000.0, 'Integration and publication rate', 'Hz', 10.0, 5000.0,
       read_only=True),
-    P('joint_names', DEFAULT_JOINTS, 'Joint names published in joint_states', read_only=True),
-    P('a_true', PAPER_A_TRUE, 'True link lengths a_k of the simulated arm', 'm', 1e-3, 10.0,
-      read_only=True),
-    P('q0', PAPER_Q_INI, 'Initial joint positions', 'rad', -2 * math.pi, 2 * math.pi,
-      read_only=True),
+    P('joint_names', DEFAULT_JOINTS, "Joint names published in joint_states. Not set: the "
+      "robot's", read_only=True),
+    P('a_true', PAPER_A_TRUE, 'True link lengths a_k of the planar arm (planar4); '
+      'true_offsets, when set, wins', 'm', 1e-3, 10.0, read_only=True),
+    P('true_offsets', PAPER_A_TRUE, "True offsets of the simulated arm, the robot's offsets "
+      'in order, signed as in its table (Robot.offset_names). Not set: a_true for planar4, '
+      'the nominal offsets otherwise', 'm', -10.0, 10.0, read_only=True),
+    P('tool', 0.0, 'Unknown tool length along the tip z axis (the controller assumes 0)', 'm',
+      -1.0, 1.0, read_only=True),
+    P('q0', PAPER_Q_INI, "Initial joint positions. Not set: the robot's q_ini", 'rad',
+      -2 * math.pi, 2 * math.pi, read_only=True),
     P('frame_id', 'base_link', 'frame_id of ee_pose', read_only=True),
     P('exclusive_commands', True, 'Obey one commander at a time: others are ignored and '
       'reported until it has gone and the arm is at rest (false: obey every publisher)',

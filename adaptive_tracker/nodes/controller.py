@@ -45,6 +45,7 @@ sent until ``~/enable true`` finds the topic free); otherwise the control timer 
 
 from array import array
 import copy
+from dataclasses import replace
 import enum
 import math
 import time
@@ -62,7 +63,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 from adaptive_tracker.core.command_gate import Claim
-from adaptive_tracker.core.kinematics import ModelError, PlanarArm
+from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
 from adaptive_tracker.core.paths import make_path, PathError
@@ -83,7 +84,10 @@ from adaptive_tracker.nodes.support import (
     coerce_parameters,
     ConfigError,
     declare_table,
+    explicit_parameters,
+    load_robot_parameters,
     plain,
+    robot_defaults,
     run_node,
 )
 
@@ -135,7 +139,11 @@ class ControllerNode(Node):
         self.add_pre_set_parameters_callback(coerce_parameters(self._table))
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self._values = declare_table(self, CONTROLLER_PARAMS)
+        # the robot first: joint_names, a_nominal and q_ini default to its values
+        self._robot = load_robot_parameters(self, CONTROLLER_PARAMS)
+        explicit = explicit_parameters(self)
+        self._values = declare_table(self, CONTROLLER_PARAMS,
+                                     robot_defaults(self._robot, CONTROLLER_PARAMS))
         v = self._values
         self._law = self._make_law(v)
         self._clock_ros = self.get_clock()
@@ -146,7 +154,7 @@ class ControllerNode(Node):
         n = len(v['joint_names'])
 
         self._js_reader = JointStateReader(v['joint_names'])
-        self._pose_reader = PoseReader(v['frame_id'])
+        self._pose_reader = PoseReader(v['frame_id'], self._robot.m)
         self._js_history = JointHistory()
         self._joints_received: Optional[float] = None   # s, receipt of the newest joint state
         self._pose: Optional[PoseSample] = None
@@ -160,7 +168,8 @@ class ControllerNode(Node):
         self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
         self._n_ticks = self._n_late = self._n_saturated = 0
         self._n_stale = self._n_clock_jumps = self._n_held = self._n_stalls = 0
-        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0}
+        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
+                        'mismatch': ''}
 
         self._zero = f64([0.0] * n)
         self._cmd = Float64MultiArray()
@@ -190,32 +199,53 @@ class ControllerNode(Node):
         self._timer = self.create_timer(self._period, self._on_tick, autostart=False)
         self.create_timer(1.0, self._on_diagnostics)
         # RViz markers (nodes/markers.py) on a timer of their own, off the control tick
-        self._markers = markers.LoopMarkers(self._law.path, v['frame_id'], n)
+        self._markers = markers.LoopMarkers(self._law.path, v['frame_id'], self._law.model)
         self._pub_markers = self.create_publisher(MarkerArray, '~/markers', 1)
         self.create_timer(0.1, self._on_markers)
+        robot = self._robot
+        from_robot = [p for p in ('joint_names', 'a_nominal', 'q_ini') if p not in explicit]
+        self.get_logger().info(
+            f'robot {robot.name} ({robot.source}): parameters '
+            f'{dict(zip(robot.param_names, v["a_nominal"]))} m; '
+            f'{", ".join(from_robot) or "nothing"} from the robot description; structure: '
+            f'{robot.structure.describe()}')
         self.get_logger().info(
             f'{n} joints {list(v["joint_names"])}, {v["rate_hz"]:g} Hz, path {v["path"]} '
             f'(T = {self._law.path.period:.4g} s); waiting for joint_states and ee_pose')
 
     # ------------------------------------------------------------------ set-up
     def _make_law(self, v) -> AdaptiveLaw:
+        robot = self._robot
+        model = robot.arm
         try:
-            model = PlanarArm(len(v['joint_names']))
             path = make_path(v['path'], center=v['path_center'], size=v['path_size'],
                              omega=v['path_omega'])
         except (ModelError, PathError) as err:
             raise ConfigError(str(err)) from None
-        for name in ('a_nominal', 'q_ini'):
-            if len(v[name]) != model.n:
-                raise ConfigError(f'{name} has {len(v[name])} entries but joint_names has '
-                                  f'{model.n}')
-        if len(v['path_center']) != 2:
-            raise ConfigError(f'path_center must have 2 entries, got {len(v["path_center"])}')
+        if len(v['joint_names']) != model.n:
+            raise ConfigError(f'joint_names has {len(v["joint_names"])} entries but robot '
+                              f'{robot.name} has {model.n} joints {list(robot.joint_names)}')
+        for name, names in (('a_nominal', robot.param_names), ('q_ini', robot.joint_names)):
+            if len(v[name]) != len(names):
+                raise ConfigError(f'{name} has {len(v[name])} entries but robot {robot.name} '
+                                  f'has {len(names)}: {list(names)}')
+        dim = len(path.position(0.0))
+        if dim != model.m:
+            raise ConfigError(f'path {v["path"]} is {dim}-D but robot {robot.name} tracks '
+                              f'{model.m}-D positions')
         try:
-            return AdaptiveLaw(model, path, v['a_nominal'], v['q_ini'],
-                               LawConfig.from_params(v), v['rate_hz'])
+            return AdaptiveLaw(model, path, v['a_nominal'], v['q_ini'], self._config(v),
+                               v['rate_hz'], **robot.law_kwargs())
         except LawError as err:
             raise ConfigError(str(err)) from None
+
+    def _config(self, values) -> LawConfig:
+        """LawConfig of the values, the velocity limit at most the robot's slowest joint."""
+        cfg = LawConfig.from_params(values)
+        limit = min(self._robot.qdot_max)
+        if cfg.max_joint_velocity > limit:
+            cfg = replace(cfg, max_joint_velocity=limit)
+        return cfg
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
         """Refuse with a reason unless every value fits the table and the law is stable."""
@@ -229,7 +259,7 @@ class ControllerNode(Node):
             candidate.update({p.name: plain(p.value) for p in parameters
                               if p.name in self._table})
             try:
-                cfg = LawConfig.from_params(candidate)
+                cfg = self._config(candidate)
                 why = stable_rate_range(cfg, self._law.rate_hz)
             except LawError as err:
                 why = str(err)
@@ -263,6 +293,13 @@ class ControllerNode(Node):
     def _reject(self, topic: str, err: InputRejected) -> None:
         self._counts[f'{topic}.{err.kind.value}'] += 1
         self._window['rejected'] += 1
+        if err.kind in (Reject.UNKNOWN_NAME, Reject.MISSING_NAME):
+            # a plant of another arm (or another description): refused, said loudly
+            self._window['mismatch'] = (
+                f'joint_states names do not match joint_names {list(self._values["joint_names"])}'
+                f' of robot {self._robot.name}: {err}; refused')
+            self.get_logger().error(self._window['mismatch'], throttle_duration_sec=2.0)
+            return
         self.get_logger().warning(f'dropped {topic}: {err}', throttle_duration_sec=2.0)
 
     def _on_joint_state(self, msg: JointState) -> None:
@@ -359,12 +396,14 @@ class ControllerNode(Node):
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
         xd = self._law.desired(t_x)
         x = pose.x
-        self._e_msg.data = array('d', (x[0] - xd[0], x[1] - xd[1]))
+        self._e_msg.data = array('d', [xi - xdi for xi, xdi in zip(x, xd)])
         self._pub_e.publish(self._e_msg)
         msg = self._xd_msg
         set_stamp(msg.header.stamp, pose.stamp_ns)
         p = msg.pose.position
         p.x, p.y = xd[0], xd[1]
+        if len(xd) > 2:
+            p.z = xd[2]
         self._pub_xd.publish(msg)
 
     def _zero_msg(self) -> Float64MultiArray:
@@ -461,6 +500,9 @@ class ControllerNode(Node):
         claim = self._pub_cmd.describe()
         if claim and state not in (NodeState.STOOD_DOWN, NodeState.WATCHING):
             notes.append(claim)
+        if w['mismatch']:
+            level = DiagnosticStatus.ERROR
+            notes.append(w['mismatch'])
         if w['rejected']:
             notes.append(f'{w["rejected"]} inputs rejected')
         if w['saturated']:
@@ -477,10 +519,17 @@ class ControllerNode(Node):
             message += f': {claim}'
         if notes:
             message += '; ' + ', '.join(notes)
-        values = {'state': state.name.lower(), 'law_status': self._law.status.value}
+        robot = self._robot
+        structure = robot.structure
+        values = {'state': state.name.lower(), 'law_status': self._law.status.value,
+                  'robot': robot.name, 'parameters': ', '.join(robot.param_names),
+                  'structure': structure.describe(),
+                  'unobservable_held_at_nominal': ', '.join(structure.unobservable),
+                  'merged': '; '.join(f'{p} = {" + ".join(o)}' for p, o in structure.merged),
+                  'never_commanded': ', '.join(structure.uncommanded)}
         if res is not None:
             values.update({
-                'error_norm_m': f'{math.hypot(*res.e):.6g}',
+                'error_norm_m': f'{math.sqrt(sum(c * c for c in res.e)):.6g}',
                 'a_hat_m': '[' + ', '.join(f'{a:.6g}' for a in res.a_hat) + ']',
                 'sigma_min_m': f'{res.sigma_min:.6g}',
                 'path_time_s': f'{res.path_time:.6g}',
@@ -489,7 +538,8 @@ class ControllerNode(Node):
         values.update({k: str(v) for k, v in self.counts().items()})
         values.update(self._pub_cmd.diagnostic_values())
         values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
-        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0}
+        self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
+                        'mismatch': ''}
         return DiagnosticStatus(
             level=level, name=f'{self.get_name()}: adaptive tracking controller',
             message=message, hardware_id=self.get_fully_qualified_name(),

@@ -1,6 +1,8 @@
-"""Node ``kinematic_plant``: a simulated planar arm that integrates joint velocity commands.
+"""Node ``kinematic_plant``: a simulated arm that integrates joint velocity commands.
 
-The arm is kinematic, q_dot = u, with the true link lengths ``a_true``, starting at ``q0``.
+The arm is ``robot`` (or ``robot_description``; core/robots.py), kinematic, q_dot = u, with
+its true offsets (``true_offsets``, or ``a_true`` for the planar arm) and an unknown
+``tool`` along the tip z axis, starting at ``q0`` (default: the robot's home pose).
 The newest ``joint_velocity_commands`` (std_msgs/Float64MultiArray, in ``joint_names``
 order) acts from the moment it arrives until the next one, or until it is older than
 ``command_timeout``: then the arm stops (a dead controller cannot drive it). A command from
@@ -13,7 +15,7 @@ piecewise-constant commands (:func:`adaptive_tracker.core.plant.plant_step`, the
 function the offline simulator also uses), over the time that actually elapsed.
 
 At ``rate_hz`` it publishes ``joint_states`` (position, the velocity it applied, names,
-stamp) and ``ee_pose`` (FK with ``a_true``, frame ``frame_id``), both stamped with the time
+stamp) and ``ee_pose`` (the true FK, frame ``frame_id``), both stamped with the time
 the sample was taken. Fault injection: Gaussian noise on positions (``noise_joint_std``,
 ``noise_ee_std``), a delay (``delay``: the published sample is the one from ``delay`` ago),
 random dropout of each message (``dropout``), all from one generator seeded by ``seed``.
@@ -39,9 +41,9 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from adaptive_tracker.core.kinematics import PlanarArm
 from adaptive_tracker.core.params import PLANT_PARAMS
 from adaptive_tracker.core.plant import plant_step
+from adaptive_tracker.core.robots import RobotError
 from adaptive_tracker.nodes.command_gate import GatedCommands
 from adaptive_tracker.nodes.conversions import (
     fill_joint_state,
@@ -55,7 +57,10 @@ from adaptive_tracker.nodes.support import (
     coerce_parameters,
     ConfigError,
     declare_table,
+    explicit_parameters,
+    load_robot_parameters,
     plain,
+    robot_defaults,
     run_node,
 )
 
@@ -84,14 +89,29 @@ class PlantNode(Node):
         self.add_pre_set_parameters_callback(coerce_parameters(self._table))
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        v = self._values = declare_table(self, PLANT_PARAMS)
+        robot = self._robot = load_robot_parameters(self, PLANT_PARAMS)
+        explicit = explicit_parameters(self)
+        v = self._values = declare_table(self, PLANT_PARAMS,
+                                         robot_defaults(robot, PLANT_PARAMS))
         names = v['joint_names']
         n = len(names)
-        for name in ('a_true', 'q0'):
-            if len(v[name]) != n:
-                raise ConfigError(f'{name} has {len(v[name])} entries but joint_names has {n}')
-        self._arm = PlanarArm(n)
-        self._a_true = v['a_true']
+        if n != robot.n:
+            raise ConfigError(f'joint_names has {n} entries but robot {robot.name} has '
+                              f'{robot.n} joints {list(robot.joint_names)}')
+        if len(v['q0']) != n:
+            raise ConfigError(f'q0 has {len(v["q0"])} entries but joint_names has {n}')
+        # the truth: true_offsets if set, else a_true (if set, or the planar arm's default),
+        # else the nominal offsets
+        if 'true_offsets' in explicit:
+            offsets, source = v['true_offsets'], 'true_offsets'
+        elif 'a_true' in explicit or robot.name == 'planar4':
+            offsets, source = v['a_true'], 'a_true'
+        else:
+            offsets, source = robot.offset_nominal, 'the nominal offsets'
+        try:
+            self._arm, self._a_true = robot.true_arm(offsets, v['tool'])
+        except RobotError as err:
+            raise ConfigError(f'{source}: {err}') from None
         self._n = n
         self._zero = (0.0,) * n
         self._rng = random.Random(v['seed'])
@@ -129,8 +149,10 @@ class PlantNode(Node):
         self.create_timer(1.0, self._on_diagnostics)
         self._started = True
         self.get_logger().info(
-            f'{n}-link arm, a_true {list(self._a_true)} m, q0 {list(v["q0"])} rad, '
-            f'{v["rate_hz"]:g} Hz')
+            f'robot {robot.name} ({robot.source}), {n} joints {list(names)}; true offsets '
+            f'({source}) {dict(zip(robot.offset_names, offsets))} m, tool {v["tool"]:g} m: '
+            f'parameters {dict(zip(robot.param_names, self._a_true))}; q0 {list(v["q0"])} '
+            f'rad, {v["rate_hz"]:g} Hz')
 
     # --------------------------------------------------------------- parameters
     def _validate_parameters(self, parameters) -> SetParametersResult:
@@ -237,7 +259,7 @@ class PlantNode(Node):
             std = v['noise_ee_std']
             if std:
                 x = [xi + rng.gauss(0.0, std) for xi in x]
-            fill_pose(self._pose_msg, t_ns, x[0], x[1])
+            fill_pose(self._pose_msg, t_ns, *x)
             self._pub_pose.publish(self._pose_msg)
 
     # --------------------------------------------------------------- diagnostics

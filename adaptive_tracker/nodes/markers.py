@@ -24,7 +24,8 @@ from geometry_msgs.msg import Point, Vector3
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.kinematics import PlanarArm, SerialArm
+from adaptive_tracker.core.robot_model import chain_points
 
 PATH_SAMPLES = 400     # segments of the desired path strip over one period
 TRACE_SAMPLES = 150    # points of the measured trace over one period
@@ -42,8 +43,9 @@ def path_points(path, samples: int = PATH_SAMPLES) -> List[Tuple[float, float]]:
 
 
 def points(xy: Iterable[Sequence[float]]) -> List[Point]:
-    """Return geometry_msgs/Point (z = 0) for planar positions."""
-    return [Point(x=float(p[0]), y=float(p[1])) for p in xy]
+    """Return geometry_msgs/Point for positions (planar ones at z = 0)."""
+    return [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else 0.0)
+            for p in xy]
 
 
 def marker(ns: str, kind: int, pts: List[Point], scale: float) -> Marker:
@@ -70,7 +72,7 @@ class TipTrace:
         if last is not None and 0 <= stamp_ns - last < self._step_ns:
             return
         self._last_ns = stamp_ns
-        self._points.append(Point(x=x[0], y=x[1]))
+        self._points.append(Point(x=x[0], y=x[1], z=x[2] if len(x) > 2 else 0.0))
 
     def points(self) -> List[Point]:
         """Return the kept points, oldest first."""
@@ -80,10 +82,11 @@ class TipTrace:
 class LoopMarkers:
     """The controller's markers: the path strip (built once), the trace and the arm."""
 
-    def __init__(self, path, frame_id: str, n_joints: int):
+    def __init__(self, path, frame_id: str, arm):
+        """``arm``: the law's SerialArm (an int n: the planar arm of n links)."""
         self.frame_id = frame_id
         self.trace = TipTrace(path.period)
-        self._arm = PlanarArm(n_joints)
+        self._arm = arm if isinstance(arm, SerialArm) else PlanarArm(arm)
         self._path = marker('desired_path', Marker.LINE_STRIP, points(path_points(path)),
                             LINE_WIDTH)
 
@@ -94,13 +97,13 @@ class LoopMarkers:
         out = [self._path,
                marker('measured_trace', Marker.LINE_STRIP, self.trace.points(), LINE_WIDTH)]
         if q is not None and a_hat is not None and x is not None:
-            joints = points(self._arm.joint_positions(q, a_hat))
+            joints = points(chain_points(self._arm, q, a_hat))
             out.append(marker('estimated_arm', Marker.LINE_STRIP, joints, LINE_WIDTH))
             spheres = marker('estimated_arm', Marker.SPHERE_LIST, joints, SPHERE)
             spheres.id = 1
             out.append(spheres)
             tip = marker('measured_tip', Marker.SPHERE, [], SPHERE)
-            tip.pose.position = Point(x=float(x[0]), y=float(x[1]))
+            tip.pose.position = points([x])[0]
             out.append(tip)
         header = Header(stamp=stamp, frame_id=self.frame_id)
         for m in out:

@@ -27,7 +27,8 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from adaptive_tracker.core.params import ParamSpec
+from adaptive_tracker.core.params import FROM_ROBOT, ParamSpec
+from adaptive_tracker.core.robots import load_robot, Robot, RobotError
 
 # Parameters rclpy or a launch system may set on any node: not ours to refuse.
 FOREIGN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
@@ -122,13 +123,52 @@ def parameter_overrides(node) -> Dict[str, Parameter]:
     return overrides
 
 
-def declare_table(node, table: Sequence[ParamSpec]) -> Dict[str, Any]:
+def load_robot_parameters(node, table: Sequence[ParamSpec]) -> Robot:
+    """Load the robot the start-up overrides name (``robot`` / ``robot_description``).
+
+    Read before any declaration, so that the parameters that default to the robot
+    (``params.FROM_ROBOT``) can be declared with the robot's values. Raises ConfigError
+    naming the problem (a bad description: malformed XML, an unknown link, ...).
+    """
+    overrides = parameter_overrides(node)
+    by_name = {s.name: s for s in table}
+
+    def value(name):
+        p = overrides.get(name)
+        v = by_name[name].default if p is None else p.value
+        if not isinstance(v, str):
+            raise ConfigError(f'parameter {name} must be a string, got {v!r}')
+        return v or None
+    try:
+        return load_robot(value('robot'), robot_description=value('robot_description'),
+                          base_link=value('base_link'), tip_link=value('tip_link'))
+    except RobotError as err:
+        source = 'robot_description' if value('robot_description') else \
+            f'robot {value("robot") or "planar4"!r}'
+        raise ConfigError(f'bad robot description ({source}): {err}') from None
+
+
+def robot_defaults(robot: Robot, table: Sequence[ParamSpec]) -> Dict[str, Any]:
+    """Return {parameter: the robot's value} for the table's parameters in FROM_ROBOT."""
+    names = {s.name for s in table}
+    return {p: tuple(getattr(robot, attr)) for p, attr in FROM_ROBOT.items() if p in names}
+
+
+def explicit_parameters(node) -> frozenset:
+    """Return the names set at start-up (--params-file, -p, parameter_overrides=)."""
+    return frozenset(parameter_overrides(node))
+
+
+def declare_table(node, table: Sequence[ParamSpec],
+                  defaults: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
     """Declare every row of ``table`` on ``node``; return {name: value} as Python values.
 
     Overrides (``--params-file``, ``-p``, ``parameter_overrides=``) that name no row are
     refused (a misspelt gain must not silently run with its default), and integer overrides
-    of double parameters are coerced. Raises ConfigError naming the parameter.
+    of double parameters are coerced. ``defaults`` replace the table's defaults (the robot's
+    joint names, nominal lengths, home pose). Raises ConfigError naming the parameter.
     """
+    defaults = defaults or {}
     by_name = {s.name: s for s in table}
     overrides = parameter_overrides(node)
     unknown = sorted(n for n in overrides
@@ -141,7 +181,8 @@ def declare_table(node, table: Sequence[ParamSpec]) -> Dict[str, Any]:
         overrides[name] = coerce(by_name.get(name), p)
     values = {}
     for spec in table:
-        default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        default = defaults.get(spec.name, spec.default)
+        default = list(default) if isinstance(default, tuple) else default
         try:
             p = node.declare_parameter(spec.name, default, descriptor(spec))
         except Exception as err:  # rclpy raises several types; all mean: refused value
