@@ -42,6 +42,8 @@ def _stale_files(prefix):
     pairs = [(src, site / src.relative_to(REPO / PKG)) for src in (REPO / PKG).rglob('*.py')]
     pairs += [(src, prefix / 'share' / PKG / 'config' / src.name)
               for src in (REPO / 'config').glob('*.yaml')]
+    pairs += [(src, prefix / 'share' / PKG / 'config' / 'robots' / src.name)
+              for src in (REPO / 'config' / 'robots').glob('*')]
     return [str(src.relative_to(REPO)) for src, dst in pairs
             if not dst.is_file() or dst.read_bytes() != src.read_bytes()]
 
