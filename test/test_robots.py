@@ -409,3 +409,28 @@ def test_offsets_by_name_are_checked():
         robot.true_arm([0.3])
     with pytest.raises(RobotError, match='models no tool'):
         load_robot('planar4').true_arm(None, 0.1)
+
+
+def test_declared_known_offsets_are_held_at_nominal_by_the_law():
+    import yaml
+    spec = yaml.safe_load((robots_dir() / 'panda.yaml').read_text())
+    spec['hold'] = ['a3', 'flange']           # flange carries the unknown tool: still adapted
+    robot = robot_from_dh(spec)
+    assert robot.structure.held == ('a3',) and 'held at nominal as declared: a3' in \
+        robot.structure.describe()
+    assert robot.law_kwargs() == {'held_params': (0, 2), 'idle_joints': (6,)}
+    xml = dh_to_urdf(load_robot('panda')).replace('name="a3"/>', 'name="a3" adapt="false"/>')
+    assert robot_from_urdf(xml, 'panda_link0', 'panda_link8').structure.held == ('a3',)
+    arm, theta = robot.true_arm(TRUE['panda'][0], TRUE['panda'][1])
+    x0 = arm.fk(robot.q_ini, theta)
+    law = AdaptiveLaw(robot.arm, TiltedCircle.through(x0, 0.12, 2.0), robot.nominal,
+                      robot.q_ini, LawConfig(), 500.0, **robot.law_kwargs())
+    q, u = np.array(robot.q_ini), np.zeros(robot.n)
+    for k in range(500):
+        u = np.array(law.step(k / 500, q.tolist(), u.tolist(), arm.fk(q, theta)).qdot_cmd)
+        q = q + u / 500
+    a_hat = law.a_hat
+    assert a_hat[0] == robot.nominal[0] and a_hat[2] == robot.nominal[2]
+    assert a_hat[-1] != robot.nominal[-1]          # flange + tool is learnt
+    with pytest.raises(RobotError, match="hold names unknown offsets \\['a9'\\]"):
+        robot_from_dh(dict(spec, hold=['a9']))

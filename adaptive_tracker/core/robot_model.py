@@ -14,7 +14,7 @@ an identically zero regressor column (unobservable: held at nominal) and joints 
 identically zero position-Jacobian column (never commanded).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 import random
 import re
@@ -65,12 +65,14 @@ class Structure:
                    column, estimated as their sum (a tool along the flange z and the last d)
     uncommanded  : joint names with an identically zero position-Jacobian column: they do
                    not move the tip; the controller commands 0 for them
+    held         : parameters the description declares known (``hold``): not adapted
     """
 
     unobservable: Tuple[str, ...] = ()
     merged: Tuple[Tuple[str, Tuple[str, ...]], ...] = ()
     uncommanded: Tuple[str, ...] = ()
     uncommanded_index: Tuple[int, ...] = ()
+    held: Tuple[str, ...] = ()
 
     def describe(self) -> str:
         """One line for logs and diagnostics."""
@@ -80,6 +82,8 @@ class Structure:
         if self.merged:
             parts.append('merged: ' + ', '.join(f'{p} = {" + ".join(o)}'
                                                 for p, o in self.merged))
+        if self.held:
+            parts.append('held at nominal as declared: ' + ', '.join(self.held))
         if self.uncommanded:
             parts.append('never commanded (no effect on the tip position): '
                          + ', '.join(self.uncommanded))
@@ -90,7 +94,7 @@ class Structure:
         """Return the same as data (for /diagnostics key/values and JSON)."""
         return {'unobservable': list(self.unobservable),
                 'merged': {p: list(o) for p, o in self.merged},
-                'uncommanded': list(self.uncommanded)}
+                'uncommanded': list(self.uncommanded), 'held': list(self.held)}
 
 
 # ---------------------------------------------------------------- intermediate chain
@@ -145,8 +149,8 @@ class Robot:
 
     def law_kwargs(self) -> Dict[str, Tuple[int, ...]]:
         """AdaptiveLaw keywords for the structure: unobservable held, idle joints at 0."""
-        return {'held_params': tuple(self.param_names.index(p)
-                                     for p in self.structure.unobservable),
+        held = self.structure.unobservable + self.structure.held
+        return {'held_params': tuple(sorted(self.param_names.index(p) for p in held)),
                 'idle_joints': self.structure.uncommanded_index}
 
     def offsets(self, values: Union[Mapping[str, float], Sequence[float]]) -> Dict[str, float]:
@@ -261,7 +265,7 @@ def _steps_frame(steps, q, values) -> np.ndarray:
 
 
 def compile_steps(name: str, steps: List[Step], n: int, m: int, tool: bool,
-             joint_names: Sequence[str], tip_axis: int = 2):
+                  joint_names: Sequence[str], hold: Sequence[str] = (), tip_axis: int = 2):
     """Compile steps to (SerialArm, names, nominal, members, structure), merging from Phi.
 
     1. Every named translation is a candidate parameter, in chain order.
@@ -305,7 +309,8 @@ def compile_steps(name: str, steps: List[Step], n: int, m: int, tool: bool,
         if tool_group is None:
             raise RobotError(f'{name}: a tool along the tip z axis needs a nominally non-zero '
                              'length along that axis after the last joint to merge into '
-                             '(none found); declare no tool (tool: false)')
+                             '(none found); declare no tool (DH: tool: false; URDF: '
+                             '<adaptive_tracker tool="false"/>)')
     # final chain: the first offset of a group carries the group's signed sum
     first = {g[0]: gi for gi, g in enumerate(groups)}
     members, values, pnames, chain, k = [], [], [], [], 0
@@ -330,7 +335,15 @@ def compile_steps(name: str, steps: List[Step], n: int, m: int, tool: bool,
             chain.append((JOINT, st[1], st[2], st[3]))
     arm = _arm(name, chain, n, m, len(groups))
     nominal = tuple(abs(v) for v in values)
+    known = {o for o, _ in offsets}
+    unknown = sorted(set(hold) - known)
+    if unknown:
+        raise RobotError(f'{name}: hold names unknown offsets {unknown}; offsets: '
+                         f'{", ".join(o for o, _ in offsets)}')
     structure = find_structure(arm, nominal, pnames, members, joint_names)
+    held = tuple(p for p, mem in zip(pnames, members)
+                 if all(o in hold for o, _ in mem) and p not in structure.unobservable)
+    structure = replace(structure, held=held)
     return arm, tuple(pnames), nominal, tuple(members), structure
 
 

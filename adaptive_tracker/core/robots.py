@@ -89,7 +89,7 @@ def robot_from_dh(spec: Mapping, source: str = '') -> Robot:
     where = source or 'DH description'
     if not isinstance(spec, Mapping):
         raise RobotError(f'{where}: expected a mapping at the top level')
-    known = {'name', 'convention', 'task_dim', 'joints', 'flange', 'tool', 'q_ini',
+    known = {'name', 'convention', 'task_dim', 'joints', 'flange', 'tool', 'q_ini', 'hold',
              'base_link', 'tip_link', 'base_mass', 'description'}
     unknown = sorted(set(spec) - known)
     if unknown:
@@ -157,7 +157,11 @@ def robot_from_dh(spec: Mapping, source: str = '') -> Robot:
     else:
         steps = dh_steps(rows, convention, flange)
         m = int(spec.get('task_dim', 3))
-    arm, pnames, nominal, members, structure = compile_steps(name, steps, n, m, tool, names)
+    hold = spec.get('hold', [])
+    if not isinstance(hold, list) or not all(isinstance(h, str) for h in hold):
+        raise RobotError(f'{where}: hold must be a list of offset names, got {hold!r}')
+    arm, pnames, nominal, members, structure = compile_steps(name, steps, n, m, tool, names,
+                                                             hold)
     offset_names = tuple(st[3] for st in steps if st[0] == 'translate')
     offset_nominal = tuple(st[2] for st in steps if st[0] == 'translate')
     base_link = str(spec.get('base_link', f'{name}_link0'))

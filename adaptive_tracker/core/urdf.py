@@ -14,6 +14,7 @@ it; other tools ignore unknown top-level elements)::
 
     <adaptive_tracker tool="true">
       <offset joint="panda_joint2" axis="z" name="d1"/>
+      <offset joint="panda_joint4" axis="x" name="a3" adapt="false"/>   (known: held)
     </adaptive_tracker>
 
 ``dh_to_urdf(robot)`` writes the URDF of a DH-described Robot: config/robots/*.urdf are
@@ -74,11 +75,11 @@ def _parse(xml: str):
 
 
 def _extension(root):
-    """Return ({(joint, axis): offset name}, tool or None, q_ini or None) of the extension."""
-    names, tool, q_ini = {}, None, None
+    """Return ({(joint, axis): name}, tool or None, q_ini or None, held names)."""
+    names, tool, q_ini, hold = {}, None, None, []
     ext = root.find('adaptive_tracker')
     if ext is None:
-        return names, tool, q_ini
+        return names, tool, q_ini, hold
     if 'q_ini' in ext.attrib:
         try:
             q_ini = [float(v) for v in ext.get('q_ini').split()]
@@ -96,7 +97,13 @@ def _extension(root):
             raise RobotError('<adaptive_tracker><offset joint= axis="x|y|z" name=/> needs '
                              f'all three, got {dict(el.attrib)}')
         names[(joint, 'xyz'.index(axis))] = name
-    return names, tool, q_ini
+        adapt = el.get('adapt', 'true').strip().lower()
+        if adapt not in ('true', 'false'):
+            raise RobotError(f'<offset name="{name}" adapt="{el.get("adapt")}">: true or '
+                             'false')
+        if adapt == 'false':
+            hold.append(name)
+    return names, tool, q_ini, hold
 
 
 def _rotation_steps(R: np.ndarray) -> List[Step]:
@@ -193,7 +200,7 @@ def robot_from_urdf(xml: str, base_link: Optional[str] = None, tip_link: Optiona
         path.append(joint)
         link = joint.parent
     path.reverse()
-    names, tool, q_ext = _extension(root)
+    names, tool, q_ext, hold = _extension(root)
     steps: List[Step] = []
     joint_names, vel, lo, hi, eff = [], [], [], [], []
     for j in path:
@@ -245,7 +252,8 @@ def robot_from_urdf(xml: str, base_link: Optional[str] = None, tip_link: Optiona
                          f'{tip_link!r}')
     tool = True if tool is None else tool
     name = robot.name or 'robot'
-    arm, pnames, nominal, members, structure = compile_steps(name, steps, n, 3, tool, joint_names)
+    arm, pnames, nominal, members, structure = compile_steps(name, steps, n, 3, tool,
+                                                             joint_names, hold)
     q_ini = q_ini if q_ini is not None else q_ext
     q0 = tuple(_number(f'{source}: q_ini', v) for v in
                (q_ini if q_ini is not None else _home(lo, hi)))
