@@ -221,7 +221,9 @@ def _mujoco_check(xml, robot, theta=None, seed=5, k=10, offsets=None, tool=0.0):
 def test_mujoco_compiles_the_generated_urdf_to_the_same_tip_and_jacobian(name):
     robot = load_robot(name)
     xml = (robots_dir() / f'{name}.urdf').read_text()
-    assert _mujoco_check(xml, robot) < 1e-9
+    worst = _mujoco_check(xml, robot)
+    print(f'{name}: MuJoCo tip and Jacobian within {worst:.2g}')
+    assert worst < 1e-9
 
 
 AXES_URDF = """<robot name="axes">
@@ -259,7 +261,9 @@ def test_any_axis_rpy_origins_and_fixed_joints_agree_with_mujoco():
         '<joint name="branch" type="revolute"><parent link="l2"/><child link="side"/>\n'
         '    <axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>',
         '').replace('<link name="side"/>', '')
-    assert _mujoco_check(chain_only, robot) < 1e-9
+    worst = _mujoco_check(chain_only, robot)
+    print(f'axes: MuJoCo tip and Jacobian within {worst:.2g}')
+    assert worst < 1e-9
     rng = np.random.default_rng(6)
     theta = np.array(robot.nominal) * rng.uniform(0.8, 1.2, robot.arm.l)
     for q, qdot, _, _ in _random_states(robot, seed=7):
@@ -292,7 +296,7 @@ def test_filtered_regressor_gram_has_rank_p_minus_1_with_null_vector_d1(name):
     assert law.a_hat[d1] == robot.nominal[d1]             # held at nominal, exactly
     G = filtered_regressor_gram(robot, lambda t: qs[int(round(t / h))], steps * h, dt=h)
     w, V = np.linalg.eigh(G)
-    print(f'{name}: Gram eigenvalues {w}')
+    print(f'{name}: Gram eigenvalues ' + ' '.join(f'{v:.3g}' for v in w))
     assert abs(w[0]) <= 1e-15 * w[-1]
     assert w[1] > 1e-9 * w[-1]                            # rank p - 1
     null = V[:, 0] * np.sign(V[d1, 0])
