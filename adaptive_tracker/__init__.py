@@ -3,8 +3,9 @@
 Four layers, each importing only those below it (``test_package_layout`` checks this from the
 source):
 
-* :mod:`adaptive_tracker.core`: kinematic models, paths, filters, the law, the parameter table,
-  the plant integration step. numpy and numba (the compiled law) at most; no rclpy.
+* :mod:`adaptive_tracker.core`: kinematic models, robot descriptions, paths, filters, the law,
+  the parameter table, the plant integration step. numpy and numba (the compiled law), and
+  PyYAML, lxml, yourdfpy when a robot description is loaded; no rclpy.
 * :mod:`adaptive_tracker.sim`: the offline simulator, Monte-Carlo batches, the continuous-time
   reference, the numpy test oracle, plots. Uses core.
 * :mod:`adaptive_tracker.nodes`: the rclpy nodes, message conversions, node support. Uses core.
