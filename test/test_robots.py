@@ -379,6 +379,9 @@ BAD_DH = [
     (_dh_spec(q_ini=[0.0]), 'q_ini must be a list of 2'),
     (_dh_spec(joints=[{'a': 0.3, 'd': 0.1, 'alpha': 0, 'velocity': -1}]), 'must be > 0'),
     (_dh_spec(joints=[{'a': 0.0, 'd': 0.0, 'alpha': 0}]), 'no non-zero length'),
+    (_dh_spec(q_ini=[0.0, 4.0], joints=[{'a': 0.3, 'd': 0.1, 'alpha': 0.0},
+                                        {'a': 0.2, 'd': 0.0, 'alpha': 0.0, 'upper': 3.0}]),
+     'q_ini outside the joint limits: joint2 4 not in'),
     (_dh_spec(tool=True, joints=[{'a': 0.3, 'd': 0.0, 'alpha': 0}]),
      'tool along the tip z axis'),
 ]

@@ -145,6 +145,10 @@ def robot_from_dh(spec: Mapping, source: str = '') -> Robot:
     if not isinstance(tool, bool):
         raise RobotError(f'{where}: tool must be true or false, got {tool!r}')
     q_ini = _vector(f'{where}: q_ini', spec.get('q_ini', [0.0] * n), n)
+    outside = [f'{names[i]} {q_ini[i]:.6g} not in [{lo[i]:g}, {hi[i]:g}]' for i in range(n)
+               if not lo[i] <= q_ini[i] <= hi[i]]
+    if outside:
+        raise RobotError(f'{where}: q_ini outside the joint limits: {"; ".join(outside)}')
     if convention == 'planar':
         steps = []
         for i, r in enumerate(rows):

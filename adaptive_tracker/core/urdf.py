@@ -259,6 +259,10 @@ def robot_from_urdf(xml: str, base_link: Optional[str] = None, tip_link: Optiona
                (q_ini if q_ini is not None else _home(lo, hi)))
     if len(q0) != n:
         raise RobotError(f'{source}: q_ini has {len(q0)} entries for {n} joints')
+    outside = [f'{joint_names[i]} {q0[i]:.6g} not in [{lo[i]:g}, {hi[i]:g}]'
+               for i in range(n) if not lo[i] <= q0[i] <= hi[i]]
+    if outside:
+        raise RobotError(f'{source}: q_ini outside the joint limits: {"; ".join(outside)}')
     inertials = []
     chain_links = [base_link] + [j.child for j in path]
     by_name = {ln.name: ln for ln in robot.links}
