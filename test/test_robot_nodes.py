@@ -173,3 +173,25 @@ def test_a_bad_description_makes_the_process_exit_1_naming_it(installed, tmp_pat
         out = proc.stdout + proc.stderr
         assert proc.returncode == 1, out
         assert 'bad robot description' in out and match in out, out
+
+
+def test_plant_reports_a_joint_near_its_position_limit(ctx, tmp_path):
+    q0 = list(load_robot('panda').q_ini)
+    q0[3] = -0.08                    # panda_joint4's upper limit is -0.0698 rad
+    plant = PlantNode(context=ctx, cli_args=_params(tmp_path, 'kinematic_plant', [
+        'robot: panda', f'q0: {q0}']))
+    listen = Listener(ctx)
+    ex = make_executor(ctx)
+    for n in (plant, listen.node):
+        ex.add_node(n)
+    try:
+        assert spin_until(ex, lambda: any('position limit' in s.message
+                                          for s in listen.diagnostics), 10.0)
+        status = [s for s in listen.diagnostics if 'position limit' in s.message][-1]
+        assert status.level == status.WARN and 'panda_joint4' in status.message
+        assert {kv.key: kv.value for kv in status.values}['near_position_limit'] == \
+            'panda_joint4'
+    finally:
+        ex.shutdown()
+        plant.destroy_node()
+        listen.node.destroy_node()

@@ -19,6 +19,8 @@ stamp) and ``ee_pose`` (the true FK, frame ``frame_id``), both stamped with the 
 the sample was taken. Fault injection: Gaussian noise on positions (``noise_joint_std``,
 ``noise_ee_std``), a delay (``delay``: the published sample is the one from ``delay`` ago),
 random dropout of each message (``dropout``), all from one generator seeded by ``seed``.
+A joint within ``LIMIT_MARGIN`` of the robot's position limits (or past them: the kinematic
+arm does not stop there) is reported at WARN in ``/diagnostics``.
 
 One commander at a time (``exclusive_commands``, :class:`~adaptive_tracker.nodes.command_gate.
 GatedCommands`): commands from any other publisher are ignored, counted by sender and
@@ -77,6 +79,7 @@ MEASUREMENT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST, depth=10)
 BACKLOG = 5   # periods after a stall of the plant in which commands taken are from the queue
+LIMIT_MARGIN = 0.05   # rad: a joint this close to a position limit of the robot is reported
 
 
 class PlantNode(Node):
@@ -129,6 +132,10 @@ class PlantNode(Node):
             Reject.WRONG_LENGTH.value: 0, Reject.NON_FINITE.value: 0}
         self._n_commands = self._n_expired = 0
         self._was_fresh = False
+        # position limits: reported (WARN) when a joint comes within LIMIT_MARGIN of one
+        self._lo = [lo + LIMIT_MARGIN for lo in robot.q_min]
+        self._hi = [hi - LIMIT_MARGIN for hi in robot.q_max]
+        self._near_limit = set()       # joints near a limit since the last status
         self._at_rest = True           # the velocity applied at the last tick was zero
 
         self._js_msg = JointState()
@@ -231,6 +238,9 @@ class PlantNode(Node):
         self._was_fresh = fresh
         self._at_rest = not any(u)
         q = tuple(self._q)
+        for j, (qj, lo, hi) in enumerate(zip(q, self._lo, self._hi)):
+            if not lo <= qj <= hi:
+                self._near_limit.add(j)
         sample = (t_ns, q, u, self._arm.fk(q, self._a_true))
         v = self._values
         delay = v['delay']
@@ -267,13 +277,20 @@ class PlantNode(Node):
         fresh = self._was_fresh
         level, note, gate_values = self._commands.diagnostics()
         message = 'moving with the newest command' if fresh else 'no fresh command: standing still'
+        near = [self._js_msg.name[j] for j in sorted(self._near_limit)]
+        self._near_limit = set()
+        if near:
+            note = '; '.join(filter(None, (note, f'within {LIMIT_MARGIN:g} rad of a position '
+                                               f'limit (or past it): {", ".join(near)}')))
+            level = max(level, DiagnosticStatus.WARN)
         status = DiagnosticStatus(
             level=max(level, DiagnosticStatus.OK if fresh else DiagnosticStatus.WARN),
             name=f'{self.get_name()}: kinematic plant',
             message=message + (f'; {note}' if note else ''),
             hardware_id=self.get_fully_qualified_name())
         values = {'q_rad': '[' + ', '.join(f'{v:.6g}' for v in self._q) + ']',
-                  'commands_received': self._n_commands, 'commands_expired': self._n_expired}
+                  'commands_received': self._n_commands, 'commands_expired': self._n_expired,
+                  'near_position_limit': ', '.join(near)}
         values.update({f'ignored.{k}': c for k, c in self._ignored.items()})
         values.update(gate_values)
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
