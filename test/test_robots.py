@@ -191,7 +191,7 @@ def test_urdf_and_dh_give_the_same_robot(name):
 
 
 def _mujoco_check(xml, robot, theta=None, seed=5, k=10, offsets=None, tool=0.0):
-    """MuJoCo's tip position and translational Jacobian against the robot's, at random q."""
+    """MuJoCo's tip position, Jacobian, joint anchors and axes against the robot's."""
     mujoco = pytest.importorskip('mujoco')
     # keep every link a body (no fusestatic), give massless links a bound so it compiles
     xml = re.sub(r'(<robot\b[^>]*>)', r'\1<mujoco><compiler fusestatic="false" '
@@ -213,7 +213,14 @@ def _mujoco_check(xml, robot, theta=None, seed=5, k=10, offsets=None, tool=0.0):
         mujoco.mj_jacBody(model, data, jacp, jacr, body)
         x = np.array(robot.arm.fk(q, theta))
         J = np.array(robot.arm.jacobian(q, theta))
-        worst = max(worst, np.abs(data.xpos[body] - x).max(), np.abs(jacp - J).max())
+        joints, tip = robot.joint_frames(q, offsets, tool)
+        anchors = np.array([a for _, a, _ in joints])
+        axes = np.array([w for _, _, w in joints])
+        worst = max(worst, np.abs(data.xpos[body] - x).max(), np.abs(jacp - J).max(),
+                    np.abs(tip[:3, 3] - x).max(), np.abs(data.xaxis - axes).max(),
+                    # the anchors lie on the same axis lines (a point along the axis may
+                    # differ: a standard DH d_i before or after its joint)
+                    np.abs(np.cross(data.xanchor - anchors, axes)).max())
     return worst
 
 
@@ -222,7 +229,7 @@ def test_mujoco_compiles_the_generated_urdf_to_the_same_tip_and_jacobian(name):
     robot = load_robot(name)
     xml = (robots_dir() / f'{name}.urdf').read_text()
     worst = _mujoco_check(xml, robot)
-    print(f'{name}: MuJoCo tip and Jacobian within {worst:.2g}')
+    print(f'{name}: MuJoCo tip, Jacobian, joint axes within {worst:.2g}')
     assert worst < 1e-9
 
 
@@ -262,7 +269,7 @@ def test_any_axis_rpy_origins_and_fixed_joints_agree_with_mujoco():
         '    <axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>',
         '').replace('<link name="side"/>', '')
     worst = _mujoco_check(chain_only, robot)
-    print(f'axes: MuJoCo tip and Jacobian within {worst:.2g}')
+    print(f'axes: MuJoCo tip, Jacobian, joint axes within {worst:.2g}')
     assert worst < 1e-9
     rng = np.random.default_rng(6)
     theta = np.array(robot.nominal) * rng.uniform(0.8, 1.2, robot.arm.l)

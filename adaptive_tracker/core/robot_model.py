@@ -211,6 +211,25 @@ class Robot:
         """Tip position at q with parameters theta (default nominal)."""
         return self.arm.fk(q, self.nominal if theta is None else theta)
 
+    def joint_frames(self, q, true_offsets=None, tool: float = 0.0):
+        """Return ([(joint name, anchor, axis), ...], tip 4 x 4): the chain in the base frame.
+
+        anchor: a point (m) on joint j's axis (the origin of the frame it turns in), axis:
+        its unit rotation axis, both in the base frame at q with the given offsets (default
+        nominal) and tool; for building another engine's model of the same arm (a MuJoCo
+        plant) and for drawing.
+        """
+        values = self.offsets(self.offset_nominal if true_offsets is None else true_offsets)
+        values[TOOL] = float(tool)
+        joints, T = [], np.eye(4)
+        for st in self._steps:
+            if st[0] == 'joint':
+                joints.append((self.joint_names[st[2]], T[:3, 3].copy(),
+                               T[:3, st[1]].copy()))
+            T = _steps_frame((st,), q, values, T)
+        T[:3, 3] += T[:3, 2] * values[TOOL]
+        return joints, T
+
     def tip_frame(self, q, true_offsets=None, tool: float = 0.0) -> np.ndarray:
         """4 x 4 homogeneous transform of the tip frame at q (for URDF/MuJoCo checks)."""
         values = self.offsets(self.offset_nominal if true_offsets is None else true_offsets)
@@ -247,9 +266,14 @@ def _rotation(axis: int, c: float, s: float) -> np.ndarray:
     return R
 
 
-def _steps_frame(steps, q, values) -> np.ndarray:
-    """Product of the steps' 4 x 4 transforms (an independent evaluation of the chain)."""
-    T = np.eye(4)
+def _steps_frame(steps, q, values, T=None) -> np.ndarray:
+    """Product of the steps' 4 x 4 transforms (an independent evaluation of the chain).
+
+    From ``T`` (default identity, modified in place); the tool of ``values`` is added only
+    when ``T`` is not given (a whole chain).
+    """
+    whole = T is None
+    T = np.eye(4) if whole else T
     for st in steps:
         kind = st[0]
         if kind == 'rotate':
@@ -260,7 +284,8 @@ def _steps_frame(steps, q, values) -> np.ndarray:
         else:
             angle = q[st[2]] + st[3]
             T[:3, :3] = T[:3, :3] @ _rotation(st[1], math.cos(angle), math.sin(angle))
-    T[:3, 3] += T[:3, 2] * values.get(TOOL, 0.0)      # the tool, along the tip z axis
+    if whole:
+        T[:3, 3] += T[:3, 2] * values.get(TOOL, 0.0)  # the tool, along the tip z axis
     return T
 
 
