@@ -421,6 +421,8 @@ def test_offsets_by_name_are_checked():
         robot.true_arm({'d2': 0.1})
     with pytest.raises(RobotError, match='7 offsets'):
         robot.true_arm([0.3])
+    with pytest.raises(RobotError, match='pass it as tool='):
+        robot.true_arm({'tool': 0.1})
     with pytest.raises(RobotError, match='models no tool'):
         load_robot('planar4').true_arm(None, 0.1)
 

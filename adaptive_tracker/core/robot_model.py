@@ -157,12 +157,14 @@ class Robot:
         """Return {offset name: signed value} from a mapping by name or a sequence in order."""
         names = self.offset_names
         if isinstance(values, Mapping):
-            unknown = sorted(set(values) - set(names) - {TOOL})
+            if TOOL in values:
+                raise RobotError(f'the tool is not an offset of {self.name}: pass it as tool=')
+            unknown = sorted(set(values) - set(names))
             if unknown:
                 raise RobotError(f'unknown offsets {unknown} for {self.name}; known: '
                                  f'{", ".join(names)}')
             out = dict(zip(names, self.offset_nominal))
-            out.update({k: float(v) for k, v in values.items() if k != TOOL})
+            out.update({k: float(v) for k, v in values.items()})
         else:
             values = list(values)
             if len(values) != len(names):
