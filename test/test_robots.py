@@ -450,3 +450,31 @@ def test_declared_known_offsets_are_held_at_nominal_by_the_law():
     assert a_hat[-1] != robot.nominal[-1]          # flange + tool is learnt
     with pytest.raises(RobotError, match="hold names unknown offsets \\['a9'\\]"):
         robot_from_dh(dict(spec, hold=['a9']))
+
+
+FLIP_URDF = """<robot name="flip">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="l3"/><link name="tip"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0.3 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="f1" type="fixed"><parent link="l2"/><child link="l3"/>
+    <origin xyz="0 0 0.2" rpy="3.141592653589793 0 0"/></joint>
+  <joint name="f2" type="fixed"><parent link="l3"/><child link="tip"/>
+    <origin xyz="0 0 0.05"/></joint>
+</robot>
+"""
+
+
+def test_opposite_columns_merge_with_their_signs_and_the_tool():
+    robot = robot_from_urdf(FLIP_URDF, 'base', 'tip')
+    assert robot.param_names == ('j1.z', 'j2.x', 'f1.z+f2.z+tool')
+    assert robot.nominal[-1] == pytest.approx(0.15, abs=1e-15)    # 0.2 up, 0.05 back down
+    assert robot.structure.unobservable == ('j1.z',)
+    assert _mujoco_check(FLIP_URDF, robot) < 1e-9
+    for q, _, _, _ in _random_states(robot, seed=8):
+        theta = robot.theta(None, 0.1)
+        assert np.abs(np.array(robot.arm.fk(q, theta))
+                      - robot.tip_frame(q, None, 0.1)[:3, 3]).max() < 1e-12

@@ -186,7 +186,7 @@ class Robot:
         values[TOOL] = float(tool)
         theta = []
         for p, members in enumerate(self._members):
-            signed = sum(values[o] for o, _ in members)
+            signed = sum(sign * values[o] for o, sign in members)
             # the chain's sign of this parameter is that of its nominal sum
             theta.append(signed * self._sign(p))
         return tuple(theta)
@@ -296,8 +296,8 @@ def compile_steps(name: str, steps: List[Step], n: int, m: int, tool: bool,
     """Compile steps to (SerialArm, names, nominal, members, structure), merging from Phi.
 
     1. Every named translation is a candidate parameter, in chain order.
-    2. Their Phi columns (unsigned directions) are compared at random q; equal ones are one
-       parameter (their signed sum), the tool joins the one along the tip frame's z axis.
+    2. Their Phi columns (directions) are compared at random q; equal or opposite ones are
+       one parameter (their signed sum), the tool joins the one along the tip z axis.
     3. Y_k and J columns that vanish give the unobservable parameters and idle joints.
     """
     offsets = [(st[3], st[2]) for st in steps if st[0] == 'translate']
@@ -320,34 +320,51 @@ def compile_steps(name: str, steps: List[Step], n: int, m: int, tool: bool,
     tip_dirs = None
     if tool:
         tip_dirs = np.array([_steps_frame(steps, q, {})[:m, tip_axis] for q in qs])
-    groups: List[List[int]] = []
+    # groups of (offset, +1 or -1): columns equal, or opposite (a length along -z of the same
+    # axis); a zero column (a length along z of a task_dim 2 arm) is never merged
+    groups: List[List[Tuple[int, float]]] = []
+
+    def relation(col_a, col_b) -> float:
+        if np.max(np.abs(col_a - col_b)) < STRUCTURE_TOL:
+            return 1.0
+        if np.max(np.abs(col_a + col_b)) < STRUCTURE_TOL:
+            return -1.0
+        return 0.0
     for p in range(len(offsets)):
+        if np.max(np.abs(cols[:, :, p])) < STRUCTURE_TOL:
+            groups.append([(p, 1.0)])
+            continue
         for g in groups:
-            if np.max(np.abs(cols[:, :, g[0]] - cols[:, :, p])) < STRUCTURE_TOL:
-                g.append(p)
+            sign = relation(cols[:, :, g[0][0]], cols[:, :, p])
+            if sign:
+                g.append((p, sign))
                 break
         else:
-            groups.append([p])
-    tool_group = None
+            groups.append([(p, 1.0)])
+    tool_group, tool_sign = None, 1.0
     if tool:
         for gi, g in enumerate(groups):
-            if np.max(np.abs(cols[:, :, g[0]] - tip_dirs)) < STRUCTURE_TOL:
-                tool_group = gi
+            sign = relation(cols[:, :, g[0][0]], tip_dirs)
+            if sign and np.max(np.abs(tip_dirs)) >= STRUCTURE_TOL:
+                tool_group, tool_sign = gi, sign
         if tool_group is None:
             raise RobotError(f'{name}: a tool along the tip z axis needs a nominally non-zero '
                              'length along that axis after the last joint to merge into '
                              '(none found); declare no tool (DH: tool: false; URDF: '
                              '<adaptive_tracker tool="false"/>)')
     # final chain: the first offset of a group carries the group's signed sum
-    first = {g[0]: gi for gi, g in enumerate(groups)}
+    first = {g[0][0]: gi for gi, g in enumerate(groups)}
     members, values, pnames, chain, k = [], [], [], [], 0
     for gi, g in enumerate(groups):
-        names = [offsets[p][0] for p in g] + ([TOOL] if gi == tool_group else [])
-        total = sum(offsets[p][1] for p in g)
+        mem = [(offsets[p][0], sign) for p, sign in g]
+        if gi == tool_group:
+            mem.append((TOOL, tool_sign))
+        names = [o for o, _ in mem]
+        total = sum(sign * offsets[p][1] for p, sign in g)
         if total == 0.0:
             raise RobotError(f'{name}: the offsets {", ".join(names)} share one column and '
                              'add up to zero: their sum cannot be estimated as a length')
-        members.append(tuple((o, 1.0) for o in names))
+        members.append(tuple(mem))
         values.append(total)
         pnames.append('+'.join(names))
     for st in steps:
