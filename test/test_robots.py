@@ -71,7 +71,7 @@ def test_shipped_robots_carry_the_vendor_facts():
     assert planar.arm.m == 2 and planar.nominal == (0.25, 0.25, 0.12, 0.18)
     assert np.array_equal(planar.arm.chain, PlanarArm(4).chain)
     assert np.array_equal(p.arm.chain, panda_dharm().chain)
-    assert load_robot().param_names == planar.param_names and load_robot().name == 'planar4'
+    assert load_robot() == planar and load_robot('panda') == p and p != load_robot('ur5')
 
 
 @pytest.mark.parametrize('name', SPATIAL)

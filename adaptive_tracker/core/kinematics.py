@@ -307,6 +307,14 @@ class SerialArm(ArmModel):
         self.n, self.m = n, m
         self.l = l  # noqa: E741
 
+    def __eq__(self, other):
+        return (type(other) is type(self) and (self.n, self.m, self.l) == (other.n, other.m,
+                                                                            other.l)
+                and np.array_equal(self.chain, other.chain))
+
+    def __hash__(self):
+        return hash((type(self).__name__, self.n, self.m, self.l, self.chain.tobytes()))
+
     def _q(self, q) -> np.ndarray:
         check_vector('q', q, self.n)
         return np.asarray(q, dtype=float)
