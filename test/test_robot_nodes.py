@@ -4,7 +4,10 @@ In-process nodes on a fresh Context each, and the installed executables as real 
 for the refusal at start-up (exit code 1, nothing published).
 """
 
+import select
+import signal
 import subprocess
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
@@ -195,3 +198,34 @@ def test_plant_reports_a_joint_near_its_position_limit(ctx, tmp_path):
         ex.shutdown()
         plant.destroy_node()
         listen.node.destroy_node()
+
+
+def test_the_controller_process_logs_the_structure_at_start_up(installed, tmp_path):  # noqa: F811
+    """The installed controller on a description file: the structure line, then SIGINT, 0."""
+    arm_file = tmp_path / 'xy_arm.yaml'
+    arm_file.write_text(XY_ARM)
+    args = _params(tmp_path, 'adaptive_tracker', [f'robot: {arm_file}', 'path_size: 0.1'])
+    proc = subprocess.Popen(demo.node_command('controller') + args, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    lines = []
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([proc.stdout], [], [], 1.0)
+            if ready:
+                line = proc.stdout.readline()
+                if not line:
+                    break
+                lines.append(line)
+                if 'structure:' in line:
+                    break
+        text = ''.join(lines)
+        assert 'robot xy_arm' in text and 'structure: unobservable (held at nominal): d1' in \
+            text, text
+        assert 'joint_names, a_nominal, q_ini from the robot description' in text, text
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30.0) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
