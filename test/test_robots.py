@@ -331,6 +331,7 @@ BAD_URDF = [
     ('<robo name="x"/>', None, None, 'root element must be <robot>'),
     ('', None, None, 'empty'),
     (_urdf(GOOD), 'nope', 'c', "unknown base_link 'nope'"),
+    (_urdf(GOOD, links=('a', 'b', 'c', 'loose')), None, 'c', 'roots a, loose'),
     (_urdf(GOOD), 'a', 'nope', "unknown tip_link 'nope'"),
     (_urdf(_j('j1', 'a', 'b') + _j('j2', 'a', 'c')), 'b', 'c', 'not below base_link'),
     (_urdf(_j('j1', 'a', 'b') + _j('j2', 'b', 'c') + _j('j3', 'a', 'c')), 'a', 'c',

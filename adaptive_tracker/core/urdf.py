@@ -175,6 +175,9 @@ def robot_from_urdf(xml: str, base_link: Optional[str] = None, tip_link: Optiona
     if not roots:
         raise RobotError(f'{source}: every link has a parent: the joints form a loop')
     if base_link in (None, ''):
+        if len(roots) > 1:
+            raise RobotError(f'{source}: base_link not given and the links form '
+                             f'{len(roots)} trees (roots {", ".join(roots)}): name one')
         base_link = roots[0]
     if base_link not in links:
         raise RobotError(f'{source}: unknown base_link {base_link!r}; links: '
