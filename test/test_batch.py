@@ -86,3 +86,41 @@ def test_batch_refuses_mismatched_shapes_and_unstable_gains():
         run_batch(np.ones((2, 4)), a_nominal=(0.3, 0.3, 0.3))
     with pytest.raises(LawError, match='unstable'):
         run_batch(np.ones((2, 4)), rate_hz=10.0, config=LawConfig.paper(k1=2000.0, k2=2000.0))
+
+
+def test_batch_with_a_nominal_per_run_equals_scalar_runs():
+    a_true = np.tile(params.PAPER_A_TRUE, (3, 1))
+    noms = draw_lengths(3, 0.15, seed=7, center=params.PAPER_A_NOMINAL)
+    res = run_batch(a_true, periods=0.3, record=True, a_nominal=noms)
+    for i, nom in enumerate(noms):
+        tr = run('circle', a_nominal=tuple(nom), periods=0.3)
+        np.testing.assert_allclose(res.trace['a_hat'][:, i], np.array(tr.a_hat), atol=1e-9)
+        np.testing.assert_allclose(res.trace['e'][:, i], np.array(tr.e), atol=1e-9)
+
+
+def test_batch_reports_command_change_and_joint_return_at_period_ends():
+    a_true = np.tile(params.PAPER_A_TRUE, (2, 1))
+    noms = draw_lengths(2, 0.1, seed=2, center=params.PAPER_A_NOMINAL)
+    res = run_batch(a_true, periods=2, record=True, smooth_start=True, a_nominal=noms)
+    u = res.trace['u']
+    steps = np.abs(np.diff(np.concatenate([np.zeros((1, *u.shape[1:])), u]), axis=0))
+    np.testing.assert_allclose(res.max_du, steps.max(axis=(0, 2)), rtol=1e-12)
+    ends = [np.argmax(res.s >= k * np.pi - 1e-9) for k in (1, 2)]
+    q0 = np.array(params.PAPER_Q_INI)
+    want = np.max([np.linalg.norm(res.trace['q'][k] - q0, axis=1) for k in ends], axis=0)
+    np.testing.assert_allclose(res.q_return, want, rtol=1e-12)
+    assert (res.q_return > 0).all() and (res.q_return < 5e-3).all()   # Eq. (27) at work
+
+
+def test_batch_measurement_noise_is_seeded_and_errors_stay_true():
+    a_true = np.tile(params.PAPER_A_TRUE, (4, 1))      # the model is exact: only noise is left
+    kw = dict(periods=0.5, a_nominal=params.PAPER_A_TRUE)
+    quiet = run_batch(a_true, **kw)
+    a = run_batch(a_true, noise_x_std=1e-4, noise_q_std=1e-4, seed=1, **kw)
+    b = run_batch(a_true, noise_x_std=1e-4, noise_q_std=1e-4, seed=1, **kw)
+    c = run_batch(a_true, noise_x_std=1e-4, noise_q_std=1e-4, seed=2, **kw)
+    np.testing.assert_array_equal(a.max_e_after, b.max_e_after)
+    assert not np.array_equal(a.max_e_after, c.max_e_after)
+    assert (a.max_e_after > quiet.max_e_after).all()     # noise costs accuracy, is not hidden
+    with pytest.raises(LawError, match='noise'):
+        run_batch(a_true, noise_x_std=-1.0)

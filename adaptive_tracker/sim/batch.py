@@ -70,6 +70,8 @@ class BatchResult:
     a_err: np.ndarray        # (N,) |a_hat - a_true| at the end
     q_end: np.ndarray        # (N, n) joints at the last tick
     max_qdot: np.ndarray     # (N,) largest |command|
+    max_du: np.ndarray       # (N,) largest change of a command entry from one tick to the next
+    q_return: np.ndarray     # (N,) largest ||q(kT) - q_ini|| over the period ends k = 1, 2, ...
     n_saturated: np.ndarray  # (N,) ticks with a saturated command
     finite: np.ndarray       # (N,) bool: the run never produced a non-finite value
     settle: float
@@ -101,20 +103,30 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
               a_nominal: Sequence[float] = params.PAPER_A_NOMINAL,
               q_ini: Sequence[float] = params.PAPER_Q_INI, settle: Optional[float] = None,
               record: bool = False, path=None,
-              progress: Optional[Callable[[float], None]] = None) -> BatchResult:
+              progress: Optional[Callable[[float], None]] = None,
+              noise_x_std: float = 0.0, noise_q_std: float = 0.0,
+              seed: int = 0) -> BatchResult:
     """Simulate one closed loop per row of ``a_true`` (N x l) until path time ``periods`` T.
 
     Arguments mean what they mean for :func:`adaptive_tracker.sim.simulate.run`; ``settle``
     (s of path time, default: one period, or half of it for a one-period run) is where
     ``max_e_after`` starts; ``record`` keeps the per-tick traces (memory K x N x n);
     ``progress`` is called with the fraction of the path time done, every 100 ticks.
+    ``a_nominal`` is one vector for every run or one row per run (N x l): the controller's
+    nominal lengths, its start value of a_hat and the centre of its estimate box.
+    ``noise_x_std`` / ``noise_q_std`` (m, rad) add white Gaussian noise, drawn with ``seed``,
+    to the measured position and joints the law sees (the error metrics stay true errors).
     """
     a_true = np.atleast_2d(np.asarray(a_true, dtype=float))
     n_runs, n = a_true.shape
     a_nom = np.asarray(a_nominal, dtype=float)
     q0 = np.asarray(q_ini, dtype=float)
-    if a_nom.shape != (n,) or q0.shape != (n,):
-        raise LawError(f'a_nominal and q_ini must have {n} entries like a_true rows')
+    if a_nom.shape not in ((n,), (n_runs, n)) or q0.shape != (n,):
+        raise LawError(f'a_nominal (one vector or one row per run) and q_ini must have {n} '
+                       'entries like a_true rows')
+    if not (noise_x_std >= 0.0 and noise_q_std >= 0.0):
+        raise LawError('noise_x_std and noise_q_std must be >= 0')
+    rng = np.random.default_rng(seed)
     path = path or make_path(path_name)
     cfg = config or LawConfig.paper()
     c = LawConfig(**{**cfg.__dict__, 'adaptation': adapt, 'repeatability': repeat,
@@ -142,13 +154,16 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
 
     q = np.tile(q0, (n_runs, 1))
     u = np.zeros((n_runs, n))
-    a_hat = np.tile(a_nom, (n_runs, 1))
+    a_hat = np.broadcast_to(a_nom, (n_runs, n)).copy()
     t, t_prev = 0.0, 0.0
     ts, taus = [], []
     max_e = np.zeros(n_runs)
     max_e_after = np.zeros(n_runs)
     sum_e2 = np.zeros(n_runs)
     max_qdot = np.zeros(n_runs)
+    max_du = np.zeros(n_runs)
+    q_return = np.zeros(n_runs)
+    next_end = period                            # path time of the next period end
     n_sat = np.zeros(n_runs, dtype=int)
     finite = np.ones(n_runs, dtype=bool)
     rec = {k: [] for k in ('e', 'q', 'u', 'a_hat', 'dx_hat', 'V', 'K')} if record else None
@@ -156,10 +171,17 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
     phi0 = phi1 = e_prev = None                  # Phi(q) and e of the previous tick
     with np.errstate(all='ignore'):
         while True:
-            cos, sin = _fk_parts(q)
-            x = np.stack([np.einsum('ij,ij->i', a_true, cos),
-                          np.einsum('ij,ij->i', a_true, sin)], axis=1)
+            cq, sq = _fk_parts(q)
+            x_true = np.stack([np.einsum('ij,ij->i', a_true, cq),
+                               np.einsum('ij,ij->i', a_true, sq)], axis=1)
             tau, xd, vd = reference(t)
+            e_true = x_true - xd
+            if noise_q_std > 0.0 or noise_x_std > 0.0:
+                q_meas = q + noise_q_std * rng.standard_normal(q.shape)
+                cos, sin = _fk_parts(q_meas)
+                x = x_true + noise_x_std * rng.standard_normal(x_true.shape)
+            else:
+                q_meas, cos, sin, x = q, cq, sq, x_true
             e = x - xd
             if first:                              # prime: filters at zero output
                 Z0, Z1 = cos.copy(), sin.copy()
@@ -192,7 +214,7 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
             # command for [t, t + h]: Eqs. (26a)-(26c)
             tau_next, xd_next, _ = reference(t + h)
             v = (xd_next - xd + i21 * e + i22 * dx_hat) / h
-            q_mid = q + 0.5 * h * u
+            q_mid = q_meas + 0.5 * h * u
             cm, sm = _fk_parts(q_mid)
             J0, J1 = _suffix(-a_hat * sm), _suffix(a_hat * cm)
             K = repeat_weight(0.5 * (tau + tau_next), period, c.k_max) if repeat else 0.0
@@ -213,13 +235,17 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
             sat = peak > vmax
             u_new = np.where(sat[:, None], u_new * (vmax / peak)[:, None], u_new)
             n_sat += sat
-            # metrics (true error; no measurement faults here)
-            en = np.hypot(e[:, 0], e[:, 1])
+            # metrics: true error
+            en = np.hypot(e_true[:, 0], e_true[:, 1])
             np.maximum(max_e, en, out=max_e)
             if tau >= settle - 1e-9:
                 np.maximum(max_e_after, en, out=max_e_after)
             sum_e2 += en * en
             np.maximum(max_qdot, np.abs(u_new).max(axis=1), out=max_qdot)
+            np.maximum(max_du, np.abs(u_new - u).max(axis=1), out=max_du)
+            if tau >= next_end - 1e-9:
+                np.maximum(q_return, np.linalg.norm(q - q0, axis=1), out=q_return)
+                next_end += period
             finite &= np.isfinite(u_new).all(axis=1) & np.isfinite(a_hat).all(axis=1)
             ts.append(t)
             taus.append(tau)
@@ -244,7 +270,8 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
         t=np.array(ts), s=np.array(taus), max_e=max_e, max_e_after=max_e_after,
         rms_e=np.sqrt(sum_e2 / len(ts)), a_hat=a_hat,
         a_err=np.linalg.norm(a_hat - a_true, axis=1), q_end=q, max_qdot=max_qdot,
-        n_saturated=n_sat, finite=finite, settle=settle, trace=trace)
+        max_du=max_du, q_return=q_return, n_saturated=n_sat, finite=finite, settle=settle,
+        trace=trace)
 
 
 def draw_lengths(n_runs: int, spread: float = 0.1, seed: int = 0,
