@@ -51,6 +51,7 @@ NAMES = tuple(name for name, _, _ in SPACE)
 LHS_SHARE = 0.6            # of the budget; the rest refines the best feasible point
 STEP0, STEP_MIN = 0.5, 0.05    # pattern-search step in log(value): start, stop
 ROBOTS = ('planar4',)      # the batch simulator is planar; spatial arms: issue 9's batch
+LOG_EVERY = 10             # without a terminal: a progress line every this many candidates
 
 
 class TuneError(ValueError):
@@ -412,9 +413,13 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
 
     def shown(cand: Candidate, k: int) -> None:
-        bar.step(f'best p95 after T {study_best[0]:.4f} mm' if study_best else '')
         if cand.feasible and (not study_best or cand.error * 1e3 < study_best[0]):
             study_best[:] = [cand.error * 1e3]
+        what = f'best p95 after T {study_best[0]:.4f} mm' if study_best else 'none feasible'
+        bar.step(what)
+        if not bar.enabled and (k % LOG_EVERY == 0 or k == args.budget):
+            print(f'tune: {k}/{args.budget} candidates, {time.perf_counter() - t0:.0f} s, '
+                  f'{what}', file=sys.stderr, flush=True)
 
     study_best: List[float] = []
     try:

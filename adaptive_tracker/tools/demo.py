@@ -226,7 +226,8 @@ class LoopError(RuntimeError):
 
 def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
                procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0,
-               plant_args: Sequence[str] = (), namespace: str = ''):
+               plant_args: Sequence[str] = (), namespace: str = '',
+               controller_args: Sequence[str] = ()):
     """Start controller (disabled) and plant; return once ``rec`` receives all their topics.
 
     The controller is disabled through ``~/enable`` before the plant exists, so the arm
@@ -236,7 +237,8 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
     plant's command line (e.g. ``-p exclusive_commands:=false``). ``namespace`` (e.g.
     ``/freeze_123``) runs both nodes in it, with a copy of ``params_file`` keyed by their
     full names in ``log_dir``: another loop that shares the ROS domain cannot cross-talk
-    (``rec`` must be in the namespace too). Raises LoopError.
+    (``rec`` must be in the namespace too). ``controller_args`` go to the controller's
+    (e.g. ``--params-file tuned.yaml``). Raises LoopError.
     """
     extra: Sequence[str] = ()
     if namespace:
@@ -246,7 +248,8 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
             text = text.replace(f'\n{node}:', f'\n{namespace}/{node}:')
         params_file = log_dir / params_file.name
         params_file.write_text(text)
-    procs.append(start_node('controller', params_file, domain, log_dir, extra))
+    procs.append(start_node('controller', params_file, domain, log_dir,
+                            (*extra, *controller_args)))
     if not rec.call_enable(False, timeout_s, node_name=f'{namespace}/adaptive_tracker'):
         raise LoopError(f'the controller did not offer ~/enable within {timeout_s:g} s')
     procs.append(start_node('plant', params_file, domain, log_dir, (*extra, *plant_args)))
@@ -260,10 +263,14 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
 
 
 def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_s: float,
-             out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None) -> int:
+             out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None,
+             overlay: Optional[Path] = None) -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
     ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
+    ``overlay`` is a parameter file the controller loads after the config (e.g. the gains
+    written by ``python -m adaptive_tracker.sim.tune``); the offline column uses the
+    parameters read back from the running controller, so it runs the same gains.
     ``exclusive``: refuse a domain that other nodes use (tests share their session's).
     """
     from adaptive_tracker.core.paths import make_path
@@ -274,7 +281,7 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     params_file = find_params_file(CONFIGS[path_name])
     say(f'demo: {path_name}, {periods} periods; ROS_DOMAIN_ID={domain}, '
         f'RMW {os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp (default)")}')
-    say(f'demo: parameters {params_file}')
+    say(f'demo: parameters {params_file}' + (f', controller overlay {overlay}' if overlay else ''))
     say(f'demo: node commands: {" ".join(node_command("plant"))}, '
         f'{" ".join(node_command("controller"))}; output in {log_dir}')
     rec = Recorder.standalone(domain)
@@ -301,7 +308,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 say('demo: the recorder did not come up')
                 return 1
         try:
-            start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive)
+            start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive,
+                       controller_args=('--params-file', str(overlay)) if overlay else ())
         except LoopError as err:
             for p in procs:
                 say(f'--- {p.name} output (exit {p.popen.poll()}) ---\n{p.tail()}')
@@ -408,15 +416,21 @@ def main(argv=None) -> int:
                     help='node logs and the figure (default: runs/<path>-<date>-<time>)')
     ap.add_argument('--record', type=Path, metavar='DIR',
                     help='record the loop to DIR/<path>_<date>-<time>.mcap (recorder node)')
+    ap.add_argument('--params', type=Path, metavar='FILE',
+                    help='parameter file loaded by the controller after the config, e.g. '
+                         'runs/tune/tuned.yaml from python -m adaptive_tracker.sim.tune')
     args = ap.parse_args(argv)
     if args.periods < 1:
         ap.error('--periods must be >= 1')
+    if args.params is not None and not args.params.is_file():
+        ap.error(f'--params {args.params}: no such file')
     domain = pick_domain() if args.domain is None else args.domain
     out = args.out or Path('runs') / f'{args.path}-{time.strftime("%Y%m%d-%H%M%S")}'
     out.mkdir(parents=True, exist_ok=True)
     try:
         return run_demo(args.path, args.periods, domain, out, args.deadline,
-                        record_dir=args.record)
+                        record_dir=args.record,
+                        overlay=args.params.resolve() if args.params else None)
     except KeyboardInterrupt:
         print('demo: interrupted; nodes stopped', file=sys.stderr)
         return 130
