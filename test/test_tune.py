@@ -88,7 +88,7 @@ def test_tuned_yaml_loads_and_every_value_passes_the_parameter_table():
     study = tune.search(TINY, 3)
     doc = yaml.safe_load(tune.to_yaml(study.best, TINY))
     values = doc['adaptive_tracker']['ros__parameters']
-    assert set(values) == set(tune.NAMES)
+    assert set(values) == {*tune.NAMES, 'rate_hz'} and values['rate_hz'] == TINY.rate_hz
     for name, value in values.items():
         assert isinstance(value, float)
         assert params.spec(params.CONTROLLER_PARAMS, name).check(value) is None
@@ -100,6 +100,7 @@ def test_command_line_writes_the_recommendation(tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == 0, out
     assert 'recommended' in out and 'Pareto front' in out
+    assert out.count(' x 0.5 = ') == len(tune.NAMES) and 'what each gain trades' in out
     assert (tmp_path / 'tuned.yaml').is_file() and (tmp_path / 'candidates.csv').is_file()
     rows = (tmp_path / 'candidates.csv').read_text().splitlines()
     assert len(rows) == 4 and rows[0].startswith('k1,k2,k3')

@@ -273,7 +273,8 @@ def to_yaml(cand: Candidate, sc: Scenario) -> str:
              f'lengths within +-{sc.spread:.0%}, seed {sc.seed};',
              f'#   p95 max |e| after T {cand.error * 1e3:.4g} mm, peak joint speed '
              f'{cand.peak_qdot:.3g} rad/s, stable down to {cand.lowest_rate:.4g} Hz.',
-             'adaptive_tracker:', '  ros__parameters:']
+             'adaptive_tracker:', '  ros__parameters:',
+             f'    rate_hz: {float(sc.rate_hz)!r}        # the rate these gains were chosen for']
     for name in NAMES:
         lines.append(f'    {name}: {float(cand.gains[name])!r}')
     return '\n'.join(lines) + '\n'
@@ -363,6 +364,22 @@ def recommend(study: Study, sc: Scenario) -> Optional[Candidate]:
     return None
 
 
+def sensitivity(cand: Candidate, sc: Scenario, factors=(0.5, 2.0)) -> List[str]:
+    """Return what each gain trades: the candidate with one gain scaled by each factor."""
+    nominals = sc.nominals()
+    lines = [f'{"gain":>22} {"e>T mm":>9} {"peak mm":>8} {"qd max":>7} {"f_min Hz":>9}'
+             f' {"a_err mm":>9}  feasible']
+    for name in NAMES:
+        for f in factors:
+            g = dict(cand.gains, **{name: cand.gains[name] * f})
+            c = evaluate(g, sc, nominals)
+            label = f'{name} x {f:g} = {g[name]:.4g}'
+            lines.append(f'{label:>22} {c.error * 1e3:9.4f} {c.peak_error * 1e3:8.3f} '
+                         f'{c.peak_qdot:7.3f} {c.lowest_rate:9.4g} {c.a_error * 1e3:9.4f}  '
+                         + ('yes' if c.feasible else 'no: ' + '; '.join(c.why)))
+    return lines
+
+
 def main(argv=None) -> int:
     """Command line: run the study, print the fronts, write tuned.yaml (see module docstring)."""
     ap = argparse.ArgumentParser(prog='tune', description=__doc__.split('\n')[0])
@@ -384,6 +401,8 @@ def main(argv=None) -> int:
     ap.add_argument('--noise-x', type=float, default=0.0, help='position noise std, m')
     ap.add_argument('--noise-q', type=float, default=0.0, help='joint noise std, rad')
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--no-sensitivity', dest='sensitivity', action='store_false',
+                    help='skip the one-gain-at-a-time table around the recommendation')
     ap.add_argument('--out', type=Path, default=Path('runs/tune'),
                     help='folder for tuned.yaml, candidates.csv, pareto.png')
     args = ap.parse_args(argv)
@@ -455,6 +474,11 @@ def main(argv=None) -> int:
     paper = study.candidates[0]
     if paper.per_path:
         print(f'  paper gains for comparison: p95 max |e| after T {paper.error * 1e3:.4f} mm')
+    if args.sensitivity:
+        print(f'\nwhat each gain trades (one at a time around the recommendation, '
+              f'{sc.rate_hz:g} Hz):')
+        for line in sensitivity(best, sc):
+            print(line)
     (args.out / 'tuned.yaml').write_text(to_yaml(best, sc))
     why = write_plot(study, best, sc, args.out / 'pareto.png')
     print(f'\nwrote {args.out / "tuned.yaml"}, {args.out / "candidates.csv"}'
