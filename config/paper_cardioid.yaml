@@ -11,6 +11,8 @@ adaptive_tracker:
     path_center: [0.6, 0.2]
     path_size: 0.1
     path_omega: 2.0
+    path_plane_rpy: [0.0, 0.0, 0.0]
+    path_start: center
     frame_id: base_link
     command_claim_wait: 4.0
     lock_parameters: false

@@ -14,6 +14,8 @@ adaptive_tracker:
     path_center: [0.4, 0.3]
     path_size: 0.2
     path_omega: 2.0
+    path_plane_rpy: [0.0, 0.0, 0.0]
+    path_start: center
     frame_id: base_link
     command_claim_wait: 4.0
     lock_parameters: false

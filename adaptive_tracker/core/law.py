@@ -551,6 +551,10 @@ class AdaptiveLaw:
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
             raise LawError(f'rate_hz must be a finite number > 0, got {rate_hz!r}')
         self.model, self.path = model, path
+        # path_start 'current': each fresh start (first step, reset) anchors the path at the
+        # arm's position (Path.anchor); a resume after hold() keeps the anchored path.
+        self._template = path
+        self._floating = getattr(path, 'start', 'center') == 'current'
         self.a_nominal = tuple(float(v) for v in a_nominal)
         self.q_ini = tuple(float(v) for v in q_ini)
         self.rate_hz = float(rate_hz)
@@ -685,16 +689,19 @@ class AdaptiveLaw:
         """Gather the path's values and the error model's for ``_tick``; store; report."""
         clock = self._path_clock
         if prime:
-            if self._resume:     # the path point nearest where the arm is now
-                x = np.array(x_m, dtype=float)
+            if self._resume or self._floating:
+                x = np.array(x_m, dtype=float)    # the arm's position now
                 if t_m < t:
                     phi_m = np.empty_like(self._phi_low)
                     q_m_arr = np.array(q_m, dtype=float)
                     chain_param_matrix(self.model.chain, q_m_arr, phi_m)
                     _moved(self.model.chain, self._a_hat, np.array(q, dtype=float), q_m_arr,
                            np.array(x_m, dtype=float), phi_m, x)
+            if self._resume:     # the path point nearest where the arm is now
                 self._tau = self.path.nearest(x.tolist(), self._tau)
                 self._resume = False
+            elif self._floating:    # path_start: current, a fresh start: the path begins here
+                self.path = clock.path = self._template.anchor(x.tolist())
             clock.restart(t, self._tau)
             tau, x_d, xdot_d, _ = clock.evaluate(t)
             self._u[:] = qdot

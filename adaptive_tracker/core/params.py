@@ -96,13 +96,22 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'm', 1e-3, 10.0, read_only=True),
     P('q_ini', PAPER_Q_INI, 'Home pose q_ini the repeatability term returns to (Eq. 23)',
       'rad', -2 * math.pi, 2 * math.pi, read_only=True),
-    P('path', 'circle', 'Reference path', choices=('circle', 'cardioid'), read_only=True),
-    P('path_center', (0.4, 0.3), 'Path centre offset (circle: centre; cardioid: offset)',
-      'm', -10.0, 10.0, read_only=True),
-    P('path_size', 0.2, 'Circle radius; cardioid scale (0.1 in the paper)', 'm', 1e-4, 10.0,
-      read_only=True),
+    P('path', 'circle', 'Reference path, in the plane of path_plane_rpy',
+      choices=('circle', 'cardioid', 'figure_eight'), read_only=True),
+    P('path_center', (0.4, 0.3), 'Path centre offset (circle: centre; cardioid: offset; '
+      'figure_eight: crossing point), one entry per task coordinate (2 planar, 3 spatial); '
+      'unused with path_start current', 'm', -10.0, 10.0, read_only=True),
+    P('path_size', 0.2, 'Circle radius; cardioid scale (0.1 in the paper); figure_eight '
+      'half width', 'm', 1e-4, 10.0, read_only=True),
     P('path_omega', 2.0, 'Angular rate of the path; period T = 2*pi/path_omega', 'rad/s',
       1e-3, 100.0, read_only=True),
+    P('path_plane_rpy', (0.0, 0.0, 0.0), 'Plane of the path: the x-y plane turned by roll '
+      'about x, then pitch about y, then yaw about z (fixed axes, URDF rpy); in-plane axes '
+      'u1, u2 are its turned x and y. Planar arm: roll = pitch = 0', 'rad', -2 * math.pi,
+      2 * math.pi, read_only=True),
+    P('path_start', 'center', 'center: the path is placed by path_center (the paper); '
+      'current: it begins where the arm is when tracking starts (circle centre x0 - R u1)',
+      choices=('center', 'current'), read_only=True),
     P('frame_id', 'base_link', 'Frame expected on ee_pose and stamped on outputs',
       read_only=True),
     P('command_claim_wait', 4.0, 'Watch period after start-up: another publisher on '

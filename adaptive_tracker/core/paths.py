@@ -6,7 +6,7 @@ the batch simulator all take tau(t) from ``PathClock``.
 """
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Sequence, Tuple
 
@@ -39,6 +39,13 @@ class Path(ABC):
     def evaluate(self, tau: float) -> Tuple[Vec, Vec, Vec]:
         """Return p(tau), dp/dtau, d2p/dtau2."""
 
+    def anchor(self, x0: Sequence[float]) -> 'Path':
+        """Return the path to follow when the arm starts at ``x0``.
+
+        Itself, unless its start is the arm's current position (:attr:`PlanePath.start`).
+        """
+        return self
+
     def nearest(self, x: Sequence[float], tau0: float) -> float:
         """Return tau near tau0 (see NEAREST_FROM, NEAREST_TO) minimising |p(tau) - x|.
 
@@ -59,56 +66,142 @@ class Path(ABC):
         return tau
 
 
-@dataclass(frozen=True)
-class PlanarPath(Path):
-    """The paper's periodic planar paths of path time tau, with period T = 2 pi / omega.
+#: The shapes of :class:`PlanePath`, and where a path may be anchored.
+PATH_SHAPES = ('circle', 'cardioid', 'figure_eight')
+PATH_STARTS = ('center', 'current')
 
-    ``circle``:   p = c + R (cos w tau, sin w tau)              (Sec. 4.2: c = (0.4, 0.3), R = 0.2)
-    ``cardioid``: p = c + R (2 sin w tau - sin 2 w tau, 2 cos w tau - cos 2 w tau)
-                                                                (Sec. 4.4: c = (0.6, 0.2), R = 0.1)
-    with w = omega = 2 rad/s in the paper, so T = pi s.
+
+def plane_axes(rpy: Sequence[float], m: int = 3) -> Tuple[Vec, Vec]:
+    """Return the in-plane unit vectors (u1, u2) of the x-y plane turned by ``rpy``.
+
+    ``rpy`` = (roll, pitch, yaw) in rad, the URDF/ROS convention: R = Rz(yaw) Ry(pitch)
+    Rx(roll), i.e. the plane is turned by roll about the fixed x axis, then by pitch about
+    the fixed y axis, then by yaw about the fixed z axis; u1 = R e_x, u2 = R e_y.  The
+    scenario's plane (30 deg about x, then 20 deg about z) is rpy = (pi/6, 0, pi/9).
+    For a planar arm (``m`` = 2) only yaw can keep the plane: roll and pitch must be 0, and
+    u1, u2 are (cos yaw, sin yaw), (-sin yaw, cos yaw).
+    """
+    if len(rpy) != 3 or not all(math.isfinite(v) for v in rpy):
+        raise PathError(f'path_plane_rpy must be 3 finite angles (roll, pitch, yaw), got '
+                        f'{list(rpy)}')
+    r, p, y = (float(v) for v in rpy)
+    cy, sy = math.cos(y), math.sin(y)
+    if m == 2:
+        if r != 0.0 or p != 0.0:
+            raise PathError("a planar arm's path stays in the x-y plane: path_plane_rpy must "
+                            f'be (0, 0, yaw), got {[r, p, y]}')
+        return (cy, sy), (-sy, cy)
+    if m != 3:
+        raise PathError(f'a path lies in a task space of 2 or 3 coordinates, not {m}')
+    cr, sr, cp, sp = math.cos(r), math.sin(r), math.cos(p), math.sin(p)
+    return ((cy * cp, sy * cp, -sp),
+            (cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr))
+
+
+@dataclass(frozen=True)
+class PlanePath(Path):
+    """The periodic paths of path time tau in a plane, with period T = 2 pi / omega.
+
+    p = c + a(tau) u1 + b(tau) u2, (u1, u2) = :func:`plane_axes` (``rpy``), c = ``center``
+    (2 entries for a planar arm, 3 for a spatial one), w = omega, R = ``size``:
+
+    ``circle``:       (a, b) = R (cos w tau, sin w tau)          (Sec. 4.2: c = (0.4, 0.3),
+                                                                  R = 0.2)
+    ``cardioid``:     (a, b) = R (2 sin w tau - sin 2 w tau, 2 cos w tau - cos 2 w tau)
+                                                                 (Sec. 4.4: c = (0.6, 0.2),
+                                                                  R = 0.1)
+    ``figure_eight``: (a, b) = R (sin w tau, sin(2 w tau) / 2)   (Gerono's lemniscate)
+
+    with w = omega = 2 rad/s in the paper, so T = pi s.  rpy = 0 gives the paper's x-y
+    paths exactly.  ``start='current'``: the path begins where the arm is when the law
+    starts (``anchor``); ``center`` is then a placeholder until then.
     """
 
     name: str
     center: Vec
     size: float
     omega: float
+    rpy: Vec = (0.0, 0.0, 0.0)
+    start: str = 'center'
 
     def __post_init__(self):
-        if self.name not in ('circle', 'cardioid'):
-            raise PathError(f'unknown path {self.name!r}; known: circle, cardioid')
+        if self.name not in PATH_SHAPES:
+            raise PathError(f'unknown path {self.name!r}; known: {", ".join(PATH_SHAPES)}')
+        if self.start not in PATH_STARTS:
+            raise PathError(f'path_start must be one of {", ".join(PATH_STARTS)}, got '
+                            f'{self.start!r}')
         vals = (*self.center, self.size, self.omega)
-        if len(self.center) != 2 or not all(math.isfinite(v) for v in vals):
-            raise PathError(f'path constants must be finite, centre of 2: {vals}')
+        if len(self.center) not in (2, 3) or not all(math.isfinite(v) for v in vals):
+            raise PathError(f'path constants must be finite, centre of 2 or 3: {vals}')
         if self.size <= 0 or self.omega <= 0:
             raise PathError(f'path size and omega must be > 0, got {self.size}, {self.omega}')
+        u1, u2 = plane_axes(self.rpy, len(self.center))
+        object.__setattr__(self, '_u', (u1, u2))
 
     @property
     def period(self) -> float:
         """Return T, the period of the cyclic motion (Eq. 27)."""
         return 2.0 * math.pi / self.omega
 
+    @property
+    def axes(self) -> Tuple[Vec, Vec]:
+        """Return the in-plane unit vectors (u1, u2)."""
+        return self._u
+
+    def _shape(self, tau: float) -> Tuple[float, float]:
+        w, r = self.omega, self.size
+        if self.name == 'circle':
+            return r * math.cos(w * tau), r * math.sin(w * tau)
+        if self.name == 'cardioid':
+            return (r * (2 * math.sin(w * tau) - math.sin(2 * w * tau)),
+                    r * (2 * math.cos(w * tau) - math.cos(2 * w * tau)))
+        return r * math.sin(w * tau), 0.5 * r * math.sin(2 * w * tau)
+
     def position(self, tau: float) -> Vec:
         """Return p(tau) alone."""
-        w, r = self.omega, self.size
-        cx, cy = self.center
-        if self.name == 'circle':
-            return cx + r * math.cos(w * tau), cy + r * math.sin(w * tau)
-        return (cx + r * (2 * math.sin(w * tau) - math.sin(2 * w * tau)),
-                cy + r * (2 * math.cos(w * tau) - math.cos(2 * w * tau)))
+        a, b = self._shape(tau)
+        u1, u2 = self._u
+        return tuple(c + a * e1 + b * e2 for c, e1, e2 in zip(self.center, u1, u2))
 
     def evaluate(self, tau: float) -> Tuple[Vec, Vec, Vec]:
         """Return p(tau), dp/dtau, d2p/dtau2."""
         w, r = self.omega, self.size
         c1, s1 = math.cos(w * tau), math.sin(w * tau)
-        cx, cy = self.center
-        if self.name == 'circle':
-            return ((cx + r * c1, cy + r * s1), (-r * w * s1, r * w * c1),
-                    (-r * w * w * c1, -r * w * w * s1))
         c2, s2 = math.cos(2 * w * tau), math.sin(2 * w * tau)
-        return ((cx + r * (2 * s1 - s2), cy + r * (2 * c1 - c2)),
-                (r * w * (2 * c1 - 2 * c2), r * w * (-2 * s1 + 2 * s2)),
-                (r * w * w * (-2 * s1 + 4 * s2), r * w * w * (-2 * c1 + 4 * c2)))
+        if self.name == 'circle':
+            ab = ((r * c1, r * s1), (-r * w * s1, r * w * c1),
+                  (-r * w * w * c1, -r * w * w * s1))
+        elif self.name == 'cardioid':
+            ab = ((r * (2 * s1 - s2), r * (2 * c1 - c2)),
+                  (r * w * (2 * c1 - 2 * c2), r * w * (-2 * s1 + 2 * s2)),
+                  (r * w * w * (-2 * s1 + 4 * s2), r * w * w * (-2 * c1 + 4 * c2)))
+        else:
+            ab = ((r * s1, 0.5 * r * s2), (r * w * c1, r * w * c2),
+                  (-r * w * w * s1, -2 * r * w * w * s2))
+        u1, u2 = self._u
+        zero = (0.0,) * len(self.center)
+        return tuple(tuple(c + a * e1 + b * e2 for c, e1, e2 in zip(base, u1, u2))
+                     for base, (a, b) in zip((self.center, zero, zero), ab))
+
+    def anchor(self, x0: Sequence[float]) -> 'PlanePath':
+        """Return this path begun at ``x0`` if its start is ``current``, else itself.
+
+        The anchored path has p(0) = x0: centre x0 - (a(0) u1 + b(0) u2) (the circle:
+        x0 - R u1; the figure eight: x0).
+        """
+        if self.start != 'current':
+            return self
+        if len(x0) != len(self.center) or not all(math.isfinite(v) for v in x0):
+            raise PathError(f'the start position must be {len(self.center)} finite numbers, '
+                            f'got {list(x0)}')
+        a, b = self._shape(0.0)
+        u1, u2 = self._u
+        center = tuple(float(x) - (a * e1 + b * e2) for x, e1, e2 in zip(x0, u1, u2))
+        return replace(self, center=center, start='center')
+
+
+#: The paper's planar path classes were one; the name stays for callers.
+PlanarPath = PlanePath
 
 
 @dataclass(frozen=True)
@@ -163,16 +256,39 @@ PAPER_PATHS = {
     'circle': dict(center=(0.4, 0.3), size=0.2, omega=2.0),
     'cardioid': dict(center=(0.6, 0.2), size=0.1, omega=2.0),
 }
+PATH_DEFAULTS = {**PAPER_PATHS, 'figure_eight': dict(center=(0.4, 0.3), size=0.12, omega=1.0)}
 
 
-def make_path(name: str, center=None, size=None, omega=None) -> PlanarPath:
-    """Return the named paper path; constants not given take the paper's values."""
-    if name not in PAPER_PATHS:
-        raise PathError(f'unknown path {name!r}; known: {", ".join(PAPER_PATHS)}')
-    d = PAPER_PATHS[name]
-    return PlanarPath(name, tuple(d['center'] if center is None else center),
-                      float(d['size'] if size is None else size),
-                      float(d['omega'] if omega is None else omega))
+def make_path(name: str, center=None, size=None, omega=None, rpy=None,
+              start: str = 'center') -> PlanePath:
+    """Return the named path; constants not given take the paper's values.
+
+    The figure eight is not in the paper: its defaults are the scenario's (R = 0.12 m,
+    omega = 1 rad/s, T = 2 pi s, centre that of the circle).
+    """
+    if name not in PATH_DEFAULTS:
+        raise PathError(f'unknown path {name!r}; known: {", ".join(PATH_DEFAULTS)}')
+    d = PATH_DEFAULTS[name]
+    return PlanePath(name, tuple(float(v) for v in (d['center'] if center is None else center)),
+                     float(d['size'] if size is None else size),
+                     float(d['omega'] if omega is None else omega),
+                     tuple(float(v) for v in ((0.0, 0.0, 0.0) if rpy is None else rpy)),
+                     start)
+
+
+def path_from_params(values, m: int) -> PlanePath:
+    """Return the path of a controller's parameters (``path``, ``path_center``, ...).
+
+    ``m`` is the arm's task dimension: ``path_center`` must have m entries.
+    """
+    center = tuple(values['path_center'])
+    if len(center) != m:
+        raise PathError(f'path_center must have {m} entries for this arm (m = {m}), got '
+                        f'{len(center)}')
+    return make_path(values['path'], center=center, size=values['path_size'],
+                     omega=values['path_omega'],
+                     rpy=tuple(values.get('path_plane_rpy', (0.0, 0.0, 0.0))),
+                     start=values.get('path_start', 'center'))
 
 
 class PathClock:

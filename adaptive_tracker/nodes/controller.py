@@ -65,7 +65,7 @@ from adaptive_tracker.core.command_gate import Claim
 from adaptive_tracker.core.kinematics import ModelError, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
-from adaptive_tracker.core.paths import make_path, PathError
+from adaptive_tracker.core.paths import path_from_params, PathError
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.nodes import markers
 from adaptive_tracker.nodes.command_gate import CommandClaim, WHAT_TO_DO
@@ -201,16 +201,13 @@ class ControllerNode(Node):
     def _make_law(self, v) -> AdaptiveLaw:
         try:
             model = PlanarArm(len(v['joint_names']))
-            path = make_path(v['path'], center=v['path_center'], size=v['path_size'],
-                             omega=v['path_omega'])
+            path = path_from_params(v, model.m)
         except (ModelError, PathError) as err:
             raise ConfigError(str(err)) from None
         for name in ('a_nominal', 'q_ini'):
             if len(v[name]) != model.n:
                 raise ConfigError(f'{name} has {len(v[name])} entries but joint_names has '
                                   f'{model.n}')
-        if len(v['path_center']) != 2:
-            raise ConfigError(f'path_center must have 2 entries, got {len(v["path_center"])}')
         try:
             return AdaptiveLaw(model, path, v['a_nominal'], v['q_ini'],
                                LawConfig.from_params(v), v['rate_hz'])
