@@ -530,12 +530,17 @@ class AdaptiveLaw:
     q_ini : sequence of n       home pose of Eq. (23), rad
     config : LawConfig
     rate_hz : float             the nominal control rate; each step uses the actual elapsed time
+    a_upper_extra : sequence of l, optional
+                                added to the upper bound of each estimate's box (m): an
+                                offset that carries an unknown tool may grow by the tool's
+                                length beyond a_bound_ratio of its nominal value
     """
 
     MAX_GAP = 0.25   # s; a longer gap between ticks is taken for a clock jump, not a stall
 
     def __init__(self, model: ArmModel, path: Path, a_nominal: Sequence[float],
-                 q_ini: Sequence[float], config: LawConfig, rate_hz: float):
+                 q_ini: Sequence[float], config: LawConfig, rate_hz: float,
+                 a_upper_extra: Optional[Sequence[float]] = None):
         if not isinstance(model, SerialArm):
             raise LawError(f'model must be a SerialArm (an ArmModel with a chain), got '
                            f'{type(model).__name__}')
@@ -546,6 +551,15 @@ class AdaptiveLaw:
             check_vector('q_ini', q_ini, model.n)
         except ModelError as err:
             raise LawError(str(err)) from None
+        if a_upper_extra is None:
+            a_upper_extra = (0.0,) * model.l
+        try:
+            check_vector('a_upper_extra', a_upper_extra, model.l)
+        except ModelError as err:
+            raise LawError(str(err)) from None
+        if min(a_upper_extra) < 0.0:
+            raise LawError(f'a_upper_extra must be >= 0, got {list(a_upper_extra)}')
+        self.a_upper_extra = tuple(float(v) for v in a_upper_extra)
         if min(a_nominal) <= 0.0:
             raise LawError(f'a_nominal must be > 0, got {list(a_nominal)}')
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
@@ -587,7 +601,7 @@ class AdaptiveLaw:
         self._gains = np.array([float(values[name]) for name in GAINS])
         b = c.a_bound_ratio
         self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
-        self._box[1] = [a * (1.0 + b) for a in self.a_nominal]
+        self._box[1] = [a * (1.0 + b) + x for a, x in zip(self.a_nominal, self.a_upper_extra)]
         self.config = config
         self._path_clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
         if self._primed:
