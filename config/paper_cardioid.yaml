@@ -33,6 +33,7 @@ adaptive_tracker:
     damping: 0.01
     singular_threshold: 0.05
     a_bound_ratio: 0.5
+    tool_bound: 0.3
 
 kinematic_plant:
   ros__parameters:

@@ -148,6 +148,9 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'rises (the paper paths stay above 0.069)', 'm', 1e-6, 1.0),
     P('a_bound_ratio', 0.5, 'Projection bound: each a_hat stays within this fraction of its '
       'nominal value', '', 0.01, 0.99),
+    P('tool_bound', 0.3, 'Longest unknown tool: the estimate of the offset that carries the '
+      "tool (the robot's merged flange+tool parameter) may exceed its a_bound_ratio box by "
+      'this; no effect on an arm without a tool', 'm', 0.0, 10.0, read_only=True),
 )
 
 PLANT_PARAMS: Sequence[ParamSpec] = (

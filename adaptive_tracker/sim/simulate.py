@@ -59,7 +59,9 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         jitter: float = 0.0, path=None, compensate: bool = True,
         stall: Optional[tuple] = None, clock_jump: Optional[tuple] = None,
         plant_timeout: Optional[float] = None,
-        arm_command_timeout: Optional[float] = None) -> Trace:
+        arm_command_timeout: Optional[float] = None,
+        plant_model: Optional[ArmModel] = None,
+        a_upper_extra: Optional[Sequence[float]] = None) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -72,14 +74,17 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     ``clock_jump=(t0, delta)`` shifts the law's clock by ``delta`` (negative: back)
     from t0 on, as a reset of ``use_sim_time`` would. ``arm_command_timeout`` judges late
     ticks with a :class:`~adaptive_tracker.core.stall.StallMonitor`, as the controller
-    node does (None: the law alone).
+    node does (None: the law alone). ``plant_model`` is the true arm's chain (default
+    ``model``), with parameters ``a_true``; ``a_upper_extra`` goes to the law (the tool's
+    room in the estimate box).
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
     cfg = config or LawConfig.paper()
     cfg = LawConfig(**{**cfg.__dict__, 'adaptation': adapt, 'repeatability': repeat,
                        'smooth_start': smooth_start})
-    law = AdaptiveLaw(model, path, a_nominal, q_ini, cfg, rate_hz)
+    law = AdaptiveLaw(model, path, a_nominal, q_ini, cfg, rate_hz, a_upper_extra=a_upper_extra)
+    plant = plant_model or model
     f = faults or Faults()
     rng = random.Random(f.seed)
     h = 1.0 / rate_hz
@@ -92,7 +97,7 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     end = periods * path.period
     meas = None
     while True:
-        x = model.fk(q, a_true)
+        x = plant.fk(q, a_true)
         delayed.append((t, list(q), list(applied), x))
         while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
             delayed.pop(0)
@@ -266,17 +271,30 @@ def report(progress: Optional[Progress] = None) -> str:
 
 
 def main(argv=None) -> int:
-    """Command line: the table of the paper's cases, optionally the figures."""
+    """Command line: the table of the paper's cases, optionally the figures; or a scenario."""
     ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n')[0])
-    ap.add_argument('--rate', type=float, default=1000.0, help='controller rate, Hz')
+    ap.add_argument('--rate', type=float, default=None,
+                    help='controller rate, Hz (default 1000; with --robot: 100, 250, 500 '
+                    'and 1000)')
     ap.add_argument('--periods', type=int, default=3)
     ap.add_argument('--smooth-start', action='store_true',
                     help='ramp the path time from zero speed (default off: the paper)')
-    ap.add_argument('--path', choices=('circle', 'cardioid', 'both'), default='both')
+    ap.add_argument('--path', choices=('circle', 'cardioid', 'eight', 'figure_eight', 'both'),
+                    default='both', help='with --robot: circle or eight (both: the two)')
+    ap.add_argument('--robot', choices=('panda', 'ur5', 'all'),
+                    help="issue 7's scenario on config/<robot>_<circle|eight>.yaml, with and "
+                    'without adaptation, instead of the paper')
+    ap.add_argument('--json', action='store_true',
+                    help='with --robot: one JSON object per case instead of the table')
     ap.add_argument('--plot', metavar='DIR', help='write PNG figures like Figs. 3-5')
     ap.add_argument('--report', action='store_true',
                     help='print the extra tables of docs/results.md instead')
     args = ap.parse_args(argv)
+    if args.robot or args.json:
+        return _scenario_main(ap, args)
+    if args.path in ('eight', 'figure_eight'):
+        ap.error('the paper has no figure eight: use it with --robot')
+    rate = 1000.0 if args.rate is None else args.rate
     if args.report:
         progress = Progress(REPORT_CASES, 'report')
         try:
@@ -290,20 +308,63 @@ def main(argv=None) -> int:
         for p, a, r in CASES:
             if args.path not in ('both', p):
                 continue
-            m = run_case(p, adapt=a, repeat=r, rate_hz=args.rate, periods=args.periods,
+            m = run_case(p, adapt=a, repeat=r, rate_hz=rate, periods=args.periods,
                          smooth_start=args.smooth_start)
             rows.append((f'{p} adapt={"on" if a else "off"} repeat={"on" if r else "off"}', m))
     except LawError as err:
         print(f'simulate: {err}', file=sys.stderr)
         return 2
-    print(f'Offline simulation, {args.rate:g} Hz, {args.periods} periods, smooth start '
+    print(f'Offline simulation, {rate:g} Hz, {args.periods} periods, smooth start '
           f'{"on" if args.smooth_start else "off"}')
     print(format_table(rows))
     if args.plot:
-        runs = {k: run(p, adapt=a, repeat=r, rate_hz=args.rate)
+        runs = {k: run(p, adapt=a, repeat=r, rate_hz=rate)
                 for k, (p, a, r) in plots.FIGURE_RUNS.items()}
-        for name in plots.write_figures(args.plot, runs, rate_hz=args.rate):
+        for name in plots.write_figures(args.plot, runs, rate_hz=rate):
             print('wrote', name)
+    return 0
+
+
+def _scenario_main(ap, args) -> int:
+    """``--robot``: issue 7's scenario, a table or (``--json``) one JSON object per case."""
+    import json
+
+    from adaptive_tracker.core.robots import RobotError
+    from adaptive_tracker.sim import scenario
+
+    if not args.robot:
+        ap.error('--json needs --robot')
+    if args.path == 'cardioid' or args.plot or args.report or args.smooth_start:
+        ap.error('--robot runs the scenario (circle or eight, smooth start on by its file); '
+                 "--plot, --report, --smooth-start and the cardioid are the paper's")
+    robots = scenario.ROBOTS if args.robot == 'all' else (args.robot,)
+    paths = ('circle', 'eight') if args.path == 'both' else (args.path,)
+    rates = scenario.RATES if args.rate is None else (args.rate,)
+    try:
+        rows = []
+        for robot in robots:
+            for p in paths:
+                for row in scenario.scenario_rows((robot,), (p,), rates, periods=args.periods):
+                    if args.json:
+                        print(json.dumps(row), flush=True)
+                    rows.append(row)
+    except (scenario.ScenarioError, RobotError, LawError) as err:
+        print(f'simulate: {err}', file=sys.stderr)
+        return 2
+    if not args.json:
+        print(f"Issue 7's scenario offline: {args.periods} periods, smooth start on, paper "
+              'gains, the truth of each config file')
+        print(scenario.format_scenario_table(rows))
+        for robot in robots:
+            for p in paths:
+                for rate in rates:
+                    on, off = (next(r for r in rows if r['robot'] == robot and
+                                    r['path'] == scenario.PATHS[p] and r['rate_hz'] == rate
+                                    and r['adaptation'] is a) for a in (True, False))
+                    last = off['max_e_last_period_mm'] / on['max_e_last_period_mm']
+                    after = off['max_e_after_T_mm'] / on['max_e_after_T_mm']
+                    print(f'{robot} {p} {rate:g} Hz: adaptation wins by {last:.0f}x in the '
+                          f'last period, {after:.0f}x after T')
     return 0
 
 

@@ -1,0 +1,201 @@
+"""Issue 7's test scenario offline: a spatial arm with wrong offsets and an unknown tool.
+
+The scenario is read from the same parameter file the live loop runs on
+(``config/panda_circle.yaml``, ``panda_eight.yaml``, ``ur5_circle.yaml``, ``ur5_eight.yaml``):
+the controller's section gives the robot, the path and the gains; the plant's gives the
+truth (``true_offsets``, ``tool``), so there is one source of truth for both.  Every case
+starts at the robot's q_ini, the path at the arm's true initial position x0
+(``path_start: current``), smooth start on, three periods; the figures are those of
+:func:`run_scenario`.  ``python -m adaptive_tracker.sim.simulate --robot panda --path circle``
+prints them.
+"""
+
+from dataclasses import dataclass
+import math
+from pathlib import Path as FilePath
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import yaml
+
+from adaptive_tracker.core import params
+from adaptive_tracker.core.joint_speeds import check_path_speeds
+from adaptive_tracker.core.kinematics import SerialArm
+from adaptive_tracker.core.law import LawConfig
+from adaptive_tracker.core.paths import path_from_params, PlanePath
+from adaptive_tracker.core.robots import load_robot, Robot
+
+REPO = FilePath(__file__).resolve().parents[2]
+RATES = (100.0, 250.0, 500.0, 1000.0)
+PATHS = {'circle': 'circle', 'eight': 'figure_eight', 'figure_eight': 'figure_eight'}
+ROBOTS = ('panda', 'ur5')
+TOOL_MEMBER = 'tool'
+
+
+class ScenarioError(ValueError):
+    """A scenario file or case is not usable (missing file, a path the joints cannot follow)."""
+
+
+def config_file(robot: str, path: str) -> FilePath:
+    """Return config/<robot>_<circle|eight>.yaml of the source tree or the installed share."""
+    short = 'eight' if PATHS.get(path, path) == 'figure_eight' else path
+    name = f'{robot}_{short}.yaml'
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        installed = FilePath(get_package_share_directory('adaptive_tracker')) / 'config' / name
+        if installed.is_file():
+            return installed
+    except (ImportError, LookupError, ValueError):
+        pass
+    return REPO / 'config' / name
+
+
+def tool_extra(robot: Robot, tool_bound: float) -> Tuple[float, ...]:
+    """Return the law's ``a_upper_extra``: ``tool_bound`` on the parameter holding the tool."""
+    return tuple(tool_bound if TOOL_MEMBER in name.split('+') else 0.0
+                 for name in robot.param_names)
+
+
+def observable(robot: Robot) -> List[int]:
+    """Return the indices of the parameters the law can learn (all but the unobservable)."""
+    return [i for i, name in enumerate(robot.param_names)
+            if name not in robot.structure.unobservable]
+
+
+@dataclass
+class Scenario:
+    """One scenario file: the controller's and the plant's parameters and what they imply."""
+
+    file: FilePath
+    controller: Dict
+    plant: Dict
+    robot: Robot
+    truth: Tuple[SerialArm, Tuple[float, ...]]
+
+    @classmethod
+    def load(cls, file) -> 'Scenario':
+        """Read a scenario file; table defaults fill what it does not set."""
+        file = FilePath(file)
+        if not file.is_file():
+            raise ScenarioError(f'scenario file {file} not found')
+        data = yaml.safe_load(file.read_text())
+        try:
+            ctrl = dict(params.defaults(params.CONTROLLER_PARAMS),
+                        **data['adaptive_tracker']['ros__parameters'])
+            plant = dict(params.defaults(params.PLANT_PARAMS),
+                         **data['kinematic_plant']['ros__parameters'])
+        except (KeyError, TypeError):
+            raise ScenarioError(f'{file}: needs adaptive_tracker and kinematic_plant sections '
+                                'with ros__parameters') from None
+        robot = load_robot(ctrl.get('robot'))
+        plant_robot = load_robot(plant.get('robot'))
+        if plant_robot.joint_names != robot.joint_names:
+            raise ScenarioError(f'{file}: controller and plant joint names differ: '
+                                f'{robot.joint_names} vs {plant_robot.joint_names}')
+        truth = plant_robot.true_arm(plant.get('true_offsets') or None,
+                                     float(plant.get('tool', 0.0)))
+        return cls(file, ctrl, plant, robot, truth)
+
+    def config(self, adaptation: bool = True) -> LawConfig:
+        """Return the law's settings of the file, adaptation on or off."""
+        cfg = LawConfig.from_params(self.controller)
+        return LawConfig(**{**cfg.__dict__, 'adaptation': adaptation})
+
+    def path(self) -> PlanePath:
+        """Return the path of the file (anchored at the true x0 if it starts there)."""
+        arm, theta = self.truth
+        path = path_from_params(self.controller, self.robot.m)
+        return path.anchor(arm.fk(self.robot.q_ini, theta))
+
+    def speed_limits(self) -> List[float]:
+        """Per joint: the robot's limit, or max_joint_velocity if that is lower."""
+        vmax = self.controller['max_joint_velocity']
+        return [min(v, vmax) for v in self.robot.qdot_max]
+
+    def check_speeds(self, rate_hz: float) -> Optional[str]:
+        """Return why the path needs more joint speed than the limits allow, or None."""
+        r = self.robot
+        return check_path_speeds(r.arm, r.nominal, path_from_params(self.controller, r.m),
+                                 r.q_ini, self.config(), rate_hz, self.speed_limits(),
+                                 r.joint_names)
+
+
+def run_scenario(sc: Scenario, rate_hz: float, adaptation: bool = True,
+                 periods: int = 3) -> Dict[str, object]:
+    """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
+
+    ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
+    the last period; ``peak_e_mm``: the whole run; ``q_return_rad``: |q(NT) - q_ini| at the
+    end (N = periods); ``theta_err_observable_m``: the Euclidean norm of theta_hat - theta
+    over the observable parameters at the end (``theta_err_max_m`` their largest entry).
+    Raises ScenarioError, before anything runs, if the path needs too much joint speed.
+    """
+    from adaptive_tracker.sim.simulate import metrics, run
+
+    why = sc.check_speeds(rate_hz)
+    if why:
+        raise ScenarioError(f'{sc.file.name}: path refused: {why}')
+    r = sc.robot
+    arm, theta = sc.truth
+    path = sc.path()
+    T = path.period
+    tr = run(path.name, path=path, model=r.arm, plant_model=arm, a_true=theta,
+             a_nominal=r.nominal, q_ini=r.q_ini, config=sc.config(adaptation),
+             adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
+             smooth_start=sc.controller['smooth_start'], periods=periods,
+             a_upper_extra=tool_extra(r, sc.controller['tool_bound']))
+    m = metrics(tr, T, r.q_ini, theta)
+    en = [math.sqrt(sum(v * v for v in e)) for e in tr.e]
+    last = [v for v, s in zip(en, tr.s) if s >= (periods - 1) * T - 1e-9]
+    obs = observable(r)
+    a_hat = m['a_hat']
+    errs = [a_hat[i] - theta[i] for i in obs]
+    peak_speed = [max(abs(u[j]) for u in tr.u) for j in range(r.n)]
+    return {
+        'robot': r.name, 'path': path.name, 'rate_hz': rate_hz, 'adaptation': adaptation,
+        'periods': periods, 'period_s': T,
+        'max_e_after_T_mm': m['max_e_after'] * 1e3,
+        'max_e_last_period_mm': max(last) * 1e3,
+        'peak_e_mm': m['max_e'] * 1e3,
+        'rms_e_mm': m['rms_e'] * 1e3,
+        'q_return_rad': m['q_err_NT'][-1],
+        'q_return_each_period_rad': list(m['q_err_NT']),
+        'theta_err_observable_m': math.sqrt(sum(v * v for v in errs)),
+        'theta_err_max_m': max(abs(v) for v in errs),
+        'theta_hat': list(a_hat), 'theta_true': list(theta),
+        'param_names': list(r.param_names),
+        'unobservable': list(r.structure.unobservable),
+        'peak_joint_speed_rad_s': peak_speed,
+        'joint_speed_limit_rad_s': sc.speed_limits(),
+        'config': str(sc.file.name),
+    }
+
+
+def format_scenario_table(rows: Sequence[Dict]) -> str:
+    """Render run_scenario records as the scenario's table."""
+    head = (f'{"robot":6} {"path":13} {"rate Hz":>7} {"adapt":>5} {"after T":>8} '
+            f'{"last T":>8} {"peak":>8} {"|q(3T)-qi|":>10} {"theta err":>9} '
+            f'{"max qdot/limit":>14}')
+    lines = [head, '  (|e| in mm; joints in rad; theta err: norm over the observable '
+             'parameters, m)']
+    for r in rows:
+        ratio = max(v / lim for v, lim in zip(r['peak_joint_speed_rad_s'],
+                                              r['joint_speed_limit_rad_s']))
+        lines.append(
+            f'{r["robot"]:6} {r["path"]:13} {r["rate_hz"]:7g} '
+            f'{"on" if r["adaptation"] else "off":>5} {r["max_e_after_T_mm"]:8.4f} '
+            f'{r["max_e_last_period_mm"]:8.4f} {r["peak_e_mm"]:8.4f} '
+            f'{r["q_return_rad"]:10.2e} {r["theta_err_observable_m"]:9.2e} {ratio:14.2f}')
+    return '\n'.join(lines)
+
+
+def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[float],
+                  adaptations=(True, False), periods: int = 3, files=None) -> List[Dict]:
+    """Run every (robot, path, rate, adaptation) case; ``files`` overrides the config files."""
+    rows = []
+    for robot in robots:
+        for p in paths:
+            sc = Scenario.load(files[(robot, p)] if files else config_file(robot, p))
+            for rate in rates:
+                for adapt in adaptations:
+                    rows.append(run_scenario(sc, rate, adapt, periods))
+    return rows

@@ -1,0 +1,29 @@
+# Issue 7's test scenario: Franka Panda, circle r = 0.12 m, T = pi s, centre x0 - r u1,
+# in the x-y plane turned 30 deg about x, then 20 deg about z (path_plane_rpy, URDF rpy).
+#   bash scripts/run panda                       # the live loop on this file
+#   python -m adaptive_tracker.sim.simulate --robot panda --path circle   # offline, same file
+# The plant's true_offsets (d1, d3, a3, a4, d5, a6, flange) against nominal (0.333, 0.316, 0.0825, -0.0825, 0.384, 0.088, 0.107),
+# plus a 0.10 m tool the controller does not know (its nominal tool is 0): the simulator
+# takes the truth from this file too. Parameters not set here take the defaults of
+# adaptive_tracker/core/params.py (README, Parameters); the gains are the paper's.
+
+adaptive_tracker:
+  ros__parameters:
+    robot: panda
+    rate_hz: 500.0
+    path: circle
+    path_center: [0.0, 0.0, 0.0]
+    path_size: 0.12
+    path_omega: 2.0
+    path_plane_rpy: [0.5235987755982988, 0.0, 0.3490658503988659]
+    path_start: current
+    smooth_start: true
+    max_joint_velocity: 2.175
+    tool_bound: 0.3
+
+kinematic_plant:
+  ros__parameters:
+    robot: panda
+    rate_hz: 1000.0
+    true_offsets: [0.31788, 0.2965, 0.09394, -0.06301, 0.37088, 0.07377, 0.12528]
+    tool: 0.1
