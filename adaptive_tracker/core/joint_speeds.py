@@ -13,7 +13,7 @@ above it) it must stay within each joint's limit, or the path is refused naming 
 
 from dataclasses import replace
 import math
-from typing import List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 from adaptive_tracker.core.kinematics import SerialArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
@@ -23,17 +23,18 @@ SPEED_MARGIN = 1.5         # needed speed x this must be within the limit
 
 
 def path_joint_speeds(model: SerialArm, theta: Sequence[float], path: Path,
-                      q_ini: Sequence[float], config: LawConfig, rate_hz: float
-                      ) -> Tuple[List[float], List[float]]:
+                      q_ini: Sequence[float], config: LawConfig, rate_hz: float,
+                      law_options: Optional[Dict] = None) -> Tuple[List[float], List[float]]:
     """Return (peak |q_dot_j| per joint, the path time of each peak) over one period.
 
     The law itself (``config``, adaptation off) runs on an arm that is its nominal model
     (``theta``), from q_ini at rest, until the path time has covered one full period after
     the smooth start: the commands of ideal tracking, the null-space return included. A path
-    whose start is the arm's position is anchored at f(q_ini, theta).
+    whose start is the arm's position is anchored at f(q_ini, theta). ``law_options``: the
+    law's keywords (a robot's ``idle_joints``, ...).
     """
     cfg = replace(config, adaptation=False)
-    law = AdaptiveLaw(model, path, theta, q_ini, cfg, rate_hz)
+    law = AdaptiveLaw(model, path, theta, q_ini, cfg, rate_hz, **(law_options or {}))
     h = 1.0 / rate_hz
     q, u, t = [float(v) for v in q_ini], [0.0] * model.n, 0.0
     ramp = cfg.smooth_start_duration if cfg.smooth_start else 0.0
@@ -54,13 +55,14 @@ def path_joint_speeds(model: SerialArm, theta: Sequence[float], path: Path,
 def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
                       q_ini: Sequence[float], config: LawConfig, rate_hz: float,
                       limits: Sequence[float], joint_names: Sequence[str],
-                      margin: float = SPEED_MARGIN) -> Optional[str]:
+                      margin: float = SPEED_MARGIN, law_options: Optional[Dict] = None
+                      ) -> Optional[str]:
     """Return why ``path`` needs more joint speed than ``limits`` (rad/s) allow, or None.
 
     The reason names the joint, its needed speed, the margin and its limit, and where on
     the path the peak is.
     """
-    peak, where = path_joint_speeds(model, theta, path, q_ini, config, rate_hz)
+    peak, where = path_joint_speeds(model, theta, path, q_ini, config, rate_hz, law_options)
     worst = None
     for j, (v, lim) in enumerate(zip(peak, limits)):
         if not math.isfinite(v) or v * margin > lim:

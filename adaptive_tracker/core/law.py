@@ -530,6 +530,8 @@ class AdaptiveLaw:
     q_ini : sequence of n       home pose of Eq. (23), rad
     config : LawConfig
     rate_hz : float             the nominal control rate; each step uses the actual elapsed time
+    held_params : indices       parameters held at a_nominal (unobservable ones, Robot.structure)
+    idle_joints : indices       joints commanded 0 (no effect on the position, Robot.structure)
     a_upper_extra : sequence of l, optional
                                 added to the upper bound of each estimate's box (m): an
                                 offset that carries an unknown tool may grow by the tool's
@@ -539,7 +541,8 @@ class AdaptiveLaw:
     MAX_GAP = 0.25   # s; a longer gap between ticks is taken for a clock jump, not a stall
 
     def __init__(self, model: ArmModel, path: Path, a_nominal: Sequence[float],
-                 q_ini: Sequence[float], config: LawConfig, rate_hz: float,
+                 q_ini: Sequence[float], config: LawConfig, rate_hz: float, *,
+                 held_params: Sequence[int] = (), idle_joints: Sequence[int] = (),
                  a_upper_extra: Optional[Sequence[float]] = None):
         if not isinstance(model, SerialArm):
             raise LawError(f'model must be a SerialArm (an ArmModel with a chain), got '
@@ -564,6 +567,11 @@ class AdaptiveLaw:
             raise LawError(f'a_nominal must be > 0, got {list(a_nominal)}')
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
             raise LawError(f'rate_hz must be a finite number > 0, got {rate_hz!r}')
+        for name, idx, size in (('held_params', held_params, model.l),
+                                ('idle_joints', idle_joints, model.n)):
+            if not all(isinstance(i, int) and 0 <= i < size for i in idx):
+                raise LawError(f'{name} must be indices in [0, {size}), got {list(idx)}')
+        self._held, self._idle = tuple(held_params), tuple(idle_joints)
         self.model, self.path = model, path
         # path_start 'current': each fresh start (first step, reset) anchors the path at the
         # arm's position (Path.anchor); a resume after hold() keeps the anchored path.
@@ -602,6 +610,8 @@ class AdaptiveLaw:
         b = c.a_bound_ratio
         self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
         self._box[1] = [a * (1.0 + b) + x for a, x in zip(self.a_nominal, self.a_upper_extra)]
+        for p in self._held:             # a zero-width box: the projection holds them
+            self._box[:, p] = self.a_nominal[p]
         self.config = config
         self._path_clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
         if self._primed:
@@ -744,6 +754,8 @@ class AdaptiveLaw:
             self._t_m = t_m
         self._primed = True
         self.status = Status.TRACKING
+        for j in self._idle:
+            self._u[j] = 0.0
         u = self._u.tolist()
         self._hist.append((t, u))
         self._t_prev = t

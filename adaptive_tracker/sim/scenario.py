@@ -55,10 +55,10 @@ def tool_extra(robot: Robot, tool_bound: float) -> Tuple[float, ...]:
                  for name in robot.param_names)
 
 
-def observable(robot: Robot) -> List[int]:
-    """Return the indices of the parameters the law can learn (all but the unobservable)."""
+def observable(robot: Robot, held: bool = False) -> List[int]:
+    """Return the indices of the parameters the law can learn (``held``: those it cannot)."""
     return [i for i, name in enumerate(robot.param_names)
-            if name not in robot.structure.unobservable]
+            if (name in robot.structure.unobservable) == held]
 
 
 @dataclass
@@ -106,6 +106,13 @@ class Scenario:
         path = path_from_params(self.controller, self.robot.m)
         return path.anchor(arm.fk(self.robot.q_ini, theta))
 
+    def law_options(self) -> Dict[str, object]:
+        """Return the law's keywords for this robot: its structure and the tool's room."""
+        r = self.robot
+        return {'held_params': tuple(observable(r, held=True)),
+                'idle_joints': tuple(r.structure.uncommanded_index),
+                'a_upper_extra': tool_extra(r, self.controller['tool_bound'])}
+
     def speed_limits(self) -> List[float]:
         """Per joint: the robot's limit, or max_joint_velocity if that is lower."""
         vmax = self.controller['max_joint_velocity']
@@ -116,7 +123,7 @@ class Scenario:
         r = self.robot
         return check_path_speeds(r.arm, r.nominal, path_from_params(self.controller, r.m),
                                  r.q_ini, self.config(), rate_hz, self.speed_limits(),
-                                 r.joint_names)
+                                 r.joint_names, law_options=self.law_options())
 
 
 def run_scenario(sc: Scenario, rate_hz: float, adaptation: bool = True,
@@ -142,7 +149,7 @@ def run_scenario(sc: Scenario, rate_hz: float, adaptation: bool = True,
              a_nominal=r.nominal, q_ini=r.q_ini, config=sc.config(adaptation),
              adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
              smooth_start=sc.controller['smooth_start'], periods=periods,
-             a_upper_extra=tool_extra(r, sc.controller['tool_bound']))
+             law_options=sc.law_options())
     m = metrics(tr, T, r.q_ini, theta)
     en = [math.sqrt(sum(v * v for v in e)) for e in tr.e]
     last = [v for v, s in zip(en, tr.s) if s >= (periods - 1) * T - 1e-9]

@@ -61,7 +61,7 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         plant_timeout: Optional[float] = None,
         arm_command_timeout: Optional[float] = None,
         plant_model: Optional[ArmModel] = None,
-        a_upper_extra: Optional[Sequence[float]] = None) -> Trace:
+        law_options: Optional[Dict] = None) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -75,15 +75,15 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     from t0 on, as a reset of ``use_sim_time`` would. ``arm_command_timeout`` judges late
     ticks with a :class:`~adaptive_tracker.core.stall.StallMonitor`, as the controller
     node does (None: the law alone). ``plant_model`` is the true arm's chain (default
-    ``model``), with parameters ``a_true``; ``a_upper_extra`` goes to the law (the tool's
-    room in the estimate box).
+    ``model``), with parameters ``a_true``; ``law_options`` are keywords of the law
+    (``held_params``, ``idle_joints``, ``a_upper_extra``: a robot's structure and tool).
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
     cfg = config or LawConfig.paper()
     cfg = LawConfig(**{**cfg.__dict__, 'adaptation': adapt, 'repeatability': repeat,
                        'smooth_start': smooth_start})
-    law = AdaptiveLaw(model, path, a_nominal, q_ini, cfg, rate_hz, a_upper_extra=a_upper_extra)
+    law = AdaptiveLaw(model, path, a_nominal, q_ini, cfg, rate_hz, **(law_options or {}))
     plant = plant_model or model
     f = faults or Faults()
     rng = random.Random(f.seed)
