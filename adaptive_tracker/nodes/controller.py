@@ -146,7 +146,7 @@ class ControllerNode(Node):
         n = len(v['joint_names'])
 
         self._js_reader = JointStateReader(v['joint_names'])
-        self._pose_reader = PoseReader(v['frame_id'])
+        self._pose_reader = PoseReader(v['frame_id'], self._law.model.m)
         self._js_history = JointHistory()
         self._joints_received: Optional[float] = None   # s, receipt of the newest joint state
         self._pose: Optional[PoseSample] = None
@@ -356,12 +356,14 @@ class ControllerNode(Node):
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
         xd = self._law.desired(t_x)
         x = pose.x
-        self._e_msg.data = array('d', (x[0] - xd[0], x[1] - xd[1]))
+        self._e_msg.data = array('d', [a - b for a, b in zip(x, xd)])    # m entries
         self._pub_e.publish(self._e_msg)
         msg = self._xd_msg
         set_stamp(msg.header.stamp, pose.stamp_ns)
         p = msg.pose.position
         p.x, p.y = xd[0], xd[1]
+        if len(xd) > 2:
+            p.z = xd[2]
         self._pub_xd.publish(msg)
 
     def _zero_msg(self) -> Float64MultiArray:

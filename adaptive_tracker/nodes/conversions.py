@@ -126,17 +126,19 @@ class JointStateReader(_StampOrder):
 
 
 class PoseReader(_StampOrder):
-    """Read the planar position (x, y) from ``geometry_msgs/PoseStamped``, refusing bad ones.
+    """Read the task position from ``geometry_msgs/PoseStamped``, refusing bad ones.
 
-    Checks the ``frame_id`` against the expected frame, every position component for NaN/Inf
-    and that stamps never go backwards.
+    The first ``m`` coordinates: (x, y) for a planar arm (m = 2), (x, y, z) for a spatial
+    one. Checks the ``frame_id`` against the expected frame, every position component for
+    NaN/Inf and that stamps never go backwards.
     """
 
-    def __init__(self, frame_id: str):
+    def __init__(self, frame_id: str, m: int = 2):
         self.frame_id = frame_id
+        self.m = m
 
-    def read(self, msg) -> Tuple[Tuple[float, float], int]:
-        """Return ``((x, y), stamp_ns)`` or raise InputRejected."""
+    def read(self, msg) -> Tuple[Tuple[float, ...], int]:
+        """Return ``((x, y), stamp_ns)`` (m = 2) or ``((x, y, z), stamp_ns)``, or raise."""
         if msg.header.frame_id != self.frame_id:
             raise InputRejected(
                 Reject.WRONG_FRAME,
@@ -146,7 +148,7 @@ class PoseReader(_StampOrder):
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             raise InputRejected(Reject.NON_FINITE, 'NaN or Inf in position')
         t_ns = self._in_order(msg.header.stamp)
-        return (x, y), t_ns
+        return ((x, y) if self.m == 2 else (x, y, z)), t_ns
 
 
 class JointHistory:

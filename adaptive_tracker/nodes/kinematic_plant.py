@@ -237,7 +237,7 @@ class PlantNode(Node):
             std = v['noise_ee_std']
             if std:
                 x = [xi + rng.gauss(0.0, std) for xi in x]
-            fill_pose(self._pose_msg, t_ns, x[0], x[1])
+            fill_pose(self._pose_msg, t_ns, *x)     # z too, for a spatial arm
             self._pub_pose.publish(self._pose_msg)
 
     # --------------------------------------------------------------- diagnostics

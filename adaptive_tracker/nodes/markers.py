@@ -42,8 +42,9 @@ def path_points(path, samples: int = PATH_SAMPLES) -> List[Tuple[float, float]]:
 
 
 def points(xy: Iterable[Sequence[float]]) -> List[Point]:
-    """Return geometry_msgs/Point (z = 0) for planar positions."""
-    return [Point(x=float(p[0]), y=float(p[1])) for p in xy]
+    """Return geometry_msgs/Point for positions (z = 0 for planar ones)."""
+    return [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else 0.0)
+            for p in xy]
 
 
 def marker(ns: str, kind: int, pts: List[Point], scale: float) -> Marker:
@@ -70,7 +71,7 @@ class TipTrace:
         if last is not None and 0 <= stamp_ns - last < self._step_ns:
             return
         self._last_ns = stamp_ns
-        self._points.append(Point(x=x[0], y=x[1]))
+        self._points.append(Point(x=x[0], y=x[1], z=x[2] if len(x) > 2 else 0.0))
 
     def points(self) -> List[Point]:
         """Return the kept points, oldest first."""

@@ -126,14 +126,10 @@ class Scenario:
                                  r.joint_names, law_options=self.law_options())
 
 
-def run_scenario(sc: Scenario, rate_hz: float, adaptation: bool = True,
-                 periods: int = 3) -> Dict[str, object]:
-    """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
+def scenario_trace(sc: Scenario, rate_hz: float, adaptation: bool = True,
+                   periods: int = 3):
+    """Run one case; return (Trace, simulate.metrics of it): the live demo's offline column.
 
-    ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
-    the last period; ``peak_e_mm``: the whole run; ``q_return_rad``: |q(NT) - q_ini| at the
-    end (N = periods); ``theta_err_observable_m``: the Euclidean norm of theta_hat - theta
-    over the observable parameters at the end (``theta_err_max_m`` their largest entry).
     Raises ScenarioError, before anything runs, if the path needs too much joint speed.
     """
     from adaptive_tracker.sim.simulate import metrics, run
@@ -144,13 +140,29 @@ def run_scenario(sc: Scenario, rate_hz: float, adaptation: bool = True,
     r = sc.robot
     arm, theta = sc.truth
     path = sc.path()
-    T = path.period
     tr = run(path.name, path=path, model=r.arm, plant_model=arm, a_true=theta,
              a_nominal=r.nominal, q_ini=r.q_ini, config=sc.config(adaptation),
              adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
              smooth_start=sc.controller['smooth_start'], periods=periods,
              law_options=sc.law_options())
-    m = metrics(tr, T, r.q_ini, theta)
+    return tr, metrics(tr, path.period, r.q_ini, theta)
+
+
+def run_scenario(sc: Scenario, rate_hz: float, adaptation: bool = True,
+                 periods: int = 3) -> Dict[str, object]:
+    """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
+
+    ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
+    the last period; ``peak_e_mm``: the whole run; ``q_return_rad``: |q(NT) - q_ini| at the
+    end (N = periods); ``theta_err_observable_m``: the Euclidean norm of theta_hat - theta
+    over the observable parameters at the end (``theta_err_max_m`` their largest entry).
+    Raises ScenarioError, before anything runs, if the path needs too much joint speed.
+    """
+    tr, m = scenario_trace(sc, rate_hz, adaptation, periods)
+    r = sc.robot
+    theta = sc.truth[1]
+    path = sc.path()
+    T = path.period
     en = [math.sqrt(sum(v * v for v in e)) for e in tr.e]
     last = [v for v, s in zip(en, tr.s) if s >= (periods - 1) * T - 1e-9]
     obs = observable(r)

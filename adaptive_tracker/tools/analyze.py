@@ -24,8 +24,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import yaml
 
 from adaptive_tracker.core import params
-from adaptive_tracker.core.paths import make_path
-from adaptive_tracker.tools.observer import live_metrics, path_times, Record
+from adaptive_tracker.tools.observer import live_metrics, loop_path, path_times, Record
 from adaptive_tracker.tools.recording import read_recording, Recording, RecordingError
 
 TOPICS = ('desired_pose', 'ee_pose', 'joint_states', 'link_length_estimate',
@@ -148,8 +147,7 @@ def analyze(files: Sequence[Path], params_file: Optional[Path] = None,
         raise AnalyzeError(f'a_true has {len(truth)} lengths; the controller has '
                            f'{len(ctrl["a_nominal"])} links')
     rec, counts = fill_record(recording, namespace, ctrl['joint_names'])
-    path = make_path(ctrl['path'], center=ctrl['path_center'], size=ctrl['path_size'],
-                     omega=ctrl['path_omega'])
+    path = loop_path(ctrl, rec.desired)
     complete = path_times(path, rec.desired)[-1] // path.period
     if periods is None:
         periods = max(1, int(complete))

@@ -37,11 +37,14 @@ import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from adaptive_tracker.tools.figures import write_figure
-from adaptive_tracker.tools.observer import live_metrics, PathTimer, Recorder
+from adaptive_tracker.tools.observer import live_metrics, loop_path, PathTimer, Recorder
 
 REPO = Path(__file__).resolve().parents[2]
 PKG = 'adaptive_tracker'
-CONFIGS = {'circle': 'paper_setup.yaml', 'cardioid': 'paper_cardioid.yaml'}
+CONFIGS = {'circle': 'paper_setup.yaml', 'cardioid': 'paper_cardioid.yaml',
+           # issue 7's scenario: a spatial arm, wrong offsets, an unknown 0.10 m tool
+           'panda': 'panda_circle.yaml', 'panda_eight': 'panda_eight.yaml',
+           'ur5': 'ur5_circle.yaml', 'ur5_eight': 'ur5_eight.yaml'}
 #: Live vs offline. The offline simulator applies each command at the instant of its
 #: measurement; over DDS a sample is 0.3-1.5 ms old when the controller uses it and its
 #: command acts 0.2-0.6 ms after publication. The law moves the sample to now by the
@@ -52,6 +55,7 @@ CONFIGS = {'circle': 'paper_setup.yaml', 'cardioid': 'paper_cardioid.yaml'}
 #: offline (late ticks during the start added up to 0.7 mm on a loaded machine), and a_hat
 #: at least halfway from the nominal to the true lengths.
 TOL_AFTER = 1e-3        # m: live max |e| after the first period
+TOL_AFTER_ROBOT = 5e-4  # m: the same for issue 7's spatial scenario (its "done when")
 TOL_PEAK = 1e-3         # m: |live max |e| - offline max |e||, the start transient
 TOL_A = 0.5             # live |a_hat - a| / |a_nominal - a| after three periods
 
@@ -197,15 +201,21 @@ def format_comparison(live: Dict, offline: Dict) -> str:
     return format_table({'live': live, 'offline': offline})
 
 
-def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: int) -> Dict:
-    """Run the offline simulator with the running nodes' parameters."""
+def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: int,
+                    scenario=None) -> Dict:
+    """Run the offline simulator with the running nodes' parameters.
+
+    ``scenario`` (a :class:`adaptive_tracker.sim.scenario.Scenario`, read from the same
+    parameter file the nodes run on): issue 7's spatial case, at the controller's rate.
+    """
     from adaptive_tracker.core.law import LawConfig
-    from adaptive_tracker.core.paths import make_path
     from adaptive_tracker.sim.simulate import run_case
 
+    if scenario is not None:
+        from adaptive_tracker.sim.scenario import scenario_trace
+        return scenario_trace(scenario, ctrl['rate_hz'], periods=periods)[1]
     cfg = LawConfig.from_params(ctrl)
-    path = make_path(ctrl['path'], center=ctrl['path_center'], size=ctrl['path_size'],
-                     omega=ctrl['path_omega'])
+    path = loop_path(ctrl)
     return run_case(ctrl['path'], path=path, config=cfg, adapt=cfg.adaptation,
                     repeat=cfg.repeatability, smooth_start=cfg.smooth_start,
                     rate_hz=ctrl['rate_hz'], periods=periods, a_true=plant['a_true'],
@@ -213,10 +223,26 @@ def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: 
 
 
 CONTROLLER_KEYS = ('rate_hz', 'joint_names', 'a_nominal', 'q_ini', 'path', 'path_center',
-                   'path_size', 'path_omega', 'k1', 'k2', 'k3', 'gamma', 'k_max', 'lam',
+                   'path_size', 'path_omega', 'path_plane_rpy', 'path_start', 'k1', 'k2',
+                   'k3', 'gamma', 'k_max', 'lam',
                    'adaptation', 'repeatability', 'smooth_start', 'smooth_start_duration',
                    'max_joint_velocity', 'damping', 'singular_threshold', 'a_bound_ratio')
 PLANT_KEYS = ('a_true', 'q0', 'rate_hz')
+
+
+def load_scenario(params_file: Path):
+    """Return the Scenario of a parameter file of issue 7's (a robot and its truth), or None.
+
+    A file whose plant section has ``true_offsets`` is one; the paper's files are not.
+    """
+    import yaml
+
+    data = yaml.safe_load(params_file.read_text())
+    plant = (data.get('kinematic_plant') or {}).get('ros__parameters') or {}
+    if 'true_offsets' not in plant:
+        return None
+    from adaptive_tracker.sim.scenario import Scenario
+    return Scenario.load(params_file)
 
 
 # ------------------------------------------------------------------------------ main
@@ -266,18 +292,19 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
     ``exclusive``: refuse a domain that other nodes use (tests share their session's).
     """
-    from adaptive_tracker.core.paths import make_path
-
     def say(text=''):
         print(text, file=out, flush=True)
 
     params_file = find_params_file(CONFIGS[path_name])
+    scenario = load_scenario(params_file)
     say(f'demo: {path_name}, {periods} periods; ROS_DOMAIN_ID={domain}, '
         f'RMW {os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp (default)")}')
     say(f'demo: parameters {params_file}')
     say(f'demo: node commands: {" ".join(node_command("plant"))}, '
         f'{" ".join(node_command("controller"))}; output in {log_dir}')
     rec = Recorder.standalone(domain)
+    if scenario is not None:
+        rec.joint_names = scenario.robot.joint_names
     procs: List[NodeProcess] = []
     failures: List[str] = []
     recorder = recording = None
@@ -309,8 +336,11 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
             return 1
         ctrl = rec.get_parameters('/adaptive_tracker', CONTROLLER_KEYS)
         plant = rec.get_parameters('/kinematic_plant', PLANT_KEYS)
-        path = make_path(ctrl['path'], center=ctrl['path_center'], size=ctrl['path_size'],
-                         omega=ctrl['path_omega'])
+        a_true, tol_after = plant['a_true'], TOL_AFTER
+        if scenario is not None:     # the truth and the robot's own home and nominal
+            a_true, tol_after = scenario.truth[1], TOL_AFTER_ROBOT
+            ctrl = dict(ctrl, q_ini=scenario.robot.q_ini, a_nominal=scenario.robot.nominal)
+        path = loop_path(ctrl)       # anchored at the first desired_pose if it starts there
         rec.timer = PathTimer(path)
         end = periods * path.period
         say(f'demo: both nodes up; tracking {periods} periods of T = {path.period:.4f} s '
@@ -329,17 +359,18 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
             say(f'demo: the path time did not reach {end:.3f} s within {deadline_s:g} s')
             return 1
         rec.spin_until(lambda: False, 0.2)   # the last messages of the final tick
-        live = live_metrics(rec.record, path, ctrl['q_ini'], plant['a_true'], periods, end=end)
+        path = loop_path(ctrl, rec.record.desired)
+        live = live_metrics(rec.record, path, ctrl['q_ini'], a_true, periods, end=end)
         say(f'demo: {periods} periods in {wall:.2f} s of wall time; {live["samples"]} '
             f'controller steps matched to plant samples')
         say('demo: offline simulator, same parameters ...')
-        offline = offline_metrics(ctrl, plant, periods)
+        offline = offline_metrics(ctrl, plant, periods, scenario)
         say()
         say(f'Live loop (two processes over DDS) vs offline simulator: {path_name}, '
             f'{periods} periods')
         table = format_comparison(live, offline)
         say(table)
-        figure = write_figure(log_dir / 'run.png', rec.record, ctrl, plant['a_true'], periods,
+        figure = write_figure(log_dir / 'run.png', rec.record, ctrl, a_true, periods,
                               f'Live run: {path_name}, {periods} periods', table)
         say(f'demo: figure {figure}')
         diag = next((v for k, v in rec.record.diagnostics.items()
@@ -358,11 +389,11 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 f'{pdiag[2].get("commands_expired")}')
         say()
         checks = [
-            (live['max_e_after'] < TOL_AFTER,
-             f'live max |e| after the first period < {TOL_AFTER * 1e3:g} mm'),
+            (live['max_e_after'] < tol_after,
+             f'live max |e| after the first period < {tol_after * 1e3:g} mm'),
             (abs(live['max_e'] - offline['max_e']) < TOL_PEAK,
              f'live and offline peak |e| agree within {TOL_PEAK * 1e3:g} mm'),
-            (live['a_err'] < TOL_A * math.dist(ctrl['a_nominal'], plant['a_true']),
+            (live['a_err'] < TOL_A * math.dist(ctrl['a_nominal'], a_true),
              f'live a_hat moved at least {1 - TOL_A:.0%} of the way from nominal to true'),
         ]
         # Stop: SIGINT to both process groups, controller first (its last command is zero).

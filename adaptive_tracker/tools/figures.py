@@ -23,8 +23,16 @@ from pathlib import Path
 from typing import Dict, Optional, Sequence
 
 from adaptive_tracker.core.law import repeat_weight
-from adaptive_tracker.core.paths import make_path
-from adaptive_tracker.tools.observer import path_times, Record
+from adaptive_tracker.tools.observer import loop_path, path_times, Record
+
+
+def _in_plane(path):
+    """Return p -> its coordinates in the path's plane (u1, u2 from its centre; x, y if planar)."""
+    center = path.center
+    if len(center) == 2:
+        return lambda p: (p[0], p[1])
+    u1, u2 = path.axes
+    return lambda p: tuple(sum((a - c) * u for a, c, u in zip(p, center, e)) for e in (u1, u2))
 
 
 def write_run_figure(file: Path, rec: Record, ctrl: Dict[str, object],
@@ -39,11 +47,11 @@ def write_run_figure(file: Path, rec: Record, ctrl: Dict[str, object],
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    path = make_path(ctrl['path'], center=ctrl['path_center'], size=ctrl['path_size'],
-                     omega=ctrl['path_omega'])
-    T = path.period
     if not rec.desired:
         raise ValueError('the record has no desired_pose sample: nothing to draw')
+    path = loop_path(ctrl, rec.desired)
+    T = path.period
+    flat = _in_plane(path)
     t0 = rec.desired[0][0]
     s = path_times(path, rec.desired)
     t = [(stamp - t0) * 1e-9 for stamp, _ in rec.desired]
@@ -58,15 +66,15 @@ def write_run_figure(file: Path, rec: Record, ctrl: Dict[str, object],
     fig, ax = plt.subplots(3, 2, figsize=(12, 12.5))
     # (a) path
     a = ax[0, 0]
-    ref = [path.position(k * T / 400) for k in range(401)]
+    ref = [flat(path.position(k * T / 400)) for k in range(401)]
     a.plot([p[0] for p in ref], [p[1] for p in ref], color='0.6', lw=4, label='desired')
-    meas = [rec.pose[stamp] for stamp, _ in rec.desired[:k_end + 1] if stamp in rec.pose]
+    meas = [flat(rec.pose[stamp]) for stamp, _ in rec.desired[:k_end + 1] if stamp in rec.pose]
     a.plot([p[0] for p in meas], [p[1] for p in meas], 'C0', lw=1, label='measured')
     if meas:
         a.plot(*meas[0], 'ko', ms=4, label='start')
     a.set_aspect('equal', adjustable='datalim')
-    a.set_xlabel('x [m]')
-    a.set_ylabel('y [m]')
+    a.set_xlabel('x [m]' if len(path.center) == 2 else 'along u1 [m]')
+    a.set_ylabel('y [m]' if len(path.center) == 2 else 'along u2 [m]')
     a.set_title('(a) path (errors are far below the line width: see (b))')
     # (b) |e|
     a = ax[0, 1]
@@ -76,7 +84,7 @@ def write_run_figure(file: Path, rec: Record, ctrl: Dict[str, object],
         x = rec.pose.get(stamp)
         if x is not None:
             te.append(t[k])
-            en.append(max(math.hypot(x[0] - xd[0], x[1] - xd[1]) * 1e3, 1e-6))
+            en.append(max(math.dist(x, xd) * 1e3, 1e-6))
     a.semilogy(te, en, 'C0', lw=0.8, label='|e| = |x - x_d|')
     for n, tn in enumerate(t_ends, 1):
         if tn is not None:

@@ -23,7 +23,8 @@ class PathTimer:
     it), so between two samples stamped ``dt`` apart it grew by at most ``dt``: the search
     is a grid over ``[s_prev, s_prev + dt + margin]``, refined by golden section. The paths
     are one-to-one over a period and the window is capped at half a period, so the minimum
-    is unique. The first call searches ``[0, T)``.
+    is unique. The first call searches ``[0, T)``; a path that starts where the arm is
+    (``path_start: current``) is anchored at that first sample, which is x_d(0) = x0.
     """
 
     def __init__(self, path, margin: float = 0.01, grid: int = 24):
@@ -34,13 +35,13 @@ class PathTimer:
         self.stamp: Optional[int] = None
 
     def _dist2(self, s: float, xd) -> float:
-        p = self.path.evaluate(s)[0]
-        return (p[0] - xd[0]) ** 2 + (p[1] - xd[1]) ** 2
+        return sum((a - b) ** 2 for a, b in zip(self.path.position(s), xd))
 
     def update(self, stamp_ns: int, xd) -> float:
         """Return the path time of the desired position ``xd`` stamped ``stamp_ns``."""
         T = self.path.period
         if self.s is None:
+            self.path = self.path.anchor(xd[:len(self.path.position(0.0))])
             lo, width, grid = 0.0, T, 1000
         else:
             dt = max(0.0, (stamp_ns - self.stamp) * 1e-9)
@@ -74,6 +75,21 @@ def path_times(path, desired: Sequence[Tuple[int, Tuple[float, float]]]) -> List
     return [timer.update(t, xd) for t, xd in desired]
 
 
+def loop_path(ctrl: Dict[str, object], desired=()):
+    """Return the controller's path from its parameters, as it runs.
+
+    A path that starts where the arm is (``path_start: current``) is anchored at the first
+    ``desired_pose`` sample (x_d(0) = x0), if ``desired`` has one. Parameters of older
+    recordings (no plane, no start) give the paper's planar paths.
+    """
+    from adaptive_tracker.core.paths import path_from_params
+
+    path = path_from_params(ctrl, len(ctrl['path_center']))
+    if desired:
+        path = path.anchor(desired[0][1][:len(ctrl['path_center'])])
+    return path
+
+
 # -------------------------------------------------------------------------- recorder
 @dataclass
 class Record:
@@ -85,8 +101,8 @@ class Record:
     live rclpy messages or ones decoded from a recording (same fields).
     """
 
-    desired: List[Tuple[int, Tuple[float, float]]] = field(default_factory=list)
-    pose: Dict[int, Tuple[float, float]] = field(default_factory=dict)
+    desired: List[Tuple[int, Tuple[float, float, float]]] = field(default_factory=list)
+    pose: Dict[int, Tuple[float, float, float]] = field(default_factory=dict)
     joints: Dict[int, Tuple[float, ...]] = field(default_factory=dict)
     joint_velocity: Optional[Tuple[float, ...]] = None
     velocities: List[Tuple[int, Tuple[float, ...]]] = field(default_factory=list)  # applied
@@ -100,11 +116,12 @@ class Record:
     def add_desired(self, msg) -> None:
         """Add a ``desired_pose``."""
         p = msg.pose.position
-        self.desired.append((stamp_ns(msg.header.stamp), (p.x, p.y)))
+        self.desired.append((stamp_ns(msg.header.stamp), (p.x, p.y, p.z)))
 
     def add_pose(self, msg) -> None:
         """Add an ``ee_pose``."""
-        self.pose[stamp_ns(msg.header.stamp)] = (msg.pose.position.x, msg.pose.position.y)
+        p = msg.pose.position
+        self.pose[stamp_ns(msg.header.stamp)] = (p.x, p.y, p.z)
 
     def add_joints(self, msg, joint_names: Sequence[str]) -> None:
         """Add a ``joint_states``, positions in ``joint_names`` order (others are skipped)."""
@@ -294,7 +311,7 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
     samples = [(s, rec.pose[t], xd) for (t, xd), s in zip(desired, s_all) if t in rec.pose]
     if not samples:
         raise RuntimeError('no desired_pose sample matched an ee_pose stamp')
-    e = [(x[0] - xd[0], x[1] - xd[1]) for _, x, xd in samples]
+    e = [tuple(a - b for a, b in zip(x, xd)) for _, x, xd in samples]
     en = [math.hypot(*v) for v in e]
     after = [v for v, (s, _, _) in zip(en, samples) if s >= T - 1e-9]
     q_err = []
@@ -327,7 +344,7 @@ def errors_at_equal_stamps(rec: Record, start: int = 0) -> List[float]:
     for t, xd in rec.desired[start:]:
         x = rec.pose.get(t)
         if x is not None:
-            out.append(math.hypot(x[0] - xd[0], x[1] - xd[1]))
+            out.append(math.dist(x, xd))
     return out
 
 
