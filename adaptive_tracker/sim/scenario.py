@@ -218,3 +218,35 @@ def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[f
                 for adapt in adaptations:
                     rows.append(run_scenario(sc, rate, adapt, periods))
     return rows
+
+
+def step_times(sc: Scenario, rate_hz: float, periods: int = 1) -> Dict[str, float]:
+    """Time ``AdaptiveLaw.step`` in the scenario's closed loop; return median and p99 in us.
+
+    The loop of :func:`scenario_trace` (exact measurements, the plant integrated exactly),
+    ``periods`` periods, ``time.perf_counter_ns`` around each step, priming excluded: what a
+    controller tick costs in the law for this robot (docs/performance.md).
+    """
+    import statistics
+    import time
+
+    from adaptive_tracker.core.law import AdaptiveLaw
+
+    r = sc.robot
+    arm, theta = sc.truth
+    path = sc.path()
+    law = AdaptiveLaw(r.arm, path, r.nominal, r.q_ini, sc.config(), rate_hz,
+                      **sc.law_options())
+    h = 1.0 / rate_hz
+    q, u, t, times = list(r.q_ini), [0.0] * r.n, 0.0, []
+    pc = time.perf_counter_ns
+    while t < periods * path.period:
+        x = arm.fk(q, theta)
+        t0 = pc()
+        u = law.step(t, q, u, x).qdot_cmd
+        times.append((pc() - t0) * 1e-3)
+        q = [qi + ui * h for qi, ui in zip(q, u)]
+        t += h
+    times = sorted(times[1:])
+    return {'step_us_median': statistics.median(times),
+            'step_us_p99': times[int(0.99 * (len(times) - 1))], 'steps': len(times)}

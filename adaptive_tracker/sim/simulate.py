@@ -286,6 +286,8 @@ def main(argv=None) -> int:
                     'without adaptation, instead of the paper')
     ap.add_argument('--json', action='store_true',
                     help='with --robot: one JSON object per case instead of the table')
+    ap.add_argument('--timing', action='store_true',
+                    help='with --robot: also time the law step of each robot and rate (us)')
     ap.add_argument('--plot', metavar='DIR', help='write PNG figures like Figs. 3-5')
     ap.add_argument('--report', action='store_true',
                     help='print the extra tables of docs/results.md instead')
@@ -351,6 +353,18 @@ def _scenario_main(ap, args) -> int:
     except (scenario.ScenarioError, RobotError, LawError) as err:
         print(f'simulate: {err}', file=sys.stderr)
         return 2
+    if args.timing:
+        for robot in robots:
+            sc = scenario.Scenario.load(scenario.config_file(robot, paths[0]))
+            for rate in rates:
+                st = dict(robot=robot, path=scenario.PATHS[paths[0]], rate_hz=rate,
+                          **scenario.step_times(sc, rate))
+                if args.json:
+                    print(json.dumps(st), flush=True)
+                else:
+                    print(f'{robot} {paths[0]} {rate:g} Hz: law step median '
+                          f'{st["step_us_median"]:.1f} us, p99 {st["step_us_p99"]:.1f} us '
+                          f'({st["steps"]} steps)')
     if not args.json:
         print(f"Issue 7's scenario offline: {args.periods} periods, smooth start on, paper "
               'gains, the truth of each config file')
