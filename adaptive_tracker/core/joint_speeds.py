@@ -2,13 +2,14 @@
 
 The law saturates its command to ``max_joint_velocity`` (the whole vector scaled, its
 direction kept), so a path that asks for more than a joint can give is tracked badly for as
-long as it asks, and a real arm's driver would refuse the command. The check walks one period
-of the path at full path speed (the smooth start only slows it) with the nominal model: from
-q_ini, q follows the path by resolved rates, q_{k+1} = q_k + J_hat^+ (p(s_{k+1}) - f(q_k,
-theta_hat)), and the speed at each point is |J_hat^+ x_d'(s_k)| per joint. With
-``SPEED_MARGIN`` on top (the adaptation's corrections, the error feedback and the null-space
-return add to the feed-forward: in the scenario of issue 7 the commanded peak was 1-8 %
-above it) it must stay within each joint's limit, or the path is refused naming the joint.
+long as it asks, and a real arm's driver would refuse the command. The check runs the law
+itself, adaptation off, on an arm that is its nominal model, for one period after the smooth
+start (:func:`path_joint_speeds`): the feed-forward J_hat^+ x_d' and the null-space return of
+ideal tracking. The peak of each joint times ``SPEED_MARGIN`` must stay within its limit, or
+the path is refused naming the joint. The margin is for what the true arm and the adaptation
+add: on issue 7's Panda circle the adapting run on the true arm commanded 1.07 rad/s on its
+fastest joint (panda_joint2) against the nominal run's 0.95 (+12 %), and up to 1.7x on a slow
+one (panda_joint6, 0.81 against 0.47 rad/s, a third of its limit).
 """
 
 from dataclasses import replace

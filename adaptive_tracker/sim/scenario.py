@@ -250,3 +250,29 @@ def step_times(sc: Scenario, rate_hz: float, periods: int = 1) -> Dict[str, floa
     times = sorted(times[1:])
     return {'step_us_median': statistics.median(times),
             'step_us_p99': times[int(0.99 * (len(times) - 1))], 'steps': len(times)}
+
+
+def markdown_table(rows: Sequence[Dict]) -> str:
+    """Render ``simulate --robot ... --json`` records as the Markdown table of docs/results.md."""
+    lines = ['| robot | path | rate Hz | adaptation | after T (mm) | last period (mm) | '
+             'peak (mm) | ‖q(3T) − q_ini‖ (rad) | θ error, observable (m) | peak q̇ / limit |',
+             '|---|---|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        if 'max_e_after_T_mm' not in r:
+            continue                                   # a --timing record
+        ratio = max(v / lim for v, lim in zip(r['peak_joint_speed_rad_s'],
+                                              r['joint_speed_limit_rad_s']))
+        lines.append(
+            f'| {r["robot"]} | {r["path"]} | {r["rate_hz"]:g} | '
+            f'{"on" if r["adaptation"] else "off"} | {r["max_e_after_T_mm"]:.4f} | '
+            f'{r["max_e_last_period_mm"]:.4f} | {r["peak_e_mm"]:.3f} | '
+            f'{r["q_return_rad"]:.2e} | {r["theta_err_observable_m"]:.2e} | {ratio:.2f} |')
+    return '\n'.join(lines)
+
+
+if __name__ == '__main__':
+    import json
+    import sys
+
+    # simulate --robot all --json | python -m adaptive_tracker.sim.scenario
+    print(markdown_table([json.loads(line) for line in sys.stdin if line.strip()]))
