@@ -11,7 +11,8 @@ import pytest
 import yaml
 
 from adaptive_tracker.sim import scenario, simulate
-from adaptive_tracker.sim.scenario import run_scenario, Scenario, ScenarioError
+from adaptive_tracker.sim.scenario import Scenario, ScenarioError
+from adaptive_tracker.sim.simulate import run_scenario
 
 # (after the first period, third period, whole-run peak) mm; |q(3T) - q_ini| rad; the
 # observable parameters' error (norm) m, None where the issue sets none.

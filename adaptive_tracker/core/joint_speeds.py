@@ -14,41 +14,58 @@ one (panda_joint6, 0.81 against 0.47 rad/s, a third of its limit).
 
 from dataclasses import replace
 import math
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 from adaptive_tracker.core.kinematics import SerialArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
 from adaptive_tracker.core.paths import Path
 
 SPEED_MARGIN = 1.5         # needed speed x this must be within the limit
+# The nominal model follows the path if its own run stays this close to it; if not (the path
+# leaves its reach, the nominal lengths being off), its speeds say nothing about the arm's.
+NOMINAL_TRACKS = 1e-3      # m
+UNLIMITED = 100.0          # rad/s: the top of max_joint_velocity's range
+
+
+class SpeedCheck(NamedTuple):
+    """The verdict of :func:`check_path_speeds`: a refusal, or why it could not judge."""
+
+    refused: Optional[str]     # why the path is refused, naming the joint; None: accepted
+    unchecked: Optional[str]   # why the speeds could not be judged (accepted, say so)
+    peak: Tuple[float, ...]    # rad/s per joint, of the nominal run
 
 
 def path_joint_speeds(model: SerialArm, theta: Sequence[float], path: Path,
                       q_ini: Sequence[float], config: LawConfig, rate_hz: float,
-                      law_options: Optional[Dict] = None) -> Tuple[List[float], List[float]]:
-    """Return (peak |q_dot_j| per joint, the path time of each peak) over one period.
+                      law_options: Optional[Dict] = None
+                      ) -> Tuple[List[float], List[float], float]:
+    """Return (peak |q_dot_j| per joint, the path time of each peak, max |e|) over a period.
 
     The law itself (``config``, adaptation off) runs on an arm that is its nominal model
     (``theta``), from q_ini at rest, until the path time has covered one full period after
     the smooth start: the commands of ideal tracking, the null-space return included. A path
     whose start is the arm's position is anchored at f(q_ini, theta). ``law_options``: the
-    law's keywords (a robot's ``idle_joints``, ...).
+    law's keywords (a robot's ``idle_joints``, ...). max |e| is the nominal arm's own
+    tracking error after the smooth start: small unless the path leaves its reach.
     """
-    cfg = replace(config, adaptation=False)
+    # unlimited: the run measures what the path asks for, not what the limit lets through
+    cfg = replace(config, adaptation=False, max_joint_velocity=UNLIMITED)
     law = AdaptiveLaw(model, path, theta, q_ini, cfg, rate_hz, **(law_options or {}))
     h = 1.0 / rate_hz
     q, u, t = [float(v) for v in q_ini], [0.0] * model.n, 0.0
     ramp = cfg.smooth_start_duration if cfg.smooth_start else 0.0
     end = path.period + ramp
-    peak, where = [0.0] * model.n, [0.0] * model.n
+    peak, where, error = [0.0] * model.n, [0.0] * model.n, 0.0
     while True:
         res = law.step(t, q, u, model.fk(q, theta))
         u = list(res.qdot_cmd)
         for j, v in enumerate(u):
             if abs(v) > peak[j]:
                 peak[j], where[j] = abs(v), res.path_time
+        if res.path_time >= ramp:
+            error = max(error, math.sqrt(sum(e * e for e in res.e)))
         if res.path_time >= end:
-            return peak, where
+            return peak, where, error
         q = [qi + ui * h for qi, ui in zip(q, u)]
         t += h
 
@@ -57,13 +74,21 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
                       q_ini: Sequence[float], config: LawConfig, rate_hz: float,
                       limits: Sequence[float], joint_names: Sequence[str],
                       margin: float = SPEED_MARGIN, law_options: Optional[Dict] = None
-                      ) -> Optional[str]:
-    """Return why ``path`` needs more joint speed than ``limits`` (rad/s) allow, or None.
+                      ) -> SpeedCheck:
+    """Judge whether ``path`` needs more joint speed than ``limits`` (rad/s) allow.
 
-    The reason names the joint, its needed speed, the margin and its limit, and where on
-    the path the peak is.
+    A refusal names the joint, its needed speed, the margin and its limit, and where on
+    the path the peak is. If the nominal model cannot follow the path itself (its error
+    above ``NOMINAL_TRACKS``: the paper's cardioid leaves the reach of the nominal planar
+    arm, which the adapted one follows), its speeds say nothing: the path is accepted, with
+    ``unchecked`` saying why.
     """
-    peak, where = path_joint_speeds(model, theta, path, q_ini, config, rate_hz, law_options)
+    peak, where, error = path_joint_speeds(model, theta, path, q_ini, config, rate_hz,
+                                           law_options)
+    if error > NOMINAL_TRACKS:
+        return SpeedCheck(None, f'joint speeds not checked: the nominal model itself misses '
+                          f'the path by up to {error * 1e3:.3g} mm (out of its reach?)',
+                          tuple(peak))
     worst = None
     for j, (v, lim) in enumerate(zip(peak, limits)):
         if not math.isfinite(v) or v * margin > lim:
@@ -71,9 +96,23 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
             if worst is None or ratio > worst[0]:
                 worst = (ratio, j)
     if worst is None:
-        return None
+        return SpeedCheck(None, None, tuple(peak))
     j = worst[1]
-    return (f'the path needs {peak[j]:.3g} rad/s of joint {joint_names[j]} at path time '
-            f'{where[j]:.3g} s of T = {path.period:.3g} s; with the margin x{margin:g} that is '
-            f'above its limit {limits[j]:.3g} rad/s: slow the path (path_omega), shrink it '
-            '(path_size) or move it')
+    why = (f'the path needs {peak[j]:.3g} rad/s of joint {joint_names[j]} at path time '
+           f'{where[j]:.3g} s of T = {path.period:.3g} s; with the margin x{margin:g} that is '
+           f'above its limit {limits[j]:.3g} rad/s: slow the path (path_omega), shrink it '
+           '(path_size) or move it')
+    return SpeedCheck(why, None, tuple(peak))
+
+
+def robot_law_options(robot, tool_bound: float) -> Dict[str, object]:
+    """Return the AdaptiveLaw keywords for ``robot`` (a core.robots.Robot).
+
+    Its structure (``Robot.law_kwargs``: unobservable parameters held, idle joints at 0) and
+    ``a_upper_extra``: ``tool_bound`` (m) of room above the a_bound_ratio box for the
+    parameter that carries the unknown tool (named ``...+tool``), 0 for the others. The
+    controller node, the offline scenario and the speed check all build the law with these.
+    """
+    extra = tuple(float(tool_bound) if 'tool' in name.split('+') else 0.0
+                  for name in robot.param_names)
+    return dict(robot.law_kwargs(), a_upper_extra=extra)

@@ -6,19 +6,19 @@ the controller's section gives the robot, the path and the gains; the plant's gi
 truth (``true_offsets``, ``tool``), so there is one source of truth for both.  Every case
 starts at the robot's q_ini, the path at the arm's true initial position x0
 (``path_start: current``), smooth start on, three periods; the figures are those of
-:func:`run_scenario`.  ``python -m adaptive_tracker.sim.simulate --robot panda --path circle``
-prints them.
+:func:`adaptive_tracker.sim.simulate.run_scenario` (the runners live next to the simulator's
+loop, this module holds what they share with the live demo).  ``python -m
+adaptive_tracker.sim.simulate --robot panda --path circle`` prints them.
 """
 
 from dataclasses import dataclass
-import math
 from pathlib import Path as FilePath
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import yaml
 
 from adaptive_tracker.core import params
-from adaptive_tracker.core.joint_speeds import check_path_speeds
+from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
 from adaptive_tracker.core.kinematics import SerialArm
 from adaptive_tracker.core.law import LawConfig
 from adaptive_tracker.core.paths import path_from_params, PlanePath
@@ -28,7 +28,6 @@ REPO = FilePath(__file__).resolve().parents[2]
 RATES = (100.0, 250.0, 500.0, 1000.0)
 PATHS = {'circle': 'circle', 'eight': 'figure_eight', 'figure_eight': 'figure_eight'}
 ROBOTS = ('panda', 'ur5')
-TOOL_MEMBER = 'tool'
 
 
 class ScenarioError(ValueError):
@@ -47,12 +46,6 @@ def config_file(robot: str, path: str) -> FilePath:
     except (ImportError, LookupError, ValueError):
         pass
     return REPO / 'config' / name
-
-
-def tool_extra(robot: Robot, tool_bound: float) -> Tuple[float, ...]:
-    """Return the law's ``a_upper_extra``: ``tool_bound`` on the parameter holding the tool."""
-    return tuple(tool_bound if TOOL_MEMBER in name.split('+') else 0.0
-                 for name in robot.param_names)
 
 
 def observable(robot: Robot, held: bool = False) -> List[int]:
@@ -108,10 +101,7 @@ class Scenario:
 
     def law_options(self) -> Dict[str, object]:
         """Return the law's keywords for this robot: its structure and the tool's room."""
-        r = self.robot
-        return {'held_params': tuple(observable(r, held=True)),
-                'idle_joints': tuple(r.structure.uncommanded_index),
-                'a_upper_extra': tool_extra(r, self.controller['tool_bound'])}
+        return robot_law_options(self.robot, self.controller['tool_bound'])
 
     def speed_limits(self) -> List[float]:
         """Per joint: the robot's limit, or max_joint_velocity if that is lower."""
@@ -123,70 +113,7 @@ class Scenario:
         r = self.robot
         return check_path_speeds(r.arm, r.nominal, path_from_params(self.controller, r.m),
                                  r.q_ini, self.config(), rate_hz, self.speed_limits(),
-                                 r.joint_names, law_options=self.law_options())
-
-
-def scenario_trace(sc: Scenario, rate_hz: float, adaptation: bool = True,
-                   periods: int = 3):
-    """Run one case; return (Trace, simulate.metrics of it): the live demo's offline column.
-
-    Raises ScenarioError, before anything runs, if the path needs too much joint speed.
-    """
-    from adaptive_tracker.sim.simulate import metrics, run
-
-    why = sc.check_speeds(rate_hz)
-    if why:
-        raise ScenarioError(f'{sc.file.name}: path refused: {why}')
-    r = sc.robot
-    arm, theta = sc.truth
-    path = sc.path()
-    tr = run(path.name, path=path, model=r.arm, plant_model=arm, a_true=theta,
-             a_nominal=r.nominal, q_ini=r.q_ini, config=sc.config(adaptation),
-             adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
-             smooth_start=sc.controller['smooth_start'], periods=periods,
-             law_options=sc.law_options())
-    return tr, metrics(tr, path.period, r.q_ini, theta)
-
-
-def run_scenario(sc: Scenario, rate_hz: float, adaptation: bool = True,
-                 periods: int = 3) -> Dict[str, object]:
-    """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
-
-    ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
-    the last period; ``peak_e_mm``: the whole run; ``q_return_rad``: |q(NT) - q_ini| at the
-    end (N = periods); ``theta_err_observable_m``: the Euclidean norm of theta_hat - theta
-    over the observable parameters at the end (``theta_err_max_m`` their largest entry).
-    Raises ScenarioError, before anything runs, if the path needs too much joint speed.
-    """
-    tr, m = scenario_trace(sc, rate_hz, adaptation, periods)
-    r = sc.robot
-    theta = sc.truth[1]
-    path = sc.path()
-    T = path.period
-    en = [math.sqrt(sum(v * v for v in e)) for e in tr.e]
-    last = [v for v, s in zip(en, tr.s) if s >= (periods - 1) * T - 1e-9]
-    obs = observable(r)
-    a_hat = m['a_hat']
-    errs = [a_hat[i] - theta[i] for i in obs]
-    peak_speed = [max(abs(u[j]) for u in tr.u) for j in range(r.n)]
-    return {
-        'robot': r.name, 'path': path.name, 'rate_hz': rate_hz, 'adaptation': adaptation,
-        'periods': periods, 'period_s': T,
-        'max_e_after_T_mm': m['max_e_after'] * 1e3,
-        'max_e_last_period_mm': max(last) * 1e3,
-        'peak_e_mm': m['max_e'] * 1e3,
-        'rms_e_mm': m['rms_e'] * 1e3,
-        'q_return_rad': m['q_err_NT'][-1],
-        'q_return_each_period_rad': list(m['q_err_NT']),
-        'theta_err_observable_m': math.sqrt(sum(v * v for v in errs)),
-        'theta_err_max_m': max(abs(v) for v in errs),
-        'theta_hat': list(a_hat), 'theta_true': list(theta),
-        'param_names': list(r.param_names),
-        'unobservable': list(r.structure.unobservable),
-        'peak_joint_speed_rad_s': peak_speed,
-        'joint_speed_limit_rad_s': sc.speed_limits(),
-        'config': str(sc.file.name),
-    }
+                                 r.joint_names, law_options=self.law_options()).refused
 
 
 def format_scenario_table(rows: Sequence[Dict]) -> str:
@@ -205,51 +132,6 @@ def format_scenario_table(rows: Sequence[Dict]) -> str:
             f'{r["max_e_last_period_mm"]:8.4f} {r["peak_e_mm"]:8.4f} '
             f'{r["q_return_rad"]:10.2e} {r["theta_err_observable_m"]:9.2e} {ratio:14.2f}')
     return '\n'.join(lines)
-
-
-def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[float],
-                  adaptations=(True, False), periods: int = 3, files=None) -> List[Dict]:
-    """Run every (robot, path, rate, adaptation) case; ``files`` overrides the config files."""
-    rows = []
-    for robot in robots:
-        for p in paths:
-            sc = Scenario.load(files[(robot, p)] if files else config_file(robot, p))
-            for rate in rates:
-                for adapt in adaptations:
-                    rows.append(run_scenario(sc, rate, adapt, periods))
-    return rows
-
-
-def step_times(sc: Scenario, rate_hz: float, periods: int = 1) -> Dict[str, float]:
-    """Time ``AdaptiveLaw.step`` in the scenario's closed loop; return median and p99 in us.
-
-    The loop of :func:`scenario_trace` (exact measurements, the plant integrated exactly),
-    ``periods`` periods, ``time.perf_counter_ns`` around each step, priming excluded: what a
-    controller tick costs in the law for this robot (docs/performance.md).
-    """
-    import statistics
-    import time
-
-    from adaptive_tracker.core.law import AdaptiveLaw
-
-    r = sc.robot
-    arm, theta = sc.truth
-    path = sc.path()
-    law = AdaptiveLaw(r.arm, path, r.nominal, r.q_ini, sc.config(), rate_hz,
-                      **sc.law_options())
-    h = 1.0 / rate_hz
-    q, u, t, times = list(r.q_ini), [0.0] * r.n, 0.0, []
-    pc = time.perf_counter_ns
-    while t < periods * path.period:
-        x = arm.fk(q, theta)
-        t0 = pc()
-        u = law.step(t, q, u, x).qdot_cmd
-        times.append((pc() - t0) * 1e-3)
-        q = [qi + ui * h for qi, ui in zip(q, u)]
-        t += h
-    times = sorted(times[1:])
-    return {'step_us_median': statistics.median(times),
-            'step_us_p99': times[int(0.99 * (len(times) - 1))], 'steps': len(times)}
 
 
 def markdown_table(rows: Sequence[Dict]) -> str:

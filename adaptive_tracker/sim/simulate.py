@@ -19,7 +19,7 @@ from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, Status
 from adaptive_tracker.core.paths import make_path, ramp_peak_acceleration
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.core.stall import StallMonitor, Verdict
-from adaptive_tracker.sim import plots
+from adaptive_tracker.sim import plots, scenario
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
 from adaptive_tracker.sim.progress import Progress
 
@@ -327,12 +327,117 @@ def main(argv=None) -> int:
     return 0
 
 
+# ------------------------------------------------------- issue 7's scenario (sim/scenario.py)
+def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
+                   periods: int = 3):
+    """Run one case; return (Trace, simulate.metrics of it): the live demo's offline column.
+
+    Raises ScenarioError, before anything runs, if the path needs too much joint speed.
+    """
+    why = sc.check_speeds(rate_hz)
+    if why:
+        raise scenario.ScenarioError(f'{sc.file.name}: path refused: {why}')
+    r = sc.robot
+    arm, theta = sc.truth
+    path = sc.path()
+    tr = run(path.name, path=path, model=r.arm, plant_model=arm, a_true=theta,
+             a_nominal=r.nominal, q_ini=r.q_ini, config=sc.config(adaptation),
+             adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
+             smooth_start=sc.controller['smooth_start'], periods=periods,
+             law_options=sc.law_options())
+    return tr, metrics(tr, path.period, r.q_ini, theta)
+
+
+def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
+                 periods: int = 3) -> Dict[str, object]:
+    """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
+
+    ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
+    the last period; ``peak_e_mm``: the whole run; ``q_return_rad``: |q(NT) - q_ini| at the
+    end (N = periods); ``theta_err_observable_m``: the Euclidean norm of theta_hat - theta
+    over the observable parameters at the end (``theta_err_max_m`` their largest entry).
+    Raises ScenarioError, before anything runs, if the path needs too much joint speed.
+    """
+    tr, m = scenario_trace(sc, rate_hz, adaptation, periods)
+    r = sc.robot
+    theta = sc.truth[1]
+    path = sc.path()
+    T = path.period
+    en = [math.sqrt(sum(v * v for v in e)) for e in tr.e]
+    last = [v for v, s in zip(en, tr.s) if s >= (periods - 1) * T - 1e-9]
+    obs = scenario.observable(r)
+    a_hat = m['a_hat']
+    errs = [a_hat[i] - theta[i] for i in obs]
+    peak_speed = [max(abs(u[j]) for u in tr.u) for j in range(r.n)]
+    return {
+        'robot': r.name, 'path': path.name, 'rate_hz': rate_hz, 'adaptation': adaptation,
+        'periods': periods, 'period_s': T,
+        'max_e_after_T_mm': m['max_e_after'] * 1e3,
+        'max_e_last_period_mm': max(last) * 1e3,
+        'peak_e_mm': m['max_e'] * 1e3,
+        'rms_e_mm': m['rms_e'] * 1e3,
+        'q_return_rad': m['q_err_NT'][-1],
+        'q_return_each_period_rad': list(m['q_err_NT']),
+        'theta_err_observable_m': math.sqrt(sum(v * v for v in errs)),
+        'theta_err_max_m': max(abs(v) for v in errs),
+        'theta_hat': list(a_hat), 'theta_true': list(theta),
+        'param_names': list(r.param_names),
+        'unobservable': list(r.structure.unobservable),
+        'peak_joint_speed_rad_s': peak_speed,
+        'joint_speed_limit_rad_s': sc.speed_limits(),
+        'config': str(sc.file.name),
+    }
+
+
+def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[float],
+                  adaptations=(True, False), periods: int = 3, files=None) -> List[Dict]:
+    """Run every (robot, path, rate, adaptation) case; ``files`` overrides the config files."""
+    rows = []
+    for robot in robots:
+        for p in paths:
+            sc = scenario.Scenario.load(files[(robot, p)] if files else
+                                     scenario.config_file(robot, p))
+            for rate in rates:
+                for adapt in adaptations:
+                    rows.append(run_scenario(sc, rate, adapt, periods))
+    return rows
+
+
+def step_times(sc: scenario.Scenario, rate_hz: float, periods: int = 1) -> Dict[str, float]:
+    """Time ``AdaptiveLaw.step`` in the scenario's closed loop; return median and p99 in us.
+
+    The loop of :func:`scenario_trace` (exact measurements, the plant integrated exactly),
+    ``periods`` periods, ``time.perf_counter_ns`` around each step, priming excluded: what a
+    controller tick costs in the law for this robot (docs/performance.md).
+    """
+    import statistics
+    import time
+
+    r = sc.robot
+    arm, theta = sc.truth
+    path = sc.path()
+    law = AdaptiveLaw(r.arm, path, r.nominal, r.q_ini, sc.config(), rate_hz,
+                      **sc.law_options())
+    h = 1.0 / rate_hz
+    q, u, t, times = list(r.q_ini), [0.0] * r.n, 0.0, []
+    pc = time.perf_counter_ns
+    while t < periods * path.period:
+        x = arm.fk(q, theta)
+        t0 = pc()
+        u = law.step(t, q, u, x).qdot_cmd
+        times.append((pc() - t0) * 1e-3)
+        q = [qi + ui * h for qi, ui in zip(q, u)]
+        t += h
+    times = sorted(times[1:])
+    return {'step_us_median': statistics.median(times),
+            'step_us_p99': times[int(0.99 * (len(times) - 1))], 'steps': len(times)}
+
+
 def _scenario_main(ap, args) -> int:
     """``--robot``: issue 7's scenario, a table or (``--json``) one JSON object per case."""
     import json
 
     from adaptive_tracker.core.robots import RobotError
-    from adaptive_tracker.sim import scenario
 
     if not args.robot:
         ap.error('--json needs --robot')
@@ -346,7 +451,7 @@ def _scenario_main(ap, args) -> int:
         rows = []
         for robot in robots:
             for p in paths:
-                for row in scenario.scenario_rows((robot,), (p,), rates, periods=args.periods):
+                for row in scenario_rows((robot,), (p,), rates, periods=args.periods):
                     if args.json:
                         print(json.dumps(row), flush=True)
                     rows.append(row)
@@ -358,7 +463,7 @@ def _scenario_main(ap, args) -> int:
             sc = scenario.Scenario.load(scenario.config_file(robot, paths[0]))
             for rate in rates:
                 st = dict(robot=robot, path=scenario.PATHS[paths[0]], rate_hz=rate,
-                          **scenario.step_times(sc, rate))
+                          **step_times(sc, rate))
                 if args.json:
                     print(json.dumps(st), flush=True)
                 else:

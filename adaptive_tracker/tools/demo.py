@@ -212,7 +212,7 @@ def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: 
     from adaptive_tracker.sim.simulate import run_case
 
     if scenario is not None:
-        from adaptive_tracker.sim.scenario import scenario_trace
+        from adaptive_tracker.sim.simulate import scenario_trace
         return scenario_trace(scenario, ctrl['rate_hz'], periods=periods)[1]
     cfg = LawConfig.from_params(ctrl)
     path = loop_path(ctrl)
