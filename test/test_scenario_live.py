@@ -20,7 +20,6 @@ that and warns that the 0.5 mm target was not judged.
 import io
 import os
 import re
-
 import warnings
 
 from test_processes import installed  # noqa: F401  (the fixture: install/ up to date)
@@ -57,4 +56,5 @@ def test_panda_live_loop_tracks_the_tilted_circle_and_stops_cleanly(installed, t
         after = float(re.search(r'max \|e\| after T \[mm\]\s+([\d.]+)', text).group(1))
         assert after < TOL_DISTURBED, text
     warnings.warn(f'every one of {ATTEMPTS} attempts had the machine stall the loop (stale '
-                  f'measurements or expired commands): judged at {TOL_DISTURBED} mm, not 0.5')
+                  f'measurements or expired commands): judged at {TOL_DISTURBED} mm, not 0.5',
+                  stacklevel=1)
