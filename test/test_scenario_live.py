@@ -22,6 +22,7 @@ import os
 import re
 import warnings
 
+import pytest
 from test_processes import installed  # noqa: F401  (the fixture: install/ up to date)
 
 from adaptive_tracker.tools import demo
@@ -58,3 +59,22 @@ def test_panda_live_loop_tracks_the_tilted_circle_and_stops_cleanly(installed, t
     warnings.warn(f'every one of {ATTEMPTS} attempts had the machine stall the loop (stale '
                   f'measurements or expired commands): judged at {TOL_DISTURBED} mm, not 0.5',
                   stacklevel=1)
+
+
+def test_controller_refuses_a_path_too_fast_for_a_joint_before_it_starts(ctx, tmp_path):
+    """The scenario's circle 4x faster needs 3.8 rad/s of panda_joint2 (limit 2.175)."""
+    from adaptive_tracker.nodes.controller import ControllerNode
+    from adaptive_tracker.nodes.support import ConfigError
+
+    text = demo.find_params_file('panda_circle.yaml').read_text()
+    fast = tmp_path / 'fast.yaml'
+    fast.write_text(text.replace('    path_omega: 2.0\n', '    path_omega: 8.0\n'))
+    with pytest.raises(ConfigError, match=r'path refused: .*panda_joint2.*limit 2\.17'):
+        ControllerNode(context=ctx, cli_args=['--ros-args', '--params-file', str(fast)])
+    node = ControllerNode(context=ctx, cli_args=[
+        '--ros-args', '--params-file', str(demo.find_params_file('panda_circle.yaml'))])
+    try:                      # the scenario itself starts, with the Panda's 3-D path
+        assert node.law.model.m == 3 and node.law.path.start == 'current'
+        assert node.law.config.max_joint_velocity == 2.175
+    finally:
+        node.destroy_node()
