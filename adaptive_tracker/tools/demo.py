@@ -3,7 +3,8 @@
 ``bash scripts/run [circle|cardioid]`` (or ``python -m adaptive_tracker.tools.demo``) starts the
 ``plant`` and ``controller`` executables, each in its own process group, with the paper's
 parameter file (``panda``, ``ur5``, ``panda_eight``, ``ur5_eight``: issue 7's scenario files,
-config/<robot>_<circle|eight>.yaml, checked at 0.5 mm after the first period), on the default RMW (Fast DDS) in a ROS domain of their own. A recorder node
+config/<robot>_<circle|eight>.yaml, checked at 0.5 mm after the first period), on the
+default RMW (Fast DDS) in a ROS domain of their own. A recorder node
 in this process subscribes to their topics until the path time reaches three periods, then
 the demo prints the live tracking figures next to those of
 :func:`adaptive_tracker.sim.simulate.run_case` for the same parameters (read back from the
