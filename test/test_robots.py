@@ -191,7 +191,7 @@ def test_urdf_and_dh_give_the_same_robot(name):
 
 
 def _mujoco_check(xml, robot, theta=None, seed=5, k=10, offsets=None, tool=0.0):
-    """MuJoCo's tip position and translational Jacobian against the robot's, at random q."""
+    """MuJoCo's tip position, Jacobian, joint anchors and axes against the robot's."""
     mujoco = pytest.importorskip('mujoco')
     # keep every link a body (no fusestatic), give massless links a bound so it compiles
     xml = re.sub(r'(<robot\b[^>]*>)', r'\1<mujoco><compiler fusestatic="false" '
@@ -213,7 +213,14 @@ def _mujoco_check(xml, robot, theta=None, seed=5, k=10, offsets=None, tool=0.0):
         mujoco.mj_jacBody(model, data, jacp, jacr, body)
         x = np.array(robot.arm.fk(q, theta))
         J = np.array(robot.arm.jacobian(q, theta))
-        worst = max(worst, np.abs(data.xpos[body] - x).max(), np.abs(jacp - J).max())
+        joints, tip = robot.joint_frames(q, offsets, tool)
+        anchors = np.array([a for _, a, _ in joints])
+        axes = np.array([w for _, _, w in joints])
+        worst = max(worst, np.abs(data.xpos[body] - x).max(), np.abs(jacp - J).max(),
+                    np.abs(tip[:3, 3] - x).max(), np.abs(data.xaxis - axes).max(),
+                    # the anchors lie on the same axis lines (a point along the axis may
+                    # differ: a standard DH d_i before or after its joint)
+                    np.abs(np.cross(data.xanchor - anchors, axes)).max())
     return worst
 
 
@@ -221,7 +228,9 @@ def _mujoco_check(xml, robot, theta=None, seed=5, k=10, offsets=None, tool=0.0):
 def test_mujoco_compiles_the_generated_urdf_to_the_same_tip_and_jacobian(name):
     robot = load_robot(name)
     xml = (robots_dir() / f'{name}.urdf').read_text()
-    assert _mujoco_check(xml, robot) < 1e-9
+    worst = _mujoco_check(xml, robot)
+    print(f'{name}: MuJoCo tip, Jacobian, joint axes within {worst:.2g}')
+    assert worst < 1e-9
 
 
 AXES_URDF = """<robot name="axes">
@@ -259,7 +268,9 @@ def test_any_axis_rpy_origins_and_fixed_joints_agree_with_mujoco():
         '<joint name="branch" type="revolute"><parent link="l2"/><child link="side"/>\n'
         '    <axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>',
         '').replace('<link name="side"/>', '')
-    assert _mujoco_check(chain_only, robot) < 1e-9
+    worst = _mujoco_check(chain_only, robot)
+    print(f'axes: MuJoCo tip, Jacobian, joint axes within {worst:.2g}')
+    assert worst < 1e-9
     rng = np.random.default_rng(6)
     theta = np.array(robot.nominal) * rng.uniform(0.8, 1.2, robot.arm.l)
     for q, qdot, _, _ in _random_states(robot, seed=7):
@@ -292,7 +303,7 @@ def test_filtered_regressor_gram_has_rank_p_minus_1_with_null_vector_d1(name):
     assert law.a_hat[d1] == robot.nominal[d1]             # held at nominal, exactly
     G = filtered_regressor_gram(robot, lambda t: qs[int(round(t / h))], steps * h, dt=h)
     w, V = np.linalg.eigh(G)
-    print(f'{name}: Gram eigenvalues {w}')
+    print(f'{name}: Gram eigenvalues ' + ' '.join(f'{v:.3g}' for v in w))
     assert abs(w[0]) <= 1e-15 * w[-1]
     assert w[1] > 1e-9 * w[-1]                            # rank p - 1
     null = V[:, 0] * np.sign(V[d1, 0])
@@ -375,6 +386,9 @@ BAD_DH = [
     (_dh_spec(q_ini=[0.0]), 'q_ini must be a list of 2'),
     (_dh_spec(joints=[{'a': 0.3, 'd': 0.1, 'alpha': 0, 'velocity': -1}]), 'must be > 0'),
     (_dh_spec(joints=[{'a': 0.0, 'd': 0.0, 'alpha': 0}]), 'no non-zero length'),
+    (_dh_spec(q_ini=[0.0, 4.0], joints=[{'a': 0.3, 'd': 0.1, 'alpha': 0.0},
+                                        {'a': 0.2, 'd': 0.0, 'alpha': 0.0, 'upper': 3.0}]),
+     'q_ini outside the joint limits: joint2 4 not in'),
     (_dh_spec(tool=True, joints=[{'a': 0.3, 'd': 0.0, 'alpha': 0}]),
      'tool along the tip z axis'),
 ]
@@ -407,5 +421,60 @@ def test_offsets_by_name_are_checked():
         robot.true_arm({'d2': 0.1})
     with pytest.raises(RobotError, match='7 offsets'):
         robot.true_arm([0.3])
+    with pytest.raises(RobotError, match='pass it as tool='):
+        robot.true_arm({'tool': 0.1})
     with pytest.raises(RobotError, match='models no tool'):
         load_robot('planar4').true_arm(None, 0.1)
+
+
+def test_declared_known_offsets_are_held_at_nominal_by_the_law():
+    import yaml
+    spec = yaml.safe_load((robots_dir() / 'panda.yaml').read_text())
+    spec['hold'] = ['a3', 'flange']           # flange carries the unknown tool: still adapted
+    robot = robot_from_dh(spec)
+    assert robot.structure.held == ('a3',) and 'held at nominal as declared: a3' in \
+        robot.structure.describe()
+    assert robot.law_kwargs() == {'held_params': (0, 2), 'idle_joints': (6,)}
+    xml = dh_to_urdf(load_robot('panda')).replace('name="a3"/>', 'name="a3" adapt="false"/>')
+    assert robot_from_urdf(xml, 'panda_link0', 'panda_link8').structure.held == ('a3',)
+    arm, theta = robot.true_arm(TRUE['panda'][0], TRUE['panda'][1])
+    x0 = arm.fk(robot.q_ini, theta)
+    law = AdaptiveLaw(robot.arm, TiltedCircle.through(x0, 0.12, 2.0), robot.nominal,
+                      robot.q_ini, LawConfig(), 500.0, **robot.law_kwargs())
+    q, u = np.array(robot.q_ini), np.zeros(robot.n)
+    for k in range(500):
+        u = np.array(law.step(k / 500, q.tolist(), u.tolist(), arm.fk(q, theta)).qdot_cmd)
+        q = q + u / 500
+    a_hat = law.a_hat
+    assert a_hat[0] == robot.nominal[0] and a_hat[2] == robot.nominal[2]
+    assert a_hat[-1] != robot.nominal[-1]          # flange + tool is learnt
+    with pytest.raises(RobotError, match="hold names unknown offsets \\['a9'\\]"):
+        robot_from_dh(dict(spec, hold=['a9']))
+
+
+FLIP_URDF = """<robot name="flip">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="l3"/><link name="tip"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0.3 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="f1" type="fixed"><parent link="l2"/><child link="l3"/>
+    <origin xyz="0 0 0.2" rpy="3.141592653589793 0 0"/></joint>
+  <joint name="f2" type="fixed"><parent link="l3"/><child link="tip"/>
+    <origin xyz="0 0 0.05"/></joint>
+</robot>
+"""
+
+
+def test_opposite_columns_merge_with_their_signs_and_the_tool():
+    robot = robot_from_urdf(FLIP_URDF, 'base', 'tip')
+    assert robot.param_names == ('j1.z', 'j2.x', 'f1.z+f2.z+tool')
+    assert robot.nominal[-1] == pytest.approx(0.15, abs=1e-15)    # 0.2 up, 0.05 back down
+    assert robot.structure.unobservable == ('j1.z',)
+    assert _mujoco_check(FLIP_URDF, robot) < 1e-9
+    for q, _, _, _ in _random_states(robot, seed=8):
+        theta = robot.theta(None, 0.1)
+        assert np.abs(np.array(robot.arm.fk(q, theta))
+                      - robot.tip_frame(q, None, 0.1)[:3, 3]).max() < 1e-12

@@ -14,7 +14,7 @@ an identically zero regressor column (unobservable: held at nominal) and joints 
 identically zero position-Jacobian column (never commanded).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 import random
 import re
@@ -65,12 +65,14 @@ class Structure:
                    column, estimated as their sum (a tool along the flange z and the last d)
     uncommanded  : joint names with an identically zero position-Jacobian column: they do
                    not move the tip; the controller commands 0 for them
+    held         : parameters the description declares known (``hold``): not adapted
     """
 
     unobservable: Tuple[str, ...] = ()
     merged: Tuple[Tuple[str, Tuple[str, ...]], ...] = ()
     uncommanded: Tuple[str, ...] = ()
     uncommanded_index: Tuple[int, ...] = ()
+    held: Tuple[str, ...] = ()
 
     def describe(self) -> str:
         """One line for logs and diagnostics."""
@@ -80,6 +82,8 @@ class Structure:
         if self.merged:
             parts.append('merged: ' + ', '.join(f'{p} = {" + ".join(o)}'
                                                 for p, o in self.merged))
+        if self.held:
+            parts.append('held at nominal as declared: ' + ', '.join(self.held))
         if self.uncommanded:
             parts.append('never commanded (no effect on the tip position): '
                          + ', '.join(self.uncommanded))
@@ -90,7 +94,7 @@ class Structure:
         """Return the same as data (for /diagnostics key/values and JSON)."""
         return {'unobservable': list(self.unobservable),
                 'merged': {p: list(o) for p, o in self.merged},
-                'uncommanded': list(self.uncommanded)}
+                'uncommanded': list(self.uncommanded), 'held': list(self.held)}
 
 
 # ---------------------------------------------------------------- intermediate chain
@@ -145,20 +149,22 @@ class Robot:
 
     def law_kwargs(self) -> Dict[str, Tuple[int, ...]]:
         """AdaptiveLaw keywords for the structure: unobservable held, idle joints at 0."""
-        return {'held_params': tuple(self.param_names.index(p)
-                                     for p in self.structure.unobservable),
+        held = self.structure.unobservable + self.structure.held
+        return {'held_params': tuple(sorted(self.param_names.index(p) for p in held)),
                 'idle_joints': self.structure.uncommanded_index}
 
     def offsets(self, values: Union[Mapping[str, float], Sequence[float]]) -> Dict[str, float]:
         """Return {offset name: signed value} from a mapping by name or a sequence in order."""
         names = self.offset_names
         if isinstance(values, Mapping):
-            unknown = sorted(set(values) - set(names) - {TOOL})
+            if TOOL in values:
+                raise RobotError(f'the tool is not an offset of {self.name}: pass it as tool=')
+            unknown = sorted(set(values) - set(names))
             if unknown:
                 raise RobotError(f'unknown offsets {unknown} for {self.name}; known: '
                                  f'{", ".join(names)}')
             out = dict(zip(names, self.offset_nominal))
-            out.update({k: float(v) for k, v in values.items() if k != TOOL})
+            out.update({k: float(v) for k, v in values.items()})
         else:
             values = list(values)
             if len(values) != len(names):
@@ -180,7 +186,7 @@ class Robot:
         values[TOOL] = float(tool)
         theta = []
         for p, members in enumerate(self._members):
-            signed = sum(values[o] for o, _ in members)
+            signed = sum(sign * values[o] for o, sign in members)
             # the chain's sign of this parameter is that of its nominal sum
             theta.append(signed * self._sign(p))
         return tuple(theta)
@@ -206,6 +212,25 @@ class Robot:
     def fk(self, q, theta=None) -> Tuple[float, ...]:
         """Tip position at q with parameters theta (default nominal)."""
         return self.arm.fk(q, self.nominal if theta is None else theta)
+
+    def joint_frames(self, q, true_offsets=None, tool: float = 0.0):
+        """Return ([(joint name, anchor, axis), ...], tip 4 x 4): the chain in the base frame.
+
+        anchor: a point (m) on joint j's axis (the origin of the frame it turns in), axis:
+        its unit rotation axis, both in the base frame at q with the given offsets (default
+        nominal) and tool; for building another engine's model of the same arm (a MuJoCo
+        plant) and for drawing.
+        """
+        values = self.offsets(self.offset_nominal if true_offsets is None else true_offsets)
+        values[TOOL] = float(tool)
+        joints, T = [], np.eye(4)
+        for st in self._steps:
+            if st[0] == 'joint':
+                joints.append((self.joint_names[st[2]], T[:3, 3].copy(),
+                               T[:3, st[1]].copy()))
+            T = _steps_frame((st,), q, values, T)
+        T[:3, 3] += T[:3, 2] * values[TOOL]
+        return joints, T
 
     def tip_frame(self, q, true_offsets=None, tool: float = 0.0) -> np.ndarray:
         """4 x 4 homogeneous transform of the tip frame at q (for URDF/MuJoCo checks)."""
@@ -243,9 +268,14 @@ def _rotation(axis: int, c: float, s: float) -> np.ndarray:
     return R
 
 
-def _steps_frame(steps, q, values) -> np.ndarray:
-    """Product of the steps' 4 x 4 transforms (an independent evaluation of the chain)."""
-    T = np.eye(4)
+def _steps_frame(steps, q, values, T=None) -> np.ndarray:
+    """Product of the steps' 4 x 4 transforms (an independent evaluation of the chain).
+
+    From ``T`` (default identity, modified in place); the tool of ``values`` is added only
+    when ``T`` is not given (a whole chain).
+    """
+    whole = T is None
+    T = np.eye(4) if whole else T
     for st in steps:
         kind = st[0]
         if kind == 'rotate':
@@ -256,17 +286,18 @@ def _steps_frame(steps, q, values) -> np.ndarray:
         else:
             angle = q[st[2]] + st[3]
             T[:3, :3] = T[:3, :3] @ _rotation(st[1], math.cos(angle), math.sin(angle))
-    T[:3, 3] += T[:3, 2] * values.get(TOOL, 0.0)      # the tool, along the tip z axis
+    if whole:
+        T[:3, 3] += T[:3, 2] * values.get(TOOL, 0.0)  # the tool, along the tip z axis
     return T
 
 
 def compile_steps(name: str, steps: List[Step], n: int, m: int, tool: bool,
-             joint_names: Sequence[str], tip_axis: int = 2):
+                  joint_names: Sequence[str], hold: Sequence[str] = (), tip_axis: int = 2):
     """Compile steps to (SerialArm, names, nominal, members, structure), merging from Phi.
 
     1. Every named translation is a candidate parameter, in chain order.
-    2. Their Phi columns (unsigned directions) are compared at random q; equal ones are one
-       parameter (their signed sum), the tool joins the one along the tip frame's z axis.
+    2. Their Phi columns (directions) are compared at random q; equal or opposite ones are
+       one parameter (their signed sum), the tool joins the one along the tip z axis.
     3. Y_k and J columns that vanish give the unobservable parameters and idle joints.
     """
     offsets = [(st[3], st[2]) for st in steps if st[0] == 'translate']
@@ -289,33 +320,51 @@ def compile_steps(name: str, steps: List[Step], n: int, m: int, tool: bool,
     tip_dirs = None
     if tool:
         tip_dirs = np.array([_steps_frame(steps, q, {})[:m, tip_axis] for q in qs])
-    groups: List[List[int]] = []
+    # groups of (offset, +1 or -1): columns equal, or opposite (a length along -z of the same
+    # axis); a zero column (a length along z of a task_dim 2 arm) is never merged
+    groups: List[List[Tuple[int, float]]] = []
+
+    def relation(col_a, col_b) -> float:
+        if np.max(np.abs(col_a - col_b)) < STRUCTURE_TOL:
+            return 1.0
+        if np.max(np.abs(col_a + col_b)) < STRUCTURE_TOL:
+            return -1.0
+        return 0.0
     for p in range(len(offsets)):
+        if np.max(np.abs(cols[:, :, p])) < STRUCTURE_TOL:
+            groups.append([(p, 1.0)])
+            continue
         for g in groups:
-            if np.max(np.abs(cols[:, :, g[0]] - cols[:, :, p])) < STRUCTURE_TOL:
-                g.append(p)
+            sign = relation(cols[:, :, g[0][0]], cols[:, :, p])
+            if sign:
+                g.append((p, sign))
                 break
         else:
-            groups.append([p])
-    tool_group = None
+            groups.append([(p, 1.0)])
+    tool_group, tool_sign = None, 1.0
     if tool:
         for gi, g in enumerate(groups):
-            if np.max(np.abs(cols[:, :, g[0]] - tip_dirs)) < STRUCTURE_TOL:
-                tool_group = gi
+            sign = relation(cols[:, :, g[0][0]], tip_dirs)
+            if sign and np.max(np.abs(tip_dirs)) >= STRUCTURE_TOL:
+                tool_group, tool_sign = gi, sign
         if tool_group is None:
             raise RobotError(f'{name}: a tool along the tip z axis needs a nominally non-zero '
                              'length along that axis after the last joint to merge into '
-                             '(none found); declare no tool (tool: false)')
+                             '(none found); declare no tool (DH: tool: false; URDF: '
+                             '<adaptive_tracker tool="false"/>)')
     # final chain: the first offset of a group carries the group's signed sum
-    first = {g[0]: gi for gi, g in enumerate(groups)}
+    first = {g[0][0]: gi for gi, g in enumerate(groups)}
     members, values, pnames, chain, k = [], [], [], [], 0
     for gi, g in enumerate(groups):
-        names = [offsets[p][0] for p in g] + ([TOOL] if gi == tool_group else [])
-        total = sum(offsets[p][1] for p in g)
+        mem = [(offsets[p][0], sign) for p, sign in g]
+        if gi == tool_group:
+            mem.append((TOOL, tool_sign))
+        names = [o for o, _ in mem]
+        total = sum(sign * offsets[p][1] for p, sign in g)
         if total == 0.0:
             raise RobotError(f'{name}: the offsets {", ".join(names)} share one column and '
                              'add up to zero: their sum cannot be estimated as a length')
-        members.append(tuple((o, 1.0) for o in names))
+        members.append(tuple(mem))
         values.append(total)
         pnames.append('+'.join(names))
     for st in steps:
@@ -330,7 +379,15 @@ def compile_steps(name: str, steps: List[Step], n: int, m: int, tool: bool,
             chain.append((JOINT, st[1], st[2], st[3]))
     arm = _arm(name, chain, n, m, len(groups))
     nominal = tuple(abs(v) for v in values)
+    known = {o for o, _ in offsets}
+    unknown = sorted(set(hold) - known)
+    if unknown:
+        raise RobotError(f'{name}: hold names unknown offsets {unknown}; offsets: '
+                         f'{", ".join(o for o, _ in offsets)}')
     structure = find_structure(arm, nominal, pnames, members, joint_names)
+    held = tuple(p for p, mem in zip(pnames, members)
+                 if all(o in hold for o, _ in mem) and p not in structure.unobservable)
+    structure = replace(structure, held=held)
     return arm, tuple(pnames), nominal, tuple(members), structure
 
 
