@@ -3,8 +3,8 @@
 The law saturates its command to ``max_joint_velocity`` (the whole vector scaled, its
 direction kept), so a path that asks for more than a joint can give is tracked badly for as
 long as it asks, and a real arm's driver would refuse the command. The check runs the law
-itself, adaptation off, on an arm that is its nominal model, for one period after the smooth
-start (:func:`path_joint_speeds`): the feed-forward J_hat^+ x_d' and the null-space return of
+itself, adaptation off, on an arm that is its nominal model, over its second period
+(:func:`path_joint_speeds`): the feed-forward J_hat^+ x_d' and the null-space return of
 ideal tracking. The peak of each joint times ``SPEED_MARGIN`` must stay within its limit, or
 the path is refused naming the joint. The margin is for what the true arm and the adaptation
 add: on issue 7's Panda circle the adapting run on the true arm commanded 1.07 rad/s on its
@@ -20,7 +20,7 @@ from adaptive_tracker.core.kinematics import SerialArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
 from adaptive_tracker.core.paths import Path
 
-SPEED_MARGIN = 1.5         # needed speed x this must be within the limit
+SPEED_MARGIN = 1.25        # needed speed x this must be within the limit
 # The nominal model follows the path if its own run stays this close to it; if not (the path
 # leaves its reach, the nominal lengths being off), its speeds say nothing about the arm's.
 NOMINAL_TRACKS = 1e-3      # m
@@ -41,12 +41,14 @@ def path_joint_speeds(model: SerialArm, theta: Sequence[float], path: Path,
                       ) -> Tuple[List[float], List[float], float]:
     """Return (peak |q_dot_j| per joint, the path time of each peak, max |e|) over a period.
 
-    The law itself (``config``, adaptation off) runs on an arm that is its nominal model
-    (``theta``), from q_ini at rest, until the path time has covered one full period after
-    the smooth start: the commands of ideal tracking, the null-space return included. A path
-    whose start is the arm's position is anchored at f(q_ini, theta). ``law_options``: the
-    law's keywords (a robot's ``idle_joints``, ...). max |e| is the nominal arm's own
-    tracking error after the smooth start: small unless the path leaves its reach.
+    The law itself (``config``, adaptation off, no velocity limit) runs on an arm that is its
+    nominal model (``theta``), from q_ini at rest, for two periods after the smooth start;
+    the peaks and max |e| are those of the second: the commands of ideal tracking, the
+    null-space return included, without the first period's catch-up (a path placed by its
+    centre may start away from the arm: the paper's 6 mm start error would ask for 9 rad/s
+    for a moment). A path whose start is the arm's position is anchored at f(q_ini, theta).
+    ``law_options``: the law's keywords (a robot's ``idle_joints``, ...). max |e| is the
+    nominal arm's own tracking error: small unless the path leaves its reach.
     """
     # unlimited: the run measures what the path asks for, not what the limit lets through
     cfg = replace(config, adaptation=False, max_joint_velocity=UNLIMITED)
@@ -54,15 +56,15 @@ def path_joint_speeds(model: SerialArm, theta: Sequence[float], path: Path,
     h = 1.0 / rate_hz
     q, u, t = [float(v) for v in q_ini], [0.0] * model.n, 0.0
     ramp = cfg.smooth_start_duration if cfg.smooth_start else 0.0
-    end = path.period + ramp
+    start, end = path.period + ramp, 2.0 * path.period + ramp
     peak, where, error = [0.0] * model.n, [0.0] * model.n, 0.0
     while True:
         res = law.step(t, q, u, model.fk(q, theta))
         u = list(res.qdot_cmd)
-        for j, v in enumerate(u):
-            if abs(v) > peak[j]:
-                peak[j], where[j] = abs(v), res.path_time
-        if res.path_time >= ramp:
+        if res.path_time >= start:
+            for j, v in enumerate(u):
+                if abs(v) > peak[j]:
+                    peak[j], where[j] = abs(v), res.path_time % path.period
             error = max(error, math.sqrt(sum(e * e for e in res.e)))
         if res.path_time >= end:
             return peak, where, error

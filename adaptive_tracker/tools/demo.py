@@ -235,13 +235,13 @@ PLANT_KEYS = ('a_true', 'q0', 'rate_hz')
 def load_scenario(params_file: Path):
     """Return the Scenario of a parameter file of issue 7's (a robot and its truth), or None.
 
-    A file whose plant section has ``true_offsets`` is one; the paper's files are not.
+    A file whose controller runs another robot than the paper's planar arm is one.
     """
     import yaml
 
     data = yaml.safe_load(params_file.read_text())
-    plant = (data.get('kinematic_plant') or {}).get('ros__parameters') or {}
-    if 'true_offsets' not in plant:
+    ctrl = (data.get('adaptive_tracker') or {}).get('ros__parameters') or {}
+    if ctrl.get('robot', 'planar4') == 'planar4' and not ctrl.get('robot_description'):
         return None
     from adaptive_tracker.sim.scenario import Scenario
     return Scenario.load(params_file)
