@@ -10,8 +10,9 @@ Deadlines are generous (120 s for 6.3 s of path time); nothing asserts wall-cloc
 A machine stall longer than the measurement timeout stops the arm and the law re-primes
 with a new smooth start, whose transient (up to 1 mm, like the first start) then falls after
 T: seen on this 2-vCPU VM at load average 5 (max |e| after T 0.30-0.92 mm in three such
-attempts). Such an attempt (stale events or expired commands in the diagnostics the demo
-prints) is repeated, up to three attempts; the first undisturbed one must pass every check.
+attempts); a shorter stall (a 38 ms tick gap) lets the arm coast on a held command (0.54 mm).
+Such an attempt (stale events, expired commands or a tick gap over 20 ms in the diagnostics
+the demo prints) is repeated, up to three attempts; the first undisturbed one must pass every check.
 A disturbed one must still stop cleanly and keep max |e| after T within the re-prime's
 transient, 1 mm (the planar demo's bound); if all three are disturbed the test passes on
 that and warns that the 0.5 mm target was not judged.
@@ -29,12 +30,17 @@ from adaptive_tracker.tools import demo
 
 ATTEMPTS = 3
 TOL_DISTURBED = 1.0     # mm: max |e| after T with a re-prime after T (its smooth start)
+# A tick this late is a stall of the machine: the arm coasted on the held command for it (an
+# undisturbed run's largest gap was 6-10 ms; 38 ms ones came with 0.54 mm after T)
+STALL_GAP_MS = 20.0
 
 
 def _disturbed(text):
-    """Whether the demo's diagnostics lines show the arm stopped by a stall."""
-    return any(int(v) for v in re.findall(
+    """Whether the demo's diagnostics lines show a stall: the arm stopped, or a tick gap."""
+    stopped = any(int(v) for v in re.findall(
         r'(?:stale events|expired \(arm stopped\)) (\d+)', text))
+    gap = re.search(r'max tick gap ([\d.]+) ms', text)
+    return stopped or (gap is not None and float(gap.group(1)) > STALL_GAP_MS)
 
 
 def test_panda_live_loop_tracks_the_tilted_circle_and_stops_cleanly(installed, tmp_path):  # noqa: F811
