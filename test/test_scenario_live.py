@@ -12,10 +12,10 @@ with a new smooth start, whose transient (up to 1 mm, like the first start) then
 T: seen on this 2-vCPU VM at load average 5 (max |e| after T 0.30-0.92 mm in three such
 attempts); a shorter stall (a 38 ms tick gap) lets the arm coast on a held command (0.54 mm).
 Such an attempt (stale events, expired commands or a tick gap over 20 ms in the diagnostics
-the demo prints) is repeated, up to three attempts; the first undisturbed one must pass every check.
-A disturbed one must still stop cleanly and keep max |e| after T within the re-prime's
-transient, 1 mm (the planar demo's bound); if all three are disturbed the test passes on
-that and warns that the 0.5 mm target was not judged.
+the demo prints) is repeated, up to three attempts; the first undisturbed one must pass
+every check. A disturbed one must still stop cleanly and keep max |e| after T within the
+re-prime's transient, 1 mm (the planar demo's bound); if all three are disturbed the test
+passes on that and warns that the 0.5 mm target was not judged.
 """
 
 import io
