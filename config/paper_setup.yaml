@@ -18,6 +18,8 @@ adaptive_tracker:
     path_center: [0.4, 0.3]
     path_size: 0.2
     path_omega: 2.0
+    path_plane_rpy: [0.0, 0.0, 0.0]
+    path_start: center
     frame_id: base_link
     command_claim_wait: 4.0
     lock_parameters: false
@@ -38,6 +40,7 @@ adaptive_tracker:
     damping: 0.01
     singular_threshold: 0.05
     a_bound_ratio: 0.5
+    tool_bound: 0.3
 
 kinematic_plant:
   ros__parameters:

@@ -532,13 +532,18 @@ class AdaptiveLaw:
     rate_hz : float             the nominal control rate; each step uses the actual elapsed time
     held_params : indices       parameters held at a_nominal (unobservable ones, Robot.structure)
     idle_joints : indices       joints commanded 0 (no effect on the position, Robot.structure)
+    a_upper_extra : sequence of l, optional
+                                added to the upper bound of each estimate's box (m): an
+                                offset that carries an unknown tool may grow by the tool's
+                                length beyond a_bound_ratio of its nominal value
     """
 
     MAX_GAP = 0.25   # s; a longer gap between ticks is taken for a clock jump, not a stall
 
     def __init__(self, model: ArmModel, path: Path, a_nominal: Sequence[float],
                  q_ini: Sequence[float], config: LawConfig, rate_hz: float, *,
-                 held_params: Sequence[int] = (), idle_joints: Sequence[int] = ()):
+                 held_params: Sequence[int] = (), idle_joints: Sequence[int] = (),
+                 a_upper_extra: Optional[Sequence[float]] = None):
         if not isinstance(model, SerialArm):
             raise LawError(f'model must be a SerialArm (an ArmModel with a chain), got '
                            f'{type(model).__name__}')
@@ -549,6 +554,15 @@ class AdaptiveLaw:
             check_vector('q_ini', q_ini, model.n)
         except ModelError as err:
             raise LawError(str(err)) from None
+        if a_upper_extra is None:
+            a_upper_extra = (0.0,) * model.l
+        try:
+            check_vector('a_upper_extra', a_upper_extra, model.l)
+        except ModelError as err:
+            raise LawError(str(err)) from None
+        if min(a_upper_extra) < 0.0:
+            raise LawError(f'a_upper_extra must be >= 0, got {list(a_upper_extra)}')
+        self.a_upper_extra = tuple(float(v) for v in a_upper_extra)
         if min(a_nominal) <= 0.0:
             raise LawError(f'a_nominal must be > 0, got {list(a_nominal)}')
         if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
@@ -559,6 +573,10 @@ class AdaptiveLaw:
                 raise LawError(f'{name} must be indices in [0, {size}), got {list(idx)}')
         self._held, self._idle = tuple(held_params), tuple(idle_joints)
         self.model, self.path = model, path
+        # path_start 'current': each fresh start (first step, reset) anchors the path at the
+        # arm's position (Path.anchor); a resume after hold() keeps the anchored path.
+        self._template = path
+        self._floating = getattr(path, 'start', 'center') == 'current'
         self.a_nominal = tuple(float(v) for v in a_nominal)
         self.q_ini = tuple(float(v) for v in q_ini)
         self.rate_hz = float(rate_hz)
@@ -591,7 +609,7 @@ class AdaptiveLaw:
         self._gains = np.array([float(values[name]) for name in GAINS])
         b = c.a_bound_ratio
         self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
-        self._box[1] = [a * (1.0 + b) for a in self.a_nominal]
+        self._box[1] = [a * (1.0 + b) + x for a, x in zip(self.a_nominal, self.a_upper_extra)]
         for p in self._held:             # a zero-width box: the projection holds them
             self._box[:, p] = self.a_nominal[p]
         self.config = config
@@ -695,16 +713,19 @@ class AdaptiveLaw:
         """Gather the path's values and the error model's for ``_tick``; store; report."""
         clock = self._path_clock
         if prime:
-            if self._resume:     # the path point nearest where the arm is now
-                x = np.array(x_m, dtype=float)
+            if self._resume or self._floating:
+                x = np.array(x_m, dtype=float)    # the arm's position now
                 if t_m < t:
                     phi_m = np.empty_like(self._phi_low)
                     q_m_arr = np.array(q_m, dtype=float)
                     chain_param_matrix(self.model.chain, q_m_arr, phi_m)
                     _moved(self.model.chain, self._a_hat, np.array(q, dtype=float), q_m_arr,
                            np.array(x_m, dtype=float), phi_m, x)
+            if self._resume:     # the path point nearest where the arm is now
                 self._tau = self.path.nearest(x.tolist(), self._tau)
                 self._resume = False
+            elif self._floating:    # path_start: current, a fresh start: the path begins here
+                self.path = clock.path = self._template.anchor(x.tolist())
             clock.restart(t, self._tau)
             tau, x_d, xdot_d, _ = clock.evaluate(t)
             self._u[:] = qdot

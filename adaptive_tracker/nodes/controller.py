@@ -63,10 +63,11 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 from adaptive_tracker.core.command_gate import Claim
+from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
 from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
-from adaptive_tracker.core.paths import make_path, PathError
+from adaptive_tracker.core.paths import path_from_params, PathError
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.nodes import markers
 from adaptive_tracker.nodes.command_gate import CommandClaim, WHAT_TO_DO
@@ -218,8 +219,7 @@ class ControllerNode(Node):
         robot = self._robot
         model = robot.arm
         try:
-            path = make_path(v['path'], center=v['path_center'], size=v['path_size'],
-                             omega=v['path_omega'])
+            path = path_from_params(v, model.m)
         except (ModelError, PathError) as err:
             raise ConfigError(str(err)) from None
         if len(v['joint_names']) != model.n:
@@ -233,11 +233,22 @@ class ControllerNode(Node):
         if dim != model.m:
             raise ConfigError(f'path {v["path"]} is {dim}-D but robot {robot.name} tracks '
                               f'{model.m}-D positions')
+        cfg = self._config(v)
+        options = robot_law_options(robot, v['tool_bound'])
         try:
-            return AdaptiveLaw(model, path, v['a_nominal'], v['q_ini'], self._config(v),
-                               v['rate_hz'], **robot.law_kwargs())
+            law = AdaptiveLaw(model, path, v['a_nominal'], v['q_ini'], cfg, v['rate_hz'],
+                              **options)
         except LawError as err:
             raise ConfigError(str(err)) from None
+        # Refused before it starts: a path that needs more speed than a joint has.
+        limits = [min(lim, cfg.max_joint_velocity) for lim in robot.qdot_max]
+        check = check_path_speeds(model, v['a_nominal'], path, v['q_ini'], cfg, v['rate_hz'],
+                                  limits, v['joint_names'], law_options=options)
+        if check.refused:
+            raise ConfigError(f'path refused: {check.refused}')
+        if check.unchecked:
+            self.get_logger().warning(check.unchecked)
+        return law
 
     def _config(self, values) -> LawConfig:
         """LawConfig of the values, the velocity limit at most the robot's slowest joint."""
@@ -396,7 +407,7 @@ class ControllerNode(Node):
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
         xd = self._law.desired(t_x)
         x = pose.x
-        self._e_msg.data = array('d', [xi - xdi for xi, xdi in zip(x, xd)])
+        self._e_msg.data = array('d', [a - b for a, b in zip(x, xd)])    # m entries
         self._pub_e.publish(self._e_msg)
         msg = self._xd_msg
         set_stamp(msg.header.stamp, pose.stamp_ns)

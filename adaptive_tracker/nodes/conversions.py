@@ -126,10 +126,11 @@ class JointStateReader(_StampOrder):
 
 
 class PoseReader(_StampOrder):
-    """Read the position (x, y), or (x, y, z) for m = 3, from ``geometry_msgs/PoseStamped``.
+    """Read the task position from ``geometry_msgs/PoseStamped``, refusing bad ones.
 
-    Checks the ``frame_id`` against the expected frame, every position component for NaN/Inf
-    and that stamps never go backwards.
+    The first ``m`` coordinates: (x, y) for a planar arm (m = 2), (x, y, z) for a spatial
+    one. Checks the ``frame_id`` against the expected frame, every position component for
+    NaN/Inf and that stamps never go backwards.
     """
 
     def __init__(self, frame_id: str, m: int = 2):
@@ -137,7 +138,7 @@ class PoseReader(_StampOrder):
         self.m = m
 
     def read(self, msg) -> Tuple[Tuple[float, ...], int]:
-        """Return ``((x, y[, z]), stamp_ns)`` or raise InputRejected."""
+        """Return ``((x, y), stamp_ns)`` (m = 2) or ``((x, y, z), stamp_ns)``, or raise."""
         if msg.header.frame_id != self.frame_id:
             raise InputRejected(
                 Reject.WRONG_FRAME,

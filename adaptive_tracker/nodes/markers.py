@@ -43,7 +43,7 @@ def path_points(path, samples: int = PATH_SAMPLES) -> List[Tuple[float, float]]:
 
 
 def points(xy: Iterable[Sequence[float]]) -> List[Point]:
-    """Return geometry_msgs/Point for positions (planar ones at z = 0)."""
+    """Return geometry_msgs/Point for positions (z = 0 for planar ones)."""
     return [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else 0.0)
             for p in xy]
 
