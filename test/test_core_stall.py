@@ -116,7 +116,8 @@ def test_never_a_step_over_a_stop_and_never_a_re_prime_from_stale_motion(
         assert verdict is Verdict.STOPPED         # a stop the sample shows is never stepped
     elif verdict is Verdict.STOPPED:
         assert current                            # primed from motion only if it is now's
+    held = (T0 + gap) - T0                         # the gap as the monitor sees it, rounded
     if verdict is Verdict.STEP:
-        assert gap <= MAX_GAP and (gap <= timeout or current)
+        assert held <= MAX_GAP and (held <= timeout or current)
     if not shows_stop and gap < min(timeout, coast) - 1e-9:
         assert verdict is Verdict.STEP            # within the parameter: today's step-through
