@@ -104,7 +104,8 @@ def test_command_line_writes_the_recommendation(tmp_path, capsys):
     assert (tmp_path / 'tuned.yaml').is_file() and (tmp_path / 'candidates.csv').is_file()
     rows = (tmp_path / 'candidates.csv').read_text().splitlines()
     assert len(rows) == 4 and rows[0].startswith('k1,k2,k3')
-    assert tune.main(['--robot', 'panda']) == 2
+    assert tune.main(['--robot', 'kuka']) == 2
+    assert tune.main(['--robot', 'panda', '--path', 'cardioid']) == 2
     assert tune.main(['--path', 'spiral']) == 2
     assert math.isfinite(float(rows[1].split(',')[len(tune.NAMES)]))
     # at 100 Hz the paper gains bring the joints back only to 7e-3 rad: nothing qualifies
@@ -112,3 +113,16 @@ def test_command_line_writes_the_recommendation(tmp_path, capsys):
                       '--draws', '2', '--periods', '2', '--out', str(tmp_path / 'low')])
     out = capsys.readouterr().out
     assert code == 1 and 'breaks at 100 Hz: joint return' in out
+
+
+def test_a_spatial_arm_is_judged_by_the_scenario_simulator():
+    sc = tune.Scenario(paths=('circle',), robot='panda', rate_hz=250.0, draws=2, periods=2,
+                       spread=0.05)
+    factors = sc.nominals()
+    assert factors.shape == (2, 8) and (factors[0] == 1.0).all()      # 7 offsets + the tool
+    gains = {k: getattr(LawConfig.paper(), k) for k in tune.NAMES}
+    c = tune.evaluate(gains, sc, factors)
+    assert c.feasible, c.why
+    assert 0 < c.error < 1e-3 and c.peak_qdot < 2.175
+    fast = tune.evaluate({**gains, 'gamma': 100.0}, sc, factors)
+    assert fast.error < c.error        # the scenario helper's finding: Gamma 100 adapts faster

@@ -50,7 +50,8 @@ SPACE = (('k1', 5.0, 500.0), ('k2', 1.0, 200.0), ('k3', 1.0, 1e4), ('gamma', 1.0
 NAMES = tuple(name for name, _, _ in SPACE)
 LHS_SHARE = 0.6            # of the budget; the rest refines the best feasible point
 STEP0, STEP_MIN = 0.5, 0.05    # pattern-search step in log(value): start, stop
-ROBOTS = ('planar4',)      # the batch simulator is planar; spatial arms: issue 9's batch
+ROBOTS = ('planar4', 'panda', 'ur5')
+SPATIAL_PATHS = ('circle', 'eight')   # the scenario files config/<robot>_<path>.yaml
 LOG_EVERY = 10             # without a terminal: a progress line every this many candidates
 
 
@@ -63,6 +64,7 @@ class Scenario:
     """What a candidate is judged on (see the module docstring)."""
 
     paths: Sequence[str] = ('circle',)
+    robot: str = 'planar4'
     rate_hz: float = 1000.0
     draws: int = 200
     spread: float = 0.2
@@ -76,8 +78,19 @@ class Scenario:
     base: LawConfig = field(default_factory=LawConfig)   # everything that is not searched
 
     def nominals(self) -> np.ndarray:
-        """Return the (draws, l) nominal lengths: the truth scaled by 1 + U(-spread, spread)."""
+        """Return the (draws, l) nominal lengths: the truth scaled by 1 + U(-spread, spread).
+
+        A spatial robot: (draws, offsets + 1) scale factors of the scenario file's true offsets
+        and tool (the first draw is the file's own case, factors 1).
+        """
         rng = np.random.default_rng(self.seed)
+        if self.robot != 'planar4':
+            from adaptive_tracker.sim import scenario
+            sc = scenario.Scenario.load(scenario.config_file(self.robot, self.paths[0]))
+            k = len(sc.plant['true_offsets']) + 1
+            f = 1.0 + rng.uniform(-self.spread, self.spread, (self.draws, k))
+            f[0] = 1.0
+            return f
         truth = np.array(params.PAPER_A_TRUE)
         return truth * (1.0 + rng.uniform(-self.spread, self.spread, (self.draws, len(truth))))
 
@@ -132,6 +145,8 @@ def evaluate(gains: Dict[str, float], sc: Scenario, nominals: np.ndarray) -> Can
     if cand.lowest_rate > sc.min_rate_hz or cand.lowest_rate > sc.rate_hz:
         cand.why.append(f'unstable below {cand.lowest_rate:.4g} Hz')
         return cand
+    if sc.robot != 'planar4':
+        return _evaluate_spatial(cand, cfg, sc, nominals)
     truth = np.tile(params.PAPER_A_TRUE, (len(nominals), 1))
     worst = dict(error=0.0, peak_error=0.0, a_error=0.0, peak_qdot=0.0, peak_du=0.0,
                  q_return=0.0)
@@ -159,6 +174,61 @@ def evaluate(gains: Dict[str, float], sc: Scenario, nominals: np.ndarray) -> Can
     if cand.peak_du > sc.max_accel / sc.rate_hz:
         cand.why.append(f'command change {cand.peak_du:.3g} rad/s per tick > '
                         f'{sc.max_accel / sc.rate_hz:.3g}')
+    if cand.q_return > sc.q_return:
+        cand.why.append(f'joint return {cand.q_return:.3g} rad > {sc.q_return:g}')
+    cand.feasible = not cand.why
+    return cand
+
+
+def _evaluate_spatial(cand: Candidate, cfg: LawConfig, sc: Scenario,
+                      factors: np.ndarray) -> Candidate:
+    """Judge a spatial arm's candidate with the scalar scenario simulator, draw by draw.
+
+    Each draw scales the scenario file's true offsets and tool by its factors; the path
+    starts at the true arm's position (``path_start: current``).  The command change per
+    tick is not recorded by that simulator: that constraint is not checked here.
+    """
+    from dataclasses import replace as dc_replace
+
+    from adaptive_tracker.sim import scenario, simulate
+
+    worst = dict(error=0.0, peak_error=0.0, a_error=0.0, peak_qdot=0.0, peak_du=0.0,
+                 q_return=0.0)
+    n_sat = 0
+    for path in sc.paths:
+        base = scenario.Scenario.load(scenario.config_file(sc.robot, path))
+        ctrl = dict(base.controller, **{k: getattr(cfg, k) for k in NAMES})
+        offsets = np.asarray(base.plant['true_offsets'], dtype=float)
+        tool = float(base.plant.get('tool', 0.0))
+        rows = []
+        for f in factors:
+            truth = base.robot.true_arm(tuple(offsets * f[:-1]), tool * f[-1])
+            case = dc_replace(base, controller=ctrl, truth=truth)
+            try:
+                rows.append(simulate.run_scenario(case, sc.rate_hz, True, sc.periods))
+            except (scenario.ScenarioError, LawError) as err:
+                cand.why.append(f'{path}: {err}')
+                return cand
+        err = [r['max_e_after_T_mm'] * 1e-3 for r in rows]
+        if not np.all(np.isfinite(err)):
+            cand.why.append(f'{path}: a draw is not finite')
+            return cand
+        ratio = [max(v / lim for v, lim in zip(r['peak_joint_speed_rad_s'],
+                                               r['joint_speed_limit_rad_s'])) for r in rows]
+        m = dict(error=float(np.percentile(err, 95)),
+                 peak_error=float(np.percentile([r['peak_e_mm'] * 1e-3 for r in rows], 95)),
+                 a_error=float(np.percentile([r['theta_err_observable_m'] for r in rows], 95)),
+                 peak_qdot=float(max(max(r['peak_joint_speed_rad_s']) for r in rows)),
+                 peak_du=0.0,
+                 q_return=float(max(max(r['q_return_each_period_rad']) for r in rows)))
+        cand.per_path[path] = m
+        for k, v in m.items():
+            worst[k] = max(worst[k], v)
+        n_sat += sum(x >= 1.0 - 1e-9 for x in ratio)
+    for k, v in worst.items():
+        setattr(cand, k, v)
+    if n_sat:
+        cand.why.append(f'{n_sat} draws reach a joint speed limit')
     if cand.q_return > sc.q_return:
         cand.why.append(f'joint return {cand.q_return:.3g} rad > {sc.q_return:g}')
     cand.feasible = not cand.why
@@ -269,8 +339,8 @@ def pareto(cands: Sequence[Candidate], other: Callable[[Candidate], float]) -> L
 def to_yaml(cand: Candidate, sc: Scenario) -> str:
     """Return a parameter file for the controller node with the candidate's gains."""
     lines = ['# Recommended by `python -m adaptive_tracker.sim.tune` (docs/tuning.md):',
-             f'#   paths {",".join(sc.paths)} at {sc.rate_hz:g} Hz, {sc.draws} draws of nominal '
-             f'lengths within +-{sc.spread:.0%}, seed {sc.seed};',
+             f'#   {sc.robot}, paths {",".join(sc.paths)} at {sc.rate_hz:g} Hz, {sc.draws} draws '
+             f'within +-{sc.spread:.0%}, seed {sc.seed};',
              f'#   p95 max |e| after T {cand.error * 1e3:.4g} mm, peak joint speed '
              f'{cand.peak_qdot:.3g} rad/s, stable down to {cand.lowest_rate:.4g} Hz.',
              'adaptive_tracker:', '  ros__parameters:',
@@ -386,11 +456,15 @@ def main(argv=None) -> int:
     ap.add_argument('--robot', default='planar4', help=f'arm to tune for: {", ".join(ROBOTS)}')
     ap.add_argument('--path', default='circle',
                     help='path, or comma-separated paths judged together (circle,cardioid)')
-    ap.add_argument('--rate', type=float, default=1000.0, help='control rate, Hz')
+    ap.add_argument('--rate', type=float, default=None,
+                    help='control rate, Hz (default 1000 planar, 500 spatial)')
     ap.add_argument('--budget', type=int, default=60, help='candidates to evaluate')
-    ap.add_argument('--draws', type=int, default=200, help='Monte-Carlo draws per candidate')
-    ap.add_argument('--spread', type=float, default=0.2,
-                    help='nominal lengths within +-spread (fraction) of the true ones')
+    ap.add_argument('--draws', type=int, default=None,
+                    help='Monte-Carlo draws per candidate (default 200 planar, 20 spatial)')
+    ap.add_argument('--spread', type=float, default=None,
+                    help='planar: nominal lengths within +-spread (fraction, default 0.2) of '
+                         'the true ones; spatial: true offsets and tool within +-spread '
+                         "(default 0.05) of the scenario file's")
     ap.add_argument('--periods', type=int, default=3)
     ap.add_argument('--min-rate', type=float, default=250.0,
                     help='lowest rate the gains must be stable at, Hz')
@@ -407,11 +481,18 @@ def main(argv=None) -> int:
                     help='folder for tuned.yaml, candidates.csv, pareto.png')
     args = ap.parse_args(argv)
     if args.robot not in ROBOTS:
-        print(f'tune: robot {args.robot!r} is not supported yet: the batch simulator models '
-              f'{", ".join(ROBOTS)}', file=sys.stderr)
+        print(f'tune: unknown robot {args.robot!r}; known: {", ".join(ROBOTS)}',
+              file=sys.stderr)
         return 2
     paths = tuple(p for p in args.path.split(',') if p)
-    known = params.spec(params.CONTROLLER_PARAMS, 'path').choices
+    spatial = args.robot != 'planar4'
+    known = SPATIAL_PATHS if spatial else params.spec(params.CONTROLLER_PARAMS, 'path').choices
+    if args.rate is None:
+        args.rate = 500.0 if spatial else 1000.0
+    if args.draws is None:
+        args.draws = 20 if spatial else 200
+    if args.spread is None:
+        args.spread = 0.05 if spatial else 0.2
     bad = [p for p in paths if p not in known]
     if bad or not paths:
         print(f'tune: unknown path {bad or args.path!r}; known: {", ".join(known)}',
@@ -421,13 +502,15 @@ def main(argv=None) -> int:
         print('tune: need --draws >= 1, --periods >= 2 (error after T), rates > 0',
               file=sys.stderr)
         return 2
-    sc = Scenario(paths=paths, rate_hz=args.rate, draws=args.draws, spread=args.spread,
-                  periods=args.periods, min_rate_hz=args.min_rate, max_accel=args.max_accel,
-                  q_return=args.q_return, noise_x=args.noise_x, noise_q=args.noise_q,
-                  seed=args.seed)
+    sc = Scenario(paths=paths, robot=args.robot, rate_hz=args.rate, draws=args.draws,
+                  spread=args.spread, periods=args.periods, min_rate_hz=args.min_rate,
+                  max_accel=args.max_accel, q_return=args.q_return, noise_x=args.noise_x,
+                  noise_q=args.noise_q, seed=args.seed)
+    drawn = ('true offsets and tool within' if spatial else 'nominal within') + \
+        f' +-{args.spread:.0%} of the ' + ("scenario file's" if spatial else 'true lengths')
     print(f'gain study: {args.robot}, paths {",".join(paths)}, {args.rate:g} Hz, '
-          f'{args.budget} candidates x {args.draws} draws (nominal within +-{args.spread:.0%} '
-          f'of the true lengths), {args.periods} periods, stable down to {args.min_rate:g} Hz')
+          f'{args.budget} candidates x {args.draws} draws ({drawn}), {args.periods} periods, '
+          f'stable down to {args.min_rate:g} Hz')
     bar = Progress(args.budget, 'tune:')
     t0 = time.perf_counter()
 
