@@ -17,7 +17,7 @@ from adaptive_tracker.core import params
 from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, Status
 from adaptive_tracker.core.paths import make_path, ramp_peak_acceleration
-from adaptive_tracker.core.plant import plant_step
+from adaptive_tracker.core.plant import plant_step, servo_step, servo_time_constant
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.sim import plots
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
@@ -59,7 +59,7 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         jitter: float = 0.0, path=None, compensate: bool = True,
         stall: Optional[tuple] = None, clock_jump: Optional[tuple] = None,
         plant_timeout: Optional[float] = None,
-        arm_command_timeout: Optional[float] = None) -> Trace:
+        arm_command_timeout: Optional[float] = None, servo_hz: float = 0.0) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -72,7 +72,10 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     ``clock_jump=(t0, delta)`` shifts the law's clock by ``delta`` (negative: back)
     from t0 on, as a reset of ``use_sim_time`` would. ``arm_command_timeout`` judges late
     ticks with a :class:`~adaptive_tracker.core.stall.StallMonitor`, as the controller
-    node does (None: the law alone).
+    node does (None: the law alone). ``servo_hz`` > 0 puts a first-order joint velocity loop
+    of that bandwidth between command and arm (q_ddot = 2 pi f (u - q_dot), stepped exactly by
+    :func:`~adaptive_tracker.core.plant.servo_step`); the law then measures the arm's own
+    q_dot. 0: the kinematic plant q_dot = u.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
@@ -83,6 +86,7 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     f = faults or Faults()
     rng = random.Random(f.seed)
     h = 1.0 / rate_hz
+    servo_t = servo_time_constant(servo_hz)
     q, u, t = list(q_ini), [0.0] * model.n, 0.0
     applied = u                                    # the velocity the plant moves with
     monitor = None if arm_command_timeout is None else StallMonitor(
@@ -131,8 +135,14 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         if stall and t < stall[0] <= t + dt:
             dt += stall[1]
         lapse = plant_timeout is not None and dt > plant_timeout
-        q = plant_step(q, u, plant_timeout if lapse else dt)
-        applied = [0.0] * model.n if lapse else u
+        if servo_t > 0.0:
+            q, applied = servo_step(q, applied, u, plant_timeout if lapse else dt, servo_t)
+            if lapse:
+                q, applied = servo_step(q, applied, [0.0] * model.n, dt - plant_timeout,
+                                        servo_t)
+        else:
+            q = plant_step(q, u, plant_timeout if lapse else dt)
+            applied = [0.0] * model.n if lapse else u
         t += dt
     return tr
 
