@@ -55,6 +55,7 @@ from adaptive_tracker.core.kinematics import (
     SerialArm,
 )
 from adaptive_tracker.core.paths import Path, PathClock
+from adaptive_tracker.core.plant import servo_step
 
 
 class LawError(ValueError):
@@ -87,6 +88,7 @@ class LawConfig:
     damping: float = 0.01
     singular_threshold: float = 0.05
     a_bound_ratio: float = 0.5
+    actuator_time_constant: float = 0.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -218,6 +220,27 @@ class ErrorModel:
         tr, det = a + d, a * d - b * c
         root = complex(tr * tr - 4.0 * det) ** 0.5
         return max(abs((tr + root) / 2.0), abs((tr - root) / 2.0))
+
+
+class ServoModel(NamedTuple):
+    """The arm's joint velocity loop q_ddot = (u - q_dot) / T, sampled at the period h.
+
+    beta = exp(-h / T); c = T (1 - beta) / h is the weight of the start velocity in the mean
+    velocity over a held period; gain = 1 / (1 - beta); delta = 1 - (1 - c) / (1 - beta) is
+    how far ahead (in periods) the end velocity must lead the planned mean
+    (docs/derivation.md, section 9).
+    """
+
+    T: float
+    beta: float
+    gain: float
+    delta: float
+
+    @classmethod
+    def make(cls, T: float, h: float) -> 'ServoModel':
+        one_minus = -math.expm1(-h / T)
+        c = T * one_minus / h
+        return cls(T, 1.0 - one_minus, 1.0 / one_minus, 1.0 - (1.0 - c) / one_minus)
 
 
 def _cexp(z: complex) -> complex:
@@ -584,6 +607,13 @@ class AdaptiveLaw:
         b = c.a_bound_ratio
         self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
         self._box[1] = [a * (1.0 + b) for a in self.a_nominal]
+        self._servo = ServoModel.make(c.actuator_time_constant, self.h) \
+            if c.actuator_time_constant > 0.0 else None
+        if self._servo is not None and self._primed and (
+                self.config.actuator_time_constant == 0.0):
+            # switched on while tracking: the arm moves at the last command
+            self._qdot_model = list(self._hist[-1][1])
+            self._plan_prev = self._u.tolist()
         self.config = config
         self._path_clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
         if self._primed:
@@ -668,8 +698,8 @@ class AdaptiveLaw:
         # The measurement (q_m, x_m) at t_m, and q moved to t by the commands sent since.
         t_q = t if t_q is None else min(t_q, t)
         t_m = t if t_x is None else min(t_x, t)
-        q_now = self._advance(q, t_q, t) if t_q < t else q
-        q_m = self._advance(q, t_q, t_m) if t_m != t_q else q
+        q_now = self._advance(q, t_q, t, qdot) if t_q < t else q
+        q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
         try:
             out = self._compute(t, q_now, qdot, q_m, x, t_m, prime, None if prime else dt)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
@@ -698,6 +728,8 @@ class AdaptiveLaw:
             clock.restart(t, self._tau)
             tau, x_d, xdot_d, _ = clock.evaluate(t)
             self._u[:] = qdot
+            self._qdot_model = list(qdot)       # the arm's velocity now, and the plan's last
+            self._plan_prev = list(qdot)
             e21 = e22 = 0.0
         else:
             tau, x_d = clock.position(t)
@@ -724,12 +756,41 @@ class AdaptiveLaw:
         self._primed = True
         self.status = Status.TRACKING
         u = self._u.tolist()
+        if self._servo is not None:
+            u, saturated = self._lead(u, prime, dt, saturated)
         self._hist.append((t, u))
         self._t_prev = t
         self._tau = tau
         return StepResult(tuple(u), tuple(self._e.tolist()), tuple(self._dx_hat.tolist()),
                           tuple(self._a_hat.tolist()), V, K, tau, tuple(x_d), saturated,
                           sigma, self.status)
+
+    def _lead(self, plan, prime, dt, saturated):
+        """Return the command that makes a servo of time constant T follow ``plan``, and
+        whether it was scaled to the limit (docs/derivation.md, section 9).
+
+        ``plan`` is the velocity the ideal law holds over [t, t + h].  The arm's velocity at
+        t + h should be the plan moved ahead by delta periods, r = plan + delta (plan -
+        plan_prev), which makes the servo's displacement over the period the plan's for
+        any plan that changes linearly; the command that reaches r from the modelled
+        velocity q_dot_m is u = (r - beta q_dot_m) / (1 - beta).  q_dot_m is the servo model
+        driven by the commands sent (moved over the actual tick length dt).
+        """
+        sm = self._servo
+        if not prime:
+            b = math.exp(-dt / sm.T) if abs(dt - self.h) >= SAME_PERIOD else sm.beta
+            self._qdot_model = [c + (v - c) * b
+                                for v, c in zip(self._qdot_model, self._hist[-1][1])]
+        gain, beta, delta = sm.gain, sm.beta, sm.delta
+        u = [(p + delta * (p - p0) - beta * v) * gain
+             for p, p0, v in zip(plan, self._plan_prev, self._qdot_model)]
+        self._plan_prev = plan
+        peak = max(map(abs, u))
+        vmax = self.config.max_joint_velocity
+        if peak > vmax:
+            u = [v * (vmax / peak) for v in u]
+            saturated = True
+        return u, saturated
 
     def _rebase(self, offset: float) -> None:
         """Move every stored time by ``offset`` (a jump of the caller's clock)."""
@@ -739,12 +800,39 @@ class AdaptiveLaw:
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 
-    def _advance(self, q, t0, t1):
+    def _advance_servo(self, q, qdot, t0, t1):
+        """q moved from t0 to t1 by the servo model, from the measured q_dot at t0.
+
+        Forwards: the servo's exact response to the commands held since t0 (the oldest
+        command stands for all before it).  Backwards (x older than q): q - q_dot (t0 - t1).
+        """
+        if t1 < t0:
+            return [a - v * (t0 - t1) for a, v in zip(q, qdot)]
+        segments = []
+        end = t1
+        for k in range(len(self._hist) - 1, -1, -1):
+            start, u = self._hist[k]
+            if k == 0:
+                start = -math.inf
+            lo = max(start, t0)
+            if end > lo:
+                segments.append((end - lo, u))
+            if start <= t0:
+                break
+            end = start
+        out, v = list(q), list(qdot)
+        for span, u in reversed(segments):
+            out, v = servo_step(out, v, u, span, self._servo.T)
+        return out
+
+    def _advance(self, q, t0, t1, qdot=None):
         """Return q moved from time t0 to t1 by the held commands sent (t1 < t0: backwards).
 
         Walks the history from the newest command back to the first one that started
         before the interval: the cost is the commands in [t0, t1], not the history length.
         """
+        if self._servo is not None:
+            return self._advance_servo(q, qdot, t0, t1)
         sign, lo, hi = (1.0, t0, t1) if t1 >= t0 else (-1.0, t1, t0)
         out = list(q)
         end = math.inf

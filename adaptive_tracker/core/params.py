@@ -133,6 +133,10 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'slow to tell)', 's', 1e-3, 10.0),
     P('command_latency', 0.0005, 'Time from publishing a command to the arm acting on it; '
       'each command is planned for the period starting that much later', 's', 0.0, 0.1),
+    P('actuator_time_constant', 0.0, "Time constant of the arm's joint velocity loop (a "
+      'first-order servo of bandwidth 1 / (2 pi T)): the law plans its commands and predicts '
+      'the arm through it; 0: the arm moves at the commanded velocity at once', 's', 0.0,
+      1.0),
     P('damping', 0.01, 'Peak damping mu of the damped pseudo-inverse near singularities',
       'm', 0.0, 1.0),
     P('singular_threshold', 0.05, 'Smallest singular value of J_hat below which damping '
