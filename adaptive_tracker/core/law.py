@@ -89,6 +89,7 @@ class LawConfig:
     singular_threshold: float = 0.05
     a_bound_ratio: float = 0.5
     actuator_time_constant: float = 0.0
+    estimate_actuator_lag: bool = True
 
     def __post_init__(self):
         for f in fields(self):
@@ -151,6 +152,10 @@ RATE_BISECTIONS = 60                # halvings of log(MAX_RATE / rate): far belo
 # Commands kept for moving stamped measurements to the step time: at 1 kHz they cover
 # more than MAX_GAP; the oldest kept command stands for all before it.
 HISTORY = 256
+# The online estimate of the servo's time constant (docs/derivation.md, section 10): memory
+# of its sums, and the least excitation (rad/s)^2 they must hold before it is trusted.
+LAG_MEMORY = 1.0                    # s
+LAG_EXCITATION = 1e-6               # (rad/s)^2
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -587,6 +592,10 @@ class AdaptiveLaw:
         self._path_clock = PathClock(path)
         self.config = None
         self._primed = False
+        self._servo = None
+        self._lag_estimate, self._lag_last = 0.0, None
+        self._lag_syf = self._lag_sff = 0.0
+        self._lag_forget = math.exp(-self.h / LAG_MEMORY)
         self.set_config(config)
         self.reset()
 
@@ -607,17 +616,62 @@ class AdaptiveLaw:
         b = c.a_bound_ratio
         self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
         self._box[1] = [a * (1.0 + b) for a in self.a_nominal]
-        self._servo = ServoModel.make(c.actuator_time_constant, self.h) \
-            if c.actuator_time_constant > 0.0 else None
-        if self._servo is not None and self._primed and (
-                self.config.actuator_time_constant == 0.0):
-            # switched on while tracking: the arm moves at the last command
-            self._qdot_model = list(self._hist[-1][1])
-            self._plan_prev = self._u.tolist()
         self.config = config
+        self._set_servo(c.actuator_time_constant or (
+            self._lag_estimate if c.estimate_actuator_lag else 0.0))
         self._path_clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
         if self._primed:
             np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
+
+    def _set_servo(self, T: float) -> None:
+        """Plan for a servo of time constant T from now on (0 or below one period: none)."""
+        old = self._servo
+        if T < self.h and not self.config.actuator_time_constant:
+            T = 0.0        # an estimate below one period is left to the ideal law
+        self._servo = ServoModel.make(T, self.h) if T > 0.0 else None
+        if self._servo is not None and old is None and self._primed:
+            # switched on while tracking: the arm moves at the last command
+            self._qdot_model = list(self._hist[-1][1])
+            self._plan_prev = self._u.tolist()
+
+    @property
+    def actuator_lag(self) -> float:
+        """The servo time constant the law plans for now, s: the configured or estimated one."""
+        return 0.0 if self._servo is None else self._servo.T
+
+    @property
+    def actuator_lag_estimate(self) -> float:
+        """The online estimate of the servo's time constant, s (section 10 of the derivation)."""
+        return self._lag_estimate
+
+    def _identify(self, t_q: float, qdot: Sequence[float]) -> None:
+        """Update the least-squares estimate of the servo's time constant from q_dot samples.
+
+        Over one period with the command u held, q_dot(t1) - q_dot(t0) = theta (u - q_dot(t0)),
+        theta = 1 - exp(-h / T).  theta_hat = S_yf / S_ff over all joints, with sums that
+        forget in LAG_MEMORY; samples not one period apart are skipped.
+        """
+        last, self._lag_last = self._lag_last, (t_q, qdot)
+        if last is None or abs(t_q - last[0] - self.h) > 0.25 * self.h:
+            return
+        u = self._hist[-1][1]
+        if self._hist[-1][0] > last[0] + NEW_MEASUREMENT:
+            return                        # the command changed between the samples
+        syf = sff = 0.0
+        for v1, v0, uj in zip(qdot, last[1], u):
+            f = uj - v0
+            syf += (v1 - v0) * f
+            sff += f * f
+        forget = self._lag_forget
+        self._lag_syf = forget * self._lag_syf + syf
+        self._lag_sff = forget * self._lag_sff + sff
+        if self._lag_sff < LAG_EXCITATION or self._lag_syf <= 0.0:
+            return
+        theta = self._lag_syf / self._lag_sff
+        T = 0.0 if theta >= 1.0 else min(-self.h / math.log1p(-theta), 1.0)
+        self._lag_estimate = T
+        if not self.config.actuator_time_constant:
+            self._set_servo(T)
 
     def reset(self) -> None:
         """Return a_hat to nominal and restart the filters and the path time."""
@@ -698,6 +752,11 @@ class AdaptiveLaw:
         # The measurement (q_m, x_m) at t_m, and q moved to t by the commands sent since.
         t_q = t if t_q is None else min(t_q, t)
         t_m = t if t_x is None else min(t_x, t)
+        if self.config.estimate_actuator_lag and self.config.adaptation:
+            if prime:
+                self._lag_last = None
+            elif t_q > self._lag_last[0] + NEW_MEASUREMENT if self._lag_last else True:
+                self._identify(t_q, list(qdot))
         q_now = self._advance(q, t_q, t, qdot) if t_q < t else q
         q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
         try:

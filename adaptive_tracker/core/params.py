@@ -137,6 +137,9 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'first-order servo of bandwidth 1 / (2 pi T)): the law plans its commands and predicts '
       'the arm through it; 0: the arm moves at the commanded velocity at once', 's', 0.0,
       1.0),
+    P('estimate_actuator_lag', True, 'With actuator_time_constant 0: estimate the time '
+      "constant online from joint_states' velocities and plan for it once it exceeds one "
+      'period (docs/derivation.md)'),
     P('damping', 0.01, 'Peak damping mu of the damped pseudo-inverse near singularities',
       'm', 0.0, 1.0),
     P('singular_threshold', 0.05, 'Smallest singular value of J_hat below which damping '
