@@ -275,10 +275,74 @@ def report(progress: Optional[Progress] = None) -> str:
     return '\n'.join(lines)
 
 
+SERVO_HZ = (0.0, 200.0, 100.0, 50.0, 20.0, 10.0)   # the sweep's loop bandwidths; 0: ideal
+SERVO_LAWS = ('known', 'unknown', 'today')
+
+
+def servo_law(kind: str, servo_hz: float, **changes) -> LawConfig:
+    """The paper's law for a servo of ``servo_hz``: its time constant 'known', 'unknown'
+    (actuator_time_constant 0, estimated online) or 'today' (0, no estimate: the law before
+    issue 17)."""
+    if kind not in SERVO_LAWS:
+        raise ValueError(f'law kind must be one of {", ".join(SERVO_LAWS)}, got {kind!r}')
+    T = servo_time_constant(servo_hz) if kind == 'known' else 0.0
+    return LawConfig.paper(actuator_time_constant=T, estimate_actuator_lag=kind == 'unknown',
+                           **changes)
+
+
+def period_peaks(tr: Trace, period: float) -> List[float]:
+    """Return max |e| (m) in each period of path time: [0, T), [T, 2T), ..."""
+    peaks: List[float] = []
+    for s, e in zip(tr.s, tr.e):
+        k = min(int(s / period + 1e-9), max(int(round(tr.s[-1] / period)) - 1, 0))
+        while len(peaks) <= k:
+            peaks.append(0.0)
+        peaks[k] = max(peaks[k], math.hypot(*e))
+    return peaks
+
+
+def servo_case(path_name: str, servo_hz: float, kind: str, rate_hz: float = 500.0,
+               periods: int = 3, **kw) -> Dict:
+    """One run against the servo plant: {'peaks': max |e| per period (m), 'a_err': m,
+    'finite': bool}; ``kw`` as for :func:`run`."""
+    path = kw.pop('path', None) or make_path(path_name)
+    a_true = kw.get('a_true', params.PAPER_A_TRUE)
+    cfg = servo_law(kind, servo_hz, **kw.pop('changes', {}))
+    try:
+        tr = run(path_name, path=path, rate_hz=rate_hz, periods=periods, config=cfg,
+                 servo_hz=servo_hz, **kw)
+    except LawError:
+        return {'peaks': [float('inf')] * periods, 'a_err': float('inf'), 'finite': False}
+    return {'peaks': period_peaks(tr, path.period), 'a_err': math.dist(tr.a_hat[-1], a_true),
+            'finite': True}
+
+
+def servo_sweep(rate_hz: float = 500.0, progress: Optional[Progress] = None) -> str:
+    """Return the table of docs/results.md: 3rd-period max |e| and |a_hat - a| against the
+    servo's bandwidth, for the three laws of :func:`servo_law`, circle and cardioid."""
+    step = progress.step if progress else (lambda what: None)
+    lines = [f'Servo sweep: paper setup, {rate_hz:g} Hz, smooth start off; max |e| in the 3rd '
+             'period (mm) / |a_hat - a| at 3T (mm)',
+             f'{"path":9} {"servo Hz":>8} ' + ' '.join(f'{k + " lag":>17}' for k in
+                                                        ('known', 'unknown'))
+             + ' ' + "today's law".rjust(17)]
+    for p in ('circle', 'cardioid'):
+        for f in SERVO_HZ:
+            cells = []
+            for kind in SERVO_LAWS:
+                step(f'{p}, servo {f:g} Hz, {kind}')
+                m = servo_case(p, f, kind, rate_hz)
+                cells.append(f'{m["peaks"][2] * 1e3:8.4f} / {m["a_err"] * 1e3:6.2f}'
+                             if m['finite'] else f'{"diverged":>17}')
+            lines.append(f'{p:9} {"ideal" if f == 0 else f"{f:g}":>8} ' + ' '.join(cells))
+    return '\n'.join(lines)
+
+
 def main(argv=None) -> int:
     """Command line: the table of the paper's cases, optionally the figures."""
     ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n')[0])
-    ap.add_argument('--rate', type=float, default=1000.0, help='controller rate, Hz')
+    ap.add_argument('--rate', type=float, default=None,
+                    help='controller rate, Hz (default 1000; 500 with --servo-sweep)')
     ap.add_argument('--periods', type=int, default=3)
     ap.add_argument('--smooth-start', action='store_true',
                     help='ramp the path time from zero speed (default off: the paper)')
@@ -286,7 +350,29 @@ def main(argv=None) -> int:
     ap.add_argument('--plot', metavar='DIR', help='write PNG figures like Figs. 3-5')
     ap.add_argument('--report', action='store_true',
                     help='print the extra tables of docs/results.md instead')
+    ap.add_argument('--servo-hz', type=float, default=0.0, metavar='F',
+                    help="first-order joint velocity loop of bandwidth F Hz between command "
+                    "and arm (default 0: none); the law's actuator_time_constant stays 0 "
+                    'unless --known-lag')
+    ap.add_argument('--known-lag', action='store_true',
+                    help='tell the law the servo: actuator_time_constant = 1 / (2 pi F)')
+    ap.add_argument('--servo-sweep', action='store_true',
+                    help='print the table of error against servo bandwidth instead (--rate, '
+                    'default here 500 Hz)')
     args = ap.parse_args(argv)
+    try:
+        servo_t = servo_time_constant(args.servo_hz)
+    except ValueError as err:
+        ap.error(f'--servo-hz: {err}')
+    if args.servo_sweep:
+        rate = args.rate or 500.0
+        progress = Progress(len(SERVO_HZ) * 2 * len(SERVO_LAWS), 'servo sweep')
+        try:
+            text = servo_sweep(rate, progress)
+        finally:
+            progress.close()
+        print(text)
+        return 0
     if args.report:
         progress = Progress(REPORT_CASES, 'report')
         try:
@@ -295,19 +381,24 @@ def main(argv=None) -> int:
             progress.close()
         print(text)
         return 0
+    args.rate = args.rate or 1000.0
     rows = []
     try:
         for p, a, r in CASES:
             if args.path not in ('both', p):
                 continue
             m = run_case(p, adapt=a, repeat=r, rate_hz=args.rate, periods=args.periods,
-                         smooth_start=args.smooth_start)
+                         smooth_start=args.smooth_start, servo_hz=args.servo_hz,
+                         config=LawConfig.paper(actuator_time_constant=servo_t
+                                                if args.known_lag else 0.0))
             rows.append((f'{p} adapt={"on" if a else "off"} repeat={"on" if r else "off"}', m))
     except LawError as err:
         print(f'simulate: {err}', file=sys.stderr)
         return 2
+    servo = '' if not args.servo_hz else f', servo {args.servo_hz:g} Hz (lag ' + (
+        'known)' if args.known_lag else 'unknown)')
     print(f'Offline simulation, {args.rate:g} Hz, {args.periods} periods, smooth start '
-          f'{"on" if args.smooth_start else "off"}')
+          f'{"on" if args.smooth_start else "off"}{servo}')
     print(format_table(rows))
     if args.plot:
         runs = {k: run(p, adapt=a, repeat=r, rate_hz=args.rate)
