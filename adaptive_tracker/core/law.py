@@ -648,15 +648,14 @@ class AdaptiveLaw:
         """Update the least-squares estimate of the servo's time constant from q_dot samples.
 
         Over one period with the command u held, q_dot(t1) - q_dot(t0) = theta (u - q_dot(t0)),
-        theta = 1 - exp(-h / T).  theta_hat = S_yf / S_ff over all joints, with sums that
-        forget in LAG_MEMORY; samples not one period apart are skipped.
+        theta = 1 - exp(-h / T); u is the mean of the commands sent over [t0, t1].
+        theta_hat = S_yf / S_ff over all joints, with sums that forget in LAG_MEMORY;
+        samples not about one period apart are skipped.
         """
         last, self._lag_last = self._lag_last, (t_q, qdot)
         if last is None or abs(t_q - last[0] - self.h) > 0.25 * self.h:
             return
-        u = self._hist[-1][1]
-        if self._hist[-1][0] > last[0] + NEW_MEASUREMENT:
-            return                        # the command changed between the samples
+        u = [v / (t_q - last[0]) for v in self._integral(last[0], t_q)]
         syf = sff = 0.0
         for v1, v0, uj in zip(qdot, last[1], u):
             f = uj - v0
@@ -882,6 +881,24 @@ class AdaptiveLaw:
         out, v = list(q), list(qdot)
         for span, u in reversed(segments):
             out, v = servo_step(out, v, u, span, self._servo.T)
+        return out
+
+    def _integral(self, t0, t1):
+        """Return the integral of the commands sent over [t0, t1] (t0 <= t1), rad."""
+        out = [0.0] * self.model.n
+        end = math.inf
+        k = len(self._hist)
+        for start, u in reversed(self._hist):
+            k -= 1
+            if k == 0:
+                start = -math.inf
+            overlap = min(t1, end) - max(t0, start)
+            if overlap > 0.0:
+                for j, uj in enumerate(u):
+                    out[j] += uj * overlap
+            if start <= t0:
+                break
+            end = start
         return out
 
     def _advance(self, q, t0, t1, qdot=None):
