@@ -31,6 +31,8 @@ adaptive_tracker:
     measurement_timeout: 0.05
     arm_command_timeout: 0.05
     command_latency: 0.0005
+    actuator_time_constant: 0.0
+    estimate_actuator_lag: true
     damping: 0.01
     singular_threshold: 0.05
     a_bound_ratio: 0.5

@@ -154,8 +154,10 @@ RATE_BISECTIONS = 60                # halvings of log(MAX_RATE / rate): far belo
 HISTORY = 256
 # The online estimate of the servo's time constant (docs/derivation.md, section 10): memory
 # of its sums, and the least excitation (rad/s)^2 they must hold before it is trusted.
+# It is used only while the first-order model explains this share of the velocity changes.
 LAG_MEMORY = 1.0                    # s
 LAG_EXCITATION = 1e-6               # (rad/s)^2
+LAG_FIT = 0.9                       # R^2
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -243,6 +245,7 @@ class ServoModel(NamedTuple):
 
     @classmethod
     def make(cls, T: float, h: float) -> 'ServoModel':
+        """Return the model of time constant T (> 0) sampled at h."""
         one_minus = -math.expm1(-h / T)
         c = T * one_minus / h
         return cls(T, 1.0 - one_minus, 1.0 / one_minus, 1.0 - (1.0 - c) / one_minus)
@@ -594,7 +597,7 @@ class AdaptiveLaw:
         self._primed = False
         self._servo = None
         self._lag_estimate, self._lag_last = 0.0, None
-        self._lag_syf = self._lag_sff = 0.0
+        self._lag_syf = self._lag_sff = self._lag_syy = 0.0
         self._lag_forget = math.exp(-self.h / LAG_MEMORY)
         self.set_config(config)
         self.reset()
@@ -650,27 +653,32 @@ class AdaptiveLaw:
         Over one period with the command u held, q_dot(t1) - q_dot(t0) = theta (u - q_dot(t0)),
         theta = 1 - exp(-h / T); u is the mean of the commands sent over [t0, t1].
         theta_hat = S_yf / S_ff over all joints, with sums that forget in LAG_MEMORY;
-        samples not about one period apart are skipped.
+        samples not about one period apart are skipped.  The estimate is planned for only
+        while the fit explains the data, R^2 = S_yf^2 / (S_ff S_yy) >= LAG_FIT (velocities
+        that no first-order servo made, e.g. noise, leave the ideal law in charge).
         """
         last, self._lag_last = self._lag_last, (t_q, qdot)
         if last is None or abs(t_q - last[0] - self.h) > 0.25 * self.h:
             return
         u = [v / (t_q - last[0]) for v in self._integral(last[0], t_q)]
-        syf = sff = 0.0
+        syf = sff = syy = 0.0
         for v1, v0, uj in zip(qdot, last[1], u):
-            f = uj - v0
-            syf += (v1 - v0) * f
+            f, y = uj - v0, v1 - v0
+            syf += y * f
             sff += f * f
+            syy += y * y
         forget = self._lag_forget
         self._lag_syf = forget * self._lag_syf + syf
         self._lag_sff = forget * self._lag_sff + sff
+        self._lag_syy = forget * self._lag_syy + syy
         if self._lag_sff < LAG_EXCITATION or self._lag_syf <= 0.0:
             return
         theta = self._lag_syf / self._lag_sff
         T = 0.0 if theta >= 1.0 else min(-self.h / math.log1p(-theta), 1.0)
         self._lag_estimate = T
+        fits = self._lag_syf * self._lag_syf >= LAG_FIT * self._lag_sff * self._lag_syy
         if not self.config.actuator_time_constant:
-            self._set_servo(T)
+            self._set_servo(T if fits else 0.0)
 
     def reset(self) -> None:
         """Return a_hat to nominal and restart the filters and the path time."""
@@ -824,10 +832,10 @@ class AdaptiveLaw:
                           sigma, self.status)
 
     def _lead(self, plan, prime, dt, saturated):
-        """Return the command that makes a servo of time constant T follow ``plan``, and
-        whether it was scaled to the limit (docs/derivation.md, section 9).
+        """Return the command that makes the servo follow ``plan``, and if it was scaled.
 
-        ``plan`` is the velocity the ideal law holds over [t, t + h].  The arm's velocity at
+        docs/derivation.md, section 9.  ``plan`` is the velocity the ideal law holds over
+        [t, t + h].  The arm's velocity at
         t + h should be the plan moved ahead by delta periods, r = plan + delta (plan -
         plan_prev), which makes the servo's displacement over the period the plan's for
         any plan that changes linearly; the command that reaches r from the modelled
@@ -859,7 +867,7 @@ class AdaptiveLaw:
                                        maxlen=self._hist.maxlen)
 
     def _advance_servo(self, q, qdot, t0, t1):
-        """q moved from t0 to t1 by the servo model, from the measured q_dot at t0.
+        """Return q moved from t0 to t1 by the servo model, from the measured q_dot at t0.
 
         Forwards: the servo's exact response to the commands held since t0 (the oldest
         command stands for all before it).  Backwards (x older than q): q - q_dot (t0 - t1).

@@ -280,9 +280,11 @@ SERVO_LAWS = ('known', 'unknown', 'today')
 
 
 def servo_law(kind: str, servo_hz: float, **changes) -> LawConfig:
-    """The paper's law for a servo of ``servo_hz``: its time constant 'known', 'unknown'
-    (actuator_time_constant 0, estimated online) or 'today' (0, no estimate: the law before
-    issue 17)."""
+    """Return the paper's law for a servo of ``servo_hz``, of kind ``kind``.
+
+    'known': actuator_time_constant = 1 / (2 pi f); 'unknown': 0, estimated online; 'today':
+    0 and no estimate (the law before issue 17).
+    """
     if kind not in SERVO_LAWS:
         raise ValueError(f'law kind must be one of {", ".join(SERVO_LAWS)}, got {kind!r}')
     T = servo_time_constant(servo_hz) if kind == 'known' else 0.0
@@ -303,8 +305,11 @@ def period_peaks(tr: Trace, period: float) -> List[float]:
 
 def servo_case(path_name: str, servo_hz: float, kind: str, rate_hz: float = 500.0,
                periods: int = 3, **kw) -> Dict:
-    """One run against the servo plant: {'peaks': max |e| per period (m), 'a_err': m,
-    'finite': bool}; ``kw`` as for :func:`run`."""
+    """Run one case against the servo plant; ``kw`` as for :func:`run`.
+
+    Returns {'peaks': max |e| in each period (m), 'a_err': |a_hat - a| at the end (m),
+    'finite': False if the law faulted}.
+    """
     path = kw.pop('path', None) or make_path(path_name)
     a_true = kw.get('a_true', params.PAPER_A_TRUE)
     cfg = servo_law(kind, servo_hz, **kw.pop('changes', {}))
@@ -318,8 +323,11 @@ def servo_case(path_name: str, servo_hz: float, kind: str, rate_hz: float = 500.
 
 
 def servo_sweep(rate_hz: float = 500.0, progress: Optional[Progress] = None) -> str:
-    """Return the table of docs/results.md: 3rd-period max |e| and |a_hat - a| against the
-    servo's bandwidth, for the three laws of :func:`servo_law`, circle and cardioid."""
+    """Return the servo table of docs/results.md, circle and cardioid.
+
+    Max |e| in the 3rd period and |a_hat - a| at 3T against the servo's bandwidth, for the
+    three laws of :func:`servo_law`.
+    """
     step = progress.step if progress else (lambda what: None)
     lines = [f'Servo sweep: paper setup, {rate_hz:g} Hz, smooth start off; max |e| in the 3rd '
              'period (mm) / |a_hat - a| at 3T (mm)',
