@@ -59,7 +59,8 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         jitter: float = 0.0, path=None, compensate: bool = True,
         stall: Optional[tuple] = None, clock_jump: Optional[tuple] = None,
         plant_timeout: Optional[float] = None,
-        arm_command_timeout: Optional[float] = None, servo_hz: float = 0.0) -> Trace:
+        arm_command_timeout: Optional[float] = None, servo_hz: float = 0.0,
+        law_class=AdaptiveLaw) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -75,14 +76,14 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     node does (None: the law alone). ``servo_hz`` > 0 puts a first-order joint velocity loop
     of that bandwidth between command and arm (q_ddot = 2 pi f (u - q_dot), stepped exactly by
     :func:`~adaptive_tracker.core.plant.servo_step`); the law then measures the arm's own
-    q_dot. 0: the kinematic plant q_dot = u.
+    q_dot. 0: the kinematic plant q_dot = u.  ``law_class``: AdaptiveLaw or a subclass.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
     cfg = config or LawConfig.paper()
     cfg = LawConfig(**{**cfg.__dict__, 'adaptation': adapt, 'repeatability': repeat,
                        'smooth_start': smooth_start})
-    law = AdaptiveLaw(model, path, a_nominal, q_ini, cfg, rate_hz)
+    law = law_class(model, path, a_nominal, q_ini, cfg, rate_hz)
     f = faults or Faults()
     rng = random.Random(f.seed)
     h = 1.0 / rate_hz
@@ -322,6 +323,64 @@ def servo_case(path_name: str, servo_hz: float, kind: str, rate_hz: float = 500.
             'finite': True}
 
 
+class _ModifiedLaw(AdaptiveLaw):
+    """The law with a textbook robust modification of Eq. (26d), for the comparison only.
+
+    ``sigma`` (1/s): sigma-modification, d a_hat/dt gets - sigma (a_hat - a_nominal);
+    ``dead_zone`` (m): no update while the measured |e| is below it.  Applied around the
+    compiled step: a_hat after each step is leaked, or put back inside the dead zone.
+    """
+
+    sigma = 0.0
+    dead_zone = 0.0
+
+    def step(self, t, q, qdot, x, t_q=None, t_x=None):
+        before = self._a_hat.copy()
+        res = super().step(t, q, qdot, x, t_q=t_q, t_x=t_x)
+        if self.dead_zone and math.hypot(*res.e) < self.dead_zone:
+            self._a_hat[:] = before
+        elif self.sigma:
+            self._a_hat -= self.sigma * self.h * (self._a_hat - self.a_nominal)
+        return res._replace(a_hat=tuple(self._a_hat.tolist()))
+
+
+#: The unknown-lag alternatives of docs/results.md: (label, servo_law kind, LawConfig
+#: changes, sigma 1/s, dead zone m).  The dead zone is 3 x the 0.1 mm pose noise of the
+#: fault runs.
+SERVO_ALTERNATIVES = (
+    ('no lag model (today)', 'today', {}, 0.0, 0.0),
+    ('Gamma = 30', 'today', {'gamma': 30.0}, 0.0, 0.0),
+    ('Gamma = 100', 'today', {'gamma': 100.0}, 0.0, 0.0),
+    ('sigma-mod. 0.1 /s', 'today', {}, 0.1, 0.0),
+    ('sigma-mod. 1 /s', 'today', {}, 1.0, 0.0),
+    ('dead zone 0.3 mm', 'today', {}, 0.0, 3e-4),
+    ('online estimate of T', 'unknown', {}, 0.0, 0.0),
+)
+
+
+def servo_alternatives(rate_hz: float = 500.0, periods: int = 8,
+                       progress: Optional[Progress] = None) -> str:
+    """Return the table of the unknown-lag remedies: max |e| in the 3rd and last period."""
+    step = progress.step if progress else (lambda what: None)
+    lines = [f'Unknown lag (actuator_time_constant 0): max |e| in period 3 / period {periods} '
+             '(mm), |a_hat - a| at the end (mm)',
+             f'{"remedy":22} {"path":9} ' + ' '.join(f'{f"{f:g} Hz":>24}' for f in (50, 20))]
+    for label, kind, changes, sigma, zone in SERVO_ALTERNATIVES:
+        for p in ('circle', 'cardioid'):
+            cells = []
+            for f in (50.0, 20.0):
+                step(f'{label}, {p}, {f:g} Hz')
+                _ModifiedLaw.sigma, _ModifiedLaw.dead_zone = sigma, zone
+                law_class = _ModifiedLaw if sigma or zone else AdaptiveLaw
+                m = servo_case(p, f, kind, rate_hz, periods, changes=changes,
+                               law_class=law_class)
+                pk = m['peaks']
+                cells.append(f'{pk[2] * 1e3:7.4f} / {pk[-1] * 1e3:7.4f} / {m["a_err"] * 1e3:6.1f}'
+                             if m['finite'] else f'{"diverged":>24}')
+            lines.append(f'{label:22} {p:9} ' + ' '.join(cells))
+    return '\n'.join(lines)
+
+
 def servo_sweep(rate_hz: float = 500.0, progress: Optional[Progress] = None) -> str:
     """Return the servo table of docs/results.md, circle and cardioid.
 
@@ -374,9 +433,11 @@ def main(argv=None) -> int:
         ap.error(f'--servo-hz: {err}')
     if args.servo_sweep:
         rate = args.rate or 500.0
-        progress = Progress(len(SERVO_HZ) * 2 * len(SERVO_LAWS), 'servo sweep')
+        progress = Progress(len(SERVO_HZ) * 2 * len(SERVO_LAWS)
+                            + 4 * len(SERVO_ALTERNATIVES), 'servo sweep')
         try:
-            text = servo_sweep(rate, progress)
+            text = servo_sweep(rate, progress) + '\n\n' + servo_alternatives(rate,
+                                                                             progress=progress)
         finally:
             progress.close()
         print(text)
