@@ -289,8 +289,8 @@ def servo_law(kind: str, servo_hz: float, **changes) -> LawConfig:
     if kind not in SERVO_LAWS:
         raise ValueError(f'law kind must be one of {", ".join(SERVO_LAWS)}, got {kind!r}')
     T = servo_time_constant(servo_hz) if kind == 'known' else 0.0
-    return LawConfig.paper(actuator_time_constant=T, estimate_actuator_lag=kind == 'unknown',
-                           **changes)
+    return LawConfig.paper(**{'actuator_time_constant': T,
+                              'estimate_actuator_lag': kind == 'unknown', **changes})
 
 
 def period_peaks(tr: Trace, period: float) -> List[float]:
