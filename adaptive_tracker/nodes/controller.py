@@ -486,6 +486,8 @@ class ControllerNode(Node):
                 'path_time_s': f'{res.path_time:.6g}',
                 'repeat_weight_K': f'{res.K:.6g}',
             })
+        values['actuator_lag_s'] = f'{self._law.actuator_lag:.6g}'       # planned for
+        values['actuator_lag_estimate_s'] = f'{self._law.actuator_lag_estimate:.6g}'
         values.update({k: str(v) for k, v in self.counts().items()})
         values.update(self._pub_cmd.diagnostic_values())
         values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
