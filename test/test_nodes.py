@@ -175,8 +175,10 @@ def test_loop_tracks_circle_with_joint_states_in_another_order(h):
     m = track_one_period(h)
     print(f'in-process loop: max |e| {m["max_e"] * 1e3:.3f} mm, after T '
           f'{m["max_e_after"] * 1e3:.3f} mm, RMS {m["rms_e"] * 1e3:.3f} mm, '
-          f'|a_hat - a| {m["a_err"]:.4f} m, counts {ctrl.counts()}')
+          f'|a_hat - a| {m["a_err"]:.4f} m, counts {ctrl.counts()}, lag estimate '
+          f'{ctrl._law.actuator_lag_estimate:.3g} s')
     assert m['max_e_after'] < 1e-3
+    assert ctrl._law.actuator_lag == 0.0        # the kinematic plant has no servo to plan for
     assert m['a_err'] < math.dist(A_NOM, A_TRUE)          # a_hat moved toward the truth
     assert all(len(c) == len(JOINTS) for c in h.commands)
     assert finite_and_bounded(h.commands)
@@ -191,7 +193,9 @@ def test_loop_stays_bounded_with_noise_delay_and_dropout(h):
     print(f'faults: max |e| {m["max_e"] * 1e3:.3f} mm, after T {m["max_e_after"] * 1e3:.3f} mm, '
           f'RMS {m["rms_e"] * 1e3:.3f} mm, |a_hat - a| {m["a_err"]:.4f} m, '
           f'no new pose {ctrl.counts()["ticks_without_new_pose"]}, '
-          f'stale {ctrl.counts()["stale_events"]}')
+          f'stale {ctrl.counts()["stale_events"]}, lag estimate '
+          f'{ctrl._law.actuator_lag_estimate:.3g} s')
+    assert ctrl._law.actuator_lag == 0.0        # noise and delay are no servo to plan for
     # The law moves each stamped sample to now by the commands it sent since; offline the
     # same faults leave 0.24 mm after the first period (docs/results.md).
     assert m['max_e_after'] < 1e-3
