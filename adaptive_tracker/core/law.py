@@ -660,7 +660,11 @@ class AdaptiveLaw:
         last, self._lag_last = self._lag_last, (t_q, qdot)
         if last is None or abs(t_q - last[0] - self.h) > 0.25 * self.h:
             return
-        u = [v / (t_q - last[0]) for v in self._integral(last[0], t_q)]
+        span = t_q - last[0]
+        u = [0.0] * self.model.n
+        for overlap, c in self._held(last[0], t_q):
+            for j, cj in enumerate(c):
+                u[j] += cj * overlap / span
         syf = sff = syy = 0.0
         for v1, v0, uj in zip(qdot, last[1], u):
             f, y = uj - v0, v1 - v0
@@ -759,11 +763,11 @@ class AdaptiveLaw:
         # The measurement (q_m, x_m) at t_m, and q moved to t by the commands sent since.
         t_q = t if t_q is None else min(t_q, t)
         t_m = t if t_x is None else min(t_x, t)
-        if self.config.estimate_actuator_lag and self.config.adaptation:
-            if prime:
-                self._lag_last = None
-            elif t_q > self._lag_last[0] + NEW_MEASUREMENT if self._lag_last else True:
-                self._identify(t_q, list(qdot))
+        if prime:
+            self._lag_last = None
+        elif self.config.estimate_actuator_lag and (
+                self._lag_last is None or t_q > self._lag_last[0] + NEW_MEASUREMENT):
+            self._identify(t_q, list(qdot))             # a new velocity sample
         q_now = self._advance(q, t_q, t, qdot) if t_q < t else q
         q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
         try:
@@ -866,72 +870,45 @@ class AdaptiveLaw:
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 
-    def _advance_servo(self, q, qdot, t0, t1):
-        """Return q moved from t0 to t1 by the servo model, from the measured q_dot at t0.
+    def _held(self, lo, hi):
+        """Yield (duration, command) of each command held within [lo, hi], newest first.
 
-        Forwards: the servo's exact response to the commands held since t0 (the oldest
-        command stands for all before it).  Backwards (x older than q): q - q_dot (t0 - t1).
+        Walks the history from the newest command back to the first one that started
+        before the interval: the cost is the commands in [lo, hi], not the history length.
+        The oldest command kept stands for all before it.
         """
-        if t1 < t0:
-            return [a - v * (t0 - t1) for a, v in zip(q, qdot)]
-        segments = []
-        end = t1
-        for k in range(len(self._hist) - 1, -1, -1):
-            start, u = self._hist[k]
-            if k == 0:
-                start = -math.inf
-            lo = max(start, t0)
-            if end > lo:
-                segments.append((end - lo, u))
-            if start <= t0:
-                break
-            end = start
-        out, v = list(q), list(qdot)
-        for span, u in reversed(segments):
-            out, v = servo_step(out, v, u, span, self._servo.T)
-        return out
-
-    def _integral(self, t0, t1):
-        """Return the integral of the commands sent over [t0, t1] (t0 <= t1), rad."""
-        out = [0.0] * self.model.n
         end = math.inf
         k = len(self._hist)
         for start, u in reversed(self._hist):
             k -= 1
             if k == 0:
                 start = -math.inf
-            overlap = min(t1, end) - max(t0, start)
+            overlap = min(hi, end) - max(lo, start)
             if overlap > 0.0:
-                for j, uj in enumerate(u):
-                    out[j] += uj * overlap
-            if start <= t0:
-                break
+                yield overlap, u
+            if start <= lo:
+                return
             end = start
-        return out
 
     def _advance(self, q, t0, t1, qdot=None):
         """Return q moved from time t0 to t1 by the held commands sent (t1 < t0: backwards).
 
-        Walks the history from the newest command back to the first one that started
-        before the interval: the cost is the commands in [t0, t1], not the history length.
+        With a servo model (docs/derivation.md, section 9), forwards: its exact response to
+        the commands held since t0, from the measured q_dot at t0; backwards (x older than q):
+        q - q_dot (t0 - t1).
         """
         if self._servo is not None:
-            return self._advance_servo(q, qdot, t0, t1)
+            if t1 < t0:
+                return [a - v * (t0 - t1) for a, v in zip(q, qdot)]
+            out, v = list(q), list(qdot)
+            for span, u in reversed(list(self._held(t0, t1))):
+                out, v = servo_step(out, v, u, span, self._servo.T)
+            return out
         sign, lo, hi = (1.0, t0, t1) if t1 >= t0 else (-1.0, t1, t0)
         out = list(q)
-        end = math.inf
-        k = len(self._hist)
-        for start, u in reversed(self._hist):
-            k -= 1
-            if k == 0:
-                start = -math.inf            # the oldest command stands for all before it
-            overlap = min(hi, end) - max(lo, start)
-            if overlap > 0.0:
-                for j, uj in enumerate(u):
-                    out[j] += sign * uj * overlap
-            if start <= lo:
-                break
-            end = start
+        for overlap, u in self._held(lo, hi):
+            for j, uj in enumerate(u):
+                out[j] += sign * uj * overlap
         return out
 
 
