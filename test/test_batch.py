@@ -6,6 +6,7 @@ import pytest
 from adaptive_tracker.core import params
 from adaptive_tracker.core.kinematics import PlanarArm
 from adaptive_tracker.core.law import LawConfig, LawError
+from adaptive_tracker.core.plant import servo_time_constant
 from adaptive_tracker.sim.batch import draw_lengths, monte_carlo, paper_arm, run_batch, summary
 from adaptive_tracker.sim.simulate import run
 
@@ -30,6 +31,10 @@ def assert_same_as_scalar(res, a_true, path='circle', **kw):
     ('circle', dict(repeat=False)),
     ('circle', dict(adapt=False)),
     ('circle', dict(rate_hz=250.0, config=LawConfig.paper(gamma=0.0))),
+    ('circle', dict(rate_hz=500.0, servo_hz=20.0,
+                    config=LawConfig.paper(actuator_time_constant=servo_time_constant(20.0)))),
+    ('cardioid', dict(rate_hz=500.0, servo_hz=50.0,
+                      config=LawConfig.paper(estimate_actuator_lag=False))),
 ])
 def test_batch_equals_scalar_runs(path, kw):
     a_true = draw_lengths(3, 0.1, seed=len(kw))
@@ -86,3 +91,8 @@ def test_batch_refuses_mismatched_shapes_and_unstable_gains():
         run_batch(np.ones((2, 4)), a_nominal=(0.3, 0.3, 0.3))
     with pytest.raises(LawError, match='unstable'):
         run_batch(np.ones((2, 4)), rate_hz=10.0, config=LawConfig.paper(k1=2000.0, k2=2000.0))
+
+
+def test_batch_refuses_to_guess_an_unknown_lag():
+    with pytest.raises(LawError, match='does not estimate the servo time constant'):
+        run_batch(draw_lengths(1), periods=0.1, servo_hz=20.0, config=LawConfig.paper())

@@ -7,6 +7,7 @@ setup at 500 Hz, smooth start off. Bounds are the issue's: max |e| in the 3rd pe
 
 import math
 
+import numpy as np
 import pytest
 
 from adaptive_tracker.core import params
@@ -15,6 +16,7 @@ from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
 from adaptive_tracker.core.paths import make_path
 from adaptive_tracker.core.plant import servo_step, servo_time_constant
 from adaptive_tracker.sim import simulate
+from adaptive_tracker.sim.batch import monte_carlo
 from adaptive_tracker.sim.simulate import Faults, servo_case
 
 PATHS = ('circle', 'cardioid')
@@ -139,3 +141,20 @@ def test_a_stamped_measurement_is_moved_through_the_servo_model():
     print(f'\n4 ms old samples, 3rd period: ideal plant {max(ideal[third]) * 1e3:.4f} mm, '
           f'known 20 Hz servo {max(late[third]) * 1e3:.4f} mm')
     assert max(late[third]) <= 1.1 * max(ideal[third])
+
+
+def test_known_lag_over_uncertain_lengths_is_as_good_as_the_ideal_plant():
+    """100 draws of the true lengths within +-10 % (batch), 3rd period: a 20 Hz servo with the
+    lag known against the ideal plant, the same draws (which adapt slowly for some lengths)."""
+    kw = dict(spread=0.1, seed=4, periods=3, settle=2 * math.pi, rate_hz=500.0)
+    ideal = monte_carlo(100, config=LawConfig.paper(), **kw)
+    servo = monte_carlo(100, servo_hz=20.0, config=LawConfig.paper(
+        actuator_time_constant=servo_time_constant(20.0)), **kw)
+    for name, r in (('ideal plant', ideal), ('known 20 Hz lag', servo)):
+        print(f'\n100 length draws, {name}: 3rd period max |e| median '
+              f'{np.median(r.max_e_after) * 1e3:.4f} mm, worst {r.max_e_after.max() * 1e3:.4f} '
+              f'mm; |a_hat - a| worst {r.a_err.max() * 1e3:.2f} mm', end='')
+    assert servo.finite.all()
+    assert np.median(servo.max_e_after) <= 1.1 * np.median(ideal.max_e_after)
+    assert servo.max_e_after.max() <= 1.1 * ideal.max_e_after.max()
+    assert servo.a_err.max() <= 1.1 * ideal.a_err.max()

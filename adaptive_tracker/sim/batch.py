@@ -29,9 +29,11 @@ from adaptive_tracker.core.law import (
     LawConfig,
     LawError,
     repeat_weight,
+    ServoModel,
     stable_rate_range,
 )
 from adaptive_tracker.core.paths import make_path, PathClock
+from adaptive_tracker.core.plant import servo_time_constant
 from adaptive_tracker.sim.progress import Progress
 
 
@@ -101,13 +103,18 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
               a_nominal: Sequence[float] = params.PAPER_A_NOMINAL,
               q_ini: Sequence[float] = params.PAPER_Q_INI, settle: Optional[float] = None,
               record: bool = False, path=None,
-              progress: Optional[Callable[[float], None]] = None) -> BatchResult:
+              progress: Optional[Callable[[float], None]] = None,
+              servo_hz: float = 0.0) -> BatchResult:
     """Simulate one closed loop per row of ``a_true`` (N x l) until path time ``periods`` T.
 
     Arguments mean what they mean for :func:`adaptive_tracker.sim.simulate.run`; ``settle``
     (s of path time, default: one period, or half of it for a one-period run) is where
     ``max_e_after`` starts; ``record`` keeps the per-tick traces (memory K x N x n);
     ``progress`` is called with the fraction of the path time done, every 100 ticks.
+    ``servo_hz`` > 0: the arm's joint velocity loop of that bandwidth, as in ``run``; the law
+    then plans for ``config.actuator_time_constant`` (docs/derivation.md, section 9). The
+    online estimate of section 10 is not vectorised: with a servo and a time constant of 0,
+    ``config.estimate_actuator_lag`` must be off (the law as before issue 17).
     """
     a_true = np.atleast_2d(np.asarray(a_true, dtype=float))
     n_runs, n = a_true.shape
@@ -122,7 +129,13 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
     why = stable_rate_range(c, rate_hz)
     if why:
         raise LawError(why)
+    T_arm = servo_time_constant(servo_hz)
+    if T_arm and not c.actuator_time_constant and c.estimate_actuator_lag:
+        raise LawError('run_batch does not estimate the servo time constant: set '
+                       'actuator_time_constant, or estimate_actuator_lag=False')
     h = 1.0 / rate_hz
+    lead = ServoModel.make(c.actuator_time_constant, h) if c.actuator_time_constant else None
+    beta_arm = math.exp(-h / T_arm) if T_arm else 0.0
     em = ErrorModel(c.k1 * c.k2 + c.k3, c.k1 + c.k2)
     nominal = em.coeffs(h)
     _, _, i21, i22 = nominal
@@ -141,7 +154,9 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
         return tau, np.array(p), np.array(dp)
 
     q = np.tile(q0, (n_runs, 1))
-    u = np.zeros((n_runs, n))
+    u = np.zeros((n_runs, n))                    # the plan: the ideal law's command
+    v_arm = np.zeros((n_runs, n))                # the arm's joint velocity (servo)
+    cmd = v_model = plan_prev = np.zeros((n_runs, n))   # what is sent; the law's servo model
     a_hat = np.tile(a_nom, (n_runs, 1))
     t, t_prev = 0.0, 0.0
     ts, taus = [], []
@@ -212,6 +227,18 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
             peak = np.abs(u_new).max(axis=1)
             sat = peak > vmax
             u_new = np.where(sat[:, None], u_new * (vmax / peak)[:, None], u_new)
+            if lead is not None:                   # AdaptiveLaw._lead
+                if len(ts):
+                    v_model = cmd + (v_model - cmd) * lead.beta
+                cmd = (u_new + lead.delta * (u_new - plan_prev) - lead.beta * v_model) \
+                    * lead.gain
+                plan_prev = u_new
+                peak = np.abs(cmd).max(axis=1)
+                over = peak > vmax
+                cmd = np.where(over[:, None], cmd * (vmax / peak)[:, None], cmd)
+                sat |= over
+            else:
+                cmd = u_new
             n_sat += sat
             # metrics (true error; no measurement faults here)
             en = np.hypot(e[:, 0], e[:, 1])
@@ -219,15 +246,15 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
             if tau >= settle - 1e-9:
                 np.maximum(max_e_after, en, out=max_e_after)
             sum_e2 += en * en
-            np.maximum(max_qdot, np.abs(u_new).max(axis=1), out=max_qdot)
-            finite &= np.isfinite(u_new).all(axis=1) & np.isfinite(a_hat).all(axis=1)
+            np.maximum(max_qdot, np.abs(cmd).max(axis=1), out=max_qdot)
+            finite &= np.isfinite(cmd).all(axis=1) & np.isfinite(a_hat).all(axis=1)
             ts.append(t)
             taus.append(tau)
             if record:
                 si = dx_hat + k1 * e
                 V = 0.5 * (si * si).sum(axis=1) + 0.5 * k3 * (e * e).sum(axis=1) \
                     + 0.5 * ((a_true - a_hat) ** 2).sum(axis=1)
-                for key, val in (('e', e), ('q', q), ('u', u_new), ('a_hat', a_hat),
+                for key, val in (('e', e), ('q', q), ('u', cmd), ('a_hat', a_hat),
                                  ('dx_hat', dx_hat), ('V', V)):
                     rec[key].append(val.copy())
                 rec['K'].append(K)
@@ -237,7 +264,11 @@ def run_batch(a_true, path_name: str = 'circle', *, adapt: bool = True, repeat: 
                 progress(tau / end)
             u = u_new
             phi0, phi1, e_prev, t_prev = cos, sin, e, t
-            q = q + u * h
+            if T_arm:                              # core.plant.servo_step, exact
+                q = q + cmd * h + (v_arm - cmd) * T_arm * (1.0 - beta_arm)
+                v_arm = cmd + (v_arm - cmd) * beta_arm
+            else:
+                q = q + u * h
             t += h
     trace = {k: np.array(v) for k, v in rec.items()} if record else None
     return BatchResult(
@@ -289,20 +320,28 @@ def main(argv=None) -> int:
     ap.add_argument('--rate', type=float, default=1000.0)
     ap.add_argument('--path', choices=('circle', 'cardioid'), default='circle')
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--servo-hz', type=float, default=0.0, metavar='F',
+                    help='joint velocity loop of bandwidth F Hz (default 0: none); the law is '
+                    'told its time constant (the online estimate is not vectorised)')
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     bar = Progress(100, f'batch of {args.runs} runs:')
     try:
+        T = servo_time_constant(args.servo_hz)
         res = monte_carlo(args.runs, args.spread, args.seed, path_name=args.path,
-                          periods=args.periods, rate_hz=args.rate, progress=bar.fraction)
-    except LawError as err:
+                          periods=args.periods, rate_hz=args.rate, progress=bar.fraction,
+                          servo_hz=args.servo_hz,
+                          config=LawConfig.paper(actuator_time_constant=T))
+    except ValueError as err:              # LawError too; a bad --servo-hz
         print(f'batch: {err}', file=sys.stderr)
         return 2
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    print(f'Monte-Carlo batch: {args.path}, {args.rate:g} Hz, {args.periods:g} period(s), '
-          f'a_true within +-{args.spread:.0%} of {list(params.PAPER_A_TRUE)}; {wall:.2f} s')
+    servo = f', servo {args.servo_hz:g} Hz (lag known)' if args.servo_hz else ''
+    print(f'Monte-Carlo batch: {args.path}, {args.rate:g} Hz, {args.periods:g} '
+          f'period(s){servo}, a_true within +-{args.spread:.0%} of '
+          f'{list(params.PAPER_A_TRUE)}; {wall:.2f} s')
     print(summary(res))
     return 0
 
