@@ -158,6 +158,7 @@ HISTORY = 256
 LAG_MEMORY = 1.0                    # s
 LAG_EXCITATION = 1e-6               # (rad/s)^2
 LAG_FIT = 0.9                       # R^2
+LAG_EVERY = 4                       # ticks per sample pair used
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -598,7 +599,8 @@ class AdaptiveLaw:
         self._servo = None
         self._lag_estimate, self._lag_last = 0.0, None
         self._lag_syf = self._lag_sff = self._lag_syy = 0.0
-        self._lag_forget = math.exp(-self.h / LAG_MEMORY)
+        self._lag_skip = 0
+        self._lag_forget = math.exp(-LAG_EVERY * self.h / LAG_MEMORY)
         self.set_config(config)
         self.reset()
 
@@ -631,6 +633,8 @@ class AdaptiveLaw:
         old = self._servo
         if T < self.h and not self.config.actuator_time_constant:
             T = 0.0        # an estimate below one period is left to the ideal law
+        if old is not None and old.T == T:
+            return
         self._servo = ServoModel.make(T, self.h) if T > 0.0 else None
         if self._servo is not None and old is None and self._primed:
             # switched on while tracking: the arm moves at the last command
@@ -653,36 +657,47 @@ class AdaptiveLaw:
         Over one period with the command u held, q_dot(t1) - q_dot(t0) = theta (u - q_dot(t0)),
         theta = 1 - exp(-h / T); u is the mean of the commands sent over [t0, t1].
         theta_hat = S_yf / S_ff over all joints, with sums that forget in LAG_MEMORY;
-        samples not about one period apart are skipped.  The estimate is planned for only
-        while the fit explains the data, R^2 = S_yf^2 / (S_ff S_yy) >= LAG_FIT (velocities
-        that no first-order servo made, e.g. noise, leave the ideal law in charge).
+        samples not about one period apart are skipped.  One pair of consecutive samples in
+        LAG_EVERY ticks is used, which keeps the cost per tick small.  The estimate is planned
+        for only while the fit explains the data, R^2 = S_yf^2 / (S_ff S_yy) >= LAG_FIT
+        (velocities that no first-order servo made, e.g. noise, leave the ideal law in charge).
         """
-        last, self._lag_last = self._lag_last, (t_q, qdot)
-        if last is None or abs(t_q - last[0] - self.h) > 0.25 * self.h:
+        last = self._lag_last
+        if last is None:
+            self._lag_last = (t_q, qdot)
             return
-        span = t_q - last[0]
-        u = [0.0] * self.model.n
-        for overlap, c in self._held(last[0], t_q):
-            for j, cj in enumerate(c):
-                u[j] += cj * overlap / span
+        self._lag_last, self._lag_skip = None, LAG_EVERY - 2   # the next pair LAG_EVERY on
+        t0, v0 = last
+        span = t_q - t0
+        if abs(span - self.h) > 0.25 * self.h:
+            return
+        start, u = self._hist[-1]
+        if start > t0 + NEW_MEASUREMENT:          # a command started inside: their mean
+            u = [0.0] * len(u)
+            for overlap, c in self._held(t0, t_q):
+                for j, cj in enumerate(c):
+                    u[j] += cj * overlap / span
         syf = sff = syy = 0.0
-        for v1, v0, uj in zip(qdot, last[1], u):
-            f, y = uj - v0, v1 - v0
+        for v1, a, c in zip(qdot, v0, u):
+            f, y = c - a, v1 - a
             syf += y * f
             sff += f * f
             syy += y * y
         forget = self._lag_forget
-        self._lag_syf = forget * self._lag_syf + syf
-        self._lag_sff = forget * self._lag_sff + sff
-        self._lag_syy = forget * self._lag_syy + syy
-        if self._lag_sff < LAG_EXCITATION or self._lag_syf <= 0.0:
+        syf = self._lag_syf = forget * self._lag_syf + syf
+        sff = self._lag_sff = forget * self._lag_sff + sff
+        syy = self._lag_syy = forget * self._lag_syy + syy
+        if sff < LAG_EXCITATION or syf <= 0.0:
             return
-        theta = self._lag_syf / self._lag_sff
-        T = 0.0 if theta >= 1.0 else min(-self.h / math.log1p(-theta), 1.0)
+        if syf >= sff:                              # theta >= 1: no lag (the ideal arm)
+            self._lag_estimate = 0.0
+            if self._servo is not None and not self.config.actuator_time_constant:
+                self._set_servo(0.0)
+            return
+        T = min(-self.h / math.log1p(-syf / sff), 1.0)
         self._lag_estimate = T
-        fits = self._lag_syf * self._lag_syf >= LAG_FIT * self._lag_sff * self._lag_syy
         if not self.config.actuator_time_constant:
-            self._set_servo(T if fits else 0.0)
+            self._set_servo(T if syf * syf >= LAG_FIT * sff * syy else 0.0)
 
     def reset(self) -> None:
         """Return a_hat to nominal and restart the filters and the path time."""
@@ -764,10 +779,12 @@ class AdaptiveLaw:
         t_q = t if t_q is None else min(t_q, t)
         t_m = t if t_x is None else min(t_x, t)
         if prime:
-            self._lag_last = None
-        elif self.config.estimate_actuator_lag and (
-                self._lag_last is None or t_q > self._lag_last[0] + NEW_MEASUREMENT):
-            self._identify(t_q, list(qdot))             # a new velocity sample
+            self._lag_last, self._lag_skip = None, 0
+        elif self.config.estimate_actuator_lag:
+            if self._lag_skip:
+                self._lag_skip -= 1
+            elif self._lag_last is None or t_q > self._lag_last[0] + NEW_MEASUREMENT:
+                self._identify(t_q, qdot)               # a new velocity sample
         q_now = self._advance(q, t_q, t, qdot) if t_q < t else q
         q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
         try:
