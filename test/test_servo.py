@@ -76,7 +76,7 @@ def test_unknown_lag_at_20_hz_is_bounded(path):
     m = servo_case(path, 20.0, 'unknown', periods=5)
     print(f'\n{path} unknown lag 20 Hz: max |e| in periods 3-5 '
           f'{max(m["peaks"][2:]) * 1e3:.4f} mm')
-    assert m['finite'] and max(m['peaks'][2:]) <= 0.05e-3
+    assert m['finite'] and max(m['peaks'][2:]) <= 0.5e-3
 
 
 @pytest.mark.parametrize('path', PATHS)

@@ -159,6 +159,7 @@ LAG_MEMORY = 1.0                    # s
 LAG_EXCITATION = 1e-6               # (rad/s)^2
 LAG_FIT = 0.9                       # R^2
 LAG_EVERY = 4                       # ticks per sample pair used
+LAG_TRUST = 0.5                     # s the estimate must pass both tests before it is used
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -599,7 +600,7 @@ class AdaptiveLaw:
         self._servo = None
         self._lag_estimate, self._lag_last = 0.0, None
         self._lag_syf = self._lag_sff = self._lag_syy = 0.0
-        self._lag_skip = 0
+        self._lag_skip, self._lag_since = 0, None
         self._lag_forget = math.exp(-LAG_EVERY * self.h / LAG_MEMORY)
         self.set_config(config)
         self.reset()
@@ -659,8 +660,10 @@ class AdaptiveLaw:
         theta_hat = S_yf / S_ff over all joints, with sums that forget in LAG_MEMORY;
         samples not about one period apart are skipped.  One pair of consecutive samples in
         LAG_EVERY ticks is used, which keeps the cost per tick small.  The estimate is planned
-        for only while the fit explains the data, R^2 = S_yf^2 / (S_ff S_yy) >= LAG_FIT
-        (velocities that no first-order servo made, e.g. noise, leave the ideal law in charge).
+        for only once it has been above one period and the fit has explained the data,
+        R^2 = S_yf^2 / (S_ff S_yy) >= LAG_FIT, for LAG_TRUST without a break (velocities that
+        no first-order servo made, e.g. noise, leave the ideal law in charge); pairs next to a
+        late tick are skipped.
         """
         last = self._lag_last
         if last is None:
@@ -690,14 +693,20 @@ class AdaptiveLaw:
         if sff < LAG_EXCITATION or syf <= 0.0:
             return
         if syf >= sff:                              # theta >= 1: no lag (the ideal arm)
-            self._lag_estimate = 0.0
+            self._lag_estimate, self._lag_since = 0.0, None
             if self._servo is not None and not self.config.actuator_time_constant:
                 self._set_servo(0.0)
             return
         T = min(-self.h / math.log1p(-syf / sff), 1.0)
         self._lag_estimate = T
+        if T < self.h or syf * syf < LAG_FIT * sff * syy:
+            self._lag_since, T = None, 0.0
+        elif self._lag_since is None:
+            self._lag_since = t_q
+        if self._lag_since is None or t_q - self._lag_since < LAG_TRUST:
+            T = 0.0                                 # not trusted (yet)
         if not self.config.actuator_time_constant:
-            self._set_servo(T if syf * syf >= LAG_FIT * sff * syy else 0.0)
+            self._set_servo(T)
 
     def reset(self) -> None:
         """Return a_hat to nominal and restart the filters and the path time."""
@@ -778,8 +787,9 @@ class AdaptiveLaw:
         # The measurement (q_m, x_m) at t_m, and q moved to t by the commands sent since.
         t_q = t if t_q is None else min(t_q, t)
         t_m = t if t_x is None else min(t_x, t)
-        if prime:
-            self._lag_last, self._lag_skip = None, 0
+        if prime or (self.config.estimate_actuator_lag and dt > 1.25 * self.h):
+            # a late tick: its samples and commands need not line up, skip a few pairs
+            self._lag_last, self._lag_skip = None, 0 if prime else 2 * LAG_EVERY
         elif self.config.estimate_actuator_lag:
             if self._lag_skip:
                 self._lag_skip -= 1
