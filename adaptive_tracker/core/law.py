@@ -55,6 +55,7 @@ from adaptive_tracker.core.kinematics import (
     SerialArm,
 )
 from adaptive_tracker.core.paths import Path, PathClock
+from adaptive_tracker.core.plant import servo_step
 
 
 class LawError(ValueError):
@@ -87,6 +88,8 @@ class LawConfig:
     damping: float = 0.01
     singular_threshold: float = 0.05
     a_bound_ratio: float = 0.5
+    actuator_time_constant: float = 0.0
+    estimate_actuator_lag: bool = True
 
     def __post_init__(self):
         for f in fields(self):
@@ -149,6 +152,14 @@ RATE_BISECTIONS = 60                # halvings of log(MAX_RATE / rate): far belo
 # Commands kept for moving stamped measurements to the step time: at 1 kHz they cover
 # more than MAX_GAP; the oldest kept command stands for all before it.
 HISTORY = 256
+# The online estimate of the servo's time constant (docs/derivation.md, section 10): memory
+# of its sums, and the least excitation (rad/s)^2 they must hold before it is trusted.
+# It is used only while the first-order model explains this share of the velocity changes.
+LAG_MEMORY = 1.0                    # s
+LAG_EXCITATION = 1e-6               # (rad/s)^2
+LAG_FIT = 0.9                       # R^2
+LAG_EVERY = 4                       # ticks per sample pair used
+LAG_TRUST = 0.5                     # s the estimate must pass both tests before it is used
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -218,6 +229,28 @@ class ErrorModel:
         tr, det = a + d, a * d - b * c
         root = complex(tr * tr - 4.0 * det) ** 0.5
         return max(abs((tr + root) / 2.0), abs((tr - root) / 2.0))
+
+
+class ServoModel(NamedTuple):
+    """The arm's joint velocity loop q_ddot = (u - q_dot) / T, sampled at the period h.
+
+    beta = exp(-h / T); c = T (1 - beta) / h is the weight of the start velocity in the mean
+    velocity over a held period; gain = 1 / (1 - beta); delta = 1 - (1 - c) / (1 - beta) is
+    how far ahead (in periods) the end velocity must lead the planned mean
+    (docs/derivation.md, section 9).
+    """
+
+    T: float
+    beta: float
+    gain: float
+    delta: float
+
+    @classmethod
+    def make(cls, T: float, h: float) -> 'ServoModel':
+        """Return the model of time constant T (> 0) sampled at h."""
+        one_minus = -math.expm1(-h / T)
+        c = T * one_minus / h
+        return cls(T, 1.0 - one_minus, 1.0 / one_minus, 1.0 - (1.0 - c) / one_minus)
 
 
 def _cexp(z: complex) -> complex:
@@ -590,6 +623,11 @@ class AdaptiveLaw:
         self._path_clock = PathClock(path)
         self.config = None
         self._primed = False
+        self._servo = None
+        self._lag_estimate, self._lag_last = 0.0, None
+        self._lag_syf = self._lag_sff = self._lag_syy = 0.0
+        self._lag_skip, self._lag_since = 0, None
+        self._lag_forget = math.exp(-LAG_EVERY * self.h / LAG_MEMORY)
         self.set_config(config)
         self.reset()
 
@@ -613,9 +651,90 @@ class AdaptiveLaw:
         for p in self._held:             # a zero-width box: the projection holds them
             self._box[:, p] = self.a_nominal[p]
         self.config = config
+        self._set_servo(c.actuator_time_constant or (
+            self._lag_estimate if c.estimate_actuator_lag else 0.0))
         self._path_clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
         if self._primed:
             np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
+
+    def _set_servo(self, T: float) -> None:
+        """Plan for a servo of time constant T from now on (0 or below one period: none)."""
+        old = self._servo
+        if T < self.h and not self.config.actuator_time_constant:
+            T = 0.0        # an estimate below one period is left to the ideal law
+        if old is not None and old.T == T:
+            return
+        self._servo = ServoModel.make(T, self.h) if T > 0.0 else None
+        if self._servo is not None and old is None and self._primed:
+            # switched on while tracking: the arm moves at the last command
+            self._qdot_model = list(self._hist[-1][1])
+            self._plan_prev = self._u.tolist()
+
+    @property
+    def actuator_lag(self) -> float:
+        """The servo time constant the law plans for now, s: the configured or estimated one."""
+        return 0.0 if self._servo is None else self._servo.T
+
+    @property
+    def actuator_lag_estimate(self) -> float:
+        """The online estimate of the servo's time constant, s (section 10 of the derivation)."""
+        return self._lag_estimate
+
+    def _identify(self, t_q: float, qdot: Sequence[float]) -> None:
+        """Update the least-squares estimate of the servo's time constant from q_dot samples.
+
+        Over one period with the command u held, q_dot(t1) - q_dot(t0) = theta (u - q_dot(t0)),
+        theta = 1 - exp(-h / T); u is the mean of the commands sent over [t0, t1].
+        theta_hat = S_yf / S_ff over all joints, with sums that forget in LAG_MEMORY;
+        samples not about one period apart are skipped.  One pair of consecutive samples in
+        LAG_EVERY ticks is used, which keeps the cost per tick small.  The estimate is planned
+        for only once it has been above one period and the fit has explained the data,
+        R^2 = S_yf^2 / (S_ff S_yy) >= LAG_FIT, for LAG_TRUST without a break (velocities that
+        no first-order servo made, e.g. noise, leave the ideal law in charge); pairs next to a
+        late tick are skipped.
+        """
+        last = self._lag_last
+        if last is None:
+            self._lag_last = (t_q, qdot)
+            return
+        self._lag_last, self._lag_skip = None, LAG_EVERY - 2   # the next pair LAG_EVERY on
+        t0, v0 = last
+        span = t_q - t0
+        if abs(span - self.h) > 0.25 * self.h:
+            return
+        start, u = self._hist[-1]
+        if start > t0 + NEW_MEASUREMENT:          # a command started inside: their mean
+            u = [0.0] * len(u)
+            for overlap, c in self._held(t0, t_q):
+                for j, cj in enumerate(c):
+                    u[j] += cj * overlap / span
+        syf = sff = syy = 0.0
+        for v1, a, c in zip(qdot, v0, u):
+            f, y = c - a, v1 - a
+            syf += y * f
+            sff += f * f
+            syy += y * y
+        forget = self._lag_forget
+        syf = self._lag_syf = forget * self._lag_syf + syf
+        sff = self._lag_sff = forget * self._lag_sff + sff
+        syy = self._lag_syy = forget * self._lag_syy + syy
+        if sff < LAG_EXCITATION or syf <= 0.0:
+            return
+        if syf >= sff:                              # theta >= 1: no lag (the ideal arm)
+            self._lag_estimate, self._lag_since = 0.0, None
+            if self._servo is not None and not self.config.actuator_time_constant:
+                self._set_servo(0.0)
+            return
+        T = min(-self.h / math.log1p(-syf / sff), 1.0)
+        self._lag_estimate = T
+        if T < self.h or syf * syf < LAG_FIT * sff * syy:
+            self._lag_since, T = None, 0.0
+        elif self._lag_since is None:
+            self._lag_since = t_q
+        if self._lag_since is None or t_q - self._lag_since < LAG_TRUST:
+            T = 0.0                                 # not trusted (yet)
+        if not self.config.actuator_time_constant:
+            self._set_servo(T)
 
     def reset(self) -> None:
         """Return a_hat to nominal and restart the filters and the path time."""
@@ -696,8 +815,16 @@ class AdaptiveLaw:
         # The measurement (q_m, x_m) at t_m, and q moved to t by the commands sent since.
         t_q = t if t_q is None else min(t_q, t)
         t_m = t if t_x is None else min(t_x, t)
-        q_now = self._advance(q, t_q, t) if t_q < t else q
-        q_m = self._advance(q, t_q, t_m) if t_m != t_q else q
+        if prime or (self.config.estimate_actuator_lag and dt > 1.25 * self.h):
+            # a late tick: its samples and commands need not line up, skip a few pairs
+            self._lag_last, self._lag_skip = None, 0 if prime else 2 * LAG_EVERY
+        elif self.config.estimate_actuator_lag:
+            if self._lag_skip:
+                self._lag_skip -= 1
+            elif self._lag_last is None or t_q > self._lag_last[0] + NEW_MEASUREMENT:
+                self._identify(t_q, qdot)               # a new velocity sample
+        q_now = self._advance(q, t_q, t, qdot) if t_q < t else q
+        q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
         try:
             out = self._compute(t, q_now, qdot, q_m, x, t_m, prime, None if prime else dt)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
@@ -729,6 +856,8 @@ class AdaptiveLaw:
             clock.restart(t, self._tau)
             tau, x_d, xdot_d, _ = clock.evaluate(t)
             self._u[:] = qdot
+            self._qdot_model = list(qdot)       # the arm's velocity now, and the plan's last
+            self._plan_prev = list(qdot)
             e21 = e22 = 0.0
         else:
             tau, x_d = clock.position(t)
@@ -757,12 +886,41 @@ class AdaptiveLaw:
         for j in self._idle:
             self._u[j] = 0.0
         u = self._u.tolist()
+        if self._servo is not None:
+            u, saturated = self._lead(u, prime, dt, saturated)
         self._hist.append((t, u))
         self._t_prev = t
         self._tau = tau
         return StepResult(tuple(u), tuple(self._e.tolist()), tuple(self._dx_hat.tolist()),
                           tuple(self._a_hat.tolist()), V, K, tau, tuple(x_d), saturated,
                           sigma, self.status)
+
+    def _lead(self, plan, prime, dt, saturated):
+        """Return the command that makes the servo follow ``plan``, and if it was scaled.
+
+        docs/derivation.md, section 9.  ``plan`` is the velocity the ideal law holds over
+        [t, t + h].  The arm's velocity at
+        t + h should be the plan moved ahead by delta periods, r = plan + delta (plan -
+        plan_prev), which makes the servo's displacement over the period the plan's for
+        any plan that changes linearly; the command that reaches r from the modelled
+        velocity q_dot_m is u = (r - beta q_dot_m) / (1 - beta).  q_dot_m is the servo model
+        driven by the commands sent (moved over the actual tick length dt).
+        """
+        sm = self._servo
+        if not prime:
+            b = math.exp(-dt / sm.T) if abs(dt - self.h) >= SAME_PERIOD else sm.beta
+            self._qdot_model = [c + (v - c) * b
+                                for v, c in zip(self._qdot_model, self._hist[-1][1])]
+        gain, beta, delta = sm.gain, sm.beta, sm.delta
+        u = [(p + delta * (p - p0) - beta * v) * gain
+             for p, p0, v in zip(plan, self._plan_prev, self._qdot_model)]
+        self._plan_prev = plan
+        peak = max(map(abs, u))
+        vmax = self.config.max_joint_velocity
+        if peak > vmax:
+            u = [v * (vmax / peak) for v in u]
+            saturated = True
+        return u, saturated
 
     def _rebase(self, offset: float) -> None:
         """Move every stored time by ``offset`` (a jump of the caller's clock)."""
@@ -772,27 +930,45 @@ class AdaptiveLaw:
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 
-    def _advance(self, q, t0, t1):
-        """Return q moved from time t0 to t1 by the held commands sent (t1 < t0: backwards).
+    def _held(self, lo, hi):
+        """Yield (duration, command) of each command held within [lo, hi], newest first.
 
         Walks the history from the newest command back to the first one that started
-        before the interval: the cost is the commands in [t0, t1], not the history length.
+        before the interval: the cost is the commands in [lo, hi], not the history length.
+        The oldest command kept stands for all before it.
         """
-        sign, lo, hi = (1.0, t0, t1) if t1 >= t0 else (-1.0, t1, t0)
-        out = list(q)
         end = math.inf
         k = len(self._hist)
         for start, u in reversed(self._hist):
             k -= 1
             if k == 0:
-                start = -math.inf            # the oldest command stands for all before it
+                start = -math.inf
             overlap = min(hi, end) - max(lo, start)
             if overlap > 0.0:
-                for j, uj in enumerate(u):
-                    out[j] += sign * uj * overlap
+                yield overlap, u
             if start <= lo:
-                break
+                return
             end = start
+
+    def _advance(self, q, t0, t1, qdot=None):
+        """Return q moved from time t0 to t1 by the held commands sent (t1 < t0: backwards).
+
+        With a servo model (docs/derivation.md, section 9), forwards: its exact response to
+        the commands held since t0, from the measured q_dot at t0; backwards (x older than q):
+        q - q_dot (t0 - t1).
+        """
+        if self._servo is not None:
+            if t1 < t0:
+                return [a - v * (t0 - t1) for a, v in zip(q, qdot)]
+            out, v = list(q), list(qdot)
+            for span, u in reversed(list(self._held(t0, t1))):
+                out, v = servo_step(out, v, u, span, self._servo.T)
+            return out
+        sign, lo, hi = (1.0, t0, t1) if t1 >= t0 else (-1.0, t1, t0)
+        out = list(q)
+        for overlap, u in self._held(lo, hi):
+            for j, uj in enumerate(u):
+                out[j] += sign * uj * overlap
         return out
 
 

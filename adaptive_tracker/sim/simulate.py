@@ -17,7 +17,7 @@ from adaptive_tracker.core import params
 from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, Status
 from adaptive_tracker.core.paths import make_path, ramp_peak_acceleration
-from adaptive_tracker.core.plant import plant_step
+from adaptive_tracker.core.plant import plant_step, servo_step, servo_time_constant
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.sim import plots, scenario
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
@@ -61,7 +61,8 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         plant_timeout: Optional[float] = None,
         arm_command_timeout: Optional[float] = None,
         plant_model: Optional[ArmModel] = None,
-        law_options: Optional[Dict] = None) -> Trace:
+        law_options: Optional[Dict] = None, servo_hz: float = 0.0,
+        law_class=AdaptiveLaw) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -77,17 +78,22 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     node does (None: the law alone). ``plant_model`` is the true arm's chain (default
     ``model``), with parameters ``a_true``; ``law_options`` are keywords of the law
     (``held_params``, ``idle_joints``, ``a_upper_extra``: a robot's structure and tool).
+    ``servo_hz`` > 0 puts a first-order joint velocity loop
+    of that bandwidth between command and arm (q_ddot = 2 pi f (u - q_dot), stepped exactly by
+    :func:`~adaptive_tracker.core.plant.servo_step`); the law then measures the arm's own
+    q_dot. 0: the kinematic plant q_dot = u.  ``law_class``: AdaptiveLaw or a subclass.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
     cfg = config or LawConfig.paper()
     cfg = LawConfig(**{**cfg.__dict__, 'adaptation': adapt, 'repeatability': repeat,
                        'smooth_start': smooth_start})
-    law = AdaptiveLaw(model, path, a_nominal, q_ini, cfg, rate_hz, **(law_options or {}))
+    law = law_class(model, path, a_nominal, q_ini, cfg, rate_hz, **(law_options or {}))
     plant = plant_model or model
     f = faults or Faults()
     rng = random.Random(f.seed)
     h = 1.0 / rate_hz
+    servo_t = servo_time_constant(servo_hz)
     q, u, t = list(q_ini), [0.0] * model.n, 0.0
     applied = u                                    # the velocity the plant moves with
     monitor = None if arm_command_timeout is None else StallMonitor(
@@ -136,8 +142,14 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         if stall and t < stall[0] <= t + dt:
             dt += stall[1]
         lapse = plant_timeout is not None and dt > plant_timeout
-        q = plant_step(q, u, plant_timeout if lapse else dt)
-        applied = [0.0] * model.n if lapse else u
+        if servo_t > 0.0:
+            q, applied = servo_step(q, applied, u, plant_timeout if lapse else dt, servo_t)
+            if lapse:
+                q, applied = servo_step(q, applied, [0.0] * model.n, dt - plant_timeout,
+                                        servo_t)
+        else:
+            q = plant_step(q, u, plant_timeout if lapse else dt)
+            applied = [0.0] * model.n if lapse else u
         t += dt
     return tr
 
@@ -270,12 +282,141 @@ def report(progress: Optional[Progress] = None) -> str:
     return '\n'.join(lines)
 
 
+SERVO_HZ = (0.0, 200.0, 100.0, 50.0, 20.0, 10.0)   # the sweep's loop bandwidths; 0: ideal
+SERVO_LAWS = ('known', 'unknown', 'today')
+
+
+def servo_law(kind: str, servo_hz: float, **changes) -> LawConfig:
+    """Return the paper's law for a servo of ``servo_hz``, of kind ``kind``.
+
+    'known': actuator_time_constant = 1 / (2 pi f); 'unknown': 0, estimated online; 'today':
+    0 and no estimate (the law before issue 17).
+    """
+    if kind not in SERVO_LAWS:
+        raise ValueError(f'law kind must be one of {", ".join(SERVO_LAWS)}, got {kind!r}')
+    T = servo_time_constant(servo_hz) if kind == 'known' else 0.0
+    return LawConfig.paper(**{'actuator_time_constant': T,
+                              'estimate_actuator_lag': kind == 'unknown', **changes})
+
+
+def period_peaks(tr: Trace, period: float) -> List[float]:
+    """Return max |e| (m) in each period of path time: [0, T), [T, 2T), ..."""
+    peaks: List[float] = []
+    for s, e in zip(tr.s, tr.e):
+        k = min(int(s / period + 1e-9), max(int(round(tr.s[-1] / period)) - 1, 0))
+        while len(peaks) <= k:
+            peaks.append(0.0)
+        peaks[k] = max(peaks[k], math.hypot(*e))
+    return peaks
+
+
+def servo_case(path_name: str, servo_hz: float, kind: str, rate_hz: float = 500.0,
+               periods: int = 3, **kw) -> Dict:
+    """Run one case against the servo plant; ``kw`` as for :func:`run`.
+
+    Returns {'peaks': max |e| in each period (m), 'a_err': |a_hat - a| at the end (m),
+    'finite': False if the law faulted}.
+    """
+    path = kw.pop('path', None) or make_path(path_name)
+    a_true = kw.get('a_true', params.PAPER_A_TRUE)
+    cfg = servo_law(kind, servo_hz, **kw.pop('changes', {}))
+    try:
+        tr = run(path_name, path=path, rate_hz=rate_hz, periods=periods, config=cfg,
+                 servo_hz=servo_hz, **kw)
+    except LawError:
+        return {'peaks': [float('inf')] * periods, 'a_err': float('inf'), 'finite': False}
+    return {'peaks': period_peaks(tr, path.period), 'a_err': math.dist(tr.a_hat[-1], a_true),
+            'finite': True}
+
+
+class _ModifiedLaw(AdaptiveLaw):
+    """The law with a textbook robust modification of Eq. (26d), for the comparison only.
+
+    ``sigma`` (1/s): sigma-modification, d a_hat/dt gets - sigma (a_hat - a_nominal);
+    ``dead_zone`` (m): no update while the measured |e| is below it.  Applied around the
+    compiled step: a_hat after each step is leaked, or put back inside the dead zone.
+    """
+
+    sigma = 0.0
+    dead_zone = 0.0
+
+    def step(self, t, q, qdot, x, t_q=None, t_x=None):
+        before = self._a_hat.copy()
+        res = super().step(t, q, qdot, x, t_q=t_q, t_x=t_x)
+        if self.dead_zone and math.hypot(*res.e) < self.dead_zone:
+            self._a_hat[:] = before
+        elif self.sigma:
+            self._a_hat -= self.sigma * self.h * (self._a_hat - self.a_nominal)
+        return res._replace(a_hat=tuple(self._a_hat.tolist()))
+
+
+#: The unknown-lag alternatives of docs/results.md: (label, servo_law kind, LawConfig
+#: changes, sigma 1/s, dead zone m).  The dead zone is 3 x the 0.1 mm pose noise of the
+#: fault runs.
+SERVO_ALTERNATIVES = (
+    ('no lag model (today)', 'today', {}, 0.0, 0.0),
+    ('Gamma = 30', 'today', {'gamma': 30.0}, 0.0, 0.0),
+    ('Gamma = 100', 'today', {'gamma': 100.0}, 0.0, 0.0),
+    ('sigma-mod. 0.1 /s', 'today', {}, 0.1, 0.0),
+    ('sigma-mod. 1 /s', 'today', {}, 1.0, 0.0),
+    ('dead zone 0.3 mm', 'today', {}, 0.0, 3e-4),
+    ('online estimate of T', 'unknown', {}, 0.0, 0.0),
+)
+
+
+def servo_alternatives(rate_hz: float = 500.0, periods: int = 8,
+                       progress: Optional[Progress] = None) -> str:
+    """Return the table of the unknown-lag remedies: max |e| in the 3rd and last period."""
+    step = progress.step if progress else (lambda what: None)
+    lines = [f'Unknown lag (actuator_time_constant 0): max |e| in period 3 / period {periods} '
+             '(mm), |a_hat - a| at the end (mm)',
+             f'{"remedy":22} {"path":9} ' + ' '.join(f'{f"{f:g} Hz":>24}' for f in (50, 20))]
+    for label, kind, changes, sigma, zone in SERVO_ALTERNATIVES:
+        for p in ('circle', 'cardioid'):
+            cells = []
+            for f in (50.0, 20.0):
+                step(f'{label}, {p}, {f:g} Hz')
+                _ModifiedLaw.sigma, _ModifiedLaw.dead_zone = sigma, zone
+                law_class = _ModifiedLaw if sigma or zone else AdaptiveLaw
+                m = servo_case(p, f, kind, rate_hz, periods, changes=changes,
+                               law_class=law_class)
+                pk = m['peaks']
+                cells.append(f'{pk[2] * 1e3:7.4f} / {pk[-1] * 1e3:7.4f} / {m["a_err"] * 1e3:6.1f}'
+                             if m['finite'] else f'{"diverged":>24}')
+            lines.append(f'{label:22} {p:9} ' + ' '.join(cells))
+    return '\n'.join(lines)
+
+
+def servo_sweep(rate_hz: float = 500.0, progress: Optional[Progress] = None) -> str:
+    """Return the servo table of docs/results.md, circle and cardioid.
+
+    Max |e| in the 3rd period and |a_hat - a| at 3T against the servo's bandwidth, for the
+    three laws of :func:`servo_law`.
+    """
+    step = progress.step if progress else (lambda what: None)
+    lines = [f'Servo sweep: paper setup, {rate_hz:g} Hz, smooth start off; max |e| in the 3rd '
+             'period (mm) / |a_hat - a| at 3T (mm)',
+             f'{"path":9} {"servo Hz":>8} ' + ' '.join(f'{k + " lag":>17}' for k in
+                                                        ('known', 'unknown'))
+             + ' ' + "today's law".rjust(17)]
+    for p in ('circle', 'cardioid'):
+        for f in SERVO_HZ:
+            cells = []
+            for kind in SERVO_LAWS:
+                step(f'{p}, servo {f:g} Hz, {kind}')
+                m = servo_case(p, f, kind, rate_hz)
+                cells.append(f'{m["peaks"][2] * 1e3:8.4f} / {m["a_err"] * 1e3:6.2f}'
+                             if m['finite'] else f'{"diverged":>17}')
+            lines.append(f'{p:9} {"ideal" if f == 0 else f"{f:g}":>8} ' + ' '.join(cells))
+    return '\n'.join(lines)
+
+
 def main(argv=None) -> int:
     """Command line: the table of the paper's cases, optionally the figures; or a scenario."""
     ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n')[0])
     ap.add_argument('--rate', type=float, default=None,
                     help='controller rate, Hz (default 1000; with --robot: 100, 250, 500 '
-                    'and 1000)')
+                    'and 1000; 500 with --servo-sweep)')
     ap.add_argument('--periods', type=int, default=3)
     ap.add_argument('--smooth-start', action='store_true',
                     help='ramp the path time from zero speed (default off: the paper)')
@@ -291,12 +432,37 @@ def main(argv=None) -> int:
     ap.add_argument('--plot', metavar='DIR', help='write PNG figures like Figs. 3-5')
     ap.add_argument('--report', action='store_true',
                     help='print the extra tables of docs/results.md instead')
+    ap.add_argument('--servo-hz', type=float, default=0.0, metavar='F',
+                    help="first-order joint velocity loop of bandwidth F Hz between command "
+                    "and arm (default 0: none); the law's actuator_time_constant stays 0 "
+                    'unless --known-lag')
+    ap.add_argument('--known-lag', action='store_true',
+                    help='tell the law the servo: actuator_time_constant = 1 / (2 pi F)')
+    ap.add_argument('--servo-sweep', action='store_true',
+                    help='print the table of error against servo bandwidth instead (--rate, '
+                    'default here 500 Hz)')
     args = ap.parse_args(argv)
+    try:
+        servo_t = servo_time_constant(args.servo_hz)
+    except ValueError as err:
+        ap.error(f'--servo-hz: {err}')
     if args.robot or args.json:
+        if args.servo_hz or args.servo_sweep:
+            ap.error('--servo-hz and --servo-sweep are for the paper setup, not --robot')
         return _scenario_main(ap, args)
     if args.path in ('eight', 'figure_eight'):
         ap.error('the paper has no figure eight: use it with --robot')
-    rate = 1000.0 if args.rate is None else args.rate
+    if args.servo_sweep:
+        rate = args.rate or 500.0
+        progress = Progress(len(SERVO_HZ) * 2 * len(SERVO_LAWS)
+                            + 4 * len(SERVO_ALTERNATIVES), 'servo sweep')
+        try:
+            text = servo_sweep(rate, progress) + '\n\n' + servo_alternatives(rate,
+                                                                             progress=progress)
+        finally:
+            progress.close()
+        print(text)
+        return 0
     if args.report:
         progress = Progress(REPORT_CASES, 'report')
         try:
@@ -305,24 +471,29 @@ def main(argv=None) -> int:
             progress.close()
         print(text)
         return 0
+    args.rate = args.rate or 1000.0
     rows = []
     try:
         for p, a, r in CASES:
             if args.path not in ('both', p):
                 continue
-            m = run_case(p, adapt=a, repeat=r, rate_hz=rate, periods=args.periods,
-                         smooth_start=args.smooth_start)
+            m = run_case(p, adapt=a, repeat=r, rate_hz=args.rate, periods=args.periods,
+                         smooth_start=args.smooth_start, servo_hz=args.servo_hz,
+                         config=LawConfig.paper(actuator_time_constant=servo_t
+                                                if args.known_lag else 0.0))
             rows.append((f'{p} adapt={"on" if a else "off"} repeat={"on" if r else "off"}', m))
     except LawError as err:
         print(f'simulate: {err}', file=sys.stderr)
         return 2
-    print(f'Offline simulation, {rate:g} Hz, {args.periods} periods, smooth start '
-          f'{"on" if args.smooth_start else "off"}')
+    servo = '' if not args.servo_hz else f', servo {args.servo_hz:g} Hz (lag ' + (
+        'known)' if args.known_lag else 'unknown)')
+    print(f'Offline simulation, {args.rate:g} Hz, {args.periods} periods, smooth start '
+          f'{"on" if args.smooth_start else "off"}{servo}')
     print(format_table(rows))
     if args.plot:
-        runs = {k: run(p, adapt=a, repeat=r, rate_hz=rate)
+        runs = {k: run(p, adapt=a, repeat=r, rate_hz=args.rate)
                 for k, (p, a, r) in plots.FIGURE_RUNS.items()}
-        for name in plots.write_figures(args.plot, runs, rate_hz=rate):
+        for name in plots.write_figures(args.plot, runs, rate_hz=args.rate):
             print('wrote', name)
     return 0
 
