@@ -59,7 +59,7 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         jitter: float = 0.0, path=None, compensate: bool = True,
         stall: Optional[tuple] = None, clock_jump: Optional[tuple] = None,
         plant_timeout: Optional[float] = None,
-        arm_command_timeout: Optional[float] = None) -> Trace:
+        arm_command_timeout: Optional[float] = None, plant=None) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -72,7 +72,10 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     ``clock_jump=(t0, delta)`` shifts the law's clock by ``delta`` (negative: back)
     from t0 on, as a reset of ``use_sim_time`` would. ``arm_command_timeout`` judges late
     ticks with a :class:`~adaptive_tracker.core.stall.StallMonitor`, as the controller
-    node does (None: the law alone).
+    node does (None: the law alone). ``plant``: a plant object in place of the kinematic
+    one (:class:`~adaptive_tracker.core.physics.PhysicsArm`, or anything with ``q``,
+    ``qdot``, ``x`` and ``advance(u, dt)``), whose measured velocity the law is given;
+    ``a_true`` is then only the reference of the metrics.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
@@ -92,7 +95,10 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     end = periods * path.period
     meas = None
     while True:
-        x = model.fk(q, a_true)
+        if plant is not None:
+            q, applied, x = list(plant.q), list(plant.qdot), plant.x
+        else:
+            x = model.fk(q, a_true)
         delayed.append((t, list(q), list(applied), x))
         while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
             delayed.pop(0)
@@ -131,8 +137,13 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         if stall and t < stall[0] <= t + dt:
             dt += stall[1]
         lapse = plant_timeout is not None and dt > plant_timeout
-        q = plant_step(q, u, plant_timeout if lapse else dt)
-        applied = [0.0] * model.n if lapse else u
+        if plant is not None:
+            plant.advance(u, plant_timeout if lapse else dt)
+            if lapse:
+                plant.advance([0.0] * model.n, dt - plant_timeout)
+        else:
+            q = plant_step(q, u, plant_timeout if lapse else dt)
+            applied = [0.0] * model.n if lapse else u
         t += dt
     return tr
 
@@ -265,6 +276,28 @@ def report(progress: Optional[Progress] = None) -> str:
     return '\n'.join(lines)
 
 
+def make_plant(args, model: Optional[ArmModel] = None,
+               a_true: Sequence[float] = params.PAPER_A_TRUE,
+               q_ini: Sequence[float] = params.PAPER_Q_INI):
+    """Return the plant ``--plant`` asks for: None (kinematic) or a new PhysicsArm."""
+    if args.plant != 'mujoco':
+        return None
+    from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ, PhysicsArm
+
+    f = args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ
+    return PhysicsArm(model or PlanarArm(len(a_true)), a_true, q_ini, velocity_loop_hz=f)
+
+
+def plant_label(args) -> str:
+    """Describe the plant of ``args`` for the table's title."""
+    if args.plant != 'mujoco':
+        return 'kinematic plant'
+    from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ
+
+    return (f'MuJoCo plant, velocity loop '
+            f'{args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ:g} Hz')
+
+
 def main(argv=None) -> int:
     """Command line: the table of the paper's cases, optionally the figures."""
     ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n')[0])
@@ -276,7 +309,15 @@ def main(argv=None) -> int:
     ap.add_argument('--plot', metavar='DIR', help='write PNG figures like Figs. 3-5')
     ap.add_argument('--report', action='store_true',
                     help='print the extra tables of docs/results.md instead')
+    ap.add_argument('--plant', choices=('kinematic', 'mujoco'), default='kinematic',
+                    help="kinematic: q_dot = u (the law's assumption); mujoco: the physics "
+                    'plant, inertia and a joint velocity servo (core/physics.py)')
+    ap.add_argument('--velocity-loop-hz', type=float, default=None, metavar='F',
+                    help="bandwidth of the mujoco plant's joint velocity loop (default "
+                    'core.physics.DEFAULT_VELOCITY_LOOP_HZ)')
     args = ap.parse_args(argv)
+    if args.velocity_loop_hz is not None and args.plant != 'mujoco':
+        ap.error('--velocity-loop-hz needs --plant mujoco')
     if args.report:
         progress = Progress(REPORT_CASES, 'report')
         try:
@@ -291,13 +332,13 @@ def main(argv=None) -> int:
             if args.path not in ('both', p):
                 continue
             m = run_case(p, adapt=a, repeat=r, rate_hz=args.rate, periods=args.periods,
-                         smooth_start=args.smooth_start)
+                         smooth_start=args.smooth_start, plant=make_plant(args))
             rows.append((f'{p} adapt={"on" if a else "off"} repeat={"on" if r else "off"}', m))
     except LawError as err:
         print(f'simulate: {err}', file=sys.stderr)
         return 2
     print(f'Offline simulation, {args.rate:g} Hz, {args.periods} periods, smooth start '
-          f'{"on" if args.smooth_start else "off"}')
+          f'{"on" if args.smooth_start else "off"}, {plant_label(args)}')
     print(format_table(rows))
     if args.plot:
         runs = {k: run(p, adapt=a, repeat=r, rate_hz=args.rate)
