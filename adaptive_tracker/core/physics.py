@@ -38,13 +38,13 @@ velocity interface of an industrial arm gives its user is at the lower end of th
 command filter is counted; 100 Hz (time constant 1.6 ms) is the middle.
 """
 
-from dataclasses import dataclass
 import math
 from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from adaptive_tracker.core.kinematics import ModelError, ROTATE, SerialArm, TRANSLATE
+from adaptive_tracker.core.robots import LinkInertial, Robot
 
 DEFAULT_VELOCITY_LOOP_HZ = 100.0
 DEFAULT_TIMESTEP = 0.0005        # s: 2 kHz, the joint servo's rate too
@@ -56,23 +56,11 @@ DEFAULT_VELOCITY_LIMIT = 10.0    # rad/s, for joints the description gives none
 #: The explicit velocity loop is stable for 2 pi f dt < 2; above 1 it overshoots each step.
 MAX_LOOP_STEP = 1.0
 EXPLODE_FACTOR = 3.0             # |q_dot_i| above this times its limit: a failure
+LIMIT_MARGIN = 0.05              # rad: a joint this close to a position limit is reported
 
 
 class PhysicsError(RuntimeError):
     """The simulation failed (non-finite or exploding state, MuJoCo warning); it has stopped."""
-
-
-@dataclass(frozen=True)
-class Inertial:
-    """A link's mass (kg), centre of mass (m) and inertia about the centre of mass.
-
-    ``inertia`` is (xx, yy, zz, xy, xz, yz) in kg m^2; ``com`` and ``inertia`` are in the frame
-    of the body that follows the link's joint (the chain's frame there).
-    """
-
-    mass: float
-    com: Tuple[float, float, float] = (0.0, 0.0, 0.0)
-    inertia: Tuple[float, float, float, float, float, float] = (1e-3, 1e-3, 1e-3, 0, 0, 0)
 
 
 def _rot(axis: int, c: float, s: float) -> np.ndarray:
@@ -104,9 +92,13 @@ def _f(v) -> str:
     return ' '.join(repr(float(x)) for x in v)
 
 
+def _capsule_volume(r: float, length: float) -> float:
+    return math.pi * r * r * length + 4.0 / 3.0 * math.pi * r ** 3
+
+
 def arm_mjcf(arm: SerialArm, theta: Sequence[float], *,
              joint_names: Optional[Sequence[str]] = None,
-             inertials: Optional[Sequence[Optional[Inertial]]] = None,
+             inertials: Optional[Sequence[Optional[LinkInertial]]] = None,
              density: float = DEFAULT_DENSITY, radius: float = DEFAULT_RADIUS,
              damping: float = DEFAULT_DAMPING, armature: float = DEFAULT_ARMATURE,
              effort_max: Optional[Sequence[Optional[float]]] = None,
@@ -115,8 +107,12 @@ def arm_mjcf(arm: SerialArm, theta: Sequence[float], *,
              name: str = 'arm') -> str:
     """Return the MJCF of ``arm`` with parameters ``theta`` (see the module docstring).
 
-    ``inertials[k]`` (or None) is the link moved by joint k; ``effort_max[k]`` its torque
-    limit (None or inf: none); ``q_min``/``q_max`` position limits (rad). Joint k is named
+    ``inertials[k]`` (a :class:`~adaptive_tracker.core.robots.LinkInertial`, or None) is
+    the link that joint k moves: with ``com`` and ``inertia`` (URDF order ixx, ixy, ixz,
+    iyy, iyz, izz, in the frame the chain has at joint k) they are used as given; with the
+    mass alone, the link's capsules share that mass by volume (inertia from their shapes);
+    None: solid capsules of ``density``. ``effort_max[k]`` is joint k's torque limit (None
+    or inf: none); ``q_min``/``q_max`` position limits (rad). Joint k is named
     ``joint_names[k]`` (default ``joint1`` ...), its motor ``<name>_motor``.
     """
     theta = [float(v) for v in theta]
@@ -127,56 +123,68 @@ def arm_mjcf(arm: SerialArm, theta: Sequence[float], *,
                                                                 for k in range(n)]
     if len(names) != n:
         raise ModelError(f'joint_names has {len(names)} entries, the arm {n} joints')
+    if inertials is not None and len(inertials) != n:
+        raise ModelError(f'inertials has {len(inertials)} entries, the arm {n} joints')
     for what, v in (('density', density), ('radius', radius), ('timestep', timestep)):
         if not (math.isfinite(v) and v > 0.0):
             raise ModelError(f'{what} must be > 0, got {v}')
     for what, v in (('damping', damping), ('armature', armature)):
         if not (math.isfinite(v) and v >= 0.0):
             raise ModelError(f'{what} must be >= 0, got {v}')
-    geom = f'contype="0" conaffinity="0" density="{density!r}"'
-    lines: List[str] = []
-    indent = '    '
+    # Walk the chain: bodies[0] is the world; each JOINT row opens the next body.
+    bodies = [dict(head=None, geoms=[])]
     p, R = np.zeros(3), np.eye(3)
-    has_geom = True             # the world needs none
-    opened = 0
     for op, axis, u, v in arm.chain:
         axis = int(axis)
         if op == TRANSLATE:
             step = R[:, axis] * v * theta[int(u)]
-            if np.linalg.norm(step) > 0.0:
-                lines.append(f'{indent}<geom type="capsule" size="{radius!r}" fromto="'
-                             f'{_f(p)} {_f(p + step)}" {geom}/>')
-                has_geom = True
+            length = float(np.linalg.norm(step))
+            if length > 0.0:
+                bodies[-1]['geoms'].append(
+                    (f'type="capsule" size="{radius!r}" fromto="{_f(p)} {_f(p + step)}"',
+                     _capsule_volume(radius, length)))
             p = p + step
         elif op == ROTATE:
             R = R @ _rot(axis, u, v)
         else:
             k = int(u)
-            if not has_geom:     # a body with no length of its own: a joint housing
-                lines.append(f'{indent}<geom type="sphere" size="{radius!r}" {geom}/>')
             Rb = R @ _rot(axis, math.cos(v), math.sin(v))
-            lines.append(f'{indent}<body name="link{k + 1}" pos="{_f(p)}" '
-                         f'quat="{_f(_quat(Rb))}">')
-            indent += '  '
-            opened += 1
             ax = [0.0, 0.0, 0.0]
             ax[axis] = 1.0
             limit = ''
             if q_min is not None and q_max is not None and \
                     math.isfinite(q_min[k]) and math.isfinite(q_max[k]):
                 limit = f' limited="true" range="{q_min[k]!r} {q_max[k]!r}"'
-            lines.append(f'{indent}<joint name="{names[k]}" type="hinge" axis="{_f(ax)}" '
-                         f'damping="{damping!r}" armature="{armature!r}"{limit}/>')
-            ine = inertials[k] if inertials is not None else None
-            if ine is not None:
-                lines.append(f'{indent}<inertial pos="{_f(ine.com)}" mass="{ine.mass!r}" '
-                             f'fullinertia="{_f(ine.inertia)}"/>')
+            head = (f'<body name="link{k + 1}" pos="{_f(p)}" quat="{_f(_quat(Rb))}">',
+                    f'<joint name="{names[k]}" type="hinge" axis="{_f(ax)}" '
+                    f'damping="{damping!r}" armature="{armature!r}"{limit}/>')
+            bodies.append(dict(head=head, geoms=[], k=k))
             p, R = np.zeros(3), np.eye(3)
-            has_geom = ine is not None
-    if not has_geom:
-        lines.append(f'{indent}<geom type="sphere" size="{radius!r}" {geom}/>')
-    lines.append(f'{indent}<site name="tip" pos="{_f(p)}" size="{radius / 2!r}"/>')
-    for _ in range(opened):
+    tip = f'<site name="tip" pos="{_f(p)}" size="{radius / 2!r}"/>'
+    lines: List[str] = []
+    indent = '    '
+    for i, body in enumerate(bodies):
+        if body['head']:
+            lines.append(indent + body['head'][0])
+            indent += '  '
+            lines.append(indent + body['head'][1])
+        geoms = body['geoms']
+        if i and not geoms:      # a body with no length of its own: a joint housing
+            geoms = [(f'type="sphere" size="{radius!r}"', 4.0 / 3.0 * math.pi * radius ** 3)]
+        ine = inertials[body['k']] if i and inertials is not None else None
+        total = sum(vol for _, vol in geoms)
+        for g, vol in geoms:
+            if ine is not None and ine.com is None:
+                mass = f'mass="{ine.mass * vol / total!r}"'
+            else:
+                mass = f'density="{density!r}"'
+            lines.append(f'{indent}<geom {g} contype="0" conaffinity="0" {mass}/>')
+        if ine is not None and ine.com is not None and ine.inertia is not None:
+            ixx, ixy, ixz, iyy, iyz, izz = ine.inertia
+            lines.append(f'{indent}<inertial pos="{_f(ine.com)}" mass="{ine.mass!r}" '
+                         f'fullinertia="{_f((ixx, iyy, izz, ixy, ixz, iyz))}"/>')
+    lines.append(indent + tip)
+    for _ in bodies[1:]:
         indent = indent[:-2]
         lines.append(f'{indent}</body>')
     motors = []
@@ -239,8 +247,9 @@ class PhysicsArm:
         self.data = d = mujoco.MjData(m)
         self.n, self.timestep = n, m.opt.timestep
         names = model_kw.get('joint_names') or [f'joint{k + 1}' for k in range(n)]
-        self._qadr = np.array([m.jnt_qposadr[m.joint(nm).id] for nm in names])
-        self._vadr = np.array([m.jnt_dofadr[m.joint(nm).id] for nm in names])
+        self._joints = [m.joint(nm).id for nm in names]
+        self._qadr = np.array([m.jnt_qposadr[j] for j in self._joints])
+        self._vadr = np.array([m.jnt_dofadr[j] for j in self._joints])
         self._site = m.site('tip').id
         vl = velocity_limits if velocity_limits is not None else [DEFAULT_VELOCITY_LIMIT] * n
         self.velocity_limits = np.array([float(v) for v in vl])
@@ -378,3 +387,45 @@ class PhysicsArm:
         d.qvel[:] = 0.0
         d.ctrl[:] = 0.0
         raise PhysicsError(why)
+
+    def near_limits(self, margin: float = LIMIT_MARGIN) -> Tuple[int, ...]:
+        """Return the joints (indices) within ``margin`` rad of a position limit."""
+        m = self.model
+        out = []
+        for k, adr in enumerate(self._qadr):
+            j = self._joints[k]
+            if m.jnt_limited[j]:
+                lo, hi = m.jnt_range[j]
+                if self.data.qpos[adr] < lo + margin or self.data.qpos[adr] > hi - margin:
+                    out.append(k)
+        return tuple(out)
+
+
+def link_inertials_of(robot: Robot) -> Optional[Tuple[Optional[LinkInertial], ...]]:
+    """Return the inertials of the links the robot's joints move (the base dropped)."""
+    li = robot.link_inertials
+    if li is None:
+        return None
+    if len(li) == robot.n + 1:        # link0, the base, is fixed to the world
+        li = li[1:]
+    if len(li) != robot.n:
+        raise ModelError(f'{robot.name}: {len(li)} link inertials for {robot.n} joints')
+    return tuple(li)
+
+
+def physics_arm(robot: Robot, true_offsets=None, tool: float = 0.0,
+                q0: Optional[Sequence[float]] = None, **kw) -> 'PhysicsArm':
+    """Return the PhysicsArm of ``robot`` with its true offsets and tool (``Robot.true_arm``).
+
+    Joint names, velocity, torque and position limits and link masses come from the
+    description; ``q0`` defaults to its ``q_ini``; ``kw`` go to :class:`PhysicsArm`.
+    """
+    arm, theta = robot.true_arm(true_offsets, tool)
+    kw.setdefault('velocity_limits', robot.qdot_max)
+    kw.setdefault('effort_max', robot.effort_max)
+    kw.setdefault('inertials', link_inertials_of(robot))
+    kw.setdefault('q_min', robot.q_min)
+    kw.setdefault('q_max', robot.q_max)
+    kw.setdefault('joint_names', robot.joint_names)
+    kw.setdefault('name', robot.name)
+    return PhysicsArm(arm, theta, robot.q_ini if q0 is None else q0, **kw)
