@@ -28,6 +28,8 @@
        for them yet, so these follow its `-pip` naming and need a local rosdep entry. -->
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <!-- the physics plant (core/physics.py): MuJoCo from pip, same naming -->
+  <exec_depend>python3-mujoco-pip</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>ros2launch</exec_depend>

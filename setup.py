@@ -33,6 +33,7 @@ setup(
             'simulate = adaptive_tracker.sim.simulate:main',
             'controller = adaptive_tracker.nodes.controller:main',
             'plant = adaptive_tracker.nodes.kinematic_plant:main',
+            'physics_plant = adaptive_tracker.nodes.physics_plant:main',
             'demo = adaptive_tracker.tools.demo:main',
             'recorder = adaptive_tracker.tools.recorder:main',
             'analyze = adaptive_tracker.tools.analyze:main',

@@ -51,6 +51,30 @@ kinematic_plant:
     dropout: 0.0
     seed: 0
 
+# The physics plant (executable physics_plant, in place of plant): the same arm in MuJoCo.
+physics_plant:
+  ros__parameters:
+    rate_hz: 1000.0
+    joint_names: ['joint1', 'joint2', 'joint3', 'joint4']
+    a_true: [0.3, 0.3, 0.1, 0.2]
+    q0: [0.0, 0.0, 1.5707963267948966, 0.0]
+    frame_id: base_link
+    exclusive_commands: true
+    handover_silence: 1.0
+    command_timeout: 0.05
+    noise_joint_std: 0.0
+    noise_ee_std: 0.0
+    delay: 0.0
+    dropout: 0.0
+    seed: 0
+    velocity_loop_hz: 100.0
+    physics_timestep: 0.0005
+    joint_damping: 1.0
+    joint_armature: 0.1
+    link_density: 1000.0
+    link_radius: 0.05
+    gravity: true
+
 recorder:
   ros__parameters:
     output: .

@@ -12,7 +12,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
-EXECUTABLES = ('simulate', 'controller', 'plant', 'demo', 'recorder', 'analyze')
+EXECUTABLES = ('simulate', 'controller', 'plant', 'physics_plant', 'demo', 'recorder',
+               'analyze')
 #: Which layer may import which (docs: adaptive_tracker/__init__.py).
 LAYERS = {
     'core': set(),
@@ -29,6 +30,7 @@ ROSDEP_KEYS = {
     'scipy': 'python3-scipy',
     'mcap': 'python3-mcap-pip',
     'mcap_ros2': 'python3-mcap-ros2-support-pip',
+    'mujoco': 'python3-mujoco-pip',
 }
 
 

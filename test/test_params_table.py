@@ -84,12 +84,13 @@ def test_node_declares_exactly_the_table(ctx, tmp_path, node_name):
 
     from adaptive_tracker.nodes.controller import ControllerNode
     from adaptive_tracker.nodes.kinematic_plant import PlantNode
+    from adaptive_tracker.nodes.physics_plant import PhysicsPlantNode
     from adaptive_tracker.tools.recorder import RecorderNode
 
     # the recorder's default output is the working directory: record into tmp_path instead
     overrides = {'output': str(tmp_path)} if node_name == 'recorder' else {}
     node = {'adaptive_tracker': ControllerNode, 'kinematic_plant': PlantNode,
-            'recorder': RecorderNode}[node_name](
+            'physics_plant': PhysicsPlantNode, 'recorder': RecorderNode}[node_name](
         context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
     try:
         table = params.TABLES[node_name]

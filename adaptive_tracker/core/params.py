@@ -167,6 +167,25 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
     P('seed', 0, 'Seed of the noise and dropout generator', '', 0, 2**31 - 1),
 )
 
+#: The physics plant (nodes/physics_plant.py): the kinematic plant's parameters, then the
+#: model's and its joint velocity servo's (core/physics.py gives the reasons for defaults).
+PHYSICS_PLANT_PARAMS: Sequence[ParamSpec] = (*PLANT_PARAMS, *(
+    P('velocity_loop_hz', 100.0, "Bandwidth f of each joint's velocity loop: q_ddot = "
+      '2 pi f (u - q_dot) by computed torque, with gravity compensation; at most '
+      '1 / (2 pi physics_timestep)', 'Hz', 0.1, 1000.0, read_only=True),
+    P('physics_timestep', 0.0005, 'MuJoCo timestep, also the joint servo period', 's',
+      1e-5, 0.001, read_only=True),
+    P('joint_damping', 1.0, 'Viscous damping of every joint (compensated by the servo)',
+      'N m s/rad', 0.0, 1e3, read_only=True),
+    P('joint_armature', 0.1, 'Rotor inertia reflected to every joint', 'kg m^2', 0.0, 1e3,
+      read_only=True),
+    P('link_density', 1000.0, 'Density of the capsule links whose description gives no mass',
+      'kg/m^3', 1.0, 1e5, read_only=True),
+    P('link_radius', 0.05, 'Radius of the capsule links', 'm', 1e-3, 1.0, read_only=True),
+    P('gravity', True, 'Gravity along -z of the base frame (a planar arm moves in the '
+      'horizontal plane: no torque from it)', read_only=True),
+))
+
 #: The loop's topics, relative like the nodes' own names (a namespace moves them all).
 LOOP_TOPICS = ('joint_states', 'ee_pose', 'joint_velocity_commands', 'link_length_estimate',
                'tracking_error', 'desired_pose', '/diagnostics')
@@ -189,7 +208,7 @@ RECORDER_PARAMS: Sequence[ParamSpec] = (
 del P
 
 TABLES = {'adaptive_tracker': CONTROLLER_PARAMS, 'kinematic_plant': PLANT_PARAMS,
-          'recorder': RECORDER_PARAMS}
+          'physics_plant': PHYSICS_PLANT_PARAMS, 'recorder': RECORDER_PARAMS}
 
 
 def spec(table: Sequence[ParamSpec], name: str) -> ParamSpec:

@@ -75,16 +75,26 @@ BACKLOG = 5   # periods after a stall of the plant in which commands taken are f
 
 
 class PlantNode(Node):
-    """The kinematic arm; parameters from ``params.PLANT_PARAMS``."""
+    """The kinematic arm; parameters from ``params.PLANT_PARAMS``.
+
+    The plant's interface (command gate, timeout, fault injection, topics, diagnostics) for
+    any arm model: a subclass (nodes/physics_plant.py) sets ``NODE_NAME``, ``TABLE`` and
+    ``TITLE`` and overrides the model hooks ``_setup_plant``, ``_advance``, ``_measure``,
+    ``_is_at_rest`` and ``_plant_diagnostics``.
+    """
+
+    NODE_NAME = 'kinematic_plant'
+    TABLE = PLANT_PARAMS
+    TITLE = 'kinematic plant'
 
     def __init__(self, **kwargs):
-        super().__init__('kinematic_plant', **kwargs)
-        self._table = {s.name: s for s in PLANT_PARAMS}
+        super().__init__(self.NODE_NAME, **kwargs)
+        self._table = {s.name: s for s in self.TABLE}
         self._started = False
         self.add_pre_set_parameters_callback(coerce_parameters(self._table))
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        v = self._values = declare_table(self, PLANT_PARAMS)
+        v = self._values = declare_table(self, self.TABLE)
         names = v['joint_names']
         n = len(names)
         for name in ('a_true', 'q0'):
@@ -110,6 +120,8 @@ class PlantNode(Node):
         self._n_commands = self._n_expired = 0
         self._was_fresh = False
         self._at_rest = True           # the velocity applied at the last tick was zero
+        self._non_finite = 0           # samples not published because not finite
+        self._setup_plant(v)
 
         self._js_msg = JointState()
         self._js_msg.name = list(names)
@@ -130,7 +142,28 @@ class PlantNode(Node):
         self._started = True
         self.get_logger().info(
             f'{n}-link arm, a_true {list(self._a_true)} m, q0 {list(v["q0"])} rad, '
-            f'{v["rate_hz"]:g} Hz')
+            f'{v["rate_hz"]:g} Hz' + self._describe_plant())
+
+    # ----------------------------------------------------------- model hooks
+    def _setup_plant(self, v) -> None:
+        """Build the arm model from the parameter values ``v`` (kinematic: nothing more)."""
+
+    def _describe_plant(self) -> str:
+        """Return what the start-up log line adds about the model."""
+        return ''
+
+    def _measure(self, t: float, u):
+        """Return the sample (q, q_dot, x) at ``t``, ``u`` the velocity command in force."""
+        q = tuple(self._q)
+        return q, u, self._arm.fk(q, self._a_true)
+
+    def _is_at_rest(self, qdot) -> bool:
+        """Whether the arm stands still with the velocity ``qdot`` (the gate's handover)."""
+        return not any(qdot)
+
+    def _plant_diagnostics(self):
+        """Return (level, note or '', {key: value}) the model adds to the diagnostics."""
+        return DiagnosticStatus.OK, '', {}
 
     # --------------------------------------------------------------- parameters
     def _validate_parameters(self, parameters) -> SetParametersResult:
@@ -207,9 +240,9 @@ class PlantNode(Node):
         if self._was_fresh and not fresh:
             self._n_expired += 1
         self._was_fresh = fresh
-        self._at_rest = not any(u)
-        q = tuple(self._q)
-        sample = (t_ns, q, u, self._arm.fk(q, self._a_true))
+        q, qdot, x = self._measure(t, u)
+        self._at_rest = self._is_at_rest(qdot)
+        sample = (t_ns, q, qdot, x)
         v = self._values
         delay = v['delay']
         if delay > 0.0:
@@ -225,6 +258,9 @@ class PlantNode(Node):
 
     def _publish(self, sample, v) -> None:
         t_ns, q, u, x = sample
+        if not all(map(math.isfinite, (*q, *u, *x))):
+            self._non_finite += 1      # never published: a reader would take it as the arm
+            return
         rng = self._rng
         dropout = v['dropout']
         if not dropout or rng.random() >= dropout:
@@ -245,15 +281,23 @@ class PlantNode(Node):
         fresh = self._was_fresh
         level, note, gate_values = self._commands.diagnostics()
         message = 'moving with the newest command' if fresh else 'no fresh command: standing still'
+        plant_level, plant_note, plant_values = self._plant_diagnostics()
+        if plant_note:
+            message = plant_note if plant_level == DiagnosticStatus.ERROR else \
+                f'{message}; {plant_note}'
         status = DiagnosticStatus(
-            level=max(level, DiagnosticStatus.OK if fresh else DiagnosticStatus.WARN),
-            name=f'{self.get_name()}: kinematic plant',
+            level=max(level, plant_level,
+                      DiagnosticStatus.OK if fresh else DiagnosticStatus.WARN),
+            name=f'{self.get_name()}: {self.TITLE}',
             message=message + (f'; {note}' if note else ''),
             hardware_id=self.get_fully_qualified_name())
         values = {'q_rad': '[' + ', '.join(f'{v:.6g}' for v in self._q) + ']',
                   'commands_received': self._n_commands, 'commands_expired': self._n_expired}
         values.update({f'ignored.{k}': c for k, c in self._ignored.items()})
         values.update(gate_values)
+        if self._non_finite:
+            values['non_finite_samples'] = self._non_finite
+        values.update(plant_values)
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self._clock_ros.now().to_msg()
