@@ -82,8 +82,8 @@ def node_command(executable: str) -> List[str]:
             return [str(exe)]
     except (ImportError, LookupError, ValueError):
         pass
-    module = {'plant': 'nodes.kinematic_plant', 'controller': 'nodes.controller',
-              'recorder': 'tools.recorder'}[executable]
+    module = {'plant': 'nodes.kinematic_plant', 'physics_plant': 'nodes.physics_plant',
+              'controller': 'nodes.controller', 'recorder': 'tools.recorder'}[executable]
     return [sys.executable, '-m', f'{PKG}.{module}']
 
 
@@ -198,7 +198,11 @@ def format_comparison(live: Dict, offline: Dict) -> str:
 
 
 def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: int) -> Dict:
-    """Run the offline simulator with the running nodes' parameters."""
+    """Run the offline simulator with the running nodes' parameters.
+
+    A ``plant`` with ``velocity_loop_hz`` is the physics plant's: the simulator then runs
+    the same MuJoCo arm (``simulate --plant mujoco``).
+    """
     from adaptive_tracker.core.law import LawConfig
     from adaptive_tracker.core.paths import make_path
     from adaptive_tracker.sim.simulate import run_case
@@ -206,10 +210,25 @@ def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: 
     cfg = LawConfig.from_params(ctrl)
     path = make_path(ctrl['path'], center=ctrl['path_center'], size=ctrl['path_size'],
                      omega=ctrl['path_omega'])
+    physics = None
+    if 'velocity_loop_hz' in plant:
+        physics = physics_of(plant)
     return run_case(ctrl['path'], path=path, config=cfg, adapt=cfg.adaptation,
                     repeat=cfg.repeatability, smooth_start=cfg.smooth_start,
                     rate_hz=ctrl['rate_hz'], periods=periods, a_true=plant['a_true'],
-                    a_nominal=ctrl['a_nominal'], q_ini=ctrl['q_ini'])
+                    a_nominal=ctrl['a_nominal'], q_ini=ctrl['q_ini'], plant=physics)
+
+
+def physics_of(plant: Dict[str, object]):
+    """Return the PhysicsArm a physics_plant node with parameters ``plant`` simulates."""
+    from adaptive_tracker.core.kinematics import PlanarArm
+    from adaptive_tracker.core.physics import PhysicsArm
+
+    return PhysicsArm(PlanarArm(len(plant['a_true'])), plant['a_true'], plant['q0'],
+                      velocity_loop_hz=plant['velocity_loop_hz'],
+                      timestep=plant['physics_timestep'], damping=plant['joint_damping'],
+                      armature=plant['joint_armature'], density=plant['link_density'],
+                      radius=plant['link_radius'], gravity=plant['gravity'])
 
 
 CONTROLLER_KEYS = ('rate_hz', 'joint_names', 'a_nominal', 'q_ini', 'path', 'path_center',
@@ -217,6 +236,10 @@ CONTROLLER_KEYS = ('rate_hz', 'joint_names', 'a_nominal', 'q_ini', 'path', 'path
                    'adaptation', 'repeatability', 'smooth_start', 'smooth_start_duration',
                    'max_joint_velocity', 'damping', 'singular_threshold', 'a_bound_ratio')
 PLANT_KEYS = ('a_true', 'q0', 'rate_hz')
+PHYSICS_KEYS = PLANT_KEYS + ('velocity_loop_hz', 'physics_timestep', 'joint_damping',
+                             'joint_armature', 'link_density', 'link_radius', 'gravity')
+#: plant executable -> node name
+PLANT_NODES = {'plant': 'kinematic_plant', 'physics_plant': 'physics_plant'}
 
 
 # ------------------------------------------------------------------------------ main
@@ -226,7 +249,7 @@ class LoopError(RuntimeError):
 
 def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
                procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0,
-               plant_args: Sequence[str] = (), namespace: str = ''):
+               plant_args: Sequence[str] = (), namespace: str = '', plant: str = 'plant'):
     """Start controller (disabled) and plant; return once ``rec`` receives all their topics.
 
     The controller is disabled through ``~/enable`` before the plant exists, so the arm
@@ -236,35 +259,40 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
     plant's command line (e.g. ``-p exclusive_commands:=false``). ``namespace`` (e.g.
     ``/freeze_123``) runs both nodes in it, with a copy of ``params_file`` keyed by their
     full names in ``log_dir``: another loop that shares the ROS domain cannot cross-talk
-    (``rec`` must be in the namespace too). Raises LoopError.
+    (``rec`` must be in the namespace too). ``plant``: the plant executable, ``plant``
+    (kinematic) or ``physics_plant`` (MuJoCo). Raises LoopError.
     """
+    plant_node = PLANT_NODES[plant]
     extra: Sequence[str] = ()
     if namespace:
         extra = ('-r', f'__ns:={namespace}')
         text = params_file.read_text()
-        for node in ('adaptive_tracker', 'kinematic_plant'):
+        for node in ('adaptive_tracker', *PLANT_NODES.values()):
             text = text.replace(f'\n{node}:', f'\n{namespace}/{node}:')
         params_file = log_dir / params_file.name
         params_file.write_text(text)
     procs.append(start_node('controller', params_file, domain, log_dir, extra))
     if not rec.call_enable(False, timeout_s, node_name=f'{namespace}/adaptive_tracker'):
         raise LoopError(f'the controller did not offer ~/enable within {timeout_s:g} s')
-    procs.append(start_node('plant', params_file, domain, log_dir, (*extra, *plant_args)))
+    procs.append(start_node(plant, params_file, domain, log_dir, (*extra, *plant_args)))
     r = rec.record
     if not rec.spin_until(lambda: r.pose and r.joints and r.command is not None, timeout_s):
         raise LoopError(f'no data from the plant and controller within {timeout_s:g} s')
-    names = [f'{namespace}/kinematic_plant', f'{namespace}/adaptive_tracker']
+    names = [f'{namespace}/{plant_node}', f'{namespace}/adaptive_tracker']
     seen = rec.wait_for_nodes(names, timeout_s)
     if exclusive and any(seen.count(n) != 1 for n in names):
         raise LoopError(f'expected one plant and one controller in domain {domain}, saw {seen}')
 
 
 def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_s: float,
-             out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None) -> int:
+             out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None,
+             plant: str = 'plant') -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
     ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
     ``exclusive``: refuse a domain that other nodes use (tests share their session's).
+    ``plant``: ``plant`` (kinematic) or ``physics_plant`` (MuJoCo, ``--physics``); the
+    offline column then runs the same physics.
     """
     from adaptive_tracker.core.paths import make_path
 
@@ -275,7 +303,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     say(f'demo: {path_name}, {periods} periods; ROS_DOMAIN_ID={domain}, '
         f'RMW {os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp (default)")}')
     say(f'demo: parameters {params_file}')
-    say(f'demo: node commands: {" ".join(node_command("plant"))}, '
+    plant_node = PLANT_NODES[plant]
+    say(f'demo: node commands: {" ".join(node_command(plant))}, '
         f'{" ".join(node_command("controller"))}; output in {log_dir}')
     rec = Recorder.standalone(domain)
     procs: List[NodeProcess] = []
@@ -301,20 +330,24 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 say('demo: the recorder did not come up')
                 return 1
         try:
-            start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive)
+            start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive,
+                       plant=plant)
         except LoopError as err:
             for p in procs:
                 say(f'--- {p.name} output (exit {p.popen.poll()}) ---\n{p.tail()}')
             say(f'demo: {err}')
             return 1
         ctrl = rec.get_parameters('/adaptive_tracker', CONTROLLER_KEYS)
-        plant = rec.get_parameters('/kinematic_plant', PLANT_KEYS)
+        plant_params = rec.get_parameters(
+            f'/{plant_node}', PHYSICS_KEYS if plant == 'physics_plant' else PLANT_KEYS)
         path = make_path(ctrl['path'], center=ctrl['path_center'], size=ctrl['path_size'],
                          omega=ctrl['path_omega'])
         rec.timer = PathTimer(path)
         end = periods * path.period
         say(f'demo: both nodes up; tracking {periods} periods of T = {path.period:.4f} s '
-            f'(controller {ctrl["rate_hz"]:g} Hz, plant {plant["rate_hz"]:g} Hz)')
+            f'(controller {ctrl["rate_hz"]:g} Hz, plant {plant_params["rate_hz"]:g} Hz'
+            + (f', MuJoCo, velocity loop {plant_params["velocity_loop_hz"]:g} Hz)'
+               if plant == 'physics_plant' else ')'))
         t0 = time.monotonic()
         if not rec.call_enable(True, 30.0):
             say('demo: the controller did not answer ~/enable')
@@ -329,17 +362,20 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
             say(f'demo: the path time did not reach {end:.3f} s within {deadline_s:g} s')
             return 1
         rec.spin_until(lambda: False, 0.2)   # the last messages of the final tick
-        live = live_metrics(rec.record, path, ctrl['q_ini'], plant['a_true'], periods, end=end)
+        live = live_metrics(rec.record, path, ctrl['q_ini'], plant_params['a_true'], periods,
+                            end=end)
         say(f'demo: {periods} periods in {wall:.2f} s of wall time; {live["samples"]} '
             f'controller steps matched to plant samples')
         say('demo: offline simulator, same parameters ...')
-        offline = offline_metrics(ctrl, plant, periods)
+        offline = offline_metrics(ctrl, plant_params, periods)
         say()
         say(f'Live loop (two processes over DDS) vs offline simulator: {path_name}, '
-            f'{periods} periods')
+            f'{periods} periods' + (', physics plant (MuJoCo)' if plant == 'physics_plant'
+                                    else ''))
         table = format_comparison(live, offline)
         say(table)
-        figure = write_figure(log_dir / 'run.png', rec.record, ctrl, plant['a_true'], periods,
+        figure = write_figure(log_dir / 'run.png', rec.record, ctrl, plant_params['a_true'],
+                              periods,
                               f'Live run: {path_name}, {periods} periods', table)
         say(f'demo: figure {figure}')
         diag = next((v for k, v in rec.record.diagnostics.items()
@@ -351,18 +387,22 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 f'saturated {d.get("saturated_commands")}, stale events {d.get("stale_events")}, '
                 f'max tick gap {d.get("max_tick_gap_ms")} ms')
         pdiag = next((v for k, v in rec.record.diagnostics.items()
-                      if k.startswith('kinematic_plant')), None)
+                      if k.startswith(plant_node)), None)
         if pdiag is not None:
             say(f'plant diagnostics: {pdiag[1]}; commands received '
                 f'{pdiag[2].get("commands_received")}, expired (arm stopped) '
-                f'{pdiag[2].get("commands_expired")}')
+                f'{pdiag[2].get("commands_expired")}' + (
+                    f'; real-time factor {pdiag[2].get("real_time_factor")}, steps behind '
+                    f'{pdiag[2].get("steps_behind")}, torque-saturated steps '
+                    f'{pdiag[2].get("torque_saturated_steps")}'
+                    if plant == 'physics_plant' else ''))
         say()
         checks = [
             (live['max_e_after'] < TOL_AFTER,
              f'live max |e| after the first period < {TOL_AFTER * 1e3:g} mm'),
             (abs(live['max_e'] - offline['max_e']) < TOL_PEAK,
              f'live and offline peak |e| agree within {TOL_PEAK * 1e3:g} mm'),
-            (live['a_err'] < TOL_A * math.dist(ctrl['a_nominal'], plant['a_true']),
+            (live['a_err'] < TOL_A * math.dist(ctrl['a_nominal'], plant_params['a_true']),
              f'live a_hat moved at least {1 - TOL_A:.0%} of the way from nominal to true'),
         ]
         # Stop: SIGINT to both process groups, controller first (its last command is zero).
@@ -408,6 +448,9 @@ def main(argv=None) -> int:
                     help='node logs and the figure (default: runs/<path>-<date>-<time>)')
     ap.add_argument('--record', type=Path, metavar='DIR',
                     help='record the loop to DIR/<path>_<date>-<time>.mcap (recorder node)')
+    ap.add_argument('--physics', action='store_true',
+                    help='the physics plant (physics_plant: MuJoCo, inertia, gravity, a joint '
+                    'velocity servo) in place of the kinematic one')
     args = ap.parse_args(argv)
     if args.periods < 1:
         ap.error('--periods must be >= 1')
@@ -416,7 +459,8 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     try:
         return run_demo(args.path, args.periods, domain, out, args.deadline,
-                        record_dir=args.record)
+                        record_dir=args.record,
+                        plant='physics_plant' if args.physics else 'plant')
     except KeyboardInterrupt:
         print('demo: interrupted; nodes stopped', file=sys.stderr)
         return 130
