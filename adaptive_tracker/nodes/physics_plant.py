@@ -60,6 +60,7 @@ class PhysicsPlantNode(PlantNode):
         self._report = (0.0, 0.0)      # (wall, simulated) time at the last diagnostics
         self._rtf = math.nan
         self._failure_logged = False
+        self._synced = False
 
     def _describe_plant(self) -> str:
         p = self._physics
@@ -82,6 +83,11 @@ class PhysicsPlantNode(PlantNode):
             self._u_time = float('-inf')
             return
         p = self._physics
+        if not self._synced:          # the first tick: the simulation starts now
+            self._synced = True
+            self._t = t
+            self._report = (t, p.time)
+            return
         if dt > MAX_CATCH_UP:         # a stall: do not replay it, count what is skipped
             skipped = dt - MAX_CATCH_UP
             self._behind += int(skipped / p.timestep)

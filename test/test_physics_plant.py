@@ -1,0 +1,135 @@
+"""The ``physics_plant`` executable as a real process: command storms, a killed controller.
+
+Installed by colcon (what ``ros2 run`` starts), with ``config/paper_setup.yaml``, in this
+session's ROS domain. Every wait is on a condition with a generous deadline.
+"""
+
+import math
+import os
+from pathlib import Path
+import signal
+import time
+
+import pytest
+
+from adaptive_tracker.core import params
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.tools import demo, observer
+
+REPO = Path(__file__).resolve().parents[1]
+CIRCLE = make_path('circle')
+VELOCITY_LIMIT = 10.0      # rad/s: core.physics.DEFAULT_VELOCITY_LIMIT (planar arm: none given)
+
+
+@pytest.fixture
+def recorder():
+    rec = observer.Recorder.standalone(int(os.environ['ROS_DOMAIN_ID']),
+                                       name='physics_test_recorder')
+    yield rec
+    rec.close()
+
+
+def _start_plant(tmp_path, *args):
+    return demo.start_node('physics_plant', demo.find_params_file('paper_setup.yaml'),
+                           int(os.environ['ROS_DOMAIN_ID']), tmp_path, args)
+
+
+def _all_samples_finite(rec):
+    r = rec.record
+    values = [v for q in r.joints.values() for v in q]
+    values += [v for _, qd in r.velocities for v in qd]
+    values += [v for x in r.pose.values() for v in x]
+    return values and all(map(math.isfinite, values))
+
+
+def test_a_command_storm_never_makes_the_simulation_non_finite(recorder, tmp_path):
+    """NaN, Inf, wrong lengths and huge values, as fast as the test can publish them."""
+    from std_msgs.msg import Float64MultiArray
+
+    rec = recorder
+    plant = _start_plant(tmp_path)
+    try:
+        assert rec.spin_until(lambda: len(rec.record.joints) > 10, 60.0), plant.tail()
+        pub = rec.node.create_publisher(Float64MultiArray, 'joint_velocity_commands', 10)
+        assert rec.spin_until(lambda: pub.get_subscription_count() > 0, 30.0)
+        storm = [[math.nan] * 4, [math.inf, 0.0, 0.0, 0.0], [1.0] * 3, [1.0] * 5, [],
+                 [1e300, -1e300, 1e308, -1e308], [1e12, 1e12, -1e12, 1e12],
+                 [2.0, -2.0, 2.0, -2.0], [-math.inf] * 4]
+        sent = 0
+        deadline = time.monotonic() + 30.0
+        while sent < 3000 and time.monotonic() < deadline:
+            msg = Float64MultiArray()
+            msg.data = storm[sent % len(storm)]
+            pub.publish(msg)
+            sent += 1
+            rec.executor.spin_once(timeout_sec=0.0005)
+        n = len(rec.record.joints)
+        # the plant is still up and publishing after the storm
+        assert rec.spin_until(lambda: len(rec.record.joints) > n + 200, 30.0), plant.tail()
+        assert plant.popen.poll() is None
+        assert _all_samples_finite(rec)
+        r = rec.record
+        top = max(abs(v) for _, qd in r.velocities for v in qd)
+        print(f'storm: {sent} commands; {len(r.joints)} joint states, all finite; '
+              f'largest joint speed {top:.3g} rad/s')
+        assert top > 1.0                      # the finite huge commands did drive it ...
+        assert top <= 1.01 * VELOCITY_LIMIT   # ... at the servo's velocity limit, no more
+        assert rec.spin_until(lambda: any(k.startswith('physics_plant')
+                                          for k in r.diagnostics), 10.0)
+        level, message, values = next(v for k, v in r.diagnostics.items()
+                                      if k.startswith('physics_plant'))
+        print(f'diagnostics: {message}; {values}')
+        assert 'physics_failure' not in values
+        assert int(values['ignored.wrong_length']) > 0 and int(values['ignored.non_finite']) > 0
+        for key in ('real_time_factor', 'steps_behind', 'commands_received',
+                    'commands_expired', 'q_rad'):
+            assert key in values
+    finally:
+        code, _ = plant.stop(signal.SIGINT, 10.0)
+        plant.kill()
+    assert code == 0, plant.tail()
+
+
+def test_a_killed_controller_stops_the_simulated_arm(recorder, tmp_path):
+    """SIGKILL: no zero command; within command_timeout plus the servo's settling time the
+    arm is at rest. Times are stamps: the plant's samples against the controller's last
+    desired_pose, stamped with the sample its last command was computed from (so a little
+    before that command was sent: the measured time is if anything too long)."""
+    rec = recorder
+    procs = []
+    try:
+        demo.start_loop(rec, demo.find_params_file('paper_setup.yaml'),
+                        int(os.environ['ROS_DOMAIN_ID']), tmp_path, procs, exclusive=False,
+                        plant='physics_plant')
+        ctrl, plant = procs
+        rec.timer = observer.PathTimer(CIRCLE)
+        assert rec.call_enable(True, 30.0)
+        r = rec.record
+        assert rec.spin_until(lambda: rec.path_time() > 1.0, 60.0), ctrl.tail()
+        # kill it while the arm moves (not while a stall on a loaded machine holds it)
+        assert rec.spin_until(lambda: max(map(abs, r.velocities[-1][1])) > 0.1, 30.0)
+        ctrl.send(signal.SIGKILL)
+        ctrl.popen.wait(10)
+        n = len(r.desired)
+        assert rec.spin_until(lambda: r.velocities[-1][0] > r.desired[-1][0] + 0.5e9, 30.0)
+        assert len(r.desired) - n < 50     # nothing more came from the dead controller
+        t_last = r.desired[-1][0]
+        peak = max(max(map(abs, qd)) for t, qd in r.velocities if t <= t_last)
+        tau = 1.0 / (2 * math.pi * 100.0)       # the default velocity loop's time constant
+        # command_timeout, five time constants, and 50 ms for transport and late ticks
+        bound = params.COMMAND_TIMEOUT + 5 * tau + 0.05
+        after = [(t, qd) for t, qd in r.velocities if t > t_last + bound * 1e9]
+        assert after
+        worst = max(max(map(abs, qd)) for _, qd in after)
+        moving = [t for t, qd in r.velocities if max(map(abs, qd)) >= 0.01 * peak]
+        stop = min(t for t, _ in r.velocities if t > moving[-1])    # at rest from here on
+        print(f'killed controller: |q_dot| below 1 % of its peak {peak:.3f} rad/s '
+              f'{(stop - t_last) * 1e-6:.1f} ms after the last command '
+              f'(bound {bound * 1e3:.0f} ms); largest after the bound {worst:.2e} rad/s')
+        assert worst < 0.01 * peak
+        q_stopped = r.joints[max(r.joints)]
+        assert math.dist(q_stopped, params.PAPER_Q_INI) > 0.05     # it had moved
+    finally:
+        for p in procs:
+            p.stop(signal.SIGINT, 10.0)
+            p.kill()
