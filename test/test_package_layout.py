@@ -31,6 +31,8 @@ ROSDEP_KEYS = {
     'mcap': 'python3-mcap-pip',
     'mcap_ros2': 'python3-mcap-ros2-support-pip',
     'mujoco': 'python3-mujoco-pip',
+    'yourdfpy': 'python3-yourdfpy-pip',
+    'lxml': 'python3-lxml',
 }
 
 
