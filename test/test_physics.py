@@ -157,3 +157,24 @@ def test_energy_check_trips_on_energy_the_servo_did_not_ask_for():
     plant.data.qvel[:] = 14.0       # under 3 x 5 on each joint, too much for all together
     with pytest.raises(PhysicsError, match='energy growth'):
         plant.advance([0.0] * 4, 0.0005)
+
+
+def test_the_law_tracks_the_physics_plant_offline_below_1mm_at_the_default_loop():
+    from adaptive_tracker.sim import physics_report
+
+    c = physics_report.planar_case(DEFAULT_VELOCITY_LOOP_HZ, periods=2)
+    k = physics_report.planar_case(None, periods=2)
+    assert c['stable'] is not None and c['max_e_after'] < 1e-3
+    # the servo's lag costs: a floor above the kinematic plant's, and a biased a_hat
+    assert c['max_e_after'] > 3 * k['max_e_after'] and c['a_err'] > 3 * k['a_err']
+
+
+def test_simulate_cli_runs_the_mujoco_plant(capsys):
+    from adaptive_tracker.sim import simulate
+
+    assert simulate.main(['--plant', 'mujoco', '--path', 'circle', '--periods', '1',
+                          '--rate', '250', '--velocity-loop-hz', '50']) == 0
+    out = capsys.readouterr().out
+    assert 'MuJoCo plant, velocity loop 50 Hz' in out and 'circle adapt=on repeat=on' in out
+    with pytest.raises(SystemExit):
+        simulate.main(['--velocity-loop-hz', '50'])     # needs --plant mujoco
