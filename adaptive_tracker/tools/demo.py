@@ -242,6 +242,35 @@ PHYSICS_KEYS = PLANT_KEYS + ('velocity_loop_hz', 'physics_timestep', 'joint_damp
 PLANT_NODES = {'plant': 'kinematic_plant', 'physics_plant': 'physics_plant'}
 
 
+def render_run(out: Path, record, plant_params: Dict, path, log_dir: Path, label: str) -> str:
+    """Draw the recorded run in MuJoCo as a PNG strip; return the line to print."""
+    from adaptive_tracker.tools import render
+
+    stamps = sorted(record.joints)
+    if not stamps:
+        return 'demo: render: no joint states recorded'
+    step = max(1, len(stamps) // 2000)
+    stamps = stamps[::step]
+    poses = sorted(record.pose.items())
+    t0 = stamps[0]
+    points = [path.position(k * path.period / 400) for k in range(400)]
+    scene = render.write_scene(
+        log_dir / 'render_scene.json', physics_of(plant_params).xml,
+        [(t - t0) * 1e-9 for t in stamps], [record.joints[t] for t in stamps], points,
+        [x for _, x in poses[::step]], Path(out).resolve(),
+        title=f'Live run against the physics plant: {label}')
+    try:
+        proc = render.render_in_child(scene)
+    except subprocess.TimeoutExpired:
+        return 'demo: render: the renderer did not finish within its time; skipped'
+    text = (proc.stdout + proc.stderr).strip().splitlines()
+    if proc.returncode == render.NO_EGL:
+        return f'demo: {text[-1] if text else "render: no EGL"}'
+    if proc.returncode != 0:
+        return 'demo: render failed (the run itself is unaffected):\n' + '\n'.join(text[-8:])
+    return f'demo: {text[-1]}'
+
+
 # ------------------------------------------------------------------------------ main
 class LoopError(RuntimeError):
     """The live loop did not come up."""
@@ -286,13 +315,14 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
 
 def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_s: float,
              out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None,
-             plant: str = 'plant') -> int:
+             plant: str = 'plant', render: Optional[Path] = None) -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
     ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
     ``exclusive``: refuse a domain that other nodes use (tests share their session's).
     ``plant``: ``plant`` (kinematic) or ``physics_plant`` (MuJoCo, ``--physics``); the
-    offline column then runs the same physics.
+    offline column then runs the same physics. ``render``: a PNG strip of the run drawn
+    in MuJoCo (:mod:`adaptive_tracker.tools.render`; the physics plant only).
     """
     from adaptive_tracker.core.paths import make_path
 
@@ -378,6 +408,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                               periods,
                               f'Live run: {path_name}, {periods} periods', table)
         say(f'demo: figure {figure}')
+        if render is not None:
+            say(render_run(render, rec.record, plant_params, path, log_dir, path_name))
         diag = next((v for k, v in rec.record.diagnostics.items()
                      if k.startswith('adaptive_tracker')), None)
         if diag is not None:
@@ -451,16 +483,26 @@ def main(argv=None) -> int:
     ap.add_argument('--physics', action='store_true',
                     help='the physics plant (physics_plant: MuJoCo, inertia, gravity, a joint '
                     'velocity servo) in place of the kinematic one')
+    ap.add_argument('--render', type=Path, metavar='FILE.png',
+                    help='with --physics: draw the run in MuJoCo as a PNG strip of frames '
+                    '(headless, needs Debian libegl1)')
     args = ap.parse_args(argv)
     if args.periods < 1:
         ap.error('--periods must be >= 1')
+    if args.render is not None:
+        if not args.physics:
+            ap.error('--render needs --physics')
+        if args.render.suffix.lower() != '.png':
+            ap.error('--render writes a PNG strip (FILE.png): a video would need an encoder '
+                     '(ffmpeg) the project does not pin')
     domain = pick_domain() if args.domain is None else args.domain
     out = args.out or Path('runs') / f'{args.path}-{time.strftime("%Y%m%d-%H%M%S")}'
     out.mkdir(parents=True, exist_ok=True)
     try:
         return run_demo(args.path, args.periods, domain, out, args.deadline,
                         record_dir=args.record,
-                        plant='physics_plant' if args.physics else 'plant')
+                        plant='physics_plant' if args.physics else 'plant',
+                        render=args.render)
     except KeyboardInterrupt:
         print('demo: interrupted; nodes stopped', file=sys.stderr)
         return 130
