@@ -1,0 +1,44 @@
+"""tools/render.py: the PNG strip of a run, and the message when EGL is missing."""
+
+import ctypes.util
+
+import pytest
+
+from adaptive_tracker.core import params
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.physics import PhysicsArm
+from adaptive_tracker.tools import render
+
+
+def _scene(tmp_path):
+    path = make_path('circle')
+    arm = PlanarArm(4)
+    plant = PhysicsArm(arm, params.PAPER_A_TRUE, params.PAPER_Q_INI)
+    ts, qs = [], []
+    for k in range(50):
+        plant.advance([0.5, -0.3, 0.2, 0.1], 0.02)
+        ts.append(0.02 * (k + 1))
+        qs.append(plant.q)
+    points = [path.position(k * path.period / 100) for k in range(100)]
+    tips = [arm.fk(q, params.PAPER_A_TRUE) for q in qs]
+    return render.write_scene(tmp_path / 'scene.json', plant.xml, ts, qs, points, tips,
+                              tmp_path / 'strip.png', frames=4, title='test')
+
+
+@pytest.mark.skipif(render.egl_missing() is not None,
+                    reason='no EGL here (apt-get install libegl1): rendering is optional')
+def test_the_strip_is_rendered_headless(tmp_path):
+    proc = render.render_in_child(_scene(tmp_path))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    png = (tmp_path / 'strip.png').read_bytes()
+    assert png[:8] == b'\x89PNG\r\n\x1a\n' and len(png) > 10_000
+
+
+def test_without_egl_it_names_the_debian_package_instead_of_a_traceback(
+        tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(ctypes.util, 'find_library', lambda name: None)
+    assert render.main([str(_scene(tmp_path))]) == render.NO_EGL
+    err = capsys.readouterr().err
+    assert 'apt-get install libegl1' in err and 'Traceback' not in err
+    assert not (tmp_path / 'strip.png').exists()
