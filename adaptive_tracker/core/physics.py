@@ -56,6 +56,9 @@ DEFAULT_VELOCITY_LIMIT = 10.0    # rad/s, for joints the description gives none
 #: The explicit velocity loop is stable for 2 pi f dt < 2; above 1 it overshoots each step.
 MAX_LOOP_STEP = 1.0
 EXPLODE_FACTOR = 3.0             # |q_dot_i| above this times its limit: a failure
+#: The state is checked at the end of every advance and every this many steps within one
+#: (a catch-up): a divergence is caught within a few steps, before any sample of it is read.
+CHECK_EVERY = 10
 LIMIT_MARGIN = 0.05              # rad: a joint this close to a position limit is reported
 
 
@@ -330,9 +333,19 @@ class PhysicsArm:
         self._carry += max(duration, 0.0)
         steps = int(self._carry / self.timestep + 1e-9)
         self._carry = max(self._carry - steps * self.timestep, 0.0)
-        for _ in range(steps):
+        for k in range(steps):
             self._step(cmd)
+            if (k + 1) % CHECK_EVERY == 0 or k + 1 == steps:
+                self._checked()
         return steps
+
+    def _checked(self) -> None:
+        """Check the state; keep it as the last good one, or stop (before anyone sees it)."""
+        why = self._check()
+        if why:
+            self._fail(why)
+        self._good_q[:] = self.data.qpos
+        self._good_x[:] = self.data.site_xpos[self._site]
 
     def _step(self, cmd: np.ndarray) -> None:
         mj, m, d = self._mj, self.model, self.data
@@ -349,11 +362,6 @@ class PhysicsArm:
         mj.mj_step2(m, d)
         self.time += self.timestep
         self.steps += 1
-        why = self._check()
-        if why:
-            self._fail(why)
-        self._good_q[:] = d.qpos
-        self._good_x[:] = d.site_xpos[self._site]
 
     def _check(self) -> Optional[str]:
         d = self.data
