@@ -5,10 +5,12 @@ kinematic_plant.PlantNode`, of which this is a subclass): ``joint_velocity_comma
 ``joint_states`` and ``ee_pose`` out with the same QoS, the one-commander gate,
 ``command_timeout``, the fault injection (``noise_joint_std``, ``noise_ee_std``, ``delay``,
 ``dropout``, ``seed``) and the diagnostics keys. The arm is
-:class:`~adaptive_tracker.core.physics.PhysicsArm`: the chain with the true lengths as
-MuJoCo bodies, each joint driven by a velocity servo of bandwidth ``velocity_loop_hz``
-with gravity compensation. ``joint_states`` carries the simulated position and velocity
-(not the command), ``ee_pose`` the tip site.
+:class:`~adaptive_tracker.core.physics.PhysicsArm`: the plant's robot (``robot`` ...,
+``true_offsets``, ``tool``, as the kinematic plant takes them) as MuJoCo bodies, with the
+description's masses and velocity, torque and position limits, each joint driven by a
+velocity servo of bandwidth ``velocity_loop_hz`` with gravity compensation.
+``joint_states`` carries the simulated position and velocity (not the command), ``ee_pose``
+the tip site.
 
 Real time: every tick (``rate_hz``) steps the simulation up to the node clock's now, in
 whole ``physics_timestep`` steps under the command in force (zero once it is older than
@@ -17,7 +19,7 @@ constants). A gap longer than ``MAX_CATCH_UP`` (a stall of this process) is not 
 the simulation skips it, standing still, and counts the steps as fallen behind. The
 diagnostics add ``real_time_factor`` (simulated over wall time since the last report),
 ``steps_behind`` (skipped steps, total), ``physics_steps``, ``torque_saturated_steps``,
-``velocity_loop_hz`` and ``joints_near_limit``.
+and ``velocity_loop_hz``.
 
 A physics failure (:class:`~adaptive_tracker.core.physics.PhysicsError`: non-finite or
 exploding state, MuJoCo warning, energy growth) stops the simulation for good: the arm is
@@ -31,7 +33,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.params import PHYSICS_PLANT_PARAMS
-from adaptive_tracker.core.physics import PhysicsArm, PhysicsError
+from adaptive_tracker.core.physics import link_inertials_of, PhysicsArm, PhysicsError
 from adaptive_tracker.nodes.kinematic_plant import PlantNode
 from adaptive_tracker.nodes.support import ConfigError, run_node
 
@@ -47,13 +49,16 @@ class PhysicsPlantNode(PlantNode):
     TITLE = 'physics plant'
 
     def _setup_plant(self, v) -> None:
+        robot = self._robot
         try:
             self._physics = PhysicsArm(
                 self._arm, self._a_true, v['q0'], velocity_loop_hz=v['velocity_loop_hz'],
                 timestep=v['physics_timestep'], joint_names=v['joint_names'],
+                velocity_limits=robot.qdot_max, effort_max=robot.effort_max,
+                inertials=link_inertials_of(robot), q_min=robot.q_min, q_max=robot.q_max,
                 damping=v['joint_damping'], armature=v['joint_armature'],
                 density=v['link_density'], radius=v['link_radius'], gravity=v['gravity'],
-                name=self.get_name())
+                name=robot.name)
         except ModelError as err:
             raise ConfigError(f'physics_plant: {err}') from None
         self._behind = 0               # physics steps skipped after stalls
@@ -124,15 +129,9 @@ class PhysicsPlantNode(PlantNode):
         values = {'real_time_factor': f'{self._rtf:.3f}', 'steps_behind': self._behind,
                   'physics_steps': p.steps, 'torque_saturated_steps': p.saturated_steps,
                   'velocity_loop_hz': f'{p.velocity_loop_hz:g}'}
-        near = p.near_limits()
-        if near:
-            values['joints_near_limit'] = ', '.join(self._values['joint_names'][k]
-                                                    for k in near)
         if p.failure:
             return DiagnosticStatus.ERROR, f'physics failure, simulation stopped: ' \
                 f'{p.failure}', {**values, 'physics_failure': p.failure}
-        if near:
-            return DiagnosticStatus.WARN, 'a joint is near its position limit', values
         return DiagnosticStatus.OK, '', values
 
     @property
