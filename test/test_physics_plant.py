@@ -18,7 +18,7 @@ from adaptive_tracker.tools import demo, observer
 
 REPO = Path(__file__).resolve().parents[1]
 CIRCLE = make_path('circle')
-VELOCITY_LIMIT = 10.0      # rad/s: core.physics.DEFAULT_VELOCITY_LIMIT (planar arm: none given)
+VELOCITY_LIMIT = 5.0       # rad/s: planar4's velocity limit (config/robots/planar4.yaml)
 
 
 @pytest.fixture

@@ -111,13 +111,22 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       read_only=True),
     P('q_ini', PAPER_Q_INI, 'Home pose q_ini the repeatability term returns to (Eq. 23). '
       "Not set: the robot's", 'rad', -2 * math.pi, 2 * math.pi, read_only=True),
-    P('path', 'circle', 'Reference path', choices=('circle', 'cardioid'), read_only=True),
-    P('path_center', (0.4, 0.3), 'Path centre offset (circle: centre; cardioid: offset)',
-      'm', -10.0, 10.0, read_only=True),
-    P('path_size', 0.2, 'Circle radius; cardioid scale (0.1 in the paper)', 'm', 1e-4, 10.0,
-      read_only=True),
+    P('path', 'circle', 'Reference path, in the plane of path_plane_rpy',
+      choices=('circle', 'cardioid', 'figure_eight'), read_only=True),
+    P('path_center', (0.4, 0.3), 'Path centre offset (circle: centre; cardioid: offset; '
+      'figure_eight: crossing point), one entry per task coordinate (2 planar, 3 spatial); '
+      'unused with path_start current', 'm', -10.0, 10.0, read_only=True),
+    P('path_size', 0.2, 'Circle radius; cardioid scale (0.1 in the paper); figure_eight '
+      'half width', 'm', 1e-4, 10.0, read_only=True),
     P('path_omega', 2.0, 'Angular rate of the path; period T = 2*pi/path_omega', 'rad/s',
       1e-3, 100.0, read_only=True),
+    P('path_plane_rpy', (0.0, 0.0, 0.0), 'Plane of the path: the x-y plane turned by roll '
+      'about x, then pitch about y, then yaw about z (fixed axes, URDF rpy); in-plane axes '
+      'u1, u2 are its turned x and y. Planar arm: roll = pitch = 0', 'rad', -2 * math.pi,
+      2 * math.pi, read_only=True),
+    P('path_start', 'center', 'center: the path is placed by path_center (the paper); '
+      'current: it begins where the arm is when tracking starts (circle centre x0 - R u1)',
+      choices=('center', 'current'), read_only=True),
     P('frame_id', 'base_link', 'Frame expected on ee_pose and stamped on outputs',
       read_only=True),
     P('command_claim_wait', 4.0, 'Watch period after start-up: another publisher on '
@@ -154,6 +163,9 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'rises (the paper paths stay above 0.069)', 'm', 1e-6, 1.0),
     P('a_bound_ratio', 0.5, 'Projection bound: each a_hat stays within this fraction of its '
       'nominal value', '', 0.01, 0.99),
+    P('tool_bound', 0.3, 'Longest unknown tool: the estimate of the offset that carries the '
+      "tool (the robot's merged flange+tool parameter) may exceed its a_bound_ratio box by "
+      'this; no effect on an arm without a tool', 'm', 0.0, 10.0, read_only=True),
 )
 
 PLANT_PARAMS: Sequence[ParamSpec] = (

@@ -425,10 +425,19 @@ def physics_arm(robot: Robot, true_offsets=None, tool: float = 0.0,
                 q0: Optional[Sequence[float]] = None, **kw) -> 'PhysicsArm':
     """Return the PhysicsArm of ``robot`` with its true offsets and tool (``Robot.true_arm``).
 
-    Joint names, velocity, torque and position limits and link masses come from the
-    description; ``q0`` defaults to its ``q_ini``; ``kw`` go to :class:`PhysicsArm`.
+    ``q0`` defaults to its ``q_ini``; ``kw`` go to :class:`PhysicsArm`.
     """
     arm, theta = robot.true_arm(true_offsets, tool)
+    return physics_arm_of(robot, arm, theta, robot.q_ini if q0 is None else q0, **kw)
+
+
+def physics_arm_of(robot: Robot, arm: SerialArm, theta: Sequence[float],
+                   q0: Sequence[float], **kw) -> 'PhysicsArm':
+    """Return the PhysicsArm of the chain ``arm`` with ``theta``, described by ``robot``.
+
+    Joint names, velocity, torque and position limits and link masses come from the
+    description (as the ``physics_plant`` node takes them); ``kw`` go to :class:`PhysicsArm`.
+    """
     kw.setdefault('velocity_limits', robot.qdot_max)
     kw.setdefault('effort_max', robot.effort_max)
     kw.setdefault('inertials', link_inertials_of(robot))
@@ -436,4 +445,4 @@ def physics_arm(robot: Robot, true_offsets=None, tool: float = 0.0,
     kw.setdefault('q_max', robot.q_max)
     kw.setdefault('joint_names', robot.joint_names)
     kw.setdefault('name', robot.name)
-    return PhysicsArm(arm, theta, robot.q_ini if q0 is None else q0, **kw)
+    return PhysicsArm(arm, theta, q0, **kw)

@@ -33,7 +33,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 
 from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.params import PHYSICS_PLANT_PARAMS
-from adaptive_tracker.core.physics import link_inertials_of, PhysicsArm, PhysicsError
+from adaptive_tracker.core.physics import physics_arm_of, PhysicsArm, PhysicsError
 from adaptive_tracker.nodes.kinematic_plant import PlantNode
 from adaptive_tracker.nodes.support import ConfigError, run_node
 
@@ -51,14 +51,12 @@ class PhysicsPlantNode(PlantNode):
     def _setup_plant(self, v) -> None:
         robot = self._robot
         try:
-            self._physics = PhysicsArm(
-                self._arm, self._a_true, v['q0'], velocity_loop_hz=v['velocity_loop_hz'],
-                timestep=v['physics_timestep'], joint_names=v['joint_names'],
-                velocity_limits=robot.qdot_max, effort_max=robot.effort_max,
-                inertials=link_inertials_of(robot), q_min=robot.q_min, q_max=robot.q_max,
-                damping=v['joint_damping'], armature=v['joint_armature'],
-                density=v['link_density'], radius=v['link_radius'], gravity=v['gravity'],
-                name=robot.name)
+            self._physics = physics_arm_of(
+                robot, self._arm, self._a_true, v['q0'],
+                velocity_loop_hz=v['velocity_loop_hz'], timestep=v['physics_timestep'],
+                joint_names=v['joint_names'], damping=v['joint_damping'],
+                armature=v['joint_armature'], density=v['link_density'],
+                radius=v['link_radius'], gravity=v['gravity'])
         except ModelError as err:
             raise ConfigError(f'physics_plant: {err}') from None
         self._behind = 0               # physics steps skipped after stalls

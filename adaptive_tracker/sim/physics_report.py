@@ -50,7 +50,8 @@ def planar_case(velocity_loop_hz: Optional[float], adapt: bool = True, path_name
         velocity_loop_hz=velocity_loop_hz)
     try:
         tr = run(path_name, path=path, config=cfg, adapt=adapt, repeat=cfg.repeatability,
-                 smooth_start=cfg.smooth_start, rate_hz=rate_hz, periods=periods, plant=plant)
+                 smooth_start=cfg.smooth_start, rate_hz=rate_hz, periods=periods,
+                 physics=plant)
     except PhysicsError as err:
         return {'failure': str(err)}
     per = period_errors(tr, path.period, periods)

@@ -19,7 +19,7 @@ from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, Status
 from adaptive_tracker.core.paths import make_path, ramp_peak_acceleration
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.core.stall import StallMonitor, Verdict
-from adaptive_tracker.sim import plots
+from adaptive_tracker.sim import plots, scenario
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
 from adaptive_tracker.sim.progress import Progress
 
@@ -59,7 +59,9 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         jitter: float = 0.0, path=None, compensate: bool = True,
         stall: Optional[tuple] = None, clock_jump: Optional[tuple] = None,
         plant_timeout: Optional[float] = None,
-        arm_command_timeout: Optional[float] = None, plant=None) -> Trace:
+        arm_command_timeout: Optional[float] = None,
+        plant_model: Optional[ArmModel] = None,
+        law_options: Optional[Dict] = None, physics=None) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -72,17 +74,21 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     ``clock_jump=(t0, delta)`` shifts the law's clock by ``delta`` (negative: back)
     from t0 on, as a reset of ``use_sim_time`` would. ``arm_command_timeout`` judges late
     ticks with a :class:`~adaptive_tracker.core.stall.StallMonitor`, as the controller
-    node does (None: the law alone). ``plant``: a plant object in place of the kinematic
-    one (:class:`~adaptive_tracker.core.physics.PhysicsArm`, or anything with ``q``,
-    ``qdot``, ``x`` and ``advance(u, dt)``), whose measured velocity the law is given;
-    ``a_true`` is then only the reference of the metrics.
+    node does (None: the law alone). ``plant_model`` is the true arm's chain (default
+    ``model``), with parameters ``a_true``; ``law_options`` are keywords of the law
+    (``held_params``, ``idle_joints``, ``a_upper_extra``: a robot's structure and tool).
+    ``physics``: a plant object in place of the kinematic one
+    (:class:`~adaptive_tracker.core.physics.PhysicsArm`, or anything with ``q``, ``qdot``,
+    ``x`` and ``advance(u, dt)``), whose measured velocity the law is given; ``a_true`` is
+    then only the reference of the metrics.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
     cfg = config or LawConfig.paper()
     cfg = LawConfig(**{**cfg.__dict__, 'adaptation': adapt, 'repeatability': repeat,
                        'smooth_start': smooth_start})
-    law = AdaptiveLaw(model, path, a_nominal, q_ini, cfg, rate_hz)
+    law = AdaptiveLaw(model, path, a_nominal, q_ini, cfg, rate_hz, **(law_options or {}))
+    plant = plant_model or model
     f = faults or Faults()
     rng = random.Random(f.seed)
     h = 1.0 / rate_hz
@@ -95,10 +101,10 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     end = periods * path.period
     meas = None
     while True:
-        if plant is not None:
-            q, applied, x = list(plant.q), list(plant.qdot), plant.x
+        if physics is not None:
+            q, applied, x = list(physics.q), list(physics.qdot), physics.x
         else:
-            x = model.fk(q, a_true)
+            x = plant.fk(q, a_true)
         delayed.append((t, list(q), list(applied), x))
         while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
             delayed.pop(0)
@@ -137,10 +143,10 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         if stall and t < stall[0] <= t + dt:
             dt += stall[1]
         lapse = plant_timeout is not None and dt > plant_timeout
-        if plant is not None:
-            plant.advance(u, plant_timeout if lapse else dt)
+        if physics is not None:
+            physics.advance(u, plant_timeout if lapse else dt)
             if lapse:
-                plant.advance([0.0] * model.n, dt - plant_timeout)
+                physics.advance([0.0] * model.n, dt - plant_timeout)
         else:
             q = plant_step(q, u, plant_timeout if lapse else dt)
             applied = [0.0] * model.n if lapse else u
@@ -299,13 +305,23 @@ def plant_label(args) -> str:
 
 
 def main(argv=None) -> int:
-    """Command line: the table of the paper's cases, optionally the figures."""
+    """Command line: the table of the paper's cases, optionally the figures; or a scenario."""
     ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n')[0])
-    ap.add_argument('--rate', type=float, default=1000.0, help='controller rate, Hz')
+    ap.add_argument('--rate', type=float, default=None,
+                    help='controller rate, Hz (default 1000; with --robot: 100, 250, 500 '
+                    'and 1000)')
     ap.add_argument('--periods', type=int, default=3)
     ap.add_argument('--smooth-start', action='store_true',
                     help='ramp the path time from zero speed (default off: the paper)')
-    ap.add_argument('--path', choices=('circle', 'cardioid', 'both'), default='both')
+    ap.add_argument('--path', choices=('circle', 'cardioid', 'eight', 'figure_eight', 'both'),
+                    default='both', help='with --robot: circle or eight (both: the two)')
+    ap.add_argument('--robot', choices=('panda', 'ur5', 'all'),
+                    help="issue 7's scenario on config/<robot>_<circle|eight>.yaml, with and "
+                    'without adaptation, instead of the paper')
+    ap.add_argument('--json', action='store_true',
+                    help='with --robot: one JSON object per case instead of the table')
+    ap.add_argument('--timing', action='store_true',
+                    help='with --robot: also time the law step of each robot and rate (us)')
     ap.add_argument('--plot', metavar='DIR', help='write PNG figures like Figs. 3-5')
     ap.add_argument('--report', action='store_true',
                     help='print the extra tables of docs/results.md instead')
@@ -318,6 +334,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.velocity_loop_hz is not None and args.plant != 'mujoco':
         ap.error('--velocity-loop-hz needs --plant mujoco')
+    if args.robot or args.json:
+        return _scenario_main(ap, args)
+    if args.path in ('eight', 'figure_eight'):
+        ap.error('the paper has no figure eight: use it with --robot')
+    rate = 1000.0 if args.rate is None else args.rate
     if args.report:
         progress = Progress(REPORT_CASES, 'report')
         try:
@@ -331,20 +352,205 @@ def main(argv=None) -> int:
         for p, a, r in CASES:
             if args.path not in ('both', p):
                 continue
-            m = run_case(p, adapt=a, repeat=r, rate_hz=args.rate, periods=args.periods,
-                         smooth_start=args.smooth_start, plant=make_plant(args))
+            m = run_case(p, adapt=a, repeat=r, rate_hz=rate, periods=args.periods,
+                         smooth_start=args.smooth_start, physics=make_plant(args))
             rows.append((f'{p} adapt={"on" if a else "off"} repeat={"on" if r else "off"}', m))
     except LawError as err:
         print(f'simulate: {err}', file=sys.stderr)
         return 2
-    print(f'Offline simulation, {args.rate:g} Hz, {args.periods} periods, smooth start '
+    print(f'Offline simulation, {rate:g} Hz, {args.periods} periods, smooth start '
           f'{"on" if args.smooth_start else "off"}, {plant_label(args)}')
     print(format_table(rows))
     if args.plot:
-        runs = {k: run(p, adapt=a, repeat=r, rate_hz=args.rate)
+        runs = {k: run(p, adapt=a, repeat=r, rate_hz=rate)
                 for k, (p, a, r) in plots.FIGURE_RUNS.items()}
-        for name in plots.write_figures(args.plot, runs, rate_hz=args.rate):
+        for name in plots.write_figures(args.plot, runs, rate_hz=rate):
             print('wrote', name)
+    return 0
+
+
+# ------------------------------------------------------- issue 7's scenario (sim/scenario.py)
+def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
+                   periods: int = 3, physics=None):
+    """Run one case; return (Trace, simulate.metrics of it): the live demo's offline column.
+
+    ``physics``: a plant object (:func:`scenario_physics`) in place of the kinematic plant.
+    Raises ScenarioError, before anything runs, if the path needs too much joint speed.
+    """
+    why = sc.check_speeds(rate_hz)
+    if why:
+        raise scenario.ScenarioError(f'{sc.file.name}: path refused: {why}')
+    r = sc.robot
+    arm, theta = sc.truth
+    path = sc.path()
+    tr = run(path.name, path=path, model=r.arm, plant_model=arm, a_true=theta,
+             a_nominal=r.nominal, q_ini=r.q_ini, config=sc.config(adaptation),
+             adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
+             smooth_start=sc.controller['smooth_start'], periods=periods,
+             law_options=sc.law_options(), physics=physics)
+    return tr, metrics(tr, path.period, r.q_ini, theta)
+
+
+def scenario_physics(sc: scenario.Scenario, velocity_loop_hz: float):
+    """Return the scenario's truth in MuJoCo (the ``physics_plant`` node's arm)."""
+    from adaptive_tracker.core.physics import physics_arm_of
+
+    arm, theta = sc.truth
+    return physics_arm_of(sc.robot, arm, theta, sc.robot.q_ini,
+                          velocity_loop_hz=velocity_loop_hz)
+
+
+def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
+                 periods: int = 3,
+                 velocity_loop_hz: Optional[float] = None) -> Dict[str, object]:
+    """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
+
+    ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
+    the last period; ``peak_e_mm``: the whole run; ``q_return_rad``: |q(NT) - q_ini| at the
+    end (N = periods); ``theta_err_observable_m``: the Euclidean norm of theta_hat - theta
+    over the observable parameters at the end (``theta_err_max_m`` their largest entry).
+    ``velocity_loop_hz``: run the MuJoCo plant with that velocity loop (``plant`` and
+    ``velocity_loop_hz`` in the record). Raises ScenarioError, before anything runs, if
+    the path needs too much joint speed.
+    """
+    physics = None if velocity_loop_hz is None else scenario_physics(sc, velocity_loop_hz)
+    tr, m = scenario_trace(sc, rate_hz, adaptation, periods, physics=physics)
+    r = sc.robot
+    theta = sc.truth[1]
+    path = sc.path()
+    T = path.period
+    en = [math.sqrt(sum(v * v for v in e)) for e in tr.e]
+    last = [v for v, s in zip(en, tr.s) if s >= (periods - 1) * T - 1e-9]
+    obs = scenario.observable(r)
+    a_hat = m['a_hat']
+    errs = [a_hat[i] - theta[i] for i in obs]
+    peak_speed = [max(abs(u[j]) for u in tr.u) for j in range(r.n)]
+    return {
+        'robot': r.name, 'path': path.name, 'rate_hz': rate_hz, 'adaptation': adaptation,
+        'plant': 'kinematic' if physics is None else 'mujoco',
+        'velocity_loop_hz': velocity_loop_hz,
+        'periods': periods, 'period_s': T,
+        'max_e_after_T_mm': m['max_e_after'] * 1e3,
+        'max_e_last_period_mm': max(last) * 1e3,
+        'peak_e_mm': m['max_e'] * 1e3,
+        'rms_e_mm': m['rms_e'] * 1e3,
+        'q_return_rad': m['q_err_NT'][-1],
+        'q_return_each_period_rad': list(m['q_err_NT']),
+        'theta_err_observable_m': math.sqrt(sum(v * v for v in errs)),
+        'theta_err_max_m': max(abs(v) for v in errs),
+        'theta_hat': list(a_hat), 'theta_true': list(theta),
+        'param_names': list(r.param_names),
+        'unobservable': list(r.structure.unobservable),
+        'peak_joint_speed_rad_s': peak_speed,
+        'joint_speed_limit_rad_s': sc.speed_limits(),
+        'config': str(sc.file.name),
+    }
+
+
+def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[float],
+                  adaptations=(True, False), periods: int = 3, files=None,
+                  velocity_loop_hz: Optional[float] = None) -> List[Dict]:
+    """Run every (robot, path, rate, adaptation) case; ``files`` overrides the config files.
+
+    ``velocity_loop_hz``: on the MuJoCo plant with that velocity loop (None: kinematic).
+    """
+    rows = []
+    for robot in robots:
+        for p in paths:
+            sc = scenario.Scenario.load(files[(robot, p)] if files else
+                                     scenario.config_file(robot, p))
+            for rate in rates:
+                for adapt in adaptations:
+                    rows.append(run_scenario(sc, rate, adapt, periods, velocity_loop_hz))
+    return rows
+
+
+def step_times(sc: scenario.Scenario, rate_hz: float, periods: int = 1) -> Dict[str, float]:
+    """Time ``AdaptiveLaw.step`` in the scenario's closed loop; return median and p99 in us.
+
+    The loop of :func:`scenario_trace` (exact measurements, the plant integrated exactly),
+    ``periods`` periods, ``time.perf_counter_ns`` around each step, priming excluded: what a
+    controller tick costs in the law for this robot (docs/performance.md).
+    """
+    import statistics
+    import time
+
+    r = sc.robot
+    arm, theta = sc.truth
+    path = sc.path()
+    law = AdaptiveLaw(r.arm, path, r.nominal, r.q_ini, sc.config(), rate_hz,
+                      **sc.law_options())
+    h = 1.0 / rate_hz
+    q, u, t, times = list(r.q_ini), [0.0] * r.n, 0.0, []
+    pc = time.perf_counter_ns
+    while t < periods * path.period:
+        x = arm.fk(q, theta)
+        t0 = pc()
+        u = law.step(t, q, u, x).qdot_cmd
+        times.append((pc() - t0) * 1e-3)
+        q = [qi + ui * h for qi, ui in zip(q, u)]
+        t += h
+    times = sorted(times[1:])
+    return {'step_us_median': statistics.median(times),
+            'step_us_p99': times[int(0.99 * (len(times) - 1))], 'steps': len(times)}
+
+
+def _scenario_main(ap, args) -> int:
+    """``--robot``: issue 7's scenario, a table or (``--json``) one JSON object per case."""
+    import json
+
+    from adaptive_tracker.core.robots import RobotError
+
+    if not args.robot:
+        ap.error('--json needs --robot')
+    if args.path == 'cardioid' or args.plot or args.report or args.smooth_start:
+        ap.error('--robot runs the scenario (circle or eight, smooth start on by its file); '
+                 "--plot, --report, --smooth-start and the cardioid are the paper's")
+    loop_hz = None
+    if args.plant == 'mujoco':
+        from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ
+        loop_hz = args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ
+    robots = scenario.ROBOTS if args.robot == 'all' else (args.robot,)
+    paths = ('circle', 'eight') if args.path == 'both' else (args.path,)
+    rates = scenario.RATES if args.rate is None else (args.rate,)
+    try:
+        rows = []
+        for robot in robots:
+            for p in paths:
+                for row in scenario_rows((robot,), (p,), rates, periods=args.periods,
+                                         velocity_loop_hz=loop_hz):
+                    if args.json:
+                        print(json.dumps(row), flush=True)
+                    rows.append(row)
+    except (scenario.ScenarioError, RobotError, LawError) as err:
+        print(f'simulate: {err}', file=sys.stderr)
+        return 2
+    if args.timing:
+        for robot in robots:
+            sc = scenario.Scenario.load(scenario.config_file(robot, paths[0]))
+            for rate in rates:
+                st = dict(robot=robot, path=scenario.PATHS[paths[0]], rate_hz=rate,
+                          **step_times(sc, rate))
+                if args.json:
+                    print(json.dumps(st), flush=True)
+                else:
+                    print(f'{robot} {paths[0]} {rate:g} Hz: law step median '
+                          f'{st["step_us_median"]:.1f} us, p99 {st["step_us_p99"]:.1f} us '
+                          f'({st["steps"]} steps)')
+    if not args.json:
+        print(f"Issue 7's scenario offline: {args.periods} periods, smooth start on, paper "
+              f'gains, the truth of each config file; {plant_label(args)}')
+        print(scenario.format_scenario_table(rows))
+        for robot in robots:
+            for p in paths:
+                for rate in rates:
+                    on, off = (next(r for r in rows if r['robot'] == robot and
+                                    r['path'] == scenario.PATHS[p] and r['rate_hz'] == rate
+                                    and r['adaptation'] is a) for a in (True, False))
+                    last = off['max_e_last_period_mm'] / on['max_e_last_period_mm']
+                    after = off['max_e_after_T_mm'] / on['max_e_after_T_mm']
+                    print(f'{robot} {p} {rate:g} Hz: adaptation wins by {last:.0f}x in the '
+                          f'last period, {after:.0f}x after T')
     return 0
 
 

@@ -2,7 +2,9 @@
 
 ``bash scripts/run [circle|cardioid]`` (or ``python -m adaptive_tracker.tools.demo``) starts the
 ``plant`` and ``controller`` executables, each in its own process group, with the paper's
-parameter file, on the default RMW (Fast DDS) in a ROS domain of their own. A recorder node
+parameter file (``panda``, ``ur5``, ``panda_eight``, ``ur5_eight``: issue 7's scenario files,
+config/<robot>_<circle|eight>.yaml, checked at 0.5 mm after the first period), on the
+default RMW (Fast DDS) in a ROS domain of their own. A recorder node
 in this process subscribes to their topics until the path time reaches three periods, then
 the demo prints the live tracking figures next to those of
 :func:`adaptive_tracker.sim.simulate.run_case` for the same parameters (read back from the
@@ -37,11 +39,14 @@ import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from adaptive_tracker.tools.figures import write_figure
-from adaptive_tracker.tools.observer import live_metrics, PathTimer, Recorder
+from adaptive_tracker.tools.observer import live_metrics, loop_path, PathTimer, Recorder
 
 REPO = Path(__file__).resolve().parents[2]
 PKG = 'adaptive_tracker'
-CONFIGS = {'circle': 'paper_setup.yaml', 'cardioid': 'paper_cardioid.yaml'}
+CONFIGS = {'circle': 'paper_setup.yaml', 'cardioid': 'paper_cardioid.yaml',
+           # issue 7's scenario: a spatial arm, wrong offsets, an unknown 0.10 m tool
+           'panda': 'panda_circle.yaml', 'panda_eight': 'panda_eight.yaml',
+           'ur5': 'ur5_circle.yaml', 'ur5_eight': 'ur5_eight.yaml'}
 #: Live vs offline. The offline simulator applies each command at the instant of its
 #: measurement; over DDS a sample is 0.3-1.5 ms old when the controller uses it and its
 #: command acts 0.2-0.6 ms after publication. The law moves the sample to now by the
@@ -52,6 +57,7 @@ CONFIGS = {'circle': 'paper_setup.yaml', 'cardioid': 'paper_cardioid.yaml'}
 #: offline (late ticks during the start added up to 0.7 mm on a loaded machine), and a_hat
 #: at least halfway from the nominal to the true lengths.
 TOL_AFTER = 1e-3        # m: live max |e| after the first period
+TOL_AFTER_ROBOT = 5e-4  # m: the same for issue 7's spatial scenario (its "done when")
 TOL_PEAK = 1e-3         # m: |live max |e| - offline max |e||, the start transient
 TOL_A = 0.5             # live |a_hat - a| / |a_nominal - a| after three periods
 
@@ -197,52 +203,67 @@ def format_comparison(live: Dict, offline: Dict) -> str:
     return format_table({'live': live, 'offline': offline})
 
 
-def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: int) -> Dict:
+def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: int,
+                    scenario=None) -> Dict:
     """Run the offline simulator with the running nodes' parameters.
 
+    ``scenario`` (a :class:`adaptive_tracker.sim.scenario.Scenario`, read from the same
+    parameter file the nodes run on): issue 7's spatial case, at the controller's rate.
     A ``plant`` with ``velocity_loop_hz`` is the physics plant's: the simulator then runs
     the same MuJoCo arm (``simulate --plant mujoco``).
     """
     from adaptive_tracker.core.law import LawConfig
-    from adaptive_tracker.core.paths import make_path
     from adaptive_tracker.sim.simulate import run_case
 
+    physics = physics_of(plant, scenario) if 'velocity_loop_hz' in plant else None
+    if scenario is not None:
+        from adaptive_tracker.sim.simulate import scenario_trace
+        return scenario_trace(scenario, ctrl['rate_hz'], periods=periods, physics=physics)[1]
     cfg = LawConfig.from_params(ctrl)
-    path = make_path(ctrl['path'], center=ctrl['path_center'], size=ctrl['path_size'],
-                     omega=ctrl['path_omega'])
-    physics = None
-    if 'velocity_loop_hz' in plant:
-        physics = physics_of(plant)
+    path = loop_path(ctrl)
     return run_case(ctrl['path'], path=path, config=cfg, adapt=cfg.adaptation,
                     repeat=cfg.repeatability, smooth_start=cfg.smooth_start,
                     rate_hz=ctrl['rate_hz'], periods=periods, a_true=plant['a_true'],
-                    a_nominal=ctrl['a_nominal'], q_ini=ctrl['q_ini'], plant=physics)
+                    a_nominal=ctrl['a_nominal'], q_ini=ctrl['q_ini'], physics=physics)
 
 
-def physics_of(plant: Dict[str, object]):
-    """Return the PhysicsArm a physics_plant node with parameters ``plant`` simulates."""
-    from adaptive_tracker.core.kinematics import PlanarArm
-    from adaptive_tracker.core.physics import PhysicsArm
+def physics_of(plant: Dict[str, object], scenario=None):
+    """Return the PhysicsArm a physics_plant node with parameters ``plant`` simulates.
 
-    return PhysicsArm(PlanarArm(len(plant['a_true'])), plant['a_true'], plant['q0'],
-                      velocity_loop_hz=plant['velocity_loop_hz'],
-                      timestep=plant['physics_timestep'], damping=plant['joint_damping'],
-                      armature=plant['joint_armature'], density=plant['link_density'],
-                      radius=plant['link_radius'], gravity=plant['gravity'])
+    The truth is the scenario's (issue 7's files) or, for the paper's, ``a_true`` on the
+    plant's robot; limits and masses are the robot description's, as the node takes them.
+    """
+    from adaptive_tracker.core.physics import physics_arm_of
+    from adaptive_tracker.core.robots import load_robot
+
+    if scenario is not None:
+        robot = scenario.robot
+        arm, theta = scenario.truth
+    else:
+        robot = load_robot(plant['robot'])
+        arm, theta = robot.true_arm(plant['a_true'], plant['tool'])
+    return physics_arm_of(robot, arm, theta, plant['q0'],
+                          velocity_loop_hz=plant['velocity_loop_hz'],
+                          timestep=plant['physics_timestep'], damping=plant['joint_damping'],
+                          armature=plant['joint_armature'], density=plant['link_density'],
+                          radius=plant['link_radius'], gravity=plant['gravity'])
 
 
 CONTROLLER_KEYS = ('rate_hz', 'joint_names', 'a_nominal', 'q_ini', 'path', 'path_center',
-                   'path_size', 'path_omega', 'k1', 'k2', 'k3', 'gamma', 'k_max', 'lam',
+                   'path_size', 'path_omega', 'path_plane_rpy', 'path_start', 'k1', 'k2',
+                   'k3', 'gamma', 'k_max', 'lam',
                    'adaptation', 'repeatability', 'smooth_start', 'smooth_start_duration',
                    'max_joint_velocity', 'damping', 'singular_threshold', 'a_bound_ratio')
 PLANT_KEYS = ('a_true', 'q0', 'rate_hz')
-PHYSICS_KEYS = PLANT_KEYS + ('velocity_loop_hz', 'physics_timestep', 'joint_damping',
-                             'joint_armature', 'link_density', 'link_radius', 'gravity')
+PHYSICS_KEYS = PLANT_KEYS + ('robot', 'tool', 'velocity_loop_hz', 'physics_timestep',
+                             'joint_damping', 'joint_armature', 'link_density', 'link_radius',
+                             'gravity')
 #: plant executable -> node name
 PLANT_NODES = {'plant': 'kinematic_plant', 'physics_plant': 'physics_plant'}
 
 
-def render_run(out: Path, record, plant_params: Dict, path, log_dir: Path, label: str) -> str:
+def render_run(out: Path, record, plant_params: Dict, path, log_dir: Path, label: str,
+               scenario=None) -> str:
     """Draw the recorded run in MuJoCo as a PNG strip; return the line to print."""
     from adaptive_tracker.tools import render
 
@@ -255,7 +276,7 @@ def render_run(out: Path, record, plant_params: Dict, path, log_dir: Path, label
     t0 = stamps[0]
     points = [path.position(k * path.period / 400) for k in range(400)]
     scene = render.write_scene(
-        log_dir / 'render_scene.json', physics_of(plant_params).xml,
+        log_dir / 'render_scene.json', physics_of(plant_params, scenario).xml,
         [(t - t0) * 1e-9 for t in stamps], [record.joints[t] for t in stamps], points,
         [x for _, x in poses[::step]], Path(out).resolve(),
         title=f'Live run against the physics plant: {label}')
@@ -269,6 +290,39 @@ def render_run(out: Path, record, plant_params: Dict, path, log_dir: Path, label
     if proc.returncode != 0:
         return 'demo: render failed (the run itself is unaffected):\n' + '\n'.join(text[-8:])
     return f'demo: {text[-1]}'
+
+
+def with_physics_section(params_file: Path, log_dir: Path) -> Path:
+    """Return a parameter file with a ``physics_plant`` section.
+
+    ``params_file`` if it has one, else a copy in ``log_dir`` whose section is the kinematic
+    plant's (the same robot and truth; the physics parameters at their defaults).
+    """
+    import yaml
+
+    data = yaml.safe_load(params_file.read_text())
+    if 'physics_plant' in data or 'kinematic_plant' not in data:
+        return params_file
+    data['physics_plant'] = data['kinematic_plant']
+    copy = log_dir / params_file.name
+    copy.write_text(f'# {params_file} with a physics_plant section (demo --physics)\n'
+                    + yaml.safe_dump(data, sort_keys=False))
+    return copy
+
+
+def load_scenario(params_file: Path):
+    """Return the Scenario of a parameter file of issue 7's (a robot and its truth), or None.
+
+    A file whose plant section has ``true_offsets`` is one; the paper's files are not.
+    """
+    import yaml
+
+    data = yaml.safe_load(params_file.read_text())
+    plant = (data.get('kinematic_plant') or {}).get('ros__parameters') or {}
+    if 'true_offsets' not in plant:
+        return None
+    from adaptive_tracker.sim.scenario import Scenario
+    return Scenario.load(params_file)
 
 
 # ------------------------------------------------------------------------------ main
@@ -324,12 +378,13 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     offline column then runs the same physics. ``render``: a PNG strip of the run drawn
     in MuJoCo (:mod:`adaptive_tracker.tools.render`; the physics plant only).
     """
-    from adaptive_tracker.core.paths import make_path
-
     def say(text=''):
         print(text, file=out, flush=True)
 
     params_file = find_params_file(CONFIGS[path_name])
+    scenario = load_scenario(params_file)
+    if plant == 'physics_plant':
+        params_file = with_physics_section(params_file, log_dir)
     say(f'demo: {path_name}, {periods} periods; ROS_DOMAIN_ID={domain}, '
         f'RMW {os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp (default)")}')
     say(f'demo: parameters {params_file}')
@@ -337,6 +392,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     say(f'demo: node commands: {" ".join(node_command(plant))}, '
         f'{" ".join(node_command("controller"))}; output in {log_dir}')
     rec = Recorder.standalone(domain)
+    if scenario is not None:
+        rec.joint_names = scenario.robot.joint_names
     procs: List[NodeProcess] = []
     failures: List[str] = []
     recorder = recording = None
@@ -370,8 +427,11 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         ctrl = rec.get_parameters('/adaptive_tracker', CONTROLLER_KEYS)
         plant_params = rec.get_parameters(
             f'/{plant_node}', PHYSICS_KEYS if plant == 'physics_plant' else PLANT_KEYS)
-        path = make_path(ctrl['path'], center=ctrl['path_center'], size=ctrl['path_size'],
-                         omega=ctrl['path_omega'])
+        a_true, tol_after = plant_params['a_true'], TOL_AFTER
+        if scenario is not None:     # the truth and the robot's own home and nominal
+            a_true, tol_after = scenario.truth[1], TOL_AFTER_ROBOT
+            ctrl = dict(ctrl, q_ini=scenario.robot.q_ini, a_nominal=scenario.robot.nominal)
+        path = loop_path(ctrl)       # anchored at the first desired_pose if it starts there
         rec.timer = PathTimer(path)
         end = periods * path.period
         say(f'demo: both nodes up; tracking {periods} periods of T = {path.period:.4f} s '
@@ -392,24 +452,24 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
             say(f'demo: the path time did not reach {end:.3f} s within {deadline_s:g} s')
             return 1
         rec.spin_until(lambda: False, 0.2)   # the last messages of the final tick
-        live = live_metrics(rec.record, path, ctrl['q_ini'], plant_params['a_true'], periods,
-                            end=end)
+        path = loop_path(ctrl, rec.record.desired)
+        live = live_metrics(rec.record, path, ctrl['q_ini'], a_true, periods, end=end)
         say(f'demo: {periods} periods in {wall:.2f} s of wall time; {live["samples"]} '
             f'controller steps matched to plant samples')
         say('demo: offline simulator, same parameters ...')
-        offline = offline_metrics(ctrl, plant_params, periods)
+        offline = offline_metrics(ctrl, plant_params, periods, scenario)
         say()
         say(f'Live loop (two processes over DDS) vs offline simulator: {path_name}, '
             f'{periods} periods' + (', physics plant (MuJoCo)' if plant == 'physics_plant'
                                     else ''))
         table = format_comparison(live, offline)
         say(table)
-        figure = write_figure(log_dir / 'run.png', rec.record, ctrl, plant_params['a_true'],
-                              periods,
+        figure = write_figure(log_dir / 'run.png', rec.record, ctrl, a_true, periods,
                               f'Live run: {path_name}, {periods} periods', table)
         say(f'demo: figure {figure}')
         if render is not None:
-            say(render_run(render, rec.record, plant_params, path, log_dir, path_name))
+            say(render_run(render, rec.record, plant_params, path, log_dir, path_name,
+                           scenario))
         diag = next((v for k, v in rec.record.diagnostics.items()
                      if k.startswith('adaptive_tracker')), None)
         if diag is not None:
@@ -430,11 +490,11 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                     if plant == 'physics_plant' else ''))
         say()
         checks = [
-            (live['max_e_after'] < TOL_AFTER,
-             f'live max |e| after the first period < {TOL_AFTER * 1e3:g} mm'),
+            (live['max_e_after'] < tol_after,
+             f'live max |e| after the first period < {tol_after * 1e3:g} mm'),
             (abs(live['max_e'] - offline['max_e']) < TOL_PEAK,
              f'live and offline peak |e| agree within {TOL_PEAK * 1e3:g} mm'),
-            (live['a_err'] < TOL_A * math.dist(ctrl['a_nominal'], plant_params['a_true']),
+            (live['a_err'] < TOL_A * math.dist(ctrl['a_nominal'], a_true),
              f'live a_hat moved at least {1 - TOL_A:.0%} of the way from nominal to true'),
         ]
         # Stop: SIGINT to both process groups, controller first (its last command is zero).
