@@ -9,7 +9,9 @@ the controller's defaults (``config/paper_setup.yaml``: 500 Hz, smooth start) on
 2. a sweep of ``velocity_loop_hz`` with adaptation on and off: error after T, in the last
    period, whether the loop stayed stable (no physics failure, the last period's error not
    above the second's by more than 50 %);
-3. the bias the servo's lag leaves in a_hat, per parameter.
+3. the bias the servo's lag leaves in a_hat, per parameter;
+4. with ``--robots``: issue 7's scenario (Panda and UR5, circle and figure eight, 500 Hz)
+   on both plants, and the Panda circle's sweep.
 
 Every figure is from one deterministic simulation (no noise), so reruns give the same.
 """
@@ -94,13 +96,58 @@ def report(sweep: Sequence[float] = SWEEP_HZ, out=sys.stdout) -> None:
                 f'{c["a_err"]:9.5f}  [' + ', '.join(f'{b:+.4f}' for b in c['bias']) + ']')
 
 
+def robot_report(robots: Sequence[str] = ('panda', 'ur5'), sweep: Sequence[float] = SWEEP_HZ,
+                 out=sys.stdout) -> None:
+    """Print issue 7's scenario at 500 Hz on both plants, and the Panda's sweep."""
+    from adaptive_tracker.sim import scenario
+    from adaptive_tracker.sim.simulate import run_scenario
+
+    def say(text=''):
+        print(text, file=out, flush=True)
+
+    say("Issue 7's scenario, 500 Hz, 3 periods (its config files); errors in mm")
+    say(f'{"robot":6} {"path":13} {"plant":22} {"after T":>8} {"last T":>8} '
+        f'{"theta err m":>11}')
+    for robot in robots:
+        for p in ('circle', 'eight'):
+            sc = scenario.Scenario.load(scenario.config_file(robot, p))
+            for label, f in (('kinematic', None),
+                             (f'MuJoCo {DEFAULT_VELOCITY_LOOP_HZ:g} Hz',
+                              DEFAULT_VELOCITY_LOOP_HZ)):
+                row = run_scenario(sc, 500.0, True, 3, velocity_loop_hz=f)
+                say(f'{robot:6} {row["path"]:13} {label:22} {row["max_e_after_T_mm"]:8.3f} '
+                    f'{row["max_e_last_period_mm"]:8.3f} {row["theta_err_observable_m"]:11.5f}')
+    say()
+    say('velocity_loop_hz sweep, Panda circle, 500 Hz; errors in mm')
+    say(f'{"loop Hz":>7} {"adapt":>5} {"after T":>8} {"last T":>8} {"theta err m":>11}  '
+        'theta_hat - theta (observable, m)')
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    obs = scenario.observable(sc.robot)
+    for f in sweep:
+        for adapt in (True, False):
+            try:
+                row = run_scenario(sc, 500.0, adapt, 3, velocity_loop_hz=f)
+            except PhysicsError as err:
+                say(f'{f:7g} {"on" if adapt else "off":>5}  physics failure: {err}')
+                continue
+            bias = [row['theta_hat'][i] - row['theta_true'][i] for i in obs]
+            say(f'{f:7g} {"on" if adapt else "off":>5} {row["max_e_after_T_mm"]:8.3f} '
+                f'{row["max_e_last_period_mm"]:8.3f} {row["theta_err_observable_m"]:11.5f}  ['
+                + ', '.join(f'{b:+.4f}' for b in bias) + ']')
+
+
 def main(argv=None) -> int:
     """Command line: print the tables."""
     ap = argparse.ArgumentParser(prog='physics_report', description=__doc__.split('\n')[0])
     ap.add_argument('--sweep', type=float, nargs='+', default=list(SWEEP_HZ), metavar='HZ',
                     help='velocity loop bandwidths of the sweep')
+    ap.add_argument('--robots', action='store_true',
+                    help="also issue 7's scenario (Panda, UR5) and the Panda's sweep")
     args = ap.parse_args(argv)
     report(args.sweep)
+    if args.robots:
+        print()
+        robot_report(sweep=args.sweep)
     return 0
 
 
