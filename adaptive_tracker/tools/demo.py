@@ -27,6 +27,7 @@ equal stamps: measured independently of the controller's own ``tracking_error``.
 """
 
 import argparse
+import copy
 from dataclasses import dataclass
 import math
 import os
@@ -303,11 +304,12 @@ def with_physics_section(params_file: Path, log_dir: Path) -> Path:
     data = yaml.safe_load(params_file.read_text())
     if 'physics_plant' in data or 'kinematic_plant' not in data:
         return params_file
-    data['physics_plant'] = data['kinematic_plant']
-    copy = log_dir / params_file.name
-    copy.write_text(f'# {params_file} with a physics_plant section (demo --physics)\n'
-                    + yaml.safe_dump(data, sort_keys=False))
-    return copy
+    # a copy, not the same object: safe_dump would write a YAML alias, which rcl refuses
+    data['physics_plant'] = copy.deepcopy(data['kinematic_plant'])
+    out = log_dir / params_file.name
+    out.write_text(f'# {params_file} with a physics_plant section (demo --physics)\n'
+                   + yaml.safe_dump(data, sort_keys=False))
+    return out
 
 
 def load_scenario(params_file: Path):
@@ -430,6 +432,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         a_true, tol_after = plant_params['a_true'], TOL_AFTER
         if scenario is not None:     # the truth and the robot's own home and nominal
             a_true, tol_after = scenario.truth[1], TOL_AFTER_ROBOT
+            if plant == 'physics_plant':    # issue 8's criterion: under 1 mm on the physics
+                tol_after = TOL_AFTER
             ctrl = dict(ctrl, q_ini=scenario.robot.q_ini, a_nominal=scenario.robot.nominal)
         path = loop_path(ctrl)       # anchored at the first desired_pose if it starts there
         rec.timer = PathTimer(path)

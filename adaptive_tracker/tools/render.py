@@ -2,12 +2,13 @@
 
 ``demo --physics --render out.png`` (``bash scripts/run --physics --render out.png``) writes
 one after the live run: ``frames`` snapshots of the arm at evenly spaced times, the desired
-path as red dots and the tip's measured trace so far in blue. Rendering is headless
-(``MUJOCO_GL=egl``) and runs in a child process (``python -m adaptive_tracker.tools.render
-SCENE.json``), so a missing or broken GL stack never takes the demo down. It needs
-Debian's ``libegl1`` (the EGL loader; ``apt-get install libegl1``, as root); without it
-this prints that, instead of a traceback, and exits with code 3. A video would need an
-encoder the project does not pin (ffmpeg), so ``.mp4`` is refused with that reason.
+path as red dots and the tip's measured trace so far in blue (covering the red it tracked).
+Rendering is headless (``MUJOCO_GL=egl``) and runs in a child process (``python -m
+adaptive_tracker.tools.render SCENE.json``), so a missing or broken GL stack never takes
+the demo down. It needs Debian's ``libegl1`` (the EGL loader; ``apt-get install libegl1``,
+as root); without it this prints that, instead of a traceback, and exits with code 3. A
+video would need an encoder the project does not pin (ffmpeg), so ``.mp4`` is refused
+with that reason.
 """
 
 import ctypes.util
@@ -81,8 +82,9 @@ def render_strip(scene: dict) -> Path:
             mujoco.mj_forward(model, data)
             renderer.update_scene(data, camera=cam)
             sc = renderer.scene
-            for pts, rgba, size in ((path[::4], (0.9, 0.1, 0.1, 1.0), 0.004),
-                                    (tips[:k + 1][::4], (0.1, 0.3, 0.9, 1.0), 0.003)):
+            # the trace a little larger than the path's dots: where it covers them, tracked
+            for pts, rgba, size in ((path[::4], (0.9, 0.1, 0.1, 1.0), 0.003),
+                                    (tips[:k + 1][::4], (0.1, 0.4, 1.0, 1.0), 0.005)):
                 for p in pts:
                     if sc.ngeom >= sc.maxgeom:
                         break
