@@ -42,3 +42,24 @@ def test_without_egl_it_names_the_debian_package_instead_of_a_traceback(
     err = capsys.readouterr().err
     assert 'apt-get install libegl1' in err and 'Traceback' not in err
     assert not (tmp_path / 'strip.png').exists()
+
+
+def test_demo_physics_copies_the_plant_section_into_a_file_rcl_reads(tmp_path):
+    """Issue 7's files have no physics_plant section: the demo adds the kinematic plant's."""
+    import rclpy
+    import yaml
+
+    from adaptive_tracker.tools import demo
+
+    src = demo.find_params_file(demo.CONFIGS['panda'])
+    out = demo.with_physics_section(src, tmp_path)
+    assert out != src
+    data = yaml.safe_load(out.read_text())
+    assert data['physics_plant'] == data['kinematic_plant'] == \
+        yaml.safe_load(src.read_text())['kinematic_plant']
+    assert '&id' not in out.read_text()            # no YAML alias: rcl refuses them
+    context = rclpy.Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(out)], context=context)
+    rclpy.try_shutdown(context=context)
+    paper = demo.find_params_file(demo.CONFIGS['circle'])
+    assert demo.with_physics_section(paper, tmp_path) == paper     # it has its own
