@@ -133,3 +133,50 @@ def test_a_killed_controller_stops_the_simulated_arm(recorder, tmp_path):
         for p in procs:
             p.stop(signal.SIGINT, 10.0)
             p.kill()
+
+
+def test_a_physics_failure_stops_the_simulation_reports_error_and_publishes_zero_velocity(ctx):
+    """In-process: the integration made to diverge (2 pi f dt = 2.5) under a command."""
+    import rclpy
+    from std_msgs.msg import Float64MultiArray
+
+    from adaptive_tracker.nodes.physics_plant import PhysicsPlantNode
+    from adaptive_tracker.nodes.support import make_executor
+    from rosutil import spin_until
+
+    executor = make_executor(ctx)
+    plant = PhysicsPlantNode(context=ctx)
+    probe = rclpy.create_node('failure_probe', context=ctx)
+    for node in (plant, probe):
+        executor.add_node(node)
+    rec = observer.Recorder(probe, executor)
+    try:
+        pub = probe.create_publisher(Float64MultiArray, 'joint_velocity_commands', 10)
+        assert spin_until(executor, lambda: rec.record.joint_velocity is not None, 30.0)
+        plant.physics.omega = 2.5 / plant.physics.timestep      # unstable from now on
+        last = [0.0]
+
+        def send():
+            if time.monotonic() - last[0] > 0.005:
+                last[0] = time.monotonic()
+                pub.publish(Float64MultiArray(data=[1.0, -1.0, 1.0, -1.0]))
+            return plant.physics.failure is not None
+        assert spin_until(executor, send, 30.0)
+        n = len(rec.record.velocities)
+        assert spin_until(executor, lambda: send() and len(rec.record.velocities) > n + 50 and
+                          any('physics_failure' in v[2]
+                              for k, v in rec.record.diagnostics.items()
+                              if k.startswith('physics_plant')), 30.0)
+        level, message, values = next(v for k, v in rec.record.diagnostics.items()
+                                      if k.startswith('physics_plant'))
+        print(f'physics failure: {message}')
+        assert level == b'\x02' and 'physics failure, simulation stopped' in message
+        assert values['physics_failure'] == plant.physics.failure
+        assert all(qd == (0.0,) * 4 for _, qd in rec.record.velocities[n:])
+        assert _all_samples_finite(rec)
+        q = list(rec.record.joints.values())
+        assert q[-1] == q[-50]                                  # the arm is held
+    finally:
+        for node in (plant, probe):
+            executor.remove_node(node)
+            node.destroy_node()
