@@ -164,7 +164,7 @@ def test_the_law_tracks_the_physics_plant_offline_below_1mm_at_the_default_loop(
 
     c = physics_report.planar_case(DEFAULT_VELOCITY_LOOP_HZ, periods=2)
     k = physics_report.planar_case(None, periods=2)
-    assert c['stable'] is not None and c['max_e_after'] < 1e-3
+    assert c['stable'] and c['max_e_after'] < 1e-3
     # the servo's lag costs: a floor above the kinematic plant's, and a biased a_hat
     assert c['max_e_after'] > 3 * k['max_e_after'] and c['a_err'] > 3 * k['a_err']
 

@@ -29,8 +29,9 @@ like the rest of ``core/`` it never imports rclpy.
 * Physics failures stop it (:class:`PhysicsError`, ``failure``): a non-finite state, a
   MuJoCo warning (which would otherwise reset the state silently), a joint faster than
   ``EXPLODE_FACTOR`` times its velocity limit, or kinetic energy above what the velocity
-  limits allow. After a failure the state is frozen at the last good sample, with zero
-  velocity, and nothing steps again.
+  limits allow. The state is checked at the end of every ``advance`` (and every
+  ``CHECK_EVERY`` steps within a long one), before anyone can read it; after a failure it
+  is frozen at the last state that passed, with zero velocity, and nothing steps again.
 
 The default bandwidth, ``DEFAULT_VELOCITY_LOOP_HZ`` = 100 Hz: servo drives tune the velocity
 loop inside the position loop to 50-200 Hz (the position loop at 10-30 Hz), and what a
