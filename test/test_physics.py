@@ -178,3 +178,16 @@ def test_simulate_cli_runs_the_mujoco_plant(capsys):
     assert 'MuJoCo plant, velocity loop 50 Hz' in out and 'circle adapt=on repeat=on' in out
     with pytest.raises(SystemExit):
         simulate.main(['--velocity-loop-hz', '50'])     # needs --plant mujoco
+
+
+def test_simulate_robot_json_runs_the_mujoco_plant(capsys):
+    import json
+
+    from adaptive_tracker.sim import simulate
+
+    assert simulate.main(['--robot', 'panda', '--path', 'circle', '--rate', '250',
+                          '--periods', '2', '--plant', 'mujoco', '--json']) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    on = next(r for r in rows if r['adaptation'])
+    assert on['plant'] == 'mujoco' and on['velocity_loop_hz'] == DEFAULT_VELOCITY_LOOP_HZ
+    assert on['max_e_after_T_mm'] < 1.0
