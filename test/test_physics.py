@@ -144,7 +144,8 @@ def test_an_unstable_integration_stops_with_the_reason_and_a_finite_sample():
         plant.advance([0.0] * 4, 0.01)        # stopped for good
 
 
-def test_a_mujoco_warning_stops_the_simulation():
+def test_a_mujoco_warning_stops_the_simulation(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)         # MuJoCo logs its warnings to ./MUJOCO_LOG.TXT
     plant = PhysicsArm(PlanarArm(4), params.PAPER_A_TRUE, params.PAPER_Q_INI)
     plant.data.qvel[0] = 1e11           # MuJoCo's own bad-velocity threshold is 1e10
     with pytest.raises(PhysicsError, match='BADQVEL|non-finite|exploding'):
