@@ -28,6 +28,8 @@
        for them yet, so these follow its `-pip` naming and need a local rosdep entry. -->
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <!-- the physics plant (core/physics.py): MuJoCo from pip, same naming -->
+  <exec_depend>python3-mujoco-pip</exec_depend>
   <!-- URDF robot descriptions (core/urdf.py): yourdfpy from pip (no rosdistro key yet),
        lxml for the strict well-formedness check before it -->
   <exec_depend>python3-yourdfpy-pip</exec_depend>

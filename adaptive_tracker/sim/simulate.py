@@ -62,7 +62,7 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         arm_command_timeout: Optional[float] = None,
         plant_model: Optional[ArmModel] = None,
         law_options: Optional[Dict] = None, servo_hz: float = 0.0,
-        law_class=AdaptiveLaw) -> Trace:
+        law_class=AdaptiveLaw, physics=None) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -82,6 +82,10 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     of that bandwidth between command and arm (q_ddot = 2 pi f (u - q_dot), stepped exactly by
     :func:`~adaptive_tracker.core.plant.servo_step`); the law then measures the arm's own
     q_dot. 0: the kinematic plant q_dot = u.  ``law_class``: AdaptiveLaw or a subclass.
+    ``physics``: a plant object in place of the kinematic one
+    (:class:`~adaptive_tracker.core.physics.PhysicsArm`, or anything with ``q``, ``qdot``,
+    ``x`` and ``advance(u, dt)``), whose measured velocity the law is given; ``a_true`` is
+    then only the reference of the metrics.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
@@ -103,7 +107,10 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     end = periods * path.period
     meas = None
     while True:
-        x = plant.fk(q, a_true)
+        if physics is not None:
+            q, applied, x = list(physics.q), list(physics.qdot), physics.x
+        else:
+            x = plant.fk(q, a_true)
         delayed.append((t, list(q), list(applied), x))
         while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
             delayed.pop(0)
@@ -142,7 +149,11 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         if stall and t < stall[0] <= t + dt:
             dt += stall[1]
         lapse = plant_timeout is not None and dt > plant_timeout
-        if servo_t > 0.0:
+        if physics is not None:
+            physics.advance(u, plant_timeout if lapse else dt)
+            if lapse:
+                physics.advance([0.0] * model.n, dt - plant_timeout)
+        elif servo_t > 0.0:
             q, applied = servo_step(q, applied, u, plant_timeout if lapse else dt, servo_t)
             if lapse:
                 q, applied = servo_step(q, applied, [0.0] * model.n, dt - plant_timeout,
@@ -411,6 +422,28 @@ def servo_sweep(rate_hz: float = 500.0, progress: Optional[Progress] = None) -> 
     return '\n'.join(lines)
 
 
+def make_plant(args, model: Optional[ArmModel] = None,
+               a_true: Sequence[float] = params.PAPER_A_TRUE,
+               q_ini: Sequence[float] = params.PAPER_Q_INI):
+    """Return the plant ``--plant`` asks for: None (kinematic) or a new PhysicsArm."""
+    if args.plant != 'mujoco':
+        return None
+    from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ, PhysicsArm
+
+    f = args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ
+    return PhysicsArm(model or PlanarArm(len(a_true)), a_true, q_ini, velocity_loop_hz=f)
+
+
+def plant_label(args) -> str:
+    """Describe the plant of ``args`` for the table's title."""
+    if args.plant != 'mujoco':
+        return 'kinematic plant'
+    from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ
+
+    return (f'MuJoCo plant, velocity loop '
+            f'{args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ:g} Hz')
+
+
 def main(argv=None) -> int:
     """Command line: the table of the paper's cases, optionally the figures; or a scenario."""
     ap = argparse.ArgumentParser(prog='simulate', description=__doc__.split('\n')[0])
@@ -441,7 +474,18 @@ def main(argv=None) -> int:
     ap.add_argument('--servo-sweep', action='store_true',
                     help='print the table of error against servo bandwidth instead (--rate, '
                     'default here 500 Hz)')
+    ap.add_argument('--plant', choices=('kinematic', 'mujoco'), default='kinematic',
+                    help="kinematic: q_dot = u (the law's assumption); mujoco: the physics "
+                    'plant, inertia and a joint velocity servo (core/physics.py)')
+    ap.add_argument('--velocity-loop-hz', type=float, default=None, metavar='F',
+                    help="bandwidth of the mujoco plant's joint velocity loop (default "
+                    'core.physics.DEFAULT_VELOCITY_LOOP_HZ)')
     args = ap.parse_args(argv)
+    if args.velocity_loop_hz is not None and args.plant != 'mujoco':
+        ap.error('--velocity-loop-hz needs --plant mujoco')
+    if args.plant == 'mujoco' and (args.servo_hz or args.servo_sweep):
+        ap.error('--servo-hz and --servo-sweep model the servo without MuJoCo; with --plant '
+                 'mujoco use --velocity-loop-hz')
     try:
         servo_t = servo_time_constant(args.servo_hz)
     except ValueError as err:
@@ -480,7 +524,8 @@ def main(argv=None) -> int:
             m = run_case(p, adapt=a, repeat=r, rate_hz=args.rate, periods=args.periods,
                          smooth_start=args.smooth_start, servo_hz=args.servo_hz,
                          config=LawConfig.paper(actuator_time_constant=servo_t
-                                                if args.known_lag else 0.0))
+                                                if args.known_lag else 0.0),
+                         physics=make_plant(args))
             rows.append((f'{p} adapt={"on" if a else "off"} repeat={"on" if r else "off"}', m))
     except LawError as err:
         print(f'simulate: {err}', file=sys.stderr)
@@ -488,7 +533,7 @@ def main(argv=None) -> int:
     servo = '' if not args.servo_hz else f', servo {args.servo_hz:g} Hz (lag ' + (
         'known)' if args.known_lag else 'unknown)')
     print(f'Offline simulation, {args.rate:g} Hz, {args.periods} periods, smooth start '
-          f'{"on" if args.smooth_start else "off"}{servo}')
+          f'{"on" if args.smooth_start else "off"}, {plant_label(args)}{servo}')
     print(format_table(rows))
     if args.plot:
         runs = {k: run(p, adapt=a, repeat=r, rate_hz=args.rate)
@@ -500,9 +545,10 @@ def main(argv=None) -> int:
 
 # ------------------------------------------------------- issue 7's scenario (sim/scenario.py)
 def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
-                   periods: int = 3):
+                   periods: int = 3, physics=None):
     """Run one case; return (Trace, simulate.metrics of it): the live demo's offline column.
 
+    ``physics``: a plant object (:func:`scenario_physics`) in place of the kinematic plant.
     Raises ScenarioError, before anything runs, if the path needs too much joint speed.
     """
     why = sc.check_speeds(rate_hz)
@@ -515,21 +561,34 @@ def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = Tru
              a_nominal=r.nominal, q_ini=r.q_ini, config=sc.config(adaptation),
              adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
              smooth_start=sc.controller['smooth_start'], periods=periods,
-             law_options=sc.law_options())
+             law_options=sc.law_options(), physics=physics)
     return tr, metrics(tr, path.period, r.q_ini, theta)
 
 
+def scenario_physics(sc: scenario.Scenario, velocity_loop_hz: float):
+    """Return the scenario's truth in MuJoCo (the ``physics_plant`` node's arm)."""
+    from adaptive_tracker.core.physics import physics_arm_of
+
+    arm, theta = sc.truth
+    return physics_arm_of(sc.robot, arm, theta, sc.robot.q_ini,
+                          velocity_loop_hz=velocity_loop_hz)
+
+
 def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
-                 periods: int = 3) -> Dict[str, object]:
+                 periods: int = 3,
+                 velocity_loop_hz: Optional[float] = None) -> Dict[str, object]:
     """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
 
     ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
     the last period; ``peak_e_mm``: the whole run; ``q_return_rad``: |q(NT) - q_ini| at the
     end (N = periods); ``theta_err_observable_m``: the Euclidean norm of theta_hat - theta
     over the observable parameters at the end (``theta_err_max_m`` their largest entry).
-    Raises ScenarioError, before anything runs, if the path needs too much joint speed.
+    ``velocity_loop_hz``: run the MuJoCo plant with that velocity loop (``plant`` and
+    ``velocity_loop_hz`` in the record). Raises ScenarioError, before anything runs, if
+    the path needs too much joint speed.
     """
-    tr, m = scenario_trace(sc, rate_hz, adaptation, periods)
+    physics = None if velocity_loop_hz is None else scenario_physics(sc, velocity_loop_hz)
+    tr, m = scenario_trace(sc, rate_hz, adaptation, periods, physics=physics)
     r = sc.robot
     theta = sc.truth[1]
     path = sc.path()
@@ -542,6 +601,8 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
     peak_speed = [max(abs(u[j]) for u in tr.u) for j in range(r.n)]
     return {
         'robot': r.name, 'path': path.name, 'rate_hz': rate_hz, 'adaptation': adaptation,
+        'plant': 'kinematic' if physics is None else 'mujoco',
+        'velocity_loop_hz': velocity_loop_hz,
         'periods': periods, 'period_s': T,
         'max_e_after_T_mm': m['max_e_after'] * 1e3,
         'max_e_last_period_mm': max(last) * 1e3,
@@ -561,8 +622,12 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
 
 
 def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[float],
-                  adaptations=(True, False), periods: int = 3, files=None) -> List[Dict]:
-    """Run every (robot, path, rate, adaptation) case; ``files`` overrides the config files."""
+                  adaptations=(True, False), periods: int = 3, files=None,
+                  velocity_loop_hz: Optional[float] = None) -> List[Dict]:
+    """Run every (robot, path, rate, adaptation) case; ``files`` overrides the config files.
+
+    ``velocity_loop_hz``: on the MuJoCo plant with that velocity loop (None: kinematic).
+    """
     rows = []
     for robot in robots:
         for p in paths:
@@ -570,7 +635,7 @@ def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[f
                                      scenario.config_file(robot, p))
             for rate in rates:
                 for adapt in adaptations:
-                    rows.append(run_scenario(sc, rate, adapt, periods))
+                    rows.append(run_scenario(sc, rate, adapt, periods, velocity_loop_hz))
     return rows
 
 
@@ -615,6 +680,10 @@ def _scenario_main(ap, args) -> int:
     if args.path == 'cardioid' or args.plot or args.report or args.smooth_start:
         ap.error('--robot runs the scenario (circle or eight, smooth start on by its file); '
                  "--plot, --report, --smooth-start and the cardioid are the paper's")
+    loop_hz = None
+    if args.plant == 'mujoco':
+        from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ
+        loop_hz = args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ
     robots = scenario.ROBOTS if args.robot == 'all' else (args.robot,)
     paths = ('circle', 'eight') if args.path == 'both' else (args.path,)
     rates = scenario.RATES if args.rate is None else (args.rate,)
@@ -622,7 +691,8 @@ def _scenario_main(ap, args) -> int:
         rows = []
         for robot in robots:
             for p in paths:
-                for row in scenario_rows((robot,), (p,), rates, periods=args.periods):
+                for row in scenario_rows((robot,), (p,), rates, periods=args.periods,
+                                         velocity_loop_hz=loop_hz):
                     if args.json:
                         print(json.dumps(row), flush=True)
                     rows.append(row)
@@ -643,7 +713,7 @@ def _scenario_main(ap, args) -> int:
                           f'({st["steps"]} steps)')
     if not args.json:
         print(f"Issue 7's scenario offline: {args.periods} periods, smooth start on, paper "
-              'gains, the truth of each config file')
+              f'gains, the truth of each config file; {plant_label(args)}')
         print(scenario.format_scenario_table(rows))
         for robot in robots:
             for p in paths:

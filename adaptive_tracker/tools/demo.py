@@ -27,6 +27,7 @@ equal stamps: measured independently of the controller's own ``tracking_error``.
 """
 
 import argparse
+import copy
 from dataclasses import dataclass
 import math
 import os
@@ -88,8 +89,8 @@ def node_command(executable: str) -> List[str]:
             return [str(exe)]
     except (ImportError, LookupError, ValueError):
         pass
-    module = {'plant': 'nodes.kinematic_plant', 'controller': 'nodes.controller',
-              'recorder': 'tools.recorder'}[executable]
+    module = {'plant': 'nodes.kinematic_plant', 'physics_plant': 'nodes.physics_plant',
+              'controller': 'nodes.controller', 'recorder': 'tools.recorder'}[executable]
     return [sys.executable, '-m', f'{PKG}.{module}']
 
 
@@ -209,19 +210,44 @@ def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: 
 
     ``scenario`` (a :class:`adaptive_tracker.sim.scenario.Scenario`, read from the same
     parameter file the nodes run on): issue 7's spatial case, at the controller's rate.
+    A ``plant`` with ``velocity_loop_hz`` is the physics plant's: the simulator then runs
+    the same MuJoCo arm (``simulate --plant mujoco``).
     """
     from adaptive_tracker.core.law import LawConfig
     from adaptive_tracker.sim.simulate import run_case
 
+    physics = physics_of(plant, scenario) if 'velocity_loop_hz' in plant else None
     if scenario is not None:
         from adaptive_tracker.sim.simulate import scenario_trace
-        return scenario_trace(scenario, ctrl['rate_hz'], periods=periods)[1]
+        return scenario_trace(scenario, ctrl['rate_hz'], periods=periods, physics=physics)[1]
     cfg = LawConfig.from_params(ctrl)
     path = loop_path(ctrl)
     return run_case(ctrl['path'], path=path, config=cfg, adapt=cfg.adaptation,
                     repeat=cfg.repeatability, smooth_start=cfg.smooth_start,
                     rate_hz=ctrl['rate_hz'], periods=periods, a_true=plant['a_true'],
-                    a_nominal=ctrl['a_nominal'], q_ini=ctrl['q_ini'])
+                    a_nominal=ctrl['a_nominal'], q_ini=ctrl['q_ini'], physics=physics)
+
+
+def physics_of(plant: Dict[str, object], scenario=None):
+    """Return the PhysicsArm a physics_plant node with parameters ``plant`` simulates.
+
+    The truth is the scenario's (issue 7's files) or, for the paper's, ``a_true`` on the
+    plant's robot; limits and masses are the robot description's, as the node takes them.
+    """
+    from adaptive_tracker.core.physics import physics_arm_of
+    from adaptive_tracker.core.robots import load_robot
+
+    if scenario is not None:
+        robot = scenario.robot
+        arm, theta = scenario.truth
+    else:
+        robot = load_robot(plant['robot'])
+        arm, theta = robot.true_arm(plant['a_true'], plant['tool'])
+    return physics_arm_of(robot, arm, theta, plant['q0'],
+                          velocity_loop_hz=plant['velocity_loop_hz'],
+                          timestep=plant['physics_timestep'], damping=plant['joint_damping'],
+                          armature=plant['joint_armature'], density=plant['link_density'],
+                          radius=plant['link_radius'], gravity=plant['gravity'])
 
 
 CONTROLLER_KEYS = ('rate_hz', 'joint_names', 'a_nominal', 'q_ini', 'path', 'path_center',
@@ -230,6 +256,60 @@ CONTROLLER_KEYS = ('rate_hz', 'joint_names', 'a_nominal', 'q_ini', 'path', 'path
                    'adaptation', 'repeatability', 'smooth_start', 'smooth_start_duration',
                    'max_joint_velocity', 'damping', 'singular_threshold', 'a_bound_ratio')
 PLANT_KEYS = ('a_true', 'q0', 'rate_hz')
+PHYSICS_KEYS = PLANT_KEYS + ('robot', 'tool', 'velocity_loop_hz', 'physics_timestep',
+                             'joint_damping', 'joint_armature', 'link_density', 'link_radius',
+                             'gravity')
+#: plant executable -> node name
+PLANT_NODES = {'plant': 'kinematic_plant', 'physics_plant': 'physics_plant'}
+
+
+def render_run(out: Path, record, plant_params: Dict, path, log_dir: Path, label: str,
+               scenario=None) -> str:
+    """Draw the recorded run in MuJoCo as a PNG strip; return the line to print."""
+    from adaptive_tracker.tools import render
+
+    stamps = sorted(record.joints)
+    if not stamps:
+        return 'demo: render: no joint states recorded'
+    step = max(1, len(stamps) // 2000)
+    stamps = stamps[::step]
+    poses = sorted(record.pose.items())
+    t0 = stamps[0]
+    points = [path.position(k * path.period / 400) for k in range(400)]
+    scene = render.write_scene(
+        log_dir / 'render_scene.json', physics_of(plant_params, scenario).xml,
+        [(t - t0) * 1e-9 for t in stamps], [record.joints[t] for t in stamps], points,
+        [x for _, x in poses[::step]], Path(out).resolve(),
+        title=f'Live run against the physics plant: {label}')
+    try:
+        proc = render.render_in_child(scene)
+    except subprocess.TimeoutExpired:
+        return 'demo: render: the renderer did not finish within its time; skipped'
+    text = (proc.stdout + proc.stderr).strip().splitlines()
+    if proc.returncode == render.NO_EGL:
+        return f'demo: {text[-1] if text else "render: no EGL"}'
+    if proc.returncode != 0:
+        return 'demo: render failed (the run itself is unaffected):\n' + '\n'.join(text[-8:])
+    return f'demo: {text[-1]}'
+
+
+def with_physics_section(params_file: Path, log_dir: Path) -> Path:
+    """Return a parameter file with a ``physics_plant`` section.
+
+    ``params_file`` if it has one, else a copy in ``log_dir`` whose section is the kinematic
+    plant's (the same robot and truth; the physics parameters at their defaults).
+    """
+    import yaml
+
+    data = yaml.safe_load(params_file.read_text())
+    if 'physics_plant' in data or 'kinematic_plant' not in data:
+        return params_file
+    # a copy, not the same object: safe_dump would write a YAML alias, which rcl refuses
+    data['physics_plant'] = copy.deepcopy(data['kinematic_plant'])
+    out = log_dir / params_file.name
+    out.write_text(f'# {params_file} with a physics_plant section (demo --physics)\n'
+                   + yaml.safe_dump(data, sort_keys=False))
+    return out
 
 
 def load_scenario(params_file: Path):
@@ -254,7 +334,7 @@ class LoopError(RuntimeError):
 
 def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
                procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0,
-               plant_args: Sequence[str] = (), namespace: str = '',
+               plant_args: Sequence[str] = (), namespace: str = '', plant: str = 'plant',
                controller_args: Sequence[str] = ()):
     """Start controller (disabled) and plant; return once ``rec`` receives all their topics.
 
@@ -265,14 +345,16 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
     plant's command line (e.g. ``-p exclusive_commands:=false``). ``namespace`` (e.g.
     ``/freeze_123``) runs both nodes in it, with a copy of ``params_file`` keyed by their
     full names in ``log_dir``: another loop that shares the ROS domain cannot cross-talk
-    (``rec`` must be in the namespace too). ``controller_args`` go to the controller's
-    (e.g. ``--params-file tuned.yaml``). Raises LoopError.
+    (``rec`` must be in the namespace too). ``plant``: the plant executable, ``plant``
+    (kinematic) or ``physics_plant`` (MuJoCo). ``controller_args`` go to the controller's
+    command line (e.g. ``--params-file tuned.yaml``). Raises LoopError.
     """
+    plant_node = PLANT_NODES[plant]
     extra: Sequence[str] = ()
     if namespace:
         extra = ('-r', f'__ns:={namespace}')
         text = params_file.read_text()
-        for node in ('adaptive_tracker', 'kinematic_plant'):
+        for node in ('adaptive_tracker', *PLANT_NODES.values()):
             text = text.replace(f'\n{node}:', f'\n{namespace}/{node}:')
         params_file = log_dir / params_file.name
         params_file.write_text(text)
@@ -280,11 +362,11 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
                             (*extra, *controller_args)))
     if not rec.call_enable(False, timeout_s, node_name=f'{namespace}/adaptive_tracker'):
         raise LoopError(f'the controller did not offer ~/enable within {timeout_s:g} s')
-    procs.append(start_node('plant', params_file, domain, log_dir, (*extra, *plant_args)))
+    procs.append(start_node(plant, params_file, domain, log_dir, (*extra, *plant_args)))
     r = rec.record
     if not rec.spin_until(lambda: r.pose and r.joints and r.command is not None, timeout_s):
         raise LoopError(f'no data from the plant and controller within {timeout_s:g} s')
-    names = [f'{namespace}/kinematic_plant', f'{namespace}/adaptive_tracker']
+    names = [f'{namespace}/{plant_node}', f'{namespace}/adaptive_tracker']
     seen = rec.wait_for_nodes(names, timeout_s)
     if exclusive and any(seen.count(n) != 1 for n in names):
         raise LoopError(f'expected one plant and one controller in domain {domain}, saw {seen}')
@@ -292,6 +374,7 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
 
 def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_s: float,
              out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None,
+             plant: str = 'plant', render: Optional[Path] = None,
              overlay: Optional[Path] = None) -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
@@ -300,16 +383,22 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     written by ``python -m adaptive_tracker.sim.tune``); the offline column uses the
     parameters read back from the running controller, so it runs the same gains.
     ``exclusive``: refuse a domain that other nodes use (tests share their session's).
+    ``plant``: ``plant`` (kinematic) or ``physics_plant`` (MuJoCo, ``--physics``); the
+    offline column then runs the same physics. ``render``: a PNG strip of the run drawn
+    in MuJoCo (:mod:`adaptive_tracker.tools.render`; the physics plant only).
     """
     def say(text=''):
         print(text, file=out, flush=True)
 
     params_file = find_params_file(CONFIGS[path_name])
     scenario = load_scenario(params_file)
+    if plant == 'physics_plant':
+        params_file = with_physics_section(params_file, log_dir)
     say(f'demo: {path_name}, {periods} periods; ROS_DOMAIN_ID={domain}, '
         f'RMW {os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp (default)")}')
     say(f'demo: parameters {params_file}' + (f', controller overlay {overlay}' if overlay else ''))
-    say(f'demo: node commands: {" ".join(node_command("plant"))}, '
+    plant_node = PLANT_NODES[plant]
+    say(f'demo: node commands: {" ".join(node_command(plant))}, '
         f'{" ".join(node_command("controller"))}; output in {log_dir}')
     rec = Recorder.standalone(domain)
     if scenario is not None:
@@ -338,6 +427,7 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 return 1
         try:
             start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive,
+                       plant=plant,
                        controller_args=('--params-file', str(overlay)) if overlay else ())
         except LoopError as err:
             for p in procs:
@@ -345,16 +435,21 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
             say(f'demo: {err}')
             return 1
         ctrl = rec.get_parameters('/adaptive_tracker', CONTROLLER_KEYS)
-        plant = rec.get_parameters('/kinematic_plant', PLANT_KEYS)
-        a_true, tol_after = plant['a_true'], TOL_AFTER
+        plant_params = rec.get_parameters(
+            f'/{plant_node}', PHYSICS_KEYS if plant == 'physics_plant' else PLANT_KEYS)
+        a_true, tol_after = plant_params['a_true'], TOL_AFTER
         if scenario is not None:     # the truth and the robot's own home and nominal
             a_true, tol_after = scenario.truth[1], TOL_AFTER_ROBOT
+            if plant == 'physics_plant':    # issue 8's criterion: under 1 mm on the physics
+                tol_after = TOL_AFTER
             ctrl = dict(ctrl, q_ini=scenario.robot.q_ini, a_nominal=scenario.robot.nominal)
         path = loop_path(ctrl)       # anchored at the first desired_pose if it starts there
         rec.timer = PathTimer(path)
         end = periods * path.period
         say(f'demo: both nodes up; tracking {periods} periods of T = {path.period:.4f} s '
-            f'(controller {ctrl["rate_hz"]:g} Hz, plant {plant["rate_hz"]:g} Hz)')
+            f'(controller {ctrl["rate_hz"]:g} Hz, plant {plant_params["rate_hz"]:g} Hz'
+            + (f', MuJoCo, velocity loop {plant_params["velocity_loop_hz"]:g} Hz)'
+               if plant == 'physics_plant' else ')'))
         t0 = time.monotonic()
         if not rec.call_enable(True, 30.0):
             say('demo: the controller did not answer ~/enable')
@@ -374,15 +469,19 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         say(f'demo: {periods} periods in {wall:.2f} s of wall time; {live["samples"]} '
             f'controller steps matched to plant samples')
         say('demo: offline simulator, same parameters ...')
-        offline = offline_metrics(ctrl, plant, periods, scenario)
+        offline = offline_metrics(ctrl, plant_params, periods, scenario)
         say()
         say(f'Live loop (two processes over DDS) vs offline simulator: {path_name}, '
-            f'{periods} periods')
+            f'{periods} periods' + (', physics plant (MuJoCo)' if plant == 'physics_plant'
+                                    else ''))
         table = format_comparison(live, offline)
         say(table)
         figure = write_figure(log_dir / 'run.png', rec.record, ctrl, a_true, periods,
                               f'Live run: {path_name}, {periods} periods', table)
         say(f'demo: figure {figure}')
+        if render is not None:
+            say(render_run(render, rec.record, plant_params, path, log_dir, path_name,
+                           scenario))
         diag = next((v for k, v in rec.record.diagnostics.items()
                      if k.startswith('adaptive_tracker')), None)
         if diag is not None:
@@ -392,11 +491,15 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 f'saturated {d.get("saturated_commands")}, stale events {d.get("stale_events")}, '
                 f'max tick gap {d.get("max_tick_gap_ms")} ms')
         pdiag = next((v for k, v in rec.record.diagnostics.items()
-                      if k.startswith('kinematic_plant')), None)
+                      if k.startswith(plant_node)), None)
         if pdiag is not None:
             say(f'plant diagnostics: {pdiag[1]}; commands received '
                 f'{pdiag[2].get("commands_received")}, expired (arm stopped) '
-                f'{pdiag[2].get("commands_expired")}')
+                f'{pdiag[2].get("commands_expired")}' + (
+                    f'; real-time factor {pdiag[2].get("real_time_factor")}, steps behind '
+                    f'{pdiag[2].get("steps_behind")}, torque-saturated steps '
+                    f'{pdiag[2].get("torque_saturated_steps")}'
+                    if plant == 'physics_plant' else ''))
         say()
         checks = [
             (live['max_e_after'] < tol_after,
@@ -452,17 +555,31 @@ def main(argv=None) -> int:
     ap.add_argument('--params', type=Path, metavar='FILE',
                     help='parameter file loaded by the controller after the config, e.g. '
                          'runs/tune/tuned.yaml from python -m adaptive_tracker.sim.tune')
+    ap.add_argument('--physics', action='store_true',
+                    help='the physics plant (physics_plant: MuJoCo, inertia, gravity, a joint '
+                    'velocity servo) in place of the kinematic one')
+    ap.add_argument('--render', type=Path, metavar='FILE.png',
+                    help='with --physics: draw the run in MuJoCo as a PNG strip of frames '
+                    '(headless, needs Debian libegl1)')
     args = ap.parse_args(argv)
     if args.periods < 1:
         ap.error('--periods must be >= 1')
     if args.params is not None and not args.params.is_file():
         ap.error(f'--params {args.params}: no such file')
+    if args.render is not None:
+        if not args.physics:
+            ap.error('--render needs --physics')
+        if args.render.suffix.lower() != '.png':
+            ap.error('--render writes a PNG strip (FILE.png): a video would need an encoder '
+                     '(ffmpeg) the project does not pin')
     domain = pick_domain() if args.domain is None else args.domain
     out = args.out or Path('runs') / f'{args.path}-{time.strftime("%Y%m%d-%H%M%S")}'
     out.mkdir(parents=True, exist_ok=True)
     try:
         return run_demo(args.path, args.periods, domain, out, args.deadline,
                         record_dir=args.record,
+                        plant='physics_plant' if args.physics else 'plant',
+                        render=args.render,
                         overlay=args.params.resolve() if args.params else None)
     except KeyboardInterrupt:
         print('demo: interrupted; nodes stopped', file=sys.stderr)
