@@ -20,6 +20,7 @@ from adaptive_tracker.sim.batch import paper_arm
 from adaptive_tracker.sim.reference import planar_jacobian, ReferenceLaw
 
 TOL = 1e-12
+HYPOTHESIS_TOL = 1e-9
 SIZES = (4, 7, 20)
 ARMS = [('planar', n) for n in SIZES] + [('panda', 7)]
 ARM_IDS = [f'{kind}{n}' for kind, n in ARMS]
@@ -44,11 +45,11 @@ class Stats:
         self.worst = 0.0
 
 
-def compare(a, b, stats, scale=1.0):
+def compare(a, b, stats, scale=1.0, tol=TOL):
     """Assert that two StepResults agree; accumulate what happened."""
     for name in ('qdot_cmd', 'a_hat', 'e', 'dx_hat', 'x_d'):
         x, y = np.array(getattr(a, name)), np.array(getattr(b, name))
-        np.testing.assert_allclose(x, y, rtol=TOL, atol=TOL * scale, err_msg=name)
+        np.testing.assert_allclose(x, y, rtol=tol, atol=tol * scale, err_msg=name)
         stats.worst = max(stats.worst, float(np.abs(x - y).max()))
     assert a.saturated == b.saturated
     assert a.status is b.status
@@ -86,7 +87,7 @@ def make_pair(n, scenario='paper', rng=None, path='circle', rate=1000.0, kind='p
     return AdaptiveLaw(*args), ReferenceLaw(*args), a_true
 
 
-def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False):
+def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False, tol=TOL):
     """Drive both laws with the plant of the fast one's commands; compare every step.
 
     The period jitters by +-20 %; with ``gaps``, one tick is 3 periods late (an inexact
@@ -111,7 +112,7 @@ def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False):
         else:
             a = fast.step(t, list(q), list(u), list(x))
             b = ref.step(t, q, u, x)
-        compare(a, b, stats, scale=max(1.0, float(np.abs(b.qdot_cmd).max())))
+        compare(a, b, stats, scale=max(1.0, float(np.abs(b.qdot_cmd).max())), tol=tol)
         stats.primes += ref.clock.t0 == t          # the reference restarts its ramp here
         lo, hi = ref.a_lo, ref.a_hi
         stats.projected += bool(np.any(np.isclose(a.a_hat, lo, rtol=0, atol=1e-15)
@@ -176,7 +177,11 @@ def test_fast_law_equals_reference_for_random_states(kind, n):
 def test_fast_law_equals_reference_hypothesis(seed, arm, scenario, path, rate, delay):
     rng = np.random.default_rng(seed)
     fast, ref, a_true = make_pair(arm[1], scenario, rng, path=path, rate=rate, kind=arm[0])
-    stats = closed_loop(fast, ref, a_true, rng, steps=60, delay=delay)
+    # Random draws reach ill-conditioned poses (damped pseudo-inverse, 3x-late ticks) where
+    # rounding differences between the compiled and the numpy arithmetic grow to 1e-10 over
+    # 60 closed-loop steps (seeds 704, 3338, 54856 gave 6e-12 to 7e-11); a wrong term is
+    # orders of magnitude larger.
+    stats = closed_loop(fast, ref, a_true, rng, steps=60, delay=delay, tol=HYPOTHESIS_TOL)
     assert stats.steps == 60 and stats.primes == 2
 
 

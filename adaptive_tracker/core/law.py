@@ -604,7 +604,7 @@ class AdaptiveLaw:
                                 ('idle_joints', idle_joints, model.n)):
             if not all(isinstance(i, int) and 0 <= i < size for i in idx):
                 raise LawError(f'{name} must be indices in [0, {size}), got {list(idx)}')
-        self._held, self._idle = tuple(held_params), tuple(idle_joints)
+        self._held_params, self._idle = tuple(held_params), tuple(idle_joints)
         self.model, self.path = model, path
         # path_start 'current': each fresh start (first step, reset) anchors the path at the
         # arm's position (Path.anchor); a resume after hold() keeps the anchored path.
@@ -648,7 +648,7 @@ class AdaptiveLaw:
         b = c.a_bound_ratio
         self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
         self._box[1] = [a * (1.0 + b) + x for a, x in zip(self.a_nominal, self.a_upper_extra)]
-        for p in self._held:             # a zero-width box: the projection holds them
+        for p in self._held_params:             # a zero-width box: the projection holds them
             self._box[:, p] = self.a_nominal[p]
         self.config = config
         self._set_servo(c.actuator_time_constant or (
