@@ -180,3 +180,5 @@ def test_a_physics_failure_stops_the_simulation_reports_error_and_publishes_zero
         for node in (plant, probe):
             executor.remove_node(node)
             node.destroy_node()
+        executor.shutdown()     # else the context's participant outlives the test, and its
+        #                         command publisher makes the next controllers stand down
