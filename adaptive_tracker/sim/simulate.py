@@ -470,7 +470,8 @@ def main(argv=None) -> int:
                     "and arm (default 0: none); the law's actuator_time_constant stays 0 "
                     'unless --known-lag')
     ap.add_argument('--known-lag', action='store_true',
-                    help='tell the law the servo: actuator_time_constant = 1 / (2 pi F)')
+                    help='tell the law the servo: actuator_time_constant = 1 / (2 pi F), F of '
+                    '--servo-hz or, with --plant mujoco, of --velocity-loop-hz')
     ap.add_argument('--servo-sweep', action='store_true',
                     help='print the table of error against servo bandwidth instead (--rate, '
                     'default here 500 Hz)')
@@ -490,6 +491,12 @@ def main(argv=None) -> int:
         servo_t = servo_time_constant(args.servo_hz)
     except ValueError as err:
         ap.error(f'--servo-hz: {err}')
+    if args.known_lag and not args.servo_hz:
+        if args.plant != 'mujoco':
+            ap.error('--known-lag needs --servo-hz F or --plant mujoco')
+        from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ
+        # the physics plant's servo is first order too: q_ddot = 2 pi f (u - q_dot)
+        servo_t = servo_time_constant(args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ)
     if args.robot or args.json:
         if args.servo_hz or args.servo_sweep:
             ap.error('--servo-hz and --servo-sweep are for the paper setup, not --robot')
@@ -532,6 +539,8 @@ def main(argv=None) -> int:
         return 2
     servo = '' if not args.servo_hz else f', servo {args.servo_hz:g} Hz (lag ' + (
         'known)' if args.known_lag else 'unknown)')
+    if args.known_lag and not args.servo_hz:
+        servo = f', the law told actuator_time_constant = {servo_t * 1e3:.3g} ms'
     print(f'Offline simulation, {args.rate:g} Hz, {args.periods} periods, smooth start '
           f'{"on" if args.smooth_start else "off"}, {plant_label(args)}{servo}')
     print(format_table(rows))

@@ -218,7 +218,13 @@ def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: 
 
     physics = physics_of(plant, scenario) if 'velocity_loop_hz' in plant else None
     if scenario is not None:
+        from dataclasses import fields, replace
+
         from adaptive_tracker.sim.simulate import scenario_trace
+        # the gains the controller runs (a --params overlay too), on the file's scenario
+        law = {f.name for f in fields(LawConfig)}
+        scenario = replace(scenario, controller={
+            **scenario.controller, **{k: v for k, v in ctrl.items() if k in law}})
         return scenario_trace(scenario, ctrl['rate_hz'], periods=periods, physics=physics)[1]
     cfg = LawConfig.from_params(ctrl)
     path = loop_path(ctrl)
@@ -254,7 +260,8 @@ CONTROLLER_KEYS = ('rate_hz', 'joint_names', 'a_nominal', 'q_ini', 'path', 'path
                    'path_size', 'path_omega', 'path_plane_rpy', 'path_start', 'k1', 'k2',
                    'k3', 'gamma', 'k_max', 'lam',
                    'adaptation', 'repeatability', 'smooth_start', 'smooth_start_duration',
-                   'max_joint_velocity', 'damping', 'singular_threshold', 'a_bound_ratio')
+                   'max_joint_velocity', 'damping', 'singular_threshold', 'a_bound_ratio',
+                   'actuator_time_constant', 'estimate_actuator_lag')
 PLANT_KEYS = ('a_true', 'q0', 'rate_hz')
 PHYSICS_KEYS = PLANT_KEYS + ('robot', 'tool', 'velocity_loop_hz', 'physics_timestep',
                              'joint_damping', 'joint_armature', 'link_density', 'link_radius',
