@@ -111,10 +111,6 @@ class Candidate:
     lowest_rate: float = math.inf  # Hz: the lowest rate the law's check accepts
     per_path: Dict[str, Dict[str, float]] = field(default_factory=dict)
 
-    def margin(self, rate_hz: float) -> float:
-        """Return rate / lowest stable rate (> 1: stable with room)."""
-        return rate_hz / self.lowest_rate if self.lowest_rate > 0 else math.inf
-
 
 def lowest_stable_rate(config: LawConfig, lo: float = 1.0, hi: float = MAX_RATE) -> float:
     """Return the lowest rate (Hz, to 0.1 %) that ``stable_rate_range`` accepts, inf if none."""
