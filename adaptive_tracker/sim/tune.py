@@ -6,8 +6,8 @@ the law line by line, vectorised over draws) on every path, and keeps it only if
 the constraints:
 
 * stable at ``--min-rate`` and above by the law's own check (:func:`stable_rate_range`, which
-  must hold for a Jacobian gain mismatch J J_hat^+ = rho I, rho in [0.5, 2]); the margin
-  reported is the rate divided by the lowest stable rate;
+  must hold for a Jacobian gain mismatch J J_hat^+ = rho I, rho in [0.5, 2]); the stability
+  margin reported is the lowest rate that check accepts;
 * no draw's command saturates at ``max_joint_velocity`` and no command entry changes by more
   than ``--max-accel`` x h from one tick to the next;
 * every draw's joints back within ``--q-return`` of q_ini at each period end (Eq. 27).
@@ -26,7 +26,7 @@ the best feasible point (the rest): cheap, deterministic with ``--seed``, robust
 noisy, constraint-ridden objective, and each candidate is one batch run.  Ctrl-C stops it:
 the best so far is written.  The output folder holds ``tuned.yaml`` (the recommended gains,
 loadable by the nodes as is), ``candidates.csv`` and ``pareto.png`` (the fronts: error after
-T against peak joint speed and against the stability margin; needs matplotlib).
+T against peak joint speed and against the lowest stable rate; needs matplotlib).
 """
 
 import argparse
