@@ -18,9 +18,9 @@ re-prime's transient, 1 mm (the planar demo's bound); if all three are disturbed
 passes on that and warns that the 0.5 mm target was not judged.
 
 An undisturbed attempt that fails the 0.5 mm check alone is retried the same way: about one
-run in five, on the quiet VM too, ends 0.4-0.7 mm after T (once 2.1 mm) with no stall in its
-diagnostics; the offline loop gives 0.099 mm. The cause is not found (docs/results.md); a
-law or loop that is really broken fails every attempt.
+run in eight (2 of 16 on 2026-12-15), on the quiet VM too, ends at 0.66 or 2.1 mm after T
+with no stall in its diagnostics; the offline loop gives 0.099 mm. The cause is not found
+(docs/results.md); a law or loop that is really broken fails every attempt.
 """
 
 import io
