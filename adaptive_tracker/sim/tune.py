@@ -144,8 +144,6 @@ def evaluate(gains: Dict[str, float], sc: Scenario, nominals: np.ndarray) -> Can
     if sc.robot != 'planar4':
         return _evaluate_spatial(cand, cfg, sc, nominals)
     truth = np.tile(params.PAPER_A_TRUE, (len(nominals), 1))
-    worst = dict(error=0.0, peak_error=0.0, a_error=0.0, peak_qdot=0.0, peak_du=0.0,
-                 q_return=0.0)
     n_sat = 0
     for path in sc.paths:
         res = run_batch(truth, path, rate_hz=sc.rate_hz, periods=sc.periods,
@@ -160,13 +158,16 @@ def evaluate(gains: Dict[str, float], sc: Scenario, nominals: np.ndarray) -> Can
                  peak_qdot=float(res.max_qdot.max()), peak_du=float(res.max_du.max()),
                  q_return=float(res.q_return.max()))
         cand.per_path[path] = m
-        for k, v in m.items():
-            worst[k] = max(worst[k], v)
         n_sat += int((res.n_saturated > 0).sum())
-    for k, v in worst.items():
-        setattr(cand, k, v)
+    return _judge(cand, sc, n_sat, f'saturate at {sc.base.max_joint_velocity:g} rad/s')
+
+
+def _judge(cand: Candidate, sc: Scenario, n_sat: int, saturation: str) -> Candidate:
+    """Take each metric's worst over ``cand.per_path`` and list the broken constraints."""
+    for k in ('error', 'peak_error', 'a_error', 'peak_qdot', 'peak_du', 'q_return'):
+        setattr(cand, k, max(m[k] for m in cand.per_path.values()))
     if n_sat:
-        cand.why.append(f'{n_sat} draws saturate at {sc.base.max_joint_velocity:g} rad/s')
+        cand.why.append(f'{n_sat} draws {saturation}')
     if cand.peak_du > sc.max_accel / sc.rate_hz:
         cand.why.append(f'command change {cand.peak_du:.3g} rad/s per tick > '
                         f'{sc.max_accel / sc.rate_hz:.3g}')
@@ -188,8 +189,6 @@ def _evaluate_spatial(cand: Candidate, cfg: LawConfig, sc: Scenario,
 
     from adaptive_tracker.sim import scenario, simulate
 
-    worst = dict(error=0.0, peak_error=0.0, a_error=0.0, peak_qdot=0.0, peak_du=0.0,
-                 q_return=0.0)
     n_sat = 0
     for path in sc.paths:
         base = scenario.Scenario.load(scenario.config_file(sc.robot, path))
@@ -215,20 +214,11 @@ def _evaluate_spatial(cand: Candidate, cfg: LawConfig, sc: Scenario,
                  peak_error=float(np.percentile([r['peak_e_mm'] * 1e-3 for r in rows], 95)),
                  a_error=float(np.percentile([r['theta_err_observable_m'] for r in rows], 95)),
                  peak_qdot=float(max(max(r['peak_joint_speed_rad_s']) for r in rows)),
-                 peak_du=0.0,
+                 peak_du=0.0,      # not recorded: the command-change check cannot fail
                  q_return=float(max(max(r['q_return_each_period_rad']) for r in rows)))
         cand.per_path[path] = m
-        for k, v in m.items():
-            worst[k] = max(worst[k], v)
         n_sat += sum(x >= 1.0 - 1e-9 for x in ratio)
-    for k, v in worst.items():
-        setattr(cand, k, v)
-    if n_sat:
-        cand.why.append(f'{n_sat} draws reach a joint speed limit')
-    if cand.q_return > sc.q_return:
-        cand.why.append(f'joint return {cand.q_return:.3g} rad > {sc.q_return:g}')
-    cand.feasible = not cand.why
-    return cand
+    return _judge(cand, sc, n_sat, 'reach a joint speed limit')
 
 
 def latin_hypercube(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
