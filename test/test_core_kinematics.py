@@ -189,16 +189,21 @@ def test_dh_arm_checks_its_arguments():
         arm.regressor(PANDA_READY, [0.0])
 
 
+def assert_derivatives_match_differences(p, s, atol_v, atol_a, eps=1e-6):
+    """Assert p'(s) and p''(s) equal central differences of p and p'; return p(s)."""
+    x0, v, a = (np.array(w) for w in p.evaluate(s))
+    xp, vp, _ = (np.array(w) for w in p.evaluate(s + eps))
+    xm, vm, _ = (np.array(w) for w in p.evaluate(s - eps))
+    np.testing.assert_allclose(v, (xp - xm) / (2 * eps), atol=atol_v)
+    np.testing.assert_allclose(a, (vp - vm) / (2 * eps), atol=atol_a)
+    return x0
+
+
 @pytest.mark.parametrize('name', ['circle', 'cardioid'])
 def test_path_derivatives_equal_finite_differences(name):
     p = make_path(name)
-    eps = 1e-6
     for s in np.linspace(0, p.period, 17):
-        x0, v, a = (np.array(w) for w in p.evaluate(s))
-        xp, vp, _ = (np.array(w) for w in p.evaluate(s + eps))
-        xm, vm, _ = (np.array(w) for w in p.evaluate(s - eps))
-        np.testing.assert_allclose(v, (xp - xm) / (2 * eps), atol=1e-7)
-        np.testing.assert_allclose(a, (vp - vm) / (2 * eps), atol=1e-6)
+        x0 = assert_derivatives_match_differences(p, s, 1e-7, 1e-6)
         np.testing.assert_allclose(p.evaluate(s + p.period)[0], x0, atol=1e-12)
 
 
@@ -246,13 +251,8 @@ def test_path_clock_without_ramp_is_the_path_itself():
 def test_tilted_circle_derivatives_and_start():
     p = TiltedCircle.through((0.3, 0.0, 0.5), radius=0.1, omega=2.0, tilt=0.6)
     np.testing.assert_allclose(p.position(0.0), (0.3, 0.0, 0.5), atol=1e-15)
-    eps = 1e-6
     for s in np.linspace(0, p.period, 9):
-        x0, v, a = (np.array(w) for w in p.evaluate(s))
-        xp, vp, _ = (np.array(w) for w in p.evaluate(s + eps))
-        xm, vm, _ = (np.array(w) for w in p.evaluate(s - eps))
-        np.testing.assert_allclose(v, (xp - xm) / (2 * eps), atol=1e-8)
-        np.testing.assert_allclose(a, (vp - vm) / (2 * eps), atol=1e-7)
+        x0 = assert_derivatives_match_differences(p, s, 1e-8, 1e-7)
         assert np.linalg.norm(x0 - p.center) == pytest.approx(0.1)
         np.testing.assert_allclose(p.position(s), x0, atol=0)
     assert p.nearest((0.3, 0.01, 0.5), 0.0) == pytest.approx(0.05, abs=1e-3)

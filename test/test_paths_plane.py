@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from test_core_kinematics import assert_derivatives_match_differences
 
 from adaptive_tracker.core.kinematics import panda, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
@@ -50,13 +51,8 @@ def test_scenario_plane_is_30_deg_about_x_then_20_about_z():
                                          ((0.3, -0.1, 0.5), SCENARIO_RPY)])
 def test_plane_path_derivatives_equal_finite_differences(name, center, rpy):
     p = make_path(name, center=center, size=0.12, omega=1.5, rpy=rpy)
-    eps = 1e-6
     for s in np.linspace(0, p.period, 17):
-        x0, v, a = (np.array(w) for w in p.evaluate(s))
-        xp, vp, _ = (np.array(w) for w in p.evaluate(s + eps))
-        xm, vm, _ = (np.array(w) for w in p.evaluate(s - eps))
-        np.testing.assert_allclose(v, (xp - xm) / (2 * eps), atol=1e-8)
-        np.testing.assert_allclose(a, (vp - vm) / (2 * eps), atol=1e-7)
+        x0 = assert_derivatives_match_differences(p, s, 1e-8, 1e-7)
         np.testing.assert_allclose(p.position(s), x0, atol=0)
         np.testing.assert_allclose(p.evaluate(s + p.period)[0], x0, atol=1e-12)
         if len(center) == 3:      # in the plane through the centre
