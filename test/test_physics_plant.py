@@ -67,12 +67,24 @@ def test_a_command_storm_never_makes_the_simulation_non_finite(recorder, tmp_pat
         # the plant is still up and publishing after the storm
         assert rec.spin_until(lambda: len(rec.record.joints) > n + 200, 30.0), plant.tail()
         assert plant.popen.poll() is None
-        assert _all_samples_finite(rec)
         r = rec.record
-        top = max(abs(v) for _, qd in r.velocities for v in qd)
+
+        def top_speed():
+            return max(abs(v) for _, qd in r.velocities for v in qd)
+
+        # ... and still obeys a huge finite command, clipped: on a loaded machine the
+        # recorder may have seen no joint state while one of the storm's drove the arm
+        huge = Float64MultiArray()
+        huge.data = storm[6]
+        deadline = time.monotonic() + 30.0
+        while top_speed() <= 1.0 and time.monotonic() < deadline:
+            pub.publish(huge)
+            rec.spin_until(lambda: False, 0.01)
+        assert _all_samples_finite(rec)
+        top = top_speed()
         print(f'storm: {sent} commands; {len(r.joints)} joint states, all finite; '
               f'largest joint speed {top:.3g} rad/s')
-        assert top > 1.0                      # the finite huge commands did drive it ...
+        assert top > 1.0                      # the huge finite command did drive it ...
         assert top <= 1.01 * VELOCITY_LIMIT   # ... at the servo's velocity limit, no more
         assert rec.spin_until(lambda: any(k.startswith('physics_plant')
                                           for k in r.diagnostics), 10.0)

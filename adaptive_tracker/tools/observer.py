@@ -249,10 +249,28 @@ class Recorder:
         try:
             if not client.wait_for_service(timeout_sec=timeout_s):
                 return False
-            future = client.call_async(SetBool.Request(data=enable))
-            return self.spin_until(future.done, timeout_s) and future.result().success
+            future = self._call_retrying(lambda: client.call_async(SetBool.Request(data=enable)),
+                                         client.remove_pending_request, timeout_s)
+            return future is not None and future.result().success
         finally:
             self.node.destroy_client(client)
+
+    def _call_retrying(self, send, forget, timeout_s: float, attempt_s: float = 5.0):
+        """Send an idempotent request again until answered; return its done future or None.
+
+        Fast DDS may drop a response sent before the server matched the client's response
+        reader ("failed to send response (timeout)" in the server's log), although
+        ``wait_for_service`` already returned: one request could then wait forever.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return None
+            future = send()
+            if self.spin_until(future.done, min(attempt_s, remaining)):
+                return future
+            forget(future)
 
     def wait_for_publishers(self, topics: Sequence[str], timeout_s: float) -> bool:
         """Wait until every topic in ``topics`` has a publisher in the graph."""
@@ -271,9 +289,9 @@ class Recorder:
         client = AsyncParameterClient(self.node, node_name)
         if not client.wait_for_services(timeout_sec=timeout_s):
             raise RuntimeError(f'parameter services of {node_name} not available')
-        future = client.get_parameters(list(names))
-        self.spin_until(future.done, timeout_s)
-        if not future.done():
+        future = self._call_retrying(lambda: client.get_parameters(list(names)),
+                                     lambda f: None, timeout_s)
+        if future is None:
             raise RuntimeError(f'no answer from {node_name} for get_parameters')
         values = [plain(parameter_value_to_python(v)) for v in future.result().values]
         return dict(zip(names, values))
