@@ -428,20 +428,26 @@ def make_plant(args, model: Optional[ArmModel] = None,
     """Return the plant ``--plant`` asks for: None (kinematic) or a new PhysicsArm."""
     if args.plant != 'mujoco':
         return None
-    from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ, PhysicsArm
+    from adaptive_tracker.core.physics import (
+        DEFAULT_TIMESTEP,
+        DEFAULT_VELOCITY_LOOP_HZ,
+        PhysicsArm,
+    )
 
     f = args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ
-    return PhysicsArm(model or PlanarArm(len(a_true)), a_true, q_ini, velocity_loop_hz=f)
+    return PhysicsArm(model or PlanarArm(len(a_true)), a_true, q_ini, velocity_loop_hz=f,
+                      timestep=args.physics_timestep or DEFAULT_TIMESTEP)
 
 
 def plant_label(args) -> str:
     """Describe the plant of ``args`` for the table's title."""
     if args.plant != 'mujoco':
         return 'kinematic plant'
-    from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ
+    from adaptive_tracker.core.physics import DEFAULT_TIMESTEP, DEFAULT_VELOCITY_LOOP_HZ
 
     return (f'MuJoCo plant, velocity loop '
-            f'{args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ:g} Hz')
+            f'{args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ:g} Hz, timestep '
+            f'{(args.physics_timestep or DEFAULT_TIMESTEP) * 1e3:g} ms')
 
 
 def main(argv=None) -> int:
@@ -481,9 +487,14 @@ def main(argv=None) -> int:
     ap.add_argument('--velocity-loop-hz', type=float, default=None, metavar='F',
                     help="bandwidth of the mujoco plant's joint velocity loop (default "
                     'core.physics.DEFAULT_VELOCITY_LOOP_HZ)')
+    ap.add_argument('--physics-timestep', type=float, default=None, metavar='S',
+                    help='MuJoCo timestep, s (default core.physics.DEFAULT_TIMESTEP, the '
+                    "physics plant's physics_timestep); its semi-implicit Euler error is first "
+                    'order in it (docs/results.md)')
     args = ap.parse_args(argv)
-    if args.velocity_loop_hz is not None and args.plant != 'mujoco':
-        ap.error('--velocity-loop-hz needs --plant mujoco')
+    for flag in ('velocity_loop_hz', 'physics_timestep'):
+        if getattr(args, flag) is not None and args.plant != 'mujoco':
+            ap.error(f'--{flag.replace("_", "-")} needs --plant mujoco')
     if args.plant == 'mujoco' and (args.servo_hz or args.servo_sweep):
         ap.error('--servo-hz and --servo-sweep model the servo without MuJoCo; with --plant '
                  'mujoco use --velocity-loop-hz')
