@@ -174,11 +174,14 @@ def test_simulate_cli_runs_the_mujoco_plant(capsys):
     from adaptive_tracker.sim import simulate
 
     assert simulate.main(['--plant', 'mujoco', '--path', 'circle', '--periods', '1',
-                          '--rate', '250', '--velocity-loop-hz', '50']) == 0
+                          '--rate', '250', '--velocity-loop-hz', '50',
+                          '--physics-timestep', '0.00025']) == 0
     out = capsys.readouterr().out
-    assert 'MuJoCo plant, velocity loop 50 Hz' in out and 'circle adapt=on repeat=on' in out
-    with pytest.raises(SystemExit):
-        simulate.main(['--velocity-loop-hz', '50'])     # needs --plant mujoco
+    assert 'MuJoCo plant, velocity loop 50 Hz, timestep 0.25 ms' in out
+    assert 'circle adapt=on repeat=on' in out
+    for flag, value in (('--velocity-loop-hz', '50'), ('--physics-timestep', '0.00025')):
+        with pytest.raises(SystemExit):
+            simulate.main([flag, value])                # needs --plant mujoco
 
 
 def test_simulate_robot_json_runs_the_mujoco_plant(capsys):
