@@ -14,7 +14,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         # glob, so parameter files and launch files added later are installed too.
-        ('share/' + package_name + '/config', sorted(glob('config/*.yaml') + glob('config/*.xml'))),
+        ('share/' + package_name + '/config',
+         sorted(glob('config/*.yaml') + glob('config/*.xml'))),   # xml: Fast DDS profiles
         # robot descriptions: DH YAML and the URDF generated from it (core/robots.py)
         ('share/' + package_name + '/config/robots', sorted(glob('config/robots/*'))),
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py'))),

@@ -378,6 +378,13 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
         q_first, q_stop = r.joints.get(r.velocities[f][0]), r.joints.get(t_zero)
         acted = (math.dist(q_stop, q_first) / math.hypot(*u_last)
                  if q_first and q_stop and any(u_last) else math.nan)
+        # how long the arm moved once the link was down for sure (no command can come after
+        # t_down): from the first sample stamped after it; the run above may hold several
+        # equal commands (a controller holding its command through a late tick)
+        g = next(j for j in range(j_zero + 1) if r.velocities[j][0] >= t_down)
+        q_g = r.joints.get(r.velocities[g][0])
+        after = (math.dist(q_stop, q_g) / math.hypot(*u_last)
+                 if g < j_zero and q_g and q_stop else 0.0)
         rec.spin_until(lambda: False, args.pull_seconds)     # the cable stays out this long
         t_up0 = time.time_ns()
         script(name, 'link', 'up')
@@ -400,6 +407,7 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
             'link_up_call_ms': (t_up - t_up0) * 1e-6,
             'down_to_still_ms': (t_zero - t_down) * 1e-6,
             'last_command_acted_ms': acted * 1e3,
+            'moved_after_down_ms': after * 1e3,
             'command_timeout_ms': timeout * 1e3,
             'still_while_down': still,
             'samples_while_down': len(down),
@@ -442,12 +450,13 @@ def format_table(result: Dict[str, object]) -> str:
                      f'{c["controller_late"]:.2%} |')
     p = cases.get('link pulled')
     if p:
-        lines += ['', '| link pulled | load | link down -> arm still (ms) | last command acted '
-                  '(ms; command_timeout) | arm still while down | link up -> arm moving (ms) '
+        lines += ['', '| link pulled | load | link down -> arm still (ms) | arm moved after '
+                  'link down (ms; command_timeout) | arm still while down | link up -> arm '
+                  'moving (ms) '
                   '| largest command step, resume / clean (rad/s) | max \\|e\\| 0.5-1 s after '
                   'resume (mm) |', '|---|---|---|---|---|---|---|---|',
                   f'| {p["pull_s"]:g} s | {p["load"]:.1f} | {p["down_to_still_ms"]:.1f} | '
-                  f'{p["last_command_acted_ms"]:.1f} ({p["command_timeout_ms"]:g}) | '
+                  f'{p["moved_after_down_ms"]:.1f} ({p["command_timeout_ms"]:g}) | '
                   f'{"yes" if p["still_while_down"] else "NO"} '
                   f'({p["samples_while_down"]} samples) | {p["up_to_moving_ms"]:.0f} | '
                   f'{p["largest_step_resume"]:.4f} / {p["largest_step_clean"]:.4f} | '
