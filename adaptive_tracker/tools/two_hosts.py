@@ -304,9 +304,11 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
     try:
         t0 = time.monotonic()
         ctrl = exp.start('controller', 'ctrl')
+        seen = rec.wait_for_nodes(['/adaptive_tracker'], 90.0)
+        result['discovered_s'] = time.monotonic() - t0
         if not rec.call_enable(False, 90.0):
-            raise RuntimeError('the controller on the other host did not offer ~/enable within '
-                               f'90 s: discovery failed\n{ctrl.tail()}')
+            raise RuntimeError('the controller on the other host did not answer ~/enable within '
+                               f'90 s; nodes seen: {seen}\n{ctrl.tail()}')
         answered = time.time()
         result['controller_start_s'] = time.monotonic() - t0
         started = node_started(ctrl.log)
