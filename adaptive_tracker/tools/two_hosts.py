@@ -225,6 +225,20 @@ def node_started(log: Path) -> Optional[float]:
     return None
 
 
+def accel_ratio(samples, period: float, timeout: float, a_max: float) -> float:
+    """Return the largest |du| / (a_max max(dt, period)) of the applied velocities.
+
+    ``samples``: (stamp, applied velocity); the changes are those of
+    :func:`~adaptive_tracker.tools.observer.velocity_changes` (stops by the plant's timeout
+    are not commands; a start from rest is one tick of the smooth start), against the smooth
+    start's peak acceleration ``a_max``, as tools/freeze.py judges a resume: above 1 is a lurch.
+    """
+    from adaptive_tracker.tools.observer import velocity_changes
+
+    return max((du / (a_max * max(dt, period))
+                for _, du, dt in velocity_changes(list(samples), period, timeout)), default=0.0)
+
+
 def shm_maps(pid: int) -> List[str]:
     """Return the /dev/shm files process ``pid`` maps (Fast DDS's shared memory)."""
     try:
@@ -280,6 +294,7 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
     from adaptive_tracker.core import params
     from adaptive_tracker.core.law import LawConfig
     from adaptive_tracker.core.paths import make_path
+    from adaptive_tracker.sim.simulate import smooth_start_acceleration
     from adaptive_tracker.tools.observer import PathTimer, Recorder
 
     def say(text=''):
@@ -298,6 +313,7 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
     period = 1.0 / ctrl_rate
     timeout = params.spec(params.PLANT_PARAMS, 'command_timeout').default
     vmax = LawConfig().max_joint_velocity
+    a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=ctrl_rate)
     rec = Recorder.standalone(args.domain, name='two_hosts_recorder')
     arr = Arrivals(rec.node)
     r = rec.record
@@ -351,6 +367,8 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
             cases[case]['link'] = impair or 'clean'
             cases[case]['largest_step'] = largest_step(
                 [u for _, u in r.velocities[m['velocities']:]])
+            cases[case]['accel_ratio'] = accel_ratio(r.velocities[m['velocities']:], period,
+                                                     timeout, a_max)
             if impair:
                 cases[case]['relay'] = script(name, 'clean').splitlines()[0]
                 say(f'two_hosts: {cases[case]["relay"]}')
@@ -380,13 +398,14 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
         q_first, q_stop = r.joints.get(r.velocities[f][0]), r.joints.get(t_zero)
         acted = (math.dist(q_stop, q_first) / math.hypot(*u_last)
                  if q_first and q_stop and any(u_last) else math.nan)
-        # how long the arm moved once the link was down for sure (no command can come after
-        # t_down): from the first sample stamped after it; the run above may hold several
-        # equal commands (a controller holding its command through a late tick)
-        g = next(j for j in range(j_zero + 1) if r.velocities[j][0] >= t_down)
-        q_g = r.joints.get(r.velocities[g][0])
-        after = (math.dist(q_stop, q_g) / math.hypot(*u_last)
-                 if g < j_zero and q_g and q_stop else 0.0)
+        # when the arm stopped, exactly: it moved at u_last from its newest sample showing it
+        # (q_dot = u), so that sample's stamp + distance / speed. No command can arrive
+        # after t_down: the plant's command_timeout bounds how long after it the arm moved.
+        t_c, _ = r.velocities[j_zero - 1]
+        q_c = r.joints.get(t_c)
+        t_stop = (t_c + 1e9 * math.dist(q_stop, q_c) / math.hypot(*u_last)
+                  if q_c and q_stop and any(u_last) else t_c)
+        after = max(0.0, (t_stop - t_down) * 1e-9)
         rec.spin_until(lambda: False, args.pull_seconds)     # the cable stays out this long
         t_up0 = time.time_ns()
         script(name, 'link', 'up')
@@ -402,13 +421,15 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
                               60.0):
             raise RuntimeError('the controller did not track again after the resume')
         resumed = [u for t, u in r.velocities if t >= t_up0]
+        resumed_samples = [(t, u) for t, u in r.velocities
+                           if t_zero <= t <= t_moving + RESUMED * 1e9]
         settled = [math.dist(r.pose[t], xd) for t, xd in r.desired
                    if t in r.pose and t_moving + RAMP * 1e9 <= t <= t_moving + RESUMED * 1e9]
         cases['link pulled'] = {
             'link_call_ms': (t_down - t_down0) * 1e-6,
             'link_up_call_ms': (t_up - t_up0) * 1e-6,
             'down_to_still_ms': (t_zero - t_down) * 1e-6,
-            'last_command_acted_ms': acted * 1e3,
+            'last_run_of_equal_commands_ms': acted * 1e3,
             'moved_after_down_ms': after * 1e3,
             'command_timeout_ms': timeout * 1e3,
             'still_while_down': still,
@@ -417,6 +438,8 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
             'up_to_moving_ms': (t_moving - t_up0) * 1e-6,
             'largest_step_resume': largest_step(resumed),
             'largest_step_clean': cases['clean']['largest_step'],
+            'accel_ratio_resume': accel_ratio(resumed_samples, period, timeout, a_max),
+            'accel_ratio_clean': cases['clean']['accel_ratio'],
             'first_command_resume': max(map(abs, next(u for u in resumed if any(u)))),
             'max_command_resume': max((max(map(abs, u)) for u in resumed), default=0.0),
             'max_joint_velocity': vmax,
@@ -454,14 +477,16 @@ def format_table(result: Dict[str, object]) -> str:
     if p:
         lines += ['', '| link pulled | load | link down -> arm still (ms) | arm moved after '
                   'link down (ms; command_timeout) | arm still while down | link up -> arm '
-                  'moving (ms) '
-                  '| largest command step, resume / clean (rad/s) | max \\|e\\| 0.5-1 s after '
-                  'resume (mm) |', '|---|---|---|---|---|---|---|---|',
+                  'moving (ms) | largest command step, resume / clean (rad/s) | '
+                  '\\|du\\| / (a_max dt), resume / clean | max \\|e\\| 0.5-1 s after resume (mm) '
+                  '|',
+                  '|---|---|---|---|---|---|---|---|---|',
                   f'| {p["pull_s"]:g} s | {p["load"]:.1f} | {p["down_to_still_ms"]:.1f} | '
                   f'{p["moved_after_down_ms"]:.1f} ({p["command_timeout_ms"]:g}) | '
                   f'{"yes" if p["still_while_down"] else "NO"} '
                   f'({p["samples_while_down"]} samples) | {p["up_to_moving_ms"]:.0f} | '
                   f'{p["largest_step_resume"]:.4f} / {p["largest_step_clean"]:.4f} | '
+                  f'{p["accel_ratio_resume"]:.2f} / {p["accel_ratio_clean"]:.2f} | '
                   f'{p["max_e_after_ramp_mm"]:.3f} |']
     shm = result.get('shm_maps', {})
     lines.append('')
