@@ -180,10 +180,20 @@ def window_figures(rec, arr: Arrivals, marks: Dict[str, int], period: float,
     for (k0, _), (k, u) in zip(commands, commands[1:]):
         if k == k0 + 1 and k < len(r.desired) and u in applied and any(u):
             latency.append((applied[u] - r.desired[k][0]) * 1e-6)
-    # command periods as the plant applied them: the stamps at which its velocity changed
-    changes = [t for (t, u), (_, v) in zip(r.velocities[marks['velocities'] + 1:],
-                                           r.velocities[marks['velocities']:]) if u != v]
-    gaps = [(b - a) * 1e-9 for a, b in zip(changes, changes[1:])]
+    # command periods as the plant applied them: how long each applied velocity lasted, from
+    # the first sample showing it to the first showing the next; only runs whose samples
+    # this process all received (no hole over 1.5 sample periods) count, since a missed
+    # change would merge two periods into one
+    v = r.velocities[marks['velocities']:]
+    spacing = sorted(b[0] - a[0] for a, b in zip(v, v[1:]))
+    hole = 1.5 * spacing[len(spacing) // 2] if spacing else 0
+    gaps, start, whole = [], None, True
+    for (t0, u0), (t1, u1) in zip(v, v[1:]):
+        whole = whole and t1 - t0 <= hole
+        if u1 != u0:
+            if start is not None and whole:
+                gaps.append((t1 - start) * 1e-9)
+            start, whole = t1, True
     late = sum(g > LATE * period + 1e-4 for g in gaps)
     ticks = c1['ticks'] - c0['ticks']
     arrival = [(a - s) * 1e-6 for a, s in arr.desired[marks['arr_desired']:]]
@@ -196,6 +206,7 @@ def window_figures(rec, arr: Arrivals, marks: Dict[str, int], period: float,
         'latency_pairs': len(latency),
         'desired_arrival_here_ms': quantiles(arrival),
         'command_period_ms': quantiles([g * 1e3 for g in gaps]),
+        'command_periods_judged': len(gaps),
         'late_at_plant': late / len(gaps) if gaps else math.nan,
         'controller_late': (c1['late_ticks'] - c0['late_ticks']) / ticks if ticks > 0
         else math.nan,
