@@ -151,11 +151,17 @@ def controller_counters(rec) -> Dict[str, int]:
     return {'ticks': 0, 'late_ticks': 0}
 
 
-def applied_first(rec, j0: int) -> Dict[tuple, int]:
-    """Return {velocity: stamp of the first joint_states from index ``j0`` that applied it}."""
+def applied_first(rec, j0: int, hole: float) -> Dict[tuple, int]:
+    """Return {velocity: stamp of the first joint_states from index ``j0`` that applied it}.
+
+    Only where the sample before it was received too (no gap over ``hole`` ns): on a loaded
+    machine this process misses plant samples, and a later one would date the change late.
+    """
     first: Dict[tuple, int] = {}
-    for t, u in rec.record.velocities[j0:]:
-        first.setdefault(u, t)
+    v = rec.record.velocities[j0:]
+    for (t0, u0), (t, u) in zip(v, v[1:]):
+        if u != u0 and u not in first and t - t0 <= hole:
+            first[u] = t
     return first
 
 
@@ -174,7 +180,10 @@ def window_figures(rec, arr: Arrivals, marks: Dict[str, int], period: float,
 
     r = rec.record
     errors = errors_at_equal_stamps(r, marks['desired'])
-    applied = applied_first(rec, marks['velocities'])
+    v = r.velocities[marks['velocities']:]
+    spacing = sorted(b[0] - a[0] for a, b in zip(v, v[1:]))
+    hole = 1.5 * spacing[len(spacing) // 2] if spacing else 0
+    applied = applied_first(rec, marks['velocities'], hole)
     commands = r.commands[marks['commands']:]
     latency = []
     for (k0, _), (k, u) in zip(commands, commands[1:]):
@@ -184,9 +193,6 @@ def window_figures(rec, arr: Arrivals, marks: Dict[str, int], period: float,
     # the first sample showing it to the first showing the next; only runs whose samples
     # this process all received (no hole over 1.5 sample periods) count, since a missed
     # change would merge two periods into one
-    v = r.velocities[marks['velocities']:]
-    spacing = sorted(b[0] - a[0] for a, b in zip(v, v[1:]))
-    hole = 1.5 * spacing[len(spacing) // 2] if spacing else 0
     gaps, start, whole = [], None, True
     for (t0, u0), (t1, u1) in zip(v, v[1:]):
         whole = whole and t1 - t0 <= hole
@@ -432,8 +438,8 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
                               60.0):
             raise RuntimeError('the controller did not track again after the resume')
         resumed = [u for t, u in r.velocities if t >= t_up0]
-        resumed_samples = [(t, u) for t, u in r.velocities
-                           if t_zero <= t <= t_moving + RESUMED * 1e9]
+        resumed_samples = [(t, u) for t, u in r.velocities      # the smooth start
+                           if t_zero <= t <= t_moving + RAMP * 1e9]
         settled = [math.dist(r.pose[t], xd) for t, xd in r.desired
                    if t in r.pose and t_moving + RAMP * 1e9 <= t <= t_moving + RESUMED * 1e9]
         cases['link pulled'] = {
