@@ -53,7 +53,7 @@ SCRIPT = REPO / 'scripts' / 'two_hosts'
 PROFILE = 'fastdds_two_hosts.xml'
 PLANT_ADDR, CTRL_ADDR = '10.213.0.1', '10.213.0.2'
 LATE = 1.5            # a command gap longer than this many controller periods is late
-RESUMED = 1.0         # s of stamps recorded after the resume before it is judged
+RESUMED = 1.5         # s of stamps recorded after the resume before it is judged
 RAMP = 0.5            # s after the resume: the smooth start (0.25 s) is over
 EXIT_SKIP = 77        # exit code: this machine cannot run the experiment (not root, no netns)
 
@@ -403,26 +403,8 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
         def first(pred, t_from):
             return next(((j, t, u) for j, (t, u) in enumerate(r.velocities)
                          if t >= t_from and pred(u)), None)
-        if not rec.spin_until(lambda: first(lambda u: not any(u), t_down0), 60.0):
+        if not rec.spin_until(lambda: first(lambda u: not any(u), t_down), 60.0):
             raise RuntimeError('the arm did not stop after the link was pulled')
-        j_zero, t_zero, _ = first(lambda u: not any(u), t_down0)
-        # the last command: q_dot = u, so distance / speed is how long it acted, exactly,
-        # whatever the load
-        u_last = r.velocities[j_zero - 1][1]
-        f = j_zero - 1
-        while f > 0 and r.velocities[f - 1][1] == u_last:
-            f -= 1
-        q_first, q_stop = r.joints.get(r.velocities[f][0]), r.joints.get(t_zero)
-        acted = (math.dist(q_stop, q_first) / math.hypot(*u_last)
-                 if q_first and q_stop and any(u_last) else math.nan)
-        # when the arm stopped, exactly: it moved at u_last from its newest sample showing it
-        # (q_dot = u), so that sample's stamp + distance / speed. No command can arrive
-        # after t_down: the plant's command_timeout bounds how long after it the arm moved.
-        t_c, _ = r.velocities[j_zero - 1]
-        q_c = r.joints.get(t_c)
-        t_stop = (t_c + 1e9 * math.dist(q_stop, q_c) / math.hypot(*u_last)
-                  if q_c and q_stop and any(u_last) else t_c)
-        after = max(0.0, (t_stop - t_down) * 1e-9)
         rec.spin_until(lambda: False, args.pull_seconds)     # the cable stays out this long
         t_up0 = time.time_ns()
         script(name, 'link', 'up')
@@ -431,6 +413,25 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
             raise RuntimeError('no command moved the arm within 120 s of the link coming back\n'
                                + '\n'.join(f'--- {p.name}\n{p.tail()}' for p in exp.procs))
         _, t_moving, _ = first(any, t_up0)
+        # the stop: the sample after the last one that moved before the link came back (a
+        # loaded machine also stops the arm briefly by late commands: those do not count)
+        j_zero = 1 + max(j for j, (t, u) in enumerate(r.velocities) if t < t_up0 and any(u))
+        t_zero, _ = r.velocities[j_zero]
+        u_last = r.velocities[j_zero - 1][1]
+        f = j_zero - 1
+        while f > 0 and r.velocities[f - 1][1] == u_last:
+            f -= 1
+        q_first, q_stop = r.joints.get(r.velocities[f][0]), r.joints.get(t_zero)
+        acted = (math.dist(q_stop, q_first) / math.hypot(*u_last)
+                 if q_first and q_stop else math.nan)
+        # when the arm stopped, exactly: it moved at u_last from its newest sample showing it
+        # (q_dot = u), so that sample's stamp + distance / speed. No command can arrive
+        # after t_down: the plant's command_timeout bounds how long after it the arm moved.
+        t_c, _ = r.velocities[j_zero - 1]
+        q_c = r.joints.get(t_c)
+        t_stop = (t_c + 1e9 * math.dist(q_stop, q_c) / math.hypot(*u_last)
+                  if q_c and q_stop else t_c)
+        after = max(0.0, (t_stop - t_down) * 1e-9)
         down = [(t, u) for t, u in r.velocities if t_zero <= t < t_up0]
         still = bool(down) and not any(any(u) for _, u in down) and len(
             {r.joints[t] for t, _ in down if t in r.joints}) == 1
@@ -495,7 +496,7 @@ def format_table(result: Dict[str, object]) -> str:
         lines += ['', '| link pulled | load | link down -> arm still (ms) | arm moved after '
                   'link down (ms; command_timeout) | arm still while down | link up -> arm '
                   'moving (ms) | largest command step, resume / clean (rad/s) | '
-                  '\\|du\\| / (a_max dt), resume / clean | max \\|e\\| 0.5-1 s after resume (mm) '
+                  '\\|du\\| / (a_max dt), resume / clean | max \\|e\\| 0.5-1.5 s after (mm) '
                   '|',
                   '|---|---|---|---|---|---|---|---|---|',
                   f'| {p["pull_s"]:g} s | {p["load"]:.1f} | {p["down_to_still_ms"]:.1f} | '
