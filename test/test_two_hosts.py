@@ -90,7 +90,7 @@ def test_two_hosts_track_stop_when_the_link_is_pulled_and_resume(tmp_path):
     assert r['shm_maps'] == {'controller': [], 'plant': [], 'recorder': []}
     assert r['alive'] and r['exit_codes'] == {'controller': 0, 'plant': 0}
     clean = r['cases']['clean']
-    assert clean['samples'] > 100 and clean['latency_pairs'] > 50
+    assert clean['samples'] > 100 and clean['latency_samples'] > 50
     # bounded: the paper's claim is < 1 mm; on a loaded 2-vCPU machine late ticks add more
     assert clean['max_e_mm'] < 10.0, clean
     pulled = r['cases']['link pulled']

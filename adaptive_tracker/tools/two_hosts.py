@@ -18,13 +18,14 @@ Figures of each case:
 
 * max and RMS |ee_pose - desired_pose| at equal stamps (the error after T: the window
   starts after the first period);
-* measurement -> command latency: the time at which the controller's ``desired_pose``
-  of a tick arrives at the plant's host minus its stamp, which is the stamp of the
-  ``ee_pose`` the tick used. The controller publishes the tick's command just before it,
-  on the same link: the command's own latency, give or take one publish (50-130 us,
-  docs/performance.md (c)). Both hosts share this machine's clock, so the stamps compare;
-  two real machines need synchronised clocks for this (and for the law, README);
-* late periods: command gaps at the plant's host longer than 1.5 controller periods, and
+* measurement -> command latency: from the stamp of the ``ee_pose`` a tick used (its
+  ``desired_pose`` carries that stamp) to Fast DDS on the plant's host receiving the tick's
+  ``desired_pose`` (its ``received_timestamp``, so this process's own lag does not count),
+  which the controller publishes right after the tick's command, on the same link: the
+  command's latency, give or take one publish (50-130 us, docs/performance.md (c)). Both
+  hosts share this machine's clock, so the stamps compare; two real machines need
+  synchronised clocks for this (and for the law, README);
+* late periods: commands the plant applied for longer than 1.5 controller periods, and
   the controller's own ``late_ticks`` over the window (its diagnostics);
 * link pulled: from ``link down`` to the first ``joint_states`` whose applied velocity is
   zero, how long the last command acted (from the distance the arm moved on it, q_dot = u:
@@ -120,24 +121,28 @@ def quantiles(values: List[float]) -> Dict[str, float]:
 
 
 class Arrivals:
-    """Times at which the controller's topics arrive at the plant's host (ns, system clock)."""
+    """The DDS timestamps of the controller's ``desired_pose`` as it reaches the plant's host.
+
+    ``received_timestamp`` is when Fast DDS on this host received the sample and
+    ``source_timestamp`` when the controller published it: neither depends on how late
+    this (loaded) process takes it. The callback gets them only under the
+    SingleThreadedExecutor (the EventsExecutor passes no message info), which this process
+    uses for its recorder.
+    """
 
     def __init__(self, node):
         from geometry_msgs.msg import PoseStamped
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from std_msgs.msg import Float64MultiArray
 
         from adaptive_tracker.nodes.conversions import stamp_ns
 
-        self.desired: List[tuple] = []     # (arrival, stamp)
-        self.commands: List[tuple] = []    # (arrival, command)
+        self.desired: List[tuple] = []     # (stamp, source, received) ns
         deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        node.create_subscription(
-            PoseStamped, 'desired_pose',
-            lambda m: self.desired.append((time.time_ns(), stamp_ns(m.header.stamp))), deep)
-        node.create_subscription(
-            Float64MultiArray, 'joint_velocity_commands',
-            lambda m: self.commands.append((time.time_ns(), tuple(m.data))), deep)
+
+        def on_desired(msg, info):
+            self.desired.append((stamp_ns(msg.header.stamp), info['source_timestamp'],
+                                 info['received_timestamp']))
+        node.create_subscription(PoseStamped, 'desired_pose', on_desired, deep)
 
 
 def controller_counters(rec) -> Dict[str, int]:
@@ -151,30 +156,14 @@ def controller_counters(rec) -> Dict[str, int]:
     return {'ticks': 0, 'late_ticks': 0}
 
 
-def applied_first(rec, j0: int, hole: float) -> Dict[tuple, int]:
-    """Return {velocity: stamp of the first joint_states from index ``j0`` that applied it}.
-
-    Only where the sample before it was received too (no gap over ``hole`` ns): on a loaded
-    machine this process misses plant samples, and a later one would date the change late.
-    """
-    first: Dict[tuple, int] = {}
-    v = rec.record.velocities[j0:]
-    for (t0, u0), (t, u) in zip(v, v[1:]):
-        if u != u0 and u not in first and t - t0 <= hole:
-            first[u] = t
-    return first
-
-
 def window_figures(rec, arr: Arrivals, marks: Dict[str, int], period: float,
                    c0: Dict[str, int], c1: Dict[str, int]) -> Dict[str, object]:
     """Return the figures of the samples recorded since ``marks`` (list lengths).
 
-    Latency: each command is paired with the ``desired_pose`` of its tick (the controller
-    publishes the command, then desired_pose, stamped with the measurement it used:
-    :class:`~adaptive_tracker.tools.observer.Record`); a command whose pairing is ambiguous
-    (two commands arrived before one desired_pose) is left out. Its time of application is
-    the stamp of the first plant sample showing it (the plant samples at 1 kHz: +0-1 ms),
-    which does not depend on how fast this process takes its messages.
+    Latency: for each tick, from the stamp of the ``ee_pose`` it used (its
+    ``desired_pose`` carries that stamp) to Fast DDS on the plant's host receiving the
+    tick's ``desired_pose``, which the controller publishes right after the tick's command
+    on the same link (50-130 us later: docs/performance.md (c)).
     """
     from adaptive_tracker.tools.observer import errors_at_equal_stamps
 
@@ -183,12 +172,9 @@ def window_figures(rec, arr: Arrivals, marks: Dict[str, int], period: float,
     v = r.velocities[marks['velocities']:]
     spacing = sorted(b[0] - a[0] for a, b in zip(v, v[1:]))
     hole = 1.5 * spacing[len(spacing) // 2] if spacing else 0
-    applied = applied_first(rec, marks['velocities'], hole)
-    commands = r.commands[marks['commands']:]
-    latency = []
-    for (k0, _), (k, u) in zip(commands, commands[1:]):
-        if k == k0 + 1 and k < len(r.desired) and u in applied and any(u):
-            latency.append((applied[u] - r.desired[k][0]) * 1e-6)
+    d = arr.desired[marks['arr_desired']:]
+    latency = [(rx - st) * 1e-6 for st, _, rx in d]
+    controller = [(src - st) * 1e-6 for st, src, _ in d]
     # command periods as the plant applied them: how long each applied velocity lasted, from
     # the first sample showing it to the first showing the next; only runs whose samples
     # this process all received (no hole over 1.5 sample periods) count, since a missed
@@ -202,15 +188,14 @@ def window_figures(rec, arr: Arrivals, marks: Dict[str, int], period: float,
             start, whole = t1, True
     late = sum(g > LATE * period + 1e-4 for g in gaps)
     ticks = c1['ticks'] - c0['ticks']
-    arrival = [(a - s) * 1e-6 for a, s in arr.desired[marks['arr_desired']:]]
     return {
         'max_e_mm': max(errors, default=math.nan) * 1e3,
         'rms_e_mm': math.sqrt(sum(e * e for e in errors) / len(errors)) * 1e3
         if errors else math.nan,
         'samples': len(errors),
         'latency_ms': quantiles(latency),
-        'latency_pairs': len(latency),
-        'desired_arrival_here_ms': quantiles(arrival),
+        'latency_samples': len(latency),
+        'stamp_to_published_ms': quantiles(controller),
         'command_period_ms': quantiles([g * 1e3 for g in gaps]),
         'command_periods_judged': len(gaps),
         'late_at_plant': late / len(gaps) if gaps else math.nan,
@@ -331,6 +316,7 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
     timeout = params.spec(params.PLANT_PARAMS, 'command_timeout').default
     vmax = LawConfig().max_joint_velocity
     a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=ctrl_rate)
+    os.environ['ADAPTIVE_TRACKER_EXECUTOR'] = 'single'   # this process only: message info
     rec = Recorder.standalone(args.domain, name='two_hosts_recorder')
     arr = Arrivals(rec.node)
     r = rec.record
@@ -366,8 +352,7 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
 
         def marks():
             return {'desired': len(r.desired), 'arr_desired': len(arr.desired),
-                    'commands': len(r.commands),
-                    'arr_commands': len(arr.commands), 'velocities': len(r.velocities)}
+                    'velocities': len(r.velocities)}
 
         reach(T, 'the first period')     # the start transient is not "after T"
         cases = result['cases']
@@ -478,9 +463,9 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
 def format_table(result: Dict[str, object]) -> str:
     """Render the cases as the Markdown table of docs/performance.md."""
     cases = result['cases']
-    lines = ['| link | load | max \\|e\\| after T (mm) | RMS (mm) | measurement -> command '
-             'applied, p50 / p99 / max (ms) | command periods > 1.5 T at plant | controller late '
-             'ticks |',
+    lines = ['| link | load | max \\|e\\| after T (mm) | RMS (mm) | measurement -> the '
+             'tick at the plant host, p50 / p99 / max (ms) | command periods > 1.5 T at '
+             'plant | controller late ticks |',
              '|---|---|---|---|---|---|---|']
     for name in ('clean', 'netem'):
         c = cases.get(name)
