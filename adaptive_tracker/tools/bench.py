@@ -508,7 +508,7 @@ def _child(argv) -> int:
     """Run one instrumented node until a monotonic deadline; write what it saw as JSON."""
     ap = argparse.ArgumentParser()
     ap.add_argument('--child', required=True,
-                    choices=('controller', 'plant', 'floor', 'subscriber'))
+                    choices=('controller', 'plant', 'floor', 'subscriber', 'relay'))
     ap.add_argument('--out', required=True)
     ap.add_argument('--end', type=int, required=True, help='CLOCK_MONOTONIC ns to stop at')
     ap.add_argument('--rate', type=float, default=1000.0)
@@ -517,6 +517,10 @@ def _child(argv) -> int:
     ap.add_argument('--command-qos', choices=('reliable10', 'besteffort1'), default='reliable10')
     ap.add_argument('--extras-every', type=int, default=1,
                     help='controller: publish a_hat, e and x_d every Nth time only')
+    ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
+                    help='controller / relay: a parameter override (a double or a string)')
+    ap.add_argument('--profile', metavar='FILE',
+                    help='run the node under cProfile and write its pstats to FILE')
     a = ap.parse_args(argv)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -527,8 +531,17 @@ def _child(argv) -> int:
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     mono, wall = time.monotonic_ns, time.time_ns
-    rec = {'ticks': [], 'steps': [], 'recv': [], 'busy': [], 'pub': [], 'law': []}
+    rec = {'ticks': [], 'steps': [], 'recv': [], 'busy': [], 'pub': [], 'law': [],
+           'arrivals': []}
     overrides = [Parameter('rate_hz', value=float(a.rate))]
+    extra = []
+    for item in a.param:
+        name, _, text = item.partition('=')
+        try:
+            value = float(text)
+        except ValueError:
+            value = text
+        extra.append(Parameter(name, value=value))
     if a.command_qos == 'besteffort1':
         qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                          history=HistoryPolicy.KEEP_LAST, depth=1)
@@ -541,6 +554,15 @@ def _child(argv) -> int:
                            ('bench_best_effort', ReliabilityPolicy.BEST_EFFORT)):
             node.create_subscription(Float64MultiArray, topic, lambda msg: None, QoSProfile(
                 reliability=rel, history=HistoryPolicy.KEEP_LAST, depth=1))
+    elif a.child == 'relay':
+        from adaptive_tracker.tools.relay import RelayNode
+
+        class Relay(RelayNode):
+            def _on_tick(self):
+                rec['ticks'].append(mono())
+                super()._on_tick()
+
+        node = Relay(parameter_overrides=overrides + extra)
     elif a.child == 'floor':
         node = rclpy.create_node('bench_floor')
         ticks = rec['ticks']
@@ -553,6 +575,7 @@ def _child(argv) -> int:
         class Plant(plant_node.PlantNode):
             def _on_command(self, msg):
                 rec['recv'].append((wall(), list(msg.data)))   # receipt of each command
+                rec['arrivals'].append(mono())
                 super()._on_command(msg)
 
             def _on_tick(self):
@@ -635,7 +658,7 @@ def _child(argv) -> int:
                     rec['steps'].append((self._pose[2], self._pub_cmd.last_ns,
                                          list(self._cmd.data)))
 
-        node = Controller(parameter_overrides=overrides)
+        node = Controller(parameter_overrides=overrides + extra)
     if a.executor == 'events':
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()
@@ -646,7 +669,14 @@ def _child(argv) -> int:
     remaining = max(0.1, (a.end - mono()) * 1e-9)
     node.create_timer(remaining, lambda: done.done() or done.set_result(True))
     gc.collect()
+    if a.profile:
+        import cProfile
+        profiler = cProfile.Profile()
+        profiler.enable()
     executor.spin_until_future_complete(done, timeout_sec=remaining + 5.0)
+    if a.profile:
+        profiler.disable()
+        profiler.dump_stats(a.profile)
     with open(a.out, 'w') as f:
         json.dump(rec, f)
     executor.shutdown()

@@ -1,0 +1,259 @@
+"""The controller against its floor: the relay under the same plant, in one run (issue 13.1).
+
+``python -m adaptive_tracker.tools.bench_floor`` (also section (g) of ``bash scripts/bench``)
+runs, for each rate (500 Hz and 1 kHz), phases of three processes on one ROS domain:
+
+* the plant (``PlantNode``, 1 kHz) and a trivial 1 kHz rclpy timer (the platform floor),
+* with either the controller (``ControllerNode``) or the relay (``tools/relay.py``: the
+  controller's subscriptions, QoS, command publisher and timer, no law) at the rate.
+
+Phases alternate controller, relay, relay, controller, ... (``--repeats``), so slow drifts of
+the shared machine's load fall on both alike; every process is the package's node in a thin
+instrumented subclass (``bench --child``), on the EventsExecutor as the nodes run it. Each
+phase measures, over a window after the warm-up:
+
+* CPU per tick: utime + stime of the controller (relay) process from /proc over the window,
+  divided by its control ticks in the window;
+* command inter-arrival at the plant (CLOCK_MONOTONIC at each ``joint_velocity_commands``
+  callback): p99 and the share of gaps over 1.5 nominal periods ("late");
+* the same two of the trivial timer's periods in the same phase.
+
+It prints the ratios the issue sets as targets (CPU per tick controller / relay <= 1.25 at
+500 Hz and 1 kHz; at 1 kHz command inter-arrival p99 <= 1.3x the timer's p99 and late
+periods <= 2x the timer's + 1 %) and the load average during each phase. It asserts
+nothing: the figures depend on the machine. ``--profile DIR`` runs controller, relay and
+plant under cProfile and prints the top of each profile (docs/performance.md, section (h)).
+"""
+
+import argparse
+import json
+import os
+from pathlib import Path
+import pstats
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Dict, List, Optional, Sequence
+
+from adaptive_tracker.tools.bench import machine, pct, proc_cpu_s, REPO_ROOT
+
+LATE = 1.5      # a gap longer than this many nominal periods is a late period
+TARGETS = {'cpu_per_tick': 1.25, 'p99': 1.3, 'late_factor': 2.0, 'late_extra': 0.01}
+
+
+def gap_stats(times_ns: Sequence[int], lo: int, hi: int, rate: float) -> Dict:
+    """Return the gaps of ``times_ns`` within [lo, hi]: count, p50, p99, max (ms), late share."""
+    t = [v for v in times_ns if lo <= v <= hi]
+    d = [(b - a) * 1e-6 for a, b in zip(t, t[1:])]
+    if len(d) < 10:
+        return {'n': len(d)}
+    nominal = 1e3 / rate
+    return {'n': len(d), 'p50': pct(d, 50), 'p99': pct(d, 99), 'max': max(d),
+            'late': sum(v > LATE * nominal for v in d) / len(d)}
+
+
+def floor_phase(role: str, rate: float, seconds: float, warmup: float, env: Dict[str, str],
+                params: Sequence[str] = (), profile_dir: Optional[Path] = None) -> Dict:
+    """Run plant + ``role`` (controller | relay) at ``rate`` + trivial timer; measure a window."""
+    tmp = tempfile.mkdtemp(prefix='at_floor_')
+    start = time.monotonic_ns()
+    w0 = start + int(warmup * 1e9)
+    w1 = w0 + int(seconds * 1e9)
+    end = w1 + int(0.3e9)
+    procs = {}
+    for who in ('plant', role, 'floor'):
+        out = os.path.join(tmp, who + '.json')
+        cmd = [sys.executable, '-m', 'adaptive_tracker.tools.bench', '--child', who,
+               '--out', out, '--end', str(end),
+               '--rate', str(rate if who == role else 1000.0), '--executor', 'events']
+        if who == role:
+            cmd += [x for p in ('command_claim_wait=0.5', *params) for x in ('--param', p)]
+        if profile_dir is not None and who != 'floor':
+            cmd += ['--profile', str(profile_dir / f'{who}_{rate:g}.pstats')]
+        procs[who] = (subprocess.Popen(cmd, env=env, start_new_session=True,
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), out)
+    cpu0, cpu1 = {}, {}
+    time.sleep(max(0.0, (w0 - time.monotonic_ns()) * 1e-9))
+    load0 = os.getloadavg()[0]
+    for who, (p, _) in procs.items():
+        cpu0[who] = proc_cpu_s(p.pid)
+    time.sleep(max(0.0, (w1 - time.monotonic_ns()) * 1e-9))
+    for who, (p, _) in procs.items():
+        cpu1[who] = proc_cpu_s(p.pid)
+    load1 = os.getloadavg()[0]
+    recs, errors = {}, {}
+    for who, (p, out) in procs.items():
+        try:
+            _, err = p.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)     # our own child's group only
+            _, err = p.communicate()
+        if p.returncode != 0 or not os.path.exists(out):
+            errors[who] = err.decode(errors='replace')[-2000:]
+            continue
+        with open(out) as f:
+            recs[who] = json.load(f)
+    shutil.rmtree(tmp, ignore_errors=True)
+    window = (w1 - w0) * 1e-9
+    res = {'role': role, 'rate': rate, 'seconds': window, 'load': (load0, load1),
+           'errors': errors, 'params': list(params),
+           'cpu': {who: (cpu1[who] - cpu0[who]) / window for who in procs}}
+    if errors:
+        return res
+    ticks = [t for t in recs[role]['ticks'] if w0 <= t <= w1]
+    res['ticks'] = len(ticks)
+    res['cpu_per_tick_us'] = (cpu1[role] - cpu0[role]) / max(1, len(ticks)) * 1e6
+    plant_ticks = [t for t in recs['plant']['ticks'] if w0 <= t <= w1]
+    res['plant_cpu_per_sample_us'] = (cpu1['plant'] - cpu0['plant']) / max(
+        1, len(plant_ticks)) * 1e6
+    res['commands'] = gap_stats(recs['plant']['arrivals'], w0, w1, rate)
+    res['timer'] = gap_stats(recs['floor']['ticks'], w0, w1, 1000.0)
+    res['control_ticks'] = gap_stats(recs[role]['ticks'], w0, w1, rate)
+    return res
+
+
+def print_phase(r: Dict) -> None:
+    """Print one phase as a line."""
+    head = f'  {r["rate"]:6g} Hz {r["role"]:10}'
+    if r['errors']:
+        for who, err in r['errors'].items():
+            print(f'{head} {who} failed: ' + err.strip().replace('\n', '\n      '))
+        return
+    c, t = r['commands'], r['timer']
+    if c.get('n', 0) < 10 or t.get('n', 0) < 10:
+        print(f'{head} too few samples (commands {c.get("n")}, timer {t.get("n")})')
+        return
+    print(f'{head} CPU {r["cpu"][r["role"]] * 100:5.1f} % = {r["cpu_per_tick_us"]:6.1f} us/tick '
+          f'({r["ticks"]} ticks); plant {r["cpu"]["plant"] * 100:5.1f} % = '
+          f'{r["plant_cpu_per_sample_us"]:5.1f} us/sample; own ticks p99 '
+          f'{r["control_ticks"]["p99"]:.3f} ms, late {r["control_ticks"]["late"] * 100:.2f} %; '
+          f'commands at plant p99 '
+          f'{c["p99"]:.3f} ms, late {c["late"] * 100:.2f} %; timer p99 {t["p99"]:.3f} ms, late '
+          f'{t["late"] * 100:.2f} %; load {r["load"][0]:.2f}-{r["load"][1]:.2f}')
+
+
+def summarize(phases: List[Dict]) -> Dict:
+    """Return the issue's ratios per rate from the phases (medians over repeats)."""
+    import statistics
+    out = {}
+    for rate in sorted({p['rate'] for p in phases}):
+        ok = [p for p in phases if p['rate'] == rate and not p['errors']
+              and p.get('commands', {}).get('n', 0) >= 10 and p.get('timer', {}).get('n', 0) >= 10]
+        ctrl = [p for p in ok if p['role'] == 'controller']
+        relay = [p for p in ok if p['role'] == 'relay']
+        if not ctrl or not relay:
+            continue
+
+        def med(ps, f):
+            return statistics.median(f(p) for p in ps)
+
+        s = {'controller_us': med(ctrl, lambda p: p['cpu_per_tick_us']),
+             'relay_us': med(relay, lambda p: p['cpu_per_tick_us']),
+             'load': (min(p['load'][0] for p in ok), max(p['load'][1] for p in ok))}
+        s['cpu_ratio'] = s['controller_us'] / s['relay_us']
+        for name, ps in (('controller', ctrl), ('relay', relay)):
+            s[name] = {
+                'cmd_p99': med(ps, lambda p: p['commands']['p99']),
+                'timer_p99': med(ps, lambda p: p['timer']['p99']),
+                'p99_ratio': med(ps, lambda p: p['commands']['p99'] / p['timer']['p99']),
+                'late': med(ps, lambda p: p['commands']['late']),
+                'timer_late': med(ps, lambda p: p['timer']['late']),
+            }
+        out[rate] = s
+    return out
+
+
+def print_summary(summary: Dict) -> None:
+    """Print the targets of issue 13.1 against the measured ratios."""
+    print('\n  targets (issue 13.1), medians over the phases of this run:')
+    for rate, s in summary.items():
+        verdict = 'met' if s['cpu_ratio'] <= TARGETS['cpu_per_tick'] else 'NOT met'
+        print(f'  {rate:g} Hz: CPU per tick controller {s["controller_us"]:.1f} us / relay '
+              f'{s["relay_us"]:.1f} us = {s["cpu_ratio"]:.2f}x (target <= '
+              f'{TARGETS["cpu_per_tick"]}: {verdict}); load {s["load"][0]:.2f}-{s["load"][1]:.2f}')
+        if rate != 1000.0:
+            continue
+        for name in ('controller', 'relay'):
+            c = s[name]
+            late_max = TARGETS['late_factor'] * c['timer_late'] + TARGETS['late_extra']
+            v1 = 'met' if c['p99_ratio'] <= TARGETS['p99'] else 'NOT met'
+            v2 = 'met' if c['late'] <= late_max else 'NOT met'
+            print(f'    {name:10} commands p99 {c["cmd_p99"]:.3f} ms vs timer {c["timer_p99"]:.3f}'
+                  f' ms = {c["p99_ratio"]:.2f}x (target <= {TARGETS["p99"]}: {v1}); late '
+                  f'{c["late"] * 100:.2f} % vs timer {c["timer_late"] * 100:.2f} % (target <= '
+                  f'{late_max * 100:.2f} %: {v2})')
+
+
+def print_profiles(profile_dir: Path, top: int) -> None:
+    """Print the top of each profile written by the phases (cumulative time)."""
+    for f in sorted(profile_dir.glob('*.pstats')):
+        print(f'\n  --- profile {f.stem} (top {top} by own time) ---')
+        st = pstats.Stats(str(f), stream=sys.stdout)
+        st.sort_stats('tottime').print_stats(top)
+
+
+def run(rates: Sequence[float], repeats: int, seconds: float, warmup: float,
+        params: Sequence[str] = (), profile_dir: Optional[Path] = None) -> Dict:
+    """Run the phases; print each and the summary; return every figure."""
+    env = dict(os.environ)
+    env['PYTHONPATH'] = REPO_ROOT + os.pathsep + env.get('PYTHONPATH', '')
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    print(f'\n== (g) the relay floor: controller vs relay under the same 1 kHz plant, with a '
+          f'trivial 1 kHz timer; {seconds:g} s windows (ROS_DOMAIN_ID={env.get("ROS_DOMAIN_ID")})')
+    order = []
+    for k in range(repeats):
+        order += [('controller', 'relay'), ('relay', 'controller')][k % 2]
+    phases = []
+    for rate in rates:
+        for role in order:
+            r = floor_phase(role, rate, seconds, warmup, env,
+                            params if role == 'controller' else (), profile_dir)
+            print_phase(r)
+            phases.append(r)
+    summary = summarize(phases)
+    print_summary(summary)
+    return {'phases': phases, 'summary': {str(k): v for k, v in summary.items()}}
+
+
+def main(argv=None) -> int:
+    """Command line (see the module docstring)."""
+    ap = argparse.ArgumentParser(prog='bench_floor', description=__doc__.split('\n')[0])
+    ap.add_argument('--rates', default='500,1000', help='comma list of control rates, Hz')
+    ap.add_argument('--repeats', type=int, default=2,
+                    help='phases of each role per rate, alternating (default 2)')
+    ap.add_argument('--seconds', type=float, default=8.0, help='window of each phase, s')
+    ap.add_argument('--warmup', type=float, default=4.0, help='start-up before the window, s')
+    ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
+                    help='a controller parameter for its phases, e.g. monitor_rate_hz=0')
+    ap.add_argument('--profile', type=Path, metavar='DIR',
+                    help='run the nodes under cProfile, write DIR/<node>_<rate>.pstats, print')
+    ap.add_argument('--top', type=int, default=25, help='rows of each printed profile')
+    ap.add_argument('--json', metavar='FILE', help='also write every figure as JSON')
+    args = ap.parse_args(argv)
+    if args.repeats < 1 or args.seconds <= 0:
+        ap.error('--repeats must be >= 1 and --seconds > 0')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 100)))
+    info = machine()
+    print(f'bench_floor: {info["nproc"]} CPUs, {info["cpu"]}, Python {info["python"]}, load '
+          f'average {info["load"]}')
+    print('command: python -m adaptive_tracker.tools.bench_floor ' + ' '.join(
+        argv if argv is not None else sys.argv[1:]))
+    if args.profile:
+        args.profile.mkdir(parents=True, exist_ok=True)
+    out = run([float(r) for r in args.rates.split(',')], args.repeats, args.seconds,
+              args.warmup, args.param, args.profile)
+    out['machine'] = info
+    if args.profile:
+        print_profiles(args.profile, args.top)
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(out, f, indent=1, default=str)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
