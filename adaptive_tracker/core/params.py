@@ -17,6 +17,9 @@ PAPER_A_NOMINAL = (0.25, 0.25, 0.12, 0.18)
 PAPER_Q_INI = (0.0, 0.0, math.pi / 2, 0.0)
 DEFAULT_JOINTS = ('joint1', 'joint2', 'joint3', 'joint4')
 COMMAND_TIMEOUT = 0.05   # s: the plant's command_timeout, and what the controller expects
+#: Hz: the monitor topics' default rate; each matched publish costs 50-130 us, a law step's
+#: several (docs/performance.md, section (g))
+MONITOR_RATE_HZ = 50.0
 
 
 @dataclass(frozen=True)
@@ -173,6 +176,11 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     P('tool_bound', 0.3, 'Longest unknown tool: the estimate of the offset that carries the '
       "tool (the robot's merged flange+tool parameter) may exceed its a_bound_ratio box by "
       'this; no effect on an arm without a tool', 'm', 0.0, 10.0, read_only=True),
+    # monitor topics (issue 13: performance)
+    P('monitor_rate_hz', MONITOR_RATE_HZ, 'Rate of the monitor topics link_length_estimate, '
+      'tracking_error and desired_pose (the command goes out every tick); 0: every tick. '
+      'Each is published on a control tick, desired_pose stamped like the ee_pose it was '
+      'computed from', 'Hz', 0.0, 2000.0),
 )
 
 PLANT_PARAMS: Sequence[ParamSpec] = (

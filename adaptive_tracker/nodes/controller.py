@@ -8,7 +8,9 @@ validated and turned into tuples in its callback; a bad one is dropped and count
 A timer at ``rate_hz`` takes the newest valid measurement, runs one
 :meth:`AdaptiveLaw.step <adaptive_tracker.core.law.AdaptiveLaw.step>` and publishes
 ``joint_velocity_commands`` (std_msgs/Float64MultiArray in ``joint_names`` order, reliable
-depth 10), ``link_length_estimate`` (a_hat), ``tracking_error`` (e) and ``desired_pose``.
+depth 10) every tick, and at ``monitor_rate_hz`` (0: every tick) the monitor topics
+``link_length_estimate`` (a_hat), ``tracking_error`` (e) and ``desired_pose`` (stamped with
+the ee_pose it was computed from), all three on the same ticks.
 ``/diagnostics`` reports the state at 1 Hz; ``~/reset`` restarts the law, ``~/enable``
 pauses it.
 
@@ -151,6 +153,8 @@ class ControllerNode(Node):
         self._timeout = v['measurement_timeout']
         self._latency = v['command_latency']
         self._period = 1.0 / v['rate_hz']
+        self._monitor_period = self._monitor_period_of(v['monitor_rate_hz'])
+        self._t_monitor = -math.inf   # node time of the last monitor publication
         self._stall = StallMonitor(v['arm_command_timeout'], self._period, AdaptiveLaw.MAX_GAP)
         n = len(v['joint_names'])
 
@@ -292,8 +296,19 @@ class ControllerNode(Node):
         self._timeout = candidate['measurement_timeout']
         self._latency = candidate['command_latency']
         self._stall.arm_command_timeout = candidate['arm_command_timeout']
+        self._monitor_period = self._monitor_period_of(candidate['monitor_rate_hz'])
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
+
+    def _monitor_period_of(self, rate_hz: float) -> float:
+        """Return the spacing of monitor ticks for ``monitor_rate_hz`` (0: every tick).
+
+        Monitor ticks are control ticks, at least this far apart: half a control period is
+        taken off so that a rate that divides the control rate keeps its exact spacing.
+        """
+        if rate_hz <= 0.0:
+            return 0.0
+        return 1.0 / rate_hz - 0.5 * self._period
 
     def _on_claimed(self) -> None:
         """Start the control timer: this controller owns its command topic."""
@@ -350,6 +365,7 @@ class ControllerNode(Node):
         if gap < 0.0:                                # clock jumped back (e.g. sim time reset)
             self._n_clock_jumps += 1
             self._t_step = -math.inf
+            self._t_monitor = -math.inf
             self._js_reader.reset_order()
             self._pose_reader.reset_order()
             self._js_history.clear()
@@ -402,6 +418,9 @@ class ControllerNode(Node):
         cmd.data = array('d', res.qdot_cmd)
         self._pub_cmd.publish(cmd)
         stall.sent(t, res.qdot_cmd)
+        if t - self._t_monitor < self._monitor_period:
+            return                  # the monitor topics at monitor_rate_hz only
+        self._t_monitor = t
         self._a_msg.data = array('d', res.a_hat)
         self._pub_a.publish(self._a_msg)
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)

@@ -342,7 +342,8 @@ class LoopError(RuntimeError):
 def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
                procs: List[NodeProcess], exclusive: bool = True, timeout_s: float = 60.0,
                plant_args: Sequence[str] = (), namespace: str = '', plant: str = 'plant',
-               controller_args: Sequence[str] = ()):
+               controller_args: Sequence[str] = (),
+               monitor_rate_hz: Optional[float] = 0.0):
     """Start controller (disabled) and plant; return once ``rec`` receives all their topics.
 
     The controller is disabled through ``~/enable`` before the plant exists, so the arm
@@ -354,7 +355,10 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
     full names in ``log_dir``: another loop that shares the ROS domain cannot cross-talk
     (``rec`` must be in the namespace too). ``plant``: the plant executable, ``plant``
     (kinematic) or ``physics_plant`` (MuJoCo). ``controller_args`` go to the controller's
-    command line (e.g. ``--params-file tuned.yaml``). Raises LoopError.
+    command line (e.g. ``--params-file tuned.yaml``). ``monitor_rate_hz`` is set on the
+    controller ahead of them (``controller_args`` may override it): 0, every tick, by default,
+    since the demo's figures pair every tick's ``desired_pose`` with its ``ee_pose``; None
+    leaves the node's default (core/params.py). Raises LoopError.
     """
     plant_node = PLANT_NODES[plant]
     extra: Sequence[str] = ()
@@ -365,8 +369,10 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
             text = text.replace(f'\n{node}:', f'\n{namespace}/{node}:')
         params_file = log_dir / params_file.name
         params_file.write_text(text)
+    monitor = () if monitor_rate_hz is None else (
+        '-p', f'monitor_rate_hz:={float(monitor_rate_hz)!r}')
     procs.append(start_node('controller', params_file, domain, log_dir,
-                            (*extra, *controller_args)))
+                            (*extra, *monitor, *controller_args)))
     if not rec.call_enable(False, timeout_s, node_name=f'{namespace}/adaptive_tracker'):
         raise LoopError(f'the controller did not offer ~/enable within {timeout_s:g} s')
     procs.append(start_node(plant, params_file, domain, log_dir, (*extra, *plant_args)))
