@@ -401,6 +401,7 @@ class ControllerNode(Node):
                 self._n_stalls += 1
                 self._window['stalls'] += 1
                 self._law.hold()
+                self._t_monitor = -math.inf
         if t_x <= self._t_step:               # no new pose: the law predicts from the old one
             self._n_held += 1
         self._t_step = t_x
@@ -419,7 +420,8 @@ class ControllerNode(Node):
         self._pub_cmd.publish(cmd)
         stall.sent(t, res.qdot_cmd)
         if t - self._t_monitor < self._monitor_period:
-            return                  # the monitor topics at monitor_rate_hz only
+            return      # the monitor topics at monitor_rate_hz; always the first step after
+            # a start, reset or stop (the re-primed a_hat and x_d are seen)
         self._t_monitor = t
         self._a_msg.data = array('d', res.a_hat)
         self._pub_a.publish(self._a_msg)
@@ -445,6 +447,7 @@ class ControllerNode(Node):
         self._law.hold()
         self._pub_cmd.publish(self._zero_msg())
         self._stopped_ns = self._clock_ros.now().nanoseconds
+        self._t_monitor = -math.inf       # the re-primed step is published in full
 
     def _halt(self, reason: str) -> None:
         self._state = NodeState.HALTED
@@ -455,6 +458,7 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ services
     def _on_reset(self, request, response):
         self._law.reset()
+        self._t_monitor = -math.inf       # the first step after it is published in full
         self._js_reader.reset_order()
         self._pose_reader.reset_order()
         if self._state is NodeState.HALTED:
@@ -479,6 +483,7 @@ class ControllerNode(Node):
                 'path point nearest the arm'
         else:
             self._law.hold()
+            self._t_monitor = -math.inf
             if self._joints_received is not None and self._pose is not None:
                 self._pub_cmd.publish(self._zero_msg())
             response.message = 'disabled: zero commands, path time held'

@@ -508,7 +508,8 @@ def _child(argv) -> int:
     """Run one instrumented node until a monotonic deadline; write what it saw as JSON."""
     ap = argparse.ArgumentParser()
     ap.add_argument('--child', required=True,
-                    choices=('controller', 'plant', 'floor', 'subscriber', 'relay'))
+                    choices=('controller', 'plant', 'floor', 'subscriber', 'relay',
+                             'monitor'))
     ap.add_argument('--out', required=True)
     ap.add_argument('--end', type=int, required=True, help='CLOCK_MONOTONIC ns to stop at')
     ap.add_argument('--rate', type=float, default=1000.0)
@@ -554,6 +555,16 @@ def _child(argv) -> int:
                            ('bench_best_effort', ReliabilityPolicy.BEST_EFFORT)):
             node.create_subscription(Float64MultiArray, topic, lambda msg: None, QoSProfile(
                 reliability=rel, history=HistoryPolicy.KEEP_LAST, depth=1))
+    elif a.child == 'monitor':
+        # what a recorder or RViz does to the controller: match its monitor topics
+        from geometry_msgs.msg import PoseStamped
+        from std_msgs.msg import Float64MultiArray
+        node = rclpy.create_node('bench_monitor')
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, kind in (('link_length_estimate', Float64MultiArray),
+                            ('tracking_error', Float64MultiArray),
+                            ('desired_pose', PoseStamped)):
+            node.create_subscription(kind, topic, lambda msg: rec['ticks'].append(mono()), deep)
     elif a.child == 'relay':
         from adaptive_tracker.tools.relay import RelayNode
 

@@ -57,23 +57,28 @@ def gap_stats(times_ns: Sequence[int], lo: int, hi: int, rate: float) -> Dict:
 
 
 def floor_phase(role: str, rate: float, seconds: float, warmup: float, env: Dict[str, str],
-                params: Sequence[str] = (), profile_dir: Optional[Path] = None) -> Dict:
-    """Run plant + ``role`` (controller | relay) at ``rate`` + trivial timer; measure a window."""
+                params: Sequence[str] = (), profile_dir: Optional[Path] = None,
+                monitor: bool = False) -> Dict:
+    """Run plant + ``role`` (controller | relay) at ``rate`` + trivial timer; measure a window.
+
+    ``monitor``: a fourth process subscribes to the monitor topics, as a recorder would.
+    """
     tmp = tempfile.mkdtemp(prefix='at_floor_')
     start = time.monotonic_ns()
     w0 = start + int(warmup * 1e9)
     w1 = w0 + int(seconds * 1e9)
     end = w1 + int(0.3e9)
     procs = {}
-    for who in ('plant', role, 'floor'):
+    for who in ('plant', role, 'floor') + (('monitor',) if monitor else ()):
         out = os.path.join(tmp, who + '.json')
         cmd = [sys.executable, '-m', 'adaptive_tracker.tools.bench', '--child', who,
                '--out', out, '--end', str(end),
                '--rate', str(rate if who == role else 1000.0), '--executor', 'events']
         if who == role:
             cmd += [x for p in ('command_claim_wait=0.5', *params) for x in ('--param', p)]
-        if profile_dir is not None and who != 'floor':
-            cmd += ['--profile', str(profile_dir / f'{who}_{rate:g}.pstats')]
+        if profile_dir is not None and who in ('plant', role):
+            tag = '_'.join((role, *params)).replace('=', '')
+            cmd += ['--profile', str(profile_dir / f'{who}_under_{tag}_{rate:g}Hz.pstats')]
         procs[who] = (subprocess.Popen(cmd, env=env, start_new_session=True,
                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE), out)
     cpu0, cpu1 = {}, {}
@@ -100,7 +105,7 @@ def floor_phase(role: str, rate: float, seconds: float, warmup: float, env: Dict
     shutil.rmtree(tmp, ignore_errors=True)
     window = (w1 - w0) * 1e-9
     res = {'role': role, 'rate': rate, 'seconds': window, 'load': (load0, load1),
-           'errors': errors, 'params': list(params),
+           'errors': errors, 'params': list(params), 'monitor': monitor,
            'cpu': {who: (cpu1[who] - cpu0[who]) / window for who in procs}}
     if errors:
         return res
@@ -118,7 +123,8 @@ def floor_phase(role: str, rate: float, seconds: float, warmup: float, env: Dict
 
 def print_phase(r: Dict) -> None:
     """Print one phase as a line."""
-    head = f'  {r["rate"]:6g} Hz {r["role"]:10}'
+    label = r['role'] + ''.join(f' {p}' for p in r['params'])
+    head = f'  {r["rate"]:6g} Hz {label:10}'
     if r['errors']:
         for who, err in r['errors'].items():
             print(f'{head} {who} failed: ' + err.strip().replace('\n', '\n      '))
@@ -136,33 +142,40 @@ def print_phase(r: Dict) -> None:
           f'{t["late"] * 100:.2f} %; load {r["load"][0]:.2f}-{r["load"][1]:.2f}')
 
 
+def label_of(p: Dict) -> str:
+    """Return the name of a phase's variant: the role and its parameters."""
+    return ' '.join([p['role'], *p['params']])
+
+
 def summarize(phases: List[Dict]) -> Dict:
-    """Return the issue's ratios per rate from the phases (medians over repeats)."""
+    """Return the issue's ratios per rate and controller variant (medians over repeats)."""
     import statistics
     out = {}
+
+    def med(ps, f):
+        return statistics.median(f(p) for p in ps)
+
     for rate in sorted({p['rate'] for p in phases}):
         ok = [p for p in phases if p['rate'] == rate and not p['errors']
               and p.get('commands', {}).get('n', 0) >= 10 and p.get('timer', {}).get('n', 0) >= 10]
-        ctrl = [p for p in ok if p['role'] == 'controller']
         relay = [p for p in ok if p['role'] == 'relay']
-        if not ctrl or not relay:
+        if not relay:
             continue
-
-        def med(ps, f):
-            return statistics.median(f(p) for p in ps)
-
-        s = {'controller_us': med(ctrl, lambda p: p['cpu_per_tick_us']),
-             'relay_us': med(relay, lambda p: p['cpu_per_tick_us']),
-             'load': (min(p['load'][0] for p in ok), max(p['load'][1] for p in ok))}
-        s['cpu_ratio'] = s['controller_us'] / s['relay_us']
-        for name, ps in (('controller', ctrl), ('relay', relay)):
-            s[name] = {
-                'cmd_p99': med(ps, lambda p: p['commands']['p99']),
-                'timer_p99': med(ps, lambda p: p['timer']['p99']),
-                'p99_ratio': med(ps, lambda p: p['commands']['p99'] / p['timer']['p99']),
-                'late': med(ps, lambda p: p['commands']['late']),
-                'timer_late': med(ps, lambda p: p['timer']['late']),
-            }
+        s = {'relay_us': med(relay, lambda p: p['cpu_per_tick_us']),
+             'load': (min(p['load'][0] for p in ok), max(p['load'][1] for p in ok)),
+             'variants': {}}
+        for label in dict.fromkeys(label_of(p) for p in ok):
+            ps = [p for p in ok if label_of(p) == label]
+            v = {'cpu_us': med(ps, lambda p: p['cpu_per_tick_us']),
+                 'cmd_p99': med(ps, lambda p: p['commands']['p99']),
+                 'timer_p99': med(ps, lambda p: p['timer']['p99']),
+                 'p99_ratio': med(ps, lambda p: p['commands']['p99'] / p['timer']['p99']),
+                 'late': med(ps, lambda p: p['commands']['late']),
+                 'timer_late': med(ps, lambda p: p['timer']['late']),
+                 'plant_us': med(ps, lambda p: p['plant_cpu_per_sample_us']),
+                 'phases': len(ps)}
+            v['cpu_ratio'] = v['cpu_us'] / s['relay_us']
+            s['variants'][label] = v
         out[rate] = s
     return out
 
@@ -171,21 +184,22 @@ def print_summary(summary: Dict) -> None:
     """Print the targets of issue 13.1 against the measured ratios."""
     print('\n  targets (issue 13.1), medians over the phases of this run:')
     for rate, s in summary.items():
-        verdict = 'met' if s['cpu_ratio'] <= TARGETS['cpu_per_tick'] else 'NOT met'
-        print(f'  {rate:g} Hz: CPU per tick controller {s["controller_us"]:.1f} us / relay '
-              f'{s["relay_us"]:.1f} us = {s["cpu_ratio"]:.2f}x (target <= '
-              f'{TARGETS["cpu_per_tick"]}: {verdict}); load {s["load"][0]:.2f}-{s["load"][1]:.2f}')
-        if rate != 1000.0:
-            continue
-        for name in ('controller', 'relay'):
-            c = s[name]
-            late_max = TARGETS['late_factor'] * c['timer_late'] + TARGETS['late_extra']
-            v1 = 'met' if c['p99_ratio'] <= TARGETS['p99'] else 'NOT met'
-            v2 = 'met' if c['late'] <= late_max else 'NOT met'
-            print(f'    {name:10} commands p99 {c["cmd_p99"]:.3f} ms vs timer {c["timer_p99"]:.3f}'
-                  f' ms = {c["p99_ratio"]:.2f}x (target <= {TARGETS["p99"]}: {v1}); late '
-                  f'{c["late"] * 100:.2f} % vs timer {c["timer_late"] * 100:.2f} % (target <= '
-                  f'{late_max * 100:.2f} %: {v2})')
+        print(f'  {rate:g} Hz (load {s["load"][0]:.2f}-{s["load"][1]:.2f}), relay '
+              f'{s["relay_us"]:.1f} us CPU per tick:')
+        for label, c in s['variants'].items():
+            line = f'    {label:32} CPU/tick {c["cpu_us"]:6.1f} us = {c["cpu_ratio"]:.2f}x relay'
+            if label != 'relay':
+                ok = c['cpu_ratio'] <= TARGETS['cpu_per_tick']
+                line += f' (<= {TARGETS["cpu_per_tick"]}: {"met" if ok else "NOT met"})'
+            if rate == 1000.0:
+                late_max = TARGETS['late_factor'] * c['timer_late'] + TARGETS['late_extra']
+                v1 = 'met' if c['p99_ratio'] <= TARGETS['p99'] else 'NOT met'
+                v2 = 'met' if c['late'] <= late_max else 'NOT met'
+                line += (f'; commands p99 {c["cmd_p99"]:.3f} ms vs timer {c["timer_p99"]:.3f} ms '
+                         f'= {c["p99_ratio"]:.2f}x (<= {TARGETS["p99"]}: {v1}); late '
+                         f'{c["late"] * 100:.2f} % vs timer {c["timer_late"] * 100:.2f} % (<= '
+                         f'{late_max * 100:.2f} %: {v2})')
+            print(line)
 
 
 def print_profiles(profile_dir: Path, top: int) -> None:
@@ -197,21 +211,28 @@ def print_profiles(profile_dir: Path, top: int) -> None:
 
 
 def run(rates: Sequence[float], repeats: int, seconds: float, warmup: float,
-        params: Sequence[str] = (), profile_dir: Optional[Path] = None) -> Dict:
-    """Run the phases; print each and the summary; return every figure."""
+        variants: Sequence[Sequence[str]] = (), profile_dir: Optional[Path] = None,
+        monitor: bool = False) -> Dict:
+    """Run the phases; print each and the summary; return every figure.
+
+    ``variants``: controller parameter sets (NAME=VALUE strings), each a phase per repeat;
+    default one, the node's defaults.
+    """
     env = dict(os.environ)
     env['PYTHONPATH'] = REPO_ROOT + os.pathsep + env.get('PYTHONPATH', '')
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     print(f'\n== (g) the relay floor: controller vs relay under the same 1 kHz plant, with a '
-          f'trivial 1 kHz timer; {seconds:g} s windows (ROS_DOMAIN_ID={env.get("ROS_DOMAIN_ID")})')
+          f'trivial 1 kHz timer; {seconds:g} s windows (ROS_DOMAIN_ID={env.get("ROS_DOMAIN_ID")})'
+          + ('; a fourth process subscribes to the monitor topics' if monitor else ''))
+    variants = [tuple(v) for v in (variants or [()])]
     order = []
     for k in range(repeats):
-        order += [('controller', 'relay'), ('relay', 'controller')][k % 2]
+        block = [('controller', v) for v in variants] + [('relay', ())]
+        order += block if k % 2 == 0 else block[::-1]
     phases = []
     for rate in rates:
-        for role in order:
-            r = floor_phase(role, rate, seconds, warmup, env,
-                            params if role == 'controller' else (), profile_dir)
+        for role, params in order:
+            r = floor_phase(role, rate, seconds, warmup, env, params, profile_dir, monitor)
             print_phase(r)
             phases.append(r)
     summary = summarize(phases)
@@ -228,7 +249,11 @@ def main(argv=None) -> int:
     ap.add_argument('--seconds', type=float, default=8.0, help='window of each phase, s')
     ap.add_argument('--warmup', type=float, default=4.0, help='start-up before the window, s')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
-                    help='a controller parameter for its phases, e.g. monitor_rate_hz=0')
+                    help='a controller parameter for all its phases, e.g. rate_hz=...')
+    ap.add_argument('--monitor-rates', metavar='HZ,HZ',
+                    help='controller variants, one per monitor_rate_hz (e.g. 0,50)')
+    ap.add_argument('--monitor-subscriber', action='store_true',
+                    help='a fourth process subscribes to the monitor topics (as a recorder)')
     ap.add_argument('--profile', type=Path, metavar='DIR',
                     help='run the nodes under cProfile, write DIR/<node>_<rate>.pstats, print')
     ap.add_argument('--top', type=int, default=25, help='rows of each printed profile')
@@ -244,8 +269,12 @@ def main(argv=None) -> int:
         argv if argv is not None else sys.argv[1:]))
     if args.profile:
         args.profile.mkdir(parents=True, exist_ok=True)
+    variants = [args.param]
+    if args.monitor_rates:
+        variants = [[*args.param, f'monitor_rate_hz={float(r)!r}']
+                    for r in args.monitor_rates.split(',')]
     out = run([float(r) for r in args.rates.split(',')], args.repeats, args.seconds,
-              args.warmup, args.param, args.profile)
+              args.warmup, variants, args.profile, args.monitor_subscriber)
     out['machine'] = info
     if args.profile:
         print_profiles(args.profile, args.top)
