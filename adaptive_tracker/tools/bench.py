@@ -679,6 +679,9 @@ def _child(argv) -> int:
     done = Future()
     remaining = max(0.1, (a.end - mono()) * 1e-9)
     node.create_timer(remaining, lambda: done.done() or done.set_result(True))
+    # SIGINT / SIGTERM end the run early, the record still written (tools/multi_arm.py)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.done() or done.set_result(True))
     gc.collect()
     if a.profile:
         import cProfile

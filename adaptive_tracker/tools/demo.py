@@ -552,6 +552,42 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         rec.close()
 
 
+def run_many(path_name: str, arms: int, periods: int, domain: int, log_dir: Path,
+             deadline_s: float, out=sys.stdout) -> int:
+    """Run ``arms`` loops in /arm1 ... /armN at the file's rate; print each arm; 0 if all ok.
+
+    Each arm passes when it tracked all periods, its max |e| after the first period is under
+    the demo's bound, and its processes exit with code 0 on SIGINT.
+    """
+    import yaml
+
+    from adaptive_tracker.tools import multi_arm
+
+    def say(text=''):
+        print(text, file=out, flush=True)
+
+    params_file = find_params_file(CONFIGS[path_name])
+    data = yaml.safe_load(params_file.read_text())
+    rate = float(multi_arm.node_parameters(data, 'adaptive_tracker').get('rate_hz', 500.0))
+    tol = TOL_AFTER if load_scenario(params_file) is None else TOL_AFTER_ROBOT
+    say(f'demo: {arms} arm(s) on {path_name} ({params_file}), {rate:g} Hz, {periods} periods; '
+        f'ROS_DOMAIN_ID={domain}; output in {log_dir}')
+    r = multi_arm.run_arms(arms, rate, periods, domain, log_dir, params_file,
+                           deadline_s=max(deadline_s, 60.0 + 10.0 * arms), say=say)
+    say(multi_arm.format_result(r))
+    failures = 0
+    for ns, a in r['per_arm'].items():
+        ok = a.get('max_e_after', math.inf) < tol
+        failures += not ok
+        say(f'[{"ok" if ok else "FAIL"}] {ns}: max |e| after the first period < '
+            f'{tol * 1e3:g} mm')
+    codes = r.get('exit_codes', {})
+    clean = bool(codes) and all(c == 0 for c in codes.values())
+    say(f'[{"ok" if clean else "FAIL"}] every plant and controller exits with code 0 on '
+        f'SIGINT ({codes})')
+    return 0 if r.get('completed') and not failures and clean else 1
+
+
 def main(argv=None) -> int:
     """Command line of ``scripts/run`` and the ``demo`` executable."""
     ap = argparse.ArgumentParser(prog='demo', description=__doc__.split('\n')[0])
@@ -574,9 +610,20 @@ def main(argv=None) -> int:
     ap.add_argument('--render', type=Path, metavar='FILE.png',
                     help='with --physics: draw the run in MuJoCo as a PNG strip of frames '
                     '(headless, needs Debian libegl1)')
+    ap.add_argument('--arms', type=int, metavar='N',
+                    help='N loops at once, each plant and controller in its namespace /arm1 ... '
+                    '/armN (tools/multi_arm.py, launch/multi_arm.launch.py); prints each arm')
     args = ap.parse_args(argv)
     if args.periods < 1:
         ap.error('--periods must be >= 1')
+    if args.arms is not None:
+        if args.physics or args.record or args.params:
+            ap.error('--arms runs kinematic plants with the config file alone: no --physics, '
+                     '--record or --params')
+        if not 1 <= args.arms <= 64:
+            ap.error('--arms must be between 1 and 64')
+        if args.periods < 2:
+            ap.error('--arms needs --periods >= 2 (the error after the first period)')
     if args.params is not None and not args.params.is_file():
         ap.error(f'--params {args.params}: no such file')
     if args.render is not None:
@@ -588,6 +635,8 @@ def main(argv=None) -> int:
     domain = pick_domain() if args.domain is None else args.domain
     out = args.out or Path('runs') / f'{args.path}-{time.strftime("%Y%m%d-%H%M%S")}'
     out.mkdir(parents=True, exist_ok=True)
+    if args.arms is not None:
+        return run_many(args.path, args.arms, args.periods, domain, out, args.deadline)
     try:
         return run_demo(args.path, args.periods, domain, out, args.deadline,
                         record_dir=args.record,
