@@ -84,3 +84,23 @@ def test_monitor_topics_at_their_rate_then_every_tick_when_set_live(loop):
     assert abs(n_cmd - n_xd) <= 3 and abs(n_a - n_xd) <= 3 and abs(n_e - n_xd) <= 3, \
         (n_cmd, n_xd, n_a, n_e)
     assert spin_until(executor, lambda: all(t in r.pose for t, _ in r.desired[-50:]), DEADLINE)
+
+
+def test_clock_ns_reads_the_node_clock(ctx):
+    from adaptive_tracker.nodes.support import clock_ns
+
+    node = rclpy.create_node('clock_probe', context=ctx)
+    try:
+        clock = node.get_clock()
+        read = clock_ns(clock)
+        a = clock.now().nanoseconds
+        b = read()
+        c = clock.now().nanoseconds
+        assert isinstance(b, int) and a <= b <= c
+
+        class Plain:              # a clock without rclpy's handle: falls back to now()
+            def now(self):
+                return clock.now()
+        assert clock_ns(Plain())() >= c
+    finally:
+        node.destroy_node()

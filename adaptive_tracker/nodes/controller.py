@@ -84,6 +84,7 @@ from adaptive_tracker.nodes.conversions import (
 )
 from adaptive_tracker.nodes.support import (
     check_parameters,
+    clock_ns,
     coerce_parameters,
     ConfigError,
     declare_table,
@@ -150,6 +151,7 @@ class ControllerNode(Node):
         v = self._values
         self._law = self._make_law(v)
         self._clock_ros = self.get_clock()
+        self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
         self._timeout = v['measurement_timeout']
         self._latency = v['command_latency']
         self._period = 1.0 / v['rate_hz']
@@ -335,7 +337,7 @@ class ControllerNode(Node):
             self._reject('joint_states', err)
             return
         self._js_history.add(t_ns, q, qdot)
-        self._joints_received = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
+        self._joints_received = (self._now_ns() - self._epoch_ns) * 1e-9
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
@@ -343,14 +345,14 @@ class ControllerNode(Node):
         except InputRejected as err:
             self._reject('ee_pose', err)
             return
-        received = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
+        received = (self._now_ns() - self._epoch_ns) * 1e-9
         self._pose = PoseSample(x, received, t_ns)
         self._markers.trace.add(t_ns, x)
 
     # --------------------------------------------------------------- hot path
     def _on_tick(self) -> None:
         """One control period: newest measurement -> law.step -> publish."""
-        t_ns = self._clock_ros.now().nanoseconds
+        t_ns = self._now_ns()
         t = (t_ns - self._epoch_ns) * 1e-9
         gap = t - self._t_last
         self._t_last = t

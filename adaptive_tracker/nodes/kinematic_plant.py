@@ -56,6 +56,7 @@ from adaptive_tracker.nodes.conversions import (
 )
 from adaptive_tracker.nodes.support import (
     check_parameters,
+    clock_ns,
     coerce_parameters,
     ConfigError,
     declare_table,
@@ -129,6 +130,7 @@ class PlantNode(Node):
         self._zero = (0.0,) * n
         self._rng = random.Random(v['seed'])
         self._clock_ros = self.get_clock()
+        self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
         self._epoch_ns = self._clock_ros.now().nanoseconds
         self._q = list(v['q0'])
         self._u = self._zero
@@ -215,7 +217,7 @@ class PlantNode(Node):
 
     # ------------------------------------------------------------------ plant
     def _now(self) -> float:
-        return (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
+        return (self._now_ns() - self._epoch_ns) * 1e-9
 
     def _advance(self, t: float) -> None:
         """Integrate q_dot = u from the last integration time to ``t``; u lapses at timeout."""
@@ -258,7 +260,7 @@ class PlantNode(Node):
         return start if t - end < self._backlog else t
 
     def _on_tick(self) -> None:
-        t_ns = self._clock_ros.now().nanoseconds
+        t_ns = self._now_ns()
         t = (t_ns - self._epoch_ns) * 1e-9
         if t - self._t_tick > self._values['command_timeout']:
             self._stall = (self._t_tick, t)     # this process (or its clock) stood still

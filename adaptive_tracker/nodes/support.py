@@ -210,6 +210,26 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
+def clock_ns(clock) -> Callable[[], int]:
+    """Return a function that reads ``clock`` (an rclpy Clock) in integer nanoseconds.
+
+    ``clock.now().nanoseconds`` builds an rclpy ``Time`` (argument checks, a clock-type
+    lookup) for every read: 13 us against 2-3 us for the read itself on the 2-vCPU VM
+    (docs/performance.md, section (h)); the controller reads its clock once a tick and once
+    a received message. The fast path uses ``Clock.handle``, which rclpy 7.1.6 documents as
+    internal (under the same lock as ``now()``); where it is missing, ``now()`` is used.
+    ``test_monitor_rate.py::test_clock_ns_reads_the_node_clock`` checks both agree.
+    """
+    handle = getattr(clock, 'handle', None)
+    if handle is None or not hasattr(handle, 'get_now'):
+        return lambda: clock.now().nanoseconds
+
+    def read() -> int:
+        with handle:
+            return handle.get_now().nanoseconds
+    return read
+
+
 class StopFlag:
     """Set by SIGINT/SIGTERM; truthy once a signal arrived."""
 

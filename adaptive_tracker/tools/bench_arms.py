@@ -4,9 +4,11 @@
 [--periods 3]`` runs :func:`adaptive_tracker.tools.multi_arm.run_arms` for every (rate, N)
 in turn, on the paper's circle (config/paper_setup.yaml, plant 1 kHz), and prints for each
 arm max |e| after the first period and the share of late control ticks (> 1.5 periods) in
-the tracked window, against the floor: the offline simulator's max |e| after T at that rate
-(the loop without timing), and the late periods of a trivial 1 kHz rclpy timer running in
-the same window. It asserts nothing; the load average is printed with every run.
+the tracked window, the stops (stale measurements or a stalled arm: the law re-primes
+with a new smooth start) and the longest tick gap, against the floor: the offline
+simulator's max |e| after T at that rate (the loop without timing), and the late periods
+of a trivial 1 kHz rclpy timer running in the same window. It asserts nothing; the load
+average is printed with every run.
 """
 
 import argparse
@@ -46,8 +48,9 @@ def offline_after(params_file: Path, rate_hz: float, periods: int) -> float:
 def table(runs: List[Dict], offline: Dict[float, float]) -> str:
     """Return the Markdown table of docs/performance.md from the runs."""
     rows = ['| rate | N | max \\|e\\| after T per arm: median / worst (mm) | offline (mm) | '
-            'late ticks per arm: median / worst | floor timer late | load | all ran |',
-            '|---|---|---|---|---|---|---|---|']
+            'late ticks per arm: median / worst | stops, all arms | longest tick gap | '
+            'floor timer late | load | all ran |',
+            '|---|---|---|---|---|---|---|---|---|---|']
     for r in runs:
         arms = [a for a in r['per_arm'].values() if 'max_e_after' in a]
         e = [a['max_e_after'] * 1e3 for a in arms]
@@ -57,8 +60,11 @@ def table(runs: List[Dict], offline: Dict[float, float]) -> str:
         e_text = f'{statistics.median(e):.3f} / {max(e):.3f}' if e else 'n/a'
         late_text = f'{statistics.median(late):.2f} % / {max(late):.2f} %' if late else 'n/a'
         done = '' if r.get('completed') else ' (not all completed)'
+        stops = sum(a.get('stops', 0) for a in arms)
+        gap = max((a.get('max_gap_ms', 0.0) for a in arms), default=math.nan)
         rows.append(f'| {r["rate_hz"]:g} Hz | {r["arms"]} | {e_text} | '
-                    f'{offline.get(r["rate_hz"], math.nan) * 1e3:.3f} | {late_text} | {fl_text} | '
+                    f'{offline.get(r["rate_hz"], math.nan) * 1e3:.3f} | {late_text} | {stops} | '
+                    f'{gap:.0f} ms | {fl_text} | '
                     f'{r["load"][0]:.1f}-{r["load"][-1]:.1f} | {len(arms)}/{r["arms"]}{done} |')
     return '\n'.join(rows)
 

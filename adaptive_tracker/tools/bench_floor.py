@@ -210,6 +210,60 @@ def print_profiles(profile_dir: Path, top: int) -> None:
         st.sort_stats('tottime').print_stats(top)
 
 
+def micro(reps: int = 20000) -> Dict[str, float]:
+    """Return per-call costs (us, best of 5) of what the profile of section (h) points at.
+
+    Each pair is the old and the new way, measured side by side in this process.
+    """
+    from array import array
+    import math
+
+    import numpy as np
+    import rclpy
+
+    from adaptive_tracker.core.kinematics import chain_param_matrix
+    from adaptive_tracker.core.robots import load_robot
+    from adaptive_tracker.nodes.support import clock_ns
+
+    def timed(fn) -> float:
+        best = math.inf
+        for _ in range(5):
+            t0 = time.perf_counter_ns()
+            for _ in range(reps):
+                fn()
+            best = min(best, (time.perf_counter_ns() - t0) / reps * 1e-3)
+        return best
+
+    rows = {}
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node('bench_micro', context=context)
+        clock = node.get_clock()
+        read = clock_ns(clock)
+        rows['clock: now().nanoseconds (before)'] = timed(lambda: clock.now().nanoseconds)
+        rows['clock: support.clock_ns (after)'] = timed(read)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    robot = load_robot('planar4')
+    arm, a = robot.true_arm((0.3, 0.3, 0.1, 0.2), 0.0)
+    q = (0.1, 0.2, 1.5, 0.3)
+    phi, qa, av = np.empty((arm.m, arm.l)), np.empty(arm.n), np.asarray(a, dtype=float)
+
+    def fk_buffers():
+        qa[:] = q
+        chain_param_matrix(arm.chain, qa, phi)
+        return tuple((phi @ av).tolist())
+    fk_buffers()
+    rows['plant sample: arm.fk(q, a) (kept)'] = timed(lambda: arm.fk(q, a))
+    rows['plant sample: compiled Phi into buffers, Phi @ a'] = timed(fk_buffers)
+    rows['plant sample: finiteness of q, u, x'] = timed(
+        lambda: all(map(math.isfinite, (*q, *q, *fk_buffers()))))
+    rows["command out: array('d', u)"] = timed(lambda: array('d', q))
+    return rows
+
+
 def run(rates: Sequence[float], repeats: int, seconds: float, warmup: float,
         variants: Sequence[Sequence[str]] = (), profile_dir: Optional[Path] = None,
         monitor: bool = False) -> Dict:
@@ -257,8 +311,14 @@ def main(argv=None) -> int:
     ap.add_argument('--profile', type=Path, metavar='DIR',
                     help='run the nodes under cProfile, write DIR/<node>_<rate>.pstats, print')
     ap.add_argument('--top', type=int, default=25, help='rows of each printed profile')
+    ap.add_argument('--micro', action='store_true',
+                    help='only the per-call costs of section (h) (no live phases)')
     ap.add_argument('--json', metavar='FILE', help='also write every figure as JSON')
     args = ap.parse_args(argv)
+    if args.micro:
+        for k, v in micro().items():
+            print(f'  {k:52} {v:7.2f} us')
+        return 0
     if args.repeats < 1 or args.seconds <= 0:
         ap.error('--repeats must be >= 1 and --seconds > 0')
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 100)))

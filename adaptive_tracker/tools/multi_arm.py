@@ -112,7 +112,8 @@ class ArmRecord:
 
     desired: List[Tuple[float, int, Tuple[float, ...]]] = field(default_factory=list)
     errors: List[Tuple[float, float]] = field(default_factory=list)   # (arrival, |e| m)
-    diag: List[Tuple[float, int, int]] = field(default_factory=list)  # (arrival, ticks, late)
+    # (arrival, ticks, late ticks, stale events + arm stalls, max tick gap of the last 1 s, ms)
+    diag: List[Tuple[float, int, int, int, float]] = field(default_factory=list)
 
 
 class Observer:
@@ -153,7 +154,9 @@ class Observer:
                 if st.hardware_id.endswith(f'/{CONTROLLER}') and ns in self.arms:
                     v = {kv.key: kv.value for kv in st.values}
                     self.arms[ns].diag.append(
-                        (mono(), int(v.get('ticks', 0)), int(v.get('late_ticks', 0))))
+                        (mono(), int(v.get('ticks', 0)), int(v.get('late_ticks', 0)),
+                         int(v.get('stale_events', 0)) + int(v.get('arm_stalls', 0)),
+                         float(v.get('max_tick_gap_ms', 0.0))))
         self.node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 100)
 
     def spin_until(self, predicate, timeout_s: float) -> bool:
@@ -189,7 +192,17 @@ def arm_result(arm: ArmRecord, path, periods: int) -> Dict:
            'monitor_samples': len(arm.desired)}
     if t_first is None or t_end is None:
         return out
-    after = [(e, a) for a, e in arm.errors if t_first <= a <= t_end]
+    # tracking_error and desired_pose go out on the same ticks, reliably: the k-th of each
+    # belong together (by index while no sample was lost, else by arrival)
+    k_first = next(k for k, d in enumerate(arm.desired) if d[0] >= t_first)
+    k_end = next(k for k, d in enumerate(arm.desired) if d[0] >= t_end)
+    if abs(len(arm.errors) - len(arm.desired)) <= 1:
+        out['pairing'] = 'index'
+        after = [(e, arm.desired[k][0]) for k, (_, e) in enumerate(arm.errors)
+                 if k_first <= k <= k_end]
+    else:
+        out['pairing'] = 'arrival'
+        after = [(e, a) for a, e in arm.errors if t_first <= a <= t_end]
     out['max_e_after'] = max(after)[0] if after else math.nan
     # when it happened, s after the first period's end (arrival at the observer)
     out['max_at_s'] = (max(after)[1] - t_first) * 1e-9 if after else math.nan
@@ -203,6 +216,8 @@ def arm_result(arm: ArmRecord, path, periods: int) -> Dict:
     if first is not None and last is not None and last[1] > first[1]:
         out['ticks'] = last[1] - first[1]
         out['late'] = (last[2] - first[2]) / (last[1] - first[1])
+        out['stops'] = last[3] - first[3]        # stale measurements or a stalled arm
+        out['max_gap_ms'] = max(d[4] for d in inside)
     return out
 
 
@@ -344,7 +359,8 @@ def format_result(r: Dict, offline_after: Optional[float] = None) -> str:
         late = f'{a["late"] * 100:.2f} % of {a["ticks"]}' if 'late' in a else 'n/a'
         lines.append(f'  {ns}: max |e| after T {a["max_e_after"] * 1e3:.4f} mm '
                      f'({a["samples_after"]} samples; the max {a["max_at_s"]:.2f} s after T), '
-                     f'late ticks {late}')
+                     f'late ticks {late}, stops {a.get("stops", "n/a")}, max tick gap '
+                     f'{a.get("max_gap_ms", math.nan):.0f} ms')
     fl = r.get('floor_late')
     lines.append('  floor (trivial 1 kHz timer): late periods '
                  + (f'{fl * 100:.2f} %' if fl is not None else 'n/a'))
