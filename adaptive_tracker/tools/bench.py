@@ -533,7 +533,13 @@ def _child(argv) -> int:
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     mono, wall = time.monotonic_ns, time.time_ns
     rec = {'ticks': [], 'steps': [], 'recv': [], 'busy': [], 'pub': [], 'law': [],
-           'arrivals': []}
+           'arrivals': [], 'cpu': []}
+    cpu_ns = time.process_time_ns       # every thread of this process (DDS's too)
+
+    def cpu_sample(_=None):
+        """Every 50th tick: (monotonic ns, process CPU ns, ticks so far), start-up excluded."""
+        if len(rec['ticks']) % 50 == 0:
+            rec['cpu'].append((mono(), cpu_ns(), len(rec['ticks'])))
     overrides = [Parameter('rate_hz', value=float(a.rate))]
     extra = []
     for item in a.param:
@@ -570,7 +576,7 @@ def _child(argv) -> int:
 
         class Relay(RelayNode):
             def _on_tick(self):
-                rec['ticks'].append(mono())
+                cpu_sample(rec['ticks'].append(mono()))
                 super()._on_tick()
 
         node = Relay(parameter_overrides=overrides + extra)
@@ -590,7 +596,7 @@ def _child(argv) -> int:
                 super()._on_command(msg)
 
             def _on_tick(self):
-                rec['ticks'].append(mono())
+                cpu_sample(rec['ticks'].append(mono()))
                 super()._on_tick()
 
         node = Plant(parameter_overrides=overrides)
@@ -660,7 +666,7 @@ def _child(argv) -> int:
 
             def _on_tick(self):
                 t0 = mono()
-                rec['ticks'].append(t0)
+                cpu_sample(rec['ticks'].append(t0))
                 before = self._t_step
                 super()._on_tick()
                 rec['busy'].append(mono() - t0)

@@ -12,8 +12,9 @@ the shared machine's load fall on both alike; every process is the package's nod
 instrumented subclass (``bench --child``), on the EventsExecutor as the nodes run it. Each
 phase measures, over a window after the warm-up:
 
-* CPU per tick: utime + stime of the controller (relay) process from /proc over the window,
-  divided by its control ticks in the window;
+* CPU per tick: the controller (relay) process's own CPU time (every thread, sampled every
+  50th tick by the process itself) over its ticks inside the window, so start-up is never
+  counted (the CPU share from /proc over the window is printed too);
 * command inter-arrival at the plant (CLOCK_MONOTONIC at each ``joint_velocity_commands``
   callback): p99 and the share of gaps over 1.5 nominal periods ("late");
 * the same two of the trivial timer's periods in the same phase.
@@ -27,6 +28,7 @@ plant under cProfile and prints the top of each profile (docs/performance.md, se
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 import pstats
@@ -54,6 +56,19 @@ def gap_stats(times_ns: Sequence[int], lo: int, hi: int, rate: float) -> Dict:
     nominal = 1e3 / rate
     return {'n': len(d), 'p50': pct(d, 50), 'p99': pct(d, 99), 'max': max(d),
             'late': sum(v > LATE * nominal for v in d) / len(d)}
+
+
+def own_cpu_per_tick(rec: Dict, lo: int, hi: int) -> float:
+    """Return CPU us per tick from the process's own samples inside [lo, hi].
+
+    The child samples its process CPU time (all threads) every 50th tick, so time spent
+    before its first tick (imports, the start-up of DDS, the claim wait) is left out even
+    when it starts late in the window.
+    """
+    s = [c for c in rec.get('cpu', ()) if lo <= c[0] <= hi]
+    if len(s) < 2 or s[-1][2] <= s[0][2]:
+        return math.nan
+    return (s[-1][1] - s[0][1]) / (s[-1][2] - s[0][2]) * 1e-3
 
 
 def floor_phase(role: str, rate: float, seconds: float, warmup: float, env: Dict[str, str],
@@ -104,17 +119,25 @@ def floor_phase(role: str, rate: float, seconds: float, warmup: float, env: Dict
             recs[who] = json.load(f)
     shutil.rmtree(tmp, ignore_errors=True)
     window = (w1 - w0) * 1e-9
+    if not errors:
+        # on a loaded machine the controller may start commanding after the window opened:
+        # the figures then start 1 s after its first command reached the plant
+        arrivals = recs['plant']['arrivals']
+        if arrivals:
+            w0 = max(w0, arrivals[0] + int(1e9))
     res = {'role': role, 'rate': rate, 'seconds': window, 'load': (load0, load1),
            'errors': errors, 'params': list(params), 'monitor': monitor,
            'cpu': {who: (cpu1[who] - cpu0[who]) / window for who in procs}}
     if errors:
         return res
+    res['measured_s'] = (w1 - w0) * 1e-9
+    if res['measured_s'] < 2.0:
+        res['errors'] = {role: f'commanded for only {res["measured_s"]:.1f} s of the window'}
+        return res
     ticks = [t for t in recs[role]['ticks'] if w0 <= t <= w1]
     res['ticks'] = len(ticks)
-    res['cpu_per_tick_us'] = (cpu1[role] - cpu0[role]) / max(1, len(ticks)) * 1e6
-    plant_ticks = [t for t in recs['plant']['ticks'] if w0 <= t <= w1]
-    res['plant_cpu_per_sample_us'] = (cpu1['plant'] - cpu0['plant']) / max(
-        1, len(plant_ticks)) * 1e6
+    res['cpu_per_tick_us'] = own_cpu_per_tick(recs[role], w0, w1)
+    res['plant_cpu_per_sample_us'] = own_cpu_per_tick(recs['plant'], w0, w1)
     res['commands'] = gap_stats(recs['plant']['arrivals'], w0, w1, rate)
     res['timer'] = gap_stats(recs['floor']['ticks'], w0, w1, 1000.0)
     res['control_ticks'] = gap_stats(recs[role]['ticks'], w0, w1, rate)
@@ -133,8 +156,9 @@ def print_phase(r: Dict) -> None:
     if c.get('n', 0) < 10 or t.get('n', 0) < 10:
         print(f'{head} too few samples (commands {c.get("n")}, timer {t.get("n")})')
         return
-    print(f'{head} CPU {r["cpu"][r["role"]] * 100:5.1f} % = {r["cpu_per_tick_us"]:6.1f} us/tick '
-          f'({r["ticks"]} ticks); plant {r["cpu"]["plant"] * 100:5.1f} % = '
+    print(f'{head} CPU {r["cpu"][r["role"]] * 100:5.1f} %, {r["cpu_per_tick_us"]:6.1f} us/tick '
+          f'({r["ticks"]} ticks in {r["measured_s"]:.1f} s); plant '
+          f'{r["cpu"]["plant"] * 100:5.1f} %, '
           f'{r["plant_cpu_per_sample_us"]:5.1f} us/sample; own ticks p99 '
           f'{r["control_ticks"]["p99"]:.3f} ms, late {r["control_ticks"]["late"] * 100:.2f} %; '
           f'commands at plant p99 '
