@@ -84,7 +84,7 @@ def main(argv=None) -> int:
     if args.periods < 2:
         ap.error('--periods must be >= 2 (the error after the first period)')
     from adaptive_tracker.tools.bench import machine
-    from adaptive_tracker.tools.demo import find_params_file
+    from adaptive_tracker.tools.demo import find_params_file, start_node
 
     domain = int(os.environ.get('ROS_DOMAIN_ID') or random.randint(1, 100))
     info = machine()
@@ -100,7 +100,7 @@ def main(argv=None) -> int:
     for rate in rates:
         for n in [int(k) for k in args.arms.split(',')]:
             r = run_arms(n, rate, args.periods, domain, out / f'{rate:g}Hz_{n}arms',
-                         params_file, args.deadline, args.monitor_rate)
+                         params_file, start_node, args.deadline, args.monitor_rate)
             print(format_result(r, offline[rate]), flush=True)
             runs.append(r)
     print()

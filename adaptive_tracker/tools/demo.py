@@ -572,8 +572,8 @@ def run_many(path_name: str, arms: int, periods: int, domain: int, log_dir: Path
     tol = TOL_AFTER if load_scenario(params_file) is None else TOL_AFTER_ROBOT
     say(f'demo: {arms} arm(s) on {path_name} ({params_file}), {rate:g} Hz, {periods} periods; '
         f'ROS_DOMAIN_ID={domain}; output in {log_dir}')
-    r = multi_arm.run_arms(arms, rate, periods, domain, log_dir, params_file,
-                           deadline_s=max(deadline_s, 60.0 + 10.0 * arms), say=say)
+    r = multi_arm.run_arms(arms, rate, periods, domain, log_dir, params_file, start_node,
+                           deadline_s=max(deadline_s, 60.0 + 10.0 * arms))
     say(multi_arm.format_result(r))
     failures = 0
     for ns, a in r['per_arm'].items():

@@ -39,6 +39,8 @@ PLANT = 'kinematic_plant'
 #: (executable, node name) of each arm, started in this order
 ARM_EXECUTABLES = (('controller', CONTROLLER), ('plant', PLANT))
 MAX_ARMS = 64
+# The floor timer's child process imports the package from this tree first (as bench.py).
+REPO_ROOT = str(Path(__file__).resolve().parents[2])
 
 
 def arm_namespaces(arms: int) -> List[str]:
@@ -223,7 +225,6 @@ def arm_result(arm: ArmRecord, path, periods: int) -> Dict:
 
 def start_floor(end_ns: int, out: Path, env: Dict[str, str]) -> subprocess.Popen:
     """Start the trivial 1 kHz timer process (bench --child floor) until ``end_ns`` or SIGINT."""
-    from adaptive_tracker.tools.bench import REPO_ROOT
     env = dict(env)
     env['PYTHONPATH'] = REPO_ROOT + os.pathsep + env.get('PYTHONPATH', '')
     return subprocess.Popen(
@@ -240,15 +241,15 @@ def floor_late(ticks: Sequence[int], lo: int, hi: int) -> Optional[float]:
 
 
 def run_arms(arms: int, rate_hz: float, periods: int, domain: int, log_dir: Path,
-             params_file: Path, deadline_s: float = 180.0,
-             monitor_rate_hz: Optional[float] = None, say=print) -> Dict:
+             params_file: Path, start_node, deadline_s: float = 180.0,
+             monitor_rate_hz: Optional[float] = None) -> Dict:
     """Run ``arms`` loops at ``rate_hz`` for ``periods`` periods; return each arm's figures.
 
-    ``monitor_rate_hz`` None: the controller's default (core/params.py). Every started
-    process is stopped with SIGINT (SIGKILL after 10 s) before returning; the controllers'
-    and plants' exit codes are in the result.
+    ``start_node``: :func:`adaptive_tracker.tools.demo.start_node` (passed in: the demo
+    imports this module). ``monitor_rate_hz`` None: the controller's default
+    (core/params.py). Every started process is stopped with SIGINT (SIGKILL after 10 s)
+    before returning; the controllers' and plants' exit codes are in the result.
     """
-    from adaptive_tracker.tools.demo import start_node
     from adaptive_tracker.tools.observer import loop_path
 
     data = yaml.safe_load(Path(params_file).read_text())

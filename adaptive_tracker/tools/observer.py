@@ -21,13 +21,15 @@ class PathTimer:
 
     The law's path time advances at most as fast as its clock (the smooth start only slows
     it), so between two samples stamped ``dt`` apart it grew by at most ``dt``: the search
-    is a grid over ``[s_prev, s_prev + dt + margin]``, refined by golden section. The paths
+    is a grid over ``[s_prev, s_prev + dt + margin]``, refined by golden section. ``margin``
+    covers the path time that passes between two samples of one stamp (a tick without a new
+    pose repeats the stamp; at ``monitor_rate_hz`` 50 such samples are 20 ms apart). The paths
     are one-to-one over a period and the window is capped at half a period, so the minimum
     is unique. The first call searches ``[0, T)``; a path that starts where the arm is
     (``path_start: current``) is anchored at that first sample, which is x_d(0) = x0.
     """
 
-    def __init__(self, path, margin: float = 0.01, grid: int = 24):
+    def __init__(self, path, margin: float = 0.05, grid: int = 24):
         self.path = path
         self.margin = margin
         self.grid = grid
