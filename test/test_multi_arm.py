@@ -158,3 +158,16 @@ def test_two_arms_track_in_their_namespaces(tmp_path):
         bound = 1e-3 if a['stops'] == 0 else 30e-3
         assert a['max_e_after'] < bound, (ns, a)
     assert all(code == 0 for code in r['exit_codes'].values()), r['exit_codes']
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['--arms', '0'], 'between 1 and 64'),
+    (['--arms', '2', '--physics'], 'no --physics'),
+    (['--arms', '2', '--periods', '1'], 'periods >= 2'),
+])
+def test_demo_refuses_bad_arms_arguments(argv, message, capsys):
+    from adaptive_tracker.tools import demo
+
+    with pytest.raises(SystemExit) as err:
+        demo.main(argv)
+    assert err.value.code == 2 and message in capsys.readouterr().err

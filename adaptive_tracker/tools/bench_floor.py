@@ -325,7 +325,7 @@ def main(argv=None) -> int:
     ap.add_argument('--repeats', type=int, default=2,
                     help='phases of each role per rate, alternating (default 2)')
     ap.add_argument('--seconds', type=float, default=8.0, help='window of each phase, s')
-    ap.add_argument('--warmup', type=float, default=4.0, help='start-up before the window, s')
+    ap.add_argument('--warmup', type=float, default=6.0, help='start-up before the window, s')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                     help='a controller parameter for all its phases, e.g. rate_hz=...')
     ap.add_argument('--monitor-rates', metavar='HZ,HZ',
