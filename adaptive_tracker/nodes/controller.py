@@ -171,6 +171,7 @@ class ControllerNode(Node):
         self._state = NodeState.WAITING
         self._halt_reason = ''
         self._last = None    # newest StepResult
+        self._a_shown = None  # a_hat last published on link_length_estimate (the markers')
         self._counts: Dict[str, int] = {f'joint_states.{k.value}': 0 for k in JOINT_STATE_REJECTS}
         self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
         self._n_ticks = self._n_late = self._n_saturated = 0
@@ -425,6 +426,7 @@ class ControllerNode(Node):
             return      # the monitor topics at monitor_rate_hz; always the first step after
             # a start, reset or stop (the re-primed a_hat and x_d are seen)
         self._t_monitor = t
+        self._a_shown = res.a_hat
         self._a_msg.data = array('d', res.a_hat)
         self._pub_a.publish(self._a_msg)
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
@@ -591,7 +593,9 @@ class ControllerNode(Node):
         pose, res = self._pose, self._last
         arm = ()
         if pose is not None and res is not None and len(self._js_history):
-            arm = (self._js_history.at(pose.stamp_ns)[0], res.a_hat, pose.x)
+            # drawn with the a_hat the monitor topic published (monitor_rate_hz)
+            a_hat = res.a_hat if self._a_shown is None else self._a_shown
+            arm = (self._js_history.at(pose.stamp_ns)[0], a_hat, pose.x)
         self._pub_markers.publish(self._markers.build(self._clock_ros.now().to_msg(), *arm))
 
     def _on_diagnostics(self) -> None:

@@ -21,9 +21,10 @@ this order, on this machine:
 (e) recording: the demo's loop (paper setup) without and with the ``recorder`` process
     (niced as the demo starts it) on each executor: CPU of each process, the controller's
     late ticks and the plant's expired commands over the window, messages recorded per
-    second, file size, and the time ``analyze`` takes to read the file back;
-(g) the relay floor: the controller against ``tools/relay.py`` under the same plant, with a
-    trivial timer, and issue 13.1's ratios (``tools/bench_floor.py``).
+    second, file size, and the time ``analyze`` takes to read the file back.
+
+The relay floor (docs/performance.md, section (g)) is ``python -m
+adaptive_tracker.tools.bench_floor``, which uses this module's child processes.
 
 ``--quick`` shortens everything (about 25 s instead of 4-5 min); ``--skip live`` etc.
 leave sections out.  ROS_DOMAIN_ID is drawn in 1..100 unless set, and discovery is kept
@@ -982,7 +983,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='bench', description=__doc__.split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='short version (about 25 s)')
     ap.add_argument('--skip', default='',
-                    help='comma list of: step, offline, messages, live, recording, floor')
+                    help='comma list of: step, offline, messages, live, recording')
     ap.add_argument('--live-seconds', type=float, default=None,
                     help='window of each live phase (default 10, quick 3)')
     ap.add_argument('--json', metavar='FILE', help='also write every figure as JSON')
@@ -1009,11 +1010,6 @@ def main(argv=None) -> int:
             out['live'] = bench_live(q, args.live_seconds or (3.0 if q else 10.0))
         if 'recording' not in skip:
             out['recording'] = bench_recording(args.live_seconds or (3.0 if q else 10.0))
-        if 'floor' not in skip:
-            from adaptive_tracker.tools import bench_floor
-            out['floor'] = bench_floor.run([1000.0] if q else [500.0, 1000.0], 1 if q else 2,
-                                           args.live_seconds or (3.0 if q else 8.0),
-                                           6.0 if q else 10.0)
     except LawError as err:
         print(f'bench: {err}', file=sys.stderr)
         return 2

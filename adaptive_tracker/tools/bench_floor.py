@@ -1,7 +1,7 @@
 """The controller against its floor: the relay under the same plant, in one run (issue 13.1).
 
-``python -m adaptive_tracker.tools.bench_floor`` (also section (g) of ``bash scripts/bench``)
-runs, for each rate (500 Hz and 1 kHz), phases of three processes on one ROS domain:
+``python -m adaptive_tracker.tools.bench_floor`` (docs/performance.md, section (g)) runs,
+for each rate (500 Hz and 1 kHz), phases of three processes on one ROS domain:
 
 * the plant (``PlantNode``, 1 kHz) and a trivial 1 kHz rclpy timer (the platform floor),
 * with either the controller (``ControllerNode``) or the relay (``tools/relay.py``: the
