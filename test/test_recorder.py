@@ -79,7 +79,9 @@ def loop(ctx, tmp_path):
     lp.observer = Recorder(probe, executor)
     lp.observer.timer = PathTimer(CIRCLE)
     lp.plant = add(PlantNode(context=ctx))
-    lp.controller = add(ControllerNode(context=ctx))
+    # every tick's monitor topics, as the demo records them (monitor_rate_hz 0)
+    lp.controller = add(ControllerNode(context=ctx, parameter_overrides=[
+        Parameter('monitor_rate_hz', value=0.0)]))
     try:
         yield lp
     finally:

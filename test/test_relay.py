@@ -24,7 +24,7 @@ def test_relay_has_the_controllers_interface_and_drives_the_plant(ctx):
     executor = make_executor(ctx)
     probe = rclpy.create_node('probe', context=ctx)
     relay = RelayNode(context=ctx, parameter_overrides=[
-        Parameter('command_claim_wait', value=0.0), Parameter('rate_hz', value=200)])
+        Parameter('command_claim_wait', value=0.0), Parameter('rate_hz', value=200.0)])
     plant = PlantNode(context=ctx)
     nodes = [probe, relay, plant]
     for n in nodes:
