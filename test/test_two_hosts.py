@@ -98,7 +98,7 @@ def test_two_hosts_track_stop_when_the_link_is_pulled_and_resume(tmp_path):
     # once the link was down the arm moved for command_timeout at most (q_dot = u: the
     # distance it moved over its speed), counted from when the plant process took its last
     # command; on a loaded machine it takes it late (measured: up to 25 ms after the link
-    # went down, docs/performance.md (g)), hence the bound of twice the timeout from the
+    # went down, docs/performance.md (k)), hence the bound of twice the timeout from the
     # link; then it stood still
     assert pulled['moved_after_down_ms'] <= 2 * timeout * 1e3, pulled
     assert pulled['still_while_down'] and pulled['samples_while_down'] > 100, pulled

@@ -8,7 +8,9 @@ validated and turned into tuples in its callback; a bad one is dropped and count
 A timer at ``rate_hz`` takes the newest valid measurement, runs one
 :meth:`AdaptiveLaw.step <adaptive_tracker.core.law.AdaptiveLaw.step>` and publishes
 ``joint_velocity_commands`` (std_msgs/Float64MultiArray in ``joint_names`` order, reliable
-depth 10), ``link_length_estimate`` (a_hat), ``tracking_error`` (e) and ``desired_pose``.
+depth 10) every tick, and at ``monitor_rate_hz`` (0: every tick) the monitor topics
+``link_length_estimate`` (a_hat), ``tracking_error`` (e) and ``desired_pose`` (stamped with
+the ee_pose it was computed from), all three on the same ticks.
 ``/diagnostics`` reports the state at 1 Hz; ``~/reset`` restarts the law, ``~/enable``
 pauses it.
 
@@ -82,6 +84,7 @@ from adaptive_tracker.nodes.conversions import (
 )
 from adaptive_tracker.nodes.support import (
     check_parameters,
+    clock_ns,
     coerce_parameters,
     ConfigError,
     declare_table,
@@ -148,9 +151,12 @@ class ControllerNode(Node):
         v = self._values
         self._law = self._make_law(v)
         self._clock_ros = self.get_clock()
+        self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
         self._timeout = v['measurement_timeout']
         self._latency = v['command_latency']
         self._period = 1.0 / v['rate_hz']
+        self._monitor_period = self._monitor_period_of(v['monitor_rate_hz'])
+        self._t_monitor = -math.inf   # node time of the last monitor publication
         self._stall = StallMonitor(v['arm_command_timeout'], self._period, AdaptiveLaw.MAX_GAP)
         n = len(v['joint_names'])
 
@@ -165,6 +171,7 @@ class ControllerNode(Node):
         self._state = NodeState.WAITING
         self._halt_reason = ''
         self._last = None    # newest StepResult
+        self._a_shown = None  # a_hat last published on link_length_estimate (the markers')
         self._counts: Dict[str, int] = {f'joint_states.{k.value}': 0 for k in JOINT_STATE_REJECTS}
         self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
         self._n_ticks = self._n_late = self._n_saturated = 0
@@ -292,8 +299,19 @@ class ControllerNode(Node):
         self._timeout = candidate['measurement_timeout']
         self._latency = candidate['command_latency']
         self._stall.arm_command_timeout = candidate['arm_command_timeout']
+        self._monitor_period = self._monitor_period_of(candidate['monitor_rate_hz'])
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
+
+    def _monitor_period_of(self, rate_hz: float) -> float:
+        """Return the spacing of monitor ticks for ``monitor_rate_hz`` (0: every tick).
+
+        Monitor ticks are control ticks, at least this far apart: half a control period is
+        taken off so that a rate that divides the control rate keeps its exact spacing.
+        """
+        if rate_hz <= 0.0:
+            return 0.0
+        return 1.0 / rate_hz - 0.5 * self._period
 
     def _on_claimed(self) -> None:
         """Start the control timer: this controller owns its command topic."""
@@ -320,7 +338,7 @@ class ControllerNode(Node):
             self._reject('joint_states', err)
             return
         self._js_history.add(t_ns, q, qdot)
-        self._joints_received = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
+        self._joints_received = (self._now_ns() - self._epoch_ns) * 1e-9
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
@@ -328,14 +346,14 @@ class ControllerNode(Node):
         except InputRejected as err:
             self._reject('ee_pose', err)
             return
-        received = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
+        received = (self._now_ns() - self._epoch_ns) * 1e-9
         self._pose = PoseSample(x, received, t_ns)
         self._markers.trace.add(t_ns, x)
 
     # --------------------------------------------------------------- hot path
     def _on_tick(self) -> None:
         """One control period: newest measurement -> law.step -> publish."""
-        t_ns = self._clock_ros.now().nanoseconds
+        t_ns = self._now_ns()
         t = (t_ns - self._epoch_ns) * 1e-9
         gap = t - self._t_last
         self._t_last = t
@@ -350,6 +368,7 @@ class ControllerNode(Node):
         if gap < 0.0:                                # clock jumped back (e.g. sim time reset)
             self._n_clock_jumps += 1
             self._t_step = -math.inf
+            self._t_monitor = -math.inf
             self._js_reader.reset_order()
             self._pose_reader.reset_order()
             self._js_history.clear()
@@ -385,6 +404,7 @@ class ControllerNode(Node):
                 self._n_stalls += 1
                 self._window['stalls'] += 1
                 self._law.hold()
+                self._t_monitor = -math.inf
         if t_x <= self._t_step:               # no new pose: the law predicts from the old one
             self._n_held += 1
         self._t_step = t_x
@@ -402,6 +422,11 @@ class ControllerNode(Node):
         cmd.data = array('d', res.qdot_cmd)
         self._pub_cmd.publish(cmd)
         stall.sent(t, res.qdot_cmd)
+        if t - self._t_monitor < self._monitor_period:
+            return      # the monitor topics at monitor_rate_hz; always the first step after
+            # a start, reset or stop (the re-primed a_hat and x_d are seen)
+        self._t_monitor = t
+        self._a_shown = res.a_hat
         self._a_msg.data = array('d', res.a_hat)
         self._pub_a.publish(self._a_msg)
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
@@ -426,6 +451,7 @@ class ControllerNode(Node):
         self._law.hold()
         self._pub_cmd.publish(self._zero_msg())
         self._stopped_ns = self._clock_ros.now().nanoseconds
+        self._t_monitor = -math.inf       # the re-primed step is published in full
 
     def _halt(self, reason: str) -> None:
         self._state = NodeState.HALTED
@@ -436,6 +462,7 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ services
     def _on_reset(self, request, response):
         self._law.reset()
+        self._t_monitor = -math.inf       # the first step after it is published in full
         self._js_reader.reset_order()
         self._pose_reader.reset_order()
         if self._state is NodeState.HALTED:
@@ -460,6 +487,7 @@ class ControllerNode(Node):
                 'path point nearest the arm'
         else:
             self._law.hold()
+            self._t_monitor = -math.inf
             if self._joints_received is not None and self._pose is not None:
                 self._pub_cmd.publish(self._zero_msg())
             response.message = 'disabled: zero commands, path time held'
@@ -565,7 +593,9 @@ class ControllerNode(Node):
         pose, res = self._pose, self._last
         arm = ()
         if pose is not None and res is not None and len(self._js_history):
-            arm = (self._js_history.at(pose.stamp_ns)[0], res.a_hat, pose.x)
+            # drawn with the a_hat the monitor topic published (monitor_rate_hz)
+            a_hat = res.a_hat if self._a_shown is None else self._a_shown
+            arm = (self._js_history.at(pose.stamp_ns)[0], a_hat, pose.x)
         self._pub_markers.publish(self._markers.build(self._clock_ros.now().to_msg(), *arm))
 
     def _on_diagnostics(self) -> None:

@@ -23,6 +23,9 @@ this order, on this machine:
     late ticks and the plant's expired commands over the window, messages recorded per
     second, file size, and the time ``analyze`` takes to read the file back.
 
+The relay floor (docs/performance.md, section (g)) is ``python -m
+adaptive_tracker.tools.bench_floor``, which uses this module's child processes.
+
 ``--quick`` shortens everything (about 25 s instead of 4-5 min); ``--skip live`` etc.
 leave sections out.  ROS_DOMAIN_ID is drawn in 1..100 unless set, and discovery is kept
 on localhost.
@@ -508,7 +511,8 @@ def _child(argv) -> int:
     """Run one instrumented node until a monotonic deadline; write what it saw as JSON."""
     ap = argparse.ArgumentParser()
     ap.add_argument('--child', required=True,
-                    choices=('controller', 'plant', 'floor', 'subscriber'))
+                    choices=('controller', 'plant', 'floor', 'subscriber', 'relay',
+                             'monitor'))
     ap.add_argument('--out', required=True)
     ap.add_argument('--end', type=int, required=True, help='CLOCK_MONOTONIC ns to stop at')
     ap.add_argument('--rate', type=float, default=1000.0)
@@ -517,6 +521,10 @@ def _child(argv) -> int:
     ap.add_argument('--command-qos', choices=('reliable10', 'besteffort1'), default='reliable10')
     ap.add_argument('--extras-every', type=int, default=1,
                     help='controller: publish a_hat, e and x_d every Nth time only')
+    ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
+                    help='controller / relay: a parameter override (a double or a string)')
+    ap.add_argument('--profile', metavar='FILE',
+                    help='run the node under cProfile and write its pstats to FILE')
     a = ap.parse_args(argv)
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -527,8 +535,23 @@ def _child(argv) -> int:
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     mono, wall = time.monotonic_ns, time.time_ns
-    rec = {'ticks': [], 'steps': [], 'recv': [], 'busy': [], 'pub': [], 'law': []}
+    rec = {'ticks': [], 'steps': [], 'recv': [], 'busy': [], 'pub': [], 'law': [],
+           'arrivals': [], 'cpu': []}
+    cpu_ns = time.process_time_ns       # every thread of this process (DDS's too)
+
+    def cpu_sample(_=None):
+        """Every 50th tick: (monotonic ns, process CPU ns, ticks so far), start-up excluded."""
+        if len(rec['ticks']) % 50 == 0:
+            rec['cpu'].append((mono(), cpu_ns(), len(rec['ticks'])))
     overrides = [Parameter('rate_hz', value=float(a.rate))]
+    extra = []
+    for item in a.param:
+        name, _, text = item.partition('=')
+        try:
+            value = float(text)
+        except ValueError:
+            value = text
+        extra.append(Parameter(name, value=value))
     if a.command_qos == 'besteffort1':
         qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                          history=HistoryPolicy.KEEP_LAST, depth=1)
@@ -541,6 +564,25 @@ def _child(argv) -> int:
                            ('bench_best_effort', ReliabilityPolicy.BEST_EFFORT)):
             node.create_subscription(Float64MultiArray, topic, lambda msg: None, QoSProfile(
                 reliability=rel, history=HistoryPolicy.KEEP_LAST, depth=1))
+    elif a.child == 'monitor':
+        # what a recorder or RViz does to the controller: match its monitor topics
+        from geometry_msgs.msg import PoseStamped
+        from std_msgs.msg import Float64MultiArray
+        node = rclpy.create_node('bench_monitor')
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, kind in (('link_length_estimate', Float64MultiArray),
+                            ('tracking_error', Float64MultiArray),
+                            ('desired_pose', PoseStamped)):
+            node.create_subscription(kind, topic, lambda msg: rec['ticks'].append(mono()), deep)
+    elif a.child == 'relay':
+        from adaptive_tracker.tools.relay import RelayNode
+
+        class Relay(RelayNode):
+            def _on_tick(self):
+                cpu_sample(rec['ticks'].append(mono()))
+                super()._on_tick()
+
+        node = Relay(parameter_overrides=overrides + extra)
     elif a.child == 'floor':
         node = rclpy.create_node('bench_floor')
         ticks = rec['ticks']
@@ -553,10 +595,11 @@ def _child(argv) -> int:
         class Plant(plant_node.PlantNode):
             def _on_command(self, msg):
                 rec['recv'].append((wall(), list(msg.data)))   # receipt of each command
+                rec['arrivals'].append(mono())
                 super()._on_command(msg)
 
             def _on_tick(self):
-                rec['ticks'].append(mono())
+                cpu_sample(rec['ticks'].append(mono()))
                 super()._on_tick()
 
         node = Plant(parameter_overrides=overrides)
@@ -626,7 +669,7 @@ def _child(argv) -> int:
 
             def _on_tick(self):
                 t0 = mono()
-                rec['ticks'].append(t0)
+                cpu_sample(rec['ticks'].append(t0))
                 before = self._t_step
                 super()._on_tick()
                 rec['busy'].append(mono() - t0)
@@ -635,7 +678,7 @@ def _child(argv) -> int:
                     rec['steps'].append((self._pose[2], self._pub_cmd.last_ns,
                                          list(self._cmd.data)))
 
-        node = Controller(parameter_overrides=overrides)
+        node = Controller(parameter_overrides=overrides + extra)
     if a.executor == 'events':
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()
@@ -645,8 +688,18 @@ def _child(argv) -> int:
     done = Future()
     remaining = max(0.1, (a.end - mono()) * 1e-9)
     node.create_timer(remaining, lambda: done.done() or done.set_result(True))
+    # SIGINT / SIGTERM end the run early, the record still written (tools/multi_arm.py)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.done() or done.set_result(True))
     gc.collect()
+    if a.profile:
+        import cProfile
+        profiler = cProfile.Profile()
+        profiler.enable()
     executor.spin_until_future_complete(done, timeout_sec=remaining + 5.0)
+    if a.profile:
+        profiler.disable()
+        profiler.dump_stats(a.profile)
     with open(a.out, 'w') as f:
         json.dump(rec, f)
     executor.shutdown()
