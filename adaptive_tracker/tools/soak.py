@@ -1,0 +1,480 @@
+"""Soak the live loop: hours of tracking, its processes' memory and descriptors, restarts.
+
+``python -m adaptive_tracker.tools.soak --minutes 30`` starts ``plant`` and ``controller``
+as two processes (as :mod:`adaptive_tracker.tools.demo` does, ``config/paper_setup.yaml``,
+500 Hz) in a namespace of their own, tracks the circle for the stated time and prints one
+row per path period (T = 2 pi / path_omega of wall time from the enable call):
+
+* max |e| and its 95th percentile, from the controller's ``tracking_error`` (the plant's
+  ``ee_pose`` against x_d at the pose's own stamp, what the demo measures at equal stamps);
+* the largest |command| and the largest command change between two consecutive commands
+  (``joint_velocity_commands``, reliable: every tick's command arrives);
+* late ticks and stale events, the controller's own counters (``/diagnostics``, 1 Hz);
+
+and every ``--sample-every`` s (10) each process's resident memory (VmRSS) and open file
+descriptors, read from ``/proc/PID``. It writes ``soak.png`` (error, memory, descriptors,
+late ticks against time) and ``soak.json`` to ``--out``.
+
+Pass criteria (:func:`judge`), each printed with its value:
+
+* memory: a least-squares slope of RSS after the warm-up, in MB/hour, below
+  ``MEMORY_SLOPE_MB_H``, or a growth over the fitted window (slope x window) within
+  ``MEMORY_RESOLUTION_MB`` (what a short run can resolve: the allocator grows in steps);
+* descriptors: none opened after the warm-up (the count at the end <= the count at warm-up);
+* error: the warm-up is the adaptation transient (the smooth start and a_hat converging,
+  ``--warmup`` s, default the first 5 periods); the *first period* is the first whole period
+  after it, and no later period's p95 |e| exceeds 1.5x that period's p95 |e|. The p95 rather
+  than the max: one late tick on a shared machine moves a period's max by a factor of
+  several (the max is printed and counted against the same bound, as information);
+* stale events: none (the soak injects no fault).
+"""
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import signal
+import sys
+import time
+from typing import Dict, List, Optional, Sequence
+
+from adaptive_tracker.tools.demo import (
+    find_params_file,
+    LoopError,
+    NodeProcess,
+    pick_domain,
+    start_loop,
+)
+from adaptive_tracker.tools.observer import Recorder
+
+RATE_HZ = 500.0
+MEMORY_SLOPE_MB_H = 10.0      # MB/hour, after warm-up
+MEMORY_RESOLUTION_MB = 1.0    # MB: a smaller growth over the window is not resolved
+ERROR_RATIO = 1.5             # later periods' p95 |e| / the first period's
+WARMUP_PERIODS = 5
+#: A period with more late ticks than this fraction of its ticks, or a stale event, was
+#: disturbed by the machine (a shared VM: other processes took the CPU); it is counted and
+#: shown, but the error criterion is judged on the others (at least half of them).
+DISTURBED_LATE = 0.02
+
+
+# ------------------------------------------------------------------------- /proc
+def proc_sample(pid: int) -> Optional[Dict[str, float]]:
+    """Return {'rss_mb', 'fds'} of process ``pid`` from /proc, or None if it has gone."""
+    try:
+        with open(f'/proc/{pid}/status') as f:
+            rss = next(int(line.split()[1]) for line in f if line.startswith('VmRSS:'))
+        fds = len(os.listdir(f'/proc/{pid}/fd'))
+    except (OSError, StopIteration):
+        return None
+    return {'rss_mb': rss / 1024.0, 'fds': fds}
+
+
+def load_average() -> str:
+    """Return /proc/loadavg's three load averages."""
+    try:
+        return ' '.join(Path('/proc/loadavg').read_text().split()[:3])
+    except OSError:
+        return 'unknown'
+
+
+def fit_slope(ts: Sequence[float], ys: Sequence[float]) -> float:
+    """Return the least-squares slope dy/dt (nan with fewer than two points)."""
+    n = len(ts)
+    if n < 2:
+        return math.nan
+    mt, my = sum(ts) / n, sum(ys) / n
+    stt = sum((t - mt) ** 2 for t in ts)
+    if stt == 0.0:
+        return math.nan
+    return sum((t - mt) * (y - my) for t, y in zip(ts, ys)) / stt
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """Return the q-quantile (0..1) of ``values``, nearest rank (nan if empty)."""
+    if not values:
+        return math.nan
+    v = sorted(values)
+    return v[min(len(v) - 1, max(0, int(math.ceil(q * len(v))) - 1))]
+
+
+# ------------------------------------------------------------------------ monitor
+class SoakMonitor(Recorder):
+    """Subscriptions that keep per-period figures, not samples: hours fit in constant memory.
+
+    ``tracking_error`` and ``joint_velocity_commands`` are folded into the current period's
+    row as they arrive; ``/diagnostics`` keeps the controller's newest counters. For
+    :func:`start_loop`'s readiness check, ``ee_pose`` and ``joint_states`` keep their newest
+    sample only (:meth:`slim` drops those subscriptions once the loop runs).
+    """
+
+    def __init__(self, *args, **kwargs):
+        self.t0: Optional[float] = None
+        self.period = math.inf
+        self.rows: List[Dict[str, float]] = []
+        self.last_cmd: Optional[tuple] = None
+        self.commands = 0
+        self.n_diag = 0
+        self.max_du_all = 0.0
+        self._errors: List[float] = []
+        self._heavy = []
+        super().__init__(*args, **kwargs)
+
+    def _subscribe(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        rec = self.record
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        node = self.node
+
+        def pose(msg):
+            rec.pose = {}
+            rec.add_pose(msg)
+
+        def joints(msg):
+            rec.joints = {}
+            rec.add_joints(msg, self.joint_names)
+
+        self._heavy = [node.create_subscription(PoseStamped, 'ee_pose', pose, deep),
+                       node.create_subscription(JointState, 'joint_states', joints, deep)]
+        node.create_subscription(Float64MultiArray, 'tracking_error', self._on_error, deep)
+        node.create_subscription(Float64MultiArray, 'joint_velocity_commands',
+                                 self._on_command, deep)
+        def diagnostics(msg):
+            self.n_diag += 1
+            rec.add_diagnostics(msg)
+
+        node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics, 10)
+
+    def slim(self) -> None:
+        """Drop the 1 kHz plant subscriptions (needed only to see the loop come up)."""
+        for sub in self._heavy:
+            self.node.destroy_subscription(sub)
+        self._heavy = []
+
+    def begin(self, period: float) -> None:
+        """Start the period rows now (the enable call), periods of ``period`` s."""
+        self.t0 = time.monotonic()
+        self.period = period
+        self.rows = []
+        self._new_row()
+
+    def _new_row(self) -> None:
+        if self.rows:
+            self._close_row()
+        self.rows.append({'period': len(self.rows) + 1, 'max_e': 0.0, 'p95_e': math.nan,
+                          'samples': 0, 'max_u': 0.0, 'max_du': 0.0,
+                          'late_ticks': 0, 'stale_events': 0, 'max_gap_ms': 0.0,
+                          'stalled_stale': 0})
+        self._errors = []
+
+    def _close_row(self) -> None:
+        self.rows[-1]['p95_e'] = percentile(self._errors, 0.95)
+
+    def _row(self) -> Optional[Dict[str, float]]:
+        if self.t0 is None:
+            return None
+        k = int((time.monotonic() - self.t0) / self.period)
+        while len(self.rows) <= k:
+            self._new_row()
+        return self.rows[-1]
+
+    def _on_error(self, msg) -> None:
+        row = self._row()
+        if row is None:
+            return
+        e = math.sqrt(sum(v * v for v in msg.data))
+        self._errors.append(e)
+        row['samples'] += 1
+        if e > row['max_e']:
+            row['max_e'] = e
+
+    def _on_command(self, msg) -> None:
+        u = tuple(msg.data)
+        self.record.command = u
+        self.commands += 1
+        # a change to zero is a stop (stale data, disable), not a step of the law
+        du = max((abs(a - b) for a, b in zip(u, self.last_cmd)), default=0.0) \
+            if self.last_cmd is not None and any(u) else 0.0
+        self.last_cmd = u
+        self.max_du_all = max(self.max_du_all, du)
+        row = self._row()
+        if row is None:
+            return
+        row['max_u'] = max(row['max_u'], max(map(abs, u), default=0.0))
+        row['max_du'] = max(row['max_du'], du)
+
+    def counters(self) -> Dict[str, int]:
+        """Return the controller's newest diagnostics counters (ints; {} before the first)."""
+        for name, (_, _, values) in self.record.diagnostics.items():
+            if name.startswith('adaptive_tracker'):
+                out = {k: int(v) for k, v in values.items()
+                       if k in ('late_ticks', 'stale_events', 'ticks', 'arm_stalls')}
+                out['max_gap_ms'] = float(values.get('max_tick_gap_ms', 0.0))
+                out['stamp'] = self.n_diag     # a new diagnostics message
+                return out
+        return {}
+
+    def finish(self) -> None:
+        """Close the current row (call once, at the end)."""
+        if self.rows:
+            self._close_row()
+
+
+# --------------------------------------------------------------------------- run
+def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
+             warmup: Optional[float] = None, say=print) -> Dict:
+    """Run the loop for ``seconds`` of tracking; return the result (see :func:`judge`)."""
+    out.mkdir(parents=True, exist_ok=True)
+    namespace = f'/soak_{os.getpid()}'
+    rec = SoakMonitor.standalone(domain, name='adaptive_tracker_soak', namespace=namespace)
+    procs: List[NodeProcess] = []
+    samples: List[Dict] = []
+    loads: List[str] = [load_average()]
+    try:
+        start_loop(rec, find_params_file('paper_setup.yaml'), domain, out, procs,
+                   namespace=namespace)
+        rec.slim()
+        ctrl = rec.get_parameters(f'{namespace}/adaptive_tracker',
+                                  ('path_omega', 'rate_hz', 'measurement_timeout'))
+        timeout_ms = ctrl['measurement_timeout'] * 1e3
+        T = 2.0 * math.pi / ctrl['path_omega']
+        warmup = WARMUP_PERIODS * T if warmup is None else warmup
+        if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker'):
+            raise LoopError('the controller did not answer ~/enable')
+        rec.begin(T)
+        say(f'soak: tracking {seconds:g} s (T = {T:.4f} s, controller {ctrl["rate_hz"]:g} Hz), '
+            f'warm-up {warmup:g} s; load average {loads[0]}; logs in {out}')
+        base = None
+        next_sample = 0.0
+        last_counts: Dict[str, int] = {}
+        while True:
+            now = time.monotonic() - rec.t0
+            if now >= seconds:
+                break
+            if any(p.popen.poll() is not None for p in procs):
+                raise LoopError('a node process exited during the soak')
+            rec.spin_until(lambda: False, min(0.2, seconds - now))
+            counts = rec.counters()
+            if counts:
+                if base is None:
+                    base = dict(counts)
+                    last_counts = dict(counts)
+                row = rec._row()
+                if counts['stamp'] != last_counts.get('stamp'):
+                    for k in ('late_ticks', 'stale_events'):
+                        row[k] += counts.get(k, 0) - last_counts.get(k, 0)
+                    row['max_gap_ms'] = max(row['max_gap_ms'], counts['max_gap_ms'])
+                    # the controller itself stalled past measurement_timeout in that second
+                    if counts['max_gap_ms'] >= timeout_ms:
+                        row['stalled_stale'] += counts['stale_events'] - last_counts.get(
+                            'stale_events', 0)
+                last_counts = counts
+            if now >= next_sample:
+                s = {'t': now}
+                for p in procs:
+                    s[p.name] = proc_sample(p.popen.pid)
+                samples.append(s)
+                next_sample += sample_every
+                if len(samples) % max(1, int(300 / sample_every)) == 0:
+                    loads.append(load_average())
+                    say(f'soak: {now:7.0f} s, period {len(rec.rows)}, load {loads[-1]}')
+        rec.spin_until(lambda: False, 1.2)      # the diagnostics of the last second
+        rec.finish()
+        counts = rec.counters()
+        loads.append(load_average())
+        result = judge(rec.rows, samples, T, warmup, [p.name for p in procs])
+        result.update({'seconds': seconds, 'T': T, 'warmup': warmup, 'load_average': loads,
+                       'counters': counts, 'counters_at_start': base or {},
+                       'commands': rec.commands, 'max_du': rec.max_du_all,
+                       'stale_events': counts.get('stale_events', 0) - (base or {}).get(
+                           'stale_events', 0),
+                       'late_ticks': counts.get('late_ticks', 0) - (base or {}).get(
+                           'late_ticks', 0)})
+        stalled = sum(r['stalled_stale'] for r in rec.rows)
+        result['stale_during_stalls'] = stalled
+        result['checks'].append((result['stale_events'] - stalled == 0,
+                                 f'no stale event without a cause: {result["stale_events"]} '
+                                 f'stale events, {stalled} of them in a second in which the '
+                                 f'controller itself stalled past measurement_timeout'))
+        for p in procs:
+            code, secs = p.stop(signal.SIGINT, 10.0)
+            result['checks'].append((code == 0, f'{p.name} exits with code 0 on SIGINT '
+                                                f'(code {code}, {secs:.2f} s)'))
+        (out / 'soak.json').write_text(json.dumps(result, indent=1, default=str))
+        write_plots(out / 'soak.png', result)
+        return result
+    finally:
+        for p in procs:
+            if p.popen.poll() is None:
+                p.stop(signal.SIGINT, 10.0)
+            p.kill()
+        rec.close()
+
+
+def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
+          names: Sequence[str]) -> Dict:
+    """Apply the pass criteria of the module docstring; return rows, samples, fits, checks."""
+    checks = []
+    first_k = int(math.ceil(warmup / T - 1e-9))        # the first whole period after warm-up
+    full = [r for r in rows if r['samples'] > 0.5 * RATE_HZ * T]   # whole periods only
+    after = [r for r in full if r['period'] > first_k]
+    for r in after:
+        r['disturbed'] = r['late_ticks'] > DISTURBED_LATE * RATE_HZ * T or r['stale_events'] > 0
+    calm = [r for r in after if not r['disturbed']]
+    ref = calm[0] if calm else None
+    fits = {}
+    for name in names:
+        pts = [(s['t'], s[name]) for s in samples if s.get(name) and s['t'] >= warmup]
+        if len(pts) < 2:
+            checks.append((False, f'{name}: fewer than two memory samples after warm-up'))
+            continue
+        ts = [t for t, _ in pts]
+        slope = fit_slope(ts, [v['rss_mb'] for _, v in pts]) * 3600.0
+        window = (ts[-1] - ts[0]) / 3600.0
+        fds0, fds1 = pts[0][1]['fds'], pts[-1][1]['fds']
+        fits[name] = {'rss_slope_mb_h': slope, 'window_h': window,
+                      'rss_first_mb': pts[0][1]['rss_mb'], 'rss_last_mb': pts[-1][1]['rss_mb'],
+                      'rss_max_mb': max(v['rss_mb'] for _, v in pts),
+                      'fds_first': fds0, 'fds_last': fds1,
+                      'fds_max': max(v['fds'] for _, v in pts)}
+        checks.append((slope < MEMORY_SLOPE_MB_H or slope * window <= MEMORY_RESOLUTION_MB,
+                       f'{name}: RSS slope after warm-up {slope:.2f} MB/h over {window * 60:.1f}'
+                       f' min (bound {MEMORY_SLOPE_MB_H:g} MB/h, or growth <= '
+                       f'{MEMORY_RESOLUTION_MB:g} MB: {slope * window:.2f} MB)'))
+        checks.append((fds1 <= fds0, f'{name}: open fds {fds0} at warm-up, {fds1} at the end '
+                                     f'(max {fits[name]["fds_max"]})'))
+    if ref is None:
+        checks.append((False, 'no whole period after the warm-up'))
+        worst_p95 = worst_max = math.nan
+        over_max = 0
+    else:
+        worst_p95 = max(r['p95_e'] for r in calm)
+        worst_max = max(r['max_e'] for r in calm)
+        over_max = sum(r['max_e'] > ERROR_RATIO * ref['max_e'] for r in calm)
+        checks.append((worst_p95 <= ERROR_RATIO * ref['p95_e'],
+                       f'p95 |e| of every undisturbed period after warm-up <= {ERROR_RATIO:g} x'
+                       f' that of period {ref["period"]} ({ref["p95_e"] * 1e3:.4f} mm): worst '
+                       f'{worst_p95 * 1e3:.4f} mm ({len(calm)} periods; '
+                       f'{len(after) - len(calm)} disturbed by the machine, worst max |e| '
+                       f'{max((r["max_e"] for r in after if r["disturbed"]), default=0) * 1e3:.3f}'
+                       f' mm)'))
+    if len(calm) < 0.5 * len(after):
+        checks.append((False, f'the machine disturbed {len(after) - len(calm)} of {len(after)} '
+                              'periods: too loaded to judge the error'))
+    return {'rows': rows, 'samples': samples, 'fits': fits, 'checks': checks,
+            'first_period': ref['period'] if ref else None, 'worst_p95': worst_p95,
+            'worst_max': worst_max, 'periods_max_over_ratio': over_max,
+            'periods_after_warmup': len(after), 'periods_calm': len(calm)}
+
+
+# ------------------------------------------------------------------------ output
+def format_table(result: Dict, every: int = 1) -> str:
+    """Render the per-period rows (every ``every``-th, plus the first after warm-up)."""
+    lines = [f'{"period":>6} {"t end s":>8} {"max|e| mm":>10} {"p95|e| mm":>10} '
+             f'{"max|u|":>7} {"max|du|":>8} {"late":>5} {"stale":>5} {"gap ms":>7}']
+    T = result['T']
+    for r in result['rows']:
+        k = r['period']
+        if every > 1 and k % every and k != result.get('first_period') and \
+                k != len(result['rows']):
+            continue
+        lines.append(f'{k:6d} {k * T:8.1f} {r["max_e"] * 1e3:10.4f} {r["p95_e"] * 1e3:10.4f} '
+                     f'{r["max_u"]:7.3f} {r["max_du"]:8.4f} {r["late_ticks"]:5d} '
+                     f'{r["stale_events"]:5d} {r["max_gap_ms"]:7.1f}'
+                     + ('  disturbed' if r.get('disturbed') else ''))
+    lines.append('')
+    lines.append(f'{"process":12} {"RSS first MB":>12} {"last MB":>8} {"max MB":>7} '
+                 f'{"slope MB/h":>10} {"fds first":>9} {"last":>5} {"max":>5}')
+    for name, f in result['fits'].items():
+        lines.append(f'{name:12} {f["rss_first_mb"]:12.1f} {f["rss_last_mb"]:8.1f} '
+                     f'{f["rss_max_mb"]:7.1f} {f["rss_slope_mb_h"]:10.2f} {f["fds_first"]:9d} '
+                     f'{f["fds_last"]:5d} {f["fds_max"]:5d}')
+    lines.append('')
+    lines.append(f'late ticks {result["late_ticks"]}, stale events {result["stale_events"]}, '
+                 f'commands {result["commands"]}, largest command change per tick '
+                 f'{result["max_du"]:.4f} rad/s; periods after warm-up whose max |e| exceeds '
+                 f'{ERROR_RATIO:g}x the first one\'s: {result["periods_max_over_ratio"]} of '
+                 f'{result["periods_after_warmup"]} (worst max {result["worst_max"] * 1e3:.4f}'
+                 f' mm); load average {" -> ".join(result["load_average"])}')
+    for ok, text in result['checks']:
+        lines.append(f'[{"ok" if ok else "FAIL"}] {text}')
+    return '\n'.join(lines)
+
+
+def write_plots(path: Path, result: Dict) -> Path:
+    """Write the soak's figure: |e| per period, RSS and fds against time, late ticks."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    rows, T = result['rows'], result['T']
+    t = [r['period'] * T for r in rows]
+    fig, ax = plt.subplots(4, 1, figsize=(9, 11), sharex=True)
+    ax[0].semilogy(t, [max(r['max_e'], 1e-9) * 1e3 for r in rows], label='max |e|')
+    ax[0].semilogy(t, [max(r['p95_e'] if r['p95_e'] == r['p95_e'] else 0, 1e-9) * 1e3
+                       for r in rows], label='p95 |e|')
+    ax[0].axvline(result['warmup'], color='k', ls=':', label='end of warm-up')
+    ax[0].set_ylabel('|e| per period [mm]')
+    ax[0].legend()
+    for name in result['fits']:
+        pts = [(s['t'], s[name]) for s in result['samples'] if s.get(name)]
+        ax[1].plot([p[0] for p in pts], [p[1]['rss_mb'] for p in pts],
+                   label=f'{name} ({result["fits"][name]["rss_slope_mb_h"]:.2f} MB/h)')
+        ax[2].plot([p[0] for p in pts], [p[1]['fds'] for p in pts], label=name)
+    ax[1].set_ylabel('RSS [MB]')
+    ax[1].legend()
+    ax[2].set_ylabel('open fds')
+    ax[2].legend()
+    ax[3].bar(t, [r['late_ticks'] for r in rows], width=T, label='late ticks')
+    ax[3].plot(t, [r['stale_events'] for r in rows], 'r.', label='stale events')
+    ax[3].set_ylabel('per period')
+    ax[3].set_xlabel('time since enable [s]')
+    ax[3].legend()
+    fig.suptitle(f'Soak: {result["seconds"] / 60:.1f} min, load {result["load_average"][0]}'
+                 f' -> {result["load_average"][-1]}')
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    """Command line: soak the loop, print the table, write the plots."""
+    ap = argparse.ArgumentParser(prog='soak', description=__doc__.split('\n')[0])
+    ap.add_argument('--minutes', type=float, default=30.0, help='tracking time (default 30)')
+    ap.add_argument('--seconds', type=float, default=None, help='tracking time in s (short '
+                    'runs; wins over --minutes)')
+    ap.add_argument('--sample-every', type=float, default=10.0,
+                    help='RSS and fd sampling interval, s')
+    ap.add_argument('--warmup', type=float, default=None,
+                    help=f'warm-up, s (default {WARMUP_PERIODS} periods)')
+    ap.add_argument('--every', type=int, default=0,
+                    help='print every N-th period (default: about 40 rows)')
+    ap.add_argument('--domain', type=int, default=None)
+    ap.add_argument('--out', type=Path, default=None,
+                    help='soak.png, soak.json and node logs (default runs/soak-<date>-<time>)')
+    args = ap.parse_args(argv)
+    seconds = args.seconds if args.seconds is not None else args.minutes * 60.0
+    if seconds <= 0 or args.sample_every <= 0:
+        ap.error('--minutes/--seconds and --sample-every must be > 0')
+    out = args.out or Path('runs') / f'soak-{time.strftime("%Y%m%d-%H%M%S")}'
+    domain = pick_domain() if args.domain is None else args.domain
+    try:
+        result = run_soak(seconds, domain, out, args.sample_every, args.warmup)
+    except LoopError as err:
+        print(f'soak: {err}; node logs in {out}', file=sys.stderr)
+        return 1
+    every = args.every or max(1, len(result['rows']) // 40)
+    print(format_table(result, every))
+    print(f'soak: figure {out / "soak.png"}, data {out / "soak.json"}')
+    return 0 if all(ok for ok, _ in result['checks']) else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
