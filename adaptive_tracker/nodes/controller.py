@@ -32,6 +32,11 @@ Timing policy (README, "Nodes"):
   they cannot tell). If it did, the law steps through the gap; if it stopped,
   ``law.hold()`` and the law re-primes where the arm is; until a sample can tell, the tick
   is skipped.
+* After every re-prime (start, stale data, a stall), :class:`~adaptive_tracker.core.resume.
+  ResumeWatch` checks that the joint states show the arm executing the commands; if not (a
+  restarted driver whose command subscription has not matched yet), zero command and
+  ``law.hold()``: the law re-primes with a new smooth start once it obeys
+  (``unobeyed_resumes`` in diagnostics).
 * The node clock going backwards (``use_sim_time`` reset): zero command, hold, and the
   samples from before the jump are discarded.
 * A LawError from the step (non-finite state): zero commands until ``~/reset``.
@@ -68,6 +73,7 @@ from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
 from adaptive_tracker.core.paths import path_from_params, PathError
+from adaptive_tracker.core.resume import Obeyed, ResumeWatch
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.nodes import markers
 from adaptive_tracker.nodes.command_gate import CommandClaim, WHAT_TO_DO
@@ -152,6 +158,8 @@ class ControllerNode(Node):
         self._latency = v['command_latency']
         self._period = 1.0 / v['rate_hz']
         self._stall = StallMonitor(v['arm_command_timeout'], self._period, AdaptiveLaw.MAX_GAP)
+        self._resume = ResumeWatch()     # after a re-prime: does the arm obey? (core/resume.py)
+        self._n_unobeyed = 0
         n = len(v['joint_names'])
 
         self._js_reader = JointStateReader(v['joint_names'])
@@ -385,14 +393,22 @@ class ControllerNode(Node):
                 self._n_stalls += 1
                 self._window['stalls'] += 1
                 self._law.hold()
+        if self._resume.judge(t_x, qdot) is Obeyed.NO:
+            # a new driver's commands subscription not matched yet: re-prime once it obeys
+            self._n_unobeyed += 1
+            self._stop()
+            return
         if t_x <= self._t_step:               # no new pose: the law predicts from the old one
             self._n_held += 1
         self._t_step = t_x
+        priming = self._law.status is not Status.TRACKING
         try:
             res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
         except LawError as err:
             self._halt(str(err))
             return
+        if priming:
+            self._resume.start(t)
         self._state = NodeState.RUNNING
         self._last = res
         if res.saturated:
@@ -402,6 +418,7 @@ class ControllerNode(Node):
         cmd.data = array('d', res.qdot_cmd)
         self._pub_cmd.publish(cmd)
         stall.sent(t, res.qdot_cmd)
+        self._resume.sent(t, res.qdot_cmd)
         self._a_msg.data = array('d', res.a_hat)
         self._pub_a.publish(self._a_msg)
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
@@ -495,7 +512,8 @@ class ControllerNode(Node):
         out.update({'ticks': self._n_ticks, 'late_ticks': self._n_late,
                     'saturated_commands': self._n_saturated, 'stale_events': self._n_stale,
                     'ticks_without_new_pose': self._n_held,
-                    'clock_jumps_back': self._n_clock_jumps, 'arm_stalls': self._n_stalls})
+                    'clock_jumps_back': self._n_clock_jumps, 'arm_stalls': self._n_stalls,
+                    'unobeyed_resumes': self._n_unobeyed})
         return out
 
     def diagnostic_status(self) -> DiagnosticStatus:

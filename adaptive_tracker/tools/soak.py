@@ -57,6 +57,9 @@ WARMUP_PERIODS = 5
 #: disturbed by the machine (a shared VM: other processes took the CPU); it is counted and
 #: shown, but the error criterion is judged on the others (at least half of them).
 DISTURBED_LATE = 0.02
+#: ... or a tick gap this long: the arm coasts on the held command meanwhile, which costs
+#: 0.2-2 mm by the phase (tools/freeze.py), whatever the law does.
+DISTURBED_GAP_MS = 20.0
 
 
 # ------------------------------------------------------------------------- /proc
@@ -214,7 +217,8 @@ class SoakMonitor(Recorder):
         for name, (_, _, values) in self.record.diagnostics.items():
             if name.startswith('adaptive_tracker'):
                 out = {k: int(v) for k, v in values.items()
-                       if k in ('late_ticks', 'stale_events', 'ticks', 'arm_stalls')}
+                       if k in ('late_ticks', 'stale_events', 'ticks', 'arm_stalls',
+                                'ticks_without_new_pose')}
                 out['max_gap_ms'] = float(values.get('max_tick_gap_ms', 0.0))
                 out['stamp'] = self.n_diag     # a new diagnostics message
                 return out
@@ -270,8 +274,13 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                     for k in ('late_ticks', 'stale_events'):
                         row[k] += counts.get(k, 0) - last_counts.get(k, 0)
                     row['max_gap_ms'] = max(row['max_gap_ms'], counts['max_gap_ms'])
-                    # the controller itself stalled past measurement_timeout in that second
-                    if counts['max_gap_ms'] >= timeout_ms:
+                    # a cause in that second: the controller itself stalled past
+                    # measurement_timeout, or it ticked that long without a new pose (the
+                    # plant process was starved)
+                    silent = counts['ticks_without_new_pose'] - last_counts.get(
+                        'ticks_without_new_pose', 0)
+                    if counts['max_gap_ms'] >= timeout_ms or silent >= timeout_ms * 1e-3 * \
+                            ctrl['rate_hz']:
                         row['stalled_stale'] += counts['stale_events'] - last_counts.get(
                             'stale_events', 0)
                 last_counts = counts
@@ -301,7 +310,8 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
         result['checks'].append((result['stale_events'] - stalled == 0,
                                  f'no stale event without a cause: {result["stale_events"]} '
                                  f'stale events, {stalled} of them in a second in which the '
-                                 f'controller itself stalled past measurement_timeout'))
+                                 f'controller stalled past measurement_timeout or ticked that '
+                                 f'long without a new pose (a starved plant)'))
         for p in procs:
             code, secs = p.stop(signal.SIGINT, 10.0)
             result['checks'].append((code == 0, f'{p.name} exits with code 0 on SIGINT '
@@ -325,7 +335,8 @@ def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
     full = [r for r in rows if r['samples'] > 0.5 * RATE_HZ * T]   # whole periods only
     after = [r for r in full if r['period'] > first_k]
     for r in after:
-        r['disturbed'] = r['late_ticks'] > DISTURBED_LATE * RATE_HZ * T or r['stale_events'] > 0
+        r['disturbed'] = (r['late_ticks'] > DISTURBED_LATE * RATE_HZ * T or r['stale_events'] > 0
+                          or r['max_gap_ms'] >= DISTURBED_GAP_MS)
     calm = [r for r in after if not r['disturbed']]
     ref = calm[0] if calm else None
     fits = {}

@@ -1,0 +1,213 @@
+"""Kill the plant mid-run and start a new one; measure the stop, the resume and the command.
+
+``python -m adaptive_tracker.tools.restarts`` starts plant and controller as two processes
+(as :mod:`adaptive_tracker.tools.demo` does, ``config/paper_setup.yaml``, 500 Hz) in a
+namespace of their own, tracks, and ``--kills`` times (3) SIGKILLs the plant's process
+group and starts a new ``plant`` with ``q0`` the last joint state received before the kill
+(a driver comes back where the arm stands), the last restart from a different joint position
+(that q moved by ``--moved`` rad on every joint: the arm moved while its driver was down).
+No ``~/reset`` or ``~/enable`` call is made. For each restart it prints:
+
+* whether the controller sent zeros after the kill and counted a stale event;
+* the time from the new plant's first sample to the first nonzero command (resume);
+* the largest |command| from the kill until ``--settle`` s after the resume, against
+  ``max_joint_velocity``;
+* the largest change of the velocity the plant applied, per controller tick, against the
+  peak joint acceleration of a smooth start
+  (:func:`adaptive_tracker.sim.simulate.smooth_start_acceleration`, as
+  :mod:`adaptive_tracker.tools.freeze` judges a freeze), and the largest change from one
+  command to the next nonzero one (the resume from zero included; the stop to zero is not);
+* the largest |e| after the resume and in the last second of the window.
+"""
+
+import argparse
+from dataclasses import dataclass
+import math
+import os
+from pathlib import Path
+import signal
+import sys
+import tempfile
+import time
+from typing import List, Optional, Sequence
+
+from adaptive_tracker.core.params import COMMAND_TIMEOUT
+from adaptive_tracker.tools.demo import (
+    find_params_file,
+    LoopError,
+    NodeProcess,
+    pick_domain,
+    start_loop,
+    start_node,
+)
+from adaptive_tracker.tools.observer import errors_at_equal_stamps, Recorder, velocity_changes
+
+PERIOD = 1.0 / 500.0
+SETTLE = 3.0     # s of wall time measured after each resume
+MOVED = 0.1      # rad on every joint: the restart from a different q
+
+
+@dataclass
+class RestartResult:
+    """What one plant restart did; velocities in rad/s, lengths in m, times in s."""
+
+    index: int
+    q0: Sequence[float]
+    moved: float                # |q0 - the last q before the kill|, largest joint
+    zeros_after_kill: bool      # a zero command followed the kill
+    stale_counted: bool         # the controller's stale_events went up
+    resume_s: float             # new plant's first sample -> first nonzero command
+    max_command: float          # largest |command| from the kill to the end of the window
+    max_step: float             # largest change to a nonzero command from the one before
+    accel_ratio: float          # largest applied |du| / (a_max max(dt, period))
+    applied_step: float         # that |du|
+    max_error_after: float      # largest |e| after the resume
+    final_error: float          # largest |e| in the window's last second
+    stale_events: int           # the controller's counters after the restart
+    unobeyed_resumes: int       # re-primes whose commands the arm did not execute (resume.py)
+
+
+def run_restarts(rec: Recorder, procs: List[NodeProcess], params_file: Path, domain: int,
+                 log_dir: Path, namespace: str, a_max: float, kills: int = 3,
+                 moved: float = MOVED, settle: float = SETTLE,
+                 timeout_s: float = 60.0) -> List[RestartResult]:
+    """Kill and restart the plant ``kills`` times (the last from a moved q0); measure each.
+
+    ``procs[1]`` must be the running plant (as :func:`start_loop` leaves it); it is
+    replaced in ``procs`` by each new one. ``params_file`` is the (namespaced) file the
+    loop runs on.
+    """
+    r = rec.record
+    out = []
+
+    def counts(key='stale_events'):
+        for name, (_, _, values) in r.diagnostics.items():
+            if name.startswith('adaptive_tracker'):
+                return int(values.get(key, 0))
+        return 0
+
+    for i in range(kills):
+        if not rec.spin_until(lambda: False, settle) and any(
+                p.popen.poll() is not None for p in procs):
+            raise LoopError('a node exited before a plant kill')
+        stale0 = counts()
+        i0, j0, k0 = len(r.desired), len(r.velocities), len(r.commands)
+        plant = procs[1]
+        plant.send(signal.SIGKILL)
+        plant.popen.wait(10)
+        zeros = rec.spin_until(lambda k0=k0: any(not any(u) for _, u in r.commands[k0:]), 5.0)
+        # a driver comes back where the arm stands: the last joint state before the kill
+        q_last = r.joints[max(r.joints)]
+        q0 = list(q_last)
+        args = ['-r', f'__ns:={namespace}'] if namespace else []
+        if i == kills - 1 and moved:
+            q0 = [q + moved for q in q0]
+        args += ['-p', 'q0:=[' + ', '.join(f'{q:.9f}' for q in q0) + ']']
+        j_new = len(r.velocities)
+        t_kill_ns = time.time_ns()
+        procs[1] = start_node('plant', params_file, domain, log_dir, args,
+                              label=f'plant_{i + 2}')
+        def new_sample(t0=t_kill_ns, j=j_new):
+            return any(t > t0 for t, _ in r.velocities[j:])
+        if not rec.spin_until(new_sample, timeout_s):
+            raise LoopError(f'restarted plant {i + 2} published nothing within {timeout_s:g} s')
+        first_new = next(k for k in range(j_new, len(r.velocities))
+                         if r.velocities[k][0] > t_kill_ns)
+        t_first = time.monotonic()
+        k_zero = len(r.commands)
+        if not rec.spin_until(lambda k=k_zero: any(any(u) for _, u in r.commands[k:]), timeout_s):
+            raise LoopError(f'the controller did not resume on plant {i + 2} within '
+                            f'{timeout_s:g} s')
+        resume = time.monotonic() - t_first
+        rec.spin_until(lambda: False, settle)
+        rec.spin_until(lambda s0=stale0: counts() > s0, 2.5)      # diagnostics are 1 Hz
+        cmds = [u for _, u in r.commands[k0:]]
+        # command to command, a resume from zero included; a change to zero is the stop
+        steps = [max(abs(a - b) for a, b in zip(u1, u0)) for u0, u1 in zip(cmds, cmds[1:])
+                 if any(u1)]
+        # the old plant's samples until the kill, then the new plant's: the gap is a stop
+        applied = r.velocities[max(j0 - 1, 0):j_new] + r.velocities[first_new:]
+        changes = velocity_changes(applied, PERIOD, COMMAND_TIMEOUT)
+
+        def ratio(c):
+            return c[1] / (a_max * max(c[2], PERIOD))
+        worst = max(changes, key=ratio, default=(0, 0.0, math.inf))
+        errors = errors_at_equal_stamps(r, i0)
+        t_end = r.desired[-1][0] if r.desired else 0
+        last = [math.dist(r.pose[t], xd) for t, xd in r.desired[i0:]
+                if t > t_end - 1e9 and t in r.pose]
+        out.append(RestartResult(
+            i + 1, q0, max(abs(a - b) for a, b in zip(q0, q_last)), zeros, counts() > stale0,
+            resume,
+            max((max(map(abs, u)) for u in cmds), default=0.0), max(steps, default=0.0),
+            ratio(worst), worst[1], max(errors, default=math.nan),
+            max(last, default=math.nan), counts(), counts('unobeyed_resumes')))
+    return out
+
+
+def format_results(results: Sequence[RestartResult], a_max: float, limit: float) -> str:
+    """Render the restarts as the table the CLI and the test print."""
+    lines = [f'velocity limit {limit:g} rad/s; smooth start peak joint acceleration a_max = '
+             f'{a_max:.3g} rad/s^2 = {a_max * PERIOD:.4f} rad/s per {PERIOD * 1e3:g} ms tick',
+             f'{"restart":7} {"q0 moved":8} {"zeros":5} {"stale":5} {"resume s":>8} '
+             f'{"max|u|":>7} {"max step":>8} {"|du|/(a_max dt)":>15} {"max|e| mm":>10} '
+             f'{"last 1 s mm":>11} {"unobeyed":>8}']
+    for x in results:
+        lines.append(f'{x.index:7d} {x.moved:8.3f} {str(x.zeros_after_kill):5} '
+                     f'{str(x.stale_counted):5} {x.resume_s:8.3f} {x.max_command:7.3f} '
+                     f'{x.max_step:8.4f} {x.accel_ratio:15.2f} {x.max_error_after * 1e3:10.3f} '
+                     f'{x.final_error * 1e3:11.3f} {x.unobeyed_resumes:8d}')
+    return '\n'.join(lines)
+
+
+def start(rec: Recorder, domain: int, log_dir: Path, procs: List[NodeProcess],
+          namespace: str, controller_args: Sequence[str] = ()) -> Path:
+    """Start the loop in ``namespace``, enable it, wait for tracking; return its params file."""
+    start_loop(rec, find_params_file('paper_setup.yaml'), domain, log_dir, procs,
+               namespace=namespace, controller_args=controller_args)
+    if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker'):
+        raise LoopError('the controller did not answer ~/enable')
+    k = len(rec.record.commands)
+    if not rec.spin_until(lambda: any(any(u) for _, u in rec.record.commands[k:]), 60.0):
+        raise LoopError('the loop did not start tracking')
+    return log_dir / 'paper_setup.yaml'
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Command line: kill and restart the plant of a fresh loop, print the table."""
+    from adaptive_tracker.core.law import LawConfig
+    from adaptive_tracker.sim.simulate import smooth_start_acceleration
+
+    ap = argparse.ArgumentParser(prog='restarts', description=__doc__.split('\n')[0])
+    ap.add_argument('--kills', type=int, default=3)
+    ap.add_argument('--moved', type=float, default=MOVED,
+                    help='rad added to every joint of q0 for the last restart (0: none)')
+    ap.add_argument('--settle', type=float, default=SETTLE)
+    ap.add_argument('--domain', type=int, default=None)
+    args = ap.parse_args(argv)
+    domain = pick_domain() if args.domain is None else args.domain
+    a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
+    namespace = f'/restarts_{os.getpid()}'
+    rec = Recorder.standalone(domain, name='adaptive_tracker_restarts', namespace=namespace)
+    procs: List[NodeProcess] = []
+    with tempfile.TemporaryDirectory(prefix='adaptive_tracker_restarts_') as tmp:
+        try:
+            pf = start(rec, domain, Path(tmp), procs, namespace)
+            results = run_restarts(rec, procs, pf, domain, Path(tmp), namespace, a_max,
+                                   args.kills, args.moved, args.settle)
+            print(format_results(results, a_max, LawConfig().max_joint_velocity))
+            return 0
+        except LoopError as err:
+            for p in procs:
+                print(f'--- {p.name} (exit {p.popen.poll()}) ---\n{p.tail()}')
+            print(f'restarts: {err}', file=sys.stderr)
+            return 1
+        finally:
+            for p in procs:
+                p.stop(signal.SIGINT, 10.0)
+                p.kill()
+            rec.close()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

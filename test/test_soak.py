@@ -1,0 +1,123 @@
+"""Issue 14 (tracker): the soak, plant restarts (tools/soak.py, tools/restarts.py).
+
+The live tests run the installed executables as in test_processes.py, each loop in a
+namespace of its own. Their waits are on conditions with generous deadlines; the bounds are
+the tools' own (stated in their docstrings and docs/reliability.md).
+"""
+
+import math
+import os
+import signal
+
+import pytest
+from test_processes import installed  # noqa: F401  (fixture: install/ up to date)
+
+from adaptive_tracker.core.law import LawConfig
+from adaptive_tracker.sim.simulate import smooth_start_acceleration
+from adaptive_tracker.tools import demo, observer, restarts, soak
+
+
+# ----------------------------------------------------------------------- offline
+def test_fit_slope_recovers_a_line_and_needs_two_points():
+    ts = [0.0, 10.0, 20.0, 30.0]
+    assert soak.fit_slope(ts, [1.0 + 0.5 * t for t in ts]) == pytest.approx(0.5)
+    assert math.isnan(soak.fit_slope([1.0], [2.0]))
+
+
+def test_proc_sample_reads_this_process_and_none_for_a_gone_one():
+    s = soak.proc_sample(os.getpid())
+    assert s['rss_mb'] > 1.0 and s['fds'] >= 3
+    assert soak.proc_sample(2 ** 22 + 12345) is None
+
+
+def _rows(p95s, late=0, gap=0.0):
+    return [{'period': k + 1, 'max_e': 2 * v, 'p95_e': v, 'samples': 1600, 'max_u': 1.0,
+             'max_du': 0.01, 'late_ticks': late, 'stale_events': 0, 'max_gap_ms': gap,
+             'stalled_stale': 0} for k, v in enumerate(p95s)]
+
+
+def _samples(growth_mb_per_s, fds=(18, 18)):
+    return [{'t': t, 'plant': {'rss_mb': 100.0 + growth_mb_per_s * t,
+                               'fds': fds[0] if t < 30 else fds[1]}}
+            for t in range(0, 61, 5)]
+
+
+def test_judge_passes_a_flat_loop_and_fails_growth_fds_and_error():
+    T = 3.0
+    ok = soak.judge(_rows([1e-3, 5e-4] + [1e-4] * 10), _samples(0.0), T, 6.0, ['plant'])
+    assert all(c for c, _ in ok['checks']), ok['checks']
+    assert ok['first_period'] == 3        # the first whole period after a 6 s warm-up
+    leak = soak.judge(_rows([1e-4] * 12), _samples(0.1), T, 6.0, ['plant'])   # 360 MB/h
+    assert not leak['checks'][0][0] and 'MB/h' in leak['checks'][0][1]
+    fds = soak.judge(_rows([1e-4] * 12), _samples(0.0, (18, 19)), T, 6.0, ['plant'])
+    assert not fds['checks'][1][0]
+    worse = soak.judge(_rows([1e-4] * 8 + [1.6e-4] + [1e-4] * 3), _samples(0.0), T, 6.0,
+                       ['plant'])
+    assert not worse['checks'][2][0] and 'worst 0.1600 mm' in worse['checks'][2][1]
+
+
+def test_judge_sets_disturbed_periods_aside_but_not_most_of_them():
+    T = 3.0
+    rows = _rows([1e-4] * 12)
+    rows[5].update(p95_e=1e-3, max_gap_ms=45.0)          # a machine stall: set aside
+    res = soak.judge(rows, _samples(0.0), T, 6.0, ['plant'])
+    assert all(c for c, _ in res['checks']) and res['periods_calm'] == 9
+    busy = soak.judge(_rows([1e-4] * 12, late=500), _samples(0.0), T, 6.0, ['plant'])
+    assert not all(c for c, _ in busy['checks'])
+
+
+# -------------------------------------------------------------------------- live
+def test_soak_60_s_memory_fds_error_and_stale_bounds(installed, tmp_path):  # noqa: F811
+    """The CI version of ``soak --minutes 30``: 60 s of tracking, the same criteria."""
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    result = soak.run_soak(60.0, domain, tmp_path, sample_every=5.0, say=print)
+    print(soak.format_table(result))
+    assert (tmp_path / 'soak.png').stat().st_size > 10_000
+    n, calm = result['periods_after_warmup'], result['periods_calm']
+    if calm < 0.5 * n:
+        pytest.skip(f'the machine disturbed {n - calm} of {n} periods (late ticks, stalls; load '
+                    f'{result["load_average"]}): too loaded to judge the error')
+    failed = [text for ok, text in result['checks'] if not ok]
+    assert not failed, failed
+
+
+def test_plant_killed_three_times_controller_stops_and_resumes_within_limits(
+        installed, tmp_path):  # noqa: F811
+    """SIGKILL the plant 3 times (the last restart from q0 moved 0.1 rad a joint).
+
+    The controller must send zeros and count a stale event, resume on the new plant with
+    no call, never command above max_joint_velocity, and change the applied velocity by no
+    more per tick than a smooth start's peak acceleration allows (what freeze judges). These
+    hold today and must hold after the approach (issue 11) lands.
+    """
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    namespace = f'/restarts_{os.getpid()}'
+    rec = observer.Recorder.standalone(domain, name='restart_test', namespace=namespace)
+    procs = []
+    a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
+    limit = LawConfig().max_joint_velocity
+    try:
+        pf = restarts.start(rec, domain, tmp_path, procs, namespace)
+        results = restarts.run_restarts(rec, procs, pf, domain, tmp_path, namespace, a_max,
+                                        kills=3, settle=2.0)
+    except demo.LoopError as err:
+        pytest.fail(f'{err}\n' + '\n'.join(f'--- {p.name} ---\n{p.tail()}' for p in procs))
+    finally:
+        for p in procs:
+            p.stop(signal.SIGINT, 10.0)
+            p.kill()
+        rec.close()
+    print(restarts.format_results(results, a_max, limit))
+    assert len(results) == 3
+    for x in results:
+        assert x.zeros_after_kill and x.stale_counted, x
+        assert x.max_command <= limit + 1e-9, x
+    for x in results[:2]:                 # the driver comes back where the arm stands
+        assert x.accel_ratio <= 1.0, x
+        assert x.final_error < 1e-3, x
+    moved = results[2]                    # the arm moved 0.1 rad a joint meanwhile
+    assert moved.final_error < 5e-3, moved
+    if moved.accel_ratio > 1.0:
+        pytest.xfail(f'resume from a moved q: the applied velocity changed by '
+                     f'{moved.accel_ratio:.2f} x what a smooth start allows per tick; the '
+                     'approach (issue 11, helper reference) is not in main yet')
