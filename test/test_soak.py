@@ -99,7 +99,7 @@ def test_plant_killed_three_times_controller_stops_and_resumes_within_limits(
     try:
         pf = restarts.start(rec, domain, tmp_path, procs, namespace)
         results = restarts.run_restarts(rec, procs, pf, domain, tmp_path, namespace, a_max,
-                                        kills=3, settle=2.0)
+                                        kills=3)
     except demo.LoopError as err:
         pytest.fail(f'{err}\n' + '\n'.join(f'--- {p.name} ---\n{p.tail()}' for p in procs))
     finally:

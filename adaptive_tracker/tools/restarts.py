@@ -16,7 +16,8 @@ No ``~/reset`` or ``~/enable`` call is made. For each restart it prints:
   peak joint acceleration of a smooth start
   (:func:`adaptive_tracker.sim.simulate.smooth_start_acceleration`, as
   :mod:`adaptive_tracker.tools.freeze` judges a freeze), and the largest change from one
-  command to the next nonzero one (the resume from zero included; the stop to zero is not);
+  command to the next where it does not slow down (the resume from zero included; the stop,
+  to or towards zero, is not);
 * the largest |e| after the resume and in the last second of the window.
 """
 
@@ -43,7 +44,7 @@ from adaptive_tracker.tools.demo import (
 from adaptive_tracker.tools.observer import errors_at_equal_stamps, Recorder, velocity_changes
 
 PERIOD = 1.0 / 500.0
-SETTLE = 3.0     # s of wall time measured after each resume
+SETTLE = 3.5     # s of wall time measured after each resume: a period and the ramp
 MOVED = 0.1      # rad on every joint: the restart from a different q
 
 
@@ -58,7 +59,7 @@ class RestartResult:
     stale_counted: bool         # the controller's stale_events went up
     resume_s: float             # new plant's first sample -> first nonzero command
     max_command: float          # largest |command| from the kill to the end of the window
-    max_step: float             # largest change to a nonzero command from the one before
+    max_step: float             # largest change to a command not slower than the one before
     accel_ratio: float          # largest applied |du| / (a_max max(dt, period))
     applied_step: float         # that |du|
     max_error_after: float      # largest |e| after the resume
@@ -122,9 +123,11 @@ def run_restarts(rec: Recorder, procs: List[NodeProcess], params_file: Path, dom
         rec.spin_until(lambda: False, settle)
         rec.spin_until(lambda s0=stale0: counts() > s0, 2.5)      # diagnostics are 1 Hz
         cmds = [u for _, u in r.commands[k0:]]
-        # command to command, a resume from zero included; a change to zero is the stop
+        # command to command where the command does not slow down (a resume from zero
+        # included); slowing to or towards a stop (stale data, a stall's re-prime) is not a
+        # lurch
         steps = [max(abs(a - b) for a, b in zip(u1, u0)) for u0, u1 in zip(cmds, cmds[1:])
-                 if any(u1)]
+                 if max(map(abs, u1)) >= max(map(abs, u0))]
         # the old plant's samples until the kill, then the new plant's: the gap is a stop
         applied = r.velocities[max(j0 - 1, 0):j_new] + r.velocities[first_new:]
         changes = velocity_changes(applied, PERIOD, COMMAND_TIMEOUT)
