@@ -40,6 +40,7 @@ adaptive_tracker:
     singular_threshold: 0.05
     a_bound_ratio: 0.5
     tool_bound: 0.3
+    estimate_file: ''
 
 kinematic_plant:
   ros__parameters:

@@ -736,6 +736,15 @@ class AdaptiveLaw:
         if not self.config.actuator_time_constant:
             self._set_servo(T)
 
+    def set_a_hat(self, a_hat: Sequence[float]) -> None:
+        """Start from ``a_hat`` (m, a stored estimate), not a_nominal; projected into the box.
+
+        Parameters held at nominal (unobservable ones) stay nominal: their box is a point.
+        """
+        check_vector('a_hat', a_hat, self.model.l)
+        self._a_hat[:] = [float(v) for v in a_hat]
+        np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
+
     def reset(self) -> None:
         """Return a_hat to nominal and restart the filters and the path time."""
         self._a_hat[:] = self.a_nominal

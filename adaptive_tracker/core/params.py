@@ -173,6 +173,11 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     P('tool_bound', 0.3, 'Longest unknown tool: the estimate of the offset that carries the '
       "tool (the robot's merged flange+tool parameter) may exceed its a_bound_ratio box by "
       'this; no effect on an arm without a tool', 'm', 0.0, 10.0, read_only=True),
+    # restarts (tracker issue 14, core/estimate.py)
+    P('estimate_file', '', 'File that keeps a_hat across restarts: written atomically every '
+      '5 s and on shutdown, read at start-up if it was written for the same robot model (a '
+      'corrupt or mismatched file is refused with a warning); empty: off, start from '
+      'a_nominal', read_only=True),
 )
 
 PLANT_PARAMS: Sequence[ParamSpec] = (

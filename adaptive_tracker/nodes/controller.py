@@ -53,6 +53,7 @@ import copy
 from dataclasses import replace
 import enum
 import math
+from pathlib import Path
 import time
 from typing import Dict, NamedTuple, Optional, Tuple
 
@@ -67,6 +68,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
+from adaptive_tracker.core import estimate
 from adaptive_tracker.core.command_gate import Claim
 from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
 from adaptive_tracker.core.kinematics import ModelError
@@ -153,6 +155,8 @@ class ControllerNode(Node):
                                      robot_defaults(self._robot, CONTROLLER_PARAMS))
         v = self._values
         self._law = self._make_law(v)
+        self._estimate = self._open_estimate(v)
+        self._estimate_error_logged = False
         self._clock_ros = self.get_clock()
         self._timeout = v['measurement_timeout']
         self._latency = v['command_latency']
@@ -207,6 +211,8 @@ class ControllerNode(Node):
         self._t_last = 0.0
         self._timer = self.create_timer(self._period, self._on_tick, autostart=False)
         self.create_timer(1.0, self._on_diagnostics)
+        if self._estimate is not None:
+            self.create_timer(estimate.WRITE_PERIOD, self._on_estimate_timer)
         # RViz markers (nodes/markers.py) on a timer of their own, off the control tick
         self._markers = markers.LoopMarkers(self._law.path, v['frame_id'], self._law.model)
         self._pub_markers = self.create_publisher(MarkerArray, '~/markers', 1)
@@ -257,6 +263,51 @@ class ControllerNode(Node):
         if check.unchecked:
             self.get_logger().warning(check.unchecked)
         return law
+
+    def _fingerprint(self, v) -> str:
+        """Return the robot model's fingerprint (core/estimate.py): what the law's model is."""
+        robot = self._robot
+        try:
+            with open(robot.source, 'rb') as f:
+                source = f.read().decode(errors='replace')
+        except (OSError, TypeError):
+            source = str(robot.source)
+        return estimate.robot_fingerprint({
+            'robot': robot.name, 'source': source, 'description': v['robot_description'],
+            'base_link': v['base_link'], 'tip_link': v['tip_link'],
+            'joint_names': list(v['joint_names']), 'param_names': list(robot.param_names),
+            'a_nominal': list(v['a_nominal']), 'tool_bound': v['tool_bound'],
+            'chain': repr(robot.arm.chain)})
+
+    def _open_estimate(self, v) -> Optional[estimate.EstimateWriter]:
+        """Start from the estimate file's a_hat if it fits this robot; return its writer."""
+        path = v['estimate_file']
+        if not path:
+            return None
+        fingerprint = self._fingerprint(v)
+        log = self.get_logger()
+        try:
+            a = estimate.read_estimate(path, fingerprint, self._law.model.l)
+        except estimate.EstimateRefused as err:
+            log.warning(f'estimate_file refused, starting from a_nominal: {err}')
+            a = None
+        if a is not None:
+            self._law.set_a_hat(a)
+            log.info(f'estimate_file {path}: starting from a_hat {self._law.a_hat} m')
+        elif not Path(path).exists():
+            log.info(f'estimate_file {path}: none yet, starting from a_nominal')
+        return estimate.EstimateWriter(Path(path), fingerprint)
+
+    def _on_estimate_timer(self) -> None:
+        """Hand a_hat to the writer thread (a slow or full disk never delays a tick)."""
+        w = self._estimate
+        if w.error:
+            if not self._estimate_error_logged:
+                self._estimate_error_logged = True
+                self.get_logger().error(f'estimate_file: {w.error}')
+            return
+        if self._law.status is Status.TRACKING:
+            w.submit(self._law.a_hat)
 
     def _config(self, values) -> LawConfig:
         """LawConfig of the values, the velocity limit at most the robot's slowest joint."""
@@ -568,6 +619,12 @@ class ControllerNode(Node):
         values['actuator_lag_estimate_s'] = f'{self._law.actuator_lag_estimate:.6g}'
         values.update({k: str(v) for k, v in self.counts().items()})
         values.update(self._pub_cmd.diagnostic_values())
+        if self._estimate is not None:
+            values['estimate_file'] = str(self._estimate.path)
+            values['estimate_writes'] = str(self._estimate.writes)
+            if self._estimate.error:
+                level = DiagnosticStatus.ERROR
+                message += f'; estimate_file: {self._estimate.error}'
         values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
                         'mismatch': ''}
@@ -594,7 +651,23 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------- shutdown
     def on_shutdown(self) -> None:
-        """Send a zero command and wait (up to 1 s) until reliable subscribers have it."""
+        """Send a zero command and wait (up to 1 s) until reliable subscribers have it.
+
+        With ``estimate_file``, then write the last a_hat (if the law ever tracked).
+        """
+        try:
+            self._stop_commanding()
+        finally:
+            if self._estimate is not None:
+                tracked = self._last is not None
+                self._estimate.close(self._law.a_hat if tracked else None)
+                if self._estimate.error:
+                    self.get_logger().error(f'estimate_file: {self._estimate.error}')
+                elif tracked:
+                    self.get_logger().info(f'estimate_file {self._estimate.path}: wrote the '
+                                           f'last a_hat {self._law.a_hat} m')
+
+    def _stop_commanding(self) -> None:
         if self._pub_cmd.state is not Claim.OWNED:
             self.get_logger().info('stopped: sent nothing (this controller never commanded)')
             return
