@@ -148,9 +148,14 @@ class Record:
         self.commands.append((len(self.desired), self.command))
         self.n_commands += 1
 
-    def add_diagnostics(self, msg) -> None:
-        """Keep the newest status of each name: (level, message, {key: value})."""
+    def add_diagnostics(self, msg, hardware_prefix: str = '') -> None:
+        """Keep the newest status of each name: (level, message, {key: value}).
+
+        ``hardware_prefix``: only statuses whose hardware_id starts with it (a namespace).
+        """
         for st in msg.status:
+            if hardware_prefix and not st.hardware_id.startswith(hardware_prefix):
+                continue
             self.diagnostics[st.name] = (
                 st.level, st.message, {kv.key: kv.value for kv in st.values})
 
@@ -211,7 +216,12 @@ class Recorder:
                                  deep)
         node.create_subscription(Float64MultiArray, 'joint_velocity_commands',
                                  rec.add_command, deep)
-        node.create_subscription(DiagnosticArray, '/diagnostics', rec.add_diagnostics, 10)
+        # /diagnostics is absolute: in a namespace, keep the statuses of its own nodes only
+        # (another loop's controller has the same status name)
+        prefix = node.get_namespace().rstrip('/') + '/'
+        node.create_subscription(
+            DiagnosticArray, '/diagnostics', rec.add_diagnostics if prefix == '/' else
+            (lambda m: rec.add_diagnostics(m, prefix)), 10)
 
     def path_time(self) -> float:
         """Return the path time of the newest ``desired_pose`` (-inf before the first)."""

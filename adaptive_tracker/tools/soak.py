@@ -148,9 +148,13 @@ class SoakMonitor(Recorder):
         node.create_subscription(Float64MultiArray, 'tracking_error', self._on_error, deep)
         node.create_subscription(Float64MultiArray, 'joint_velocity_commands',
                                  self._on_command, deep)
+        prefix = node.get_namespace().rstrip('/') + '/'
+
         def diagnostics(msg):
-            self.n_diag += 1
-            rec.add_diagnostics(msg)
+            # /diagnostics is absolute: another loop's controller has the same status name
+            if any(st.hardware_id.startswith(prefix) for st in msg.status):
+                self.n_diag += 1
+                rec.add_diagnostics(msg, prefix if prefix != '/' else '')
 
         node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics, 10)
 
