@@ -14,7 +14,7 @@ from test_processes import installed  # noqa: F401  (fixture: install/ up to dat
 
 from adaptive_tracker.core.law import LawConfig
 from adaptive_tracker.sim.simulate import smooth_start_acceleration
-from adaptive_tracker.tools import demo, observer, restarts, soak
+from adaptive_tracker.tools import demo, observer, restarts, soak, storm
 
 
 # ----------------------------------------------------------------------- offline
@@ -121,3 +121,39 @@ def test_plant_killed_three_times_controller_stops_and_resumes_within_limits(
         pytest.xfail(f'resume from a moved q: the applied velocity changed by '
                      f'{moved.accel_ratio:.2f} x what a smooth start allows per tick; the '
                      'approach (issue 11, helper reference) is not in main yet')
+
+
+def test_parameter_storm_refuses_every_invalid_value_and_keeps_tracking(
+        installed, tmp_path):  # noqa: F811
+    """The CI version of ``storm --seconds 60``: 8 s at 50 Hz, seed 1."""
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    namespace = f'/storm_{os.getpid()}'
+    rec = observer.Recorder.standalone(domain, name='storm_test', namespace=namespace)
+    procs = []
+    try:
+        restarts.start(rec, domain, tmp_path, procs, namespace)
+        res = storm.run_storm(rec, f'{namespace}/adaptive_tracker', 8.0, 50.0, seed=1)
+    except demo.LoopError as err:
+        pytest.fail(f'{err}\n' + '\n'.join(f'--- {p.name} ---\n{p.tail()}' for p in procs))
+    finally:
+        for p in procs:
+            p.stop(signal.SIGINT, 10.0)
+            p.kill()
+        rec.close()
+    print(storm.format_result(res))
+    results = storm.checks(res, LawConfig().max_joint_velocity)
+    for ok, text in results:
+        print(f'[{"ok" if ok else "FAIL"}] {text}')
+    assert res.sent >= 300 and res.accepted > 50 and res.refused > 150
+    assert all(ok for ok, _ in results), [t for ok, t in results if not ok]
+
+
+def test_storm_expectations_follow_the_table_and_the_stability_check():
+    accepted = {'k1': 50.0, 'k2': 10.0, 'k3': 50.0, 'gamma': 10.0, 'k_max': 10.0, 'lam': 40.0}
+    assert storm.expected('k1', 60, accepted) is None                  # an integer is fine
+    assert 'finite' in storm.expected('k1', math.nan, accepted)
+    assert storm.expected('k1', 'x', accepted)
+    assert storm.expected('k1', True, accepted)
+    assert storm.expected('lam', -1.0, accepted)
+    assert 'unstable' in storm.expected('k_max', 1000.0, accepted)     # K_max h = 2
+    assert storm.expected('k_max', 990.0, accepted) is None
