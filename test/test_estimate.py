@@ -207,3 +207,37 @@ def test_controller_reports_a_failed_write_at_error_and_keeps_ticking(ctx, tmp_p
         assert 'estimate_file' in st.message and 'stopped writing' in st.message
     finally:
         node.destroy_node()
+
+
+def test_recorder_on_a_full_disk_reports_error_and_stops_writing(ctx, tiny_disk):
+    """The MCAP recorder (tools/recorder.py) on a 64 kB disk: ERROR, no crash, no more writes."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from adaptive_tracker.tools.recorder import events_executor, RecorderNode
+
+    node = RecorderNode(context=ctx, parameter_overrides=[
+        Parameter('output', value=str(tiny_disk / 'run.mcap')),
+        Parameter('compression', value='none'),
+        Parameter('topics', value=['joint_states'])])
+    try:
+        write = node._writer_for('/joint_states')
+        data = os.urandom(2048)
+        for k in range(200):                       # 400 kB into 64 kB, a flush every 5
+            if events_executor():
+                write(data)
+            else:
+                write(data, {'source_timestamp': k, 'publication_sequence_number': k})
+            if k % 5 == 4:
+                node._flush()
+            if node.error:
+                break
+        assert 'No space left on device' in node.error, node.error
+        st = node.diagnostic_status()
+        assert st.level == DiagnosticStatus.ERROR and 'stopped recording' in st.message
+        n = node.counts['/joint_states']
+        write(data, {'source_timestamp': 0, 'publication_sequence_number': 0}) \
+            if not events_executor() else write(data)
+        node._flush()
+        assert node.counts['/joint_states'] == n           # nothing written after the failure
+    finally:
+        node.destroy_node()                                  # closes without raising

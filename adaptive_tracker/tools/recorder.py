@@ -33,6 +33,7 @@ from pathlib import Path
 import time
 from typing import Dict, List, Optional, Tuple
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -135,6 +136,7 @@ class RecorderNode(Node):
         super().__init__('recorder', **kwargs)
         table = {s.name: s for s in RECORDER_PARAMS}
         self._sink: Optional[McapSink] = None
+        self._error = ''      # the first write failure (a full disk): nothing written after
         self.add_pre_set_parameters_callback(coerce_parameters(table))
         self.add_on_set_parameters_callback(lambda ps: _result(check_parameters(table, ps)))
         # refuses a bad value at declaration too, e.g. a compression not in its choices
@@ -162,6 +164,8 @@ class RecorderNode(Node):
                 self._subscribe(name, type_name, classes[type_name])
         self.create_timer(v['flush_period'], self._flush)
         self.create_timer(1.0, self._look_up_graph)
+        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(1.0, self._on_diagnostics)
         self.get_logger().info(
             f'recording {len(topics)} topics to {self._sink.files[0]} ({v["compression"]})'
             + (f'; waiting for a publisher of {", ".join(self._pending)}'
@@ -186,16 +190,26 @@ class RecorderNode(Node):
         write, now = self._sink.write, time.time_ns
 
         def with_info(data: bytes, info) -> None:
-            if topic not in self._registered:   # the publishers exist now: their QoS
-                self._register(topic)
-            write(topic, data, now(), info['source_timestamp'],
-                  info['publication_sequence_number'] or 0)
+            if self._error:
+                return
+            try:
+                if topic not in self._registered:   # the publishers exist now: their QoS
+                    self._register(topic)
+                write(topic, data, now(), info['source_timestamp'],
+                      info['publication_sequence_number'] or 0)
+            except OSError as err:
+                self._fail(err)
 
         def without_info(data: bytes) -> None:
-            if topic not in self._registered:
-                self._register(topic)
-            t = now()
-            write(topic, data, t, t)           # MCAP: publish time unknown -> the log time
+            if self._error:
+                return
+            try:
+                if topic not in self._registered:
+                    self._register(topic)
+                t = now()
+                write(topic, data, t, t)       # MCAP: publish time unknown -> the log time
+            except OSError as err:
+                self._fail(err)
         # rclpy's EventsExecutor (7.1) fails on callbacks that take the message info
         return without_info if events_executor() else with_info
 
@@ -228,9 +242,45 @@ class RecorderNode(Node):
                     f'will arrive; give topics "{topic}:{offered[0]}"')
 
     # -------------------------------------------------------------------- files
+    def _fail(self, err: OSError) -> None:
+        """Stop writing at the first failure (ENOSPC: a full disk); say so at ERROR."""
+        if not self._error:
+            self._error = (f'writing {self._sink.files[-1]} failed: {err.strerror or err}; '
+                           'stopped recording (the file is cut short: its last chunks and '
+                           'summary are missing)')
+            self.get_logger().error(self._error)
+
+    @property
+    def error(self) -> str:
+        """Return the write failure that stopped the recording ('' while it records)."""
+        return self._error
+
+    def diagnostic_status(self) -> DiagnosticStatus:
+        """Return the recorder's status: OK while it records, ERROR after a write failure."""
+        total = sum(self._sink.counts.values()) if self._sink else 0
+        files = ', '.join(map(str, self.files))
+        return DiagnosticStatus(
+            level=DiagnosticStatus.ERROR if self._error else DiagnosticStatus.OK,
+            name=f'{self.get_name()}: MCAP recorder', hardware_id=self.get_fully_qualified_name(),
+            message=self._error or f'recording to {files}',
+            values=[KeyValue(key='files', value=files), KeyValue(key='messages', value=str(total)),
+                    KeyValue(key='error', value=self._error)])
+
+    def _on_diagnostics(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [self.diagnostic_status()]
+        self._pub_diag.publish(msg)
+
     def _flush(self) -> None:
+        if self._error:
+            return
         n = len(self._sink.files)
-        self._sink.flush()
+        try:
+            self._sink.flush()
+        except OSError as err:
+            self._fail(err)
+            return
         if len(self._sink.files) > n:
             self.get_logger().info(f'continuing in {self._sink.files[-1]}')
 
@@ -246,8 +296,16 @@ class RecorderNode(Node):
 
     def close(self) -> None:
         """Finish the file (summary, footer); later messages are not recorded."""
+        if self._sink is not None and self._error:
+            self._sink.abandon()
+            return
         if self._sink is not None and not self._sink.closed:
-            self._sink.close()
+            try:
+                self._sink.close()
+            except OSError as err:
+                self._fail(err)
+                self._sink.abandon()
+                return
             total = sum(self._sink.counts.values())
             self.get_logger().info(
                 f'closed {", ".join(map(str, self._sink.files))}: {total} messages, '

@@ -225,6 +225,15 @@ class McapSink:
         if self._writer is not None:
             self._finish()
 
+    def abandon(self) -> None:
+        """Close the file writing nothing more (after a failed write): it stays cut short."""
+        self._writer = None
+        if self._stream is not None:
+            try:
+                self._stream.close()
+            except OSError:       # the buffered rest cannot be written either (a full disk)
+                pass
+
 
 # -------------------------------------------------------------------------- reading
 #: What the mcap stream reader raises where a file ends inside a record (checked at every
