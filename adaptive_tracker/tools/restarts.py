@@ -148,6 +148,81 @@ def run_restarts(rec: Recorder, procs: List[NodeProcess], params_file: Path, dom
     return out
 
 
+@dataclass
+class ControllerRestart:
+    """One controller restart (SIGINT, a new process): where a_hat started, what it cost."""
+
+    estimate_file: str          # '' : off
+    a_before: Sequence[float]   # the old controller's last a_hat, m
+    a_start: Sequence[float]    # the new controller's first a_hat, m
+    a_nominal: Sequence[float]
+    stop_code: Optional[int]
+    max_error: float            # largest |e| over one period after the new one commands
+    max_command: float
+    accel_ratio: float
+
+
+def restart_controller(rec: Recorder, procs: List[NodeProcess], params_file: Path,
+                       domain: int, log_dir: Path, namespace: str, a_max: float,
+                       controller_args: Sequence[str] = (), period_s: float = math.pi,
+                       timeout_s: float = 60.0) -> ControllerRestart:
+    """SIGINT the controller (``procs[0]``), start a new one with ``controller_args``.
+
+    Stopped as the path passes x_d(0), where a new controller starts it. The new one waits
+    ``command_claim_wait`` watching the topic, then commands the plant (the old commander
+    left the graph and the arm stands still); measured over ``period_s`` from its first
+    nonzero command.
+    """
+    from adaptive_tracker.core.paths import make_path
+
+    r = rec.record
+    # stop where the path starts: a new controller starts the path at x_d(0), whatever the
+    # arm's place (no approach in main yet: issue 11), so only there does the restart
+    # measure the estimate and not a jump
+    p0 = make_path('circle').position(0.0)
+    if not rec.spin_until(lambda: r.desired and math.dist(r.desired[-1][1][:2], p0) < 2e-3,
+                          timeout_s):
+        raise LoopError('the path did not pass its start point')
+    a_before = r.a_hat
+    code, _ = procs[0].stop(signal.SIGINT, 10.0)
+    rec.spin_until(lambda: False, 1.0)     # the old one's last messages, queued here
+    n_a, j0 = len(r.a_hats), len(r.velocities)
+    args = (['-r', f'__ns:={namespace}'] if namespace else []) + list(controller_args)
+    procs[0] = start_node('controller', params_file, domain, log_dir, args,
+                          label=f'controller_{len(r.a_hats)}')
+    if not rec.spin_until(lambda: len(r.a_hats) > n_a, timeout_s):
+        raise LoopError(f'the restarted controller published no a_hat within {timeout_s:g} s')
+    a_start = r.a_hats[n_a][1]
+    k0 = len(r.commands)
+    if not rec.spin_until(lambda: any(any(u) for _, u in r.commands[k0:]), timeout_s):
+        raise LoopError('the restarted controller sent no nonzero command')
+    k1 = next(k for k in range(k0, len(r.commands)) if any(r.commands[k][1]))
+    i0 = r.commands[k1][0]                  # desired_pose index of that tick
+    rec.spin_until(lambda: False, period_s)
+    changes = velocity_changes(r.velocities[max(j0 - 1, 0):], PERIOD, COMMAND_TIMEOUT)
+    ratio = max((c[1] / (a_max * max(c[2], PERIOD)) for c in changes), default=0.0)
+    from adaptive_tracker.core.params import PAPER_A_NOMINAL
+    return ControllerRestart(
+        next((a for a in controller_args if a.startswith('estimate_file:=')), ''),
+        a_before, a_start, PAPER_A_NOMINAL, code,
+        max(errors_at_equal_stamps(r, i0), default=math.nan),
+        max((max(map(abs, u)) for _, u in r.commands[k0:]), default=0.0), ratio)
+
+
+def format_controller_restarts(results: Sequence[ControllerRestart]) -> str:
+    """Render the controller restarts."""
+    def v(a):
+        return '[' + ', '.join(f'{x:.4f}' for x in a) + ']'
+    lines = [f'{"estimate_file":14} {"exit":>4} {"a_hat before stop":>34} '
+             f'{"a_hat at start":>34} {"max|e| 1st T mm":>15} {"max|u|":>7} '
+             f'{"|du|/(a_max dt)":>15}']
+    for x in results:
+        lines.append(f'{"on" if x.estimate_file else "off (nominal)":14} {x.stop_code!s:>4} '
+                     f'{v(x.a_before):>34} {v(x.a_start):>34} {x.max_error * 1e3:15.3f} '
+                     f'{x.max_command:7.3f} {x.accel_ratio:15.2f}')
+    return '\n'.join(lines)
+
+
 def format_results(results: Sequence[RestartResult], a_max: float, limit: float) -> str:
     """Render the restarts as the table the CLI and the test print."""
     lines = [f'velocity limit {limit:g} rad/s; smooth start peak joint acceleration a_max = '
@@ -186,6 +261,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument('--moved', type=float, default=MOVED,
                     help='rad added to every joint of q0 for the last restart (0: none)')
     ap.add_argument('--settle', type=float, default=SETTLE)
+    ap.add_argument('--controller', action='store_true',
+                    help='then restart the controller: once from nominal, once from its '
+                    'estimate_file')
     ap.add_argument('--domain', type=int, default=None)
     args = ap.parse_args(argv)
     domain = pick_domain() if args.domain is None else args.domain
@@ -199,6 +277,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             results = run_restarts(rec, procs, pf, domain, Path(tmp), namespace, a_max,
                                    args.kills, args.moved, args.settle)
             print(format_results(results, a_max, LawConfig().max_joint_velocity))
+            if args.controller:
+                state = Path(tmp) / 'a_hat.json'
+                # the loop's first controller wrote no file: restart into one that does
+                cr = [restart_controller(rec, procs, pf, domain, Path(tmp), namespace, a_max)]
+                on = ['-p', f'estimate_file:={state}']
+                restart_controller(rec, procs, pf, domain, Path(tmp), namespace, a_max, on)
+                rec.spin_until(lambda: False, 3.0)
+                cr.append(restart_controller(rec, procs, pf, domain, Path(tmp), namespace,
+                                             a_max, on))
+                print()
+                print(format_controller_restarts(cr))
             return 0
         except LoopError as err:
             for p in procs:
