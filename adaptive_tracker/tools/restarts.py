@@ -12,7 +12,8 @@ No ``~/reset`` or ``~/enable`` call is made. For each restart it prints:
 * the time from the new plant's first sample to the first nonzero command (resume);
 * the largest |command| from the kill until ``--settle`` s after the resume, against
   ``max_joint_velocity``;
-* the largest change of the velocity the plant applied, per controller tick, against the
+* the largest change of the velocity the plant applied, per controller tick, from the kill
+  to ``RAMP`` s after the resume (the smooth start's ramp is 0.5 s), against the
   peak joint acceleration of a smooth start
   (:func:`adaptive_tracker.sim.simulate.smooth_start_acceleration`, as
   :mod:`adaptive_tracker.tools.freeze` judges a freeze), and the largest change from one
@@ -46,6 +47,7 @@ from adaptive_tracker.tools.observer import errors_at_equal_stamps, Recorder, ve
 PERIOD = 1.0 / 500.0
 SETTLE = 3.5     # s of wall time measured after each resume: a period and the ramp
 MOVED = 0.1      # rad on every joint: the restart from a different q
+RAMP = 0.6       # s after the resume over which the applied velocity's changes are judged
 
 
 @dataclass
@@ -120,6 +122,7 @@ def run_restarts(rec: Recorder, procs: List[NodeProcess], params_file: Path, dom
             raise LoopError(f'the controller did not resume on plant {i + 2} within '
                             f'{timeout_s:g} s')
         resume = time.monotonic() - t_first
+        t_resume_ns = time.time_ns()
         rec.spin_until(lambda: False, settle)
         rec.spin_until(lambda s0=stale0: counts() > s0, 2.5)      # diagnostics are 1 Hz
         cmds = [u for _, u in r.commands[k0:]]
@@ -129,7 +132,10 @@ def run_restarts(rec: Recorder, procs: List[NodeProcess], params_file: Path, dom
         steps = [max(abs(a - b) for a, b in zip(u1, u0)) for u0, u1 in zip(cmds, cmds[1:])
                  if max(map(abs, u1)) >= max(map(abs, u0))]
         # the old plant's samples until the kill, then the new plant's: the gap is a stop
-        applied = r.velocities[max(j0 - 1, 0):j_new] + r.velocities[first_new:]
+        # judged over the stop and the resume's ramp (RAMP): a machine stall later in the
+        # window is tools/freeze.py's subject, not the restart's
+        applied = r.velocities[max(j0 - 1, 0):j_new] + [
+            v for v in r.velocities[first_new:] if v[0] <= t_resume_ns + RAMP * 1e9]
         changes = velocity_changes(applied, PERIOD, COMMAND_TIMEOUT)
 
         def ratio(c):
