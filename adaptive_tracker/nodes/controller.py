@@ -45,7 +45,9 @@ One commander per arm (:class:`~adaptive_tracker.nodes.command_gate.CommandClaim
 ``command_claim_wait`` after start-up the node watches the graph and sends nothing; another
 publisher on its command topic seen by then makes it stand down (ERROR naming it, nothing
 sent until ``~/enable true`` finds the topic free); otherwise the control timer starts.
-``lock_parameters`` refuses every parameter change after start-up.
+``lock_parameters`` refuses every parameter change after start-up. ``estimate_file``
+(core/estimate.py): a_hat kept across restarts, written every few seconds and on shutdown off
+the control thread, read at start-up when it was written for the same robot model.
 """
 
 from array import array
