@@ -267,6 +267,9 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                 break
             if any(p.popen.poll() is not None for p in procs):
                 raise LoopError('a node process exited during the soak')
+            if rec.context is not None and not rec.context.ok():
+                # rclpy's SIGINT handler shut the context down: stop the nodes, report
+                raise LoopError('interrupted (SIGINT): the nodes are stopped')
             rec.spin_until(lambda: False, min(0.2, seconds - now))
             counts = rec.counters()
             if counts:
