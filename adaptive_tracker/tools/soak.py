@@ -36,6 +36,7 @@ import os
 from pathlib import Path
 import signal
 import sys
+import threading
 import time
 from typing import Dict, List, Optional, Sequence
 
@@ -244,6 +245,10 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
     procs: List[NodeProcess] = []
     samples: List[Dict] = []
     loads: List[str] = [load_average()]
+    interrupted = []
+    # rclpy's own handler swallows SIGINT for this context: stop the run ourselves
+    previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True)) \
+        if threading.current_thread() is threading.main_thread() else None
     try:
         start_loop(rec, find_params_file('paper_setup.yaml'), domain, out, procs,
                    namespace=namespace)
@@ -267,8 +272,7 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                 break
             if any(p.popen.poll() is not None for p in procs):
                 raise LoopError('a node process exited during the soak')
-            if rec.context is not None and not rec.context.ok():
-                # rclpy's SIGINT handler shut the context down: stop the nodes, report
+            if interrupted:
                 raise LoopError('interrupted (SIGINT): the nodes are stopped')
             rec.spin_until(lambda: False, min(0.2, seconds - now))
             counts = rec.counters()
@@ -332,6 +336,8 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                 p.stop(signal.SIGINT, 10.0)
             p.kill()
         rec.close()
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
