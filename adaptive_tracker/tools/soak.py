@@ -308,7 +308,7 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
         rec.finish()
         counts = rec.counters()
         loads.append(load_average())
-        result = judge(rec.rows, samples, T, warmup, [p.name for p in procs])
+        result = judge(rec.rows, samples, T, warmup, [p.name for p in procs], seconds)
         result.update({'seconds': seconds, 'T': T, 'warmup': warmup, 'load_average': loads,
                        'counters': counts, 'counters_at_start': base or {},
                        'commands': rec.commands, 'max_du': rec.max_du_all,
@@ -341,15 +341,20 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
 
 
 def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
-          names: Sequence[str]) -> Dict:
-    """Apply the pass criteria of the module docstring; return rows, samples, fits, checks."""
+          names: Sequence[str], end: Optional[float] = None) -> Dict:
+    """Apply the pass criteria of the module docstring; return rows, samples, fits, checks.
+
+    ``end``: the run's length, s; a period that ends after it is partial and left out.
+    """
     checks = []
     first_k = int(math.ceil(warmup / T - 1e-9))        # the first whole period after warm-up
-    full = [r for r in rows if r['samples'] > 0.5 * RATE_HZ * T]   # whole periods only
+    full = [r for r in rows if r['period'] * T <= end + 1e-9] if end is not None else rows
     after = [r for r in full if r['period'] > first_k]
     for r in after:
+        # ... or the controller ticked at less than 90 % of its rate (errors received)
         r['disturbed'] = (r['late_ticks'] > DISTURBED_LATE * RATE_HZ * T or r['stale_events'] > 0
-                          or r['max_gap_ms'] >= DISTURBED_GAP_MS)
+                          or r['max_gap_ms'] >= DISTURBED_GAP_MS
+                          or r['samples'] < 0.9 * RATE_HZ * T)
     calm = [r for r in after if not r['disturbed']]
     ref = calm[0] if calm else None
     fits = {}
@@ -468,6 +473,24 @@ def write_plots(path: Path, result: Dict) -> Path:
     return path
 
 
+def rejudge(path: Path, every: int = 0) -> int:
+    """Apply :func:`judge` to a saved soak.json; print the table, redraw soak.png."""
+    old = json.loads(Path(path).read_text())
+    names = list(old['fits'])
+    result = judge(old['rows'], old['samples'], old['T'], old['warmup'], names, old['seconds'])
+    for k in ('seconds', 'T', 'warmup', 'load_average', 'counters', 'counters_at_start',
+              'commands', 'max_du', 'stale_events', 'late_ticks', 'stale_during_stalls'):
+        result[k] = old[k]
+    result['checks'].append((old['stale_events'] - old['stale_during_stalls'] == 0,
+                             f'no stale event without a cause: {old["stale_events"]} stale '
+                             f'events, {old["stale_during_stalls"]} of them in a second in '
+                             'which the controller stalled past measurement_timeout or ticked '
+                             'that long without a new pose (a starved plant)'))
+    print(format_table(result, every or max(1, len(result['rows']) // 40)))
+    write_plots(Path(path).with_name('soak.png'), result)
+    return 0 if all(ok for ok, _ in result['checks']) else 1
+
+
 def main(argv=None) -> int:
     """Command line: soak the loop, print the table, write the plots."""
     ap = argparse.ArgumentParser(prog='soak', description=__doc__.split('\n')[0])
@@ -481,12 +504,16 @@ def main(argv=None) -> int:
     ap.add_argument('--every', type=int, default=0,
                     help='print every N-th period (default: about 40 rows)')
     ap.add_argument('--domain', type=int, default=None)
+    ap.add_argument('--judge', type=Path, metavar='SOAK_JSON',
+                    help="judge a run's soak.json again (no loop), print, redraw its plot")
     ap.add_argument('--out', type=Path, default=None,
                     help='soak.png, soak.json and node logs (default runs/soak-<date>-<time>)')
     args = ap.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else args.minutes * 60.0
     if seconds <= 0 or args.sample_every <= 0:
         ap.error('--minutes/--seconds and --sample-every must be > 0')
+    if args.judge is not None:
+        return rejudge(args.judge, args.every)
     out = args.out or Path('runs') / f'soak-{time.strftime("%Y%m%d-%H%M%S")}'
     domain = pick_domain() if args.domain is None else args.domain
     try:
