@@ -41,6 +41,7 @@ adaptive_tracker:
     a_bound_ratio: 0.5
     tool_bound: 0.3
     monitor_rate_hz: 50.0
+    estimate_file: ''
 
 kinematic_plant:
   ros__parameters:

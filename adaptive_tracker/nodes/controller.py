@@ -34,6 +34,11 @@ Timing policy (README, "Nodes"):
   they cannot tell). If it did, the law steps through the gap; if it stopped,
   ``law.hold()`` and the law re-primes where the arm is; until a sample can tell, the tick
   is skipped.
+* After every re-prime (start, stale data, a stall), :class:`~adaptive_tracker.core.resume.
+  ResumeWatch` checks that the joint states show the arm executing the commands; if not (a
+  restarted driver whose command subscription has not matched yet), zero command and
+  ``law.hold()``: the law re-primes with a new smooth start once it obeys
+  (``unobeyed_resumes`` in diagnostics).
 * The node clock going backwards (``use_sim_time`` reset): zero command, hold, and the
   samples from before the jump are discarded.
 * A LawError from the step (non-finite state): zero commands until ``~/reset``.
@@ -42,7 +47,9 @@ One commander per arm (:class:`~adaptive_tracker.nodes.command_gate.CommandClaim
 ``command_claim_wait`` after start-up the node watches the graph and sends nothing; another
 publisher on its command topic seen by then makes it stand down (ERROR naming it, nothing
 sent until ``~/enable true`` finds the topic free); otherwise the control timer starts.
-``lock_parameters`` refuses every parameter change after start-up.
+``lock_parameters`` refuses every parameter change after start-up. ``estimate_file``
+(core/estimate.py): a_hat kept across restarts, written every few seconds and on shutdown off
+the control thread, read at start-up when it was written for the same robot model.
 """
 
 from array import array
@@ -50,6 +57,7 @@ import copy
 from dataclasses import replace
 import enum
 import math
+from pathlib import Path
 import time
 from typing import Dict, NamedTuple, Optional, Tuple
 
@@ -64,12 +72,14 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
+from adaptive_tracker.core import estimate
 from adaptive_tracker.core.command_gate import Claim
 from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
 from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
 from adaptive_tracker.core.paths import path_from_params, PathError
+from adaptive_tracker.core.resume import Obeyed, ResumeWatch
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.nodes import markers
 from adaptive_tracker.nodes.command_gate import CommandClaim, WHAT_TO_DO
@@ -150,6 +160,8 @@ class ControllerNode(Node):
                                      robot_defaults(self._robot, CONTROLLER_PARAMS))
         v = self._values
         self._law = self._make_law(v)
+        self._estimate = self._open_estimate(v)
+        self._estimate_error_logged = False
         self._clock_ros = self.get_clock()
         self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
         self._timeout = v['measurement_timeout']
@@ -158,6 +170,8 @@ class ControllerNode(Node):
         self._monitor_period = self._monitor_period_of(v['monitor_rate_hz'])
         self._t_monitor = -math.inf   # node time of the last monitor publication
         self._stall = StallMonitor(v['arm_command_timeout'], self._period, AdaptiveLaw.MAX_GAP)
+        self._resume = ResumeWatch()     # after a re-prime: does the arm obey? (core/resume.py)
+        self._n_unobeyed = 0
         n = len(v['joint_names'])
 
         self._js_reader = JointStateReader(v['joint_names'])
@@ -206,6 +220,8 @@ class ControllerNode(Node):
         self._t_last = 0.0
         self._timer = self.create_timer(self._period, self._on_tick, autostart=False)
         self.create_timer(1.0, self._on_diagnostics)
+        if self._estimate is not None:
+            self.create_timer(estimate.WRITE_PERIOD, self._on_estimate_timer)
         # RViz markers (nodes/markers.py) on a timer of their own, off the control tick
         self._markers = markers.LoopMarkers(self._law.path, v['frame_id'], self._law.model)
         self._pub_markers = self.create_publisher(MarkerArray, '~/markers', 1)
@@ -256,6 +272,51 @@ class ControllerNode(Node):
         if check.unchecked:
             self.get_logger().warning(check.unchecked)
         return law
+
+    def _fingerprint(self, v) -> str:
+        """Return the robot model's fingerprint (core/estimate.py): what the law's model is."""
+        robot = self._robot
+        try:
+            with open(robot.source, 'rb') as f:
+                source = f.read().decode(errors='replace')
+        except (OSError, TypeError):
+            source = str(robot.source)
+        return estimate.robot_fingerprint({
+            'robot': robot.name, 'source': source, 'description': v['robot_description'],
+            'base_link': v['base_link'], 'tip_link': v['tip_link'],
+            'joint_names': list(v['joint_names']), 'param_names': list(robot.param_names),
+            'a_nominal': list(v['a_nominal']), 'tool_bound': v['tool_bound'],
+            'chain': repr(robot.arm.chain)})
+
+    def _open_estimate(self, v) -> Optional[estimate.EstimateWriter]:
+        """Start from the estimate file's a_hat if it fits this robot; return its writer."""
+        path = v['estimate_file']
+        if not path:
+            return None
+        fingerprint = self._fingerprint(v)
+        log = self.get_logger()
+        try:
+            a = estimate.read_estimate(path, fingerprint, self._law.model.l)
+        except estimate.EstimateRefused as err:
+            log.warning(f'estimate_file refused, starting from a_nominal: {err}')
+            a = None
+        if a is not None:
+            self._law.set_a_hat(a)
+            log.info(f'estimate_file {path}: starting from a_hat {self._law.a_hat} m')
+        elif not Path(path).exists():
+            log.info(f'estimate_file {path}: none yet, starting from a_nominal')
+        return estimate.EstimateWriter(Path(path), fingerprint)
+
+    def _on_estimate_timer(self) -> None:
+        """Hand a_hat to the writer thread (a slow or full disk never delays a tick)."""
+        w = self._estimate
+        if w.error:
+            if not self._estimate_error_logged:
+                self._estimate_error_logged = True
+                self.get_logger().error(f'estimate_file: {w.error}')
+            return
+        if self._law.status is Status.TRACKING:
+            w.submit(self._law.a_hat)
 
     def _config(self, values) -> LawConfig:
         """LawConfig of the values, the velocity limit at most the robot's slowest joint."""
@@ -405,14 +466,22 @@ class ControllerNode(Node):
                 self._window['stalls'] += 1
                 self._law.hold()
                 self._t_monitor = -math.inf
+        if self._resume.judge(t_x, qdot) is Obeyed.NO:
+            # a new driver's commands subscription not matched yet: re-prime once it obeys
+            self._n_unobeyed += 1
+            self._stop()
+            return
         if t_x <= self._t_step:               # no new pose: the law predicts from the old one
             self._n_held += 1
         self._t_step = t_x
+        priming = self._law.status is not Status.TRACKING
         try:
             res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
         except LawError as err:
             self._halt(str(err))
             return
+        if priming:
+            self._resume.start(t)
         self._state = NodeState.RUNNING
         self._last = res
         if res.saturated:
@@ -422,6 +491,7 @@ class ControllerNode(Node):
         cmd.data = array('d', res.qdot_cmd)
         self._pub_cmd.publish(cmd)
         stall.sent(t, res.qdot_cmd)
+        self._resume.sent(t, res.qdot_cmd)
         if t - self._t_monitor < self._monitor_period:
             return      # the monitor topics at monitor_rate_hz; always the first step after
             # a start, reset or stop (the re-primed a_hat and x_d are seen)
@@ -523,7 +593,8 @@ class ControllerNode(Node):
         out.update({'ticks': self._n_ticks, 'late_ticks': self._n_late,
                     'saturated_commands': self._n_saturated, 'stale_events': self._n_stale,
                     'ticks_without_new_pose': self._n_held,
-                    'clock_jumps_back': self._n_clock_jumps, 'arm_stalls': self._n_stalls})
+                    'clock_jumps_back': self._n_clock_jumps, 'arm_stalls': self._n_stalls,
+                    'unobeyed_resumes': self._n_unobeyed})
         return out
 
     def diagnostic_status(self) -> DiagnosticStatus:
@@ -578,6 +649,12 @@ class ControllerNode(Node):
         values['actuator_lag_estimate_s'] = f'{self._law.actuator_lag_estimate:.6g}'
         values.update({k: str(v) for k, v in self.counts().items()})
         values.update(self._pub_cmd.diagnostic_values())
+        if self._estimate is not None:
+            values['estimate_file'] = str(self._estimate.path)
+            values['estimate_writes'] = str(self._estimate.writes)
+            if self._estimate.error:
+                level = DiagnosticStatus.ERROR
+                message += f'; estimate_file: {self._estimate.error}'
         values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
                         'mismatch': ''}
@@ -606,7 +683,23 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------- shutdown
     def on_shutdown(self) -> None:
-        """Send a zero command and wait (up to 1 s) until reliable subscribers have it."""
+        """Send a zero command and wait (up to 1 s) until reliable subscribers have it.
+
+        With ``estimate_file``, then write the last a_hat (if the law ever tracked).
+        """
+        try:
+            self._stop_commanding()
+        finally:
+            if self._estimate is not None:
+                tracked = self._last is not None
+                self._estimate.close(self._law.a_hat if tracked else None)
+                if self._estimate.error:
+                    self.get_logger().error(f'estimate_file: {self._estimate.error}')
+                elif tracked:
+                    self.get_logger().info(f'estimate_file {self._estimate.path}: wrote the '
+                                           f'last a_hat {self._law.a_hat} m')
+
+    def _stop_commanding(self) -> None:
         if self._pub_cmd.state is not Claim.OWNED:
             self.get_logger().info('stopped: sent nothing (this controller never commanded)')
             return
