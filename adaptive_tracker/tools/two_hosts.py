@@ -120,6 +120,17 @@ def quantiles(values: List[float]) -> Dict[str, float]:
             'max': v[-1]}
 
 
+#: Runs started, each with new processes, before giving up on discovery across the link.
+#: A participant started before the link had carrier never heard the other host
+#: (docs/performance.md (k)); scripts/two_hosts now waits for carrier, this is the fallback.
+DISCOVERY_ATTEMPTS = 3
+EXIT_UNDISCOVERED = 4   # exit code of --inside: the hosts did not find each other
+
+
+class Undiscovered(RuntimeError):
+    """The two hosts' participants did not find each other."""
+
+
 class Arrivals:
     """The DDS timestamps of the controller's ``desired_pose`` as it reaches the plant's host.
 
@@ -323,11 +334,11 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
     try:
         t0 = time.monotonic()
         ctrl = exp.start('controller', 'ctrl')
-        seen = rec.wait_for_nodes(['/adaptive_tracker'], 90.0)
+        seen = rec.wait_for_nodes(['/adaptive_tracker'], 45.0)
         result['discovered_s'] = time.monotonic() - t0
-        if not rec.call_enable(False, 90.0):
-            raise RuntimeError('the controller on the other host did not answer ~/enable within '
-                               f'90 s; nodes seen: {seen}\n{ctrl.tail()}')
+        if not rec.call_enable(False, 30.0 if '/adaptive_tracker' in seen else 1.0):
+            raise Undiscovered('the controller on the other host did not answer ~/enable; '
+                               f'nodes seen: {seen}\n{ctrl.tail()}')
         answered = time.time()
         result['controller_start_s'] = time.monotonic() - t0
         started = node_started(ctrl.log)
@@ -522,7 +533,11 @@ def main(argv=None) -> int:
     if len(args.netem.split()) != 3:
         ap.error('--netem: DELAY JITTER LOSS, e.g. "2ms 1ms 1%"')
     if args.inside:
-        result = run(args.name, args)
+        try:
+            result = run(args.name, args)
+        except Undiscovered as err:
+            print(f'two_hosts: {err}', file=sys.stderr)
+            return EXIT_UNDISCOVERED
         print()
         print(format_table(result))
         if args.json:
@@ -546,7 +561,13 @@ def main(argv=None) -> int:
         cmd += (['--quick'] if args.quick else []) + (['--json', args.json] if args.json else [])
         print(f'two_hosts: {os.getloadavg()[0]:.1f} load; measuring inside {name}-plant: '
               f'logs in {out}', flush=True)
-        return subprocess.call(cmd)
+        for attempt in range(1, DISCOVERY_ATTEMPTS + 1):
+            code = subprocess.call(cmd)
+            if code != EXIT_UNDISCOVERED:
+                return code
+            print(f'two_hosts: attempt {attempt} of {DISCOVERY_ATTEMPTS}: the hosts did not '
+                  'find each other; starting every process anew', flush=True)
+        return 1
     finally:
         print(f'two_hosts: {script(name, "down", check=False)}', flush=True)
 
