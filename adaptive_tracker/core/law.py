@@ -56,6 +56,7 @@ from adaptive_tracker.core.kinematics import (
 )
 from adaptive_tracker.core.paths import Path, PathClock
 from adaptive_tracker.core.plant import servo_step
+from adaptive_tracker.core.reference import Approach, approach_duration
 
 
 class LawError(ValueError):
@@ -90,6 +91,9 @@ class LawConfig:
     a_bound_ratio: float = 0.5
     actuator_time_constant: float = 0.0
     estimate_actuator_lag: bool = True
+    approach_speed: float = 0.05
+    approach_distance: float = 0.01
+    max_joint_acceleration: float = 20.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -653,9 +657,56 @@ class AdaptiveLaw:
         self.config = config
         self._set_servo(c.actuator_time_constant or (
             self._lag_estimate if c.estimate_actuator_lag else 0.0))
-        self._path_clock.duration = c.smooth_start_duration if c.smooth_start else 0.0
+        if not isinstance(self._path_clock.path, Approach):   # an approach has its own ramp
+            self._path_clock.duration = self._ramp()
         if self._primed:
             np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
+
+    def _ramp(self) -> float:
+        c = self.config
+        return c.smooth_start_duration if c.smooth_start else 0.0
+
+    def set_path(self, path: Path) -> None:
+        """Track ``path`` from now on: the next step starts it afresh where the arm is.
+
+        a_hat is kept; the path time restarts at 0 and, the arm away from the new path's
+        first point, the law approaches it first (core/reference.Approach).
+        """
+        if not isinstance(path, Path):
+            raise LawError(f'path must be a Path, got {type(path).__name__}')
+        self._template = self.path = path
+        self._floating = getattr(path, 'start', 'center') == 'current'
+        self._tau = 0.0
+        self._resume = False
+        if self.status is Status.TRACKING:
+            self.status = Status.WAITING
+
+    @property
+    def approach(self) -> Optional[Approach]:
+        """The approach x_d follows since the last start, or None (it started on the path)."""
+        p = self._path_clock.path
+        return p if isinstance(p, Approach) else None
+
+    def _start_reference(self, t: float, q, qdot, x: np.ndarray, tau0: float) -> None:
+        """Start x_d at clock time t: the path from tau0, or an approach to it (issue 11)."""
+        clock, c = self._path_clock, self.config
+        target = self.path.position(tau0)
+        distance = math.dist(x.tolist(), target)
+        if distance <= c.approach_distance:
+            clock.follow(self.path, self._ramp())
+            clock.restart(t, tau0)
+            return
+        J = np.empty((self.model.m, self.model.n))
+        chain_jacobian(self.model.chain, np.array(q, dtype=float), self._a_hat, J)
+        direction = (np.array(target) - x) / distance
+        gain = float(np.max(np.abs(np.linalg.pinv(J) @ direction)))
+        v0 = J @ np.array(qdot, dtype=float)
+        duration = approach_duration(distance, float(np.linalg.norm(v0)), c.approach_speed,
+                                     gain, c.max_joint_velocity, c.max_joint_acceleration,
+                                     self.h)
+        clock.follow(Approach(self.path, x.tolist(), v0.tolist(), tau0, duration,
+                              self._ramp()), 0.0)
+        clock.restart(t, 0.0)
 
     def _set_servo(self, T: float) -> None:
         """Plan for a servo of time constant T from now on (0 or below one period: none)."""
@@ -840,20 +891,19 @@ class AdaptiveLaw:
         """Gather the path's values and the error model's for ``_tick``; store; report."""
         clock = self._path_clock
         if prime:
-            if self._resume or self._floating:
-                x = np.array(x_m, dtype=float)    # the arm's position now
-                if t_m < t:
-                    phi_m = np.empty_like(self._phi_low)
-                    q_m_arr = np.array(q_m, dtype=float)
-                    chain_param_matrix(self.model.chain, q_m_arr, phi_m)
-                    _moved(self.model.chain, self._a_hat, np.array(q, dtype=float), q_m_arr,
-                           np.array(x_m, dtype=float), phi_m, x)
+            x = np.array(x_m, dtype=float)    # the arm's position now
+            if t_m < t:
+                phi_m = np.empty_like(self._phi_low)
+                q_m_arr = np.array(q_m, dtype=float)
+                chain_param_matrix(self.model.chain, q_m_arr, phi_m)
+                _moved(self.model.chain, self._a_hat, np.array(q, dtype=float), q_m_arr,
+                       np.array(x_m, dtype=float), phi_m, x)
             if self._resume:     # the path point nearest where the arm is now
                 self._tau = self.path.nearest(x.tolist(), self._tau)
                 self._resume = False
             elif self._floating:    # path_start: current, a fresh start: the path begins here
-                self.path = clock.path = self._template.anchor(x.tolist())
-            clock.restart(t, self._tau)
+                self.path = self._template.anchor(x.tolist())
+            self._start_reference(t, q, qdot, x, self._tau)
             tau, x_d, xdot_d, _ = clock.evaluate(t)
             self._u[:] = qdot
             self._qdot_model = list(qdot)       # the arm's velocity now, and the plan's last
@@ -870,8 +920,12 @@ class AdaptiveLaw:
         # Eq. (27) at the middle of the coming period, time-scaled with the path: after a
         # re-prime where K > 0 the null-space motion ramps in with the path speed, like
         # x_dot_d, instead of jumping (docs/derivation.md, section 8)
-        K = repeat_weight(0.5 * (tau + tau_next), self.path.period, c.k_max) \
-            * clock.rates(t + 0.5 * self.h)[1] if c.repeatability else 0.0
+        if c.repeatability:
+            phase, rate = clock.path.cycle(0.5 * (tau + tau_next))
+            K = repeat_weight(phase, self.path.period, c.k_max) \
+                * clock.rates(t + 0.5 * self.h)[1] * rate
+        else:
+            K = 0.0
         dt_m = 0.0 if prime else t_m - self._t_m
         inputs = np.array((*q, *q_m, *x_m, *x_d, *x_d_next, *x_d_m, *xdot_d, e21, e22, dt_m,
                            t - t_m, K, prime))
@@ -890,6 +944,8 @@ class AdaptiveLaw:
             u, saturated = self._lead(u, prime, dt, saturated)
         self._hist.append((t, u))
         self._t_prev = t
+        if clock.path is not self.path:      # an approach: the path's own time
+            tau = clock.path.cycle(tau)[0]
         self._tau = tau
         return StepResult(tuple(u), tuple(self._e.tolist()), tuple(self._dx_hat.tolist()),
                           tuple(self._a_hat.tolist()), V, K, tau, tuple(x_d), saturated,

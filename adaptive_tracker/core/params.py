@@ -111,24 +111,62 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       read_only=True),
     P('q_ini', PAPER_Q_INI, 'Home pose q_ini the repeatability term returns to (Eq. 23). '
       "Not set: the robot's", 'rad', -2 * math.pi, 2 * math.pi, read_only=True),
-    P('path', 'circle', 'Reference path, in the plane of path_plane_rpy',
-      choices=('circle', 'cardioid', 'figure_eight'), read_only=True),
-    P('path_center', (0.4, 0.3), 'Path centre offset (circle: centre; cardioid: offset; '
-      'figure_eight: crossing point), one entry per task coordinate (2 planar, 3 spatial); '
-      'unused with path_start current', 'm', -10.0, 10.0, read_only=True),
+    P('path', 'circle', 'Reference path, in the plane of path_plane_rpy (reference path); '
+      'live: a change approaches the new path from where the arm is',
+      choices=('circle', 'cardioid', 'figure_eight', 'ellipse', 'lissajous', 'waypoints')),
+    P('path_center', (0.4, 0.3), 'Path centre offset (circle, ellipse, lissajous: centre; '
+      'cardioid: offset; figure_eight: crossing point; waypoints: their origin), one entry '
+      'per task coordinate (2 planar, 3 spatial); unused with path_start current', 'm',
+      -10.0, 10.0),
     P('path_size', 0.2, 'Circle radius; cardioid scale (0.1 in the paper); figure_eight '
-      'half width', 'm', 1e-4, 10.0, read_only=True),
-    P('path_omega', 2.0, 'Angular rate of the path; period T = 2*pi/path_omega', 'rad/s',
-      1e-3, 100.0, read_only=True),
+      'half width; ellipse and lissajous: the radius along u1', 'm', 1e-4, 10.0),
+    P('path_omega', 2.0, 'Angular rate of the path; period T = 2*pi/path_omega (not '
+      'waypoints: path_duration)', 'rad/s', 1e-3, 100.0),
     P('path_plane_rpy', (0.0, 0.0, 0.0), 'Plane of the path: the x-y plane turned by roll '
       'about x, then pitch about y, then yaw about z (fixed axes, URDF rpy); in-plane axes '
       'u1, u2 are its turned x and y. Planar arm: roll = pitch = 0', 'rad', -2 * math.pi,
-      2 * math.pi, read_only=True),
+      2 * math.pi),
     P('path_start', 'center', 'center: the path is placed by path_center (the paper); '
       'current: it begins where the arm is when tracking starts (circle centre x0 - R u1)',
       choices=('center', 'current'), read_only=True),
     P('frame_id', 'base_link', 'Frame expected on ee_pose and stamped on outputs',
       read_only=True),
+    # --- references (issue 11): the path library's shapes, streamed references, approach
+    P('path_size2', 0.1, 'ellipse and lissajous: the radius along u2 (must be > 0)', 'm',
+      1e-4, 10.0),
+    P('path_ratio', (3.0, 2.0), 'lissajous: frequencies (p, q), coprime positive integers: '
+      '(a, b) = (R sin(p w tau + phase), R2 sin(q w tau))', '', 1.0, 100.0),
+    P('path_phase', 0.0, 'lissajous: phase of the u1 motion', 'rad', -2 * math.pi,
+      2 * math.pi),
+    P('path_waypoints', (0.1, 0.1, -0.1, 0.1, -0.1, -0.1, 0.1, -0.1), 'waypoints: in-plane '
+      '(a, b) pairs relative to path_center, flat [a0, b0, a1, b1, ...]; closed: at least 3 '
+      'points, open: at least 2', 'm', -10.0, 10.0),
+    P('path_duration', 4.0, 'waypoints: time once through the points (the period when '
+      'closed)', 's', 1e-3, 1e4),
+    P('path_closed', True, 'waypoints: true a periodic C2 spline back to the first point; '
+      'false a clamped spline that stops at the last point and holds it'),
+    P('reference', 'path', 'Source of x_d: path (the path library, periodic), pose (targets '
+      'on reference_pose through a limited reference filter) or trajectory '
+      '(reference_trajectory, interpolated)', choices=('path', 'pose', 'trajectory'),
+      read_only=True),
+    P('reference_max_speed', 0.2, 'Cartesian speed limit of the pose reference filter and '
+      'of an accepted reference_trajectory', 'm/s', 1e-3, 10.0),
+    P('reference_max_accel', 1.0, 'Cartesian acceleration limit of the pose reference '
+      'filter and of an accepted reference_trajectory', 'm/s^2', 1e-3, 100.0),
+    P('reference_max_jump', 0.1, 'A reference_pose target farther than this from the last '
+      'one (or, first, from the arm), or a trajectory starting farther from the reference, '
+      'is dropped', 'm', 1e-4, 10.0),
+    P('k_null', 1.0, 'Constant null-space gain K of Eq. (26c) for streamed references '
+      '(pose, trajectory), which have no period for Eq. (27)', '1/s', 0.0, 1e3),
+    P('approach_speed', 0.05, 'Peak Cartesian speed of the straight-line approach to the '
+      "reference's first point when tracking starts away from it (lowered to keep the "
+      'joints within max_joint_velocity and max_joint_acceleration)', 'm/s', 1e-3, 10.0),
+    P('approach_distance', 0.01, 'Tracking that starts (start-up, enable, reset, a path '
+      "change, the end of a stale measurement) farther than this from the reference's first "
+      'point approaches it first; nearer, the smooth start alone takes it', 'm', 0.0, 10.0),
+    P('max_joint_acceleration', 20.0, 'Joint acceleration the approach is planned within '
+      '(the command changes by at most this times the period per tick during it)',
+      'rad/s^2', 1e-3, 1e4),
     P('command_claim_wait', 4.0, 'Watch period after start-up: another publisher on '
       'joint_velocity_commands seen by then makes this controller stand down; nothing is sent '
       'before it ends', 's', 0.0, 60.0, read_only=True),
