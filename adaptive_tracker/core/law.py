@@ -91,7 +91,7 @@ class LawConfig:
     a_bound_ratio: float = 0.5
     actuator_time_constant: float = 0.0
     estimate_actuator_lag: bool = True
-    approach_speed: float = 0.05
+    approach_speed: float = 0.1
     approach_distance: float = 0.01
     max_joint_acceleration: float = 20.0
 
@@ -621,8 +621,9 @@ class AdaptiveLaw:
         self._dims = (model.m, model.n, model.l)
         self._state = np.zeros(state_size(*self._dims))
         (self._a_hat, self._box, self._e, self._dx_hat, self._x_low, self._phi_low,
-         self._phi_prev, self._u, q_ini_view) = state_views(self._state, *self._dims)
-        q_ini_view[:] = self.q_ini
+         self._phi_prev, self._u, self._q_home) = state_views(self._state, *self._dims)
+        self._q_home[:] = self.q_ini
+        self._homing = False     # an approach runs: its end pose becomes the home of Eq. (23)
         self._hist = collections.deque(maxlen=HISTORY)   # (start time, command) sent
         self._path_clock = PathClock(path)
         self.config = None
@@ -707,6 +708,7 @@ class AdaptiveLaw:
         clock.follow(Approach(self.path, x.tolist(), v0.tolist(), tau0, duration,
                               self._ramp()), 0.0)
         clock.restart(t, 0.0)
+        self._homing = True
 
     def _set_servo(self, T: float) -> None:
         """Plan for a servo of time constant T from now on (0 or below one period: none)."""
@@ -790,6 +792,7 @@ class AdaptiveLaw:
     def reset(self) -> None:
         """Return a_hat to nominal and restart the filters and the path time."""
         self._a_hat[:] = self.a_nominal
+        self._q_home[:] = self.q_ini
         self._tau = 0.0
         self._resume = False
         self.status = Status.WAITING
@@ -912,6 +915,12 @@ class AdaptiveLaw:
         else:
             tau, x_d = clock.position(t)
             xdot_d = x_d
+            if self._homing and tau >= clock.path.duration:
+                # The approach has reached the path: the pose the arm has there is the home
+                # the repeatability term returns to at each period end (Eq. 23: q_ini is
+                # the pose of the cycle's start), not a pose away from the path.
+                self._q_home[:] = q
+                self._homing = False
             e21, e22, _, _ = self._nominal if abs(dt - self.h) < SAME_PERIOD \
                 else self._error_model.coeffs(dt)
         c = self.config

@@ -158,7 +158,7 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'is dropped', 'm', 1e-4, 10.0),
     P('k_null', 1.0, 'Constant null-space gain K of Eq. (26c) for streamed references '
       '(pose, trajectory), which have no period for Eq. (27)', '1/s', 0.0, 1e3),
-    P('approach_speed', 0.05, 'Peak Cartesian speed of the straight-line approach to the '
+    P('approach_speed', 0.1, 'Peak Cartesian speed of the straight-line approach to the '
       "reference's first point when tracking starts away from it (lowered to keep the "
       'joints within max_joint_velocity and max_joint_acceleration)', 'm/s', 1e-3, 10.0),
     P('approach_distance', 0.01, 'Tracking that starts (start-up, enable, reset, a path '

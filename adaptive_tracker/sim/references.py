@@ -1,0 +1,194 @@
+"""Issue 11's measurements offline: the new path shapes, the approach, a path change.
+
+``python -m adaptive_tracker.sim.references [shapes|approach|switch|all] [--rate HZ]``
+prints the tables of docs/results.md ("References"). The loop is the kinematic one of
+``sim.simulate`` (q += u h, the paper's planar arm, true lengths ``PAPER_A_TRUE``, the law
+from ``PAPER_A_NOMINAL``), with the project's default gains (smooth start on).
+"""
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass, field, replace
+from typing import Callable, Dict, List, Optional, Sequence
+
+from adaptive_tracker.core.kinematics import PlanarArm
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
+from adaptive_tracker.core.params import PAPER_A_NOMINAL, PAPER_A_TRUE, PAPER_Q_INI
+from adaptive_tracker.core.paths import make_path, Path
+
+
+@dataclass
+class Run:
+    """What a closed-loop run recorded, one entry per tick."""
+
+    h: float
+    t: List[float] = field(default_factory=list)
+    u: List[Sequence[float]] = field(default_factory=list)
+    e: List[float] = field(default_factory=list)           # |x - x_d|, m (true x)
+    path_time: List[float] = field(default_factory=list)
+    q: List[Sequence[float]] = field(default_factory=list)
+    approaching: List[bool] = field(default_factory=list)
+
+    def peak_speed(self, lo: int = 0, hi: Optional[int] = None) -> float:
+        """Largest |u_j| over ticks [lo, hi), rad/s."""
+        return max(max(map(abs, u)) for u in self.u[lo:hi])
+
+    def peak_change(self, lo: int = 0, hi: Optional[int] = None) -> float:
+        """Largest |u_j(k) - u_j(k-1)| over ticks [lo, hi) (the first from rest), rad/s."""
+        us = self.u[lo:hi]
+        prev = [0.0] * len(us[0]) if lo == 0 else self.u[lo - 1]
+        best = 0.0
+        for u in us:
+            best = max(best, max(abs(a - b) for a, b in zip(u, prev)))
+            prev = u
+        return best
+
+
+def run_loop(law: AdaptiveLaw, q0: Sequence[float], duration: float,
+             events: Optional[Dict[int, Callable[[AdaptiveLaw, list], None]]] = None,
+             a_true: Sequence[float] = PAPER_A_TRUE, model=None) -> Run:
+    """Step ``law`` against the kinematic arm from q0 at rest for ``duration`` s.
+
+    ``events``: {tick: f(law, q)} called before that tick's step (f may change q in place:
+    the arm moved while the loop was down).
+    """
+    model = model or law.model
+    h = law.h
+    run = Run(h)
+    q, u = list(q0), [0.0] * model.n
+    for k in range(int(round(duration / h))):
+        if events and k in events:
+            u = events[k](law, q) or u
+        t = k * h
+        x = model.fk(q, a_true)
+        res = law.step(t, q, u, x)
+        u = list(res.qdot_cmd)
+        run.t.append(t)
+        run.u.append(u)
+        run.e.append(math.dist(x, res.x_d))
+        run.path_time.append(res.path_time)
+        run.q.append(list(q))
+        run.approaching.append(law.approach is not None and t - law._path_clock.t0
+                               < law.approach.duration)
+        q = [a + b * h for a, b in zip(q, u)]
+    return run
+
+
+def paper_law(path: Path, rate_hz: float, **changes) -> AdaptiveLaw:
+    """The law on the paper's planar arm with the default gains and ``changes``."""
+    return AdaptiveLaw(PlanarArm(4), path, PAPER_A_NOMINAL, PAPER_Q_INI,
+                       replace(LawConfig(), **changes), rate_hz)
+
+
+#: Each new shape, begun where the arm stands (path_start current).
+SHAPES = {
+    'ellipse': dict(size=0.2, size2=0.1, omega=2.0),
+    'lissajous': dict(size=0.1, size2=0.08, omega=1.0, ratio=(3, 2), phase=0.0),
+    'waypoints': dict(duration=4.0),
+    'waypoints_open': dict(duration=4.0, closed=False),
+}
+
+
+def shape_rows(rate_hz: float = 500.0, periods: int = 3) -> List[Dict]:
+    """Max |e| after the first period and |q(kT) - q_ini| for each new shape."""
+    rows = []
+    for label, kw in SHAPES.items():
+        name = 'waypoints' if label.startswith('waypoints') else label
+        path = make_path(name, center=(0.0, 0.0), start='current', **kw)
+        law = paper_law(path, rate_hz)
+        T = path.period
+        ramp = law.config.smooth_start_duration
+        run = run_loop(law, PAPER_Q_INI, periods * T + ramp)
+        after = [e for e, s in zip(run.e, run.path_time) if s >= T]
+        returns = []
+        for k in range(1, periods):
+            i = min(range(len(run.t)), key=lambda i: abs(run.path_time[i] - k * T))
+            returns.append(math.dist(run.q[i], PAPER_Q_INI))
+        rows.append(dict(shape=label, T=T, peak=max(run.e), after_T=max(after),
+                         returns=returns, peak_speed=run.peak_speed()))
+    return rows
+
+
+def approach_rows(rate_hz: float = 500.0, distance: float = 0.3) -> List[Dict]:
+    """The paper circle placed ``distance`` away from the arm: with and without the approach."""
+    # p(0) = x0 + distance (-0.6, 0.8): up and in, where the circle stays in easy reach
+    path = make_path('circle', center=(0.4 - 0.6 * distance, 0.3 + 0.8 * distance))
+    rows = []
+    for label, changes in (('approach', {}), ('today (no approach)',
+                                              dict(approach_distance=10.0))):
+        law = paper_law(path, rate_hz, **changes)
+        run = run_loop(law, PAPER_Q_INI, 16.0)
+        n_app = sum(run.approaching)
+        start = law.approach.duration if law.approach else 0.0
+        T = path.period
+        after = [e for e, s, t in zip(run.e, run.path_time, run.t) if t >= start + T + 0.5]
+        rows.append(dict(case=label, approach_s=start, peak_speed=run.peak_speed(),
+                         peak_change=run.peak_change(),
+                         peak_change_approach=run.peak_change(0, n_app) if n_app else math.nan,
+                         saturated_ticks=sum(max(map(abs, u)) >= law.config.max_joint_velocity
+                                             * (1 - 1e-9) for u in run.u),
+                         after_T=max(after), vmax=law.config.max_joint_velocity,
+                         dmax=law.config.max_joint_acceleration / rate_hz))
+    return rows
+
+
+def switch_rows(rate_hz: float = 500.0) -> List[Dict]:
+    """Circle, then at 1.5 T a run-time change to the figure eight (core law.set_path)."""
+    circle = make_path('circle')
+    eight = make_path('figure_eight')
+    law = paper_law(circle, rate_hz)
+    k_switch = int(round((1.5 * circle.period + 0.5) * rate_hz))
+    run = run_loop(law, PAPER_Q_INI, 1.5 * circle.period + 0.5 + 3 * eight.period,
+                   events={k_switch: lambda law, q: law.set_path(eight)})
+    before = run.e[:k_switch]
+    after = run.e[k_switch:]
+    T = eight.period
+    i_T = next(i for i in range(k_switch, len(run.t)) if run.path_time[i] >= T
+               and not run.approaching[i])
+    return [dict(before=max(before[len(before) // 2:]), after=max(after),
+                 after_T=max(run.e[i_T:]), peak_speed=run.peak_speed(k_switch),
+                 peak_change=run.peak_change(k_switch),
+                 approach_s=law.approach.duration if law.approach else 0.0,
+                 vmax=law.config.max_joint_velocity,
+                 dmax=law.config.max_joint_acceleration / rate_hz)]
+
+
+def main(argv=None) -> int:
+    """Print the tables of docs/results.md, "References"."""
+    ap = argparse.ArgumentParser(prog='python -m adaptive_tracker.sim.references',
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument('what', nargs='?', default='all',
+                    choices=('shapes', 'approach', 'switch', 'all'))
+    ap.add_argument('--rate', type=float, default=500.0, help='control rate, Hz')
+    args = ap.parse_args(argv)
+    if args.what in ('shapes', 'all'):
+        print(f'New shapes at {args.rate:g} Hz, begun at the arm, smooth start, 3 periods')
+        print('shape            T (s)  peak|e| mm  after T mm  |q(T)-qi|  |q(2T)-qi|  '
+              'peak |u| rad/s')
+        for r in shape_rows(args.rate):
+            print(f'{r["shape"]:15s} {r["T"]:6.3f}  {r["peak"] * 1e3:10.4f}  '
+                  f'{r["after_T"] * 1e3:10.4f}  {r["returns"][0]:9.2e}  {r["returns"][1]:10.2e}'
+                  f'  {r["peak_speed"]:.3f}')
+    if args.what in ('approach', 'all'):
+        print(f'\nStart 0.3 m from the circle at {args.rate:g} Hz')
+        for r in approach_rows(args.rate):
+            print(f'{r["case"]:20s} approach {r["approach_s"]:.3f} s, peak |u| '
+                  f'{r["peak_speed"]:.3f} rad/s (limit {r["vmax"]:g}), largest change per '
+                  f'tick {r["peak_change"]:.4f} rad/s (during the approach '
+                  f'{r["peak_change_approach"]:.4f}; accel limit x h = {r["dmax"]:.4f}), '
+                  f'{r["saturated_ticks"]} saturated ticks, max|e| after approach + T '
+                  f'{r["after_T"] * 1e3:.4f} mm')
+    if args.what in ('switch', 'all'):
+        print(f'\nCircle -> figure eight at 1.5 T, {args.rate:g} Hz')
+        for r in switch_rows(args.rate):
+            print(f'max|e| before {r["before"] * 1e3:.4f} mm, after the switch (against the '
+                  f'blended reference) {r["after"] * 1e3:.4f} mm, after the new path\'s first '
+                  f'period {r["after_T"] * 1e3:.4f} mm; approach {r["approach_s"]:.3f} s; peak'
+                  f' |u| {r["peak_speed"]:.3f} rad/s (limit {r["vmax"]:g}), largest change per'
+                  f' tick {r["peak_change"]:.4f} (accel limit x h = {r["dmax"]:.4f})')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
