@@ -114,7 +114,7 @@ def test_bad_plane_parameters_are_refused_with_reasons():
     with pytest.raises(PathError, match='path_start'):
         make_path('circle', start='here')
     with pytest.raises(PathError, match='unknown path'):
-        make_path('lissajous')
+        make_path('spiral')
     with pytest.raises(PathError, match='path_center must have 3'):
         path_from_params({'path': 'circle', 'path_center': (0.4, 0.3), 'path_size': 0.1,
                           'path_omega': 2.0}, 3)

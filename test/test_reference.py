@@ -29,8 +29,10 @@ ARM_IDS = [f'{kind}{n}' for kind, n in ARMS]
 SCENARIOS = {
     'paper': dict(),
     'defaults': dict(smooth_start=True, k_max=10.0),
-    'saturating': dict(max_joint_velocity=0.2),
-    'projecting': dict(a_bound_ratio=0.02),
+    # the start transient (no approach) saturates and projects most of the time
+    'saturating': dict(max_joint_velocity=0.2, approach_distance=10.0),
+    'projecting': dict(a_bound_ratio=0.02, approach_distance=10.0),
+    'approaching': dict(smooth_start=True, approach_distance=0.001, approach_speed=0.5),
     'damped': dict(singular_threshold=1.0, damping=0.05),
     'no_filter_term': dict(gamma=0.0),
     'no_adaptation': dict(adaptation=False, repeatability=False),

@@ -56,7 +56,7 @@ from adaptive_tracker.core.kinematics import (
 )
 from adaptive_tracker.core.paths import Path, PathClock
 from adaptive_tracker.core.plant import servo_step
-from adaptive_tracker.core.reference import Approach, approach_duration
+from adaptive_tracker.core.reference import Approach, approach_duration, min_jerk
 
 
 class LawError(ValueError):
@@ -116,10 +116,12 @@ class LawConfig:
     def paper(cls, **changes) -> 'LawConfig':
         """Return the setup of Sec. 4.1, with ``changes``.
 
-        No smooth start, and estimate bounds wide enough (90 %) never to act: the
-        paper's start transient pulls a_hat_1, a_hat_2 down to 0.06 m.
+        No smooth start, no approach (the law starts from where the arm is, however far:
+        approach_distance at the top of its range), and estimate bounds wide enough (90 %)
+        never to act: the paper's start transient pulls a_hat_1, a_hat_2 down to 0.06 m.
         """
-        return replace(cls(smooth_start=False, a_bound_ratio=0.9), **changes)
+        return replace(cls(smooth_start=False, a_bound_ratio=0.9, approach_distance=10.0),
+                       **changes)
 
 
 class StepResult(NamedTuple):
@@ -624,6 +626,8 @@ class AdaptiveLaw:
          self._phi_prev, self._u, self._q_home) = state_views(self._state, *self._dims)
         self._q_home[:] = self.q_ini
         self._homing = False     # an approach runs: its end pose becomes the home of Eq. (23)
+        self._K = 0.0            # the last K of Eq. (27)
+        self._k_fade = (0.0, 0.0)   # (K, duration): a path change fades the old K out
         self._hist = collections.deque(maxlen=HISTORY)   # (start time, command) sent
         self._path_clock = PathClock(path)
         self.config = None
@@ -681,6 +685,7 @@ class AdaptiveLaw:
         self._resume = False
         if self.status is Status.TRACKING:
             self.status = Status.WAITING
+            self._k_fade = (self._K, 0.0)    # the moving arm's null-space motion fades out
 
     @property
     def approach(self) -> Optional[Approach]:
@@ -693,9 +698,12 @@ class AdaptiveLaw:
         clock, c = self._path_clock, self.config
         target = self.path.position(tau0)
         distance = math.dist(x.tolist(), target)
+        fade = self._k_fade[0]
         if distance <= c.approach_distance:
             clock.follow(self.path, self._ramp())
             clock.restart(t, tau0)
+            self._k_fade = (fade, max(self._ramp(), 10 * self.h))
+            self._homing = False
             return
         J = np.empty((self.model.m, self.model.n))
         chain_jacobian(self.model.chain, np.array(q, dtype=float), self._a_hat, J)
@@ -709,6 +717,7 @@ class AdaptiveLaw:
                               self._ramp()), 0.0)
         clock.restart(t, 0.0)
         self._homing = True
+        self._k_fade = (fade, duration)
 
     def _set_servo(self, T: float) -> None:
         """Plan for a servo of time constant T from now on (0 or below one period: none)."""
@@ -795,6 +804,8 @@ class AdaptiveLaw:
         self._q_home[:] = self.q_ini
         self._tau = 0.0
         self._resume = False
+        self._k_fade = (0.0, 0.0)
+        self._homing = False
         self.status = Status.WAITING
 
     def hold(self) -> None:
@@ -933,8 +944,16 @@ class AdaptiveLaw:
             phase, rate = clock.path.cycle(0.5 * (tau + tau_next))
             K = repeat_weight(phase, self.path.period, c.k_max) \
                 * clock.rates(t + 0.5 * self.h)[1] * rate
+            if self._k_fade[0]:    # after a path change: the old K fades out, min-jerk
+                k_old, span = self._k_fade
+                u_f = (t + 0.5 * self.h - clock.t0) / span
+                if u_f >= 1.0:
+                    self._k_fade = (0.0, 0.0)
+                else:
+                    K += k_old * (1.0 - min_jerk(max(u_f, 0.0))[0])
         else:
             K = 0.0
+        self._K = K
         dt_m = 0.0 if prime else t_m - self._t_m
         inputs = np.array((*q, *q_m, *x_m, *x_d, *x_d_next, *x_d_m, *xdot_d, e21, e22, dt_m,
                            t - t_m, K, prime))

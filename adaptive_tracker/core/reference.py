@@ -25,13 +25,15 @@ APPROACH_MARGIN = 2.0
 MIN_APPROACH_TICKS = 10
 
 
-def _min_jerk(u: float) -> Tuple[float, float, float]:
+def min_jerk(u: float) -> Tuple[float, float, float]:
+    """Return S(u) = 10 u^3 - 15 u^4 + 6 u^5 and its two derivatives (0 <= u <= 1)."""
     u2 = u * u
     return (u2 * u * (10.0 - 15.0 * u + 6.0 * u2), 30.0 * u2 * (1.0 - 2.0 * u + u2),
             60.0 * u * (1.0 - 3.0 * u + 2.0 * u2))
 
 
 def _blend(u: float) -> Tuple[float, float, float]:
+    """Return h(u) = u - 6 u^3 + 8 u^4 - 3 u^5 (h'(0) = 1, zero at both ends) and h', h''."""
     u2 = u * u
     return (u - 6.0 * u2 * u + 8.0 * u2 * u2 - 3.0 * u2 * u2 * u,
             1.0 - 18.0 * u2 + 32.0 * u2 * u - 15.0 * u2 * u2,
@@ -120,7 +122,7 @@ class Approach(Path):
         Ta = self.duration
         if tau < Ta:
             u = max(tau, 0.0) / Ta
-            S, dS, ddS = _min_jerk(u)
+            S, dS, ddS = min_jerk(u)
             H, dH, ddH = _blend(u)
             p, v, a = [], [], []
             for x0, v0, x1 in zip(self.x0, self.v0, self.target):

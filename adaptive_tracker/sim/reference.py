@@ -34,6 +34,7 @@ from adaptive_tracker.core.law import (
     StepResult,
 )
 from adaptive_tracker.core.paths import Path, PathClock
+from adaptive_tracker.core.reference import Approach, approach_duration
 
 
 def planar_phi(q: np.ndarray) -> np.ndarray:
@@ -174,6 +175,8 @@ class ReferenceLaw:
     def reset(self) -> None:
         """Return a_hat to nominal and restart the filters and the path time."""
         self.a_hat = self.a_nominal.copy()
+        self.home = self.q_ini.copy()
+        self.approach = None
         self.path_time = 0.0
         self.resume = False
         self.status = Status.WAITING
@@ -284,7 +287,24 @@ class ReferenceLaw:
         if self.resume:
             self.path_time = self.path.nearest(list(x), self.path_time)
             self.resume = False
-        self.clock.restart(t, self.path_time)
+        c = self.config
+        ramp = c.smooth_start_duration if c.smooth_start else 0.0
+        target = np.array(self.path.position(self.path_time))
+        distance = float(np.linalg.norm(target - x))
+        if distance > c.approach_distance:     # issue 11: approach the path's first point
+            J = self.jacobian(q, self.a_hat)
+            gain = float(np.max(np.abs(np.linalg.pinv(J) @ ((target - x) / distance))))
+            v0 = J @ qdot
+            duration = approach_duration(distance, float(np.linalg.norm(v0)),
+                                         c.approach_speed, gain, c.max_joint_velocity,
+                                         c.max_joint_acceleration, self.h)
+            self.approach = Approach(self.path, x, v0, self.path_time, duration, ramp)
+            self.clock.follow(self.approach, 0.0)
+            self.clock.restart(t, 0.0)
+        else:
+            self.approach = None
+            self.clock.follow(self.path, ramp)
+            self.clock.restart(t, self.path_time)
         tau, xd, vd = self.reference(t)
         e = x - xd
         self.t_meas, q_m, x_m = snap
@@ -304,6 +324,9 @@ class ReferenceLaw:
             e21, e22, _, _ = self.error_model.coeffs(dt)
         dx_hat = e21 * self.e + e22 * self.dx_hat   # exact step of the error model
         tau, xd, vd = self.reference(t)
+        if self.approach is not None and tau >= self.approach.duration:
+            self.home = q.copy()            # at the path: the pose there is Eq. (23)'s home
+            self.approach = None
         e = x - xd
         tm, q_m, x_m = snap
         dtm = tm - self.t_meas
@@ -353,11 +376,12 @@ class ReferenceLaw:
             raise LawError('numerical failure in the law step: J_hat is singular and damping '
                            'is 0')
         J_pinv = J.T @ np.linalg.inv(J @ J.T + mu2 * np.eye(len(J)))
-        K = repeat_weight(0.5 * (tau + tau_next), self.path.period, c.k_max) \
+        phase, rate = self.clock.path.cycle(0.5 * (tau + tau_next))
+        K = repeat_weight(phase, self.path.period, c.k_max) * rate \
             if c.repeatability else 0.0
         K *= self.clock.rates(t + 0.5 * h)[1]    # Eq. (27) time-scaled with the path
         null = np.eye(self.model.n) - J_pinv @ J
-        u = J_pinv @ v + null @ (K * (self.q_ini - q_mid))
+        u = J_pinv @ v + null @ (K * (self.home - q_mid))
         return self._command(t, tau, xd, e, dx_hat, K, sigma, u)
 
     def _command(self, t, tau, xd, e, dx_hat, K, sigma, u) -> StepResult:
@@ -370,6 +394,8 @@ class ReferenceLaw:
         self.u = u
         self.history = (self.history + [(t, u)])[-self.HISTORY:]
         self.t_prev, self.e, self.dx_hat = t, e, dx_hat
+        if self.clock.path is not self.path:          # an approach: the path's own time
+            tau = self.clock.path.cycle(tau)[0]
         self.path_time = tau
         return StepResult(tuple(u.tolist()), tuple(e.tolist()), tuple(dx_hat.tolist()),
                           tuple(self.a_hat.tolist()), self.lyapunov(e, dx_hat), K, tau,

@@ -7,9 +7,9 @@ from ``PAPER_A_NOMINAL``), with the project's default gains (smooth start on).
 """
 
 import argparse
+from dataclasses import dataclass, field, replace
 import math
 import sys
-from dataclasses import dataclass, field, replace
 from typing import Callable, Dict, List, Optional, Sequence
 
 from adaptive_tracker.core.kinematics import PlanarArm
@@ -76,7 +76,7 @@ def run_loop(law: AdaptiveLaw, q0: Sequence[float], duration: float,
 
 
 def paper_law(path: Path, rate_hz: float, **changes) -> AdaptiveLaw:
-    """The law on the paper's planar arm with the default gains and ``changes``."""
+    """Return the law on the paper's planar arm, default gains with ``changes``."""
     return AdaptiveLaw(PlanarArm(4), path, PAPER_A_NOMINAL, PAPER_Q_INI,
                        replace(LawConfig(), **changes), rate_hz)
 
@@ -111,7 +111,7 @@ def shape_rows(rate_hz: float = 500.0, periods: int = 3) -> List[Dict]:
 
 
 def approach_rows(rate_hz: float = 500.0, distance: float = 0.3) -> List[Dict]:
-    """The paper circle placed ``distance`` away from the arm: with and without the approach."""
+    """Return the circle placed ``distance`` from the arm, with and without the approach."""
     # p(0) = x0 + distance (-0.6, 0.8): up and in, where the circle stays in easy reach
     path = make_path('circle', center=(0.4 - 0.6 * distance, 0.3 + 0.8 * distance))
     rows = []
