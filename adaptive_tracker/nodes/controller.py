@@ -67,7 +67,7 @@ from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_opti
 from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
-from adaptive_tracker.core.paths import path_from_params, PathError
+from adaptive_tracker.core.paths import path_from_params, PathError, waypoint_pairs
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.nodes import markers
 from adaptive_tracker.nodes.command_gate import CommandClaim, WHAT_TO_DO
@@ -106,6 +106,10 @@ JOINT_STATE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_LENGTH, Reject.MISSING_VE
                        Reject.UNKNOWN_NAME, Reject.MISSING_NAME, Reject.DUPLICATE_NAME,
                        Reject.OLD_STAMP)
 POSE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_FRAME, Reject.OLD_STAMP)
+#: Parameters that shape the path: a change builds, checks and approaches the new path.
+PATH_PARAMS = ('path', 'path_center', 'path_size', 'path_omega', 'path_plane_rpy',
+               'path_size2', 'path_ratio', 'path_phase', 'path_waypoints', 'path_duration',
+               'path_closed')
 LATE_TICK = 1.5  # a tick later than this many periods counts as late in the diagnostics
 
 
@@ -215,13 +219,36 @@ class ControllerNode(Node):
             f'(T = {self._law.path.period:.4g} s); waiting for joint_states and ee_pose')
 
     # ------------------------------------------------------------------ set-up
-    def _make_law(self, v) -> AdaptiveLaw:
-        robot = self._robot
-        model = robot.arm
+    def _path(self, v):
+        """Return the path of the values ``v``, checked against the robot (ConfigError)."""
+        model = self._robot.arm
         try:
+            waypoint_pairs(v['path_waypoints'])      # refused even while unused
             path = path_from_params(v, model.m)
         except (ModelError, PathError) as err:
             raise ConfigError(str(err)) from None
+        dim = len(path.position(0.0))
+        if dim != model.m:
+            raise ConfigError(f'path {v["path"]} is {dim}-D but robot {self._robot.name} '
+                              f'tracks {model.m}-D positions')
+        return path
+
+    def _check_speeds(self, path, v, cfg) -> None:
+        """Refuse (ConfigError) a path that needs more speed than a joint has."""
+        robot = self._robot
+        options = robot_law_options(robot, v['tool_bound'])
+        limits = [min(lim, cfg.max_joint_velocity) for lim in robot.qdot_max]
+        check = check_path_speeds(robot.arm, v['a_nominal'], path, v['q_ini'], cfg,
+                                  v['rate_hz'], limits, v['joint_names'], law_options=options)
+        if check.refused:
+            raise ConfigError(f'path refused: {check.refused}')
+        if check.unchecked:
+            self.get_logger().warning(check.unchecked)
+
+    def _make_law(self, v) -> AdaptiveLaw:
+        robot = self._robot
+        model = robot.arm
+        path = self._path(v)
         if len(v['joint_names']) != model.n:
             raise ConfigError(f'joint_names has {len(v["joint_names"])} entries but robot '
                               f'{robot.name} has {model.n} joints {list(robot.joint_names)}')
@@ -229,10 +256,6 @@ class ControllerNode(Node):
             if len(v[name]) != len(names):
                 raise ConfigError(f'{name} has {len(v[name])} entries but robot {robot.name} '
                                   f'has {len(names)}: {list(names)}')
-        dim = len(path.position(0.0))
-        if dim != model.m:
-            raise ConfigError(f'path {v["path"]} is {dim}-D but robot {robot.name} tracks '
-                              f'{model.m}-D positions')
         cfg = self._config(v)
         options = robot_law_options(robot, v['tool_bound'])
         try:
@@ -241,13 +264,7 @@ class ControllerNode(Node):
         except LawError as err:
             raise ConfigError(str(err)) from None
         # Refused before it starts: a path that needs more speed than a joint has.
-        limits = [min(lim, cfg.max_joint_velocity) for lim in robot.qdot_max]
-        check = check_path_speeds(model, v['a_nominal'], path, v['q_ini'], cfg, v['rate_hz'],
-                                  limits, v['joint_names'], law_options=options)
-        if check.refused:
-            raise ConfigError(f'path refused: {check.refused}')
-        if check.unchecked:
-            self.get_logger().warning(check.unchecked)
+        self._check_speeds(path, v, cfg)
         return law
 
     def _config(self, values) -> LawConfig:
@@ -274,8 +291,20 @@ class ControllerNode(Node):
                 why = stable_rate_range(cfg, self._law.rate_hz)
             except LawError as err:
                 why = str(err)
+            path = None
+            if why is None and any(p.name in PATH_PARAMS for p in parameters):
+                try:     # issue 11: a new path, refused with a reason before anything moves
+                    path = self._path(candidate)
+                    if path == self._law._template:
+                        path = None          # the same path: nothing to change
+                    elif self._law.status is Status.TRACKING:
+                        self._stop()      # the arm waits while the joint speeds are checked
+                    if path is not None:
+                        self._check_speeds(path, candidate, cfg)
+                except ConfigError as err:
+                    why = str(err)
             if why is None:
-                self._pending = (candidate, cfg)
+                self._pending = (candidate, cfg, path)
         if why:
             return SetParametersResult(successful=False, reason=why)
         return SetParametersResult(successful=True)
@@ -284,11 +313,16 @@ class ControllerNode(Node):
         """Apply what ``_validate_parameters`` accepted (rclpy calls this after storing)."""
         if self._pending is None:     # declaration at start-up
             return
-        candidate, cfg = self._pending
+        candidate, cfg, path = self._pending
         self._pending = None
         self._values = candidate
         if cfg != self._law.config:
             self._law.set_config(cfg)
+        if path is not None:      # the next step approaches it from where the arm is
+            self._law.set_path(path)
+            self._markers = markers.LoopMarkers(path, candidate['frame_id'], self._law.model)
+            self.get_logger().info(f'path {candidate["path"]} (T = {path.period:.4g} s): '
+                                   'approaching it from where the arm is')
         self._timeout = candidate['measurement_timeout']
         self._latency = candidate['command_latency']
         self._stall.arm_command_timeout = candidate['arm_command_timeout']
