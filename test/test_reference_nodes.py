@@ -2,12 +2,15 @@
 
 import math
 
+from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from test_nodes import controller, DEADLINE, h, plant, running, set_params  # noqa: F401
+from test_nodes import controller, DEADLINE, finite_and_bounded, h, plant, running, set_params  # noqa: F401
 
 from adaptive_tracker.core.law import Status
 from adaptive_tracker.core.paths import PlanePath
+from adaptive_tracker.nodes.controller import NodeState
+from adaptive_tracker.nodes.conversions import set_stamp
 
 
 def record_steps(law):
@@ -77,3 +80,40 @@ def test_live_path_change_approaches_and_tracks_and_bad_shapes_change_nothing(h)
     step = ctrl.last_step
     assert math.dist(step.x_d, law.path.position(step.path_time)) < 1e-9
     assert max(abs(v) for v in step.e) < 1e-3
+
+
+def _target(node, x, frame='base_link', stamp_ns=None):
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    set_stamp(msg.header.stamp, stamp_ns if stamp_ns is not None
+              else node.get_clock().now().nanoseconds)
+    msg.pose.position.x, msg.pose.position.y = x
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+def test_pose_reference_follows_targets_and_drops_bad_ones(h):  # noqa: F811
+    ctrl = controller(h, reference='pose')
+    plant(h)
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING and ctrl.last_step is not None)
+    law = ctrl.law
+    x0 = tuple(law.path.target)
+    pub = h.probe.create_publisher(PoseStamped, 'reference_pose', 10)
+    assert h.until(lambda: pub.get_subscription_count() > 0)
+    goal = (x0[0], x0[1] + 0.03)           # a 3 cm step of the target
+    pub.publish(_target(h.probe, goal))
+    assert h.until(lambda: law.path.target == goal), 'target not taken'
+    assert h.until(lambda: math.dist(ctrl._pose.x, goal) < 2e-4, DEADLINE), \
+        f'arm did not reach the target: {ctrl._pose.x}'
+    # bad targets: dropped, counted, the target stays
+    for msg in (_target(h.probe, (math.nan, 0.3)), _target(h.probe, goal, frame='world'),
+                _target(h.probe, (goal[0] + 0.5, goal[1])),
+                _target(h.probe, goal, stamp_ns=1)):
+        pub.publish(msg)
+    keys = ('non_finite', 'wrong_frame', 'jump', 'old_stamp')
+    assert h.until(lambda: all(ctrl._counts[f'reference_pose.{k}'] == 1 for k in keys)), \
+        {k: ctrl._counts[f'reference_pose.{k}'] for k in keys}
+    assert law.path.target == goal
+    assert h.until(lambda: any(kv.key == 'rejected.reference_pose.jump' and kv.value == '1'
+                               for s in h.diag for kv in s.values), DEADLINE)
+    assert finite_and_bounded(h.commands)

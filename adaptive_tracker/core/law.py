@@ -92,6 +92,7 @@ class LawConfig:
     actuator_time_constant: float = 0.0
     estimate_actuator_lag: bool = True
     approach_speed: float = 0.1
+    k_null: float = 1.0
     approach_distance: float = 0.01
     max_joint_acceleration: float = 20.0
 
@@ -696,6 +697,15 @@ class AdaptiveLaw:
     def _start_reference(self, t: float, q, qdot, x: np.ndarray, tau0: float) -> None:
         """Start x_d at clock time t: the path from tau0, or an approach to it (issue 11)."""
         clock, c = self._path_clock, self.config
+        if not self.path.periodic:    # a streamed reference starts at the arm, moving with it
+            J = np.empty((self.model.m, self.model.n))
+            chain_jacobian(self.model.chain, np.array(q, dtype=float), self._a_hat, J)
+            self.path.restart(x.tolist(), (J @ np.array(qdot, dtype=float)).tolist())
+            clock.follow(self.path, 0.0)
+            clock.restart(t, 0.0)
+            self._homing = False
+            self._k_fade = (0.0, 0.0)
+            return
         target = self.path.position(tau0)
         distance = math.dist(x.tolist(), target)
         fade = self._k_fade[0]
@@ -940,7 +950,9 @@ class AdaptiveLaw:
         # Eq. (27) at the middle of the coming period, time-scaled with the path: after a
         # re-prime where K > 0 the null-space motion ramps in with the path speed, like
         # x_dot_d, instead of jumping (docs/derivation.md, section 8)
-        if c.repeatability:
+        if c.repeatability and not self.path.periodic:
+            K = c.k_null             # no period for Eq. (27): a constant null-space gain
+        elif c.repeatability:
             phase, rate = clock.path.cycle(0.5 * (tau + tau_next))
             K = repeat_weight(phase, self.path.period, c.k_max) \
                 * clock.rates(t + 0.5 * self.h)[1] * rate

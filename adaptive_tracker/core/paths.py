@@ -27,6 +27,10 @@ class PathError(ValueError):
 class Path(ABC):
     """A periodic reference p(tau) in task space: the interface the law uses."""
 
+    #: False for a streamed reference (core/reference.PoseReference): no period, Eq. (27)
+    #: is replaced by the constant null-space gain k_null.
+    periodic = True
+
     @property
     @abstractmethod
     def period(self) -> float:

@@ -1,5 +1,7 @@
 """References other than a fixed periodic path: the approach, a pose target, a trajectory.
 
+* :class:`PoseReference`: a streamed target (``reference_pose``) through a critically damped
+  second-order filter with speed and acceleration limits, which yields x_d, x_d', x_d''.
 * :class:`Approach` (issue 11): when tracking starts away from the reference's first
   point, x_d first moves there along a quintic from the arm's position and velocity (a
   straight line when the arm is at rest), then follows the path from its first point with
@@ -9,8 +11,12 @@
 All of it is ROS-free; the law (core/law.py) builds the approach when it primes.
 """
 
+import bisect
+import collections
 import math
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
 
 from adaptive_tracker.core.paths import Path, PathError, Vec
 
@@ -138,3 +144,114 @@ class Approach(Path):
         p, dp, ddp = self.inner.evaluate(self.tau0 + s)
         return (tuple(p), tuple(d * ds for d in dp),
                 tuple(dd * ds * ds + d * dds for d, dd in zip(dp, ddp)))
+
+
+class PoseReference(Path):
+    """x_d from a streamed target (``reference: pose``): a limited second-order filter.
+
+    x_d'' = clip_amax(wn^2 (target - x_d) - 2 wn x_d'), x_d' clipped to ``max_speed`` (both
+    by norm, direction kept), wn = 2 ``max_accel`` / ``max_speed``: critically damped below
+    the limits, so a jump of the target becomes a smooth motion that does not overshoot,
+    at most ``max_speed`` fast and ``max_accel`` sharp. Its time is the law's clock since
+    the start (a PathClock without ramp, tau = t - t0). The filter is integrated in steps of
+    ``substep`` (semi-implicit Euler) as far as the law asks (it looks one period ahead);
+    earlier times are read back from the states kept (cubic Hermite between them). A new
+    target acts from the newest state on; without one, x_d stays at the last.
+    There is no period: Eq. (27) is replaced by the constant gain ``k_null``.
+    """
+
+    periodic = False
+    HISTORY = 512        # states kept (substep apart) for reading back
+
+    def __init__(self, m: int, max_speed: float, max_accel: float, substep: float = 5e-4):
+        if not (max_speed > 0 and max_accel > 0 and substep > 0):
+            raise PathError('reference_max_speed, reference_max_accel must be > 0')
+        self.m = m
+        self.max_speed, self.max_accel = float(max_speed), float(max_accel)
+        self.wn = 2.0 * self.max_accel / self.max_speed
+        self.substep = float(substep)
+        self.start = 'center'
+        self.target: Optional[Tuple[float, ...]] = None
+        self.restart((0.0,) * m, (0.0,) * m)
+
+    @property
+    def period(self) -> float:
+        """No period (Eq. 27 does not apply): infinite."""
+        return math.inf
+
+    def set_limits(self, max_speed: float, max_accel: float) -> None:
+        """Change the limits (live parameters) from the newest state on."""
+        self.max_speed, self.max_accel = float(max_speed), float(max_accel)
+        self.wn = 2.0 * self.max_accel / self.max_speed
+
+    def restart(self, x0: Sequence[float], v0: Sequence[float]) -> None:
+        """Start at tau = 0 from the arm's position and velocity; the target stays (or x0)."""
+        x0 = tuple(float(v) for v in x0)
+        v = np.array(v0, dtype=float)
+        speed = float(np.linalg.norm(v))
+        if speed > self.max_speed:
+            v *= self.max_speed / speed
+        self._hist = collections.deque(maxlen=self.HISTORY)
+        self._hist.append((0.0, np.array(x0), v, np.zeros(self.m)))
+        if self.target is None:
+            self.target = x0
+
+    def set_target(self, x: Sequence[float]) -> None:
+        """Move towards ``x`` from the newest state on."""
+        self.target = tuple(float(v) for v in x)
+
+    @property
+    def newest(self) -> Tuple[float, Tuple[float, ...]]:
+        """The newest state's (tau, position)."""
+        t, p, _, _ = self._hist[-1]
+        return t, tuple(p.tolist())
+
+    def _accel(self, p, v):
+        a = self.wn * self.wn * (np.asarray(self.target) - p) - 2.0 * self.wn * v
+        n = float(np.linalg.norm(a))
+        return a * (self.max_accel / n) if n > self.max_accel else a
+
+    def _advance(self, tau: float) -> None:
+        t, p, v, _ = self._hist[-1]
+        dt = self.substep
+        while t < tau - 1e-12:
+            step = min(dt, tau - t) if tau - t < dt else dt
+            a = self._accel(p, v)
+            v = v + a * step
+            s = float(np.linalg.norm(v))
+            if s > self.max_speed:
+                v = v * (self.max_speed / s)
+            p = p + v * step
+            t = t + step
+            self._hist.append((t, p, v, self._accel(p, v)))
+
+    def evaluate(self, tau: float) -> Tuple[Vec, Vec, Vec]:
+        """Return x_d, x_d', x_d'' at tau (integrating on, or read back)."""
+        if tau >= self._hist[-1][0]:
+            self._advance(tau)
+            _, p, v, a = self._hist[-1]
+            return tuple(p.tolist()), tuple(v.tolist()), tuple(a.tolist())
+        hist = self._hist
+        if tau <= hist[0][0]:
+            _, p, v, a = hist[0]
+            return tuple(p.tolist()), tuple(v.tolist()), tuple(a.tolist())
+        times = [s[0] for s in hist]
+        k = bisect.bisect_right(times, tau) - 1
+        t0, p0, v0, a0 = hist[k]
+        t1, p1, v1, a1 = hist[k + 1]
+        dt = t1 - t0
+        u = (tau - t0) / dt
+        h00, h10, h01, h11 = (2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u,
+                              -2 * u ** 3 + 3 * u ** 2, u ** 3 - u ** 2)
+        p = h00 * p0 + h10 * dt * v0 + h01 * p1 + h11 * dt * v1
+        v = v0 + (v1 - v0) * u
+        a = a0 + (a1 - a0) * u
+        return tuple(p.tolist()), tuple(v.tolist()), tuple(a.tolist())
+
+    def position(self, tau: float) -> Vec:
+        """Return x_d alone."""
+        return self.evaluate(tau)[0]
+
+    def nearest(self, x: Sequence[float], tau0: float) -> float:
+        """Return 0: a streamed reference restarts at the arm (``restart``), time 0."""
+        return 0.0

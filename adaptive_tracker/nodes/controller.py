@@ -68,6 +68,7 @@ from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
 from adaptive_tracker.core.paths import path_from_params, PathError, waypoint_pairs
+from adaptive_tracker.core.reference import PoseReference
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.nodes import markers
 from adaptive_tracker.nodes.command_gate import CommandClaim, WHAT_TO_DO
@@ -106,6 +107,10 @@ JOINT_STATE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_LENGTH, Reject.MISSING_VE
                        Reject.UNKNOWN_NAME, Reject.MISSING_NAME, Reject.DUPLICATE_NAME,
                        Reject.OLD_STAMP)
 POSE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_FRAME, Reject.OLD_STAMP)
+REFERENCE_POSE_REJECTS = ('non_finite', 'wrong_frame', 'old_stamp', 'jump')
+#: A target stream: reliable, a few queued (a teleoperation or perception node's targets).
+REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                           history=HistoryPolicy.KEEP_LAST, depth=10)
 #: Parameters that shape the path: a change builds, checks and approaches the new path.
 PATH_PARAMS = ('path', 'path_center', 'path_size', 'path_omega', 'path_plane_rpy',
                'path_size2', 'path_ratio', 'path_phase', 'path_waypoints', 'path_duration',
@@ -171,6 +176,11 @@ class ControllerNode(Node):
         self._last = None    # newest StepResult
         self._counts: Dict[str, int] = {f'joint_states.{k.value}': 0 for k in JOINT_STATE_REJECTS}
         self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
+        if v['reference'] == 'pose':     # issue 11: a streamed target
+            self._counts.update({f'reference_pose.{k}': 0 for k in REFERENCE_POSE_REJECTS})
+            self._ref_reader = PoseReader(v['frame_id'], self._robot.m)
+            self.create_subscription(PoseStamped, 'reference_pose', self._on_reference_pose,
+                                     REFERENCE_QOS)
         self._n_ticks = self._n_late = self._n_saturated = 0
         self._n_stale = self._n_clock_jumps = self._n_held = self._n_stalls = 0
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
@@ -248,7 +258,12 @@ class ControllerNode(Node):
     def _make_law(self, v) -> AdaptiveLaw:
         robot = self._robot
         model = robot.arm
-        path = self._path(v)
+        if v['reference'] == 'trajectory':
+            raise ConfigError('reference trajectory (reference_trajectory) is not implemented '
+                              'yet: use reference path or pose')
+        path = self._path(v)      # checked in every mode: it is the mode path's reference
+        if v['reference'] == 'pose':
+            path = PoseReference(model.m, v['reference_max_speed'], v['reference_max_accel'])
         if len(v['joint_names']) != model.n:
             raise ConfigError(f'joint_names has {len(v["joint_names"])} entries but robot '
                               f'{robot.name} has {model.n} joints {list(robot.joint_names)}')
@@ -264,7 +279,8 @@ class ControllerNode(Node):
         except LawError as err:
             raise ConfigError(str(err)) from None
         # Refused before it starts: a path that needs more speed than a joint has.
-        self._check_speeds(path, v, cfg)
+        if path.periodic:
+            self._check_speeds(path, v, cfg)
         return law
 
     def _config(self, values) -> LawConfig:
@@ -292,7 +308,8 @@ class ControllerNode(Node):
             except LawError as err:
                 why = str(err)
             path = None
-            if why is None and any(p.name in PATH_PARAMS for p in parameters):
+            if why is None and any(p.name in PATH_PARAMS for p in parameters) \
+                    and candidate['reference'] == 'path':
                 try:     # issue 11: a new path, refused with a reason before anything moves
                     path = self._path(candidate)
                     if path == self._law._template:
@@ -318,6 +335,9 @@ class ControllerNode(Node):
         self._values = candidate
         if cfg != self._law.config:
             self._law.set_config(cfg)
+        if not self._law.path.periodic:       # reference pose: the filter's live limits
+            self._law.path.set_limits(candidate['reference_max_speed'],
+                                      candidate['reference_max_accel'])
         if path is not None:      # the next step approaches it from where the arm is
             self._law.set_path(path)
             self._markers = markers.LoopMarkers(path, candidate['frame_id'], self._law.model)
@@ -355,6 +375,26 @@ class ControllerNode(Node):
             return
         self._js_history.add(t_ns, q, qdot)
         self._joints_received = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
+
+    def _on_reference_pose(self, msg: PoseStamped) -> None:
+        """Take a new target for the pose reference filter; drop and count a bad one."""
+        try:
+            x, _ = self._ref_reader.read(msg)
+        except InputRejected as err:
+            self._reject('reference_pose', err)
+            return
+        ref = self._law.path
+        last = ref.target if ref.target is not None else (
+            self._pose.x if self._pose is not None else None)
+        limit = self._values['reference_max_jump']
+        if last is not None and math.dist(x, last) > limit:
+            self._counts['reference_pose.jump'] += 1
+            self._window['rejected'] += 1
+            self.get_logger().warning(
+                f'dropped reference_pose: {math.dist(x, last):.4g} m from the last target '
+                f'{list(last)}, over reference_max_jump {limit:g} m', throttle_duration_sec=2.0)
+            return
+        ref.set_target(x)
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:

@@ -85,10 +85,12 @@ class LoopMarkers:
     def __init__(self, path, frame_id: str, arm):
         """``arm``: the law's SerialArm (an int n: the planar arm of n links)."""
         self.frame_id = frame_id
-        self.trace = TipTrace(path.period)
+        # a streamed reference (issue 11) has no period: no strip, a trace of the last 10 s
+        periodic = getattr(path, 'periodic', True)
+        self.trace = TipTrace(path.period if periodic else 10.0)
         self._arm = arm if isinstance(arm, SerialArm) else PlanarArm(arm)
-        self._path = marker('desired_path', Marker.LINE_STRIP, points(path_points(path)),
-                            LINE_WIDTH)
+        self._path = marker('desired_path', Marker.LINE_STRIP,
+                            points(path_points(path)) if periodic else [], LINE_WIDTH)
 
     def build(self, stamp, q: Optional[Sequence[float]] = None,
               a_hat: Optional[Sequence[float]] = None,
