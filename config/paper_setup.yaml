@@ -21,6 +21,20 @@ adaptive_tracker:
     path_plane_rpy: [0.0, 0.0, 0.0]
     path_start: center
     frame_id: base_link
+    path_size2: 0.1
+    path_ratio: [3.0, 2.0]
+    path_phase: 0.0
+    path_waypoints: [0.1, 0.1, -0.1, 0.1, -0.1, -0.1, 0.1, -0.1]
+    path_duration: 4.0
+    path_closed: true
+    reference: path
+    reference_max_speed: 0.2
+    reference_max_accel: 1.0
+    reference_max_jump: 0.1
+    k_null: 1.0
+    approach_speed: 0.1
+    approach_distance: 0.01
+    max_joint_acceleration: 20.0
     command_claim_wait: 4.0
     lock_parameters: false
     k1: 50.0

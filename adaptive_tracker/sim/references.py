@@ -1,6 +1,6 @@
 """Issue 11's measurements offline: the new path shapes, the approach, a path change.
 
-``python -m adaptive_tracker.sim.references [shapes|approach|switch|all] [--rate HZ]``
+``python -m adaptive_tracker.sim.references [shapes|approach|switch|pose|all] [--rate HZ]``
 prints the tables of docs/results.md ("References"). The loop is the kinematic one of
 ``sim.simulate`` (q += u h, the paper's planar arm, true lengths ``PAPER_A_TRUE``, the law
 from ``PAPER_A_NOMINAL``), with the project's default gains (smooth start on).
@@ -16,6 +16,7 @@ from adaptive_tracker.core.kinematics import PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
 from adaptive_tracker.core.params import PAPER_A_NOMINAL, PAPER_A_TRUE, PAPER_Q_INI
 from adaptive_tracker.core.paths import make_path, Path
+from adaptive_tracker.core.reference import PoseReference
 
 
 @dataclass
@@ -154,12 +155,59 @@ def switch_rows(rate_hz: float = 500.0) -> List[Dict]:
                  dmax=law.config.max_joint_acceleration / rate_hz)]
 
 
+def pose_step_row(rate_hz: float = 500.0, step: float = 0.05, **limits) -> Dict:
+    """Step the pose target by ``step`` (m) along y at 0.5 s; return speed, settling, overshoot."""
+    ref = PoseReference(2, limits.get('max_speed', 0.2), limits.get('max_accel', 1.0))
+    law = paper_law(ref, rate_hz)
+    x0 = law.model.fk(PAPER_Q_INI, PAPER_A_TRUE)
+    goal = (x0[0], x0[1] + step)
+    k0 = int(round(0.5 * rate_hz))
+    run = run_loop(law, PAPER_Q_INI, 4.0, events={k0: lambda law, q: ref.set_target(goal)})
+    xs = [law.model.fk(q, PAPER_A_TRUE) for q in run.q]
+    dist = [math.dist(x, goal) for x in xs]
+    settle = next(i for i in range(k0, len(dist)) if max(dist[i:]) < 1e-4)
+    return dict(peak_speed=run.peak_speed(k0), peak_change=run.peak_change(k0),
+                settle_s=run.t[settle] - run.t[k0], overshoot=max(x[1] for x in xs) - goal[1],
+                max_e=max(run.e[k0:]))
+
+
+def pose_circle_row(rate_hz: float = 500.0, send_hz: float = 30.0, speed: float = 0.2,
+                    radius: float = 0.1, k_null: float = 1.0, periods: int = 10,
+                    **limits) -> Dict:
+    """Send a target moving on a circle at ``speed``, at ``send_hz``, positions only.
+
+    Returns the largest distance of the arm from the moving target after the first period
+    (the filter's lag and the sampling), max |e| against the filtered reference, and
+    |q(kT) - q(T)| at each later circle period end (the drift that ``k_null`` holds back).
+    """
+    ref = PoseReference(2, limits.get('max_speed', 0.2), limits.get('max_accel', 1.0))
+    law = paper_law(ref, rate_hz, k_null=k_null)
+    x0 = law.model.fk(PAPER_Q_INI, PAPER_A_TRUE)
+    w = speed / radius
+    T = 2 * math.pi / w
+    c = (x0[0] - radius, x0[1])
+
+    def target(t):
+        return (c[0] + radius * math.cos(w * t), c[1] + radius * math.sin(w * t))
+    every = int(round(rate_hz / send_hz))
+    n = int(round(periods * T * rate_hz))
+    events = {k: (lambda kk: lambda law, q: ref.set_target(target(kk / rate_hz)))(k)
+              for k in range(0, n, every)}
+    run = run_loop(law, PAPER_Q_INI, periods * T, events=events)
+    lag = [math.dist(law.model.fk(q, PAPER_A_TRUE), target(t))
+           for q, t in zip(run.q, run.t) if t >= T]
+    ends = [run.q[min(int(round(k * T * rate_hz)), len(run.q) - 1)] for k in range(1, periods)]
+    drift = [math.dist(q, ends[0]) for q in ends[1:]]
+    return dict(T=T, lag=max(lag), max_e=max(run.e[int(T * rate_hz):]), drift=drift,
+                peak_speed=run.peak_speed())
+
+
 def main(argv=None) -> int:
     """Print the tables of docs/results.md, "References"."""
     ap = argparse.ArgumentParser(prog='python -m adaptive_tracker.sim.references',
                                  description=__doc__.splitlines()[0])
     ap.add_argument('what', nargs='?', default='all',
-                    choices=('shapes', 'approach', 'switch', 'all'))
+                    choices=('shapes', 'approach', 'switch', 'pose', 'all'))
     ap.add_argument('--rate', type=float, default=500.0, help='control rate, Hz')
     args = ap.parse_args(argv)
     if args.what in ('shapes', 'all'):
@@ -187,6 +235,22 @@ def main(argv=None) -> int:
                   f'period {r["after_T"] * 1e3:.4f} mm; approach {r["approach_s"]:.3f} s; peak'
                   f' |u| {r["peak_speed"]:.3f} rad/s (limit {r["vmax"]:g}), largest change per'
                   f' tick {r["peak_change"]:.4f} (accel limit x h = {r["dmax"]:.4f})')
+    if args.what in ('pose', 'all'):
+        print(f'\nreference pose at {args.rate:g} Hz (reference_max_speed 0.2 m/s, '
+              'reference_max_accel 1 m/s^2)')
+        r = pose_step_row(args.rate)
+        print(f'5 cm step: peak |u| {r["peak_speed"]:.3f} rad/s, largest change per tick '
+              f'{r["peak_change"]:.4f} rad/s, within 0.1 mm after {r["settle_s"]:.3f} s, '
+              f'overshoot {r["overshoot"] * 1e3:.2g} mm, max|e| vs the filtered reference '
+              f'{r["max_e"] * 1e3:.3f} mm')
+        for label, kw in (('k_null 1', dict(k_null=1.0)), ('k_null 0', dict(k_null=0.0)),
+                          ('k_null 1, max speed 0.4, accel 4',
+                           dict(k_null=1.0, max_speed=0.4, max_accel=4.0))):
+            r = pose_circle_row(args.rate, **kw)
+            print(f'target on a circle r 0.1 m at 0.2 m/s, sent at 30 Hz ({label}): arm to '
+                  f'target after T {r["lag"] * 1e3:.2f} mm, max|e| vs filtered '
+                  f'{r["max_e"] * 1e3:.4f} mm, |q(kT) - q(T)| k = 2..9: '
+                  + ', '.join(f'{v:.2g}' for v in r['drift']) + ' rad')
     return 0
 
 
