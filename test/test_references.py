@@ -11,7 +11,7 @@ from adaptive_tracker.core.kinematics import PlanarArm
 from adaptive_tracker.core.law import LawConfig
 from adaptive_tracker.core.params import PAPER_A_NOMINAL, PAPER_Q_INI
 from adaptive_tracker.core.paths import make_path, path_from_params, PathError, waypoint_pairs
-from adaptive_tracker.core.reference import Approach
+from adaptive_tracker.core.reference import Approach, PoseReference
 from adaptive_tracker.sim.references import approach_rows, paper_law, run_loop, switch_rows
 
 RPY3 = (math.radians(30.0), 0.0, math.radians(20.0))
@@ -164,3 +164,31 @@ def test_reset_restores_the_configured_home():
     assert not np.allclose(law._q_home, PAPER_Q_INI)     # the pose at the path's start
     law.reset()
     np.testing.assert_array_equal(law._q_home, PAPER_Q_INI)
+
+
+def test_pose_filter_respects_its_limits_and_does_not_overshoot():
+    ref = PoseReference(2, 0.2, 1.0)
+    ref.restart((0.6, 0.3), (0.0, 0.0))
+    ref.set_target((0.6, 0.5))
+    ts = np.arange(0.0, 3.0, 0.002)
+    out = [ref.evaluate(t) for t in ts]
+    speed = [math.hypot(*v) for _, v, _ in out]
+    accel = [math.hypot(*a) for _, _, a in out]
+    assert max(speed) <= 0.2 + 1e-12 and max(accel) <= 1.0 + 1e-9
+    assert max(p[1] for p, _, _ in out) <= 0.5 + 1e-9            # no overshoot
+    assert math.dist(out[-1][0], (0.6, 0.5)) < 1e-4
+    # read back the past: the stored states, interpolated, agree with the integration
+    back = ref.evaluate(ts[-1] - 0.01)
+    np.testing.assert_allclose(back[0], out[-6][0], atol=1e-9)
+    # a still target: x_d holds it
+    assert ref.evaluate(10.0)[1] == pytest.approx((0.0, 0.0), abs=1e-6)
+
+
+def test_pose_reference_law_steps_smoothly_with_a_constant_null_space_gain():
+    from adaptive_tracker.sim.references import pose_circle_row, pose_step_row
+    r = pose_step_row(500.0)
+    assert r['peak_change'] <= 20.0 / 500.0 and r['overshoot'] < 1e-6
+    assert 0.3 < r['settle_s'] < 3.0
+    held = pose_circle_row(500.0, k_null=1.0, periods=5)
+    free = pose_circle_row(500.0, k_null=0.0, periods=5)
+    assert held['drift'][-1] < 0.5 * free['drift'][-1]     # k_null holds the joints back
