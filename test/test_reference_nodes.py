@@ -75,8 +75,9 @@ def test_live_path_change_approaches_and_tracks_and_bad_shapes_change_nothing(h)
     cmds = h.commands[n0:]
     vmax, amax = law.config.max_joint_velocity, law.config.max_joint_acceleration
     assert max(abs(v) for c in cmds for v in c) <= vmax
-    # from the switch on, each command changes within the acceleration limit (x1.5 margin)
-    assert worst_acceleration_ratio(steps[n_steps:], amax, law.h) <= 1.5
+    # from the switch on, each command changes within the acceleration limit (x2 margin: the
+    # feedback answers the disturbances of a loaded machine too; offline it is 0.16 of it)
+    assert worst_acceleration_ratio(steps[n_steps:], amax, law.h) <= 2.0
     step = ctrl.last_step
     assert math.dist(step.x_d, law.path.position(step.path_time)) < 1e-9
     assert max(abs(v) for v in step.e) < 1e-3

@@ -663,8 +663,10 @@ class AdaptiveLaw:
         self.config = config
         self._set_servo(c.actuator_time_constant or (
             self._lag_estimate if c.estimate_actuator_lag else 0.0))
-        if not isinstance(self._path_clock.path, Approach):   # an approach has its own ramp
-            self._path_clock.duration = self._ramp()
+        clock_path = self._path_clock.path
+        if clock_path.periodic and not isinstance(clock_path, Approach):
+            self._path_clock.duration = self._ramp()    # (an approach has its own ramp, a
+            # streamed reference none: its time is the clock's)
         if self._primed:
             np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
 
