@@ -50,7 +50,9 @@ def test_timing_faults_cause_no_command_spike(fault):
 
 
 def test_projection_keeps_a_hat_in_its_bounds_under_an_adversarial_measurement():
-    arm, cfg = PlanarArm(4), LawConfig(a_bound_ratio=0.3, smooth_start=False)
+    # no approach: the adversarial camera puts the arm a metre off, and the law must pull hard
+    arm = PlanarArm(4)
+    cfg = LawConfig(a_bound_ratio=0.3, smooth_start=False, approach_distance=10.0)
     law = AdaptiveLaw(arm, make_path('circle'), A_NOM, Q_INI, cfg, 500.0)
     lo = [a * 0.7 for a in A_NOM]
     hi = [a * 1.3 for a in A_NOM]
