@@ -78,7 +78,8 @@ from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_opti
 from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
 from adaptive_tracker.core.params import CONTROLLER_PARAMS
-from adaptive_tracker.core.paths import path_from_params, PathError
+from adaptive_tracker.core.paths import path_from_params, PathError, waypoint_pairs
+from adaptive_tracker.core.reference import PoseReference
 from adaptive_tracker.core.resume import Obeyed, ResumeWatch
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.nodes import markers
@@ -119,6 +120,14 @@ JOINT_STATE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_LENGTH, Reject.MISSING_VE
                        Reject.UNKNOWN_NAME, Reject.MISSING_NAME, Reject.DUPLICATE_NAME,
                        Reject.OLD_STAMP)
 POSE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_FRAME, Reject.OLD_STAMP)
+REFERENCE_POSE_REJECTS = ('non_finite', 'wrong_frame', 'old_stamp', 'jump')
+#: A target stream: reliable, a few queued (a teleoperation or perception node's targets).
+REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                           history=HistoryPolicy.KEEP_LAST, depth=10)
+#: Parameters that shape the path: a change builds, checks and approaches the new path.
+PATH_PARAMS = ('path', 'path_center', 'path_size', 'path_omega', 'path_plane_rpy',
+               'path_size2', 'path_ratio', 'path_phase', 'path_waypoints', 'path_duration',
+               'path_closed')
 LATE_TICK = 1.5  # a tick later than this many periods counts as late in the diagnostics
 
 
@@ -188,6 +197,11 @@ class ControllerNode(Node):
         self._a_shown = None  # a_hat last published on link_length_estimate (the markers')
         self._counts: Dict[str, int] = {f'joint_states.{k.value}': 0 for k in JOINT_STATE_REJECTS}
         self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
+        if v['reference'] == 'pose':     # issue 11: a streamed target
+            self._counts.update({f'reference_pose.{k}': 0 for k in REFERENCE_POSE_REJECTS})
+            self._ref_reader = PoseReader(v['frame_id'], self._robot.m)
+            self.create_subscription(PoseStamped, 'reference_pose', self._on_reference_pose,
+                                     REFERENCE_QOS)
         self._n_ticks = self._n_late = self._n_saturated = 0
         self._n_stale = self._n_clock_jumps = self._n_held = self._n_stalls = 0
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
@@ -238,13 +252,41 @@ class ControllerNode(Node):
             f'(T = {self._law.path.period:.4g} s); waiting for joint_states and ee_pose')
 
     # ------------------------------------------------------------------ set-up
-    def _make_law(self, v) -> AdaptiveLaw:
-        robot = self._robot
-        model = robot.arm
+    def _path(self, v):
+        """Return the path of the values ``v``, checked against the robot (ConfigError)."""
+        model = self._robot.arm
         try:
+            waypoint_pairs(v['path_waypoints'])      # refused even while unused
             path = path_from_params(v, model.m)
         except (ModelError, PathError) as err:
             raise ConfigError(str(err)) from None
+        dim = len(path.position(0.0))
+        if dim != model.m:
+            raise ConfigError(f'path {v["path"]} is {dim}-D but robot {self._robot.name} '
+                              f'tracks {model.m}-D positions')
+        return path
+
+    def _check_speeds(self, path, v, cfg) -> None:
+        """Refuse (ConfigError) a path that needs more speed than a joint has."""
+        robot = self._robot
+        options = robot_law_options(robot, v['tool_bound'])
+        limits = [min(lim, cfg.max_joint_velocity) for lim in robot.qdot_max]
+        check = check_path_speeds(robot.arm, v['a_nominal'], path, v['q_ini'], cfg,
+                                  v['rate_hz'], limits, v['joint_names'], law_options=options)
+        if check.refused:
+            raise ConfigError(f'path refused: {check.refused}')
+        if check.unchecked:
+            self.get_logger().warning(check.unchecked)
+
+    def _make_law(self, v) -> AdaptiveLaw:
+        robot = self._robot
+        model = robot.arm
+        if v['reference'] == 'trajectory':
+            raise ConfigError('reference trajectory (reference_trajectory) is not implemented '
+                              'yet: use reference path or pose')
+        path = self._path(v)      # checked in every mode: it is the mode path's reference
+        if v['reference'] == 'pose':
+            path = PoseReference(model.m, v['reference_max_speed'], v['reference_max_accel'])
         if len(v['joint_names']) != model.n:
             raise ConfigError(f'joint_names has {len(v["joint_names"])} entries but robot '
                               f'{robot.name} has {model.n} joints {list(robot.joint_names)}')
@@ -252,10 +294,6 @@ class ControllerNode(Node):
             if len(v[name]) != len(names):
                 raise ConfigError(f'{name} has {len(v[name])} entries but robot {robot.name} '
                                   f'has {len(names)}: {list(names)}')
-        dim = len(path.position(0.0))
-        if dim != model.m:
-            raise ConfigError(f'path {v["path"]} is {dim}-D but robot {robot.name} tracks '
-                              f'{model.m}-D positions')
         cfg = self._config(v)
         options = robot_law_options(robot, v['tool_bound'])
         try:
@@ -264,13 +302,8 @@ class ControllerNode(Node):
         except LawError as err:
             raise ConfigError(str(err)) from None
         # Refused before it starts: a path that needs more speed than a joint has.
-        limits = [min(lim, cfg.max_joint_velocity) for lim in robot.qdot_max]
-        check = check_path_speeds(model, v['a_nominal'], path, v['q_ini'], cfg, v['rate_hz'],
-                                  limits, v['joint_names'], law_options=options)
-        if check.refused:
-            raise ConfigError(f'path refused: {check.refused}')
-        if check.unchecked:
-            self.get_logger().warning(check.unchecked)
+        if path.periodic:
+            self._check_speeds(path, v, cfg)
         return law
 
     def _fingerprint(self, v) -> str:
@@ -342,8 +375,21 @@ class ControllerNode(Node):
                 why = stable_rate_range(cfg, self._law.rate_hz)
             except LawError as err:
                 why = str(err)
+            path = None
+            if why is None and any(p.name in PATH_PARAMS for p in parameters) \
+                    and candidate['reference'] == 'path':
+                try:     # issue 11: a new path, refused with a reason before anything moves
+                    path = self._path(candidate)
+                    if path == self._law._template:
+                        path = None          # the same path: nothing to change
+                    elif self._law.status is Status.TRACKING:
+                        self._stop()      # the arm waits while the joint speeds are checked
+                    if path is not None:
+                        self._check_speeds(path, candidate, cfg)
+                except ConfigError as err:
+                    why = str(err)
             if why is None:
-                self._pending = (candidate, cfg)
+                self._pending = (candidate, cfg, path)
         if why:
             return SetParametersResult(successful=False, reason=why)
         return SetParametersResult(successful=True)
@@ -352,11 +398,19 @@ class ControllerNode(Node):
         """Apply what ``_validate_parameters`` accepted (rclpy calls this after storing)."""
         if self._pending is None:     # declaration at start-up
             return
-        candidate, cfg = self._pending
+        candidate, cfg, path = self._pending
         self._pending = None
         self._values = candidate
         if cfg != self._law.config:
             self._law.set_config(cfg)
+        if not self._law.path.periodic:       # reference pose: the filter's live limits
+            self._law.path.set_limits(candidate['reference_max_speed'],
+                                      candidate['reference_max_accel'])
+        if path is not None:      # the next step approaches it from where the arm is
+            self._law.set_path(path)
+            self._markers = markers.LoopMarkers(path, candidate['frame_id'], self._law.model)
+            self.get_logger().info(f'path {candidate["path"]} (T = {path.period:.4g} s): '
+                                   'approaching it from where the arm is')
         self._timeout = candidate['measurement_timeout']
         self._latency = candidate['command_latency']
         self._stall.arm_command_timeout = candidate['arm_command_timeout']
@@ -400,6 +454,26 @@ class ControllerNode(Node):
             return
         self._js_history.add(t_ns, q, qdot)
         self._joints_received = (self._now_ns() - self._epoch_ns) * 1e-9
+
+    def _on_reference_pose(self, msg: PoseStamped) -> None:
+        """Take a new target for the pose reference filter; drop and count a bad one."""
+        try:
+            x, _ = self._ref_reader.read(msg)
+        except InputRejected as err:
+            self._reject('reference_pose', err)
+            return
+        ref = self._law.path
+        last = ref.target if ref.target is not None else (
+            self._pose.x if self._pose is not None else None)
+        limit = self._values['reference_max_jump']
+        if last is not None and math.dist(x, last) > limit:
+            self._counts['reference_pose.jump'] += 1
+            self._window['rejected'] += 1
+            self.get_logger().warning(
+                f'dropped reference_pose: {math.dist(x, last):.4g} m from the last target '
+                f'{list(last)}, over reference_max_jump {limit:g} m', throttle_duration_sec=2.0)
+            return
+        ref.set_target(x)
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
