@@ -54,6 +54,13 @@ def test_judge_passes_a_flat_loop_and_fails_growth_fds_and_error():
     worse = soak.judge(_rows([1e-4] * 8 + [1.6e-4] + [1e-4] * 3), _samples(0.0), T, 6.0,
                        ['plant'])
     assert not worse['checks'][2][0] and 'worst 0.1600 mm' in worse['checks'][2][1]
+    # at micrometres the ratio applies to the live loop's noise floor, not to the noise
+    fine = soak.judge(_rows([1e-3] + [6e-6] * 7 + [1.2e-5] + [6e-6] * 3), _samples(0.0), T,
+                      6.0, ['plant'])
+    assert fine['checks'][2][0], fine['checks'][2]
+    drift = soak.judge(_rows([1e-3] + [6e-6] * 7 + [6e-5] + [6e-6] * 3), _samples(0.0), T,
+                       6.0, ['plant'])
+    assert not drift['checks'][2][0]
 
 
 def test_judge_sets_disturbed_periods_aside_but_not_most_of_them():
@@ -87,8 +94,8 @@ def test_plant_killed_three_times_controller_stops_and_resumes_within_limits(
 
     The controller must send zeros and count a stale event, resume on the new plant with
     no call, never command above max_joint_velocity, and change the applied velocity by no
-    more per tick than a smooth start's peak acceleration allows (what freeze judges). These
-    hold today and must hold after the approach (issue 11) lands.
+    more per tick than a smooth start's peak acceleration allows (what freeze judges), also
+    from the moved q: the approach (issue 11) takes the arm back to the path.
     """
     domain = int(os.environ['ROS_DOMAIN_ID'])
     namespace = f'/restarts_{os.getpid()}'
@@ -117,10 +124,7 @@ def test_plant_killed_three_times_controller_stops_and_resumes_within_limits(
         assert x.final_error < 1e-3, x
     moved = results[2]                    # the arm moved 0.1 rad a joint meanwhile
     assert moved.final_error < 5e-3, moved
-    if moved.accel_ratio > 1.0:
-        pytest.xfail(f'resume from a moved q: the applied velocity changed by '
-                     f'{moved.accel_ratio:.2f} x what a smooth start allows per tick; the '
-                     'approach (issue 11, helper reference) is not in main yet')
+    assert moved.accel_ratio <= 1.0, moved   # approached (issue 11), not jumped to
 
 
 def test_parameter_storm_refuses_every_invalid_value_and_keeps_tracking(

@@ -23,7 +23,8 @@ Pass criteria (:func:`judge`), each printed with its value:
 * descriptors: none opened after the warm-up (the count at the end <= the count at warm-up);
 * error: the warm-up is the adaptation transient (the smooth start and a_hat converging,
   ``--warmup`` s, default the first 5 periods); the *first period* is the first whole period
-  after it, and no later period's p95 |e| exceeds 1.5x that period's p95 |e|. The p95 rather
+  after it, and no later period's p95 |e| exceeds 1.5x that period's p95 |e| (or 1.5x
+  ``ERROR_FLOOR``, 0.03 mm, the live loop's noise, if that is larger). The p95 rather
   than the max: one late tick on a shared machine moves a period's max by a factor of
   several (the max is printed and counted against the same bound, as information);
 * stale events: none (the soak injects no fault).
@@ -53,6 +54,10 @@ RATE_HZ = 500.0
 MEMORY_SLOPE_MB_H = 10.0      # MB/hour, after warm-up
 MEMORY_RESOLUTION_MB = 1.0    # MB: a smaller growth over the window is not resolved
 ERROR_RATIO = 1.5             # later periods' p95 |e| / the first period's
+#: m: the ratio applies to at least this first-period p95 |e|. Since the approach (issue 11)
+#: the loop tracks to micrometres (p95 0.006 mm in a period), where a 1.5x ratio judges the
+#: live loop's noise (0.01-0.07 mm on this VM, docs/results.md), not a drift.
+ERROR_FLOOR = 3e-5
 WARMUP_PERIODS = 5
 #: A period with more late ticks than this fraction of its ticks, or a stale event, was
 #: disturbed by the machine (a shared VM: other processes took the CPU); it is counted and
@@ -386,9 +391,10 @@ def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
         worst_p95 = max(r['p95_e'] for r in calm)
         worst_max = max(r['max_e'] for r in calm)
         over_max = sum(r['max_e'] > ERROR_RATIO * ref['max_e'] for r in calm)
-        checks.append((worst_p95 <= ERROR_RATIO * ref['p95_e'],
+        checks.append((worst_p95 <= ERROR_RATIO * max(ref['p95_e'], ERROR_FLOOR),
                        f'p95 |e| of every undisturbed period after warm-up <= {ERROR_RATIO:g} x'
-                       f' that of period {ref["period"]} ({ref["p95_e"] * 1e3:.4f} mm): worst '
+                       f' that of period {ref["period"]} ({ref["p95_e"] * 1e3:.4f} mm; at least'
+                       f' {ERROR_FLOOR * 1e3:g} mm): worst '
                        f'{worst_p95 * 1e3:.4f} mm ({len(calm)} periods; '
                        f'{len(after) - len(calm)} disturbed by the machine, worst max |e| '
                        f'{max((r["max_e"] for r in after if r["disturbed"]), default=0) * 1e3:.3f}'
