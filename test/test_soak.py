@@ -7,7 +7,6 @@ the tools' own (stated in their docstrings and docs/reliability.md).
 
 import math
 import os
-import signal
 
 import pytest
 from test_processes import installed  # noqa: F401  (fixture: install/ up to date)
@@ -108,11 +107,9 @@ def test_plant_killed_three_times_controller_stops_and_resumes_within_limits(
         results = restarts.run_restarts(rec, procs, pf, domain, tmp_path, namespace, a_max,
                                         kills=3)
     except demo.LoopError as err:
-        pytest.fail(f'{err}\n' + '\n'.join(f'--- {p.name} ---\n{p.tail()}' for p in procs))
+        pytest.fail(f'{err}\n{demo.node_tails(procs)}')
     finally:
-        for p in procs:
-            p.stop(signal.SIGINT, 10.0)
-            p.kill()
+        demo.stop_nodes(procs)
         rec.close()
     print(restarts.format_results(results, a_max, limit))
     assert len(results) == 3
@@ -138,11 +135,9 @@ def test_parameter_storm_refuses_every_invalid_value_and_keeps_tracking(
         restarts.start(rec, domain, tmp_path, procs, namespace)
         res = storm.run_storm(rec, f'{namespace}/adaptive_tracker', 8.0, 50.0, seed=1)
     except demo.LoopError as err:
-        pytest.fail(f'{err}\n' + '\n'.join(f'--- {p.name} ---\n{p.tail()}' for p in procs))
+        pytest.fail(f'{err}\n{demo.node_tails(procs)}')
     finally:
-        for p in procs:
-            p.stop(signal.SIGINT, 10.0)
-            p.kill()
+        demo.stop_nodes(procs)
         rec.close()
     print(storm.format_result(res))
     results = storm.checks(res, LawConfig().max_joint_velocity)

@@ -143,6 +143,18 @@ class NodeProcess:
             return ''
 
 
+def stop_nodes(procs: Sequence[NodeProcess]) -> None:
+    """SIGINT each node (10 s each to exit), then kill what is left of its process group."""
+    for p in procs:
+        p.stop(signal.SIGINT, 10.0)
+        p.kill()
+
+
+def node_tails(procs: Sequence[NodeProcess]) -> str:
+    """Return each node's exit code and the end of its log, for a failure report."""
+    return '\n'.join(f'--- {p.name} (exit {p.popen.poll()}) ---\n{p.tail()}' for p in procs)
+
+
 def start_node(executable: str, params_file: Path, domain: int, log_dir: Path,
                extra_args: Sequence[str] = (), nice: int = 0, label: str = '') -> NodeProcess:
     """Start a node executable with ``--ros-args --params-file params_file``.

@@ -34,9 +34,11 @@ from adaptive_tracker.core.params import COMMAND_TIMEOUT
 from adaptive_tracker.tools.demo import (
     find_params_file,
     LoopError,
+    node_tails,
     NodeProcess,
     pick_domain,
     start_loop,
+    stop_nodes,
 )
 from adaptive_tracker.tools.observer import (
     errors_at_equal_stamps,
@@ -224,14 +226,11 @@ def main(argv=None) -> int:
             print(diagnostics_line(rec))
             return 0
         except LoopError as err:
-            for p in procs:
-                print(f'--- {p.name} (exit {p.popen.poll()}) ---\n{p.tail()}')
+            print(node_tails(procs))
             print(f'freeze: {err}', file=sys.stderr)
             return 1
         finally:
-            for p in procs:
-                p.stop(signal.SIGINT, 10.0)
-                p.kill()
+            stop_nodes(procs)
             rec.close()
 
 

@@ -37,10 +37,12 @@ from adaptive_tracker.core.params import COMMAND_TIMEOUT
 from adaptive_tracker.tools.demo import (
     find_params_file,
     LoopError,
+    node_tails,
     NodeProcess,
     pick_domain,
     start_loop,
     start_node,
+    stop_nodes,
 )
 from adaptive_tracker.tools.observer import errors_at_equal_stamps, Recorder, velocity_changes
 
@@ -296,14 +298,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 print(format_controller_restarts(cr))
             return 0
         except LoopError as err:
-            for p in procs:
-                print(f'--- {p.name} (exit {p.popen.poll()}) ---\n{p.tail()}')
+            print(node_tails(procs))
             print(f'restarts: {err}', file=sys.stderr)
             return 1
         finally:
-            for p in procs:
-                p.stop(signal.SIGINT, 10.0)
-                p.kill()
+            stop_nodes(procs)
             rec.close()
 
 

@@ -29,7 +29,6 @@ import math
 import os
 from pathlib import Path
 import random
-import signal
 import sys
 import tempfile
 import time
@@ -37,7 +36,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 from adaptive_tracker.core.law import LawConfig, stable_rate_range
 from adaptive_tracker.core.params import CONTROLLER_PARAMS, defaults, spec
-from adaptive_tracker.tools.demo import LoopError, NodeProcess, pick_domain
+from adaptive_tracker.tools.demo import LoopError, node_tails, NodeProcess, pick_domain, stop_nodes
 from adaptive_tracker.tools.observer import Recorder
 from adaptive_tracker.tools.restarts import start
 
@@ -258,14 +257,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 ok &= good
             return 0 if ok else 1
         except LoopError as err:
-            for p in procs:
-                print(f'--- {p.name} (exit {p.popen.poll()}) ---\n{p.tail()}')
+            print(node_tails(procs))
             print(f'storm: {err}', file=sys.stderr)
             return 1
         finally:
-            for p in procs:
-                p.stop(signal.SIGINT, 10.0)
-                p.kill()
+            stop_nodes(procs)
             rec.close()
 
 
