@@ -59,6 +59,7 @@ adaptive_tracker:
     tool_bound: 0.3
     monitor_rate_hz: 50.0
     estimate_file: ''
+    realtime_priority: 0
 
 kinematic_plant:
   ros__parameters:
@@ -81,6 +82,7 @@ kinematic_plant:
     delay: 0.0
     dropout: 0.0
     seed: 0
+    realtime_priority: 0
 
 # The physics plant (executable physics_plant, in place of plant): the same arm in MuJoCo.
 physics_plant:
@@ -104,6 +106,7 @@ physics_plant:
     delay: 0.0
     dropout: 0.0
     seed: 0
+    realtime_priority: 0
     velocity_loop_hz: 100.0
     physics_timestep: 0.0005
     joint_damping: 1.0

@@ -7,6 +7,10 @@ the tools' own (stated in their docstrings and docs/reliability.md).
 
 import math
 import os
+import subprocess
+import sys
+import threading
+import time
 
 import pytest
 from test_processes import installed  # noqa: F401  (fixture: install/ up to date)
@@ -72,6 +76,54 @@ def test_judge_sets_disturbed_periods_aside_but_not_most_of_them():
     assert not all(c for c, _ in busy['checks'])
 
 
+def test_a_plant_stall_disturbs_a_period_and_stale_events_need_a_measured_cause():
+    T = 3.0
+    rows = _rows([1e-4] * 12)
+    rows[6].update(p95_e=1e-3, plant_gap_ms=60.0)         # the plant stood still
+    res = soak.judge(rows, _samples(0.0), T, 6.0, ['plant'])
+    assert rows[6]['disturbed'] and not rows[7]['disturbed'] and res['periods_calm'] == 9
+    assert all(c for c, _ in res['checks'])
+    counted = {'stale_events': 5, 'stale_during_stalls': 3, 'stale_while_starved': 2}
+    ok, text = soak.stale_check(counted)
+    assert ok and '0 unexplained' in text
+    ok, text = soak.stale_check({**counted, 'stale_events': 6})
+    assert not ok and '1 unexplained' in text
+
+
+def test_thread_waits_are_the_kernels_run_queue_times_of_each_thread():
+    before = soak.thread_waits(os.getpid())
+    assert threading.get_native_id() in before and all(w >= 0 for w in before.values())
+    sum(range(10 ** 6))                                   # run a little: waits only grow
+    after = soak.thread_waits(os.getpid())
+    assert soak.longest_wait_ms(before, after) >= 0.0
+    assert soak.thread_waits(2 ** 22 + 12345) == {}
+
+
+def test_set_realtime_priority_sets_every_thread_or_none():
+    from adaptive_tracker.nodes.support import set_realtime_priority
+    child = subprocess.Popen([sys.executable, '-c', 'import threading, time; '
+                              'threading.Thread(target=time.sleep, args=(60,)).start(); '
+                              'time.sleep(60)'])
+    try:
+        deadline = time.monotonic() + 30.0
+        while len(os.listdir(f'/proc/{child.pid}/task')) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        tids = [int(t) for t in os.listdir(f'/proc/{child.pid}/task')]
+        with pytest.raises(OSError):            # out of range: refused, nothing left changed
+            set_realtime_priority(100, child.pid)
+        assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_OTHER}
+        try:
+            n = set_realtime_priority(10, child.pid)
+        except PermissionError:
+            pytest.skip('no CAP_SYS_NICE here: SCHED_FIFO is refused (the nodes warn)')
+        assert n == len(tids)
+        assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_FIFO}
+        assert {os.sched_getparam(t).sched_priority for t in tids} == {10}
+    finally:
+        child.kill()
+        child.wait()
+
+
 # -------------------------------------------------------------------------- live
 def test_soak_60_s_memory_fds_error_and_stale_bounds(installed, tmp_path):  # noqa: F811
     """The CI version of ``soak --minutes 30``: 60 s of tracking, the same criteria."""
@@ -85,6 +137,12 @@ def test_soak_60_s_memory_fds_error_and_stale_bounds(installed, tmp_path):  # no
                     f'{result["load_average"]}): too loaded to judge the error')
     failed = [text for ok, text in result['checks'] if not ok]
     assert not failed, failed
+    # both nodes took realtime_priority (as root; otherwise they warned and kept SCHED_OTHER)
+    fifo = f'SCHED_FIFO {soak.REALTIME_PRIORITY}'
+    sched = result['scheduler']
+    assert sched['controller'] == sched['plant'] and sched['plant'] in (
+        (fifo,) if os.geteuid() == 0 else (fifo, 'SCHED_OTHER (realtime_priority refused)'))
+    assert 0.0 < result['max_step'] < 5.0     # the plant reported the arm's velocity steps
 
 
 def test_plant_killed_three_times_controller_stops_and_resumes_within_limits(

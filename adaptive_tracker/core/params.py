@@ -102,6 +102,14 @@ ROBOT_PARAMS: Sequence[ParamSpec] = (
 #: Parameters that default to the robot's value when not set explicitly.
 FROM_ROBOT = {'joint_names': 'joint_names', 'a_nominal': 'nominal', 'q_ini': 'q_ini',
               'q0': 'q_ini'}
+#: Both nodes of the loop (tracker issue 14): on a shared host the kernel may keep a Python
+#: node runnable but off the CPU for tens of ms, past measurement_timeout (docs/reliability.md).
+REALTIME_PRIORITY = P(
+    'realtime_priority', 0, 'SCHED_FIFO priority (1-99) given to every thread of the node at '
+    'start-up, as ros2_control does for its loop; 0: the normal scheduler. Refused with a '
+    'warning (and the normal scheduler kept) without CAP_SYS_NICE or an rtprio limit',
+    '', 0, 99, read_only=True)
+
 CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     # structure (read-only)
     *ROBOT_PARAMS,
@@ -224,6 +232,7 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       '5 s and on shutdown, read at start-up if it was written for the same robot model (a '
       'corrupt or mismatched file is refused with a warning); empty: off, start from '
       'a_nominal', read_only=True),
+    REALTIME_PRIORITY,
 )
 
 PLANT_PARAMS: Sequence[ParamSpec] = (
@@ -257,6 +266,7 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
     P('delay', 0.0, 'Added delay of published measurements', 's', 0.0, 1.0),
     P('dropout', 0.0, 'Probability that a measurement is not published', '', 0.0, 1.0),
     P('seed', 0, 'Seed of the noise and dropout generator', '', 0, 2**31 - 1),
+    REALTIME_PRIORITY,
 )
 
 #: The physics plant (nodes/physics_plant.py): the kinematic plant's parameters, then the

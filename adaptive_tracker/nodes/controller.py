@@ -730,6 +730,7 @@ class ControllerNode(Node):
                 level = DiagnosticStatus.ERROR
                 message += f'; estimate_file: {self._estimate.error}'
         values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
+        values['scheduler'] = getattr(self, 'scheduler', 'SCHED_OTHER')
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
                         'mismatch': ''}
         return DiagnosticStatus(

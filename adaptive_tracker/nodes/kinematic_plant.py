@@ -137,6 +137,10 @@ class PlantNode(Node):
         self._u_time = float('-inf')   # when the newest command arrived [s since epoch]
         self._t = 0.0                  # time up to which q is integrated
         self._t_tick = 0.0             # time of the last tick
+        # this diagnostics period's longest tick gap (s) and largest step of the applied
+        # velocity between two ticks (rad/s): what the soak (tools/soak.py) judges
+        self._win_gap = self._win_step = 0.0
+        self._u_prev = self._zero
         self._stall = (-math.inf, -math.inf)   # the last stall of this process: from, to
         self._backlog = BACKLOG / v['rate_hz']
         self._queue = collections.deque()  # delayed samples (t_ns, q, u, x)
@@ -262,11 +266,22 @@ class PlantNode(Node):
     def _on_tick(self) -> None:
         t_ns = self._now_ns()
         t = (t_ns - self._epoch_ns) * 1e-9
-        if t - self._t_tick > self._values['command_timeout']:
+        gap = t - self._t_tick
+        if gap > self._values['command_timeout']:
             self._stall = (self._t_tick, t)     # this process (or its clock) stood still
+        if gap > self._win_gap:
+            self._win_gap = gap
         self._t_tick = t
         self._advance(t)
         u = self.applied_velocity(t)
+        if u is not self._u_prev:
+            # the arm's velocity step this tick: a lurch shows here; a stop (to zero) is the
+            # safety's, counted as commands_expired or seen as zero commands
+            if any(u):
+                step = max((abs(a - b) for a, b in zip(u, self._u_prev)), default=0.0)
+                if step > self._win_step:
+                    self._win_step = step
+            self._u_prev = u
         fresh = u is self._u and self._u_time > float('-inf')
         if self._was_fresh and not fresh:
             self._n_expired += 1
@@ -339,6 +354,10 @@ class PlantNode(Node):
         if self._non_finite:
             values['non_finite_samples'] = self._non_finite
         values.update(plant_values)
+        values['max_tick_gap_ms'] = f'{self._win_gap * 1e3:.3g}'
+        values['max_velocity_step'] = f'{self._win_step:.6g}'
+        values['scheduler'] = getattr(self, 'scheduler', 'SCHED_OTHER')
+        self._win_gap = self._win_step = 0.0
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self._clock_ros.now().to_msg()

@@ -14,6 +14,11 @@ Shutdown
     SIGTERM that only set a flag, spins until the flag is set, then lets the
     node publish its last messages (``node.on_shutdown()``) while the context
     is still valid, destroys it and returns the exit code.
+
+Scheduling
+    A node with ``realtime_priority`` > 0 has every thread (its executor's and the DDS
+    threads that receive its samples) put under SCHED_FIFO by :func:`run_node`
+    (:func:`set_realtime_priority`) once its executor exists.
 """
 
 from array import array
@@ -244,6 +249,52 @@ class StopFlag:
         return self.signum != 0
 
 
+def set_realtime_priority(priority: int, pid: Optional[int] = None) -> int:
+    """Put every thread of process ``pid`` (this one) under SCHED_FIFO ``priority``.
+
+    Threads created later inherit the policy of their creator. Returns how many threads
+    were set; raises OSError (EPERM without CAP_SYS_NICE or an rtprio limit) on the first
+    that refuses, after putting back the normal scheduler on those already set.
+    """
+    tasks = f'/proc/{pid or os.getpid()}/task'
+    done = []
+    try:
+        for tid in sorted(int(t) for t in os.listdir(tasks)):
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:
+                continue                      # the thread ended meanwhile
+            done.append(tid)
+    except OSError:
+        for tid in done:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
+        raise
+    return len(done)
+
+
+def apply_realtime_priority(node) -> str:
+    """Apply the node's ``realtime_priority`` parameter; return the scheduler it runs under."""
+    if not node.has_parameter('realtime_priority'):
+        return 'SCHED_OTHER'
+    priority = node.get_parameter('realtime_priority').value
+    if not priority:
+        return 'SCHED_OTHER'
+    try:
+        n = set_realtime_priority(priority)
+    except OSError as err:
+        node.get_logger().warning(
+            f'realtime_priority {priority} refused ({err.strerror}): the node runs under the '
+            'normal scheduler. Run it with CAP_SYS_NICE (e.g. as root) or give the user an '
+            'rtprio limit (/etc/security/limits.conf: "USER - rtprio 99"), or set '
+            'realtime_priority 0')
+        return 'SCHED_OTHER (realtime_priority refused)'
+    node.get_logger().info(f'SCHED_FIFO priority {priority} on the {n} threads of the node')
+    return f'SCHED_FIFO {priority}'
+
+
 def run_node(make_node: Callable[[], Any], args=None, *, logger_name: str) -> int:
     """Initialise rclpy, spin ``make_node()`` until SIGINT/SIGTERM, shut down cleanly.
 
@@ -260,6 +311,7 @@ def run_node(make_node: Callable[[], Any], args=None, *, logger_name: str) -> in
         node = make_node()
         executor = make_executor()
         executor.add_node(node)
+        node.scheduler = apply_realtime_priority(node)
         while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
     except ConfigError as err:

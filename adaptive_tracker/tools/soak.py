@@ -36,6 +36,7 @@ import math
 import os
 from pathlib import Path
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -66,6 +67,12 @@ DISTURBED_LATE = 0.02
 #: ... or a tick gap this long: the arm coasts on the held command meanwhile, which costs
 #: 0.2-2 mm by the phase (tools/freeze.py), whatever the law does.
 DISTURBED_GAP_MS = 20.0
+#: A stale event while the kernel kept a thread of controller or plant waiting for a CPU this
+#: fraction of measurement_timeout (in the 2 s around it) was the machine's doing.
+STARVED_WAIT = 0.5
+#: Both nodes' realtime_priority in a soak (core/params.py): what a long run on a robot host
+#: uses, as ros2_control does; refused without CAP_SYS_NICE (the nodes warn, the run goes on).
+REALTIME_PRIORITY = 40
 
 
 # ------------------------------------------------------------------------- /proc
@@ -78,6 +85,31 @@ def proc_sample(pid: int) -> Optional[Dict[str, float]]:
     except (OSError, StopIteration):
         return None
     return {'rss_mb': rss / 1024.0, 'fds': fds}
+
+
+def thread_waits(pid: int) -> Dict[int, int]:
+    """Return {thread id: ns it has waited runnable for a CPU} (``/proc/PID/task/*/schedstat``).
+
+    The kernel's own account: a thread kept off the CPU while runnable was starved by
+    other processes (a shared machine), not slowed by its own work.
+    """
+    out = {}
+    try:
+        tids = os.listdir(f'/proc/{pid}/task')
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f'/proc/{pid}/task/{tid}/schedstat') as f:
+                out[int(tid)] = int(f.read().split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def longest_wait_ms(before: Dict[int, int], after: Dict[int, int]) -> float:
+    """Return the most any one thread waited for a CPU between two :func:`thread_waits`, ms."""
+    return max((w - before[t] for t, w in after.items() if t in before), default=0) * 1e-6
 
 
 def load_average() -> str:
@@ -183,7 +215,8 @@ class SoakMonitor(Recorder):
         self.rows.append({'period': len(self.rows) + 1, 'max_e': 0.0, 'p95_e': math.nan,
                           'samples': 0, 'max_u': 0.0, 'max_du': 0.0,
                           'late_ticks': 0, 'stale_events': 0, 'max_gap_ms': 0.0,
-                          'stalled_stale': 0})
+                          'stalled_stale': 0, 'plant_gap_ms': 0.0, 'max_step': 0.0,
+                          'held_ticks': 0, 'wait_ms': 0.0, 'starved_stale': 0})
         self._errors = []
 
     def _close_row(self) -> None:
@@ -223,16 +256,25 @@ class SoakMonitor(Recorder):
         row['max_du'] = max(row['max_du'], du)
 
     def counters(self) -> Dict[str, int]:
-        """Return the controller's newest diagnostics counters (ints; {} before the first)."""
+        """Return the controller's newest diagnostics counters (ints; {} before the first).
+
+        With the plant's newest window figures: ``plant_gap_ms`` (its longest tick gap) and
+        ``plant_step`` (the largest step of the velocity it applied between two ticks).
+        """
+        out: Dict = {}
         for name, (_, _, values) in self.record.diagnostics.items():
             if name.startswith('adaptive_tracker'):
-                out = {k: int(v) for k, v in values.items()
-                       if k in ('late_ticks', 'stale_events', 'ticks', 'arm_stalls',
-                                'ticks_without_new_pose')}
+                out.update({k: int(v) for k, v in values.items()
+                            if k in ('late_ticks', 'stale_events', 'ticks', 'arm_stalls',
+                                     'ticks_without_new_pose')})
                 out['max_gap_ms'] = float(values.get('max_tick_gap_ms', 0.0))
+                out['scheduler'] = values.get('scheduler', '')
                 out['stamp'] = self.n_diag     # a new diagnostics message
-                return out
-        return {}
+            elif name.split(':')[0] in ('kinematic_plant', 'physics_plant'):
+                out['plant_gap_ms'] = float(values.get('max_tick_gap_ms', 0.0))
+                out['plant_step'] = float(values.get('max_velocity_step', 0.0))
+                out['plant_scheduler'] = values.get('scheduler', '')
+        return out if 'stamp' in out else {}
 
     def finish(self) -> None:
         """Close the current row (call once, at the end)."""
@@ -241,13 +283,33 @@ class SoakMonitor(Recorder):
 
 
 # --------------------------------------------------------------------------- run
+def start_hogs(n: int) -> List[subprocess.Popen]:
+    """Start ``n`` processes that spin on a CPU at the normal priority: a loaded host."""
+    return [subprocess.Popen([sys.executable, '-c', 'while True: pass'],
+                             stdin=subprocess.DEVNULL) for _ in range(n)]
+
+
+def stop_hogs(hogs: List[subprocess.Popen]) -> None:
+    """Kill what :func:`start_hogs` started (again: no-op)."""
+    for h in hogs:
+        if h.poll() is None:
+            h.kill()
+            h.wait()
+
+
 def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
-             warmup: Optional[float] = None, say=print) -> Dict:
-    """Run the loop for ``seconds`` of tracking; return the result (see :func:`judge`)."""
+             warmup: Optional[float] = None, say=print,
+             realtime_priority: int = REALTIME_PRIORITY, cpu_hogs: int = 0) -> Dict:
+    """Run the loop for ``seconds`` of tracking; return the result (see :func:`judge`).
+
+    ``realtime_priority`` is both nodes' parameter of that name (0: the normal scheduler).
+    ``cpu_hogs`` busy processes run beside the loop while it tracks (an injected load).
+    """
     out.mkdir(parents=True, exist_ok=True)
     namespace = f'/soak_{os.getpid()}'
     rec = SoakMonitor.standalone(domain, name='adaptive_tracker_soak', namespace=namespace)
     procs: List[NodeProcess] = []
+    hogs: List[subprocess.Popen] = []
     samples: List[Dict] = []
     loads: List[str] = [load_average()]
     interrupted = []
@@ -255,8 +317,9 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
     previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True)) \
         if threading.current_thread() is threading.main_thread() else None
     try:
+        priority = ('-p', f'realtime_priority:={int(realtime_priority)}')
         start_loop(rec, find_params_file('paper_setup.yaml'), domain, out, procs,
-                   namespace=namespace)
+                   namespace=namespace, plant_args=priority, controller_args=priority)
         rec.slim()
         ctrl = rec.get_parameters(f'{namespace}/adaptive_tracker',
                                   ('path_omega', 'rate_hz', 'measurement_timeout'))
@@ -266,41 +329,61 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
         if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker'):
             raise LoopError('the controller did not answer ~/enable')
         rec.begin(T)
+        hogs = start_hogs(cpu_hogs)
         say(f'soak: tracking {seconds:g} s (T = {T:.4f} s, controller {ctrl["rate_hz"]:g} Hz), '
             f'warm-up {warmup:g} s; load average {loads[0]}; logs in {out}')
         base = None
         next_sample = 0.0
         last_counts: Dict[str, int] = {}
+        waits = {p.name: thread_waits(p.popen.pid) for p in procs}
+        recent: List[tuple] = []     # (t, plant gap ms, longest CPU wait ms) of the last 2 s
+        end = seconds + 1.2      # and the diagnostics of the last second, accounted too
         while True:
             now = time.monotonic() - rec.t0
-            if now >= seconds:
+            if now >= end:
                 break
             if any(p.popen.poll() is not None for p in procs):
                 raise LoopError('a node process exited during the soak')
             if interrupted:
                 raise LoopError('interrupted (SIGINT): the nodes are stopped')
-            rec.spin_until(lambda: False, min(0.2, seconds - now))
+            rec.spin_until(lambda: False, min(0.2, end - now))
+            now = time.monotonic() - rec.t0
+            wait = 0.0
+            for p in procs:
+                w = thread_waits(p.popen.pid)
+                wait = max(wait, longest_wait_ms(waits[p.name], w))
+                waits[p.name] = w
             counts = rec.counters()
+            row = rec._row()
+            row['wait_ms'] = max(row['wait_ms'], wait)
+            plant_gap = counts.get('plant_gap_ms', 0.0)
+            row['plant_gap_ms'] = max(row['plant_gap_ms'], plant_gap)
+            row['max_step'] = max(row['max_step'], counts.get('plant_step', 0.0))
+            recent = [r for r in recent if r[0] > now - 2.0] + [(now, plant_gap, wait)]
             if counts:
                 if base is None:
                     base = dict(counts)
                     last_counts = dict(counts)
-                row = rec._row()
                 if counts['stamp'] != last_counts.get('stamp'):
                     for k in ('late_ticks', 'stale_events'):
                         row[k] += counts.get(k, 0) - last_counts.get(k, 0)
                     row['max_gap_ms'] = max(row['max_gap_ms'], counts['max_gap_ms'])
-                    # a cause in that second: the controller itself stalled past
-                    # measurement_timeout, or it ticked that long without a new pose (the
-                    # plant process was starved)
                     silent = counts['ticks_without_new_pose'] - last_counts.get(
                         'ticks_without_new_pose', 0)
-                    if counts['max_gap_ms'] >= timeout_ms or silent >= timeout_ms * 1e-3 * \
-                            ctrl['rate_hz']:
-                        row['stalled_stale'] += counts['stale_events'] - last_counts.get(
-                            'stale_events', 0)
+                    row['held_ticks'] += silent
+                    new_stale = counts['stale_events'] - last_counts.get('stale_events', 0)
+                    # The causes a stale event can have in the last 2 s (the two nodes'
+                    # 1 s windows are not aligned): a stall of the controller, of the plant
+                    # or of both in turn that left the controller that long without a
+                    # sample; else the kernel kept a thread of either off the CPU
+                    gaps = counts['max_gap_ms'] + max(r[1] for r in recent)
+                    if new_stale and (gaps >= timeout_ms or silent >= timeout_ms * 1e-3 *
+                                      ctrl['rate_hz']):
+                        row['stalled_stale'] += new_stale
+                    elif new_stale and max(r[2] for r in recent) >= STARVED_WAIT * timeout_ms:
+                        row['starved_stale'] += new_stale
                 last_counts = counts
-            if now >= next_sample:
+            if next_sample <= now < seconds:
                 s = {'t': now}
                 for p in procs:
                     s[p.name] = proc_sample(p.popen.pid)
@@ -309,7 +392,7 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                 if len(samples) % max(1, int(300 / sample_every)) == 0:
                     loads.append(load_average())
                     say(f'soak: {now:7.0f} s, period {len(rec.rows)}, load {loads[-1]}')
-        rec.spin_until(lambda: False, 1.2)      # the diagnostics of the last second
+        stop_hogs(hogs)
         rec.finish()
         counts = rec.counters()
         loads.append(load_average())
@@ -321,13 +404,14 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                            'stale_events', 0),
                        'late_ticks': counts.get('late_ticks', 0) - (base or {}).get(
                            'late_ticks', 0)})
-        stalled = sum(r['stalled_stale'] for r in rec.rows)
-        result['stale_during_stalls'] = stalled
-        result['checks'].append((result['stale_events'] - stalled == 0,
-                                 f'no stale event without a cause: {result["stale_events"]} '
-                                 f'stale events, {stalled} of them in a second in which the '
-                                 f'controller stalled past measurement_timeout or ticked that '
-                                 f'long without a new pose (a starved plant)'))
+        result['stale_during_stalls'] = sum(r['stalled_stale'] for r in rec.rows)
+        result['stale_while_starved'] = sum(r['starved_stale'] for r in rec.rows)
+        result['max_step'] = max((r['max_step'] for r in rec.rows), default=0.0)
+        result['scheduler'] = {'controller': counts.get('scheduler', ''),
+                               'plant': counts.get('plant_scheduler', '')}
+        result['realtime_priority'] = int(realtime_priority)
+        result['cpu_hogs'] = int(cpu_hogs)
+        result['checks'].append(stale_check(result))
         for p in procs:
             code, secs = p.stop(signal.SIGINT, 10.0)
             result['checks'].append((code == 0, f'{p.name} exits with code 0 on SIGINT '
@@ -336,6 +420,7 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
         write_plots(out / 'soak.png', result)
         return result
     finally:
+        stop_hogs(hogs)
         for p in procs:
             if p.popen.poll() is None:
                 p.stop(signal.SIGINT, 10.0)
@@ -357,8 +442,10 @@ def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
     after = [r for r in full if r['period'] > first_k]
     for r in after:
         # ... or the controller ticked at less than 90 % of its rate (errors received)
+        # ... or the plant stood still that long (rows of older runs lack it: 0)
         r['disturbed'] = (r['late_ticks'] > DISTURBED_LATE * RATE_HZ * T or r['stale_events'] > 0
-                          or r['max_gap_ms'] >= DISTURBED_GAP_MS
+                          or max(r['max_gap_ms'], r.get('plant_gap_ms', 0.0))
+                          >= DISTURBED_GAP_MS
                           or r['samples'] < 0.9 * RATE_HZ * T)
     calm = [r for r in after if not r['disturbed']]
     ref = calm[0] if calm else None
@@ -408,11 +495,23 @@ def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
             'periods_after_warmup': len(after), 'periods_calm': len(calm)}
 
 
+def stale_check(result: Dict) -> tuple:
+    """Return the stale criterion (ok, text): every stale event has a cause the soak measured."""
+    n, stalled = result['stale_events'], result['stale_during_stalls']
+    starved = result.get('stale_while_starved', 0)
+    return (n - stalled - starved == 0,
+            f'no stale event without a cause: {n} stale events; {stalled} within 2 s of a '
+            f'stall of the controller and/or plant as long as measurement_timeout, {starved} '
+            f'more while the kernel kept a thread of either off the CPU for '
+            f'>= {STARVED_WAIT:g} x measurement_timeout; {n - stalled - starved} unexplained')
+
+
 # ------------------------------------------------------------------------ output
 def format_table(result: Dict, every: int = 1) -> str:
     """Render the per-period rows (every ``every``-th, plus the first after warm-up)."""
     lines = [f'{"period":>6} {"t end s":>8} {"max|e| mm":>10} {"p95|e| mm":>10} '
-             f'{"max|u|":>7} {"max|du|":>8} {"late":>5} {"stale":>5} {"gap ms":>7}']
+             f'{"max|u|":>7} {"max|du|":>8} {"step":>7} {"late":>5} {"stale":>5} '
+             f'{"gap ms":>7} {"plant":>6} {"wait":>6}']
     T = result['T']
     for r in result['rows']:
         k = r['period']
@@ -420,8 +519,9 @@ def format_table(result: Dict, every: int = 1) -> str:
                 k != len(result['rows']):
             continue
         lines.append(f'{k:6d} {k * T:8.1f} {r["max_e"] * 1e3:10.4f} {r["p95_e"] * 1e3:10.4f} '
-                     f'{r["max_u"]:7.3f} {r["max_du"]:8.4f} {r["late_ticks"]:5d} '
-                     f'{r["stale_events"]:5d} {r["max_gap_ms"]:7.1f}'
+                     f'{r["max_u"]:7.3f} {r["max_du"]:8.4f} {r.get("max_step", 0):7.4f} '
+                     f'{r["late_ticks"]:5d} {r["stale_events"]:5d} {r["max_gap_ms"]:7.1f} '
+                     f'{r.get("plant_gap_ms", 0):6.1f} {r.get("wait_ms", 0):6.1f}'
                      + ('  disturbed' if r.get('disturbed') else ''))
     lines.append('')
     lines.append(f'{"process":12} {"RSS first MB":>12} {"last MB":>8} {"max MB":>7} '
@@ -431,9 +531,14 @@ def format_table(result: Dict, every: int = 1) -> str:
                      f'{f["rss_max_mb"]:7.1f} {f["rss_slope_mb_h"]:10.2f} {f["fds_first"]:9d} '
                      f'{f["fds_last"]:5d} {f["fds_max"]:5d}')
     lines.append('')
+    sched = result.get('scheduler') or {}
     lines.append(f'late ticks {result["late_ticks"]}, stale events {result["stale_events"]}, '
                  f'commands {result["commands"]}, largest command change per tick '
-                 f'{result["max_du"]:.4f} rad/s; periods after warm-up whose max |e| exceeds '
+                 f'{result["max_du"]:.4f} rad/s, largest step of the velocity the arm applied '
+                 f'{result.get("max_step", math.nan):.4f} rad/s; scheduler: controller '
+                 f'{sched.get("controller", "?")}, plant {sched.get("plant", "?")}; '
+                 f'CPU hogs beside it {result.get("cpu_hogs", 0)}; periods '
+                 f'after warm-up whose max |e| exceeds '
                  f'{ERROR_RATIO:g}x the first one\'s: {result["periods_max_over_ratio"]} of '
                  f'{result["periods_after_warmup"]} (worst max {result["worst_max"] * 1e3:.4f}'
                  f' mm); load average {" -> ".join(result["load_average"])}')
@@ -485,13 +590,12 @@ def rejudge(path: Path, every: int = 0) -> int:
     names = list(old['fits'])
     result = judge(old['rows'], old['samples'], old['T'], old['warmup'], names, old['seconds'])
     for k in ('seconds', 'T', 'warmup', 'load_average', 'counters', 'counters_at_start',
-              'commands', 'max_du', 'stale_events', 'late_ticks', 'stale_during_stalls'):
-        result[k] = old[k]
-    result['checks'].append((old['stale_events'] - old['stale_during_stalls'] == 0,
-                             f'no stale event without a cause: {old["stale_events"]} stale '
-                             f'events, {old["stale_during_stalls"]} of them in a second in '
-                             'which the controller stalled past measurement_timeout or ticked '
-                             'that long without a new pose (a starved plant)'))
+              'commands', 'max_du', 'stale_events', 'late_ticks', 'stale_during_stalls',
+              'stale_while_starved', 'max_step', 'scheduler', 'realtime_priority',
+              'cpu_hogs'):
+        if k in old:
+            result[k] = old[k]
+    result['checks'].append(stale_check(result))
     print(format_table(result, every or max(1, len(result['rows']) // 40)))
     write_plots(Path(path).with_name('soak.png'), result)
     return 0 if all(ok for ok, _ in result['checks']) else 1
@@ -510,6 +614,12 @@ def main(argv=None) -> int:
     ap.add_argument('--every', type=int, default=0,
                     help='print every N-th period (default: about 40 rows)')
     ap.add_argument('--domain', type=int, default=None)
+    ap.add_argument('--realtime-priority', type=int, default=REALTIME_PRIORITY,
+                    help="both nodes' realtime_priority, SCHED_FIFO 1-99, 0: the normal "
+                    f'scheduler (default {REALTIME_PRIORITY}; needs CAP_SYS_NICE)')
+    ap.add_argument('--cpu-hogs', type=int, default=0, metavar='N',
+                    help='run N processes that spin on a CPU beside the loop (a loaded host; '
+                    'default 0)')
     ap.add_argument('--judge', type=Path, metavar='SOAK_JSON',
                     help="judge a run's soak.json again (no loop), print, redraw its plot")
     ap.add_argument('--out', type=Path, default=None,
@@ -518,12 +628,17 @@ def main(argv=None) -> int:
     seconds = args.seconds if args.seconds is not None else args.minutes * 60.0
     if seconds <= 0 or args.sample_every <= 0:
         ap.error('--minutes/--seconds and --sample-every must be > 0')
+    if not 0 <= args.realtime_priority <= 99:
+        ap.error('--realtime-priority must be in [0, 99]')
+    if args.cpu_hogs < 0:
+        ap.error('--cpu-hogs must be >= 0')
     if args.judge is not None:
         return rejudge(args.judge, args.every)
     out = args.out or Path('runs') / f'soak-{time.strftime("%Y%m%d-%H%M%S")}'
     domain = pick_domain() if args.domain is None else args.domain
     try:
-        result = run_soak(seconds, domain, out, args.sample_every, args.warmup)
+        result = run_soak(seconds, domain, out, args.sample_every, args.warmup,
+                          realtime_priority=args.realtime_priority, cpu_hogs=args.cpu_hogs)
     except LoopError as err:
         print(f'soak: {err}; node logs in {out}', file=sys.stderr)
         return 1
