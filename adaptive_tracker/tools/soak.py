@@ -9,11 +9,20 @@ row per path period (T = 2 pi / path_omega of wall time from the enable call):
   ``ee_pose`` against x_d at the pose's own stamp, what the demo measures at equal stamps);
 * the largest |command| and the largest command change between two consecutive commands
   (``joint_velocity_commands``, reliable: every tick's command arrives);
-* late ticks and stale events, the controller's own counters (``/diagnostics``, 1 Hz);
+* the largest step of the velocity the arm applied between two plant ticks (the plant's
+  ``max_velocity_step``; a change to zero, a stop, is not a step);
+* late ticks, stale events and the longest tick gap, the controller's own counters
+  (``/diagnostics``, 1 Hz), the plant's longest tick gap, and the longest time the kernel
+  kept any thread of either process waiting for a CPU in a 0.2 s sample
+  (``/proc/PID/task/*/schedstat``);
 
 and every ``--sample-every`` s (10) each process's resident memory (VmRSS) and open file
 descriptors, read from ``/proc/PID``. It writes ``soak.png`` (error, memory, descriptors,
 late ticks against time) and ``soak.json`` to ``--out``.
+
+Both nodes run with ``realtime_priority`` ``--realtime-priority`` (40: SCHED_FIFO, as a robot
+host runs its control loop; 0: the normal scheduler). ``--cpu-hogs N`` runs N processes that
+spin on a CPU beside the loop: a loaded host, injected.
 
 Pass criteria (:func:`judge`), each printed with its value:
 
@@ -27,7 +36,13 @@ Pass criteria (:func:`judge`), each printed with its value:
   ``ERROR_FLOOR``, 0.03 mm, the live loop's noise, if that is larger). The p95 rather
   than the max: one late tick on a shared machine moves a period's max by a factor of
   several (the max is printed and counted against the same bound, as information);
-* stale events: none (the soak injects no fault).
+* stale events: none without a cause the soak measured: a stall of the controller and/or
+  the plant (tick gaps adding up to ``measurement_timeout``, or that long without a new
+  pose), or the kernel keeping a thread of either off the CPU for half of it.
+
+A period is *disturbed* (set aside from the error criterion, counted and shown) with more
+than 2 % late ticks, a stale event, a controller or plant tick gap of 20 ms or more, or
+fewer than 90 % of its error samples.
 """
 
 import argparse
