@@ -124,6 +124,23 @@ def test_set_realtime_priority_sets_every_thread_or_none():
         child.wait()
 
 
+def test_a_refused_realtime_priority_warns_how_to_fix_it_and_keeps_the_normal_scheduler():
+    from types import SimpleNamespace
+
+    from adaptive_tracker.nodes.support import apply_realtime_priority
+    said = []
+    logger = SimpleNamespace(warning=said.append, info=said.append)
+
+    def node(priority):
+        return SimpleNamespace(has_parameter=lambda name: True, get_logger=lambda: logger,
+                               get_parameter=lambda name: SimpleNamespace(value=priority))
+    assert apply_realtime_priority(node(0)) == 'SCHED_OTHER' and not said
+    # 100 is refused by the kernel as EPERM would be (the table stops it at 99)
+    assert apply_realtime_priority(node(100)) == 'SCHED_OTHER (realtime_priority refused)'
+    assert 'rtprio' in said[-1] and 'realtime_priority 0' in said[-1]
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
 # -------------------------------------------------------------------------- live
 def test_soak_60_s_memory_fds_error_and_stale_bounds(installed, tmp_path):  # noqa: F811
     """The CI version of ``soak --minutes 30``: 60 s of tracking, the same criteria."""
