@@ -702,7 +702,7 @@ class AdaptiveLaw:
         if not self.path.periodic:    # a streamed reference starts at the arm, moving with it
             J = np.empty((self.model.m, self.model.n))
             chain_jacobian(self.model.chain, np.array(q, dtype=float), self._a_hat, J)
-            self.path.restart(x.tolist(), (J @ np.array(qdot, dtype=float)).tolist())
+            self.path.restart(x.tolist(), (J @ np.array(qdot, dtype=float)).tolist(), t)
             clock.follow(self.path, 0.0)
             clock.restart(t, 0.0)
             self._homing = False

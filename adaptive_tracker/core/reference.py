@@ -184,8 +184,11 @@ class PoseReference(Path):
         self.max_speed, self.max_accel = float(max_speed), float(max_accel)
         self.wn = 2.0 * self.max_accel / self.max_speed
 
-    def restart(self, x0: Sequence[float], v0: Sequence[float]) -> None:
-        """Start at tau = 0 from the arm's position and velocity; the target stays (or x0)."""
+    def restart(self, x0: Sequence[float], v0: Sequence[float], t0: float = 0.0) -> None:
+        """Start at tau = 0 from the arm's position and velocity; the target stays (or x0).
+
+        ``t0`` (the law's clock at tau = 0) is not needed: the filter runs on tau alone.
+        """
         x0 = tuple(float(v) for v in x0)
         v = np.array(v0, dtype=float)
         speed = float(np.linalg.norm(v))

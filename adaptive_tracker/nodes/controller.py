@@ -70,6 +70,7 @@ from rclpy.time import Duration
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from adaptive_tracker.core import estimate
@@ -82,6 +83,7 @@ from adaptive_tracker.core.paths import path_from_params, PathError, waypoint_pa
 from adaptive_tracker.core.reference import PoseReference
 from adaptive_tracker.core.resume import Obeyed, ResumeWatch
 from adaptive_tracker.core.stall import StallMonitor, Verdict
+from adaptive_tracker.core.trajectory import Kind, TrajectoryReference, TrajectoryRejected
 from adaptive_tracker.nodes import markers
 from adaptive_tracker.nodes.command_gate import CommandClaim, WHAT_TO_DO
 from adaptive_tracker.nodes.conversions import (
@@ -121,6 +123,8 @@ JOINT_STATE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_LENGTH, Reject.MISSING_VE
                        Reject.OLD_STAMP)
 POSE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_FRAME, Reject.OLD_STAMP)
 REFERENCE_POSE_REJECTS = ('non_finite', 'wrong_frame', 'old_stamp', 'jump')
+#: ``rejected.reference_trajectory.<kind>`` (core/trajectory.Kind)
+REFERENCE_TRAJECTORY_REJECTS = tuple(k.value for k in Kind)
 #: A target stream: reliable, a few queued (a teleoperation or perception node's targets).
 REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST, depth=10)
@@ -202,6 +206,11 @@ class ControllerNode(Node):
             self._ref_reader = PoseReader(v['frame_id'], self._robot.m)
             self.create_subscription(PoseStamped, 'reference_pose', self._on_reference_pose,
                                      REFERENCE_QOS)
+        elif v['reference'] == 'trajectory':     # issue 11: a timed trajectory
+            self._counts.update({f'reference_trajectory.{k}': 0
+                                 for k in REFERENCE_TRAJECTORY_REJECTS})
+            self.create_subscription(MultiDOFJointTrajectory, 'reference_trajectory',
+                                     self._on_reference_trajectory, REFERENCE_QOS)
         self._n_ticks = self._n_late = self._n_saturated = 0
         self._n_stale = self._n_clock_jumps = self._n_held = self._n_stalls = 0
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
@@ -281,12 +290,12 @@ class ControllerNode(Node):
     def _make_law(self, v) -> AdaptiveLaw:
         robot = self._robot
         model = robot.arm
-        if v['reference'] == 'trajectory':
-            raise ConfigError('reference trajectory (reference_trajectory) is not implemented '
-                              'yet: use reference path or pose')
         path = self._path(v)      # checked in every mode: it is the mode path's reference
         if v['reference'] == 'pose':
             path = PoseReference(model.m, v['reference_max_speed'], v['reference_max_accel'])
+        elif v['reference'] == 'trajectory':
+            path = TrajectoryReference(model.m, v['reference_max_speed'],
+                                       v['reference_max_accel'], v['reference_max_jump'])
         if len(v['joint_names']) != model.n:
             raise ConfigError(f'joint_names has {len(v["joint_names"])} entries but robot '
                               f'{robot.name} has {model.n} joints {list(robot.joint_names)}')
@@ -403,9 +412,12 @@ class ControllerNode(Node):
         self._values = candidate
         if cfg != self._law.config:
             self._law.set_config(cfg)
-        if not self._law.path.periodic:       # reference pose: the filter's live limits
-            self._law.path.set_limits(candidate['reference_max_speed'],
-                                      candidate['reference_max_accel'])
+        ref = self._law.path
+        if isinstance(ref, PoseReference):       # reference pose: the filter's live limits
+            ref.set_limits(candidate['reference_max_speed'], candidate['reference_max_accel'])
+        elif isinstance(ref, TrajectoryReference):     # for the trajectories taken from now on
+            ref.set_limits(candidate['reference_max_speed'], candidate['reference_max_accel'],
+                           candidate['reference_max_jump'])
         if path is not None:      # the next step approaches it from where the arm is
             self._law.set_path(path)
             self._markers = markers.LoopMarkers(path, candidate['frame_id'], self._law.model)
@@ -474,6 +486,54 @@ class ControllerNode(Node):
                 f'{list(last)}, over reference_max_jump {limit:g} m', throttle_duration_sec=2.0)
             return
         ref.set_target(x)
+
+    def _on_reference_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
+        """Take a trajectory of the tip (core/trajectory.py); drop and count a bad one.
+
+        Point times are header.stamp (zero: now) + time_from_start on the node clock, the
+        law's time axis; transforms[0].translation is the position, velocities[0].linear and
+        accelerations[0].linear are used when every point has them.
+        """
+        ref = self._law.path
+        try:
+            if msg.header.frame_id != self._values['frame_id']:
+                raise TrajectoryRejected(Kind.WRONG_FRAME, (
+                    f'frame_id {msg.header.frame_id!r}, expected '
+                    f'{self._values["frame_id"]!r}'))
+            if not msg.points:
+                raise TrajectoryRejected(Kind.EMPTY, 'no points')
+            if len(msg.joint_names) > 1 or any(
+                    len(p.transforms) != 1 or len(p.velocities) > 1 or len(p.accelerations) > 1
+                    for p in msg.points):
+                raise TrajectoryRejected(Kind.WRONG_JOINT_COUNT, (
+                    f'{len(msg.joint_names)} joint names, a point with transforms/velocities/'
+                    'accelerations not of one joint (the tip): expected one transform and at '
+                    'most one velocity and acceleration per point'))
+            stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            now_ns = self._clock_ros.now().nanoseconds
+            t_start = ((stamp_ns or now_ns) - self._epoch_ns) * 1e-9
+            m = self._robot.m
+            times, pos, vel, acc = [], [], [], []
+            for p in msg.points:
+                d = p.time_from_start
+                times.append(t_start + d.sec + d.nanosec * 1e-9)
+                tr = p.transforms[0].translation
+                pos.append((tr.x, tr.y, tr.z)[:m])
+                vel.append((p.velocities[0].linear.x, p.velocities[0].linear.y,
+                            p.velocities[0].linear.z)[:m] if p.velocities else None)
+                acc.append((p.accelerations[0].linear.x, p.accelerations[0].linear.y,
+                            p.accelerations[0].linear.z)[:m] if p.accelerations else None)
+            vel = vel if all(v is not None for v in vel) else None
+            acc = acc if vel is not None and all(a is not None for a in acc) else None
+            if not ref.started and self._pose is not None:
+                # not tracking yet: the reference is the arm, at rest (the jump is from it)
+                ref.restart(self._pose.x, (0.0,) * m, (now_ns - self._epoch_ns) * 1e-9)
+            ref.replace(t_start, times, pos, vel, acc)
+        except TrajectoryRejected as err:
+            self._counts[f'reference_trajectory.{err.kind.value}'] += 1
+            self._window['rejected'] += 1
+            self.get_logger().warning(f'dropped reference_trajectory ({err.kind.value}): {err}',
+                                      throttle_duration_sec=2.0)
 
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
