@@ -229,3 +229,42 @@ def test_every_bad_trajectory_is_rejected_with_its_kind_and_the_reference_kept()
     err = _rejected(ref, 0.0, [0.05, 1.0], [(0.3, 0.0), (0.3, 0.0)])
     assert err.kind is Kind.OVER_LIMITS and 'lead-in' in str(err)
     assert ref.knots is knots
+
+
+# --------------------------------------------------------------------- in the closed loop
+def test_the_law_follows_the_20_hz_circle_like_the_path_within_the_joint_limits():
+    from adaptive_tracker.sim.references import trajectory_rows
+    path, *rows = trajectory_rows(periods=3)
+    for r in rows:
+        assert r['x_d_err'] < 1e-9, r             # the interpolant is the circle to 1e-9 m
+        assert r['after_T'] < 2.0 * path['after_T'] + 2e-5, (r, path)
+        assert r['true_after_T'] < 1e-4 and r['after_replace'] < 1e-4 and r['hold'] < 1e-5
+        assert r['peak_speed'] <= r['vmax'] and r['peak_change'] <= r['dmax'], r
+
+
+def test_start_lead_in_blend_and_hold_keep_every_command_within_the_joint_limits():
+    from adaptive_tracker.core.params import PAPER_A_TRUE, PAPER_Q_INI
+    from adaptive_tracker.sim.references import paper_law, run_loop
+    ref = TrajectoryReference(2, 0.2, 1.0, 0.1)
+    law = paper_law(ref, 500.0)
+    x0 = np.array(law.model.fk(PAPER_Q_INI, PAPER_A_TRUE))
+    goal = x0 + (0.0, 0.05)
+
+    def lead_in(law, q):       # 5 cm away, to be reached 1 s from now: the lead-in
+        ref.replace(0.5, [1.5, 2.0], [goal, goal + (0.01, 0.0)])
+
+    def blend(law, q):        # from now, a point 2 cm off that started in the past: a blend
+        ref.replace(2.5, [2.0, 3.0], [goal + (0.02, 0.0), goal + (0.02, 0.02)],
+                    velocities=[(0.0, 0.02), (0.0, 0.0)])
+    events = {250: lead_in, 1250: blend}
+    run = run_loop(law, PAPER_Q_INI, 6.0, events=events)
+    c = law.config
+    assert run.peak_speed() <= c.max_joint_velocity
+    assert run.peak_change() <= c.max_joint_acceleration * law.h
+    assert max(run.e[:250]) < 1e-9                 # before any trajectory: the arm held
+    x_end = law.model.fk(run.q[-1], PAPER_A_TRUE)
+    assert math.dist(x_end, goal + (0.02, 0.02)) < 1e-4     # holding the last point
+    # x_d (the law's reference) is C1 through it all: no step in its differences
+    xd = np.array(run.x_d)
+    dv = np.abs(np.diff(xd, 2, axis=0)) / law.h ** 2
+    assert np.max(dv) < 1.0 * 1.5          # |x_d''| within reference_max_accel (+ margin)

@@ -1,6 +1,7 @@
 """Issue 11's measurements offline: the new path shapes, the approach, a path change.
 
-``python -m adaptive_tracker.sim.references [shapes|approach|switch|pose|all] [--rate HZ]``
+``python -m adaptive_tracker.sim.references [shapes|approach|switch|pose|trajectory|all]
+[--rate HZ]``
 prints the tables of docs/results.md ("References"). The loop is the kinematic one of
 ``sim.simulate`` (q += u h, the paper's planar arm, true lengths ``PAPER_A_TRUE``, the law
 from ``PAPER_A_NOMINAL``), with the project's default gains (smooth start on).
@@ -15,8 +16,9 @@ from typing import Callable, Dict, List, Optional, Sequence
 from adaptive_tracker.core.kinematics import PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
 from adaptive_tracker.core.params import PAPER_A_NOMINAL, PAPER_A_TRUE, PAPER_Q_INI
-from adaptive_tracker.core.paths import make_path, Path
+from adaptive_tracker.core.paths import make_path, Path, PathClock
 from adaptive_tracker.core.reference import PoseReference
+from adaptive_tracker.core.trajectory import TrajectoryReference
 
 
 @dataclass
@@ -28,6 +30,7 @@ class Run:
     u: List[Sequence[float]] = field(default_factory=list)
     e: List[float] = field(default_factory=list)           # |x - x_d|, m (true x)
     path_time: List[float] = field(default_factory=list)
+    x_d: List[Sequence[float]] = field(default_factory=list)
     q: List[Sequence[float]] = field(default_factory=list)
     approaching: List[bool] = field(default_factory=list)
 
@@ -69,6 +72,7 @@ def run_loop(law: AdaptiveLaw, q0: Sequence[float], duration: float,
         run.u.append(u)
         run.e.append(math.dist(x, res.x_d))
         run.path_time.append(res.path_time)
+        run.x_d.append(res.x_d)
         run.q.append(list(q))
         run.approaching.append(law.approach is not None and t - law._path_clock.t0
                                < law.approach.duration)
@@ -202,12 +206,96 @@ def pose_circle_row(rate_hz: float = 500.0, send_hz: float = 30.0, speed: float 
                 peak_speed=run.peak_speed())
 
 
+def sampled_path(path: Path, ramp: float, send_hz: float, duration: float,
+                 derivatives: str = 'pv'):
+    """Return (times, P, V, A) of x_d(t) = p(tau(t)) (smooth start ``ramp``) at ``send_hz``.
+
+    ``derivatives``: 'pv' (A None) or 'pva'; the points a planner would send.
+    """
+    clock = PathClock(path, ramp)
+    times = [k / send_hz for k in range(int(duration * send_hz) + 1)]
+    pts = [clock.evaluate(t) for t in times]
+    P = [p[1] for p in pts]
+    V = [p[2] for p in pts]
+    A = [p[3] for p in pts] if derivatives == 'pva' else None
+    return times, P, V, A
+
+
+def trajectory_rows(rate_hz: float = 500.0, send_hz: float = 20.0, periods: int = 4,
+                    max_speed: float = 0.5, max_accel: float = 2.0,
+                    k_null: Optional[float] = None) -> List[Dict]:
+    """Run the paper's circle as the ``path`` and as a ``reference_trajectory`` at send_hz.
+
+    The trajectory is x_d(t) of the path case (smooth start included) sampled at send_hz,
+    with velocities (and accelerations), sent as one message before the first step; a
+    second message at 2.25 T replaces the rest by the circle 5 mm out (a blend), and the
+    trajectory ends at rest after ``periods`` periods and holds. Max |e| after T (clock time
+    T + ramp/2, where the path time passes T) against the law's reference (the interpolant
+    for the trajectory) and, for both, against the analytic circle; the largest |u| and
+    command change per tick over the whole run, with the replacement and the hold.
+    """
+    circle = make_path('circle')
+    T = circle.period
+    T_new = 2.25 * T         # the replacement
+    rows = []
+    law = paper_law(circle, rate_hz)
+    ramp = law.config.smooth_start_duration if law.config.smooth_start else 0.0
+    t_after = T + 0.5 * ramp
+    duration = periods * T + ramp
+    run = run_loop(law, PAPER_Q_INI, duration)
+    clock = PathClock(circle, ramp)
+    true = [math.dist(law.model.fk(q, PAPER_A_TRUE), clock.position(t)[1])
+            for q, t in zip(run.q, run.t)]
+    window = [i for i, t in enumerate(run.t) if t_after <= t < T_new]    # as below
+    rows.append(dict(case='path (analytic circle)', after_T=max(run.e[i] for i in window),
+                     true_after_T=max(true[i] for i in window), peak_speed=run.peak_speed(),
+        peak_change=run.peak_change(), vmax=law.config.max_joint_velocity,
+        dmax=law.config.max_joint_acceleration / rate_hz, hold=math.nan))
+    for derivatives in ('pv', 'pva'):
+        ref = TrajectoryReference(2, max_speed, max_accel, 0.1)
+        law = paper_law(ref, rate_hz, **({} if k_null is None else dict(k_null=k_null)))
+        end = duration - 1.0        # the circle stops there: the last second is the hold
+        ref.replace(0.0, *sampled_path(circle, ramp, send_hz, end, derivatives))
+        k_new = int(round(T_new * rate_hz))
+        out = make_path('circle', size=circle.size + 0.005)
+        # the rest of the circle 5 mm out, from 2.25 T (the path time on the shifted circle)
+        times, P, V, A = sampled_path(out, ramp, send_hz, end, derivatives)
+        lo = int(math.ceil(T_new * send_hz))
+        new = (times[lo:], P[lo:], V[lo:], A[lo:] if A else None)
+
+        def replace(law, q, new=new, ref=ref):
+            ref.replace(new[0][0], *new)
+        run = run_loop(law, PAPER_Q_INI, duration, events={k_new: replace})
+
+        out_clock = PathClock(out, ramp)
+        # the true (analytic) circle the points were sampled from: the first, then 5 mm out
+        true_x = [(out_clock if t >= T_new else clock).position(min(t, end))[1]
+                  for t in run.t]
+        true = [math.dist(law.model.fk(q, PAPER_A_TRUE), x) for q, x in zip(run.q, true_x)]
+        # before the replacement and its blend: the interpolant against the true circle
+        window = [i for i, t in enumerate(run.t) if t_after <= t < T_new]
+        x_d_err = max(math.dist(run.x_d[i], clock.position(run.t[i])[1]) for i in window)
+        given = 'velocities' if derivatives == 'pv' else 'velocities, accelerations'
+        if k_null is not None:
+            given += f', k_null {k_null:g}'
+        rows.append(dict(
+            case=f'trajectory at {send_hz:g} Hz ({given})', after_T=max(
+                run.e[i] for i in window), true_after_T=max(true[i] for i in window),
+            x_d_err=x_d_err,
+            after_replace=max(e for e, t in zip(run.e, run.t) if T_new <= t < end),
+            hold=max(e for e, t in zip(run.e, run.t) if t >= end + 0.5),
+            peak_speed=run.peak_speed(), peak_change=run.peak_change(),
+            vmax=law.config.max_joint_velocity,
+            dmax=law.config.max_joint_acceleration / rate_hz))
+    return rows
+
+
 def main(argv=None) -> int:
     """Print the tables of docs/results.md, "References"."""
     ap = argparse.ArgumentParser(prog='python -m adaptive_tracker.sim.references',
                                  description=__doc__.splitlines()[0])
     ap.add_argument('what', nargs='?', default='all',
-                    choices=('shapes', 'approach', 'switch', 'pose', 'all'))
+                    choices=('shapes', 'approach', 'switch', 'pose', 'trajectory', 'all'))
     ap.add_argument('--rate', type=float, default=500.0, help='control rate, Hz')
     args = ap.parse_args(argv)
     if args.what in ('shapes', 'all'):
@@ -251,6 +339,21 @@ def main(argv=None) -> int:
                   f'target after T {r["lag"] * 1e3:.2f} mm, max|e| vs filtered '
                   f'{r["max_e"] * 1e3:.4f} mm, |q(kT) - q(T)| k = 2..9: '
                   + ', '.join(f'{v:.2g}' for v in r['drift']) + ' rad')
+    if args.what in ('trajectory', 'all'):
+        print(f'\nThe paper circle as path and as reference_trajectory sampled at 20 Hz, '
+              f'{args.rate:g} Hz (reference_max_speed 0.5 m/s, reference_max_accel 2 m/s^2)')
+        rows = trajectory_rows(args.rate)
+        rows += trajectory_rows(args.rate, k_null=0.0)[1:2]      # what k_null costs
+        for r in rows:
+            line = (f'{r["case"]:45s} max|e| after T {r["after_T"] * 1e3:.4f} mm against x_d, '
+                    f'{r["true_after_T"] * 1e3:.4f} mm against the circle')
+            if 'x_d_err' in r:
+                line += (f' (x_d off the circle by {r["x_d_err"] * 1e3:.2g} mm); after the '
+                         f'replacement {r["after_replace"] * 1e3:.4f} mm, holding '
+                         f'{r["hold"] * 1e3:.4f} mm')
+            print(line + f'; peak |u| {r["peak_speed"]:.3f} rad/s (limit {r["vmax"]:g}), '
+                  f'largest change per tick {r["peak_change"]:.4f} (accel limit x h = '
+                  f'{r["dmax"]:.4f})')
     return 0
 
 
