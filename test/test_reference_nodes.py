@@ -1,16 +1,20 @@
-"""Issue 11 over real topics: a live path change approaches the new path; bad shapes refused."""
+"""Issue 11 over real topics: a live path change, a pose target, a trajectory; bad input."""
 
 import math
 
-from geometry_msgs.msg import PoseStamped
+from builtin_interfaces.msg import Duration
+from geometry_msgs.msg import PoseStamped, Transform, Twist
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from std_msgs.msg import Float64MultiArray
 from test_nodes import controller, DEADLINE, finite_and_bounded, h, plant, running, set_params  # noqa: F401
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from adaptive_tracker.core.law import Status
-from adaptive_tracker.core.paths import PlanePath
+from adaptive_tracker.core.paths import make_path, PathClock, PlanePath
 from adaptive_tracker.nodes.controller import NodeState
 from adaptive_tracker.nodes.conversions import set_stamp
+from adaptive_tracker.sim.references import sampled_path
 
 
 def record_steps(law):
@@ -117,4 +121,114 @@ def test_pose_reference_follows_targets_and_drops_bad_ones(h):  # noqa: F811
     assert law.path.target == goal
     assert h.until(lambda: any(kv.key == 'rejected.reference_pose.jump' and kv.value == '1'
                                for s in h.diag for kv in s.values), DEADLINE)
+    assert finite_and_bounded(h.commands)
+
+
+# ---------------------------------------------------------------- reference: trajectory
+def _trajectory(node, points, frame='base_link', stamp_ns=0):
+    """A MultiDOFJointTrajectory of the tip: points (t, p, v or None, a or None)."""
+    msg = MultiDOFJointTrajectory()
+    msg.header.frame_id = frame
+    set_stamp(msg.header.stamp, stamp_ns)
+    msg.joint_names = ['tip']
+    for t, p, v, a in points:
+        pt = MultiDOFJointTrajectoryPoint()
+        tr = Transform()
+        tr.translation.x, tr.translation.y = float(p[0]), float(p[1])
+        tr.rotation.w = 1.0
+        pt.transforms = [tr]
+        if v is not None:
+            tw = Twist()
+            tw.linear.x, tw.linear.y = float(v[0]), float(v[1])
+            pt.velocities = [tw]
+        if a is not None:
+            tw = Twist()
+            tw.linear.x, tw.linear.y = float(a[0]), float(a[1])
+            pt.accelerations = [tw]
+        pt.time_from_start = Duration(sec=int(t // 1), nanosec=int(round((t % 1) * 1e9)))
+        msg.points.append(pt)
+    return msg
+
+
+def test_trajectory_reference_follows_the_20_hz_circle_and_drops_bad_ones(h):  # noqa: F811
+    ctrl = controller(h, reference='trajectory', reference_max_speed=0.5,
+                      reference_max_accel=2.0)
+    plant(h)
+    steps = record_steps(ctrl.law)
+    errors = []          # (node time s, |e|) of tracking_error: the pose against x_d
+    desired = []         # (stamp ns, x_d) of desired_pose
+    h.probe.create_subscription(Float64MultiArray, 'tracking_error', lambda m: errors.append(
+        (h.probe.get_clock().now().nanoseconds, math.hypot(*m.data))), 100)
+    h.probe.create_subscription(PoseStamped, 'desired_pose', lambda m: desired.append(
+        (m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec,
+         (m.pose.position.x, m.pose.position.y))), 100)
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING and ctrl.last_step is not None)
+    law, ref = ctrl.law, ctrl.law.path
+    assert ref.started
+    pub = h.probe.create_publisher(MultiDOFJointTrajectory, 'reference_trajectory', 10)
+    assert h.until(lambda: pub.get_subscription_count() > 0)
+    # the paper circle through the arm's position, with its smooth start, at 20 Hz
+    x0 = ctrl._pose.x
+    circle = make_path('circle', center=(x0[0] - 0.2, x0[1]))
+    ramp = law.config.smooth_start_duration
+    periods = 1.6
+    times, P, V, A = sampled_path(circle, ramp, 20.0, periods * circle.period + ramp)
+    t0_ns = h.probe.get_clock().now().nanoseconds + 200_000_000      # from 0.2 s on
+    n0, n_steps = len(h.commands), len(steps)
+    pub.publish(_trajectory(h.probe, list(zip(times, P, V, [None] * len(P))),
+                            stamp_ns=t0_ns))
+    assert h.until(lambda: ref.end > -math.inf), 'trajectory not taken'
+    T = circle.period
+    t_end_ns = t0_ns + int(times[-1] * 1e9)       # the last point (then it stops, holds)
+    assert h.until(lambda: h.probe.get_clock().now().nanoseconds > t_end_ns + 5e8,
+                   DEADLINE), 'the trajectory did not run'
+    after = t0_ns + int((T + 0.5 * ramp) * 1e9)
+    window = [e for t, e in errors if after <= t <= t_end_ns]
+    assert len(window) > 100, (len(window), len(errors), ctrl.state(), ctrl.counts())
+    clock = PathClock(circle, ramp)
+    off = [math.dist(x, clock.position((s - t0_ns) * 1e-9)[1]) for s, x in desired
+           if after <= s <= t_end_ns]
+    print(f'\nlive: the paper circle as reference_trajectory at 20 Hz (velocities): max|e| '
+          f'after T {max(window) * 1e3:.4f} mm against x_d (the interpolant) over '
+          f'{len(window)} samples; x_d off the analytic circle by at most '
+          f'{max(off) * 1e3:.2g} mm; re-primes {sum(s[3] for s in steps[n_steps:])}; '
+          f'{ {k: v for k, v in ctrl.counts().items() if not k.startswith("rejected")} }')
+    assert max(window) < 1e-3          # < 1 mm after T, as the path case over topics
+    # x_d is the interpolant, on the circle to < 1 um; a re-prime (a stall of a loaded
+    # machine) joins it from the arm, within |e|
+    reprimes = sum(s[3] for s in steps[n_steps:])
+    assert max(off) < (1e-6 if not reprimes else 1e-3), (max(off), reprimes, ctrl.counts())
+    cmds = h.commands[n0:]
+    vmax, amax = law.config.max_joint_velocity, law.config.max_joint_acceleration
+    assert max(abs(v) for c in cmds for v in c) <= vmax
+    assert worst_acceleration_ratio(steps[n_steps:], amax, law.h) <= 2.0
+    # holding the last point
+    p_end = ref.knots.position(ref.end)
+    assert h.until(lambda: math.dist(ctrl._pose.x, p_end) < 2e-4, DEADLINE)
+
+    # bad trajectories: dropped, counted, the reference kept
+    knots = ref.knots
+    x = ctrl._pose.x
+    good = [(0.0, x, None, None), (1.0, (x[0], x[1] + 0.01), None, None)]
+    far = [(0.0, (x[0] + 0.5, x[1]), None, None), (1.0, (x[0] + 0.5, x[1]), None, None)]
+    fast = [(0.0, x, None, None), (0.05, (x[0], x[1] + 0.05), None, None)]
+    same = [(0.0, x, None, None), (0.0, (x[0], x[1] + 0.01), None, None)]
+    two = _trajectory(h.probe, good)
+    two.points[1].transforms.append(Transform())
+    bad = {'non_finite': _trajectory(h.probe, [(0.0, (math.nan, x[1]), None, None)]),
+           'wrong_frame': _trajectory(h.probe, good, frame='world'),
+           'times_not_increasing': _trajectory(h.probe, same),
+           'over_limits': _trajectory(h.probe, fast),
+           'jump': _trajectory(h.probe, far),
+           'empty': _trajectory(h.probe, []),
+           'wrong_joint_count': two}
+    for msg in bad.values():
+        pub.publish(msg)
+    keys = tuple(bad)
+    assert h.until(lambda: all(ctrl._counts[f'reference_trajectory.{k}'] == 1 for k in keys)), \
+        {k: ctrl._counts[f'reference_trajectory.{k}'] for k in keys}
+    assert ref.knots is knots
+    assert h.until(lambda: all(any(kv.key == f'rejected.reference_trajectory.{k}'
+                                   and kv.value == '1' for s in h.diag for kv in s.values)
+                               for k in keys), DEADLINE)
     assert finite_and_bounded(h.commands)

@@ -65,15 +65,19 @@ class TrajectoryRejected(ValueError):
         self.kind = kind
 
 
-def quintic_coeffs(h: float, p0, v0, a0, p1, v1, a1) -> np.ndarray:
-    """Return c (6 x m), p(s) = sum c_i s^i on [0, h], with p, p', p'' given at both ends."""
+def quintic_coeffs(h, p0, v0, a0, p1, v1, a1) -> np.ndarray:
+    """Return c (6 x m), p(s) = sum c_i s^i on [0, h], with p, p', p'' given at both ends.
+
+    Batched: h of shape (S, 1) and the end values (S, m) give c of shape (6, S, m).
+    """
     p0, v0, a0, p1, v1, a1 = (np.asarray(x, dtype=float) for x in (p0, v0, a0, p1, v1, a1))
+    h = np.asarray(h, dtype=float)
     d = p1 - p0
     c3 = (20.0 * d - (8.0 * v1 + 12.0 * v0) * h - (3.0 * a0 - a1) * h * h) / (2.0 * h ** 3)
     c4 = (-30.0 * d + (14.0 * v1 + 16.0 * v0) * h + (3.0 * a0 - 2.0 * a1) * h * h) \
         / (2.0 * h ** 4)
     c5 = (12.0 * d - 6.0 * (v1 + v0) * h - (a0 - a1) * h * h) / (2.0 * h ** 5)
-    return np.vstack([p0, v0, 0.5 * a0, c3, c4, c5])
+    return np.stack(np.broadcast_arrays(p0, v0, 0.5 * a0, c3, c4, c5))
 
 
 def _poly(c: np.ndarray, s) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -101,20 +105,21 @@ def estimate_accels(t: np.ndarray, P: np.ndarray, V: np.ndarray) -> np.ndarray:
         A[0] = (6.0 * d - h * (4.0 * V[0] + 2.0 * V[1])) / h ** 2
         A[1] = (-6.0 * d + h * (2.0 * V[0] + 4.0 * V[1])) / h ** 2
         return A
-    for k in range(N):
-        j = min(max(k - 1, 0), N - 3)
-        idx = (j, j + 1, j + 2)
-        scale = t[j + 2] - t[j]
-        s = [(t[i] - t[k]) / scale for i in idx]        # local time in units of the span
-        M = np.zeros((6, 6))
-        rhs = np.zeros((6, P.shape[1]))
-        for r, (si, i) in enumerate(zip(s, idx)):
-            M[2 * r] = [si ** e for e in range(6)]
-            M[2 * r + 1] = [e * si ** (e - 1) if e else 0.0 for e in range(6)]
-            rhs[2 * r] = P[i]
-            rhs[2 * r + 1] = V[i] * scale
-        c = np.linalg.solve(M, rhs)
-        A[k] = 2.0 * c[2] / scale ** 2
+    # knot k: the quintic through knots j, j+1, j+2 (j = k - 1 clamped), all at once
+    k = np.arange(N)
+    j = np.clip(k - 1, 0, N - 3)
+    idx = j[:, None] + np.arange(3)                         # (N, 3)
+    scale = (t[j + 2] - t[j])[:, None]                      # (N, 1)
+    s = (t[idx] - t[k][:, None]) / scale                    # local times, units of the span
+    e = np.arange(6)
+    M = np.zeros((N, 6, 6))
+    M[:, 0::2, :] = s[:, :, None] ** e
+    M[:, 1::2, 1:] = e[1:] * s[:, :, None] ** (e[1:] - 1)
+    rhs = np.zeros((N, 6, P.shape[1]))
+    rhs[:, 0::2] = P[idx]
+    rhs[:, 1::2] = V[idx] * scale[:, :, None]
+    c = np.linalg.solve(M, rhs)
+    A[:] = 2.0 * c[:, 2] / scale ** 2
     return A
 
 
@@ -157,12 +162,13 @@ class Knots:
         self.t = np.asarray(t, dtype=float)
         self.P, self.V, self.A = (np.asarray(x, dtype=float).reshape(len(self.t), -1)
                                   for x in (P, V, A))
-        self.C = [quintic_coeffs(self.t[k + 1] - self.t[k], self.P[k], self.V[k], self.A[k],
-                                 self.P[k + 1], self.V[k + 1], self.A[k + 1])
-                  for k in range(len(self.t) - 1)]
+        P, V, A = self.P, self.V, self.A
+        # (S, 6, m): segment k's coefficients in s = t - t_k
+        self.C = np.moveaxis(quintic_coeffs(np.diff(self.t)[:, None], P[:-1], V[:-1], A[:-1],
+                                            P[1:], V[1:], A[1:]), 0, 1)
         self._times = self.t.tolist()
         # per segment, per coordinate: plain floats for the hot path
-        self._c = [[tuple(c[:, i].tolist()) for i in range(c.shape[1])] for c in self.C]
+        self._c = [list(zip(*c)) for c in self.C.tolist()]
 
     def __len__(self) -> int:
         return len(self.t)
@@ -197,37 +203,45 @@ class Knots:
 
     def peaks(self, after: float = -math.inf) -> Tuple[float, float]:
         """Return the largest |p'| and |p''| of the segments ending after ``after`` (sampled)."""
+        if not len(self.C):
+            return 0.0, 0.0
         u = np.linspace(0.0, 1.0, LIMIT_SAMPLES + 2)
-        vmax = amax = 0.0
-        for k, c in enumerate(self.C):
-            if self.t[k + 1] <= after:
-                continue
-            lo = max(after - self.t[k], 0.0)
-            s = lo + u * (self.t[k + 1] - self.t[k] - lo)
-            _, v, a = _poly(c, s)
-            vmax = max(vmax, float(np.max(np.linalg.norm(v, axis=1))))
-            amax = max(amax, float(np.max(np.linalg.norm(a, axis=1))))
-        return vmax, amax
+        live = self.t[1:] > after
+        if not np.any(live):
+            return 0.0, 0.0
+        C = self.C[live]                                         # (S, 6, m)
+        t0, t1 = self.t[:-1][live], self.t[1:][live]
+        lo = np.maximum(after - t0, 0.0)
+        s = (lo[:, None] + u * (t1 - t0 - lo)[:, None])[:, :, None]     # (S, K, 1)
+        c = C[:, None]                                           # (S, 1, 6, m)
+        v = c[..., 1, :] + s * (2 * c[..., 2, :] + s * (3 * c[..., 3, :] + s * (
+            4 * c[..., 4, :] + s * 5 * c[..., 5, :])))
+        a = 2 * c[..., 2, :] + s * (6 * c[..., 3, :] + s * (12 * c[..., 4, :] + s * 20 * c[
+            ..., 5, :]))
+        return (float(np.max(np.linalg.norm(v, axis=-1))),
+                float(np.max(np.linalg.norm(a, axis=-1))))
 
 
 def _offset_knots(t_r: float, d: np.ndarray, dv: np.ndarray, da: np.ndarray,
                   max_speed: float, max_accel: float) -> Tuple[float, Knots]:
     """Return the blend window T_b and the quintic offset (d, dv, da) at t_r -> 0 at t_r + T_b.
 
-    T_b is the shortest (from MIN_BLEND, in steps of 1.25x) whose offset stays within
-    BLEND_SHARE of the limits (its acceleration within that share above |da|).
+    T_b is the shortest (from MIN_BLEND, in steps of 1.25x, at most 60 steps) whose offset
+    stays within BLEND_SHARE of the limits above where it starts: its speed within that
+    share above |dv|, its acceleration above |da| (both are the offset's at t_r whatever
+    T_b: x_d' and x_d'' are continuous there).
     """
     zero = np.zeros_like(d)
+    v_cap = BLEND_SHARE * max_speed + float(np.linalg.norm(dv))
+    a_cap = BLEND_SHARE * max_accel + float(np.linalg.norm(da))
     T = MIN_BLEND
     for _ in range(60):
         off = Knots([t_r, t_r + T], [d, zero], [dv, zero], [da, zero])
         vp, ap = off.peaks()
-        # (its acceleration at t_r is da whatever T_b: x_d'' is continuous there)
-        if vp <= BLEND_SHARE * max_speed and \
-                ap <= BLEND_SHARE * max_accel + float(np.linalg.norm(da)):
-            return T, off
+        if vp <= v_cap and ap <= a_cap:
+            break
         T *= 1.25
-    raise PathError('no blend window within the limits')   # not reached for finite input
+    return T, off
 
 
 class TrajectoryReference(Path):
