@@ -4,6 +4,7 @@ import math
 
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import PoseStamped, Transform, Twist
+import pytest
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_msgs.msg import Float64MultiArray
@@ -232,3 +233,50 @@ def test_trajectory_reference_follows_the_20_hz_circle_and_drops_bad_ones(h):  #
                                    and kv.value == '1' for s in h.diag for kv in s.values)
                                for k in keys), DEADLINE)
     assert finite_and_bounded(h.commands)
+
+
+def _fill(msg, values):
+    """Set ``msg`` from a dict the way `ros2 topic pub` does (nested messages and lists)."""
+    import importlib
+    types = msg.get_fields_and_field_types()
+    for key, value in values.items():
+        kind = types[key]
+        if kind.startswith('sequence<') and '/' in kind:
+            pkg, name = kind[len('sequence<'):-1].split('/')
+            cls = getattr(importlib.import_module(f'{pkg}.msg'), name)
+            items = []
+            for v in value:
+                item = cls()
+                _fill(item, v)
+                items.append(item)
+            setattr(msg, key, items)
+        elif isinstance(value, dict):
+            _fill(getattr(msg, key), value)
+        else:
+            setattr(msg, key, type(getattr(msg, key))(value) if not isinstance(
+                getattr(msg, key), (list, tuple)) else value)
+
+
+def test_the_readme_trajectory_example_is_a_valid_trajectory():
+    from pathlib import Path
+    import re
+
+    import yaml
+
+    from adaptive_tracker.core.kinematics import PlanarArm
+    from adaptive_tracker.core.params import CONTROLLER_PARAMS, PAPER_A_TRUE, PAPER_Q_INI
+    from adaptive_tracker.core.trajectory import TrajectoryReference
+    from adaptive_tracker.nodes.controller import read_trajectory
+    readme = (Path(__file__).parents[1] / 'README.md').read_text()
+    text, = re.findall(r'ros2 topic pub --once /reference_trajectory \S+ \\\n\s*"(.*?)"\n',
+                       readme, re.S)
+    msg = MultiDOFJointTrajectory()
+    _fill(msg, yaml.safe_load(text))
+    stamp, offsets, pos, vel, acc = read_trajectory(msg, 'base_link', 2)
+    assert stamp == 0 and offsets == [0.0, 1.0, 2.0] and vel is None
+    table = {p.name: p.default for p in CONTROLLER_PARAMS}
+    ref = TrajectoryReference(2, table['reference_max_speed'], table['reference_max_accel'],
+                              table['reference_max_jump'])
+    ref.restart(PlanarArm(4).fk(PAPER_Q_INI, PAPER_A_TRUE), (0.0, 0.0), 0.0)
+    ref.replace(0.0, offsets, pos)          # accepted with the default limits
+    assert ref.evaluate(5.0)[0] == pytest.approx((0.57, 0.33))

@@ -136,12 +136,12 @@ def test_after_the_last_point_it_holds_it_and_a_moving_end_comes_to_rest():
         p, v, a = ref.evaluate(t)
         np.testing.assert_allclose(p, (0.05, 0.02), atol=1e-15)
         assert v == (0.0, 0.0) and a == (0.0, 0.0)
-    # positions only: at rest at the end, its acceleration brought to 0 by a short stop
+    # positions only: at rest at the end, its acceleration brought to 0 by a short return
     ref = started()
     ref.replace(0.0, [0.5, 1.0, 2.0], [(0.0, 0.0), (0.01, 0.0), (0.05, 0.02)])
     hold = ref.evaluate(ref.end)
     assert hold[1:] == ((0.0, 0.0), (0.0, 0.0)) and ref.evaluate(100.0) == hold
-    assert math.dist(hold[0], (0.05, 0.02)) < 1e-3
+    np.testing.assert_allclose(hold[0], (0.05, 0.02), atol=1e-15)
     ref = started()
     ref.replace(0.0, [0.0, 1.0], [(0.0, 0.0), (0.05, 0.0)], velocities=[(0, 0), (0.1, 0)])
     assert ref.end > 1.0

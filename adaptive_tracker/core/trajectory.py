@@ -12,9 +12,10 @@ derivatives are the polynomial's own (never differenced).  A received trajectory
 * positions only: the C2 cubic spline clamped at rest at both ends (:func:`clamped_spline`),
   written as the same knots (a quintic Hermite with a cubic's end values is that cubic).
 
-After the last point x_d holds it; a last point given moving (velocity or acceleration not
-zero) is followed by a quintic stop within ``reference_max_accel`` (:meth:`_stop`), and x_d
-holds where that stops, so x_d stays C2 into the hold.
+After the last point x_d holds it, C2: a last point with an acceleration (the clamped
+spline's end) is followed by a short quintic back to it, one given moving by a quintic stop
+within ``reference_max_accel`` (:meth:`TrajectoryReference._stop`), and x_d holds where that
+stops.
 
 A new trajectory replaces the rest of the current one from t_r = max(its start time, the
 newest time the law has asked for), so x_d at every time already used is kept.  The current
@@ -304,6 +305,8 @@ class TrajectoryReference(Path):
               a0: Optional[np.ndarray] = None) -> Knots:
         """Return the knots from (x0, v0, a0) at t0 to rest: a quintic within max_accel.
 
+        At rest already (v0 = 0, a0 not: the clamped spline's end) it returns to x0.
+
         The shortest T from MIN_BLEND in steps of 1.25x whose peak acceleration is within
         max_accel (or |a0|, where it starts, if that is more).
         """
@@ -312,9 +315,10 @@ class TrajectoryReference(Path):
         if not (np.any(v0) or np.any(a0)):
             return Knots([t0], [x0], [zero], [zero])
         T = MIN_BLEND
-        for _ in range(60):     # at rest after T, at x0 + v0 T / 2 + a0 T^2 / 12
-            k = Knots([t0, t0 + T], [x0, x0 + 0.5 * T * v0 + T * T * a0 / 12.0], [v0, zero],
-                      [a0, zero])
+        moving = bool(np.any(v0))
+        for _ in range(60):     # at rest after T, at x0 + v0 T / 2 + a0 T^2 / 12, or at x0
+            end = x0 + 0.5 * T * v0 + T * T * a0 / 12.0 if moving else x0
+            k = Knots([t0, t0 + T], [x0, end], [v0, zero], [a0, zero])
             # (its acceleration starts at |a0| whatever T)
             if k.peaks()[1] <= max(self.max_accel, float(np.linalg.norm(a0))) \
                     * (1 + LIMIT_TOLERANCE):

@@ -491,44 +491,19 @@ class ControllerNode(Node):
         """Take a trajectory of the tip (core/trajectory.py); drop and count a bad one.
 
         Point times are header.stamp (zero: now) + time_from_start on the node clock, the
-        law's time axis; transforms[0].translation is the position, velocities[0].linear and
-        accelerations[0].linear are used when every point has them.
+        law's time axis (:func:`read_trajectory`).
         """
         ref = self._law.path
         try:
-            if msg.header.frame_id != self._values['frame_id']:
-                raise TrajectoryRejected(Kind.WRONG_FRAME, (
-                    f'frame_id {msg.header.frame_id!r}, expected '
-                    f'{self._values["frame_id"]!r}'))
-            if not msg.points:
-                raise TrajectoryRejected(Kind.EMPTY, 'no points')
-            if len(msg.joint_names) > 1 or any(
-                    len(p.transforms) != 1 or len(p.velocities) > 1 or len(p.accelerations) > 1
-                    for p in msg.points):
-                raise TrajectoryRejected(Kind.WRONG_JOINT_COUNT, (
-                    f'{len(msg.joint_names)} joint names, a point with transforms/velocities/'
-                    'accelerations not of one joint (the tip): expected one transform and at '
-                    'most one velocity and acceleration per point'))
-            stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            stamp_ns, offsets, pos, vel, acc = read_trajectory(
+                msg, self._values['frame_id'], self._robot.m)
             now_ns = self._clock_ros.now().nanoseconds
             t_start = ((stamp_ns or now_ns) - self._epoch_ns) * 1e-9
-            m = self._robot.m
-            times, pos, vel, acc = [], [], [], []
-            for p in msg.points:
-                d = p.time_from_start
-                times.append(t_start + d.sec + d.nanosec * 1e-9)
-                tr = p.transforms[0].translation
-                pos.append((tr.x, tr.y, tr.z)[:m])
-                vel.append((p.velocities[0].linear.x, p.velocities[0].linear.y,
-                            p.velocities[0].linear.z)[:m] if p.velocities else None)
-                acc.append((p.accelerations[0].linear.x, p.accelerations[0].linear.y,
-                            p.accelerations[0].linear.z)[:m] if p.accelerations else None)
-            vel = vel if all(v is not None for v in vel) else None
-            acc = acc if vel is not None and all(a is not None for a in acc) else None
             if not ref.started and self._pose is not None:
                 # not tracking yet: the reference is the arm, at rest (the jump is from it)
-                ref.restart(self._pose.x, (0.0,) * m, (now_ns - self._epoch_ns) * 1e-9)
-            ref.replace(t_start, times, pos, vel, acc)
+                ref.restart(self._pose.x, (0.0,) * self._robot.m,
+                            (now_ns - self._epoch_ns) * 1e-9)
+            ref.replace(t_start, [t_start + d for d in offsets], pos, vel, acc)
         except TrajectoryRejected as err:
             self._counts[f'reference_trajectory.{err.kind.value}'] += 1
             self._window['rejected'] += 1
@@ -847,6 +822,42 @@ class ControllerNode(Node):
         self.get_logger().info(
             f'stopped: sent a zero command ({"acknowledged" if acked else "not acknowledged"}'
             f' by all subscribers after {time.monotonic() - t0:.3f} s)')
+
+
+def read_trajectory(msg: MultiDOFJointTrajectory, frame_id: str, m: int):
+    """Return (stamp_ns, time_from_start list s, positions, velocities, accelerations).
+
+    One joint, the tip: transforms[0].translation is the position (x, y for m = 2),
+    velocities[0].linear and accelerations[0].linear are used when every point has them
+    (else None). Raise TrajectoryRejected for a wrong frame, no points, or not one joint;
+    the numbers are checked by TrajectoryReference.replace.
+    """
+    if msg.header.frame_id != frame_id:
+        raise TrajectoryRejected(Kind.WRONG_FRAME,
+                                 f'frame_id {msg.header.frame_id!r}, expected {frame_id!r}')
+    if not msg.points:
+        raise TrajectoryRejected(Kind.EMPTY, 'no points')
+    if len(msg.joint_names) > 1 or any(
+            len(p.transforms) != 1 or len(p.velocities) > 1 or len(p.accelerations) > 1
+            for p in msg.points):
+        raise TrajectoryRejected(Kind.WRONG_JOINT_COUNT, (
+            f'{len(msg.joint_names)} joint names, or a point whose transforms, velocities or '
+            'accelerations are not of one joint (the tip): expected one transform and at most '
+            'one velocity and acceleration per point'))
+    stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    offsets, pos, vel, acc = [], [], [], []
+    for p in msg.points:
+        d = p.time_from_start
+        offsets.append(d.sec + d.nanosec * 1e-9)
+        tr = p.transforms[0].translation
+        pos.append((tr.x, tr.y, tr.z)[:m])
+        vel.append((p.velocities[0].linear.x, p.velocities[0].linear.y,
+                    p.velocities[0].linear.z)[:m] if p.velocities else None)
+        acc.append((p.accelerations[0].linear.x, p.accelerations[0].linear.y,
+                    p.accelerations[0].linear.z)[:m] if p.accelerations else None)
+    vel = vel if all(v is not None for v in vel) else None
+    acc = acc if vel is not None and all(a is not None for a in acc) else None
+    return stamp_ns, offsets, pos, vel, acc
 
 
 def main(args=None) -> int:

@@ -1,7 +1,7 @@
 """Issue 11's measurements offline: the new path shapes, the approach, a path change.
 
 ``python -m adaptive_tracker.sim.references [shapes|approach|switch|pose|trajectory|all]
-[--rate HZ]``
+[--rate HZ] [--send-hz HZ]``
 prints the tables of docs/results.md ("References"). The loop is the kinematic one of
 ``sim.simulate`` (q += u h, the paper's planar arm, true lengths ``PAPER_A_TRUE``, the law
 from ``PAPER_A_NOMINAL``), with the project's default gains (smooth start on).
@@ -297,6 +297,8 @@ def main(argv=None) -> int:
     ap.add_argument('what', nargs='?', default='all',
                     choices=('shapes', 'approach', 'switch', 'pose', 'trajectory', 'all'))
     ap.add_argument('--rate', type=float, default=500.0, help='control rate, Hz')
+    ap.add_argument('--send-hz', type=float, default=20.0,
+                    help='trajectory: the rate the circle is sampled at, Hz')
     args = ap.parse_args(argv)
     if args.what in ('shapes', 'all'):
         print(f'New shapes at {args.rate:g} Hz, begun at the arm, smooth start, 3 periods')
@@ -340,10 +342,11 @@ def main(argv=None) -> int:
                   f'{r["max_e"] * 1e3:.4f} mm, |q(kT) - q(T)| k = 2..9: '
                   + ', '.join(f'{v:.2g}' for v in r['drift']) + ' rad')
     if args.what in ('trajectory', 'all'):
-        print(f'\nThe paper circle as path and as reference_trajectory sampled at 20 Hz, '
+        print(f'\nThe paper circle as path and as reference_trajectory sampled at '
+              f'{args.send_hz:g} Hz, '
               f'{args.rate:g} Hz (reference_max_speed 0.5 m/s, reference_max_accel 2 m/s^2)')
-        rows = trajectory_rows(args.rate)
-        rows += trajectory_rows(args.rate, k_null=0.0)[1:2]      # what k_null costs
+        rows = trajectory_rows(args.rate, args.send_hz)
+        rows += trajectory_rows(args.rate, args.send_hz, k_null=0.0)[1:2]   # what k_null costs
         for r in rows:
             line = (f'{r["case"]:45s} max|e| after T {r["after_T"] * 1e3:.4f} mm against x_d, '
                     f'{r["true_after_T"] * 1e3:.4f} mm against the circle')
