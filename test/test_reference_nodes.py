@@ -168,8 +168,10 @@ def test_trajectory_reference_follows_the_20_hz_circle_and_drops_bad_ones(h):  #
     assert ref.started
     pub = h.probe.create_publisher(MultiDOFJointTrajectory, 'reference_trajectory', 10)
     assert h.until(lambda: pub.get_subscription_count() > 0)
-    # the paper circle through the arm's position, with its smooth start, at 20 Hz
+    # before any trajectory the reference holds the arm where it is
     x0 = ctrl._pose.x
+    assert ref.end == -math.inf and math.dist(ctrl.last_step.x_d, x0) < 2e-4
+    # the paper circle through the arm's position, with its smooth start, at 20 Hz
     circle = make_path('circle', center=(x0[0] - 0.2, x0[1]))
     ramp = law.config.smooth_start_duration
     periods = 1.6

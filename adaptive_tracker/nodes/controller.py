@@ -12,7 +12,10 @@ depth 10) every tick, and at ``monitor_rate_hz`` (0: every tick) the monitor top
 ``link_length_estimate`` (a_hat), ``tracking_error`` (e) and ``desired_pose`` (stamped with
 the ee_pose it was computed from), all three on the same ticks.
 ``/diagnostics`` reports the state at 1 Hz; ``~/reset`` restarts the law, ``~/enable``
-pauses it.
+pauses it. With ``reference: pose`` or ``trajectory`` (issue 11) x_d comes from
+``reference_pose`` (core/reference.PoseReference) or ``reference_trajectory``
+(trajectory_msgs/MultiDOFJointTrajectory, core/trajectory.TrajectoryReference); bad ones are
+dropped and counted as ``rejected.reference_<pose|trajectory>.<kind>``.
 
 Timing policy (README, "Nodes"):
 
