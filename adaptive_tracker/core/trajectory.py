@@ -223,26 +223,50 @@ class Knots:
                 float(np.max(np.linalg.norm(a, axis=-1))))
 
 
+def _shortest(make, fits) -> Knots:
+    """Return make(T) for the shortest T >= MIN_BLEND with fits(make(T)), to 1/64 of T.
+
+    T doubles until it fits (at most 2^20 MIN_BLEND), then 6 bisection steps: a longer
+    window lowers the peaks, so about 14 evaluations, cheap enough for a re-prime's tick.
+    """
+    lo, T = 0.0, MIN_BLEND
+    k = make(T)
+    for _ in range(20):
+        if fits(k):
+            break
+        lo, T = T, 2.0 * T
+        k = make(T)
+    else:
+        return k
+    best = k
+    for _ in range(6 if lo else 0):
+        mid = 0.5 * (lo + T)
+        k = make(mid)
+        if fits(k):
+            T, best = mid, k
+        else:
+            lo = mid
+    return best
+
+
 def _offset_knots(t_r: float, d: np.ndarray, dv: np.ndarray, da: np.ndarray,
                   max_speed: float, max_accel: float) -> Tuple[float, Knots]:
     """Return the blend window T_b and the quintic offset (d, dv, da) at t_r -> 0 at t_r + T_b.
 
-    T_b is the shortest (from MIN_BLEND, in steps of 1.25x, at most 60 steps) whose offset
-    stays within BLEND_SHARE of the limits above where it starts: its speed within that
-    share above |dv|, its acceleration above |da| (both are the offset's at t_r whatever
-    T_b: x_d' and x_d'' are continuous there).
+    T_b is the shortest (:func:`_shortest`) whose offset stays within BLEND_SHARE of the
+    limits above where it starts: its speed within that share above |dv|, its acceleration
+    above |da| (both are the offset's at t_r whatever T_b: x_d' and x_d'' are continuous
+    there).
     """
     zero = np.zeros_like(d)
     v_cap = BLEND_SHARE * max_speed + float(np.linalg.norm(dv))
     a_cap = BLEND_SHARE * max_accel + float(np.linalg.norm(da))
-    T = MIN_BLEND
-    for _ in range(60):
-        off = Knots([t_r, t_r + T], [d, zero], [dv, zero], [da, zero])
-        vp, ap = off.peaks()
-        if vp <= v_cap and ap <= a_cap:
-            break
-        T *= 1.25
-    return T, off
+
+    def fits(k):
+        vp, ap = k.peaks()
+        return vp <= v_cap and ap <= a_cap
+    off = _shortest(lambda T: Knots([t_r, t_r + T], [d, zero], [dv, zero], [da, zero]), fits)
+    return float(off.t[1] - off.t[0]), off
 
 
 class TrajectoryReference(Path):
@@ -307,24 +331,21 @@ class TrajectoryReference(Path):
 
         At rest already (v0 = 0, a0 not: the clamped spline's end) it returns to x0.
 
-        The shortest T from MIN_BLEND in steps of 1.25x whose peak acceleration is within
-        max_accel (or |a0|, where it starts, if that is more).
+        The shortest T (:func:`_shortest`) whose peak acceleration is within max_accel (or
+        |a0|, where it starts, if that is more).
         """
         zero = np.zeros(self.m)
         a0 = zero if a0 is None else a0
         if not (np.any(v0) or np.any(a0)):
             return Knots([t0], [x0], [zero], [zero])
-        T = MIN_BLEND
         moving = bool(np.any(v0))
-        for _ in range(60):     # at rest after T, at x0 + v0 T / 2 + a0 T^2 / 12, or at x0
+        a_cap = max(self.max_accel, float(np.linalg.norm(a0))) * (1 + LIMIT_TOLERANCE)
+
+        def make(T):        # at rest after T, at x0 + v0 T / 2 + a0 T^2 / 12, or at x0
             end = x0 + 0.5 * T * v0 + T * T * a0 / 12.0 if moving else x0
-            k = Knots([t0, t0 + T], [x0, end], [v0, zero], [a0, zero])
-            # (its acceleration starts at |a0| whatever T)
-            if k.peaks()[1] <= max(self.max_accel, float(np.linalg.norm(a0))) \
-                    * (1 + LIMIT_TOLERANCE):
-                break
-            T *= 1.25
-        return k
+            return Knots([t0, t0 + T], [x0, end], [v0, zero], [a0, zero])
+        # (its acceleration starts at |a0| whatever T)
+        return _shortest(make, lambda k: k.peaks()[1] <= a_cap)
 
     def evaluate(self, tau: float) -> Tuple[Vec, Vec, Vec]:
         """Return x_d, x_d', x_d'' at reference time tau."""
