@@ -71,7 +71,8 @@ def test_judge_sets_disturbed_periods_aside_but_not_most_of_them():
     rows = _rows([1e-4] * 12)
     rows[5].update(p95_e=1e-3, max_gap_ms=45.0)          # a machine stall: set aside
     res = soak.judge(rows, _samples(0.0), T, 6.0, ['plant'])
-    assert all(c for c, _ in res['checks']) and res['periods_calm'] == 9
+    # with the RECOVERY_PERIODS after it
+    assert all(c for c, _ in res['checks']) and res['periods_calm'] == 9 - soak.RECOVERY_PERIODS
     busy = soak.judge(_rows([1e-4] * 12, late=500), _samples(0.0), T, 6.0, ['plant'])
     assert not all(c for c, _ in busy['checks'])
 
@@ -81,13 +82,29 @@ def test_a_plant_stall_disturbs_a_period_and_stale_events_need_a_measured_cause(
     rows = _rows([1e-4] * 12)
     rows[6].update(p95_e=1e-3, plant_gap_ms=60.0)         # the plant stood still
     res = soak.judge(rows, _samples(0.0), T, 6.0, ['plant'])
-    assert rows[6]['disturbed'] and not rows[7]['disturbed'] and res['periods_calm'] == 9
+    assert rows[6]['disturbed'] and not rows[7]['disturbed']
+    assert res['periods_calm'] == 9 - soak.RECOVERY_PERIODS
     assert all(c for c, _ in res['checks'])
     counted = {'stale_events': 5, 'stale_during_stalls': 3, 'stale_while_starved': 2}
     ok, text = soak.stale_check(counted)
     assert ok and '0 unexplained' in text
     ok, text = soak.stale_check({**counted, 'stale_events': 6})
     assert not ok and '1 unexplained' in text
+
+
+def test_the_transient_after_a_disturbance_is_set_aside_for_a_stated_window_only():
+    T, w = 3.0, soak.RECOVERY_PERIODS
+    rows = _rows([1e-4] * (12 + w))
+    rows[4].update(stops=1)          # the controller stopped and re-primed the arm
+    for r in rows[5:5 + w]:
+        r['p95_e'] = 4e-4            # its transient, decaying within the window
+    res = soak.judge(rows, _samples(0.0), T, 6.0, ['plant'])
+    assert rows[4]['disturbed'] and all(r['recovering'] for r in rows[5:5 + w])
+    assert all(c for c, _ in res['checks']), res['checks']
+    assert f'{w} of them above the bound, at most {w} in a row' in res['recovery']
+    rows[5 + w]['p95_e'] = 4e-4      # one period longer: judged, and failed
+    res = soak.judge(rows, _samples(0.0), T, 6.0, ['plant'])
+    assert not rows[5 + w]['recovering'] and not res['checks'][2][0]
 
 
 def test_thread_waits_are_the_kernels_run_queue_times_of_each_thread():

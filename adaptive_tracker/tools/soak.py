@@ -82,6 +82,9 @@ DISTURBED_LATE = 0.02
 #: ... or a tick gap this long: the arm coasts on the held command meanwhile, which costs
 #: 0.2-2 mm by the phase (tools/freeze.py), whatever the law does.
 DISTURBED_GAP_MS = 20.0
+#: The periods after a disturbed one in which its transient may still show (a_hat kicked by
+#: the disturbance converges again; docs/reliability.md measures the decay)
+RECOVERY_PERIODS = 4
 #: A stale event while the kernel kept a thread of controller or plant waiting for a CPU this
 #: fraction of measurement_timeout (in the 2 s around it) was the machine's doing.
 STARVED_WAIT = 0.5
@@ -173,6 +176,7 @@ class SoakMonitor(Recorder):
         self.commands = 0
         self.n_diag = 0
         self.max_du_all = 0.0
+        self.last_nonzero = False
         self._errors: List[float] = []
         self._heavy = []
         super().__init__(*args, **kwargs)
@@ -231,7 +235,8 @@ class SoakMonitor(Recorder):
                           'samples': 0, 'max_u': 0.0, 'max_du': 0.0,
                           'late_ticks': 0, 'stale_events': 0, 'max_gap_ms': 0.0,
                           'stalled_stale': 0, 'plant_gap_ms': 0.0, 'max_step': 0.0,
-                          'held_ticks': 0, 'wait_ms': 0.0, 'starved_stale': 0})
+                          'held_ticks': 0, 'wait_ms': 0.0, 'starved_stale': 0,
+                          'stops': 0, 'arm_stalls': 0, 'unobeyed_resumes': 0})
         self._errors = []
 
     def _close_row(self) -> None:
@@ -269,6 +274,9 @@ class SoakMonitor(Recorder):
             return
         row['max_u'] = max(row['max_u'], max(map(abs, u), default=0.0))
         row['max_du'] = max(row['max_du'], du)
+        if not any(u) and self.last_nonzero:
+            row['stops'] += 1       # the controller stopped the arm (stale, stall, resume)
+        self.last_nonzero = any(u)
 
     def counters(self) -> Dict[str, int]:
         """Return the controller's newest diagnostics counters (ints; {} before the first).
@@ -281,7 +289,7 @@ class SoakMonitor(Recorder):
             if name.startswith('adaptive_tracker'):
                 out.update({k: int(v) for k, v in values.items()
                             if k in ('late_ticks', 'stale_events', 'ticks', 'arm_stalls',
-                                     'ticks_without_new_pose')})
+                                     'ticks_without_new_pose', 'unobeyed_resumes')})
                 out['max_gap_ms'] = float(values.get('max_tick_gap_ms', 0.0))
                 out['scheduler'] = values.get('scheduler', '')
                 out['stamp'] = self.n_diag     # a new diagnostics message
@@ -380,7 +388,7 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                     base = dict(counts)
                     last_counts = dict(counts)
                 if counts['stamp'] != last_counts.get('stamp'):
-                    for k in ('late_ticks', 'stale_events'):
+                    for k in ('late_ticks', 'stale_events', 'arm_stalls', 'unobeyed_resumes'):
                         row[k] += counts.get(k, 0) - last_counts.get(k, 0)
                     row['max_gap_ms'] = max(row['max_gap_ms'], counts['max_gap_ms'])
                     silent = counts['ticks_without_new_pose'] - last_counts.get(
@@ -457,12 +465,21 @@ def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
     after = [r for r in full if r['period'] > first_k]
     for r in after:
         # ... or the controller ticked at less than 90 % of its rate (errors received)
-        # ... or the plant stood still that long (rows of older runs lack it: 0)
+        # ... or the plant stood still that long, or the controller stopped or re-primed
+        # the arm (rows of older runs lack these: 0)
         r['disturbed'] = (r['late_ticks'] > DISTURBED_LATE * RATE_HZ * T or r['stale_events'] > 0
                           or max(r['max_gap_ms'], r.get('plant_gap_ms', 0.0))
                           >= DISTURBED_GAP_MS
+                          or r.get('stops', 0) or r.get('arm_stalls', 0)
+                          or r.get('unobeyed_resumes', 0)
                           or r['samples'] < 0.9 * RATE_HZ * T)
-    calm = [r for r in after if not r['disturbed']]
+    # the periods right after a disturbed one carry its transient (a_hat kicked by the
+    # disturbance converges again): judged by the recovery criterion, not the ratio
+    since = RECOVERY_PERIODS + 1
+    for r in after:
+        since = 0 if r['disturbed'] else since + 1
+        r['recovering'] = not r['disturbed'] and since <= RECOVERY_PERIODS
+    calm = [r for r in after if not r['disturbed'] and not r['recovering']]
     ref = calm[0] if calm else None
     fits = {}
     for name in names:
@@ -498,16 +515,31 @@ def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
                        f' that of period {ref["period"]} ({ref["p95_e"] * 1e3:.4f} mm; at least'
                        f' {ERROR_FLOOR * 1e3:g} mm): worst '
                        f'{worst_p95 * 1e3:.4f} mm ({len(calm)} periods; '
-                       f'{len(after) - len(calm)} disturbed by the machine, worst max |e| '
+                       f'{sum(r["disturbed"] for r in after)} disturbed, '
+                       f'{sum(r["recovering"] for r in after)} recovering; worst max |e| '
                        f'{max((r["max_e"] for r in after if r["disturbed"]), default=0) * 1e3:.3f}'
-                       f' mm)'))
+                       f' mm in a disturbed one)'))
+    recovery = ''
+    if ref is not None:
+        # what the window sets aside (the period after it is judged as calm, above)
+        bound = ERROR_RATIO * max(ref['p95_e'], ERROR_FLOOR)
+        tails = [r for r in after if r['recovering']]
+        longest = run = 0
+        for r in after:
+            run = run + 1 if r['recovering'] and r['p95_e'] > bound else 0
+            longest = max(longest, run)
+        recovery = (f'recovering: {len(tails)} periods within {RECOVERY_PERIODS} of a disturbed '
+                    f'one, worst p95 {max((r["p95_e"] for r in tails), default=0) * 1e3:.4f} mm,'
+                    f' {sum(r["p95_e"] > bound for r in tails)} of them above the bound, at most'
+                    f' {longest} in a row')
     if len(calm) < 0.5 * len(after):
         checks.append((False, f'the machine disturbed {len(after) - len(calm)} of {len(after)} '
                               'periods: too loaded to judge the error'))
     return {'rows': rows, 'samples': samples, 'fits': fits, 'checks': checks,
             'first_period': ref['period'] if ref else None, 'worst_p95': worst_p95,
             'worst_max': worst_max, 'periods_max_over_ratio': over_max,
-            'periods_after_warmup': len(after), 'periods_calm': len(calm)}
+            'periods_after_warmup': len(after), 'periods_calm': len(calm),
+            'recovery': recovery}
 
 
 def stale_check(result: Dict) -> tuple:
@@ -537,7 +569,8 @@ def format_table(result: Dict, every: int = 1) -> str:
                      f'{r["max_u"]:7.3f} {r["max_du"]:8.4f} {r.get("max_step", 0):7.4f} '
                      f'{r["late_ticks"]:5d} {r["stale_events"]:5d} {r["max_gap_ms"]:7.1f} '
                      f'{r.get("plant_gap_ms", 0):6.1f} {r.get("wait_ms", 0):6.1f}'
-                     + ('  disturbed' if r.get('disturbed') else ''))
+                     + ('  disturbed' if r.get('disturbed') else
+                        '  recovering' if r.get('recovering') else ''))
     lines.append('')
     lines.append(f'{"process":12} {"RSS first MB":>12} {"last MB":>8} {"max MB":>7} '
                  f'{"slope MB/h":>10} {"fds first":>9} {"last":>5} {"max":>5}')
@@ -557,6 +590,8 @@ def format_table(result: Dict, every: int = 1) -> str:
                  f'{ERROR_RATIO:g}x the first one\'s: {result["periods_max_over_ratio"]} of '
                  f'{result["periods_after_warmup"]} (worst max {result["worst_max"] * 1e3:.4f}'
                  f' mm); load average {" -> ".join(result["load_average"])}')
+    if result.get('recovery'):
+        lines.append(result['recovery'])
     for ok, text in result['checks']:
         lines.append(f'[{"ok" if ok else "FAIL"}] {text}')
     return '\n'.join(lines)

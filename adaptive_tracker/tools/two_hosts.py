@@ -431,8 +431,11 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
         down = [(t, u) for t, u in r.velocities if t_zero <= t < t_up0]
         still = bool(down) and not any(any(u) for _, u in down) and len(
             {r.joints[t] for t, _ in down if t in r.joints}) == 1
-        if not rec.spin_until(lambda: r.desired and r.desired[-1][0] - t_moving > RESUMED * 1e9,
-                              60.0):
+        def tracked():      # x_d and the poses that pair with it, past the window (a
+            # starved recorder may take the controller's desired_pose before the plant's)
+            end = t_moving + RESUMED * 1e9
+            return r.desired and r.desired[-1][0] > end and r.pose and next(reversed(r.pose)) > end
+        if not rec.spin_until(tracked, 60.0):
             raise RuntimeError('the controller did not track again after the resume')
         resumed = [u for t, u in r.velocities if t >= t_up0]
         resumed_samples = [(t, u) for t, u in r.velocities      # the smooth start
