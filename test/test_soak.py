@@ -107,6 +107,24 @@ def test_the_transient_after_a_disturbance_is_set_aside_for_a_stated_window_only
     assert not rows[5 + w]['recovering'] and not res['checks'][2][0]
 
 
+def test_stalls_measures_the_error_the_command_change_and_the_arms_step_after_a_stall():
+    from adaptive_tracker.tools import stalls
+    from adaptive_tracker.tools.observer import Record
+    ms = 1_000_000
+    r = Record()
+    for k in range(10):                       # x_d and the pose, 1 mm apart at stamp 5
+        r.desired.append((k * 2 * ms, (0.0, 0.0, 0.0)))
+        r.pose[k * 2 * ms] = (0.001 if k == 5 else 0.0, 0.0, 0.0)
+    r.commands = [(1, (0.5, 0.0)), (2, (0.6, 0.0)), (3, (0.0, 0.0)), (4, (0.7, 0.1))]
+    r.velocities = [(0, (0.5, 0.0)), (ms, (0.0, 0.0)), (2 * ms, (0.74, 0.0))]
+    out = stalls.measure(r, 0)
+    assert out['max_e_mm'] == pytest.approx(1.0)
+    # the stop is not a change; the step back from it is
+    assert out['max_command_change'] == pytest.approx(0.7)
+    assert out['max_arm_step'] == pytest.approx(0.74)
+    assert 'worst' in stalls.format_results([{'held_ms': 40.0, **out}])
+
+
 def test_thread_waits_are_the_kernels_run_queue_times_of_each_thread():
     before = soak.thread_waits(os.getpid())
     assert threading.get_native_id() in before and all(w >= 0 for w in before.values())
