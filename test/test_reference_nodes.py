@@ -18,14 +18,19 @@ from adaptive_tracker.nodes.conversions import set_stamp
 from adaptive_tracker.sim.references import sampled_path
 
 
-def record_steps(law):
-    """Wrap ``law.step`` to record (t, measured q_dot, command, primed) of every tick."""
+def record_steps(law, seen=None):
+    """Wrap ``law.step`` to record (t, measured q_dot, command, primed) of every tick.
+
+    ``seen``: a list that gets (t, measured x, |e| of the step) of every tick too.
+    """
     steps, step = [], law.step
 
     def wrapped(t, q, qdot, x, **kw):
         prime = law.status is not Status.TRACKING
         res = step(t, q, qdot, x, **kw)
         steps.append((t, tuple(qdot), res.qdot_cmd, prime))
+        if seen is not None:
+            seen.append((t, tuple(x), math.hypot(*res.e)))
         return res
     law.step = wrapped
     return steps
@@ -48,7 +53,8 @@ def worst_acceleration_ratio(steps, amax, period):
 def test_live_path_change_approaches_and_tracks_and_bad_shapes_change_nothing(h):  # noqa: F811
     ctrl = controller(h)
     plant(h)
-    steps = record_steps(ctrl.law)
+    seen = []
+    steps = record_steps(ctrl.law, seen)
     running(h, ctrl, path_time=1.0)
     law = ctrl.law
     client = AsyncParameterClient(h.probe, 'adaptive_tracker')
@@ -83,6 +89,11 @@ def test_live_path_change_approaches_and_tracks_and_bad_shapes_change_nothing(h)
     # from the switch on, each command changes within the acceleration limit (x2 margin: the
     # feedback answers the disturbances of a loaded machine too; offline it is 0.16 of it)
     assert worst_acceleration_ratio(steps[n_steps:], amax, law.h) <= 2.0
+    print(f'\nlive: circle -> figure_eight: approach {approach.length * 1e3:.1f} mm; max |e| '
+          f'against the approach and the path {max(e for _, _, e in seen[n_steps:]) * 1e3:.4f}'
+          f' mm; peak |u| {max(abs(v) for c in cmds for v in c):.3f} rad/s; largest change '
+          f'{worst_acceleration_ratio(steps[n_steps:], amax, law.h):.3f} of the acceleration '
+          f'limit')
     step = ctrl.last_step
     assert math.dist(step.x_d, law.path.position(step.path_time)) < 1e-9
     assert max(abs(v) for v in step.e) < 1e-3
