@@ -9,6 +9,8 @@ row per path period (T = 2 pi / path_omega of wall time from the enable call):
   ``ee_pose`` against x_d at the pose's own stamp, what the demo measures at equal stamps);
 * the largest |command| and the largest command change between two consecutive commands
   (``joint_velocity_commands``, reliable: every tick's command arrives);
+* the largest actuator lag the controller estimated (``actuator_lag_estimate_s``) and its
+  newest a_hat (``a_hat_m``), both from ``/diagnostics``;
 * the largest step of the velocity the arm applied between two plant ticks (the plant's
   ``max_velocity_step``; a change to zero, a stop, is not a step);
 * late ticks, stale events and the longest tick gap, the controller's own counters
@@ -236,7 +238,8 @@ class SoakMonitor(Recorder):
                           'late_ticks': 0, 'stale_events': 0, 'max_gap_ms': 0.0,
                           'stalled_stale': 0, 'plant_gap_ms': 0.0, 'max_step': 0.0,
                           'held_ticks': 0, 'wait_ms': 0.0, 'starved_stale': 0,
-                          'stops': 0, 'arm_stalls': 0, 'unobeyed_resumes': 0})
+                          'stops': 0, 'arm_stalls': 0, 'unobeyed_resumes': 0,
+                          'lag_ms': 0.0, 'a_hat': ''})
         self._errors = []
 
     def _close_row(self) -> None:
@@ -292,6 +295,8 @@ class SoakMonitor(Recorder):
                                      'ticks_without_new_pose', 'unobeyed_resumes')})
                 out['max_gap_ms'] = float(values.get('max_tick_gap_ms', 0.0))
                 out['scheduler'] = values.get('scheduler', '')
+                out['lag_s'] = float(values.get('actuator_lag_estimate_s', 0.0))
+                out['a_hat'] = values.get('a_hat_m', '')
                 out['stamp'] = self.n_diag     # a new diagnostics message
             elif name.split(':')[0] in ('kinematic_plant', 'physics_plant'):
                 out['plant_gap_ms'] = float(values.get('max_tick_gap_ms', 0.0))
@@ -391,6 +396,9 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                     for k in ('late_ticks', 'stale_events', 'arm_stalls', 'unobeyed_resumes'):
                         row[k] += counts.get(k, 0) - last_counts.get(k, 0)
                     row['max_gap_ms'] = max(row['max_gap_ms'], counts['max_gap_ms'])
+                    # the law's own state, to tell a disturbance of the law from the machine's
+                    row['lag_ms'] = max(row['lag_ms'], counts['lag_s'] * 1e3)
+                    row['a_hat'] = counts['a_hat']
                     silent = counts['ticks_without_new_pose'] - last_counts.get(
                         'ticks_without_new_pose', 0)
                     row['held_ticks'] += silent
