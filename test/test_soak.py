@@ -79,11 +79,12 @@ def test_judge_sets_disturbed_periods_aside_but_not_most_of_them():
 
 def test_a_plant_stall_disturbs_a_period_and_stale_events_need_a_measured_cause():
     T = 3.0
-    rows = _rows([1e-4] * 12)
-    rows[6].update(p95_e=1e-3, plant_gap_ms=60.0)         # the plant stood still
+    rows = _rows([1e-4] * 30)
+    rows[16].update(p95_e=1e-3, plant_gap_ms=60.0)        # the plant stood still
+    rows[2].update(p95_e=1e-3, window_gap_ms=40.0)        # reported in the next period
     res = soak.judge(rows, _samples(0.0), T, 6.0, ['plant'])
-    assert rows[6]['disturbed'] and not rows[7]['disturbed']
-    assert res['periods_calm'] == 9 - soak.RECOVERY_PERIODS
+    assert rows[2]['disturbed'] and rows[16]['disturbed'] and not rows[29]['disturbed']
+    assert res['periods_calm'] == 28 - 2 - 2 * soak.RECOVERY_PERIODS
     assert all(c for c, _ in res['checks'])
     counted = {'stale_events': 5, 'stale_during_stalls': 3, 'stale_while_starved': 2}
     ok, text = soak.stale_check(counted)

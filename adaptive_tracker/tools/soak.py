@@ -43,8 +43,10 @@ Pass criteria (:func:`judge`), each printed with its value:
   pose), or the kernel keeping a thread of either off the CPU for half of it.
 
 A period is *disturbed* (set aside from the error criterion, counted and shown) with more
-than 2 % late ticks, a stale event, a controller or plant tick gap of 20 ms or more, or
-fewer than 90 % of its error samples.
+than 2 % late ticks, a stale event, a stop, an arm stall, an unobeyed resume, a controller
+or plant tick gap of 20 ms or more (also one reported by a diagnostics window that began in
+it), or fewer than 90 % of its error samples. The 4 periods after a disturbed one are
+*recovering*, shown and not judged.
 """
 
 import argparse
@@ -84,6 +86,9 @@ DISTURBED_LATE = 0.02
 #: ... or a tick gap this long: the arm coasts on the held command meanwhile, which costs
 #: 0.2-2 mm by the phase (tools/freeze.py), whatever the law does.
 DISTURBED_GAP_MS = 20.0
+#: s: the controller's and the plant's counters cover the second before their diagnostics
+#: message, and reach the soak up to that late (+ 0.2 s of its own polling)
+DIAGNOSTICS_WINDOW = 1.2
 #: The periods after a disturbed one in which its transient may still show (a_hat kicked by
 #: the disturbance converges again; docs/reliability.md measures the decay)
 RECOVERY_PERIODS = 4
@@ -253,6 +258,11 @@ class SoakMonitor(Recorder):
             self._new_row()
         return self.rows[-1]
 
+    def row_at(self, t: float) -> Optional[Dict[str, float]]:
+        """Return the row of the period that held time ``t`` (s since enable), if any."""
+        k = int(t / self.period) if t >= 0.0 else -1
+        return self.rows[k] if 0 <= k < len(self.rows) else None
+
     def _on_error(self, msg) -> None:
         row = self._row()
         if row is None:
@@ -396,6 +406,12 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                     for k in ('late_ticks', 'stale_events', 'arm_stalls', 'unobeyed_resumes'):
                         row[k] += counts.get(k, 0) - last_counts.get(k, 0)
                     row['max_gap_ms'] = max(row['max_gap_ms'], counts['max_gap_ms'])
+                    # the 1 s window these counters cover may have begun in the period before:
+                    # its stall may be that period's (the error shows where it happened)
+                    before = rec.row_at(now - DIAGNOSTICS_WINDOW)
+                    if before is not None and before is not row:
+                        before['window_gap_ms'] = max(
+                            before.get('window_gap_ms', 0.0), counts['max_gap_ms'], plant_gap)
                     # the law's own state, to tell a disturbance of the law from the machine's
                     row['lag_ms'] = max(row['lag_ms'], counts['lag_s'] * 1e3)
                     row['a_hat'] = counts['a_hat']
@@ -476,8 +492,8 @@ def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
         # ... or the plant stood still that long, or the controller stopped or re-primed
         # the arm (rows of older runs lack these: 0)
         r['disturbed'] = (r['late_ticks'] > DISTURBED_LATE * RATE_HZ * T or r['stale_events'] > 0
-                          or max(r['max_gap_ms'], r.get('plant_gap_ms', 0.0))
-                          >= DISTURBED_GAP_MS
+                          or max(r['max_gap_ms'], r.get('plant_gap_ms', 0.0),
+                                 r.get('window_gap_ms', 0.0)) >= DISTURBED_GAP_MS
                           or r.get('stops', 0) or r.get('arm_stalls', 0)
                           or r.get('unobeyed_resumes', 0)
                           or r['samples'] < 0.9 * RATE_HZ * T)
