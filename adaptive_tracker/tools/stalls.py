@@ -39,6 +39,7 @@ from adaptive_tracker.tools.demo import (
     stop_nodes,
 )
 from adaptive_tracker.tools.observer import Record, Recorder
+from adaptive_tracker.tools.soak import REALTIME_PRIORITY
 
 AFTER = 0.8      # s measured after each stall
 
@@ -115,8 +116,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='stalls', description=__doc__.split('\n')[0])
     ap.add_argument('--count', type=int, default=30, help='stalls (default 30)')
     ap.add_argument('--ms', default='30,50', help='LO,HI: each stall lasts U(LO, HI) ms')
-    ap.add_argument('--realtime-priority', type=int, default=40,
-                    help="both nodes' realtime_priority (default 40; 0: normal scheduler)")
+    ap.add_argument('--realtime-priority', type=int, default=REALTIME_PRIORITY,
+                    help="both nodes' realtime_priority (default: the soak's, "
+                    f'{REALTIME_PRIORITY}; 0: normal scheduler)')
     ap.add_argument('--seed', type=int, default=2)
     ap.add_argument('--domain', type=int, default=None)
     args = ap.parse_args(argv)
