@@ -448,6 +448,9 @@ def test_stale_input_stops_the_arm_and_resume_is_smooth(h):
     pl = plant(h)
     ctrl = controller(h)
     running(h, ctrl, 1.0)
+    # a loaded machine may stall this one executor past measurement_timeout before or after
+    # the dropout: those are stale events too, but not the dropout's
+    stale_before = ctrl.counts()['stale_events']
     pl.set_parameters([Parameter('dropout', value=1.0)])      # the measurements stop
     assert h.until(lambda: ctrl.state() is NodeState.STALE)
     n = len(h.commands)
@@ -463,6 +466,7 @@ def test_stale_input_stops_the_arm_and_resume_is_smooth(h):
     n = len(h.commands)
     pl.set_parameters([Parameter('dropout', value=0.0)])
     assert h.until(lambda: ctrl.state() is NodeState.RUNNING)
+    assert ctrl.counts()['stale_events'] == stale_before + 1    # one dropout, one event
     assert h.until(lambda: sum(1 for c in h.commands[n:] if any(c)) > 100)
     moving = [c for c in h.commands[n:] if any(c)]
     steps = [max(abs(a - b) for a, b in zip(u, v)) for u, v in zip(moving, moving[1:])]
@@ -470,7 +474,6 @@ def test_stale_input_stops_the_arm_and_resume_is_smooth(h):
           f'between commands {max(steps):.4f} rad/s')
     assert max(map(abs, moving[0])) < 0.05                      # starts from rest: no jump
     assert max(steps) < 0.5
-    assert ctrl.counts()['stale_events'] == 1
     assert finite_and_bounded(h.commands)
 
 
@@ -564,6 +567,83 @@ def test_clock_jump_back_stops_then_resumes_and_late_tick_has_no_spike(h):
     assert ctrl.state() is NodeState.RUNNING and ctrl.law.status is Status.TRACKING
     assert ctrl.counts()['clock_jumps_back'] == 1
     assert finite_and_bounded(h.commands)
+
+
+def test_a_pose_newer_than_every_joint_state_after_a_freeze_gives_no_lurch(ctx):
+    """Both processes frozen 400 ms (CI on b2be753: 5.7 mm and a 0.84 rad/s step).
+
+    The plant wakes first and its first pose reaches the controller before its joint state:
+    q and q_dot at the pose's stamp would be extrapolated from the last joint state before
+    the freeze, 400 ms at the velocity of an arm that has stopped since. The controller must
+    neither judge the stall nor re-prime on that; it waits for a joint state of its own.
+    Driven by direct calls on a fake clock: no executor, no wall time.
+    """
+    node = ControllerNode(context=ctx, parameter_overrides=[
+        Parameter('command_claim_wait', value=0.0)])
+    sent = []
+    node._pub_cmd.publish = lambda msg: sent.append(tuple(msg.data))
+    node._pub_cmd.check()                   # command_claim_wait 0: owned at once
+    now = [node._epoch_ns]
+    node._now_ns = lambda: now[0]
+    q, u, t_u = list(Q_INI), (0.0,) * 4, -math.inf
+
+    def sample(joints=True, deliver=True):
+        """The plant's joint state (q, applied velocity) and pose now; return them."""
+        out = []
+        if joints:
+            js = good_joint_state(node, q)
+            js.velocity = list(u if now[0] - t_u <= 50_000_000 else (0.0,) * 4)
+            set_stamp(js.header.stamp, now[0])
+            out.append(js)
+        pose = good_pose(node, q)
+        set_stamp(pose.header.stamp, now[0])
+        out.append(pose)
+        if deliver:
+            take(out)
+        return out
+
+    def take(msgs):
+        for msg in msgs:
+            (node._on_pose if isinstance(msg, PoseStamped) else node._on_joint_state)(msg)
+
+    def run(ms, since):
+        nonlocal q, u, t_u
+        for k in range(ms):
+            now[0] += 1_000_000
+            if now[0] - t_u <= 50_000_000:             # the plant's command_timeout
+                q = [a + b * 1e-3 for a, b in zip(q, u)]
+            sample()
+            if k % 2:
+                n = len(sent)
+                node._on_tick()
+                if len(sent) > n:
+                    u, t_u = sent[-1], now[0]
+        return sent[since:]
+
+    try:
+        run(1500, 0)
+        assert node.state() is NodeState.RUNNING and max(map(abs, u)) > 0.3, u
+        n = len(sent)
+        queued = []                 # the controller stops first; the plant runs 3 ms more
+        for _ in range(3):
+            now[0] += 1_000_000
+            q = [a + b * 1e-3 for a, b in zip(q, u)]
+            queued += sample(deliver=False)
+        q = [a + b * 0.047 for a, b in zip(q, u)]       # it coasted to its timeout, then stood
+        now[0] += 400_000_000
+        take(queued)                # received now: fresh by arrival, taken before the freeze
+        sample(joints=False)        # the plant's first pose after it, before its joint state
+        node._on_tick()
+        after = run(600, n)
+        moving = [c for c in after if any(c)]
+        steps = [max(abs(a - b) for a, b in zip(c, d)) for c, d in zip(moving, moving[1:])]
+        print(f'after the freeze: first command {max(map(abs, moving[0])):.4f} rad/s, largest '
+              f'change {max(steps):.4f} rad/s, {node.counts()["arm_stalls"]} arm stalls')
+        assert max(map(abs, moving[0])) < 0.05          # from rest, where the arm is
+        assert max(steps) < 0.1
+        assert finite_and_bounded(after)
+    finally:
+        node.destroy_node()
 
 
 # -------------------------------------------------------------------------- property

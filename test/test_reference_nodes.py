@@ -279,7 +279,7 @@ def test_the_readme_trajectory_example_is_a_valid_trajectory():
     from adaptive_tracker.core.kinematics import PlanarArm
     from adaptive_tracker.core.params import CONTROLLER_PARAMS, PAPER_A_TRUE, PAPER_Q_INI
     from adaptive_tracker.core.trajectory import TrajectoryReference
-    from adaptive_tracker.nodes.controller import read_trajectory
+    from adaptive_tracker.nodes.conversions import read_trajectory
     readme = (Path(__file__).parents[1] / 'README.md').read_text()
     text, = re.findall(r'ros2 topic pub --once /reference_trajectory \S+ \\\n\s*"(.*?)"\n',
                        readme, re.S)

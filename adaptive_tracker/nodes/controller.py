@@ -95,6 +95,7 @@ from adaptive_tracker.nodes.conversions import (
     JointHistory,
     JointStateReader,
     PoseReader,
+    read_trajectory,
     Reject,
     set_stamp,
 )
@@ -563,14 +564,20 @@ class ControllerNode(Node):
                 self._state = NodeState.STALE
             self._stop()
             return
-        if pose.stamp_ns < self._stopped_ns and self._law.status is not Status.TRACKING:
+        # q_dot at the pose's stamp is the newest joint state's, extrapolated if the pose is
+        # newer: after a stall of both processes by up to the whole stall, at the velocity of
+        # an arm that has stopped since (the 'both frozen' lurch). So the joint state's own
+        # time is what the stall judge and a re-prime go by.
+        js_ns = self._js_history.newest_ns()
+        if min(pose.stamp_ns, js_ns) < self._stopped_ns and \
+                self._law.status is not Status.TRACKING:
             return     # taken before the stop (queued behind a stall): it shows a moving arm
         t_x = (pose.stamp_ns - self._epoch_ns) * 1e-9    # when x was measured
         t_law = t + self._latency        # plan for when the command will act
         q, qdot = self._js_history.at(pose.stamp_ns)      # q at the same instant as x
         stall = self._stall
         if self._law.status is Status.TRACKING and stall.late(t):
-            verdict = stall.judge(t, t_x, qdot)
+            verdict = stall.judge(t, min(t_x, (js_ns - self._epoch_ns) * 1e-9), qdot)
             if verdict is Verdict.WAIT:
                 return            # no sample can tell yet what the arm did: decide next tick
             if verdict is Verdict.STOPPED:     # the arm stood still: take it where it is
@@ -632,7 +639,7 @@ class ControllerNode(Node):
         """Zero command; the law holds and re-primes, on the path where the arm is, on new data."""
         self._law.hold()
         self._pub_cmd.publish(self._zero_msg())
-        self._stopped_ns = self._clock_ros.now().nanoseconds
+        self._stopped_ns = self._now_ns()
         self._t_monitor = -math.inf       # the re-primed step is published in full
 
     def _halt(self, reason: str) -> None:
@@ -826,42 +833,6 @@ class ControllerNode(Node):
         self.get_logger().info(
             f'stopped: sent a zero command ({"acknowledged" if acked else "not acknowledged"}'
             f' by all subscribers after {time.monotonic() - t0:.3f} s)')
-
-
-def read_trajectory(msg: MultiDOFJointTrajectory, frame_id: str, m: int):
-    """Return (stamp_ns, time_from_start list s, positions, velocities, accelerations).
-
-    One joint, the tip: transforms[0].translation is the position (x, y for m = 2),
-    velocities[0].linear and accelerations[0].linear are used when every point has them
-    (else None). Raise TrajectoryRejected for a wrong frame, no points, or not one joint;
-    the numbers are checked by TrajectoryReference.replace.
-    """
-    if msg.header.frame_id != frame_id:
-        raise TrajectoryRejected(Kind.WRONG_FRAME,
-                                 f'frame_id {msg.header.frame_id!r}, expected {frame_id!r}')
-    if not msg.points:
-        raise TrajectoryRejected(Kind.EMPTY, 'no points')
-    if len(msg.joint_names) > 1 or any(
-            len(p.transforms) != 1 or len(p.velocities) > 1 or len(p.accelerations) > 1
-            for p in msg.points):
-        raise TrajectoryRejected(Kind.WRONG_JOINT_COUNT, (
-            f'{len(msg.joint_names)} joint names, or a point whose transforms, velocities or '
-            'accelerations are not of one joint (the tip): expected one transform and at most '
-            'one velocity and acceleration per point'))
-    stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-    offsets, pos, vel, acc = [], [], [], []
-    for p in msg.points:
-        d = p.time_from_start
-        offsets.append(d.sec + d.nanosec * 1e-9)
-        tr = p.transforms[0].translation
-        pos.append((tr.x, tr.y, tr.z)[:m])
-        vel.append((p.velocities[0].linear.x, p.velocities[0].linear.y,
-                    p.velocities[0].linear.z)[:m] if p.velocities else None)
-        acc.append((p.accelerations[0].linear.x, p.accelerations[0].linear.y,
-                    p.accelerations[0].linear.z)[:m] if p.accelerations else None)
-    vel = vel if all(v is not None for v in vel) else None
-    acc = acc if vel is not None and all(a is not None for a in acc) else None
-    return stamp_ns, offsets, pos, vel, acc
 
 
 def main(args=None) -> int:

@@ -12,6 +12,8 @@ import enum
 import math
 from typing import Optional, Sequence, Tuple
 
+from adaptive_tracker.core.trajectory import Kind, TrajectoryRejected
+
 
 class Reject(enum.Enum):
     """Why an input message was dropped (the key used in counters and diagnostics)."""
@@ -170,6 +172,10 @@ class JointHistory:
     def __len__(self) -> int:
         return len(self._h)
 
+    def newest_ns(self) -> int:
+        """Return the stamp of the newest sample; the history must not be empty."""
+        return self._h[-1][0]
+
     def add(self, t_ns: int, q: Tuple[float, ...], qdot: Tuple[float, ...]) -> None:
         """Store a validated sample (stamps never decrease: the reader ensures it)."""
         self._h.append((t_ns, q, qdot))
@@ -228,3 +234,39 @@ def fill_pose(msg, t_ns: int, x: float, y: float, z: float = 0.0) -> None:
     p.x = float(x)
     p.y = float(y)
     p.z = float(z)
+
+
+def read_trajectory(msg, frame_id: str, m: int):
+    """Return a MultiDOFJointTrajectory's (stamp_ns, time_from_start s, x, v, a) lists.
+
+    One joint, the tip: transforms[0].translation is the position (x, y for m = 2),
+    velocities[0].linear and accelerations[0].linear are used when every point has them
+    (else None). Raise TrajectoryRejected for a wrong frame, no points, or not one joint;
+    the numbers are checked by TrajectoryReference.replace.
+    """
+    if msg.header.frame_id != frame_id:
+        raise TrajectoryRejected(Kind.WRONG_FRAME,
+                                 f'frame_id {msg.header.frame_id!r}, expected {frame_id!r}')
+    if not msg.points:
+        raise TrajectoryRejected(Kind.EMPTY, 'no points')
+    if len(msg.joint_names) > 1 or any(
+            len(p.transforms) != 1 or len(p.velocities) > 1 or len(p.accelerations) > 1
+            for p in msg.points):
+        raise TrajectoryRejected(Kind.WRONG_JOINT_COUNT, (
+            f'{len(msg.joint_names)} joint names, or a point whose transforms, velocities or '
+            'accelerations are not of one joint (the tip): expected one transform and at most '
+            'one velocity and acceleration per point'))
+    stamp = stamp_ns(msg.header.stamp)
+    offsets, pos, vel, acc = [], [], [], []
+    for p in msg.points:
+        d = p.time_from_start
+        offsets.append(d.sec + d.nanosec * 1e-9)
+        tr = p.transforms[0].translation
+        pos.append((tr.x, tr.y, tr.z)[:m])
+        vel.append((p.velocities[0].linear.x, p.velocities[0].linear.y,
+                    p.velocities[0].linear.z)[:m] if p.velocities else None)
+        acc.append((p.accelerations[0].linear.x, p.accelerations[0].linear.y,
+                    p.accelerations[0].linear.z)[:m] if p.accelerations else None)
+    vel = vel if all(v is not None for v in vel) else None
+    acc = acc if vel is not None and all(a is not None for a in acc) else None
+    return stamp, offsets, pos, vel, acc
