@@ -11,11 +11,13 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 
 import pytest
 from test_processes import installed  # noqa: F401  (fixture: install/ up to date)
 
 from adaptive_tracker.core.law import LawConfig
+from adaptive_tracker.core.paths import make_path
 from adaptive_tracker.sim.simulate import smooth_start_acceleration
 from adaptive_tracker.tools import demo, observer, restarts, soak, storm
 
@@ -91,6 +93,22 @@ def test_a_plant_stall_disturbs_a_period_and_stale_events_need_a_measured_cause(
     assert ok and '0 unexplained' in text
     ok, text = soak.stale_check({**counted, 'stale_events': 6})
     assert not ok and '1 unexplained' in text
+
+
+def test_on_a_fast_path_a_shorter_gap_disturbs_a_period():
+    # the paper's circle: 0.2 m at 2 rad/s, |x_d''| = 0.8 m/s^2; a coast of delta leaves
+    # about 0.4 delta^2, the bound's floor (0.045 mm) at 10.6 ms
+    accel = soak.path_acceleration(make_path('circle'))
+    assert accel == pytest.approx(0.8, rel=1e-6)
+    gap = soak.disturbing_gap_ms(accel)
+    assert 0.5 * accel * (gap * 1e-3) ** 2 == pytest.approx(soak.ERROR_RATIO * soak.ERROR_FLOOR)
+    assert soak.disturbing_gap_ms(None) == soak.disturbing_gap_ms(1e-3) == soak.DISTURBED_GAP_MS
+    rows = _rows([1e-5] * 12)
+    rows[7].update(p95_e=4.6e-5, window_gap_ms=14.8)     # the 30-minute run's period 77
+    res = soak.judge([dict(r) for r in rows], _samples(0.0), 3.0, 6.0, ['plant'], None, accel)
+    assert all(c for c, _ in res['checks']) and res['rows'][7]['disturbed']
+    slow = soak.judge([dict(r) for r in rows], _samples(0.0), 3.0, 6.0, ['plant'])
+    assert not slow['rows'][7]['disturbed'] and not slow['checks'][2][0]
 
 
 def test_the_transient_after_a_disturbance_is_set_aside_for_a_stated_window_only():
@@ -183,7 +201,9 @@ def test_soak_60_s_memory_fds_error_and_stale_bounds(installed, tmp_path):  # no
 
     The error criterion alone gets one more run: in the 30-minute runs 1-4 calm periods of
     425-524 had an outlier over the bound with no measured cause (docs/reliability.md), so
-    one in this run's ~14 is a 1-in-20 event; a drift of a_hat fails both runs.
+    one in this run's ~14 is a 1-in-20 event; a drift of a_hat fails both runs. A run the
+    machine disturbed in more than half its periods cannot judge the error: then it warns,
+    having asserted everything else.
     """
     domain = int(os.environ['ROS_DOMAIN_ID'])
     for attempt in range(2):
@@ -191,15 +211,20 @@ def test_soak_60_s_memory_fds_error_and_stale_bounds(installed, tmp_path):  # no
         result = soak.run_soak(60.0, domain, out, sample_every=5.0, say=print)
         print(soak.format_table(result))
         assert (out / 'soak.png').stat().st_size > 10_000
-        n, calm = result['periods_after_warmup'], result['periods_calm']
-        if calm < 0.5 * n:
-            pytest.skip(f'the machine disturbed {n - calm} of {n} periods (late ticks, stalls;'
-                        f' load {result["load_average"]}): too loaded to judge the error')
         failed = [text for ok, text in result['checks'] if not ok]
-        if not failed or any('p95 |e|' not in text for text in failed):
+        # the error's two checks; the others (memory, fds, stale events, exits) must pass
+        error = [text for text in failed if 'p95 |e|' in text or 'too loaded' in text]
+        assert len(error) == len(failed), failed
+        if not error:
             break
-        print(f'soak attempt {attempt + 1}: only the error criterion failed; once more')
-    assert not failed, failed
+        print(f'soak attempt {attempt + 1}: the error criterion failed ({error}); once more')
+    n, calm = result['periods_after_warmup'], result['periods_calm']
+    if calm < 0.5 * n:
+        warnings.warn(f'the machine disturbed {n - calm} of {n} periods in both runs (late '
+                      f'ticks, stalls; load {result["load_average"]}): too loaded to judge '
+                      'the error; memory, fds, stale events and exits were judged', stacklevel=1)
+    else:
+        assert not error, error
     # both nodes took realtime_priority (as root; otherwise they warned and kept SCHED_OTHER)
     fifo = f'SCHED_FIFO {soak.REALTIME_PRIORITY}'
     sched = result['scheduler']

@@ -61,6 +61,7 @@ import threading
 import time
 from typing import Dict, List, Optional, Sequence
 
+from adaptive_tracker.core.paths import path_from_params
 from adaptive_tracker.tools.demo import (
     find_params_file,
     LoopError,
@@ -84,7 +85,8 @@ WARMUP_PERIODS = 5
 #: shown, but the error criterion is judged on the others (at least half of them).
 DISTURBED_LATE = 0.02
 #: ... or a tick gap this long: the arm coasts on the held command meanwhile, which costs
-#: 0.2-2 mm by the phase (tools/freeze.py), whatever the law does.
+#: 0.2-2 mm by the phase (tools/freeze.py), whatever the law does. On a fast path a shorter
+#: gap already does, see :func:`disturbing_gap_ms`.
 DISTURBED_GAP_MS = 20.0
 #: s: the controller's and the plant's counters cover the second before their diagnostics
 #: message, and reach the soak up to that late (+ 0.2 s of its own polling)
@@ -98,6 +100,10 @@ STARVED_WAIT = 0.5
 #: Both nodes' realtime_priority in a soak (core/params.py): what a long run on a robot host
 #: uses, as ros2_control does; refused without CAP_SYS_NICE (the nodes warn, the run goes on).
 REALTIME_PRIORITY = 40
+#: The controller's parameters that make its path (core.paths.path_from_params)
+PATH_PARAMETERS = ('path', 'path_center', 'path_size', 'path_omega', 'path_plane_rpy',
+                   'path_start', 'path_size2', 'path_ratio', 'path_phase', 'path_waypoints',
+                   'path_duration', 'path_closed')
 
 
 # ------------------------------------------------------------------------- /proc
@@ -363,6 +369,9 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
                                   ('path_omega', 'rate_hz', 'measurement_timeout'))
         timeout_ms = ctrl['measurement_timeout'] * 1e3
         T = 2.0 * math.pi / ctrl['path_omega']
+        path_values = rec.get_parameters(f'{namespace}/adaptive_tracker', PATH_PARAMETERS)
+        accel = path_acceleration(path_from_params(path_values,
+                                                   len(path_values['path_center'])))
         warmup = WARMUP_PERIODS * T if warmup is None else warmup
         if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker'):
             raise LoopError('the controller did not answer ~/enable')
@@ -443,7 +452,7 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
         rec.finish()
         counts = rec.counters()
         loads.append(load_average())
-        result = judge(rec.rows, samples, T, warmup, [p.name for p in procs], seconds)
+        result = judge(rec.rows, samples, T, warmup, [p.name for p in procs], seconds, accel)
         result.update({'seconds': seconds, 'T': T, 'warmup': warmup, 'load_average': loads,
                        'counters': counts, 'counters_at_start': base or {},
                        'commands': rec.commands, 'max_du': rec.max_du_all,
@@ -477,13 +486,37 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
             signal.signal(signal.SIGINT, previous)
 
 
+def path_acceleration(path, samples: int = 2000) -> float:
+    """Return the largest |d2p/dtau2| (m/s^2) of a periodic path over one period."""
+    T = path.period
+    return max(math.sqrt(sum(v * v for v in path.evaluate(T * k / samples)[2]))
+               for k in range(samples))
+
+
+def disturbing_gap_ms(path_accel: Optional[float]) -> float:
+    """Return the tick gap (ms) from which a period counts as disturbed.
+
+    Through a gap of delta the arm coasts on its held command while x_d turns away: that
+    leaves about 1/2 |x_d''| delta^2 of error whatever the law does (docs/derivation.md,
+    section 8). A gap whose coast alone reaches the error bound at its floor, ERROR_RATIO x
+    ERROR_FLOOR, is the machine's doing; DISTURBED_GAP_MS caps it. None (a result of an
+    older soak, without the path's acceleration): DISTURBED_GAP_MS.
+    """
+    if not path_accel:
+        return DISTURBED_GAP_MS
+    return min(DISTURBED_GAP_MS, 1e3 * math.sqrt(2.0 * ERROR_RATIO * ERROR_FLOOR / path_accel))
+
+
 def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
-          names: Sequence[str], end: Optional[float] = None) -> Dict:
+          names: Sequence[str], end: Optional[float] = None,
+          path_accel: Optional[float] = None) -> Dict:
     """Apply the pass criteria of the module docstring; return rows, samples, fits, checks.
 
     ``end``: the run's length, s; a period that ends after it is partial and left out.
+    ``path_accel``: the path's largest acceleration, m/s^2 (:func:`disturbing_gap_ms`).
     """
     checks = []
+    gap_ms = disturbing_gap_ms(path_accel)
     first_k = int(math.ceil(warmup / T - 1e-9))        # the first whole period after warm-up
     full = [r for r in rows if r['period'] * T <= end + 1e-9] if end is not None else rows
     after = [r for r in full if r['period'] > first_k]
@@ -493,7 +526,7 @@ def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
         # the arm (rows of older runs lack these: 0)
         r['disturbed'] = (r['late_ticks'] > DISTURBED_LATE * RATE_HZ * T or r['stale_events'] > 0
                           or max(r['max_gap_ms'], r.get('plant_gap_ms', 0.0),
-                                 r.get('window_gap_ms', 0.0)) >= DISTURBED_GAP_MS
+                                 r.get('window_gap_ms', 0.0)) >= gap_ms
                           or r.get('stops', 0) or r.get('arm_stalls', 0)
                           or r.get('unobeyed_resumes', 0)
                           or r['samples'] < 0.9 * RATE_HZ * T)
@@ -563,7 +596,7 @@ def judge(rows: List[Dict], samples: List[Dict], T: float, warmup: float,
             'first_period': ref['period'] if ref else None, 'worst_p95': worst_p95,
             'worst_max': worst_max, 'periods_max_over_ratio': over_max,
             'periods_after_warmup': len(after), 'periods_calm': len(calm),
-            'recovery': recovery}
+            'recovery': recovery, 'path_accel': path_accel, 'disturbing_gap_ms': gap_ms}
 
 
 def stale_check(result: Dict) -> tuple:
@@ -614,6 +647,10 @@ def format_table(result: Dict, every: int = 1) -> str:
                  f'{ERROR_RATIO:g}x the first one\'s: {result["periods_max_over_ratio"]} of '
                  f'{result["periods_after_warmup"]} (worst max {result["worst_max"] * 1e3:.4f}'
                  f' mm); load average {" -> ".join(result["load_average"])}')
+    if result.get('path_accel'):
+        lines.append(f'the path\'s largest acceleration {result["path_accel"]:.3f} m/s^2: a tick '
+                     f'gap from {result["disturbing_gap_ms"]:.1f} ms disturbs a period (its '
+                     f'coast alone reaches the error bound)')
     if result.get('recovery'):
         lines.append(result['recovery'])
     for ok, text in result['checks']:
@@ -662,7 +699,8 @@ def rejudge(path: Path, every: int = 0) -> int:
     """Apply :func:`judge` to a saved soak.json; print the table, redraw soak.png."""
     old = json.loads(Path(path).read_text())
     names = list(old['fits'])
-    result = judge(old['rows'], old['samples'], old['T'], old['warmup'], names, old['seconds'])
+    result = judge(old['rows'], old['samples'], old['T'], old['warmup'], names, old['seconds'],
+                   old.get('path_accel'))
     for k in ('seconds', 'T', 'warmup', 'load_average', 'counters', 'counters_at_start',
               'commands', 'max_du', 'stale_events', 'late_ticks', 'stale_during_stalls',
               'stale_while_starved', 'max_step', 'scheduler', 'realtime_priority',
