@@ -211,6 +211,7 @@ def test_killed_controller_stops_the_plant(loop):
 # ------------------------------------------------------------------ one commander
 VMAX = (5.0,) * 4          # the intruder's max-velocity command: max_joint_velocity, all joints
 NOISE_FLOOR = 25e-6        # m: median |e| of the live loop undisturbed, at most (see below)
+STALLED = 0.02             # s: a gap between error samples this long is a stall of the loop
 
 
 def test_a_second_commander_is_ignored_named_and_gets_the_arm_only_by_the_rule(
@@ -232,7 +233,11 @@ def test_a_second_commander_is_ignored_named_and_gets_the_arm_only_by_the_rule(
         # Nothing the intruder sent ever moved the arm: no applied velocity is one of its.
         assert not any(v in foreign for t, v in r.velocities if t >= t_from)
         for w in windows:
-            assert w.max_e < 1e-3, w                    # the 170 mm case: <= 1 mm
+            # the 170 mm case: <= 1 mm; a stall of the machine in the window (the
+            # arm coasts, its command lapses, it restarts: 0.15-2 mm, tools/stalls.py) is
+            # allowed 5 mm, still far from what the intruder's commands would do
+            stalled = w.max_gap > STALLED
+            assert w.max_e < (5e-3 if stalled else 1e-3), w
         # Tracking against the undisturbed period before, over the same path phases (all of
         # them: the phases together last one period), by the median: single late ticks of a
         # loaded machine set the max, and they are not the intruder's doing (see above).

@@ -1,5 +1,6 @@
 """tools/relay.py (issue 13.1): the controller's interface without the law, driving a plant."""
 
+import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
@@ -55,3 +56,15 @@ def test_relay_has_the_controllers_interface_and_drives_the_plant(ctx):
         ctrl.destroy_node()
         probe.destroy_node()
         executor.shutdown()
+
+
+def test_relay_takes_an_integer_rate_and_refuses_one_out_of_range(ctx):
+    # `-p rate_hz:=1000` arrives as an integer: a double, as the controller takes it
+    relay = RelayNode(context=ctx, parameter_overrides=[Parameter('rate_hz', value=1000)])
+    try:
+        p = relay.get_parameter('rate_hz')
+        assert p.type_ is Parameter.Type.DOUBLE and p.value == 1000.0
+    finally:
+        relay.destroy_node()
+    with pytest.raises(ValueError, match='rate_hz'):
+        RelayNode(context=ctx, parameter_overrides=[Parameter('rate_hz', value=0)])

@@ -53,6 +53,7 @@ class Window:
     earlier_max_e: float = math.nan
     earlier_rms_e: float = math.nan
     earlier_median_e: float = math.nan
+    max_gap: float = 0.0             # s: the longest gap between samples (a stall of the loop)
 
 
 def _stats(values: Sequence[float]) -> Tuple[int, float, float, float]:
@@ -186,6 +187,8 @@ class Intrusion:
         for w in windows:
             now, earlier = [], []
             for start, end in w.spans:
+                stamps = [t for t, _, _ in samples if start <= t <= end]
+                w.max_gap = max([w.max_gap] + [(b - a) * 1e-9 for a, b in zip(stamps, stamps[1:])])
                 inside = [(s, e) for t, s, e in samples if start <= t <= end]
                 now += [e for _, e in inside]
                 if inside:

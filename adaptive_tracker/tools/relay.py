@@ -23,7 +23,6 @@ import time
 
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.time import Duration
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -31,7 +30,7 @@ from std_msgs.msg import Float64MultiArray
 from adaptive_tracker.core.params import CONTROLLER_PARAMS, spec
 from adaptive_tracker.nodes.command_gate import CommandClaim
 from adaptive_tracker.nodes.controller import COMMAND_QOS, SENSOR_QOS
-from adaptive_tracker.nodes.support import run_node
+from adaptive_tracker.nodes.support import coerce, parameter_overrides, run_node
 
 #: The controller's parameters the relay takes (same names, defaults and meaning).
 RELAY_PARAMS = ('rate_hz', 'joint_names', 'arm_command_timeout', 'command_claim_wait')
@@ -43,13 +42,13 @@ class RelayNode(Node):
     def __init__(self, **kwargs):
         super().__init__('adaptive_tracker', **kwargs)
         v = {}
-        for name in RELAY_PARAMS:
+        overrides = parameter_overrides(self)     # the controller's other parameters may be
+        for name in RELAY_PARAMS:                 # there too (its params file): not refused
             s = spec(CONTROLLER_PARAMS, name)
+            if name in overrides:                 # rate_hz:=1000 is a double, as for the law
+                overrides[name] = coerce(s, overrides[name])
             default = list(s.default) if isinstance(s.default, tuple) else s.default
-            p = self.declare_parameter(name, default)
-            value = p.value
-            if p.type_ == Parameter.Type.INTEGER and isinstance(s.default, float):
-                value = float(value)
+            value = self.declare_parameter(name, default).value
             why = s.check(tuple(value) if isinstance(value, (list, array)) else value)
             if why:
                 raise ValueError(why)
