@@ -1,6 +1,5 @@
 """Safety of the core law: singular poses, timing faults, projection, arbitrary inputs."""
 
-import bisect
 import math
 
 from hypothesis import given, settings
@@ -217,28 +216,3 @@ def test_the_arm_decides_not_the_parameter(plant_timeout, extra, re_primes):
     assert (tr.u != alone.u) is re_primes
     if re_primes:
         assert err < drift + 0.1e-3 and ratio < 1.0
-
-
-@pytest.mark.parametrize('extra', [0.015, 0.045])
-def test_a_stall_does_not_kick_the_estimate(extra):
-    """The coast on the held command in a stall is not a model error (docs/derivation.md, 8).
-
-    Before the tracking-error term of (26d) was turned off after a stall, a 15 ms stall moved
-    a_hat by 1.4 mm and a 45 ms one by 13 mm; live, that took up to 4 periods to undo.
-    """
-    T = make_path('circle').period
-    t0 = 3.3 * T
-    kw = dict(smooth_start=True, config=LawConfig(), periods=5, rate_hz=500.0,
-              plant_timeout=0.05, arm_command_timeout=0.05)
-    base = run('circle', **kw)
-    tr = run('circle', stall=(t0, extra), **kw)
-    # a_hat against the undisturbed run's at the same time, over the second after the stall
-    kick = max(max(abs(x - y) for x, y in zip(a, base.a_hat[bisect.bisect(base.t, t) - 1]))
-               for a, t in zip(tr.a_hat, tr.t) if t0 < t < t0 + 1.0)
-    coast = max(math.hypot(*e) for e, t in zip(tr.e, tr.t) if t0 < t < t0 + 0.1)
-    last = [math.hypot(*e) for e, t in zip(tr.e, tr.t) if t > 4.0 * T]
-    print(f'stall {extra * 1e3:g} ms: coast {coast * 1e3:.3f} mm, a_hat off the undisturbed '
-          f'run by {kick * 1e3:.3f} mm, max |e| in the next period {max(last) * 1e3:.4f} mm')
-    assert coast > 2e-5                  # the stall did leave an error
-    assert kick < 0.5e-3
-    assert max(last) < 0.01e-3

@@ -44,7 +44,6 @@ class Stats:
 
     def __init__(self):
         self.saturated = self.projected = self.damped = self.primes = self.steps = 0
-        self.stalled = 0
         self.worst = 0.0
 
 
@@ -90,13 +89,11 @@ def make_pair(n, scenario='paper', rng=None, path='circle', rate=1000.0, kind='p
     return AdaptiveLaw(*args), ReferenceLaw(*args), a_true
 
 
-def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False, tol=TOL,
-                noise=1e-4, late=6.0):
+def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False, tol=TOL):
     """Drive both laws with the plant of the fast one's commands; compare every step.
 
-    The period jitters by +-20 %; with ``gaps``, one tick is ``late`` periods late (an
-    inexact step of the error model; a stall, whose coast may turn the tracking-error term
-    of (26d) off), hold() is called once (re-priming with the path time held),
+    The period jitters by +-20 %; with ``gaps``, one tick is 3 periods late (an inexact
+    step of the error model), hold() is called once (re-priming with the path time held),
     and the clock jumps 0.3 s forward and 0.05 s back once each (the law re-bases its
     times).  With ``delay``, q and x are 0-3 ticks old, x from a sensor at half the rate
     (often the same sample twice), passed as t_q, t_x.
@@ -107,7 +104,7 @@ def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False, tol=T
     past = []                                            # (t, q, qdot, x) at every tick
     stats = Stats()
     for k in range(steps):
-        x = np.array(arm.fk(list(q), a_true)) + rng.normal(0.0, noise, arm.m)   # sensor noise
+        x = np.array(arm.fk(list(q), a_true)) + rng.normal(0.0, 1e-4, arm.m)   # sensor noise
         past.append((t, q, u, x))
         if delay:
             tq, qm, um, _ = past[max(0, len(past) - 1 - rng.integers(0, 4))]
@@ -123,13 +120,12 @@ def closed_loop(fast, ref, a_true, rng, steps=300, gaps=True, delay=False, tol=T
         stats.projected += bool(np.any(np.isclose(a.a_hat, lo, rtol=0, atol=1e-15)
                                        | np.isclose(a.a_hat, hi, rtol=0, atol=1e-15)))
         stats.damped += a.sigma_min < fast.config.singular_threshold
-        stats.stalled += ref.tracking_weight == 0.0
         if gaps and k == steps // 2:
             fast.hold()
             ref.hold()
         dt = h * rng.uniform(0.8, 1.2)
         if gaps and k == steps // 3:
-            dt = late * h
+            dt = 3.0 * h
         u = np.array(a.qdot_cmd)
         q = q + u * dt
         t += dt
@@ -154,16 +150,6 @@ def test_fast_law_equals_reference_in_closed_loop(kind, n, scenario, delay):
         assert stats.projected > stats.steps // 2
     if scenario == 'damped':
         assert stats.damped == stats.steps
-
-
-@pytest.mark.parametrize('kind, n', ARMS, ids=ARM_IDS)
-def test_fast_law_equals_reference_through_a_stall_that_turns_the_error_term_off(kind, n):
-    # nominal = true lengths, no noise: 0.5 s in, the error before the 80-period tick is
-    # small (0.3 mm on the Panda), its coast larger: the tracking-error term of (26d) goes off
-    fast, ref, a_true = make_pair(n, 'paper', kind=kind)
-    stats = closed_loop(fast, ref, a_true, np.random.default_rng(n), steps=1500, noise=0.0,
-                        late=80.0)
-    assert 0 < stats.stalled < stats.steps, stats.stalled
 
 
 @pytest.mark.parametrize('kind, n', ARMS, ids=ARM_IDS)

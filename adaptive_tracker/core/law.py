@@ -167,19 +167,12 @@ LAG_EXCITATION = 1e-6               # (rad/s)^2
 LAG_FIT = 0.9                       # R^2
 LAG_EVERY = 4                       # ticks per sample pair used
 LAG_TRUST = 0.5                     # s the estimate must pass both tests before it is used
-# A tick this many periods late was a stall of the loop. If the held command's coast through
-# it (stall_coast) is larger than the error before it, the error now is the coast's, not a
-# model error: the tracking-error term of (26d) is off until the error model's slowest mode
-# has decayed by STALL_DECAY (docs/derivation.md, section 8). Not within that time of a
-# prime: the error starts at zero there and grows with the model error.
-STALL_PERIODS = 4.0
-STALL_DECAY = 100.0
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
 # The kernel's gains, in this order (AdaptiveLaw.set_config builds the array).
 GAINS = ('k1', 'k3', 'gamma', 'lam', 'damping', 'singular_threshold', 'max_joint_velocity',
-         'h', 'i21', 'i22', 'adaptation', 'tracking_weight')
+         'h', 'i21', 'i22', 'adaptation')
 # What a tick reports besides its arrays.
 OK, SINGULAR = 0, 1
 
@@ -236,10 +229,6 @@ class ErrorModel:
         i1 = (x * (root * h - 1.0) + 1.0) / (root * root)  # int t e^{root t}
         return e21, e22, -c0 * i1, i0 + (-self.c1 - root) * i1
 
-    def slowest_rate(self) -> float:
-        """Return the decay rate (1/s) of the error model's slowest mode."""
-        return -max(self.root1.real, self.root2.real)
-
     def spectral_radius(self, h: float, rho: float) -> float:
         """Largest |eigenvalue| of one sampled period when J J_hat^+ = rho I (gain mismatch)."""
         e21, e22, i21, i22 = self.coeffs(h)
@@ -269,23 +258,6 @@ class ServoModel(NamedTuple):
         one_minus = -math.expm1(-h / T)
         c = T * one_minus / h
         return cls(T, 1.0 - one_minus, 1.0 / one_minus, 1.0 - (1.0 - c) / one_minus)
-
-
-def stall_coast(clock, t_prev: float, t: float, h: float) -> List[float]:
-    """Return how far x_d moved off the path's velocity held from ``t_prev`` until ``t``.
-
-    The command sent at t_prev moves the arm along x_d's course over its period [t_prev,
-    t_prev + h]; held until a tick at t > t_prev + h, the arm goes on at that velocity while
-    x_d turns away: about 1/2 |x_d''| (t - t_prev)^2, the error a stall leaves.
-    """
-    x0, x1, x = (clock.position(v)[1] for v in (t_prev, t_prev + h, t))
-    k = (t - t_prev) / h
-    return [(b - a) * k - (c - a) for a, b, c in zip(x0, x1, x)]
-
-
-def stall_window(model: ErrorModel) -> float:
-    """Return how long (s) the tracking-error term of (26d) is off after a stall."""
-    return math.log(STALL_DECAY) / model.slowest_rate()
 
 
 def _cexp(z: complex) -> complex:
@@ -404,8 +376,7 @@ def _adapt(gains, a_hat, box, dPhi, W, y, e, dx_hat, dt, age):
 
     a <- a_hat + dPhi^T (I + c dPhi dPhi^T)^-1 (k1 s + k3 e),  s = Delta x_hat + k1 e,
     with c = (k1^2 + k3) (1 + age / dt)^2 (dPhi = int Y_k dt stretched over the loop's
-    latency age), g weighted by tracking_weight (0 after a stall); then the filter term
-    by backward Euler,
+    latency age); then the filter term by backward Euler,
     a <- a - cg W^T (I + cg W W^T)^-1 (W a - y),  cg = Gamma dt;  then the projection.
     """
     k1, k3, gamma = gains[0], gains[1], gains[2]
@@ -413,7 +384,7 @@ def _adapt(gains, a_hat, box, dPhi, W, y, e, dx_hat, dt, age):
     G = np.empty((m, m))
     g = np.empty(m)
     for i in range(m):
-        g[i] = gains[11] * (k1 * (dx_hat[i] + k1 * e[i]) + k3 * e[i])
+        g[i] = k1 * (dx_hat[i] + k1 * e[i]) + k3 * e[i]
     _gram(dPhi, 1.0, (k1 * k1 + k3) * (1.0 + age / dt) ** 2, G)
     _cholesky_solve(G, g)
     a = a_hat.copy()
@@ -667,9 +638,6 @@ class AdaptiveLaw:
         self._lag_syf = self._lag_sff = self._lag_syy = 0.0
         self._lag_skip, self._lag_since = 0, None
         self._lag_forget = math.exp(-LAG_EVERY * self.h / LAG_MEMORY)
-        # the tracking-error term of (26d) is off until _stall_until; never within a stall
-        # window of a prime, where the error starts at zero and a coast always exceeds it
-        self._stall_until = self._t_primed = -math.inf
         self.set_config(config)
         self.reset()
 
@@ -685,9 +653,8 @@ class AdaptiveLaw:
         self._error_model = ErrorModel(c.k1 * c.k2 + c.k3, c.k1 + c.k2)
         self._nominal = self._error_model.coeffs(self.h)
         _, _, i21, i22 = self._nominal
-        values = dict(vars(c), h=self.h, i21=i21, i22=i22, tracking_weight=1.0)
+        values = dict(vars(c), h=self.h, i21=i21, i22=i22)
         self._gains = np.array([float(values[name]) for name in GAINS])
-        self._stall_window = stall_window(self._error_model)
         b = c.a_bound_ratio
         self._box[0] = [a * (1.0 - b) for a in self.a_nominal]
         self._box[1] = [a * (1.0 + b) + x for a, x in zip(self.a_nominal, self.a_upper_extra)]
@@ -924,7 +891,6 @@ class AdaptiveLaw:
         if prime:
             self._hist.clear()
             self._hist.append((-math.inf, list(qdot)))
-            self._stall_until, self._t_primed = -math.inf, t
         else:
             dt = t - self._t_prev
             if not 0.0 < dt <= self.MAX_GAP:
@@ -991,12 +957,6 @@ class AdaptiveLaw:
                 else self._error_model.coeffs(dt)
         c = self.config
         x_d_m = x_d if t_m == t or not c.adaptation else clock.position(t_m)[1]
-        if c.adaptation and not prime and dt > STALL_PERIODS * self.h and \
-                t > self._t_primed + self._stall_window:
-            coast = stall_coast(clock, self._t_prev, t, self.h)
-            if sum(v * v for v in coast) > float(self._e @ self._e):
-                self._stall_until = t + self._stall_window   # the coast dominates the error
-        self._gains[11] = 0.0 if t < self._stall_until else 1.0
         tau_next, x_d_next = clock.position(t + self.h)
         # Eq. (27) at the middle of the coming period, time-scaled with the path: after a
         # re-prime where K > 0 the null-space motion ramps in with the path speed, like
@@ -1074,8 +1034,6 @@ class AdaptiveLaw:
         self._path_clock.shift(offset)
         self._t_prev += offset
         self._t_m += offset
-        self._stall_until += offset
-        self._t_primed += offset
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 

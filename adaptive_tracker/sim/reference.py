@@ -30,8 +30,6 @@ from adaptive_tracker.core.law import (
     LawError,
     repeat_weight,
     stable_rate_range,
-    STALL_PERIODS,
-    stall_window,
     Status,
     StepResult,
 )
@@ -155,8 +153,6 @@ class ReferenceLaw:
         self.rate_hz = float(rate_hz)
         self.h = 1.0 / self.rate_hz
         self.clock = PathClock(path)
-        self.stall_until = self.t_primed = -math.inf   # (26d)'s e-term is off until then
-        self.tracking_weight = 1.0
         self.set_config(config)
         self.reset()
 
@@ -251,12 +247,9 @@ class ReferenceLaw:
                 self.t_prev += offset
                 self.t_meas += offset
                 self.history = [(ts + offset, u) for ts, u in self.history]
-                self.stall_until += offset
-                self.t_primed += offset
                 dt = self.h
         if self.status is not Status.TRACKING:
             self.history = [(-math.inf, qdot.copy())]
-            self.stall_until, self.t_primed = -math.inf, t
         tq = t if t_q is None else min(t_q, t)
         tx = t if t_x is None else min(t_x, t)
         q_now = self.advance(q, tq, t) if tq < t else q
@@ -336,14 +329,6 @@ class ReferenceLaw:
             self.approach = None
         e = x - xd
         tm, q_m, x_m = snap
-        window = stall_window(self.error_model)
-        if c.adaptation and dt > STALL_PERIODS * self.h and t > self.t_primed + window:
-            # a stall whose coast is larger than the error before it: the error is the coast's
-            x0, x1, xt = (self.reference(v)[1] for v in (self.t_prev, self.t_prev + self.h, t))
-            coast = (x1 - x0) * (dt / self.h) - (xt - x0)
-            if coast @ coast > self.e @ self.e:
-                self.stall_until = t + window
-        self.tracking_weight = 0.0 if t < self.stall_until else 1.0
         dtm = tm - self.t_meas
         if dtm > 1e-9:                   # a new measurement: filters and (26d) over its period
             phi = self.phi(q_m)
@@ -366,7 +351,7 @@ class ReferenceLaw:
         c = self.config
         mm = self.model.m
         dphi = phi - self.phi_prev
-        g = self.tracking_weight * (c.k1 * (dx_hat + c.k1 * e) + c.k3 * e)
+        g = c.k1 * (dx_hat + c.k1 * e) + c.k3 * e
         G = np.eye(mm) + (c.k1 ** 2 + c.k3) * (1.0 + age / dt) ** 2 * dphi @ dphi.T
         a = self.a_hat + dphi.T @ np.linalg.solve(G, g)
         if c.gamma > 0.0:
