@@ -100,6 +100,8 @@ def test_on_a_fast_path_a_shorter_gap_disturbs_a_period():
     # about 0.4 delta^2, the bound's floor (0.045 mm) at 10.6 ms
     accel = soak.path_acceleration(make_path('circle'))
     assert accel == pytest.approx(0.8, rel=1e-6)
+    # a run's own copy of its parameters gives the same (soak --judge of an older soak.json)
+    assert soak.params_file_acceleration(demo.find_params_file('paper_setup.yaml')) == accel
     gap = soak.disturbing_gap_ms(accel)
     assert 0.5 * accel * (gap * 1e-3) ** 2 == pytest.approx(soak.ERROR_RATIO * soak.ERROR_FLOOR)
     assert soak.disturbing_gap_ms(None) == soak.disturbing_gap_ms(1e-3) == soak.DISTURBED_GAP_MS
@@ -193,6 +195,22 @@ def test_a_refused_realtime_priority_warns_how_to_fix_it_and_keeps_the_normal_sc
     assert apply_realtime_priority(node(100)) == 'SCHED_OTHER (realtime_priority refused)'
     assert 'rtprio' in said[-1] and 'realtime_priority 0' in said[-1]
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def test_run_tool_returns_the_body_code_and_reports_a_loop_error(capfd):
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    seen = []
+
+    def ok(rec, procs, domain, namespace, log_dir):
+        seen.append((namespace, log_dir.is_dir(), procs))
+        return 3
+    assert demo.run_tool('probe', domain, ok) == 3
+    assert seen == [(f'/probe_{os.getpid()}', True, [])]
+
+    def fails(rec, procs, domain, namespace, log_dir):
+        raise demo.LoopError('the loop did not start')
+    assert demo.run_tool('probe', domain, fails) == 1
+    assert 'probe: the loop did not start' in capfd.readouterr().err
 
 
 # -------------------------------------------------------------------------- live

@@ -37,7 +37,7 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 from adaptive_tracker.tools.figures import write_figure
 from adaptive_tracker.tools.observer import live_metrics, loop_path, PathTimer, Recorder
@@ -349,6 +349,32 @@ def load_scenario(params_file: Path):
 # ------------------------------------------------------------------------------ main
 class LoopError(RuntimeError):
     """The live loop did not come up."""
+
+
+def run_tool(tool: str, domain: Optional[int],
+             body: Callable[['Recorder', List[NodeProcess], int, str, Path], int]) -> int:
+    """Run a live tool's ``body(rec, procs, domain, namespace, log_dir)``; return its code.
+
+    The tools' common frame: a domain (picked if None), a namespace of its own, a standalone
+    recorder and a temporary log directory; a LoopError prints the nodes' log tails and
+    returns 1; the nodes are stopped and the recorder closed however it ends.
+    """
+    import tempfile
+
+    domain = pick_domain() if domain is None else domain
+    namespace = f'/{tool}_{os.getpid()}'
+    rec = Recorder.standalone(domain, name=f'adaptive_tracker_{tool}', namespace=namespace)
+    procs: List[NodeProcess] = []
+    with tempfile.TemporaryDirectory(prefix=f'adaptive_tracker_{tool}_') as tmp:
+        try:
+            return body(rec, procs, domain, namespace, Path(tmp))
+        except LoopError as err:
+            print(node_tails(procs))
+            print(f'{tool}: {err}', file=sys.stderr)
+            return 1
+        finally:
+            stop_nodes(procs)
+            rec.close()
 
 
 def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,

@@ -22,11 +22,9 @@ prints, from the freeze over ``SETTLE`` s of path time:
 import argparse
 from dataclasses import dataclass
 import math
-import os
 from pathlib import Path
 import signal
 import sys
-import tempfile
 import time
 from typing import Dict, List, Sequence, Tuple
 
@@ -34,11 +32,9 @@ from adaptive_tracker.core.params import COMMAND_TIMEOUT
 from adaptive_tracker.tools.demo import (
     find_params_file,
     LoopError,
-    node_tails,
     NodeProcess,
-    pick_domain,
+    run_tool,
     start_loop,
-    stop_nodes,
 )
 from adaptive_tracker.tools.observer import (
     errors_at_equal_stamps,
@@ -211,28 +207,17 @@ def main(argv=None) -> int:
     if any(t not in TARGETS for t in targets):
         ap.error(f'--targets: each of {", ".join(TARGETS)}')
     todo = cases(targets, [float(v) * 1e-3 for v in args.ms.split(',')])
-    domain = pick_domain() if args.domain is None else args.domain
     period = 1.0 / 500.0
     a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
-    namespace = f'/freeze_{os.getpid()}'
-    rec = Recorder.standalone(domain, name='adaptive_tracker_freeze', namespace=namespace)
-    rec.timer = PathTimer(make_path('circle'))
-    procs: List[NodeProcess] = []
-    with tempfile.TemporaryDirectory(prefix='adaptive_tracker_freeze_') as tmp:
-        try:
-            start(rec, domain, Path(tmp), procs, namespace)
-            results = run_freezes(rec, {p.name: p for p in procs}, todo, a_max, period)
-            print(format_results(results, a_max, period))
-            print(diagnostics_line(rec))
-            return 0
-        except LoopError as err:
-            print(node_tails(procs))
-            print(f'freeze: {err}', file=sys.stderr)
-            return 1
-        finally:
-            stop_nodes(procs)
-            rec.close()
 
+    def body(rec, procs, domain, namespace, log_dir):
+        rec.timer = PathTimer(make_path('circle'))
+        start(rec, domain, log_dir, procs, namespace)
+        results = run_freezes(rec, {p.name: p for p in procs}, todo, a_max, period)
+        print(format_results(results, a_max, period))
+        print(diagnostics_line(rec))
+        return 0
+    return run_tool('freeze', args.domain, body)
 
 def start(rec: Recorder, domain: int, log_dir: Path, procs: List[NodeProcess],
           namespace: str) -> None:

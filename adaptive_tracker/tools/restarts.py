@@ -25,11 +25,9 @@ No ``~/reset`` or ``~/enable`` call is made. For each restart it prints:
 import argparse
 from dataclasses import dataclass
 import math
-import os
 from pathlib import Path
 import signal
 import sys
-import tempfile
 import time
 from typing import List, Optional, Sequence
 
@@ -37,12 +35,10 @@ from adaptive_tracker.core.params import COMMAND_TIMEOUT
 from adaptive_tracker.tools.demo import (
     find_params_file,
     LoopError,
-    node_tails,
     NodeProcess,
-    pick_domain,
+    run_tool,
     start_loop,
     start_node,
-    stop_nodes,
 )
 from adaptive_tracker.tools.observer import errors_at_equal_stamps, Recorder, velocity_changes
 
@@ -274,36 +270,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                     'estimate_file')
     ap.add_argument('--domain', type=int, default=None)
     args = ap.parse_args(argv)
-    domain = pick_domain() if args.domain is None else args.domain
     a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
-    namespace = f'/restarts_{os.getpid()}'
-    rec = Recorder.standalone(domain, name='adaptive_tracker_restarts', namespace=namespace)
-    procs: List[NodeProcess] = []
-    with tempfile.TemporaryDirectory(prefix='adaptive_tracker_restarts_') as tmp:
-        try:
-            pf = start(rec, domain, Path(tmp), procs, namespace)
-            results = run_restarts(rec, procs, pf, domain, Path(tmp), namespace, a_max,
-                                   args.kills, args.moved, args.settle)
-            print(format_results(results, a_max, LawConfig().max_joint_velocity))
-            if args.controller:
-                state = Path(tmp) / 'a_hat.json'
-                # the loop's first controller wrote no file: restart into one that does
-                cr = [restart_controller(rec, procs, pf, domain, Path(tmp), namespace, a_max)]
-                on = ['-p', f'estimate_file:={state}']
-                restart_controller(rec, procs, pf, domain, Path(tmp), namespace, a_max, on)
-                rec.spin_until(lambda: False, 3.0)
-                cr.append(restart_controller(rec, procs, pf, domain, Path(tmp), namespace,
-                                             a_max, on))
-                print()
-                print(format_controller_restarts(cr))
-            return 0
-        except LoopError as err:
-            print(node_tails(procs))
-            print(f'restarts: {err}', file=sys.stderr)
-            return 1
-        finally:
-            stop_nodes(procs)
-            rec.close()
+
+    def body(rec, procs, domain, namespace, tmp):
+        pf = start(rec, domain, tmp, procs, namespace)
+        results = run_restarts(rec, procs, pf, domain, tmp, namespace, a_max, args.kills,
+                               args.moved, args.settle)
+        print(format_results(results, a_max, LawConfig().max_joint_velocity))
+        if args.controller:
+            state = tmp / 'a_hat.json'
+            # the loop's first controller wrote no file: restart into one that does
+            cr = [restart_controller(rec, procs, pf, domain, tmp, namespace, a_max)]
+            on = ['-p', f'estimate_file:={state}']
+            restart_controller(rec, procs, pf, domain, tmp, namespace, a_max, on)
+            rec.spin_until(lambda: False, 3.0)
+            cr.append(restart_controller(rec, procs, pf, domain, tmp, namespace, a_max, on))
+            print()
+            print(format_controller_restarts(cr))
+        return 0
+    return run_tool('restarts', args.domain, body)
 
 
 if __name__ == '__main__':

@@ -493,6 +493,17 @@ def path_acceleration(path, samples: int = 2000) -> float:
                for k in range(samples))
 
 
+def params_file_acceleration(params_file: Path) -> float:
+    """Return :func:`path_acceleration` of the controller's path in a parameters file."""
+    import yaml
+
+    from adaptive_tracker.core.params import CONTROLLER_PARAMS
+    values = {s.name: s.default for s in CONTROLLER_PARAMS}
+    for node in (yaml.safe_load(Path(params_file).read_text()) or {}).values():
+        values.update((node or {}).get('ros__parameters', {}))
+    return path_acceleration(path_from_params(values, len(values['path_center'])))
+
+
 def disturbing_gap_ms(path_accel: Optional[float]) -> float:
     """Return the tick gap (ms) from which a period counts as disturbed.
 
@@ -699,8 +710,12 @@ def rejudge(path: Path, every: int = 0) -> int:
     """Apply :func:`judge` to a saved soak.json; print the table, redraw soak.png."""
     old = json.loads(Path(path).read_text())
     names = list(old['fits'])
+    accel = old.get('path_accel')
+    copy = Path(path).with_name('paper_setup.yaml')     # the run's own parameters
+    if accel is None and copy.exists():                 # a run from before path_accel
+        accel = params_file_acceleration(copy)
     result = judge(old['rows'], old['samples'], old['T'], old['warmup'], names, old['seconds'],
-                   old.get('path_accel'))
+                   accel)
     for k in ('seconds', 'T', 'warmup', 'load_average', 'counters', 'counters_at_start',
               'commands', 'max_du', 'stale_events', 'late_ticks', 'stale_during_stalls',
               'stale_while_starved', 'max_step', 'scheduler', 'realtime_priority',

@@ -21,22 +21,18 @@ import argparse
 import bisect
 import math
 import os
-from pathlib import Path
 import random
 import signal
 import sys
-import tempfile
 import time
 from typing import Dict, List, Sequence
 
 from adaptive_tracker.tools.demo import (
     find_params_file,
     LoopError,
-    node_tails,
     NodeProcess,
-    pick_domain,
+    run_tool,
     start_loop,
-    stop_nodes,
 )
 from adaptive_tracker.tools.observer import Record, Recorder
 from adaptive_tracker.tools.soak import REALTIME_PRIORITY
@@ -128,30 +124,20 @@ def main(argv=None) -> int:
         ap.error('--ms: LO,HI in ms, e.g. 30,50')
     if not 0.0 < lo <= hi or args.count < 1 or not 0 <= args.realtime_priority <= 99:
         ap.error('need 0 < LO <= HI, --count >= 1, --realtime-priority in [0, 99]')
-    domain = pick_domain() if args.domain is None else args.domain
-    namespace = f'/stalls_{os.getpid()}'
-    rec = Recorder.standalone(domain, name='adaptive_tracker_stalls', namespace=namespace)
-    procs: List[NodeProcess] = []
     priority = ('-p', f'realtime_priority:={args.realtime_priority}')
-    with tempfile.TemporaryDirectory(prefix='adaptive_tracker_stalls_') as tmp:
-        try:
-            start_loop(rec, find_params_file('paper_setup.yaml'), domain, Path(tmp), procs,
-                       namespace=namespace, plant_args=priority, controller_args=priority)
-            if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker'):
-                raise LoopError('the controller did not answer ~/enable')
-            rec.spin_until(lambda: False, 8.0)        # past the smooth start and warm-up
-            rows = run_stalls(rec, {p.name: p for p in procs}, args.count, lo, hi,
-                              random.Random(args.seed))
-            print(format_results(rows))
-            print(f'load average {" ".join(f"{v:.2f}" for v in os.getloadavg())}')
-            return 0
-        except LoopError as err:
-            print(node_tails(procs))
-            print(f'stalls: {err}', file=sys.stderr)
-            return 1
-        finally:
-            stop_nodes(procs)
-            rec.close()
+
+    def body(rec, procs, domain, namespace, log_dir):
+        start_loop(rec, find_params_file('paper_setup.yaml'), domain, log_dir, procs,
+                   namespace=namespace, plant_args=priority, controller_args=priority)
+        if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker'):
+            raise LoopError('the controller did not answer ~/enable')
+        rec.spin_until(lambda: False, 8.0)        # past the smooth start and warm-up
+        rows = run_stalls(rec, {p.name: p for p in procs}, args.count, lo, hi,
+                          random.Random(args.seed))
+        print(format_results(rows))
+        print(f'load average {" ".join(f"{v:.2f}" for v in os.getloadavg())}')
+        return 0
+    return run_tool('stalls', args.domain, body)
 
 
 if __name__ == '__main__':

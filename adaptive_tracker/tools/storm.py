@@ -26,17 +26,14 @@ single-threaded executor runs between two control ticks, never during one.
 import argparse
 from dataclasses import dataclass, field
 import math
-import os
-from pathlib import Path
 import random
 import sys
-import tempfile
 import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from adaptive_tracker.core.law import LawConfig, stable_rate_range
 from adaptive_tracker.core.params import CONTROLLER_PARAMS, defaults, spec
-from adaptive_tracker.tools.demo import LoopError, node_tails, NodeProcess, pick_domain, stop_nodes
+from adaptive_tracker.tools.demo import LoopError, run_tool
 from adaptive_tracker.tools.observer import Recorder
 from adaptive_tracker.tools.restarts import start
 
@@ -241,28 +238,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--domain', type=int, default=None)
     args = ap.parse_args(argv)
-    domain = pick_domain() if args.domain is None else args.domain
-    namespace = f'/storm_{os.getpid()}'
-    rec = Recorder.standalone(domain, name='adaptive_tracker_storm', namespace=namespace)
-    procs: List[NodeProcess] = []
-    with tempfile.TemporaryDirectory(prefix='adaptive_tracker_storm_') as tmp:
-        try:
-            start(rec, domain, Path(tmp), procs, namespace)
-            res = run_storm(rec, f'{namespace}/adaptive_tracker', args.seconds, args.rate,
-                            args.seed)
-            print(format_result(res))
-            ok = True
-            for good, text in checks(res, LawConfig().max_joint_velocity):
-                print(f'[{"ok" if good else "FAIL"}] {text}')
-                ok &= good
-            return 0 if ok else 1
-        except LoopError as err:
-            print(node_tails(procs))
-            print(f'storm: {err}', file=sys.stderr)
-            return 1
-        finally:
-            stop_nodes(procs)
-            rec.close()
+
+    def body(rec, procs, domain, namespace, log_dir):
+        start(rec, domain, log_dir, procs, namespace)
+        res = run_storm(rec, f'{namespace}/adaptive_tracker', args.seconds, args.rate,
+                        args.seed)
+        print(format_result(res))
+        ok = True
+        for good, text in checks(res, LawConfig().max_joint_velocity):
+            print(f'[{"ok" if good else "FAIL"}] {text}')
+            ok &= good
+        return 0 if ok else 1
+    return run_tool('storm', args.domain, body)
 
 
 if __name__ == '__main__':
