@@ -219,6 +219,7 @@ def main(argv=None) -> int:
         return 0
     return run_tool('freeze', args.domain, body)
 
+
 def start(rec: Recorder, domain: int, log_dir: Path, procs: List[NodeProcess],
           namespace: str) -> None:
     """Start the loop in ``namespace`` and enable the controller; return once it tracks."""

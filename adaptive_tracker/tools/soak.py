@@ -44,7 +44,8 @@ Pass criteria (:func:`judge`), each printed with its value:
 
 A period is *disturbed* (set aside from the error criterion, counted and shown) with more
 than 2 % late ticks, a stale event, a stop, an arm stall, an unobeyed resume, a controller
-or plant tick gap of 20 ms or more (also one reported by a diagnostics window that began in
+or plant tick gap of 20 ms or more, or less on a fast path (:func:`disturbing_gap_ms`:
+10.6 ms on the paper's circle; also a gap reported by a diagnostics window that began in
 it), or fewer than 90 % of its error samples. The 4 periods after a disturbed one are
 *recovering*, shown and not judged.
 """
