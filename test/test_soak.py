@@ -217,9 +217,10 @@ def test_run_tool_returns_the_body_code_and_reports_a_loop_error(capfd):
 def test_soak_60_s_memory_fds_error_and_stale_bounds(installed, tmp_path):  # noqa: F811
     """The CI version of ``soak --minutes 30``: 60 s of tracking, the same criteria.
 
-    The error criterion alone gets one more run: in the 30-minute runs 1-4 calm periods of
-    425-524 had an outlier over the bound with no measured cause (docs/reliability.md), so
-    one in this run's ~14 is a 1-in-20 event; a drift of a_hat fails both runs. A run the
+    The error criterion alone gets one more run: before the gap threshold came from the
+    path, 1-4 calm periods of 425-524 in the 30-minute runs went over the bound (stalls of
+    10-20 ms, docs/reliability.md), a 1-in-20 event for this run's ~14; a drift of a_hat
+    fails both runs. A run the
     machine disturbed in more than half its periods cannot judge the error: then it warns,
     having asserted everything else.
     """
