@@ -95,13 +95,21 @@ def test_a_plant_stall_disturbs_a_period_and_stale_events_need_a_measured_cause(
     assert not ok and '1 unexplained' in text
 
 
-def test_on_a_fast_path_a_shorter_gap_disturbs_a_period():
+def test_on_a_fast_path_a_shorter_gap_disturbs_a_period(tmp_path):
     # the paper's circle: 0.2 m at 2 rad/s, |x_d''| = 0.8 m/s^2; a coast of delta leaves
     # about 0.4 delta^2, the bound's floor (0.045 mm) at 10.6 ms
     accel = soak.path_acceleration(make_path('circle'))
     assert accel == pytest.approx(0.8, rel=1e-6)
-    # a run's own copy of its parameters gives the same (soak --judge of an older soak.json)
-    assert soak.params_file_acceleration(demo.find_params_file('paper_setup.yaml')) == accel
+    # a run's own copy of its parameters, namespaced, gives the same (soak --judge of an
+    # older soak.json); a faster circle a higher one
+    config = demo.find_params_file(soak.PARAMS_FILE)
+    assert soak.params_file_acceleration(config) == accel
+    text = config.read_text().replace('\nadaptive_tracker:', '\n/soak_1/adaptive_tracker:')
+    text = text.replace('path_omega: 2.0', 'path_omega: 3.0')
+    assert '/soak_1/adaptive_tracker:' in text and 'path_omega: 3.0' in text
+    copy = tmp_path / soak.PARAMS_FILE
+    copy.write_text(text)
+    assert soak.params_file_acceleration(copy) == pytest.approx(0.2 * 3.0 ** 2, rel=1e-6)
     gap = soak.disturbing_gap_ms(accel)
     assert 0.5 * accel * (gap * 1e-3) ** 2 == pytest.approx(soak.ERROR_RATIO * soak.ERROR_FLOOR)
     assert soak.disturbing_gap_ms(None) == soak.disturbing_gap_ms(1e-3) == soak.DISTURBED_GAP_MS
@@ -220,9 +228,8 @@ def test_soak_60_s_memory_fds_error_and_stale_bounds(installed, tmp_path):  # no
     The error criterion alone gets one more run: before the gap threshold came from the
     path, 1-4 calm periods of 425-524 in the 30-minute runs went over the bound (stalls of
     10-20 ms, docs/reliability.md), a 1-in-20 event for this run's ~14; a drift of a_hat
-    fails both runs. A run the
-    machine disturbed in more than half its periods cannot judge the error: then it warns,
-    having asserted everything else.
+    fails both runs. A run the machine disturbed in more than half its periods cannot judge
+    the error: then it warns, having asserted everything else.
     """
     domain = int(os.environ['ROS_DOMAIN_ID'])
     for attempt in range(2):

@@ -99,6 +99,11 @@ ROBOT_PARAMS: Sequence[ParamSpec] = (
     P('tip_link', '', 'Last link of the URDF chain (the tool flange); empty: the single leaf '
       'below base_link', read_only=True),
 )
+#: The controller's parameters that shape its path (core.paths.path_from_params): a change
+#: builds, checks and approaches the new path.
+PATH_PARAMS = ('path', 'path_center', 'path_size', 'path_omega', 'path_plane_rpy',
+               'path_size2', 'path_ratio', 'path_phase', 'path_waypoints', 'path_duration',
+               'path_closed')
 #: Parameters that default to the robot's value when not set explicitly.
 FROM_ROBOT = {'joint_names': 'joint_names', 'a_nominal': 'nominal', 'q_ini': 'q_ini',
               'q0': 'q_ini'}

@@ -81,7 +81,7 @@ from adaptive_tracker.core.command_gate import Claim
 from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
 from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
-from adaptive_tracker.core.params import CONTROLLER_PARAMS
+from adaptive_tracker.core.params import CONTROLLER_PARAMS, PATH_PARAMS
 from adaptive_tracker.core.paths import path_from_params, PathError, waypoint_pairs
 from adaptive_tracker.core.reference import PoseReference
 from adaptive_tracker.core.resume import Obeyed, ResumeWatch
@@ -132,10 +132,6 @@ REFERENCE_TRAJECTORY_REJECTS = tuple(k.value for k in Kind)
 #: A target stream: reliable, a few queued (a teleoperation or perception node's targets).
 REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST, depth=10)
-#: Parameters that shape the path: a change builds, checks and approaches the new path.
-PATH_PARAMS = ('path', 'path_center', 'path_size', 'path_omega', 'path_plane_rpy',
-               'path_size2', 'path_ratio', 'path_phase', 'path_waypoints', 'path_duration',
-               'path_closed')
 LATE_TICK = 1.5  # a tick later than this many periods counts as late in the diagnostics
 
 

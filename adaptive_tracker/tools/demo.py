@@ -36,6 +36,7 @@ import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -359,8 +360,6 @@ def run_tool(tool: str, domain: Optional[int],
     recorder and a temporary log directory; a LoopError prints the nodes' log tails and
     returns 1; the nodes are stopped and the recorder closed however it ends.
     """
-    import tempfile
-
     domain = pick_domain() if domain is None else domain
     namespace = f'/{tool}_{os.getpid()}'
     rec = Recorder.standalone(domain, name=f'adaptive_tracker_{tool}', namespace=namespace)

@@ -187,12 +187,12 @@ class Intrusion:
         for w in windows:
             now, earlier = [], []
             for start, end in w.spans:
-                stamps = [t for t, _, _ in samples if start <= t <= end]
-                w.max_gap = max([w.max_gap] + [(b - a) * 1e-9 for a, b in zip(stamps, stamps[1:])])
-                inside = [(s, e) for t, s, e in samples if start <= t <= end]
-                now += [e for _, e in inside]
+                inside = [(t, s, e) for t, s, e in samples if start <= t <= end]
+                now += [e for _, _, e in inside]
                 if inside:
-                    lo, hi = inside[0][0] - T, inside[-1][0] - T
+                    w.max_gap = max([w.max_gap] + [(b[0] - a[0]) * 1e-9
+                                                   for a, b in zip(inside, inside[1:])])
+                    lo, hi = inside[0][1] - T, inside[-1][1] - T
                     earlier += [e for _, s, e in samples if lo <= s <= hi]
             w.samples, w.max_e, w.rms_e, w.median_e = _stats(now)
             w.earlier_samples, w.earlier_max_e, w.earlier_rms_e, w.earlier_median_e = \

@@ -62,6 +62,7 @@ import threading
 import time
 from typing import Dict, List, Optional, Sequence
 
+from adaptive_tracker.core.params import PATH_PARAMS
 from adaptive_tracker.core.paths import path_from_params
 from adaptive_tracker.tools.demo import (
     find_params_file,
@@ -101,10 +102,8 @@ STARVED_WAIT = 0.5
 #: Both nodes' realtime_priority in a soak (core/params.py): what a long run on a robot host
 #: uses, as ros2_control does; refused without CAP_SYS_NICE (the nodes warn, the run goes on).
 REALTIME_PRIORITY = 40
-#: The controller's parameters that make its path (core.paths.path_from_params)
-PATH_PARAMETERS = ('path', 'path_center', 'path_size', 'path_omega', 'path_plane_rpy',
-                   'path_start', 'path_size2', 'path_ratio', 'path_phase', 'path_waypoints',
-                   'path_duration', 'path_closed')
+#: The parameters file of every soak (a copy lands in --out: ``--judge`` reads it)
+PARAMS_FILE = 'paper_setup.yaml'
 
 
 # ------------------------------------------------------------------------- /proc
@@ -363,16 +362,14 @@ def run_soak(seconds: float, domain: int, out: Path, sample_every: float = 10.0,
         if threading.current_thread() is threading.main_thread() else None
     try:
         priority = ('-p', f'realtime_priority:={int(realtime_priority)}')
-        start_loop(rec, find_params_file('paper_setup.yaml'), domain, out, procs,
+        start_loop(rec, find_params_file(PARAMS_FILE), domain, out, procs,
                    namespace=namespace, plant_args=priority, controller_args=priority)
         rec.slim()
         ctrl = rec.get_parameters(f'{namespace}/adaptive_tracker',
-                                  ('path_omega', 'rate_hz', 'measurement_timeout'))
+                                  PATH_PARAMS + ('rate_hz', 'measurement_timeout'))
         timeout_ms = ctrl['measurement_timeout'] * 1e3
         T = 2.0 * math.pi / ctrl['path_omega']
-        path_values = rec.get_parameters(f'{namespace}/adaptive_tracker', PATH_PARAMETERS)
-        accel = path_acceleration(path_from_params(path_values,
-                                                   len(path_values['path_center'])))
+        accel = path_acceleration(path_from_params(ctrl, len(ctrl['path_center'])))
         warmup = WARMUP_PERIODS * T if warmup is None else warmup
         if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker'):
             raise LoopError('the controller did not answer ~/enable')
@@ -495,13 +492,18 @@ def path_acceleration(path, samples: int = 2000) -> float:
 
 
 def params_file_acceleration(params_file: Path) -> float:
-    """Return :func:`path_acceleration` of the controller's path in a parameters file."""
+    """Return :func:`path_acceleration` of the controller's path in a parameters file.
+
+    The controller's section may be namespaced (``/soak_<pid>/adaptive_tracker:``, as
+    start_loop writes a run's copy); the table's defaults fill what it does not set.
+    """
     import yaml
 
-    from adaptive_tracker.core.params import CONTROLLER_PARAMS
-    values = {s.name: s.default for s in CONTROLLER_PARAMS}
-    for node in (yaml.safe_load(Path(params_file).read_text()) or {}).values():
-        values.update((node or {}).get('ros__parameters', {}))
+    from adaptive_tracker.core.params import CONTROLLER_PARAMS, defaults
+    data = yaml.safe_load(Path(params_file).read_text()) or {}
+    section = next((v for k, v in data.items() if k.rsplit('/', 1)[-1] == 'adaptive_tracker'),
+                   None) or {}
+    values = dict(defaults(CONTROLLER_PARAMS), **(section.get('ros__parameters') or {}))
     return path_acceleration(path_from_params(values, len(values['path_center'])))
 
 
@@ -712,7 +714,7 @@ def rejudge(path: Path, every: int = 0) -> int:
     old = json.loads(Path(path).read_text())
     names = list(old['fits'])
     accel = old.get('path_accel')
-    copy = Path(path).with_name('paper_setup.yaml')     # the run's own parameters
+    copy = Path(path).with_name(PARAMS_FILE)            # the run's own parameters
     if accel is None and copy.exists():                 # a run from before path_accel
         accel = params_file_acceleration(copy)
     result = judge(old['rows'], old['samples'], old['T'], old['warmup'], names, old['seconds'],
