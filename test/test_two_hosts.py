@@ -11,9 +11,11 @@ import json
 import math
 import os
 from pathlib import Path
+import shutil
 import struct
 import subprocess
 import sys
+import tempfile
 
 import pytest
 
@@ -52,14 +54,74 @@ def test_wire_refuses_bad_figures():
         wire.Wire('a', 'b', delay=0.0, jitter=0.0, loss=1.5)
 
 
-def test_script_refuses_without_root_and_says_so():
+def _refusals():
+    """Yield (who, argv, cwd): ways to run ``scripts/two_hosts up`` without the capability.
+
+    Nothing here needs another user to read the checkout (issue 29: root's checkout under a
+    mode-700 /root). As root: root itself with every capability dropped (setpriv's bounding
+    set; the uid stays 0, so the checkout's owner still enters it), and ``nobody`` running a
+    copy of the script from a world-enterable directory of its own.
+    """
     if os.geteuid() != 0:
-        proc = subprocess.run(['bash', str(SCRIPT), 'up'], capture_output=True, text=True)
-    else:       # root here: drop to nobody for the one call
-        proc = subprocess.run(['setpriv', '--reuid=65534', '--regid=65534', '--clear-groups',
-                               'bash', str(SCRIPT), 'up'], capture_output=True, text=True)
-    assert proc.returncode == 3, proc.stdout + proc.stderr
-    assert 'needs root' in proc.stderr
+        yield 'this user', ['bash', str(SCRIPT), 'up'], None
+        return
+    if shutil.which('setpriv') is None:
+        pytest.skip('as root the refusal is tested through setpriv (util-linux), not found')
+    yield ('root without capabilities',
+           ['setpriv', '--inh-caps=-all', '--ambient-caps=-all', '--bounding-set=-all',
+            'bash', str(SCRIPT), 'up'], None)
+    spare = Path(tempfile.mkdtemp(prefix='at-two-hosts-', dir='/tmp'))
+    try:
+        (spare / 'scripts').mkdir()
+        shutil.copy(SCRIPT, spare / 'scripts' / 'two_hosts')
+        for d in (spare, spare / 'scripts'):
+            d.chmod(0o755)
+        (spare / 'scripts' / 'two_hosts').chmod(0o755)
+        yield ('nobody', ['setpriv', '--reuid=65534', '--regid=65534', '--clear-groups',
+                          'bash', str(spare / 'scripts' / 'two_hosts'), 'up'], spare)
+    finally:
+        shutil.rmtree(spare, ignore_errors=True)
+
+
+def test_script_refuses_without_root_and_says_so():
+    seen = []
+    for who, argv, cwd in _refusals():
+        proc = subprocess.run(argv, capture_output=True, text=True, cwd=cwd, timeout=60)
+        assert proc.returncode == 3, (who, proc.stdout + proc.stderr)
+        assert 'needs root' in proc.stderr, (who, proc.stderr)
+        seen.append(who)
+    assert seen == (['this user'] if os.geteuid() != 0
+                    else ['root without capabilities', 'nobody'])
+
+
+def test_has_net_caps_reads_the_effective_set(tmp_path):
+    status = tmp_path / 'status'
+    for eff, held in (('0000000000000000', False), ('0000000000001000', False),
+                      ('0000000000201000', True), ('000001ffffffffff', True)):
+        status.write_text(f'Name:\tx\nCapInh:\t0000000000000000\nCapEff:\t{eff}\n')
+        assert two_hosts.has_net_caps(str(status)) is held, eff
+    assert two_hosts.has_net_caps(str(tmp_path / 'absent')) is False
+
+
+def test_refusal_passes_from_a_checkout_in_a_mode_700_directory(tmp_path):
+    """Issue 29, kept true: the refusal test from a copy of the checkout under a private dir.
+
+    ROS's Docker images run as root with the workspace under /root (mode 700); the copy
+    stands for it, for root and for a normal user alike.
+    """
+    private = tmp_path / 'private'
+    private.mkdir(mode=0o700)
+    private.chmod(0o700)
+    clone = private / 'ws'
+    shutil.copytree(REPO, clone, symlinks=True, ignore=shutil.ignore_patterns(
+        '.git', '.venv', 'build', 'install', 'log', '__pycache__', '*.nbi', '*.nbc'))
+    proc = subprocess.run(
+        [sys.executable, '-m', 'pytest', '-q', '-p', 'no:cacheprovider',
+         'test/test_two_hosts.py', '-k', 'refuses_without_root'],
+        cwd=clone, capture_output=True, text=True, timeout=300,
+        env=dict(os.environ, PYTHONPATH=str(clone)))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert '1 passed' in proc.stdout, proc.stdout[-3000:]
 
 
 def test_profile_is_udp_only_with_both_hosts_as_initial_peers():

@@ -96,10 +96,23 @@ def script(name: str, *args: str, check: bool = True) -> str:
     return out
 
 
+def has_net_caps(status: str = '/proc/self/status') -> bool:
+    """Return whether this process holds CAP_NET_ADMIN (12) and CAP_SYS_ADMIN (21)."""
+    try:
+        with open(status) as f:
+            eff = next(int(line.split()[1], 16) for line in f if line.startswith('CapEff:'))
+    except (OSError, StopIteration, ValueError):
+        return False
+    return bool(eff >> 12 & 1 and eff >> 21 & 1)
+
+
 def can_run() -> Optional[str]:
     """Return why this machine cannot run the experiment, or None if it can."""
     if os.geteuid() != 0:
         return 'needs root (network namespaces, veth): run it as root or with sudo'
+    if not has_net_caps():
+        return ('needs root with CAP_NET_ADMIN and CAP_SYS_ADMIN (network namespaces, veth): '
+                'this root lacks them (a container without --cap-add?)')
     try:
         proc = subprocess.run(['ip', 'netns', 'list'], capture_output=True, text=True,
                               timeout=10)
