@@ -114,7 +114,7 @@ def test_pose_reference_follows_targets_and_drops_bad_ones(h):  # noqa: F811
     plant(h)
     assert h.until(lambda: ctrl.state() is NodeState.RUNNING and ctrl.last_step is not None)
     law = ctrl.law
-    x0 = tuple(law.path.target)
+    x0 = ctrl._pose.x
     pub = h.probe.create_publisher(PoseStamped, 'reference_pose', 10)
     assert h.until(lambda: pub.get_subscription_count() > 0)
     goal = (x0[0], x0[1] + 0.03)           # a 3 cm step of the target
@@ -133,6 +133,77 @@ def test_pose_reference_follows_targets_and_drops_bad_ones(h):  # noqa: F811
     assert law.path.target == goal
     assert h.until(lambda: any(kv.key == 'rejected.reference_pose.jump' and kv.value == '1'
                                for s in h.diag for kv in s.values), DEADLINE)
+    assert finite_and_bounded(h.commands)
+
+
+def test_pose_reference_holds_the_arm_until_the_first_target_judged_against_the_arm(h):  # noqa: F811,E501
+    """Issue 27 (1): no made-up target at the base origin before the first one arrives."""
+    ctrl = controller(h, reference='pose')
+    pub = h.probe.create_publisher(PoseStamped, 'reference_pose', 10)
+    assert h.until(lambda: pub.get_subscription_count() > 0)
+    # before any ee_pose there is no arm to judge a target against: dropped, said so
+    pub.publish(_target(h.probe, (0.55, 0.38)))
+    assert h.until(lambda: ctrl._counts['reference_pose.no_pose'] == 1), ctrl.counts()
+    plant(h)
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING and ctrl.last_step is not None)
+    law = ctrl.law
+    x_start = ctrl._pose.x
+    assert math.hypot(*x_start) > 0.5          # far from the base origin
+    # a second of tracking without a target: the arm holds still where it was
+    running(h, ctrl, path_time=1.0)
+    assert law.path.target is None
+    held = max(math.dist(ctrl._pose.x, x_start), math.dist(ctrl.last_step.x_d, x_start))
+    print(f'\nlive reference: pose, no target for 1 s from {math.hypot(*x_start):.3f} m off '
+          f'the origin: moved {held * 1e3:.4f} mm')
+    assert held < 5e-4, (x_start, ctrl._pose.x, ctrl.last_step.x_d)
+    # a first target 40 cm away is judged against the arm (not the origin): dropped
+    far = (x_start[0] - 0.4, x_start[1])
+    pub.publish(_target(h.probe, far))
+    assert h.until(lambda: ctrl._counts['reference_pose.jump'] == 1), ctrl.counts()
+    assert law.path.target is None
+    # one 3 cm from the arm: taken and reached
+    goal = (x_start[0] + 0.03, x_start[1])
+    pub.publish(_target(h.probe, goal))
+    assert h.until(lambda: law.path.target == goal), ctrl.counts()
+    assert h.until(lambda: math.dist(ctrl._pose.x, goal) < 2e-4, DEADLINE), ctrl._pose.x
+    # `reference` cannot be switched live: refused, the arm keeps holding the target
+    client = AsyncParameterClient(h.probe, 'adaptive_tracker')
+    assert client.wait_for_services(timeout_sec=DEADLINE)
+    for other in ('path', 'trajectory'):
+        res, = set_params(h, client, [Parameter('reference', value=other)])
+        assert not res.successful and 'read-only' in res.reason.lower(), res.reason
+    assert ctrl.get_parameter('reference').value == 'pose' and law.path.target == goal
+    h.spin_for(0.3)
+    assert math.dist(ctrl._pose.x, goal) < 2e-4
+    assert finite_and_bounded(h.commands)
+
+
+def test_trajectory_reference_holds_the_arm_and_judges_the_first_against_it(h):  # noqa: F811
+    """Issue 27 (1) for ``reference: trajectory``: before the first, the arm is held."""
+    ctrl = controller(h, reference='trajectory')
+    pub = h.probe.create_publisher(MultiDOFJointTrajectory, 'reference_trajectory', 10)
+    assert h.until(lambda: pub.get_subscription_count() > 0)
+    pub.publish(_trajectory(h.probe, [(0.0, (0.55, 0.38), None, None),
+                                      (1.0, (0.55, 0.39), None, None)]))
+    assert h.until(lambda: ctrl._counts['reference_trajectory.no_pose'] == 1), ctrl.counts()
+    assert ctrl.law.path.end == -math.inf
+    plant(h)
+    running(h, ctrl, path_time=1.0)
+    ref = ctrl.law.path
+    x = ctrl._pose.x
+    # 40 cm from the arm: a jump; 1 cm from it: taken and reached
+    pub.publish(_trajectory(h.probe, [(0.0, (x[0] - 0.4, x[1]), None, None),
+                                      (1.0, (x[0] - 0.4, x[1]), None, None)]))
+    assert h.until(lambda: ctrl._counts['reference_trajectory.jump'] == 1), ctrl.counts()
+    assert ref.end == -math.inf
+    goal = (x[0], x[1] + 0.01)
+    pub.publish(_trajectory(h.probe, [(0.0, x, None, None), (1.0, goal, None, None)]))
+    assert h.until(lambda: ref.end > -math.inf), ctrl.counts()
+    assert h.until(lambda: math.dist(ctrl._pose.x, goal) < 2e-4, DEADLINE), ctrl._pose.x
+    client = AsyncParameterClient(h.probe, 'adaptive_tracker')
+    assert client.wait_for_services(timeout_sec=DEADLINE)
+    res, = set_params(h, client, [Parameter('reference', value='pose')])
+    assert not res.successful and 'read-only' in res.reason.lower(), res.reason
     assert finite_and_bounded(h.commands)
 
 

@@ -184,6 +184,21 @@ def test_pose_filter_respects_its_limits_and_does_not_overshoot():
     assert ref.evaluate(10.0)[1] == pytest.approx((0.0, 0.0), abs=1e-6)
 
 
+def test_pose_filter_without_a_target_holds_where_it_restarted():
+    """Issue 27 (1): no target is made up (it was the origin, and the arm drove there)."""
+    ref = PoseReference(2, 0.2, 1.0)
+    assert ref.target is None
+    ref.restart((0.6, 0.3), (0.0, 0.0))
+    for tau in (0.0, 1.0, 10.0):
+        p, v, a = ref.evaluate(tau)
+        assert p == pytest.approx((0.6, 0.3), abs=1e-12) and v == pytest.approx((0, 0))
+    ref = PoseReference(2, 0.2, 1.0)
+    ref.restart((0.6, 0.3), (0.05, 0.0))          # moving: brought to rest near x0
+    p, v, _ = ref.evaluate(10.0)
+    assert ref.target is None and v == pytest.approx((0.0, 0.0), abs=1e-9)
+    assert 0.6 < p[0] < 0.6 + 0.05 ** 2 / 1.0 and p[1] == pytest.approx(0.3)
+
+
 def test_pose_reference_law_steps_smoothly_with_a_constant_null_space_gain():
     from adaptive_tracker.sim.references import pose_circle_row, pose_step_row
     r = pose_step_row(500.0)

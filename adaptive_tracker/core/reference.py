@@ -156,7 +156,9 @@ class PoseReference(Path):
     the start (a PathClock without ramp, tau = t - t0). The filter is integrated in steps of
     ``substep`` (semi-implicit Euler) as far as the law asks (it looks one period ahead);
     earlier times are read back from the states kept (cubic Hermite between them). A new
-    target acts from the newest state on; without one, x_d stays at the last.
+    target acts from the newest state on; without one, x_d stays at the last. Before the
+    first target x_d holds the arm where the last restart found it (the velocity it had
+    brought to rest): no target is made up.
     There is no period: Eq. (27) is replaced by the constant gain ``k_null``.
     """
 
@@ -171,6 +173,7 @@ class PoseReference(Path):
         self.wn = 2.0 * self.max_accel / self.max_speed
         self.substep = float(substep)
         self.start = 'center'
+        #: the newest target taken (``set_target``); None until the first
         self.target: Optional[Tuple[float, ...]] = None
         self.restart((0.0,) * m, (0.0,) * m)
 
@@ -185,8 +188,10 @@ class PoseReference(Path):
         self.wn = 2.0 * self.max_accel / self.max_speed
 
     def restart(self, x0: Sequence[float], v0: Sequence[float], t0: float = 0.0) -> None:
-        """Start at tau = 0 from the arm's position and velocity; the target stays (or x0).
+        """Start at tau = 0 from the arm's position and velocity; the target stays.
 
+        Without a target yet, x_d comes to rest near x0 and holds there: ``target`` stays
+        None (a first target is judged against the arm, not against a made-up point).
         ``t0`` (the law's clock at tau = 0) is not needed: the filter runs on tau alone.
         """
         x0 = tuple(float(v) for v in x0)
@@ -195,9 +200,8 @@ class PoseReference(Path):
         if speed > self.max_speed:
             v *= self.max_speed / speed
         self._hist = collections.deque(maxlen=self.HISTORY)
+        self._hold = np.array(x0)
         self._hist.append((0.0, np.array(x0), v, np.zeros(self.m)))
-        if self.target is None:
-            self.target = x0
 
     def set_target(self, x: Sequence[float]) -> None:
         """Move towards ``x`` from the newest state on."""
@@ -210,7 +214,8 @@ class PoseReference(Path):
         return t, tuple(p.tolist())
 
     def _accel(self, p, v):
-        a = self.wn * self.wn * (np.asarray(self.target) - p) - 2.0 * self.wn * v
+        goal = self._hold if self.target is None else np.asarray(self.target)
+        a = self.wn * self.wn * (goal - p) - 2.0 * self.wn * v
         n = float(np.linalg.norm(a))
         return a * (self.max_accel / n) if n > self.max_accel else a
 

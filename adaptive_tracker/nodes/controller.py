@@ -126,9 +126,11 @@ JOINT_STATE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_LENGTH, Reject.MISSING_VE
                        Reject.UNKNOWN_NAME, Reject.MISSING_NAME, Reject.DUPLICATE_NAME,
                        Reject.OLD_STAMP)
 POSE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_FRAME, Reject.OLD_STAMP)
-REFERENCE_POSE_REJECTS = ('non_finite', 'wrong_frame', 'old_stamp', 'jump')
-#: ``rejected.reference_trajectory.<kind>`` (core/trajectory.Kind)
-REFERENCE_TRAJECTORY_REJECTS = tuple(k.value for k in Kind)
+#: no_pose: a reference before the first ee_pose has no arm to be judged against (issue 27)
+REFERENCE_POSE_REJECTS = ('non_finite', 'wrong_frame', 'old_stamp', 'jump', 'no_pose')
+#: ``rejected.reference_trajectory.<kind>`` (core/trajectory.Kind, and no_pose as above)
+REFERENCE_TRAJECTORY_REJECTS = tuple(k.value for k in Kind) + ('no_pose',)
+NO_POSE = 'no ee_pose yet: a first reference is judged against where the arm is'
 #: A target stream: reliable, a few queued (a teleoperation or perception node's targets).
 REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST, depth=10)
@@ -477,13 +479,20 @@ class ControllerNode(Node):
         ref = self._law.path
         last = ref.target if ref.target is not None else (
             self._pose.x if self._pose is not None else None)
+        if last is None:
+            self._counts['reference_pose.no_pose'] += 1
+            self._window['rejected'] += 1
+            self.get_logger().warning(f'dropped reference_pose: {NO_POSE}',
+                                      throttle_duration_sec=2.0)
+            return
         limit = self._values['reference_max_jump']
-        if last is not None and math.dist(x, last) > limit:
+        if math.dist(x, last) > limit:
             self._counts['reference_pose.jump'] += 1
             self._window['rejected'] += 1
             self.get_logger().warning(
-                f'dropped reference_pose: {math.dist(x, last):.4g} m from the last target '
-                f'{list(last)}, over reference_max_jump {limit:g} m', throttle_duration_sec=2.0)
+                f'dropped reference_pose: {math.dist(x, last):.4g} m from '
+                f'{"the last target" if ref.target is not None else "the arm"} {list(last)}, '
+                f'over reference_max_jump {limit:g} m', throttle_duration_sec=2.0)
             return
         ref.set_target(x)
 
@@ -499,7 +508,13 @@ class ControllerNode(Node):
                 msg, self._values['frame_id'], self._robot.m)
             now_ns = self._clock_ros.now().nanoseconds
             t_start = ((stamp_ns or now_ns) - self._epoch_ns) * 1e-9
-            if not ref.started and self._pose is not None:
+            if not ref.started:
+                if self._pose is None:
+                    self._counts['reference_trajectory.no_pose'] += 1
+                    self._window['rejected'] += 1
+                    self.get_logger().warning(f'dropped reference_trajectory: {NO_POSE}',
+                                              throttle_duration_sec=2.0)
+                    return
                 # not tracking yet: the reference is the arm, at rest (the jump is from it)
                 ref.restart(self._pose.x, (0.0,) * self._robot.m,
                             (now_ns - self._epoch_ns) * 1e-9)
