@@ -27,3 +27,12 @@ kinematic_plant:
     rate_hz: 1000.0
     true_offsets: [0.31788, 0.2965, 0.09394, -0.06301, 0.37088, 0.07377, 0.12528]
     tool: 0.1
+
+# The physics plant (executable physics_plant, in place of plant): the same arm and truth in
+# MuJoCo, the physics parameters at their defaults (test_params_table checks both agree).
+physics_plant:
+  ros__parameters:
+    robot: panda
+    rate_hz: 1000.0
+    true_offsets: [0.31788, 0.2965, 0.09394, -0.06301, 0.37088, 0.07377, 0.12528]
+    tool: 0.1

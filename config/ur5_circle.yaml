@@ -27,3 +27,12 @@ kinematic_plant:
     rate_hz: 1000.0
     true_offsets: [0.10178, -0.43798, -0.37411, 0.09823, 0.11065, 0.06501]
     tool: 0.1
+
+# The physics plant (executable physics_plant, in place of plant): the same arm and truth in
+# MuJoCo, the physics parameters at their defaults (test_params_table checks both agree).
+physics_plant:
+  ros__parameters:
+    robot: ur5
+    rate_hz: 1000.0
+    true_offsets: [0.10178, -0.43798, -0.37411, 0.09823, 0.11065, 0.06501]
+    tool: 0.1

@@ -62,6 +62,21 @@ def test_paper_cardioid_yaml_differs_only_in_the_path():
             assert same(data[node]['ros__parameters'][s.name], want), (node, s.name)
 
 
+@pytest.mark.parametrize('name', sorted(p.name for p in (REPO / 'config').glob('*.yaml')))
+def test_both_plants_simulate_the_same_arm_from_every_config(name):
+    """Issue 27 (3): each file runs with either plant, and the two sections cannot drift."""
+    data = load(name)
+    if 'kinematic_plant' not in data:
+        pytest.skip(f'{name} has no plant section')
+    assert 'physics_plant' in data, f'{name}: no physics_plant section'
+    kin = data['kinematic_plant']['ros__parameters']
+    phys = data['physics_plant']['ros__parameters']
+    plant_keys = {s.name for s in params.PLANT_PARAMS}
+    physics_only = {s.name for s in params.PHYSICS_PLANT_PARAMS} - plant_keys
+    assert set(phys) - physics_only == set(kin), name     # the same plant keys, and values
+    assert {k: phys[k] for k in kin} == kin, name
+
+
 def _section(text, title):
     start = text.index(f'\n## {title}')
     end = text.find('\n## ', start + 1)

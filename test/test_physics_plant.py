@@ -194,3 +194,77 @@ def test_a_physics_failure_stops_the_simulation_reports_error_and_publishes_zero
             node.destroy_node()
         executor.shutdown()     # else the context's participant outlives the test, and its
         #                         command publisher makes the next controllers stand down
+
+
+def test_ee_pose_and_joint_states_of_one_stamp_are_of_one_instant(ctx):
+    """Issue 27 (2), over topics: ee_pose against yourdfpy's FK of the joint_states it
+    was stamped with (the Panda, 0.5 ms steps), while the arm moves."""
+    from geometry_msgs.msg import PoseStamped
+    import numpy as np
+    import rclpy
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from test_physics import _urdf_tip
+
+    from adaptive_tracker.nodes.controller import SENSOR_QOS
+    from adaptive_tracker.nodes.physics_plant import PhysicsPlantNode
+    from adaptive_tracker.nodes.support import make_executor
+    from rosutil import spin_until
+
+    robot, tip = _urdf_tip('panda')
+    executor = make_executor(ctx)
+    plant = PhysicsPlantNode(context=ctx, parameter_overrides=[
+        Parameter('robot', value='panda'), Parameter('physics_timestep', value=0.0005)])
+    probe = rclpy.create_node('instant_probe', context=ctx)
+    joints, poses = {}, {}
+
+    def stamp(m):
+        return m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+
+    probe.create_subscription(JointState, 'joint_states', lambda m: joints.__setitem__(
+        stamp(m), (dict(zip(m.name, m.position)), max(abs(v) for v in m.velocity))),
+        SENSOR_QOS)
+    probe.create_subscription(PoseStamped, 'ee_pose', lambda m: poses.__setitem__(
+        stamp(m), (m.pose.position.x, m.pose.position.y, m.pose.position.z)), SENSOR_QOS)
+    for node in (plant, probe):
+        executor.add_node(node)
+    try:
+        pub = probe.create_publisher(Float64MultiArray, 'joint_velocity_commands', 10)
+        u = [0.6, -0.5, 0.5, -0.6, 0.7, 0.5, 0.7]
+        last = [0.0]
+
+        def moving_pairs():
+            if time.monotonic() - last[0] > 0.005:
+                last[0] = time.monotonic()
+                pub.publish(Float64MultiArray(data=u))
+            return [t for t in poses if t in joints and joints[t][1] > 0.3]
+        assert spin_until(executor, lambda: len(moving_pairs()) >= 200, 60.0), \
+            (len(joints), len(poses), len(moving_pairs()))
+        off = [float(np.linalg.norm(np.array(poses[t]) - tip(
+            [joints[t][0][n] for n in robot.joint_names]))) for t in moving_pairs()]
+        print(f'\nphysics plant, panda: ee_pose against yourdfpy FK of joint_states of the '
+              f'same stamp, {len(off)} pairs while moving: worst {max(off) * 1e3:.2g} mm')
+        assert max(off) <= 1e-5                  # 0.01 mm
+    finally:
+        for node in (plant, probe):
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()
+
+
+@pytest.mark.parametrize('name', ['panda_circle.yaml', 'panda_eight.yaml', 'ur5_circle.yaml',
+                                  'ur5_eight.yaml'])
+def test_physics_plant_on_a_spatial_scenario_file_simulates_its_robot(ctx, name):
+    """Issue 27 (3): `ros2 run adaptive_tracker physics_plant --ros-args --params-file F`."""
+    from adaptive_tracker.core.robots import load_robot
+    from adaptive_tracker.nodes.physics_plant import PhysicsPlantNode
+
+    path = Path(__file__).resolve().parents[1] / 'config' / name
+    node = PhysicsPlantNode(context=ctx, cli_args=['--ros-args', '--params-file', str(path)])
+    try:
+        robot = load_robot(name.split('_')[0])
+        assert node.physics.n == robot.n and node.physics.arm.m == 3
+        assert node.get_parameter('tool').value == 0.1
+    finally:
+        node.destroy_node()
