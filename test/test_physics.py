@@ -61,6 +61,39 @@ def test_model_tip_and_jacobian_equal_the_chain(label, arm, theta, kw):
         assert plant.q == pytest.approx(tuple(q), abs=1e-12)
 
 
+def _urdf_tip(robot_name='panda'):
+    """Return q -> tip position by yourdfpy on the shipped URDF: an FK not the project's."""
+    from pathlib import Path
+
+    import yourdfpy
+    robot = load_robot(robot_name)
+    path = Path(__file__).resolve().parents[1] / 'config' / 'robots' / f'{robot_name}.urdf'
+    urdf = yourdfpy.URDF.load(str(path), load_meshes=False, build_scene_graph=True)
+
+    def tip(q):
+        urdf.update_cfg(dict(zip(robot.joint_names, q)))
+        return urdf.get_transform(robot.tip_link, robot.base_link)[:3, 3]
+    return robot, tip
+
+
+def test_the_tip_is_of_the_same_instant_as_the_joints_after_every_advance():
+    """Issue 27 (2): after mj_step2 the site was of the previous qpos (0.1 mm at 0.5 ms)."""
+    robot, tip = _urdf_tip('panda')
+    plant = physics_arm(robot)               # the URDF's nominal geometry, no tool
+    np.testing.assert_allclose(plant.x, tip(plant.q), rtol=0, atol=1e-9)
+    u = [0.6, -0.5, 0.5, -0.6, 0.7, 0.5, 0.7]
+    worst, moved = 0.0, 0.0
+    for k in range(200):
+        x0 = np.array(plant.x)
+        plant.advance(u, 0.0005 * (1 + k % 3))         # 1 to 3 steps of 0.5 ms
+        moved = max(moved, float(np.linalg.norm(np.array(plant.x) - x0)))
+        worst = max(worst, float(np.linalg.norm(np.array(plant.x) - tip(plant.q))))
+    print(f'\npanda, 0.5 ms steps: tip against yourdfpy FK of q, worst {worst * 1e3:.2g} mm '
+          f'(the tip moves up to {moved * 1e3:.3f} mm an advance)')
+    assert moved > 1e-4                      # moving fast enough for a step to show
+    assert worst <= 1e-5                     # 0.01 mm
+
+
 def test_masses_come_from_the_description_and_from_the_density_otherwise():
     panda = load_robot('panda')
     plant = physics_arm(panda)

@@ -342,6 +342,10 @@ class PhysicsArm:
 
     def _checked(self) -> None:
         """Check the state; keep it as the last good one, or stop (before anyone sees it)."""
+        # mj_step2 leaves the site (and the Jacobian's data) at the qpos before the step:
+        # bring them to the new qpos, so that x is of the same instant as q (issue 27)
+        self._mj.mj_kinematics(self.model, self.data)
+        self._mj.mj_comPos(self.model, self.data)
         why = self._check()
         if why:
             self._fail(why)
