@@ -11,7 +11,8 @@
   <maintainer email="dev@example.com">adaptive_tracker developers</maintainer>
   <license>Apache-2.0</license>
 
-  <buildtool_depend>ament_python</buildtool_depend>
+  <!-- ament_python is the build type (export below), not a package: setuptools builds it -->
+  <buildtool_depend>python3-setuptools</buildtool_depend>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
@@ -25,14 +26,13 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- MCAP recordings: pip packages (requirements-dev.txt pins them); rosdistro has no key
-       for them yet, so these follow its `-pip` naming and need a local rosdep entry. -->
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
-  <!-- the physics plant (core/physics.py): MuJoCo from pip, same naming -->
+  <!-- MCAP recordings: rosdistro's key mcap-ros2-support (pip) pulls mcap in as well -->
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- the physics plant (core/physics.py): MuJoCo from pip -->
   <exec_depend>python3-mujoco-pip</exec_depend>
-  <!-- URDF robot descriptions (core/urdf.py): yourdfpy from pip (no rosdistro key yet),
-       lxml for the strict well-formedness check before it -->
+  <!-- URDF robot descriptions (core/urdf.py): yourdfpy from pip, lxml for the strict
+       well-formedness check before it. Every key here resolves against rosdistro
+       (test_package_layout.py::test_every_dependency_resolves_against_rosdistro). -->
   <exec_depend>python3-yourdfpy-pip</exec_depend>
   <exec_depend>python3-lxml</exec_depend>
   <exec_depend>launch</exec_depend>

@@ -28,8 +28,8 @@ ROSDEP_KEYS = {
     'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib',
     'scipy': 'python3-scipy',
-    'mcap': 'python3-mcap-pip',
-    'mcap_ros2': 'python3-mcap-ros2-support-pip',
+    'mcap': 'mcap-ros2-support',            # rosdistro has no mcap key: this pulls it in
+    'mcap_ros2': 'mcap-ros2-support',
     'mujoco': 'python3-mujoco-pip',
     'yourdfpy': 'python3-yourdfpy-pip',
     'lxml': 'python3-lxml',
@@ -141,7 +141,8 @@ def test_package_xml_format_3_and_matches_setup_py():
     assert root.findtext('version') == kwargs['version']
     assert root.findtext('license') == kwargs['license']
     assert root.find('export/build_type').text == 'ament_python'
-    assert 'ament_python' in {e.text for e in root.findall('buildtool_depend')}
+    # ament_python is a build type, not a package (issue 27, 5): setup.py needs setuptools
+    assert {e.text for e in root.findall('buildtool_depend')} == {'python3-setuptools'}
 
 
 def test_package_xml_declares_every_runtime_import():
@@ -256,3 +257,60 @@ def test_core_and_sim_import_no_rclpy():
     proc = subprocess.run([sys.executable, '-c', code], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+def _rosdep_dir():
+    """Return rosdistro's rosdep data (shared/rosdep beside the checkout), or None.
+
+    CI has the copy at ../shared relative to the repository; a worktree further down finds it
+    in an ancestor's shared/. ADAPTIVE_TRACKER_ROSDEP_DIR overrides both.
+    """
+    env = os.environ.get('ADAPTIVE_TRACKER_ROSDEP_DIR')
+    if env:
+        return Path(env)
+    for parent in REPO.parents:
+        if (parent / 'shared' / 'rosdep' / 'python.yaml').is_file():
+            return parent / 'shared' / 'rosdep'
+    return None
+
+
+INSTALLERS = {'apt', 'pip', 'source', 'homebrew', 'dnf', 'pacman', 'portage', 'nix', 'apk'}
+
+
+def _ubuntu_rule(entry, release='noble'):
+    """Return the rule a key gives Ubuntu ``release`` (what rosdep would install), or None."""
+    rule = entry.get('ubuntu', entry.get('*')) if isinstance(entry, dict) else None
+    if isinstance(rule, dict) and not INSTALLERS & set(rule):     # per-release rules
+        rule = rule.get(release, rule.get('*'))
+    if isinstance(rule, dict) and 'pip' in rule:
+        rule = rule['pip'].get('packages') if isinstance(rule['pip'], dict) else rule['pip']
+    elif isinstance(rule, dict) and 'apt' in rule:
+        rule = rule['apt'].get('packages') if isinstance(rule['apt'], dict) else rule['apt']
+    return rule or None
+
+
+def test_every_dependency_resolves_against_rosdistro():
+    """Issue 27 (5): `rosdep install --from-paths` must find each key of package.xml."""
+    import yaml
+
+    where = _rosdep_dir()
+    if where is None:
+        pytest.skip('no shared/rosdep (the rosdistro python.yaml, base.yaml, '
+                    'jazzy-packages.txt) beside or above the checkout; set '
+                    'ADAPTIVE_TRACKER_ROSDEP_DIR to check package.xml against it')
+    keys = {}
+    for name in ('python.yaml', 'base.yaml'):
+        keys.update(yaml.safe_load((where / name).read_text()))
+    released = set((where / 'jazzy-packages.txt').read_text().split())
+    deps = [(el.tag, (el.text or '').strip()) for el in _package_xml()
+            if el.tag.endswith('depend')]
+    assert deps, 'package.xml has no dependencies?'
+    unresolved = []
+    for tag, key in deps:
+        if key in released:
+            continue
+        if key not in keys:
+            unresolved.append(f'{tag} {key}: no rosdep key and no released Jazzy package')
+        elif _ubuntu_rule(keys[key]) is None:
+            unresolved.append(f'{tag} {key}: no rule for Ubuntu noble')
+    assert not unresolved, f'against {where}:\n' + '\n'.join(unresolved)
