@@ -32,6 +32,9 @@ adaptive_tracker:
     approach_speed: 0.1
     approach_distance: 0.01
     max_joint_acceleration: 20.0
+    joint_limit_margin: 0.05
+    joint_limit_gain: 5.0
+    joint_limit_zone: 0.15
     command_claim_wait: 4.0
     lock_parameters: false
     k1: 50.0
@@ -79,6 +82,7 @@ kinematic_plant:
     delay: 0.0
     dropout: 0.0
     seed: 0
+    joint_limit_behaviour: stop
     realtime_priority: 0
 
 # The physics plant (executable physics_plant, in place of plant): the same arm in MuJoCo.
@@ -103,6 +107,7 @@ physics_plant:
     delay: 0.0
     dropout: 0.0
     seed: 0
+    joint_limit_behaviour: stop
     realtime_priority: 0
     velocity_loop_hz: 100.0
     physics_timestep: 0.0005

@@ -27,18 +27,43 @@ NOMINAL_TRACKS = 1e-3      # m
 UNLIMITED = 100.0          # rad/s: the top of max_joint_velocity's range
 
 
+# The joints of the check's nominal run must keep this much farther from a limit than
+# joint_limit_margin: the true arm (its offsets, a tool) and the adaptation move them
+# (issue 26's benchmark, docs/results.md, measured the room this needs).
+LIMIT_CHECK_MARGIN = 0.05  # rad
+
+
 class SpeedCheck(NamedTuple):
     """The verdict of :func:`check_path_speeds`: a refusal, or why it could not judge."""
 
     refused: Optional[str]     # why the path is refused, naming the joint; None: accepted
     unchecked: Optional[str]   # why the speeds could not be judged (accepted, say so)
     peak: Tuple[float, ...]    # rad/s per joint, of the nominal run
+    limit: Optional['LimitNeed'] = None   # the joint nearest its limit in the nominal run
+
+
+class LimitNeed(NamedTuple):
+    """Where the nominal run of a path comes nearest a joint's position limit."""
+
+    joint: int
+    distance: float            # rad from the limit (negative: past it)
+    path_time: float           # s, tau of that moment (the approach's time during one)
+    upper: bool                # the upper limit (False: the lower)
+    held: bool                 # the command stage held the joint at a bound on the way
 
 
 def path_joint_speeds(model: SerialArm, theta: Sequence[float], path: Path,
                       q_ini: Sequence[float], config: LawConfig, rate_hz: float,
                       law_options: Optional[Dict] = None
                       ) -> Tuple[List[float], List[float], float]:
+    """Return (peak |q_dot_j| per joint, the path time of each peak, max |e|): see _nominal_run."""
+    return _nominal_run(model, theta, path, q_ini, config, rate_hz, law_options)[:3]
+
+
+def _nominal_run(model: SerialArm, theta: Sequence[float], path: Path,
+                 q_ini: Sequence[float], config: LawConfig, rate_hz: float,
+                 law_options: Optional[Dict] = None
+                 ) -> Tuple[List[float], List[float], float, Optional['LimitNeed']]:
     """Return (peak |q_dot_j| per joint, the path time of each peak, max |e|) over a period.
 
     The law itself (``config``, adaptation off, no velocity limit) runs on an arm that is its
@@ -48,7 +73,9 @@ def path_joint_speeds(model: SerialArm, theta: Sequence[float], path: Path,
     centre may start away from the arm: the paper's 6 mm start error would ask for 9 rad/s
     for a moment). A path whose start is the arm's position is anchored at f(q_ini, theta).
     ``law_options``: the law's keywords (a robot's ``idle_joints``, ...). max |e| is the
-    nominal arm's own tracking error: small unless the path leaves its reach.
+    nominal arm's own tracking error: small unless the path leaves its reach. With the
+    joints' position limits in ``law_options``, the fourth value is the LimitNeed of the whole
+    run (the joint nearest its limit, or the first one the limit stage held), else None.
     """
     # unlimited: the run measures what the path asks for, not what the limit lets through
     cfg = replace(config, adaptation=False, max_joint_velocity=UNLIMITED)
@@ -58,18 +85,52 @@ def path_joint_speeds(model: SerialArm, theta: Sequence[float], path: Path,
     ramp = cfg.smooth_start_duration if cfg.smooth_start else 0.0
     start, end = path.period + ramp, 2.0 * path.period + ramp
     peak, where, error = [0.0] * model.n, [0.0] * model.n, 0.0
+    limits = law.joint_limits
+    # a joint braked farther from its margin than it takes to stop from the real speed
+    # limit is the unlimited run's artefact, not a need of the path
+    vmax, a = config.max_joint_velocity, config.max_joint_acceleration
+    braking = config.joint_limit_margin + vmax * h + vmax * vmax / (2.0 * a)
+    need = None
     while True:
         res = law.step(t, q, u, model.fk(q, theta))
         u = list(res.qdot_cmd)
+        if limits is not None:
+            need = _nearer(need, law, q, limits, res.path_time, braking)
         if res.path_time >= start:
             for j, v in enumerate(u):
                 if abs(v) > peak[j]:
                     peak[j], where[j] = abs(v), res.path_time % path.period
             error = max(error, math.sqrt(sum(e * e for e in res.e)))
         if res.path_time >= end:
-            return peak, where, error
+            return peak, where, error, need
         q = [qi + ui * h for qi, ui in zip(q, u)]
         t += h
+
+
+def _nearer(need, law, q, limits, path_time, braking):
+    """The LimitNeed of q if nearer its limit than ``need`` (or it was held), else need.
+
+    Held: the limit stage held a joint at a bound within ``braking`` of its limit.
+    """
+    lower, upper = limits
+    report = law.limit_report
+    held_joints = [k for k in report.bounded
+                   if min(q[k] - lower[k], upper[k] - q[k]) < braking]
+    held = bool(held_joints)
+    best = None
+    for j, (v, lo, hi) in enumerate(zip(q, lower, upper)):
+        d_lo, d_hi = v - lo, hi - v
+        d, is_upper = (d_hi, True) if d_hi < d_lo else (d_lo, False)
+        if best is None or d < best[1]:
+            best = (j, d, is_upper)
+    j, d, is_upper = best
+    if held:
+        k = held_joints[0]
+        d_lo, d_hi = q[k] - lower[k], upper[k] - q[k]
+        j, d, is_upper = (k, d_hi, True) if d_hi < d_lo else (k, d_lo, False)
+    if need is None or (held and not need.held) or (held == need.held and d < need.distance):
+        return LimitNeed(j, d, path_time, is_upper, held or (need is not None and need.held))
+    return need
 
 
 def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
@@ -85,12 +146,25 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
     arm, which the adapted one follows), its speeds say nothing: the path is accepted, with
     ``unchecked`` saying why.
     """
-    peak, where, error = path_joint_speeds(model, theta, path, q_ini, config, rate_hz,
-                                           law_options)
+    peak, where, error, need = _nominal_run(model, theta, path, q_ini, config, rate_hz,
+                                            law_options)
+    if need is not None:
+        room = config.joint_limit_margin + LIMIT_CHECK_MARGIN
+        if need.held or need.distance < room:
+            side = 'upper' if need.upper else 'lower'
+            how = ('is held at the margin by the limit stage' if need.held
+                   else f'comes {need.distance:.3g} rad from its {side} limit')
+            why = (f'the path needs joint {joint_names[need.joint]} inside its limit margin: '
+                   f'it {how} (at {need.distance:.3g} rad from its {side} limit) at path time '
+                   f'{need.path_time:.3g} s of T = {path.period:.3g} s; the check keeps '
+                   f'{room:.3g} rad (joint_limit_margin {config.joint_limit_margin:g} + '
+                   f'{LIMIT_CHECK_MARGIN:g}): move, shrink or turn the path, or start from '
+                   'another pose')
+            return SpeedCheck(why, None, tuple(peak), need)
     if error > NOMINAL_TRACKS:
         return SpeedCheck(None, f'joint speeds not checked: the nominal model itself misses '
                           f'the path by up to {error * 1e3:.3g} mm (out of its reach?)',
-                          tuple(peak))
+                          tuple(peak), need)
     worst = None
     for j, (v, lim) in enumerate(zip(peak, limits)):
         if not math.isfinite(v) or v * margin > lim:
@@ -98,13 +172,13 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
             if worst is None or ratio > worst[0]:
                 worst = (ratio, j)
     if worst is None:
-        return SpeedCheck(None, None, tuple(peak))
+        return SpeedCheck(None, None, tuple(peak), need)
     j = worst[1]
     why = (f'the path needs {peak[j]:.3g} rad/s of joint {joint_names[j]} at path time '
            f'{where[j]:.3g} s of T = {path.period:.3g} s; with the margin x{margin:g} that is '
            f'above its limit {limits[j]:.3g} rad/s: slow the path (path_omega), shrink it '
            '(path_size) or move it')
-    return SpeedCheck(why, None, tuple(peak))
+    return SpeedCheck(why, None, tuple(peak), need)
 
 
 def robot_law_options(robot, tool_bound: float) -> Dict[str, object]:
@@ -112,9 +186,11 @@ def robot_law_options(robot, tool_bound: float) -> Dict[str, object]:
 
     Its structure (``Robot.law_kwargs``: unobservable parameters held, idle joints at 0) and
     ``a_upper_extra``: ``tool_bound`` (m) of room above the a_bound_ratio box for the
-    parameter that carries the unknown tool (named ``...+tool``), 0 for the others. The
+    parameter that carries the unknown tool (named ``...+tool``), 0 for the others; the
+    joints' position limits (core/joint_limits.py). The
     controller node, the offline scenario and the speed check all build the law with these.
     """
     extra = tuple(float(tool_bound) if 'tool' in name.split('+') else 0.0
                   for name in robot.param_names)
-    return dict(robot.law_kwargs(), a_upper_extra=extra)
+    return dict(robot.law_kwargs(), a_upper_extra=extra,
+                joint_limits=(tuple(robot.q_min), tuple(robot.q_max)))

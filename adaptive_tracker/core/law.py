@@ -41,7 +41,7 @@ from typing import List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
-from adaptive_tracker.core import filters, kinematics
+from adaptive_tracker.core import filters, joint_limits, kinematics
 from adaptive_tracker.core import params as _params
 from adaptive_tracker.core.filters import high_pass
 from adaptive_tracker.core.kinematics import (
@@ -95,6 +95,9 @@ class LawConfig:
     k_null: float = 1.0
     approach_distance: float = 0.01
     max_joint_acceleration: float = 20.0
+    joint_limit_margin: float = 0.05
+    joint_limit_gain: float = 5.0
+    joint_limit_zone: float = 0.15
 
     def __post_init__(self):
         for f in fields(self):
@@ -167,6 +170,9 @@ LAG_EXCITATION = 1e-6               # (rad/s)^2
 LAG_FIT = 0.9                       # R^2
 LAG_EVERY = 4                       # ticks per sample pair used
 LAG_TRUST = 0.5                     # s the estimate must pass both tests before it is used
+# After a tick whose task a joint limit cut, (26d) holds a_hat this long: the error the cut
+# leaves is the limit's, not the model's (docs/derivation.md, section 12).
+LIMIT_ADAPT_HOLD = 0.5              # s
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -576,6 +582,10 @@ class AdaptiveLaw:
                                 added to the upper bound of each estimate's box (m): an
                                 offset that carries an unknown tool may grow by the tool's
                                 length beyond a_bound_ratio of its nominal value
+    joint_limits : (lower, upper), optional
+                                the joints' position limits (rad, n each): the command
+                                stage keeps every joint joint_limit_margin inside them
+                                (core/joint_limits.py); None: no limits
     """
 
     MAX_GAP = 0.25   # s; a longer gap between ticks is taken for a clock jump, not a stall
@@ -583,7 +593,8 @@ class AdaptiveLaw:
     def __init__(self, model: ArmModel, path: Path, a_nominal: Sequence[float],
                  q_ini: Sequence[float], config: LawConfig, rate_hz: float, *,
                  held_params: Sequence[int] = (), idle_joints: Sequence[int] = (),
-                 a_upper_extra: Optional[Sequence[float]] = None):
+                 a_upper_extra: Optional[Sequence[float]] = None,
+                 joint_limits: Optional[Tuple[Sequence[float], Sequence[float]]] = None):
         if not isinstance(model, SerialArm):
             raise LawError(f'model must be a SerialArm (an ArmModel with a chain), got '
                            f'{type(model).__name__}')
@@ -612,6 +623,19 @@ class AdaptiveLaw:
             if not all(isinstance(i, int) and 0 <= i < size for i in idx):
                 raise LawError(f'{name} must be indices in [0, {size}), got {list(idx)}')
         self._held_params, self._idle = tuple(held_params), tuple(idle_joints)
+        if joint_limits is not None:
+            try:
+                lower, upper = joint_limits
+                check_vector('joint_limits lower', lower, model.n)
+                check_vector('joint_limits upper', upper, model.n)
+            except (ModelError, TypeError, ValueError) as err:
+                raise LawError(f'joint_limits must be (lower, upper), {model.n} finite values '
+                               f'each: {err}') from None
+            self.joint_limits = (tuple(map(float, lower)), tuple(map(float, upper)))
+        else:
+            self.joint_limits = None
+        self._limits = None          # the command stage of the limits (set_config builds it)
+        self._limit_cut_until = -math.inf
         self.model, self.path = model, path
         # path_start 'current': each fresh start (first step, reset) anchors the path at the
         # arm's position (Path.anchor); a resume after hold() keeps the anchored path.
@@ -660,6 +684,13 @@ class AdaptiveLaw:
         self._box[1] = [a * (1.0 + b) + x for a, x in zip(self.a_nominal, self.a_upper_extra)]
         for p in self._held_params:             # a zero-width box: the projection holds them
             self._box[:, p] = self.a_nominal[p]
+        if self.joint_limits is not None:
+            try:
+                self._limits = joint_limits.limit_stage(*self.joint_limits, c)
+            except ValueError as err:
+                raise LawError(str(err)) from None
+            self._limit_prm = self._limits.prm(self.h, c.max_joint_velocity, c.damping,
+                                               c.singular_threshold)
         self.config = config
         self._set_servo(c.actuator_time_constant or (
             self._lag_estimate if c.estimate_actuator_lag else 0.0))
@@ -980,10 +1011,21 @@ class AdaptiveLaw:
         dt_m = 0.0 if prime else t_m - self._t_m
         inputs = np.array((*q, *q_m, *x_m, *x_d, *x_d_next, *x_d_m, *xdot_d, e21, e22, dt_m,
                            t - t_m, K, prime))
+        limits = self._limits
+        if limits is not None:
+            u_prev = self._u.copy()
+            adapt = self._gains[10]
+            if t < self._limit_cut_until:
+                # the task was cut by a limit: the error it leaves is not a model error
+                self._gains[10] = 0.0
         V, sigma, saturated, code = _tick(self.model.chain, self._gains, self._state, inputs,
                                           *self._dims)
+        if limits is not None:
+            self._gains[10] = adapt
         if code == SINGULAR:
             raise LawError('J_hat is singular and damping is 0')
+        if limits is not None:
+            self._limit_stage(q, u_prev, x_d, x_d_next, K, t)
         if prime or dt_m > NEW_MEASUREMENT:
             self._t_m = t_m
         self._primed = True
@@ -993,6 +1035,8 @@ class AdaptiveLaw:
         u = self._u.tolist()
         if self._servo is not None:
             u, saturated = self._lead(u, prime, dt, saturated)
+            if limits is not None:
+                u, _ = limits.clamp(u)     # the lead's command too keeps the bounds
         self._hist.append((t, u))
         self._t_prev = t
         if clock.path is not self.path:      # an approach: the path's own time
@@ -1001,6 +1045,23 @@ class AdaptiveLaw:
         return StepResult(tuple(u), tuple(self._e.tolist()), tuple(self._dx_hat.tolist()),
                           tuple(self._a_hat.tolist()), V, K, tau, tuple(x_d), saturated,
                           sigma, self.status)
+
+    def _limit_stage(self, q, u_prev, x_d, x_d_next, K, t) -> None:
+        """Bound the tick's command by the joint limits (core/joint_limits.py, in place).
+
+        v is the task velocity of the tick's reference model, as ``_tick`` computed it.
+        """
+        g = self._gains
+        v = (np.subtract(x_d_next, x_d) + g[8] * self._e + g[9] * self._dx_hat) / self.h
+        code = self._limits.apply(self.model.chain, self._a_hat, q, u_prev, self._u, v, K,
+                                  self._q_home, self._limit_prm)
+        if code & joint_limits.TASK_CUT:
+            self._limit_cut_until = t + LIMIT_ADAPT_HOLD
+
+    @property
+    def limit_report(self) -> Optional[joint_limits.LimitReport]:
+        """What the joint-limit stage did on the last tick (None: the law has no limits)."""
+        return None if self._limits is None else self._limits.report()
 
     def _lead(self, plan, prime, dt, saturated):
         """Return the command that makes the servo follow ``plan``, and if it was scaled.

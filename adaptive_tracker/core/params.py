@@ -181,8 +181,20 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       "change, the end of a stale measurement) farther than this from the reference's first "
       'point approaches it first; nearer, the smooth start alone takes it', 'm', 0.0, 10.0),
     P('max_joint_acceleration', 20.0, 'Joint acceleration the approach is planned within '
-      '(the command changes by at most this times the period per tick during it)',
+      '(the command changes by at most this times the period per tick during it), and the '
+      'deceleration a joint nearing its limit margin is braked with',
       'rad/s^2', 1e-3, 1e4),
+    # joint position limits (issue 26, core/joint_limits.py)
+    P('joint_limit_margin', 0.05, "No command drives a joint within this of its limit (the "
+      "robot description's lower/upper): the velocity towards it is braked within "
+      'max_joint_acceleration and the task re-solved with the other joints; a joint inside '
+      'the margin may only move back. The start-up and live path checks refuse a path that '
+      'needs a joint there', 'rad', 0.0, 0.5),
+    P('joint_limit_gain', 5.0, 'Weight k_lim of the null-space push away from a joint limit, '
+      'next to the repeatability term of Eq. (26c): k_lim (zone - d)^2 / zone at a distance '
+      'd < joint_limit_zone from the margin; 0: no avoidance', '1/s', 0.0, 1e3),
+    P('joint_limit_zone', 0.15, 'Width of the zone beyond joint_limit_margin in which the '
+      'avoidance push acts (outside it the law is unchanged)', 'rad', 0.0, 2.0),
     P('command_claim_wait', 4.0, 'Watch period after start-up: another publisher on '
       'joint_velocity_commands seen by then makes this controller stand down; nothing is sent '
       'before it ends', 's', 0.0, 60.0, read_only=True),
@@ -271,6 +283,10 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
     P('delay', 0.0, 'Added delay of published measurements', 's', 0.0, 1.0),
     P('dropout', 0.0, 'Probability that a measurement is not published', '', 0.0, 1.0),
     P('seed', 0, 'Seed of the noise and dropout generator', '', 0, 2**31 - 1),
+    P('joint_limit_behaviour', 'stop', "What a joint that reaches its position limit (the "
+      "robot description's) does: stop, it is held there and reported (WARN); fault, the "
+      'whole arm stops and ignores commands with ERROR, as a Franka reflex does, until '
+      'restarted', choices=('stop', 'fault'), read_only=True),
     REALTIME_PRIORITY,
 )
 

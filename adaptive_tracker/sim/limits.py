@@ -1,0 +1,258 @@
+"""Issue 26's case generator and benchmark: joint position limits, offline.
+
+``python -m adaptive_tracker.sim.limits --robot panda|ur5 --cases N --seed S [--json]``
+
+Each case draws, from the seed:
+
+* a start pose q0 uniform inside the joint limits less ``joint_limit_margin`` (draws where
+  the true arm's sigma_min(J) is below ``MIN_SIGMA`` are drawn again: a start at a
+  singularity says nothing about limits);
+* a circle or a figure eight (even odds) that begins at the arm (``path_start: current``),
+  in a plane of uniformly random roll, pitch and yaw, of size 0.05-0.2 m and period T = pi
+  to 2 pi s.
+
+The truth is issue 26's: the true offsets nominal and a 0.10 m tool the controller does not
+know. The law (the controller's defaults, ``max_joint_velocity`` the robot's slowest joint,
+500 Hz) starts from q0 (its q_ini) on a kinematic plant that obeys its commands exactly,
+for three periods. Each case runs twice, with the avoidance term (``joint_limit_gain`` at
+its default) and without it (0); each time the start-up path check (core/joint_speeds.py,
+speeds and positions) judges it first, and the case is run whatever its verdict, so that
+the hard bound is tested on the refused ones too.
+
+Per mode it prints: how many cases the check refuses (for speed, for a limit); how many
+reach a margin (a joint within ``REACHED`` of its margin), how many pass a limit; the
+commands that drive a joint into its margin (from inside the band to past its edge, or
+further out from past it); and, over the accepted cases, the max error after T (true tip
+against x_d) and the joint return |q(3T) - q0|. Then: of the cases that reach a margin
+without avoidance, how many are completed with it (max error after T within
+``COMPLETED_ERROR``, no margin reached).
+"""
+
+import argparse
+from dataclasses import replace
+import json
+import math
+import random
+import sys
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
+from adaptive_tracker.core.paths import make_path, Path
+from adaptive_tracker.core.robots import load_robot, Robot
+
+RATE_HZ = 500.0
+PERIODS = 3
+TOOL = 0.10                 # m, the unknown tool of issue 26
+TOOL_BOUND = 0.3            # m, the controller's default tool_bound
+MIN_SIGMA = 0.1             # m, the least sigma_min(J) of a drawn start pose
+SIZE = (0.05, 0.2)          # m
+PERIOD = (math.pi, 2.0 * math.pi)   # s
+REACHED = 1e-3              # rad: a joint this close to its margin has reached it
+COMPLETED_ERROR = 0.5e-3    # m
+ROBOTS = ('panda', 'ur5')
+
+
+def draw_case(robot: Robot, rng: random.Random, margin: float) -> Dict:
+    """Draw one case: start pose, shape, plane, size and period (see the module's doc)."""
+    arm, theta = robot.true_arm(None, TOOL if robot.tool else 0.0)
+    while True:
+        q0 = [rng.uniform(lo + margin, hi - margin)
+              for lo, hi in zip(robot.q_min, robot.q_max)]
+        J = np.array(arm.jacobian(q0, theta))
+        if np.linalg.svd(J, compute_uv=False)[-1] >= MIN_SIGMA:
+            break
+    return {'q0': q0, 'shape': rng.choice(('circle', 'figure_eight')),
+            'rpy': [rng.uniform(-math.pi, math.pi) for _ in range(3)],
+            'size': rng.uniform(*SIZE), 'period': rng.uniform(*PERIOD)}
+
+
+def case_path(case: Dict) -> Path:
+    """The case's path, not yet anchored (it begins where the arm is)."""
+    return make_path(case['shape'], center=(0.0, 0.0, 0.0), size=case['size'],
+                     omega=2.0 * math.pi / case['period'], rpy=case['rpy'], start='current')
+
+
+def law_config(robot: Robot, avoidance: bool) -> LawConfig:
+    """The controller's defaults, the slowest joint's speed, the avoidance term on or off."""
+    cfg = LawConfig(max_joint_velocity=min(robot.qdot_max))
+    return cfg if avoidance else replace(cfg, joint_limit_gain=0.0)
+
+
+def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) -> Dict:
+    """Check and run one case with ``config``; return its figures."""
+    margin = config.joint_limit_margin
+    path = case_path(case)
+    q0 = list(case['q0'])
+    options = robot_law_options(robot, TOOL_BOUND)
+    out: Dict = {}
+    if check:
+        verdict = check_path_speeds(robot.arm, robot.nominal, path, q0, config, RATE_HZ,
+                                    [min(v, config.max_joint_velocity) for v in
+                                     robot.qdot_max], robot.joint_names,
+                                    law_options=options)
+        out['refused'] = verdict.refused
+    arm, theta = robot.true_arm(None, TOOL if robot.tool else 0.0)
+    x0 = arm.fk(q0, theta)
+    path = path.anchor(x0)
+    law = AdaptiveLaw(robot.arm, path, robot.nominal, q0, config, RATE_HZ, **options)
+    lo, hi = np.array(robot.q_min), np.array(robot.q_max)
+    band_lo, band_hi = lo + margin, hi - margin
+    h = 1.0 / RATE_HZ
+    q = np.array(q0, dtype=float)
+    u = np.zeros(robot.n)
+    T = path.period
+    t, e_after, into_margin, past, nearest, held_ticks = 0.0, 0.0, 0, 0, math.inf, 0
+    q_return = None
+    while True:
+        x = arm.fk(q, theta)
+        res = law.step(t, q.tolist(), u.tolist(), x)
+        u = np.array(res.qdot_cmd)
+        if res.path_time >= T:
+            e_after = max(e_after, math.dist(x, res.x_d))
+        if law.limit_report.bounded:
+            held_ticks += 1
+        nxt = q + u * h
+        # into the margin: from inside the band to past its edge, or further out from past it
+        inside = (q >= band_lo) & (q <= band_hi)
+        into = (inside & ((nxt < band_lo - 1e-12) | (nxt > band_hi + 1e-12))) \
+            | (~inside & (((q < band_lo) & (u < 0.0)) | ((q > band_hi) & (u > 0.0))))
+        into_margin += int(np.any(into))
+        d = np.minimum(q - lo, hi - q)
+        nearest = min(nearest, float(d.min()))
+        past += int(np.any(d < 0.0))
+        if res.path_time >= PERIODS * T and q_return is None:
+            q_return = float(np.linalg.norm(q - np.array(q0)))
+            break
+        q = nxt
+        t += h
+    reached = nearest <= margin + REACHED
+    out.update({'max_e_after_T_mm': e_after * 1e3, 'q_return_rad': q_return,
+                'nearest_limit_rad': nearest, 'reached_margin': reached,
+                'passed_limit': past > 0, 'margin_commands': into_margin,
+                'held_ticks': held_ticks,
+                'completed': (not reached) and e_after <= COMPLETED_ERROR})
+    return out
+
+
+def benchmark(robot_name: str, cases: int, seed: int,
+              progress: Optional[callable] = None) -> Dict:
+    """Draw and run ``cases`` cases of ``robot_name`` with and without avoidance."""
+    robot = load_robot(robot_name)
+    rng = random.Random(seed)
+    drawn = [draw_case(robot, rng, LawConfig().joint_limit_margin) for _ in range(cases)]
+    runs = {}
+    for mode, avoid in (('without_avoidance', False), ('with_avoidance', True)):
+        cfg = law_config(robot, avoid)
+        runs[mode] = []
+        for k, case in enumerate(drawn):
+            runs[mode].append(run_case(robot, case, cfg))
+            if progress:
+                progress(f'{robot_name} {mode} case {k + 1}/{cases}')
+    report = {'robot': robot_name, 'cases': cases, 'seed': seed, 'rate_hz': RATE_HZ,
+              'periods': PERIODS, 'tool_m': TOOL if robot.tool else 0.0}
+    for mode, rows in runs.items():
+        report[mode] = summarize(rows)
+    before, after = runs['without_avoidance'], runs['with_avoidance']
+    margin_cases = [k for k, r in enumerate(before) if r['reached_margin']]
+    done = [k for k in margin_cases if after[k]['completed']]
+    report['margin_cases_without_avoidance'] = len(margin_cases)
+    report['completed_with_avoidance'] = len(done)
+    report['completed_ratio'] = len(done) / len(margin_cases) if margin_cases else None
+    report['per_case'] = [dict(case, without=b, with_=a)
+                          for case, b, a in zip(drawn, before, after)]
+    return report
+
+
+def summarize(rows: Sequence[Dict]) -> Dict:
+    """The counts and worst figures of one mode's runs."""
+    accepted = [r for r in rows if not r.get('refused')]
+    refused = [r['refused'] for r in rows if r.get('refused')]
+    return {
+        'refused': len(refused),
+        'refused_for_limit': sum('limit margin' in why for why in refused),
+        'refused_for_speed': sum('rad/s' in why and 'limit margin' not in why
+                                 for why in refused),
+        'reach_margin': sum(r['reached_margin'] for r in rows),
+        'pass_limit': sum(r['passed_limit'] for r in rows),
+        'margin_commands': sum(r['margin_commands'] for r in rows),
+        'accepted': len(accepted),
+        'accepted_reach_margin': sum(r['reached_margin'] for r in accepted),
+        'accepted_max_e_after_T_mm': max((r['max_e_after_T_mm'] for r in accepted),
+                                         default=None),
+        'accepted_over_0_5mm': sum(r['max_e_after_T_mm'] > 0.5 for r in accepted),
+        'accepted_max_q_return_rad': max((r['q_return_rad'] for r in accepted),
+                                         default=None),
+        'accepted_return_over_1e-2': sum(r['q_return_rad'] > 1e-2 for r in accepted),
+        'completed': sum(r['completed'] for r in rows),
+    }
+
+
+def format_report(rep: Dict) -> str:
+    """The benchmark as a table (one column per mode)."""
+    keys = [('refused by the path check', 'refused'),
+            ('  of them for a limit', 'refused_for_limit'),
+            ('  for speed', 'refused_for_speed'),
+            ('reach a margin (all cases run)', 'reach_margin'),
+            ('pass a limit', 'pass_limit'),
+            ('commands into a margin', 'margin_commands'),
+            ('accepted', 'accepted'),
+            ('accepted that reach a margin', 'accepted_reach_margin'),
+            ('accepted: max error after T (mm)', 'accepted_max_e_after_T_mm'),
+            ('accepted over 0.5 mm', 'accepted_over_0_5mm'),
+            ('accepted: max |q(3T) - q0| (rad)', 'accepted_max_q_return_rad'),
+            ('accepted with return > 1e-2 rad', 'accepted_return_over_1e-2'),
+            ('completed (no margin, <= 0.5 mm)', 'completed')]
+    lines = [f'{rep["robot"]}: {rep["cases"]} cases, seed {rep["seed"]}, '
+             f'{rep["rate_hz"]:g} Hz, {rep["periods"]} periods, tool {rep["tool_m"]:g} m',
+             f'{"":36} {"without":>10} {"with":>10}  avoidance']
+    for label, key in keys:
+        a, b = rep['without_avoidance'][key], rep['with_avoidance'][key]
+        lines.append(f'{label:36} {_fmt(a):>10} {_fmt(b):>10}')
+    ratio = rep['completed_ratio']
+    lines.append(f'cases that reach a margin without avoidance: '
+                 f'{rep["margin_cases_without_avoidance"]}; completed with it: '
+                 f'{rep["completed_with_avoidance"]}'
+                 + (f' ({100 * ratio:.0f} %)' if ratio is not None else ''))
+    return '\n'.join(lines)
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return '-'
+    if isinstance(v, float):
+        return f'{v:.4g}'
+    return str(v)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog='python -m adaptive_tracker.sim.limits',
+        description='Joint position limits: random start poses and paths, with and '
+        'without the avoidance term (issue 26)')
+    parser.add_argument('--robot', choices=ROBOTS, default='panda')
+    parser.add_argument('--cases', type=int, default=20, help='number of cases (default 20)')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--json', action='store_true',
+                        help='print one JSON object (with every case) instead of the table')
+    parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    args = parser.parse_args(argv)
+    if args.cases < 1:
+        parser.error('--cases must be >= 1')
+
+    def progress(msg):
+        if not args.quiet:
+            print(msg, file=sys.stderr, flush=True)
+
+    rep = benchmark(args.robot, args.cases, args.seed, progress)
+    if args.json:
+        print(json.dumps(rep))
+    else:
+        print(format_report(rep))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

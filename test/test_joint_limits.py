@@ -1,0 +1,246 @@
+"""Joint position limits (issue 26): the command stage's hard bound, its avoidance term and
+the path check's position verdict."""
+
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+import numpy as np
+import pytest
+
+from adaptive_tracker.core import joint_limits
+from adaptive_tracker.core.joint_limits import LimitStage, stop_speed
+from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.reference import PoseReference
+from adaptive_tracker.core.robots import load_robot
+
+PANDA = load_robot('panda')
+UR5 = load_robot('ur5')
+H = 1.0 / 500.0
+MARGIN = 0.05
+
+
+def violations(q, u, lower, upper, margin, h, eps=1e-9):
+    """Joints whose command drives them into the margin (or further out from inside it)."""
+    bad = []
+    for j, (qj, uj, lo, hi) in enumerate(zip(q, u, lower, upper)):
+        lo, hi = lo + margin, hi - margin
+        if lo <= qj <= hi:
+            if not lo - eps <= qj + uj * h <= hi + eps:
+                bad.append(j)
+        elif (qj > hi and uj > eps) or (qj < lo and uj < -eps):
+            bad.append(j)
+    return bad
+
+
+@st.composite
+def tick(draw, robot):
+    """A tick anywhere: joints inside the band, in the margin or past the limits."""
+    q = []
+    for lo, hi in zip(robot.q_min, robot.q_max):
+        where = draw(st.sampled_from(('inside', 'near', 'beyond')))
+        if where == 'inside':
+            q.append(draw(st.floats(lo + MARGIN, hi - MARGIN)))
+        elif where == 'near':    # within 0.3 rad of an edge, either side of the margin
+            side = draw(st.booleans())
+            d = draw(st.floats(-0.02, 0.3))
+            q.append(hi - d if side else lo + d)
+        else:
+            side = draw(st.booleans())
+            d = draw(st.floats(0.0, 0.5))
+            q.append(hi + d if side else lo - d)
+    n = robot.n
+    u_prev = draw(st.lists(st.floats(-2.0, 2.0), min_size=n, max_size=n))
+    u = draw(st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n))
+    v = draw(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3))
+    K = draw(st.floats(0.0, 20.0))
+    return q, u_prev, u, v, K
+
+
+@pytest.mark.parametrize('robot', [PANDA, UR5], ids=['panda', 'ur5'])
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_no_command_enters_the_margin(robot, data):
+    q, u_prev, u, v, K = data.draw(tick(robot))
+    gain = data.draw(st.sampled_from((0.0, 5.0, 50.0)))
+    stage = LimitStage(robot.q_min, robot.q_max, MARGIN, 20.0, gain, 0.15)
+    prm = stage.prm(H, 2.175, 0.01, 0.05)
+    u_arr = np.array(u)
+    stage.apply(robot.arm.chain, np.array(robot.nominal), np.array(q), np.array(u_prev),
+                u_arr, np.array(v), K, np.array(robot.q_ini), prm)
+    assert violations(q, u_arr, robot.q_min, robot.q_max, MARGIN, H) == []
+    # and within the braking bound: the stop at 20 rad/s^2 after one more period fits
+    for qj, uj, lo, hi in zip(q, u_arr, robot.q_min, robot.q_max):
+        assert uj <= stop_speed(hi - MARGIN - qj, 20.0, H) + 1e-9
+        assert -uj <= stop_speed(qj - lo - MARGIN, 20.0, H) + 1e-9
+        assert abs(uj) <= 2.175 + 1e-9
+
+
+def test_stop_speed_fits_the_room():
+    for d in (1e-6, 1e-3, 0.01, 0.05, 0.5):
+        v = stop_speed(d, 20.0, H)
+        assert v * H + v * v / 40.0 == pytest.approx(d)
+    assert stop_speed(0.0, 20.0, H) == 0.0
+    assert stop_speed(-0.1, 20.0, H) == 0.0
+
+
+def test_far_from_limits_the_law_is_unchanged():
+    """Every joint far from its zone: the commands are bit-identical to a law without limits."""
+    path = make_path('circle', center=(0.0, 0.0, 0.0), size=0.05, omega=2.0,
+                     rpy=(0.5, 0.0, 0.3), start='current')
+    options = robot_law_options(PANDA, 0.3)
+    plain = dict(options)
+    plain.pop('joint_limits')
+    laws = [AdaptiveLaw(PANDA.arm, path, PANDA.nominal, PANDA.q_ini, LawConfig(), 500.0, **o)
+            for o in (options, plain)]
+    q = [list(PANDA.q_ini), list(PANDA.q_ini)]
+    u = [[0.0] * 7, [0.0] * 7]
+    for k in range(600):
+        for i, law in enumerate(laws):
+            res = law.step(k * H, q[i], u[i], PANDA.fk(q[i]))
+            u[i] = list(res.qdot_cmd)
+            q[i] = [a + b * H for a, b in zip(q[i], u[i])]
+        assert u[0] == u[1]
+    assert laws[0].limit_report.code == 0
+
+
+def _run(robot, law, q, theta, arm, steps, target=None):
+    """Step ``law`` on a kinematic plant; return the worst violations seen and q."""
+    u = [0.0] * robot.n
+    bad = []
+    for k in range(steps):
+        if target is not None:
+            law.path.set_target(target(k * H))
+        res = law.step(k * H, q, u, arm.fk(q, theta))
+        u = list(res.qdot_cmd)
+        bad += violations(q, u, robot.q_min, robot.q_max, MARGIN, H)
+        q = [a + b * H for a, b in zip(q, u)]
+    return bad, q
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), servo=st.sampled_from((0.0, 0.02)))
+def test_pose_reference_into_a_limit_stops_short(seed, servo):
+    """A streamed target that pulls the arm through its limits: no command enters a margin,
+    with an ideal arm or with a planned servo lag (the lead's command is clamped too)."""
+    rng = np.random.default_rng(seed)
+    robot = PANDA
+    arm, theta = robot.true_arm(None, 0.1)
+    q0 = [float(rng.uniform(lo + MARGIN, hi - MARGIN))
+          for lo, hi in zip(robot.q_min, robot.q_max)]
+    x0 = np.array(arm.fk(q0, theta))
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    cfg = LawConfig(max_joint_velocity=2.175, actuator_time_constant=servo,
+                    estimate_actuator_lag=False)
+    law = AdaptiveLaw(robot.arm, PoseReference(3, 0.3, 1.0), robot.nominal, q0, cfg, 500.0,
+                      **robot_law_options(robot, 0.3))
+    bad, _ = _run(robot, law, q0, theta, arm, 1500,
+                  target=lambda t: (x0 + direction * min(t, 1.5) * 0.4).tolist())
+    assert bad == []
+
+
+def test_started_beyond_the_margin_only_moves_back():
+    """Joint 4 starts 0.02 rad from its upper limit (inside the margin): it never goes up."""
+    robot = PANDA
+    q0 = list(robot.q_ini)
+    q0[3] = robot.q_max[3] - 0.02
+    path = make_path('circle', center=(0.0, 0.0, 0.0), size=0.1, omega=2.0,
+                     rpy=(0.0, 0.0, 0.0), start='current')
+    law = AdaptiveLaw(robot.arm, path, robot.nominal, q0, LawConfig(max_joint_velocity=2.175),
+                      500.0, **robot_law_options(robot, 0.3))
+    q, u = list(q0), [0.0] * 7
+    highest = q0[3]
+    for k in range(1500):
+        res = law.step(k * H, q, u, robot.fk(q))
+        u = list(res.qdot_cmd)
+        assert not violations(q, u, robot.q_min, robot.q_max, MARGIN, H)
+        q = [a + b * H for a, b in zip(q, u)]
+        assert q[3] <= highest + 1e-12
+        highest = max(highest, q[3]) if q[3] > robot.q_max[3] - MARGIN else highest
+
+
+def test_sns_keeps_the_task_with_the_redundancy():
+    """A joint held at its bound: the other six still give the task velocity (Panda, m = 3)."""
+    robot = PANDA
+    q = np.array(robot.q_ini)
+    q[3] = robot.q_max[3] - MARGIN - 1e-4        # joint 4 at its band edge
+    stage = LimitStage(robot.q_min, robot.q_max, MARGIN, 20.0, 0.0, 0.15)
+    a = np.array(robot.nominal)
+    J = np.array(robot.arm.jacobian(q.tolist(), robot.nominal))
+    u = np.linalg.pinv(J) @ np.array([0.05, 0.0, 0.05])
+    u[3] = abs(u[3]) + 0.5                       # the law's command drives joint 4 up
+    v = J @ u
+    stage.apply(robot.arm.chain, a, q, np.zeros(7), u, v, 0.0, np.array(robot.q_ini),
+                stage.prm(H, 2.175, 0.01, 0.05))
+    assert stage.code & joint_limits.BOUNDED
+    assert not stage.code & joint_limits.TASK_CUT
+    assert u[3] <= stop_speed(1e-4, 20.0, H) + 1e-12
+    np.testing.assert_allclose(J @ u, v, atol=1e-6)
+    assert stage.report().bounded == (3,)
+
+
+def test_avoidance_pushes_away_inside_its_zone_only():
+    robot = PANDA
+    stage = LimitStage(robot.q_min, robot.q_max, MARGIN, 20.0, 5.0, 0.15)
+    q = np.array(robot.q_ini)
+    prm = stage.prm(H, 2.175, 0.01, 0.05)
+    u = np.zeros(7)
+    args = (robot.arm.chain, np.array(robot.nominal))
+    stage.apply(*args, q, np.zeros(7), u, np.zeros(3), 0.0, q.copy(), prm)
+    assert stage.code == 0 and not np.any(stage.push)
+    q[5] = robot.q_min[5] + MARGIN + 0.05        # joint 6 inside its zone, near its lower edge
+    stage.apply(*args, q, np.zeros(7), u, np.zeros(3), 0.0, q.copy(), prm)
+    assert stage.code & joint_limits.AVOIDING
+    assert stage.push[5] == pytest.approx(5.0 * 0.1 ** 2 / 0.15)
+    assert np.count_nonzero(stage.push) == 1
+    assert u[5] > 0.0                            # away from the lower limit
+    J = np.array(robot.arm.jacobian(q.tolist(), robot.nominal))
+    np.testing.assert_allclose(J @ u, 0.0, atol=1e-4)   # in the null space (damped)
+
+
+def test_margin_leaving_no_room_is_refused():
+    with pytest.raises(LawError, match='no room'):
+        AdaptiveLaw(PANDA.arm, make_path('circle', center=(0.0, 0.0, 0.0), size=0.1,
+                                         rpy=(0.0, 0.0, 0.0), start='current'),
+                    PANDA.nominal, PANDA.q_ini, LawConfig(), 500.0,
+                    joint_limits=([q - 0.04 for q in PANDA.q_ini],
+                                  [q + 0.04 for q in PANDA.q_ini]))
+    with pytest.raises(LawError, match='joint_limits'):
+        AdaptiveLaw(PANDA.arm, make_path('circle', center=(0.0, 0.0, 0.0), size=0.1,
+                                         rpy=(0.0, 0.0, 0.0), start='current'),
+                    PANDA.nominal, PANDA.q_ini, LawConfig(), 500.0,
+                    joint_limits=([0.0] * 3, [1.0] * 3))
+
+
+ROWS = {1: ([0, 0.3, 0, -0.25, 0, 0.6, 0.785], (0.0, 0.0, 0.0)),
+        2: ([0, -0.3, 0, -2.0, 0, 0.1, 0.785], (math.pi / 2, 0.0, 0.0))}
+
+
+@pytest.mark.parametrize('row', [1, 2])
+def test_issue_rows_refused_or_tracked_without_a_margin(row):
+    """Issue 26's first two rows: refused at start, or tracked without reaching a margin."""
+    from adaptive_tracker.sim import limits
+    q0, rpy = ROWS[row]
+    case = {'q0': q0, 'shape': 'circle', 'rpy': list(rpy), 'size': 0.12, 'period': math.pi}
+    out = limits.run_case(PANDA, case, limits.law_config(PANDA, True))
+    assert out['margin_commands'] == 0 and not out['passed_limit']
+    if not out['refused']:
+        assert not out['reached_margin'] and out['max_e_after_T_mm'] <= 0.5
+    else:
+        assert 'panda_joint' in out['refused'] and 'path time' in out['refused']
+
+
+def test_check_names_joint_time_and_distance():
+    q0, rpy = ROWS[1]
+    path = make_path('circle', center=(0.0, 0.0, 0.0), size=0.12, omega=2.0, rpy=rpy,
+                     start='current')
+    cfg = LawConfig(max_joint_velocity=2.175)
+    check = check_path_speeds(PANDA.arm, PANDA.nominal, path, q0, cfg, 500.0,
+                              [2.175] * 7, PANDA.joint_names,
+                              law_options=robot_law_options(PANDA, 0.3))
+    assert check.refused and 'limit margin' in check.refused
+    assert PANDA.joint_names[check.limit.joint] in check.refused
+    assert 'path time' in check.refused and 'rad from its' in check.refused
