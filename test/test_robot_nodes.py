@@ -200,6 +200,45 @@ def test_plant_reports_a_joint_near_its_position_limit(ctx, tmp_path):
         listen.node.destroy_node()
 
 
+@pytest.mark.parametrize('behaviour', ['stop', 'fault'])
+def test_plant_joint_at_its_limit_stops_or_faults(ctx, tmp_path, behaviour):
+    """joint_limit_behaviour: stop holds the joint at its limit (WARN); fault stops the arm
+    and ignores every later command (ERROR), as a Franka reflex does."""
+    robot = load_robot('panda')
+    q0 = list(robot.q_ini)
+    q0[3] = -0.1                    # panda_joint4's upper limit is -0.0698 rad
+    plant = PlantNode(context=ctx, cli_args=_params(tmp_path, 'kinematic_plant', [
+        'robot: panda', f'q0: {q0}', f'joint_limit_behaviour: {behaviour}']))
+    listen = Listener(ctx)
+    pub = listen.node.create_publisher(Float64MultiArray, 'joint_velocity_commands', 10)
+    ex = make_executor(ctx)
+    for n in (plant, listen.node):
+        ex.add_node(n)
+    command = [Float64MultiArray(data=[0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0])]   # joint 4 up
+    listen.node.create_timer(0.01, lambda: pub.publish(command[0]))
+    try:
+        assert spin_until(ex, lambda: any('at a position limit' in s.message or 'reflex' in
+                                          s.message for s in listen.diagnostics), 20.0)
+        assert plant.q[3] == robot.q_max[3]           # held exactly at the limit
+        status = [s for s in listen.diagnostics if 'limit' in s.message][-1]
+        values = {kv.key: kv.value for kv in status.values}
+        if behaviour == 'stop':
+            assert status.level == status.WARN and 'panda_joint4' in status.message
+            assert values['at_position_limit'] == 'panda_joint4'
+            assert not plant.limit_fault
+        else:
+            assert status.level == status.ERROR and 'reflex' in status.message
+            assert 'panda_joint4' in values['joint_limit_fault']
+            command[0] = Float64MultiArray(data=[0.0, 0.0, 0.0, -0.5, 0.0, 0.0, 0.0])
+            seen = len(listen.joint_states)
+            assert spin_until(ex, lambda: len(listen.joint_states) > seen + 50, 20.0)
+            assert plant.q[3] == robot.q_max[3]       # commands ignored after the fault
+    finally:
+        ex.shutdown()
+        plant.destroy_node()
+        listen.node.destroy_node()
+
+
 def test_the_controller_process_logs_the_structure_at_start_up(installed, tmp_path):  # noqa: F811
     """The installed controller on a description file: the structure line, then SIGINT, 0."""
     arm_file = tmp_path / 'xy_arm.yaml'

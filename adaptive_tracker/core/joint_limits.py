@@ -45,7 +45,7 @@ PRM = ('h', 'a_max', 'vmax', 'damping', 'singular_threshold', 'k_lim', 'zone')
 
 @jit
 def stop_speed(d, a, h):
-    """The largest speed towards an edge d away that still stops there: v h + v^2/(2a) = d."""
+    """Return the top speed towards an edge d away that still stops there: v h + v^2/(2a) = d."""
     if d <= 0.0:
         return 0.0
     return a * (math.sqrt(h * h + 2.0 * d / a) - h)
@@ -110,7 +110,7 @@ def _min_eig(G):
 
 @jit
 def _resolve(J, v, w, fixed, free, mu_max, threshold, u):
-    """u = w + J_f^+ (v - J (w on free, fixed on saturated)) on the free joints; fixed elsewhere.
+    """Set u = w + J_f^+ (v - J (w free, fixed saturated)) on the free joints, fixed elsewhere.
 
     J_f is J with the saturated columns zeroed; J_f^+ is damped as the law's (26a) is: by
     mu^2 = mu_max^2 (1 - (sigma / threshold)^2) once sigma_min(J_f) < threshold.
@@ -292,7 +292,7 @@ class LimitStage:
         self._vmax = math.inf
 
     def prm(self, h: float, vmax: float, damping: float, threshold: float) -> np.ndarray:
-        """The kernel's settings array (PRM order)."""
+        """Return the kernel's settings array (PRM order)."""
         return np.array((h, self.a_max, vmax, damping, threshold, self.k_lim, self.zone))
 
     def apply(self, chain, a_hat, q, u_prev, u, v, K, q_ini, prm) -> int:
@@ -319,7 +319,7 @@ class LimitStage:
         return np.minimum(q - self.lower, self.upper - q)
 
     def report(self) -> LimitReport:
-        """What the last tick did, with the joint nearest its limit."""
+        """Return what the last tick did, with the joint nearest its limit."""
         d = self.distances(self._q)
         j = int(np.argmin(d))
         # held at a bound the position set (a joint at +-vmax is the law's own saturation)
@@ -330,6 +330,6 @@ class LimitStage:
 
 
 def limit_stage(lower: Sequence[float], upper: Sequence[float], config) -> LimitStage:
-    """The stage of these limits with the settings of ``config`` (a LawConfig)."""
+    """Return the stage of these limits with the settings of ``config`` (a LawConfig)."""
     return LimitStage(lower, upper, config.joint_limit_margin, config.max_joint_acceleration,
                       config.joint_limit_gain, config.joint_limit_zone)

@@ -108,7 +108,7 @@ def _nominal_run(model: SerialArm, theta: Sequence[float], path: Path,
 
 
 def _nearer(need, law, q, limits, path_time, braking):
-    """The LimitNeed of q if nearer its limit than ``need`` (or it was held), else need.
+    """Return the LimitNeed of q if nearer its limit than ``need`` (or held), else need.
 
     Held: the limit stage held a joint at a bound within ``braking`` of its limit.
     """

@@ -96,8 +96,8 @@ class LawConfig:
     approach_distance: float = 0.01
     max_joint_acceleration: float = 20.0
     joint_limit_margin: float = 0.05
-    joint_limit_gain: float = 5.0
-    joint_limit_zone: float = 0.15
+    joint_limit_gain: float = 20.0
+    joint_limit_zone: float = 0.05
 
     def __post_init__(self):
         for f in fields(self):

@@ -19,8 +19,11 @@ stamp) and ``ee_pose`` (the true FK, frame ``frame_id``), both stamped with the 
 the sample was taken. Fault injection: Gaussian noise on positions (``noise_joint_std``,
 ``noise_ee_std``), a delay (``delay``: the published sample is the one from ``delay`` ago),
 random dropout of each message (``dropout``), all from one generator seeded by ``seed``.
-A joint within ``LIMIT_MARGIN`` of the robot's position limits (or past them: the kinematic
-arm does not stop there) is reported at WARN in ``/diagnostics``.
+A joint within ``LIMIT_MARGIN`` of the robot's position limits is reported at WARN in
+``/diagnostics``. A joint that reaches a limit does what ``joint_limit_behaviour`` says:
+``stop``, it is held there (the kinematic arm clamps it, MuJoCo's joint range holds the
+physics arm) and reported at WARN; ``fault``, the whole arm stops and ignores every command
+from then on, reported at ERROR, as a Franka's reflex does, until the node is restarted.
 
 One commander at a time (``exclusive_commands``, :class:`~adaptive_tracker.nodes.command_gate.
 GatedCommands`): commands from any other publisher are ignored, counted by sender and
@@ -152,6 +155,10 @@ class PlantNode(Node):
         self._lo = [lo + LIMIT_MARGIN for lo in robot.q_min]
         self._hi = [hi - LIMIT_MARGIN for hi in robot.q_max]
         self._near_limit = set()       # joints near a limit since the last status
+        self._q_min, self._q_max = list(robot.q_min), list(robot.q_max)
+        self._at_limit = set()         # joints at a limit since the last status
+        self._limit_fault = ''         # joint_limit_behaviour fault: why the arm stopped
+        self._n_limit_hits = 0
         self._at_rest = True           # the velocity applied at the last tick was zero
         self._non_finite = 0           # samples not published because not finite
         self._setup_plant(v)
@@ -234,6 +241,9 @@ class PlantNode(Node):
         h = dt if lapse >= dt else max(lapse, 0.0)
         if h > 0.0:
             self._q = plant_step(self._q, self._u, h)
+            for j, (qj, lo, hi) in enumerate(zip(self._q, self._q_min, self._q_max)):
+                if not lo <= qj <= hi:          # the joint stops at its limit
+                    self._q[j] = min(max(qj, lo), hi)
         self._t = t
 
     def applied_velocity(self, t: float):
@@ -252,6 +262,8 @@ class PlantNode(Node):
         t = self._now()
         if not self._commands.accept(msg, t, self._at_rest):
             return                    # not from the commander: counted and reported
+        if self._limit_fault:
+            return                    # faulted at a joint limit: nothing moves the arm
         self._advance(t)              # the old command acted until now
         self._u, self._u_time = u, self._arrival(t)
         self._n_commands += 1
@@ -287,6 +299,7 @@ class PlantNode(Node):
             self._n_expired += 1
         self._was_fresh = fresh
         q, qdot, x = self._measure(t, u)
+        self._check_limits(q, qdot)
         self._at_rest = self._is_at_rest(qdot)
         for j, (qj, lo, hi) in enumerate(zip(q, self._lo, self._hi)):
             if not lo <= qj <= hi:
@@ -304,6 +317,27 @@ class PlantNode(Node):
                 return                 # nothing old enough yet
             sample = queue[0]
         self._publish(sample, v)
+
+    #: rad: a joint this close to a limit has reached it (the kinematic arm clamps exactly)
+    LIMIT_REACHED = 1e-9
+
+    def _check_limits(self, q, qdot) -> None:
+        """Note the joints at a position limit; with joint_limit_behaviour fault, stop the arm."""
+        touch = self.LIMIT_REACHED
+        for j, (qj, lo, hi) in enumerate(zip(q, self._q_min, self._q_max)):
+            if qj > lo + touch and qj < hi - touch:
+                continue
+            if j not in self._at_limit:
+                self._n_limit_hits += 1
+            self._at_limit.add(j)
+            if self._values['joint_limit_behaviour'] == 'fault' and not self._limit_fault:
+                side = 'upper' if qj >= hi - touch else 'lower'
+                self._limit_fault = (
+                    f'joint limit reflex: {self._js_msg.name[j]} reached its {side} limit '
+                    f'({hi if side == "upper" else lo:.6g} rad, at {qj:.6g}); the arm is '
+                    'stopped and ignores commands until the node is restarted')
+                self._u, self._u_time = self._zero, float('-inf')
+                self.get_logger().error(self._limit_fault)
 
     def _publish(self, sample, v) -> None:
         t_ns, q, u, x = sample
@@ -336,6 +370,15 @@ class PlantNode(Node):
             note = '; '.join(filter(None, (note, f'within {LIMIT_MARGIN:g} rad of a position '
                                                f'limit (or past it): {", ".join(near)}')))
             level = max(level, DiagnosticStatus.WARN)
+        at_limit = [self._js_msg.name[j] for j in sorted(self._at_limit)]
+        self._at_limit = set()
+        if self._limit_fault:
+            note = '; '.join(filter(None, (note, self._limit_fault)))
+            level = max(level, DiagnosticStatus.ERROR)
+        elif at_limit:
+            note = '; '.join(filter(None, (note, 'at a position limit, held there: '
+                                           + ', '.join(at_limit))))
+            level = max(level, DiagnosticStatus.WARN)
         plant_level, plant_note, plant_values = self._plant_diagnostics()
         if plant_note:
             message = plant_note if plant_level == DiagnosticStatus.ERROR else \
@@ -348,7 +391,10 @@ class PlantNode(Node):
             hardware_id=self.get_fully_qualified_name())
         values = {'q_rad': '[' + ', '.join(f'{v:.6g}' for v in self._q) + ']',
                   'commands_received': self._n_commands, 'commands_expired': self._n_expired,
-                  'near_position_limit': ', '.join(near)}
+                  'near_position_limit': ', '.join(near),
+                  'at_position_limit': ', '.join(at_limit),
+                  'position_limit_hits': self._n_limit_hits,
+                  'joint_limit_fault': self._limit_fault}
         values.update({f'ignored.{k}': c for k, c in self._ignored.items()})
         values.update(gate_values)
         if self._non_finite:
@@ -363,6 +409,11 @@ class PlantNode(Node):
         msg.header.stamp = self._clock_ros.now().to_msg()
         msg.status = [status]
         self._pub_diag.publish(msg)
+
+    @property
+    def limit_fault(self) -> str:
+        """Return why the arm stopped at a joint limit (joint_limit_behaviour fault), or ''."""
+        return self._limit_fault
 
     @property
     def q(self):

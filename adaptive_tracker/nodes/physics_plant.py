@@ -110,6 +110,9 @@ class PhysicsPlantNode(PlantNode):
         self._t = t
         self._q = list(p.q)
 
+    #: rad: MuJoCo's joint range is a soft constraint; this close the joint is at its limit
+    LIMIT_REACHED = 2e-3
+
     def _measure(self, t: float, u):
         p = self._physics
         return p.q, p.qdot, p.x

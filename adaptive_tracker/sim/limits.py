@@ -70,13 +70,13 @@ def draw_case(robot: Robot, rng: random.Random, margin: float) -> Dict:
 
 
 def case_path(case: Dict) -> Path:
-    """The case's path, not yet anchored (it begins where the arm is)."""
+    """Return the case's path, not yet anchored (it begins where the arm is)."""
     return make_path(case['shape'], center=(0.0, 0.0, 0.0), size=case['size'],
                      omega=2.0 * math.pi / case['period'], rpy=case['rpy'], start='current')
 
 
 def law_config(robot: Robot, avoidance: bool) -> LawConfig:
-    """The controller's defaults, the slowest joint's speed, the avoidance term on or off."""
+    """Return the controller's defaults, the slowest joint's speed, avoidance on or off."""
     cfg = LawConfig(max_joint_velocity=min(robot.qdot_max))
     return cfg if avoidance else replace(cfg, joint_limit_gain=0.0)
 
@@ -167,7 +167,7 @@ def benchmark(robot_name: str, cases: int, seed: int,
 
 
 def summarize(rows: Sequence[Dict]) -> Dict:
-    """The counts and worst figures of one mode's runs."""
+    """Return the counts and worst figures of one mode's runs."""
     accepted = [r for r in rows if not r.get('refused')]
     refused = [r['refused'] for r in rows if r.get('refused')]
     return {
@@ -191,7 +191,7 @@ def summarize(rows: Sequence[Dict]) -> Dict:
 
 
 def format_report(rep: Dict) -> str:
-    """The benchmark as a table (one column per mode)."""
+    """Return the benchmark as a table (one column per mode)."""
     keys = [('refused by the path check', 'refused'),
             ('  of them for a limit', 'refused_for_limit'),
             ('  for speed', 'refused_for_speed'),
@@ -228,6 +228,7 @@ def _fmt(v) -> str:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
+    """Run the benchmark of the command line; print the table or the JSON."""
     parser = argparse.ArgumentParser(
         prog='python -m adaptive_tracker.sim.limits',
         description='Joint position limits: random start poses and paths, with and '
