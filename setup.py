@@ -37,6 +37,7 @@ setup(
             'controller = adaptive_tracker.nodes.controller:main',
             'plant = adaptive_tracker.nodes.kinematic_plant:main',
             'physics_plant = adaptive_tracker.nodes.physics_plant:main',
+            'command_gate = adaptive_tracker.nodes.command_gate_node:main',
             'demo = adaptive_tracker.tools.demo:main',
             'recorder = adaptive_tracker.tools.recorder:main',
             'analyze = adaptive_tracker.tools.analyze:main',

@@ -34,6 +34,8 @@ adaptive_tracker:
     max_joint_acceleration: 20.0
     command_claim_wait: 4.0
     lock_parameters: false
+    lock_services: false
+    command_key_file: ''
     k1: 50.0
     k2: 10.0
     k3: 50.0
@@ -73,6 +75,8 @@ kinematic_plant:
     frame_id: base_link
     exclusive_commands: true
     handover_silence: 1.0
+    command_key_file: ''
+    command_key_file_next: ''
     command_timeout: 0.05
     noise_joint_std: 0.0
     noise_ee_std: 0.0
@@ -97,6 +101,8 @@ physics_plant:
     frame_id: base_link
     exclusive_commands: true
     handover_silence: 1.0
+    command_key_file: ''
+    command_key_file_next: ''
     command_timeout: 0.05
     noise_joint_std: 0.0
     noise_ee_std: 0.0
@@ -121,3 +127,22 @@ recorder:
     compression: zstd
     flush_period: 1.0
     params_file: ''
+
+# command_gate (executable command_gate): verifies signed commands in front of a real arm's
+# driver (README, Signed commands); not part of the simulated loop. It refuses to start
+# without command_key_file.
+command_gate:
+  ros__parameters:
+    robot: planar4
+    robot_description: ''
+    base_link: ''
+    tip_link: ''
+    joint_names: ['joint1', 'joint2', 'joint3', 'joint4']
+    output_topic: /forward_velocity_controller/commands
+    command_key_file: ''
+    command_key_file_next: ''
+    command_timeout: 0.05
+    zero_repeat: 0.5
+    exclusive_commands: true
+    handover_silence: 1.0
+    realtime_priority: 0

@@ -82,15 +82,22 @@ def test_readme_parameter_tables_are_exactly_the_generated_ones():
 def test_node_declares_exactly_the_table(ctx, tmp_path, node_name):
     from rclpy.parameter import Parameter
 
+    from adaptive_tracker.core.signing import write_key
+    from adaptive_tracker.nodes.command_gate_node import CommandGateNode
     from adaptive_tracker.nodes.controller import ControllerNode
     from adaptive_tracker.nodes.kinematic_plant import PlantNode
     from adaptive_tracker.nodes.physics_plant import PhysicsPlantNode
     from adaptive_tracker.tools.recorder import RecorderNode
 
-    # the recorder's default output is the working directory: record into tmp_path instead
+    # the recorder's default output is the working directory: record into tmp_path instead;
+    # the gate needs a key
     overrides = {'output': str(tmp_path)} if node_name == 'recorder' else {}
+    if node_name == 'command_gate':
+        write_key(tmp_path / 'gate.key')
+        overrides = {'command_key_file': str(tmp_path / 'gate.key')}
     node = {'adaptive_tracker': ControllerNode, 'kinematic_plant': PlantNode,
-            'physics_plant': PhysicsPlantNode, 'recorder': RecorderNode}[node_name](
+            'physics_plant': PhysicsPlantNode, 'recorder': RecorderNode,
+            'command_gate': CommandGateNode}[node_name](
         context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
     try:
         table = params.TABLES[node_name]

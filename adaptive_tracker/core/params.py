@@ -115,6 +115,18 @@ REALTIME_PRIORITY = P(
     'warning (and the normal scheduler kept) without CAP_SYS_NICE or an rtprio limit',
     '', 0, 99, read_only=True)
 
+#: The arm's side of signed commands (core/signing.py): the plants and command_gate.
+VERIFY_PARAMS: Sequence[ParamSpec] = (
+    P('command_key_file', '', 'Secret key file (hex, mode 0600; tools/security keygen '
+      'writes one): a command is obeyed only if its HMAC-SHA256 verifies with this key (or '
+      'command_key_file_next) and its counter is newer than the last obeyed; others are '
+      'rejected and counted as rejected.command.bad_mac, .replay or .unsigned (README, Signed '
+      'commands). Refused at start-up if group or others can read it; empty: no check',
+      read_only=True),
+    P('command_key_file_next', '', 'Second key file accepted as well, during a key rotation '
+      '(the same rules); empty: none', read_only=True),
+)
+
 CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     # structure (read-only)
     *ROBOT_PARAMS,
@@ -188,6 +200,13 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'before it ends', 's', 0.0, 60.0, read_only=True),
     P('lock_parameters', False, 'Refuse every parameter change after start-up (gains fixed '
       'for a production cell)', read_only=True),
+    P('lock_services', False, 'Refuse ~/enable and ~/reset (true or false) from every '
+      'caller: no other node may start, stop or reset this controller (stop it with SIGINT '
+      'or SIGTERM: it sends a zero command)', read_only=True),
+    P('command_key_file', '', 'Secret key file (hex; tools/security keygen writes one, mode '
+      '0600): every command is signed with it, HMAC-SHA256 over a counter, the sender and '
+      'the data (README, Signed commands). Refused at start-up if group or others can read '
+      'it; empty: commands unsigned', read_only=True),
     # gains (live)
     P('k1', 50.0, 'Gain k1 of Eqs. (26b), (26d)', '1/s', 1e-6, 1e4),
     P('k2', 10.0, 'Gain k2 of Eq. (26b)', '1/s', 1e-6, 1e4),
@@ -262,6 +281,7 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
     P('handover_silence', 1.0, 'A commander silent this long, or gone from the graph, may be '
       'replaced by another publisher once the arm is at rest', 's', 1e-3, 60.0,
       read_only=True),
+    *VERIFY_PARAMS,
     P('command_timeout', COMMAND_TIMEOUT, 'A command older than this counts as zero', 's',
       1e-3, 10.0),
     P('noise_joint_std', 0.0, 'Std of noise added to published joint positions', 'rad', 0.0,
@@ -293,6 +313,35 @@ PHYSICS_PLANT_PARAMS: Sequence[ParamSpec] = (*PLANT_PARAMS, *(
       'horizontal plane: no torque from it)', read_only=True),
 ))
 
+#: command_gate (nodes/command_gate_node.py): verifies signed commands in front of a driver
+#: that verifies nothing (ros2_control's JointGroupVelocityController). Every parameter is
+#: read-only: the parameter services are open to the network.
+GATE_PARAMS: Sequence[ParamSpec] = (
+    *ROBOT_PARAMS,
+    P('joint_names', DEFAULT_JOINTS, "Joint order of the commands (their length is checked). "
+      "Not set: the robot's", read_only=True),
+    P('output_topic', '/forward_velocity_controller/commands', "The driver's command topic, "
+      'on which verified commands (data only) and the zero commands go out', read_only=True),
+    P('command_key_file', '', 'Secret key file (hex, mode 0600), as on the plants: only '
+      'commands whose HMAC-SHA256 verifies with it (or command_key_file_next) and whose '
+      'counter is newer are forwarded; required (the gate refuses to start without one)',
+      read_only=True),
+    VERIFY_PARAMS[1],
+    P('command_timeout', COMMAND_TIMEOUT, 'The commander silent this long: zero commands go '
+      'out to the driver (which holds its last command), at once and then every '
+      'zero_repeat', 's', 1e-3, 10.0, read_only=True),
+    P('zero_repeat', 0.5, 'While the commander is silent, the zero command is sent again '
+      'this often (a driver restarted meanwhile gets it too)', 's', 0.01, 60.0,
+      read_only=True),
+    P('exclusive_commands', True, 'Forward the commands of one commander at a time (the '
+      "plant's rule; at rest means: the gate has sent zero since the last non-zero command)",
+      read_only=True),
+    P('handover_silence', 1.0, 'A commander silent this long, or gone from the graph, may be '
+      'replaced by another signed publisher once the gate has sent zero', 's', 1e-3, 60.0,
+      read_only=True),
+    REALTIME_PRIORITY,
+)
+
 #: The loop's topics, relative like the nodes' own names (a namespace moves them all).
 LOOP_TOPICS = ('joint_states', 'ee_pose', 'joint_velocity_commands', 'link_length_estimate',
                'tracking_error', 'desired_pose', '/diagnostics')
@@ -315,7 +364,8 @@ RECORDER_PARAMS: Sequence[ParamSpec] = (
 del P
 
 TABLES = {'adaptive_tracker': CONTROLLER_PARAMS, 'kinematic_plant': PLANT_PARAMS,
-          'physics_plant': PHYSICS_PLANT_PARAMS, 'recorder': RECORDER_PARAMS}
+          'physics_plant': PHYSICS_PLANT_PARAMS, 'recorder': RECORDER_PARAMS,
+          'command_gate': GATE_PARAMS}
 
 
 def spec(table: Sequence[ParamSpec], name: str) -> ParamSpec:

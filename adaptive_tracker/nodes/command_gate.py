@@ -29,7 +29,7 @@ Why polling
 """
 
 import time
-from typing import Callable, Dict, Iterable, Optional, Set, Tuple
+from typing import Callable, Dict, Iterable, Optional, Sequence, Set, Tuple
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock
@@ -40,8 +40,18 @@ from adaptive_tracker.core.command_gate import (
     ANONYMOUS,
     Claim,
     CommandGate,
+    MAX_SENDERS,
     OTHERS,
     TopicClaim,
+)
+from adaptive_tracker.core.signing import (
+    COUNTER,
+    KeyFileError,
+    load_key,
+    MAC,
+    Rejection,
+    Signer,
+    Verifier,
 )
 from adaptive_tracker.nodes.support import ConfigError
 
@@ -72,9 +82,40 @@ def publishers_on(node, topic: str) -> Dict[str, str]:
             for i in node.get_publishers_info_by_topic(topic)}
 
 
-def sender_layout(gid: str, n: int) -> MultiArrayLayout:
-    """Return the layout that names the sender ``gid`` of an ``n``-joint command."""
-    return MultiArrayLayout(dim=[MultiArrayDimension(label=SENDER_TAG + gid, size=n, stride=n)])
+def sender_layout(gid: str, n: int, signed: bool = False) -> MultiArrayLayout:
+    """Return the layout that names the sender ``gid`` of an ``n``-joint command.
+
+    ``signed``: with the two size-1 dimensions whose labels :meth:`CommandClaim.publish`
+    fills with the counter and the MAC (core/signing.py; the layout still describes n
+    elements, n x 1 x 1).
+    """
+    dims = [MultiArrayDimension(label=SENDER_TAG + gid, size=n, stride=n)]
+    if signed:
+        dims += [MultiArrayDimension(label=COUNTER, size=1, stride=1),
+                 MultiArrayDimension(label=MAC, size=1, stride=1)]
+    return MultiArrayLayout(dim=dims)
+
+
+def load_keys(values, names=('command_key_file', 'command_key_file_next')) -> Tuple[bytes, ...]:
+    """Return the keys of the key-file parameters ``names`` that are set (in that order).
+
+    Raises ConfigError naming the parameter when a file cannot be used (core/signing.py:
+    missing, not hex, too short, or readable by group or others). ``command_key_file_next``
+    alone, without ``command_key_file``, is refused too: a rotation needs a current key.
+    """
+    keys = []
+    for name in names:
+        path = values.get(name, '')
+        if not path:
+            continue
+        if name != names[0] and not values.get(names[0]):
+            raise ConfigError(f'{name} is set but {names[0]} is not: set the current key in '
+                              f'{names[0]} (the next one is accepted beside it)')
+        try:
+            keys.append(load_key(path))
+        except KeyFileError as err:
+            raise ConfigError(f'{name}: {err}') from None
+    return tuple(keys)
 
 
 def sender_of(msg) -> str:
@@ -119,11 +160,13 @@ class CommandClaim:
     """
 
     def __init__(self, node, msg_type, topic: str, qos, n: int, wait: float,
-                 on_owned: Callable[[], None]):
+                 on_owned: Callable[[], None], key: Optional[bytes] = None):
         self._node = node
         self.publisher, self.gid = create_own_publisher(node, msg_type, topic, qos)
         self.topic = self.publisher.topic_name
-        self._layout = sender_layout(self.gid, n)
+        self._layout = sender_layout(self.gid, n, signed=key is not None)
+        # with a key, every command is signed (core/signing.py): counter and MAC in dims 1, 2
+        self.signer = None if key is None else Signer(key, self.gid, self.topic)
         self._claim = TopicClaim(wait, time.monotonic())
         self._on_owned = on_owned
         self._others: Dict[str, str] = {}
@@ -138,7 +181,13 @@ class CommandClaim:
     def publish(self, msg) -> None:
         """Publish ``msg`` with the sender tag if the claim is owned; drop it otherwise."""
         if self._claim.state is Claim.OWNED:
-            msg.layout = self._layout
+            layout = self._layout
+            if self.signer is not None:
+                counter, tag = self.signer.sign(msg.data)
+                dims = layout.dim
+                dims[1].label = COUNTER + str(counter)
+                dims[2].label = MAC + tag
+            msg.layout = layout
             self.publisher.publish(msg)
 
     def get_subscription_count(self) -> int:
@@ -199,7 +248,9 @@ class CommandClaim:
     def diagnostic_values(self) -> Dict[str, str]:
         """Return the claim's key/values for the controller's diagnostics."""
         return {'command_gid': self.gid, 'command_claim': self._claim.state.name.lower(),
-                'command_topic_others': self._names(self._others)}
+                'command_topic_others': self._names(self._others),
+                'command_signing': 'off' if self.signer is None else
+                f'on, key {self.signer.key_id}'}
 
 
 class GatedCommands:
@@ -207,16 +258,28 @@ class GatedCommands:
 
     ``accept(msg, t, at_rest)`` decides and logs; the graph, read at 10 Hz, tells the gate
     when the commander's publisher has left and gives the names for the diagnostics.
+
+    With ``keys`` (:func:`load_keys`) a command must first pass a :class:`~adaptive_tracker.
+    core.signing.Verifier`: its MAC verifies with one of the keys and its counter is newer
+    than the last obeyed command's, or it is rejected (``rejected.command.bad_mac``,
+    ``.replay``, ``.unsigned``) before the one-commander rule sees it. The sender a rejected
+    command names is only a claim (a forger copies it): the report names it as such, and
+    names as the possible senders the publishers on the topic whose commands never verified.
     """
 
-    def __init__(self, node, topic: str, timeout: float, exclusive: bool):
+    def __init__(self, node, topic: str, timeout: float, exclusive: bool,
+                 keys: Sequence[bytes] = ()):
         self.gate = CommandGate(timeout, exclusive)
         self.topic = topic
+        self.verifier = Verifier(keys, topic) if keys else None
         self._node = node
         self._graph: Dict[str, str] = {}
         self._tagged: Set[str] = set()     # senders (in the graph) that named themselves
+        self._signed: Set[str] = set()     # senders whose commands verified and were obeyed
+        self._rejected: Dict[Tuple[Rejection, str], int] = {}   # this diagnostics period's
         self._read_at = -1.0               # time.monotonic() of the last graph read
         self._logged_at = -LOG_PERIOD      # ... of the last log line about ignored commands
+        self._rejected_logged_at = -LOG_PERIOD
         self._handovers_reported = 0
         _steady_timer(node, self.refresh)
 
@@ -241,9 +304,39 @@ class GatedCommands:
             return 'untagged ' + ' or '.join(others) if others else 'an untagged sender'
         return f'{self._graph.get(sender, "a node not in the graph")} (gid {sender})'
 
+    def suspects(self) -> str:
+        """Return who may have sent a rejected command: publishers never verified, by name."""
+        names = sorted(name for g, name in self._graph.items() if g not in self._signed)
+        return ' or '.join(names) if names else 'a publisher that has left'
+
+    def _reject(self, why: Rejection, sender: str) -> None:
+        key = (why, sender)
+        if key not in self._rejected and len(self._rejected) >= MAX_SENDERS:
+            key = (why, OTHERS)
+        self._rejected[key] = self._rejected.get(key, 0) + 1
+        now = time.monotonic()
+        if now - self._rejected_logged_at >= LOG_PERIOD:
+            self._rejected_logged_at = now
+            self._node.get_logger().error(
+                f'rejected a command on {self.topic} ({why.value}) {self._claimed(sender)}, '
+                f'sent by {self.suspects()}: not obeyed')
+
+    def _claimed(self, sender: str) -> str:
+        if sender == ANONYMOUS:
+            return 'naming no sender'
+        if sender == OTHERS:
+            return 'naming further senders'
+        return f'claiming to be {self.name(sender)}'
+
     def accept(self, msg, t: float, at_rest: bool) -> bool:
         """Return True if the command ``msg`` arriving at ``t`` is to be obeyed."""
         sender = sender_of(msg)
+        verifier = self.verifier
+        if verifier is not None:
+            why, counter = verifier.check([d.label for d in msg.layout.dim], msg.data)
+            if why is not None:
+                self._reject(why, sender)
+                return False
         if sender != ANONYMOUS and sender in self._graph:
             self._tagged.add(sender)
         gate = self.gate
@@ -256,6 +349,9 @@ class GatedCommands:
                     f'ignored commands on {self.topic} from {self.name(sender)}: '
                     f'{self.name(gate.commander)} commands this arm (exclusive_commands)')
             return False
+        if verifier is not None:
+            verifier.obeyed(counter)
+            self._signed.add(sender)
         if gate.commander != before:
             self._node.get_logger().warning(
                 f'commands on {self.topic} now obeyed from {self.name(sender)} only' +
@@ -293,4 +389,23 @@ class GatedCommands:
             level = max(level, DiagnosticStatus.WARN)
             notes.append(f'the untagged commander cannot be told apart from '
                          f'{self.name(ANONYMOUS)}')
+        verifier = self.verifier
+        if verifier is None:
+            values['command_signing'] = 'off'
+            return level, '; '.join(notes), values
+        ids = verifier.key_ids
+        values['command_signing'] = f'on, key {ids[0]}' + (
+            f', next key {ids[1]}' if len(ids) > 1 else '')
+        values.update({f'rejected.command.{r.value}': str(c)
+                       for r, c in verifier.rejected.items()})
+        if len(ids) > 1:
+            values['verified.key'] = str(verifier.verified_by[0])
+            values['verified.next_key'] = str(verifier.verified_by[1])
+        window, self._rejected = self._rejected, {}
+        if window:
+            level = DiagnosticStatus.ERROR
+            values['rejected.command.possible_senders'] = self.suspects()
+            notes.insert(0, 'rejected ' + ', '.join(
+                f'{c} commands ({why.value}) {self._claimed(s)}'
+                for (why, s), c in window.items()) + f', sent by {self.suspects()}')
         return level, '; '.join(notes), values

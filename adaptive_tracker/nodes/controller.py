@@ -50,7 +50,9 @@ One commander per arm (:class:`~adaptive_tracker.nodes.command_gate.CommandClaim
 ``command_claim_wait`` after start-up the node watches the graph and sends nothing; another
 publisher on its command topic seen by then makes it stand down (ERROR naming it, nothing
 sent until ``~/enable true`` finds the topic free); otherwise the control timer starts.
-``lock_parameters`` refuses every parameter change after start-up. ``estimate_file``
+``lock_parameters`` refuses every parameter change after start-up, ``lock_services`` every
+``~/enable`` and ``~/reset``; with ``command_key_file`` every command is signed
+(core/signing.py, :class:`~adaptive_tracker.nodes.command_gate.CommandClaim`). ``estimate_file``
 (core/estimate.py): a_hat kept across restarts, written every few seconds and on shutdown off
 the control thread, read at start-up when it was written for the same robot model.
 """
@@ -88,7 +90,7 @@ from adaptive_tracker.core.resume import Obeyed, ResumeWatch
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.core.trajectory import Kind, TrajectoryReference, TrajectoryRejected
 from adaptive_tracker.nodes import markers
-from adaptive_tracker.nodes.command_gate import CommandClaim, WHAT_TO_DO
+from adaptive_tracker.nodes.command_gate import CommandClaim, load_keys, WHAT_TO_DO
 from adaptive_tracker.nodes.conversions import (
     f64,
     InputRejected,
@@ -228,8 +230,10 @@ class ControllerNode(Node):
         # until it owns the topic; then the control timer starts (_on_claimed).
         command_qos = copy.copy(COMMAND_QOS)
         command_qos.lifespan = Duration(seconds=v['arm_command_timeout'])
+        key, = load_keys(v, ('command_key_file',)) or (None,)     # signed commands
         self._pub_cmd = CommandClaim(self, Float64MultiArray, 'joint_velocity_commands',
-                                     command_qos, n, v['command_claim_wait'], self._on_claimed)
+                                     command_qos, n, v['command_claim_wait'], self._on_claimed,
+                                     key=key)
         self._pub_a = self.create_publisher(Float64MultiArray, 'link_length_estimate', 10)
         self._pub_e = self.create_publisher(Float64MultiArray, 'tracking_error', 10)
         self._pub_xd = self.create_publisher(PoseStamped, 'desired_pose', 10)
@@ -645,7 +649,19 @@ class ControllerNode(Node):
         self.get_logger().error(f'halted with zero commands: {reason}; call ~/reset')
 
     # ------------------------------------------------------------------ services
+    def _locked(self, service: str, response):
+        """Refuse a service call with lock_services set; return the response, or None."""
+        if not self._values['lock_services']:
+            return None
+        response.success = False
+        response.message = (f'lock_services is true: {service} is refused for every caller; '
+                            'restart the node to change its state')
+        self.get_logger().warning(response.message, throttle_duration_sec=2.0)
+        return response
+
     def _on_reset(self, request, response):
+        if self._locked('~/reset', response):
+            return response
         self._law.reset()
         self._t_monitor = -math.inf       # the first step after it is published in full
         self._js_reader.reset_order()
@@ -660,6 +676,8 @@ class ControllerNode(Node):
         return response
 
     def _on_enable(self, request, response):
+        if self._locked('~/enable', response):
+            return response
         why = self._pub_cmd.resume() if request.data else None
         if why:
             response.success = False

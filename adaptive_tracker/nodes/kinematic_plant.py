@@ -25,7 +25,10 @@ arm does not stop there) is reported at WARN in ``/diagnostics``.
 One commander at a time (``exclusive_commands``, :class:`~adaptive_tracker.nodes.command_gate.
 GatedCommands`): commands from any other publisher are ignored, counted by sender and
 reported at ERROR, until the commander has gone (left the graph, or silent for
-``handover_silence``) and the arm has stood still for one period.
+``handover_silence``) and the arm has stood still for one period. With ``command_key_file``
+(and ``command_key_file_next``) a command is obeyed only if it is signed with a key the plant
+holds and newer than the last obeyed (core/signing.py); the others are rejected, counted as
+``rejected.command.bad_mac``, ``.replay`` or ``.unsigned`` and reported at ERROR.
 """
 
 import collections
@@ -46,7 +49,7 @@ from std_msgs.msg import Float64MultiArray
 from adaptive_tracker.core.params import PLANT_PARAMS
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.core.robots import RobotError
-from adaptive_tracker.nodes.command_gate import GatedCommands
+from adaptive_tracker.nodes.command_gate import GatedCommands, load_keys
 from adaptive_tracker.nodes.conversions import (
     fill_joint_state,
     fill_pose,
@@ -169,7 +172,7 @@ class PlantNode(Node):
         sub = self.create_subscription(Float64MultiArray, 'joint_velocity_commands',
                                        self._on_command, command_qos)
         self._commands = GatedCommands(self, sub.topic_name, v['handover_silence'],
-                                       v['exclusive_commands'])
+                                       v['exclusive_commands'], keys=load_keys(v))
         self.create_timer(1.0 / v['rate_hz'], self._on_tick)
         self.create_timer(1.0, self._on_diagnostics)
         self._started = True
