@@ -12,6 +12,16 @@ error depends on where on the circle the arm is, so that is the fair comparison)
 over the 0.5 s after, and what the plant and controller reported in /diagnostics.
 ``--exclusive-commands false`` starts the plant obeying every publisher: the issue's
 "before". ``test_processes.py`` runs the same class and asserts on it.
+
+Issue 30 (signed commands): ``--mode copy`` makes the intruder copy the layout of the newest
+genuine command (sender tag, and counter and MAC when signed) onto its own data, ``--mode
+replay`` republish the genuine commands of the second before. ``--key`` writes a key (mode
+0600, in the run's temporary directory) and gives it to controller and plant
+(``command_key_file``); ``--gate`` puts ``command_gate`` (with the key) between them and
+makes the plant a stand-in for a JointGroupVelocityController: it listens on the gate's
+``output_topic``, verifies nothing and holds each command for 10 s (``command_timeout``), so
+only the gate's zero commands stop it. The tool then prints the rejections counted and whether
+any message of the intruder's moved the arm.
 """
 
 import argparse
@@ -35,6 +45,11 @@ from adaptive_tracker.tools.observer import path_times, PathTimer, Recorder
 
 CIRCLE = make_path('circle')
 PARAMS = 'paper_setup.yaml'
+DRIVER_TOPIC = '/forward_velocity_controller/commands'   # command_gate's default output
+#: The plant as a stand-in for JointGroupVelocityController behind the gate: on the driver's
+#: topic, holding each command (10 s, the range's top) instead of stopping after 50 ms.
+DRIVER_STAND_IN = ('-r', f'joint_velocity_commands:={DRIVER_TOPIC}',
+                   '-p', 'command_timeout:=10.0')
 AFTER_S = 0.5     # s of record kept after the last phase
 JOINTS, VELOCITY = 4, 5.0   # the intruder's defaults: every joint at max_joint_velocity
 
@@ -68,15 +83,30 @@ class Intrusion:
     """Loop, recorder and intruder processes; the test and the command line drive it."""
 
     def __init__(self, domain: int, log_dir: Path, phases: Sequence[Tuple[str, float]],
-                 plant_args: Sequence[str] = (), rate: float = 200.0, seed: int = 0):
+                 plant_args: Sequence[str] = (), rate: float = 200.0, seed: int = 0,
+                 mode: str = 'own', key: bool = False, gate: bool = False):
         self.domain, self.log_dir = domain, log_dir
         self.phases = list(phases)
         self.plant_args, self.rate, self.seed = list(plant_args), rate, seed
+        self.mode, self.gate = mode, gate
+        self.controller_args: List[str] = []
+        self.key_file: Optional[Path] = None
+        if key or gate:
+            from adaptive_tracker.core.signing import write_key
+            self.key_file = log_dir / 'command.key'
+            write_key(self.key_file, overwrite=True)
+            self.controller_args += ['-p', f'command_key_file:={self.key_file}']
+            if not gate:
+                self.plant_args += ['-p', f'command_key_file:={self.key_file}']
+        if gate:
+            self.plant_args += list(DRIVER_STAND_IN)
+        self.sent_file = log_dir / 'intruder_sent.json'
         self.procs: Dict[str, demo.NodeProcess] = {}
         self.rec = Recorder.standalone(domain, name='intrusion_recorder')
         self.rec.timer = PathTimer(CIRCLE)
         self.plant_status: List[Tuple[int, str, Dict[str, str]]] = []   # every one
         self.controller_status: List[Tuple[int, str, Dict[str, str]]] = []
+        self.gate_status: List[Tuple[int, str, Dict[str, str]]] = []
         self.lines: List[str] = []     # the intruder's output
         self._subscribe()
 
@@ -90,6 +120,8 @@ class Intrusion:
                     self.plant_status.append(item)
                 elif st.name.startswith('adaptive_tracker'):
                     self.controller_status.append(item)
+                elif st.name.startswith('command_gate'):
+                    self.gate_status.append(item)
 
         self.rec.node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 100)
 
@@ -104,15 +136,22 @@ class Intrusion:
             raise demo.LoopError(f'ROS domain {self.domain} is in use by {rec.node_names()}; '
                                  'pass --domain with a free one')
         procs: List[demo.NodeProcess] = []
+        params_file = demo.find_params_file(PARAMS)
         try:
-            demo.start_loop(rec, demo.find_params_file(PARAMS), self.domain, self.log_dir,
+            if self.gate:
+                procs.append(demo.start_node('command_gate', params_file, self.domain,
+                                             self.log_dir,
+                                             ('-p', f'command_key_file:={self.key_file}')))
+            demo.start_loop(rec, params_file, self.domain, self.log_dir,
                             procs, exclusive=exclusive, timeout_s=timeout_s,
-                            plant_args=self.plant_args)
+                            plant_args=self.plant_args, controller_args=self.controller_args)
         finally:
             self.procs.update({p.name: p for p in procs})
+        listener = '/command_gate' if self.gate else '/kinematic_plant'
         cmd = [sys.executable, '-m', 'adaptive_tracker.tools.intruder', '--go-on-stdin',
-               '--wait-for', '/kinematic_plant', '--rate', f'{self.rate:g}',
-               '--seed', str(self.seed), '--joints', str(JOINTS), '--velocity', f'{VELOCITY:g}']
+               '--wait-for', listener, '--rate', f'{self.rate:g}',
+               '--seed', str(self.seed), '--joints', str(JOINTS), '--velocity', f'{VELOCITY:g}',
+               '--mode', self.mode, '--sent-file', str(self.sent_file)]
         for name, seconds in self.phases:
             cmd += ['--phase', f'{name}={seconds:g}']
         popen = subprocess.Popen(cmd, env=demo.ros_env(self.domain), stdin=subprocess.PIPE,
@@ -200,9 +239,17 @@ class Intrusion:
         return windows
 
     def intruder_commands(self) -> set:
-        """Return every command the intruder can have sent (its generator is seeded)."""
+        """Return every command the intruder can have sent (its generator is seeded).
+
+        A replaying intruder's are read from its ``--sent-file``, written when it ends.
+        """
         from adaptive_tracker.tools.intruder import command
 
+        if self.mode == 'replay':
+            import json
+            if not self.sent_file.exists():
+                raise RuntimeError('the replaying intruder has not ended: stop it first')
+            return {tuple(d) for d in json.loads(self.sent_file.read_text())}
         sent = next((int(line.split()[1]) for line in self.lines if line.startswith('sent')),
                     None)
         rng = random.Random(self.seed)
@@ -213,6 +260,34 @@ class Intrusion:
         out = {tuple(command('max', JOINTS, VELOCITY, rng))}
         out.update(tuple(command('random', JOINTS, VELOCITY, rng)) for _ in range(sent))
         return out
+
+    def applied_foreign(self, t_from: int) -> List[Tuple[int, Tuple[float, ...]]]:
+        """Return (stamp, velocity) of each velocity of the intruder's the arm took on.
+
+        The arm's applied velocity (joint_states) is compared exactly with what the intruder
+        sent; a velocity counts from its first sample at or after ``t_from`` (a genuine
+        command in force when a replay began, which the replay also sends, is not one).
+        """
+        foreign = self.intruder_commands()
+        first: Dict[Tuple[float, ...], int] = {}
+        for t, v in self.rec.record.velocities:
+            first.setdefault(v, t)
+        return sorted((t, v) for v, t in first.items() if t >= t_from and v in foreign)
+
+    def rejections(self) -> Dict[str, int]:
+        """Return the newest rejected.command.* counts of the verifying node (gate or plant)."""
+        statuses = self.gate_status if self.gate else self.plant_status
+        for _, _, values in reversed(statuses):
+            counts = {k: int(v) for k, v in values.items()
+                      if k.startswith('rejected.command.') and v.isdigit()}
+            if counts:
+                return counts
+        return {}
+
+    def sent(self) -> Optional[int]:
+        """Return how many messages the intruder sent (once it has ended), or None."""
+        return next((int(line.split()[1]) for line in self.lines if line.startswith('sent')),
+                    None)
 
     def close(self) -> None:
         """Stop every process (SIGINT, then SIGKILL) and the recorder."""
@@ -271,6 +346,13 @@ def main(argv=None) -> int:
                     help='what the command slices send (idle: a null experiment)')
     ap.add_argument('--start-periods', type=float, default=2.0,
                     help='path time, in periods, at which the intruder starts')
+    ap.add_argument('--mode', choices=('own', 'copy', 'replay'), default='own',
+                    help="the intruder's messages: own layout, the genuine layout copied, or "
+                         'the genuine commands of the second before replayed')
+    ap.add_argument('--key', action='store_true',
+                    help='sign the commands: a fresh key on controller and plant')
+    ap.add_argument('--gate', action='store_true',
+                    help='command_gate (with the key) in front of a driver stand-in')
     ap.add_argument('--domain', type=int, default=None)
     args = ap.parse_args(argv)
     from adaptive_tracker.tools.intruder import parse_phase
@@ -284,16 +366,23 @@ def main(argv=None) -> int:
     plant_args = ['-p', f'exclusive_commands:={args.exclusive_commands}']
     if args.handover_silence is not None:
         plant_args += ['-p', f'handover_silence:={args.handover_silence}']
-    print(f'intrusion: ROS_DOMAIN_ID={domain}, plant {" ".join(plant_args[1::2])}; '
-          f'intruder at {args.rate:g} Hz from path time '
+    signing = ('command_gate with a key in front of a driver stand-in' if args.gate else
+               'signed (a key on controller and plant)' if args.key else 'unsigned')
+    print(f'intrusion: ROS_DOMAIN_ID={domain}, plant {" ".join(plant_args[1::2])}, commands '
+          f'{signing}; intruder ({args.mode}) at {args.rate:g} Hz from path time '
           f'{args.start_periods:g} T: ' + ', '.join(f'{n} {s:g} s' for n, s in phases),
           flush=True)
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix='adaptive_tracker_intrusion_') as tmp:
-        run = Intrusion(domain, Path(tmp), phases, rate=args.rate, plant_args=plant_args)
+        run = Intrusion(domain, Path(tmp), phases, rate=args.rate, plant_args=plant_args,
+                        mode=args.mode, key=args.key, gate=args.gate)
         try:
             run.start()
             windows = run.intrude(args.start_periods * CIRCLE.period, groups)
+            if args.key or args.gate:     # the counts of the last status cover every message
+                run.rec.spin_until(lambda: sum(run.rejections().values()) >= (run.sent() or 0),
+                                   5.0)
+            applied = run.applied_foreign(windows[0].spans[0][0])
         except demo.LoopError as err:
             print(f'intrusion: {err}')
             for p in run.procs.values():
@@ -307,17 +396,24 @@ def main(argv=None) -> int:
     print(format_windows(windows))
     # the plant's worst status (the intruder is reported at ERROR), the controller's last
     for who, status in (('plant, worst', _worst(run.plant_status)),
+                        ('gate, worst', _worst(run.gate_status)),
                         ('controller, last', (run.controller_status or [None])[-1])):
         if status is not None:
             level, message, values = status
             extra = {k: v for k, v in values.items()
-                     if k.startswith(('not_commander', 'commander', 'handovers', 'state'))}
+                     if k.startswith(('not_commander', 'commander', 'handovers', 'state',
+                                      'command_signing', 'forwarded'))}
             print(f'{who} /diagnostics status: level {int.from_bytes(level, "big")} '
                   f'"{message}"; {extra}')
     if run.plant_status:
         print(f'plant handovers (commander replaced): {run.plant_status[-1][2]["handovers"]}')
     sent = next((line for line in run.lines if line.startswith('sent')), '')
     print(f'intruder: {sent}')
+    if args.key or args.gate:
+        print(f'rejected ({"gate" if args.gate else "plant"}, last status): '
+              f'{run.rejections()}')
+    print(f"intruder's commands the arm took on: {len(applied)}" +
+          (f' (first at stamp {applied[0][0]}: {applied[0][1]})' if applied else ''))
     return 0
 
 

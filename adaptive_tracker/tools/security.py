@@ -17,6 +17,12 @@
    ``ROS_AUTOMATIC_DISCOVERY_RANGE`` SUBNET and LOCALHOST: what a firewall has to close.
 5. With ``--discovery-runs N``: how long a node started in a new process takes to see a
    publisher that is already running (the reason for ``command_claim_wait``).
+
+``python -m adaptive_tracker.tools.security keygen FILE`` writes a new command key (32
+random bytes as hex, core/signing.py) to FILE with mode 0600, and refuses to overwrite one
+(``--force`` does); it prints the key's id, which the nodes show in ``/diagnostics``
+(``command_signing``). ``python -m adaptive_tracker.tools.security keyid FILE`` prints the id
+of an existing key after the same checks the nodes make.
 """
 
 import argparse
@@ -152,9 +158,37 @@ def discovery_times(runs: int) -> str:
             f'max {times[-1]:.2f} s; {slow} of {runs} over 1 s')
 
 
+def keys_main(argv) -> int:
+    """``keygen FILE`` / ``keyid FILE`` (module docstring)."""
+    from adaptive_tracker.core import signing
+
+    ap = argparse.ArgumentParser(prog=f'security {argv[0]}',
+                                 description='write a command key (mode 0600)'
+                                 if argv[0] == 'keygen' else "print a command key's id")
+    ap.add_argument('file', help='key file')
+    if argv[0] == 'keygen':
+        ap.add_argument('--force', action='store_true', help='overwrite an existing file')
+    args = ap.parse_args(argv[1:])
+    try:
+        if argv[0] == 'keygen':
+            key = signing.write_key(args.file, overwrite=args.force)
+            print(f'wrote {args.file} (mode 0600): key id {signing.key_id(key)}')
+        else:
+            print(f'{args.file}: key id {signing.key_id(signing.load_key(args.file))}')
+    except signing.KeyFileError as err:
+        print(f'security {argv[0]}: {err}', file=sys.stderr)
+        return 1
+    return 0
+
+
 def main(argv=None) -> int:
-    """Run the three measurements and print them."""
-    ap = argparse.ArgumentParser(prog='security', description=__doc__.split('\n')[0])
+    """Run the measurements and print them, or ``keygen FILE`` / ``keyid FILE``."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ('keygen', 'keyid'):
+        return keys_main(argv)
+    ap = argparse.ArgumentParser(prog='security', description=__doc__.split('\n')[0],
+                                 epilog='also: security keygen FILE [--force], '
+                                 'security keyid FILE')
     ap.add_argument('--discovery-runs', type=int, default=0,
                     help='also time discovery of a running publisher by N new processes')
     ap.add_argument('--wait', type=float, default=6.0,
