@@ -293,6 +293,43 @@ def test_a_second_commander_is_ignored_named_and_gets_the_arm_only_by_the_rule(
         run.close()
 
 
+@pytest.mark.parametrize('mode, gate, reason', [('copy', False, 'bad_mac'),
+                                                 ('replay', True, 'replay')])
+def test_signed_commands_defeat_a_copied_layout_and_a_replay(installed, tmp_path, mode, gate,
+                                                            reason):
+    """Issue 30, live: 2 s at 200 Hz of commands with the genuine layout copied onto 5 rad/s
+    (key on controller and plant), or of the genuine commands of the second before replayed
+    (through command_gate in front of a driver stand-in). Unsigned, the same gave 574 and
+    64 mm here (``tools/intrusion --mode copy``, ``--mode replay``)."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    run = intrusion.Intrusion(int(os.environ['ROS_DOMAIN_ID']), tmp_path, [('max', 2.0)],
+                              mode=mode, key=True, gate=gate)
+    try:
+        run.start(exclusive=False)
+        windows = run.intrude(2 * CIRCLE.period)
+        print(intrusion.format_windows(windows))
+        # Every message of the intruder's counted, by the node that verifies.
+        assert run.rec.spin_until(lambda: run.sent() is not None and run.rejections().get(
+            f'rejected.command.{reason}') == run.sent(), 10.0), (run.sent(), run.rejections())
+        print(f'intruder sent {run.sent()}; rejected: {run.rejections()}')
+        assert run.sent() > 300
+        assert sum(run.rejections().values()) == run.sent()
+        # None of them moved the arm (exact: the arm's applied velocities against the data
+        # the intruder sent), and the loop tracked as before.
+        assert run.applied_foreign(windows[0].spans[0][0]) == []
+        for w in windows:
+            stalled = w.max_gap > STALLED          # see the one-commander test above
+            assert w.max_e < (5e-3 if stalled else 1e-3), w
+        statuses = run.gate_status if gate else run.plant_status
+        assert any(level == DiagnosticStatus.ERROR and f'({reason})' in message and
+                   'sent by /intruder' in message for level, message, _ in statuses), \
+            statuses[-3:]
+        assert all(v.get('handovers') == '0' for _, _, v in statuses)
+    finally:
+        run.close()
+
+
 def test_a_second_controller_beside_a_running_one_sends_nothing_and_says_why(loop, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.qos import QoSProfile, ReliabilityPolicy
