@@ -20,6 +20,12 @@ No ``~/reset`` or ``~/enable`` call is made. For each restart it prints:
   command to the next where it does not slow down (the resume from zero included; the stop,
   to or towards zero, is not);
 * the largest |e| after the resume and in the last second of the window.
+
+``--key`` signs the commands (issue 30): a fresh key (mode 0600) on the controller and every
+plant. A restarted controller's counter comes from the wall clock, so it is newer than the
+old one's: ``obeyed s`` in the controller table is the time from its first nonzero command
+to the first nonzero velocity the arm applied, and ``rejected`` the plant's
+``rejected.command.*`` counts (a replay rejection there would be a handover stall).
 """
 
 import argparse
@@ -71,7 +77,8 @@ class RestartResult:
 def run_restarts(rec: Recorder, procs: List[NodeProcess], params_file: Path, domain: int,
                  log_dir: Path, namespace: str, a_max: float, kills: int = 3,
                  moved: float = MOVED, settle: float = SETTLE,
-                 timeout_s: float = 60.0) -> List[RestartResult]:
+                 timeout_s: float = 60.0, plant_args: Sequence[str] = ()
+                 ) -> List[RestartResult]:
     """Kill and restart the plant ``kills`` times (the last from a moved q0); measure each.
 
     ``procs[1]`` must be the running plant (as :func:`start_loop` leaves it); it is
@@ -103,7 +110,7 @@ def run_restarts(rec: Recorder, procs: List[NodeProcess], params_file: Path, dom
         args = ['-r', f'__ns:={namespace}'] if namespace else []
         if i == kills - 1 and moved:
             q0 = [q + moved for q in q0]
-        args += ['-p', 'q0:=[' + ', '.join(f'{q:.9f}' for q in q0) + ']']
+        args += ['-p', 'q0:=[' + ', '.join(f'{q:.9f}' for q in q0) + ']', *plant_args]
         j_new = len(r.velocities)
         t_kill_ns = time.time_ns()
         procs[1] = start_node('plant', params_file, domain, log_dir, args,
@@ -164,6 +171,7 @@ class ControllerRestart:
     max_error: float            # largest |e| over one period after the new one commands
     max_command: float
     accel_ratio: float
+    obeyed_s: float = math.nan  # its first nonzero command -> the arm's first nonzero velocity
 
 
 def restart_controller(rec: Recorder, procs: List[NodeProcess], params_file: Path,
@@ -200,6 +208,10 @@ def restart_controller(rec: Recorder, procs: List[NodeProcess], params_file: Pat
     k0 = len(r.commands)
     if not rec.spin_until(lambda: any(any(u) for _, u in r.commands[k0:]), timeout_s):
         raise LoopError('the restarted controller sent no nonzero command')
+    t_commands = time.monotonic()
+    rec.spin_until(lambda: any(any(v) for _, v in r.velocities[j0:]), timeout_s)
+    obeyed = time.monotonic() - t_commands if any(any(v) for _, v in r.velocities[j0:]) \
+        else math.inf
     k1 = next(k for k in range(k0, len(r.commands)) if any(r.commands[k][1]))
     i0 = r.commands[k1][0]                  # desired_pose index of that tick
     rec.spin_until(lambda: False, period_s)
@@ -210,7 +222,7 @@ def restart_controller(rec: Recorder, procs: List[NodeProcess], params_file: Pat
         next((a for a in controller_args if a.startswith('estimate_file:=')), ''),
         a_before, a_start, PAPER_A_NOMINAL, code,
         max(errors_at_equal_stamps(r, i0), default=math.nan),
-        max((max(map(abs, u)) for _, u in r.commands[k0:]), default=0.0), ratio)
+        max((max(map(abs, u)) for _, u in r.commands[k0:]), default=0.0), ratio, obeyed)
 
 
 def format_controller_restarts(results: Sequence[ControllerRestart]) -> str:
@@ -219,11 +231,11 @@ def format_controller_restarts(results: Sequence[ControllerRestart]) -> str:
         return '[' + ', '.join(f'{x:.4f}' for x in a) + ']'
     lines = [f'{"estimate_file":14} {"exit":>4} {"a_hat before stop":>34} '
              f'{"a_hat at start":>34} {"max|e| 1st T mm":>15} {"max|u|":>7} '
-             f'{"|du|/(a_max dt)":>15}']
+             f'{"|du|/(a_max dt)":>15} {"obeyed s":>8}']
     for x in results:
         lines.append(f'{"on" if x.estimate_file else "off (nominal)":14} {x.stop_code!s:>4} '
                      f'{v(x.a_before):>34} {v(x.a_start):>34} {x.max_error * 1e3:15.3f} '
-                     f'{x.max_command:7.3f} {x.accel_ratio:15.2f}')
+                     f'{x.max_command:7.3f} {x.accel_ratio:15.2f} {x.obeyed_s:8.3f}')
     return '\n'.join(lines)
 
 
@@ -243,10 +255,11 @@ def format_results(results: Sequence[RestartResult], a_max: float, limit: float)
 
 
 def start(rec: Recorder, domain: int, log_dir: Path, procs: List[NodeProcess],
-          namespace: str, controller_args: Sequence[str] = ()) -> Path:
+          namespace: str, controller_args: Sequence[str] = (),
+          plant_args: Sequence[str] = ()) -> Path:
     """Start the loop in ``namespace``, enable it, wait for tracking; return its params file."""
     start_loop(rec, find_params_file('paper_setup.yaml'), domain, log_dir, procs,
-               namespace=namespace, controller_args=controller_args)
+               namespace=namespace, controller_args=controller_args, plant_args=plant_args)
     if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker'):
         raise LoopError('the controller did not answer ~/enable')
     k = len(rec.record.commands)
@@ -268,25 +281,37 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument('--controller', action='store_true',
                     help='then restart the controller: once from nominal, once from its '
                     'estimate_file')
+    ap.add_argument('--key', action='store_true',
+                    help='sign the commands: a fresh key on controller and plants')
     ap.add_argument('--domain', type=int, default=None)
     args = ap.parse_args(argv)
     a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
 
     def body(rec, procs, domain, namespace, tmp):
-        pf = start(rec, domain, tmp, procs, namespace)
+        keyed = []
+        if args.key:
+            from adaptive_tracker.core.signing import write_key
+            write_key(tmp / 'command.key')
+            keyed = ['-p', f'command_key_file:={tmp / "command.key"}']
+        pf = start(rec, domain, tmp, procs, namespace, keyed, keyed)
         results = run_restarts(rec, procs, pf, domain, tmp, namespace, a_max, args.kills,
-                               args.moved, args.settle)
+                               args.moved, args.settle, plant_args=keyed)
         print(format_results(results, a_max, LawConfig().max_joint_velocity))
         if args.controller:
             state = tmp / 'a_hat.json'
             # the loop's first controller wrote no file: restart into one that does
-            cr = [restart_controller(rec, procs, pf, domain, tmp, namespace, a_max)]
-            on = ['-p', f'estimate_file:={state}']
+            cr = [restart_controller(rec, procs, pf, domain, tmp, namespace, a_max, keyed)]
+            on = ['-p', f'estimate_file:={state}', *keyed]
             restart_controller(rec, procs, pf, domain, tmp, namespace, a_max, on)
             rec.spin_until(lambda: False, 3.0)
             cr.append(restart_controller(rec, procs, pf, domain, tmp, namespace, a_max, on))
             print()
             print(format_controller_restarts(cr))
+        if args.key:
+            rejected = {k: v for name, (_, _, values) in rec.record.diagnostics.items()
+                        if name.startswith('kinematic_plant')
+                        for k, v in values.items() if k.startswith('rejected.command.')}
+            print(f"the plant's rejected commands (last status): {rejected}")
         return 0
     return run_tool('restarts', args.domain, body)
 
