@@ -14,7 +14,8 @@ this order, on this machine:
     and ``batch.monte_carlo`` for 1000 runs of one period, vectorised over runs;
 (c) message conversion: JointState and PoseStamped in (helper readers of conversions.py),
     Float64MultiArray out, and rclpy's own conversion cost (serialize_message, publish);
-    the one-commander rule's costs: a graph read, a log line, the plant's decision;
+    the one-commander rule's costs: a graph read, a log line, the plant's decision; and
+    signed commands' (issue 30): signing one, verifying one, both (target: <= 30 us);
 (d) the live loop: plant and controller as two processes, and a trivial 1 kHz rclpy timer
     as a third (the platform floor, in the same run), for each executor and rate; see
     ``live_phase`` for what is measured and how;
@@ -394,6 +395,7 @@ def bench_messages(reps: int) -> Dict:
         pub = node.create_publisher(Float64MultiArray, 'bench_cmd', 10)
         rows['publish(Float64MultiArray), no subscriber'] = timed(lambda: pub.publish(cmd))
         rows.update(bench_gate(node, max(20, reps // 100)))
+        rows.update(bench_signing(reps))
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
@@ -455,6 +457,65 @@ def bench_gate(node, reps: int) -> Dict[str, float]:
             'rclpy log line (stderr to /dev/null)': plain,
             'rclpy log line, throttled (suppressed)': throttled,
             'plant decision: sender_of + CommandGate.offer': per_call(decide, 100 * reps)}
+
+
+def bench_signing(reps: int) -> Dict[str, float]:
+    """Return what signed commands cost (issue 30, core/signing.py), in us per command.
+
+    Exactly the nodes' paths: the controller's :meth:`CommandClaim.publish` signing (the
+    counter, HMAC-SHA256 over counter, sender, topic and data, two labels set) without the
+    publish, and the plant's :meth:`GatedCommands.accept` check (labels read, MAC compared,
+    counter, and the replay bound moved), for a 4-joint and a 7-joint command.
+    """
+    out = {}
+    for n in (4, 7):
+        out.update({f'signed command n={n}: {k}': v
+                    for k, v in _signing_costs(n, reps).items()})
+    return out
+
+
+def _signing_costs(n: int, reps: int) -> Dict[str, float]:
+    from std_msgs.msg import Float64MultiArray
+
+    from adaptive_tracker.core import signing
+    from adaptive_tracker.nodes.command_gate import sender_layout
+
+    key, gid, topic = signing.generate_key(), '010f' * 8, '/joint_velocity_commands'
+    signer = signing.Signer(key, gid, topic)
+    verifier = signing.Verifier([key], topic)
+    msg = Float64MultiArray(data=array('d', [0.1] * n), layout=sender_layout(gid, n, True))
+    dims = msg.layout.dim
+
+    def sign():
+        counter, tag = signer.sign(msg.data)
+        dims[1].label = signing.COUNTER + str(counter)
+        dims[2].label = signing.MAC + tag
+
+    def verify():
+        why, counter = verifier.check([d.label for d in msg.layout.dim], msg.data)
+        verifier.obeyed(counter)
+        verifier.last_counter = 0          # the same message again: not a replay here
+
+    def both():
+        sign()
+        verify()
+
+    from rclpy.serialization import serialize_message
+    sign()
+    best = {}
+    for label, fn in (('sign (controller)', sign), ('verify (plant, gate)', verify),
+                      ('sign + verify', both),
+                      ('serialize_message (unsigned: above)', lambda: serialize_message(msg))):
+        t = math.inf
+        for _ in range(5):
+            t0 = time.perf_counter_ns()
+            for _ in range(reps):
+                fn()
+            t = min(t, (time.perf_counter_ns() - t0) / reps * 1e-3)
+        best[label] = t
+    if sum(verifier.rejected.values()):
+        raise RuntimeError(f'bench_signing: rejected {verifier.rejected}')
+    return best
 
 
 def publish_matched(count: int) -> Dict[str, float]:
