@@ -42,6 +42,7 @@ from typing import List, Mapping, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 
 from adaptive_tracker.core import filters, kinematics
+from adaptive_tracker.core.fusion import TipFilter, Update
 from adaptive_tracker.core import params as _params
 from adaptive_tracker.core.filters import high_pass
 from adaptive_tracker.core.kinematics import (
@@ -95,6 +96,9 @@ class LawConfig:
     k_null: float = 1.0
     approach_distance: float = 0.01
     max_joint_acceleration: float = 20.0
+    sensor_fusion: bool = True
+    sensor_noise: float = 0.0
+    sensor_outlier_gate: float = 6.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -638,6 +642,10 @@ class AdaptiveLaw:
         self._lag_syf = self._lag_sff = self._lag_syy = 0.0
         self._lag_skip, self._lag_since = 0, None
         self._lag_forget = math.exp(-LAG_EVERY * self.h / LAG_MEMORY)
+        self.fusion = TipFilter(model.m, model.l, held=held_params)   # core/fusion.py
+        self.last_update: Optional[Update] = None   # what the newest sample did
+        self.n_outliers = 0
+        self._t_sample = -math.inf                # the newest sample's time
         self.set_config(config)
         self.reset()
 
@@ -661,6 +669,7 @@ class AdaptiveLaw:
         for p in self._held_params:             # a zero-width box: the projection holds them
             self._box[:, p] = self.a_nominal[p]
         self.config = config
+        self.fusion.sensor_noise, self.fusion.gate = c.sensor_noise, c.sensor_outlier_gate
         self._set_servo(c.actuator_time_constant or (
             self._lag_estimate if c.estimate_actuator_lag else 0.0))
         clock_path = self._path_clock.path
@@ -827,6 +836,8 @@ class AdaptiveLaw:
         self._resume = False
         self._k_fade = (0.0, 0.0)
         self._homing = False
+        self.fusion.reset()
+        self._t_sample = -math.inf
         self.status = Status.WAITING
 
     def hold(self) -> None:
@@ -859,13 +870,18 @@ class AdaptiveLaw:
 
     def step(self, t: float, q: Sequence[float], qdot: Sequence[float],
              x: Sequence[float], t_q: Optional[float] = None,
-             t_x: Optional[float] = None) -> StepResult:
+             t_x: Optional[float] = None,
+             q_x: Optional[Sequence[float]] = None) -> StepResult:
         """Take the measurement and return the command for the period starting at ``t`` (s).
 
         ``t_q`` and ``t_x`` are the times at which q (with q_dot) and x were
         measured, if older than ``t`` (transport delay, a slower sensor): the law
         moves them to ``t`` by the commands it sent since, q + int u dt and
         x + (Phi(q(t)) - Phi(q(t_x))) a_hat, so a delay does not bias e.
+        ``q_x``: the joints at ``t_x`` from the joint states (the encoders, not the commands
+        sent), when the caller has them. A sample newer than the last one is weighed by the
+        tip filter (``sensor_fusion``, core/fusion.py) and an outlier is dropped: the law then
+        acts on the estimate, never on the raw sample.
         """
         m = self.model
         try:   # one sum per vector is finite iff every entry is (or it overflowed: reject)
@@ -910,7 +926,18 @@ class AdaptiveLaw:
             elif self._lag_last is None or t_q > self._lag_last[0] + NEW_MEASUREMENT:
                 self._identify(t_q, qdot)               # a new velocity sample
         q_now = self._advance(q, t_q, t, qdot) if t_q < t else q
-        q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
+        if q_x is not None:
+            if len(q_x) != m.n or not math.isfinite(sum(q_x)):
+                try:
+                    check_vector('q_x', q_x, m.n)
+                except (ModelError, TypeError) as err:
+                    raise LawError(str(err)) from None
+                raise LawError('inputs overflow: ' + repr(q_x))
+            q_m = q_x
+        else:
+            q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
+        if self.config.sensor_fusion:
+            x, t_m, q_m = self._fuse(x, t_m, q_m, q, t_q)
         try:
             out = self._compute(t, q_now, qdot, q_m, x, t_m, prime, None if prime else dt)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
@@ -922,6 +949,26 @@ class AdaptiveLaw:
         return out
 
     # ---------------------------------------------------------------- internals
+    def _fuse(self, x, t_m, q_m, q, t_q):
+        """Weigh a new sample in the tip filter; return its estimate (x, t_q, q) at ``t_q``.
+
+        The filter's model (core/fusion.py) gives the tip at the newest joint state, the
+        instant ``t_q``: a sample seen before, or dropped, changes nothing.
+        """
+        f, (mdim, _, l) = self.fusion, self._dims  # noqa: E741
+        phi = np.empty((mdim, l))
+        if t_m > self._t_sample + NEW_MEASUREMENT:         # a sample not seen before
+            self._t_sample = t_m
+            chain_param_matrix(self.model.chain, np.array(q_m, dtype=float), phi)
+            b = self.config.a_bound_ratio
+            upd = f.update(t_m, x, phi, self._a_hat,
+                           [max(0.5 * b * a, 1e-3) for a in self.a_nominal])
+            self.last_update = upd
+            if not upd.accepted:
+                self.n_outliers += 1
+        chain_param_matrix(self.model.chain, np.array(q, dtype=float), phi)
+        return f.estimate(phi).tolist(), t_q, q
+
     def _compute(self, t, q, qdot, q_m, x_m, t_m, prime, dt) -> StepResult:
         """Gather the path's values and the error model's for ``_tick``; store; report."""
         clock = self._path_clock
@@ -1034,6 +1081,9 @@ class AdaptiveLaw:
         self._path_clock.shift(offset)
         self._t_prev += offset
         self._t_m += offset
+        self._t_sample += offset
+        if self.fusion.t is not None:
+            self.fusion.t += offset
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 

@@ -203,8 +203,22 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     # safety
     P('max_joint_velocity', 5.0, 'Limit of every joint velocity command; the whole vector '
       'is scaled so its direction is kept', 'rad/s', 1e-3, 100.0),
-    P('measurement_timeout', 0.05, 'Joint state or pose older than this stops the arm',
-      's', 1e-3, 10.0),
+    P('measurement_timeout', 0.05, 'A joint state older than this stops the arm (and a pose '
+      'older than it, with sensor_fusion off)', 's', 1e-3, 10.0),
+    # the task-space sensor (issue 24, core/fusion.py)
+    P('sensor_fusion', True, 'Act on the tip estimate that fuses joints, model and ee_pose '
+      '(docs/derivation.md, section 11); off: on each raw ee_pose sample'),
+    P('sensor_noise', 0.0, "The sensor's noise sigma per axis, as its datasheet gives it; the "
+      'filter uses the larger of this and its online estimate (0: the estimate alone)', 'm',
+      0.0, 0.1),
+    P('sensor_outlier_gate', 6.0, 'A pose further than this many sigmas of the innovation '
+      'from the prediction is an outlier: dropped, counted, never adapted on', '', 1.0,
+      1e6),
+    P('sensor_outlier_limit', 10, 'This many outliers in a row stop the arm with ERROR (the '
+      'sensor or the model is wrong); WARN from half of it', '', 1, 100000),
+    P('pose_timeout', 0.2, 'With sensor_fusion: an ee_pose older than this at a tick stops '
+      'the arm (the joints and the model carry the estimate until then); the default lets a '
+      '30 Hz camera with 60 ms of latency run', 's', 1e-3, 10.0),
     P('arm_command_timeout', COMMAND_TIMEOUT, 'How long the arm keeps executing a command '
       "when no newer one comes (its driver's timeout; the plant's command_timeout). After a "
       'stall, joint_states decide whether it did; this decides when they cannot (the arm too '
@@ -266,8 +280,21 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
       1e-3, 10.0),
     P('noise_joint_std', 0.0, 'Std of noise added to published joint positions', 'rad', 0.0,
       1.0),
-    P('noise_ee_std', 0.0, 'Std of noise added to the published end-effector position', 'm',
-      0.0, 1.0),
+    P('sensor', 'ideal', 'Task-space sensor preset of ee_pose (core/sensor.py): ideal (every '
+      'tick, exact), mocap (120 Hz, 5 ms, 0.1 mm), camera (30 Hz, 30 ms, 0.2 mm) or '
+      'laser_tracker (1 kHz, 1.5 ms, 0.015 mm); a sensor_* or noise_ee_std value set to '
+      '>= 0 wins over it', read_only=True,
+      choices=('ideal', 'mocap', 'camera', 'laser_tracker')),
+    P('sensor_rate_hz', -1.0, 'Rate of ee_pose, apart from joint_states; 0: every tick; -1: '
+      "the preset's", 'Hz', -1.0, 5000.0, read_only=True),
+    P('sensor_latency', -1.0, 'Time from the sampling instant (the stamp) to publication of '
+      "ee_pose; -1: the preset's", 's', -1.0, 1.0, read_only=True),
+    P('noise_ee_std', -1.0, 'Std of the noise on each axis of ee_pose; -1: the preset\'s', 'm',
+      -1.0, 1.0),
+    P('sensor_outlier_rate', -1.0, 'Fraction of ee_pose samples replaced by a wrong detection; '
+      "-1: the preset's (0)", '', -1.0, 1.0, read_only=True),
+    P('sensor_outlier_size', -1.0, 'Distance of a wrong detection from the truth (0.5-1.5 x '
+      "this); -1: the preset's (0.03 m)", 'm', -1.0, 10.0, read_only=True),
     P('delay', 0.0, 'Added delay of published measurements', 's', 0.0, 1.0),
     P('dropout', 0.0, 'Probability that a measurement is not published', '', 0.0, 1.0),
     P('seed', 0, 'Seed of the noise and dropout generator', '', 0, 2**31 - 1),

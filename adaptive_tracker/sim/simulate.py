@@ -18,6 +18,7 @@ from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, Status
 from adaptive_tracker.core.paths import make_path, ramp_peak_acceleration
 from adaptive_tracker.core.plant import plant_step, servo_step, servo_time_constant
+from adaptive_tracker.core.sensor import Sensor, SensorSpec
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.sim import plots, scenario
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
@@ -48,6 +49,8 @@ class Trace:
     dx_hat: List[tuple] = field(default_factory=list)
     V: List[float] = field(default_factory=list)
     K: List[float] = field(default_factory=list)
+    outliers: int = 0             # samples the law's tip filter dropped
+    sensor_outliers: int = 0      # wrong detections the sensor made
 
 
 def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
@@ -62,7 +65,8 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         arm_command_timeout: Optional[float] = None,
         plant_model: Optional[ArmModel] = None,
         law_options: Optional[Dict] = None, servo_hz: float = 0.0,
-        law_class=AdaptiveLaw, physics=None) -> Trace:
+        law_class=AdaptiveLaw, physics=None,
+        sensor: Optional[SensorSpec] = None) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -86,6 +90,11 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     (:class:`~adaptive_tracker.core.physics.PhysicsArm`, or anything with ``q``, ``qdot``,
     ``x`` and ``advance(u, dt)``), whose measured velocity the law is given; ``a_true`` is
     then only the reference of the metrics.
+    ``sensor``: the tip position comes from a task-space sensor of that rate, latency, noise
+    and outliers (:class:`~adaptive_tracker.core.sensor.Sensor`, the plants' own), the joints
+    every tick; the law gets the newest released sample with the joints of its instant, as
+    the controller node does. Until the first sample is out the arm stands and the law waits.
+    The trace's error is always the true one: the true tip against x_d.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
@@ -106,30 +115,49 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     delayed = []                                   # (time, q, u, x) measurements in flight
     end = periods * path.period
     meas = None
+    camera = None if sensor is None else Sensor(sensor, random.Random(f.seed + 1))
+    sample = None                                  # the newest released (stamp, x, q)
+    joints_at = {}                                 # sampling instant -> the joints then
     while True:
         if physics is not None:
             q, applied, x = list(physics.q), list(physics.qdot), physics.x
         else:
             x = plant.fk(q, a_true)
-        delayed.append((t, list(q), list(applied), x))
-        while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
-            delayed.pop(0)
-        if f.dropout == 0.0 or rng.random() >= f.dropout or meas is None:
-            tm, qm, um, xm = delayed[0]
+        if camera is not None:
+            camera.push(t, x)
+            joints_at[t] = list(q)
+            for stamp, xs, _ in camera.due(t):
+                sample = (stamp, xs, joints_at.pop(stamp))
+                for old in [k for k in joints_at if k < stamp]:
+                    del joints_at[old]
+            if sample is None:                     # nothing measured yet: the arm waits
+                t += h
+                continue
+            qm = list(q)
             if f.noise_joint_std:
                 qm = [v + rng.gauss(0.0, f.noise_joint_std) for v in qm]
-            if f.noise_ee_std:
-                xm = tuple(v + rng.gauss(0.0, f.noise_ee_std) for v in xm)
-            meas = (qm, um, xm, tm)
-        qm, um, xm, tm = meas
-        off = clock_jump[1] if clock_jump and t >= clock_jump[0] else 0.0
-        if monitor and law.status is Status.TRACKING and monitor.late(t) and \
-                monitor.judge(t, tm, um) is Verdict.STOPPED:
-            law.hold()        # offline every tick has a measurement: WAIT steps anyway
-        if compensate:
-            res = law.step(t + off, qm, um, xm, t_q=tm + off, t_x=tm + off)
+            res = law.step(t, qm, list(applied), sample[1], t_q=t, t_x=sample[0],
+                           q_x=sample[2])
         else:
-            res = law.step(t + off, qm, um, xm)
+            delayed.append((t, list(q), list(applied), x))
+            while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
+                delayed.pop(0)
+            if f.dropout == 0.0 or rng.random() >= f.dropout or meas is None:
+                tm, qm, um, xm = delayed[0]
+                if f.noise_joint_std:
+                    qm = [v + rng.gauss(0.0, f.noise_joint_std) for v in qm]
+                if f.noise_ee_std:
+                    xm = tuple(v + rng.gauss(0.0, f.noise_ee_std) for v in xm)
+                meas = (qm, um, xm, tm)
+            qm, um, xm, tm = meas
+            off = clock_jump[1] if clock_jump and t >= clock_jump[0] else 0.0
+            if monitor and law.status is Status.TRACKING and monitor.late(t) and \
+                    monitor.judge(t, tm, um) is Verdict.STOPPED:
+                law.hold()        # offline every tick has a measurement: WAIT steps anyway
+            if compensate:
+                res = law.step(t + off, qm, um, xm, t_q=tm + off, t_x=tm + off)
+            else:
+                res = law.step(t + off, qm, um, xm)
         if monitor:
             monitor.sent(t, res.qdot_cmd)
         xd = res.x_d
@@ -162,6 +190,8 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
             q = plant_step(q, u, plant_timeout if lapse else dt)
             applied = [0.0] * model.n if lapse else u
         t += dt
+    tr.outliers = law.n_outliers
+    tr.sensor_outliers = 0 if camera is None else camera.n_outliers
     return tr
 
 

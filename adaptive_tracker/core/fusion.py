@@ -1,0 +1,184 @@
+"""The tip estimate: joints and an adapted model between sensor samples, each sample weighed.
+
+docs/derivation.md, section 11. The tip position is linear in the lengths, x = Phi(q) a, so
+the joints (fast and precise) and a model predict the tip at every instant. The model is
+theta = (a, c), the lengths and an offset c in the sensor's frame, and the filter is a Kalman
+filter on
+
+    z_k = H_k theta + v_k,   H_k = [Phi(q_k)  I],   v_k ~ N(0, R I),
+
+with each sample z_k taken at joints q_k (the joint state of the sample's own instant). It
+averages the sensor's noise over every sample, and it never sees the law's a_hat: the law's
+noise-driven motion of a_hat cannot feed back into it. The estimate of the tip at any
+instant with joints q is x_hat = Phi(q) a_theta + c_theta; the law acts on it, every tick,
+in place of the raw sample.
+
+* Process noise: c walks by rho^2 |d|^2 + q_w dt per axis between two samples, d the
+  predicted displacement (Phi(q_k) - Phi(q_(k-1))) a_theta: what the model does not explain
+  (a stamp error, a flexible link, a frame turned) shows as an offset that moves with the
+  motion. a walks by THETA_WALK dt. Held (unobservable) lengths keep zero variance.
+* Gate: the innovation nu = z - H theta with S = H P H^T + R I; nu^T S^-1 nu > gate^2 is an
+  outlier, dropped, and the filter keeps its prediction.
+* R = sigma^2: the larger of the datasheet's ``sensor_noise``^2 and sigma^2 learnt from the
+  second differences of the residuals r_k = z_k - H_k theta (white noise gives
+  Var(r_k - 2 r_(k-1) + r_(k-2)) = 6 sigma^2; the smooth model error cancels).
+* rho^2 by covariance matching: E|nu|^2 / m - tr(H P H^T) / m - R = rho^2 |d|^2 for the
+  part of P before c's walk, fitted with weights |d|^2.
+
+With an ideal sensor (R ~ 0) the estimate at a sample is the sample: the law of sections 1-10.
+"""
+
+import math
+from typing import NamedTuple, Optional, Sequence
+
+import numpy as np
+
+RHO2_MIN, RHO2_MAX = 0.0, 1.0
+#: m^2/s: the offset's random walk that keeps the gain from reaching 0 with a perfect model
+Q_WALK = 1e-10
+#: m: the prior sigma of the sensor frame's offset c (the first sample places it)
+C_PRIOR = 1.0
+#: m^2/s: the random walk of every length (a tool changed)
+THETA_WALK = 1e-10
+#: m^2: the least noise variance the fit assumes (an ideal sensor's floating point)
+R_FLOOR = 1e-12
+#: averaging constants (samples) of the two variance estimates
+NOISE_SPAN = 64.0
+RHO_SPAN = 64.0
+#: samples before the noise estimate counts: until then the model is not fitted, only
+#: placed (a fit with a noise not yet known is overconfident), and no sample is gated
+NOISE_WARMUP = 8
+
+
+class Update(NamedTuple):
+    """What one sample did: taken or dropped, and its distance in sigmas."""
+
+    accepted: bool
+    distance: float      # sqrt(nu^T S^-1 nu)
+
+
+class TipFilter:
+    """The filter of the module docstring, for an m-dimensional tip and l lengths."""
+
+    def __init__(self, m: int, l: int, sensor_noise: float = 0.0,  # noqa: E741
+                 gate: float = 6.0, held: Sequence[int] = ()):
+        self.m, self.l = m, l
+        self.sensor_noise = sensor_noise
+        self.gate = gate
+        self.held = tuple(held)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every estimate (a new arm, a reset of a_hat)."""
+        self.t: Optional[float] = None           # the last accepted sample's time
+        self.theta: Optional[np.ndarray] = None  # (a, c)
+        self.P: Optional[np.ndarray] = None
+        self._phi: Optional[np.ndarray] = None   # Phi at the last accepted sample
+        self._num = self._den = 0.0              # the weighted sums of the rho^2 fit
+        self._var_noise, self._n_noise = 0.0, 0
+        self._last = []                          # (z, H) of the last two accepted samples
+        self.consecutive_outliers = 0
+
+    @property
+    def primed(self) -> bool:
+        return self.theta is not None
+
+    @property
+    def a(self) -> Optional[np.ndarray]:
+        """The model's lengths a_theta (None before the first sample)."""
+        return None if self.theta is None else self.theta[:self.l]
+
+    @property
+    def rho2(self) -> float:
+        return min(max(self._num / self._den, RHO2_MIN), RHO2_MAX) if self._den else 0.0
+
+    @property
+    def noise_estimate(self) -> Optional[float]:
+        """The sensor's sigma (m) learnt from the residuals, None before NOISE_WARMUP."""
+        return math.sqrt(self._var_noise) if self._n_noise >= NOISE_WARMUP else None
+
+    @property
+    def R(self) -> float:
+        est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
+        return max(self.sensor_noise ** 2, est, R_FLOOR)
+
+    def estimate(self, phi) -> np.ndarray:
+        """The tip at joints q with Phi(q) = ``phi``: Phi(q) a_theta + c_theta."""
+        return np.asarray(phi) @ self.theta[:self.l] + self.theta[self.l:]
+
+    def update(self, t: float, z, phi, a_prior, sigma_a) -> Update:
+        """Weigh the sample z taken at ``t`` at joints q with Phi(q) = ``phi``.
+
+        The first sample places the model: a = ``a_prior`` with sigma ``sigma_a`` (the law's
+        a_hat and its box), c from the sample.
+        """
+        z = np.asarray(z, dtype=float)
+        phi = np.asarray(phi, dtype=float)
+        m, l = self.m, self.l  # noqa: E741
+        H = np.concatenate((phi, np.eye(m)), axis=1)
+        if self.theta is None:
+            a0 = np.array(a_prior, dtype=float)
+            self.theta = np.concatenate((a0, z - phi @ a0))
+            var = np.concatenate((np.asarray(sigma_a, dtype=float) ** 2,
+                                  np.full(m, C_PRIOR ** 2)))
+            var[list(self.held)] = 0.0
+            self.P = np.diag(var)
+            self._accept(t, z, H, phi, 0.0, 0.0, self.R)
+            return Update(True, 0.0)
+        dt = max(t - self.t, 0.0)
+        d = (phi - self._phi) @ self.theta[:l]
+        d2 = float(d @ d)
+        P = self.P.copy()
+        free = np.diag(P)[:l] > 0.0
+        P[:l, :l][np.diag_indices(l)] += np.where(free, THETA_WALK * dt, 0.0)
+        R = self.R
+        PH = P @ H.T
+        base = H @ PH                                 # m x m, before c's walk
+        walk = self.rho2 * d2 + Q_WALK * dt
+        S = base + (walk + R) * np.eye(m)
+        nu = z - H @ self.theta
+        try:
+            w = np.linalg.solve(S, nu)
+        except np.linalg.LinAlgError:
+            w = np.full(m, math.inf)
+        distance = math.sqrt(max(float(nu @ w), 0.0))
+        if distance > self.gate and self._n_noise >= NOISE_WARMUP:
+            self.consecutive_outliers += 1
+            return Update(False, distance)
+        self.consecutive_outliers = 0
+        P[l:, l:][np.diag_indices(m)] += walk
+        PH = P @ H.T
+        if self._n_noise >= NOISE_WARMUP or self.sensor_noise > 0.0:
+            K = np.linalg.solve(S, PH.T).T
+            self.theta = self.theta + K @ nu
+            P = P - K @ PH.T
+            self.P = 0.5 * (P + P.T)
+        else:        # not fitted before the noise is known: c follows the sample
+            self.theta = self.theta.copy()
+            self.theta[l:] += nu
+            self.P = P
+        nu2 = float(nu @ nu)
+        self._accept(t, z, H, phi, nu2 / m - float(np.trace(base)) / m - R, d2, R)
+        return Update(True, distance)
+
+    def _accept(self, t, z, H, phi, excess, d2, R) -> None:
+        """Book a taken sample: the rho^2 fit and the noise estimate."""
+        self.t, self._phi = t, phi.copy()
+        if d2 > 0.0:
+            w = 1.0 / RHO_SPAN
+            self._num += w * (excess - self._num)
+            self._den += w * (d2 - self._den)
+        if len(self._last) == 2:
+            (z0, H0), (z1, H1) = self._last
+            th = self.theta
+            dd = (z - H @ th) - 2.0 * (z1 - H1 @ th) + (z0 - H0 @ th)
+            sample = float(dd @ dd) / (6.0 * self.m)
+            if self._n_noise >= NOISE_WARMUP:       # a huge one (a missed outlier) is capped
+                sample = min(sample, 9.0 * self._var_noise + R_FLOOR)
+                self._var_noise += (sample - self._var_noise) / NOISE_SPAN
+            else:
+                self._var_noise += (sample - self._var_noise) / (self._n_noise + 1)
+            self._n_noise += 1
+            self._last = [self._last[1], (z, H)]
+        else:
+            self._last.append((z, H))

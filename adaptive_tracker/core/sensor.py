@@ -1,0 +1,119 @@
+"""A task-space sensor: the tip position as motion capture, a camera or a laser tracker gives it.
+
+One implementation for the offline simulator and both plant nodes (issue 24). The plant
+offers its true tip position on every tick (``push``); the sensor samples it at
+``rate_hz`` (0: every tick), adds Gaussian noise of ``noise_std`` per axis, replaces a
+fraction ``outlier_rate`` of the samples by a wrong detection about ``outlier_size`` away in
+a random direction, and releases each sample ``latency`` after its sampling instant
+(``due``). A sample is stamped with its sampling instant, as camera and motion-capture
+drivers stamp their exposure time.
+
+Presets (``PRESETS``) carry the middle of each class's datasheet figures
+(shared/FACTS.md): an explicit value wins over the preset's.
+"""
+
+import collections
+import math
+import random
+from typing import Deque, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple
+
+
+class SensorSpec(NamedTuple):
+    """Rate (Hz, 0: every plant tick), latency (s), noise sigma per axis (m), outliers."""
+
+    rate_hz: float = 0.0
+    latency: float = 0.0
+    noise_std: float = 0.0
+    outlier_rate: float = 0.0
+    outlier_size: float = 0.03
+
+
+#: sensor classes: (rate Hz, latency s, sigma m), the table of issue 24
+PRESETS: Dict[str, SensorSpec] = {
+    'ideal': SensorSpec(),
+    'mocap': SensorSpec(120.0, 0.005, 1e-4),
+    'camera': SensorSpec(30.0, 0.030, 2e-4),
+    'laser_tracker': SensorSpec(1000.0, 0.0015, 1.5e-5),
+}
+
+#: the node parameters that override a preset's field (None or absent: the preset's)
+PARAM_FIELDS = (('sensor_rate_hz', 'rate_hz'), ('sensor_latency', 'latency'),
+                ('noise_ee_std', 'noise_std'), ('sensor_outlier_rate', 'outlier_rate'),
+                ('sensor_outlier_size', 'outlier_size'))
+
+
+def resolve(preset: str, overrides: Mapping[str, Optional[float]]) -> SensorSpec:
+    """Return the preset's spec with every override that is not None put in.
+
+    ``overrides`` maps a field of SensorSpec (or a node parameter of ``PARAM_FIELDS``) to a
+    value. Raises ValueError for an unknown preset or an out-of-range value.
+    """
+    if preset not in PRESETS:
+        raise ValueError(f'unknown sensor preset {preset!r}; one of {", ".join(PRESETS)}')
+    names = dict(PARAM_FIELDS)
+    spec = PRESETS[preset]._asdict()
+    for key, value in overrides.items():
+        if value is not None:
+            spec[names.get(key, key)] = float(value)
+    out = SensorSpec(**spec)
+    for name, value in out._asdict().items():
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ValueError(f'sensor {name} must be a finite number >= 0, got {value!r}')
+    if out.outlier_rate > 1.0:
+        raise ValueError(f'sensor outlier_rate must be in [0, 1], got {out.outlier_rate!r}')
+    return out
+
+
+class Sensor:
+    """Sample, corrupt and delay the true tip position; see the module docstring.
+
+    Times are in seconds on the plant's clock. ``push(t, x)`` offers the true position at
+    ``t`` (call it every plant tick, t increasing); ``due(now)`` returns the samples released
+    by ``now``, oldest first, as (stamp, x_measured, is_outlier).
+    """
+
+    def __init__(self, spec: SensorSpec, rng: Optional[random.Random] = None):
+        self.spec = spec
+        self._rng = rng or random.Random(0)
+        self._next = -math.inf          # next sampling instant
+        self._queue: Deque[Tuple[float, Tuple[float, ...], bool]] = collections.deque()
+        self.n_samples = 0
+        self.n_outliers = 0
+
+    def reset_clock(self) -> None:
+        """Forget the sampling phase and the samples in flight (a clock jump)."""
+        self._next = -math.inf
+        self._queue.clear()
+
+    def push(self, t: float, x: Sequence[float]) -> None:
+        """Offer the true tip position ``x`` at ``t``; sample it if a sampling instant came."""
+        spec = self.spec
+        if spec.rate_hz > 0.0:
+            if t + 1e-9 < self._next:
+                return
+            period = 1.0 / spec.rate_hz
+            # the next instant on the sensor's own grid (a late tick does not shift the grid)
+            self._next = t + period if self._next == -math.inf or t - self._next > period \
+                else self._next + period
+        rng = self._rng
+        outlier = spec.outlier_rate > 0.0 and rng.random() < spec.outlier_rate
+        if outlier:
+            d = [rng.gauss(0.0, 1.0) for _ in x]
+            norm = math.sqrt(sum(v * v for v in d)) or 1.0
+            size = spec.outlier_size * (0.5 + rng.random())    # 0.5-1.5 x the size
+            x = tuple(xi + size * di / norm for xi, di in zip(x, d))
+            self.n_outliers += 1
+        elif spec.noise_std > 0.0:
+            x = tuple(xi + rng.gauss(0.0, spec.noise_std) for xi in x)
+        else:
+            x = tuple(x)
+        self.n_samples += 1
+        self._queue.append((t, x, outlier))
+
+    def due(self, now: float) -> List[Tuple[float, Tuple[float, ...], bool]]:
+        """Return the samples whose latency has passed by ``now``, oldest first."""
+        out = []
+        queue, latency = self._queue, self.spec.latency
+        while queue and queue[0][0] + latency <= now + 1e-9:
+            out.append(queue.popleft())
+        return out
