@@ -285,7 +285,9 @@ def test_law_equals_the_numpy_oracle_with_every_branch_active(arm):
     x0 = np.array(arm.fk(q0, a_true))
     path = (make_path('circle', center=tuple(x0 - [0.05, 0.0]), size=0.05, omega=2.0)
             if m == 2 else TiltedCircle.through(x0, radius=0.05, omega=2.0, tilt=0.7))
-    cfg = LawConfig(max_joint_velocity=0.3 / n, a_bound_ratio=0.1, smooth_start=False)
+    # the oracle is the law of sections 1-10: on the raw samples (the tip filter has its own tests)
+    cfg = LawConfig(max_joint_velocity=0.3 / n, a_bound_ratio=0.1, smooth_start=False,
+                    sensor_fusion=False)
     law = AdaptiveLaw(arm, path, a_nom, q0, cfg, 500.0)
     oracle = ReferenceLaw(arm, path, a_nom, q0, cfg, 500.0)
     q, u, t = q0.copy(), np.zeros(n), 0.0

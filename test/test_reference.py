@@ -84,7 +84,9 @@ def make_pair(n, scenario='paper', rng=None, path='circle', rate=1000.0, kind='p
     else:
         reference = TiltedCircle.through(arm.fk(q_ini, a_true), radius=0.1, omega=2.0,
                                          tilt=0.5 if path == 'circle' else 1.2)
-    cfg = LawConfig.paper(**SCENARIOS[scenario])
+    # the oracle is the law of sections 1-10, on the raw samples: the tip filter in front of
+    # it (core/fusion.py) has its own tests
+    cfg = LawConfig.paper(sensor_fusion=False, **SCENARIOS[scenario])
     args = (arm, reference, a_nom, q_ini, cfg, rate)
     return AdaptiveLaw(*args), ReferenceLaw(*args), a_true
 
@@ -191,7 +193,7 @@ def test_reference_configuration_change_reprojects_a_hat_like_the_fast_law():
     rng = np.random.default_rng(7)
     fast, ref, a_true = make_pair(4, 'paper', rng)
     closed_loop(fast, ref, a_true, rng, steps=50, gaps=False)
-    cfg = LawConfig.paper(a_bound_ratio=0.01)
+    cfg = LawConfig.paper(a_bound_ratio=0.01, sensor_fusion=False)
     fast.set_config(cfg)
     ref.set_config(cfg)
     np.testing.assert_allclose(fast.a_hat, ref.a_hat, rtol=0, atol=TOL)
@@ -205,7 +207,7 @@ def test_reference_refuses_what_the_fast_law_refuses():
         with pytest.raises(LawError):
             law.step(math.nan, [0.0] * 4, [0.0] * 4, [0.6, 0.3])
         with pytest.raises(LawError, match='stable for rate_hz'):
-            law.set_config(LawConfig(k_max=900.0))   # k_max h > 2
+            law.set_config(LawConfig(k_max=900.0, sensor_fusion=False))   # k_max h > 2
 
 
 def test_planar_jacobian_matches_the_model():

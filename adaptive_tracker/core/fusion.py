@@ -81,6 +81,7 @@ class TipFilter:
 
     @property
     def primed(self) -> bool:
+        """Whether a sample has placed the model."""
         return self.theta is not None
 
     @property
@@ -90,6 +91,7 @@ class TipFilter:
 
     @property
     def rho2(self) -> float:
+        """The fitted share of a displacement's square the model does not explain."""
         return min(max(self._num / self._den, RHO2_MIN), RHO2_MAX) if self._den else 0.0
 
     @property
@@ -98,12 +100,13 @@ class TipFilter:
         return math.sqrt(self._var_noise) if self._n_noise >= NOISE_WARMUP else None
 
     @property
-    def R(self) -> float:
+    def R(self) -> float:  # noqa: N802
+        """The noise variance the filter uses, m^2."""
         est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
         return max(self.sensor_noise ** 2, est, R_FLOOR)
 
     def estimate(self, phi) -> np.ndarray:
-        """The tip at joints q with Phi(q) = ``phi``: Phi(q) a_theta + c_theta."""
+        """Return the tip at joints q with Phi(q) = ``phi``: Phi(q) a_theta + c_theta."""
         return np.asarray(phi) @ self.theta[:self.l] + self.theta[self.l:]
 
     def update(self, t: float, z, phi, a_prior, sigma_a) -> Update:

@@ -42,9 +42,9 @@ from typing import List, Mapping, NamedTuple, Optional, Sequence, Tuple
 import numpy as np
 
 from adaptive_tracker.core import filters, kinematics
-from adaptive_tracker.core.fusion import TipFilter, Update
 from adaptive_tracker.core import params as _params
 from adaptive_tracker.core.filters import high_pass
+from adaptive_tracker.core.fusion import TipFilter, Update
 from adaptive_tracker.core.kinematics import (
     ArmModel,
     chain_jacobian,

@@ -289,7 +289,7 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
       "the preset's", 'Hz', -1.0, 5000.0, read_only=True),
     P('sensor_latency', -1.0, 'Time from the sampling instant (the stamp) to publication of '
       "ee_pose; -1: the preset's", 's', -1.0, 1.0, read_only=True),
-    P('noise_ee_std', -1.0, 'Std of the noise on each axis of ee_pose; -1: the preset\'s', 'm',
+    P('noise_ee_std', -1.0, "Std of the noise on each axis of ee_pose; -1: the preset's", 'm',
       -1.0, 1.0),
     P('sensor_outlier_rate', -1.0, 'Fraction of ee_pose samples replaced by a wrong detection; '
       "-1: the preset's (0)", '', -1.0, 1.0, read_only=True),

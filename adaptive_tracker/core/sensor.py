@@ -117,3 +117,30 @@ class Sensor:
         while queue and queue[0][0] + latency <= now + 1e-9:
             out.append(queue.popleft())
         return out
+
+
+class SensorStats:
+    """What the receiver measures of a sensor: its rate and the age of each sample at receipt.
+
+    ``add(received, age)`` per sample (s); ``summary()`` over the samples since the last
+    summary: (rate Hz, age p50 s, age max s), None for what it has no sample for.
+    """
+
+    def __init__(self):
+        self._received: List[float] = []
+        self._ages: List[float] = []
+
+    def add(self, received: float, age: float) -> None:
+        """Book a sample received at ``received`` that was ``age`` old then."""
+        self._received.append(received)
+        self._ages.append(age)
+
+    def summary(self) -> Tuple[Optional[float], Optional[float], Optional[float]]:
+        """Return (rate, p50 age, max age) since the last summary, and start a new window."""
+        rec, ages = self._received, self._ages
+        rate = (len(rec) - 1) / (rec[-1] - rec[0]) if len(rec) > 1 and rec[-1] > rec[0] \
+            else None
+        p50 = sorted(ages)[len(ages) // 2] if ages else None
+        peak = max(ages) if ages else None
+        self._received, self._ages = rec[-1:], []
+        return rate, p50, peak

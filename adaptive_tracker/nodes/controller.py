@@ -85,6 +85,7 @@ from adaptive_tracker.core.params import CONTROLLER_PARAMS, PATH_PARAMS
 from adaptive_tracker.core.paths import path_from_params, PathError, waypoint_pairs
 from adaptive_tracker.core.reference import PoseReference
 from adaptive_tracker.core.resume import Obeyed, ResumeWatch
+from adaptive_tracker.core.sensor import SensorStats
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.core.trajectory import Kind, TrajectoryReference, TrajectoryRejected
 from adaptive_tracker.nodes import markers
@@ -133,6 +134,7 @@ REFERENCE_TRAJECTORY_REJECTS = tuple(k.value for k in Kind)
 REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST, depth=10)
 LATE_TICK = 1.5  # a tick later than this many periods counts as late in the diagnostics
+JOINT_HISTORY = 512   # joint states kept: q at the instant of a pose up to 0.5 s old at 1 kHz
 
 
 class PoseSample(NamedTuple):
@@ -178,6 +180,8 @@ class ControllerNode(Node):
         self._clock_ros = self.get_clock()
         self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
         self._timeout = v['measurement_timeout']
+        self._pose_timeout = v['pose_timeout']
+        self._sensor = SensorStats()            # the poses' measured rate and age
         self._latency = v['command_latency']
         self._period = 1.0 / v['rate_hz']
         self._monitor_period = self._monitor_period_of(v['monitor_rate_hz'])
@@ -189,7 +193,8 @@ class ControllerNode(Node):
 
         self._js_reader = JointStateReader(v['joint_names'])
         self._pose_reader = PoseReader(v['frame_id'], self._robot.m)
-        self._js_history = JointHistory()
+        # joint states back to the oldest pose a slow, late sensor gives (0.5 s at 1 kHz)
+        self._js_history = JointHistory(JOINT_HISTORY)
         self._joints_received: Optional[float] = None   # s, receipt of the newest joint state
         self._pose: Optional[PoseSample] = None
         self._t_step = -math.inf   # law time of the last step
@@ -197,10 +202,13 @@ class ControllerNode(Node):
         self._enabled = True
         self._state = NodeState.WAITING
         self._halt_reason = ''
+        self._stale_reason = ''
+        self._t_command = -math.inf   # node time of the last command the law computed
         self._last = None    # newest StepResult
         self._a_shown = None  # a_hat last published on link_length_estimate (the markers')
         self._counts: Dict[str, int] = {f'joint_states.{k.value}': 0 for k in JOINT_STATE_REJECTS}
         self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
+        self._counts['ee_pose.outlier'] = 0     # dropped by the tip filter's gate
         if v['reference'] == 'pose':     # issue 11: a streamed target
             self._counts.update({f'reference_pose.{k}': 0 for k in REFERENCE_POSE_REJECTS})
             self._ref_reader = PoseReader(v['frame_id'], self._robot.m)
@@ -424,6 +432,7 @@ class ControllerNode(Node):
             self.get_logger().info(f'path {candidate["path"]} (T = {path.period:.4g} s): '
                                    'approaching it from where the arm is')
         self._timeout = candidate['measurement_timeout']
+        self._pose_timeout = candidate['pose_timeout']
         self._latency = candidate['command_latency']
         self._stall.arm_command_timeout = candidate['arm_command_timeout']
         self._monitor_period = self._monitor_period_of(candidate['monitor_rate_hz'])
@@ -516,8 +525,10 @@ class ControllerNode(Node):
         except InputRejected as err:
             self._reject('ee_pose', err)
             return
-        received = (self._now_ns() - self._epoch_ns) * 1e-9
+        now_ns = self._now_ns()
+        received = (now_ns - self._epoch_ns) * 1e-9
         self._pose = PoseSample(x, received, t_ns)
+        self._sensor.add(received, (now_ns - t_ns) * 1e-9)
         self._markers.trace.add(t_ns, x)
 
     # --------------------------------------------------------------- hot path
@@ -550,30 +561,46 @@ class ControllerNode(Node):
         if not self._enabled or self._state is NodeState.HALTED:
             self._pub_cmd.publish(self._zero_msg())
             return
+        fused = self._law.config.sensor_fusion
+        # With the tip filter the joints carry the estimate between poses: each input has
+        # its own timeout. Without it the pose is the measurement: both within one.
         timeout = self._timeout
-        age = t - min(joints_received, pose.received)
-        if age > timeout:
-            if gap > 2.0 * self._period and age < 2.0 * timeout:
+        age = t - joints_received if fused else t - min(joints_received, pose.received)
+        pose_stale = fused and t - pose.received > self._pose_timeout
+        if age > timeout or pose_stale:
+            if gap > 2.0 * self._period and age < 2.0 * timeout and \
+                    t - pose.received < 2.0 * self._pose_timeout:
                 return      # this tick is late: newer samples may wait behind it; decide next
             if self._state is not NodeState.STALE:
                 self._n_stale += 1
                 self._state = NodeState.STALE
+                self._stale_reason = ('ee_pose older than pose_timeout' if age <= timeout
+                                      else 'joint_states older than measurement_timeout')
             self._stop()
             return
         # q_dot at the pose's stamp is the newest joint state's, extrapolated if the pose is
         # newer: after a stall of both processes by up to the whole stall, at the velocity of
         # an arm that has stopped since (the 'both frozen' lurch). So the joint state's own
-        # time is what the stall judge and a re-prime go by.
+        # time is what the stall judge and a re-prime go by. With the filter the pose's stamp
+        # does not enter at all: it may be a camera's 30-80 ms old.
         js_ns = self._js_history.newest_ns()
-        if min(pose.stamp_ns, js_ns) < self._stopped_ns and \
-                self._law.status is not Status.TRACKING:
+        first_ns = js_ns if fused else min(pose.stamp_ns, js_ns)
+        if first_ns < self._stopped_ns and self._law.status is not Status.TRACKING:
             return     # taken before the stop (queued behind a stall): it shows a moving arm
         t_x = (pose.stamp_ns - self._epoch_ns) * 1e-9    # when x was measured
+        t_js = (js_ns - self._epoch_ns) * 1e-9
         t_law = t + self._latency        # plan for when the command will act
-        q, qdot = self._js_history.at(pose.stamp_ns)      # q at the same instant as x
+        if fused:
+            q, qdot = self._js_history.at(js_ns)           # the newest joint state
+            # the joints at the pose's own instant, for a pose the filter has not seen
+            q_x = self._js_history.at(pose.stamp_ns)[0] if t_x > self._t_step else q
+            t_judge = t_js
+        else:
+            q, qdot = self._js_history.at(pose.stamp_ns)  # q at the same instant as x
+            t_judge = min(t_x, t_js)
         stall = self._stall
         if self._law.status is Status.TRACKING and stall.late(t):
-            verdict = stall.judge(t, min(t_x, (js_ns - self._epoch_ns) * 1e-9), qdot)
+            verdict = stall.judge(t, t_judge, qdot)
             if verdict is Verdict.WAIT:
                 return            # no sample can tell yet what the arm did: decide next tick
             if verdict is Verdict.STOPPED:     # the arm stood still: take it where it is
@@ -581,23 +608,32 @@ class ControllerNode(Node):
                 self._window['stalls'] += 1
                 self._law.hold()
                 self._t_monitor = -math.inf
-        if self._resume.judge(t_x, qdot) is Obeyed.NO:
+        if self._resume.judge(t_judge, qdot) is Obeyed.NO:
             # a new driver's commands subscription not matched yet: re-prime once it obeys
             self._n_unobeyed += 1
             self._stop()
             return
         if t_x <= self._t_step:               # no new pose: the law predicts from the old one
             self._n_held += 1
-        self._t_step = t_x
+        self._t_step = max(t_x, self._t_step)
         priming = self._law.status is not Status.TRACKING
+        outliers = self._law.n_outliers
         try:
-            res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
+            if fused:
+                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_js, t_x=t_x, q_x=q_x)
+            else:
+                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
         except LawError as err:
             self._halt(str(err))
             return
+        if self._law.n_outliers != outliers:
+            self._on_outlier()
+            if self._state is NodeState.HALTED:
+                return
         if priming:
             self._resume.start(t)
         self._state = NodeState.RUNNING
+        self._t_command = t
         self._last = res
         if res.saturated:
             self._n_saturated += 1
@@ -637,6 +673,22 @@ class ControllerNode(Node):
         self._pub_cmd.publish(self._zero_msg())
         self._stopped_ns = self._now_ns()
         self._t_monitor = -math.inf       # the re-primed step is published in full
+
+    def _on_outlier(self) -> None:
+        """Count a pose dropped by the tip filter's gate: count it; a run of them stops the arm."""
+        self._counts['ee_pose.outlier'] += 1
+        self._window['rejected'] += 1
+        run, limit = self._law.fusion.consecutive_outliers, self._values['sensor_outlier_limit']
+        upd = self._law.last_update
+        if run >= limit:
+            self._halt(f'{run} ee_pose outliers in a row (sensor_outlier_limit {limit}; the '
+                       f'last {upd.distance:.3g} sigmas from the prediction): the sensor or the '
+                       'model is wrong')
+        elif 2 * run >= limit:
+            self.get_logger().warning(
+                f'{run} ee_pose outliers in a row, the last {upd.distance:.3g} sigmas from the '
+                f'prediction; the arm stops at {limit} (sensor_outlier_limit)',
+                throttle_duration_sec=1.0)
 
     def _halt(self, reason: str) -> None:
         self._state = NodeState.HALTED
@@ -734,6 +786,12 @@ class ControllerNode(Node):
             notes.append(f'{w["saturated"]} commands saturated')
         if w['stalls']:
             notes.append(f'{w["stalls"]} stalls with the arm stopped: re-primed')
+        silent = (self._now_ns() - self._epoch_ns) * 1e-9 - self._t_command
+        if state is NodeState.RUNNING and silent > max(self._timeout, 10 * self._period):
+            level = DiagnosticStatus.ERROR
+            notes.append(f'no command computed for {silent:.3g} s')
+        if state is NodeState.STALE and self._stale_reason:
+            notes.append(self._stale_reason)
         if res is not None and state is NodeState.RUNNING and \
                 res.sigma_min < self._values['singular_threshold']:
             notes.append(f'near singular (sigma_min {res.sigma_min:.3g} m)')
@@ -771,6 +829,13 @@ class ControllerNode(Node):
                 level = DiagnosticStatus.ERROR
                 message += f'; estimate_file: {self._estimate.error}'
         values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
+        rate, age50, age_max = self._sensor.summary()
+        values['sensor_rate_hz'] = 'none' if rate is None else f'{rate:.4g}'
+        values['sensor_latency_ms'] = 'none' if age50 is None else \
+            f'p50 {age50 * 1e3:.3g}, max {age_max * 1e3:.3g}'
+        noise = self._law.fusion.noise_estimate
+        values['sensor_noise_mm'] = 'none' if noise is None else f'{noise * 1e3:.3g}'
+        values['sensor_fusion'] = str(self._law.config.sensor_fusion).lower()
         values['scheduler'] = getattr(self, 'scheduler', 'SCHED_OTHER')
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
                         'mismatch': ''}

@@ -46,6 +46,7 @@ from std_msgs.msg import Float64MultiArray
 from adaptive_tracker.core.params import PLANT_PARAMS
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.core.robots import RobotError
+from adaptive_tracker.core.sensor import PARAM_FIELDS, resolve, Sensor, SensorSpec
 from adaptive_tracker.nodes.command_gate import GatedCommands
 from adaptive_tracker.nodes.conversions import (
     fill_joint_state,
@@ -129,6 +130,7 @@ class PlantNode(Node):
         self._n = n
         self._zero = (0.0,) * n
         self._rng = random.Random(v['seed'])
+        self._sensor = Sensor(self._sensor_spec(v), self._rng)   # ee_pose (core/sensor.py)
         self._clock_ros = self.get_clock()
         self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
         self._epoch_ns = self._clock_ros.now().nanoseconds
@@ -177,7 +179,8 @@ class PlantNode(Node):
             f'robot {robot.name} ({robot.source}), {n} joints {list(names)}; true offsets '
             f'({source}) {dict(zip(robot.offset_names, offsets))} m, tool {v["tool"]:g} m: '
             f'parameters {dict(zip(robot.param_names, self._a_true))}; q0 {list(v["q0"])} '
-            f'rad, {v["rate_hz"]:g} Hz' + self._describe_plant())
+            f'rad, {v["rate_hz"]:g} Hz; ee_pose sensor {v["sensor"]} '
+            f'{self._sensor.spec._asdict()}' + self._describe_plant())
 
     # ----------------------------------------------------------- model hooks
     def _setup_plant(self, v) -> None:
@@ -200,6 +203,15 @@ class PlantNode(Node):
         """Return (level, note or '', {key: value}) the model adds to the diagnostics."""
         return DiagnosticStatus.OK, '', {}
 
+    @staticmethod
+    def _sensor_spec(v) -> SensorSpec:
+        """Return the ee_pose sensor: the preset ``sensor``, each sensor_* value >= 0 put in."""
+        try:
+            return resolve(v['sensor'], {name: (v[name] if v[name] >= 0.0 else None)
+                                         for name, _ in PARAM_FIELDS})
+        except ValueError as err:
+            raise ConfigError(f'sensor: {err}') from None
+
     # --------------------------------------------------------------- parameters
     def _validate_parameters(self, parameters) -> SetParametersResult:
         why = check_parameters(self._table, parameters)
@@ -216,6 +228,8 @@ class PlantNode(Node):
                 self._rng.seed(p.value)
             if p.name == 'delay':
                 self._queue.clear()
+            if p.name == 'noise_ee_std':
+                self._sensor.spec = self._sensor_spec(self._values)
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
 
@@ -318,12 +332,13 @@ class PlantNode(Node):
                 q = [qi + rng.gauss(0.0, std) for qi in q]
             fill_joint_state(self._js_msg, t_ns, q, u)
             self._pub_js.publish(self._js_msg)
-        if not dropout or rng.random() >= dropout:
-            std = v['noise_ee_std']
-            if std:
-                x = [xi + rng.gauss(0.0, std) for xi in x]
-            fill_pose(self._pose_msg, t_ns, *x)     # z too, for a spatial arm
-            self._pub_pose.publish(self._pose_msg)
+        sensor = self._sensor       # samples at its rate, noise, outliers, its latency
+        t_s = (t_ns - self._epoch_ns) * 1e-9
+        sensor.push(t_s, x)
+        for stamp, xs, _ in sensor.due(t_s):
+            if not dropout or rng.random() >= dropout:
+                fill_pose(self._pose_msg, self._epoch_ns + round(stamp * 1e9), *xs)
+                self._pub_pose.publish(self._pose_msg)     # z too, for a spatial arm
 
     # --------------------------------------------------------------- diagnostics
     def _on_diagnostics(self) -> None:

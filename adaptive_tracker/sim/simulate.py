@@ -7,7 +7,7 @@ Figs. 3-5 (needs matplotlib).
 """
 
 import argparse
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 import random
 import sys
@@ -18,7 +18,7 @@ from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, Status
 from adaptive_tracker.core.paths import make_path, ramp_peak_acceleration
 from adaptive_tracker.core.plant import plant_step, servo_step, servo_time_constant
-from adaptive_tracker.core.sensor import Sensor, SensorSpec
+from adaptive_tracker.core.sensor import PRESETS, resolve, Sensor, SensorSpec
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.sim import plots, scenario
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
@@ -469,6 +469,16 @@ def make_plant(args, model: Optional[ArmModel] = None,
                       timestep=args.physics_timestep or DEFAULT_TIMESTEP)
 
 
+def sensor_label(args) -> str:
+    """Return what the heading adds about the sensor: '' for the ideal one."""
+    spec = args.sensor_spec
+    if spec is None:
+        return ''
+    return (f'; sensor {args.sensor or "ideal"} {spec.rate_hz:g} Hz, {spec.latency * 1e3:g} ms, '
+            f'sigma {spec.noise_std * 1e3:g} mm, outliers {spec.outlier_rate:g}; fusion '
+            + ('off' if args.no_fusion else 'on'))
+
+
 def plant_label(args) -> str:
     """Describe the plant of ``args`` for the table's title."""
     if args.plant != 'mujoco':
@@ -521,7 +531,28 @@ def main(argv=None) -> int:
                     help='MuJoCo timestep, s (default core.physics.DEFAULT_TIMESTEP, the '
                     "physics plant's physics_timestep); its semi-implicit Euler error is first "
                     'order in it (docs/results.md)')
+    ap.add_argument('--sensor', choices=tuple(PRESETS), default=None,
+                    help='the tip position from a task-space sensor of this class '
+                    '(core/sensor.py; default: ideal, every tick); the flags below change it')
+    ap.add_argument('--sensor-rate', type=float, default=None, metavar='HZ',
+                    help='sensor rate (0: every tick)')
+    ap.add_argument('--sensor-latency', type=float, default=None, metavar='S',
+                    help='seconds from a sample to its use')
+    ap.add_argument('--sensor-noise', type=float, default=None, metavar='M',
+                    help="noise sigma per axis, m (the law's sensor_noise stays 0: estimated)")
+    ap.add_argument('--sensor-outliers', type=float, default=None, metavar='F',
+                    help='fraction of samples replaced by a wrong detection 1.5-4.5 cm away')
+    ap.add_argument('--no-fusion', action='store_true',
+                    help='the law on the raw samples (sensor_fusion false), for comparison')
     args = ap.parse_args(argv)
+    try:
+        args.sensor_spec = None
+        over = {'rate_hz': args.sensor_rate, 'latency': args.sensor_latency,
+                'noise_std': args.sensor_noise, 'outlier_rate': args.sensor_outliers}
+        if args.sensor or any(v is not None for v in over.values()):
+            args.sensor_spec = resolve(args.sensor or 'ideal', over)
+    except ValueError as err:
+        ap.error(str(err))
     for flag in ('velocity_loop_hz', 'physics_timestep'):
         if getattr(args, flag) is not None and args.plant != 'mujoco':
             ap.error(f'--{flag.replace("_", "-")} needs --plant mujoco')
@@ -572,8 +603,9 @@ def main(argv=None) -> int:
             m = run_case(p, adapt=a, repeat=r, rate_hz=args.rate, periods=args.periods,
                          smooth_start=args.smooth_start, servo_hz=args.servo_hz,
                          config=LawConfig.paper(actuator_time_constant=servo_t
-                                                if args.known_lag else 0.0),
-                         physics=make_plant(args))
+                                                if args.known_lag else 0.0,
+                                                sensor_fusion=not args.no_fusion),
+                         physics=make_plant(args), sensor=args.sensor_spec)
             rows.append((f'{p} adapt={"on" if a else "off"} repeat={"on" if r else "off"}', m))
     except LawError as err:
         print(f'simulate: {err}', file=sys.stderr)
@@ -583,7 +615,8 @@ def main(argv=None) -> int:
     if args.known_lag and not args.servo_hz:
         servo = f', the law told actuator_time_constant = {servo_t * 1e3:.3g} ms'
     print(f'Offline simulation, {args.rate:g} Hz, {args.periods} periods, smooth start '
-          f'{"on" if args.smooth_start else "off"}, {plant_label(args)}{servo}')
+          f'{"on" if args.smooth_start else "off"}, {plant_label(args)}{servo}'
+          + sensor_label(args))
     print(format_table(rows))
     if args.plot:
         runs = {k: run(p, adapt=a, repeat=r, rate_hz=args.rate)
@@ -595,7 +628,8 @@ def main(argv=None) -> int:
 
 # ------------------------------------------------------- issue 7's scenario (sim/scenario.py)
 def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
-                   periods: int = 3, physics=None):
+                   periods: int = 3, physics=None, sensor: Optional[SensorSpec] = None,
+                   fusion: bool = True):
     """Run one case; return (Trace, simulate.metrics of it): the live demo's offline column.
 
     ``physics``: a plant object (:func:`scenario_physics`) in place of the kinematic plant.
@@ -608,10 +642,11 @@ def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = Tru
     arm, theta = sc.truth
     path = sc.path()
     tr = run(path.name, path=path, model=r.arm, plant_model=arm, a_true=theta,
-             a_nominal=r.nominal, q_ini=r.q_ini, config=sc.config(adaptation),
+             a_nominal=r.nominal, q_ini=r.q_ini,
+             config=replace(sc.config(adaptation), sensor_fusion=fusion),
              adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
              smooth_start=sc.controller['smooth_start'], periods=periods,
-             law_options=sc.law_options(), physics=physics)
+             law_options=sc.law_options(), physics=physics, sensor=sensor)
     return tr, metrics(tr, path.period, r.q_ini, theta)
 
 
@@ -626,7 +661,9 @@ def scenario_physics(sc: scenario.Scenario, velocity_loop_hz: float):
 
 def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
                  periods: int = 3,
-                 velocity_loop_hz: Optional[float] = None) -> Dict[str, object]:
+                 velocity_loop_hz: Optional[float] = None,
+                 sensor: Optional[SensorSpec] = None,
+                 fusion: bool = True) -> Dict[str, object]:
     """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
 
     ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
@@ -638,7 +675,8 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
     the path needs too much joint speed.
     """
     physics = None if velocity_loop_hz is None else scenario_physics(sc, velocity_loop_hz)
-    tr, m = scenario_trace(sc, rate_hz, adaptation, periods, physics=physics)
+    tr, m = scenario_trace(sc, rate_hz, adaptation, periods, physics=physics, sensor=sensor,
+                           fusion=fusion)
     r = sc.robot
     theta = sc.truth[1]
     path = sc.path()
@@ -658,6 +696,9 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
         'max_e_last_period_mm': max(last) * 1e3,
         'peak_e_mm': m['max_e'] * 1e3,
         'rms_e_mm': m['rms_e'] * 1e3,
+        'rms_e_last_period_mm': math.sqrt(sum(v * v for v in last) / len(last)) * 1e3,
+        'outliers_dropped': tr.outliers, 'outliers_made': tr.sensor_outliers,
+        'sensor': None if sensor is None else sensor._asdict(), 'sensor_fusion': fusion,
         'q_return_rad': m['q_err_NT'][-1],
         'q_return_each_period_rad': list(m['q_err_NT']),
         'theta_err_observable_m': math.sqrt(sum(v * v for v in errs)),
@@ -673,7 +714,8 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
 
 def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[float],
                   adaptations=(True, False), periods: int = 3, files=None,
-                  velocity_loop_hz: Optional[float] = None) -> List[Dict]:
+                  velocity_loop_hz: Optional[float] = None,
+                  sensor: Optional[SensorSpec] = None, fusion: bool = True) -> List[Dict]:
     """Run every (robot, path, rate, adaptation) case; ``files`` overrides the config files.
 
     ``velocity_loop_hz``: on the MuJoCo plant with that velocity loop (None: kinematic).
@@ -685,7 +727,8 @@ def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[f
                                      scenario.config_file(robot, p))
             for rate in rates:
                 for adapt in adaptations:
-                    rows.append(run_scenario(sc, rate, adapt, periods, velocity_loop_hz))
+                    rows.append(run_scenario(sc, rate, adapt, periods, velocity_loop_hz,
+                                             sensor, fusion))
     return rows
 
 
@@ -742,7 +785,8 @@ def _scenario_main(ap, args) -> int:
         for robot in robots:
             for p in paths:
                 for row in scenario_rows((robot,), (p,), rates, periods=args.periods,
-                                         velocity_loop_hz=loop_hz):
+                                         velocity_loop_hz=loop_hz, sensor=args.sensor_spec,
+                                         fusion=not args.no_fusion):
                     if args.json:
                         print(json.dumps(row), flush=True)
                     rows.append(row)
@@ -763,7 +807,7 @@ def _scenario_main(ap, args) -> int:
                           f'({st["steps"]} steps)')
     if not args.json:
         print(f"Issue 7's scenario offline: {args.periods} periods, smooth start on, paper "
-              f'gains, the truth of each config file; {plant_label(args)}')
+              f'gains, the truth of each config file; {plant_label(args)}' + sensor_label(args))
         print(scenario.format_scenario_table(rows))
         for robot in robots:
             for p in paths:
