@@ -48,6 +48,9 @@ RHO_SPAN = 64.0
 #: samples before the noise estimate counts: until then the model is not fitted, only
 #: placed (a fit with a noise not yet known is overconfident), and no sample is gated
 NOISE_WARMUP = 8
+#: m: before the noise is known, a sample this far from the prediction is an outlier (a
+#: task-space sensor's noise is 0.01-1 mm; a wrong detection is centimetres off)
+WARMUP_GATE = 5e-3
 
 
 class Update(NamedTuple):
@@ -76,6 +79,7 @@ class TipFilter:
         self._phi: Optional[np.ndarray] = None   # Phi at the last accepted sample
         self._num = self._den = 0.0              # the weighted sums of the rho^2 fit
         self._var_noise, self._n_noise = 0.0, 0
+        self._warmup = []                        # the first second differences
         self._last = []                          # (z, H) of the last two accepted samples
         self.consecutive_outliers = 0
 
@@ -145,7 +149,8 @@ class TipFilter:
         except np.linalg.LinAlgError:
             w = np.full(m, math.inf)
         distance = math.sqrt(max(float(nu @ w), 0.0))
-        if distance > self.gate and self._n_noise >= NOISE_WARMUP:
+        warm = self._n_noise >= NOISE_WARMUP
+        if (distance > self.gate) if warm else (float(nu @ nu) > WARMUP_GATE ** 2):
             self.consecutive_outliers += 1
             return Update(False, distance)
         self.consecutive_outliers = 0
@@ -179,8 +184,10 @@ class TipFilter:
             if self._n_noise >= NOISE_WARMUP:       # a huge one (a missed outlier) is capped
                 sample = min(sample, 9.0 * self._var_noise + R_FLOOR)
                 self._var_noise += (sample - self._var_noise) / NOISE_SPAN
-            else:
-                self._var_noise += (sample - self._var_noise) / (self._n_noise + 1)
+            else:        # their median, which one wrong detection cannot move far
+                self._warmup.append(sample)
+                m = self.m                   # median of chi^2_m / m (Wilson-Hilferty)
+                self._var_noise = float(np.median(self._warmup)) / (1 - 2 / (9 * m)) ** 3
             self._n_noise += 1
             self._last = [self._last[1], (z, H)]
         else:
