@@ -54,6 +54,11 @@ adaptive_tracker:
     smooth_start_duration: 0.5
     max_joint_velocity: 5.0
     measurement_timeout: 0.05
+    sensor_fusion: true
+    sensor_noise: 0.0
+    sensor_outlier_gate: 6.0
+    sensor_outlier_limit: 10
+    pose_timeout: 0.2
     arm_command_timeout: 0.05
     command_latency: 0.0005
     actuator_time_constant: 0.0
@@ -85,7 +90,12 @@ kinematic_plant:
     command_key_file_next: ''
     command_timeout: 0.05
     noise_joint_std: 0.0
-    noise_ee_std: 0.0
+    sensor: 'ideal'
+    sensor_rate_hz: -1.0
+    sensor_latency: -1.0
+    noise_ee_std: -1.0
+    sensor_outlier_rate: -1.0
+    sensor_outlier_size: -1.0
     delay: 0.0
     dropout: 0.0
     seed: 0
@@ -112,7 +122,12 @@ physics_plant:
     command_key_file_next: ''
     command_timeout: 0.05
     noise_joint_std: 0.0
-    noise_ee_std: 0.0
+    sensor: 'ideal'
+    sensor_rate_hz: -1.0
+    sensor_latency: -1.0
+    noise_ee_std: -1.0
+    sensor_outlier_rate: -1.0
+    sensor_outlier_size: -1.0
     delay: 0.0
     dropout: 0.0
     seed: 0

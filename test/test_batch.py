@@ -1,5 +1,7 @@
 """The vectorised batch simulator against the scalar closed loop, run by run."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -11,9 +13,13 @@ from adaptive_tracker.sim.batch import draw_lengths, monte_carlo, paper_arm, run
 from adaptive_tracker.sim.simulate import run
 
 FIELDS = ('e', 'q', 'u', 'a_hat', 'dx_hat', 'V')
+# the batch is the law of sections 1-10 on exact samples: the scalar law without the tip
+# filter (which changes an ideal sensor's run by about 1e-8 m, test_fusion.py)
+RAW = LawConfig.paper(sensor_fusion=False)
 
 
 def assert_same_as_scalar(res, a_true, path='circle', **kw):
+    kw['config'] = replace(kw.get('config') or RAW, sensor_fusion=False)
     for i, a in enumerate(a_true):
         tr = run(path, a_true=tuple(a), **kw)
         assert len(tr.t) == len(res.t)
@@ -81,7 +87,7 @@ def test_monte_carlo_reports_per_run_errors():
     assert res.trace is None
     assert 'max |e|' in summary(res)
     # one of the draws, run alone: the same per-run metric
-    tr = run('circle', a_true=tuple(draw_lengths(40, 0.1, 3)[17]), periods=1)
+    tr = run('circle', a_true=tuple(draw_lengths(40, 0.1, 3)[17]), periods=1, config=RAW)
     after = [np.hypot(*e) for e, s in zip(tr.e, tr.s) if s >= res.settle - 1e-9]
     assert res.max_e_after[17] == pytest.approx(max(after), rel=1e-9)
 
@@ -98,7 +104,7 @@ def test_batch_with_a_nominal_per_run_equals_scalar_runs():
     noms = draw_lengths(3, 0.15, seed=7, center=params.PAPER_A_NOMINAL)
     res = run_batch(a_true, periods=0.3, record=True, a_nominal=noms)
     for i, nom in enumerate(noms):
-        tr = run('circle', a_nominal=tuple(nom), periods=0.3)
+        tr = run('circle', a_nominal=tuple(nom), periods=0.3, config=RAW)
         np.testing.assert_allclose(res.trace['a_hat'][:, i], np.array(tr.a_hat), atol=1e-9)
         np.testing.assert_allclose(res.trace['e'][:, i], np.array(tr.e), atol=1e-9)
 
