@@ -259,6 +259,7 @@ class LimitReport(NamedTuple):
     avoiding: Tuple[int, ...]        # joints the null-space push acts on
     nearest: int                     # the joint nearest an edge of its band
     distance: float                  # its distance to the limit itself, rad (< margin: inside)
+    bounded_distance: Tuple[float, ...] = ()   # each bounded joint's distance to its limit
 
 
 class LimitStage:
@@ -326,7 +327,8 @@ class LimitStage:
         bounded = tuple(int(k) for k in np.flatnonzero(self.held) if min(
             -self.bounds[0, k], self.bounds[1, k]) < self._vmax) if self.code else ()
         avoiding = tuple(int(k) for k in np.flatnonzero(self.push)) if self.code else ()
-        return LimitReport(self.code, bounded, avoiding, j, float(d[j]))
+        return LimitReport(self.code, bounded, avoiding, j, float(d[j]),
+                           tuple(float(d[k]) for k in bounded))
 
 
 def limit_stage(lower: Sequence[float], upper: Sequence[float], config) -> LimitStage:

@@ -1059,6 +1059,11 @@ class AdaptiveLaw:
             self._limit_cut_until = t + LIMIT_ADAPT_HOLD
 
     @property
+    def limit_code(self) -> int:
+        """What the joint-limit stage did on the last tick (joint_limits bits; 0: nothing)."""
+        return 0 if self._limits is None else self._limits.code
+
+    @property
     def limit_report(self) -> Optional[joint_limits.LimitReport]:
         """What the joint-limit stage did on the last tick (None: the law has no limits)."""
         return None if self._limits is None else self._limits.report()

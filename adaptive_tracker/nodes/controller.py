@@ -76,7 +76,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from adaptive_tracker.core import estimate
+from adaptive_tracker.core import estimate, joint_limits
 from adaptive_tracker.core.command_gate import Claim
 from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
 from adaptive_tracker.core.kinematics import ModelError
@@ -215,6 +215,7 @@ class ControllerNode(Node):
         self._n_stale = self._n_clock_jumps = self._n_held = self._n_stalls = 0
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
                         'mismatch': ''}
+        self._limits_seen = LimitWindow()
 
         self._zero = f64([0.0] * n)
         self._cmd = Float64MultiArray()
@@ -599,6 +600,8 @@ class ControllerNode(Node):
             self._resume.start(t)
         self._state = NodeState.RUNNING
         self._last = res
+        if self._law.limit_code:
+            self._limits_seen.add(self._law.limit_report)
         if res.saturated:
             self._n_saturated += 1
             self._window['saturated'] += 1
@@ -734,6 +737,11 @@ class ControllerNode(Node):
             notes.append(f'{w["saturated"]} commands saturated')
         if w['stalls']:
             notes.append(f'{w["stalls"]} stalls with the arm stopped: re-primed')
+        names = self._values['joint_names']
+        limits = self._limits_seen
+        if limits.held:
+            # issue 26: the command stage held a joint short of its margin
+            notes.append('joint_limit: ' + limits.describe(names))
         if res is not None and state is NodeState.RUNNING and \
                 res.sigma_min < self._values['singular_threshold']:
             notes.append(f'near singular (sigma_min {res.sigma_min:.3g} m)')
@@ -744,6 +752,9 @@ class ControllerNode(Node):
             message += f': {claim}'
         if notes:
             message += '; ' + ', '.join(notes)
+        if limits.avoiding:      # normal operation, but Eq. (26c)'s return is not kept
+            message += ('; repeatability traded to keep away from the limits of '
+                        + ', '.join(names[j] for j in sorted(limits.avoiding)))
         robot = self._robot
         structure = robot.structure
         values = {'state': state.name.lower(), 'law_status': self._law.status.value,
@@ -770,6 +781,8 @@ class ControllerNode(Node):
             if self._estimate.error:
                 level = DiagnosticStatus.ERROR
                 message += f'; estimate_file: {self._estimate.error}'
+        values.update(limits.values(names, self._law.limit_report))
+        self._limits_seen = LimitWindow()
         values['max_tick_gap_ms'] = f'{w["max_gap"] * 1e3:.3g}'
         values['scheduler'] = getattr(self, 'scheduler', 'SCHED_OTHER')
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
@@ -829,6 +842,42 @@ class ControllerNode(Node):
         self.get_logger().info(
             f'stopped: sent a zero command ({"acknowledged" if acked else "not acknowledged"}'
             f' by all subscribers after {time.monotonic() - t0:.3f} s)')
+
+
+class LimitWindow:
+    """What the law's joint-limit stage did over one diagnostics period (issue 26)."""
+
+    def __init__(self):
+        self.held = {}           # joint -> least distance to its limit while held, rad
+        self.avoiding = set()    # joints the null-space push acted on
+        self.cut = 0             # ticks whose task velocity a limit cut
+
+    def add(self, report) -> None:
+        """Take the report of a tick whose stage acted."""
+        for j, d in zip(report.bounded, report.bounded_distance):
+            self.held[j] = min(self.held.get(j, math.inf), d)
+        self.avoiding.update(report.avoiding)
+        if report.code & joint_limits.TASK_CUT:
+            self.cut += 1
+
+    def describe(self, names) -> str:
+        """Name the joints held, how near their limits, and whether the path was left."""
+        held = ', '.join(f'{names[j]} ({d:.3g} rad from its limit)'
+                         for j, d in sorted(self.held.items()))
+        if self.cut:
+            return (f'{held} stopped short of its limit margin: the reference leads into '
+                    f'the limit and is not followed ({self.cut} ticks); tracking resumes '
+                    'when it comes back')
+        return f'{held} braked towards its limit margin'
+
+    def values(self, names, report) -> Dict[str, str]:
+        """Return the diagnostics' key values of the period."""
+        out = {'joint_limit_held': ', '.join(names[j] for j in sorted(self.held)),
+               'joint_limit_cut_ticks': str(self.cut),
+               'joint_limit_avoiding': ', '.join(names[j] for j in sorted(self.avoiding))}
+        if report is not None:
+            out['nearest_joint_limit'] = f'{names[report.nearest]} {report.distance:.4g} rad'
+        return out
 
 
 def main(args=None) -> int:
