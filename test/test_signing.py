@@ -198,3 +198,16 @@ def test_property_sign_then_verify_roundtrips(data, start, sender):
     assert counter == max(start, 1)
     verifier = Verifier([key], TOPIC)
     assert verifier.check(labels(sender, counter, tag), data) == (None, counter)
+
+
+def test_a_verifier_refuses_counters_from_before_it_started():
+    """An old recording replayed after a restart of the plant or gate is a replay."""
+    key = signing.generate_key()
+    now = 10**18
+    verifier = Verifier([key], TOPIC, signing.start_bound(lambda: now))
+    skew = int(signing.MAX_CLOCK_SKEW * 1e9)
+    old = Signer(key, GID, TOPIC, clock=lambda: now - skew - 1)
+    assert verifier.check(*signed(old, [0.0] * 4))[0] is Rejection.REPLAY
+    lagging = Signer(key, GID, TOPIC, clock=lambda: now - skew + 10**9)   # clock 59 s behind
+    assert verifier.check(*signed(lagging, [0.0] * 4))[0] is None
+    assert signing.start_bound(lambda: 5) == 0

@@ -45,6 +45,11 @@ VERSION = b'adaptive_tracker command v1\x00'
 KEY_BYTES = 32            # what keygen writes: 256 bits, HMAC-SHA256's block-size-safe length
 MIN_KEY_BYTES = 16        # shorter keys are refused
 MAX_COUNTER = 2**64 - 1
+#: s: a verifier refuses, as replays, counters from more than this before it started (the
+#: nodes' :func:`start_bound`): the replay bound is in memory, and without this a recording
+#: of old commands could be replayed after a restart of the plant or the gate. It is also
+#: how far the controller's clock may lag the verifier's.
+MAX_CLOCK_SKEW = 60.0
 
 
 class KeyFileError(ValueError):
@@ -146,6 +151,11 @@ def wall_clock_ns() -> int:
     return time.time_ns()
 
 
+def start_bound(clock: Callable[[], int] = wall_clock_ns) -> int:
+    """Return the replay bound a verifier starts with: now less :data:`MAX_CLOCK_SKEW`."""
+    return max(0, clock() - int(MAX_CLOCK_SKEW * 1e9))
+
+
 class Signer:
     """The commander's side: a counter and the MAC for each command.
 
@@ -209,6 +219,9 @@ class Verifier:
         The current key, then (during a rotation) the next one; a MAC under either verifies.
     topic : str
         The fully qualified topic the commands arrive on (it enters the MAC).
+    not_before : int
+        The replay bound to start with: a counter must exceed it (the nodes pass
+        :func:`start_bound`; 0 accepts any counter first).
 
     :meth:`check` decides without changing anything; :meth:`obeyed` records the counter of a
     command that was then obeyed (the one-commander rule may still ignore a verified one, and
@@ -216,7 +229,7 @@ class Verifier:
     :attr:`verified_by` per key (0: current, 1: next), so a rotation can be seen to be done.
     """
 
-    def __init__(self, keys: Sequence[bytes], topic: str):
+    def __init__(self, keys: Sequence[bytes], topic: str, not_before: int = 0):
         if not keys:
             raise ValueError('a Verifier needs at least one key')
         self.keys = tuple(keys)
@@ -225,7 +238,7 @@ class Verifier:
         self._hmacs = tuple(hmac.new(k, digestmod=hashlib.sha256) for k in self.keys)
         t = topic.encode()
         self._tail = struct.pack('>I', len(t)) + t
-        self.last_counter = 0
+        self.last_counter = not_before
         self.rejected = {r: 0 for r in Rejection}
         self.verified_by = [0] * len(self.keys)
 

@@ -51,6 +51,7 @@ from adaptive_tracker.core.signing import (
     MAC,
     Rejection,
     Signer,
+    start_bound,
     Verifier,
 )
 from adaptive_tracker.nodes.support import ConfigError
@@ -271,7 +272,8 @@ class GatedCommands:
                  keys: Sequence[bytes] = ()):
         self.gate = CommandGate(timeout, exclusive)
         self.topic = topic
-        self.verifier = Verifier(keys, topic) if keys else None
+        # counters from before this node started (less MAX_CLOCK_SKEW) are replays too
+        self.verifier = Verifier(keys, topic, start_bound()) if keys else None
         self._node = node
         self._graph: Dict[str, str] = {}
         self._tagged: Set[str] = set()     # senders (in the graph) that named themselves

@@ -425,7 +425,7 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
 def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_s: float,
              out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None,
              plant: str = 'plant', render: Optional[Path] = None,
-             overlay: Optional[Path] = None) -> int:
+             overlay: Optional[Path] = None, key_file: Optional[Path] = None) -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
     ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
@@ -435,7 +435,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     ``exclusive``: refuse a domain that other nodes use (tests share their session's).
     ``plant``: ``plant`` (kinematic) or ``physics_plant`` (MuJoCo, ``--physics``); the
     offline column then runs the same physics. ``render``: a PNG strip of the run drawn
-    in MuJoCo (:mod:`adaptive_tracker.tools.render`; the physics plant only).
+    in MuJoCo (:mod:`adaptive_tracker.tools.render`; the physics plant only). ``key_file``:
+    signed commands, the file as ``command_key_file`` of controller and plant.
     """
     def say(text=''):
         print(text, file=out, flush=True)
@@ -476,9 +477,11 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 say('demo: the recorder did not come up')
                 return 1
         try:
+            keyed = ('-p', f'command_key_file:={key_file}') if key_file else ()
             start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive,
-                       plant=plant,
-                       controller_args=('--params-file', str(overlay)) if overlay else ())
+                       plant=plant, plant_args=keyed,
+                       controller_args=(('--params-file', str(overlay)) if overlay else ()) +
+                       keyed)
         except LoopError as err:
             for p in procs:
                 say(f'--- {p.name} output (exit {p.popen.poll()}) ---\n{p.tail()}')
@@ -647,6 +650,9 @@ def main(argv=None) -> int:
     ap.add_argument('--render', type=Path, metavar='FILE.png',
                     help='with --physics: draw the run in MuJoCo as a PNG strip of frames '
                     '(headless, needs Debian libegl1)')
+    ap.add_argument('--key', type=Path, metavar='FILE',
+                    help='sign the commands: FILE (python -m adaptive_tracker.tools.security '
+                    'keygen FILE) as command_key_file of controller and plant')
     ap.add_argument('--arms', type=int, metavar='N',
                     help='N loops at once, each plant and controller in its namespace /arm1 ... '
                     '/armN (tools/multi_arm.py, launch/multi_arm.launch.py); prints each arm')
@@ -654,9 +660,9 @@ def main(argv=None) -> int:
     if args.periods < 1:
         ap.error('--periods must be >= 1')
     if args.arms is not None:
-        if args.physics or args.record or args.params:
+        if args.physics or args.record or args.params or args.key:
             ap.error('--arms runs kinematic plants with the config file alone: no --physics, '
-                     '--record or --params')
+                     '--record, --params or --key')
         if not 1 <= args.arms <= 64:
             ap.error('--arms must be between 1 and 64')
         if args.periods < 2:
@@ -679,7 +685,8 @@ def main(argv=None) -> int:
                         record_dir=args.record,
                         plant='physics_plant' if args.physics else 'plant',
                         render=args.render,
-                        overlay=args.params.resolve() if args.params else None)
+                        overlay=args.params.resolve() if args.params else None,
+                        key_file=args.key.resolve() if args.key else None)
     except KeyboardInterrupt:
         print('demo: interrupted; nodes stopped', file=sys.stderr)
         return 130
