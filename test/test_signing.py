@@ -211,3 +211,22 @@ def test_a_verifier_refuses_counters_from_before_it_started():
     lagging = Signer(key, GID, TOPIC, clock=lambda: now - skew + 10**9)   # clock 59 s behind
     assert verifier.check(*signed(lagging, [0.0] * 4))[0] is None
     assert signing.start_bound(lambda: 5) == 0
+
+
+def test_security_keygen_writes_a_0600_key_and_keyid_checks_it(tmp_path, capsys):
+    from adaptive_tracker.tools import security
+    path = tmp_path / 'k'
+    assert security.main(['keygen', str(path)]) == 0
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+    kid = signing.key_id(signing.load_key(path))
+    assert f'key id {kid}' in capsys.readouterr().out
+    assert security.main(['keygen', str(path)]) == 1
+    assert 'refusing to overwrite' in capsys.readouterr().err
+    assert security.main(['keyid', str(path)]) == 0
+    assert kid in capsys.readouterr().out
+    os.chmod(path, 0o644)
+    assert security.main(['keyid', str(path)]) == 1
+    assert 'chmod 600' in capsys.readouterr().err
+    assert security.main(['keygen', '--force', str(path)]) == 0
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+    assert signing.key_id(signing.load_key(path)) != kid
