@@ -244,3 +244,17 @@ def test_check_names_joint_time_and_distance():
     assert check.refused and 'limit margin' in check.refused
     assert PANDA.joint_names[check.limit.joint] in check.refused
     assert 'path time' in check.refused and 'rad from its' in check.refused
+
+
+def test_benchmark_short_run_keeps_every_command_outside_the_margins(capsys):
+    """CI's short version of `python -m adaptive_tracker.sim.limits` (docs/results.md: 200)."""
+    import json
+
+    from adaptive_tracker.sim import limits
+    assert limits.main(['--robot', 'panda', '--cases', '2', '--seed', '3', '--json',
+                        '--quiet']) == 0
+    rep = json.loads(capsys.readouterr().out)
+    for mode in ('without_avoidance', 'with_avoidance'):
+        assert rep[mode]['margin_commands'] == 0 and rep[mode]['pass_limit'] == 0
+        assert rep[mode]['refused'] + rep[mode]['accepted'] == 2
+    assert len(rep['per_case']) == 2

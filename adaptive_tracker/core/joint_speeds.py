@@ -152,10 +152,10 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
         room = config.joint_limit_margin + LIMIT_CHECK_MARGIN
         if need.held or need.distance < room:
             side = 'upper' if need.upper else 'lower'
-            how = ('is held at the margin by the limit stage' if need.held
-                   else f'comes {need.distance:.3g} rad from its {side} limit')
+            how = (f'is held by the limit stage {need.distance:.3g} rad from its {side} limit'
+                   if need.held else f'comes {need.distance:.3g} rad from its {side} limit')
             why = (f'the path needs joint {joint_names[need.joint]} inside its limit margin: '
-                   f'it {how} (at {need.distance:.3g} rad from its {side} limit) at path time '
+                   f'it {how} at path time '
                    f'{need.path_time:.3g} s of T = {path.period:.3g} s; the check keeps '
                    f'{room:.3g} rad (joint_limit_margin {config.joint_limit_margin:g} + '
                    f'{LIMIT_CHECK_MARGIN:g}): move, shrink or turn the path, or start from '

@@ -227,6 +227,41 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def scenario_clearance(rate_hz: float = RATE_HZ) -> List[Dict]:
+    """Return how near each shipped scenario file comes to a joint limit, adaptation on and off.
+
+    Its law without the limit stage (what the scenarios do without it), three periods on the
+    kinematic plant: the least distance of any joint to its limit, and that joint.
+    """
+    from adaptive_tracker.sim.scenario import config_file, Scenario
+    rows = []
+    for robot in ROBOTS:
+        for shape in ('circle', 'eight'):
+            sc = Scenario.load(config_file(robot, shape))
+            for adapt in (True, False):
+                r = sc.robot
+                arm, theta = sc.truth
+                options = sc.law_options()
+                options.pop('joint_limits')
+                law = AdaptiveLaw(r.arm, sc.path(), r.nominal, r.q_ini, sc.config(adapt),
+                                  rate_hz, **options)
+                q, u, h, t = np.array(r.q_ini), np.zeros(r.n), 1.0 / rate_hz, 0.0
+                lo, hi = np.array(r.q_min), np.array(r.q_max)
+                nearest, joint = math.inf, 0
+                while True:
+                    res = law.step(t, q.tolist(), u.tolist(), arm.fk(q, theta))
+                    u = np.array(res.qdot_cmd)
+                    d = np.minimum(q - lo, hi - q)
+                    if d.min() < nearest:
+                        nearest, joint = float(d.min()), int(np.argmin(d))
+                    if res.path_time >= PERIODS * law.path.period:
+                        break
+                    q, t = q + u * h, t + h
+                rows.append({'robot': robot, 'path': shape, 'adaptation': adapt,
+                             'nearest_limit_rad': nearest, 'joint': r.joint_names[joint]})
+    return rows
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the benchmark of the command line; print the table or the JSON."""
     parser = argparse.ArgumentParser(
@@ -239,7 +274,17 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--json', action='store_true',
                         help='print one JSON object (with every case) instead of the table')
     parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    parser.add_argument('--scenarios', action='store_true',
+                        help='instead: how near the shipped scenario files come to a limit')
     args = parser.parse_args(argv)
+    if args.scenarios:
+        rows = scenario_clearance()
+        for row in rows:
+            print(json.dumps(row) if args.json else
+                  f'{row["robot"]:6} {row["path"]:7} adaptation '
+                  f'{"on " if row["adaptation"] else "off"}: {row["nearest_limit_rad"]:.3f} rad '
+                  f'from a limit ({row["joint"]})')
+        return 0
     if args.cases < 1:
         parser.error('--cases must be >= 1')
 
