@@ -51,6 +51,9 @@ DRIVER_TOPIC = '/forward_velocity_controller/commands'   # command_gate's defaul
 DRIVER_STAND_IN = ('-r', f'joint_velocity_commands:={DRIVER_TOPIC}',
                    '-p', 'command_timeout:=10.0')
 AFTER_S = 0.5     # s of record kept after the last phase
+#: s: a genuine command sent before a replay phase began is applied, if at all, within this
+#: of its start (its lifespan, command_timeout, is 0.05 s; applied_foreign)
+REPLAY_MARGIN = 0.1
 JOINTS, VELOCITY = 4, 5.0   # the intruder's defaults: every joint at max_joint_velocity
 
 
@@ -264,15 +267,29 @@ class Intrusion:
     def applied_foreign(self, t_from: int) -> List[Tuple[int, Tuple[float, ...]]]:
         """Return (stamp, velocity) of each velocity of the intruder's the arm took on.
 
-        The arm's applied velocity (joint_states) is compared exactly with what the intruder
-        sent; a velocity counts from its first sample at or after ``t_from`` (a genuine
-        command in force when a replay began, which the replay also sends, is not one).
+        The arm's applied velocities (joint_states) are compared exactly with what the
+        intruder sent, from their first sample at or after ``t_from`` (the first phase's
+        start). A replaying intruder sends genuine commands, which the arm took on once
+        already, some of them in the first instants of the phase (the newest, sent just
+        before it): for it, a velocity counts if the arm took it on a second time, after
+        another one, or first more than ``REPLAY_MARGIN`` after ``t_from``, when every
+        genuine command from before the phase has expired.
         """
         foreign = self.intruder_commands()
         first: Dict[Tuple[float, ...], int] = {}
+        again: Dict[Tuple[float, ...], int] = {}
+        previous = None
         for t, v in self.rec.record.velocities:
+            if v != previous and v in first and v not in again:
+                again[v] = t
             first.setdefault(v, t)
-        return sorted((t, v) for v, t in first.items() if t >= t_from and v in foreign)
+            previous = v
+        if self.mode != 'replay':
+            return sorted((t, v) for v, t in first.items() if t >= t_from and v in foreign)
+        late = t_from + int(REPLAY_MARGIN * 1e9)       # (a stop, zero, is nobody's command)
+        out = {v: t for v, t in first.items() if t >= late and v in foreign and any(v)}
+        out.update({v: t for v, t in again.items() if t >= t_from and v in foreign and any(v)})
+        return sorted((t, v) for v, t in out.items())
 
     def rejections(self) -> Dict[str, int]:
         """Return the newest rejected.command.* counts of the verifying node (gate or plant)."""
