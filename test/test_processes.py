@@ -402,3 +402,60 @@ def test_frozen_controller_plant_or_both_do_not_lurch(private_loop):
         assert r.accel_ratio < 1.0, case
     assert all(p.popen.poll() is None for p in procs.values())
 
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_command_gate_sends_the_driver_a_zero_when_stopped(installed, tmp_path, sig):
+    """A JointGroupVelocityController holds its last command: the gate's last one is zero,
+    also when it is stopped while the commander still sends (issue 30)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64MultiArray
+    from test_command_gate import _every
+
+    from adaptive_tracker.core import signing
+    from adaptive_tracker.nodes.command_gate import create_own_publisher, sender_layout
+    from rosutil import spin_until
+
+    key_file = tmp_path / 'command.key'
+    key = signing.write_key(key_file)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    gate = None
+    try:
+        node = rclpy.create_node('gate_process_probe', context=context)
+        got = []
+        node.create_subscription(Float64MultiArray, '/forward_velocity_controller/commands',
+                                 lambda m: got.append(tuple(m.data)), 100)
+        pub, gid = create_own_publisher(node, Float64MultiArray, 'joint_velocity_commands', 10)
+        signer = signing.Signer(key, gid, pub.topic_name)
+        layout = sender_layout(gid, 4, signed=True)
+        u = (0.1, 0.2, 0.3, 0.4)
+
+        def send():
+            msg = Float64MultiArray(data=list(u))
+            counter, tag = signer.sign(msg.data)
+            layout.dim[1].label = signing.COUNTER + str(counter)
+            layout.dim[2].label = signing.MAC + tag
+            msg.layout = layout
+            pub.publish(msg)
+        paced = _every(send)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        gate = demo.start_node('command_gate', demo.find_params_file('paper_setup.yaml'),
+                               int(os.environ['ROS_DOMAIN_ID']), tmp_path,
+                               ['-p', f'command_key_file:={key_file}'])
+        assert spin_until(executor, lambda: paced() or got.count(u) > 20, 60.0), gate.tail()
+        gate.send(sig)
+        assert spin_until(executor, lambda: paced() or gate.popen.poll() is not None,
+                          EXIT_BOUND), gate.tail()
+        assert gate.popen.returncode == 0, gate.tail()
+        assert spin_until(executor, lambda: paced() or got[-1] == (0.0,) * 4, 10.0), got[-5:]
+        assert 'stopped: sent a zero command to /forward_velocity_controller/commands ' \
+            '(acknowledged' in gate.tail(), gate.tail()
+        print(f'command_gate: {signal.Signals(sig).name}: {gate.tail(1)}')
+        node.destroy_node()
+    finally:
+        if gate is not None:
+            gate.kill()
+        rclpy.try_shutdown(context=context)
