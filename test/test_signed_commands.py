@@ -332,3 +332,21 @@ def test_gate_parameters_cannot_be_changed_from_outside(nodes, key_file):
         assert nodes.until(future.done)
         res, = future.result().results
         assert not res.successful, name
+
+
+def test_the_physics_plant_verifies_as_the_kinematic_one(nodes, key_file):
+    from rclpy.parameter import Parameter
+
+    from adaptive_tracker.nodes.physics_plant import PhysicsPlantNode
+    key = signing.load_key(key_file)
+    plant = nodes.add(PhysicsPlantNode(context=nodes.ctx, parameter_overrides=[
+        Parameter('command_key_file', value=key_file)]))
+    genuine, intruder = Sender(nodes, 'commander', key), Sender(nodes, 'intruder')
+    u = (0.1, 0.0, 0.0, 0.0)
+    send = _every(lambda: genuine.send(u))
+    assert nodes.until(lambda: send() or plant.applied_velocity(plant._t) == u)
+    both = _every(lambda: genuine.send(u) or intruder.send(VMAX, labels=genuine.sent[-1][0]))
+    verifier = plant._commands.verifier
+    assert nodes.until(lambda: both() or verifier.rejected[signing.Rejection.BAD_MAC] >= 20)
+    assert plant.applied_velocity(plant._t) == u
+    assert plant._commands.diagnostics()[2]['command_signing'].startswith('on, key ')
