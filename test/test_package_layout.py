@@ -117,6 +117,29 @@ def test_executables_installed_where_ros2_run_finds_them(install_dir):
         assert os.access(exe, os.X_OK), f'{exe} not executable'
 
 
+def test_colcon_build_compiles_the_kernels_into_the_install(install_dir):
+    """Issue 27 (4): a fresh install's first start loads the kernels, it does not compile.
+
+    NUMBA_DEBUG_CACHE prints numba's cache traffic: every kernel the law runs is loaded from
+    the installed cache and none is saved (compiled) by the first process that runs them.
+    """
+    site = next((install_dir / PKG / 'lib').glob('python3*/site-packages'))
+    cache = sorted(p.name for p in (site / PKG / 'core' / '__pycache__').iterdir()
+                   if p.suffix in ('.nbi', '.nbc', '.depends'))
+    assert any(n.startswith('law._tick') for n in cache), cache
+    log = (install_dir.parent / 'build' / PKG / 'install.log').read_text()
+    assert all(n in log for n in cache)       # colcon's record: uninstalled with the rest
+    env = {k: v for k, v in os.environ.items() if k not in ('NUMBA_CACHE_DIR', 'PYTHONPATH')}
+    env.update(PYTHONPATH=str(site), NUMBA_DEBUG_CACHE='1')
+    proc = subprocess.run([sys.executable, '-c', 'from adaptive_tracker.core.law import '
+                           'compile_kernels; compile_kernels()'], cwd=install_dir, env=env,
+                          capture_output=True, text=True, timeout=300)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    assert str(site) in out and 'data loaded' in out, out[-3000:]
+    assert 'data saved' not in out, [line for line in out.splitlines() if 'saved' in line]
+
+
 def test_ament_index_marker_and_package_xml_installed(install_dir):
     share = install_dir / PKG / 'share'
     assert (share / 'ament_index' / 'resource_index' / 'packages' / PKG).is_file()

@@ -22,13 +22,93 @@ import hashlib
 import math
 import os
 import pathlib
-from typing import List, Sequence, Tuple
+import shutil
+import tempfile
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numba
 import numpy as np
 
 Matrix = List[List[float]]
 
+#: numba's cache files of the kernels (index, data) and refresh_stale_kernels' stamp
+KERNEL_CACHE_SUFFIXES = ('.nbi', '.nbc', '.depends')
+
+
+def _writable(path: str) -> bool:
+    """Return whether ``path`` exists or can be made, and a file can be written in it."""
+    try:
+        os.makedirs(path, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+        return True
+    except OSError:
+        return False
+
+
+def _private_dir(path: str) -> bool:
+    """Return whether ``path`` is (now) a directory of this user's that no other can write."""
+    try:
+        os.makedirs(path, mode=0o700, exist_ok=True)
+        st = os.stat(path)
+    except OSError:
+        return False
+    return st.st_uid == os.getuid() and not st.st_mode & 0o022 and _writable(path)
+
+
+def seed_kernel_cache(here: Optional[str] = None,
+                      writable: Callable[[str], bool] = _writable) -> Optional[str]:
+    """Make the kernels compiled at install time usable where numba will look for them.
+
+    setup.py compiles the kernels into core/__pycache__ of the install (issue 27: a first
+    start without them compiles for 15-35 s). numba only uses a cache directory it can
+    write: with NUMBA_CACHE_DIR set, or the install read-only for the user who runs the
+    node, it looks in NUMBA_CACHE_DIR or in the user's cache (~/.cache/numba), which are
+    empty, and compiles. This copies the installed cache files there first (those missing
+    or older); with neither writable (no HOME), it points numba at a private directory
+    under the temporary one, seeded the same way, instead of numba's "no locator available"
+    error. Returns the directory seeded, or None (the installed cache is used in place, or
+    there is none). Content hashes key numba's cache, so a copy is as valid as the original.
+    ADAPTIVE_TRACKER_NO_KERNEL_CACHE=1 skips it (numba's own behaviour: the benchmark's
+    "before").
+    """
+    if os.environ.get('ADAPTIVE_TRACKER_NO_KERNEL_CACHE'):
+        return None
+    here = here or os.path.dirname(os.path.abspath(__file__))
+    shipped = os.path.join(here, '__pycache__')
+    try:
+        from numba.core.caching import _CacheLocator
+        from numba.misc.appdirs import AppDirs
+        files = [f for f in os.listdir(shipped) if f.endswith(KERNEL_CACHE_SUFFIXES)]
+    except (ImportError, OSError):
+        return None
+    if not files:
+        return None
+    if numba.config.CACHE_DIR:
+        base = numba.config.CACHE_DIR
+    elif writable(shipped):
+        return None
+    else:
+        base = AppDirs(appname='numba', appauthor=False).user_cache_dir
+        if not writable(base):
+            base = os.path.join(tempfile.gettempdir(), f'numba-cache-{os.getuid()}')
+            if not _private_dir(base):
+                return None
+            numba.config.CACHE_DIR = base
+    target = os.path.join(base, _CacheLocator.get_suitable_cache_subpath(
+        os.path.join(here, 'kinematics.py')))
+    if not writable(target):
+        return None
+    for f in files:
+        src, dst = os.path.join(shipped, f), os.path.join(target, f)
+        try:
+            if not os.path.exists(dst) or os.path.getmtime(dst) < os.path.getmtime(src):
+                shutil.copy2(src, dst)
+        except OSError:
+            return None
+    return target
+
+
+seed_kernel_cache()
 # numba.njit(cache=True): compiled at the first call, then loaded from __pycache__.
 jit = numba.njit(cache=True)
 # Small helpers of the kernels, inlined into them (a call passing array views costs more).

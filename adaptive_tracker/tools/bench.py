@@ -21,7 +21,12 @@ this order, on this machine:
 (e) recording: the demo's loop (paper setup) without and with the ``recorder`` process
     (niced as the demo starts it) on each executor: CPU of each process, the controller's
     late ticks and the plant's expired commands over the window, messages recorded per
-    second, file size, and the time ``analyze`` takes to read the file back.
+    second, file size, and the time ``analyze`` takes to read the file back;
+(f) the first start of a fresh install: the sources copied into a new workspace, ``colcon
+    build`` (and ``--symlink-install``), then the controller started as ``ros2 run`` does,
+    timed to its "waiting for joint_states" line, first and second start, without the
+    kernels compiled at install time (the "before", ADAPTIVE_TRACKER_NO_KERNEL_CACHE=1) and
+    with them; then the install mounted read-only (``bench_install``).
 
 The relay floor (docs/performance.md, section (g)) is ``python -m
 adaptive_tracker.tools.bench_floor``, which uses this module's child processes.
@@ -975,6 +980,161 @@ def bench_recording(seconds: float) -> List[Dict]:
 
 
 # ------------------------------------------------------------------------ main
+# ------------------------------------------------- (f) first start of a fresh colcon install
+INSTALL_IGNORE = ('.git', '.venv', 'build', 'install', 'log', 'runs', '__pycache__', '*.nbi',
+                  '*.nbc', '*.egg-info', '.bootstrap.lock')
+WAITING = 'waiting for joint_states'
+
+
+def _ros_env() -> Dict[str, str]:
+    """Return the environment of a shell with only the venv's ROS sourced (no workspace)."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ('PYTHONPATH', 'COLCON_PREFIX_PATH', 'NUMBA_CACHE_DIR')
+           and not k.startswith('ADAPTIVE_TRACKER_')}
+    venv = os.environ.get('VIRTUAL_ENV') or os.path.dirname(os.path.dirname(sys.executable))
+    env['AMENT_PREFIX_PATH'] = venv
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    return env
+
+
+def fresh_install(ws: str, symlink: bool, precompile: bool) -> float:
+    """Build a copy of the sources in workspace ``ws`` with colcon; return its seconds.
+
+    ``precompile`` False sets ADAPTIVE_TRACKER_NO_KERNEL_CACHE: the build as it was before
+    setup.py compiled the kernels (issue 27), the "before" of this section.
+    """
+    src = os.path.join(ws, 'src', 'adaptive_tracker')
+    shutil.copytree(REPO_ROOT, src, ignore=shutil.ignore_patterns(*INSTALL_IGNORE))
+    env = _ros_env()
+    if not precompile:
+        env['ADAPTIVE_TRACKER_NO_KERNEL_CACHE'] = '1'
+    cmd = [sys.executable, '-m', 'colcon', 'build', '--base-paths', 'src', '--packages-select',
+           'adaptive_tracker'] + (['--symlink-install'] if symlink else [])
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=ws, env=env, capture_output=True, text=True, timeout=900)
+    dt = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f'colcon build failed in {ws}:\n{proc.stdout[-2000:]}'
+                           f'{proc.stderr[-2000:]}')
+    return dt
+
+
+def first_start(ws: str, prefix: Sequence[str] = (), extra_env=None,
+                timeout: float = 300.0) -> Dict:
+    """Start the installed controller as ``ros2 run`` does; time it to "waiting for ...".
+
+    The workspace's setup.bash is sourced, then install/adaptive_tracker/lib/.../controller
+    runs. Returns the seconds to its "waiting for joint_states" line, where the package was
+    imported from, and the log's last lines if it never got there. SIGINT afterwards.
+    """
+    env = _ros_env()
+    env.update(extra_env or {})
+    env['ROS_DOMAIN_ID'] = str(random.randint(1, 100))
+    where = subprocess.run(
+        [*prefix, 'bash', '-c', 'source install/setup.bash && python -c "import '
+         'adaptive_tracker; print(adaptive_tracker.__file__)"'], cwd=ws, env=env,
+        capture_output=True, text=True, timeout=120).stdout.strip()
+    script = ('source install/setup.bash && '
+              'exec install/adaptive_tracker/lib/adaptive_tracker/controller')
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([*prefix, 'bash', '-c', script], cwd=ws, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    lines, seconds = [], math.nan
+    deadline = time.monotonic() + timeout
+    try:
+        for line in proc.stdout:
+            lines.append(line.rstrip())
+            if WAITING in line:
+                seconds = time.perf_counter() - t0
+                break
+            if time.monotonic() > deadline:
+                break
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+    return {'s': seconds, 'imported_from': where,
+            'log': [] if math.isfinite(seconds) else lines[-6:]}
+
+
+def bench_install() -> List[Dict]:
+    """Section (f): a fresh install's first start, before and after; a read-only install.
+
+    A fresh ``colcon build`` (and ``--symlink-install``), then the first and the second
+    start of the controller, without and with the kernels compiled at install time; then
+    the install mounted read-only (what a user who cannot write it gets, root included).
+    """
+    header('(f) first start of a fresh colcon install (ros2 run adaptive_tracker controller)')
+    rows = []
+    for symlink in (False, True):
+        for precompile in (False, True):
+            with tempfile.TemporaryDirectory(prefix='at_fresh_ws_') as ws:
+                build = fresh_install(ws, symlink, precompile)
+                first = first_start(ws)
+                second = first_start(ws)
+                load = os.getloadavg()[0]
+                r = dict(symlink=symlink, precompile=precompile, build_s=build,
+                         first_s=first['s'], second_s=second['s'], load=load,
+                         imported_from=first['imported_from'], log=first['log'])
+                rows.append(r)
+                label = (f'{"--symlink-install" if symlink else "colcon build":18} '
+                         f'{"kernels at install" if precompile else "before (none)":19}')
+                print(f'  {label} build {build:5.1f} s; first start {first["s"]:5.2f} s, '
+                      f'second {second["s"]:5.2f} s; load {load:.1f} (imported from '
+                      f'{first["imported_from"]})', flush=True)
+                for line in first['log']:
+                    print(f'      | {line}')
+    rows += bench_read_only_install()
+    return rows
+
+
+def bench_read_only_install() -> List[Dict]:
+    """Section (f), read-only: the install bind-mounted read-only, as the node's user sees it.
+
+    Root included (a read-only mount binds root too), so it runs here as root. "No writable
+    HOME" is a HOME inside the read-only mount; ROS's own log directory is then set apart
+    (ROS_LOG_DIR), so that the figure is numba's. "before": ADAPTIVE_TRACKER_NO_KERNEL_CACHE
+    (numba's own fallback: it compiles into the user's cache, or NUMBA_CACHE_DIR).
+    """
+    rows = []
+    if shutil.which('unshare') and os.geteuid() == 0:
+        with tempfile.TemporaryDirectory(prefix='at_fresh_ws_') as ws, \
+                tempfile.TemporaryDirectory(prefix='at_numba_user_') as home:
+            fresh_install(ws, False, True)
+            ro = ['unshare', '-m', 'sh', '-c', 'mount --bind install install && mount -o '
+                  'remount,bind,ro install && exec "$@"', 'ro']
+            before = {'ADAPTIVE_TRACKER_NO_KERNEL_CACHE': '1'}      # numba's own fallback
+            cases = []
+            nohome = os.path.join(ws, 'install', 'no-home')       # in the read-only mount
+            for tag, seed in (('before', before), ('now', {})):
+                h = os.path.join(home, tag)
+                apart = dict(seed, HOME=nohome, ROS_LOG_DIR=os.path.join(h, 'roslog'))
+                cases += [(f'{tag}: read-only install, HOME writable', dict(seed, HOME=h)),
+                          (f'{tag}: ... second start', dict(seed, HOME=h)),
+                          (f'{tag}: read-only, no writable HOME', dict(
+                              apart, TMPDIR=os.path.join(h, 'tmp'))),
+                          (f'{tag}: ... second start', dict(
+                              apart, TMPDIR=os.path.join(h, 'tmp'))),
+                          (f'{tag}: ... with NUMBA_CACHE_DIR', dict(
+                              apart, NUMBA_CACHE_DIR=os.path.join(h, 'nc')))]
+                os.makedirs(os.path.join(h, 'tmp'))
+            for label, extra in cases:
+                r = first_start(ws, prefix=ro, extra_env=extra)
+                load = os.getloadavg()[0]
+                rows.append(dict(case=label, first_s=r['s'], load=load, log=r['log']))
+                print(f'  {label:46} start {r["s"]:5.2f} s; load {load:.1f}', flush=True)
+                for line in r['log']:
+                    print(f'      | {line}')
+    else:
+        print('  (read-only install case skipped: needs root and unshare for a ro bind mount)')
+    return rows
+
+
 def main(argv=None) -> int:
     """Command line of the benchmark (see the module docstring)."""
     argv = sys.argv[1:] if argv is None else argv
@@ -983,7 +1143,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='bench', description=__doc__.split('\n')[0])
     ap.add_argument('--quick', action='store_true', help='short version (about 25 s)')
     ap.add_argument('--skip', default='',
-                    help='comma list of: step, offline, messages, live, recording')
+                    help='comma list of: step, offline, messages, live, recording, install')
     ap.add_argument('--live-seconds', type=float, default=None,
                     help='window of each live phase (default 10, quick 3)')
     ap.add_argument('--json', metavar='FILE', help='also write every figure as JSON')
@@ -1010,6 +1170,8 @@ def main(argv=None) -> int:
             out['live'] = bench_live(q, args.live_seconds or (3.0 if q else 10.0))
         if 'recording' not in skip:
             out['recording'] = bench_recording(args.live_seconds or (3.0 if q else 10.0))
+        if 'install' not in skip:
+            out['install'] = bench_install()
     except LawError as err:
         print(f'bench: {err}', file=sys.stderr)
         return 2
