@@ -32,8 +32,13 @@ adaptive_tracker:
     approach_speed: 0.1
     approach_distance: 0.01
     max_joint_acceleration: 20.0
+    joint_limit_margin: 0.05
+    joint_limit_gain: 20.0
+    joint_limit_zone: 0.05
     command_claim_wait: 4.0
     lock_parameters: false
+    lock_services: false
+    command_key_file: ''
     k1: 50.0
     k2: 10.0
     k3: 50.0
@@ -46,6 +51,11 @@ adaptive_tracker:
     smooth_start_duration: 0.5
     max_joint_velocity: 5.0
     measurement_timeout: 0.05
+    sensor_fusion: true
+    sensor_noise: 0.0
+    sensor_outlier_gate: 6.0
+    sensor_outlier_limit: 10
+    pose_timeout: 0.2
     arm_command_timeout: 0.05
     command_latency: 0.0005
     actuator_time_constant: 0.0
@@ -73,12 +83,20 @@ kinematic_plant:
     frame_id: base_link
     exclusive_commands: true
     handover_silence: 1.0
+    command_key_file: ''
+    command_key_file_next: ''
     command_timeout: 0.05
     noise_joint_std: 0.0
-    noise_ee_std: 0.0
+    sensor: 'ideal'
+    sensor_rate_hz: -1.0
+    sensor_latency: -1.0
+    noise_ee_std: -1.0
+    sensor_outlier_rate: -1.0
+    sensor_outlier_size: -1.0
     delay: 0.0
     dropout: 0.0
     seed: 0
+    joint_limit_behaviour: stop
     realtime_priority: 0
 
 # The physics plant (executable physics_plant, in place of plant): the same arm in MuJoCo.
@@ -97,12 +115,20 @@ physics_plant:
     frame_id: base_link
     exclusive_commands: true
     handover_silence: 1.0
+    command_key_file: ''
+    command_key_file_next: ''
     command_timeout: 0.05
     noise_joint_std: 0.0
-    noise_ee_std: 0.0
+    sensor: 'ideal'
+    sensor_rate_hz: -1.0
+    sensor_latency: -1.0
+    noise_ee_std: -1.0
+    sensor_outlier_rate: -1.0
+    sensor_outlier_size: -1.0
     delay: 0.0
     dropout: 0.0
     seed: 0
+    joint_limit_behaviour: stop
     realtime_priority: 0
     velocity_loop_hz: 100.0
     physics_timestep: 0.0005
@@ -121,3 +147,22 @@ recorder:
     compression: zstd
     flush_period: 1.0
     params_file: ''
+
+# command_gate (executable command_gate): verifies signed commands in front of a real arm's
+# driver (README, Signed commands); not part of the simulated loop. It refuses to start
+# without command_key_file.
+command_gate:
+  ros__parameters:
+    robot: planar4
+    robot_description: ''
+    base_link: ''
+    tip_link: ''
+    joint_names: ['joint1', 'joint2', 'joint3', 'joint4']
+    output_topic: /forward_velocity_controller/commands
+    command_key_file: ''
+    command_key_file_next: ''
+    command_timeout: 0.05
+    zero_repeat: 0.5
+    exclusive_commands: true
+    handover_silence: 1.0
+    realtime_priority: 0

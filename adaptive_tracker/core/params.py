@@ -115,6 +115,18 @@ REALTIME_PRIORITY = P(
     'warning (and the normal scheduler kept) without CAP_SYS_NICE or an rtprio limit',
     '', 0, 99, read_only=True)
 
+#: The arm's side of signed commands (core/signing.py): the plants and command_gate.
+VERIFY_PARAMS: Sequence[ParamSpec] = (
+    P('command_key_file', '', 'Secret key file (hex, mode 0600; tools/security keygen '
+      'writes one): a command is obeyed only if its HMAC-SHA256 verifies with this key (or '
+      'command_key_file_next) and its counter is newer than the last obeyed; others are '
+      'rejected and counted as rejected.command.bad_mac, .replay or .unsigned (README, Signed '
+      'commands). Refused at start-up if group or others can read it; empty: no check',
+      read_only=True),
+    P('command_key_file_next', '', 'Second key file accepted as well, during a key rotation '
+      '(the same rules); empty: none', read_only=True),
+)
+
 CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     # structure (read-only)
     *ROBOT_PARAMS,
@@ -181,13 +193,32 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       "change, the end of a stale measurement) farther than this from the reference's first "
       'point approaches it first; nearer, the smooth start alone takes it', 'm', 0.0, 10.0),
     P('max_joint_acceleration', 20.0, 'Joint acceleration the approach is planned within '
-      '(the command changes by at most this times the period per tick during it)',
+      '(the command changes by at most this times the period per tick during it), and the '
+      'deceleration a joint nearing its limit margin is braked with',
       'rad/s^2', 1e-3, 1e4),
+    # joint position limits (issue 26, core/joint_limits.py)
+    P('joint_limit_margin', 0.05, "No command drives a joint within this of its limit (the "
+      "robot description's lower/upper): the velocity towards it is braked within "
+      'max_joint_acceleration and the task re-solved with the other joints; a joint inside '
+      'the margin may only move back. The start-up and live path checks refuse a path that '
+      'needs a joint there', 'rad', 0.0, 0.5),
+    P('joint_limit_gain', 20.0, 'Weight k_lim of the null-space push away from a joint limit, '
+      'next to the repeatability term of Eq. (26c): k_lim (zone - d)^2 / zone at a distance '
+      'd < joint_limit_zone from the margin; 0: no avoidance', '1/s', 0.0, 1e3),
+    P('joint_limit_zone', 0.05, 'Width of the zone beyond joint_limit_margin in which the '
+      'avoidance push acts (outside it the law is unchanged)', 'rad', 0.0, 2.0),
     P('command_claim_wait', 4.0, 'Watch period after start-up: another publisher on '
       'joint_velocity_commands seen by then makes this controller stand down; nothing is sent '
       'before it ends', 's', 0.0, 60.0, read_only=True),
     P('lock_parameters', False, 'Refuse every parameter change after start-up (gains fixed '
       'for a production cell)', read_only=True),
+    P('lock_services', False, 'Refuse ~/enable and ~/reset (true or false) from every '
+      'caller: no other node may start, stop or reset this controller (stop it with SIGINT '
+      'or SIGTERM: it sends a zero command)', read_only=True),
+    P('command_key_file', '', 'Secret key file (hex; tools/security keygen writes one, mode '
+      '0600): every command is signed with it, HMAC-SHA256 over a counter, the sender and '
+      'the data (README, Signed commands). Refused at start-up if group or others can read '
+      'it; empty: commands unsigned', read_only=True),
     # gains (live)
     P('k1', 50.0, 'Gain k1 of Eqs. (26b), (26d)', '1/s', 1e-6, 1e4),
     P('k2', 10.0, 'Gain k2 of Eq. (26b)', '1/s', 1e-6, 1e4),
@@ -203,8 +234,22 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     # safety
     P('max_joint_velocity', 5.0, 'Limit of every joint velocity command; the whole vector '
       'is scaled so its direction is kept', 'rad/s', 1e-3, 100.0),
-    P('measurement_timeout', 0.05, 'Joint state or pose older than this stops the arm',
-      's', 1e-3, 10.0),
+    P('measurement_timeout', 0.05, 'A joint state older than this stops the arm (and a pose '
+      'older than it, with sensor_fusion off)', 's', 1e-3, 10.0),
+    # the task-space sensor (issue 24, core/fusion.py)
+    P('sensor_fusion', True, 'Act on the tip estimate that fuses joints, model and ee_pose '
+      '(docs/derivation.md, section 11); off: on each raw ee_pose sample'),
+    P('sensor_noise', 0.0, "The sensor's noise sigma per axis, as its datasheet gives it; the "
+      'filter uses the larger of this and its online estimate (0: the estimate alone)', 'm',
+      0.0, 0.1),
+    P('sensor_outlier_gate', 6.0, 'A pose further than this many sigmas of the innovation '
+      'from the prediction is an outlier: dropped, counted, never adapted on', '', 1.0,
+      1e6),
+    P('sensor_outlier_limit', 10, 'This many outliers in a row stop the arm with ERROR (the '
+      'sensor or the model is wrong); WARN from half of it', '', 1, 100000),
+    P('pose_timeout', 0.2, 'With sensor_fusion: an ee_pose older than this at a tick stops '
+      'the arm (the joints and the model carry the estimate until then); the default lets a '
+      '30 Hz camera with 60 ms of latency run', 's', 1e-3, 10.0),
     P('arm_command_timeout', COMMAND_TIMEOUT, 'How long the arm keeps executing a command '
       "when no newer one comes (its driver's timeout; the plant's command_timeout). After a "
       'stall, joint_states decide whether it did; this decides when they cannot (the arm too '
@@ -262,15 +307,33 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
     P('handover_silence', 1.0, 'A commander silent this long, or gone from the graph, may be '
       'replaced by another publisher once the arm is at rest', 's', 1e-3, 60.0,
       read_only=True),
+    *VERIFY_PARAMS,
     P('command_timeout', COMMAND_TIMEOUT, 'A command older than this counts as zero', 's',
       1e-3, 10.0),
     P('noise_joint_std', 0.0, 'Std of noise added to published joint positions', 'rad', 0.0,
       1.0),
-    P('noise_ee_std', 0.0, 'Std of noise added to the published end-effector position', 'm',
-      0.0, 1.0),
+    P('sensor', 'ideal', 'Task-space sensor preset of ee_pose (core/sensor.py): ideal (every '
+      'tick, exact), mocap (120 Hz, 5 ms, 0.1 mm), camera (30 Hz, 30 ms, 0.2 mm) or '
+      'laser_tracker (1 kHz, 1.5 ms, 0.015 mm); a sensor_* or noise_ee_std value set to '
+      '>= 0 wins over it', read_only=True,
+      choices=('ideal', 'mocap', 'camera', 'laser_tracker')),
+    P('sensor_rate_hz', -1.0, 'Rate of ee_pose, apart from joint_states; 0: every tick; -1: '
+      "the preset's", 'Hz', -1.0, 5000.0, read_only=True),
+    P('sensor_latency', -1.0, 'Time from the sampling instant (the stamp) to publication of '
+      "ee_pose; -1: the preset's", 's', -1.0, 1.0, read_only=True),
+    P('noise_ee_std', -1.0, "Std of the noise on each axis of ee_pose; -1: the preset's", 'm',
+      -1.0, 1.0),
+    P('sensor_outlier_rate', -1.0, 'Fraction of ee_pose samples replaced by a wrong detection; '
+      "-1: the preset's (0)", '', -1.0, 1.0, read_only=True),
+    P('sensor_outlier_size', -1.0, 'Distance of a wrong detection from the truth (0.5-1.5 x '
+      "this); -1: the preset's (0.03 m)", 'm', -1.0, 10.0, read_only=True),
     P('delay', 0.0, 'Added delay of published measurements', 's', 0.0, 1.0),
     P('dropout', 0.0, 'Probability that a measurement is not published', '', 0.0, 1.0),
     P('seed', 0, 'Seed of the noise and dropout generator', '', 0, 2**31 - 1),
+    P('joint_limit_behaviour', 'stop', "What a joint that reaches its position limit (the "
+      "robot description's) does: stop, it is held there and reported (WARN); fault, the "
+      'whole arm stops and ignores commands with ERROR, as a Franka reflex does, until '
+      'restarted', choices=('stop', 'fault'), read_only=True),
     REALTIME_PRIORITY,
 )
 
@@ -292,6 +355,35 @@ PHYSICS_PLANT_PARAMS: Sequence[ParamSpec] = (*PLANT_PARAMS, *(
     P('gravity', True, 'Gravity along -z of the base frame (a planar arm moves in the '
       'horizontal plane: no torque from it)', read_only=True),
 ))
+
+#: command_gate (nodes/command_gate_node.py): verifies signed commands in front of a driver
+#: that verifies nothing (ros2_control's JointGroupVelocityController). Every parameter is
+#: read-only: the parameter services are open to the network.
+GATE_PARAMS: Sequence[ParamSpec] = (
+    *ROBOT_PARAMS,
+    P('joint_names', DEFAULT_JOINTS, "Joint order of the commands (their length is checked). "
+      "Not set: the robot's", read_only=True),
+    P('output_topic', '/forward_velocity_controller/commands', "The driver's command topic, "
+      'on which verified commands (data only) and the zero commands go out', read_only=True),
+    P('command_key_file', '', 'Secret key file (hex, mode 0600), as on the plants: only '
+      'commands whose HMAC-SHA256 verifies with it (or command_key_file_next) and whose '
+      'counter is newer are forwarded; required (the gate refuses to start without one)',
+      read_only=True),
+    VERIFY_PARAMS[1],
+    P('command_timeout', COMMAND_TIMEOUT, 'The commander silent this long: zero commands go '
+      'out to the driver (which holds its last command), at once and then every '
+      'zero_repeat', 's', 1e-3, 10.0, read_only=True),
+    P('zero_repeat', 0.5, 'While the commander is silent, the zero command is sent again '
+      'this often (a driver restarted meanwhile gets it too)', 's', 0.01, 60.0,
+      read_only=True),
+    P('exclusive_commands', True, 'Forward the commands of one commander at a time (the '
+      "plant's rule; at rest means: the gate has sent zero since the last non-zero command)",
+      read_only=True),
+    P('handover_silence', 1.0, 'A commander silent this long, or gone from the graph, may be '
+      'replaced by another signed publisher once the gate has sent zero', 's', 1e-3, 60.0,
+      read_only=True),
+    REALTIME_PRIORITY,
+)
 
 #: The loop's topics, relative like the nodes' own names (a namespace moves them all).
 LOOP_TOPICS = ('joint_states', 'ee_pose', 'joint_velocity_commands', 'link_length_estimate',
@@ -315,7 +407,8 @@ RECORDER_PARAMS: Sequence[ParamSpec] = (
 del P
 
 TABLES = {'adaptive_tracker': CONTROLLER_PARAMS, 'kinematic_plant': PLANT_PARAMS,
-          'physics_plant': PHYSICS_PLANT_PARAMS, 'recorder': RECORDER_PARAMS}
+          'physics_plant': PHYSICS_PLANT_PARAMS, 'recorder': RECORDER_PARAMS,
+          'command_gate': GATE_PARAMS}
 
 
 def spec(table: Sequence[ParamSpec], name: str) -> ParamSpec:

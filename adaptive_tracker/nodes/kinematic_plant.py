@@ -19,13 +19,19 @@ stamp) and ``ee_pose`` (the true FK, frame ``frame_id``), both stamped with the 
 the sample was taken. Fault injection: Gaussian noise on positions (``noise_joint_std``,
 ``noise_ee_std``), a delay (``delay``: the published sample is the one from ``delay`` ago),
 random dropout of each message (``dropout``), all from one generator seeded by ``seed``.
-A joint within ``LIMIT_MARGIN`` of the robot's position limits (or past them: the kinematic
-arm does not stop there) is reported at WARN in ``/diagnostics``.
+A joint within ``LIMIT_MARGIN`` of the robot's position limits is reported at WARN in
+``/diagnostics``. A joint that reaches a limit does what ``joint_limit_behaviour`` says:
+``stop``, it is held there (the kinematic arm clamps it, MuJoCo's joint range holds the
+physics arm) and reported at WARN; ``fault``, the whole arm stops and ignores every command
+from then on, reported at ERROR, as a Franka's reflex does, until the node is restarted.
 
 One commander at a time (``exclusive_commands``, :class:`~adaptive_tracker.nodes.command_gate.
 GatedCommands`): commands from any other publisher are ignored, counted by sender and
 reported at ERROR, until the commander has gone (left the graph, or silent for
-``handover_silence``) and the arm has stood still for one period.
+``handover_silence``) and the arm has stood still for one period. With ``command_key_file``
+(and ``command_key_file_next``) a command is obeyed only if it is signed with a key the plant
+holds and newer than the last obeyed (core/signing.py); the others are rejected, counted as
+``rejected.command.bad_mac``, ``.replay`` or ``.unsigned`` and reported at ERROR.
 """
 
 import collections
@@ -46,7 +52,8 @@ from std_msgs.msg import Float64MultiArray
 from adaptive_tracker.core.params import PLANT_PARAMS
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.core.robots import RobotError
-from adaptive_tracker.nodes.command_gate import GatedCommands
+from adaptive_tracker.core.sensor import PARAM_FIELDS, resolve, Sensor, SensorSpec
+from adaptive_tracker.nodes.command_gate import GatedCommands, load_keys
 from adaptive_tracker.nodes.conversions import (
     fill_joint_state,
     fill_pose,
@@ -129,6 +136,7 @@ class PlantNode(Node):
         self._n = n
         self._zero = (0.0,) * n
         self._rng = random.Random(v['seed'])
+        self._sensor = Sensor(self._sensor_spec(v), self._rng)   # ee_pose (core/sensor.py)
         self._clock_ros = self.get_clock()
         self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
         self._epoch_ns = self._clock_ros.now().nanoseconds
@@ -152,6 +160,10 @@ class PlantNode(Node):
         self._lo = [lo + LIMIT_MARGIN for lo in robot.q_min]
         self._hi = [hi - LIMIT_MARGIN for hi in robot.q_max]
         self._near_limit = set()       # joints near a limit since the last status
+        self._q_min, self._q_max = list(robot.q_min), list(robot.q_max)
+        self._at_limit = set()         # joints at a limit since the last status
+        self._limit_fault = ''         # joint_limit_behaviour fault: why the arm stopped
+        self._n_limit_hits = 0
         self._at_rest = True           # the velocity applied at the last tick was zero
         self._non_finite = 0           # samples not published because not finite
         self._setup_plant(v)
@@ -169,7 +181,7 @@ class PlantNode(Node):
         sub = self.create_subscription(Float64MultiArray, 'joint_velocity_commands',
                                        self._on_command, command_qos)
         self._commands = GatedCommands(self, sub.topic_name, v['handover_silence'],
-                                       v['exclusive_commands'])
+                                       v['exclusive_commands'], keys=load_keys(v))
         self.create_timer(1.0 / v['rate_hz'], self._on_tick)
         self.create_timer(1.0, self._on_diagnostics)
         self._started = True
@@ -177,7 +189,8 @@ class PlantNode(Node):
             f'robot {robot.name} ({robot.source}), {n} joints {list(names)}; true offsets '
             f'({source}) {dict(zip(robot.offset_names, offsets))} m, tool {v["tool"]:g} m: '
             f'parameters {dict(zip(robot.param_names, self._a_true))}; q0 {list(v["q0"])} '
-            f'rad, {v["rate_hz"]:g} Hz' + self._describe_plant())
+            f'rad, {v["rate_hz"]:g} Hz; ee_pose sensor {v["sensor"]} '
+            f'{self._sensor.spec._asdict()}' + self._describe_plant())
 
     # ----------------------------------------------------------- model hooks
     def _setup_plant(self, v) -> None:
@@ -200,6 +213,15 @@ class PlantNode(Node):
         """Return (level, note or '', {key: value}) the model adds to the diagnostics."""
         return DiagnosticStatus.OK, '', {}
 
+    @staticmethod
+    def _sensor_spec(v) -> SensorSpec:
+        """Return the ee_pose sensor: the preset ``sensor``, each sensor_* value >= 0 put in."""
+        try:
+            return resolve(v['sensor'], {name: (v[name] if v[name] >= 0.0 else None)
+                                         for name, _ in PARAM_FIELDS})
+        except ValueError as err:
+            raise ConfigError(f'sensor: {err}') from None
+
     # --------------------------------------------------------------- parameters
     def _validate_parameters(self, parameters) -> SetParametersResult:
         why = check_parameters(self._table, parameters)
@@ -216,6 +238,8 @@ class PlantNode(Node):
                 self._rng.seed(p.value)
             if p.name == 'delay':
                 self._queue.clear()
+            if p.name == 'noise_ee_std':
+                self._sensor.spec = self._sensor_spec(self._values)
         self.get_logger().info('set ' + ', '.join(
             f'{p.name}={plain(p.value)}' for p in parameters))
 
@@ -234,6 +258,9 @@ class PlantNode(Node):
         h = dt if lapse >= dt else max(lapse, 0.0)
         if h > 0.0:
             self._q = plant_step(self._q, self._u, h)
+            for j, (qj, lo, hi) in enumerate(zip(self._q, self._q_min, self._q_max)):
+                if not lo <= qj <= hi:          # the joint stops at its limit
+                    self._q[j] = min(max(qj, lo), hi)
         self._t = t
 
     def applied_velocity(self, t: float):
@@ -252,6 +279,8 @@ class PlantNode(Node):
         t = self._now()
         if not self._commands.accept(msg, t, self._at_rest):
             return                    # not from the commander: counted and reported
+        if self._limit_fault:
+            return                    # faulted at a joint limit: nothing moves the arm
         self._advance(t)              # the old command acted until now
         self._u, self._u_time = u, self._arrival(t)
         self._n_commands += 1
@@ -287,6 +316,7 @@ class PlantNode(Node):
             self._n_expired += 1
         self._was_fresh = fresh
         q, qdot, x = self._measure(t, u)
+        self._check_limits(q, qdot)
         self._at_rest = self._is_at_rest(qdot)
         for j, (qj, lo, hi) in enumerate(zip(q, self._lo, self._hi)):
             if not lo <= qj <= hi:
@@ -305,6 +335,27 @@ class PlantNode(Node):
             sample = queue[0]
         self._publish(sample, v)
 
+    #: rad: a joint this close to a limit has reached it (the kinematic arm clamps exactly)
+    LIMIT_REACHED = 1e-9
+
+    def _check_limits(self, q, qdot) -> None:
+        """Note the joints at a position limit; with joint_limit_behaviour fault, stop the arm."""
+        touch = self.LIMIT_REACHED
+        for j, (qj, lo, hi) in enumerate(zip(q, self._q_min, self._q_max)):
+            if qj > lo + touch and qj < hi - touch:
+                continue
+            if j not in self._at_limit:
+                self._n_limit_hits += 1
+            self._at_limit.add(j)
+            if self._values['joint_limit_behaviour'] == 'fault' and not self._limit_fault:
+                side = 'upper' if qj >= hi - touch else 'lower'
+                self._limit_fault = (
+                    f'joint limit reflex: {self._js_msg.name[j]} reached its {side} limit '
+                    f'({hi if side == "upper" else lo:.6g} rad, at {qj:.6g}); the arm is '
+                    'stopped and ignores commands until the node is restarted')
+                self._u, self._u_time = self._zero, float('-inf')
+                self.get_logger().error(self._limit_fault)
+
     def _publish(self, sample, v) -> None:
         t_ns, q, u, x = sample
         if not all(map(math.isfinite, (*q, *u, *x))):
@@ -318,12 +369,13 @@ class PlantNode(Node):
                 q = [qi + rng.gauss(0.0, std) for qi in q]
             fill_joint_state(self._js_msg, t_ns, q, u)
             self._pub_js.publish(self._js_msg)
-        if not dropout or rng.random() >= dropout:
-            std = v['noise_ee_std']
-            if std:
-                x = [xi + rng.gauss(0.0, std) for xi in x]
-            fill_pose(self._pose_msg, t_ns, *x)     # z too, for a spatial arm
-            self._pub_pose.publish(self._pose_msg)
+        sensor = self._sensor       # samples at its rate, noise, outliers, its latency
+        t_s = (t_ns - self._epoch_ns) * 1e-9
+        sensor.push(t_s, x)
+        for stamp, xs, _ in sensor.due(t_s):
+            if not dropout or rng.random() >= dropout:
+                fill_pose(self._pose_msg, self._epoch_ns + round(stamp * 1e9), *xs)
+                self._pub_pose.publish(self._pose_msg)     # z too, for a spatial arm
 
     # --------------------------------------------------------------- diagnostics
     def _on_diagnostics(self) -> None:
@@ -335,6 +387,15 @@ class PlantNode(Node):
         if near:
             note = '; '.join(filter(None, (note, f'within {LIMIT_MARGIN:g} rad of a position '
                                                f'limit (or past it): {", ".join(near)}')))
+            level = max(level, DiagnosticStatus.WARN)
+        at_limit = [self._js_msg.name[j] for j in sorted(self._at_limit)]
+        self._at_limit = set()
+        if self._limit_fault:
+            note = '; '.join(filter(None, (note, self._limit_fault)))
+            level = max(level, DiagnosticStatus.ERROR)
+        elif at_limit:
+            note = '; '.join(filter(None, (note, 'at a position limit, held there: '
+                                           + ', '.join(at_limit))))
             level = max(level, DiagnosticStatus.WARN)
         plant_level, plant_note, plant_values = self._plant_diagnostics()
         if plant_note:
@@ -348,7 +409,10 @@ class PlantNode(Node):
             hardware_id=self.get_fully_qualified_name())
         values = {'q_rad': '[' + ', '.join(f'{v:.6g}' for v in self._q) + ']',
                   'commands_received': self._n_commands, 'commands_expired': self._n_expired,
-                  'near_position_limit': ', '.join(near)}
+                  'near_position_limit': ', '.join(near),
+                  'at_position_limit': ', '.join(at_limit),
+                  'position_limit_hits': self._n_limit_hits,
+                  'joint_limit_fault': self._limit_fault}
         values.update({f'ignored.{k}': c for k, c in self._ignored.items()})
         values.update(gate_values)
         if self._non_finite:
@@ -363,6 +427,11 @@ class PlantNode(Node):
         msg.header.stamp = self._clock_ros.now().to_msg()
         msg.status = [status]
         self._pub_diag.publish(msg)
+
+    @property
+    def limit_fault(self) -> str:
+        """Return why the arm stopped at a joint limit (joint_limit_behaviour fault), or ''."""
+        return self._limit_fault
 
     @property
     def q(self):
