@@ -32,8 +32,7 @@ def test_pose_reference_into_a_limit_stops_short_warns_and_resumes(h):  # noqa: 
                       path_center=[0.0, 0.0, 0.0], path_start='current')
     arm = plant(h, robot='panda', joint_limit_behaviour='fault')
     assert h.until(lambda: ctrl.state() is NodeState.RUNNING and ctrl.last_step is not None)
-    law = ctrl.law
-    x0 = tuple(law.path.target)
+    x0 = ctrl._pose.x       # the arm: no target before the first (issue 27)
     pub = h.probe.create_publisher(PoseStamped, 'reference_pose', 10)
     assert h.until(lambda: pub.get_subscription_count() > 0)
     clock = h.probe.get_clock()
