@@ -138,6 +138,27 @@ def test_colcon_build_compiles_the_kernels_into_the_install(install_dir):
     assert proc.returncode == 0, out[-3000:]
     assert str(site) in out and 'data loaded' in out, out[-3000:]
     assert 'data saved' not in out, [line for line in out.splitlines() if 'saved' in line]
+    # and compile_kernels reaches every cached kernel of core/ (not inlined): one added
+    # later and not run there would compile at a node's first start
+    code = (
+        'import importlib, pkgutil, sys\n'
+        'import numba\n'
+        'import adaptive_tracker.core as core\n'
+        'for info in pkgutil.iter_modules(core.__path__):\n'
+        '    mod = importlib.import_module("adaptive_tracker.core." + info.name)\n'
+        '    for d in vars(mod).values():\n'
+        '        if (isinstance(d, numba.core.registry.CPUDispatcher)\n'
+        '                and d.__module__ == mod.__name__\n'
+        '                and type(d._cache).__name__ != "NullCache"\n'
+        '                and d.targetoptions.get("inline") != "always"):\n'
+        '            f, v = d.py_func, sys.version_info\n'
+        '            print(f"{info.name}.{f.__qualname__}-{f.__code__.co_firstlineno}"\n'
+        '                  f".py{v[0]}{v[1]}.nbi")\n')
+    kernels = subprocess.run([sys.executable, '-c', code], cwd=install_dir, env=env,
+                             capture_output=True, text=True, timeout=300)
+    assert kernels.returncode == 0, kernels.stderr[-3000:]
+    expected = kernels.stdout.split()
+    assert expected and set(expected) <= set(cache), sorted(set(expected) - set(cache))
 
 
 def test_ament_index_marker_and_package_xml_installed(install_dir):

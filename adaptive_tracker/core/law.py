@@ -1210,10 +1210,12 @@ def compile_kernels() -> None:
         q, a = [0.1] * arm.n, [0.2] * arm.l
         arm.regressor(q, q)
         arm.jacobian_dot(q, q, a)
-        law = AdaptiveLaw(arm, path, a, q, LawConfig(), 100.0)
         x = arm.fk(q, a)
-        law.step(0.0, q, q, x)
-        law.step(0.01, q, q, x, t_q=0.005, t_x=0.005)
-        law.lyapunov(x, x)
+        # with and without the joint-limit stage (core/joint_limits.py: its kernels too)
+        for limits in (None, ([-3.0] * arm.n, [3.0] * arm.n)):
+            law = AdaptiveLaw(arm, path, a, q, LawConfig(), 100.0, joint_limits=limits)
+            law.step(0.0, q, q, x)
+            law.step(0.01, q, q, x, t_q=0.005, t_x=0.005)
+            law.lyapunov(x, x)
     PositionHighPass(1.0, [0.0]).update([1.0], 0.01)
 
