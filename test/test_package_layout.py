@@ -117,6 +117,50 @@ def test_executables_installed_where_ros2_run_finds_them(install_dir):
         assert os.access(exe, os.X_OK), f'{exe} not executable'
 
 
+def test_colcon_build_compiles_the_kernels_into_the_install(install_dir):
+    """Issue 27 (4): a fresh install's first start loads the kernels, it does not compile.
+
+    NUMBA_DEBUG_CACHE prints numba's cache traffic: every kernel the law runs is loaded from
+    the installed cache and none is saved (compiled) by the first process that runs them.
+    """
+    site = next((install_dir / PKG / 'lib').glob('python3*/site-packages'))
+    cache = sorted(p.name for p in (site / PKG / 'core' / '__pycache__').iterdir()
+                   if p.suffix in ('.nbi', '.nbc', '.depends'))
+    assert any(n.startswith('law._tick') for n in cache), cache
+    log = (install_dir.parent / 'build' / PKG / 'install.log').read_text()
+    assert all(n in log for n in cache)       # colcon's record: uninstalled with the rest
+    env = {k: v for k, v in os.environ.items() if k not in ('NUMBA_CACHE_DIR', 'PYTHONPATH')}
+    env.update(PYTHONPATH=str(site), NUMBA_DEBUG_CACHE='1')
+    proc = subprocess.run([sys.executable, '-c', 'from adaptive_tracker.core.law import '
+                           'compile_kernels; compile_kernels()'], cwd=install_dir, env=env,
+                          capture_output=True, text=True, timeout=300)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    assert str(site) in out and 'data loaded' in out, out[-3000:]
+    assert 'data saved' not in out, [line for line in out.splitlines() if 'saved' in line]
+    # and compile_kernels reaches every cached kernel of core/ (not inlined): one added
+    # later and not run there would compile at a node's first start
+    code = (
+        'import importlib, pkgutil, sys\n'
+        'import numba\n'
+        'import adaptive_tracker.core as core\n'
+        'for info in pkgutil.iter_modules(core.__path__):\n'
+        '    mod = importlib.import_module("adaptive_tracker.core." + info.name)\n'
+        '    for d in vars(mod).values():\n'
+        '        if (isinstance(d, numba.core.registry.CPUDispatcher)\n'
+        '                and d.__module__ == mod.__name__\n'
+        '                and type(d._cache).__name__ != "NullCache"\n'
+        '                and d.targetoptions.get("inline") != "always"):\n'
+        '            f, v = d.py_func, sys.version_info\n'
+        '            print(f"{info.name}.{f.__qualname__}-{f.__code__.co_firstlineno}"\n'
+        '                  f".py{v[0]}{v[1]}.nbi")\n')
+    kernels = subprocess.run([sys.executable, '-c', code], cwd=install_dir, env=env,
+                             capture_output=True, text=True, timeout=300)
+    assert kernels.returncode == 0, kernels.stderr[-3000:]
+    expected = kernels.stdout.split()
+    assert expected and set(expected) <= set(cache), sorted(set(expected) - set(cache))
+
+
 def test_ament_index_marker_and_package_xml_installed(install_dir):
     share = install_dir / PKG / 'share'
     assert (share / 'ament_index' / 'resource_index' / 'packages' / PKG).is_file()
