@@ -20,7 +20,7 @@ def test_sensor_samples_at_its_rate_stamps_the_sampling_instant_and_releases_aft
     for k in range(1000):                      # 1 kHz plant ticks for 1 s
         t = k * 1e-3
         s.push(t, (t, 0.0))
-        out += [(t, stamp, x) for stamp, x, _ in s.due(t)]
+        out += [(t, stamp, x) for stamp, x, _, _ in s.due(t)]
     assert 29 <= len(out) <= 30
     for now, stamp, x in out:
         assert x[0] == stamp                   # the value of its stamp's instant
@@ -35,7 +35,7 @@ def test_sensor_noise_and_outliers_have_the_asked_size_and_are_counted():
     errs, wrong = [], 0
     for k in range(20000):
         s.push(k * 1e-3, (0.0, 0.0, 0.0))
-        for _, x, outlier in s.due(k * 1e-3):
+        for _, x, outlier, _ in s.due(k * 1e-3):
             if outlier:
                 wrong += 1
                 assert 0.015 - 1e-12 <= math.dist(x, (0, 0, 0)) <= 0.045 + 1e-12

@@ -33,6 +33,8 @@ from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 
+from adaptive_tracker.core.kinematics import jit
+
 RHO2_MIN, RHO2_MAX = 0.0, 1.0
 #: m^2/s: the offset's random walk that keeps the gain from reaching 0 with a perfect model
 Q_WALK = 1e-10
@@ -121,8 +123,7 @@ class TipFilter:
         """
         z = np.asarray(z, dtype=float)
         phi = np.asarray(phi, dtype=float)
-        m, l = self.m, self.l  # noqa: E741
-        H = np.concatenate((phi, np.eye(m)), axis=1)
+        m = self.m
         if self.theta is None:
             a0 = np.array(a_prior, dtype=float)
             self.theta = np.concatenate((a0, z - phi @ a0))
@@ -130,46 +131,24 @@ class TipFilter:
                                   np.full(m, C_PRIOR ** 2)))
             var[list(self.held)] = 0.0
             self.P = np.diag(var)
-            self._accept(t, z, H, phi, 0.0, 0.0, self.R)
+            self._accept(t, z, phi, 0.0, 0.0, self.R)
             return Update(True, 0.0)
         dt = max(t - self.t, 0.0)
-        d = (phi - self._phi) @ self.theta[:l]
-        d2 = float(d @ d)
-        P = self.P.copy()
-        free = np.diag(P)[:l] > 0.0
-        P[:l, :l][np.diag_indices(l)] += np.where(free, THETA_WALK * dt, 0.0)
         R = self.R
-        PH = P @ H.T
-        base = H @ PH                                 # m x m, before c's walk
-        walk = self.rho2 * d2 + Q_WALK * dt
-        S = base + (walk + R) * np.eye(m)
-        nu = z - H @ self.theta
-        try:
-            w = np.linalg.solve(S, nu)
-        except np.linalg.LinAlgError:
-            w = np.full(m, math.inf)
-        distance = math.sqrt(max(float(nu @ w), 0.0))
         warm = self._n_noise >= NOISE_WARMUP
-        if (distance > self.gate) if warm else (float(nu @ nu) > WARMUP_GATE ** 2):
+        out = np.empty(4)
+        _kalman(self.theta, self.P, phi, self._phi, z, THETA_WALK * dt, self.rho2,
+                Q_WALK * dt, R, self.gate if warm else -WARMUP_GATE,
+                warm or self.sensor_noise > 0.0, out)
+        accepted, distance, excess, d2 = out[0] != 0.0, out[1], out[2], out[3]
+        if not accepted:
             self.consecutive_outliers += 1
             return Update(False, distance)
         self.consecutive_outliers = 0
-        P[l:, l:][np.diag_indices(m)] += walk
-        PH = P @ H.T
-        if self._n_noise >= NOISE_WARMUP or self.sensor_noise > 0.0:
-            K = np.linalg.solve(S, PH.T).T
-            self.theta = self.theta + K @ nu
-            P = P - K @ PH.T
-            self.P = 0.5 * (P + P.T)
-        else:        # not fitted before the noise is known: c follows the sample
-            self.theta = self.theta.copy()
-            self.theta[l:] += nu
-            self.P = P
-        nu2 = float(nu @ nu)
-        self._accept(t, z, H, phi, nu2 / m - float(np.trace(base)) / m - R, d2, R)
+        self._accept(t, z, phi, excess, d2, R)
         return Update(True, distance)
 
-    def _accept(self, t, z, H, phi, excess, d2, R) -> None:
+    def _accept(self, t, z, phi, excess, d2, R) -> None:
         """Book a taken sample: the rho^2 fit and the noise estimate."""
         self.t, self._phi = t, phi.copy()
         if d2 > 0.0:
@@ -177,9 +156,9 @@ class TipFilter:
             self._num += w * (excess - self._num)
             self._den += w * (d2 - self._den)
         if len(self._last) == 2:
-            (z0, H0), (z1, H1) = self._last
-            th = self.theta
-            dd = (z - H @ th) - 2.0 * (z1 - H1 @ th) + (z0 - H0 @ th)
+            (z0, p0), (z1, p1) = self._last
+            a = self.theta[:self.l]
+            dd = (z - phi @ a) - 2.0 * (z1 - p1 @ a) + (z0 - p0 @ a)   # c cancels
             sample = float(dd @ dd) / (6.0 * self.m)
             if self._n_noise >= NOISE_WARMUP:       # a huge one (a missed outlier) is capped
                 sample = min(sample, 9.0 * self._var_noise + R_FLOOR)
@@ -189,6 +168,129 @@ class TipFilter:
                 m = self.m                   # median of chi^2_m / m (Wilson-Hilferty)
                 self._var_noise = float(np.median(self._warmup)) / (1 - 2 / (9 * m)) ** 3
             self._n_noise += 1
-            self._last = [self._last[1], (z, H)]
+            self._last = [self._last[1], (z, phi.copy())]
         else:
-            self._last.append((z, H))
+            self._last.append((z, phi.copy()))
+
+
+@jit
+def _kalman(theta, P, phi, phi_prev, z, walk_a, rho2, walk_t, R, gate, fit, out):
+    """One step of the module docstring's filter on theta = (a, c), P in place if taken.
+
+    ``gate`` > 0: the innovation's distance in sigmas that drops a sample; < 0: before the
+    noise is known, -gate is a distance in metres. ``fit`` False: c follows the sample, theta
+    and P are not fitted. out = (accepted, distance in sigmas, excess, |d|^2): excess is
+    |nu|^2 / m - tr(H P H^T) / m - R for the rho^2 fit, d the predicted displacement.
+    """
+    m, l = phi.shape  # noqa: E741
+    n = l + m
+    Pp = P.copy()
+    for i in range(l):
+        if Pp[i, i] > 0.0:        # a held length keeps zero variance
+            Pp[i, i] += walk_a
+    d2 = 0.0
+    nu = np.empty(m)
+    for k in range(m):
+        acc = 0.0
+        pred = theta[l + k]
+        for j in range(l):
+            acc += (phi[k, j] - phi_prev[k, j]) * theta[j]
+            pred += phi[k, j] * theta[j]
+        d2 += acc * acc
+        nu[k] = z[k] - pred
+    PH = np.empty((n, m))         # P H^T, H = [Phi I]
+    for i in range(n):
+        for k in range(m):
+            acc = Pp[i, l + k]
+            for j in range(l):
+                acc += Pp[i, j] * phi[k, j]
+            PH[i, k] = acc
+    S = np.empty((m, m))
+    trace = 0.0
+    for k1 in range(m):
+        for k2 in range(m):
+            acc = PH[l + k1, k2]
+            for j in range(l):
+                acc += phi[k1, j] * PH[j, k2]
+            S[k1, k2] = acc
+        trace += S[k1, k1]
+    walk_c = rho2 * d2 + walk_t
+    for k in range(m):
+        S[k, k] += walk_c + R
+    L = _cholesky(S)
+    w = _cho_solve(L, nu)
+    dist2 = 0.0
+    nu2 = 0.0
+    for k in range(m):
+        dist2 += nu[k] * w[k]
+        nu2 += nu[k] * nu[k]
+    distance = math.sqrt(max(dist2, 0.0))
+    out[1], out[2], out[3] = distance, nu2 / m - trace / m - R, d2
+    if (gate > 0.0 and distance > gate) or (gate < 0.0 and nu2 > gate * gate):
+        out[0] = 0.0
+        return
+    out[0] = 1.0
+    for k in range(m):            # c's walk
+        Pp[l + k, l + k] += walk_c
+        PH[l + k, k] += walk_c
+    if not fit:
+        for k in range(m):
+            theta[l + k] += nu[k]
+        P[:, :] = Pp
+        return
+    K = np.empty((n, m))          # K = P H^T S^-1
+    for i in range(n):
+        K[i, :] = _cho_solve(L, PH[i, :].copy())
+    for i in range(n):
+        acc = 0.0
+        for k in range(m):
+            acc += K[i, k] * nu[k]
+        theta[i] += acc
+    for i in range(n):            # P - K (P H^T)^T, symmetrised
+        for j in range(i, n):
+            acc = 0.0
+            for k in range(m):
+                acc += K[i, k] * PH[j, k]
+            v = Pp[i, j] - acc
+            P[i, j] = v
+            P[j, i] = v
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = P[j, i] = v
+
+
+@jit
+def _cholesky(S):
+    """Lower-triangular L with L L^T = S (S symmetric positive definite, small)."""
+    m = S.shape[0]
+    L = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            acc = S[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                L[i, i] = math.sqrt(max(acc, 1e-300))
+            else:
+                L[i, j] = acc / L[j, j]
+    return L
+
+
+@jit
+def _cho_solve(L, b):
+    """Return x with L L^T x = b."""
+    m = L.shape[0]
+    y = np.empty(m)
+    for i in range(m):
+        acc = b[i]
+        for k in range(i):
+            acc -= L[i, k] * y[k]
+        y[i] = acc / L[i, i]
+    x = np.empty(m)
+    for i in range(m - 1, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, m):
+            acc -= L[k, i] * x[k]
+        x[i] = acc / L[i, i]
+    return x

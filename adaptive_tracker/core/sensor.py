@@ -67,16 +67,17 @@ def resolve(preset: str, overrides: Mapping[str, Optional[float]]) -> SensorSpec
 class Sensor:
     """Sample, corrupt and delay the true tip position; see the module docstring.
 
-    Times are in seconds on the plant's clock. ``push(t, x)`` offers the true position at
+    Times are in seconds on the plant's clock. ``push(t, x, tag)`` offers the true position at
     ``t`` (call it every plant tick, t increasing); ``due(now)`` returns the samples released
-    by ``now``, oldest first, as (stamp, x_measured, is_outlier).
+    by ``now``, oldest first, as (stamp, x_measured, is_outlier, tag): ``tag`` (default t) is
+    the caller's name for the instant, e.g. its stamp in integer ns.
     """
 
     def __init__(self, spec: SensorSpec, rng: Optional[random.Random] = None):
         self.spec = spec
         self._rng = rng or random.Random(0)
         self._next = -math.inf          # next sampling instant
-        self._queue: Deque[Tuple[float, Tuple[float, ...], bool]] = collections.deque()
+        self._queue: Deque[tuple] = collections.deque()
         self.n_samples = 0
         self.n_outliers = 0
 
@@ -85,7 +86,7 @@ class Sensor:
         self._next = -math.inf
         self._queue.clear()
 
-    def push(self, t: float, x: Sequence[float]) -> None:
+    def push(self, t: float, x: Sequence[float], tag=None) -> None:
         """Offer the true tip position ``x`` at ``t``; sample it if a sampling instant came."""
         spec = self.spec
         if spec.rate_hz > 0.0:
@@ -108,9 +109,9 @@ class Sensor:
         else:
             x = tuple(x)
         self.n_samples += 1
-        self._queue.append((t, x, outlier))
+        self._queue.append((t, x, outlier, t if tag is None else tag))
 
-    def due(self, now: float) -> List[Tuple[float, Tuple[float, ...], bool]]:
+    def due(self, now: float) -> List[tuple]:
         """Return the samples whose latency has passed by ``now``, oldest first."""
         out = []
         queue, latency = self._queue, self.spec.latency

@@ -52,7 +52,7 @@ from std_msgs.msg import Float64MultiArray
 from adaptive_tracker.core.params import PLANT_PARAMS
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.core.robots import RobotError
-from adaptive_tracker.core.sensor import PARAM_FIELDS, resolve, Sensor, SensorSpec
+from adaptive_tracker.core.sensor import PARAM_FIELDS, PRESETS, resolve, Sensor, SensorSpec
 from adaptive_tracker.nodes.command_gate import GatedCommands, load_keys
 from adaptive_tracker.nodes.conversions import (
     fill_joint_state,
@@ -175,6 +175,14 @@ class PlantNode(Node):
         self._pose_msg.pose.orientation.w = 1.0
         self._pub_js = self.create_publisher(JointState, 'joint_states', MEASUREMENT_QOS)
         self._pub_pose = self.create_publisher(PoseStamped, 'ee_pose', MEASUREMENT_QOS)
+        # a sensor that is not exact: the perfect tip too, for judging the loop (ee_pose_true)
+        self._pub_truth = self._truth_msg = None
+        if self._sensor.spec != PRESETS['ideal']:
+            self._truth_msg = PoseStamped()
+            self._truth_msg.header.frame_id = v['frame_id']
+            self._truth_msg.pose.orientation.w = 1.0
+            self._pub_truth = self.create_publisher(PoseStamped, 'ee_pose_true',
+                                                    MEASUREMENT_QOS)
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         command_qos = copy.copy(COMMAND_QOS)
         command_qos.lifespan = Duration(seconds=v['command_timeout'])
@@ -370,11 +378,14 @@ class PlantNode(Node):
             fill_joint_state(self._js_msg, t_ns, q, u)
             self._pub_js.publish(self._js_msg)
         sensor = self._sensor       # samples at its rate, noise, outliers, its latency
+        if self._pub_truth is not None:        # the truth the sensor samples, every tick
+            fill_pose(self._truth_msg, t_ns, *x)
+            self._pub_truth.publish(self._truth_msg)
         t_s = (t_ns - self._epoch_ns) * 1e-9
-        sensor.push(t_s, x)
-        for stamp, xs, _ in sensor.due(t_s):
+        sensor.push(t_s, x, t_ns)
+        for _, xs, _, stamp_ns in sensor.due(t_s):
             if not dropout or rng.random() >= dropout:
-                fill_pose(self._pose_msg, self._epoch_ns + round(stamp * 1e9), *xs)
+                fill_pose(self._pose_msg, stamp_ns, *xs)
                 self._pub_pose.publish(self._pose_msg)     # z too, for a spatial arm
 
     # --------------------------------------------------------------- diagnostics

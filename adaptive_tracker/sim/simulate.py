@@ -126,7 +126,7 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         if camera is not None:
             camera.push(t, x)
             joints_at[t] = list(q)
-            for stamp, xs, _ in camera.due(t):
+            for stamp, xs, _, _ in camera.due(t):
                 sample = (stamp, xs, joints_at.pop(stamp))
                 for old in [k for k in joints_at if k < stamp]:
                     del joints_at[old]
@@ -199,6 +199,8 @@ def metrics(tr: Trace, period: float, q_ini: Sequence[float], a_true: Sequence[f
     """Max |e_x|, |e_y|, |e| (whole run, after the first period), RMS |e|, |q(NT) - q_ini|."""
     en = [math.hypot(*e) for e in tr.e]
     after = [v for v, s in zip(en, tr.s) if s >= period - 1e-9]
+    n_end = max(int(round(tr.s[-1] / period)), 1)
+    last = [v for v, s in zip(en, tr.s) if s >= (n_end - 1) * period - 1e-9] or [math.nan]
     q_err = []
     for n in range(1, int(round(tr.s[-1] / period + 1e-6)) + 1):
         k = next(i for i, s in enumerate(tr.s) if s >= n * period - 1e-9)
@@ -211,6 +213,7 @@ def metrics(tr: Trace, period: float, q_ini: Sequence[float], a_true: Sequence[f
         'max_ex': max(abs(e[0]) for e in tr.e), 'max_ey': max(abs(e[1]) for e in tr.e),
         'max_e': max(en), 'max_e_after': max(after) if after else float('nan'),
         'rms_e': math.sqrt(sum(v * v for v in en) / len(en)), 'q_err_NT': q_err,
+        'max_e_last': max(last), 'rms_e_last': math.sqrt(sum(v * v for v in last) / len(last)),
         'a_hat': tuple(a), 'a_err': math.dist(a, a_true),
         'max_qdot': max(max(abs(v) for v in u) for u in tr.u),
     }

@@ -10,6 +10,8 @@ this order, on this machine:
     all fed the same measurements of one closed-loop run, with the ratios; then the start-up
     cost of the compiled step (numba): import, first step with an empty cache (compiling;
     not with ``--quick``) and with a filled one, in fresh processes, and numba's install size;
+(a2) the tip filter (issue 24): the law step with ``sensor_fusion`` off and on, for an
+    ideal sensor and a 30 Hz camera, planar and Panda, side by side;
 (b) offline simulation: ``simulate.run`` for three periods at 1 kHz (wall time, steps/s),
     and ``batch.monte_carlo`` for 1000 runs of one period, vectorised over runs;
 (c) message conversion: JointState and PoseStamped in (helper readers of conversions.py),
@@ -34,6 +36,7 @@ on localhost.
 
 import argparse
 from array import array
+from dataclasses import replace
 import gc
 import json
 import math
@@ -202,6 +205,61 @@ def bench_step(steps: int) -> Dict:
               f'{nv[1]:10.1f} {nv[0] / f[0]:9.1f}x {r[0] / f[0]:7.1f}x {du:8.1e}')
         rows[label] = {'fast': f, 'reference': r, 'naive': nv, 'max_du': du}
     print('  max|du|: largest difference of any command component from the fast law, rad/s')
+    return rows
+
+
+def bench_fusion(steps: int) -> Dict:
+    """Time the law step with the tip filter off and on, in one run (issue 24, core/fusion.py).
+
+    The paper's planar arm and the Panda circle (config/panda_circle.yaml), closed loop at
+    500 Hz, ``steps`` steps each: the raw samples (``sensor_fusion`` false), the filter with a
+    new sample every tick (an ideal sensor: a Kalman update every tick, the worst case) and
+    with the ``camera`` preset (30 Hz: an update every 17th tick, the estimate every tick).
+    """
+    from adaptive_tracker.core.sensor import PRESETS, Sensor
+    from adaptive_tracker.sim import scenario as scenarios
+
+    header(f'(a2) the tip filter: law step with sensor_fusion off and on, {steps} steps at '
+           '500 Hz (us)')
+    print(f'{"arm":>8} {"raw":>17} {"fused, ideal":>17} {"fused, camera":>17} '
+          f'{"ideal/raw":>10} {"camera/raw":>10}')
+    print(f'{"":8}' + f' {"median":>8} {"p99":>8}' * 3)
+    sc = scenarios.Scenario.load(scenarios.config_file('panda', 'circle'))
+    planar = PlanarArm(4)
+    cases = {'planar4': (planar, make_path('circle'), params.PAPER_A_TRUE,
+                         params.PAPER_A_NOMINAL, params.PAPER_Q_INI, LawConfig(), {}),
+             'panda': (sc.robot.arm, sc.path(), None, sc.robot.nominal, sc.robot.q_ini,
+                       sc.config(), sc.law_options())}
+    rows = {}
+    for label, (arm, path, a_true, a_nom, q_ini, cfg, opts) in cases.items():
+        truth, theta = (planar, a_true) if a_true is not None else sc.truth
+        res = {}
+        for name, fusion, spec in (('raw', False, PRESETS['ideal']),
+                                   ('ideal', True, PRESETS['ideal']),
+                                   ('camera', True, PRESETS['camera'])):
+            law = AdaptiveLaw(arm, path, a_nom, q_ini, replace(cfg, sensor_fusion=fusion),
+                              500.0, **opts)
+            sensor = Sensor(spec, random.Random(0))
+            q, u, t, h, sample, at = list(q_ini), [0.0] * arm.n, 0.0, 0.002, None, {}
+            times = []
+            for _ in range(steps):
+                sensor.push(t, truth.fk(q, theta), t)
+                at[t] = list(q)
+                for stamp, x, _, _ in sensor.due(t):
+                    sample = (stamp, x, at.pop(stamp))
+                if sample is not None:
+                    t0 = time.perf_counter_ns()
+                    u = law.step(t, q, u, sample[1], t_q=t, t_x=sample[0],
+                                 q_x=sample[2]).qdot_cmd
+                    times.append((time.perf_counter_ns() - t0) * 1e-3)
+                q = [a + b * h for a, b in zip(q, u)]
+                t += h
+            times = times[1:]
+            res[name] = (statistics.median(times), pct(times, 99))
+        r, i, c = res['raw'], res['ideal'], res['camera']
+        print(f'{label:>8} {r[0]:8.1f} {r[1]:8.1f} {i[0]:8.1f} {i[1]:8.1f} {c[0]:8.1f} '
+              f'{c[1]:8.1f} {i[0] / r[0]:9.2f}x {c[0] / r[0]:9.2f}x')
+        rows[f'fusion_{label}'] = res
     return rows
 
 
@@ -1062,6 +1120,7 @@ def main(argv=None) -> int:
         if 'step' not in skip:
             out['step'] = bench_step(1000 if q else 3000)
             out['step'].update(bench_delayed(1000 if q else 3000))
+            out['step'].update(bench_fusion(1000 if q else 3000))
             out['step'].update(bench_startup(cold=not q))
         if 'offline' not in skip:
             out['offline'] = bench_offline(3 if q else 5, 200 if q else 1000)

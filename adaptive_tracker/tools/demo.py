@@ -40,6 +40,7 @@ import tempfile
 import time
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
+from adaptive_tracker.core.sensor import PRESETS
 from adaptive_tracker.tools.figures import write_figure
 from adaptive_tracker.tools.observer import live_metrics, loop_path, PathTimer, Recorder
 
@@ -193,7 +194,8 @@ def pick_domain() -> int:
 
 ROWS = (('max_ex', 'max |e_x|', 'mm', 1e3), ('max_ey', 'max |e_y|', 'mm', 1e3),
         ('max_e', 'max |e|', 'mm', 1e3), ('max_e_after', 'max |e| after T', 'mm', 1e3),
-        ('rms_e', 'RMS |e|', 'mm', 1e3))
+        ('rms_e', 'RMS |e|', 'mm', 1e3), ('max_e_last', 'max |e| last period', 'mm', 1e3),
+        ('rms_e_last', 'RMS |e| last period', 'mm', 1e3))
 
 
 def format_table(columns: Dict[str, Dict]) -> str:
@@ -218,13 +220,13 @@ def format_comparison(live: Dict, offline: Dict) -> str:
 
 
 def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: int,
-                    scenario=None) -> Dict:
+                    scenario=None, sensor=None) -> Dict:
     """Run the offline simulator with the running nodes' parameters.
 
     ``scenario`` (a :class:`adaptive_tracker.sim.scenario.Scenario`, read from the same
     parameter file the nodes run on): issue 7's spatial case, at the controller's rate.
     A ``plant`` with ``velocity_loop_hz`` is the physics plant's: the simulator then runs
-    the same MuJoCo arm (``simulate --plant mujoco``).
+    the same MuJoCo arm (``simulate --plant mujoco``). ``sensor``: a SensorSpec for ee_pose.
     """
     from adaptive_tracker.core.law import LawConfig
     from adaptive_tracker.sim.simulate import run_case
@@ -238,13 +240,15 @@ def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: 
         law = {f.name for f in fields(LawConfig)}
         scenario = replace(scenario, controller={
             **scenario.controller, **{k: v for k, v in ctrl.items() if k in law}})
-        return scenario_trace(scenario, ctrl['rate_hz'], periods=periods, physics=physics)[1]
+        return scenario_trace(scenario, ctrl['rate_hz'], periods=periods, physics=physics,
+                              sensor=sensor, fusion=bool(ctrl.get('sensor_fusion', True)))[1]
     cfg = LawConfig.from_params(ctrl)
     path = loop_path(ctrl)
     return run_case(ctrl['path'], path=path, config=cfg, adapt=cfg.adaptation,
                     repeat=cfg.repeatability, smooth_start=cfg.smooth_start,
                     rate_hz=ctrl['rate_hz'], periods=periods, a_true=plant['a_true'],
-                    a_nominal=ctrl['a_nominal'], q_ini=ctrl['q_ini'], physics=physics)
+                    a_nominal=ctrl['a_nominal'], q_ini=ctrl['q_ini'], physics=physics,
+                    sensor=sensor)
 
 
 def physics_of(plant: Dict[str, object], scenario=None):
@@ -274,7 +278,8 @@ CONTROLLER_KEYS = ('rate_hz', 'joint_names', 'a_nominal', 'q_ini', 'path', 'path
                    'k3', 'gamma', 'k_max', 'lam',
                    'adaptation', 'repeatability', 'smooth_start', 'smooth_start_duration',
                    'max_joint_velocity', 'damping', 'singular_threshold', 'a_bound_ratio',
-                   'actuator_time_constant', 'estimate_actuator_lag')
+                   'actuator_time_constant', 'estimate_actuator_lag', 'sensor_fusion',
+                   'sensor_noise', 'sensor_outlier_gate')
 PLANT_KEYS = ('a_true', 'q0', 'rate_hz')
 PHYSICS_KEYS = PLANT_KEYS + ('robot', 'tool', 'velocity_loop_hz', 'physics_timestep',
                              'joint_damping', 'joint_armature', 'link_density', 'link_radius',
@@ -425,7 +430,8 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
 def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_s: float,
              out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None,
              plant: str = 'plant', render: Optional[Path] = None,
-             overlay: Optional[Path] = None, key_file: Optional[Path] = None) -> int:
+             overlay: Optional[Path] = None, key_file: Optional[Path] = None,
+             sensor: Optional[str] = None) -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
     ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
@@ -436,7 +442,9 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     ``plant``: ``plant`` (kinematic) or ``physics_plant`` (MuJoCo, ``--physics``); the
     offline column then runs the same physics. ``render``: a PNG strip of the run drawn
     in MuJoCo (:mod:`adaptive_tracker.tools.render`; the physics plant only). ``key_file``:
-    signed commands, the file as ``command_key_file`` of controller and plant.
+    signed commands, the file as ``command_key_file`` of controller and plant. ``sensor``:
+    the plant's ``sensor`` preset (core/sensor.py); the table is then of the true tip
+    (``ee_pose_true``) and the offline column runs the same sensor.
     """
     def say(text=''):
         print(text, file=out, flush=True)
@@ -478,8 +486,9 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 return 1
         try:
             keyed = ('-p', f'command_key_file:={key_file}') if key_file else ()
+            sensed = ('-p', f'sensor:={sensor}') if sensor else ()
             start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive,
-                       plant=plant, plant_args=keyed,
+                       plant=plant, plant_args=keyed + sensed,
                        controller_args=(('--params-file', str(overlay)) if overlay else ()) +
                        keyed)
         except LoopError as err:
@@ -522,11 +531,13 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         say(f'demo: {periods} periods in {wall:.2f} s of wall time; {live["samples"]} '
             f'controller steps matched to plant samples')
         say('demo: offline simulator, same parameters ...')
-        offline = offline_metrics(ctrl, plant_params, periods, scenario)
+        offline = offline_metrics(ctrl, plant_params, periods, scenario,
+                                  PRESETS[sensor] if sensor else None)
         say()
         say(f'Live loop (two processes over DDS) vs offline simulator: {path_name}, '
             f'{periods} periods' + (', physics plant (MuJoCo)' if plant == 'physics_plant'
-                                    else ''))
+                                    else '')
+            + (f'; sensor {sensor}: the true tip against x_d' if sensor else ''))
         table = format_comparison(live, offline)
         say(table)
         figure = write_figure(log_dir / 'run.png', rec.record, ctrl, a_true, periods,
@@ -653,6 +664,9 @@ def main(argv=None) -> int:
     ap.add_argument('--key', type=Path, metavar='FILE',
                     help='sign the commands: FILE (python -m adaptive_tracker.tools.security '
                     'keygen FILE) as command_key_file of controller and plant')
+    ap.add_argument('--sensor', choices=tuple(PRESETS), default=None,
+                    help="the plant's ee_pose from this sensor class (core/sensor.py); the "
+                    'table is then of the true tip (ee_pose_true)')
     ap.add_argument('--arms', type=int, metavar='N',
                     help='N loops at once, each plant and controller in its namespace /arm1 ... '
                     '/armN (tools/multi_arm.py, launch/multi_arm.launch.py); prints each arm')
@@ -686,7 +700,8 @@ def main(argv=None) -> int:
                         plant='physics_plant' if args.physics else 'plant',
                         render=args.render,
                         overlay=args.params.resolve() if args.params else None,
-                        key_file=args.key.resolve() if args.key else None)
+                        key_file=args.key.resolve() if args.key else None,
+                        sensor=args.sensor)
     except KeyboardInterrupt:
         print('demo: interrupted; nodes stopped', file=sys.stderr)
         return 130

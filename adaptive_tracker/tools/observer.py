@@ -105,6 +105,7 @@ class Record:
 
     desired: List[Tuple[int, Tuple[float, float, float]]] = field(default_factory=list)
     pose: Dict[int, Tuple[float, float, float]] = field(default_factory=dict)
+    truth: Dict[int, Tuple[float, float, float]] = field(default_factory=dict)  # ee_pose_true
     joints: Dict[int, Tuple[float, ...]] = field(default_factory=dict)
     joint_velocity: Optional[Tuple[float, ...]] = None
     velocities: List[Tuple[int, Tuple[float, ...]]] = field(default_factory=list)  # applied
@@ -124,6 +125,11 @@ class Record:
         """Add an ``ee_pose``."""
         p = msg.pose.position
         self.pose[stamp_ns(msg.header.stamp)] = (p.x, p.y, p.z)
+
+    def add_truth(self, msg) -> None:
+        """Add an ``ee_pose_true`` (a plant whose ee_pose is a sensor's publishes it)."""
+        p = msg.pose.position
+        self.truth[stamp_ns(msg.header.stamp)] = (p.x, p.y, p.z)
 
     def add_joints(self, msg, joint_names: Sequence[str]) -> None:
         """Add a ``joint_states``, positions in ``joint_names`` order (others are skipped)."""
@@ -212,6 +218,7 @@ class Recorder:
         node = self.node
         node.create_subscription(PoseStamped, 'desired_pose', rec.add_desired, deep)
         node.create_subscription(PoseStamped, 'ee_pose', rec.add_pose, deep)
+        node.create_subscription(PoseStamped, 'ee_pose_true', rec.add_truth, deep)
         node.create_subscription(JointState, 'joint_states',
                                  lambda m: rec.add_joints(m, self.joint_names), deep)
         node.create_subscription(Float64MultiArray, 'link_length_estimate', rec.add_a_hat,
@@ -328,7 +335,9 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
     stamp; q(NT) is the joint state at the first sample whose path time is >= N T. With
     ``end`` (path time, s) the record stops at the first sample at or past it, and a_hat is
     the one of that tick, so a run measured live and its recording give the same figures.
-    ``a_true`` None: the truth is unknown and ``a_err`` is nan.
+    ``a_true`` None: the truth is unknown and ``a_err`` is nan. With ``ee_pose_true`` in
+    the record (the plant's sensor is not exact) the error is the true tip's, not the
+    sensor's; ``max_e_last`` and ``rms_e_last`` are of the last period.
     """
     T = path.period
     s_all = path_times(path, rec.desired)
@@ -338,12 +347,14 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
         k_end = next((k for k, s in enumerate(s_all) if s >= end - 1e-9), len(s_all) - 1)
         desired, s_all = desired[:k_end + 1], s_all[:k_end + 1]
         a = next((v for k, v in reversed(rec.a_hats) if k <= k_end), a)
-    samples = [(s, rec.pose[t], xd) for (t, xd), s in zip(desired, s_all) if t in rec.pose]
+    tips = rec.truth or rec.pose
+    samples = [(s, tips[t], xd) for (t, xd), s in zip(desired, s_all) if t in tips]
     if not samples:
         raise RuntimeError('no desired_pose sample matched an ee_pose stamp')
     e = [tuple(a - b for a, b in zip(x, xd)) for _, x, xd in samples]
     en = [math.hypot(*v) for v in e]
     after = [v for v, (s, _, _) in zip(en, samples) if s >= T - 1e-9]
+    last = [v for v, (s, _, _) in zip(en, samples) if s >= (periods - 1) * T - 1e-9] or [math.nan]
     q_err = []
     stamps = sorted(rec.joints)
     for n in range(1, periods + 1):
@@ -359,6 +370,7 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
         'max_ex': max(abs(v[0]) for v in e), 'max_ey': max(abs(v[1]) for v in e),
         'max_e': max(en), 'max_e_after': max(after) if after else float('nan'),
         'rms_e': math.sqrt(sum(v * v for v in en) / len(en)), 'q_err_NT': q_err,
+        'max_e_last': max(last), 'rms_e_last': math.sqrt(sum(v * v for v in last) / len(last)),
         'a_hat': tuple(a), 'a_err': math.dist(a, a_true) if a_true else float('nan'),
         'samples': len(samples), 'desired_samples': len(desired),
         'path_time': s_all[-1],
