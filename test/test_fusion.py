@@ -38,7 +38,7 @@ def test_sensor_noise_and_outliers_have_the_asked_size_and_are_counted():
         for _, x, outlier, _ in s.due(k * 1e-3):
             if outlier:
                 wrong += 1
-                assert 0.015 - 1e-12 <= math.dist(x, (0, 0, 0)) <= 0.045 + 1e-12
+                assert 0.015 - 1e-3 <= math.dist(x, (0, 0, 0)) <= 0.045 + 1e-3   # + noise
             else:
                 errs.append(x)
     assert wrong == s.n_outliers and 800 < wrong < 1200

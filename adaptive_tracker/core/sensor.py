@@ -76,6 +76,9 @@ class Sensor:
     def __init__(self, spec: SensorSpec, rng: Optional[random.Random] = None):
         self.spec = spec
         self._rng = rng or random.Random(0)
+        # the wrong detections from a stream of their own: the noise of every sample is the
+        # same with and without them (a run with outliers is comparable with one without)
+        self._rng_out = random.Random(self._rng.random())
         self._next = -math.inf          # next sampling instant
         self._queue: Deque[tuple] = collections.deque()
         self.n_samples = 0
@@ -96,18 +99,18 @@ class Sensor:
             # the next instant on the sensor's own grid (a late tick does not shift the grid)
             self._next = t + period if self._next == -math.inf or t - self._next > period \
                 else self._next + period
-        rng = self._rng
-        outlier = spec.outlier_rate > 0.0 and rng.random() < spec.outlier_rate
-        if outlier:
-            d = [rng.gauss(0.0, 1.0) for _ in x]
-            norm = math.sqrt(sum(v * v for v in d)) or 1.0
-            size = spec.outlier_size * (0.5 + rng.random())    # 0.5-1.5 x the size
-            x = tuple(xi + size * di / norm for xi, di in zip(x, d))
-            self.n_outliers += 1
-        elif spec.noise_std > 0.0:
+        rng, odd = self._rng, self._rng_out
+        if spec.noise_std > 0.0:
             x = tuple(xi + rng.gauss(0.0, spec.noise_std) for xi in x)
         else:
             x = tuple(x)
+        outlier = spec.outlier_rate > 0.0 and odd.random() < spec.outlier_rate
+        if outlier:
+            d = [odd.gauss(0.0, 1.0) for _ in x]
+            norm = math.sqrt(sum(v * v for v in d)) or 1.0
+            size = spec.outlier_size * (0.5 + odd.random())    # 0.5-1.5 x the size
+            x = tuple(xi + size * di / norm for xi, di in zip(x, d))
+            self.n_outliers += 1
         self.n_samples += 1
         self._queue.append((t, x, outlier, t if tag is None else tag))
 
