@@ -148,6 +148,23 @@ def test_main_job_live_loop_agrees_with_offline_simulator(installed, tmp_path):
     assert 'Live loop (two processes over DDS) vs offline simulator' in out.getvalue()
 
 
+def test_a_30_hz_camera_with_30_ms_latency_closes_the_loop(installed, tmp_path):
+    """Issue 24: the plant's ee_pose from the camera preset; the true tip within 1 mm after T.
+
+    Before the tip filter the same run ended 268 mm off the path, or stopped commanding while
+    saying 'tracking'. The demo checks its own criteria (code 0) and judges the true tip
+    (ee_pose_true), never the camera's noisy pose.
+    """
+    out = io.StringIO()
+    code = demo.run_demo('circle', 3, int(os.environ['ROS_DOMAIN_ID']), tmp_path, 120.0,
+                         out=out, exclusive=False, sensor='camera')
+    text = out.getvalue()
+    print(text)
+    assert code == 0, text
+    assert 'sensor camera: the true tip against x_d' in text
+    assert 'controller diagnostics: tracking' in text
+
+
 def _first_column(text):
     """{row label: first value} of a table printed by demo.format_table."""
     labels = {f'{label} [{unit}]' for _, label, unit, _ in demo.ROWS} | {
