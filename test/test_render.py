@@ -45,13 +45,22 @@ def test_without_egl_it_names_the_debian_package_instead_of_a_traceback(
 
 
 def test_demo_physics_copies_the_plant_section_into_a_file_rcl_reads(tmp_path):
-    """Issue 7's files have no physics_plant section: the demo adds the kinematic plant's."""
+    """A file without a physics_plant section (a user's): the demo adds the kinematic plant's.
+
+    The shipped files have their own since issue 27 (defect 3): they are used as they are.
+    """
     import rclpy
     import yaml
 
     from adaptive_tracker.tools import demo
 
-    src = demo.find_params_file(demo.CONFIGS['panda'])
+    shipped = demo.find_params_file(demo.CONFIGS['panda'])
+    assert demo.with_physics_section(shipped, tmp_path) == shipped
+    data = yaml.safe_load(shipped.read_text())
+    del data['physics_plant']
+    (tmp_path / 'in').mkdir()
+    src = tmp_path / 'in' / 'mine.yaml'
+    src.write_text(yaml.safe_dump(data))
     out = demo.with_physics_section(src, tmp_path)
     assert out != src
     data = yaml.safe_load(out.read_text())
