@@ -269,7 +269,11 @@ def test_trajectory_reference_follows_the_20_hz_circle_and_drops_bad_ones(h):  #
                    DEADLINE), 'the trajectory did not run'
     after = t0_ns + int((T + 0.5 * ramp) * 1e9)
     window = [e for t, e in errors if after <= t <= t_end_ns]
-    assert len(window) > 100, (len(window), len(errors), ctrl.state(), ctrl.counts())
+    # tracking_error at monitor_rate_hz: the window's nominal count, less what late ticks on a
+    # loaded machine delay past its end (each publication waits for the first tick after)
+    nominal = (t_end_ns - after) * 1e-9 * ctrl._values['monitor_rate_hz']
+    assert len(window) > 0.8 * nominal, (len(window), nominal, len(errors), ctrl.state(),
+                                         ctrl.counts())
     clock = PathClock(circle, ramp)
     off = [math.dist(x, clock.position((s - t0_ns) * 1e-9)[1]) for s, x in desired
            if after <= s <= t_end_ns]
