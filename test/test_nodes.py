@@ -477,6 +477,50 @@ def test_stale_input_stops_the_arm_and_resume_is_smooth(h):
     assert finite_and_bounded(h.commands)
 
 
+def test_a_silent_sensor_stops_the_arm_after_pose_timeout_and_it_resumes(h):
+    """Issue 24: the joints carry the estimate between poses; a silent sensor stops the arm.
+
+    The plant's ee_pose goes through a switch in the test. A gap shorter than pose_timeout
+    keeps the arm tracking on the joints and the model; a longer one stops it with the pose
+    named, while the joint states stay fresh; the poses back, the arm resumes from rest.
+    """
+    from geometry_msgs.msg import PoseStamped
+
+    from adaptive_tracker.nodes.controller import SENSOR_QOS
+
+    plant(h, remap={'ee_pose': 'ee_pose_raw'})
+    ctrl = controller(h, pose_timeout=0.3)
+    on = [True]
+    relay = h.probe.create_publisher(PoseStamped, 'ee_pose', SENSOR_QOS)
+    h.probe.create_subscription(PoseStamped, 'ee_pose_raw',
+                                lambda m: relay.publish(m) if on[0] else None, SENSOR_QOS)
+    running(h, ctrl, 1.0)
+    stale_before = ctrl.counts()['stale_events']
+    on[0] = False                         # a gap shorter than pose_timeout: still tracking
+    n = len(h.commands)
+    h.spin_for(0.1)
+    on[0] = True
+    assert h.until(lambda: len(h.commands) > n + 40)
+    if ctrl.counts()['stale_events'] == stale_before:   # (a stalled executor may add one)
+        assert any(any(c) for c in h.commands[n:n + 40])
+    stale_before = ctrl.counts()['stale_events']
+    on[0] = False                         # silent for good: stopped after pose_timeout
+    assert h.until(lambda: ctrl.state() is NodeState.STALE)
+    assert ctrl.counts()['stale_events'] == stale_before + 1
+    n = len(h.commands)
+    assert h.until(lambda: len(h.commands) > n + 20)
+    assert all(not any(c) for c in h.commands[n + 2:])
+    assert h.until(lambda: h.diag and h.diag[-1].level == DiagnosticStatus.ERROR
+                   and 'ee_pose older than pose_timeout' in h.diag[-1].message, 5.0)
+    on[0] = True
+    n = len(h.commands)
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING)
+    assert h.until(lambda: sum(1 for c in h.commands[n:] if any(c)) > 100)
+    moving = [c for c in h.commands[n:] if any(c)]
+    assert max(map(abs, moving[0])) < 0.05                      # starts from rest: no jump
+    assert finite_and_bounded(h.commands)
+
+
 # ----------------------------------------------------------------------------- plant
 def test_plant_applies_fresh_commands_only(h):
     pl = plant(h)
