@@ -1,4 +1,4 @@
-"""Joint position limits in the law's command stage (issue 26; docs/derivation.md, section 12).
+"""Joint position limits in the law's command stage (issue 26; docs/derivation.md, section 11).
 
 The law's command u = w + J_hat^+ (v - J_hat w) (Eqs. 26a-26c) knows nothing of the joints'
 position limits. This stage, run after it on every tick, makes two changes:
@@ -153,6 +153,24 @@ def _resolve(J, v, w, fixed, free, mu_max, threshold, u):
 
 
 @jit
+def limit_check(q, u, band, prm):
+    """Return 1 if the stage must act on ``u`` (a joint in its zone or past a bound), else 0.
+
+    The fast path of every tick: a pass over the joints, nothing allocated.
+    """
+    h, a_max, vmax, k_lim, zone = prm[0], prm[1], prm[2], prm[5], prm[6]
+    reach = zone if k_lim > 0.0 else 0.0
+    for j in range(q.shape[0]):
+        d_lo, d_hi = q[j] - band[0, j], band[1, j] - q[j]
+        if d_lo < reach or d_hi < reach:
+            return 1
+        if u[j] > min(vmax, stop_speed(d_hi, a_max, h)) or \
+                -u[j] > min(vmax, stop_speed(d_lo, a_max, h)):
+            return 1
+    return 0
+
+
+@jit
 def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, push, held):
     """Bound the law's command ``u`` (in place) by the joints' position limits; return a code.
 
@@ -248,7 +266,8 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
 
 
 # The kernel calls the kinematics' chain_jacobian: rebuild it when that file changes.
-refresh_stale_kernels((limit_command, _resolve), (kinematics,), 'joint_limits.depends')
+refresh_stale_kernels((limit_command, _resolve, limit_check), (kinematics,),
+                      'joint_limits.depends')
 
 
 class LimitReport(NamedTuple):
@@ -291,21 +310,41 @@ class LimitStage:
         self.code = 0
         self._q = np.zeros(self.n)
         self._vmax = math.inf
+        self._prm = None
+        self._quiet = False
 
     def prm(self, h: float, vmax: float, damping: float, threshold: float) -> np.ndarray:
         """Return the kernel's settings array (PRM order)."""
         return np.array((h, self.a_max, vmax, damping, threshold, self.k_lim, self.zone))
 
     def apply(self, chain, a_hat, q, u_prev, u, v, K, q_ini, prm) -> int:
-        """Run the kernel on the command ``u`` (in place); return and keep its code."""
+        """Run the kernel on the command ``u`` (in place); return and keep its code.
+
+        ``v`` is the task velocity, or a callable that returns it (computed only when the
+        stage acts: most ticks it does not).
+        """
         self._q[:] = q
         self._vmax = prm[2]
+        self._prm = prm
+        if not limit_check(self._q, u, self.band, prm):
+            if self.code:                   # the bounds of a quiet tick: +-vmax
+                self.bounds[0, :], self.bounds[1, :] = -prm[2], prm[2]
+                self.push[:] = 0.0
+                self.held[:] = 0
+            self.code = 0
+            self._quiet = True
+            return 0
+        if callable(v):
+            v = v()
+        self._quiet = False
         self.code = limit_command(chain, a_hat, self._q, u_prev, u, v, K, q_ini, self.band,
                                   prm, self.bounds, self.push, self.held)
         return self.code
 
     def clamp(self, u: Sequence[float]) -> Tuple[list, bool]:
         """Clamp ``u`` into the bounds of the last tick (after the servo lead); (u, changed)."""
+        if self._quiet:         # the bounds of a quiet tick are not computed: check them now
+            self._q_bounds()
         out, changed = list(u), False
         for j, value in enumerate(out):
             lo, hi = self.bounds[0, j], self.bounds[1, j]
@@ -313,6 +352,14 @@ class LimitStage:
                 out[j] = min(max(value, lo), hi)
                 changed = True
         return out, changed
+
+    def _q_bounds(self) -> None:
+        """Fill the bounds for the last tick's q (a quiet tick skips them)."""
+        h, a, vmax = self._prm[0], self._prm[1], self._prm[2]
+        for j in range(self.n):
+            self.bounds[0, j] = -min(vmax, stop_speed(self._q[j] - self.band[0, j], a, h))
+            self.bounds[1, j] = min(vmax, stop_speed(self.band[1, j] - self._q[j], a, h))
+        self._quiet = False
 
     def distances(self, q: Sequence[float]) -> np.ndarray:
         """Distance of each joint to its nearer limit, rad (negative: past it)."""

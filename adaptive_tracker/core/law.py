@@ -171,7 +171,7 @@ LAG_FIT = 0.9                       # R^2
 LAG_EVERY = 4                       # ticks per sample pair used
 LAG_TRUST = 0.5                     # s the estimate must pass both tests before it is used
 # After a tick whose task a joint limit cut, (26d) holds a_hat this long: the error the cut
-# leaves is the limit's, not the model's (docs/derivation.md, section 12).
+# leaves is the limit's, not the model's (docs/derivation.md, section 11).
 LIMIT_ADAPT_HOLD = 0.5              # s
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
@@ -1052,7 +1052,9 @@ class AdaptiveLaw:
         v is the task velocity of the tick's reference model, as ``_tick`` computed it.
         """
         g = self._gains
-        v = (np.subtract(x_d_next, x_d) + g[8] * self._e + g[9] * self._dx_hat) / self.h
+
+        def v():
+            return (np.subtract(x_d_next, x_d) + g[8] * self._e + g[9] * self._dx_hat) / self.h
         code = self._limits.apply(self.model.chain, self._a_hat, q, u_prev, self._u, v, K,
                                   self._q_home, self._limit_prm)
         if code & joint_limits.TASK_CUT:
