@@ -22,10 +22,12 @@ the hard bound is tested on the refused ones too.
 Per mode it prints: how many cases the check refuses (for speed, for a limit); how many
 reach a margin (a joint within ``REACHED`` of its margin), how many pass a limit; the
 commands that drive a joint into its margin (from inside the band to past its edge, or
-further out from past it); and, over the accepted cases, the max error after T (true tip
-against x_d) and the joint return |q(3T) - q0|. Then: of the cases that reach a margin
-without avoidance, how many are completed with it (max error after T within
-``COMPLETED_ERROR``, no margin reached).
+further out from past it); how many the check accepts without judging them (the nominal arm
+itself misses the path by more than 1 mm: out of its reach, accepted with a warning as the
+paper's cardioid is) and how they fare; and, over the accepted cases it judged, the max
+error after T (true tip against x_d) and the joint return |q(3T) - q0|. Then: of the
+cases that reach a margin without avoidance, how many are completed with it (max error after
+T within ``COMPLETED_ERROR``, no margin reached).
 """
 
 import argparse
@@ -94,6 +96,7 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
                                      robot.qdot_max], robot.joint_names,
                                     law_options=options)
         out['refused'] = verdict.refused
+        out['unjudged'] = verdict.unchecked    # the nominal arm misses the path: out of reach
     arm, theta = robot.true_arm(None, TOOL if robot.tool else 0.0)
     x0 = arm.fk(q0, theta)
     path = path.anchor(x0)
@@ -168,7 +171,11 @@ def benchmark(robot_name: str, cases: int, seed: int,
 
 def summarize(rows: Sequence[Dict]) -> Dict:
     """Return the counts and worst figures of one mode's runs."""
-    accepted = [r for r in rows if not r.get('refused')]
+    everything = [r for r in rows if not r.get('refused')]
+    # the check judges a path only where the nominal arm follows it; it lets the others
+    # through with a warning (the paper's cardioid leaves the nominal planar arm's reach)
+    accepted = [r for r in everything if not r.get('unjudged')]
+    unjudged = [r for r in everything if r.get('unjudged')]
     refused = [r['refused'] for r in rows if r.get('refused')]
     return {
         'refused': len(refused),
@@ -179,6 +186,9 @@ def summarize(rows: Sequence[Dict]) -> Dict:
         'pass_limit': sum(r['passed_limit'] for r in rows),
         'margin_commands': sum(r['margin_commands'] for r in rows),
         'accepted': len(accepted),
+        'accepted_unjudged': len(unjudged),
+        'unjudged_over_0_5mm': sum(r['max_e_after_T_mm'] > 0.5 for r in unjudged),
+        'unjudged_reach_margin': sum(r['reached_margin'] for r in unjudged),
         'accepted_reach_margin': sum(r['reached_margin'] for r in accepted),
         'accepted_max_e_after_T_mm': max((r['max_e_after_T_mm'] for r in accepted),
                                          default=None),
@@ -198,7 +208,10 @@ def format_report(rep: Dict) -> str:
             ('reach a margin (all cases run)', 'reach_margin'),
             ('pass a limit', 'pass_limit'),
             ('commands into a margin', 'margin_commands'),
-            ('accepted', 'accepted'),
+            ('accepted unjudged: out of reach', 'accepted_unjudged'),
+            ('  of them over 0.5 mm', 'unjudged_over_0_5mm'),
+            ('  of them reach a margin', 'unjudged_reach_margin'),
+            ('accepted and judged', 'accepted'),
             ('accepted that reach a margin', 'accepted_reach_margin'),
             ('accepted: max error after T (mm)', 'accepted_max_e_after_T_mm'),
             ('accepted over 0.5 mm', 'accepted_over_0_5mm'),
