@@ -194,3 +194,60 @@ def test_a_physics_failure_stops_the_simulation_reports_error_and_publishes_zero
             node.destroy_node()
         executor.shutdown()     # else the context's participant outlives the test, and its
         #                         command publisher makes the next controllers stand down
+
+
+@pytest.mark.parametrize('behaviour', ['stop', 'fault'])
+def test_mujoco_holds_a_joint_at_its_range_and_fault_stops_the_arm(ctx, behaviour):
+    """The Panda driven into panda_joint4's upper limit: MuJoCo's joint range holds it there;
+    joint_limit_behaviour fault then stops the arm with ERROR (a Franka reflex)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    import rclpy
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Float64MultiArray
+
+    from adaptive_tracker.core.robots import load_robot
+    from adaptive_tracker.nodes.physics_plant import PhysicsPlantNode
+    from adaptive_tracker.nodes.support import make_executor
+    from rosutil import spin_until
+
+    robot = load_robot('panda')
+    q0 = list(robot.q_ini)
+    q0[3] = -0.15
+    executor = make_executor(ctx)
+    plant = PhysicsPlantNode(context=ctx, parameter_overrides=[
+        Parameter('robot', value='panda'), Parameter('q0', value=q0),
+        Parameter('joint_limit_behaviour', value=behaviour)])
+    probe = rclpy.create_node('limit_probe', context=ctx)
+    statuses = []
+    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda m: statuses.extend(
+        s for s in m.status if s.name.startswith('physics_plant')), 10)
+    for node in (plant, probe):
+        executor.add_node(node)
+    try:
+        pub = probe.create_publisher(Float64MultiArray, 'joint_velocity_commands', 10)
+        last = [0.0]
+        peak = [-math.inf]
+
+        def send():
+            if time.monotonic() - last[0] > 0.005:
+                last[0] = time.monotonic()
+                pub.publish(Float64MultiArray(data=[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]))
+            peak[0] = max(peak[0], plant.physics.q[3])
+            return any('limit' in s.message for s in statuses)
+        assert spin_until(executor, send, 60.0), [s.message for s in statuses]
+        spin_until(executor, lambda: send() and False, 1.0)      # keep pushing for 1 s
+        status = [s for s in statuses if 'limit' in s.message][-1]
+        print(f'\n{behaviour}: panda_joint4 peak {peak[0]:.5f} against its limit '
+              f'{robot.q_max[3]}; {status.message}')
+        assert peak[0] <= robot.q_max[3] + 2e-3          # MuJoCo's range is a soft constraint
+        if behaviour == 'fault':
+            assert status.level == status.ERROR and 'reflex' in status.message
+            assert 'panda_joint4' in status.message and plant.limit_fault
+        else:
+            assert status.level == status.WARN and 'at a position limit' in status.message
+            assert not plant.limit_fault
+    finally:
+        for node in (plant, probe):
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()

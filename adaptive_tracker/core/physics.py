@@ -54,6 +54,9 @@ DEFAULT_RADIUS = 0.05            # m
 DEFAULT_DAMPING = 1.0            # N m s / rad (a common simulation setting, FACTS.md)
 DEFAULT_ARMATURE = 0.1           # kg m^2 (reflected rotor inertia; same source)
 DEFAULT_VELOCITY_LIMIT = 10.0    # rad/s, for joints the description gives none
+# s: time constant of the joint-range constraint, 2 timesteps of the longest physics_timestep
+# (MuJoCo takes at least 2 timesteps anyway)
+LIMIT_SOLREF = 0.002
 #: The explicit velocity loop is stable for 2 pi f dt < 2; above 1 it overshoots each step.
 MAX_LOOP_STEP = 1.0
 EXPLODE_FACTOR = 3.0             # |q_dot_i| above this times its limit: a failure
@@ -158,7 +161,10 @@ def arm_mjcf(arm: SerialArm, theta: Sequence[float], *,
             limit = ''
             if q_min is not None and q_max is not None and \
                     math.isfinite(q_min[k]) and math.isfinite(q_max[k]):
-                limit = f' limited="true" range="{q_min[k]!r} {q_max[k]!r}"'
+                # a stiff range (MuJoCo's default solreflimit 0.02 s let a joint pushed at
+                # 1 rad/s sink 9 mrad past it): the arm stops at its limits
+                limit = (f' limited="true" range="{q_min[k]!r} {q_max[k]!r}" '
+                         f'solreflimit="{LIMIT_SOLREF!r} 1"')
             head = (f'<body name="link{k + 1}" pos="{_f(p)}" quat="{_f(_quat(Rb))}">',
                     f'<joint name="{names[k]}" type="hinge" axis="{_f(ax)}" '
                     f'damping="{damping!r}" armature="{armature!r}"{limit}/>')
