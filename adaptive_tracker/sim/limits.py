@@ -77,10 +77,19 @@ def case_path(case: Dict) -> Path:
                      omega=2.0 * math.pi / case['period'], rpy=case['rpy'], start='current')
 
 
-def law_config(robot: Robot, avoidance: bool) -> LawConfig:
-    """Return the controller's defaults, the slowest joint's speed, avoidance on or off."""
+def law_config(robot: Robot, avoidance: bool, gain: Optional[float] = None,
+               zone: Optional[float] = None) -> LawConfig:
+    """Return the controller's defaults, the slowest joint's speed, avoidance on or off.
+
+    ``gain``, ``zone``: the avoidance's joint_limit_gain and joint_limit_zone (default: the
+    parameters' defaults).
+    """
     cfg = LawConfig(max_joint_velocity=min(robot.qdot_max))
-    return cfg if avoidance else replace(cfg, joint_limit_gain=0.0)
+    if zone is not None:
+        cfg = replace(cfg, joint_limit_zone=float(zone))
+    if not avoidance:
+        return replace(cfg, joint_limit_gain=0.0)
+    return cfg if gain is None else replace(cfg, joint_limit_gain=float(gain))
 
 
 def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) -> Dict:
@@ -141,21 +150,25 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
 
 
 def benchmark(robot_name: str, cases: int, seed: int,
-              progress: Optional[callable] = None) -> Dict:
+              progress: Optional[callable] = None, gain: Optional[float] = None,
+              zone: Optional[float] = None) -> Dict:
     """Draw and run ``cases`` cases of ``robot_name`` with and without avoidance."""
     robot = load_robot(robot_name)
     rng = random.Random(seed)
     drawn = [draw_case(robot, rng, LawConfig().joint_limit_margin) for _ in range(cases)]
     runs = {}
     for mode, avoid in (('without_avoidance', False), ('with_avoidance', True)):
-        cfg = law_config(robot, avoid)
+        cfg = law_config(robot, avoid, gain, zone)
         runs[mode] = []
         for k, case in enumerate(drawn):
             runs[mode].append(run_case(robot, case, cfg))
             if progress:
                 progress(f'{robot_name} {mode} case {k + 1}/{cases}')
+    with_cfg = law_config(robot, True, gain, zone)
     report = {'robot': robot_name, 'cases': cases, 'seed': seed, 'rate_hz': RATE_HZ,
-              'periods': PERIODS, 'tool_m': TOOL if robot.tool else 0.0}
+              'periods': PERIODS, 'tool_m': TOOL if robot.tool else 0.0,
+              'joint_limit_gain': with_cfg.joint_limit_gain,
+              'joint_limit_zone': with_cfg.joint_limit_zone}
     for mode, rows in runs.items():
         report[mode] = summarize(rows)
     before, after = runs['without_avoidance'], runs['with_avoidance']
@@ -219,7 +232,9 @@ def format_report(rep: Dict) -> str:
             ('accepted with return > 1e-2 rad', 'accepted_return_over_1e-2'),
             ('completed (no margin, <= 0.5 mm)', 'completed')]
     lines = [f'{rep["robot"]}: {rep["cases"]} cases, seed {rep["seed"]}, '
-             f'{rep["rate_hz"]:g} Hz, {rep["periods"]} periods, tool {rep["tool_m"]:g} m',
+             f'{rep["rate_hz"]:g} Hz, {rep["periods"]} periods, tool {rep["tool_m"]:g} m, '
+             f'avoidance gain {rep["joint_limit_gain"]:g} /s, '
+             f'zone {rep["joint_limit_zone"]:g} rad',
              f'{"":36} {"without":>10} {"with":>10}  avoidance']
     for label, key in keys:
         a, b = rep['without_avoidance'][key], rep['with_avoidance'][key]
@@ -287,6 +302,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--json', action='store_true',
                         help='print one JSON object (with every case) instead of the table')
     parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    parser.add_argument('--gain', type=float, default=None,
+                        help='joint_limit_gain of the avoidance runs (default: its default)')
+    parser.add_argument('--zone', type=float, default=None,
+                        help='joint_limit_zone (default: its default)')
     parser.add_argument('--scenarios', action='store_true',
                         help='instead: how near the shipped scenario files come to a limit')
     args = parser.parse_args(argv)
@@ -305,7 +324,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if not args.quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    rep = benchmark(args.robot, args.cases, args.seed, progress)
+    rep = benchmark(args.robot, args.cases, args.seed, progress, args.gain, args.zone)
     if args.json:
         print(json.dumps(rep))
     else:
