@@ -22,10 +22,12 @@ the hard bound is tested on the refused ones too.
 Per mode it prints: how many cases the check refuses (for speed, for a limit); how many
 reach a margin (a joint within ``REACHED`` of its margin), how many pass a limit; the
 commands that drive a joint into its margin (from inside the band to past its edge, or
-further out from past it); and, over the accepted cases, the max error after T (true tip
-against x_d) and the joint return |q(3T) - q0|. Then: of the cases that reach a margin
-without avoidance, how many are completed with it (max error after T within
-``COMPLETED_ERROR``, no margin reached).
+further out from past it); how many the check accepts without judging them (the nominal arm
+itself misses the path by more than 1 mm: out of its reach, accepted with a warning as the
+paper's cardioid is) and how they fare; and, over the accepted cases it judged, the max
+error after T (true tip against x_d) and the joint return |q(3T) - q0|. Then: of the
+cases that reach a margin without avoidance, how many are completed with it (max error after
+T within ``COMPLETED_ERROR``, no margin reached).
 """
 
 import argparse
@@ -75,10 +77,19 @@ def case_path(case: Dict) -> Path:
                      omega=2.0 * math.pi / case['period'], rpy=case['rpy'], start='current')
 
 
-def law_config(robot: Robot, avoidance: bool) -> LawConfig:
-    """Return the controller's defaults, the slowest joint's speed, avoidance on or off."""
+def law_config(robot: Robot, avoidance: bool, gain: Optional[float] = None,
+               zone: Optional[float] = None) -> LawConfig:
+    """Return the controller's defaults, the slowest joint's speed, avoidance on or off.
+
+    ``gain``, ``zone``: the avoidance's joint_limit_gain and joint_limit_zone (default: the
+    parameters' defaults).
+    """
     cfg = LawConfig(max_joint_velocity=min(robot.qdot_max))
-    return cfg if avoidance else replace(cfg, joint_limit_gain=0.0)
+    if zone is not None:
+        cfg = replace(cfg, joint_limit_zone=float(zone))
+    if not avoidance:
+        return replace(cfg, joint_limit_gain=0.0)
+    return cfg if gain is None else replace(cfg, joint_limit_gain=float(gain))
 
 
 def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) -> Dict:
@@ -94,6 +105,7 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
                                      robot.qdot_max], robot.joint_names,
                                     law_options=options)
         out['refused'] = verdict.refused
+        out['unjudged'] = verdict.unchecked    # the nominal arm misses the path: out of reach
     arm, theta = robot.true_arm(None, TOOL if robot.tool else 0.0)
     x0 = arm.fk(q0, theta)
     path = path.anchor(x0)
@@ -138,21 +150,25 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
 
 
 def benchmark(robot_name: str, cases: int, seed: int,
-              progress: Optional[callable] = None) -> Dict:
+              progress: Optional[callable] = None, gain: Optional[float] = None,
+              zone: Optional[float] = None) -> Dict:
     """Draw and run ``cases`` cases of ``robot_name`` with and without avoidance."""
     robot = load_robot(robot_name)
     rng = random.Random(seed)
     drawn = [draw_case(robot, rng, LawConfig().joint_limit_margin) for _ in range(cases)]
     runs = {}
     for mode, avoid in (('without_avoidance', False), ('with_avoidance', True)):
-        cfg = law_config(robot, avoid)
+        cfg = law_config(robot, avoid, gain, zone)
         runs[mode] = []
         for k, case in enumerate(drawn):
             runs[mode].append(run_case(robot, case, cfg))
             if progress:
                 progress(f'{robot_name} {mode} case {k + 1}/{cases}')
+    with_cfg = law_config(robot, True, gain, zone)
     report = {'robot': robot_name, 'cases': cases, 'seed': seed, 'rate_hz': RATE_HZ,
-              'periods': PERIODS, 'tool_m': TOOL if robot.tool else 0.0}
+              'periods': PERIODS, 'tool_m': TOOL if robot.tool else 0.0,
+              'joint_limit_gain': with_cfg.joint_limit_gain,
+              'joint_limit_zone': with_cfg.joint_limit_zone}
     for mode, rows in runs.items():
         report[mode] = summarize(rows)
     before, after = runs['without_avoidance'], runs['with_avoidance']
@@ -168,7 +184,11 @@ def benchmark(robot_name: str, cases: int, seed: int,
 
 def summarize(rows: Sequence[Dict]) -> Dict:
     """Return the counts and worst figures of one mode's runs."""
-    accepted = [r for r in rows if not r.get('refused')]
+    everything = [r for r in rows if not r.get('refused')]
+    # the check judges a path only where the nominal arm follows it; it lets the others
+    # through with a warning (the paper's cardioid leaves the nominal planar arm's reach)
+    accepted = [r for r in everything if not r.get('unjudged')]
+    unjudged = [r for r in everything if r.get('unjudged')]
     refused = [r['refused'] for r in rows if r.get('refused')]
     return {
         'refused': len(refused),
@@ -179,6 +199,9 @@ def summarize(rows: Sequence[Dict]) -> Dict:
         'pass_limit': sum(r['passed_limit'] for r in rows),
         'margin_commands': sum(r['margin_commands'] for r in rows),
         'accepted': len(accepted),
+        'accepted_unjudged': len(unjudged),
+        'unjudged_over_0_5mm': sum(r['max_e_after_T_mm'] > 0.5 for r in unjudged),
+        'unjudged_reach_margin': sum(r['reached_margin'] for r in unjudged),
         'accepted_reach_margin': sum(r['reached_margin'] for r in accepted),
         'accepted_max_e_after_T_mm': max((r['max_e_after_T_mm'] for r in accepted),
                                          default=None),
@@ -198,7 +221,10 @@ def format_report(rep: Dict) -> str:
             ('reach a margin (all cases run)', 'reach_margin'),
             ('pass a limit', 'pass_limit'),
             ('commands into a margin', 'margin_commands'),
-            ('accepted', 'accepted'),
+            ('accepted unjudged: out of reach', 'accepted_unjudged'),
+            ('  of them over 0.5 mm', 'unjudged_over_0_5mm'),
+            ('  of them reach a margin', 'unjudged_reach_margin'),
+            ('accepted and judged', 'accepted'),
             ('accepted that reach a margin', 'accepted_reach_margin'),
             ('accepted: max error after T (mm)', 'accepted_max_e_after_T_mm'),
             ('accepted over 0.5 mm', 'accepted_over_0_5mm'),
@@ -206,7 +232,9 @@ def format_report(rep: Dict) -> str:
             ('accepted with return > 1e-2 rad', 'accepted_return_over_1e-2'),
             ('completed (no margin, <= 0.5 mm)', 'completed')]
     lines = [f'{rep["robot"]}: {rep["cases"]} cases, seed {rep["seed"]}, '
-             f'{rep["rate_hz"]:g} Hz, {rep["periods"]} periods, tool {rep["tool_m"]:g} m',
+             f'{rep["rate_hz"]:g} Hz, {rep["periods"]} periods, tool {rep["tool_m"]:g} m, '
+             f'avoidance gain {rep["joint_limit_gain"]:g} /s, '
+             f'zone {rep["joint_limit_zone"]:g} rad',
              f'{"":36} {"without":>10} {"with":>10}  avoidance']
     for label, key in keys:
         a, b = rep['without_avoidance'][key], rep['with_avoidance'][key]
@@ -274,6 +302,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--json', action='store_true',
                         help='print one JSON object (with every case) instead of the table')
     parser.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    parser.add_argument('--gain', type=float, default=None,
+                        help='joint_limit_gain of the avoidance runs (default: its default)')
+    parser.add_argument('--zone', type=float, default=None,
+                        help='joint_limit_zone (default: its default)')
     parser.add_argument('--scenarios', action='store_true',
                         help='instead: how near the shipped scenario files come to a limit')
     args = parser.parse_args(argv)
@@ -292,7 +324,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         if not args.quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    rep = benchmark(args.robot, args.cases, args.seed, progress)
+    rep = benchmark(args.robot, args.cases, args.seed, progress, args.gain, args.zone)
     if args.json:
         print(json.dumps(rep))
     else:
