@@ -1,4 +1,4 @@
-"""Joint position limits in the law's command stage (issue 26; docs/derivation.md, section 11).
+"""Joint position limits in the law's command stage (issue 26; docs/derivation.md, section 12).
 
 The law's command u = w + J_hat^+ (v - J_hat w) (Eqs. 26a-26c) knows nothing of the joints'
 position limits. This stage, run after it on every tick, makes two changes:

@@ -175,7 +175,7 @@ LAG_FIT = 0.9                       # R^2
 LAG_EVERY = 4                       # ticks per sample pair used
 LAG_TRUST = 0.5                     # s the estimate must pass both tests before it is used
 # After a tick whose task a joint limit cut, (26d) holds a_hat this long: the error the cut
-# leaves is the limit's, not the model's (docs/derivation.md, section 11).
+# leaves is the limit's, not the model's (docs/derivation.md, section 12).
 LIMIT_ADAPT_HOLD = 0.5              # s
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
