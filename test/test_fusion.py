@@ -138,3 +138,15 @@ def test_every_outlier_is_counted_offline():
     tr = simulate.run('circle', rate_hz=500, config=LawConfig(), smooth_start=True,
                       sensor=spec)
     assert tr.sensor_outliers > 5 and tr.outliers == tr.sensor_outliers
+
+
+def test_noisy_joints_never_make_an_exact_sensor_worse():
+    """0.1 mrad of joint noise, an exact pose every tick: the sample wins at its instant."""
+    from adaptive_tracker.sim.simulate import Faults
+    T = simulate.make_path('circle').period
+    f = Faults(noise_joint_std=1e-4)
+    on = simulate.run('circle', config=LawConfig(), smooth_start=True, faults=f)
+    off = simulate.run('circle', config=LawConfig(sensor_fusion=False), smooth_start=True,
+                       faults=f)
+    (p_on, r_on), (p_off, r_off) = _third_period(on, T), _third_period(off, T)
+    assert p_on < 1.2 * p_off and r_on < 1.2 * r_off

@@ -84,6 +84,8 @@ class TipFilter:
         self._warmup = []                        # the first second differences
         self._last = []                          # (z, H) of the last two accepted samples
         self.consecutive_outliers = 0
+        self.joint_var = 0.0      # m^2: the joints' noise seen in the tip, per axis
+        self.b = np.zeros(self.m)  # the sample's share of the estimate at its instant
 
     @property
     def primed(self) -> bool:
@@ -102,8 +104,13 @@ class TipFilter:
 
     @property
     def noise_estimate(self) -> Optional[float]:
-        """The sensor's sigma (m) learnt from the residuals, None before NOISE_WARMUP."""
-        return math.sqrt(self._var_noise) if self._n_noise >= NOISE_WARMUP else None
+        """The sensor's sigma (m) learnt from the residuals, None before NOISE_WARMUP.
+
+        The residuals' noise less what the joints' noise explains (``joint_var``).
+        """
+        if self._n_noise < NOISE_WARMUP:
+            return None
+        return math.sqrt(max(self._var_noise - self.joint_var, 0.0))
 
     @property
     def R(self) -> float:  # noqa: N802
@@ -112,15 +119,17 @@ class TipFilter:
         return max(self.sensor_noise ** 2, est, R_FLOOR)
 
     def estimate(self, phi) -> np.ndarray:
-        """Return the tip at joints q with Phi(q) = ``phi``: Phi(q) a_theta + c_theta."""
-        return np.asarray(phi) @ self.theta[:self.l] + self.theta[self.l:]
+        """Return the tip at joints q with Phi(q) = ``phi``: Phi(q) a_theta + c_theta + b."""
+        return np.asarray(phi) @ self.theta[:self.l] + self.theta[self.l:] + self.b
 
-    def update(self, t: float, z, phi, a_prior, sigma_a) -> Update:
+    def update(self, t: float, z, phi, a_prior, sigma_a, joint_var: float = 0.0) -> Update:
         """Weigh the sample z taken at ``t`` at joints q with Phi(q) = ``phi``.
 
         The first sample places the model: a = ``a_prior`` with sigma ``sigma_a`` (the law's
-        a_hat and its box), c from the sample.
+        a_hat and its box), c from the sample. ``joint_var``: the variance per axis (m^2)
+        that the joints' noise gives Phi(q) a (the caller's estimate from the joint states).
         """
+        self.joint_var = joint_var
         z = np.asarray(z, dtype=float)
         phi = np.asarray(phi, dtype=float)
         m = self.m
@@ -146,7 +155,24 @@ class TipFilter:
             return Update(False, distance)
         self.consecutive_outliers = 0
         self._accept(t, z, phi, excess, d2, R)
+        self._blend(z, phi)
         return Update(True, distance)
+
+    def _blend(self, z, phi) -> None:
+        """At the sample's instant, weigh the model's tip and the sample by their variances.
+
+        The model's tip p = Phi(q) a + c carries the fit's variance H P H^T and the joints'
+        noise; the sample the sensor's alone (the residuals' noise less the joints'). With
+        precise joints b is about 0 (the model wins); with an exact sensor b = z - p (the
+        sample wins): noisy joints never make an exact sensor worse.
+        """
+        l, m = self.l, self.m  # noqa: E741
+        p = phi @ self.theta[:l] + self.theta[l:]
+        H = np.concatenate((phi, np.eye(m)), axis=1)
+        v_model = float(np.trace(H @ self.P @ H.T)) / m + self.joint_var
+        est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
+        v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR)
+        self.b = (v_model / (v_model + v_sensor)) * (z - p)
 
     def _accept(self, t, z, phi, excess, d2, R) -> None:
         """Book a taken sample: the rho^2 fit and the noise estimate."""
@@ -294,3 +320,47 @@ def _cho_solve(L, b):
             acc -= L[k, i] * x[k]
         x[i] = acc / L[i, i]
     return x
+
+
+class JointNoise:
+    """The noise of each joint's measured position, from second differences of joint states.
+
+    Var(q_k - 2 q_(k-1) + q_(k-2)) = 6 sigma^2 for white noise; the motion's own second
+    difference, q_ddot dt^2, is 1e-6 rad at 1 rad/s^2 and 1 kHz. A running mean over
+    NOISE_SPAN samples, each capped at 9 x the estimate; None before NOISE_WARMUP.
+    """
+
+    def __init__(self, n: int):
+        self.n = n
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the samples (a stop: the next ones may be apart by the stop)."""
+        self._t = -math.inf
+        self._last = []
+        self._var = np.zeros(self.n)
+        self._count = 0
+
+    @property
+    def variance(self) -> Optional[np.ndarray]:
+        """Per joint, rad^2; None before NOISE_WARMUP samples."""
+        return self._var if self._count >= NOISE_WARMUP else None
+
+    def add(self, t: float, q) -> None:
+        """Take the joint state ``q`` of instant ``t`` (ignored unless newer than the last)."""
+        if t <= self._t:
+            return
+        self._t = t
+        last = self._last
+        if len(last) == 2:
+            q0, q1 = last
+            sample = np.array([(a - 2.0 * b + c) ** 2 / 6.0 for a, b, c in zip(q, q1, q0)])
+            if self._count >= NOISE_WARMUP:
+                sample = np.minimum(sample, 9.0 * self._var + 1e-18)
+                self._var += (sample - self._var) / NOISE_SPAN
+            else:
+                self._var += (sample - self._var) / (self._count + 1)
+            self._count += 1
+            last[0], last[1] = q1, q
+        else:
+            last.append(q)

@@ -44,7 +44,7 @@ import numpy as np
 from adaptive_tracker.core import filters, joint_limits, kinematics
 from adaptive_tracker.core import params as _params
 from adaptive_tracker.core.filters import high_pass
-from adaptive_tracker.core.fusion import TipFilter, Update
+from adaptive_tracker.core.fusion import JointNoise, TipFilter, Update
 from adaptive_tracker.core.kinematics import (
     ArmModel,
     chain_jacobian,
@@ -670,6 +670,7 @@ class AdaptiveLaw:
         self.last_update: Optional[Update] = None   # what the newest sample did
         self.n_outliers = 0
         self._t_sample = -math.inf                # the newest sample's time
+        self._joint_noise = JointNoise(model.n)   # the joint states' own noise
         self.set_config(config)
         self.reset()
 
@@ -968,6 +969,9 @@ class AdaptiveLaw:
         else:
             q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
         if self.config.sensor_fusion:
+            if prime:
+                self._joint_noise.reset()
+            self._joint_noise.add(t_q, q)
             x, t_m, q_m = self._fuse(x, t_m, q_m, q, t_q)
         try:
             out = self._compute(t, q_now, qdot, q_m, x, t_m, prime, None if prime else dt)
@@ -992,8 +996,15 @@ class AdaptiveLaw:
             self._t_sample = t_m
             chain_param_matrix(self.model.chain, np.array(q_m, dtype=float), phi)
             b = self.config.a_bound_ratio
+            var_q = self._joint_noise.variance
+            joint_var = 0.0
+            if var_q is not None and f.primed:        # sum_j (dx/dq_j)^2 sigma_j^2, per axis
+                J = np.empty((mdim, self.model.n))
+                chain_jacobian(self.model.chain, np.array(q_m, dtype=float),
+                               np.ascontiguousarray(f.a), J)
+                joint_var = float(np.sum(J * J * var_q)) / mdim
             upd = f.update(t_m, x, phi, self._a_hat,
-                           [max(0.5 * b * a, 1e-3) for a in self.a_nominal])
+                           [max(0.5 * b * a, 1e-3) for a in self.a_nominal], joint_var)
             self.last_update = upd
             if not upd.accepted:
                 self.n_outliers += 1
