@@ -54,6 +54,11 @@ adaptive_tracker:
     sensor_fusion: true
     sensor_noise: 0.0
     sensor_outlier_gate: 6.0
+    sensor_frame_rpy: [0.0, 0.0, 0.0]
+    estimate_sensor_frame: false
+    sensor_stamp_error: 0.0
+    estimate_stamp_error: false
+    max_stamp_error: 0.05
     sensor_outlier_limit: 10
     pose_timeout: 0.2
     arm_command_timeout: 0.05

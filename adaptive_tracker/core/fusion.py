@@ -26,14 +26,35 @@ in place of the raw sample.
   part of P before c's walk, fitted with weights |d|^2.
 
 With an ideal sensor (R ~ 0) the estimate at a sample is the sample: the law of sections 1-10.
+
+Calibration (issue 25, docs/derivation.md section 13): with ``frame`` or ``stamp`` estimated,
+theta grows by the sensor frame's small rotation w (1 angle about z for a planar arm, a
+rotation vector for a spatial one; multiplicative: M = exp([w]x) M_hat, w reset to 0 after
+each update) and the stamp error delta (stamp = true sampling instant + delta), and the
+model is the EKF's
+
+    z_k = M (Phi(q_j) a + (s_k - delta) Phi_dot(q_j, q_dot_j) a) + c + v_k,
+
+M = R(w) R0 (R0 = R(``sensor_frame_rpy``)^T: the rpy are the sensor frame's pose in the
+base, as a TF transform base -> sensor gives it; x_sensor = M x_base + c), q_j the joints
+given with the sample at their own instant t_j, s_k = stamp - t_j. H_k = [M B_k, I,
+-[M y_k]x, -M Phi_dot a], B_k = Phi + (s_k - delta) Phi_dot, y_k = B_k a; delta stays within
++-``max_stamp_error``. The law passes the joints of stamp - delta_hat (moved there by its
+commands), so that only delta's error is linearised. A direction of (w, delta) the motion
+never excites keeps its prior variance (a Kalman gain along it is zero in the linear
+filter); :meth:`TipFilter.calibration` reports what is learnt (sigma below half its prior)
+and ``excited`` what the recent motion excites. On a circle at constant speed a turn about
+its normal and a stamp error look alike (w x r = delta omega x r): only the speed's changes
+(the smooth start) tell them apart, so the two are not yet estimated together by default.
 """
 
 import math
-from typing import NamedTuple, Optional, Sequence
+from typing import NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
 from adaptive_tracker.core.kinematics import jit
+from adaptive_tracker.core.paths import Path
 
 RHO2_MIN, RHO2_MAX = 0.0, 1.0
 #: m^2/s: the offset's random walk that keeps the gain from reaching 0 with a perfect model
@@ -53,6 +74,84 @@ NOISE_WARMUP = 8
 #: m: before the noise is known, a sample this far from the prediction is an outlier (a
 #: task-space sensor's noise is 0.01-1 mm; a wrong detection is centimetres off)
 WARMUP_GATE = 5e-3
+#: rad: the prior sigma of the frame's rotation about the nominal (an eye calibration)
+W_PRIOR = math.radians(5.0)
+#: rad^2/s and s^2/s: the random walks of the rotation and of the stamp error
+W_WALK = 1e-12
+STAMP_WALK = 1e-12
+#: a calibration direction whose sigma stays above this share of its prior is not learnt
+LEARNT = 0.5
+#: s: the memory of the excitation test; the least information (in prior units) a direction
+#: needs, and the least share of the best-excited one's, to be learnt from
+EXCITE_MEMORY = 2.0
+EXCITE_MIN = 1.0
+EXCITE_RATIO = 1e-3
+#: s: the step of the central difference that gives Phi_dot from q_dot
+PHI_DOT_STEP = 1e-3
+
+
+def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """Return R = Rz(yaw) Ry(pitch) Rx(roll) (URDF's fixed-axis roll, pitch, yaw)."""
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
+                              math.cos(y), math.sin(y))
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def matrix_rpy(R) -> Tuple[float, float, float]:
+    """Return (roll, pitch, yaw) of a rotation matrix (the inverse of :func:`rpy_matrix`)."""
+    R = np.asarray(R, dtype=float)
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    return (math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0]))
+
+
+def rotvec_matrix(w) -> np.ndarray:
+    """Return exp([w]x), Rodrigues' formula."""
+    w = np.asarray(w, dtype=float)
+    th = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * K @ K
+
+
+def rotation_angle(R1, R2) -> float:
+    """Return the angle (rad) of R1^T R2: how far apart two rotations are."""
+    R = np.asarray(R1, dtype=float).T @ np.asarray(R2, dtype=float)
+    if R.shape == (2, 2):
+        return abs(math.atan2(R[1, 0], R[0, 0]))
+    return math.acos(max(-1.0, min(1.0, 0.5 * (np.trace(R) - 1.0))))
+
+
+def frame_matrix(m: int, rpy: Sequence[float]) -> np.ndarray:
+    """Return the m x m rotation of ``rpy``.
+
+    For a planar tip (m = 2) the yaw alone: roll and pitch must be 0 (a planar sensor looks
+    at the plane).
+    """
+    if m == 3:
+        return rpy_matrix(rpy)
+    if m != 2 or any(abs(float(v)) > 0.0 for v in tuple(rpy)[:2]):
+        raise ValueError(f'a {m}-dimensional tip takes a sensor frame turned about z only, '
+                         f'got rpy {tuple(rpy)!r}')
+    c, s = math.cos(float(rpy[2])), math.sin(float(rpy[2]))
+    return np.array([[c, -s], [s, c]])
+
+
+class Calibration(NamedTuple):
+    """The sensor's estimated calibration.
+
+    The rotation of the sensor frame in the base (M^T, a TF transform's rotation base ->
+    sensor), the stamp error, the sigmas (rad per rotation direction, s) and what is learnt.
+    """
+
+    rotation: np.ndarray
+    stamp_error: float
+    rotation_sigma: Tuple[float, ...]
+    stamp_sigma: float
+    learnt: Tuple[bool, ...]      # per rotation direction, then the stamp error
 
 
 class Update(NamedTuple):
@@ -66,11 +165,33 @@ class TipFilter:
     """The filter of the module docstring, for an m-dimensional tip and l lengths."""
 
     def __init__(self, m: int, l: int, sensor_noise: float = 0.0,  # noqa: E741
-                 gate: float = 6.0, held: Sequence[int] = ()):
+                 gate: float = 6.0, held: Sequence[int] = (), frame_rpy=(0.0, 0.0, 0.0),
+                 estimate_frame: bool = False, stamp_error: float = 0.0,
+                 estimate_stamp: bool = False, max_stamp_error: float = 0.05):
         self.m, self.l = m, l
         self.sensor_noise = sensor_noise
         self.gate = gate
         self.held = tuple(held)
+        self.nw = 1 if m == 2 else 3
+        self.configure(frame_rpy, estimate_frame, stamp_error, estimate_stamp,
+                       max_stamp_error)
+
+    def configure(self, frame_rpy=(0.0, 0.0, 0.0), estimate_frame: bool = False,
+                  stamp_error: float = 0.0, estimate_stamp: bool = False,
+                  max_stamp_error: float = 0.05) -> None:
+        """Set the nominal calibration and what is estimated; restart the filter if changed."""
+        R0 = frame_matrix(self.m, frame_rpy).T      # base -> sensor axes: x_s = M x_b + c
+        new = (tuple(float(v) for v in frame_rpy), bool(estimate_frame), float(stamp_error),
+               bool(estimate_stamp), float(max_stamp_error))
+        if getattr(self, '_cal_config', None) == new:
+            return
+        self._cal_config = new
+        self.R0 = R0
+        self.estimate_frame, self.estimate_stamp = new[1], new[3]
+        self.stamp_nominal, self.max_stamp_error = new[2], new[4]
+        #: the EKF of the calibration runs (numpy) instead of the compiled linear filter
+        self.calibrating = (self.estimate_frame or self.estimate_stamp or new[2] != 0.0
+                            or not np.allclose(R0, np.eye(self.m)))
         self.reset()
 
     def reset(self) -> None:
@@ -84,6 +205,35 @@ class TipFilter:
         self._warmup = []                        # the first second differences
         self._last = []                          # (z, H) of the last two accepted samples
         self.consecutive_outliers = 0
+        self.M = self.R0.copy()                  # base to sensor frame, R(w) R0
+        self._h_cal = None                       # the last calibration columns, scaled
+        self._info = np.zeros((self.nw + 1, self.nw + 1))
+        self.excited = ()
+        self.stamp_error = self.stamp_nominal    # delta, s
+
+    @property
+    def _n(self) -> int:
+        return self.l + self.m + (self.nw + 1 if self.calibrating else 0)
+
+    def calibration(self) -> Calibration:
+        """Return the calibration's estimate and which of its directions are learnt."""
+        nw, l, m = self.nw, self.l, self.m  # noqa: E741
+        if self.P is None or not self.calibrating:
+            sig_w, sig_d = (W_PRIOR,) * nw, self.max_stamp_error
+        else:
+            diag = np.sqrt(np.maximum(np.diag(self.P)[l + m:], 0.0))
+            sig_w, sig_d = tuple(float(v) for v in diag[:nw]), float(diag[nw])
+        learnt = tuple(self.estimate_frame and s < LEARNT * W_PRIOR for s in sig_w) + (
+            self.estimate_stamp and sig_d < LEARNT * 0.5 * self.max_stamp_error,)
+        return Calibration(self.M.T.copy(), self.stamp_error, sig_w, sig_d, learnt)
+
+    def to_base(self, x) -> np.ndarray:
+        """Return M^T x: a sensor-frame vector in the base frame's axes."""
+        return self.M.T @ np.asarray(x, dtype=float)
+
+    def to_sensor(self, x) -> np.ndarray:
+        """Return M x."""
+        return self.M @ np.asarray(x, dtype=float)
 
     @property
     def primed(self) -> bool:
@@ -112,18 +262,26 @@ class TipFilter:
         return max(self.sensor_noise ** 2, est, R_FLOOR)
 
     def estimate(self, phi) -> np.ndarray:
-        """Return the tip at joints q with Phi(q) = ``phi``: Phi(q) a_theta + c_theta."""
-        return np.asarray(phi) @ self.theta[:self.l] + self.theta[self.l:]
+        """Return the tip at joints q with Phi(q) = ``phi``: M Phi(q) a_theta + c_theta."""
+        l, m = self.l, self.m  # noqa: E741
+        x = np.asarray(phi) @ self.theta[:l]
+        if self.calibrating:
+            x = self.M @ x
+        return x + self.theta[l:l + m]
 
-    def update(self, t: float, z, phi, a_prior, sigma_a) -> Update:
+    def update(self, t: float, z, phi, a_prior, sigma_a, phi_dot=None,
+               offset: float = 0.0) -> Update:
         """Weigh the sample z taken at ``t`` at joints q with Phi(q) = ``phi``.
 
         The first sample places the model: a = ``a_prior`` with sigma ``sigma_a`` (the law's
-        a_hat and its box), c from the sample.
+        a_hat and its box), c from the sample. With the calibration: ``phi_dot`` is
+        dPhi/dt at q (from q_dot), ``offset`` the stamp minus the joints' instant (s_k).
         """
         z = np.asarray(z, dtype=float)
         phi = np.asarray(phi, dtype=float)
         m = self.m
+        if self.calibrating:
+            return self._update_calibrating(t, z, phi, a_prior, sigma_a, phi_dot, offset)
         if self.theta is None:
             a0 = np.array(a_prior, dtype=float)
             self.theta = np.concatenate((a0, z - phi @ a0))
@@ -148,9 +306,148 @@ class TipFilter:
         self._accept(t, z, phi, excess, d2, R)
         return Update(True, distance)
 
-    def _accept(self, t, z, phi, excess, d2, R) -> None:
-        """Book a taken sample: the rho^2 fit and the noise estimate."""
-        self.t, self._phi = t, phi.copy()
+    def _update_calibrating(self, t, z, phi, a_prior, sigma_a, phi_dot, offset) -> Update:
+        """Run the EKF step of the module docstring's calibration (numpy)."""
+        l, m, nw = self.l, self.m, self.nw  # noqa: E741
+        n = self._n
+        phi_dot = np.zeros_like(phi) if phi_dot is None else np.asarray(phi_dot, dtype=float)
+        if self.theta is None:
+            a0 = np.array(a_prior, dtype=float)
+            B = phi + (offset - self.stamp_error) * phi_dot
+            self.theta = np.concatenate((a0, z - self.M @ (B @ a0), np.zeros(nw + 1)))
+            self.theta[-1] = self.stamp_error
+            var = np.concatenate((np.asarray(sigma_a, dtype=float) ** 2,
+                                  np.full(m, C_PRIOR ** 2),
+                                  np.full(nw, W_PRIOR ** 2 if self.estimate_frame else 0.0),
+                                  [(0.5 * self.max_stamp_error) ** 2
+                                   if self.estimate_stamp else 0.0]))
+            var[list(self.held)] = 0.0
+            self.P = np.diag(var)
+            self._accept(t, z, B, 0.0, 0.0, self.R, phi)
+            return Update(True, 0.0)
+        dt = max(t - self.t, 0.0)
+        R = self.R
+        warm = self._n_noise >= NOISE_WARMUP
+        th, M = self.theta, self.M
+        a, c, delta = th[:l], th[l:l + m], th[-1]
+        Pp = self.P.copy()
+        idx = np.arange(n)
+        walk = np.zeros(n)
+        walk[:l] = THETA_WALK * dt
+        walk[l + m:l + m + nw] = W_WALK * dt
+        walk[-1] = STAMP_WALK * dt
+        walk[np.diag(Pp) <= 0.0] = 0.0            # held: zero variance stays zero
+        Pp[idx, idx] += walk
+        B = phi + (offset - delta) * phi_dot
+        y = M @ (B @ a)
+        nu = z - (y + c)
+        d = (phi - self._phi) @ a
+        d2 = float(d @ d)
+        H = np.zeros((m, n))
+        H[:, :l] = M @ B
+        H[:, l:l + m] = np.eye(m)
+        if m == 2:
+            H[:, l + m] = (-y[1], y[0])
+        else:
+            H[:, l + m:l + m + 3] = -np.array([[0.0, -y[2], y[1]], [y[2], 0.0, -y[0]],
+                                               [-y[1], y[0], 0.0]])
+        H[:, -1] = -M @ (phi_dot @ a)
+        PH = Pp @ H.T
+        S = H @ PH
+        trace = float(np.trace(S))
+        walk_c = self.rho2 * d2 + Q_WALK * dt
+        nl = self._nonlinear(Pp, y, M @ B, phi_dot, a)
+        S[np.arange(m), np.arange(m)] += walk_c + R + nl
+        try:
+            L = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            return Update(False, math.inf)
+        w = np.linalg.solve(L, nu)
+        distance = float(math.sqrt(max(float(w @ w), 0.0)))
+        nu2 = float(nu @ nu)
+        excess = nu2 / m - trace / m - R
+        gate = self.gate if warm else -WARMUP_GATE
+        if (gate > 0.0 and distance > gate) or (gate < 0.0 and nu2 > gate * gate):
+            self.consecutive_outliers += 1
+            return Update(False, distance)
+        self.consecutive_outliers = 0
+        ci = np.arange(l, l + m)
+        Pp[ci, ci] += walk_c
+        PH[ci, np.arange(m)] += walk_c
+        if not (warm or self.sensor_noise > 0.0):
+            th[l:l + m] += nu
+            self.P = Pp
+        else:
+            K = np.linalg.solve(S, PH.T).T
+            self._excitation(H, 2.0 * R, dt)
+            P = Pp - K @ PH.T
+            th += K @ nu
+            self.P = 0.5 * (P + P.T)
+            dw = th[l + m:l + m + nw].copy()        # the rotation: onto M, w back to 0
+            th[l + m:l + m + nw] = 0.0
+            if m == 2:
+                cw, sw = math.cos(dw[0]), math.sin(dw[0])
+                self.M = np.array([[cw, -sw], [sw, cw]]) @ M
+            else:
+                self.M = rotvec_matrix(dw) @ M
+            lim = self.max_stamp_error
+            th[-1] = min(max(th[-1], -lim), lim)
+            self.stamp_error = float(th[-1])
+        self._accept(t, z, B, excess, d2, R, phi)
+        return Update(True, distance)
+
+    def _excitation(self, H, var, dt) -> None:
+        """Book the sample's information on the estimated calibration and set ``excited``.
+
+        ``excited``: per direction of (w, delta) (the rotation's axes, then the stamp
+        error), whether the recent motion excites it.
+
+        The information is of the change of H's calibration columns between samples (c
+        absorbs what does not change), scaled by the prior sigmas and forgotten over
+        EXCITE_MEMORY: W = sum dH^T dH / var, var the noise of a difference. An eigenvalue
+        of W below EXCITE_MIN, or below EXCITE_RATIO of the largest, is a direction not
+        excited; ``excited`` marks each axis whose share of such directions is below one
+        half. E.g. on a circle at constant speed a turn about its normal and a stamp error
+        give the same dH: the two are told apart only while the speed changes.
+        """
+        l, m, nw = self.l, self.m, self.nw  # noqa: E741
+        on = np.array([self.estimate_frame] * nw + [self.estimate_stamp])
+        scale = np.concatenate((np.full(nw, W_PRIOR), [0.5 * self.max_stamp_error]))
+        Hc = H[:, l + m:] * scale * on
+        prev, self._h_cal = self._h_cal, Hc
+        if prev is None:
+            return
+        dH = Hc - prev
+        self._info = math.exp(-dt / EXCITE_MEMORY) * self._info + dH.T @ dH / var
+        lam, V = np.linalg.eigh(self._info)
+        weak = (lam <= EXCITE_MIN) | (lam <= EXCITE_RATIO * max(float(lam[-1]), 0.0))
+        share = (V[:, weak] ** 2).sum(axis=1)
+        self.excited = tuple(bool(o and s < 0.5) for o, s in zip(on, share))
+
+    def _nonlinear(self, P, y, MB, phi_dot, a) -> float:
+        """Return the variance of what the linearisation leaves out, per axis.
+
+        The second-order terms of the rotation (sigma_w^2 |y| / 2) and the products w a and
+        delta a (sigma_w |M B| sigma_a, sigma_delta |Phi_dot| sigma_a). Large while the
+        calibration is uncertain, it keeps the first steps from trusting the linear model
+        too far.
+        """
+        l, m, nw = self.l, self.m, self.nw  # noqa: E741
+        d = np.diag(P)
+        sw2 = float(np.max(d[l + m:l + m + nw]))
+        sd = math.sqrt(max(float(d[-1]), 0.0))
+        sa = math.sqrt(max(float(np.max(d[:l])), 0.0)) if l else 0.0
+        ny = float(np.linalg.norm(y))
+        return ((0.5 * sw2 * ny) ** 2 + sw2 * (float(np.linalg.norm(MB)) * sa) ** 2
+                + (sd * float(np.linalg.norm(phi_dot)) * sa) ** 2)
+
+    def _accept(self, t, z, phi, excess, d2, R, phi_now=None) -> None:
+        """Book a taken sample: the rho^2 fit and the noise estimate.
+
+        ``phi``: the sample's model matrix (B_k when calibrating), ``phi_now``: Phi(q_k) if
+        that differs (the displacement of the rho^2 fit is of Phi).
+        """
+        self.t, self._phi = t, (phi if phi_now is None else phi_now).copy()
         if d2 > 0.0:
             w = 1.0 / RHO_SPAN
             self._num += w * (excess - self._num)
@@ -158,7 +455,11 @@ class TipFilter:
         if len(self._last) == 2:
             (z0, p0), (z1, p1) = self._last
             a = self.theta[:self.l]
-            dd = (z - phi @ a) - 2.0 * (z1 - p1 @ a) + (z0 - p0 @ a)   # c cancels
+            if self.calibrating:
+                M = self.M
+                dd = (z - M @ (phi @ a)) - 2.0 * (z1 - M @ (p1 @ a)) + (z0 - M @ (p0 @ a))
+            else:
+                dd = (z - phi @ a) - 2.0 * (z1 - p1 @ a) + (z0 - p0 @ a)   # c cancels
             sample = float(dd @ dd) / (6.0 * self.m)
             if self._n_noise >= NOISE_WARMUP:       # a huge one (a missed outlier) is capped
                 sample = min(sample, 9.0 * self._var_noise + R_FLOOR)
@@ -294,3 +595,63 @@ def _cho_solve(L, b):
             acc -= L[k, i] * x[k]
         x[i] = acc / L[i, i]
     return x
+
+
+class SensorFramePath(Path):
+    """A path given in the sensor's frame, seen in the base frame's axes: M^T p(tau).
+
+    The law tracks M^T x_hat (docs/derivation.md, section 13), so its path must be turned
+    the same way; ``frame`` returns the current M (None: the identity, sensor_fusion off or
+    the sensor's frame nominal and not estimated). Everything else is the wrapped path's.
+    """
+
+    def __init__(self, path, frame):
+        self.inner = path
+        self._frame = frame
+
+    def __getattr__(self, name):
+        if name == 'inner':
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    @property
+    def period(self) -> float:
+        """The wrapped path's period."""
+        return self.inner.period
+
+    @property
+    def periodic(self) -> bool:  # type: ignore[override]
+        """The wrapped path's."""
+        return self.inner.periodic
+
+    def cycle(self, tau):
+        """Return the wrapped path's cycle."""
+        return self.inner.cycle(tau)
+
+    def _turn(self, v):
+        M = self._frame()
+        return v if M is None else tuple((M.T @ np.asarray(v, dtype=float)).tolist())
+
+    def position(self, tau):
+        """Return M^T p(tau)."""
+        return self._turn(self.inner.position(tau))
+
+    def evaluate(self, tau):
+        """Return M^T of p(tau), dp/dtau, d2p/dtau2."""
+        return tuple(self._turn(v) for v in self.inner.evaluate(tau))
+
+    def sensor_position(self, tau):
+        """Return p(tau) in the sensor frame, as the user gave it."""
+        return self.inner.position(tau)
+
+    def anchor(self, x0):
+        """Return the path begun at the base-axes position ``x0`` (M x0 in the sensor's)."""
+        M = self._frame()
+        x = x0 if M is None else (M @ np.asarray(x0, dtype=float)).tolist()
+        return SensorFramePath(self.inner.anchor(x), self._frame)
+
+    def nearest(self, x, tau0):
+        """Return the path time nearest the base-axes position ``x``."""
+        M = self._frame()
+        x = x if M is None else (M @ np.asarray(x, dtype=float)).tolist()
+        return self.inner.nearest(x, tau0)

@@ -44,7 +44,7 @@ import numpy as np
 from adaptive_tracker.core import filters, joint_limits, kinematics
 from adaptive_tracker.core import params as _params
 from adaptive_tracker.core.filters import high_pass
-from adaptive_tracker.core.fusion import TipFilter, Update
+from adaptive_tracker.core.fusion import PHI_DOT_STEP, SensorFramePath, TipFilter, Update
 from adaptive_tracker.core.kinematics import (
     ArmModel,
     chain_jacobian,
@@ -102,6 +102,11 @@ class LawConfig:
     sensor_fusion: bool = True
     sensor_noise: float = 0.0
     sensor_outlier_gate: float = 6.0
+    sensor_frame_rpy: Tuple[float, ...] = (0.0, 0.0, 0.0)
+    estimate_sensor_frame: bool = False
+    sensor_stamp_error: float = 0.0
+    estimate_stamp_error: bool = False
+    max_stamp_error: float = 0.05
 
     def __post_init__(self):
         for f in fields(self):
@@ -640,6 +645,8 @@ class AdaptiveLaw:
             self.joint_limits = None
         self._limits = None          # the command stage of the limits (set_config builds it)
         self._limit_cut_until = -math.inf
+        # the path is given in the sensor's frame; the law tracks in the base's axes (section 13)
+        path = self._framed(path)
         self.model, self.path = model, path
         # path_start 'current': each fresh start (first step, reset) anchors the path at the
         # arm's position (Path.anchor); a resume after hold() keeps the anchored path.
@@ -701,6 +708,12 @@ class AdaptiveLaw:
                                                c.singular_threshold)
         self.config = config
         self.fusion.sensor_noise, self.fusion.gate = c.sensor_noise, c.sensor_outlier_gate
+        try:
+            self.fusion.configure(c.sensor_frame_rpy, c.estimate_sensor_frame,
+                                  c.sensor_stamp_error, c.estimate_stamp_error,
+                                  c.max_stamp_error)
+        except ValueError as err:
+            raise LawError(str(err)) from None
         self._set_servo(c.actuator_time_constant or (
             self._lag_estimate if c.estimate_actuator_lag else 0.0))
         clock_path = self._path_clock.path
@@ -709,6 +722,22 @@ class AdaptiveLaw:
             # streamed reference none: its time is the clock's)
         if self._primed:
             np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
+
+    def _framed(self, path):
+        """Return ``path`` turned into the base's axes by the tip filter's sensor frame.
+
+        Periodic paths only: a streamed reference is taken as it comes.
+        """
+        if not path.periodic or isinstance(path, SensorFramePath):
+            return path
+        return SensorFramePath(path, self._sensor_frame)
+
+    def _sensor_frame(self):
+        """M, base to sensor frame, while the law acts on M^T x_hat; None: the identity."""
+        f = self.fusion
+        if not (self.config.sensor_fusion and f.calibrating):
+            return None
+        return f.M
 
     def _ramp(self) -> float:
         c = self.config
@@ -722,6 +751,7 @@ class AdaptiveLaw:
         """
         if not isinstance(path, Path):
             raise LawError(f'path must be a Path, got {type(path).__name__}')
+        path = self._framed(path)
         self._template = self.path = path
         self._floating = getattr(path, 'start', 'center') == 'current'
         self._tau = 0.0
@@ -902,7 +932,8 @@ class AdaptiveLaw:
     def step(self, t: float, q: Sequence[float], qdot: Sequence[float],
              x: Sequence[float], t_q: Optional[float] = None,
              t_x: Optional[float] = None,
-             q_x: Optional[Sequence[float]] = None) -> StepResult:
+             q_x: Optional[Sequence[float]] = None,
+             qdot_x: Optional[Sequence[float]] = None) -> StepResult:
         """Take the measurement and return the command for the period starting at ``t`` (s).
 
         ``t_q`` and ``t_x`` are the times at which q (with q_dot) and x were
@@ -910,7 +941,9 @@ class AdaptiveLaw:
         moves them to ``t`` by the commands it sent since, q + int u dt and
         x + (Phi(q(t)) - Phi(q(t_x))) a_hat, so a delay does not bias e.
         ``q_x``: the joints at ``t_x`` from the joint states (the encoders, not the commands
-        sent), when the caller has them. A sample newer than the last one is weighed by the
+        sent), when the caller has them, and ``qdot_x`` their velocity then (for the stamp
+        error's estimate; default: the newest q_dot). A sample newer than the last one is
+        weighed by the
         tip filter (``sensor_fusion``, core/fusion.py) and an outlier is dropped: the law then
         acts on the estimate, never on the raw sample.
         """
@@ -968,7 +1001,8 @@ class AdaptiveLaw:
         else:
             q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
         if self.config.sensor_fusion:
-            x, t_m, q_m = self._fuse(x, t_m, q_m, q, t_q)
+            x, t_m, q_m = self._fuse(x, t_m, q_m, q, t_q, t_m if t_x is None else t_x,
+                                     qdot if qdot_x is None else qdot_x)
         try:
             out = self._compute(t, q_now, qdot, q_m, x, t_m, prime, None if prime else dt)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
@@ -980,25 +1014,55 @@ class AdaptiveLaw:
         return out
 
     # ---------------------------------------------------------------- internals
-    def _fuse(self, x, t_m, q_m, q, t_q):
+    def _fuse(self, x, t_m, q_m, q, t_q, stamp=None, qdot_m=None):
         """Weigh a new sample in the tip filter; return its estimate (x, t_q, q) at ``t_q``.
 
         The filter's model (core/fusion.py) gives the tip at the newest joint state, the
-        instant ``t_q``: a sample seen before, or dropped, changes nothing.
+        instant ``t_q``: a sample seen before, or dropped, changes nothing. With a sensor
+        frame (section 13) the estimate is returned in the base's axes, M^T x_hat, as the
+        path is (``_framed``); ``stamp`` is the sample's own stamp (t_m may be clamped to
+        the newest joints), ``qdot_m`` the joint velocity at t_m (Phi_dot for the stamp).
         """
         f, (mdim, _, l) = self.fusion, self._dims  # noqa: E741
         phi = np.empty((mdim, l))
         if t_m > self._t_sample + NEW_MEASUREMENT:         # a sample not seen before
             self._t_sample = t_m
-            chain_param_matrix(self.model.chain, np.array(q_m, dtype=float), phi)
+            offset = 0.0 if stamp is None else stamp - t_m
+            if f.stamp_error and f.calibrating:
+                # the joints of the instant the sample is believed taken (stamp - delta), by
+                # the commands sent (exact for a velocity-driven arm): only delta's error is
+                # left to the linearisation (docs/derivation.md, section 13)
+                t_j = min(t_m + offset - f.stamp_error, t_q)
+                q_m = self._advance(list(q_m), t_m, t_j, qdot_m)
+                offset, qdot_m = stamp - t_j, self._command_at(t_j, qdot_m)
+            qa = np.array(q_m, dtype=float)
+            chain_param_matrix(self.model.chain, qa, phi)
+            phi_dot = None
+            if f.calibrating and qdot_m is not None:       # central difference along q_dot
+                hs = PHI_DOT_STEP * np.array(qdot_m, dtype=float)
+                p1, p0 = np.empty_like(phi), np.empty_like(phi)
+                chain_param_matrix(self.model.chain, qa + hs, p1)
+                chain_param_matrix(self.model.chain, qa - hs, p0)
+                phi_dot = (p1 - p0) / (2.0 * PHI_DOT_STEP)
             b = self.config.a_bound_ratio
             upd = f.update(t_m, x, phi, self._a_hat,
-                           [max(0.5 * b * a, 1e-3) for a in self.a_nominal])
+                           [max(0.5 * b * a, 1e-3) for a in self.a_nominal], phi_dot,
+                           offset)
             self.last_update = upd
             if not upd.accepted:
                 self.n_outliers += 1
         chain_param_matrix(self.model.chain, np.array(q, dtype=float), phi)
-        return f.estimate(phi).tolist(), t_q, q
+        x_hat = f.estimate(phi)
+        if self._sensor_frame() is not None:
+            x_hat = f.to_base(x_hat)
+        return x_hat.tolist(), t_q, q
+
+    def _command_at(self, t, default):
+        """Return the joint velocity command held at ``t`` (``default`` before the first)."""
+        for start, u in reversed(self._hist):
+            if start <= t:
+                return default if start == -math.inf else u
+        return default
 
     def _compute(self, t, q, qdot, q_m, x_m, t_m, prime, dt) -> StepResult:
         """Gather the path's values and the error model's for ``_tick``; store; report."""

@@ -18,6 +18,36 @@ import random
 from typing import Deque, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
 
+class SensorFrame(NamedTuple):
+    """A sensor's calibration errors (issue 25).
+
+    Its stamps are the true sampling instant plus ``stamp_error`` (s), and it measures in its
+    own frame, whose pose in the base is
+    (``xyz``, ``rpy``) as a TF transform base -> sensor gives it: x_base = R x_sensor + xyz,
+    so it reports x_sensor = R^T (x_base - xyz), R = R(``rpy``) (URDF fixed axes,
+    core/fusion.frame_matrix; planar: yaw only and 2 entries of xyz), as the controller's
+    ``sensor_frame_rpy`` means it.
+    """
+
+    stamp_error: float = 0.0
+    xyz: Tuple[float, ...] = (0.0, 0.0, 0.0)
+    rpy: Tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def exact(self) -> bool:
+        """No error at all."""
+        return not (self.stamp_error or any(self.xyz) or any(self.rpy))
+
+    def apply(self, x: Sequence[float]) -> Tuple[float, ...]:
+        """Return the base-frame position ``x`` in the sensor's frame: R^T (x - xyz)."""
+        if not (any(self.xyz) or any(self.rpy)):
+            return tuple(x)
+        from adaptive_tracker.core.fusion import frame_matrix  # (numpy only when used)
+        R = frame_matrix(len(x), self.rpy)
+        d = [xi - float(pi) for xi, pi in zip(x, self.xyz)]
+        return tuple(float(sum(R[j][i] * d[j] for j in range(len(x)))) for i in range(len(x)))
+
+
 class SensorSpec(NamedTuple):
     """Rate (Hz, 0: every plant tick), latency (s), noise sigma per axis (m), outliers."""
 
@@ -70,11 +100,14 @@ class Sensor:
     Times are in seconds on the plant's clock. ``push(t, x, tag)`` offers the true position at
     ``t`` (call it every plant tick, t increasing); ``due(now)`` returns the samples released
     by ``now``, oldest first, as (stamp, x_measured, is_outlier, tag): ``tag`` (default t) is
-    the caller's name for the instant, e.g. its stamp in integer ns.
+    the caller's name for the true instant, e.g. its stamp in integer ns; ``stamp`` is t plus
+    the frame's stamp error, x in the sensor's frame (``frame``, default exact).
     """
 
-    def __init__(self, spec: SensorSpec, rng: Optional[random.Random] = None):
+    def __init__(self, spec: SensorSpec, rng: Optional[random.Random] = None,
+                 frame: Optional[SensorFrame] = None):
         self.spec = spec
+        self.frame = frame or SensorFrame()
         self._rng = rng or random.Random(0)
         # the wrong detections from a stream of their own: the noise of every sample is the
         # same with and without them (a run with outliers is comparable with one without)
@@ -100,6 +133,7 @@ class Sensor:
             self._next = t + period if self._next == -math.inf or t - self._next > period \
                 else self._next + period
         rng, odd = self._rng, self._rng_out
+        x = self.frame.apply(x)
         if spec.noise_std > 0.0:
             x = tuple(xi + rng.gauss(0.0, spec.noise_std) for xi in x)
         else:
@@ -112,14 +146,15 @@ class Sensor:
             x = tuple(xi + size * di / norm for xi, di in zip(x, d))
             self.n_outliers += 1
         self.n_samples += 1
-        self._queue.append((t, x, outlier, t if tag is None else tag))
+        self._queue.append((t, t + self.frame.stamp_error, x, outlier,
+                            t if tag is None else tag))
 
     def due(self, now: float) -> List[tuple]:
         """Return the samples whose latency has passed by ``now``, oldest first."""
         out = []
         queue, latency = self._queue, self.spec.latency
         while queue and queue[0][0] + latency <= now + 1e-9:
-            out.append(queue.popleft())
+            out.append(queue.popleft()[1:])
         return out
 
 

@@ -7,6 +7,7 @@ Figs. 3-5 (needs matplotlib).
 """
 
 import argparse
+import collections
 from dataclasses import dataclass, field, replace
 import math
 import random
@@ -14,11 +15,12 @@ import sys
 from typing import Dict, List, Optional, Sequence
 
 from adaptive_tracker.core import params
+from adaptive_tracker.core.fusion import frame_matrix, rotation_angle
 from adaptive_tracker.core.kinematics import ArmModel, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, Status
 from adaptive_tracker.core.paths import make_path, ramp_peak_acceleration
 from adaptive_tracker.core.plant import plant_step, servo_step, servo_time_constant
-from adaptive_tracker.core.sensor import PRESETS, resolve, Sensor, SensorSpec
+from adaptive_tracker.core.sensor import PRESETS, resolve, Sensor, SensorFrame, SensorSpec
 from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.sim import plots, scenario
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
@@ -51,6 +53,7 @@ class Trace:
     K: List[float] = field(default_factory=list)
     outliers: int = 0             # samples the law's tip filter dropped
     sensor_outliers: int = 0      # wrong detections the sensor made
+    calibration: object = None    # the tip filter's Calibration at the end (core/fusion.py)
 
 
 def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
@@ -66,7 +69,8 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         plant_model: Optional[ArmModel] = None,
         law_options: Optional[Dict] = None, servo_hz: float = 0.0,
         law_class=AdaptiveLaw, physics=None,
-        sensor: Optional[SensorSpec] = None) -> Trace:
+        sensor: Optional[SensorSpec] = None,
+        sensor_frame: Optional[SensorFrame] = None) -> Trace:
     """Simulate the closed loop until the path time reaches ``periods`` T; return the trace.
 
     The plant integrates each command exactly over the actual period; ``jitter``
@@ -95,6 +99,10 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     every tick; the law gets the newest released sample with the joints of its instant, as
     the controller node does. Until the first sample is out the arm stands and the law waits.
     The trace's error is always the true one: the true tip against x_d.
+    ``sensor_frame``: the sensor's stamp error and frame (core/sensor.SensorFrame): its
+    samples are in that frame, stamped off by that much, and the law gets the joints (and
+    their velocity) of the stamp's instant, interpolated, as the controller does; the error
+    is then the true tip in the sensor frame against the path, which is given there.
     """
     model = model or PlanarArm(len(a_true))
     path = path or make_path(path_name)
@@ -115,9 +123,12 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
     delayed = []                                   # (time, q, u, x) measurements in flight
     end = periods * path.period
     meas = None
-    camera = None if sensor is None else Sensor(sensor, random.Random(f.seed + 1))
-    sample = None                                  # the newest released (stamp, x, q)
-    joints_at = {}                                 # sampling instant -> the joints then
+    frame = sensor_frame or SensorFrame()
+    if sensor is None and not frame.exact:
+        sensor = SensorSpec()
+    camera = None if sensor is None else Sensor(sensor, random.Random(f.seed + 1), frame)
+    sample = None                                  # the newest released (stamp, x, q, q_dot)
+    joints = collections.deque()                   # (t, q, q_dot) of the last second
     while True:
         if physics is not None:
             q, applied, x = list(physics.q), list(physics.qdot), physics.x
@@ -125,11 +136,11 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
             x = plant.fk(q, a_true)
         if camera is not None:
             camera.push(t, x)
-            joints_at[t] = list(q)
+            joints.append((t, list(q), list(applied)))
+            while joints[0][0] < t - 1.0:
+                joints.popleft()
             for stamp, xs, _, _ in camera.due(t):
-                sample = (stamp, xs, joints_at.pop(stamp))
-                for old in [k for k in joints_at if k < stamp]:
-                    del joints_at[old]
+                sample = (stamp, xs, *_joints_at(joints, stamp))
             if sample is None:                     # nothing measured yet: the arm waits
                 t += h
                 continue
@@ -137,7 +148,7 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
             if f.noise_joint_std:
                 qm = [v + rng.gauss(0.0, f.noise_joint_std) for v in qm]
             res = law.step(t, qm, list(applied), sample[1], t_q=t, t_x=sample[0],
-                           q_x=sample[2])
+                           q_x=sample[2], qdot_x=sample[3])
         else:
             delayed.append((t, list(q), list(applied), x))
             while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
@@ -163,6 +174,10 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         xd = res.x_d
         tr.t.append(t)
         tr.s.append(res.path_time)
+        if not frame.exact:      # both in the sensor's frame, where the path is given
+            x = frame.apply(x)
+            xd = law.path.sensor_position(res.path_time) \
+                if hasattr(law.path, 'sensor_position') else xd
         tr.e.append(tuple(xi - xdi for xi, xdi in zip(x, xd)))   # true error, not measured
         tr.q.append(list(q))
         tr.u.append(res.qdot_cmd)
@@ -192,7 +207,44 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         t += dt
     tr.outliers = law.n_outliers
     tr.sensor_outliers = 0 if camera is None else camera.n_outliers
+    tr.calibration = law.fusion.calibration() if law.fusion.primed else None
     return tr
+
+
+def calibration_errors(tr: Trace, frame: Optional[SensorFrame], m: int) -> Dict[str, object]:
+    """Return the JSON keys of issue 25.
+
+    The stamp error's estimate (ms) and the angle between the estimated and the true
+    rotation of the sensor frame (deg); None before a sample.
+    """
+    cal = tr.calibration
+    if cal is None:
+        return {'stamp_error_estimate_ms': None, 'sensor_frame_error_deg': None}
+    truth = frame_matrix(m, (frame or SensorFrame()).rpy)
+    return {'stamp_error_estimate_ms': cal.stamp_error * 1e3,
+            'sensor_frame_error_deg': math.degrees(rotation_angle(cal.rotation, truth)),
+            'sensor_calibration_learnt': list(cal.learnt)}
+
+
+def _joints_at(joints, ts):
+    """Return (q, q_dot) at ``ts`` from the (t, q, q_dot) history.
+
+    Linear between two entries; past the newest, the newest (a stamp from the future).
+    """
+    if ts >= joints[-1][0]:
+        return joints[-1][1], joints[-1][2]
+    if ts <= joints[0][0]:
+        return joints[0][1], joints[0][2]
+    lo, hi = 0, len(joints) - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if joints[mid][0] <= ts:
+            lo = mid
+        else:
+            hi = mid
+    (t0, q0, v0), (t1, q1, _) = joints[lo], joints[hi]
+    w = (ts - t0) / (t1 - t0) if t1 > t0 else 0.0
+    return [a + w * (b - a) for a, b in zip(q0, q1)], v0
 
 
 def metrics(tr: Trace, period: float, q_ini: Sequence[float], a_true: Sequence[float]) -> Dict:
@@ -545,6 +597,17 @@ def main(argv=None) -> int:
                     help="noise sigma per axis, m (the law's sensor_noise stays 0: estimated)")
     ap.add_argument('--sensor-outliers', type=float, default=None, metavar='F',
                     help='fraction of samples replaced by a wrong detection 1.5-4.5 cm away')
+    ap.add_argument('--sensor-stamp-error', type=float, default=0.0, metavar='S',
+                    help="the sensor's stamps are the true sampling instant plus this (s)")
+    ap.add_argument('--sensor-frame-rpy', type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                    metavar=('R', 'P', 'Y'), help="the sensor frame's rotation in the base, "
+                    'rad (URDF rpy; planar: yaw only); ee_pose and the path are in it')
+    ap.add_argument('--sensor-frame-xyz', type=float, nargs='+', default=None, metavar='X',
+                    help="the sensor frame's origin in the base, m (2 or 3 entries)")
+    ap.add_argument('--estimate-sensor-frame', action='store_true',
+                    help='the law learns the sensor frame (estimate_sensor_frame true)')
+    ap.add_argument('--estimate-stamp-error', action='store_true',
+                    help='the law learns the stamp error (estimate_stamp_error true)')
     ap.add_argument('--no-fusion', action='store_true',
                     help='the law on the raw samples (sensor_fusion false), for comparison')
     args = ap.parse_args(argv)
@@ -554,6 +617,13 @@ def main(argv=None) -> int:
                 'noise_std': args.sensor_noise, 'outlier_rate': args.sensor_outliers}
         if args.sensor or any(v is not None for v in over.values()):
             args.sensor_spec = resolve(args.sensor or 'ideal', over)
+        args.sensor_frame = SensorFrame(args.sensor_stamp_error,
+                                        tuple(args.sensor_frame_xyz or (0.0, 0.0, 0.0)),
+                                        tuple(args.sensor_frame_rpy))
+        if not math.isfinite(args.sensor_stamp_error) or abs(args.sensor_stamp_error) > 0.5:
+            raise ValueError('--sensor-stamp-error must be within +-0.5 s')
+        args.calibration = {'estimate_sensor_frame': args.estimate_sensor_frame,
+                            'estimate_stamp_error': args.estimate_stamp_error}
     except ValueError as err:
         ap.error(str(err))
     for flag in ('velocity_loop_hz', 'physics_timestep'):
@@ -632,7 +702,8 @@ def main(argv=None) -> int:
 # ------------------------------------------------------- issue 7's scenario (sim/scenario.py)
 def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
                    periods: int = 3, physics=None, sensor: Optional[SensorSpec] = None,
-                   fusion: bool = True):
+                   fusion: bool = True, sensor_frame: Optional[SensorFrame] = None,
+                   calibration: Optional[Dict] = None):
     """Run one case; return (Trace, simulate.metrics of it): the live demo's offline column.
 
     ``physics``: a plant object (:func:`scenario_physics`) in place of the kinematic plant.
@@ -646,10 +717,12 @@ def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = Tru
     path = sc.path()
     tr = run(path.name, path=path, model=r.arm, plant_model=arm, a_true=theta,
              a_nominal=r.nominal, q_ini=r.q_ini,
-             config=replace(sc.config(adaptation), sensor_fusion=fusion),
+             config=replace(sc.config(adaptation), sensor_fusion=fusion,
+                            **(calibration or {})),
              adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
              smooth_start=sc.controller['smooth_start'], periods=periods,
-             law_options=sc.law_options(), physics=physics, sensor=sensor)
+             law_options=sc.law_options(), physics=physics, sensor=sensor,
+             sensor_frame=sensor_frame)
     return tr, metrics(tr, path.period, r.q_ini, theta)
 
 
@@ -666,7 +739,8 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
                  periods: int = 3,
                  velocity_loop_hz: Optional[float] = None,
                  sensor: Optional[SensorSpec] = None,
-                 fusion: bool = True) -> Dict[str, object]:
+                 fusion: bool = True, sensor_frame: Optional[SensorFrame] = None,
+                 calibration: Optional[Dict] = None) -> Dict[str, object]:
     """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
 
     ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
@@ -679,7 +753,7 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
     """
     physics = None if velocity_loop_hz is None else scenario_physics(sc, velocity_loop_hz)
     tr, m = scenario_trace(sc, rate_hz, adaptation, periods, physics=physics, sensor=sensor,
-                           fusion=fusion)
+                           fusion=fusion, sensor_frame=sensor_frame, calibration=calibration)
     r = sc.robot
     theta = sc.truth[1]
     path = sc.path()
@@ -712,13 +786,17 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
         'peak_joint_speed_rad_s': peak_speed,
         'joint_speed_limit_rad_s': sc.speed_limits(),
         'config': str(sc.file.name),
+        'sensor_frame': None if sensor_frame is None else sensor_frame._asdict(),
+        **calibration_errors(tr, sensor_frame, r.arm.m),
     }
 
 
 def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[float],
                   adaptations=(True, False), periods: int = 3, files=None,
                   velocity_loop_hz: Optional[float] = None,
-                  sensor: Optional[SensorSpec] = None, fusion: bool = True) -> List[Dict]:
+                  sensor: Optional[SensorSpec] = None, fusion: bool = True,
+                  sensor_frame: Optional[SensorFrame] = None,
+                  calibration: Optional[Dict] = None) -> List[Dict]:
     """Run every (robot, path, rate, adaptation) case; ``files`` overrides the config files.
 
     ``velocity_loop_hz``: on the MuJoCo plant with that velocity loop (None: kinematic).
@@ -731,7 +809,7 @@ def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[f
             for rate in rates:
                 for adapt in adaptations:
                     rows.append(run_scenario(sc, rate, adapt, periods, velocity_loop_hz,
-                                             sensor, fusion))
+                                             sensor, fusion, sensor_frame, calibration))
     return rows
 
 
@@ -789,7 +867,9 @@ def _scenario_main(ap, args) -> int:
             for p in paths:
                 for row in scenario_rows((robot,), (p,), rates, periods=args.periods,
                                          velocity_loop_hz=loop_hz, sensor=args.sensor_spec,
-                                         fusion=not args.no_fusion):
+                                         fusion=not args.no_fusion,
+                                         sensor_frame=args.sensor_frame,
+                                         calibration=args.calibration):
                     if args.json:
                         print(json.dumps(row), flush=True)
                     rows.append(row)

@@ -1,0 +1,114 @@
+"""An uncalibrated sensor (issue 25): its stamp error and its frame, in the sensor model, the
+tip filter (core/fusion.py, docs/derivation.md section 13) and the closed loop offline."""
+
+import math
+
+import numpy as np
+import pytest
+
+from adaptive_tracker.core.fusion import (
+    frame_matrix,
+    matrix_rpy,
+    rotation_angle,
+    rpy_matrix,
+    SensorFramePath,
+    TipFilter,
+)
+from adaptive_tracker.core.law import LawConfig, LawError
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.sensor import Sensor, SensorFrame, SensorSpec
+from adaptive_tracker.sim import simulate
+
+YAW3 = math.radians(3.0)
+
+
+def test_rpy_matrix_is_urdf_fixed_axes_and_round_trips():
+    r, p, y = 0.3, -0.2, 1.1
+    Rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    Ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    Rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    assert np.allclose(rpy_matrix((r, p, y)), Rz @ Ry @ Rx)
+    assert np.allclose(matrix_rpy(rpy_matrix((r, p, y))), (r, p, y))
+    assert rotation_angle(rpy_matrix((0, 0, 0.1)), rpy_matrix((0, 0, 0.13))) == \
+        pytest.approx(0.03)
+    assert np.allclose(frame_matrix(2, (0, 0, 0.5)), rpy_matrix((0, 0, 0.5))[:2, :2])
+    with pytest.raises(ValueError, match='about z only'):
+        frame_matrix(2, (0.1, 0.0, 0.0))
+
+
+def test_sensor_frame_reports_the_base_position_in_its_frame_and_stamps_off_by_its_error():
+    frame = SensorFrame(-0.01, (0.1, -0.2, 0.3), (0.2, -0.1, 0.4))
+    s = Sensor(SensorSpec(rate_hz=0.0, latency=0.005), frame=frame)
+    x = (0.5, 0.1, 0.7)
+    s.push(1.0, x)
+    assert s.due(1.004) == []                  # released by the true instant + latency
+    (stamp, xs, _, tag), = s.due(1.005)
+    assert stamp == pytest.approx(0.99) and tag == 1.0
+    R = rpy_matrix(frame.rpy)                  # the frame's pose in the base: x = R xs + p
+    assert np.allclose(R @ np.array(xs) + np.array(frame.xyz), x)
+    assert SensorFrame().exact and not frame.exact
+
+
+def test_filter_without_calibration_runs_the_linear_filter_of_issue_24():
+    f = TipFilter(2, 3)
+    assert not f.calibrating
+    f.configure(estimate_stamp=True)
+    assert f.calibrating and f._n == 3 + 2 + 2
+    with pytest.raises(LawError, match='about z only'):
+        LawConfig(sensor_frame_rpy=(0.1, 0.0, 0.0), estimate_sensor_frame=True) and \
+            simulate.run('circle', rate_hz=500, periods=1,
+                         config=LawConfig(sensor_frame_rpy=(0.1, 0.0, 0.0)))
+
+
+def test_sensor_frame_path_turns_the_path_and_anchors_where_the_arm_is():
+    M = frame_matrix(3, (0.1, 0.2, 0.3))
+    path = make_path('circle', center=(0.4, 0.1, 0.5), size=0.1)
+    framed = SensorFramePath(path, lambda: M)
+    assert np.allclose(framed.position(0.7), M.T @ np.array(path.position(0.7)))
+    assert framed.period == path.period
+    assert np.allclose(framed.sensor_position(0.7), path.position(0.7))
+    assert SensorFramePath(path, lambda: None).position(0.7) == path.position(0.7)
+
+
+def _planar(frame, **changes):
+    periods = 4
+    tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(**changes), smooth_start=True,
+                      periods=periods, sensor_frame=frame)
+    T = simulate.make_path('circle').period
+    last = [math.hypot(*e) for e, s in zip(tr.e, tr.s) if s >= (periods - 1) * T - 1e-9]
+    return tr, max(last)
+
+
+def test_a_calibrated_sensor_with_estimation_off_is_the_law_of_issue_24():
+    base, e0 = _planar(None)
+    tr, e1 = _planar(SensorFrame())
+    assert e1 == e0 and tr.a_hat[-1] == base.a_hat[-1]
+
+
+def test_stamp_error_is_learnt_and_the_tip_tracked():
+    """Paper planar arm, circle, 500 Hz, stamps 10 ms early: 78 mm unknown, tracked once
+    estimated (ideal sensor otherwise)."""
+    frame = SensorFrame(-0.01)
+    _, off = _planar(frame)
+    tr, on = _planar(frame, estimate_stamp_error=True)
+    assert off > 1e-3
+    assert on < 0.1e-3
+    assert tr.calibration.stamp_error == pytest.approx(-0.01, abs=1e-3)
+    assert tr.calibration.learnt[-1]
+
+
+def test_a_stamp_in_the_future_is_learnt_as_well():
+    tr, on = _planar(SensorFrame(0.02), estimate_stamp_error=True)
+    assert on < 0.05e-3
+    assert tr.calibration.stamp_error == pytest.approx(0.02, abs=1e-3)
+
+
+def test_sensor_frame_rotation_is_learnt_and_the_path_tracked_in_it():
+    """Sensor frame turned 3 deg about z and shifted 5 cm: the path is given in it."""
+    frame = SensorFrame(0.0, (0.05, 0.0), (0.0, 0.0, YAW3))
+    _, off = _planar(frame)
+    tr, on = _planar(frame, estimate_sensor_frame=True)
+    assert off > 1e-3
+    assert on < 0.2e-3
+    angle = rotation_angle(tr.calibration.rotation, frame_matrix(2, frame.rpy))
+    assert math.degrees(angle) < 0.05
