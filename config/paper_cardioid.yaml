@@ -98,6 +98,10 @@ kinematic_plant:
     noise_ee_std: -1.0
     sensor_outlier_rate: -1.0
     sensor_outlier_size: -1.0
+    sensor_stamp_error: 0.0
+    sensor_frame_xyz: [0.0, 0.0, 0.0]
+    sensor_frame_rpy: [0.0, 0.0, 0.0]
+    sensor_frame_id: ''
     delay: 0.0
     dropout: 0.0
     seed: 0
@@ -130,6 +134,10 @@ physics_plant:
     noise_ee_std: -1.0
     sensor_outlier_rate: -1.0
     sensor_outlier_size: -1.0
+    sensor_stamp_error: 0.0
+    sensor_frame_xyz: [0.0, 0.0, 0.0]
+    sensor_frame_rpy: [0.0, 0.0, 0.0]
+    sensor_frame_id: ''
     delay: 0.0
     dropout: 0.0
     seed: 0

@@ -340,6 +340,17 @@ PLANT_PARAMS: Sequence[ParamSpec] = (
       "-1: the preset's (0)", '', -1.0, 1.0, read_only=True),
     P('sensor_outlier_size', -1.0, 'Distance of a wrong detection from the truth (0.5-1.5 x '
       "this); -1: the preset's (0.03 m)", 'm', -1.0, 10.0, read_only=True),
+    # an uncalibrated sensor (issue 25, core/sensor.SensorFrame)
+    P('sensor_stamp_error', 0.0, "Error of ee_pose's stamps: the stamp is the true sampling "
+      'instant plus this', 's', -0.5, 0.5, read_only=True),
+    P('sensor_frame_xyz', (0.0, 0.0, 0.0), "Origin of the sensor's frame in the base (a TF "
+      'transform base -> sensor); ee_pose is published in that frame (planar: x, y)', 'm',
+      -10.0, 10.0, read_only=True),
+    P('sensor_frame_rpy', (0.0, 0.0, 0.0), "Rotation of the sensor's frame in the base, "
+      'roll, pitch, yaw (fixed axes, URDF rpy; planar: yaw only)', 'rad', -2 * math.pi,
+      2 * math.pi, read_only=True),
+    P('sensor_frame_id', '', 'frame_id of ee_pose when the sensor frame is not the base; '
+      'empty: frame_id (ee_pose_true stays in frame_id)', read_only=True),
     P('delay', 0.0, 'Added delay of published measurements', 's', 0.0, 1.0),
     P('dropout', 0.0, 'Probability that a measurement is not published', '', 0.0, 1.0),
     P('seed', 0, 'Seed of the noise and dropout generator', '', 0, 2**31 - 1),

@@ -52,7 +52,8 @@ from std_msgs.msg import Float64MultiArray
 from adaptive_tracker.core.params import PLANT_PARAMS
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.core.robots import RobotError
-from adaptive_tracker.core.sensor import PARAM_FIELDS, PRESETS, resolve, Sensor, SensorSpec
+from adaptive_tracker.core.sensor import (PARAM_FIELDS, PRESETS, resolve, Sensor, SensorFrame,
+                                          SensorSpec)
 from adaptive_tracker.nodes.command_gate import GatedCommands, load_keys
 from adaptive_tracker.nodes.conversions import (
     fill_joint_state,
@@ -136,7 +137,15 @@ class PlantNode(Node):
         self._n = n
         self._zero = (0.0,) * n
         self._rng = random.Random(v['seed'])
-        self._sensor = Sensor(self._sensor_spec(v), self._rng)   # ee_pose (core/sensor.py)
+        # ee_pose (core/sensor.py), in the sensor's frame with its stamp error (issue 25)
+        self._sensor_frame = SensorFrame(v['sensor_stamp_error'], tuple(v['sensor_frame_xyz']),
+                                         tuple(v['sensor_frame_rpy']))
+        try:
+            self._sensor_frame.apply((0.0,) * robot.arm.m)
+        except (ValueError, IndexError) as err:
+            raise ConfigError(f'sensor_frame_rpy / sensor_frame_xyz: {err}') from None
+        self._stamp_error_ns = int(round(v['sensor_stamp_error'] * 1e9))
+        self._sensor = Sensor(self._sensor_spec(v), self._rng, self._sensor_frame)
         self._clock_ros = self.get_clock()
         self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
         self._epoch_ns = self._clock_ros.now().nanoseconds
@@ -171,13 +180,13 @@ class PlantNode(Node):
         self._js_msg = JointState()
         self._js_msg.name = list(names)
         self._pose_msg = PoseStamped()
-        self._pose_msg.header.frame_id = v['frame_id']
+        self._pose_msg.header.frame_id = v['sensor_frame_id'] or v['frame_id']
         self._pose_msg.pose.orientation.w = 1.0
         self._pub_js = self.create_publisher(JointState, 'joint_states', MEASUREMENT_QOS)
         self._pub_pose = self.create_publisher(PoseStamped, 'ee_pose', MEASUREMENT_QOS)
         # a sensor that is not exact: the perfect tip too, for judging the loop (ee_pose_true)
         self._pub_truth = self._truth_msg = None
-        if self._sensor.spec != PRESETS['ideal']:
+        if self._sensor.spec != PRESETS['ideal'] or not self._sensor_frame.exact:
             self._truth_msg = PoseStamped()
             self._truth_msg.header.frame_id = v['frame_id']
             self._truth_msg.pose.orientation.w = 1.0
@@ -385,7 +394,7 @@ class PlantNode(Node):
         sensor.push(t_s, x, t_ns)
         for _, xs, _, stamp_ns in sensor.due(t_s):
             if not dropout or rng.random() >= dropout:
-                fill_pose(self._pose_msg, stamp_ns, *xs)
+                fill_pose(self._pose_msg, stamp_ns + self._stamp_error_ns, *xs)
                 self._pub_pose.publish(self._pose_msg)     # z too, for a spatial arm
 
     # --------------------------------------------------------------- diagnostics
