@@ -5,9 +5,9 @@ In-process kinematic plant (as test_monitor_rate.py); counts of messages, never 
 
 import math
 
+from geometry_msgs.msg import PoseStamped
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 

@@ -52,8 +52,14 @@ from std_msgs.msg import Float64MultiArray
 from adaptive_tracker.core.params import PLANT_PARAMS
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.core.robots import RobotError
-from adaptive_tracker.core.sensor import (PARAM_FIELDS, PRESETS, resolve, Sensor, SensorFrame,
-                                          SensorSpec)
+from adaptive_tracker.core.sensor import (
+    PARAM_FIELDS,
+    PRESETS,
+    resolve,
+    Sensor,
+    SensorFrame,
+    SensorSpec,
+)
 from adaptive_tracker.nodes.command_gate import GatedCommands, load_keys
 from adaptive_tracker.nodes.conversions import (
     fill_joint_state,
