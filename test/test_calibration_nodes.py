@@ -57,3 +57,45 @@ def test_plant_publishes_ee_pose_in_the_sensor_frame_with_the_stamp_error(ctx):
         plant.destroy_node()
         probe.destroy_node()
         executor.shutdown()
+
+
+def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import TransformStamped
+
+    from adaptive_tracker.nodes.controller import ControllerNode
+
+    executor = make_executor(ctx)
+    probe = rclpy.create_node('probe', context=ctx)
+    executor.add_node(probe)
+    cals, diags = [], []
+    probe.create_subscription(TransformStamped, 'sensor_calibration', cals.append, DEEP)
+
+    def on_diag(msg):
+        for st in msg.status:
+            kv = {k.key: k.value for k in st.values}
+            if 'stamp_error_ms' in kv:
+                diags.append(dict(kv, message=st.message))
+    probe.create_subscription(DiagnosticArray, '/diagnostics', on_diag, DEEP)
+    nodes = [PlantNode(context=ctx, parameter_overrides=[
+        Parameter('sensor_stamp_error', value=-0.01), Parameter('sensor', value='mocap')]),
+        ControllerNode(context=ctx, parameter_overrides=[
+            Parameter('command_claim_wait', value=0.0),
+            Parameter('estimate_stamp_error', value=True)])]
+    for n in nodes:
+        executor.add_node(n)
+    try:
+        assert spin_until(executor, lambda: len(cals) >= 5 and diags, DEADLINE), (
+            len(cals), len(diags), nodes[1]._law.status, diags[-1]['message'] if diags else None)
+        msg = cals[-1]
+        assert msg.header.frame_id == 'base_link' and msg.child_frame_id == 'base_link'
+        r = msg.transform.rotation
+        assert math.isclose(r.x ** 2 + r.y ** 2 + r.z ** 2 + r.w ** 2, 1.0, rel_tol=1e-9)
+        assert abs(r.w) == 1.0                   # the frame is not estimated: the nominal
+        kv = diags[-1]
+        assert -50.0 <= float(kv['stamp_error_ms']) <= 50.0
+        assert 'stamp' in kv['sensor_calibration']
+    finally:
+        for n in reversed(nodes + [probe]):
+            n.destroy_node()
+        executor.shutdown()

@@ -732,6 +732,15 @@ class AdaptiveLaw:
             return path
         return SensorFramePath(path, self._sensor_frame)
 
+    @property
+    def sensor_frame(self):
+        """M (base to sensor axes) while the law tracks in the base's axes, else None.
+
+        ``desired()`` and ``StepResult.x_d`` are then M^T p: M x_d is the path point in the
+        sensor frame (frame_id), where ee_pose is.
+        """
+        return self._sensor_frame()
+
     def _sensor_frame(self):
         """M, base to sensor frame, while the law acts on M^T x_hat; None: the identity."""
         f = self.fusion

@@ -67,7 +67,8 @@ import time
 from typing import Dict, NamedTuple, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -80,6 +81,7 @@ from visualization_msgs.msg import MarkerArray
 
 from adaptive_tracker.core import estimate, joint_limits
 from adaptive_tracker.core.command_gate import Claim
+from adaptive_tracker.core.fusion import matrix_rpy
 from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
 from adaptive_tracker.core.kinematics import ModelError
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError, stable_rate_range, Status
@@ -140,6 +142,27 @@ REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
 LATE_TICK = 1.5  # a tick later than this many periods counts as late in the diagnostics
 JOINT_HISTORY = 512   # joint states kept: q at the instant of a pose up to 0.5 s old at 1 kHz
 
+
+
+#: the parent frame of ``sensor_calibration`` (the robot's base, in which the model predicts)
+CALIBRATION_PARENT = 'base_link'
+
+
+def rotation_quaternion(R) -> Tuple[float, float, float, float]:
+    """Return (x, y, z, w) of the rotation matrix R (Shepperd's method)."""
+    t = R[0, 0] + R[1, 1] + R[2, 2]
+    if t > 0.0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        return ((R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s,
+                0.25 * s)
+    i = int(np.argmax(np.diag(R)))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    s = 2.0 * math.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+    q = [0.0, 0.0, 0.0]
+    q[i] = 0.25 * s
+    q[j] = (R[j, i] + R[i, j]) / s
+    q[k] = (R[k, i] + R[i, k]) / s
+    return q[0], q[1], q[2], (R[k, j] - R[j, k]) / s
 
 class PoseSample(NamedTuple):
     """The newest valid ee_pose: position, node-clock time of receipt, stamp."""
@@ -249,6 +272,10 @@ class ControllerNode(Node):
         self._pub_e = self.create_publisher(Float64MultiArray, 'tracking_error', 10)
         self._pub_xd = self.create_publisher(PoseStamped, 'desired_pose', 10)
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._pub_cal = self.create_publisher(TransformStamped, 'sensor_calibration', 10)
+        self._cal_msg = TransformStamped()
+        self._cal_msg.header.frame_id = CALIBRATION_PARENT
+        self._cal_msg.child_frame_id = v['frame_id']
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, SENSOR_QOS)
         self.create_subscription(PoseStamped, 'ee_pose', self._on_pose, SENSOR_QOS)
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -674,6 +701,9 @@ class ControllerNode(Node):
         self._pub_a.publish(self._a_msg)
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
         xd = self._law.desired(t_x)
+        M = self._law.sensor_frame         # (issue 25) x_d back to the sensor frame
+        if M is not None:
+            xd = tuple((M @ np.asarray(xd)).tolist())
         x = pose.x
         self._e_msg.data = array('d', [a - b for a, b in zip(x, xd)])    # m entries
         self._pub_e.publish(self._e_msg)
@@ -684,6 +714,24 @@ class ControllerNode(Node):
         if len(xd) > 2:
             p.z = xd[2]
         self._pub_xd.publish(msg)
+        if self._law.fusion.calibrating and self._law.fusion.primed:
+            self._publish_calibration(pose.stamp_ns)
+
+    def _publish_calibration(self, stamp_ns: int) -> None:
+        """``sensor_calibration``: the estimated rotation base -> sensor frame (issue 25).
+
+        The translation is left 0: c holds the frame's shift and the model's constant error
+        together, which the motion cannot tell apart.
+        """
+        cal = self._law.fusion.calibration()
+        msg = self._cal_msg
+        set_stamp(msg.header.stamp, stamp_ns)
+        R = np.eye(3)
+        R[:cal.rotation.shape[0], :cal.rotation.shape[1]] = cal.rotation
+        qx, qy, qz, qw = rotation_quaternion(R)
+        r = msg.transform.rotation
+        r.x, r.y, r.z, r.w = qx, qy, qz, qw
+        self._pub_cal.publish(msg)
 
     def _zero_msg(self) -> Float64MultiArray:
         self._cmd.data = self._zero
@@ -882,6 +930,18 @@ class ControllerNode(Node):
         noise = self._law.fusion.noise_estimate
         values['sensor_noise_mm'] = 'none' if noise is None else f'{noise * 1e3:.3g}'
         values['sensor_fusion'] = str(self._law.config.sensor_fusion).lower()
+        f = self._law.fusion
+        if f.calibrating:
+            cal = f.calibration()
+            R = np.eye(3)
+            R[:cal.rotation.shape[0], :cal.rotation.shape[1]] = cal.rotation
+            learnt = ', '.join(f'{n} {"learnt" if k else "held"}'
+                               for n, k in zip(('roll', 'pitch', 'yaw')[-f.nw:] + ('stamp',),
+                                               cal.learnt))
+            values['stamp_error_ms'] = f'{cal.stamp_error * 1e3:.3f}'
+            values['sensor_frame_rpy_deg'] = ', '.join(
+                f'{math.degrees(v):.4f}' for v in matrix_rpy(R))
+            values['sensor_calibration'] = learnt
         values['scheduler'] = getattr(self, 'scheduler', 'SCHED_OTHER')
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
                         'mismatch': ''}
