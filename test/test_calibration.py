@@ -86,7 +86,7 @@ def test_a_calibrated_sensor_with_estimation_off_is_the_law_of_issue_24():
 
 
 def test_stamp_error_is_learnt_and_the_tip_tracked():
-    """Paper planar arm, circle, 500 Hz, stamps 10 ms early: 78 mm unknown, tracked once
+    """Paper planar arm, circle, 500 Hz, stamps 10 ms early: 87 mm unknown, tracked once
     estimated (ideal sensor otherwise)."""
     frame = SensorFrame(-0.01)
     _, off = _planar(frame)
