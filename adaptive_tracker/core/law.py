@@ -708,12 +708,18 @@ class AdaptiveLaw:
                                                c.singular_threshold)
         self.config = config
         self.fusion.sensor_noise, self.fusion.gate = c.sensor_noise, c.sensor_outlier_gate
+        was = self.fusion.calibrating
         try:
             self.fusion.configure(c.sensor_frame_rpy, c.estimate_sensor_frame,
                                   c.sensor_stamp_error, c.estimate_stamp_error,
                                   c.max_stamp_error)
         except ValueError as err:
             raise LawError(str(err)) from None
+        if self.fusion.calibrating != was or self.config is None:
+            # the path in the base's axes or not (section 13): re-primed where the arm is
+            self._template, self.path = self._framed(self._template), self._framed(self.path)
+            if getattr(self, 'status', None) is Status.TRACKING:
+                self.hold()
         self._set_servo(c.actuator_time_constant or (
             self._lag_estimate if c.estimate_actuator_lag else 0.0))
         clock_path = self._path_clock.path
@@ -726,9 +732,13 @@ class AdaptiveLaw:
     def _framed(self, path):
         """Return ``path`` turned into the base's axes by the tip filter's sensor frame.
 
-        Periodic paths only: a streamed reference is taken as it comes.
+        Only while the filter calibrates (else the path itself, as before issue 25), and
+        periodic paths only: a streamed reference is taken as it comes.
         """
-        if not path.periodic or isinstance(path, SensorFramePath):
+        if isinstance(path, SensorFramePath):
+            path = path.inner
+        f = getattr(self, 'fusion', None)
+        if f is None or not f.calibrating or not path.periodic:
             return path
         return SensorFramePath(path, self._sensor_frame)
 
