@@ -640,7 +640,9 @@ class ControllerNode(Node):
         if fused:
             q, qdot = self._js_history.at(js_ns)           # the newest joint state
             # the joints at the pose's own instant, for a pose the filter has not seen
-            q_x = self._js_history.at(pose.stamp_ns)[0] if t_x > self._t_step else q
+            # (and their velocity: the stamp error's Phi_dot, issue 25)
+            q_x, qdot_x = self._js_history.at(pose.stamp_ns) if t_x > self._t_step \
+                else (q, qdot)
             t_judge = t_js
         else:
             q, qdot = self._js_history.at(pose.stamp_ns)  # q at the same instant as x
@@ -667,7 +669,8 @@ class ControllerNode(Node):
         outliers = self._law.n_outliers
         try:
             if fused:
-                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_js, t_x=t_x, q_x=q_x)
+                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_js, t_x=t_x, q_x=q_x,
+                                     qdot_x=qdot_x)
             else:
                 res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
         except LawError as err:
