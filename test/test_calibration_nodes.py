@@ -63,6 +63,7 @@ def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TransformStamped
 
+    from adaptive_tracker.core.law import Status
     from adaptive_tracker.nodes.controller import ControllerNode
 
     executor = make_executor(ctx)
@@ -78,7 +79,7 @@ def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx):
                 diags.append(dict(kv, message=st.message))
     probe.create_subscription(DiagnosticArray, '/diagnostics', on_diag, DEEP)
     nodes = [PlantNode(context=ctx, parameter_overrides=[
-        Parameter('sensor_stamp_error', value=-0.01), Parameter('sensor', value='mocap')]),
+        Parameter('sensor_stamp_error', value=-0.01)]),
         ControllerNode(context=ctx, parameter_overrides=[
             Parameter('command_claim_wait', value=0.0),
             Parameter('estimate_stamp_error', value=True)])]
@@ -92,9 +93,11 @@ def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx):
         r = msg.transform.rotation
         assert math.isclose(r.x ** 2 + r.y ** 2 + r.z ** 2 + r.w ** 2, 1.0, rel_tol=1e-9)
         assert abs(r.w) == 1.0                   # the frame is not estimated: the nominal
-        kv = diags[-1]
-        assert -50.0 <= float(kv['stamp_error_ms']) <= 50.0
-        assert 'stamp' in kv['sensor_calibration']
+        assert 'stamp' in diags[-1]['sensor_calibration']
+        # the ideal sensor's stamps 10 ms early: learnt live, the loop never halted
+        assert spin_until(executor, lambda: abs(float(diags[-1]['stamp_error_ms']) + 10.0)
+                          < 1.0, DEADLINE), diags[-1]
+        assert nodes[1]._law.status is Status.TRACKING and nodes[1]._law.n_outliers == 0
     finally:
         for n in reversed(nodes + [probe]):
             n.destroy_node()

@@ -952,7 +952,8 @@ class AdaptiveLaw:
              x: Sequence[float], t_q: Optional[float] = None,
              t_x: Optional[float] = None,
              q_x: Optional[Sequence[float]] = None,
-             qdot_x: Optional[Sequence[float]] = None) -> StepResult:
+             qdot_x: Optional[Sequence[float]] = None,
+             joints_at=None) -> StepResult:
         """Take the measurement and return the command for the period starting at ``t`` (s).
 
         ``t_q`` and ``t_x`` are the times at which q (with q_dot) and x were
@@ -961,8 +962,10 @@ class AdaptiveLaw:
         x + (Phi(q(t)) - Phi(q(t_x))) a_hat, so a delay does not bias e.
         ``q_x``: the joints at ``t_x`` from the joint states (the encoders, not the commands
         sent), when the caller has them, and ``qdot_x`` their velocity then (for the stamp
-        error's estimate; default: the newest q_dot). A sample newer than the last one is
-        weighed by the
+        error's estimate; default: the newest q_dot); ``joints_at(t)``, when the caller keeps
+        the joint states, returns (q, q_dot) at any recent t (the sample's instant believed
+        from the stamp error's estimate; default: q_x moved there by the commands sent).
+        A sample newer than the last one is weighed by the
         tip filter (``sensor_fusion``, core/fusion.py) and an outlier is dropped: the law then
         acts on the estimate, never on the raw sample.
         """
@@ -1021,7 +1024,7 @@ class AdaptiveLaw:
             q_m = self._advance(q, t_q, t_m, qdot) if t_m != t_q else q
         if self.config.sensor_fusion:
             x, t_m, q_m = self._fuse(x, t_m, q_m, q, t_q, t_m if t_x is None else t_x,
-                                     qdot if qdot_x is None else qdot_x)
+                                     qdot if qdot_x is None else qdot_x, joints_at)
         try:
             out = self._compute(t, q_now, qdot, q_m, x, t_m, prime, None if prime else dt)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
@@ -1033,7 +1036,7 @@ class AdaptiveLaw:
         return out
 
     # ---------------------------------------------------------------- internals
-    def _fuse(self, x, t_m, q_m, q, t_q, stamp=None, qdot_m=None):
+    def _fuse(self, x, t_m, q_m, q, t_q, stamp=None, qdot_m=None, joints_at=None):
         """Weigh a new sample in the tip filter; return its estimate (x, t_q, q) at ``t_q``.
 
         The filter's model (core/fusion.py) gives the tip at the newest joint state, the
@@ -1052,8 +1055,12 @@ class AdaptiveLaw:
                 # the commands sent (exact for a velocity-driven arm): only delta's error is
                 # left to the linearisation (docs/derivation.md, section 13)
                 t_j = min(t_m + offset - f.stamp_error, t_q)
-                q_m = self._advance(list(q_m), t_m, t_j, qdot_m)
-                offset, qdot_m = stamp - t_j, self._command_at(t_j, qdot_m)
+                if joints_at is not None:      # the measured joints of that instant
+                    q_m, qdot_m = joints_at(t_j)
+                else:
+                    q_m = self._advance(list(q_m), t_m, t_j, qdot_m)
+                    qdot_m = self._command_at(t_j, qdot_m)
+                offset = stamp - t_j
             qa = np.array(q_m, dtype=float)
             chain_param_matrix(self.model.chain, qa, phi)
             phi_dot = None

@@ -670,7 +670,7 @@ class ControllerNode(Node):
         try:
             if fused:
                 res = self._law.step(t_law, q, qdot, pose.x, t_q=t_js, t_x=t_x, q_x=q_x,
-                                     qdot_x=qdot_x)
+                                     qdot_x=qdot_x, joints_at=self._joints_at)
             else:
                 res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
         except LawError as err:
@@ -719,6 +719,10 @@ class ControllerNode(Node):
         self._pub_xd.publish(msg)
         if self._law.fusion.calibrating and self._law.fusion.primed:
             self._publish_calibration(pose.stamp_ns)
+
+    def _joints_at(self, t: float):
+        """Return (q, q_dot) of the joint states at law time ``t`` (s since the epoch)."""
+        return self._js_history.at(self._epoch_ns + int(round(t * 1e9)))
 
     def _publish_calibration(self, stamp_ns: int) -> None:
         """``sensor_calibration``: the estimated rotation base -> sensor frame (issue 25).

@@ -148,7 +148,8 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
             if f.noise_joint_std:
                 qm = [v + rng.gauss(0.0, f.noise_joint_std) for v in qm]
             res = law.step(t, qm, list(applied), sample[1], t_q=t, t_x=sample[0],
-                           q_x=sample[2], qdot_x=sample[3])
+                           q_x=sample[2], qdot_x=sample[3],
+                           joints_at=lambda ts: _joints_at(joints, ts))
         else:
             delayed.append((t, list(q), list(applied), x))
             while len(delayed) > 1 and delayed[1][0] <= t - f.delay + 1e-12:
