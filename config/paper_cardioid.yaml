@@ -54,6 +54,11 @@ adaptive_tracker:
     sensor_fusion: true
     sensor_noise: 0.0
     sensor_outlier_gate: 6.0
+    sensor_frame_rpy: [0.0, 0.0, 0.0]
+    estimate_sensor_frame: false
+    sensor_stamp_error: 0.0
+    estimate_stamp_error: false
+    max_stamp_error: 0.05
     sensor_outlier_limit: 10
     pose_timeout: 0.2
     arm_command_timeout: 0.05
@@ -93,6 +98,10 @@ kinematic_plant:
     noise_ee_std: -1.0
     sensor_outlier_rate: -1.0
     sensor_outlier_size: -1.0
+    sensor_stamp_error: 0.0
+    sensor_frame_xyz: [0.0, 0.0, 0.0]
+    sensor_frame_rpy: [0.0, 0.0, 0.0]
+    sensor_frame_id: ''
     delay: 0.0
     dropout: 0.0
     seed: 0
@@ -125,6 +134,10 @@ physics_plant:
     noise_ee_std: -1.0
     sensor_outlier_rate: -1.0
     sensor_outlier_size: -1.0
+    sensor_stamp_error: 0.0
+    sensor_frame_xyz: [0.0, 0.0, 0.0]
+    sensor_frame_rpy: [0.0, 0.0, 0.0]
+    sensor_frame_id: ''
     delay: 0.0
     dropout: 0.0
     seed: 0
