@@ -1327,4 +1327,8 @@ def compile_kernels() -> None:
             law.step(0.01, q, q, x, t_q=0.005, t_x=0.005)
             law.lyapunov(x, x)
     PositionHighPass(1.0, [0.0]).update([1.0], 0.01)
+    # the limit stage's re-solve runs only with a joint in its zone: its helpers directly
+    G = np.array([[2.0, 0.5], [0.5, 1.0]])
+    joint_limits._min_eig(G)
+    joint_limits._solve_spd(G.copy(), np.array([1.0, 0.0]))
 
