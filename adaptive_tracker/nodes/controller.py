@@ -628,11 +628,13 @@ class ControllerNode(Node):
         # q_dot at the pose's stamp is the newest joint state's, extrapolated if the pose is
         # newer: after a stall of both processes by up to the whole stall, at the velocity of
         # an arm that has stopped since (the 'both frozen' lurch). So the joint state's own
-        # time is what the stall judge and a re-prime go by. With the filter the pose's stamp
-        # does not enter at all: it may be a camera's 30-80 ms old.
+        # time is what the stall judge goes by (with the filter the pose's stamp does not enter
+        # it: it may be a camera's 30-80 ms old). A re-prime waits for both samples newer than
+        # the stop: one taken before it shows the arm as it was, and desired_pose would be
+        # stamped before the restarted path clock (a 20-62 mm report, a lurch once).
         js_ns = self._js_history.newest_ns()
-        first_ns = js_ns if fused else min(pose.stamp_ns, js_ns)
-        if first_ns < self._stopped_ns and self._law.status is not Status.TRACKING:
+        if min(pose.stamp_ns, js_ns) < self._stopped_ns and \
+                self._law.status is not Status.TRACKING:
             return     # taken before the stop (queued behind a stall): it shows a moving arm
         t_x = (pose.stamp_ns - self._epoch_ns) * 1e-9    # when x was measured
         t_js = (js_ns - self._epoch_ns) * 1e-9
