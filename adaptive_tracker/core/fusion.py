@@ -212,6 +212,7 @@ class TipFilter:
         self.stamp_error = self.stamp_nominal    # delta, s
         self.joint_var = 0.0      # m^2: the joints' noise seen in the tip, per axis
         self.b = np.zeros(self.m)  # the sample's share of the estimate at its instant
+        self._msd, self._n_blend = 0.0, 0   # mean square of z - p at the samples, per axis
 
     @property
     def _n(self) -> int:
@@ -327,11 +328,17 @@ class TipFilter:
         """
         l, m = self.l, self.m  # noqa: E741
         p = phi @ self.theta[:l] + self.theta[l:]
+        r = z - p
+        self._msd += (float(r @ r) / m - self._msd) / min(self._n_blend + 1, NOISE_SPAN)
+        self._n_blend += 1
         H = np.concatenate((phi, np.eye(m)), axis=1)
-        v_model = float(np.trace(H @ self.P @ H.T)) / m + self.joint_var
         est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
         v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR)
-        self.b = (v_model / (v_model + v_sensor)) * (z - p)
+        # the model's own variance, or what the mean square of z - p shows beyond the
+        # sensor's, whichever is larger (the fit's covariance misses unmodelled effects)
+        v_model = max(float(np.trace(H @ self.P @ H.T)) / m + self.joint_var,
+                      self._msd - v_sensor)
+        self.b = (v_model / (v_model + v_sensor)) * r
 
     def _update_calibrating(self, t, z, phi, a_prior, sigma_a, phi_dot, offset) -> Update:
         """Run the EKF step of the module docstring's calibration (numpy)."""
@@ -685,11 +692,14 @@ class SensorFramePath(Path):
 
 
 class JointNoise:
-    """The noise of each joint's measured position, from second differences of joint states.
+    """The noise of each joint's measured position, from the joint states themselves.
 
-    Var(q_k - 2 q_(k-1) + q_(k-2)) = 6 sigma^2 for white noise; the motion's own second
-    difference, q_ddot dt^2, is 1e-6 rad at 1 rad/s^2 and 1 kHz. A running mean over
-    NOISE_SPAN samples, each capped at 9 x the estimate; None before NOISE_WARMUP.
+    For three states at t0 < t1 < t2 the middle one's distance from the line through the other
+    two, r = q1 - (w0 q0 + w2 q2), w0 = (t2 - t1) / (t2 - t0), w2 = 1 - w0, has variance
+    (1 + w0^2 + w2^2) sigma^2 for white noise, whatever the spacing (a live loop's joint states
+    are 1-3 ms apart), and the motion leaves only its curvature, q_ddot dt^2, about 1e-6 rad
+    at 1 rad/s^2 and 1 kHz. A running mean over NOISE_SPAN samples, each capped at 9 x the
+    estimate; None before NOISE_WARMUP.
     """
 
     def __init__(self, n: int):
@@ -698,7 +708,6 @@ class JointNoise:
 
     def reset(self) -> None:
         """Forget the samples (a stop: the next ones may be apart by the stop)."""
-        self._t = -math.inf
         self._last = []
         self._var = np.zeros(self.n)
         self._count = 0
@@ -710,19 +719,21 @@ class JointNoise:
 
     def add(self, t: float, q) -> None:
         """Take the joint state ``q`` of instant ``t`` (ignored unless newer than the last)."""
-        if t <= self._t:
-            return
-        self._t = t
         last = self._last
+        if last and t <= last[-1][0]:
+            return
         if len(last) == 2:
-            q0, q1 = last
-            sample = np.array([(a - 2.0 * b + c) ** 2 / 6.0 for a, b, c in zip(q, q1, q0)])
+            (t0, q0), (t1, q1) = last
+            w0 = (t - t1) / (t - t0)
+            w2 = 1.0 - w0
+            k = 1.0 / (1.0 + w0 * w0 + w2 * w2)
+            sample = np.array([(b - w0 * a - w2 * c) ** 2 * k for a, b, c in zip(q0, q1, q)])
             if self._count >= NOISE_WARMUP:
                 sample = np.minimum(sample, 9.0 * self._var + 1e-18)
                 self._var += (sample - self._var) / NOISE_SPAN
             else:
                 self._var += (sample - self._var) / (self._count + 1)
             self._count += 1
-            last[0], last[1] = q1, q
+            last[0], last[1] = last[1], (t, q)
         else:
-            last.append(q)
+            last.append((t, q))
