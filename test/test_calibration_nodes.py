@@ -82,7 +82,8 @@ def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx):
         Parameter('sensor_stamp_error', value=-0.01)]),
         ControllerNode(context=ctx, parameter_overrides=[
             Parameter('command_claim_wait', value=0.0),
-            Parameter('estimate_stamp_error', value=True)])]
+            Parameter('estimate_stamp_error', value=True),
+            Parameter('sensor_fusion', value=True)])]
     for n in nodes:
         executor.add_node(n)
     try:

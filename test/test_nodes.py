@@ -489,7 +489,7 @@ def test_a_silent_sensor_stops_the_arm_after_pose_timeout_and_it_resumes(h):
     from adaptive_tracker.nodes.controller import SENSOR_QOS
 
     plant(h, remap={'ee_pose': 'ee_pose_raw'})
-    ctrl = controller(h, pose_timeout=0.3)
+    ctrl = controller(h, pose_timeout=0.3, sensor_fusion=True)
     on = [True]
     relay = h.probe.create_publisher(PoseStamped, 'ee_pose', SENSOR_QOS)
     h.probe.create_subscription(PoseStamped, 'ee_pose_raw',
