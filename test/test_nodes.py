@@ -690,6 +690,144 @@ def test_a_pose_newer_than_every_joint_state_after_a_freeze_gives_no_lurch(ctx):
         node.destroy_node()
 
 
+def test_joint_history_pairs_a_stamp_between_joint_states_with_a_bound():
+    """The chord between two joint states, and how far a velocity switch takes the arm
+    from it: |v1 - v0| T / 4 bounds it wherever the switch falls. A stamp outside the
+    history is not paired (never extrapolated)."""
+    from adaptive_tracker.nodes.conversions import JointHistory
+    v0, v1, T = 0.8, -0.4, 0.010
+    for switch in (0.0, 0.2, 0.5, 0.9):             # when, as a share of T
+        h = JointHistory()
+        q1 = v0 * switch * T + v1 * (1.0 - switch) * T
+        h.add(0, (0.0,), (v0,))
+        h.add(10_000_000, (q1,), (v1,))
+        worst = 0.0
+        for k in range(1, 100):
+            t = k * T / 100
+            true = v0 * min(t, switch * T) + v1 * max(t - switch * T, 0.0)
+            q, _, bound = h.pair(int(round(t * 1e9)))
+            assert abs(q[0] - true) <= bound[0] + 1e-15
+            worst = max(worst, abs(q[0] - true))
+        assert bound[0] == pytest.approx(abs(v1 - v0) * T / 4)
+        if switch == 0.5:
+            assert worst == pytest.approx(bound[0], rel=0.05)       # the bound is tight
+    assert h.pair(10_000_000) == ((q1,), (v1,), (0.0,))
+    assert h.pair(10_000_001) is None and h.pair(-1) is None
+
+
+def _fake_clock_loop(ctx, **overrides):
+    """A controller driven by direct calls on a fake clock, and a kinematic arm that obeys
+    its commands for 50 ms (the plant's command_timeout); no executor, no wall time."""
+    node = ControllerNode(context=ctx, parameter_overrides=[
+        Parameter('command_claim_wait', value=0.0)] + [
+        Parameter(k, value=v) for k, v in overrides.items()])
+    sent = []
+    node._pub_cmd.publish = lambda msg: sent.append(tuple(msg.data))
+    node._pub_cmd.check()                   # command_claim_wait 0: owned at once
+    now = [node._epoch_ns]
+    node._now_ns = lambda: now[0]
+    arm = {'q': list(Q_INI), 'u': (0.0,) * 4, 't_u': -math.inf}
+
+    def obeyed():
+        return arm['u'] if now[0] - arm['t_u'] <= 50_000_000 else (0.0,) * 4
+
+    def sample():
+        js = good_joint_state(node, arm['q'])
+        js.velocity = list(obeyed())
+        set_stamp(js.header.stamp, now[0])
+        pose = good_pose(node, arm['q'])
+        set_stamp(pose.header.stamp, now[0])
+        return js, pose
+
+    def tick():
+        n = len(sent)
+        node._on_tick()
+        if len(sent) > n:
+            arm['u'], arm['t_u'] = sent[-1], now[0]
+
+    def run(ms, deliver_js=lambda k: True, controller=True):
+        """``ms`` plant steps of 1 ms; a tick every 2 ms (``controller``); return the
+        samples of the steps whose joint state the controller did not get."""
+        kept = []
+        for k in range(ms):
+            now[0] += 1_000_000
+            arm['q'] = [a + b * 1e-3 for a, b in zip(arm['q'], obeyed())]
+            js, pose = sample()
+            if not controller:
+                kept.append((js, pose))
+                continue
+            if deliver_js(k):
+                node._on_joint_state(js)
+            node._on_pose(pose)
+            if k % 2:
+                tick()
+        return kept
+    return node, sent, run, tick
+
+
+def test_sparse_joint_states_drop_no_exact_pose_as_an_outlier(ctx):
+    """Issue 24, live under load: the controller got a joint state every 3-10 ms (depth 1)
+    and an exact pose every ms. The pose's joints, interpolated across that gap, were tens
+    of um off: the filter of an exact sensor took them for wrong detections (56 in a run;
+    10 in a row halted the arm). With the interpolation's bound on their error none is."""
+    import random
+    node, sent, run, _ = _fake_clock_loop(ctx, sensor_fusion=True)
+    rnd = random.Random(5)
+    gaps = iter(rnd.choice((3, 5, 7, 10)) for _ in range(10 ** 6))
+    next_js = [0]
+
+    def every_few_ms(k):
+        if k < next_js[0]:
+            return False
+        next_js[0] = k + next(gaps)
+        return True
+    try:
+        run(1500)
+        assert node.state() is NodeState.RUNNING
+        run(3000, every_few_ms)
+        print(f'outliers {node.counts()["rejected.ee_pose.outlier"]}, state {node.state().name}')
+        assert node.counts()['rejected.ee_pose.outlier'] == 0
+        assert node.state() is NodeState.RUNNING
+        assert finite_and_bounded(sent)
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('order', ['old joints first', 'pose first', 'old pose'])
+def test_a_controller_freeze_with_the_filter_gives_no_lurch(ctx, order):
+    """Issue 24: the controller frozen 200 ms while the plant runs on (the arm coasts 50 ms,
+    then stands). After it, the middleware hands over samples taken during the freeze
+    before the newest ones: a joint state with the newest pose (or the reverse), or the
+    newest joint state with a pose from before the arm stopped. No lurch, and no pose
+    from before the stop is reported against the restarted x_d (the live freeze test
+    reported 19 mm for one)."""
+    node, sent, run, tick = _fake_clock_loop(ctx, sensor_fusion=True)
+    errors = []
+    node._pub_e.publish = lambda msg: errors.append(math.hypot(*msg.data))
+    try:
+        run(1500)
+        assert node.state() is NodeState.RUNNING
+        n, k = len(sent), len(errors)
+        backlog = run(200, controller=False)
+        first = {'old joints first': [backlog[1][0], backlog[-1][1]],
+                 'pose first': [backlog[-1][1], backlog[1][0]],
+                 'old pose': [backlog[-1][0], backlog[10][1]]}[order]
+        for msg in first:
+            (node._on_pose if isinstance(msg, PoseStamped) else node._on_joint_state)(msg)
+            tick()
+        run(800)
+        moving = [c for c in sent[n:] if any(c)]
+        steps = [max(abs(a - b) for a, b in zip(c, d)) for c, d in zip(moving, moving[1:])]
+        print(f'{order}: first command {max(map(abs, moving[0])):.4f} rad/s, largest change '
+              f'{max(steps):.4f} rad/s, largest |e| reported {max(errors[k:]) * 1e3:.3f} mm, '
+              f'outliers {node.counts()["rejected.ee_pose.outlier"]}')
+        assert max(steps) < 0.1
+        assert max(errors[k:]) < 1e-3
+        assert finite_and_bounded(sent[n:])
+    finally:
+        node.destroy_node()
+
+
 # -------------------------------------------------------------------------- property
 names = st.lists(st.sampled_from(JOINTS + ('joint5', '')), min_size=0, max_size=6)
 numbers = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.floats(-4.0, 4.0)

@@ -212,6 +212,7 @@ class TipFilter:
         self.stamp_error = self.stamp_nominal    # delta, s
         self.joint_var = 0.0      # m^2: the joints' noise seen in the tip, per axis
         self.b = np.zeros(self.m)  # the sample's share of the estimate at its instant
+        self._pair_var = 0.0      # m^2: the last sample's pairing with its joints
         self._msd, self._n_blend = 0.0, 0   # mean square of z - p at the samples, per axis
 
     @property
@@ -278,21 +279,26 @@ class TipFilter:
         return x + self.theta[l:l + m] + self.b
 
     def update(self, t: float, z, phi, a_prior, sigma_a, phi_dot=None,
-               offset: float = 0.0, joint_var: float = 0.0) -> Update:
+               offset: float = 0.0, joint_var: float = 0.0, pair_var: float = 0.0) -> Update:
         """Weigh the sample z taken at ``t`` at joints q with Phi(q) = ``phi``.
 
         The first sample places the model: a = ``a_prior`` with sigma ``sigma_a`` (the law's
         a_hat and its box), c from the sample. With the calibration: ``phi_dot`` is
         dPhi/dt at q (from q_dot), ``offset`` the stamp minus the joints' instant (s_k).
         ``joint_var``: the variance per axis (m^2) that the joints' noise gives Phi(q) a (the
-        caller's estimate from the joint states).
+        caller's estimate from the joint states). ``pair_var``: the variance per axis (m^2)
+        of this sample's pairing with its joints, when they are interpolated between joint
+        states (docs/derivation.md, section 11, "The pose's joints"): it weakens this sample
+        alone, in the gate and the blend.
         """
         self.joint_var = joint_var
+        self._pair_var = pair_var
         z = np.asarray(z, dtype=float)
         phi = np.asarray(phi, dtype=float)
         m = self.m
         if self.calibrating:
-            return self._update_calibrating(t, z, phi, a_prior, sigma_a, phi_dot, offset)
+            return self._update_calibrating(t, z, phi, a_prior, sigma_a, phi_dot, offset,
+                                            pair_var)
         if self.theta is None:
             a0 = np.array(a_prior, dtype=float)
             self.theta = np.concatenate((a0, z - phi @ a0))
@@ -303,7 +309,7 @@ class TipFilter:
             self._accept(t, z, phi, 0.0, 0.0, self.R)
             return Update(True, 0.0)
         dt = max(t - self.t, 0.0)
-        R = self.R
+        R = self.R + pair_var
         warm = self._n_noise >= NOISE_WARMUP
         out = np.empty(4)
         _kalman(self.theta, self.P, phi, self._phi, z, THETA_WALK * dt, self.rho2,
@@ -333,14 +339,15 @@ class TipFilter:
         self._n_blend += 1
         H = np.concatenate((phi, np.eye(m)), axis=1)
         est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
-        v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR)
+        v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR) + self._pair_var
         # the model's own variance, or what the mean square of z - p shows beyond the
         # sensor's, whichever is larger (the fit's covariance misses unmodelled effects)
         v_model = max(float(np.trace(H @ self.P @ H.T)) / m + self.joint_var,
                       self._msd - v_sensor)
         self.b = (v_model / (v_model + v_sensor)) * r
 
-    def _update_calibrating(self, t, z, phi, a_prior, sigma_a, phi_dot, offset) -> Update:
+    def _update_calibrating(self, t, z, phi, a_prior, sigma_a, phi_dot, offset,
+                            pair_var=0.0) -> Update:
         """Run the EKF step of the module docstring's calibration (numpy)."""
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
         n = self._n
@@ -360,7 +367,7 @@ class TipFilter:
             self._accept(t, z, B, 0.0, 0.0, self.R, phi)
             return Update(True, 0.0)
         dt = max(t - self.t, 0.0)
-        R = self.R
+        R = self.R + pair_var
         warm = self._n_noise >= NOISE_WARMUP
         th, M = self.theta, self.M
         a, c, delta = th[:l], th[l:l + m], th[-1]

@@ -960,7 +960,7 @@ class AdaptiveLaw:
              t_x: Optional[float] = None,
              q_x: Optional[Sequence[float]] = None,
              qdot_x: Optional[Sequence[float]] = None,
-             joints_at=None) -> StepResult:
+             joints_at=None, q_x_error: Optional[Sequence[float]] = None) -> StepResult:
         """Take the measurement and return the command for the period starting at ``t`` (s).
 
         ``t_q`` and ``t_x`` are the times at which q (with q_dot) and x were
@@ -972,6 +972,9 @@ class AdaptiveLaw:
         error's estimate; default: the newest q_dot); ``joints_at(t)``, when the caller keeps
         the joint states, returns (q, q_dot) at any recent t (the sample's instant believed
         from the stamp error's estimate; default: q_x moved there by the commands sent).
+        ``q_x_error``: a bound per joint (rad) on q_x's error, when the caller interpolated
+        it between joint states (docs/derivation.md, section 11, "The pose's joints"): it
+        weighs the sample.
         A sample newer than the last one is weighed by the
         tip filter (``sensor_fusion``, core/fusion.py) and an outlier is dropped: the law then
         acts on the estimate, never on the raw sample.
@@ -1034,7 +1037,8 @@ class AdaptiveLaw:
                 self._joint_noise.reset()
             self._joint_noise.add(t_q, q)
             x, t_m, q_m = self._fuse(x, t_m, q_m, q, t_q, t_m if t_x is None else t_x,
-                                     qdot if qdot_x is None else qdot_x, joints_at)
+                                     qdot if qdot_x is None else qdot_x, joints_at,
+                                     q_x_error)
         try:
             out = self._compute(t, q_now, qdot, q_m, x, t_m, prime, None if prime else dt)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
@@ -1046,7 +1050,8 @@ class AdaptiveLaw:
         return out
 
     # ---------------------------------------------------------------- internals
-    def _fuse(self, x, t_m, q_m, q, t_q, stamp=None, qdot_m=None, joints_at=None):
+    def _fuse(self, x, t_m, q_m, q, t_q, stamp=None, qdot_m=None, joints_at=None,
+              q_error=None):
         """Weigh a new sample in the tip filter; return its estimate (x, t_q, q) at ``t_q``.
 
         The filter's model (core/fusion.py) gives the tip at the newest joint state, the
@@ -1082,15 +1087,20 @@ class AdaptiveLaw:
                 phi_dot = (p1 - p0) / (2.0 * PHI_DOT_STEP)
             b = self.config.a_bound_ratio
             var_q = self._joint_noise.variance
-            joint_var = 0.0
-            if var_q is not None and f.primed:        # sum_j (dx/dq_j)^2 sigma_j^2, per axis
+            joint_var = pair_var = 0.0
+            pair = q_error is not None and max(q_error) > 0.0
+            if (var_q is not None or pair) and f.primed:
                 J = np.empty((mdim, self.model.n))
                 chain_jacobian(self.model.chain, np.array(q_m, dtype=float),
                                np.ascontiguousarray(f.a), J)
-                joint_var = float(np.sum(J * J * var_q)) / mdim
+                JJ = J * J
+                if var_q is not None:           # sum_j (dx/dq_j)^2 sigma_j^2, per axis
+                    joint_var = float(np.sum(JJ * var_q)) / mdim
+                if pair:      # an error uniform within +-bound: variance bound^2 / 3
+                    pair_var = float(np.sum(JJ * np.square(q_error))) / (3.0 * mdim)
             upd = f.update(t_m, x, phi, self._a_hat,
                            [max(0.5 * b * a, 1e-3) for a in self.a_nominal], phi_dot,
-                           offset, joint_var=joint_var)
+                           offset, joint_var=joint_var, pair_var=pair_var)
             self.last_update = upd
             if not upd.accepted:
                 self.n_outliers += 1

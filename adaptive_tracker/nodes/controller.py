@@ -226,6 +226,7 @@ class ControllerNode(Node):
         self._pose: Optional[PoseSample] = None
         self._t_step = -math.inf   # law time of the last step
         self._stopped_ns = -1      # stamp of the last stop: a re-prime needs a newer sample
+        self._rest_ns = -1         # a stall's re-prime: the arm known at rest from this stamp
         self._enabled = True
         self._state = NodeState.WAITING
         self._halt_reason = ''
@@ -596,6 +597,7 @@ class ControllerNode(Node):
         if gap < 0.0:                                # clock jumped back (e.g. sim time reset)
             self._n_clock_jumps += 1
             self._t_step = -math.inf
+            self._rest_ns = -1
             self._t_monitor = -math.inf
             self._js_reader.reset_order()
             self._pose_reader.reset_order()
@@ -639,12 +641,24 @@ class ControllerNode(Node):
         t_x = (pose.stamp_ns - self._epoch_ns) * 1e-9    # when x was measured
         t_js = (js_ns - self._epoch_ns) * 1e-9
         t_law = t + self._latency        # plan for when the command will act
+        q_x_error, t_fuse = None, t_x
         if fused:
             q, qdot = self._js_history.at(js_ns)           # the newest joint state
             # the joints at the pose's own instant, for a pose the filter has not seen
-            # (and their velocity: the stamp error's Phi_dot, issue 25)
-            q_x, qdot_x = self._js_history.at(pose.stamp_ns) if t_x > self._t_step \
-                else (q, qdot)
+            # (and their velocity: the stamp error's Phi_dot, issue 25), interpolated
+            # between joint states, with a bound on their error
+            q_x, qdot_x = q, qdot
+            if t_x > self._t_step:
+                paired = self._js_history.pair(pose.stamp_ns)
+                if paired is not None:
+                    q_x, qdot_x, q_x_error = paired
+                elif not self._law.fusion.primed or self._t_step == -math.inf or (
+                        pose.stamp_ns > js_ns and self._law.status is not Status.TRACKING):
+                    return     # (re-)prime on a pose between joint states: wait for one
+                else:          # newer than the joints: fuse it later; older: never
+                    t_fuse = self._t_step      # the last pose fused: nothing new
+                    if pose.stamp_ns < js_ns:
+                        self._t_step = t_x
             t_judge = t_js
         else:
             q, qdot = self._js_history.at(pose.stamp_ns)  # q at the same instant as x
@@ -655,6 +669,8 @@ class ControllerNode(Node):
             if verdict is Verdict.WAIT:
                 return            # no sample can tell yet what the arm did: decide next tick
             if verdict is Verdict.STOPPED:     # the arm stood still: take it where it is
+                if fused:
+                    self._rest_ns = js_ns
                 self._n_stalls += 1
                 self._window['stalls'] += 1
                 self._law.hold()
@@ -664,15 +680,16 @@ class ControllerNode(Node):
             self._n_unobeyed += 1
             self._stop()
             return
-        if t_x <= self._t_step:               # no new pose: the law predicts from the old one
+        if t_fuse <= self._t_step:            # no new pose: the law predicts from the old one
             self._n_held += 1
-        self._t_step = max(t_x, self._t_step)
+        self._t_step = max(t_fuse, self._t_step)
         priming = self._law.status is not Status.TRACKING
         outliers = self._law.n_outliers
         try:
             if fused:
-                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_js, t_x=t_x, q_x=q_x,
-                                     qdot_x=qdot_x, joints_at=self._joints_at)
+                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_js, t_x=t_fuse, q_x=q_x,
+                                     qdot_x=qdot_x, joints_at=self._joints_at,
+                                     q_x_error=q_x_error)
             else:
                 res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
         except LawError as err:
@@ -704,6 +721,12 @@ class ControllerNode(Node):
         self._a_shown = res.a_hat
         self._a_msg.data = array('d', res.a_hat)
         self._pub_a.publish(self._a_msg)
+        if pose.stamp_ns < self._rest_ns:
+            # With the filter a stall may re-prime while the newest pose is from before
+            # it, where the arm still moved: x_d of the restarted path means nothing at its
+            # stamp (a 19 mm 'error' in the freeze test). e waits for a pose after the stop.
+            self._t_monitor = -math.inf
+            return
         # e as measured: the pose against x_d at the pose's own stamp (res.e is predicted)
         xd = self._law.desired(t_x)
         M = self._law.sensor_frame         # (issue 25) x_d back to the sensor frame

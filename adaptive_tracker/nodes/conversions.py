@@ -201,6 +201,34 @@ class JointHistory:
         return tuple([qi + vi * dt for qi, vi in zip(q1, v1)]), v1
 
 
+    def pair(self, t_ns: int):
+        """Return (q, qdot, bound) at ``t_ns`` between two joint states, or None outside them.
+
+        bound: per joint, how far the true q can be from the interpolated one (rad). A
+        velocity that changes from v0 to v1 once in the interval T leaves the chord by at
+        most |v1 - v0| T / 4: across a stall that stopped the arm this is large, and the
+        tip filter gives the pose the little weight it deserves (docs/derivation.md, section
+        11, "The pose's joints"). A stamp after the newest joint state is not paired (a
+        newer one will come) rather than extrapolated: the arm may have stopped meanwhile.
+        """
+        h = self._h
+        if not h or t_ns > h[-1][0] or t_ns < h[0][0]:
+            return None
+        newer = None
+        for sample in reversed(h):
+            if sample[0] <= t_ns:
+                t0, q0, v0 = sample
+                if t0 == t_ns or newer is None:
+                    return q0, v0, (0.0,) * len(q0)
+                t1, q1, v1 = newer
+                span = (t1 - t0) * 1e-9
+                w = (t_ns - t0) / (t1 - t0)
+                return (tuple([a + w * (b - a) for a, b in zip(q0, q1)]), v1,
+                        tuple([abs(b - a) * 0.25 * span for a, b in zip(v0, v1)]))
+            newer = sample
+        return None
+
+
 def read_command(data: Sequence[float], n: int) -> Tuple[float, ...]:
     """Validate a velocity command (Float64MultiArray data) of ``n`` joints."""
     if len(data) != n:
