@@ -93,6 +93,17 @@ def test_readme_parameter_tables_are_exactly_the_generated_ones():
     assert rows == [line for line in generated.splitlines() if line.startswith('|')]
 
 
+def test_write_readme_restores_the_generated_tables(tmp_path):
+    """``python -m adaptive_tracker.core.params --write-readme``: one command after a change."""
+    readme = (REPO / 'README.md').read_text()
+    copy = tmp_path / 'README.md'
+    row = params.markdown_table(params.TABLES['physics_plant']).splitlines()[3]
+    copy.write_text(readme.replace(row + '\n', '', 1).replace('| `seed` |', '| `seed0` |'))
+    assert params.write_readme(copy)
+    assert copy.read_text() == readme
+    assert not params.write_readme(copy)
+
+
 @pytest.mark.parametrize('node_name', sorted(params.TABLES))
 def test_node_declares_exactly_the_table(ctx, tmp_path, node_name):
     from rclpy.parameter import Parameter

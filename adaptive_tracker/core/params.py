@@ -471,6 +471,44 @@ def markdown_table(table: Sequence[ParamSpec]) -> str:
     return '\n'.join(rows)
 
 
-if __name__ == '__main__':
+def write_readme(path) -> bool:
+    """Replace each node's table in ``path``'s "## Parameters" section; True if it changed."""
+    import pathlib
+    path = pathlib.Path(path)
+    text = path.read_text()
+    start = text.index('\n## Parameters')
+    end = text.find('\n## ', start + 1)
+    end = len(text) if end < 0 else end
+    section = text[start:end]
+    for node, table in TABLES.items():
+        head = section.index(f'\n### `{node}`\n')      # a note may come before the table
+        i = section.index('\n|', head) + 1
+        j = i
+        while section.startswith('|', j):
+            j = section.index('\n', j) + 1
+        section = section[:i] + markdown_table(table) + '\n' + section[j:]
+    new = text[:start] + section + text[end:]
+    if new != text:
+        path.write_text(new)
+    return new != text
+
+
+def main(argv=None) -> int:
+    """Print the README's parameter tables, or (``--write-readme [FILE]``) write them."""
+    import argparse
+    ap = argparse.ArgumentParser(prog='python -m adaptive_tracker.core.params',
+                                 description=main.__doc__)
+    ap.add_argument('--write-readme', nargs='?', const='README.md', default=None,
+                    metavar='FILE', help='replace the tables in FILE (default README.md)')
+    args = ap.parse_args(argv)
+    if args.write_readme:
+        changed = write_readme(args.write_readme)
+        print(f'{args.write_readme}: {"tables written" if changed else "already up to date"}')
+        return 0
     for node, table in TABLES.items():
         print(f'### `{node}`\n\n{markdown_table(table)}\n')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
