@@ -745,9 +745,9 @@ def _fake_clock_loop(ctx, **overrides):
         if len(sent) > n:
             arm['u'], arm['t_u'] = sent[-1], now[0]
 
-    def run(ms, deliver_js=lambda k: True, controller=True):
-        """``ms`` plant steps of 1 ms; a tick every 2 ms (``controller``); return the
-        samples of the steps whose joint state the controller did not get."""
+    def run(ms, deliver_js=lambda k: True, controller=True, ticking=True):
+        """``ms`` plant steps of 1 ms; a tick every 2 ms (``controller``; ``ticking`` False:
+        the samples delivered, no tick); return the samples the controller did not get."""
         kept = []
         for k in range(ms):
             now[0] += 1_000_000
@@ -759,10 +759,10 @@ def _fake_clock_loop(ctx, **overrides):
             if deliver_js(k):
                 node._on_joint_state(js)
             node._on_pose(pose)
-            if k % 2:
+            if k % 2 and ticking:
                 tick()
         return kept
-    return node, sent, run, tick
+    return node, sent, run, tick, arm
 
 
 def test_sparse_joint_states_drop_no_exact_pose_as_an_outlier(ctx):
@@ -771,7 +771,7 @@ def test_sparse_joint_states_drop_no_exact_pose_as_an_outlier(ctx):
     of um off: the filter of an exact sensor took them for wrong detections (56 in a run;
     10 in a row halted the arm). With the interpolation's bound on their error none is."""
     import random
-    node, sent, run, _ = _fake_clock_loop(ctx, sensor_fusion=True)
+    node, sent, run, _, _ = _fake_clock_loop(ctx, sensor_fusion=True)
     rnd = random.Random(5)
     gaps = iter(rnd.choice((3, 5, 7, 10)) for _ in range(10 ** 6))
     next_js = [0]
@@ -801,7 +801,7 @@ def test_a_controller_freeze_with_the_filter_gives_no_lurch(ctx, order):
     newest joint state with a pose from before the arm stopped. No lurch, and no pose
     from before the stop is reported against the restarted x_d (the live freeze test
     reported 19 mm for one)."""
-    node, sent, run, tick = _fake_clock_loop(ctx, sensor_fusion=True)
+    node, sent, run, tick, _ = _fake_clock_loop(ctx, sensor_fusion=True)
     errors = []
     node._pub_e.publish = lambda msg: errors.append(math.hypot(*msg.data))
     try:
@@ -827,6 +827,38 @@ def test_a_controller_freeze_with_the_filter_gives_no_lurch(ctx, order):
     finally:
         node.destroy_node()
 
+
+
+@pytest.mark.parametrize('fusion', [True, False])
+def test_a_command_that_reaches_a_stopped_arm_late_after_a_freeze_gives_no_lurch(ctx, fusion):
+    """The controller frozen 200 ms; the arm executes the held command to its 50 ms timeout
+    and stops; after the freeze the middleware hands the arm that command again and it moves
+    for 20 ms before the controller's first tick. The newest joint state then shows a
+    moving arm: stepping through the freeze chased a path time 150 ms ahead (60 mm, 2.6
+    rad/s in the live freeze test; 3.3 rad/s here). The displacement since the command
+    tells: it re-primes."""
+    node, sent, run, _, arm = _fake_clock_loop(ctx, sensor_fusion=fusion)
+    try:
+        run(1500)
+        assert node.state() is NodeState.RUNNING
+        n = len(sent)
+        run(200, controller=False)
+        now_ns = node._now_ns()
+        arm['t_u'] = now_ns                        # the held command again, received now
+        run(20, ticking=False)
+        run(800)
+        moving = [c for c in sent[n:] if any(c)]
+        steps = [max(abs(a - b) for a, b in zip(c, d)) for c, d in zip(moving, moving[1:])]
+        print(f'fusion {fusion}: largest command {max(max(map(abs, c)) for c in moving):.3f} '
+              f'rad/s, largest change {max(steps):.4f} rad/s at {steps.index(max(steps))}, '
+              f'stalls {node.counts()["arm_stalls"]}')
+        # re-primed from the arm's own motion (0.76 rad/s) and braked; stepped through, the
+        # law drove it to 3.3 rad/s
+        assert node.counts()['arm_stalls'] == 1
+        assert max(max(map(abs, c)) for c in moving) < 0.8
+        assert finite_and_bounded(sent[n:])
+    finally:
+        node.destroy_node()
 
 # -------------------------------------------------------------------------- property
 names = st.lists(st.sampled_from(JOINTS + ('joint5', '')), min_size=0, max_size=6)

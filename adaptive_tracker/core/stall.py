@@ -42,6 +42,12 @@ taken at ``t_m``:
      and freeze the path time, so it cannot step through: STOPPED on a current sample (the
      re-prime starts from the arm's motion), else WAIT;
    * held no longer than ``arm_command_timeout``: the arm still executes: STEP;
+   * longer, when the caller measured how far the arm got since ``t_start`` (its
+     displacement along u over u's, ``executed``) and it is under ``EXECUTED_MIN``: the
+     arm did not execute u throughout, it stopped and moved again (a command that reached
+     a stopped driver late, after the middleware held it through the stall): stepping
+     through would chase a path time that ran ahead (a 60 mm lurch after a 200 ms freeze):
+     STOPPED on a current sample, else WAIT;
    * longer, on a current sample of a moving arm: it still executes, its driver holds
      longer than the parameter says: STEP;
    * longer, on a current sample of a slow arm: the parameter decides, STOPPED (near rest
@@ -58,7 +64,7 @@ seconds on one clock (the node's tick times and the measurement stamps), velocit
 
 import enum
 import math
-from typing import Sequence
+from typing import Optional, Sequence
 
 #: rad/s; below this joint speed a velocity reading cannot tell a slow arm from a stopped
 #: one (1 % of the default velocity limit).
@@ -66,6 +72,9 @@ SPEED_FLOOR = 0.05
 #: A tick later than this many periods after the last command is judged; a sample taken at
 #: most this many periods before the tick is current.
 LATE_PERIODS = 1.5
+#: An arm that executed the held command throughout a stall covered about all of its
+#: displacement (less the transport delay); one that stopped and started again far less.
+EXECUTED_MIN = 0.75
 
 
 class StallError(ValueError):
@@ -102,11 +111,13 @@ class StallMonitor:
         self._late = LATE_PERIODS * self.period
         self.t_start = -math.inf                     # when the held command was sent
         self._speed = self._speed_prev = 0.0         # largest |u| of it and of the one before
+        self._u: Sequence[float] = ()
         self._held = False
 
     def sent(self, t_start: float, u: Sequence[float]) -> None:
         """Record the command sent at ``t_start``."""
         self.t_start = t_start
+        self._u = u
         self._speed_prev, self._speed = self._speed, max(abs(v) for v in u)
         self._held = True
 
@@ -114,10 +125,19 @@ class StallMonitor:
         """Return True if a command is held and ``now`` is late enough to judge."""
         return self._held and now - self.t_start > self._late
 
-    def judge(self, now: float, t_m: float, qdot_m: Sequence[float]) -> Verdict:
+    @property
+    def command(self) -> Sequence[float]:
+        """The held command u (what :meth:`sent` recorded last)."""
+        return self._u
+
+    def judge(self, now: float, t_m: float, qdot_m: Sequence[float],
+              executed: Optional[float] = None) -> Verdict:
         """Return what to do at ``now`` (call only if :meth:`late`).
 
-        ``t_m`` and ``qdot_m``: time and joint velocities of the newest sample.
+        ``t_m`` and ``qdot_m``: time and joint velocities of the newest sample;
+        ``executed``: the arm's displacement from ``t_start`` to ``t_m`` along the held
+        command u, over u's own, (q(t_m) - q(t_start)) . u / (|u|^2 (t_m - t_start)), if
+        the caller keeps the joint states (None: unknown).
         """
         if t_m <= self.t_start:
             return Verdict.WAIT
@@ -131,6 +151,8 @@ class StallMonitor:
             return Verdict.STOPPED if current else Verdict.WAIT
         if held <= self.arm_command_timeout:
             return Verdict.STEP
+        if moving and executed is not None and executed < EXECUTED_MIN:
+            return Verdict.STOPPED if current else Verdict.WAIT
         if current:
             return Verdict.STEP if moving else Verdict.STOPPED
         return Verdict.WAIT

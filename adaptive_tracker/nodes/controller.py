@@ -665,7 +665,7 @@ class ControllerNode(Node):
             t_judge = min(t_x, t_js)
         stall = self._stall
         if self._law.status is Status.TRACKING and stall.late(t):
-            verdict = stall.judge(t, t_judge, qdot)
+            verdict = stall.judge(t, t_judge, qdot, self._executed(stall, t_judge))
             if verdict is Verdict.WAIT:
                 return            # no sample can tell yet what the arm did: decide next tick
             if verdict is Verdict.STOPPED:     # the arm stood still: take it where it is
@@ -744,6 +744,22 @@ class ControllerNode(Node):
         self._pub_xd.publish(msg)
         if self._law.fusion.calibrating and self._law.fusion.primed:
             self._publish_calibration(pose.stamp_ns)
+
+    def _executed(self, stall: StallMonitor, t_m: float) -> Optional[float]:
+        """Return the share of the held command's displacement the arm made by ``t_m``.
+
+        core/stall.py's ``executed``, from the joint states; None if they cannot tell.
+        """
+        u = stall.command
+        uu = sum(v * v for v in u)
+        span = t_m - stall.t_start
+        if uu == 0.0 or span <= 0.0:
+            return None
+        before = self._js_history.pair(self._epoch_ns + int(round(stall.t_start * 1e9)))
+        after = self._js_history.pair(self._epoch_ns + int(round(t_m * 1e9)))
+        if before is None or after is None:
+            return None
+        return sum((b - a) * v for a, b, v in zip(before[0], after[0], u)) / (uu * span)
 
     def _joints_at(self, t: float):
         """Return (q, q_dot) of the joint states at law time ``t`` (s since the epoch)."""
