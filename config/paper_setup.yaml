@@ -39,6 +39,7 @@ adaptive_tracker:
     joint_limit_gain: 20.0
     joint_limit_zone: 0.05
     command_claim_wait: 4.0
+    autostart: true
     lock_parameters: false
     lock_services: false
     command_key_file: ''

@@ -4,6 +4,10 @@ Usage::
 
     ros2 launch adaptive_tracker adaptive_tracker.launch.py
     ros2 launch adaptive_tracker adaptive_tracker.launch.py params_file:=/path/to/params.yaml
+    ros2 launch adaptive_tracker adaptive_tracker.launch.py autostart:=false
+
+``autostart:=false`` starts the controller unconfigured, for a managed bring-up
+(``ros2 lifecycle set /adaptive_tracker configure``, then ``activate``; README).
 """
 
 import os
@@ -13,10 +17,11 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description():
-    """Declare `params_file` and start the `plant` and `controller` executables."""
+    """Declare `params_file` and `autostart`; start the `plant` and `controller` executables."""
     default_params = os.path.join(
         get_package_share_directory('adaptive_tracker'), 'config', 'paper_setup.yaml')
     params_file = LaunchConfiguration('params_file')
@@ -25,6 +30,9 @@ def generate_launch_description():
             'params_file',
             default_value=default_params,
             description='YAML parameter file for the plant and controller nodes'),
+        DeclareLaunchArgument(
+            'autostart', default_value='true',
+            description='false: the controller starts unconfigured (managed bring-up)'),
         Node(
             package='adaptive_tracker',
             executable='plant',
@@ -35,6 +43,7 @@ def generate_launch_description():
             package='adaptive_tracker',
             executable='controller',
             name='adaptive_tracker',
-            parameters=[params_file],
+            parameters=[params_file, {'autostart': ParameterValue(
+                LaunchConfiguration('autostart'), value_type=bool)}],
             output='screen'),
     ])

@@ -130,6 +130,22 @@ def test_two_claims_started_together_both_stand_down():
     assert second.update(0.5, {A}) is Claim.STOOD_DOWN
 
 
+def test_a_released_claim_sends_nothing_and_a_new_watch_counts_from_the_start():
+    """Issue 27: deactivate releases the topic; activate watches again from t0 (discovery)."""
+    claim = TopicClaim(wait=4.0, t0=0.0)
+    claim.release()
+    assert claim.update(10.0, set()) is Claim.RELEASED        # no owning by itself
+    claim.watch()
+    assert claim.update(10.0, set()) is Claim.OWNED           # the wait ran out long ago
+    claim.release()
+    claim.watch()
+    assert claim.update(20.0, {B}) is Claim.STOOD_DOWN         # another took the arm meanwhile
+    early = TopicClaim(wait=4.0, t0=0.0)
+    early.release()
+    early.watch()
+    assert early.update(1.0, set()) is Claim.WATCHING          # still within the wait
+
+
 def test_zero_wait_decides_at_the_first_look():
     assert TopicClaim(0.0, 0.0).update(0.0, set()) is Claim.OWNED
     assert TopicClaim(0.0, 0.0).update(0.0, {B}) is Claim.STOOD_DOWN

@@ -90,6 +90,9 @@ def _stub_launch(monkeypatch):
     class Node(Recorded):
         pass
 
+    class ParameterValue(Recorded):
+        pass
+
     class LaunchConfiguration:
         def __init__(self, name):
             self.name = name
@@ -111,6 +114,9 @@ def _stub_launch(monkeypatch):
     mods['launch.actions'].OpaqueFunction = OpaqueFunction
     mods['launch.substitutions'].LaunchConfiguration = LaunchConfiguration
     mods['launch_ros.actions'].Node = Node
+    descriptions = mods['launch_ros.parameter_descriptions'] = types.ModuleType(
+        'launch_ros.parameter_descriptions')
+    descriptions.ParameterValue = ParameterValue
     mods['ament_index_python.packages'].get_package_share_directory = lambda p: str(REPO)
     for name, mod in mods.items():
         monkeypatch.setitem(sys.modules, name, mod)
@@ -130,14 +136,44 @@ def test_launch_file_builds_the_arm_nodes(monkeypatch):
     assert declared['arms'] == '2'
     assert declared['params_file'] == str(REPO / 'config' / 'paper_setup.yaml')
     opaque, = [a for a in actions if type(a).__name__ == 'OpaqueFunction']
+    assert declared['autostart'] == ''                     # the file's (true)
     nodes = opaque.kwargs['function'](
-        {'arms': '3', 'params_file': declared['params_file'], 'rate_hz': '250.0'})
+        {'arms': '3', 'params_file': declared['params_file'], 'rate_hz': '250.0',
+         'autostart': ''})
     assert all(isinstance(n, node_cls) for n in nodes)
     got = [(n.kwargs['namespace'], n.kwargs['executable'], n.kwargs['name']) for n in nodes]
     want = multi_arm.arm_nodes(3, PAPER, {'adaptive_tracker': {'rate_hz': 250.0}})
     assert got == [(n.namespace, n.executable, n.name) for n in want]
     assert [n.kwargs['parameters'] for n in nodes] == [[n.parameters] for n in want]
     assert all(n.kwargs['package'] == 'adaptive_tracker' for n in nodes)
+    # autostart:=false (issue 27): every controller starts unconfigured, the plants as before
+    nodes = opaque.kwargs['function'](
+        {'arms': '2', 'params_file': declared['params_file'], 'rate_hz': '',
+         'autostart': 'False'})
+    for n in nodes:
+        p, = n.kwargs['parameters']
+        assert p.get('autostart', None) is (False if n.kwargs['name'] == 'adaptive_tracker'
+                                            else None), n.kwargs
+    with pytest.raises(ValueError, match='autostart'):
+        opaque.kwargs['function']({'arms': '2', 'params_file': declared['params_file'],
+                                   'rate_hz': '', 'autostart': 'no'})
+
+
+def test_single_loop_launch_file_passes_autostart_to_the_controller(monkeypatch):
+    made, node_cls = _stub_launch(monkeypatch)
+    spec = importlib.util.spec_from_file_location('loop_launch',
+                                                  REPO / 'launch' / 'adaptive_tracker.launch.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    actions = module.generate_launch_description().args[0]
+    declared = {a.args[0]: a.kwargs['default_value'] for a in actions
+                if type(a).__name__ == 'DeclareLaunchArgument'}
+    assert declared['autostart'] == 'true'
+    nodes = {n.kwargs['name']: n for n in actions if isinstance(n, node_cls)}
+    _, extra = nodes['adaptive_tracker'].kwargs['parameters']
+    value = extra['autostart']             # typed: 'false' becomes the bool the node declares
+    assert value.args[0].name == 'autostart' and value.kwargs['value_type'] is bool
+    assert len(nodes['kinematic_plant'].kwargs['parameters']) == 1
 
 
 def test_two_arms_track_in_their_namespaces(tmp_path):

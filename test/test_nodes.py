@@ -321,9 +321,12 @@ def test_reset_and_enable_services(h):
 
     res = h.call(SetBool, '/adaptive_tracker/enable', SetBool.Request(data=False))
     assert res.success and 'disabled' in res.message
+    # the lifecycle's deactivate (issue 27): one zero command, then silence
+    assert ctrl.lifecycle_state == 'inactive'
+    assert h.until(lambda: h.commands and not any(h.commands[-1]))
     n = len(h.commands)
-    assert h.until(lambda: len(h.commands) > n + 50)
-    assert all(not any(c) for c in h.commands[n + 5:])        # zeros (a few were in flight)
+    h.spin_for(0.5)
+    assert len(h.commands) == n, 'an inactive controller sent commands'
     assert ctrl.law.status is Status.WAITING and ctrl.state() is NodeState.DISABLED
     assert h.until(lambda: h.diag and h.diag[-1].values[0].value == 'disabled', 5.0)
     assert h.diag[-1].level == DiagnosticStatus.WARN

@@ -115,6 +115,8 @@ class Claim(enum.Enum):
     WATCHING = 'watching for other publishers before the first command'
     OWNED = 'commanding'
     STOOD_DOWN = 'another node publishes on the command topic: publishing nothing'
+    #: the controller is not active (lifecycle): no watch, nothing sent until it watches again
+    RELEASED = 'not active: publishing nothing'
 
 
 class TopicClaim:
@@ -154,9 +156,22 @@ class TopicClaim:
                 self.state = Claim.OWNED
         elif self.state is Claim.OWNED:
             self.newcomers = others
-        else:
+        elif self.state is Claim.STOOD_DOWN:
             self.blockers = others
         return self.state
+
+    def watch(self) -> None:
+        """Watch again (an activation): WATCHING until ``t0 + wait``, then as at start.
+
+        The wait still counts from ``t0``: it is the time discovery takes to show the
+        publishers that were there first, once per publisher, not per activation; a later
+        activation reads the graph once and stands down if another publisher is on it.
+        """
+        self.state, self.blockers, self.newcomers = Claim.WATCHING, frozenset(), frozenset()
+
+    def release(self) -> None:
+        """Give the topic up (a deactivated controller): RELEASED until a new watch."""
+        self.state, self.blockers, self.newcomers = Claim.RELEASED, frozenset(), frozenset()
 
     def resume(self, others: Collection[str]) -> bool:
         """Own the topic again after a stand-down if no other publisher is on it; return owned."""

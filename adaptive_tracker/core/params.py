@@ -210,6 +210,10 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     P('command_claim_wait', 4.0, 'Watch period after start-up: another publisher on '
       'joint_velocity_commands seen by then makes this controller stand down; nothing is sent '
       'before it ends', 's', 0.0, 60.0, read_only=True),
+    P('autostart', True, 'Configure and activate at start-up, as a plain node does; false: '
+      'start unconfigured and wait for the lifecycle transitions (ros2 lifecycle set '
+      '/adaptive_tracker configure, then activate; README, Managed bring-up)',
+      read_only=True),
     P('lock_parameters', False, 'Refuse every parameter change after start-up (gains fixed '
       'for a production cell)', read_only=True),
     P('lock_services', False, 'Refuse ~/enable and ~/reset (true or false) from every '

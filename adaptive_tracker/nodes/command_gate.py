@@ -161,7 +161,8 @@ class CommandClaim:
     """
 
     def __init__(self, node, msg_type, topic: str, qos, n: int, wait: float,
-                 on_owned: Callable[[], None], key: Optional[bytes] = None):
+                 on_owned: Callable[[], None], key: Optional[bytes] = None,
+                 watch: bool = True):
         self._node = node
         self.publisher, self.gid = create_own_publisher(node, msg_type, topic, qos)
         self.topic = self.publisher.topic_name
@@ -172,7 +173,26 @@ class CommandClaim:
         self._on_owned = on_owned
         self._others: Dict[str, str] = {}
         self._reported: Set[str] = set()
-        _steady_timer(node, self.check)
+        self._timer = _steady_timer(node, self.check)
+        if not watch:           # a lifecycle controller watches from its activation on
+            self.release()
+
+    def watch(self) -> None:
+        """Start the watch (an activation): nothing sent before ``wait`` s after creation."""
+        self._claim.watch()
+        self._reported = set()
+        self._timer.reset()       # the graph timer decides (as at start, within 0.1 s)
+
+    def release(self) -> None:
+        """Stop commanding (a deactivation): nothing is published until :meth:`watch`."""
+        self._timer.cancel()
+        self._claim.release()
+
+    def destroy(self) -> None:
+        """Destroy the publisher and the graph timer (a lifecycle cleanup)."""
+        self.release()
+        self._node.destroy_timer(self._timer)
+        self._node.destroy_publisher(self.publisher)
 
     @property
     def state(self) -> Claim:
@@ -211,6 +231,8 @@ class CommandClaim:
                     'controllers would fight, so this one sends nothing')
         if c.state is Claim.WATCHING:
             return f'watching {self.topic} for {c.wait:g} s before the first command'
+        if c.state is Claim.RELEASED:
+            return f'not active: sending nothing on {self.topic}'
         if c.newcomers:
             return (f'{self._names(c.newcomers)} also publishes on {self.topic} (started '
                     'later; the arm obeys one commander)')

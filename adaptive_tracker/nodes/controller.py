@@ -70,9 +70,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TransformStamped
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.lifecycle import LifecycleNode, LifecycleNodeMixin, TransitionCallbackReturn
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.service import Service
+from rclpy.subscription import Subscription
 from rclpy.time import Duration
+from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool, Trigger
@@ -112,6 +117,7 @@ from adaptive_tracker.nodes.support import (
     declare_table,
     explicit_parameters,
     load_robot_parameters,
+    parameter_overrides,
     plain,
     robot_defaults,
     run_node,
@@ -178,34 +184,232 @@ class NodeState(enum.Enum):
     WAITING = 'waiting for the first valid joint_states and ee_pose'
     RUNNING = 'tracking'
     STALE = 'measurement older than measurement_timeout: zero command'
-    DISABLED = 'disabled by ~/enable: zero command'
+    DISABLED = 'inactive (lifecycle deactivate or ~/enable false): zero command sent, law held'
     HALTED = 'law halted: zero command until ~/reset'
     WATCHING = 'watching the graph before the first command'
     STOOD_DOWN = 'stood down, sending nothing'
+    UNCONFIGURED = 'unconfigured: nothing loaded, sending nothing'
 
 
-class ControllerNode(Node):
-    """The adaptive tracking controller; parameters from ``params.CONTROLLER_PARAMS``."""
+def _transition(callback):
+    """Log what a lifecycle callback raises (rclpy drops it) and return ERROR for it."""
+    def run(self, state=None):
+        try:
+            return callback(self, state)
+        except Exception as err:  # noqa: BLE001 -- rclpy would swallow it unlogged
+            self.get_logger().error(f'{callback.__name__} failed: {type(err).__name__}: {err}')
+            return TransitionCallbackReturn.ERROR
+    run.__name__, run.__doc__ = callback.__name__, callback.__doc__
+    return run
+
+
+class ControllerNode(LifecycleNode):
+    """The adaptive tracking controller, a managed node; parameters from ``CONTROLLER_PARAMS``.
+
+    Lifecycle (README, Managed bring-up): constructed unconfigured with every parameter
+    declared; configure builds and checks the law and creates its topics, services and
+    timers, commanding nothing; activate starts the claim watch, then the control timer;
+    deactivate sends a zero command and holds (a_hat kept); cleanup destroys what configure
+    made; shutdown sends a zero last command. ``autostart`` (the default) configures and
+    activates in the constructor, which raises ConfigError when configure refuses.
+    """
 
     def __init__(self, **kwargs):
-        super().__init__('adaptive_tracker', **kwargs)
+        Node.__init__(self, 'adaptive_tracker', **kwargs)
+        try:
+            self._construct()
+        except BaseException:
+            self.destroy_node()   # a refused start leaves nothing in the graph (the services)
+            raise
+
+    def _construct(self) -> None:
         self._table = {s.name: s for s in CONTROLLER_PARAMS}
+        autostart, lock = self._start_options()
+        # lock_services: no lifecycle services either (no other node may start or stop it)
+        LifecycleNodeMixin.__init__(self, enable_communication_interface=not lock)
         self._law: Optional[AdaptiveLaw] = None
         self._pending = None
+        self._pub_cmd: Optional[CommandClaim] = None
+        self._estimate: Optional[estimate.EstimateWriter] = None
+        self._entities = []        # what configure created: cleanup destroys it
+        self._enabled = False      # lifecycle active
+        self._autostart = autostart
+        self._refused = ''         # why the last configure failed (diagnostics)
+        self._configure_error: Optional[Exception] = None
         self.add_pre_set_parameters_callback(coerce_parameters(self._table))
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        # the robot first: joint_names, a_nominal and q_ini default to its values
-        self._robot = load_robot_parameters(self, CONTROLLER_PARAMS)
-        explicit = explicit_parameters(self)
+        self._clock_ros = self.get_clock()
+        self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
+        self._declared = ''        # why the declaration refused a start-up value
+        try:
+            self._declare()
+        except ConfigError as err:
+            if autostart:
+                raise
+            self._declared = str(err)
+            self.get_logger().error(f'{err}: configure will be refused (restart the node with '
+                                    'the value corrected)')
+        # /diagnostics in every state: the lifecycle state, and why configure refused
+        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(1.0, self._on_diagnostics)
+        if autostart:
+            self.trigger_configure()
+            if self.lifecycle_state != 'inactive':
+                raise self._configure_error or ConfigError(self._refused)
+            self.trigger_activate()
+        else:
+            name = self.get_fully_qualified_name()
+            self.get_logger().info(
+                f'unconfigured (autostart false): ros2 lifecycle set {name} configure, then '
+                f'ros2 lifecycle set {name} activate')
+
+    # ------------------------------------------------------------------ lifecycle
+    def destroy_node(self) -> None:
+        """Destroy the node and its lifecycle state machine.
+
+        rclpy 7.1.6's destroy_node leaves the state machine's services, and with them the
+        node, in the graph until the process ends (measured): a later node of the same
+        name would share its ``change_state``.
+        """
+        super().destroy_node()
+        machine = getattr(self, '_state_machine', None)
+        if machine is not None:
+            machine.destroy_when_not_in_use()
+
+    @property
+    def lifecycle_state(self) -> str:
+        """Return the lifecycle state's label ('unconfigured', 'inactive', 'active', ...)."""
+        return self._state_machine.current_state[1]
+
+    def _start_options(self) -> Tuple[bool, bool]:
+        """Return (autostart, lock_services) as given at start-up (needed before declaring)."""
+        overrides = parameter_overrides(self)
+
+        def flag(name):
+            p = overrides.get(name)
+            value = self._table[name].default if p is None else p.value
+            return value if isinstance(value, bool) else self._table[name].default
+        autostart, lock = flag('autostart'), flag('lock_services')
+        if lock and not autostart:
+            raise ConfigError('lock_services true refuses the lifecycle services too, so '
+                              'autostart false would leave the node unconfigured for good: '
+                              'set one of them the other way')
+        return autostart, lock
+
+    def _declare(self) -> None:
+        """Declare the table; the robot first: joint_names, a_nominal, q_ini default to it."""
+        try:
+            self._robot = load_robot_parameters(self, CONTROLLER_PARAMS)
+        except ConfigError:
+            self._robot = None
+            self._explicit = explicit_parameters(self)
+            self._values = declare_table(self, CONTROLLER_PARAMS)    # to be inspected
+            raise
+        self._explicit = explicit_parameters(self)
         self._values = declare_table(self, CONTROLLER_PARAMS,
                                      robot_defaults(self._robot, CONTROLLER_PARAMS))
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        """Build and check the law, create the topics, services and timers; command nothing.
+
+        A refused configuration fails the transition (the node stays unconfigured), with
+        the reason logged and in /diagnostics.
+        """
+        self._configure_error = None
+        try:
+            if self._declared:
+                raise ConfigError(f'{self._declared} (read-only at start-up: restart the node '
+                                  'with the value corrected)')
+            self._configure()
+        except Exception as err:  # noqa: BLE001 -- a refusal, or a defect: both fail configure
+            self._configure_error = err
+            self._refused = str(err) if isinstance(err, ConfigError) else \
+                f'{type(err).__name__}: {err}'
+            if not self._autostart:     # with autostart the constructor raises it
+                self.get_logger().error(f'configure refused: {self._refused}')
+            self._teardown()
+            return TransitionCallbackReturn.FAILURE
+        self._refused = ''
+        return super().on_configure(state)
+
+    @_transition
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        """Start the claim watch; the control timer starts once the topic is this node's."""
+        ret = super().on_activate(state)       # the monitor topics' lifecycle publishers
+        self._enabled = True
+        self._t_monitor = -math.inf
+        self.get_logger().info('activated: the law re-primes from where the arm is')
+        self._pub_cmd.watch()
+        return ret
+
+    @_transition
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        """Zero command and hold, a_hat kept: an activation approaches the path again."""
+        self._enabled = False
+        self._timer.cancel()
+        self._law.hold()
+        self._stopped_ns = self._now_ns()       # a re-prime takes samples newer than this
+        self._t_monitor = -math.inf
+        self._stop_commanding('deactivated')
+        self._pub_cmd.release()
+        return super().on_deactivate(state)
+
+    @_transition
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        """Destroy what configure created (a_hat written first with estimate_file)."""
+        self._close_estimate()
+        self._teardown()
+        self.get_logger().info('cleaned up: unconfigured')
+        return super().on_cleanup(state)
+
+    def on_error(self, state) -> TransitionCallbackReturn:
+        """Handle a transition that raised: zero command if commanding, then unconfigured."""
+        try:
+            self._enabled = False
+            if self._pub_cmd is not None:
+                self._timer.cancel()
+                self._stop_commanding('transition error')
+        finally:
+            self._close_estimate()
+            self._teardown()
+        return super().on_error(state)
+
+    def _own(self, entity):
+        """Keep ``entity`` (publisher, subscription, service, timer) for the cleanup."""
+        self._entities.append(entity)
+        return entity
+
+    def _teardown(self) -> None:
+        """Destroy every entity configure made; the node is as constructed."""
+        for e in reversed(self._entities):
+            if isinstance(e, Publisher):
+                self.destroy_lifecycle_publisher(e)
+            elif isinstance(e, Subscription):
+                self.destroy_subscription(e)
+            elif isinstance(e, Service):
+                self.destroy_service(e)
+            elif isinstance(e, Timer):
+                self.destroy_timer(e)
+        self._entities = []
+        if self._pub_cmd is not None:
+            self._pub_cmd.destroy()
+        if self._estimate is not None:      # a refused configuration: nothing to write
+            self._estimate.close()
+        self._pub_cmd = None
+        self._law = None
+        self._last = None
+        self._estimate = None
+
+    def _configure(self) -> None:
+        """Configure (on_configure): raise ConfigError with the reason to refuse."""
+        # values set while unconfigured (the live ones) count; read-only ones are as declared
+        self._values = {s.name: plain(self.get_parameter(s.name).value)
+                        for s in CONTROLLER_PARAMS}
         v = self._values
         self._law = self._make_law(v)
         self._estimate = self._open_estimate(v)
         self._estimate_error_logged = False
-        self._clock_ros = self.get_clock()
-        self._now_ns = clock_ns(self._clock_ros)     # the hot path's clock read (support.py)
         self._timeout = v['measurement_timeout']
         self._pose_timeout = v['pose_timeout']
         self._sensor = SensorStats()            # the poses' measured rate and age
@@ -239,13 +443,13 @@ class ControllerNode(Node):
         if v['reference'] == 'pose':     # issue 11: a streamed target
             self._counts.update({f'reference_pose.{k}': 0 for k in REFERENCE_POSE_REJECTS})
             self._ref_reader = PoseReader(v['frame_id'], self._robot.m)
-            self.create_subscription(PoseStamped, 'reference_pose', self._on_reference_pose,
-                                     REFERENCE_QOS)
+            self._own(self.create_subscription(PoseStamped, 'reference_pose',
+                                               self._on_reference_pose, REFERENCE_QOS))
         elif v['reference'] == 'trajectory':     # issue 11: a timed trajectory
             self._counts.update({f'reference_trajectory.{k}': 0
                                  for k in REFERENCE_TRAJECTORY_REJECTS})
-            self.create_subscription(MultiDOFJointTrajectory, 'reference_trajectory',
-                                     self._on_reference_trajectory, REFERENCE_QOS)
+            self._own(self.create_subscription(MultiDOFJointTrajectory, 'reference_trajectory',
+                                               self._on_reference_trajectory, REFERENCE_QOS))
         self._n_ticks = self._n_late = self._n_saturated = 0
         self._n_stale = self._n_clock_jumps = self._n_held = self._n_stalls = 0
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
@@ -261,38 +465,41 @@ class ControllerNode(Node):
         self._xd_msg.pose.orientation.w = 1.0
 
         # A command older than the arm's timeout is never delivered (lifespan). Sends nothing
-        # until it owns the topic; then the control timer starts (_on_claimed).
+        # until activated and owning the topic; then the control timer starts (_on_claimed).
         command_qos = copy.copy(COMMAND_QOS)
         command_qos.lifespan = Duration(seconds=v['arm_command_timeout'])
         key, = load_keys(v, ('command_key_file',)) or (None,)     # signed commands
         self._pub_cmd = CommandClaim(self, Float64MultiArray, 'joint_velocity_commands',
                                      command_qos, n, v['command_claim_wait'], self._on_claimed,
-                                     key=key)
-        self._pub_a = self.create_publisher(Float64MultiArray, 'link_length_estimate', 10)
-        self._pub_e = self.create_publisher(Float64MultiArray, 'tracking_error', 10)
-        self._pub_xd = self.create_publisher(PoseStamped, 'desired_pose', 10)
-        self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._pub_cal = self.create_publisher(TransformStamped, 'sensor_calibration', 10)
+                                     key=key, watch=False)
+        # the monitor topics publish while active (rclpy's lifecycle publishers)
+        pub = self.create_lifecycle_publisher
+        self._pub_a = self._own(pub(Float64MultiArray, 'link_length_estimate', 10))
+        self._pub_e = self._own(pub(Float64MultiArray, 'tracking_error', 10))
+        self._pub_xd = self._own(pub(PoseStamped, 'desired_pose', 10))
+        self._pub_cal = self._own(pub(TransformStamped, 'sensor_calibration', 10))
         self._cal_msg = TransformStamped()
         self._cal_msg.header.frame_id = CALIBRATION_PARENT
         self._cal_msg.child_frame_id = v['frame_id']
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state, SENSOR_QOS)
-        self.create_subscription(PoseStamped, 'ee_pose', self._on_pose, SENSOR_QOS)
-        self.create_service(Trigger, '~/reset', self._on_reset)
-        self.create_service(SetBool, '~/enable', self._on_enable)
+        own = self._own
+        own(self.create_subscription(JointState, 'joint_states', self._on_joint_state,
+                                     SENSOR_QOS))
+        own(self.create_subscription(PoseStamped, 'ee_pose', self._on_pose, SENSOR_QOS))
+        own(self.create_service(Trigger, '~/reset', self._on_reset))
+        own(self.create_service(SetBool, '~/enable', self._on_enable))
         # Times handed to the law are seconds since this epoch: full float precision for dt.
         self._epoch_ns = self.get_clock().now().nanoseconds
         self._t_last = 0.0
-        self._timer = self.create_timer(self._period, self._on_tick, autostart=False)
-        self.create_timer(1.0, self._on_diagnostics)
+        self._timer = own(self.create_timer(self._period, self._on_tick, autostart=False))
         if self._estimate is not None:
-            self.create_timer(estimate.WRITE_PERIOD, self._on_estimate_timer)
+            own(self.create_timer(estimate.WRITE_PERIOD, self._on_estimate_timer))
         # RViz markers (nodes/markers.py) on a timer of their own, off the control tick
         self._markers = markers.LoopMarkers(self._law.path, v['frame_id'], self._law.model)
-        self._pub_markers = self.create_publisher(MarkerArray, '~/markers', 1)
-        self.create_timer(0.1, self._on_markers)
+        self._pub_markers = own(self.create_lifecycle_publisher(MarkerArray, '~/markers', 1))
+        own(self.create_timer(0.1, self._on_markers))
         robot = self._robot
-        from_robot = [p for p in ('joint_names', 'a_nominal', 'q_ini') if p not in explicit]
+        from_robot = [p for p in ('joint_names', 'a_nominal', 'q_ini')
+                      if p not in self._explicit]
         self.get_logger().info(
             f'robot {robot.name} ({robot.source}): parameters '
             f'{dict(zip(robot.param_names, v["a_nominal"]))} m; '
@@ -394,6 +601,8 @@ class ControllerNode(Node):
     def _on_estimate_timer(self) -> None:
         """Hand a_hat to the writer thread (a slow or full disk never delays a tick)."""
         w = self._estimate
+        if w is None:         # closed by shutdown
+            return
         if w.error:
             if not self._estimate_error_logged:
                 self._estimate_error_logged = True
@@ -803,25 +1012,35 @@ class ControllerNode(Node):
         return response
 
     def _on_enable(self, request, response):
+        """``~/enable``: the lifecycle's activate (true) and deactivate (false) transitions.
+
+        So it always agrees with the lifecycle state. ``true`` on an active controller that
+        stood down takes the topic if it is free now.
+        """
         if self._locked('~/enable', response):
             return response
-        why = self._pub_cmd.resume() if request.data else None
-        if why:
-            response.success = False
-            response.message = f'not enabled: {why}. {WHAT_TO_DO}'
-            self.get_logger().error(response.message)
-            return response
-        self._enabled = bool(request.data)
-        if self._enabled:
-            response.message = 'enabled: the law re-primes from the current pose, at the ' \
-                'path point nearest the arm'
-        else:
-            self._law.hold()
-            self._t_monitor = -math.inf
-            if self._joints_received is not None and self._pose is not None:
-                self._pub_cmd.publish(self._zero_msg())
-            response.message = 'disabled: zero commands, path time held'
+        label = self.lifecycle_state
         response.success = True
+        if request.data and label == 'inactive':
+            ok = self.trigger_activate() == TransitionCallbackReturn.SUCCESS
+            response.success = ok
+            response.message = ('enabled: activated; the law re-primes from the current pose, '
+                                'at the path point nearest the arm' if ok else
+                                'not enabled: the activate transition failed (see the log)')
+        elif request.data:
+            why = self._pub_cmd.resume()
+            if why:
+                response.success = False
+                response.message = f'not enabled: {why}. {WHAT_TO_DO}'
+                self.get_logger().error(response.message)
+                return response
+            response.message = 'enabled: already active'
+        elif label == 'active':
+            self.trigger_deactivate()
+            response.message = ('disabled: deactivated (lifecycle inactive), zero command '
+                                'sent, path time held, a_hat kept')
+        else:
+            response.message = f'disabled: already {label}'
         self.get_logger().info(response.message)
         return response
 
@@ -838,6 +1057,8 @@ class ControllerNode(Node):
 
     def state(self) -> NodeState:
         """Return what the controller is doing (STOOD_DOWN, then DISABLED override the others)."""
+        if self._law is None:
+            return NodeState.UNCONFIGURED
         claim = self._pub_cmd.state
         if claim is Claim.STOOD_DOWN:
             return NodeState.STOOD_DOWN
@@ -860,6 +1081,8 @@ class ControllerNode(Node):
     def diagnostic_status(self) -> DiagnosticStatus:
         """Build the DiagnosticStatus of the last period (and reset its window counters)."""
         state = self.state()
+        if state is NodeState.UNCONFIGURED:
+            return self._unconfigured_status()
         w = self._window
         res = self._last
         level, notes = DiagnosticStatus.OK, []
@@ -905,7 +1128,8 @@ class ControllerNode(Node):
                         + ', '.join(names[j] for j in sorted(limits.avoiding)))
         robot = self._robot
         structure = robot.structure
-        values = {'state': state.name.lower(), 'law_status': self._law.status.value,
+        values = {'state': state.name.lower(), 'lifecycle_state': self.lifecycle_state,
+                  'law_status': self._law.status.value,
                   'robot': robot.name, 'parameters': ', '.join(robot.param_names),
                   'structure': structure.describe(),
                   'unobservable_held_at_nominal': ', '.join(structure.unobservable),
@@ -959,9 +1183,29 @@ class ControllerNode(Node):
             message=message, hardware_id=self.get_fully_qualified_name(),
             values=[KeyValue(key=k, value=v) for k, v in values.items()])
 
+    def _unconfigured_status(self) -> DiagnosticStatus:
+        """Return the status before configure, or after a refused one (ERROR with the reason)."""
+        name = self.get_fully_qualified_name()
+        if self._refused:
+            level = DiagnosticStatus.ERROR
+            message = f'unconfigured: configuration refused: {self._refused}'
+        else:
+            level = DiagnosticStatus.WARN
+            message = (f'{NodeState.UNCONFIGURED.value}; ros2 lifecycle set {name} configure'
+                       if self.lifecycle_state == 'unconfigured' else
+                       f'{self.lifecycle_state}: sending nothing')
+        values = {'state': NodeState.UNCONFIGURED.name.lower(),
+                  'lifecycle_state': self.lifecycle_state,
+                  'configure_refused': self._refused,
+                  'robot': self._robot.name if self._robot is not None else 'none'}
+        return DiagnosticStatus(
+            level=level, name=f'{self.get_name()}: adaptive tracking controller',
+            message=message, hardware_id=name,
+            values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
     def _on_markers(self) -> None:
         """Publish the markers at 10 Hz while anyone subscribes: the arm is drawn with a_hat."""
-        if self._pub_markers.get_subscription_count() == 0:
+        if not self._enabled or self._pub_markers.get_subscription_count() == 0:
             return
         pose, res = self._pose, self._last
         arm = ()
@@ -978,26 +1222,40 @@ class ControllerNode(Node):
         self._pub_diag.publish(msg)
 
     # ------------------------------------------------------------------- shutdown
-    def on_shutdown(self) -> None:
-        """Send a zero command and wait (up to 1 s) until reliable subscribers have it.
+    @_transition
+    def on_shutdown(self, state=None) -> TransitionCallbackReturn:
+        """Send a zero last command and wait (up to 1 s) until reliable subscribers have it.
 
-        With ``estimate_file``, then write the last a_hat (if the law ever tracked).
+        The lifecycle's shutdown transition (run_node takes it on SIGINT/SIGTERM), from any
+        state. With ``estimate_file``, then write the last a_hat (if the law ever tracked).
         """
         try:
-            self._stop_commanding()
+            if self._pub_cmd is not None:
+                self._stop_commanding()
+                self._timer.cancel()
+                self._pub_cmd.release()
+            self._enabled = False
         finally:
-            if self._estimate is not None:
-                tracked = self._last is not None
-                self._estimate.close(self._law.a_hat if tracked else None)
-                if self._estimate.error:
-                    self.get_logger().error(f'estimate_file: {self._estimate.error}')
-                elif tracked:
-                    self.get_logger().info(f'estimate_file {self._estimate.path}: wrote the '
-                                           f'last a_hat {self._law.a_hat} m')
+            self._close_estimate()
+        return TransitionCallbackReturn.SUCCESS
 
-    def _stop_commanding(self) -> None:
+    def _close_estimate(self) -> None:
+        """Write the last a_hat (if the law ever tracked) and stop the estimate writer."""
+        if self._estimate is None:
+            return
+        w, self._estimate = self._estimate, None
+        tracked = self._last is not None
+        w.close(self._law.a_hat if tracked else None)
+        if w.error:
+            self.get_logger().error(f'estimate_file: {w.error}')
+        elif tracked:
+            self.get_logger().info(f'estimate_file {w.path}: wrote the last a_hat '
+                                   f'{self._law.a_hat} m')
+
+    def _stop_commanding(self, what: str = 'stopped') -> None:
         if self._pub_cmd.state is not Claim.OWNED:
-            self.get_logger().info('stopped: sent nothing (this controller never commanded)')
+            self.get_logger().info(f'{what}: sent nothing (not commanding: '
+                                   f'{self._pub_cmd.state.name.lower()})')
             return
         t0 = time.monotonic()
         acked = False
@@ -1007,7 +1265,7 @@ class ControllerNode(Node):
             if acked:
                 break
         self.get_logger().info(
-            f'stopped: sent a zero command ({"acknowledged" if acked else "not acknowledged"}'
+            f'{what}: sent a zero command ({"acknowledged" if acked else "not acknowledged"}'
             f' by all subscribers after {time.monotonic() - t0:.3f} s)')
 
 

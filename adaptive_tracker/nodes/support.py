@@ -29,6 +29,8 @@ from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.lifecycle import LifecycleNode
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
@@ -37,6 +39,7 @@ from adaptive_tracker.core.robots import load_robot, Robot, RobotError
 
 # Parameters rclpy or a launch system may set on any node: not ours to refuse.
 FOREIGN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+RCLError = _rclpy.RCLError
 
 
 class ConfigError(ValueError):
@@ -295,12 +298,19 @@ def apply_realtime_priority(node) -> str:
     return f'SCHED_FIFO {priority}'
 
 
+def _lifecycle_state(node) -> str:
+    """Return a lifecycle node's state label ('' for a plain node)."""
+    return getattr(node, 'lifecycle_state', '') if isinstance(node, LifecycleNode) else ''
+
+
 def run_node(make_node: Callable[[], Any], args=None, *, logger_name: str) -> int:
     """Initialise rclpy, spin ``make_node()`` until SIGINT/SIGTERM, shut down cleanly.
 
     The node may define ``on_shutdown()``: called after the last spin while its publishers
-    still work (the controller sends its zero command there). Returns the exit code:
-    0 after a signal, 1 if the node refused its configuration.
+    still work. A lifecycle node (the controller) takes its shutdown transition there
+    instead (it sends its zero command), and the process also ends once it is finalized
+    (``ros2 lifecycle set <node> shutdown``: it cannot come back). Returns the exit code:
+    0 after a signal or a shutdown transition, 1 if the node refused its configuration.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopFlag()
@@ -312,7 +322,7 @@ def run_node(make_node: Callable[[], Any], args=None, *, logger_name: str) -> in
         executor = make_executor()
         executor.add_node(node)
         node.scheduler = apply_realtime_priority(node)
-        while not stop and rclpy.ok():
+        while not stop and rclpy.ok() and _lifecycle_state(node) != 'finalized':
             executor.spin_once(timeout_sec=0.1)
     except ConfigError as err:
         rclpy.logging.get_logger(logger_name).fatal(str(err))
@@ -320,10 +330,18 @@ def run_node(make_node: Callable[[], Any], args=None, *, logger_name: str) -> in
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if node is not None and rclpy.ok():
+            if isinstance(node, LifecycleNode):
+                if _lifecycle_state(node) != 'finalized':
+                    try:
+                        node.trigger_shutdown()
+                    except RCLError as err:     # in a transition (not from a signal handler)
+                        rclpy.logging.get_logger(logger_name).error(f'shutdown: {err}')
+                else:
+                    rclpy.logging.get_logger(logger_name).info('finalized: exiting')
+            elif getattr(node, 'on_shutdown', None) is not None:
+                node.on_shutdown()
         if node is not None:
-            hook = getattr(node, 'on_shutdown', None)
-            if hook is not None and rclpy.ok():
-                hook()
             node.destroy_node()
         rclpy.try_shutdown()
         for s, h in previous.items():

@@ -386,11 +386,12 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
                plant_args: Sequence[str] = (), namespace: str = '', plant: str = 'plant',
                controller_args: Sequence[str] = (),
                monitor_rate_hz: Optional[float] = 0.0):
-    """Start controller (disabled) and plant; return once ``rec`` receives all their topics.
+    """Start controller (inactive) and plant; return once ``rec`` has all their topics.
 
-    The controller is disabled through ``~/enable`` before the plant exists, so the arm
-    stays at q0 and the path does not start until the caller enables it, when the
-    recorder is matched with every topic: the start transient is recorded too. Started
+    The controller is made inactive through ``~/enable false`` (the lifecycle's deactivate:
+    it sends nothing) before the plant exists, so the arm stays at q0 and the path does not
+    start until the caller enables it, when the recorder is matched with every topic (the
+    command publisher too): the start transient is recorded. Started
     processes are appended to ``procs`` (the caller stops them). ``plant_args`` go to the
     plant's command line (e.g. ``-p exclusive_commands:=false``). ``namespace`` (e.g.
     ``/freeze_123``) runs both nodes in it, with a copy of ``params_file`` keyed by their
@@ -419,7 +420,7 @@ def start_loop(rec: 'Recorder', params_file: Path, domain: int, log_dir: Path,
         raise LoopError(f'the controller did not offer ~/enable within {timeout_s:g} s')
     procs.append(start_node(plant, params_file, domain, log_dir, (*extra, *plant_args)))
     r = rec.record
-    if not rec.spin_until(lambda: r.pose and r.joints and r.command is not None, timeout_s):
+    if not rec.spin_until(lambda: r.pose and r.joints and rec.command_publishers(), timeout_s):
         raise LoopError(f'no data from the plant and controller within {timeout_s:g} s')
     names = [f'{namespace}/{plant_node}', f'{namespace}/adaptive_tracker']
     seen = rec.wait_for_nodes(names, timeout_s)

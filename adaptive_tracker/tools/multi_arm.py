@@ -81,6 +81,14 @@ class ArmNode:
     parameters: Dict = field(hash=False)
 
 
+def launch_flag(name: str, text: str) -> bool:
+    """Return the bool a launch argument spells (true/false, any case); ValueError otherwise."""
+    value = {'true': True, 'false': False}.get(text.strip().lower())
+    if value is None:
+        raise ValueError(f'{name}:={text!r}: expected true or false')
+    return value
+
+
 def arm_nodes(arms: int, data: Dict, overrides: Optional[Dict[str, Dict]] = None
               ) -> List[ArmNode]:
     """Return the nodes of ``arms`` arms: a controller and a plant in each namespace.

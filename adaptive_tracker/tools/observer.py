@@ -223,14 +223,22 @@ class Recorder:
                                  lambda m: rec.add_joints(m, self.joint_names), deep)
         node.create_subscription(Float64MultiArray, 'link_length_estimate', rec.add_a_hat,
                                  deep)
-        node.create_subscription(Float64MultiArray, 'joint_velocity_commands',
-                                 rec.add_command, deep)
+        self._commands = node.create_subscription(Float64MultiArray, 'joint_velocity_commands',
+                                                  rec.add_command, deep)
         # /diagnostics is absolute: in a namespace, keep the statuses of its own nodes only
         # (another loop's controller has the same status name)
         prefix = node.get_namespace().rstrip('/') + '/'
         node.create_subscription(
             DiagnosticArray, '/diagnostics', rec.add_diagnostics if prefix == '/' else
             (lambda m: rec.add_diagnostics(m, prefix)), 10)
+
+    def command_publishers(self) -> int:
+        """Return the publishers matched with the recorder's joint_velocity_commands.
+
+        A controller made inactive (``~/enable false``, the lifecycle's deactivate) sends
+        nothing, but its command publisher exists and matches from configure on.
+        """
+        return self._commands.get_publisher_count()
 
     def path_time(self) -> float:
         """Return the path time of the newest ``desired_pose`` (-inf before the first)."""

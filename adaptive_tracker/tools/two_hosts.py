@@ -357,7 +357,7 @@ def run(name: str, args, out=sys.stdout) -> Dict[str, object]:
         started = node_started(ctrl.log)
         result['discovery_s'] = answered - started if started else math.nan
         plant = exp.start('plant', None)
-        if not rec.spin_until(lambda: r.pose and r.joints and r.command is not None, 90.0):
+        if not rec.spin_until(lambda: r.pose and r.joints and rec.command_publishers(), 90.0):
             raise RuntimeError(f'no data from plant and controller within 90 s\n{plant.tail()}'
                                f'\n{ctrl.tail()}')
         say(f'two_hosts: controller up {result["controller_start_s"]:.1f} s after its start, '
