@@ -107,6 +107,7 @@ def test_managed_bring_up_deactivate_holds_and_activate_resumes_through_the_appr
     assert res.success and 'already inactive' in res.message
 
     # activate: resumes from where the arm is, through the approach, with the kept a_hat
+    k = len(h.a_hats)
     assert change(h, Transition.TRANSITION_ACTIVATE)
     assert h.until(lambda: len(h.commands) > n + 20)
     resumed = h.commands[n:]
@@ -115,10 +116,9 @@ def test_managed_bring_up_deactivate_holds_and_activate_resumes_through_the_appr
           f'change {step:.4f} rad/s')
     assert max(map(abs, resumed[0])) < 0.05        # from rest: the approach, no jump
     assert step < 0.5
-    first = h.a_hats[-1] if h.a_hats else None
-    assert h.until(lambda: ctrl.state() is NodeState.RUNNING)
-    assert h.until(lambda: len(h.a_hats) > 0 and h.a_hats[-1] is not first)
-    assert math.dist(h.a_hats[-1], a_kept) < 2e-3           # a_hat went on from the kept one
+    assert h.until(lambda: ctrl.state() is NodeState.RUNNING and len(h.a_hats) > k)
+    # the re-primed step's a_hat (published in full) is the kept one, not a_nominal
+    assert math.dist(h.a_hats[k], a_kept) < 1e-4, (h.a_hats[k], a_kept)
     assert finite_and_bounded(h.commands)
 
     # ~/enable false is the deactivate transition

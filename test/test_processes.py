@@ -388,6 +388,97 @@ def test_a_second_controller_beside_a_running_one_sends_nothing_and_says_why(loo
         second.kill()
 
 
+class Lifecycle:
+    """``ros2 lifecycle``'s protocol from the recorder's node: change_state, get_state."""
+
+    def __init__(self, rec, node='/adaptive_tracker'):
+        from lifecycle_msgs.srv import ChangeState, GetState
+        self.rec = rec
+        self.change_client = rec.node.create_client(ChangeState, f'{node}/change_state')
+        self.get_client = rec.node.create_client(GetState, f'{node}/get_state')
+        self.ChangeState, self.GetState = ChangeState, GetState
+
+    def state(self) -> str:
+        """Return the state label (get_state is idempotent: asked again until answered)."""
+        assert self.get_client.wait_for_service(timeout_sec=60.0), 'no get_state'
+        future = self.rec._call_retrying(
+            lambda: self.get_client.call_async(self.GetState.Request()),
+            self.get_client.remove_pending_request, 60.0)
+        assert future is not None, 'get_state did not answer'
+        return future.result().current_state.label
+
+    def change(self, transition: int, expect: str) -> bool:
+        """Take ``transition``; return its success once the node is in ``expect`` (or not)."""
+        assert self.change_client.wait_for_service(timeout_sec=60.0), 'no change_state'
+        req = self.ChangeState.Request()
+        req.transition.id = transition
+        future = self.change_client.call_async(req)
+        self.rec.spin_until(future.done, 30.0)    # an answer lost by DDS: get_state tells
+        ok = future.result().success if future.done() else None
+        label = self.state()
+        return (ok is not False) and label == expect
+
+
+def test_managed_bring_up_through_the_lifecycle_services(installed, tmp_path):
+    """Issue 27.6 on the executables: ``-p autostart:=false``, then the lifecycle services.
+
+    Unconfigured and configured: nothing commanded. Active: tracks. Deactivate: a zero
+    command, the arm stops, the controller sends nothing. Activate: resumes from rest,
+    through the approach. SIGINT: exit 0, a zero last command.
+    """
+    from lifecycle_msgs.msg import Transition
+
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    rec = observer.Recorder.standalone(domain, name='lifecycle_test_recorder')
+    rec.timer = observer.PathTimer(CIRCLE)
+    r = rec.record
+    config = demo.find_params_file('paper_setup.yaml')
+    procs = []
+    try:
+        procs.append(demo.start_node('controller', config, domain, tmp_path,
+                                     ('-p', 'autostart:=false', '-p', 'monitor_rate_hz:=0.0')))
+        procs.append(demo.start_node('plant', config, domain, tmp_path))
+        life = Lifecycle(rec)
+        assert life.state() == 'unconfigured', procs[0].tail()
+        assert rec.spin_until(lambda: r.pose and r.joints, 60.0), procs[1].tail()
+        assert life.change(Transition.TRANSITION_CONFIGURE, 'inactive'), procs[0].tail()
+        assert rec.spin_until(lambda: rec.command_publishers() > 0, 30.0)
+        rec.spin_until(lambda: False, 0.5)
+        assert r.n_commands == 0 and not r.desired      # configured: nothing commanded
+
+        assert life.change(Transition.TRANSITION_ACTIVATE, 'active'), procs[0].tail()
+        assert rec.spin_until(lambda: rec.path_time() >= 1.0, 60.0), procs[0].tail()
+        assert any(r.command)
+
+        assert life.change(Transition.TRANSITION_DEACTIVATE, 'inactive'), procs[0].tail()
+        assert rec.spin_until(lambda: not any(r.command), 10.0), r.command
+        assert rec.spin_until(lambda: r.joint_velocity is not None
+                              and not any(r.joint_velocity), 10.0), r.joint_velocity
+        n = r.n_commands
+        rec.spin_until(lambda: False, 1.0)
+        assert r.n_commands == n, 'an inactive controller sent commands'
+        s_held = rec.path_time()
+
+        assert life.change(Transition.TRANSITION_ACTIVATE, 'active'), procs[0].tail()
+        assert rec.spin_until(lambda: r.n_commands > n + 100, 30.0), procs[0].tail()
+        resumed = [c for _, c in r.commands[-(r.n_commands - n):]]
+        step = max(max(abs(a - b) for a, b in zip(u, v)) for u, v in zip(resumed, resumed[1:]))
+        print(f'after activate: first command {max(map(abs, resumed[0])):.4f} rad/s, largest '
+              f'change {step:.4f} rad/s; path time held at {s_held:.3f} s')
+        assert max(map(abs, resumed[0])) < 0.05        # from rest, where the arm is
+        assert step < 0.5
+        assert rec.spin_until(lambda: rec.path_time() > s_held + 0.5, 30.0)
+        _stop(procs[0], signal.SIGINT)
+        assert rec.spin_until(lambda: not any(r.command), 10.0), r.command
+        assert 'sent a zero command' in procs[0].tail()
+        _stop(procs[1], signal.SIGINT)
+    finally:
+        for p in procs:
+            p.stop(signal.SIGINT, EXIT_BOUND)
+            p.kill()
+        rec.close()
+
+
 def test_frozen_controller_plant_or_both_do_not_lurch(private_loop):
     """Issue 15: SIGSTOP for 30-400 ms of the controller, the plant, and both, while tracking.
 
