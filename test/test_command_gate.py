@@ -131,7 +131,7 @@ def test_two_claims_started_together_both_stand_down():
 
 
 def test_a_released_claim_sends_nothing_and_a_new_watch_counts_from_the_start():
-    """Issue 27: deactivate releases the topic; activate watches again from t0 (discovery)."""
+    """Issue 27: released until the first activation, whose watch counts from t0 (discovery)."""
     claim = TopicClaim(wait=4.0, t0=0.0)
     claim.release()
     assert claim.update(10.0, set()) is Claim.RELEASED        # no owning by itself

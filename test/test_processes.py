@@ -133,7 +133,7 @@ def test_processes_track_below_1mm_and_stop_on_sigint(loop):
 def test_processes_stop_on_sigterm(loop):
     rec, procs = loop
     assert rec.call_enable(True, 30.0)
-    assert rec.spin_until(lambda: any(rec.record.command), 30.0)
+    assert rec.spin_until(lambda: any(rec.record.command or ()), 30.0)
     _stop(procs['controller'], signal.SIGTERM)
     assert rec.spin_until(lambda: not any(rec.record.command), 10.0), rec.record.command
     _stop(procs['plant'], signal.SIGTERM)
@@ -457,6 +457,9 @@ def test_managed_bring_up_through_the_lifecycle_services(installed, tmp_path):
         n = r.n_commands
         rec.spin_until(lambda: False, 1.0)
         assert r.n_commands == n, 'an inactive controller sent commands'
+        said = re.findall(r'deactivated: sent a zero command \(.*?\)', procs[0].tail())
+        print(f'controller: {said}')
+        assert said and 'not acknowledged' not in said[0]
         s_held = rec.path_time()
 
         assert life.change(Transition.TRANSITION_ACTIVATE, 'active'), procs[0].tail()

@@ -115,7 +115,7 @@ class Claim(enum.Enum):
     WATCHING = 'watching for other publishers before the first command'
     OWNED = 'commanding'
     STOOD_DOWN = 'another node publishes on the command topic: publishing nothing'
-    #: the controller is not active (lifecycle): no watch, nothing sent until it watches again
+    #: not watching yet (a lifecycle controller before its first activation), or given up
     RELEASED = 'not active: publishing nothing'
 
 
@@ -161,7 +161,7 @@ class TopicClaim:
         return self.state
 
     def watch(self) -> None:
-        """Watch again (an activation): WATCHING until ``t0 + wait``, then as at start.
+        """Watch (an activation): WATCHING until ``t0 + wait``, then as at start.
 
         The wait still counts from ``t0``: it is the time discovery takes to show the
         publishers that were there first, once per publisher, not per activation; a later
@@ -170,7 +170,7 @@ class TopicClaim:
         self.state, self.blockers, self.newcomers = Claim.WATCHING, frozenset(), frozenset()
 
     def release(self) -> None:
-        """Give the topic up (a deactivated controller): RELEASED until a new watch."""
+        """Give the topic up (not activated yet, or shut down): RELEASED until a watch."""
         self.state, self.blockers, self.newcomers = Claim.RELEASED, frozenset(), frozenset()
 
     def resume(self, others: Collection[str]) -> bool:

@@ -184,7 +184,7 @@ class CommandClaim:
         self._timer.reset()       # the graph timer decides (as at start, within 0.1 s)
 
     def release(self) -> None:
-        """Stop commanding (a deactivation): nothing is published until :meth:`watch`."""
+        """Stop commanding (not activated yet, shut down): nothing published until a watch."""
         self._timer.cancel()
         self._claim.release()
 

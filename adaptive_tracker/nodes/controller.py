@@ -12,10 +12,11 @@ depth 10) every tick, and at ``monitor_rate_hz`` (0: every tick) the monitor top
 ``link_length_estimate`` (a_hat), ``tracking_error`` (e) and ``desired_pose`` (stamped with
 the ee_pose it was computed from), all three on the same ticks.
 ``/diagnostics`` reports the state at 1 Hz; ``~/reset`` restarts the law, ``~/enable``
-pauses it. With ``reference: pose`` or ``trajectory`` (issue 11) x_d comes from
-``reference_pose`` (core/reference.PoseReference) or ``reference_trajectory``
-(trajectory_msgs/MultiDOFJointTrajectory, core/trajectory.TrajectoryReference); bad ones are
-dropped and counted as ``rejected.reference_<pose|trajectory>.<kind>``.
+deactivates and activates it: the node is a lifecycle (managed) node (issue 27; README,
+Managed bring-up), which ``autostart`` configures and activates at start-up. With
+``reference: pose`` or ``trajectory`` (issue 11) x_d comes from ``reference_pose``
+(core/reference.PoseReference) or ``reference_trajectory`` (trajectory_msgs/
+MultiDOFJointTrajectory, core/trajectory.TrajectoryReference); bad ones are dropped and counted as ``rejected.reference_<pose|trajectory>.<kind>``.
 
 Timing policy (README, "Nodes"):
 
@@ -335,24 +336,35 @@ class ControllerNode(LifecycleNode):
 
     @_transition
     def on_activate(self, state) -> TransitionCallbackReturn:
-        """Start the claim watch; the control timer starts once the topic is this node's."""
+        """Start the claim watch; the control timer starts once the topic is this node's.
+
+        The first activation after configure starts the watch; a later one finds the claim
+        as deactivate left it (kept while inactive): owned, it commands at once.
+        """
         ret = super().on_activate(state)       # the monitor topics' lifecycle publishers
         self._enabled = True
         self._t_monitor = -math.inf
         self.get_logger().info('activated: the law re-primes from where the arm is')
-        self._pub_cmd.watch()
+        claim = self._pub_cmd.state
+        if claim is Claim.RELEASED:
+            self._pub_cmd.watch()
+        elif claim is Claim.OWNED:
+            self._on_claimed()
         return ret
 
     @_transition
     def on_deactivate(self, state) -> TransitionCallbackReturn:
-        """Zero command and hold, a_hat kept: an activation approaches the path again."""
+        """Zero command and hold, a_hat kept: an activation approaches the path again.
+
+        Nothing is sent while inactive; the claim on the command topic is kept (a watch in
+        progress goes on), so an activation commands again at once (README, Managed bring-up).
+        """
         self._enabled = False
         self._timer.cancel()
         self._law.hold()
         self._stopped_ns = self._now_ns()       # a re-prime takes samples newer than this
         self._t_monitor = -math.inf
         self._stop_commanding('deactivated')
-        self._pub_cmd.release()
         return super().on_deactivate(state)
 
     @_transition
@@ -693,7 +705,9 @@ class ControllerNode(LifecycleNode):
         return 1.0 / rate_hz - 0.5 * self._period
 
     def _on_claimed(self) -> None:
-        """Start the control timer: this controller owns its command topic."""
+        """Start the control timer: this controller owns its command topic (if active)."""
+        if not self._enabled:
+            return          # inactive: the timer starts at the activation
         self._t_last = (self._clock_ros.now().nanoseconds - self._epoch_ns) * 1e-9
         self._timer.reset()
 
