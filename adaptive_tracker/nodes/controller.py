@@ -16,7 +16,8 @@ deactivates and activates it: the node is a lifecycle (managed) node (issue 27; 
 Managed bring-up), which ``autostart`` configures and activates at start-up. With
 ``reference: pose`` or ``trajectory`` (issue 11) x_d comes from ``reference_pose``
 (core/reference.PoseReference) or ``reference_trajectory`` (trajectory_msgs/
-MultiDOFJointTrajectory, core/trajectory.TrajectoryReference); bad ones are dropped and counted as ``rejected.reference_<pose|trajectory>.<kind>``.
+MultiDOFJointTrajectory, core/trajectory.TrajectoryReference); bad ones are dropped and
+counted as ``rejected.reference_<pose|trajectory>.<kind>``.
 
 Timing policy (README, "Nodes"):
 
