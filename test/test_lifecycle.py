@@ -155,6 +155,9 @@ def test_a_refused_configuration_fails_configure_with_the_reason(h, capfd):
     """
     plant(h)
     ctrl = controller(h, autostart=False, path_omega=40.0)
+    # a transition this state has not: refused (rclpy alone raises out of the spin)
+    assert not change(h, Transition.TRANSITION_ACTIVATE)
+    assert get_state(h) == 'unconfigured'
     assert not change(h, Transition.TRANSITION_CONFIGURE)
     assert get_state(h) == 'unconfigured' and ctrl.law is None
     assert 'ERROR' in capfd.readouterr().err.split('configure refused: path refused')[0][-200:]

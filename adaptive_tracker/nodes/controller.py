@@ -229,6 +229,9 @@ class ControllerNode(LifecycleNode):
         autostart, lock = self._start_options()
         # lock_services: no lifecycle services either (no other node may start or stop it)
         LifecycleNodeMixin.__init__(self, enable_communication_interface=not lock)
+        if not lock:      # a transition invalid in this state is refused, not raised
+            change = self._service_change_state
+            change.callback = self._refusing_invalid(change.callback)
         self._law: Optional[AdaptiveLaw] = None
         self._pending = None
         self._pub_cmd: Optional[CommandClaim] = None
@@ -278,6 +281,24 @@ class ControllerNode(LifecycleNode):
         machine = getattr(self, '_state_machine', None)
         if machine is not None:
             machine.destroy_when_not_in_use()
+
+    def _refusing_invalid(self, on_change_state):
+        """Wrap rclpy's change_state callback: an invalid transition answers success false.
+
+        rclpy 7.1.6 raises RCLError from the service callback for a transition the current
+        state does not have (``ros2 lifecycle set`` shutdown's wrong id, a second configure),
+        which ends the spin and the process (measured); rclcpp refuses it.
+        """
+        def callback(request, response):
+            try:
+                return on_change_state(request, response)
+            except Exception as err:  # noqa: BLE001 -- rclpy's RCLError is private
+                self.get_logger().warning(
+                    f'transition {request.transition.label or request.transition.id} refused '
+                    f'in state {self.lifecycle_state}: {err}')
+                response.success = False
+                return response
+        return callback
 
     @property
     def lifecycle_state(self) -> str:

@@ -29,7 +29,6 @@ from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
@@ -39,7 +38,6 @@ from adaptive_tracker.core.robots import load_robot, Robot, RobotError
 
 # Parameters rclpy or a launch system may set on any node: not ours to refuse.
 FOREIGN_PARAMETERS = ('use_sim_time', 'start_type_description_service')
-RCLError = _rclpy.RCLError
 
 
 class ConfigError(ValueError):
@@ -335,7 +333,7 @@ def run_node(make_node: Callable[[], Any], args=None, *, logger_name: str) -> in
                 if _lifecycle_state(node) != 'finalized':
                     try:
                         node.trigger_shutdown()
-                    except RCLError as err:     # in a transition (not from a signal handler)
+                    except Exception as err:  # noqa: BLE001 -- rclpy's RCLError is private
                         rclpy.logging.get_logger(logger_name).error(f'shutdown: {err}')
                 else:
                     rclpy.logging.get_logger(logger_name).info('finalized: exiting')
