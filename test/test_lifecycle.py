@@ -207,3 +207,15 @@ def test_lock_services_has_no_lifecycle_services_and_needs_autostart(ctx):
         assert node.lifecycle_state == 'active'
     finally:
         node.destroy_node()
+
+
+def test_a_bad_robot_with_autostart_false_fails_configure_with_the_reason(h):
+    """A start-up value refused at declaration (read-only): the node comes up unconfigured,
+    every parameter declared, and configure fails naming it (autostart true exits instead)."""
+    ctrl = controller(h, autostart=False, robot='no_such_robot')
+    assert ctrl.get_parameter('k1').value == 50.0            # declared, to be inspected
+    assert not change(h, Transition.TRANSITION_CONFIGURE)
+    assert get_state(h) == 'unconfigured'
+    d = newest_diag(h, len(h.diag))
+    assert d.level == DiagnosticStatus.ERROR and 'bad robot description' in d.message, d.message
+    assert 'restart the node' in values(d)['configure_refused']
