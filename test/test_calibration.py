@@ -13,6 +13,7 @@ from adaptive_tracker.core.fusion import (
     rpy_matrix,
     SensorFramePath,
     TipFilter,
+    W_PRIOR,
 )
 from adaptive_tracker.core.law import LawConfig, LawError
 from adaptive_tracker.core.paths import make_path
@@ -112,3 +113,60 @@ def test_sensor_frame_rotation_is_learnt_and_the_path_tracked_in_it():
     assert on < 0.2e-3
     angle = rotation_angle(tr.calibration.rotation, frame_matrix(2, frame.rpy))
     assert math.degrees(angle) < 0.05
+
+
+def test_a_calibrated_sensor_costs_nothing_with_the_calibration_estimated():
+    """Issue 25: a calibrated sensor with estimation on, no worse than with it off (the
+    frame's wander within its sigma is not handed to the law: TipFilter._hold)."""
+    _, off = _planar(SensorFrame())
+    _, frame = _planar(SensorFrame(), estimate_sensor_frame=True)
+    tr, both = _planar(SensorFrame(), estimate_sensor_frame=True, estimate_stamp_error=True)
+    assert frame <= 1.02 * off
+    assert both <= 1.02 * off
+    assert abs(tr.calibration.stamp_error) < 1e-3
+    assert math.degrees(rotation_angle(tr.calibration.rotation, np.eye(2))) < 0.05
+
+
+def test_frame_and_stamp_learnt_together_on_the_circle():
+    """Both estimated (the smooth start tells the turn from the stamp error): 3 deg and
+    5 cm, and -10 ms, each within the issue's 0.05 mm, 0.05 deg and 1 ms."""
+    frame = SensorFrame(0.0, (0.05, 0.0), (0.0, 0.0, YAW3))
+    tr, on = _planar(frame, estimate_sensor_frame=True, estimate_stamp_error=True)
+    assert on < 0.05e-3
+    assert math.degrees(rotation_angle(tr.calibration.rotation, frame_matrix(2, frame.rpy))) \
+        < 0.05
+    assert abs(tr.calibration.stamp_error) < 1e-3
+    tr, on = _planar(SensorFrame(-0.01), estimate_sensor_frame=True, estimate_stamp_error=True)
+    assert on < 0.05e-3
+    assert tr.calibration.stamp_error == pytest.approx(-0.01, abs=1e-3)
+
+
+def test_what_the_data_do_not_single_out_is_held_at_the_nominal():
+    """TipFilter._hold: in the calibration's covariance eigenvectors, a change from the
+    nominal within 3 sigmas is held (the law gets the nominal there), a larger one kept."""
+    f = TipFilter(2, 2, estimate_frame=True, estimate_stamp=True)
+    scale = np.array([W_PRIOR, 0.5 * f.max_stamp_error])
+    v1, v2 = np.array([1.0, 1.0]) / math.sqrt(2.0), np.array([1.0, -1.0]) / math.sqrt(2.0)
+    Pc = 1e-6 * np.outer(v1, v1) + 1e-2 * np.outer(v2, v2)      # sigmas 1e-3 and 0.1
+    f.theta, f.P = np.zeros(6), np.diag([1e-6] * 4 + [0.0, 0.0])
+    f.P[4:, 4:] = Pc * np.outer(scale, scale)
+
+    def used(d):                    # d: the change from the nominal, in prior units
+        w, delta = d * scale
+        f.M = frame_matrix(2, (0.0, 0.0, w))
+        f.theta[-1] = delta
+        f._hold()
+        return np.array([math.atan2(f.frame[1, 0], f.frame[0, 0]), f.theta_used[0]])
+
+    got = used(10e-3 * v1 + 0.1 * v2)        # 10 sigmas along v1, 1 sigma along v2
+    assert got[0] == pytest.approx(10e-3 / math.sqrt(2.0) * W_PRIOR, rel=1e-6)
+    assert got[1] == 0.0                     # no correlation with the lengths: untouched
+    assert np.allclose(used(2e-3 * v1)[0], 0.0)                  # 2 sigmas: held
+    assert used(0.5 * v2)[0] == pytest.approx(0.5 / math.sqrt(2.0) * W_PRIOR, rel=1e-6)
+    f.P[0, 4] = f.P[4, 0] = 0.5 * math.sqrt(1e-6 * f.P[4, 4])   # a length follows w's hold
+    f.M, f.theta[-1] = np.eye(2), 0.0
+    got = used(2e-3 * v1)
+    assert got[0] == pytest.approx(0.0, abs=1e-15) and got[1] != 0.0
+    f.estimate_frame = f.estimate_stamp = False
+    f._hold()
+    assert f.frame is f.M and np.array_equal(f.theta_used, f.theta[:4])

@@ -86,6 +86,9 @@ LEARNT = 0.5
 EXCITE_MEMORY = 2.0
 EXCITE_MIN = 1.0
 EXCITE_RATIO = 1e-3
+#: sigmas: a direction of the calibration is held at its nominal until its estimate is this
+#: many sigmas off (TipFilter._hold)
+SIGNIFICANT = 3.0
 #: s: the step of the central difference that gives Phi_dot from q_dot
 PHI_DOT_STEP = 1e-3
 
@@ -115,6 +118,15 @@ def rotvec_matrix(w) -> np.ndarray:
     if th < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * K @ K
+
+
+def rotation_vector(R) -> np.ndarray:
+    """Return w with exp([w]x) = R (the inverse of :func:`rotvec_matrix`, angle < pi)."""
+    R = np.asarray(R, dtype=float)
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = float(np.linalg.norm(v))
+    th = math.atan2(s, 0.5 * (np.trace(R) - 1.0))
+    return v if s < 1e-12 else v * (th / s)
 
 
 def rotation_angle(R1, R2) -> float:
@@ -206,6 +218,8 @@ class TipFilter:
         self._last = []                          # (z, H) of the last two accepted samples
         self.consecutive_outliers = 0
         self.M = self.R0.copy()                  # base to sensor frame, R(w) R0
+        self.frame = self.R0.copy()              # the law's M: what of M is significant
+        self.theta_used = None                   # the law's (a, c) (see _hold)
         self._h_cal = None                       # the last calibration columns, scaled
         self._info = np.zeros((self.nw + 1, self.nw + 1))
         self.excited = ()
@@ -231,12 +245,12 @@ class TipFilter:
         return Calibration(self.M.T.copy(), self.stamp_error, sig_w, sig_d, learnt)
 
     def to_base(self, x) -> np.ndarray:
-        """Return M^T x: a sensor-frame vector in the base frame's axes."""
-        return self.M.T @ np.asarray(x, dtype=float)
+        """Return F^T x: a sensor-frame vector in the base frame's axes (F: ``frame``)."""
+        return self.frame.T @ np.asarray(x, dtype=float)
 
     def to_sensor(self, x) -> np.ndarray:
-        """Return M x."""
-        return self.M @ np.asarray(x, dtype=float)
+        """Return F x."""
+        return self.frame @ np.asarray(x, dtype=float)
 
     @property
     def primed(self) -> bool:
@@ -270,8 +284,14 @@ class TipFilter:
         return max(self.sensor_noise ** 2, est, R_FLOOR)
 
     def estimate(self, phi) -> np.ndarray:
-        """Return the tip at joints q with Phi(q) = ``phi``: M Phi(q) a_theta + c_theta + b."""
+        """Return the tip at joints q with Phi(q) = ``phi``: M Phi(q) a_theta + c_theta + b.
+
+        Calibrating: F Phi(q) a + c + b with F = ``frame`` and (a, c) = ``theta_used``.
+        """
         l, m = self.l, self.m  # noqa: E741
+        if self.calibrating and self.theta_used is not None:
+            th = self.theta_used
+            return self.frame @ (np.asarray(phi) @ th[:l]) + th[l:l + m] + self.b
         x = np.asarray(phi) @ self.theta[:l]
         if self.calibrating:
             x = self.M @ x
@@ -427,8 +447,57 @@ class TipFilter:
             lim = self.max_stamp_error
             th[-1] = min(max(th[-1], -lim), lim)
             self.stamp_error = float(th[-1])
+            self._hold()
         self._accept(t, z, B, excess, d2, R, phi)
         return Update(True, distance)
+
+    def _hold(self) -> None:
+        """Set the estimate the law is given: the EKF's, with what is not significant held.
+
+        In the eigenvectors v of the calibration's covariance (scaled by the prior sigmas),
+        a component of its change from the nominal within SIGNIFICANT sigmas is held at the
+        nominal (a test, not a shrinkage: a soft weight lagged the 3 deg turn, 0.08 mm
+        against 0.02 in the 4th period); the lengths and the offset follow by the Gaussian's
+        conditioning, (a, c) += P_((a,c),cal) P_cal^-1 Delta. ``frame`` and
+        ``theta_used`` are the result; the EKF's own state is not touched, so that its
+        evidence keeps accumulating. Why: a calibrated sensor's estimate wanders within its
+        sigma while the EKF converges, and each wander handed to the law turns x_hat and
+        the path, and the adaptation follows (planar circle, calibrated, frame estimated:
+        0.0154 mm in the 4th period against 0.0065 with it off). On a circle at constant
+        speed the turn about its normal and the stamp error explain the samples alike after
+        the start: their combination keeps the sigma the start left, and its wander is a
+        time error of the tip estimate (mocap preset, both estimated: 0.168 mm against
+        0.044): held at the nominal until the data single it out.
+        """
+        l, m, nw = self.l, self.m, self.nw  # noqa: E741
+        self.theta_used = self.theta[:l + m].copy()
+        on = np.array([self.estimate_frame] * nw + [self.estimate_stamp])
+        if not on.any():
+            self.frame = self.M
+            return
+        scale = np.concatenate((np.full(nw, W_PRIOR), [0.5 * self.max_stamp_error]))[on]
+        Rd = self.M @ self.R0.T
+        w = (np.array([math.atan2(Rd[1, 0], Rd[0, 0])]) if m == 2 else rotation_vector(Rd))
+        d = np.concatenate((w, [self.theta[-1] - self.stamp_nominal]))[on] / scale
+        cal = np.arange(l + m, self._n)[on]
+        Pc = self.P[np.ix_(cal, cal)]
+        lam, V = np.linalg.eigh(0.5 * (Pc + Pc.T) / np.outer(scale, scale))
+        z = (V.T @ d) / np.sqrt(np.maximum(lam, 1e-300))
+        held = np.abs(z) <= SIGNIFICANT
+        delta = -(V[:, held] @ (V.T @ d)[held]) * scale     # the change held back
+        dc = np.zeros(nw + 1)
+        dc[on] = delta
+        try:
+            self.theta_used += self.P[:l + m, cal] @ np.linalg.solve(Pc, delta)
+        except np.linalg.LinAlgError:
+            pass
+        if not self.estimate_frame:
+            self.frame = self.M
+        elif m == 2:
+            cw, sw = math.cos(dc[0]), math.sin(dc[0])
+            self.frame = np.array([[cw, -sw], [sw, cw]]) @ self.M
+        else:
+            self.frame = rotvec_matrix(dc[:nw]) @ self.M
 
     def _excitation(self, H, var, dt) -> None:
         """Book the sample's information on the estimated calibration and set ``excited``.
@@ -441,8 +510,9 @@ class TipFilter:
         EXCITE_MEMORY: W = sum dH^T dH / var, var the noise of a difference. An eigenvalue
         of W below EXCITE_MIN, or below EXCITE_RATIO of the largest, is a direction not
         excited; ``excited`` marks each axis whose share of such directions is below one
-        half. E.g. on a circle at constant speed a turn about its normal and a stamp error
-        give the same dH: the two are told apart only while the speed changes.
+        half. E.g. on a circle at constant speed omega a turn about its normal and a stamp
+        error give the same dH (w x r = delta omega x r): the two are told apart only while
+        the speed changes (the smooth start).
         """
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
         on = np.array([self.estimate_frame] * nw + [self.estimate_stamp])

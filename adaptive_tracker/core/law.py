@@ -763,7 +763,7 @@ class AdaptiveLaw:
         f = self.fusion
         if not (self.config.sensor_fusion and f.calibrating):
             return None
-        return f.M
+        return f.frame
 
     def _ramp(self) -> float:
         c = self.config

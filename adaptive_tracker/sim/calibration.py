@@ -1,8 +1,9 @@
 """The table of docs/derivation.md, section 13: the paper circle, an uncalibrated sensor.
 
-``python -m adaptive_tracker.sim.calibration [--periods N]``: the paper's planar arm, circle,
-500 Hz, the law's defaults (``LawConfig()``), smooth start, an ideal sensor otherwise; for
-each sensor error the true tip (in the sensor frame) against the path in the last period
+``python -m adaptive_tracker.sim.calibration [--periods N] [--sensor PRESET]``: the paper's
+planar arm, circle, 500 Hz, the law's defaults (``LawConfig()``), smooth start, an ideal
+sensor otherwise (``--sensor PRESET``: that preset's rate, latency and noise); for each
+sensor error the true tip (in the sensor frame) against the path in the last period
 (max, mm), |a_hat - a| at the end (mm), the stamp error's estimate (ms) and the angle between
 the estimated and the true frame (deg), with the calibration's estimation off and on.
 """
@@ -10,35 +11,41 @@ the estimated and the true frame (deg), with the calibration's estimation off an
 import argparse
 import math
 import sys
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 from adaptive_tracker.core import params
 from adaptive_tracker.core.fusion import frame_matrix, rotation_angle
 from adaptive_tracker.core.law import LawConfig
-from adaptive_tracker.core.sensor import SensorFrame
+from adaptive_tracker.core.sensor import PRESETS, SensorFrame, SensorSpec
 from adaptive_tracker.sim import simulate
 
 YAW3 = math.radians(3.0)
+BOTH = {'estimate_sensor_frame': True, 'estimate_stamp_error': True}
 #: (label, sensor error, what the law estimates when on)
 CASES: List[Tuple[str, SensorFrame, Dict[str, bool]]] = [
     ('calibrated, frame estimated', SensorFrame(), {'estimate_sensor_frame': True}),
     ('calibrated, stamp estimated', SensorFrame(), {'estimate_stamp_error': True}),
-    ('calibrated, both estimated', SensorFrame(),
-     {'estimate_sensor_frame': True, 'estimate_stamp_error': True}),
+    ('calibrated, both estimated', SensorFrame(), BOTH),
     ('stamps 10 ms early', SensorFrame(-0.01), {'estimate_stamp_error': True}),
     ('stamps 20 ms late', SensorFrame(0.02), {'estimate_stamp_error': True}),
     ('frame turned 3 deg, shifted 5 cm', SensorFrame(0.0, (0.05, 0.0), (0.0, 0.0, YAW3)),
      {'estimate_sensor_frame': True}),
+    ('stamps 10 ms early, both estimated', SensorFrame(-0.01), BOTH),
+    ('stamps 20 ms late, both estimated', SensorFrame(0.02), BOTH),
+    ('frame turned 3 deg, shifted 5 cm, both estimated',
+     SensorFrame(0.0, (0.05, 0.0), (0.0, 0.0, YAW3)), BOTH),
 ]
 
 
-def case(frame: SensorFrame, periods: int = 4, **changes) -> Dict[str, float]:
+def case(frame: SensorFrame, periods: int = 4, sensor: Optional[SensorSpec] = None,
+         **changes) -> Dict[str, float]:
     """Run one case; return max true error in the last period (m), |a_hat - a| (m), estimates.
 
-    ``stamp`` the stamp error's estimate (s), ``angle`` the frame's error (rad).
+    ``stamp`` the stamp error's estimate (s), ``angle`` the frame's error (rad); ``sensor``
+    the sensor's rate, latency and noise (None: ideal).
     """
     tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(**changes), smooth_start=True,
-                      periods=periods, sensor_frame=frame)
+                      periods=periods, sensor_frame=frame, sensor=sensor)
     T = simulate.make_path('circle').period
     last = [math.hypot(*e) for e, s in zip(tr.e, tr.s) if s >= (periods - 1) * T - 1e-9]
     cal = tr.calibration
@@ -51,14 +58,18 @@ def main(argv=None) -> int:
     """Print the table."""
     ap = argparse.ArgumentParser(prog='calibration', description=__doc__.split('\n')[0])
     ap.add_argument('--periods', type=int, default=4)
+    ap.add_argument('--sensor', choices=tuple(PRESETS), default='ideal',
+                    help='the sensor preset (rate, latency, noise; default ideal)')
     args = ap.parse_args(argv)
-    print(f'Paper planar arm, circle, 500 Hz, LawConfig() defaults, smooth start, ideal sensor, '
+    spec = None if args.sensor == 'ideal' else PRESETS[args.sensor]
+    print(f'Paper planar arm, circle, 500 Hz, LawConfig() defaults, smooth start, '
+          f'{args.sensor} sensor, '
           f'{args.periods} periods: max true error in the last period (mm), |a_hat - a| (mm); '
           'on: also the stamp error estimate (ms) and the frame error (deg)')
     print('| sensor | estimation off | estimation on |\n|---|---|---|')
     for label, frame, on in CASES:
-        off = case(frame, args.periods)
-        r = case(frame, args.periods, **on)
+        off = case(frame, args.periods, spec)
+        r = case(frame, args.periods, spec, **on)
         print(f'| {label} | {off["max"] * 1e3:.4f}, {off["a_err"] * 1e3:.2f} | '
               f'{r["max"] * 1e3:.4f}, {r["a_err"] * 1e3:.2f}; {r["stamp"] * 1e3:.2f} ms, '
               f'{math.degrees(r["angle"]):.4f} deg |', flush=True)
