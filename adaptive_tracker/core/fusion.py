@@ -46,6 +46,8 @@ filter); :meth:`TipFilter.calibration` reports what is learnt (sigma below half 
 and ``excited`` what the recent motion excites. On a circle at constant speed a turn about
 its normal and a stamp error look alike (w x r = delta omega x r): only the speed's changes
 (the smooth start) tell them apart, so the two are not yet estimated together by default.
+The law is given the estimate with what is not significant held at the nominal
+(:meth:`TipFilter._hold`; planar arms only for now).
 """
 
 import math
@@ -118,15 +120,6 @@ def rotvec_matrix(w) -> np.ndarray:
     if th < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * K @ K
-
-
-def rotation_vector(R) -> np.ndarray:
-    """Return w with exp([w]x) = R (the inverse of :func:`rotvec_matrix`, angle < pi)."""
-    R = np.asarray(R, dtype=float)
-    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    s = float(np.linalg.norm(v))
-    th = math.atan2(s, 0.5 * (np.trace(R) - 1.0))
-    return v if s < 1e-12 else v * (th / s)
 
 
 def rotation_angle(R1, R2) -> float:
@@ -472,12 +465,15 @@ class TipFilter:
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
         self.theta_used = self.theta[:l + m].copy()
         on = np.array([self.estimate_frame] * nw + [self.estimate_stamp])
-        if not on.any():
+        if not on.any() or m == 3:
+            # a spatial arm: not yet. Held there, the Panda's calibrated circle with the frame
+            # estimated went from 0.053 mm to 38 mm (the EKF's turn 3.7 deg off; 19 mm with
+            # (a, c) not conditioned), not found: it gets the EKF's estimate as before
             self.frame = self.M
             return
         scale = np.concatenate((np.full(nw, W_PRIOR), [0.5 * self.max_stamp_error]))[on]
         Rd = self.M @ self.R0.T
-        w = (np.array([math.atan2(Rd[1, 0], Rd[0, 0])]) if m == 2 else rotation_vector(Rd))
+        w = np.array([math.atan2(Rd[1, 0], Rd[0, 0])])
         d = np.concatenate((w, [self.theta[-1] - self.stamp_nominal]))[on] / scale
         cal = np.arange(l + m, self._n)[on]
         Pc = self.P[np.ix_(cal, cal)]
@@ -491,13 +487,8 @@ class TipFilter:
             self.theta_used += self.P[:l + m, cal] @ np.linalg.solve(Pc, delta)
         except np.linalg.LinAlgError:
             pass
-        if not self.estimate_frame:
-            self.frame = self.M
-        elif m == 2:
-            cw, sw = math.cos(dc[0]), math.sin(dc[0])
-            self.frame = np.array([[cw, -sw], [sw, cw]]) @ self.M
-        else:
-            self.frame = rotvec_matrix(dc[:nw]) @ self.M
+        cw, sw = math.cos(dc[0]), math.sin(dc[0])
+        self.frame = np.array([[cw, -sw], [sw, cw]]) @ self.M
 
     def _excitation(self, H, var, dt) -> None:
         """Book the sample's information on the estimated calibration and set ``excited``.
