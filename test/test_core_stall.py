@@ -127,13 +127,14 @@ def test_never_a_step_over_a_stop_and_never_a_re_prime_from_stale_motion(
 def test_an_arm_that_stopped_and_moved_again_re_primes(gap):
     """The held command reached a stopped driver again after the stall (the middleware held
     it): the newest sample shows the arm moving, but it made a fraction of u's displacement.
-    Stepping through would chase a path time that ran ahead; it re-primes, or waits for a
-    current sample."""
+    Stepping through would chase a path time that ran ahead: the node zeroes the command
+    and re-primes from rest."""
     m = monitor()
     now = T0 + gap
     executed = (TIMEOUT + 0.02) / gap          # coasted to the timeout, then 20 ms again
-    assert m.judge(now, now - CURRENT, U, executed) is Verdict.STOPPED
-    assert m.judge(now, now - 0.02, U, executed) is Verdict.WAIT
+    assert m.judge(now, now - CURRENT, U, executed) is Verdict.RESTARTED
+    assert m.judge(now, now - 0.02, U, executed) is Verdict.RESTARTED
+    assert m.judge(now, now - CURRENT, ZERO, executed) is Verdict.STOPPED   # at rest again
     assert m.judge(now, now - CURRENT, U, 0.97) is Verdict.STEP     # executed throughout
     assert m.judge(now, now - CURRENT, U, None) is Verdict.STEP     # the joints cannot tell
     assert m.command == U

@@ -838,8 +838,9 @@ def test_a_command_that_reaches_a_stopped_arm_late_after_a_freeze_gives_no_lurch
     and stops; after the freeze the middleware hands the arm that command again and it moves
     for 20 ms before the controller's first tick. The newest joint state then shows a
     moving arm: stepping through the freeze chased a path time 150 ms ahead (60 mm, 2.6
-    rad/s in the live freeze test; 3.3 rad/s here). The displacement since the command
-    tells: it re-primes."""
+    rad/s in the live freeze test; 3.3 rad/s here), and a re-prime from that motion put
+    x_d at rest ahead of the moving arm (6-11 mm live). The displacement since the command
+    tells: a zero command, then a re-prime from rest."""
     node, sent, run, _, arm = _fake_clock_loop(ctx, sensor_fusion=fusion)
     try:
         run(1500)
@@ -855,10 +856,10 @@ def test_a_command_that_reaches_a_stopped_arm_late_after_a_freeze_gives_no_lurch
         print(f'fusion {fusion}: largest command {max(max(map(abs, c)) for c in moving):.3f} '
               f'rad/s, largest change {max(steps):.4f} rad/s at {steps.index(max(steps))}, '
               f'stalls {node.counts()["arm_stalls"]}')
-        # re-primed from the arm's own motion (0.76 rad/s) and braked; stepped through, the
-        # law drove it to 3.3 rad/s
-        assert node.counts()['arm_stalls'] == 1
-        assert max(max(map(abs, c)) for c in moving) < 0.8
+        # stepped through, the law drove it to 3.3 rad/s; now a zero, then a re-prime from rest
+        assert node.counts()['arm_moved_after_stall'] == 1
+        assert not any(sent[n])
+        assert max(map(abs, moving[0])) < 0.05 and max(steps) < 0.1
         assert finite_and_bounded(sent[n:])
     finally:
         node.destroy_node()

@@ -43,11 +43,13 @@ taken at ``t_m``:
      re-prime starts from the arm's motion), else WAIT;
    * held no longer than ``arm_command_timeout``: the arm still executes: STEP;
    * longer, when the caller measured how far the arm got since ``t_start`` (its
-     displacement along u over u's, ``executed``) and it is under ``EXECUTED_MIN``: the
-     arm did not execute u throughout, it stopped and moved again (a command that reached
-     a stopped driver late, after the middleware held it through the stall): stepping
-     through would chase a path time that ran ahead (a 60 mm lurch after a 200 ms freeze):
-     STOPPED on a current sample, else WAIT;
+     displacement along u over u's, ``executed``) and it is under ``EXECUTED_MIN``, on a
+     sample of a moving arm: it did not execute u throughout, it stopped and moved again
+     on a command that reached it late (seen live after 100-200 ms freezes of the
+     controller: the middleware delivered a command from before the stall). Stepping
+     through chased a path time that ran ahead (a 60 mm lurch after a 200 ms freeze), and
+     a re-prime from that motion put x_d at rest ahead of a moving arm (6-11 mm):
+     RESTARTED, the node zeroes the command and re-primes once the arm is at rest;
    * longer, on a current sample of a moving arm: it still executes, its driver holds
      longer than the parameter says: STEP;
    * longer, on a current sample of a slow arm: the parameter decides, STOPPED (near rest
@@ -87,6 +89,7 @@ class Verdict(enum.Enum):
     STEP = 'step'          # on time, or the arm kept executing the held command
     WAIT = 'wait'          # late, and no sample can tell yet
     STOPPED = 'stopped'    # the arm stopped executing: law.hold(), then step (re-prime)
+    RESTARTED = 'restarted'  # it stopped, then moved on a late command: zero, then re-prime
 
 
 class StallMonitor:
@@ -152,7 +155,7 @@ class StallMonitor:
         if held <= self.arm_command_timeout:
             return Verdict.STEP
         if moving and executed is not None and executed < EXECUTED_MIN:
-            return Verdict.STOPPED if current else Verdict.WAIT
+            return Verdict.RESTARTED
         if current:
             return Verdict.STEP if moving else Verdict.STOPPED
         return Verdict.WAIT

@@ -487,6 +487,7 @@ class ControllerNode(LifecycleNode):
                                                self._on_reference_trajectory, REFERENCE_QOS))
         self._n_ticks = self._n_late = self._n_saturated = 0
         self._n_stale = self._n_clock_jumps = self._n_held = self._n_stalls = 0
+        self._n_restarted = 0      # stalls after which the arm moved on a late command
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
                         'mismatch': ''}
         self._limits_seen = LimitWindow()
@@ -913,6 +914,12 @@ class ControllerNode(LifecycleNode):
             verdict = stall.judge(t, t_judge, qdot, self._executed(stall, t_judge))
             if verdict is Verdict.WAIT:
                 return            # no sample can tell yet what the arm did: decide next tick
+            if verdict is Verdict.RESTARTED:   # moving on a command from before the stall
+                self._n_stalls += 1
+                self._window['stalls'] += 1
+                self._n_restarted += 1
+                self._stop()
+                return
             if verdict is Verdict.STOPPED:     # the arm stood still: take it where it is
                 if fused:
                     self._rest_ns = js_ns
@@ -1150,6 +1157,7 @@ class ControllerNode(LifecycleNode):
                     'saturated_commands': self._n_saturated, 'stale_events': self._n_stale,
                     'ticks_without_new_pose': self._n_held,
                     'clock_jumps_back': self._n_clock_jumps, 'arm_stalls': self._n_stalls,
+                    'arm_moved_after_stall': self._n_restarted,
                     'unobeyed_resumes': self._n_unobeyed})
         return out
 
