@@ -29,6 +29,13 @@ adaptive_tracker:
     reference_max_accel: 1.0
     reference_max_jump: 0.1
     k_null: 1.0
+    task: position
+    orientation_reference: hold
+    orientation_rpy: [0.0, 0.0, 0.0]
+    orientation_gain: 20.0
+    orientation_weight: 0.1
+    reference_max_angular_speed: 0.2
+    orientation_source: model
     approach_speed: 0.1
     approach_distance: 0.01
     max_joint_acceleration: 20.0

@@ -41,7 +41,8 @@ from typing import List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
-from adaptive_tracker.core import filters, joint_limits, kinematics
+from adaptive_tracker.core import filters, joint_limits, kinematics, orientation
+from adaptive_tracker.core import orientation as _orientation  # step()'s argument shadows it
 from adaptive_tracker.core import params as _params
 from adaptive_tracker.core.filters import high_pass
 from adaptive_tracker.core.fusion import (
@@ -113,8 +114,19 @@ class LawConfig:
     sensor_stamp_error: float = 0.0
     estimate_stamp_error: bool = False
     max_stamp_error: float = 0.05
+    task: str = 'position'
+    orientation_reference: str = 'hold'
+    orientation_rpy: Tuple[float, ...] = (0.0, 0.0, 0.0)
+    orientation_gain: float = 20.0
+    orientation_weight: float = 0.1
+    reference_max_angular_speed: float = 0.2
+    orientation_source: str = 'model'
 
     def __post_init__(self):
+        if not isinstance(self.orientation_rpy, tuple):
+            object.__setattr__(self, 'orientation_rpy', tuple(self.orientation_rpy))
+        if len(self.orientation_rpy) != 3:
+            raise LawError(f'orientation_rpy must have 3 entries, got {len(self.orientation_rpy)}')
         for f in fields(self):
             value = getattr(self, f.name)
             spec = _params.spec(_params.CONTROLLER_PARAMS, f.name)
@@ -157,6 +169,9 @@ class StepResult(NamedTuple):
     saturated: bool               # the command was scaled to max_joint_velocity
     sigma_min: float              # smallest singular value of J_hat, m
     status: Status
+    # task: pose (core/orientation.py); empty with task: position
+    e_o: Tuple[float, ...] = ()   # orientation error log(R R_d^T), rad (base frame)
+    q_d: Tuple[float, ...] = ()   # R_d as a unit quaternion (x, y, z, w)
 
 
 _TRACKING, _FAULT = Status.TRACKING, Status.FAULT   # module constants: cheaper than Status.X
@@ -684,6 +699,9 @@ class AdaptiveLaw:
         self.n_outliers = 0
         self._t_sample = -math.inf                # the newest sample's time
         self._joint_noise = JointNoise(model.n)   # the joint states' own noise
+        # task: pose (core/orientation.py): R_d(t), the held start orientation, ee_pose's
+        self._orient: Optional[orientation.OrientationReference] = None
+        self._R_hold = self._R_meas = None
         self.set_config(config)
         self.reset()
 
@@ -713,6 +731,7 @@ class AdaptiveLaw:
                 raise LawError(str(err)) from None
             self._limit_prm = self._limits.prm(self.h, c.max_joint_velocity, c.damping,
                                                c.singular_threshold)
+        self._set_task(config)
         self.config = config
         self.fusion.sensor_noise, self.fusion.gate = c.sensor_noise, c.sensor_outlier_gate
         was = self.fusion.calibrating
@@ -735,6 +754,87 @@ class AdaptiveLaw:
             # streamed reference none: its time is the clock's)
         if self._primed:
             np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
+
+    def _set_task(self, c: LawConfig) -> None:
+        """Check and apply the task settings of ``c`` (task: pose, core/orientation.py).
+
+        A new orientation reference or orientation_rpy while tracking turns R_d from where it
+        is, within reference_max_angular_speed; a change of task re-primes.
+        """
+        old = self.config
+        if c.task == 'pose':
+            if self.model.m != 3:
+                raise LawError(f'task pose needs a spatial arm (m = 3), this one has m = '
+                               f'{self.model.m}')
+            if c.orientation_reference == 'path' and \
+                    orientation.plane_normal(self.path) is None:
+                raise LawError('orientation_reference path needs a path in a plane (the '
+                               'path library), not a streamed reference')
+        if old is not None and old.task != c.task and self.status is Status.TRACKING:
+            self.hold()
+        if c.task != 'pose':
+            self._orient = None
+            return
+        if self._orient is None:
+            self._orient = orientation.OrientationReference(c.reference_max_angular_speed)
+        self._orient.max_angular_speed = c.reference_max_angular_speed
+        if (old is not None and self._orient.active and self._primed
+                and (old.orientation_reference, old.orientation_rpy)
+                != (c.orientation_reference, c.orientation_rpy)):
+            R_now = self._orient.at(self._t_prev)
+            self._orient.set_goal(self._orientation_goal(R_now, c), self._t_prev)
+
+    def _orientation_goal(self, R_from, c: LawConfig):
+        """Return the goal orientation of ``orientation_reference``; R_from: where R_d is."""
+        if c.orientation_reference == 'fixed':
+            return orientation.rpy_matrix(c.orientation_rpy)
+        if c.orientation_reference == 'path':
+            return orientation.align_z(R_from, orientation.plane_normal(self.path))
+        if self._R_hold is None:          # hold: the orientation where tracking started
+            self._R_hold = np.array(R_from, dtype=float)
+        return self._R_hold
+
+    def _tool_rotation(self, q, q_m) -> np.ndarray:
+        """R at the tick's joints q: the model's, or ee_pose's moved from q_m to q.
+
+        A measured R_m of the joints q_m is R(q_m) R_tool; R(q) R(q_m)^T R_m is then the
+        tool at q, whatever R_tool (the turn since is the chain's, exact).
+        """
+        R = orientation.rotation(self.model, q)
+        if self.config.orientation_source == 'measured':
+            if self._R_meas is None:
+                raise LawError('orientation_source measured: no measured orientation given '
+                               '(step(..., orientation=(x, y, z, w)))')
+            R = R @ orientation.rotation(self.model, q_m).T @ self._R_meas
+        return R
+
+    def _pose_stage(self, t, q, q_m, u_prev, x_d, x_d_next, K):
+        """Compute the combined law's command for the tick (derivation, section 14), in place.
+
+        The position rows are ``_tick``'s reference model (as ``_limit_stage`` rebuilds
+        them), the orientation rows take the error phi = log(R_d R^T) to
+        exp(-k_o h) phi over the period.  Returns (sigma_min, saturated, e_o, q_d).
+        """
+        c, g, ref = self.config, self._gains, self._orient
+        R = self._tool_rotation(q, q_m)
+        phi, omega = np.empty(3), np.empty(3)
+        R_d = ref.at(t)
+        orientation.orientation_rate(R, R_d, ref.at(t + self.h),
+                                     math.exp(-c.orientation_gain * self.h), self.h, phi, omega)
+        v_p = (np.subtract(x_d_next, x_d) + g[8] * self._e + g[9] * self._dx_hat) / self.h
+        try:
+            sigma, saturated = orientation.pose_command(
+                self.model.chain, self._a_hat, np.asarray(q, dtype=float), u_prev,
+                self._q_home, K, v_p, omega, c.orientation_weight, self.h, c.damping,
+                c.singular_threshold, c.max_joint_velocity, self._u)
+        except orientation.OrientationError as err:
+            raise LawError(str(err)) from None
+        return sigma, saturated, tuple((-phi).tolist()), orientation.quaternion(R_d)
+
+    @property
+    def orientation_reference(self) -> Optional[orientation.OrientationReference]:
+        """R_d(t) with task: pose (None with task: position)."""
+        return self._orient
 
     def _framed(self, path):
         """Return ``path`` turned into the base's axes by the tip filter's sensor frame.
@@ -778,6 +878,10 @@ class AdaptiveLaw:
         if not isinstance(path, Path):
             raise LawError(f'path must be a Path, got {type(path).__name__}')
         path = self._framed(path)
+        if (self._orient is not None and self.config.orientation_reference == 'path'
+                and orientation.plane_normal(path) is None):
+            raise LawError('orientation_reference path needs a path in a plane (the path '
+                           'library), not a streamed reference')
         self._template = self.path = path
         self._floating = getattr(path, 'start', 'center') == 'current'
         self._tau = 0.0
@@ -925,6 +1029,7 @@ class AdaptiveLaw:
         self._homing = False
         self.fusion.reset()
         self._t_sample = -math.inf
+        self._R_hold = None
         self.status = Status.WAITING
 
     def hold(self) -> None:
@@ -960,7 +1065,7 @@ class AdaptiveLaw:
              t_x: Optional[float] = None,
              q_x: Optional[Sequence[float]] = None,
              qdot_x: Optional[Sequence[float]] = None,
-             joints_at=None) -> StepResult:
+             joints_at=None, orientation: Optional[Sequence[float]] = None) -> StepResult:
         """Take the measurement and return the command for the period starting at ``t`` (s).
 
         ``t_q`` and ``t_x`` are the times at which q (with q_dot) and x were
@@ -975,8 +1080,15 @@ class AdaptiveLaw:
         A sample newer than the last one is weighed by the
         tip filter (``sensor_fusion``, core/fusion.py) and an outlier is dropped: the law then
         acts on the estimate, never on the raw sample.
+        ``orientation``: the measured tool orientation of x (a quaternion x, y, z, w), used
+        with task: pose and orientation_source measured.
         """
         m = self.model
+        if orientation is not None:
+            try:
+                self._R_meas = _orientation.quaternion_matrix(orientation)
+            except (_orientation.OrientationError, TypeError, ValueError) as err:
+                raise LawError(f'orientation: {err}') from None
         try:   # one sum per vector is finite iff every entry is (or it overflowed: reject)
             ok = (len(q) == m.n and len(qdot) == m.n and len(x) == m.m and math.isfinite(
                 sum(q) + sum(qdot) + sum(x) + t + (t_q or 0.0) + (t_x or 0.0)))
@@ -1124,6 +1236,10 @@ class AdaptiveLaw:
             elif self._floating:    # path_start: current, a fresh start: the path begins here
                 self.path = self._template.anchor(x.tolist())
             self._start_reference(t, q, qdot, x, self._tau)
+            if self._orient is not None:     # R_d turns from the tool's R to the goal
+                R_now = self._tool_rotation(q, q_m)
+                self._orient.set_goal(self._orientation_goal(R_now, self.config), t,
+                                      start=R_now)
             tau, x_d, xdot_d, _ = clock.evaluate(t)
             self._u[:] = qdot
             self._qdot_model = list(qdot)       # the arm's velocity now, and the plan's last
@@ -1161,13 +1277,17 @@ class AdaptiveLaw:
                     K += k_old * (1.0 - min_jerk(max(u_f, 0.0))[0])
         else:
             K = 0.0
+        pose = self._orient is not None
+        if pose and self.model.n <= 6:
+            K = 0.0       # a 6-D task on 6 joints leaves no null space for Eq. (26c)
         self._K = K
         dt_m = 0.0 if prime else t_m - self._t_m
         inputs = np.array((*q, *q_m, *x_m, *x_d, *x_d_next, *x_d_m, *xdot_d, e21, e22, dt_m,
                            t - t_m, K, prime))
         limits = self._limits
-        if limits is not None:
+        if limits is not None or pose:
             u_prev = self._u.copy()
+        if limits is not None:
             adapt = self._gains[10]
             if t < self._limit_cut_until:
                 # the task was cut by a limit: the error it leaves is not a model error
@@ -1178,13 +1298,16 @@ class AdaptiveLaw:
             self._gains[10] = adapt
         if code == SINGULAR:
             raise LawError('J_hat is singular and damping is 0')
+        e_o = q_d = ()
+        if pose:
+            sigma, saturated, e_o, q_d = self._pose_stage(t, q, q_m, u_prev, x_d, x_d_next, K)
         if limits is not None:
             self._limit_stage(q, u_prev, x_d, x_d_next, K, t)
         if prime or dt_m > NEW_MEASUREMENT:
             self._t_m = t_m
         self._primed = True
         self.status = Status.TRACKING
-        for j in self._idle:
+        for j in () if pose else self._idle:     # task pose: every joint turns the tool
             self._u[j] = 0.0
         u = self._u.tolist()
         if self._servo is not None:
@@ -1198,7 +1321,7 @@ class AdaptiveLaw:
         self._tau = tau
         return StepResult(tuple(u), tuple(self._e.tolist()), tuple(self._dx_hat.tolist()),
                           tuple(self._a_hat.tolist()), V, K, tau, tuple(x_d), saturated,
-                          sigma, self.status)
+                          sigma, self.status, e_o, q_d)
 
     def _limit_stage(self, q, u_prev, x_d, x_d_next, K, t) -> None:
         """Bound the tick's command by the joint limits (core/joint_limits.py, in place).
@@ -1257,6 +1380,8 @@ class AdaptiveLaw:
         self._t_prev += offset
         self._t_m += offset
         self._t_sample += offset
+        if self._orient is not None:
+            self._orient.shift(offset)
         if self.fusion.t is not None:
             self.fusion.t += offset
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
@@ -1327,6 +1452,16 @@ def compile_kernels() -> None:
             law.step(0.01, q, q, x, t_q=0.005, t_x=0.005)
             law.lyapunov(x, x)
     PositionHighPass(1.0, [0.0]).update([1.0], 0.01)
+    # task pose (core/orientation.py): its kernels through the pose law's step
+    arm = DHArm([0.0, 1.0, -1.0, 1.0, -1.0, 1.0], [0.3, 0.2, 0.1, 0.1, 0.1, 0.1],
+                [0.1, 0.0, 0.1, 0.0, 0.1, 0.0])
+    q, a = [0.3] * arm.n, list(arm.lengths)
+    x = arm.fk(q, a)
+    law = AdaptiveLaw(arm, TiltedCircle((0.3, 0.0, 0.1), 0.05, 1.0), a, q,
+                      LawConfig(task='pose'), 100.0)
+    law.step(0.0, q, [0.0] * arm.n, x)
+    law.step(0.01, q, [0.0] * arm.n, x)
+    orientation.log(orientation.exp([0.1, 0.2, 0.3]))
     # the limit stage's re-solve runs only with a joint in its zone: its helpers directly
     G = np.array([[2.0, 0.5], [0.5, 1.0]])
     joint_limits._min_eig(G)

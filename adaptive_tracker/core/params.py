@@ -186,6 +186,32 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'is dropped', 'm', 1e-4, 10.0),
     P('k_null', 1.0, 'Constant null-space gain K of Eq. (26c) for streamed references '
       '(pose, trajectory), which have no period for Eq. (27)', '1/s', 0.0, 1e3),
+    # the tool's orientation (issue 28, core/orientation.py; docs/derivation.md, section 14)
+    P('task', 'position', "What the law tracks: position, the tip's position only (m = 3, "
+      'the redundancy to Eq. (26c)); pose, the position (adaptive) and the orientation of '
+      'the last frame (exact from the joint angles), a 6-D task: the repeatability term '
+      'keeps what is left of the null space (none on a 6-joint arm: it is off there). '
+      'Spatial arms only', choices=('position', 'pose'), read_only=True),
+    P('orientation_reference', 'hold', 'task pose: hold, the orientation at the start of '
+      'tracking; fixed, orientation_rpy in frame_id; path, the tool z axis along the path '
+      "plane's normal (the shortest turn from the start). A change is reached within "
+      'reference_max_angular_speed', choices=('hold', 'fixed', 'path')),
+    P('orientation_rpy', (0.0, 0.0, 0.0), 'task pose, orientation_reference fixed: the tool '
+      'orientation, roll, pitch, yaw (fixed axes, URDF rpy) in frame_id', 'rad',
+      -2 * math.pi, 2 * math.pi),
+    P('orientation_gain', 20.0, 'task pose: rate k_o at which the orientation error decays '
+      '(d phi/dt = -k_o phi)', '1/s', 1e-3, 1e3),
+    P('orientation_weight', 0.1, 'task pose: weight w_o of the orientation rows against the '
+      'position rows in the damped pseudo-inverse (a length: rad to m); no effect while the '
+      '6-D task is solved exactly, it shares out the damping near a singularity', 'm/rad',
+      1e-4, 10.0),
+    P('reference_max_angular_speed', 0.2, 'task pose: peak angular speed of a turn of the '
+      'orientation reference (a new orientation_rpy or orientation_reference, or the start '
+      'away from it), a rest-to-rest min-jerk turn', 'rad/s', 1e-3, 10.0),
+    P('orientation_source', 'model', 'task pose: model, the orientation from the joint '
+      "angles through the chain's rotations (exact for revolute joints); measured, "
+      "ee_pose's orientation (a sensor that measures it)", choices=('model', 'measured'),
+      read_only=True),
     P('approach_speed', 0.1, 'Peak Cartesian speed of the straight-line approach to the '
       "reference's first point when tracking starts away from it (lowered to keep the "
       'joints within max_joint_velocity and max_joint_acceleration)', 'm/s', 1e-3, 10.0),

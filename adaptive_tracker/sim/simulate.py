@@ -25,6 +25,7 @@ from adaptive_tracker.core.stall import StallMonitor, Verdict
 from adaptive_tracker.sim import plots, scenario
 from adaptive_tracker.sim.continuous import ContinuousLaw, simulate_euler_held
 from adaptive_tracker.sim.progress import Progress
+from adaptive_tracker.sim.tool_orientation import orientation_metrics, UrdfOrientation
 
 
 @dataclass
@@ -54,6 +55,8 @@ class Trace:
     outliers: int = 0             # samples the law's tip filter dropped
     sensor_outliers: int = 0      # wrong detections the sensor made
     calibration: object = None    # the tip filter's Calibration at the end (core/fusion.py)
+    q_d: List[tuple] = field(default_factory=list)   # task pose: R_d as (x, y, z, w)
+    limit_ticks: int = 0          # ticks on which the joint-limit stage acted
 
 
 def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
@@ -186,6 +189,9 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         tr.dx_hat.append(res.dx_hat)
         tr.V.append(law.lyapunov(res.e, res.dx_hat, a_true))
         tr.K.append(res.K)
+        tr.q_d.append(res.q_d)
+        if law.limit_code:
+            tr.limit_ticks += 1
         if res.path_time >= end - 1e-9 or t > 3.0 * end:
             break
         u = list(res.qdot_cmd)
@@ -609,6 +615,16 @@ def main(argv=None) -> int:
                     help='the law learns the sensor frame (estimate_sensor_frame true)')
     ap.add_argument('--estimate-stamp-error', action='store_true',
                     help='the law learns the stamp error (estimate_stamp_error true)')
+    ap.add_argument('--task', choices=('position', 'pose'), default=None,
+                    help="with --robot: what the law tracks (task; default the file's, "
+                    "position): pose adds the tool's orientation (docs/derivation.md, "
+                    'section 14)')
+    ap.add_argument('--orientation-reference', choices=('hold', 'fixed', 'path'),
+                    default=None, help='with --task pose: the orientation to track '
+                    '(orientation_reference; default hold)')
+    ap.add_argument('--orientation-rpy', type=float, nargs=3, default=None,
+                    metavar=('R', 'P', 'Y'), help='with --orientation-reference fixed: the '
+                    'tool orientation, rad (URDF rpy, base frame)')
     ap.add_argument('--no-fusion', action='store_true',
                     help='the law on the raw samples (sensor_fusion false), for comparison')
     args = ap.parse_args(argv)
@@ -643,6 +659,21 @@ def main(argv=None) -> int:
         from adaptive_tracker.core.physics import DEFAULT_VELOCITY_LOOP_HZ
         # the physics plant's servo is first order too: q_ddot = 2 pi f (u - q_dot)
         servo_t = servo_time_constant(args.velocity_loop_hz or DEFAULT_VELOCITY_LOOP_HZ)
+    args.task_options = {}
+    if args.task is not None:
+        args.task_options['task'] = args.task
+    if args.orientation_reference is not None or args.orientation_rpy is not None:
+        if args.task != 'pose':
+            ap.error('--orientation-reference and --orientation-rpy need --task pose')
+        if args.orientation_reference is not None:
+            args.task_options['orientation_reference'] = args.orientation_reference
+        if args.orientation_rpy is not None:
+            if not all(map(math.isfinite, args.orientation_rpy)):
+                ap.error('--orientation-rpy must be finite')
+            args.task_options['orientation_rpy'] = tuple(args.orientation_rpy)
+    args.orientation_reference = args.orientation_reference or 'hold'
+    if args.task == 'pose' and not args.robot:
+        ap.error('--task pose needs a spatial arm: use it with --robot')
     if args.robot or args.json:
         if args.servo_hz or args.servo_sweep:
             ap.error('--servo-hz and --servo-sweep are for the paper setup, not --robot')
@@ -704,10 +735,12 @@ def main(argv=None) -> int:
 def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
                    periods: int = 3, physics=None, sensor: Optional[SensorSpec] = None,
                    fusion: bool = True, sensor_frame: Optional[SensorFrame] = None,
-                   calibration: Optional[Dict] = None):
+                   calibration: Optional[Dict] = None, task: Optional[Dict] = None):
     """Run one case; return (Trace, simulate.metrics of it): the live demo's offline column.
 
     ``physics``: a plant object (:func:`scenario_physics`) in place of the kinematic plant.
+    ``task``: law settings over the file's (issue 28: task, orientation_reference,
+    orientation_rpy).
     Raises ScenarioError, before anything runs, if the path needs too much joint speed.
     """
     why = sc.check_speeds(rate_hz)
@@ -719,7 +752,7 @@ def scenario_trace(sc: scenario.Scenario, rate_hz: float, adaptation: bool = Tru
     tr = run(path.name, path=path, model=r.arm, plant_model=arm, a_true=theta,
              a_nominal=r.nominal, q_ini=r.q_ini,
              config=replace(sc.config(adaptation), sensor_fusion=fusion,
-                            **(calibration or {})),
+                            **(calibration or {}), **(task or {})),
              adapt=adaptation, repeat=sc.controller['repeatability'], rate_hz=rate_hz,
              smooth_start=sc.controller['smooth_start'], periods=periods,
              law_options=sc.law_options(), physics=physics, sensor=sensor,
@@ -741,8 +774,13 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
                  velocity_loop_hz: Optional[float] = None,
                  sensor: Optional[SensorSpec] = None,
                  fusion: bool = True, sensor_frame: Optional[SensorFrame] = None,
-                 calibration: Optional[Dict] = None) -> Dict[str, object]:
+                 calibration: Optional[Dict] = None,
+                 task: Optional[Dict] = None) -> Dict[str, object]:
     """Run one case; return the JSON record (errors in mm, q in rad, parameters in m).
+
+    ``task``: law settings over the file's (task, orientation_reference, orientation_rpy);
+    the tool's orientation is judged by an FK not the project's
+    (sim/tool_orientation.py, its keys there), in mrad and deg.
 
     ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
     the last period; ``peak_e_mm``: the whole run; ``q_return_rad``: |q(NT) - q_ini| at the
@@ -754,8 +792,10 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
     """
     physics = None if velocity_loop_hz is None else scenario_physics(sc, velocity_loop_hz)
     tr, m = scenario_trace(sc, rate_hz, adaptation, periods, physics=physics, sensor=sensor,
-                           fusion=fusion, sensor_frame=sensor_frame, calibration=calibration)
+                           fusion=fusion, sensor_frame=sensor_frame, calibration=calibration,
+                           task=task)
     r = sc.robot
+    cfg = replace(sc.config(adaptation), **(task or {}))
     theta = sc.truth[1]
     path = sc.path()
     T = path.period
@@ -789,6 +829,13 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
         'config': str(sc.file.name),
         'sensor_frame': None if sensor_frame is None else sensor_frame._asdict(),
         **calibration_errors(tr, sensor_frame, r.arm.m),
+        'task': cfg.task,
+        'orientation_reference': cfg.orientation_reference if cfg.task == 'pose' else None,
+        'orientation_rpy': list(cfg.orientation_rpy) if cfg.task == 'pose' else None,
+        'repeatability_term': bool(cfg.repeatability and (cfg.task != 'pose' or r.n > 6)),
+        'joint_limit_ticks': tr.limit_ticks,
+        **orientation_metrics(UrdfOrientation.of_robot(r) if r.arm.m == 3 else None, tr.q,
+                              tr.s, tr.q_d, T, periods),
     }
 
 
@@ -797,7 +844,8 @@ def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[f
                   velocity_loop_hz: Optional[float] = None,
                   sensor: Optional[SensorSpec] = None, fusion: bool = True,
                   sensor_frame: Optional[SensorFrame] = None,
-                  calibration: Optional[Dict] = None) -> List[Dict]:
+                  calibration: Optional[Dict] = None,
+                  task: Optional[Dict] = None) -> List[Dict]:
     """Run every (robot, path, rate, adaptation) case; ``files`` overrides the config files.
 
     ``velocity_loop_hz``: on the MuJoCo plant with that velocity loop (None: kinematic).
@@ -810,7 +858,8 @@ def scenario_rows(robots: Sequence[str], paths: Sequence[str], rates: Sequence[f
             for rate in rates:
                 for adapt in adaptations:
                     rows.append(run_scenario(sc, rate, adapt, periods, velocity_loop_hz,
-                                             sensor, fusion, sensor_frame, calibration))
+                                             sensor, fusion, sensor_frame, calibration,
+                                             task))
     return rows
 
 
@@ -844,6 +893,17 @@ def step_times(sc: scenario.Scenario, rate_hz: float, periods: int = 1) -> Dict[
             'step_us_p99': times[int(0.99 * (len(times) - 1))], 'steps': len(times)}
 
 
+def _orientation_cells(r: Dict) -> str:
+    """Return the orientation figures of one run_scenario record, for the table's footer."""
+    if r['max_orientation_error_mrad'] is None:
+        return 'no URDF to judge the orientation by'
+    return (f'after T {r["max_orientation_error_mrad"]:.4f}, last period '
+            f'{r["max_orientation_error_last_period_mrad"]:.4f}, peak '
+            f'{r["peak_orientation_error_mrad"]:.3f}; joint return '
+            + ' '.join(f'{v:.2e}' for v in r['q_return_each_period_rad'])
+            + ('' if r['repeatability_term'] else ' (no repeatability term: 6 joints)'))
+
+
 def _scenario_main(ap, args) -> int:
     """``--robot``: issue 7's scenario, a table or (``--json``) one JSON object per case."""
     import json
@@ -870,7 +930,7 @@ def _scenario_main(ap, args) -> int:
                                          velocity_loop_hz=loop_hz, sensor=args.sensor_spec,
                                          fusion=not args.no_fusion,
                                          sensor_frame=args.sensor_frame,
-                                         calibration=args.calibration):
+                                         calibration=args.calibration, task=args.task_options):
                     if args.json:
                         print(json.dumps(row), flush=True)
                     rows.append(row)
@@ -893,6 +953,13 @@ def _scenario_main(ap, args) -> int:
         print(f"Issue 7's scenario offline: {args.periods} periods, smooth start on, paper "
               f'gains, the truth of each config file; {plant_label(args)}' + sensor_label(args))
         print(scenario.format_scenario_table(rows))
+        if args.task == 'pose':
+            print(f'task pose, orientation_reference {args.orientation_reference}: the tool '
+                  "against R_d by an FK not the project's (mrad)")
+            for r in rows:
+                print(f'  {r["robot"]} {r["path"]} {r["rate_hz"]:g} Hz adaptation '
+                      f'{"on" if r["adaptation"] else "off"}: '
+                      + _orientation_cells(r))
         for robot in robots:
             for p in paths:
                 for rate in rates:

@@ -1,0 +1,364 @@
+"""The tool's orientation for ``task: pose`` (issue 28): R(q), its exact Jacobian, the error.
+
+docs/derivation.md, section 14, derives all of it.  In short:
+
+* A chain of revolute joints and fixed rotations (core/kinematics.SerialArm) turns its
+  frame only at its ROTATE and JOINT rows; a TRANSLATE row (one of the uncertain lengths
+  a_p, the unknown tool's among them) moves the origin and never the axes.  So the tool's
+  orientation R(q) and the angular Jacobian J_o(q) (column j: joint j's axis w_j in the base
+  frame) depend on q and the chain's known angles only: they are exact while the position
+  part x = Phi(q) a stays adaptive.  Not so for an arm whose twist angles alpha_i or joint
+  offsets are uncertain (they are rotations), and not for the tool's own rotation against
+  the flange, which the model does not know: J_o is the same for every frame fixed to the
+  flange (they turn together), but R(q) is then the flange's, off by that constant rotation.
+* The error is the rotation vector phi = log(R_d R^T) (base frame; no singularity for
+  |phi| < pi, unlike Euler angles), and the law asks over each period for the rotation that
+  takes phi to alpha phi, alpha = exp(-k_o h): R(t + h) = Exp(-alpha phi) R_d(t + h).
+  Continuously, omega = R R_d^T omega_d + k_o phi gives d phi / dt = -k_o phi exactly.
+* The position rows (the adaptive law's, in m/s) and the orientation rows (rad/s, times the
+  weight w_o in m/rad) are solved together by one damped pseudo-inverse; with the stacked
+  6 x n Jacobian of full rank both are met exactly whatever w_o, and the repeatability term
+  of Eq. (26c) keeps the n - 6 dimensional null space left (none on a 6-joint arm).
+
+The kernels are compiled by numba like core/kinematics.py's; ``AdaptiveLaw`` calls them from
+Python (one stacked solve a tick, in numpy).
+"""
+
+import math
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+from adaptive_tracker.core import kinematics
+from adaptive_tracker.core.kinematics import (
+    _move,
+    _turn,
+    chain_jacobian,
+    jit,
+    refresh_stale_kernels,
+    TRANSLATE,
+)
+
+#: the orientation references of ``orientation_reference``
+REFERENCES = ('hold', 'fixed', 'path')
+#: below this angle (rad) log and exp use their series (no 0 / 0)
+SMALL_ANGLE = 1e-6
+
+
+class OrientationError(ValueError):
+    """An orientation input is not acceptable (not a rotation, not finite)."""
+
+
+# ------------------------------------------------------------------ compiled kernels
+@jit
+def chain_rotation(chain, q, R):
+    """R(q) into R (3 x 3): the last frame's axes in the base frame (the lengths play no part)."""
+    R[:, :] = 0.0
+    for i in range(3):
+        R[i, i] = 1.0
+    w = np.empty(3)
+    theta, cos_t, sin_t = 0.0, 1.0, 0.0
+    for k in range(chain.shape[0]):
+        if chain[k, 0] != TRANSLATE:
+            theta, cos_t, sin_t = _move(R, theta, cos_t, sin_t, chain[k], q, w)
+    if theta != 0.0:
+        _turn(R, 2, cos_t, sin_t)
+
+
+@jit
+def chain_angular_jacobian(chain, q, Jo):
+    """J_o(q) into Jo (3 x n): column j is joint j's axis w_j in the base frame.
+
+    omega = J_o(q) q_dot is the angular velocity of every frame fixed after the last joint.
+    """
+    R = np.eye(3)
+    w = np.empty(3)
+    theta, cos_t, sin_t = 0.0, 1.0, 0.0
+    for k in range(chain.shape[0]):
+        if chain[k, 0] == TRANSLATE:
+            continue
+        theta, cos_t, sin_t = _move(R, theta, cos_t, sin_t, chain[k], q, w)
+        if chain[k, 0] == 2:                       # JOINT: its axis before it turned
+            j = int(chain[k, 2])
+            for r in range(3):
+                Jo[r, j] = w[r]
+
+
+@jit
+def rotation_log(R, out):
+    """Write the rotation vector phi of R into out (|phi| <= pi), through R's unit quaternion.
+
+    Shepperd's choice of the largest of 1 + trace, 1 + 2 R_ii - trace keeps every case well
+    conditioned, near pi too, where the skew part of R vanishes; the scalar part is taken >= 0
+    (the shorter of the two rotations).
+    """
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    k, best = -1, tr
+    for i in range(3):
+        if R[i, i] > best:
+            k, best = i, R[i, i]
+    if k < 0:
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        w = 0.25 * s
+        x = (R[2, 1] - R[1, 2]) / s
+        y = (R[0, 2] - R[2, 0]) / s
+        z = (R[1, 0] - R[0, 1]) / s
+    elif k == 0:
+        s = 2.0 * math.sqrt(max(1.0 + 2.0 * R[0, 0] - tr, 0.0))
+        w = (R[2, 1] - R[1, 2]) / s
+        x = 0.25 * s
+        y = (R[0, 1] + R[1, 0]) / s
+        z = (R[0, 2] + R[2, 0]) / s
+    elif k == 1:
+        s = 2.0 * math.sqrt(max(1.0 + 2.0 * R[1, 1] - tr, 0.0))
+        w = (R[0, 2] - R[2, 0]) / s
+        x = (R[0, 1] + R[1, 0]) / s
+        y = 0.25 * s
+        z = (R[1, 2] + R[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + 2.0 * R[2, 2] - tr, 0.0))
+        w = (R[1, 0] - R[0, 1]) / s
+        x = (R[0, 2] + R[2, 0]) / s
+        y = (R[1, 2] + R[2, 1]) / s
+        z = 0.25 * s
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    nv = math.sqrt(x * x + y * y + z * z)
+    # phi = 2 atan2(|v|, w) v / |v|; its series 2 v / w (1 - |v|^2 / (3 w^2)) near 0
+    scale = 2.0 * math.atan2(nv, w) / nv if nv > 0.5 * SMALL_ANGLE else \
+        2.0 / w * (1.0 - nv * nv / (3.0 * w * w))
+    out[0], out[1], out[2] = scale * x, scale * y, scale * z
+
+
+@jit
+def rotation_exp(phi, R):
+    """Exp(phi) into R (3 x 3): Rodrigues' formula, its series below SMALL_ANGLE."""
+    t2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    t = math.sqrt(t2)
+    if t > SMALL_ANGLE:
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    else:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    x, y, z = phi[0], phi[1], phi[2]
+    R[0, 0] = 1.0 - b * (y * y + z * z)
+    R[1, 1] = 1.0 - b * (x * x + z * z)
+    R[2, 2] = 1.0 - b * (x * x + y * y)
+    R[0, 1], R[1, 0] = b * x * y - a * z, b * x * y + a * z
+    R[0, 2], R[2, 0] = b * x * z + a * y, b * x * z - a * y
+    R[1, 2], R[2, 1] = b * y * z - a * x, b * y * z + a * x
+
+
+@jit
+def orientation_rate(R, R_d, R_d_next, alpha, h, phi, omega):
+    """Write the angular velocity to hold over the next period, and the error, in place.
+
+    phi = log(R_d R^T); omega = log(Exp(-alpha phi) R_d_next R^T) / h: the rotation that
+    leaves the error alpha phi at t + h (docs/derivation.md, section 14).
+    """
+    E = R_d @ R.T
+    rotation_log(E, phi)
+    back = np.empty(3)
+    for i in range(3):
+        back[i] = -alpha * phi[i]
+    X = np.empty((3, 3))
+    rotation_exp(back, X)
+    rotation_log(X @ (R_d_next @ R.T), omega)
+    for i in range(3):
+        omega[i] /= h
+
+
+# The kernels inline kinematics' frame helpers: rebuild them when that file changes.
+refresh_stale_kernels((chain_rotation, chain_angular_jacobian, orientation_rate),
+                      (kinematics,), 'orientation.depends')
+
+
+# ------------------------------------------------------------------ Python helpers
+def rotation(model, q: Sequence[float]) -> np.ndarray:
+    """Return R(q) of a SerialArm (3 x 3), the model's tool orientation."""
+    R = np.empty((3, 3))
+    chain_rotation(model.chain, np.asarray(q, dtype=float), R)
+    return R
+
+
+def angular_jacobian(model, q: Sequence[float]) -> np.ndarray:
+    """Return J_o(q) of a SerialArm (3 x n)."""
+    Jo = np.zeros((3, model.n))
+    chain_angular_jacobian(model.chain, np.asarray(q, dtype=float), Jo)
+    return Jo
+
+
+def log(R) -> np.ndarray:
+    """Return the rotation vector of the rotation matrix R (|phi| <= pi)."""
+    R = np.ascontiguousarray(R, dtype=float)
+    out = np.empty(3)
+    rotation_log(R, out)
+    return out
+
+
+def exp(phi) -> np.ndarray:
+    """Return Exp(phi), the rotation by |phi| about phi / |phi|."""
+    R = np.empty((3, 3))
+    rotation_exp(np.asarray(phi, dtype=float), R)
+    return R
+
+
+def angle_between(A, B) -> float:
+    """Return the angle of the rotation A B^T (rad, in [0, pi])."""
+    return float(np.linalg.norm(log(np.asarray(A) @ np.asarray(B).T)))
+
+
+def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
+    """Return Rz(yaw) Ry(pitch) Rx(roll): URDF rpy (fixed axes x, then y, then z)."""
+    r, p, y = (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
+                              math.cos(y), math.sin(y))
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def quaternion(R) -> Tuple[float, float, float, float]:
+    """Return R as a unit quaternion (x, y, z, w), w >= 0 (geometry_msgs order)."""
+    phi = log(R)
+    t = float(np.linalg.norm(phi))
+    if t < SMALL_ANGLE:
+        return (0.5 * phi[0], 0.5 * phi[1], 0.5 * phi[2], 1.0)
+    s = math.sin(0.5 * t) / t
+    return (s * phi[0], s * phi[1], s * phi[2], math.cos(0.5 * t))
+
+
+def quaternion_matrix(xyzw: Sequence[float]) -> np.ndarray:
+    """Return the rotation matrix of a quaternion (x, y, z, w); it is normalised first."""
+    x, y, z, w = (float(v) for v in xyzw)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(n) or n < 1e-9:
+        raise OrientationError(f'a quaternion must be finite and non-zero, got {list(xyzw)}')
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def align_z(R, normal: Sequence[float]) -> np.ndarray:
+    """Return the rotation nearest R whose z axis is +-normal (the sign nearer R's z axis).
+
+    The shortest turn of R's z axis onto the normal, applied to R: the tool keeps its
+    heading about the normal as far as it can (``orientation_reference: path``).
+    """
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    z = np.asarray(R)[:, 2]
+    if float(z @ n) < 0.0:
+        n = -n
+    axis = np.cross(z, n)
+    s, c = float(np.linalg.norm(axis)), float(z @ n)
+    if s < 1e-12:
+        return np.array(R, dtype=float)
+    return exp(axis / s * math.atan2(s, c)) @ np.asarray(R)
+
+
+# ------------------------------------------------------------------ the reference
+def _min_jerk(u: float) -> float:
+    """s(u) = 10 u^3 - 15 u^4 + 6 u^5 on [0, 1]: rest to rest, peak rate 1.875."""
+    u = min(max(u, 0.0), 1.0)
+    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+
+
+class OrientationReference:
+    """R_d(t): a goal orientation reached along the geodesic, within a peak angular speed.
+
+    A new goal (start, ``orientation_rpy`` changed) is planned from where the reference is
+    as a min-jerk turn about one fixed axis: R_d(t) = Exp(s(u) phi_0) R_0, phi_0 = log(R_goal
+    R_0^T), u = (t - t0) / D with D = 1.875 |phi_0| / omega_max, so its angular speed never
+    exceeds ``max_angular_speed`` and starts and ends at rest.
+    """
+
+    def __init__(self, max_angular_speed: float):
+        self.max_angular_speed = float(max_angular_speed)
+        self.goal: Optional[np.ndarray] = None
+        self._start = np.eye(3)
+        self._phi0 = np.zeros(3)
+        self._t0, self._duration = 0.0, 0.0
+
+    @property
+    def active(self) -> bool:
+        """Whether a goal is set."""
+        return self.goal is not None
+
+    def set_goal(self, goal, t: float, start=None) -> float:
+        """Turn from ``start`` (default: the reference at t) to ``goal``; return the duration."""
+        R0 = self.at(t) if start is None else np.array(start, dtype=float)
+        self.goal = np.array(goal, dtype=float)
+        self._start = R0
+        self._phi0 = log(self.goal @ R0.T)
+        self._t0 = float(t)
+        angle = float(np.linalg.norm(self._phi0))
+        self._duration = 1.875 * angle / self.max_angular_speed if angle > 0.0 else 0.0
+        return self._duration
+
+    def at(self, t: float) -> np.ndarray:
+        """Return R_d(t)."""
+        if self.goal is None:
+            raise OrientationError('the orientation reference has no goal yet')
+        if self._duration <= 0.0 or t >= self._t0 + self._duration:
+            return self.goal
+        s = _min_jerk((t - self._t0) / self._duration)
+        return exp(s * self._phi0) @ self._start
+
+    def shift(self, offset: float) -> None:
+        """Move the plan's times by ``offset`` (a jump of the caller's clock)."""
+        self._t0 += offset
+
+    @property
+    def turning(self) -> bool:
+        """Whether the last planned turn has a duration (not necessarily still running)."""
+        return self._duration > 0.0
+
+
+def pose_command(chain, a_hat, q, u_prev, q_ini, K, v_p, omega, weight, h, damping,
+                 threshold, vmax, u_out) -> Tuple[float, bool]:
+    """Compute the combined law's command: u = w + J^+ (v - J w), J = [J_hat; w_o J_o] at q_mid.
+
+    ``v_p``: the adaptive law's task velocity (m/s, Eq. (26b)'s reference model, as in
+    law._command), ``omega``: the orientation rows' (rad/s); w = K (q_ini - q_mid) is
+    Eq. (26c)'s term, in the null space of the stacked J; the damped pseudo-inverse and the
+    scaling to ``vmax`` as law._command.  Writes u_out; returns (sigma_min of J, saturated).
+    """
+    n = q.shape[0]
+    q_mid = q + 0.5 * h * u_prev
+    w = K * (q_ini - q_mid)
+    J = np.empty((6, n))
+    chain_jacobian(chain, q_mid, a_hat, J[:3])
+    Jo = np.zeros((3, n))
+    chain_angular_jacobian(chain, q_mid, Jo)
+    J[3:] = weight * Jo
+    v = np.concatenate((v_p, weight * np.asarray(omega)))
+    G = J @ J.T
+    smallest = float(np.linalg.eigvalsh(G)[0])
+    sigma = math.sqrt(smallest) if smallest > 0.0 else 0.0
+    if sigma < threshold:
+        if sigma == 0.0 and damping == 0.0:
+            raise OrientationError('the pose Jacobian is singular and damping is 0')
+        G[np.diag_indices(6)] += damping * damping * (1.0 - (sigma / threshold) ** 2)
+    u = J.T @ np.linalg.solve(G, v - J @ w) + w
+    peak = float(np.max(np.abs(u)))
+    saturated = peak > vmax
+    if saturated:
+        u *= vmax / peak
+    u_out[:] = u
+    return sigma, saturated
+
+
+def plane_normal(path) -> Optional[np.ndarray]:
+    """Return the unit normal of the plane a path lies in (u1 x u2), or None (no plane)."""
+    inner = getattr(path, 'inner', None)          # a path wrapped in a sensor frame
+    if inner is not None:
+        path = inner
+    axes = getattr(path, 'axes', None)
+    if axes is not None and len(axes[0]) == 3:
+        n = np.cross(axes[0], axes[1])
+    elif type(path).__name__ == 'TiltedCircle':
+        n = np.cross((math.cos(path.tilt), 0.0, math.sin(path.tilt)), (0.0, 1.0, 0.0))
+    else:
+        return None
+    return n / np.linalg.norm(n)

@@ -1,0 +1,299 @@
+"""Issue 28: the tool's orientation (core/orientation.py) and the combined law (task: pose).
+
+Maths against maths (the angular Jacobian against finite differences of R(q), log against
+exp, the error's rate against its closed form), R(q) against an FK not the project's
+(yourdfpy on the shipped URDF), then the issue's offline targets, judged by that FK.
+"""
+
+from dataclasses import replace
+import math
+
+import numpy as np
+import pytest
+
+from adaptive_tracker.core import orientation as o
+from adaptive_tracker.core.kinematics import DHArm, PANDA_DH, PlanarArm
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
+from adaptive_tracker.core.paths import make_path
+from adaptive_tracker.core.reference import PoseReference
+from adaptive_tracker.core.robots import load_robot
+from adaptive_tracker.sim import scenario
+from adaptive_tracker.sim.simulate import run_scenario
+from adaptive_tracker.sim.tool_orientation import UrdfOrientation
+
+ROBOTS = ('panda', 'ur5')
+
+
+def _random_rotations(rng, k, max_angle=math.pi):
+    out = []
+    for _ in range(k):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        out.append(o.exp(axis * rng.uniform(0.0, max_angle)))
+    return out
+
+
+@pytest.mark.parametrize('name', ROBOTS)
+def test_angular_jacobian_is_the_finite_difference_of_the_rotation(name):
+    arm = load_robot(name).arm
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.uniform(-2.5, 2.5, arm.n)
+        Jo = o.angular_jacobian(arm, q)
+        eps = 1e-6
+        for j in range(arm.n):
+            dq = np.zeros(arm.n)
+            dq[j] = eps
+            # omega_j = d R / dq_j R^T as a vector: log(R(q + dq) R(q - dq)^T) / (2 eps)
+            num = o.log(o.rotation(arm, q + dq) @ o.rotation(arm, q - dq).T) / (2 * eps)
+            np.testing.assert_allclose(Jo[:, j], num, rtol=0, atol=1e-8)
+        R = o.rotation(arm, q)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), rtol=0, atol=1e-14)
+        assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-14)
+
+
+@pytest.mark.parametrize('name', ROBOTS)
+def test_rotation_matches_yourdfpy_on_the_shipped_urdf(name):
+    """R(q) of the chain against the URDF's own product and yourdfpy's scene graph."""
+    robot = load_robot(name)
+    checker = UrdfOrientation.of_robot(robot)
+    rng = np.random.default_rng(4)
+    for k in range(10):
+        q = rng.uniform(-2.5, 2.5, robot.n)
+        R = o.rotation(robot.arm, q)
+        np.testing.assert_allclose(checker.rotation(q), R, rtol=0, atol=1e-12)
+        if k < 3:     # the product of the URDF's joints against yourdfpy's scene graph
+            np.testing.assert_allclose(checker.reference_rotation(q), R, rtol=0, atol=1e-12)
+
+
+def test_rotation_and_its_jacobian_do_not_depend_on_the_lengths_or_the_tool():
+    """The claim of section 14: other lengths, a 0.25 m tool: the same R(q) and J_o(q)."""
+    nominal = DHArm(**PANDA_DH)
+    dh = dict(PANDA_DH)
+    dh['a'] = tuple(1.3 * v for v in dh['a'])
+    dh['d'] = tuple(0.7 * v for v in dh['d'])
+    dh['flange'] = dh['flange'] + 0.25
+    other = DHArm(**dh)
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        q = rng.uniform(-2.5, 2.5, 7)
+        assert not np.allclose(nominal.fk(q, nominal.lengths), other.fk(q, other.lengths))
+        np.testing.assert_allclose(o.rotation(other, q), o.rotation(nominal, q), rtol=0,
+                                   atol=1e-15)
+        np.testing.assert_allclose(o.angular_jacobian(other, q),
+                                   o.angular_jacobian(nominal, q), rtol=0, atol=1e-15)
+
+
+def test_log_and_exp_are_inverse_without_a_singularity_below_pi():
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        for angle in (1e-12, 1e-7, 1e-3, rng.uniform(0.0, math.pi), math.pi - 1e-6):
+            phi = angle * axis
+            R = o.exp(phi)
+            np.testing.assert_allclose(R @ R.T, np.eye(3), rtol=0, atol=1e-14)
+            np.testing.assert_allclose(o.log(R), phi, rtol=0, atol=1e-9 if angle > 3 else 1e-13)
+            np.testing.assert_allclose(o.log(R.T), -phi, rtol=0, atol=1e-9 if angle > 3 else 1e-13)
+            assert o.angle_between(R, np.eye(3)) == pytest.approx(angle, abs=1e-9)
+    # the quaternion (geometry_msgs order) and back
+    for R in _random_rotations(rng, 50):
+        qx = o.quaternion(R)
+        assert qx[3] >= 0.0 and math.fsum(v * v for v in qx) == pytest.approx(1.0, abs=1e-14)
+        np.testing.assert_allclose(o.quaternion_matrix(qx), R, rtol=0, atol=1e-13)
+    with pytest.raises(o.OrientationError, match='non-zero'):
+        o.quaternion_matrix((0.0, 0.0, 0.0, 0.0))
+
+
+def test_rpy_matrix_is_urdf_fixed_axes():
+    r, p, y = 0.3, -0.4, 1.1
+    Rx = o.exp((r, 0.0, 0.0))
+    Ry = o.exp((0.0, p, 0.0))
+    Rz = o.exp((0.0, 0.0, y))
+    np.testing.assert_allclose(o.rpy_matrix((r, p, y)), Rz @ Ry @ Rx, rtol=0, atol=1e-15)
+
+
+def test_one_period_takes_the_error_to_alpha_phi_exactly():
+    """The discrete law: holding omega over h leaves log(R_d(t+h) R(t+h)^T) = alpha phi."""
+    rng = np.random.default_rng(6)
+    h, alpha = 0.002, math.exp(-20.0 * 0.002)
+    for R, R_d, turn in zip(_random_rotations(rng, 30), _random_rotations(rng, 30, 3.0),
+                            _random_rotations(rng, 30, 0.01)):
+        R_d_next = turn @ R_d
+        phi, omega = np.empty(3), np.empty(3)
+        o.orientation_rate(R, R_d, R_d_next, alpha, h, phi, omega)
+        np.testing.assert_allclose(phi, o.log(R_d @ R.T), rtol=0, atol=1e-12)
+        R_next = o.exp(omega * h) @ R       # a constant spatial angular velocity
+        np.testing.assert_allclose(o.log(R_d_next @ R_next.T), alpha * phi, rtol=0,
+                                   atol=1e-9)
+
+
+def test_continuous_law_gives_phi_dot_minus_k_phi():
+    """omega = R R_d^T omega_d + k phi makes d phi/dt = -k phi (docs/derivation.md, 14.2)."""
+    rng = np.random.default_rng(7)
+    k, dt = 5.0, 1e-6
+    for R, R_d in zip(_random_rotations(rng, 20), _random_rotations(rng, 20, 2.5)):
+        omega_d = rng.normal(size=3)
+        phi = o.log(R_d @ R.T)
+        omega = R @ R_d.T @ omega_d + k * phi
+        R1, R_d1 = o.exp(omega * dt) @ R, o.exp(omega_d * dt) @ R_d
+        rate = (o.log(R_d1 @ R1.T) - phi) / dt
+        np.testing.assert_allclose(rate, -k * phi, rtol=0, atol=1e-4 * (1 + k))
+
+
+def test_reference_turns_within_its_speed_rest_to_rest():
+    ref = o.OrientationReference(0.5)
+    R0 = o.rpy_matrix((0.1, 0.2, 0.3))
+    goal = o.rpy_matrix((0.1, 0.2, 0.3 + math.radians(20.0)))
+    duration = ref.set_goal(goal, 1.0, start=R0)
+    assert duration == pytest.approx(1.875 * math.radians(20.0) / 0.5)
+    np.testing.assert_allclose(ref.at(1.0), R0, atol=1e-15)
+    np.testing.assert_allclose(ref.at(1.0 + duration), goal, atol=1e-15)
+    dt = 1e-3
+    speeds = [o.angle_between(ref.at(t + dt), ref.at(t)) / dt
+              for t in np.arange(1.0, 1.0 + duration, dt)]
+    assert max(speeds) <= 0.5 * (1 + 1e-6) and max(speeds) > 0.49
+    assert speeds[0] < 1e-3 and speeds[-1] < 1e-2
+
+
+def test_task_pose_is_refused_for_a_planar_arm_and_path_for_a_streamed_reference():
+    arm = PlanarArm(4)
+    from adaptive_tracker.core import params
+    with pytest.raises(LawError, match='spatial arm'):
+        AdaptiveLaw(arm, make_path('circle'), params.PAPER_A_NOMINAL, params.PAPER_Q_INI,
+                    LawConfig(task='pose'), 500.0)
+    robot = load_robot('panda')
+    ref = PoseReference(3, 0.2, 1.0)
+    with pytest.raises(LawError, match='path in a plane'):
+        AdaptiveLaw(robot.arm, ref, robot.nominal, robot.q_ini,
+                    LawConfig(task='pose', orientation_reference='path'), 500.0)
+    with pytest.raises(LawError, match='task must be one of'):
+        LawConfig(task='orientation')
+
+
+def test_task_position_reports_no_orientation():
+    robot = load_robot('panda')
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    law = AdaptiveLaw(robot.arm, sc.path(), robot.nominal, robot.q_ini, sc.config(), 500.0,
+                      **sc.law_options())
+    res = law.step(0.0, robot.q_ini, [0.0] * 7, sc.truth[0].fk(robot.q_ini, sc.truth[1]))
+    assert res.e_o == () and res.q_d == () and law.orientation_reference is None
+
+
+# (orientation after T, in the 3rd period) mrad; position after T mm (the issue's targets)
+POSE_TARGETS = {
+    ('panda', 'circle'): (0.5, 0.1, 0.15),
+    ('panda', 'eight'): (0.5, 0.1, 0.15),
+    ('ur5', 'circle'): (1.0, 1.0, 0.35),
+    ('ur5', 'eight'): (1.0, 1.0, 0.35),
+}
+
+
+@pytest.mark.parametrize('key', list(POSE_TARGETS))
+def test_task_pose_meets_the_issue_targets_offline(key):
+    after, last, position = POSE_TARGETS[key]
+    sc = scenario.Scenario.load(scenario.config_file(*key))
+    r = run_scenario(sc, 500.0, task={'task': 'pose'})
+    print(key, {k: r[k] for k in ('max_e_after_T_mm', 'max_orientation_error_mrad',
+                                  'max_orientation_error_last_period_mrad',
+                                  'q_return_each_period_rad', 'joint_limit_ticks')})
+    assert r['task'] == 'pose' and r['orientation_reference'] == 'hold'
+    assert r['max_orientation_error_mrad'] <= after
+    assert r['max_orientation_error_last_period_mrad'] <= last
+    assert r['max_e_after_T_mm'] <= position
+    assert r['max_tool_rotation_from_start_deg'] < 0.1
+    assert r['repeatability_term'] is (key[0] == 'panda')
+    assert all(v <= lim for v, lim in zip(r['peak_joint_speed_rad_s'],
+                                          r['joint_speed_limit_rad_s']))
+
+
+def test_task_position_keeps_todays_figures_and_the_tool_turns():
+    """docs/results.md's Panda circle row at 500 Hz, and the issue's 22.1 deg."""
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    r = run_scenario(sc, 500.0)
+    assert r['task'] == 'position' and r['max_orientation_error_mrad'] is None
+    assert round(r['max_e_after_T_mm'], 4) == 0.0986
+    assert round(r['max_e_last_period_mm'], 4) == 0.0504
+    assert f'{r["q_return_rad"]:.2e}' == '2.27e-03'
+    assert r['max_tool_rotation_from_start_deg'] == pytest.approx(22.1, abs=0.05)
+
+
+def _loop(robot_name, path_name, cfg, seconds, change=None, tool_rotation=None):
+    """A closed loop on the scenario's true arm; ``change(t, law)`` may reconfigure it.
+
+    Returns per tick (t, |e| true, orientation error vs R_d by yourdfpy's product, max |u|).
+    ``tool_rotation``: a turn of the tool against the flange the model does not know; the
+    law is given the measured orientation (R(q) R_tool) as ee_pose would carry it.
+    """
+    sc = scenario.Scenario.load(scenario.config_file(robot_name, path_name))
+    robot = sc.robot
+    arm, theta = sc.truth
+    checker = UrdfOrientation.of_robot(robot)
+    law = AdaptiveLaw(robot.arm, sc.path(), robot.nominal, robot.q_ini,
+                      replace(sc.config(), **cfg), 500.0, **sc.law_options())
+    h = 1.0 / 500.0
+    q, u, t, out = list(robot.q_ini), [0.0] * robot.n, 0.0, []
+    R_tool = np.eye(3) if tool_rotation is None else tool_rotation
+    while t < seconds:
+        x = arm.fk(q, theta)
+        R_true = checker.rotation(q) @ R_tool
+        if change:
+            change(t, law)
+        res = law.step(t, q, u, x, orientation=o.quaternion(R_true))
+        u = list(res.qdot_cmd)
+        err = math.dist(x, res.x_d)
+        out.append((t, err, o.angle_between(R_true, o.quaternion_matrix(res.q_d)),
+                    max(map(abs, u)), R_true))
+        q = [a + b * h for a, b in zip(q, u)]
+        t += h
+    return out, law
+
+
+def test_a_20_degree_step_of_orientation_rpy_while_tracking():
+    """The issue's last target: reached within the limits, the tip within 1 mm."""
+    robot = load_robot('panda')
+    R0 = o.rotation(robot.arm, robot.q_ini)
+    rpy0 = _rpy(R0)
+    step = np.array(rpy0) + np.array((0.0, math.radians(20.0), 0.0))
+    goal = o.rpy_matrix(step)
+    assert o.angle_between(goal, R0) > math.radians(19.0)
+
+    def change(t, law):            # at 4 s, in the path's second period
+        if t >= 4.0 and law.config.orientation_rpy != tuple(step):
+            law.set_config(replace(law.config, orientation_rpy=tuple(step)))
+    out, law = _loop('panda', 'circle', dict(task='pose', orientation_reference='fixed',
+                                             orientation_rpy=tuple(rpy0)), 8.0, change)
+    vmax = law.config.max_joint_velocity
+    after = [r for r in out if r[0] >= 1.0]
+    print('step: max |e| %.4f mm, max |u| %.3f rad/s, final %.4f mrad' % (
+        max(r[1] for r in after) * 1e3, max(r[3] for r in out), out[-1][2] * 1e3))
+    assert max(r[3] for r in out) <= vmax
+    # the default reference_max_angular_speed (0.2 rad/s): the tool's length, unobservable
+    # while the orientation was held, shows while it turns (0.5 rad/s: 1.3 mm)
+    assert max(r[1] for r in after) < 1e-3
+    before = [r for r in out if r[0] < 4.0][-1]
+    assert o.angle_between(before[4], goal) > math.radians(19.0)
+    assert o.angle_between(out[-1][4], goal) < 1e-3     # reached (yourdfpy's R)
+    turn = 1.875 * o.angle_between(goal, R0) / law.config.reference_max_angular_speed
+    assert turn < 3.5                                   # min-jerk: 1.875 x the mean speed
+    assert max(r[2] for r in out) < 1e-3                # R_d followed all along
+
+
+def _rpy(R):
+    """URDF rpy of R (pitch inside +-pi/2)."""
+    return (math.atan2(R[2, 1], R[2, 2]), -math.asin(R[2, 0]), math.atan2(R[1, 0], R[0, 0]))
+
+
+def test_orientation_source_measured_reaches_a_fixed_target_with_an_unknown_tool_rotation():
+    """The model's R(q) is the flange's: with a turned tool only ee_pose's orientation helps."""
+    robot = load_robot('panda')
+    R_tool = o.exp((0.0, 0.2, 0.0))                 # 11.5 deg the model does not know
+    target = o.rpy_matrix(_rpy(o.rotation(robot.arm, robot.q_ini) @ o.exp((0.1, 0, 0))))
+    cfg = dict(task='pose', orientation_reference='fixed', orientation_rpy=_rpy(target))
+    out, _ = _loop('panda', 'circle', dict(cfg, orientation_source='measured'), 3.5,
+                   tool_rotation=R_tool)
+    assert o.angle_between(out[-1][4], target) < 1e-3
+    out, _ = _loop('panda', 'circle', dict(cfg, orientation_source='model'), 3.5,
+                   tool_rotation=R_tool)
+    # the model's flange is on target; the tool is off by R_tool, as section 14 says
+    assert o.angle_between(out[-1][4], target) == pytest.approx(0.2, abs=1e-3)
