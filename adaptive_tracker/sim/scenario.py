@@ -152,9 +152,43 @@ def markdown_table(rows: Sequence[Dict]) -> str:
     return '\n'.join(lines)
 
 
+def orientation_table(rows: Sequence[Dict]) -> str:
+    """Render the tool's orientation of ``simulate --robot ... --json`` records (issue 28).
+
+    The tool against R_d (task pose) or its turn from the start (task position), by the FK
+    of sim/tool_orientation.py, with the position and the joints' return of each period.
+    """
+    lines = ['| robot | path | task | reference | adaptation | position after T / last '
+             'period (mm) | orientation after T / last period / peak (mrad) | tool turn from '
+             'start (deg) | ‖q(NT) − q_ini‖, N = 1, 2, 3 (rad) | (26c) |',
+             '|---|---|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        if 'max_e_after_T_mm' not in r:
+            continue
+        pose = r.get('task') == 'pose'
+        orient = (f'{r["max_orientation_error_mrad"]:.2g} / '
+                  f'{r["max_orientation_error_last_period_mrad"]:.2g} / '
+                  f'{r["peak_orientation_error_mrad"]:.2g}'
+                  if pose and r.get('max_orientation_error_mrad') is not None else '–')
+        turn = r.get('max_tool_rotation_from_start_deg')
+        lines.append(
+            f'| {r["robot"]} | {r["path"]} | {r.get("task", "position")} | '
+            f'{r.get("orientation_reference") or "–"} | '
+            f'{"on" if r["adaptation"] else "off"} | {r["max_e_after_T_mm"]:.4f} / '
+            f'{r["max_e_last_period_mm"]:.4f} | {orient} | '
+            f'{"–" if turn is None else f"{turn:.2f}"} | '
+            + ', '.join(f'{v:.2e}' for v in r['q_return_each_period_rad'])
+            + f' | {"on" if r.get("repeatability_term", True) else "off"} |')
+    return '\n'.join(lines)
+
+
 if __name__ == '__main__':
     import json
     import sys
 
     # simulate --robot all --json | python -m adaptive_tracker.sim.scenario
-    print(markdown_table([json.loads(line) for line in sys.stdin if line.strip()]))
+    records = [json.loads(line) for line in sys.stdin if line.strip()]
+    if '--orientation' in sys.argv[1:]:
+        print(orientation_table(records))
+    else:
+        print(markdown_table(records))
