@@ -77,8 +77,10 @@ def _nominal_run(model: SerialArm, theta: Sequence[float], path: Path,
     joints' position limits in ``law_options``, the fourth value is the LimitNeed of the whole
     run (the joint nearest its limit, or the first one the limit stage held), else None.
     """
-    # unlimited: the run measures what the path asks for, not what the limit lets through
-    cfg = replace(config, adaptation=False, max_joint_velocity=UNLIMITED)
+    # unlimited: the run measures what the path asks for, not what the limit lets through;
+    # the nominal model's own orientation (no sensor here) with task pose
+    cfg = replace(config, adaptation=False, max_joint_velocity=UNLIMITED,
+                  orientation_source='model')
     law = AdaptiveLaw(model, path, theta, q_ini, cfg, rate_hz, **(law_options or {}))
     h = 1.0 / rate_hz
     q, u, t = [float(v) for v in q_ini], [0.0] * model.n, 0.0

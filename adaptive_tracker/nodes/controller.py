@@ -79,7 +79,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from adaptive_tracker.core import estimate, joint_limits
+from adaptive_tracker.core import estimate, joint_limits, orientation
 from adaptive_tracker.core.command_gate import Claim
 from adaptive_tracker.core.fusion import matrix_rpy
 from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
@@ -100,8 +100,10 @@ from adaptive_tracker.nodes.conversions import (
     JointHistory,
     JointStateReader,
     PoseReader,
+    read_orientation,
     read_trajectory,
     Reject,
+    set_orientation,
     set_stamp,
 )
 from adaptive_tracker.nodes.support import (
@@ -170,6 +172,7 @@ class PoseSample(NamedTuple):
     x: Tuple[float, ...]    # m, in frame_id
     received: float         # s since the node's epoch, when the callback took it
     stamp_ns: int           # header.stamp, when the pose was measured
+    orientation: Optional[Tuple[float, ...]] = None   # (x, y, z, w), orientation_source measured
 
 
 class NodeState(enum.Enum):
@@ -236,6 +239,11 @@ class ControllerNode(Node):
         self._counts: Dict[str, int] = {f'joint_states.{k.value}': 0 for k in JOINT_STATE_REJECTS}
         self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
         self._counts['ee_pose.outlier'] = 0     # dropped by the tip filter's gate
+        # task pose with orientation_source measured (issue 28): ee_pose's orientation is used
+        self._measured_orientation = (v['task'] == 'pose'
+                                      and v['orientation_source'] == 'measured')
+        if self._measured_orientation:
+            self._counts['ee_pose.bad_orientation'] = 0
         if v['reference'] == 'pose':     # issue 11: a streamed target
             self._counts.update({f'reference_pose.{k}': 0 for k in REFERENCE_POSE_REJECTS})
             self._ref_reader = PoseReader(v['frame_id'], self._robot.m)
@@ -298,6 +306,17 @@ class ControllerNode(Node):
             f'{dict(zip(robot.param_names, v["a_nominal"]))} m; '
             f'{", ".join(from_robot) or "nothing"} from the robot description; structure: '
             f'{robot.structure.describe()}')
+        #: task pose: what is left of the redundancy, said at start-up (issue 28)
+        self.task_note = ''
+        if v['task'] == 'pose':
+            left = n - 6
+            self.task_note = (
+                f'task pose: position (adaptive) and orientation ({v["orientation_reference"]}'
+                f', from the {v["orientation_source"]}), 6 task rows on {n} joints: '
+                + (f'{left} redundant degree(s) of freedom left for the repeatability term'
+                   if left > 0 else 'no null space left: the repeatability term (26c) is '
+                   "OFF and the joints' return at each period end is not promised"))
+            self.get_logger().info(self.task_note)
         self.get_logger().info(
             f'{n} joints {list(v["joint_names"])}, {v["rate_hz"]:g} Hz, path {v["path"]} '
             f'(T = {self._law.path.period:.4g} s); waiting for joint_states and ee_pose')
@@ -574,7 +593,14 @@ class ControllerNode(Node):
             return
         now_ns = self._now_ns()
         received = (now_ns - self._epoch_ns) * 1e-9
-        self._pose = PoseSample(x, received, t_ns)
+        quat = None
+        if self._measured_orientation:
+            try:
+                quat = read_orientation(msg)
+            except InputRejected as err:
+                self._reject('ee_pose', err)
+                return
+        self._pose = PoseSample(x, received, t_ns, quat)
         self._sensor.add(received, (now_ns - t_ns) * 1e-9)
         self._markers.trace.add(t_ns, x)
 
@@ -672,9 +698,11 @@ class ControllerNode(Node):
         try:
             if fused:
                 res = self._law.step(t_law, q, qdot, pose.x, t_q=t_js, t_x=t_x, q_x=q_x,
-                                     qdot_x=qdot_x, joints_at=self._joints_at)
+                                     qdot_x=qdot_x, joints_at=self._joints_at,
+                                     orientation=pose.orientation)
             else:
-                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
+                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x,
+                                     orientation=pose.orientation)
         except LawError as err:
             self._halt(str(err))
             return
@@ -710,7 +738,8 @@ class ControllerNode(Node):
         if M is not None:
             xd = tuple((M @ np.asarray(xd)).tolist())
         x = pose.x
-        self._e_msg.data = array('d', [a - b for a, b in zip(x, xd)])    # m entries
+        # m entries; task pose: then the orientation error log(R R_d^T), rad (the law's)
+        self._e_msg.data = array('d', [a - b for a, b in zip(x, xd)] + list(res.e_o))
         self._pub_e.publish(self._e_msg)
         msg = self._xd_msg
         set_stamp(msg.header.stamp, pose.stamp_ns)
@@ -718,6 +747,9 @@ class ControllerNode(Node):
         p.x, p.y = xd[0], xd[1]
         if len(xd) > 2:
             p.z = xd[2]
+        ref = self._law.orientation_reference
+        if ref is not None and ref.active:      # task pose: R_d at the pose's stamp
+            set_orientation(msg, orientation.quaternion(ref.at(t_x)))
         self._pub_xd.publish(msg)
         if self._law.fusion.calibrating and self._law.fusion.primed:
             self._publish_calibration(pose.stamp_ns)

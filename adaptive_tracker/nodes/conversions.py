@@ -26,6 +26,7 @@ class Reject(enum.Enum):
     DUPLICATE_NAME = 'duplicate_name'
     OLD_STAMP = 'old_stamp'
     WRONG_FRAME = 'wrong_frame'
+    BAD_ORIENTATION = 'bad_orientation'     # not a finite unit quaternion (issue 28)
 
 
 class InputRejected(ValueError):
@@ -234,6 +235,29 @@ def fill_pose(msg, t_ns: int, x: float, y: float, z: float = 0.0) -> None:
     p.x = float(x)
     p.y = float(y)
     p.z = float(z)
+
+
+def set_orientation(msg, xyzw) -> None:
+    """Write a quaternion (x, y, z, w) into a PoseStamped's orientation."""
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in xyzw)
+
+
+def read_orientation(msg):
+    """Return a PoseStamped's orientation as (x, y, z, w), or raise InputRejected.
+
+    It must be finite and of norm 1 within 1e-3 (a unit quaternion; an unset one, all zeros,
+    is refused).
+    """
+    o = msg.pose.orientation
+    v = (o.x, o.y, o.z, o.w)
+    if not all(map(math.isfinite, v)):
+        raise InputRejected(Reject.BAD_ORIENTATION, f'ee_pose orientation not finite: {v}')
+    n = math.sqrt(sum(c * c for c in v))
+    if abs(n - 1.0) > 1e-3:
+        raise InputRejected(Reject.BAD_ORIENTATION, 'ee_pose orientation is not a unit '
+                            f'quaternion (norm {n:.6g})')
+    return tuple(c / n for c in v)
 
 
 def read_trajectory(msg, frame_id: str, m: int):

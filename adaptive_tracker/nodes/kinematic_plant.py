@@ -49,6 +49,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from adaptive_tracker.core import orientation
 from adaptive_tracker.core.params import PLANT_PARAMS
 from adaptive_tracker.core.plant import plant_step
 from adaptive_tracker.core.robots import RobotError
@@ -67,6 +68,7 @@ from adaptive_tracker.nodes.conversions import (
     InputRejected,
     read_command,
     Reject,
+    set_orientation,
 )
 from adaptive_tracker.nodes.support import (
     check_parameters,
@@ -393,15 +395,36 @@ class PlantNode(Node):
             fill_joint_state(self._js_msg, t_ns, q, u)
             self._pub_js.publish(self._js_msg)
         sensor = self._sensor       # samples at its rate, noise, outliers, its latency
+        quat = self._tool_orientation(q)
         if self._pub_truth is not None:        # the truth the sensor samples, every tick
             fill_pose(self._truth_msg, t_ns, *x)
+            if quat is not None:
+                set_orientation(self._truth_msg, quat[0])
             self._pub_truth.publish(self._truth_msg)
         t_s = (t_ns - self._epoch_ns) * 1e-9
-        sensor.push(t_s, x, t_ns)
-        for _, xs, _, stamp_ns in sensor.due(t_s):
+        sensor.push(t_s, x, (t_ns, quat))
+        for _, xs, _, (stamp_ns, q_of) in sensor.due(t_s):
             if not dropout or rng.random() >= dropout:
                 fill_pose(self._pose_msg, stamp_ns + self._stamp_error_ns, *xs)
+                if q_of is not None:           # the tool's orientation of the same instant
+                    set_orientation(self._pose_msg, q_of[1])
                 self._pub_pose.publish(self._pose_msg)     # z too, for a spatial arm
+
+    def _tool_orientation(self, q):
+        """Return (base, sensor frame) quaternions (x, y, z, w) of the tool at q, or None.
+
+        A spatial arm's ee_pose carries its tool's orientation (issue 28): the true chain's
+        R(q), exact (the lengths and the tool along z do not turn it; core/orientation.py),
+        in the sensor's frame R_s^T R like the position; no noise on it. Planar: identity.
+        """
+        if self._arm.m != 3:
+            return None
+        R = orientation.rotation(self._arm, q)
+        base = orientation.quaternion(R)
+        if not any(self._sensor_frame.rpy):
+            return base, base
+        R_s = orientation.rpy_matrix(self._sensor_frame.rpy)
+        return base, orientation.quaternion(R_s.T @ R)
 
     # --------------------------------------------------------------- diagnostics
     def _on_diagnostics(self) -> None:

@@ -1,0 +1,102 @@
+"""Issue 28 through the nodes: ee_pose's orientation, tracking_error's 6 entries, desired_pose's R_d.
+
+In-process plant and controller on config/panda_circle.yaml (the true offsets, the unknown
+0.10 m tool) with task pose, on a fresh Context; the figures are judged from the topics and
+an FK not the project's (sim/tool_orientation.py, yourdfpy's URDF).
+"""
+
+import math
+
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+import pytest
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from adaptive_tracker.core import orientation as o
+from adaptive_tracker.core.robots import load_robot
+from adaptive_tracker.nodes.controller import ControllerNode
+from adaptive_tracker.nodes.kinematic_plant import PlantNode
+from adaptive_tracker.nodes.support import make_executor
+from adaptive_tracker.sim import scenario
+from adaptive_tracker.sim.tool_orientation import UrdfOrientation
+from rosutil import spin_until
+
+
+def _quat(msg):
+    q = msg.pose.orientation
+    return (q.x, q.y, q.z, q.w)
+
+
+def _args(tmp_path, robot, path, lines):
+    extra = tmp_path / 'pose.yaml'
+    extra.write_text('adaptive_tracker:\n  ros__parameters:\n'
+                     + ''.join(f'    {ln}\n' for ln in lines))
+    base = str(scenario.config_file(robot, path))
+    return (['--ros-args', '--params-file', base],
+            ['--ros-args', '--params-file', base, '--params-file', str(extra)])
+
+
+class Listener:
+    """Keeps joint_states, ee_pose, tracking_error and desired_pose."""
+
+    def __init__(self, ctx):
+        self.node = Node('orientation_test_listener', context=ctx)
+        self.js, self.poses, self.errors, self.desired = [], [], [], []
+        self.node.create_subscription(JointState, 'joint_states', self.js.append, 100)
+        self.node.create_subscription(PoseStamped, 'ee_pose', self.poses.append, 100)
+        self.node.create_subscription(Float64MultiArray, 'tracking_error',
+                                      lambda m: self.errors.append(list(m.data)), 100)
+        self.node.create_subscription(PoseStamped, 'desired_pose', self.desired.append, 100)
+
+
+@pytest.mark.parametrize('source', ['model', 'measured'])
+def test_panda_task_pose_through_the_nodes(ctx, tmp_path, source):
+    plant_args, ctrl_args = _args(tmp_path, 'panda', 'circle', [
+        'task: pose', f'orientation_source: {source}', 'command_claim_wait: 0.0'])
+    plant = PlantNode(context=ctx, cli_args=plant_args)
+    ctrl = ControllerNode(context=ctx, cli_args=ctrl_args)
+    listen = Listener(ctx)
+    ex = make_executor(ctx)
+    for n in (plant, ctrl, listen.node):
+        ex.add_node(n)
+    robot = load_robot('panda')
+    checker = UrdfOrientation.of_robot(robot)
+    R0 = checker.rotation(robot.q_ini)
+    try:
+        assert ctrl.law.config.task == 'pose'
+        assert spin_until(ex, lambda: listen.poses and listen.js, 20.0)
+        # ee_pose carries the tool's orientation: yourdfpy's R of the published joints
+        pose, js = listen.poses[0], listen.js[0]
+        assert o.angle_between(o.quaternion_matrix(_quat(pose)),
+                               checker.rotation(js.position)) < 1e-9
+        # 1.5 s of tracking: the tip moves on the circle, the tool keeps R(q_ini)
+        assert spin_until(ex, lambda: len(listen.errors) >= 75, 60.0)
+        assert all(len(e) == 6 for e in listen.errors)
+        last = listen.desired[-1]
+        assert o.angle_between(o.quaternion_matrix(_quat(last)), R0) < 1e-9     # hold
+        moved = max(math.dist(robot.fk(js.position), robot.fk(robot.q_ini))
+                    for js in listen.js[-50:])
+        turn = max(o.angle_between(checker.rotation(js.position), R0) for js in listen.js)
+        worst = max(np.linalg.norm(e[3:]) for e in listen.errors)
+        print(f'\n{source}: tip moved {moved * 1e3:.1f} mm, tool turned {turn * 1e3:.4f} mrad '
+              f'(yourdfpy), |e_o| <= {worst * 1e3:.4f} mrad over {len(listen.errors)} '
+              'tracking_error messages')
+        assert moved > 0.01
+        assert turn < 2e-3 and worst < 2e-3       # the issue's live bound, 2 mrad
+    finally:
+        ex.shutdown()
+        for n in (plant, ctrl, listen.node):
+            n.destroy_node()
+
+
+def test_ur5_task_pose_logs_that_the_repeatability_term_is_off(ctx, tmp_path):
+    _, ctrl_args = _args(tmp_path, 'ur5', 'circle', ['task: pose', 'command_claim_wait: 0.0'])
+    ctrl = ControllerNode(context=ctx, cli_args=ctrl_args)
+    try:
+        assert ctrl.law.orientation_reference is not None
+        # the start-up log line's text
+        assert 'no null space left: the repeatability term (26c) is OFF' in ctrl.task_note
+    finally:
+        ctrl.destroy_node()
