@@ -1,4 +1,4 @@
-"""Issue 28 through the nodes: ee_pose's orientation, tracking_error's 6 entries, desired_pose's R_d.
+"""Issue 28 through the nodes: ee_pose's orientation, tracking_error's 6 entries, desired_pose.
 
 In-process plant and controller on config/panda_circle.yaml (the true offsets, the unknown
 0.10 m tool) with task pose, on a fresh Context; the figures are judged from the topics and
