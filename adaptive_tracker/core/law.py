@@ -175,6 +175,7 @@ class StepResult(NamedTuple):
 
 
 _TRACKING, _FAULT = Status.TRACKING, Status.FAULT   # module constants: cheaper than Status.X
+_EYE3 = np.eye(3)
 
 # A tick whose length is within this of the nominal period reuses the nominal coefficients:
 # float noise in summed clock times, never a real timing difference.
@@ -713,6 +714,7 @@ class AdaptiveLaw:
         why = stable_rate_range(config, self.rate_hz)
         if why:
             raise LawError(why)
+        self._check_task(config)
         c = config
         self._error_model = ErrorModel(c.k1 * c.k2 + c.k3, c.k1 + c.k2)
         self._nominal = self._error_model.coeffs(self.h)
@@ -755,6 +757,17 @@ class AdaptiveLaw:
         if self._primed:
             np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
 
+    def _check_task(self, c: LawConfig) -> None:
+        """Raise LawError if the task settings of ``c`` do not fit the arm or the path."""
+        if c.task != 'pose':
+            return
+        if self.model.m != 3:
+            raise LawError(f'task pose needs a spatial arm (m = 3), this one has m = '
+                           f'{self.model.m}')
+        if c.orientation_reference == 'path' and orientation.plane_normal(self.path) is None:
+            raise LawError('orientation_reference path needs a path in a plane (the path '
+                           'library), not a streamed reference')
+
     def _set_task(self, c: LawConfig) -> None:
         """Check and apply the task settings of ``c`` (task: pose, core/orientation.py).
 
@@ -762,14 +775,6 @@ class AdaptiveLaw:
         is, within reference_max_angular_speed; a change of task re-primes.
         """
         old = self.config
-        if c.task == 'pose':
-            if self.model.m != 3:
-                raise LawError(f'task pose needs a spatial arm (m = 3), this one has m = '
-                               f'{self.model.m}')
-            if c.orientation_reference == 'path' and \
-                    orientation.plane_normal(self.path) is None:
-                raise LawError('orientation_reference path needs a path in a plane (the '
-                               'path library), not a streamed reference')
         if old is not None and old.task != c.task and self.status is Status.TRACKING:
             self.hold()
         if c.task != 'pose':
@@ -777,6 +782,9 @@ class AdaptiveLaw:
             return
         if self._orient is None:
             self._orient = orientation.OrientationReference(c.reference_max_angular_speed)
+        self._pose_prm = np.array((math.exp(-c.orientation_gain * self.h), c.orientation_weight,
+                                   self.h, c.damping, c.singular_threshold,
+                                   c.max_joint_velocity))
         self._orient.max_angular_speed = c.reference_max_angular_speed
         if (old is not None and self._orient.active and self._primed
                 and (old.orientation_reference, old.orientation_rpy)
@@ -794,42 +802,42 @@ class AdaptiveLaw:
             self._R_hold = np.array(R_from, dtype=float)
         return self._R_hold
 
-    def _tool_rotation(self, q, q_m) -> np.ndarray:
-        """R at the tick's joints q: the model's, or ee_pose's moved from q_m to q.
+    def _tool_correction(self, q_m) -> np.ndarray:
+        """C with the tool's R = R(q) C: I for the model, R(q_m)^T R_m for ee_pose's R_m.
 
         A measured R_m of the joints q_m is R(q_m) R_tool; R(q) R(q_m)^T R_m is then the
-        tool at q, whatever R_tool (the turn since is the chain's, exact).
+        tool at the tick's joints q, whatever R_tool (the turn since is the chain's, exact).
         """
-        R = orientation.rotation(self.model, q)
-        if self.config.orientation_source == 'measured':
-            if self._R_meas is None:
-                raise LawError('orientation_source measured: no measured orientation given '
-                               '(step(..., orientation=(x, y, z, w)))')
-            R = R @ orientation.rotation(self.model, q_m).T @ self._R_meas
-        return R
+        if self.config.orientation_source != 'measured':
+            return _EYE3
+        if self._R_meas is None:
+            raise LawError('orientation_source measured: no measured orientation given '
+                           '(step(..., orientation=(x, y, z, w)))')
+        return orientation.rotation(self.model, q_m).T @ self._R_meas
+
+    def _tool_rotation(self, q, q_m) -> np.ndarray:
+        """R at the tick's joints q: the model's, or ee_pose's moved from q_m to q."""
+        return orientation.rotation(self.model, q) @ self._tool_correction(q_m)
 
     def _pose_stage(self, t, q, q_m, u_prev, x_d, x_d_next, K):
         """Compute the combined law's command for the tick (derivation, section 14), in place.
 
         The position rows are ``_tick``'s reference model (as ``_limit_stage`` rebuilds
         them), the orientation rows take the error phi = log(R_d R^T) to
-        exp(-k_o h) phi over the period.  Returns (sigma_min, saturated, e_o, q_d).
+        exp(-k_o h) phi over the period (orientation.pose_kernel).  Returns (sigma_min,
+        saturated, e_o, q_d).
         """
-        c, g, ref = self.config, self._gains, self._orient
-        R = self._tool_rotation(q, q_m)
-        phi, omega = np.empty(3), np.empty(3)
+        g, ref = self._gains, self._orient
         R_d = ref.at(t)
-        orientation.orientation_rate(R, R_d, ref.at(t + self.h),
-                                     math.exp(-c.orientation_gain * self.h), self.h, phi, omega)
         v_p = (np.subtract(x_d_next, x_d) + g[8] * self._e + g[9] * self._dx_hat) / self.h
-        try:
-            sigma, saturated = orientation.pose_command(
-                self.model.chain, self._a_hat, np.asarray(q, dtype=float), u_prev,
-                self._q_home, K, v_p, omega, c.orientation_weight, self.h, c.damping,
-                c.singular_threshold, c.max_joint_velocity, self._u)
-        except orientation.OrientationError as err:
-            raise LawError(str(err)) from None
-        return sigma, saturated, tuple((-phi).tolist()), orientation.quaternion(R_d)
+        e_o = np.empty(3)
+        sigma, saturated, code = orientation.pose_kernel(
+            self.model.chain, self._a_hat, np.asarray(q, dtype=float), u_prev, self._q_home,
+            K, v_p, R_d, ref.at(t + self.h), self._tool_correction(q_m), self._pose_prm,
+            self._u, e_o)
+        if code:
+            raise LawError('the pose Jacobian is singular and damping is 0')
+        return sigma, saturated, tuple(e_o.tolist()), orientation.quaternion(R_d)
 
     @property
     def orientation_reference(self) -> Optional[orientation.OrientationReference]:

@@ -20,8 +20,8 @@ docs/derivation.md, section 14, derives all of it.  In short:
   6 x n Jacobian of full rank both are met exactly whatever w_o, and the repeatability term
   of Eq. (26c) keeps the n - 6 dimensional null space left (none on a 6-joint arm).
 
-The kernels are compiled by numba like core/kinematics.py's; ``AdaptiveLaw`` calls them from
-Python (one stacked solve a tick, in numpy).
+The kernels are compiled by numba like core/kinematics.py's; ``AdaptiveLaw._pose_stage`` calls
+``pose_kernel`` once a tick, after the position law's own compiled tick.
 """
 
 import math
@@ -29,7 +29,8 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
-from adaptive_tracker.core import kinematics
+from adaptive_tracker.core import joint_limits, kinematics
+from adaptive_tracker.core.joint_limits import _min_eig, _solve_spd
 from adaptive_tracker.core.kinematics import (
     _move,
     _turn,
@@ -167,9 +168,84 @@ def orientation_rate(R, R_d, R_d_next, alpha, h, phi, omega):
         omega[i] /= h
 
 
-# The kernels inline kinematics' frame helpers: rebuild them when that file changes.
-refresh_stale_kernels((chain_rotation, chain_angular_jacobian, orientation_rate),
-                      (kinematics,), 'orientation.depends')
+@jit
+def pose_kernel(chain, a_hat, q, u_prev, q_ini, K, v_p, R_d, R_d_next, C, prm, u, e_o):
+    """Compute one tick of the combined law (section 14) into u; e_o = log(R R_d^T).
+
+    R = R(q) C is the tool (C = I: the model's; C = R(q_m)^T R_m: ee_pose's R_m moved
+    from its joints q_m); omega from ``orientation_rate``; then u = w + J^+ (v - J w) with
+    J = [J_hat; w_o J_o] and v = [v_p; w_o omega] at q_mid = q + h u_prev / 2,
+    w = K (q_ini - q_mid), the damped pseudo-inverse and the scaling to vmax of law._command.
+    ``prm`` = (alpha, w_o, h, damping, threshold, vmax).  Returns (sigma_min, saturated,
+    code): code 1 if J is singular with no damping (u untouched).
+    """
+    alpha, weight, h, mu_max, threshold, vmax = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    n = q.shape[0]
+    R0 = np.empty((3, 3))
+    chain_rotation(chain, q, R0)
+    R = R0 @ C
+    phi, omega = np.empty(3), np.empty(3)
+    orientation_rate(R, R_d, R_d_next, alpha, h, phi, omega)
+    for i in range(3):
+        e_o[i] = -phi[i]
+    q_mid = np.empty(n)
+    w = np.empty(n)
+    for j in range(n):
+        q_mid[j] = q[j] + 0.5 * h * u_prev[j]
+        w[j] = K * (q_ini[j] - q_mid[j])
+    Jp = np.empty((3, n))
+    chain_jacobian(chain, q_mid, a_hat, Jp)
+    Jo = np.zeros((3, n))
+    chain_angular_jacobian(chain, q_mid, Jo)
+    J = np.empty((6, n))
+    rhs = np.empty(6)
+    for i in range(3):
+        rhs[i] = v_p[i]
+        rhs[3 + i] = weight * omega[i]
+        for j in range(n):
+            J[i, j] = Jp[i, j]
+            J[3 + i, j] = weight * Jo[i, j]
+    for i in range(6):                           # v - J w
+        acc = 0.0
+        for j in range(n):
+            acc += J[i, j] * w[j]
+        rhs[i] -= acc
+    G = np.empty((6, 6))
+    for i in range(6):                           # J J^T
+        for k in range(i + 1):
+            acc = 0.0
+            for j in range(n):
+                acc += J[i, j] * J[k, j]
+            G[i, k] = G[k, i] = acc
+    smallest = _min_eig(G)
+    sigma = math.sqrt(smallest) if smallest > 0.0 else 0.0
+    if sigma < threshold:
+        if sigma == 0.0 and mu_max == 0.0:
+            return sigma, False, 1
+        mu2 = mu_max * mu_max * (1.0 - (sigma / threshold) ** 2)
+        for i in range(6):
+            G[i, i] += mu2
+    if not _solve_spd(G, rhs):
+        return sigma, False, 1
+    peak = 0.0
+    for j in range(n):
+        acc = 0.0
+        for i in range(6):
+            acc += J[i, j] * rhs[i]
+        u[j] = acc + w[j]
+        peak = max(peak, abs(u[j]))
+    saturated = peak > vmax
+    if saturated:
+        scale = vmax / peak
+        for j in range(n):
+            u[j] *= scale
+    return sigma, saturated, 0
+
+
+# The kernels inline kinematics' frame helpers and call joint_limits' small linear algebra:
+# rebuild them when those files change (numba checks only this one).
+refresh_stale_kernels((chain_rotation, chain_angular_jacobian, orientation_rate, pose_kernel),
+                      (kinematics, joint_limits), 'orientation.depends')
 
 
 # ------------------------------------------------------------------ Python helpers
@@ -313,40 +389,6 @@ class OrientationReference:
     def turning(self) -> bool:
         """Whether the last planned turn has a duration (not necessarily still running)."""
         return self._duration > 0.0
-
-
-def pose_command(chain, a_hat, q, u_prev, q_ini, K, v_p, omega, weight, h, damping,
-                 threshold, vmax, u_out) -> Tuple[float, bool]:
-    """Compute the combined law's command: u = w + J^+ (v - J w), J = [J_hat; w_o J_o] at q_mid.
-
-    ``v_p``: the adaptive law's task velocity (m/s, Eq. (26b)'s reference model, as in
-    law._command), ``omega``: the orientation rows' (rad/s); w = K (q_ini - q_mid) is
-    Eq. (26c)'s term, in the null space of the stacked J; the damped pseudo-inverse and the
-    scaling to ``vmax`` as law._command.  Writes u_out; returns (sigma_min of J, saturated).
-    """
-    n = q.shape[0]
-    q_mid = q + 0.5 * h * u_prev
-    w = K * (q_ini - q_mid)
-    J = np.empty((6, n))
-    chain_jacobian(chain, q_mid, a_hat, J[:3])
-    Jo = np.zeros((3, n))
-    chain_angular_jacobian(chain, q_mid, Jo)
-    J[3:] = weight * Jo
-    v = np.concatenate((v_p, weight * np.asarray(omega)))
-    G = J @ J.T
-    smallest = float(np.linalg.eigvalsh(G)[0])
-    sigma = math.sqrt(smallest) if smallest > 0.0 else 0.0
-    if sigma < threshold:
-        if sigma == 0.0 and damping == 0.0:
-            raise OrientationError('the pose Jacobian is singular and damping is 0')
-        G[np.diag_indices(6)] += damping * damping * (1.0 - (sigma / threshold) ** 2)
-    u = J.T @ np.linalg.solve(G, v - J @ w) + w
-    peak = float(np.max(np.abs(u)))
-    saturated = peak > vmax
-    if saturated:
-        u *= vmax / peak
-    u_out[:] = u
-    return sigma, saturated
 
 
 def plane_normal(path) -> Optional[np.ndarray]:
