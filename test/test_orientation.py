@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from adaptive_tracker.core import orientation as o
+from adaptive_tracker.core.joint_speeds import robot_law_options
 from adaptive_tracker.core.kinematics import DHArm, PANDA_DH, PlanarArm
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
 from adaptive_tracker.core.paths import make_path
@@ -297,3 +298,30 @@ def test_orientation_source_measured_reaches_a_fixed_target_with_an_unknown_tool
                    tool_rotation=R_tool)
     # the model's flange is on target; the tool is off by R_tool, as section 14 says
     assert o.angle_between(out[-1][4], target) == pytest.approx(0.2, abs=1e-3)
+
+
+def test_a_streamed_pose_target_carries_its_orientation():
+    """reference: pose with task pose: the target's quaternion is the tool's goal."""
+    robot = load_robot('panda')
+    arm, theta = robot.true_arm([0.31788, 0.2965, 0.09394, -0.06301, 0.37088, 0.07377,
+                                 0.12528], 0.1)
+    ref = PoseReference(3, 0.2, 1.0)
+    law = AdaptiveLaw(robot.arm, ref, robot.nominal, robot.q_ini, LawConfig(task='pose'),
+                      500.0, **robot_law_options(robot, 0.3))
+    with pytest.raises(LawError, match='finite and non-zero'):
+        law.set_orientation_goal((0.0, 0.0, 0.0, 0.0))
+    R0 = o.rotation(robot.arm, robot.q_ini)
+    goal = o.exp((0.0, 0.15, 0.0)) @ R0
+    q, u, t, h = list(robot.q_ini), [0.0] * 7, 0.0, 0.002
+    x0 = arm.fk(q, theta)
+    while t < 4.0:
+        if abs(t - 0.2) < 1e-6:
+            ref.set_target([x0[0] + 0.03, x0[1], x0[2] - 0.02])
+            law.set_orientation_goal(o.quaternion(goal))
+        res = law.step(t, q, u, arm.fk(q, theta))
+        u = list(res.qdot_cmd)
+        q = [a + b * h for a, b in zip(q, u)]
+        t += h
+    x = arm.fk(q, theta)
+    assert math.dist(x, (x0[0] + 0.03, x0[1], x0[2] - 0.02)) < 1e-4
+    assert o.angle_between(o.rotation(arm, q), goal) < 1e-4

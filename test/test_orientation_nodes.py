@@ -100,3 +100,42 @@ def test_ur5_task_pose_logs_that_the_repeatability_term_is_off(ctx, tmp_path):
         assert 'no null space left: the repeatability term (26c) is OFF' in ctrl.task_note
     finally:
         ctrl.destroy_node()
+
+
+def test_a_reference_pose_turns_the_tool_to_its_orientation(ctx, tmp_path):
+    """reference: pose with task pose: the target's quaternion, a bad one counted."""
+    plant_args, ctrl_args = _args(tmp_path, 'panda', 'circle', [
+        'task: pose', 'reference: pose', 'command_claim_wait: 0.0'])
+    plant = PlantNode(context=ctx, cli_args=plant_args)
+    ctrl = ControllerNode(context=ctx, cli_args=ctrl_args)
+    listen = Listener(ctx)
+    pub = listen.node.create_publisher(PoseStamped, 'reference_pose', 10)
+    ex = make_executor(ctx)
+    for n in (plant, ctrl, listen.node):
+        ex.add_node(n)
+    robot = load_robot('panda')
+    checker = UrdfOrientation.of_robot(robot)
+    goal = o.exp((0.15, 0.0, 0.0)) @ checker.rotation(robot.q_ini)
+    try:
+        assert spin_until(ex, lambda: ctrl.last_step is not None and listen.js
+                          and pub.get_subscription_count() > 0, 30.0)
+
+        def target(quat):
+            msg = PoseStamped()
+            msg.header.frame_id = 'base_link'
+            msg.header.stamp = listen.node.get_clock().now().to_msg()
+            x = ctrl._pose.x
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = x
+            o_ = msg.pose.orientation
+            o_.x, o_.y, o_.z, o_.w = quat
+            return msg
+        pub.publish(target((0.0, 0.0, 0.0, 2.0)))          # not a unit quaternion
+        assert spin_until(ex, lambda: ctrl._counts['reference_pose.bad_orientation'] == 1,
+                          20.0)
+        pub.publish(target(o.quaternion(goal)))
+        assert spin_until(ex, lambda: o.angle_between(
+            checker.rotation(listen.js[-1].position), goal) < 1e-3, 60.0)
+    finally:
+        ex.shutdown()
+        for n in (plant, ctrl, listen.node):
+            n.destroy_node()

@@ -702,7 +702,7 @@ class AdaptiveLaw:
         self._joint_noise = JointNoise(model.n)   # the joint states' own noise
         # task: pose (core/orientation.py): R_d(t), the held start orientation, ee_pose's
         self._orient: Optional[orientation.OrientationReference] = None
-        self._R_hold = self._R_meas = None
+        self._R_hold = self._R_meas = self._R_target = None
         self.set_config(config)
         self.reset()
 
@@ -792,8 +792,26 @@ class AdaptiveLaw:
             R_now = self._orient.at(self._t_prev)
             self._orient.set_goal(self._orientation_goal(R_now, c), self._t_prev)
 
+    def set_orientation_goal(self, xyzw: Sequence[float]) -> None:
+        """Turn the tool to the orientation of quaternion (x, y, z, w) (task pose).
+
+        A streamed target's orientation (reference_pose): it replaces orientation_reference's
+        goal until reset(), reached from where R_d is within reference_max_angular_speed.
+        """
+        if self._orient is None:
+            raise LawError('an orientation goal needs task pose')
+        try:
+            R = _orientation.quaternion_matrix(xyzw)
+        except (_orientation.OrientationError, TypeError, ValueError) as err:
+            raise LawError(f'orientation goal: {err}') from None
+        self._R_target = R
+        if self._orient.active and self._primed:
+            self._orient.set_goal(R, self._t_prev)
+
     def _orientation_goal(self, R_from, c: LawConfig):
         """Return the goal orientation of ``orientation_reference``; R_from: where R_d is."""
+        if self._R_target is not None:         # a streamed target's own orientation
+            return self._R_target
         if c.orientation_reference == 'fixed':
             return orientation.rpy_matrix(c.orientation_rpy)
         if c.orientation_reference == 'path':
@@ -1037,7 +1055,7 @@ class AdaptiveLaw:
         self._homing = False
         self.fusion.reset()
         self._t_sample = -math.inf
-        self._R_hold = None
+        self._R_hold = self._R_target = None
         self.status = Status.WAITING
 
     def hold(self) -> None:

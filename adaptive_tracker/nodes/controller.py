@@ -134,7 +134,8 @@ JOINT_STATE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_LENGTH, Reject.MISSING_VE
                        Reject.OLD_STAMP)
 POSE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_FRAME, Reject.OLD_STAMP)
 #: no_pose: a reference before the first ee_pose has no arm to be judged against (issue 27)
-REFERENCE_POSE_REJECTS = ('non_finite', 'wrong_frame', 'old_stamp', 'jump', 'no_pose')
+REFERENCE_POSE_REJECTS = ('non_finite', 'wrong_frame', 'old_stamp', 'jump', 'no_pose',
+                          'bad_orientation')
 #: ``rejected.reference_trajectory.<kind>`` (core/trajectory.Kind, and no_pose as above)
 REFERENCE_TRAJECTORY_REJECTS = tuple(k.value for k in Kind) + ('no_pose',)
 NO_POSE = 'no ee_pose yet: a first reference is judged against where the arm is'
@@ -533,6 +534,11 @@ class ControllerNode(Node):
         """Take a new target for the pose reference filter; drop and count a bad one."""
         try:
             x, _ = self._ref_reader.read(msg)
+            quat = None
+            if self._law.orientation_reference is not None:     # task pose: its orientation
+                o = msg.pose.orientation
+                if (o.x, o.y, o.z, o.w) != (0.0, 0.0, 0.0, 0.0):  # all zero: position only
+                    quat = read_orientation(msg)
         except InputRejected as err:
             self._reject('reference_pose', err)
             return
@@ -555,6 +561,8 @@ class ControllerNode(Node):
                 f'over reference_max_jump {limit:g} m', throttle_duration_sec=2.0)
             return
         ref.set_target(x)
+        if quat is not None:
+            self._law.set_orientation_goal(quat)
 
     def _on_reference_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
         """Take a trajectory of the tip (core/trajectory.py); drop and count a bad one.
