@@ -2,7 +2,7 @@
 
 ``python -m adaptive_tracker.tools.orientation_check RUN.mcap --robot panda --period 3.1416``
 reads joint_states, ee_pose (ee_pose_true when the plant's sensor is not exact) and
-desired_pose from a recording (``demo --record``). Each desired_pose is stamped with the pose
+desired_pose from a recording (``demo --record``; the loop in the root namespace). Each desired_pose is stamped with the pose
 it was compared with, and an ideal plant stamps ee_pose and joint_states of one instant
 alike: the tool's orientation is yourdfpy's FK of those joints (sim/tool_orientation.py)
 against desired_pose's orientation, the tip ee_pose against its position. "After T" is from
@@ -25,24 +25,26 @@ def _ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def check(paths, robot_name: str, period: float, ramp: float = 0.5) -> dict:
+def check(paths, robot_name: str, period: float, ramp: float = 0.5,
+          periods: int = 0) -> dict:
     """Return the figures of the recording ``paths`` (see the module's docstring)."""
-    rec = read_recording(paths, ('joint_states', 'ee_pose', 'ee_pose_true', 'desired_pose'))
+    names = ('joint_states', 'ee_pose', 'ee_pose_true', 'desired_pose')
+    rec = read_recording(paths, [f'{ns}{n}' for n in names for ns in ('', '/')])
     robot = load_robot(robot_name)
     checker = UrdfOrientation.of_robot(robot)
     if checker is None:
         raise SystemExit(f'orientation_check: no URDF for robot {robot_name}')
     joints, tips, desired = {}, {}, []
-    truth = any(m.topic == 'ee_pose_true' for m in rec.messages)
+    truth = any(m.topic.lstrip('/') == 'ee_pose_true' for m in rec.messages)
     for m in rec.messages:
-        msg = m.message
-        if m.topic == 'joint_states':
+        msg, topic = m.msg, m.topic.lstrip('/')
+        if topic == 'joint_states':
             index = {n: i for i, n in enumerate(msg.name)}
             joints[_ns(msg.header.stamp)] = [msg.position[index[n]] for n in robot.joint_names]
-        elif m.topic == ('ee_pose_true' if truth else 'ee_pose'):
+        elif topic == ('ee_pose_true' if truth else 'ee_pose'):
             p = msg.pose.position
             tips[_ns(msg.header.stamp)] = (p.x, p.y, p.z)
-        elif m.topic == 'desired_pose':
+        elif topic == 'desired_pose':
             p, o = msg.pose.position, msg.pose.orientation
             desired.append((_ns(msg.header.stamp), (p.x, p.y, p.z), (o.x, o.y, o.z, o.w)))
     matched = [(t, xd, qd) for t, xd, qd in desired if t in joints and t in tips]
@@ -50,7 +52,11 @@ def check(paths, robot_name: str, period: float, ramp: float = 0.5) -> dict:
         raise SystemExit('orientation_check: no desired_pose matches a joint state and a pose')
     t0 = matched[0][0]
     s = [(t - t0) * 1e-9 - 0.5 * ramp for t, _, _ in matched]
-    periods = max(int(s[-1] / period + 1e-9), 1)
+    if periods:           # the first ``periods`` only (a demo records on after its end)
+        keep = [k for k, si in enumerate(s) if si <= periods * period]
+        matched, s = [matched[k] for k in keep], [s[k] for k in keep]
+    else:
+        periods = max(int(s[-1] / period + 1e-9), 1)
     out = orientation_metrics(checker, [joints[t] for t, _, _ in matched], s,
                               [qd for _, _, qd in matched], period, periods)
     err = [math.dist(tips[t], xd) for t, xd, _ in matched]
@@ -72,8 +78,11 @@ def main(argv=None) -> int:
     ap.add_argument('--robot', required=True, help='the robot of the run (shipped name)')
     ap.add_argument('--period', type=float, required=True, help='the path period T, s')
     ap.add_argument('--ramp', type=float, default=0.5, help='smooth_start_duration, s')
+    ap.add_argument('--periods', type=int, default=0,
+                    help='judge the first N periods only (default: the whole recording)')
     args = ap.parse_args(argv)
-    print(json.dumps(check(args.recording, args.robot, args.period, args.ramp)))
+    print(json.dumps(check(args.recording, args.robot, args.period, args.ramp,
+                           args.periods)))
     return 0
 
 
