@@ -4,11 +4,12 @@
 reads joint_states, ee_pose (ee_pose_true when the plant's sensor is not exact) and
 desired_pose from a recording (``demo --record``; the loop in the root namespace). Each
 desired_pose is stamped with the pose it was compared with, and an ideal plant stamps
-ee_pose and joint_states of one instant alike: the tool's orientation is yourdfpy's FK of those joints (sim/tool_orientation.py)
-against desired_pose's orientation, the tip ee_pose against its position. "After T" is from
-the first desired_pose plus ``--period`` plus half the smooth start (the path time lags the
-clock by that much). Prints one JSON object: max position error (mm) and orientation error
-(mrad) after T and in the last period, and how many desired_pose messages were matched.
+ee_pose and joint_states of one instant alike: the tool's orientation is yourdfpy's FK of
+those joints (sim/tool_orientation.py) against desired_pose's orientation, the tip ee_pose
+against its position. "After T" is from the first desired_pose plus ``--period`` plus half
+the smooth start (the path time lags the clock by that much). Prints one JSON object: max
+position error (mm) and orientation error (mrad) after T and in the last period, and how
+many desired_pose messages were matched.
 """
 
 import argparse
