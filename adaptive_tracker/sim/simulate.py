@@ -57,6 +57,8 @@ class Trace:
     calibration: object = None    # the tip filter's Calibration at the end (core/fusion.py)
     q_d: List[tuple] = field(default_factory=list)   # task pose: R_d as (x, y, z, w)
     limit_ticks: int = 0          # ticks on which the joint-limit stage acted
+    sigma_min: float = math.inf   # the smallest sigma_min of the law's Jacobian (stacked: pose)
+    saturated_ticks: int = 0      # commands scaled to max_joint_velocity
 
 
 def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
@@ -192,6 +194,8 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         tr.q_d.append(res.q_d)
         if law.limit_code:
             tr.limit_ticks += 1
+        tr.sigma_min = min(tr.sigma_min, res.sigma_min)
+        tr.saturated_ticks += bool(res.saturated)
         if res.path_time >= end - 1e-9 or t > 3.0 * end:
             break
         u = list(res.qdot_cmd)
@@ -834,6 +838,7 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
         'orientation_rpy': list(cfg.orientation_rpy) if cfg.task == 'pose' else None,
         'repeatability_term': bool(cfg.repeatability and (cfg.task != 'pose' or r.n > 6)),
         'joint_limit_ticks': tr.limit_ticks,
+        'min_sigma_m': tr.sigma_min, 'saturated_ticks': tr.saturated_ticks,
         **orientation_metrics(UrdfOrientation.of_robot(r) if r.arm.m == 3 else None, tr.q,
                               tr.s, tr.q_d, T, periods),
     }
