@@ -325,3 +325,47 @@ def test_a_streamed_pose_target_carries_its_orientation():
     x = arm.fk(q, theta)
     assert math.dist(x, (x0[0] + 0.03, x0[1], x0[2] - 0.02)) < 1e-4
     assert o.angle_between(o.rotation(arm, q), goal) < 1e-4
+
+
+def test_orientation_check_on_a_synthetic_recording_with_known_figures(tmp_path):
+    """tools.orientation_check: joint 1 (about the base z) off by 2 mrad, then 1 mrad after T."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from adaptive_tracker.tools import orientation_check
+    from adaptive_tracker.tools.recording import McapSink
+
+    robot = load_robot('panda')
+    R0 = o.rotation(robot.arm, robot.q_ini)
+    path = tmp_path / 'pose.mcap'
+    sink = McapSink(path, attachments={})
+    for topic, kind in (('/joint_states', 'sensor_msgs/msg/JointState'),
+                        ('/ee_pose', 'geometry_msgs/msg/PoseStamped'),
+                        ('/desired_pose', 'geometry_msgs/msg/PoseStamped')):
+        sink.add_channel(topic, kind)
+    t0 = 1_700_000_000 * 10**9
+    for k in range(221):                       # 2.2 periods of 1 s at 100 Hz
+        t = t0 + k * 10_000_000
+        q = list(robot.q_ini)
+        q[0] += 2e-3 if k < 100 else 1e-3
+        x = robot.fk(q)
+        js = JointState(name=list(robot.joint_names), position=q, velocity=[0.0] * 7)
+        pose, desired = PoseStamped(), PoseStamped()
+        for m in (js, pose, desired):
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(t, 10**9)
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = x
+        desired.pose.position.x = x[0] + 1e-4
+        desired.pose.position.y, desired.pose.position.z = x[1], x[2]
+        qd = desired.pose.orientation
+        qd.x, qd.y, qd.z, qd.w = o.quaternion(R0)
+        for i, (topic, msg) in enumerate((('/joint_states', js), ('/ee_pose', pose),
+                                          ('/desired_pose', desired))):
+            sink.write(topic, serialize_message(msg), t + 1000 + i, t + 1000 + i)
+    sink.close()
+    out = orientation_check.check([path], 'panda', 1.0, ramp=0.0, periods=2)
+    assert out['matched'] == 201 and out['tip_from'] == 'ee_pose'
+    assert out['max_orientation_error_mrad'] == pytest.approx(1.0, abs=1e-9)
+    assert out['max_orientation_error_last_period_mrad'] == pytest.approx(1.0, abs=1e-9)
+    assert out['peak_orientation_error_mrad'] == pytest.approx(2.0, abs=1e-9)
+    assert out['max_e_after_T_mm'] == pytest.approx(0.1, abs=1e-9)
