@@ -1,5 +1,6 @@
 """The gain study: its search, constraints, fronts and the parameter file it writes."""
 
+from dataclasses import replace
 import math
 
 import numpy as np
@@ -126,3 +127,20 @@ def test_a_spatial_arm_is_judged_by_the_scenario_simulator():
     assert 0 < c.error < 1e-3 and c.peak_qdot < 2.175
     fast = tune.evaluate({**gains, 'gamma': 100.0}, sc, factors)
     assert fast.error < c.error        # the scenario helper's finding: Gamma 100 adapts faster
+
+
+def test_task_pose_judges_the_orientation_too():
+    """tune --task pose (issue 28): every draw's orientation after T is a constraint."""
+    gains = {k: getattr(LawConfig.paper(), k) for k in tune.NAMES}
+    sc = tune.Scenario(paths=('circle',), robot='ur5', rate_hz=250.0, draws=2, periods=2,
+                       spread=0.05, task='pose')
+    c = tune.evaluate(gains, sc, sc.nominals())
+    assert c.feasible, c.why
+    assert 0.0 < c.orientation_error < 1e-3 and c.error < 0.35e-3
+    strict = replace(sc, max_orientation_error=1e-15)
+    bad = tune.evaluate(gains, strict, strict.nominals())
+    assert not bad.feasible and any('orientation error' in w for w in bad.why)
+    text = tune.to_yaml(c, sc)
+    assert any(ln.startswith('    task: pose') for ln in text.splitlines())
+    values = yaml.safe_load(text)['adaptive_tracker']['ros__parameters']
+    assert params.spec(params.CONTROLLER_PARAMS, 'task').check(values['task']) is None

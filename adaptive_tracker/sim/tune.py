@@ -76,6 +76,8 @@ class Scenario:
     noise_q: float = 0.0          # rad
     seed: int = 0
     base: LawConfig = field(default_factory=LawConfig)   # everything that is not searched
+    task: str = 'position'        # pose: the orientation too (spatial arms, issue 28)
+    max_orientation_error: float = 1e-3   # rad: task pose, every draw's after T
 
     def nominals(self) -> np.ndarray:
         """Return the (draws, l) nominal lengths: the truth scaled by 1 + U(-spread, spread).
@@ -108,6 +110,7 @@ class Candidate:
     peak_qdot: float = math.inf    # rad/s: largest command of any draw
     peak_du: float = math.inf      # rad/s: largest per-tick command change of any draw
     q_return: float = math.inf     # rad: largest ||q(kT) - q_ini|| of any draw
+    orientation_error: float = 0.0  # rad: task pose, largest orientation error after T
     lowest_rate: float = math.inf  # Hz: the lowest rate the law's check accepts
     per_path: Dict[str, Dict[str, float]] = field(default_factory=dict)
 
@@ -173,6 +176,11 @@ def _judge(cand: Candidate, sc: Scenario, n_sat: int, saturation: str) -> Candid
                         f'{sc.max_accel / sc.rate_hz:.3g}')
     if cand.q_return > sc.q_return:
         cand.why.append(f'joint return {cand.q_return:.3g} rad > {sc.q_return:g}')
+    cand.orientation_error = max(m.get('orientation_error', 0.0)
+                                 for m in cand.per_path.values())
+    if cand.orientation_error > sc.max_orientation_error:
+        cand.why.append(f'orientation error {cand.orientation_error * 1e3:.3g} mrad > '
+                        f'{sc.max_orientation_error * 1e3:g}')
     cand.feasible = not cand.why
     return cand
 
@@ -183,7 +191,9 @@ def _evaluate_spatial(cand: Candidate, cfg: LawConfig, sc: Scenario,
 
     Each draw scales the scenario file's true offsets and tool by its factors; the path
     starts at the true arm's position (``path_start: current``).  The command change per
-    tick is not recorded by that simulator: that constraint is not checked here.
+    tick is not recorded by that simulator: that constraint is not checked here.  With task
+    pose the law tracks the orientation too (hold) and every draw's orientation error after
+    T, judged by yourdfpy's FK, must stay within ``max_orientation_error``.
     """
     from dataclasses import replace as dc_replace
 
@@ -200,7 +210,9 @@ def _evaluate_spatial(cand: Candidate, cfg: LawConfig, sc: Scenario,
             truth = base.robot.true_arm(tuple(offsets * f[:-1]), tool * f[-1])
             case = dc_replace(base, controller=ctrl, truth=truth)
             try:
-                rows.append(simulate.run_scenario(case, sc.rate_hz, True, sc.periods))
+                rows.append(simulate.run_scenario(
+                    case, sc.rate_hz, True, sc.periods,
+                    task=None if sc.task == 'position' else {'task': sc.task}))
             except (scenario.ScenarioError, LawError) as err:
                 cand.why.append(f'{path}: {err}')
                 return cand
@@ -216,6 +228,8 @@ def _evaluate_spatial(cand: Candidate, cfg: LawConfig, sc: Scenario,
                  peak_qdot=float(max(max(r['peak_joint_speed_rad_s']) for r in rows)),
                  peak_du=0.0,      # not recorded: the command-change check cannot fail
                  q_return=float(max(max(r['q_return_each_period_rad']) for r in rows)))
+        if sc.task == 'pose':
+            m['orientation_error'] = 1e-3 * max(r['max_orientation_error_mrad'] for r in rows)
         cand.per_path[path] = m
         n_sat += sum(x >= 1.0 - 1e-9 for x in ratio)
     return _judge(cand, sc, n_sat, 'reach a joint speed limit')
@@ -331,6 +345,8 @@ def to_yaml(cand: Candidate, sc: Scenario) -> str:
              f'{cand.peak_qdot:.3g} rad/s, stable down to {cand.lowest_rate:.4g} Hz.',
              'adaptive_tracker:', '  ros__parameters:',
              f'    rate_hz: {float(sc.rate_hz)!r}        # the rate these gains were chosen for']
+    if sc.task != 'position':
+        lines.append(f'    task: {sc.task}        # judged with the orientation tracked too')
     for name in NAMES:
         lines.append(f'    {name}: {float(cand.gains[name])!r}')
     return '\n'.join(lines) + '\n'
@@ -461,6 +477,11 @@ def main(argv=None) -> int:
     ap.add_argument('--noise-x', type=float, default=0.0, help='position noise std, m')
     ap.add_argument('--noise-q', type=float, default=0.0, help='joint noise std, rad')
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--task', choices=('position', 'pose'), default='position',
+                    help='pose: the law tracks the orientation too (spatial robots; issue 28), '
+                    'and each draw must keep it within --max-orientation-error after T')
+    ap.add_argument('--max-orientation-error', type=float, default=1.0, metavar='MRAD',
+                    help='with --task pose: largest orientation error after T, mrad')
     ap.add_argument('--no-sensitivity', dest='sensitivity', action='store_false',
                     help='skip the one-gain-at-a-time table around the recommendation')
     ap.add_argument('--out', type=Path, default=Path('runs/tune'),
@@ -472,6 +493,9 @@ def main(argv=None) -> int:
         return 2
     paths = tuple(p for p in args.path.split(',') if p)
     spatial = args.robot != 'planar4'
+    if args.task == 'pose' and not spatial:
+        print('tune: --task pose needs a spatial robot (panda, ur5)', file=sys.stderr)
+        return 2
     known = SPATIAL_PATHS if spatial else params.spec(params.CONTROLLER_PARAMS, 'path').choices
     if args.rate is None:
         args.rate = 500.0 if spatial else 1000.0
@@ -491,10 +515,12 @@ def main(argv=None) -> int:
     sc = Scenario(paths=paths, robot=args.robot, rate_hz=args.rate, draws=args.draws,
                   spread=args.spread, periods=args.periods, min_rate_hz=args.min_rate,
                   max_accel=args.max_accel, q_return=args.q_return, noise_x=args.noise_x,
-                  noise_q=args.noise_q, seed=args.seed)
+                  noise_q=args.noise_q, seed=args.seed, task=args.task,
+                  max_orientation_error=args.max_orientation_error * 1e-3)
     drawn = ('true offsets and tool within' if spatial else 'nominal within') + \
         f' +-{args.spread:.0%} of the ' + ("scenario file's" if spatial else 'true lengths')
-    print(f'gain study: {args.robot}, paths {",".join(paths)}, {args.rate:g} Hz, '
+    print(f'gain study: {args.robot}, task {args.task}, paths {",".join(paths)}, '
+          f'{args.rate:g} Hz, '
           f'{args.budget} candidates x {args.draws} draws ({drawn}), {args.periods} periods, '
           f'stable down to {args.min_rate:g} Hz')
     bar = Progress(args.budget, 'tune:')
