@@ -363,6 +363,7 @@ def test_orientation_check_on_a_synthetic_recording_with_known_figures(tmp_path)
                                           ('/desired_pose', desired))):
             sink.write(topic, serialize_message(msg), t + 1000 + i, t + 1000 + i)
     sink.close()
+    assert orientation_check.is_pose_run([path])      # analyze then prints the figures
     out = orientation_check.check([path], 'panda', 1.0, ramp=0.0, periods=2)
     assert out['matched'] == 201 and out['tip_from'] == 'ee_pose'
     assert out['max_orientation_error_mrad'] == pytest.approx(1.0, abs=1e-9)

@@ -197,6 +197,9 @@ def main(argv=None) -> int:
           'matched to plant samples)')
     table = format_table({'recording': m})
     print(table)
+    line = _orientation_line(files, ctrl, info['path'].period, periods, args.namespace)
+    if line:
+        print(line)
     out = args.out or files[0].with_suffix('.png')
     if out.suffix != '.png':
         out = out / f'{files[0].stem}.png'
@@ -205,6 +208,27 @@ def main(argv=None) -> int:
                           table)
     print(f'analyze: figure {figure}')
     return 0
+
+
+def _orientation_line(files, ctrl, period: float, periods: int, namespace) -> str:
+    """Return the tool's orientation figures of a task pose run, '' for any other run.
+
+    A run is one of task pose when its desired_pose carries an orientation (the controller
+    leaves it the identity otherwise); judged by tools.orientation_check (yourdfpy's FK).
+    """
+    from adaptive_tracker.tools.orientation_check import check, is_pose_run
+
+    if namespace or not is_pose_run(files):
+        return ''
+    try:
+        out = check(files, str(ctrl['robot']), period,
+                    ctrl['smooth_start_duration'] if ctrl.get('smooth_start', True) else 0.0,
+                    periods)
+    except (SystemExit, KeyError, ValueError) as err:
+        return f'orientation: not judged ({err})'
+    return (f'orientation (task pose, yourdfpy FK of joint_states against desired_pose): '
+            f'max after T {out["max_orientation_error_mrad"]:.4f} mrad, last period '
+            f'{out["max_orientation_error_last_period_mrad"]:.4f} mrad')
 
 
 if __name__ == '__main__':

@@ -26,6 +26,16 @@ def _ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+def is_pose_run(paths) -> bool:
+    """Return whether the recording's desired_pose carries an orientation (task pose)."""
+    rec = read_recording(paths, ('desired_pose', '/desired_pose'))
+    for m in rec.messages:
+        o = m.msg.pose.orientation
+        if (o.x, o.y, o.z, o.w) not in ((0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 0.0)):
+            return True
+    return False
+
+
 def check(paths, robot_name: str, period: float, ramp: float = 0.5,
           periods: int = 0) -> dict:
     """Return the figures of the recording ``paths`` (see the module's docstring)."""
