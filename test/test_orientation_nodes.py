@@ -139,3 +139,47 @@ def test_a_reference_pose_turns_the_tool_to_its_orientation(ctx, tmp_path):
         ex.shutdown()
         for n in (plant, ctrl, listen.node):
             n.destroy_node()
+
+
+def test_live_orientation_parameters_are_applied_or_refused_with_a_reason(ctx, tmp_path):
+    """ros2 param set: orientation_rpy turns R_d; path for a streamed reference is refused."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    plant_args, ctrl_args = _args(tmp_path, 'panda', 'circle', [
+        'task: pose', 'reference: pose', 'command_claim_wait: 0.0'])
+    plant = PlantNode(context=ctx, cli_args=plant_args)
+    ctrl = ControllerNode(context=ctx, cli_args=ctrl_args)
+    probe = Node('orientation_param_probe', context=ctx)
+    ex = make_executor(ctx)
+    for n in (plant, ctrl, probe):
+        ex.add_node(n)
+    client = AsyncParameterClient(probe, 'adaptive_tracker')
+    robot = load_robot('panda')
+    R0 = o.rotation(robot.arm, robot.q_ini)
+
+    def set_(name, value):
+        future = client.set_parameters([Parameter(name, value=value)])
+        assert spin_until(ex, future.done, 30.0)
+        res, = future.result().results
+        return res
+    try:
+        assert client.wait_for_services(timeout_sec=30.0)
+        assert spin_until(ex, lambda: ctrl.last_step is not None, 30.0)
+        res = set_('orientation_reference', 'path')
+        assert not res.successful and 'path in a plane' in res.reason
+        assert ctrl.law.config.orientation_reference == 'hold'
+        goal = o.exp((0.0, 0.0, 0.2)) @ R0
+        rpy = [math.atan2(goal[2, 1], goal[2, 2]), -math.asin(goal[2, 0]),
+               math.atan2(goal[1, 0], goal[0, 0])]
+        assert set_('orientation_rpy', rpy).successful
+        assert set_('orientation_reference', 'fixed').successful
+        ref = ctrl.law.orientation_reference
+        assert o.angle_between(ref.goal, goal) < 1e-9
+        assert spin_until(ex, lambda: o.angle_between(
+            o.rotation(robot.arm, ctrl._js_history.at(ctrl._pose.stamp_ns)[0]), goal) < 1e-3,
+            60.0)
+    finally:
+        ex.shutdown()
+        for n in (plant, ctrl, probe):
+            n.destroy_node()

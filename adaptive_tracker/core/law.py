@@ -757,16 +757,21 @@ class AdaptiveLaw:
         if self._primed:
             np.clip(self._a_hat, self._box[0], self._box[1], out=self._a_hat)
 
-    def _check_task(self, c: LawConfig) -> None:
-        """Raise LawError if the task settings of ``c`` do not fit the arm or the path."""
+    def task_refused(self, c: LawConfig) -> Optional[str]:
+        """Return why the task settings of ``c`` do not fit the arm or the path, or None."""
         if c.task != 'pose':
-            return
+            return None
         if self.model.m != 3:
-            raise LawError(f'task pose needs a spatial arm (m = 3), this one has m = '
-                           f'{self.model.m}')
+            return f'task pose needs a spatial arm (m = 3), this one has m = {self.model.m}'
         if c.orientation_reference == 'path' and orientation.plane_normal(self.path) is None:
-            raise LawError('orientation_reference path needs a path in a plane (the path '
-                           'library), not a streamed reference')
+            return ('orientation_reference path needs a path in a plane (the path library), '
+                    'not a streamed reference')
+        return None
+
+    def _check_task(self, c: LawConfig) -> None:
+        why = self.task_refused(c)
+        if why:
+            raise LawError(why)
 
     def _set_task(self, c: LawConfig) -> None:
         """Check and apply the task settings of ``c`` (task: pose, core/orientation.py).

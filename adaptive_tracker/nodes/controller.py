@@ -443,7 +443,7 @@ class ControllerNode(Node):
                               if p.name in self._table})
             try:
                 cfg = self._config(candidate)
-                why = stable_rate_range(cfg, self._law.rate_hz)
+                why = stable_rate_range(cfg, self._law.rate_hz) or self._law.task_refused(cfg)
             except LawError as err:
                 why = str(err)
             path = None
