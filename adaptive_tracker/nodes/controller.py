@@ -86,7 +86,7 @@ from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from adaptive_tracker.core import estimate, joint_limits
+from adaptive_tracker.core import estimate, joint_limits, orientation
 from adaptive_tracker.core.command_gate import Claim
 from adaptive_tracker.core.fusion import matrix_rpy
 from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
@@ -107,8 +107,10 @@ from adaptive_tracker.nodes.conversions import (
     JointHistory,
     JointStateReader,
     PoseReader,
+    read_orientation,
     read_trajectory,
     Reject,
+    set_orientation,
     set_stamp,
 )
 from adaptive_tracker.nodes.support import (
@@ -140,7 +142,8 @@ JOINT_STATE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_LENGTH, Reject.MISSING_VE
                        Reject.OLD_STAMP)
 POSE_REJECTS = (Reject.NON_FINITE, Reject.WRONG_FRAME, Reject.OLD_STAMP)
 #: no_pose: a reference before the first ee_pose has no arm to be judged against (issue 27)
-REFERENCE_POSE_REJECTS = ('non_finite', 'wrong_frame', 'old_stamp', 'jump', 'no_pose')
+REFERENCE_POSE_REJECTS = ('non_finite', 'wrong_frame', 'old_stamp', 'jump', 'no_pose',
+                          'bad_orientation')
 #: ``rejected.reference_trajectory.<kind>`` (core/trajectory.Kind, and no_pose as above)
 REFERENCE_TRAJECTORY_REJECTS = tuple(k.value for k in Kind) + ('no_pose',)
 NO_POSE = 'no ee_pose yet: a first reference is judged against where the arm is'
@@ -178,6 +181,7 @@ class PoseSample(NamedTuple):
     x: Tuple[float, ...]    # m, in frame_id
     received: float         # s since the node's epoch, when the callback took it
     stamp_ns: int           # header.stamp, when the pose was measured
+    orientation: Optional[Tuple[float, ...]] = None   # (x, y, z, w), orientation_source measured
 
 
 class NodeState(enum.Enum):
@@ -475,6 +479,11 @@ class ControllerNode(LifecycleNode):
         self._counts: Dict[str, int] = {f'joint_states.{k.value}': 0 for k in JOINT_STATE_REJECTS}
         self._counts.update({f'ee_pose.{k.value}': 0 for k in POSE_REJECTS})
         self._counts['ee_pose.outlier'] = 0     # dropped by the tip filter's gate
+        # task pose with orientation_source measured (issue 28): ee_pose's orientation is used
+        self._measured_orientation = (v['task'] == 'pose'
+                                      and v['orientation_source'] == 'measured')
+        if self._measured_orientation:
+            self._counts['ee_pose.bad_orientation'] = 0
         if v['reference'] == 'pose':     # issue 11: a streamed target
             self._counts.update({f'reference_pose.{k}': 0 for k in REFERENCE_POSE_REJECTS})
             self._ref_reader = PoseReader(v['frame_id'], self._robot.m)
@@ -541,6 +550,17 @@ class ControllerNode(LifecycleNode):
             f'{dict(zip(robot.param_names, v["a_nominal"]))} m; '
             f'{", ".join(from_robot) or "nothing"} from the robot description; structure: '
             f'{robot.structure.describe()}')
+        #: task pose: what is left of the redundancy, said at start-up (issue 28)
+        self.task_note = ''
+        if v['task'] == 'pose':
+            left = n - 6
+            self.task_note = (
+                f'task pose: position (adaptive) and orientation ({v["orientation_reference"]}'
+                f', from the {v["orientation_source"]}), 6 task rows on {n} joints: '
+                + (f'{left} redundant degree(s) of freedom left for the repeatability term'
+                   if left > 0 else 'no null space left: the repeatability term (26c) is '
+                   "OFF and the joints' return at each period end is not promised"))
+            self.get_logger().info(self.task_note)
         self.get_logger().info(
             f'{n} joints {list(v["joint_names"])}, {v["rate_hz"]:g} Hz, path {v["path"]} '
             f'(T = {self._law.path.period:.4g} s); waiting for joint_states and ee_pose')
@@ -668,7 +688,7 @@ class ControllerNode(LifecycleNode):
                               if p.name in self._table})
             try:
                 cfg = self._config(candidate)
-                why = stable_rate_range(cfg, self._law.rate_hz)
+                why = stable_rate_range(cfg, self._law.rate_hz) or self._law.task_refused(cfg)
             except LawError as err:
                 why = str(err)
             path = None
@@ -761,6 +781,11 @@ class ControllerNode(LifecycleNode):
         """Take a new target for the pose reference filter; drop and count a bad one."""
         try:
             x, _ = self._ref_reader.read(msg)
+            quat = None
+            if self._law.orientation_reference is not None:     # task pose: its orientation
+                o = msg.pose.orientation
+                if (o.x, o.y, o.z, o.w) != (0.0, 0.0, 0.0, 0.0):  # all zero: position only
+                    quat = read_orientation(msg)
         except InputRejected as err:
             self._reject('reference_pose', err)
             return
@@ -783,6 +808,8 @@ class ControllerNode(LifecycleNode):
                 f'over reference_max_jump {limit:g} m', throttle_duration_sec=2.0)
             return
         ref.set_target(x)
+        if quat is not None:
+            self._law.set_orientation_goal(quat)
 
     def _on_reference_trajectory(self, msg: MultiDOFJointTrajectory) -> None:
         """Take a trajectory of the tip (core/trajectory.py); drop and count a bad one.
@@ -821,7 +848,14 @@ class ControllerNode(LifecycleNode):
             return
         now_ns = self._now_ns()
         received = (now_ns - self._epoch_ns) * 1e-9
-        self._pose = PoseSample(x, received, t_ns)
+        quat = None
+        if self._measured_orientation:
+            try:
+                quat = read_orientation(msg)
+            except InputRejected as err:
+                self._reject('ee_pose', err)
+                return
+        self._pose = PoseSample(x, received, t_ns, quat)
         self._sensor.add(received, (now_ns - t_ns) * 1e-9)
         self._markers.trace.add(t_ns, x)
 
@@ -941,9 +975,10 @@ class ControllerNode(LifecycleNode):
             if fused:
                 res = self._law.step(t_law, q, qdot, pose.x, t_q=t_js, t_x=t_fuse, q_x=q_x,
                                      qdot_x=qdot_x, joints_at=self._joints_at,
-                                     q_x_error=q_x_error)
+                                     q_x_error=q_x_error, orientation=pose.orientation)
             else:
-                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x)
+                res = self._law.step(t_law, q, qdot, pose.x, t_q=t_x, t_x=t_x,
+                                     orientation=pose.orientation)
         except LawError as err:
             self._halt(str(err))
             return
@@ -985,7 +1020,8 @@ class ControllerNode(LifecycleNode):
         if M is not None:
             xd = tuple((M @ np.asarray(xd)).tolist())
         x = pose.x
-        self._e_msg.data = array('d', [a - b for a, b in zip(x, xd)])    # m entries
+        # m entries; task pose: then the orientation error log(R R_d^T), rad (the law's)
+        self._e_msg.data = array('d', [a - b for a, b in zip(x, xd)] + list(res.e_o))
         self._pub_e.publish(self._e_msg)
         msg = self._xd_msg
         set_stamp(msg.header.stamp, pose.stamp_ns)
@@ -993,6 +1029,9 @@ class ControllerNode(LifecycleNode):
         p.x, p.y = xd[0], xd[1]
         if len(xd) > 2:
             p.z = xd[2]
+        ref = self._law.orientation_reference
+        if ref is not None and ref.active:      # task pose: R_d at the pose's stamp
+            set_orientation(msg, orientation.quaternion(ref.at(t_x)))
         self._pub_xd.publish(msg)
         if self._law.fusion.calibrating and self._law.fusion.primed:
             self._publish_calibration(pose.stamp_ns)
