@@ -258,3 +258,42 @@ def test_benchmark_short_run_keeps_every_command_outside_the_margins(capsys):
         assert rep[mode]['margin_commands'] == 0 and rep[mode]['pass_limit'] == 0
         assert rep[mode]['refused'] + rep[mode]['accepted'] == 2
     assert len(rep['per_case']) == 2
+
+
+def test_a_cut_task_leaves_delta_x_hat_the_realised_one():
+    """Anti-windup (docs/derivation.md, section 12): on a tick whose task a limit cuts, the
+    reference model's Delta x_hat is set back to what the bounded command realises,
+    i21 e + i22 Delta x_hat = J_hat(q_mid) u h - (x_d(t + h) - x_d(t)); while the arm is held,
+    Delta x_hat stays the arm's own, not the quasi-steady -(c0 / c1) e of Eq. (17')."""
+    from adaptive_tracker.core.kinematics import PlanarArm
+    from adaptive_tracker.core.reference import PoseReference
+    arm, a_true, a_nom, q0 = PlanarArm(2), (0.5, 0.4), (0.45, 0.44), (0.3, 1.2)
+    cfg = LawConfig(max_joint_velocity=3.0)
+    law = AdaptiveLaw(arm, PoseReference(2, 0.3, 1.0), a_nom, q0, cfg, 500.0,
+                      joint_limits=([-3.0, 0.9], [3.0, 1.6]))
+    x0 = np.array(arm.fk(q0, a_true))
+    q, u = np.array(q0), np.zeros(2)
+    _, _, i21, i22 = law._nominal
+    cuts, gap, wound = 0, 0.0, 0.0
+    for k in range(1250):      # the target 0.1 m outwards from 0.5 s: joint 2 is held
+        t = k * H
+        law.path.set_target((x0 * (1.0 + 0.1 / np.linalg.norm(x0) * (t >= 0.5))).tolist())
+        u_prev = u
+        res = law.step(t, q.tolist(), u.tolist(), arm.fk(q.tolist(), a_true))
+        u = np.array(res.qdot_cmd)
+        if law.limit_code & joint_limits.TASK_CUT:
+            cuts += 1
+            q_mid = q + 0.5 * H * u_prev          # J_hat where the law takes it
+            J = np.array(arm.jacobian(q_mid.tolist(), res.a_hat))
+            x_d_next = np.array(law._path_clock.position(t + H)[1])
+            moved = i21 * np.array(res.e) + i22 * np.array(res.dx_hat)
+            gap = max(gap, float(np.max(np.abs(moved - (J @ u * H - (x_d_next -
+                                                                     np.array(res.x_d)))))))
+            if t > 2.0:                # the reference at rest at the target, the arm held
+                assert np.linalg.norm(res.e) > 0.01
+                wound = max(wound, np.linalg.norm(res.dx_hat) / np.linalg.norm(res.e))
+        q = q + u * H
+    assert cuts > 100
+    assert gap < 1e-9
+    # Eq. (17') alone settles at |Delta x_hat| = c0 / c1 |e| = 9.2 |e| while the arm is held
+    assert wound < 0.25 * (cfg.k1 * cfg.k2 + cfg.k3) / (cfg.k1 + cfg.k2), wound

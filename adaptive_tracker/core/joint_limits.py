@@ -171,7 +171,8 @@ def limit_check(q, u, band, prm):
 
 
 @jit
-def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, push, held):
+def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, push, held,
+                  cut):
     """Bound the law's command ``u`` (in place) by the joints' position limits; return a code.
 
     ``q`` the joints at the tick, ``u_prev`` the command held before (J_hat at the period's
@@ -179,7 +180,8 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
     (m), ``K`` the repeatability weight and ``q_ini`` its home (Eq. 26c); ``band`` (2 x n) the
     allowed positions, the limits -+ margin; ``prm`` as PRM. ``bounds`` (2 x n) receives each
     joint's velocity bounds, ``push`` the avoidance term and ``held`` 1 for each joint held
-    at a bound (0 otherwise). Returns AVOIDING | BOUNDED |
+    at a bound (0 otherwise), ``cut`` (m) the task velocity the bounds take away,
+    delta = J_hat u - J_hat u_wanted (0 unless TASK_CUT). Returns AVOIDING | BOUNDED |
     TASK_CUT bits (0: the law's command is untouched).
     """
     h, a_max, vmax, mu_max, threshold, k_lim, zone = (prm[0], prm[1], prm[2], prm[3],
@@ -205,6 +207,8 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
             code |= AVOIDING
         if u[j] < bounds[0, j] or u[j] > bounds[1, j]:
             recompute = True
+    for i in range(m):
+        cut[i] = 0.0
     if not recompute:
         return 0
     q_mid = np.empty(n)
@@ -254,14 +258,18 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
             code |= BOUNDED
             held[j] = 1
         u[j] = trial[j]
-    cut = 0.0
+    size = 0.0
     for i in range(m):
         acc = -wanted[i]
         for j in range(n):
             acc += J[i, j] * u[j]
-        cut += acc * acc
-    if math.sqrt(cut) > TASK_TOLERANCE:
+        cut[i] = acc
+        size += acc * acc
+    if math.sqrt(size) > TASK_TOLERANCE:
         code |= TASK_CUT
+    else:
+        for i in range(m):
+            cut[i] = 0.0
     return code
 
 
@@ -307,6 +315,7 @@ class LimitStage:
         self.bounds = np.zeros((2, self.n))
         self.push = np.zeros(self.n)
         self.held = np.zeros(self.n, dtype=np.int64)
+        self.cut = np.zeros(0)          # the task velocity the last tick's bounds took away
         self.code = 0
         self._q = np.zeros(self.n)
         self._vmax = math.inf
@@ -331,14 +340,16 @@ class LimitStage:
                 self.bounds[0, :], self.bounds[1, :] = -prm[2], prm[2]
                 self.push[:] = 0.0
                 self.held[:] = 0
+                self.cut[:] = 0.0
             self.code = 0
             self._quiet = True
             return 0
-        if callable(v):
-            v = v()
+        v = np.asarray(v() if callable(v) else v, dtype=float)
+        if self.cut.shape[0] != v.shape[0]:
+            self.cut = np.zeros(v.shape[0])
         self._quiet = False
         self.code = limit_command(chain, a_hat, self._q, u_prev, u, v, K, q_ini, self.band,
-                                  prm, self.bounds, self.push, self.held)
+                                  prm, self.bounds, self.push, self.held, self.cut)
         return self.code
 
     def clamp(self, u: Sequence[float]) -> Tuple[list, bool]:

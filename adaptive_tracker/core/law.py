@@ -188,6 +188,9 @@ LAG_TRUST = 0.5                     # s the estimate must pass both tests before
 # After a tick whose task a joint limit cut, (26d) holds a_hat this long: the error the cut
 # leaves is the limit's, not the model's (docs/derivation.md, section 12).
 LIMIT_ADAPT_HOLD = 0.5              # s
+# ... and sets Delta x_hat back to what the bounded command realises (anti-windup, same
+# section); False only for the comparison of `python -m adaptive_tracker.sim.limits --windup`.
+LIMIT_ANTI_WINDUP = True
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -1203,7 +1206,9 @@ class AdaptiveLaw:
     def _limit_stage(self, q, u_prev, x_d, x_d_next, K, t) -> None:
         """Bound the tick's command by the joint limits (core/joint_limits.py, in place).
 
-        v is the task velocity of the tick's reference model, as ``_tick`` computed it.
+        v is the task velocity of the tick's reference model, as ``_tick`` computed it. A
+        tick whose task the stage cuts sets Delta x_hat back to the realised one and holds
+        (26d) for LIMIT_ADAPT_HOLD (docs/derivation.md, section 12: anti-windup).
         """
         g = self._gains
 
@@ -1213,6 +1218,11 @@ class AdaptiveLaw:
                                   self._q_home, self._limit_prm)
         if code & joint_limits.TASK_CUT:
             self._limit_cut_until = t + LIMIT_ADAPT_HOLD
+            # anti-windup: the reference model's state is what the bounded command realises,
+            # i21 e + i22 dx_hat = J_hat u h - dx_d (else Eq. 17' winds dx_hat up to
+            # -(c0 / c1) e while the arm is held: a lurch when the limit lets go)
+            if LIMIT_ANTI_WINDUP:
+                self._dx_hat += (self.h / g[9]) * self._limits.cut
 
     @property
     def limit_code(self) -> int:

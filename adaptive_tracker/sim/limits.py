@@ -290,6 +290,96 @@ def scenario_clearance(rate_hz: float = RATE_HZ) -> List[Dict]:
     return rows
 
 
+def windup_case(case: str, reset: bool = True, hold: Optional[float] = None) -> Dict:
+    """Run one anti-windup case (docs/derivation.md, section 12); return its figures.
+
+    ``planar``: the planar 2-link arm (true lengths 0.5, 0.4 m, nominal 0.45, 0.44 m) from
+    q = (0.3, 1.2) with joint 2 limited to [0.9, 1.6] rad; a pose target 0.1 m outwards
+    from 0.5 s to 3.5 s, then back; 8 s. ``panda``: the Panda (0.10 m tool unknown) from
+    q_ini, a pose target moving 0.1 m/s along (-1, 0, -0.6) for 5 s, held 2 s, back in 5 s;
+    16 s. Both at 500 Hz on a kinematic plant, the controller's defaults
+    (reference_max_speed 0.3 m/s, reference_max_accel 1 m/s^2). ``reset``: the Delta x_hat
+    back-calculation on a cut; ``hold``: LIMIT_ADAPT_HOLD (default: the law's).
+    """
+    from adaptive_tracker.core import joint_limits
+    from adaptive_tracker.core import law as law_module
+    from adaptive_tracker.core.kinematics import PlanarArm
+    from adaptive_tracker.core.reference import PoseReference
+    saved = law_module.LIMIT_ANTI_WINDUP, law_module.LIMIT_ADAPT_HOLD
+    law_module.LIMIT_ANTI_WINDUP = reset
+    if hold is not None:
+        law_module.LIMIT_ADAPT_HOLD = hold
+    try:
+        h = 1.0 / RATE_HZ
+        if case == 'planar':
+            arm, theta, nominal, q0 = PlanarArm(2), (0.5, 0.4), (0.45, 0.44), (0.3, 1.2)
+            law = AdaptiveLaw(arm, PoseReference(2, 0.3, 1.0), nominal, q0,
+                              LawConfig(max_joint_velocity=3.0), RATE_HZ,
+                              joint_limits=([-3.0, 0.9], [3.0, 1.6]))
+            x0 = np.array(arm.fk(q0, theta))
+            away = x0 * (1.0 + 0.1 / np.linalg.norm(x0))
+
+            def target(t):
+                return away if 0.5 <= t < 3.5 else x0
+            end, back = 8.0, 3.5
+        elif case == 'panda':
+            robot = load_robot('panda')
+            arm, theta = robot.true_arm(None, TOOL)
+            q0 = list(robot.q_ini)
+            law = AdaptiveLaw(robot.arm, PoseReference(3, 0.3, 1.0), robot.nominal, q0,
+                              LawConfig(max_joint_velocity=min(robot.qdot_max)), RATE_HZ,
+                              **robot_law_options(robot, TOOL_BOUND))
+            x0 = np.array(arm.fk(q0, theta))
+            d = np.array((-1.0, 0.0, -0.6)) / math.hypot(1.0, 0.6)
+
+            def target(t):
+                return x0 + d * 0.1 * (min(t, 5.0) if t < 7.0 else max(0.0, 12.0 - t))
+            end, back = 16.0, 12.0
+        else:
+            raise ValueError(f'unknown windup case {case!r}')
+        q = np.array(q0, dtype=float)
+        u = np.zeros(q.shape[0])
+        out = {'case': case, 'reset': reset, 'hold_s': law_module.LIMIT_ADAPT_HOLD,
+               'cut_ticks': 0, 'max_e_mm': 0.0, 'max_dx_hat_mm_s': 0.0,
+               'max_joint_accel_after_release': 0.0, 'e_after_return_mm': 0.0,
+               'a_hat_moved_mm': 0.0}
+        a_first, last_cut = None, None
+        for k in range(int(round(end / h))):
+            t = k * h
+            law.path.set_target(target(t).tolist())
+            x = arm.fk(q.tolist(), theta)
+            res = law.step(t, q.tolist(), u.tolist(), x)
+            u_new = np.array(res.qdot_cmd)
+            e = math.dist(x, res.x_d)
+            out['max_e_mm'] = max(out['max_e_mm'], 1e3 * e)
+            out['max_dx_hat_mm_s'] = max(out['max_dx_hat_mm_s'],
+                                         1e3 * float(np.linalg.norm(res.dx_hat)))
+            if law.limit_code & joint_limits.TASK_CUT:
+                out['cut_ticks'] += 1
+                last_cut = t
+                if a_first is None:
+                    a_first = np.array(res.a_hat)
+            elif last_cut is not None:
+                out['max_joint_accel_after_release'] = max(
+                    out['max_joint_accel_after_release'],
+                    float(np.max(np.abs(u_new - u))) / h)
+            if t >= back + 2.0:
+                out['e_after_return_mm'] = max(out['e_after_return_mm'], 1e3 * e)
+            u = u_new
+            q = q + u * h
+        if a_first is not None:
+            out['a_hat_moved_mm'] = 1e3 * float(np.linalg.norm(np.array(res.a_hat) - a_first))
+        return out
+    finally:
+        law_module.LIMIT_ANTI_WINDUP, law_module.LIMIT_ADAPT_HOLD = saved
+
+
+def windup_report() -> List[Dict]:
+    """Both windup cases with the reset and the hold, without the reset, with a 4 ms hold."""
+    return [windup_case(case, reset, hold) for case in ('planar', 'panda')
+            for reset, hold in ((True, None), (False, None), (True, 0.004))]
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the benchmark of the command line; print the table or the JSON."""
     parser = argparse.ArgumentParser(
@@ -308,7 +398,19 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='joint_limit_zone (default: its default)')
     parser.add_argument('--scenarios', action='store_true',
                         help='instead: how near the shipped scenario files come to a limit')
+    parser.add_argument('--windup', action='store_true',
+                        help='instead: the anti-windup cases (docs/derivation.md, section 12)')
     args = parser.parse_args(argv)
+    if args.windup:
+        for row in windup_report():
+            print(json.dumps(row) if args.json else
+                  f'{row["case"]:6} reset {"on " if row["reset"] else "off"} hold '
+                  f'{row["hold_s"]:g} s: {row["cut_ticks"]} cut ticks, max error '
+                  f'{row["max_e_mm"]:.3g} mm, max |dx_hat| {row["max_dx_hat_mm_s"]:.4g} mm/s, '
+                  f'max joint accel after a cut {row["max_joint_accel_after_release"]:.4g} '
+                  f'rad/s^2, error 2 s after the return {row["e_after_return_mm"]:.3g} mm, '
+                  f'a_hat moved {row["a_hat_moved_mm"]:.3g} mm')
+        return 0
     if args.scenarios:
         rows = scenario_clearance()
         for row in rows:
