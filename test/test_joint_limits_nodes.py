@@ -80,3 +80,50 @@ def test_live_path_change_that_needs_a_margin_is_refused(h):  # noqa: F811
     assert 'limit margin' in bad.reason and 'panda_joint' in bad.reason, bad.reason
     assert 'path time' in bad.reason and 'rad from its' in bad.reason, bad.reason
     assert ctrl.law.path is before
+
+
+def test_panda_from_issue_row_one_on_a_fault_plant_never_faults(h):  # noqa: F811
+    """Issue 26's live target: the Panda from the first row's start on the kinematic plant
+    with joint_limit_behaviour fault and the row's 0.10 m tool, unknown to the controller.
+    The row's horizontal circle (r 0.12 m, T pi s) is refused before anything moves; a path
+    the check accepts from there (a vertical figure eight) is tracked past its first
+    period; the row's circle asked live is refused again; the plant never faults and no
+    joint comes inside its margin."""
+    import pytest
+
+    from adaptive_tracker.nodes.controller import ControllerNode
+    from adaptive_tracker.nodes.support import ConfigError
+    q0 = [0.0, 0.3, 0.0, -0.25, 0.0, 0.6, 0.785]
+    row = dict(path='circle', path_size=0.12, path_omega=2.0, path_plane_rpy=[0.0, 0.0, 0.0])
+    arm = plant(h, robot='panda', q0=q0, tool=0.1, joint_limit_behaviour='fault')
+    common = dict(robot='panda', q_ini=q0, path_center=[0.0, 0.0, 0.0],
+                  path_start='current', max_joint_velocity=2.175, command_claim_wait=0.0)
+    with pytest.raises(ConfigError, match=r'path refused: .*panda_joint\d.*limit margin'):
+        ControllerNode(context=h.ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in dict(common, **row).items()])
+    ctrl = controller(h, **dict(common, path='figure_eight', path_size=0.05, path_omega=1.0,
+                                path_plane_rpy=[math.pi / 2, 0.0, 0.0]))
+    margin = ctrl.law.config.joint_limit_margin
+    nearest = {'d': math.inf}
+
+    def watch():
+        nearest['d'] = min(nearest['d'], min(min(q - lo, hi - q) for q, lo, hi in zip(
+            arm.q, PANDA.q_min, PANDA.q_max)))
+    h.probe.create_timer(0.01, watch)
+    period = ctrl.law.path.period
+
+    def past_first_period():
+        s = ctrl.last_step
+        return s is not None and ctrl.state() is NodeState.RUNNING and \
+            s.path_time >= 1.25 * period
+    assert h.until(past_first_period, 4.0 * DEADLINE), ctrl.state()
+    client = AsyncParameterClient(h.probe, 'adaptive_tracker')
+    assert client.wait_for_services(timeout_sec=DEADLINE)
+    bad, = set_params(h, client, [Parameter(k, value=v) for k, v in row.items()],
+                      atomically=True)
+    assert not bad.successful and 'limit margin' in bad.reason, bad.reason
+    assert h.until(lambda: ctrl.last_step.path_time >= 1.5 * period, 4.0 * DEADLINE)
+    assert not arm.limit_fault, arm.limit_fault
+    assert ctrl.state() is NodeState.RUNNING
+    assert margin - 1e-9 <= nearest['d'] < math.inf, nearest
+    assert math.dist(ctrl._pose.x, ctrl.last_step.x_d) < 1e-3
