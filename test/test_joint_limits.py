@@ -297,3 +297,21 @@ def test_a_cut_task_leaves_delta_x_hat_the_realised_one():
     assert gap < 1e-9
     # Eq. (17') alone settles at |Delta x_hat| = c0 / c1 |e| = 9.2 |e| while the arm is held
     assert wound < 0.25 * (cfg.k1 * cfg.k2 + cfg.k3) / (cfg.k1 + cfg.k2), wound
+
+
+def test_push_looks_ahead_along_the_command():
+    """The push is judged where the law's command takes the joint a look-ahead on: a joint
+    outside its zone moving fast towards its limit is pushed, one moving away is not."""
+    robot = PANDA
+    stage = LimitStage(robot.q_min, robot.q_max, MARGIN, 20.0, 5.0, 0.05, lookahead=0.1)
+    prm = stage.prm(H, 2.175, 0.01, 0.05)
+    args = (robot.arm.chain, np.array(robot.nominal))
+    q = np.array(robot.q_ini)
+    q[5] = robot.q_min[5] + MARGIN + 0.08        # 0.08 rad from its band: outside the zone
+    for speed, pushed in ((-1.0, True), (-0.2, False), (1.0, False)):
+        u = np.zeros(7)
+        u[5] = speed                             # 0.1 s on: 0.08 + 0.1 speed from the band
+        stage.apply(*args, q, np.zeros(7), u, np.zeros(3), 0.0, q.copy(), prm)
+        assert bool(stage.code & joint_limits.AVOIDING) == pushed, speed
+        if pushed:
+            assert stage.push[5] == pytest.approx(5.0 * (0.05 + 0.02) ** 2 / 0.05)

@@ -40,7 +40,10 @@ TASK_TOLERANCE = 1e-5
 #: Limits farther than this (rad) are none (a continuous joint; inf would poison sqrt).
 NO_LIMIT = 1e6
 #: Prm array of the kernel, in this order.
-PRM = ('h', 'a_max', 'vmax', 'damping', 'singular_threshold', 'k_lim', 'zone')
+#: The push's look-ahead (s): it is judged where the law's command would take the joint this
+#: much later (0: where it is). Measured, not the default: docs/results.md, issue 26.
+LOOKAHEAD = 0.0
+PRM = ('h', 'a_max', 'vmax', 'damping', 'singular_threshold', 'k_lim', 'zone', 'lookahead')
 
 
 @jit
@@ -158,10 +161,13 @@ def limit_check(q, u, band, prm):
 
     The fast path of every tick: a pass over the joints, nothing allocated.
     """
-    h, a_max, vmax, k_lim, zone = prm[0], prm[1], prm[2], prm[5], prm[6]
+    h, a_max, vmax, k_lim, zone, ahead = prm[0], prm[1], prm[2], prm[5], prm[6], prm[7]
     reach = zone if k_lim > 0.0 else 0.0
     for j in range(q.shape[0]):
         d_lo, d_hi = q[j] - band[0, j], band[1, j] - q[j]
+        if k_lim > 0.0:         # the distance a look-ahead from now, at the law's command
+            d_lo += ahead * min(u[j], 0.0)
+            d_hi -= ahead * max(u[j], 0.0)
         if d_lo < reach or d_hi < reach:
             return 1
         if u[j] > min(vmax, stop_speed(d_hi, a_max, h)) or \
@@ -184,8 +190,8 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
     delta = J_hat u - J_hat u_wanted (0 unless TASK_CUT). Returns AVOIDING | BOUNDED |
     TASK_CUT bits (0: the law's command is untouched).
     """
-    h, a_max, vmax, mu_max, threshold, k_lim, zone = (prm[0], prm[1], prm[2], prm[3],
-                                                      prm[4], prm[5], prm[6])
+    h, a_max, vmax, mu_max, threshold, k_lim, zone, ahead = (prm[0], prm[1], prm[2], prm[3],
+                                                             prm[4], prm[5], prm[6], prm[7])
     n, m = q.shape[0], v.shape[0]
     code = 0
     recompute = False
@@ -195,10 +201,13 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
         bounds[1, j] = min(vmax, stop_speed(d_hi, a_max, h))
         p = 0.0
         if k_lim > 0.0 and zone > 0.0:
-            if d_lo < zone:
-                p += k_lim * (zone - d_lo) ** 2 / zone
-            if d_hi < zone:
-                p -= k_lim * (zone - d_hi) ** 2 / zone
+            # the push from where the law's command takes the joint a look-ahead on
+            p_lo = d_lo + ahead * min(u[j], 0.0)
+            p_hi = d_hi - ahead * max(u[j], 0.0)
+            if p_lo < zone:
+                p += k_lim * (zone - p_lo) ** 2 / zone
+            if p_hi < zone:
+                p -= k_lim * (zone - p_hi) ** 2 / zone
             p = min(max(p, -vmax), vmax)
         push[j] = p
         held[j] = 0
@@ -298,7 +307,7 @@ class LimitStage:
     """
 
     def __init__(self, lower: Sequence[float], upper: Sequence[float], margin: float,
-                 a_max: float, k_lim: float, zone: float):
+                 a_max: float, k_lim: float, zone: float, lookahead: float = 0.0):
         lo = np.array([max(float(v), -NO_LIMIT) for v in lower])
         hi = np.array([min(float(v), NO_LIMIT) for v in upper])
         if lo.shape != hi.shape or np.any(~np.isfinite(lo)) or np.any(~np.isfinite(hi)):
@@ -312,6 +321,7 @@ class LimitStage:
         self.band = np.stack((lo + margin, hi - margin))
         self.margin = float(margin)
         self.a_max, self.k_lim, self.zone = float(a_max), float(k_lim), float(zone)
+        self.lookahead = float(lookahead)
         self.bounds = np.zeros((2, self.n))
         self.push = np.zeros(self.n)
         self.held = np.zeros(self.n, dtype=np.int64)
@@ -324,7 +334,8 @@ class LimitStage:
 
     def prm(self, h: float, vmax: float, damping: float, threshold: float) -> np.ndarray:
         """Return the kernel's settings array (PRM order)."""
-        return np.array((h, self.a_max, vmax, damping, threshold, self.k_lim, self.zone))
+        return np.array((h, self.a_max, vmax, damping, threshold, self.k_lim, self.zone,
+                         self.lookahead))
 
     def apply(self, chain, a_hat, q, u_prev, u, v, K, q_ini, prm) -> int:
         """Run the kernel on the command ``u`` (in place); return and keep its code.
@@ -392,4 +403,4 @@ class LimitStage:
 def limit_stage(lower: Sequence[float], upper: Sequence[float], config) -> LimitStage:
     """Return the stage of these limits with the settings of ``config`` (a LawConfig)."""
     return LimitStage(lower, upper, config.joint_limit_margin, config.max_joint_acceleration,
-                      config.joint_limit_gain, config.joint_limit_zone)
+                      config.joint_limit_gain, config.joint_limit_zone, LOOKAHEAD)

@@ -40,6 +40,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from adaptive_tracker.core import joint_limits
 from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
 from adaptive_tracker.core.paths import make_path, Path
@@ -117,13 +118,15 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
     u = np.zeros(robot.n)
     T = path.period
     t, e_after, into_margin, past, nearest, held_ticks = 0.0, 0.0, 0, 0, math.inf, 0
-    q_return = None
+    q_return, sigma_min, saturated, t_worst = None, math.inf, 0, 0.0
     while True:
         x = arm.fk(q, theta)
         res = law.step(t, q.tolist(), u.tolist(), x)
         u = np.array(res.qdot_cmd)
-        if res.path_time >= T:
-            e_after = max(e_after, math.dist(x, res.x_d))
+        if res.path_time >= T and math.dist(x, res.x_d) > e_after:
+            e_after, t_worst = math.dist(x, res.x_d), res.path_time
+        sigma_min = min(sigma_min, res.sigma_min)
+        saturated += bool(res.saturated)
         if law.limit_report.bounded:
             held_ticks += 1
         nxt = q + u * h
@@ -144,31 +147,52 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
     out.update({'max_e_after_T_mm': e_after * 1e3, 'q_return_rad': q_return,
                 'nearest_limit_rad': nearest, 'reached_margin': reached,
                 'passed_limit': past > 0, 'margin_commands': into_margin,
-                'held_ticks': held_ticks,
+                'held_ticks': held_ticks, 'min_sigma': sigma_min, 'saturated_ticks': saturated,
+                'worst_path_time': t_worst,
                 'completed': (not reached) and e_after <= COMPLETED_ERROR})
     return out
 
 
+def _run_one(job):
+    """Run one (robot name, case, config) of the benchmark (a worker of --jobs)."""
+    name, case, cfg = job
+    return run_case(load_robot(name), case, cfg)
+
+
 def benchmark(robot_name: str, cases: int, seed: int,
               progress: Optional[callable] = None, gain: Optional[float] = None,
-              zone: Optional[float] = None) -> Dict:
-    """Draw and run ``cases`` cases of ``robot_name`` with and without avoidance."""
+              zone: Optional[float] = None, jobs: int = 1) -> Dict:
+    """Draw and run ``cases`` cases of ``robot_name`` with and without avoidance.
+
+    ``jobs`` > 1 runs the cases in that many processes (the figures are the same).
+    """
     robot = load_robot(robot_name)
     rng = random.Random(seed)
     drawn = [draw_case(robot, rng, LawConfig().joint_limit_margin) for _ in range(cases)]
-    runs = {}
-    for mode, avoid in (('without_avoidance', False), ('with_avoidance', True)):
-        cfg = law_config(robot, avoid, gain, zone)
-        runs[mode] = []
-        for k, case in enumerate(drawn):
-            runs[mode].append(run_case(robot, case, cfg))
+    modes = (('without_avoidance', False), ('with_avoidance', True))
+    work = [(robot_name, case, law_config(robot, avoid, gain, zone))
+            for _, avoid in modes for case in drawn]
+    if jobs > 1:
+        import multiprocessing
+        with multiprocessing.get_context('fork').Pool(jobs) as pool:
+            results = []
+            for k, out in enumerate(pool.imap(_run_one, work)):
+                results.append(out)
+                if progress:
+                    progress(f'{robot_name} run {k + 1}/{len(work)}')
+    else:
+        results = []
+        for k, job in enumerate(work):
+            results.append(_run_one(job))
             if progress:
-                progress(f'{robot_name} {mode} case {k + 1}/{cases}')
+                progress(f'{robot_name} run {k + 1}/{len(work)}')
+    runs = {mode: results[i * cases:(i + 1) * cases] for i, (mode, _) in enumerate(modes)}
     with_cfg = law_config(robot, True, gain, zone)
     report = {'robot': robot_name, 'cases': cases, 'seed': seed, 'rate_hz': RATE_HZ,
               'periods': PERIODS, 'tool_m': TOOL if robot.tool else 0.0,
               'joint_limit_gain': with_cfg.joint_limit_gain,
-              'joint_limit_zone': with_cfg.joint_limit_zone}
+              'joint_limit_zone': with_cfg.joint_limit_zone,
+              'joint_limit_lookahead_s': joint_limits.LOOKAHEAD}
     for mode, rows in runs.items():
         report[mode] = summarize(rows)
     before, after = runs['without_avoidance'], runs['with_avoidance']
@@ -234,7 +258,8 @@ def format_report(rep: Dict) -> str:
     lines = [f'{rep["robot"]}: {rep["cases"]} cases, seed {rep["seed"]}, '
              f'{rep["rate_hz"]:g} Hz, {rep["periods"]} periods, tool {rep["tool_m"]:g} m, '
              f'avoidance gain {rep["joint_limit_gain"]:g} /s, '
-             f'zone {rep["joint_limit_zone"]:g} rad',
+             f'zone {rep["joint_limit_zone"]:g} rad, '
+             f'look-ahead {rep["joint_limit_lookahead_s"]:g} s',
              f'{"":36} {"without":>10} {"with":>10}  avoidance']
     for label, key in keys:
         a, b = rep['without_avoidance'][key], rep['with_avoidance'][key]
@@ -259,8 +284,12 @@ def scenario_clearance(rate_hz: float = RATE_HZ) -> List[Dict]:
     """Return how near each shipped scenario file comes to a joint limit, adaptation on and off.
 
     Its law without the limit stage (what the scenarios do without it), three periods on the
-    kinematic plant: the least distance of any joint to its limit, and that joint.
+    kinematic plant: the least distance of any joint to its limit, and that joint; and the
+    least distance the law's command would leave a joint after the push's look-ahead
+    (joint_limits.LOOKAHEAD): the push acts where that is below joint_limit_margin +
+    joint_limit_zone.
     """
+    from adaptive_tracker.core.joint_limits import LOOKAHEAD
     from adaptive_tracker.sim.scenario import config_file, Scenario
     rows = []
     for robot in ROBOTS:
@@ -275,18 +304,22 @@ def scenario_clearance(rate_hz: float = RATE_HZ) -> List[Dict]:
                                   rate_hz, **options)
                 q, u, h, t = np.array(r.q_ini), np.zeros(r.n), 1.0 / rate_hz, 0.0
                 lo, hi = np.array(r.q_min), np.array(r.q_max)
-                nearest, joint = math.inf, 0
+                nearest, joint, ahead = math.inf, 0, math.inf
                 while True:
                     res = law.step(t, q.tolist(), u.tolist(), arm.fk(q, theta))
                     u = np.array(res.qdot_cmd)
                     d = np.minimum(q - lo, hi - q)
                     if d.min() < nearest:
                         nearest, joint = float(d.min()), int(np.argmin(d))
+                    ahead = min(ahead, float(np.min(np.minimum(
+                        q - lo + LOOKAHEAD * np.minimum(u, 0.0),
+                        hi - q - LOOKAHEAD * np.maximum(u, 0.0)))))
                     if res.path_time >= PERIODS * law.path.period:
                         break
                     q, t = q + u * h, t + h
                 rows.append({'robot': robot, 'path': shape, 'adaptation': adapt,
-                             'nearest_limit_rad': nearest, 'joint': r.joint_names[joint]})
+                             'nearest_limit_rad': nearest, 'joint': r.joint_names[joint],
+                             'nearest_ahead_rad': ahead})
     return rows
 
 
@@ -398,6 +431,10 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='joint_limit_zone (default: its default)')
     parser.add_argument('--scenarios', action='store_true',
                         help='instead: how near the shipped scenario files come to a limit')
+    parser.add_argument('--lookahead', type=float, default=None,
+                        help="the push's look-ahead, s (default: joint_limits.LOOKAHEAD)")
+    parser.add_argument('--jobs', type=int, default=1,
+                        help='processes to run the cases in (default 1; same figures)')
     parser.add_argument('--windup', action='store_true',
                         help='instead: the anti-windup cases (docs/derivation.md, section 12)')
     args = parser.parse_args(argv)
@@ -416,8 +453,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         for row in rows:
             print(json.dumps(row) if args.json else
                   f'{row["robot"]:6} {row["path"]:7} adaptation '
-                  f'{"on " if row["adaptation"] else "off"}: {row["nearest_limit_rad"]:.3f} rad '
-                  f'from a limit ({row["joint"]})')
+                  f'{"on " if row["adaptation"] else "off"}: {row["nearest_limit_rad"]:.4f} rad '
+                  f'from a limit ({row["joint"]}); after the look-ahead '
+                  f'{row["nearest_ahead_rad"]:.4f} rad')
         return 0
     if args.cases < 1:
         parser.error('--cases must be >= 1')
@@ -426,7 +464,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         if not args.quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    rep = benchmark(args.robot, args.cases, args.seed, progress, args.gain, args.zone)
+    if args.lookahead is not None:
+        if args.lookahead < 0:
+            parser.error('--lookahead must be >= 0')
+        joint_limits.LOOKAHEAD = args.lookahead
+    if args.jobs < 1:
+        parser.error('--jobs must be >= 1')
+    rep = benchmark(args.robot, args.cases, args.seed, progress, args.gain, args.zone,
+                    args.jobs)
     if args.json:
         print(json.dumps(rep))
     else:
