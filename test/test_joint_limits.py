@@ -260,13 +260,15 @@ def test_benchmark_short_run_keeps_every_command_outside_the_margins(capsys):
     assert len(rep['per_case']) == 2
 
 
-def test_a_cut_task_leaves_delta_x_hat_the_realised_one():
+def test_a_cut_task_leaves_delta_x_hat_the_realised_one(monkeypatch):
     """Anti-windup (docs/derivation.md, section 12): on a tick whose task a limit cuts, the
     reference model's Delta x_hat is set back to what the bounded command realises,
     i21 e + i22 Delta x_hat = J_hat(q_mid) u h - (x_d(t + h) - x_d(t)); while the arm is held,
     Delta x_hat stays the arm's own, not the quasi-steady -(c0 / c1) e of Eq. (17')."""
+    from adaptive_tracker.core import law as law_module
     from adaptive_tracker.core.kinematics import PlanarArm
     from adaptive_tracker.core.reference import PoseReference
+    monkeypatch.setattr(law_module, 'LIMIT_ANTI_WINDUP', True)
     arm, a_true, a_nom, q0 = PlanarArm(2), (0.5, 0.4), (0.45, 0.44), (0.3, 1.2)
     cfg = LawConfig(max_joint_velocity=3.0)
     law = AdaptiveLaw(arm, PoseReference(2, 0.3, 1.0), a_nom, q0, cfg, 500.0,

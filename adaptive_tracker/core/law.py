@@ -188,9 +188,10 @@ LAG_TRUST = 0.5                     # s the estimate must pass both tests before
 # After a tick whose task a joint limit cut, (26d) holds a_hat this long: the error the cut
 # leaves is the limit's, not the model's (docs/derivation.md, section 12).
 LIMIT_ADAPT_HOLD = 0.5              # s
-# ... and sets Delta x_hat back to what the bounded command realises (anti-windup, same
-# section); False only for the comparison of `python -m adaptive_tracker.sim.limits --windup`.
-LIMIT_ANTI_WINDUP = True
+# With this on, a cut tick also sets Delta x_hat back to what the bounded command realises
+# (anti-windup, same section). Off by default: measured, it slows the arm's way round a limit
+# through its other joints (`python -m adaptive_tracker.sim.limits --windup`, section 12).
+LIMIT_ANTI_WINDUP = False
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -1207,8 +1208,9 @@ class AdaptiveLaw:
         """Bound the tick's command by the joint limits (core/joint_limits.py, in place).
 
         v is the task velocity of the tick's reference model, as ``_tick`` computed it. A
-        tick whose task the stage cuts sets Delta x_hat back to the realised one and holds
-        (26d) for LIMIT_ADAPT_HOLD (docs/derivation.md, section 12: anti-windup).
+        tick whose task the stage cuts holds (26d) for LIMIT_ADAPT_HOLD and, with
+        LIMIT_ANTI_WINDUP, sets Delta x_hat back to the realised one (docs/derivation.md,
+        section 12: anti-windup).
         """
         g = self._gains
 

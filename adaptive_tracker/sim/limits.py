@@ -79,13 +79,15 @@ def case_path(case: Dict) -> Path:
 
 
 def law_config(robot: Robot, avoidance: bool, gain: Optional[float] = None,
-               zone: Optional[float] = None) -> LawConfig:
+               zone: Optional[float] = None, k_max: Optional[float] = None) -> LawConfig:
     """Return the controller's defaults, the slowest joint's speed, avoidance on or off.
 
     ``gain``, ``zone``: the avoidance's joint_limit_gain and joint_limit_zone (default: the
     parameters' defaults).
     """
     cfg = LawConfig(max_joint_velocity=min(robot.qdot_max))
+    if k_max is not None:
+        cfg = replace(cfg, k_max=float(k_max))
     if zone is not None:
         cfg = replace(cfg, joint_limit_zone=float(zone))
     if not avoidance:
@@ -119,6 +121,7 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
     T = path.period
     t, e_after, into_margin, past, nearest, held_ticks = 0.0, 0.0, 0, 0, math.inf, 0
     q_return, sigma_min, saturated, t_worst = None, math.inf, 0, 0.0
+    returns = []                 # |q(kT) - q0|, k = 1, 2, 3
     while True:
         x = arm.fk(q, theta)
         res = law.step(t, q.tolist(), u.tolist(), x)
@@ -138,6 +141,8 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
         d = np.minimum(q - lo, hi - q)
         nearest = min(nearest, float(d.min()))
         past += int(np.any(d < 0.0))
+        if res.path_time >= (len(returns) + 1) * T:
+            returns.append(float(np.linalg.norm(q - np.array(q0))))
         if res.path_time >= PERIODS * T and q_return is None:
             q_return = float(np.linalg.norm(q - np.array(q0)))
             break
@@ -148,7 +153,7 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
                 'nearest_limit_rad': nearest, 'reached_margin': reached,
                 'passed_limit': past > 0, 'margin_commands': into_margin,
                 'held_ticks': held_ticks, 'min_sigma': sigma_min, 'saturated_ticks': saturated,
-                'worst_path_time': t_worst,
+                'worst_path_time': t_worst, 'q_return_per_period_rad': returns,
                 'completed': (not reached) and e_after <= COMPLETED_ERROR})
     return out
 
@@ -323,7 +328,7 @@ def scenario_clearance(rate_hz: float = RATE_HZ) -> List[Dict]:
     return rows
 
 
-def windup_case(case: str, reset: bool = True, hold: Optional[float] = None) -> Dict:
+def windup_case(case: str, reset: bool, hold: Optional[float] = None) -> Dict:
     """Run one anti-windup case (docs/derivation.md, section 12); return its figures.
 
     ``planar``: the planar 2-link arm (true lengths 0.5, 0.4 m, nominal 0.45, 0.44 m) from
@@ -435,6 +440,11 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help="the push's look-ahead, s (default: joint_limits.LOOKAHEAD)")
     parser.add_argument('--jobs', type=int, default=1,
                         help='processes to run the cases in (default 1; same figures)')
+    parser.add_argument('--case', type=int, default=None,
+                        help='instead: run only case K of the drawn set, both modes; print its '
+                        'JSON row')
+    parser.add_argument('--k-max', type=float, default=None,
+                        help="with --case: Eq. (27)'s k_max (default: its default)")
     parser.add_argument('--windup', action='store_true',
                         help='instead: the anti-windup cases (docs/derivation.md, section 12)')
     args = parser.parse_args(argv)
@@ -459,15 +469,28 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 0
     if args.cases < 1:
         parser.error('--cases must be >= 1')
+    if args.lookahead is not None:
+        if args.lookahead < 0:
+            parser.error('--lookahead must be >= 0')
+        joint_limits.LOOKAHEAD = args.lookahead
+    if args.case is not None:
+        if not 0 <= args.case < args.cases:
+            parser.error('--case must be in [0, --cases)')
+        robot = load_robot(args.robot)
+        rng = random.Random(args.seed)
+        drawn = [draw_case(robot, rng, LawConfig().joint_limit_margin)
+                 for _ in range(args.case + 1)]
+        row = dict(drawn[-1], case=args.case)
+        for mode, avoid in (('without', False), ('with_', True)):
+            row[mode] = run_case(robot, drawn[-1],
+                                 law_config(robot, avoid, args.gain, args.zone, args.k_max))
+        print(json.dumps(row))
+        return 0
 
     def progress(msg):
         if not args.quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    if args.lookahead is not None:
-        if args.lookahead < 0:
-            parser.error('--lookahead must be >= 0')
-        joint_limits.LOOKAHEAD = args.lookahead
     if args.jobs < 1:
         parser.error('--jobs must be >= 1')
     rep = benchmark(args.robot, args.cases, args.seed, progress, args.gain, args.zone,
