@@ -448,6 +448,10 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument('--windup', action='store_true',
                         help='instead: the anti-windup cases (docs/derivation.md, section 12)')
     args = parser.parse_args(argv)
+    if args.lookahead is not None:
+        if args.lookahead < 0:
+            parser.error('--lookahead must be >= 0')
+        joint_limits.LOOKAHEAD = args.lookahead
     if args.windup:
         for row in windup_report():
             print(json.dumps(row) if args.json else
@@ -469,10 +473,6 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 0
     if args.cases < 1:
         parser.error('--cases must be >= 1')
-    if args.lookahead is not None:
-        if args.lookahead < 0:
-            parser.error('--lookahead must be >= 0')
-        joint_limits.LOOKAHEAD = args.lookahead
     if args.case is not None:
         if not 0 <= args.case < args.cases:
             parser.error('--case must be in [0, --cases)')
