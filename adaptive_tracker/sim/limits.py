@@ -40,6 +40,7 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from adaptive_tracker.core import joint_limits
 from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
 from adaptive_tracker.core.paths import make_path, Path
@@ -78,13 +79,15 @@ def case_path(case: Dict) -> Path:
 
 
 def law_config(robot: Robot, avoidance: bool, gain: Optional[float] = None,
-               zone: Optional[float] = None) -> LawConfig:
+               zone: Optional[float] = None, k_max: Optional[float] = None) -> LawConfig:
     """Return the controller's defaults, the slowest joint's speed, avoidance on or off.
 
     ``gain``, ``zone``: the avoidance's joint_limit_gain and joint_limit_zone (default: the
     parameters' defaults).
     """
     cfg = LawConfig(max_joint_velocity=min(robot.qdot_max))
+    if k_max is not None:
+        cfg = replace(cfg, k_max=float(k_max))
     if zone is not None:
         cfg = replace(cfg, joint_limit_zone=float(zone))
     if not avoidance:
@@ -117,13 +120,16 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
     u = np.zeros(robot.n)
     T = path.period
     t, e_after, into_margin, past, nearest, held_ticks = 0.0, 0.0, 0, 0, math.inf, 0
-    q_return = None
+    q_return, sigma_min, saturated, t_worst = None, math.inf, 0, 0.0
+    returns = []                 # |q(kT) - q0|, k = 1, 2, 3
     while True:
         x = arm.fk(q, theta)
         res = law.step(t, q.tolist(), u.tolist(), x)
         u = np.array(res.qdot_cmd)
-        if res.path_time >= T:
-            e_after = max(e_after, math.dist(x, res.x_d))
+        if res.path_time >= T and math.dist(x, res.x_d) > e_after:
+            e_after, t_worst = math.dist(x, res.x_d), res.path_time
+        sigma_min = min(sigma_min, res.sigma_min)
+        saturated += bool(res.saturated)
         if law.limit_report.bounded:
             held_ticks += 1
         nxt = q + u * h
@@ -135,6 +141,8 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
         d = np.minimum(q - lo, hi - q)
         nearest = min(nearest, float(d.min()))
         past += int(np.any(d < 0.0))
+        if res.path_time >= (len(returns) + 1) * T:
+            returns.append(float(np.linalg.norm(q - np.array(q0))))
         if res.path_time >= PERIODS * T and q_return is None:
             q_return = float(np.linalg.norm(q - np.array(q0)))
             break
@@ -144,31 +152,52 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
     out.update({'max_e_after_T_mm': e_after * 1e3, 'q_return_rad': q_return,
                 'nearest_limit_rad': nearest, 'reached_margin': reached,
                 'passed_limit': past > 0, 'margin_commands': into_margin,
-                'held_ticks': held_ticks,
+                'held_ticks': held_ticks, 'min_sigma': sigma_min, 'saturated_ticks': saturated,
+                'worst_path_time': t_worst, 'q_return_per_period_rad': returns,
                 'completed': (not reached) and e_after <= COMPLETED_ERROR})
     return out
 
 
+def _run_one(job):
+    """Run one (robot name, case, config) of the benchmark (a worker of --jobs)."""
+    name, case, cfg = job
+    return run_case(load_robot(name), case, cfg)
+
+
 def benchmark(robot_name: str, cases: int, seed: int,
               progress: Optional[callable] = None, gain: Optional[float] = None,
-              zone: Optional[float] = None) -> Dict:
-    """Draw and run ``cases`` cases of ``robot_name`` with and without avoidance."""
+              zone: Optional[float] = None, jobs: int = 1) -> Dict:
+    """Draw and run ``cases`` cases of ``robot_name`` with and without avoidance.
+
+    ``jobs`` > 1 runs the cases in that many processes (the figures are the same).
+    """
     robot = load_robot(robot_name)
     rng = random.Random(seed)
     drawn = [draw_case(robot, rng, LawConfig().joint_limit_margin) for _ in range(cases)]
-    runs = {}
-    for mode, avoid in (('without_avoidance', False), ('with_avoidance', True)):
-        cfg = law_config(robot, avoid, gain, zone)
-        runs[mode] = []
-        for k, case in enumerate(drawn):
-            runs[mode].append(run_case(robot, case, cfg))
+    modes = (('without_avoidance', False), ('with_avoidance', True))
+    work = [(robot_name, case, law_config(robot, avoid, gain, zone))
+            for _, avoid in modes for case in drawn]
+    if jobs > 1:
+        import multiprocessing
+        with multiprocessing.get_context('fork').Pool(jobs) as pool:
+            results = []
+            for k, out in enumerate(pool.imap(_run_one, work)):
+                results.append(out)
+                if progress:
+                    progress(f'{robot_name} run {k + 1}/{len(work)}')
+    else:
+        results = []
+        for k, job in enumerate(work):
+            results.append(_run_one(job))
             if progress:
-                progress(f'{robot_name} {mode} case {k + 1}/{cases}')
+                progress(f'{robot_name} run {k + 1}/{len(work)}')
+    runs = {mode: results[i * cases:(i + 1) * cases] for i, (mode, _) in enumerate(modes)}
     with_cfg = law_config(robot, True, gain, zone)
     report = {'robot': robot_name, 'cases': cases, 'seed': seed, 'rate_hz': RATE_HZ,
               'periods': PERIODS, 'tool_m': TOOL if robot.tool else 0.0,
               'joint_limit_gain': with_cfg.joint_limit_gain,
-              'joint_limit_zone': with_cfg.joint_limit_zone}
+              'joint_limit_zone': with_cfg.joint_limit_zone,
+              'joint_limit_lookahead_s': joint_limits.LOOKAHEAD}
     for mode, rows in runs.items():
         report[mode] = summarize(rows)
     before, after = runs['without_avoidance'], runs['with_avoidance']
@@ -234,7 +263,8 @@ def format_report(rep: Dict) -> str:
     lines = [f'{rep["robot"]}: {rep["cases"]} cases, seed {rep["seed"]}, '
              f'{rep["rate_hz"]:g} Hz, {rep["periods"]} periods, tool {rep["tool_m"]:g} m, '
              f'avoidance gain {rep["joint_limit_gain"]:g} /s, '
-             f'zone {rep["joint_limit_zone"]:g} rad',
+             f'zone {rep["joint_limit_zone"]:g} rad, '
+             f'look-ahead {rep["joint_limit_lookahead_s"]:g} s',
              f'{"":36} {"without":>10} {"with":>10}  avoidance']
     for label, key in keys:
         a, b = rep['without_avoidance'][key], rep['with_avoidance'][key]
@@ -259,8 +289,12 @@ def scenario_clearance(rate_hz: float = RATE_HZ) -> List[Dict]:
     """Return how near each shipped scenario file comes to a joint limit, adaptation on and off.
 
     Its law without the limit stage (what the scenarios do without it), three periods on the
-    kinematic plant: the least distance of any joint to its limit, and that joint.
+    kinematic plant: the least distance of any joint to its limit, and that joint; and the
+    least distance the law's command would leave a joint after the push's look-ahead
+    (joint_limits.LOOKAHEAD): the push acts where that is below joint_limit_margin +
+    joint_limit_zone.
     """
+    from adaptive_tracker.core.joint_limits import LOOKAHEAD
     from adaptive_tracker.sim.scenario import config_file, Scenario
     rows = []
     for robot in ROBOTS:
@@ -275,19 +309,113 @@ def scenario_clearance(rate_hz: float = RATE_HZ) -> List[Dict]:
                                   rate_hz, **options)
                 q, u, h, t = np.array(r.q_ini), np.zeros(r.n), 1.0 / rate_hz, 0.0
                 lo, hi = np.array(r.q_min), np.array(r.q_max)
-                nearest, joint = math.inf, 0
+                nearest, joint, ahead = math.inf, 0, math.inf
                 while True:
                     res = law.step(t, q.tolist(), u.tolist(), arm.fk(q, theta))
                     u = np.array(res.qdot_cmd)
                     d = np.minimum(q - lo, hi - q)
                     if d.min() < nearest:
                         nearest, joint = float(d.min()), int(np.argmin(d))
+                    ahead = min(ahead, float(np.min(np.minimum(
+                        q - lo + LOOKAHEAD * np.minimum(u, 0.0),
+                        hi - q - LOOKAHEAD * np.maximum(u, 0.0)))))
                     if res.path_time >= PERIODS * law.path.period:
                         break
                     q, t = q + u * h, t + h
                 rows.append({'robot': robot, 'path': shape, 'adaptation': adapt,
-                             'nearest_limit_rad': nearest, 'joint': r.joint_names[joint]})
+                             'nearest_limit_rad': nearest, 'joint': r.joint_names[joint],
+                             'nearest_ahead_rad': ahead})
     return rows
+
+
+def windup_case(case: str, reset: bool, hold: Optional[float] = None) -> Dict:
+    """Run one anti-windup case (docs/derivation.md, section 12); return its figures.
+
+    ``planar``: the planar 2-link arm (true lengths 0.5, 0.4 m, nominal 0.45, 0.44 m) from
+    q = (0.3, 1.2) with joint 2 limited to [0.9, 1.6] rad; a pose target 0.1 m outwards
+    from 0.5 s to 3.5 s, then back; 8 s. ``panda``: the Panda (0.10 m tool unknown) from
+    q_ini, a pose target moving 0.1 m/s along (-1, 0, -0.6) for 5 s, held 2 s, back in 5 s;
+    16 s. Both at 500 Hz on a kinematic plant, the controller's defaults
+    (reference_max_speed 0.3 m/s, reference_max_accel 1 m/s^2). ``reset``: the Delta x_hat
+    back-calculation on a cut; ``hold``: LIMIT_ADAPT_HOLD (default: the law's).
+    """
+    from adaptive_tracker.core import joint_limits
+    from adaptive_tracker.core import law as law_module
+    from adaptive_tracker.core.kinematics import PlanarArm
+    from adaptive_tracker.core.reference import PoseReference
+    saved = law_module.LIMIT_ANTI_WINDUP, law_module.LIMIT_ADAPT_HOLD
+    law_module.LIMIT_ANTI_WINDUP = reset
+    if hold is not None:
+        law_module.LIMIT_ADAPT_HOLD = hold
+    try:
+        h = 1.0 / RATE_HZ
+        if case == 'planar':
+            arm, theta, nominal, q0 = PlanarArm(2), (0.5, 0.4), (0.45, 0.44), (0.3, 1.2)
+            law = AdaptiveLaw(arm, PoseReference(2, 0.3, 1.0), nominal, q0,
+                              LawConfig(max_joint_velocity=3.0), RATE_HZ,
+                              joint_limits=([-3.0, 0.9], [3.0, 1.6]))
+            x0 = np.array(arm.fk(q0, theta))
+            away = x0 * (1.0 + 0.1 / np.linalg.norm(x0))
+
+            def target(t):
+                return away if 0.5 <= t < 3.5 else x0
+            end, back = 8.0, 3.5
+        elif case == 'panda':
+            robot = load_robot('panda')
+            arm, theta = robot.true_arm(None, TOOL)
+            q0 = list(robot.q_ini)
+            law = AdaptiveLaw(robot.arm, PoseReference(3, 0.3, 1.0), robot.nominal, q0,
+                              LawConfig(max_joint_velocity=min(robot.qdot_max)), RATE_HZ,
+                              **robot_law_options(robot, TOOL_BOUND))
+            x0 = np.array(arm.fk(q0, theta))
+            d = np.array((-1.0, 0.0, -0.6)) / math.hypot(1.0, 0.6)
+
+            def target(t):
+                return x0 + d * 0.1 * (min(t, 5.0) if t < 7.0 else max(0.0, 12.0 - t))
+            end, back = 16.0, 12.0
+        else:
+            raise ValueError(f'unknown windup case {case!r}')
+        q = np.array(q0, dtype=float)
+        u = np.zeros(q.shape[0])
+        out = {'case': case, 'reset': reset, 'hold_s': law_module.LIMIT_ADAPT_HOLD,
+               'cut_ticks': 0, 'max_e_mm': 0.0, 'max_dx_hat_mm_s': 0.0,
+               'max_joint_accel_after_release': 0.0, 'e_after_return_mm': 0.0,
+               'a_hat_moved_mm': 0.0}
+        a_first, last_cut = None, None
+        for k in range(int(round(end / h))):
+            t = k * h
+            law.path.set_target(target(t).tolist())
+            x = arm.fk(q.tolist(), theta)
+            res = law.step(t, q.tolist(), u.tolist(), x)
+            u_new = np.array(res.qdot_cmd)
+            e = math.dist(x, res.x_d)
+            out['max_e_mm'] = max(out['max_e_mm'], 1e3 * e)
+            out['max_dx_hat_mm_s'] = max(out['max_dx_hat_mm_s'],
+                                         1e3 * float(np.linalg.norm(res.dx_hat)))
+            if law.limit_code & joint_limits.TASK_CUT:
+                out['cut_ticks'] += 1
+                last_cut = t
+                if a_first is None:
+                    a_first = np.array(res.a_hat)
+            elif last_cut is not None:
+                out['max_joint_accel_after_release'] = max(
+                    out['max_joint_accel_after_release'],
+                    float(np.max(np.abs(u_new - u))) / h)
+            if t >= back + 2.0:
+                out['e_after_return_mm'] = max(out['e_after_return_mm'], 1e3 * e)
+            u = u_new
+            q = q + u * h
+        if a_first is not None:
+            out['a_hat_moved_mm'] = 1e3 * float(np.linalg.norm(np.array(res.a_hat) - a_first))
+        return out
+    finally:
+        law_module.LIMIT_ANTI_WINDUP, law_module.LIMIT_ADAPT_HOLD = saved
+
+
+def windup_report() -> List[Dict]:
+    """Both windup cases with the reset and the hold, without the reset, with a 4 ms hold."""
+    return [windup_case(case, reset, hold) for case in ('planar', 'panda')
+            for reset, hold in ((True, None), (False, None), (True, 0.004))]
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -308,23 +436,65 @@ def main(argv: Optional[List[str]] = None) -> int:
                         help='joint_limit_zone (default: its default)')
     parser.add_argument('--scenarios', action='store_true',
                         help='instead: how near the shipped scenario files come to a limit')
+    parser.add_argument('--lookahead', type=float, default=None,
+                        help="the push's look-ahead, s (default: joint_limits.LOOKAHEAD)")
+    parser.add_argument('--jobs', type=int, default=1,
+                        help='processes to run the cases in (default 1; same figures)')
+    parser.add_argument('--case', type=int, default=None,
+                        help='instead: run only case K of the drawn set, both modes; print its '
+                        'JSON row')
+    parser.add_argument('--k-max', type=float, default=None,
+                        help="with --case: Eq. (27)'s k_max (default: its default)")
+    parser.add_argument('--windup', action='store_true',
+                        help='instead: the anti-windup cases (docs/derivation.md, section 12)')
     args = parser.parse_args(argv)
+    if args.lookahead is not None:
+        if args.lookahead < 0:
+            parser.error('--lookahead must be >= 0')
+        joint_limits.LOOKAHEAD = args.lookahead
+    if args.windup:
+        for row in windup_report():
+            print(json.dumps(row) if args.json else
+                  f'{row["case"]:6} reset {"on " if row["reset"] else "off"} hold '
+                  f'{row["hold_s"]:g} s: {row["cut_ticks"]} cut ticks, max error '
+                  f'{row["max_e_mm"]:.3g} mm, max |dx_hat| {row["max_dx_hat_mm_s"]:.4g} mm/s, '
+                  f'max joint accel after a cut {row["max_joint_accel_after_release"]:.4g} '
+                  f'rad/s^2, error 2 s after the return {row["e_after_return_mm"]:.3g} mm, '
+                  f'a_hat moved {row["a_hat_moved_mm"]:.3g} mm')
+        return 0
     if args.scenarios:
         rows = scenario_clearance()
         for row in rows:
             print(json.dumps(row) if args.json else
                   f'{row["robot"]:6} {row["path"]:7} adaptation '
-                  f'{"on " if row["adaptation"] else "off"}: {row["nearest_limit_rad"]:.3f} rad '
-                  f'from a limit ({row["joint"]})')
+                  f'{"on " if row["adaptation"] else "off"}: {row["nearest_limit_rad"]:.4f} rad '
+                  f'from a limit ({row["joint"]}); after the look-ahead '
+                  f'{row["nearest_ahead_rad"]:.4f} rad')
         return 0
     if args.cases < 1:
         parser.error('--cases must be >= 1')
+    if args.case is not None:
+        if not 0 <= args.case < args.cases:
+            parser.error('--case must be in [0, --cases)')
+        robot = load_robot(args.robot)
+        rng = random.Random(args.seed)
+        drawn = [draw_case(robot, rng, LawConfig().joint_limit_margin)
+                 for _ in range(args.case + 1)]
+        row = dict(drawn[-1], case=args.case)
+        for mode, avoid in (('without', False), ('with_', True)):
+            row[mode] = run_case(robot, drawn[-1],
+                                 law_config(robot, avoid, args.gain, args.zone, args.k_max))
+        print(json.dumps(row))
+        return 0
 
     def progress(msg):
         if not args.quiet:
             print(msg, file=sys.stderr, flush=True)
 
-    rep = benchmark(args.robot, args.cases, args.seed, progress, args.gain, args.zone)
+    if args.jobs < 1:
+        parser.error('--jobs must be >= 1')
+    rep = benchmark(args.robot, args.cases, args.seed, progress, args.gain, args.zone,
+                    args.jobs)
     if args.json:
         print(json.dumps(rep))
     else:
