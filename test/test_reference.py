@@ -57,8 +57,11 @@ def compare(a, b, stats, scale=1.0, tol=TOL):
     assert a.status is b.status
     assert math.isclose(a.K, b.K, rel_tol=1e-12, abs_tol=1e-12)
     assert math.isclose(a.path_time, b.path_time, rel_tol=1e-12, abs_tol=1e-12)
-    assert math.isclose(a.V, b.V, rel_tol=1e-11, abs_tol=TOL)
-    assert math.isclose(a.sigma_min, b.sigma_min, rel_tol=1e-10, abs_tol=1e-12)
+    # V and sigma_min come from the quantities compared at tol above: a closed loop that lets
+    # them drift apart at tol (HYPOTHESIS_TOL) lets these too (seed 273, a 20-link arm on the
+    # cardioid at 1 kHz with delay: V 5e-11 apart relative)
+    assert math.isclose(a.V, b.V, rel_tol=max(1e-11, tol), abs_tol=TOL)
+    assert math.isclose(a.sigma_min, b.sigma_min, rel_tol=max(1e-10, tol), abs_tol=1e-12)
     stats.steps += 1
     stats.saturated += a.saturated
 

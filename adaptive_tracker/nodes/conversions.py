@@ -201,7 +201,6 @@ class JointHistory:
         dt = (t_ns - t1) * 1e-9
         return tuple([qi + vi * dt for qi, vi in zip(q1, v1)]), v1
 
-
     def pair(self, t_ns: int):
         """Return (q, qdot, bound) at ``t_ns`` between two joint states, or None outside them.
 

@@ -216,8 +216,8 @@ class SoakMonitor(Recorder):
         self._heavy = [node.create_subscription(PoseStamped, 'ee_pose', pose, deep),
                        node.create_subscription(JointState, 'joint_states', joints, deep)]
         node.create_subscription(Float64MultiArray, 'tracking_error', self._on_error, deep)
-        node.create_subscription(Float64MultiArray, 'joint_velocity_commands',
-                                 self._on_command, deep)
+        self._commands = node.create_subscription(Float64MultiArray, 'joint_velocity_commands',
+                                                  self._on_command, deep)
         prefix = node.get_namespace().rstrip('/') + '/'
 
         def diagnostics(msg):
