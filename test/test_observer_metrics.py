@@ -51,3 +51,15 @@ def test_the_longest_hold_leaves_out_the_freeze_and_the_stops():
          (92 * MS, U)]
     assert longest_hold(s) == pytest.approx(0.030)             # W held from 4 to 34 ms
     assert longest_hold(s, skip=(10 * MS, 20 * MS)) == pytest.approx(0.002)
+
+
+def test_a_command_from_before_a_freeze_applied_late_is_told_from_the_re_prime():
+    """tools/freeze.moved_again: stopped at its timeout, the arm moves again on the last
+    command sent before the freeze (the middleware delivered it late): that attempt is not
+    a measure of the controller; the controller's own first command after it is."""
+    from adaptive_tracker.tools.freeze import moved_again
+    u, z, ms = (0.5, -0.2), (0.0, 0.0), 1_000_000
+    before = [(k * ms, u) for k in range(10)] + [(k * ms, z) for k in range(60, 200)]
+    assert moved_again(before + [(200 * ms, u), (201 * ms, u)], u, 10 * ms)
+    assert not moved_again(before + [(200 * ms, (0.01, 0.0))], u, 10 * ms)
+    assert not moved_again([(k * ms, u) for k in range(300)], u, 10 * ms)    # never stopped

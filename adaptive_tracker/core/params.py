@@ -269,7 +269,7 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     # the task-space sensor (issue 24, core/fusion.py)
     P('sensor_fusion', False, 'Act on the tip estimate that fuses joints, model and ee_pose '
       '(docs/derivation.md, section 11): set it for any sensor but an exact one; off: on each '
-      'raw ee_pose sample (off by default until a re-prime after a 200 ms freeze is fixed)'),
+      'raw ee_pose sample (off by default for now: README, A real task-space sensor)'),
     P('sensor_noise', 0.0, "The sensor's noise sigma per axis, as its datasheet gives it; the "
       'filter uses the larger of this and its online estimate (0: the estimate alone)', 'm',
       0.0, 0.1),

@@ -80,11 +80,36 @@ class FreezeResult:
     samples: int              # error samples in the window
     natural_hold: float       # longest command held outside the freeze (a stall of the machine)
     attempt: int = 1
+    late_command: bool = False  # the arm stopped, then moved again on the last command sent
+    #                             before the freeze, delivered late by the middleware
 
     @property
     def disturbed(self) -> bool:
-        """Return True if the machine stalled the loop too, so the freeze was not measured."""
-        return self.natural_hold > DISTURBED
+        """Return True if the freeze was not measured.
+
+        The machine stalled the loop too, or the middleware handed the stopped arm a command
+        from before the freeze (the controller's answer to that, a zero and a re-prime, has
+        a test of its own: test_nodes.py::
+        test_a_command_that_reaches_a_stopped_arm_late_after_a_freeze_gives_no_lurch).
+        """
+        return self.natural_hold > DISTURBED or self.late_command
+
+
+def moved_again(applied, u_last, t_stop: int) -> bool:
+    """Return True if the stopped arm moved again on ``u_last``, sent before the freeze.
+
+    The applied velocity, zero after ``t_stop`` (the arm stopped at its timeout), becomes
+    ``u_last`` again: that command, applied late.
+    """
+    stopped = False
+    for t, u in applied:
+        if t <= t_stop:
+            continue
+        if not any(u):
+            stopped = True
+        elif stopped:
+            return u_last is not None and all(abs(a - b) < 1e-9 for a, b in zip(u, u_last))
+    return False
 
 
 def cases(targets: Sequence[str] = tuple(TARGETS),
@@ -158,7 +183,8 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
                 max((max(map(abs, u)) for _, u in applied), default=0.0),
                 max((max(map(abs, u)) for _, u in r.commands[k0:]), default=0.0),
                 ratio(worst), worst[1], worst[2], len(errors),
-                longest_hold(applied, skip), attempt)
+                longest_hold(applied, skip), attempt,
+                moved_again(applied, r.commands[k0 - 1][1] if k0 else None, t_stop))
             out.append(result)
             if not result.disturbed:
                 break
@@ -176,7 +202,9 @@ def format_results(results: Sequence[FreezeResult], a_max: float, period: float)
         lines.append(f'{x.target:11} {x.frozen * 1e3:7.1f} {x.max_error * 1e3:10.3f} '
                      f'{x.max_applied:15.3f} {x.max_command:9.3f} {x.accel_ratio:16.2f} '
                      f'{x.step:11.4f} {x.step_dt * 1e3:7.1f} {x.natural_hold * 1e3:14.1f}'
-                     + ('  disturbed by the machine: repeated' if x.disturbed else ''))
+                     + ('  a command from before the freeze applied late: repeated'
+                        if x.late_command else
+                        '  disturbed by the machine: repeated' if x.disturbed else ''))
     return '\n'.join(lines)
 
 
@@ -202,6 +230,8 @@ def main(argv=None) -> int:
     ap.add_argument('--ms', default=','.join(f'{d * 1e3:g}' for d in DURATIONS),
                     help='comma-separated freeze durations, ms')
     ap.add_argument('--domain', type=int, default=None)
+    ap.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
+                    help='a controller parameter, e.g. -p sensor_fusion:=true (repeatable)')
     args = ap.parse_args(argv)
     targets = args.targets.split(',')
     if any(t not in TARGETS for t in targets):
@@ -212,7 +242,8 @@ def main(argv=None) -> int:
 
     def body(rec, procs, domain, namespace, log_dir):
         rec.timer = PathTimer(make_path('circle'))
-        start(rec, domain, log_dir, procs, namespace)
+        start(rec, domain, log_dir, procs, namespace,
+              tuple(a for p in args.param for a in ('-p', p)))
         results = run_freezes(rec, {p.name: p for p in procs}, todo, a_max, period)
         print(format_results(results, a_max, period))
         print(diagnostics_line(rec))
@@ -221,10 +252,10 @@ def main(argv=None) -> int:
 
 
 def start(rec: Recorder, domain: int, log_dir: Path, procs: List[NodeProcess],
-          namespace: str) -> None:
+          namespace: str, controller_args: Sequence[str] = ()) -> None:
     """Start the loop in ``namespace`` and enable the controller; return once it tracks."""
     start_loop(rec, find_params_file('paper_setup.yaml'), domain, log_dir, procs,
-               namespace=namespace)
+               namespace=namespace, controller_args=tuple(controller_args))
     if not rec.call_enable(True, 30.0, f'{namespace}/adaptive_tracker') or not rec.spin_until(
             lambda: rec.path_time() > 0.0, 60.0):
         raise LoopError('the loop did not start tracking')
