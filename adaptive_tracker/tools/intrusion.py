@@ -150,6 +150,13 @@ class Intrusion:
                             plant_args=self.plant_args, controller_args=self.controller_args)
         finally:
             self.procs.update({p.name: p for p in procs})
+        # The controller claims its command topic at its first activation (a lifecycle
+        # node): activated once before the intruder's publisher exists, as an arm's own
+        # controller is, then held; deactivate keeps the claim.
+        if not (rec.call_enable(True, 30.0) and rec.spin_until(
+                lambda: any(rec.record.command or ()), timeout_s)
+                and rec.call_enable(False, 30.0)):
+            raise demo.LoopError('the controller did not claim its command topic')
         listener = '/command_gate' if self.gate else '/kinematic_plant'
         cmd = [sys.executable, '-m', 'adaptive_tracker.tools.intruder', '--go-on-stdin',
                '--wait-for', listener, '--rate', f'{self.rate:g}',
