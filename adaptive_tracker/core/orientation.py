@@ -30,6 +30,7 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 from adaptive_tracker.core import joint_limits, kinematics
+from adaptive_tracker.core.fusion import rpy_matrix  # noqa: F401  (URDF rpy, one copy)
 from adaptive_tracker.core.joint_limits import _min_eig, _solve_spd
 from adaptive_tracker.core.kinematics import (
     _move,
@@ -283,14 +284,6 @@ def angle_between(A, B) -> float:
     return float(np.linalg.norm(log(np.asarray(A) @ np.asarray(B).T)))
 
 
-def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
-    """Return Rz(yaw) Ry(pitch) Rx(roll): URDF rpy (fixed axes x, then y, then z)."""
-    r, p, y = (float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
-                              math.cos(y), math.sin(y))
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def quaternion(R) -> Tuple[float, float, float, float]:
