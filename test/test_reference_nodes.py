@@ -36,18 +36,43 @@ def record_steps(law, seen=None):
     return steps
 
 
+class Ratio(float):
+    """A float that shows the ticks around the worst one in an assertion's message."""
+
+    def __repr__(self):
+        return f'{float(self):.4g} at tick {self.at}: {self.around}'
+
+
+#: After a stall stepped through (a tick this many periods late, the arm executing the held
+#: command) the feedback answers the path's curvature over the stall, ~|x_d''| d^2 / 2 (0.8
+#: mm for 45 ms), at its gain, not within the acceleration limit: the next as many ticks
+#: are not judged. A re-primed tick always is.
+STALL_PERIODS = 10
+
+
 def worst_acceleration_ratio(steps, amax, period):
     """Largest |u_k - u_(k-1)| / (amax max(dt, h)) over the ticks; a re-primed tick against
     the measured q_dot (the arm's velocity then: it may have stopped during a stall)."""
-    worst, prev = 0.0, None
-    for t, qdot, u, prime in steps:
+    worst, at, prev, t_stall = 0.0, 0, None, -math.inf
+    for k, (t, qdot, u, prime) in enumerate(steps):
+        if prev is not None and t - prev[0] > STALL_PERIODS * period:
+            t_stall = t
         if prime or prev is None:
             ref, dt = qdot, period
+        elif t - t_stall <= STALL_PERIODS * period:
+            prev = (t, qdot, u)
+            continue
         else:
             ref, dt = prev[2], max(t - prev[0], period)
-        worst = max(worst, max(abs(a - b) for a, b in zip(u, ref)) / (amax * dt))
+        r = max(abs(a - b) for a, b in zip(u, ref)) / (amax * dt)
+        if r > worst:
+            worst, at = r, k
         prev = (t, qdot, u)
-    return worst
+    ratio = Ratio(worst)
+    ratio.at = at
+    ratio.around = [(round(t, 4), [round(v, 3) for v in qd], [round(v, 3) for v in u], p)
+                    for t, qd, u, p in steps[max(at - 3, 0):at + 3]]
+    return ratio
 
 
 def test_live_path_change_approaches_and_tracks_and_bad_shapes_change_nothing(h):  # noqa: F811
@@ -263,6 +288,7 @@ def test_trajectory_reference_follows_the_20_hz_circle_and_drops_bad_ones(h):  #
     pub.publish(_trajectory(h.probe, list(zip(times, P, V, [None] * len(P))),
                             stamp_ns=t0_ns))
     assert h.until(lambda: ref.end > -math.inf), 'trajectory not taken'
+    p_end = tuple(ref.knots.P[-1])
     T = circle.period
     t_end_ns = t0_ns + int(times[-1] * 1e9)       # the last point (then it stops, holds)
     assert h.until(lambda: h.probe.get_clock().now().nanoseconds > t_end_ns + 5e8,
@@ -283,20 +309,27 @@ def test_trajectory_reference_follows_the_20_hz_circle_and_drops_bad_ones(h):  #
           f'{max(off) * 1e3:.2g} mm; re-primes {sum(s[3] for s in steps[n_steps:])}; '
           f'{ {k: v for k, v in ctrl.counts().items() if not k.startswith("rejected")} }')
     assert max(window) < 1e-3          # < 1 mm after T, as the path case over topics
-    # x_d is the interpolant, on the circle to < 1 um; a re-prime (a stall of a loaded
-    # machine) joins it from the arm, within |e|
-    reprimes = sum(s[3] for s in steps[n_steps:])
-    assert max(off) < (1e-6 if not reprimes else 1e-3), (max(off), reprimes, ctrl.counts())
+    # x_d is the interpolant, on the circle to < 1 um. A re-prime (a stall of a loaded
+    # machine that stopped the arm) joins the rest of the trajectory from the arm by a blend
+    # within reference_max_speed/accel: behind it by what the stream ran on, tens of mm after
+    # a 50 ms stall; 2 s after the last one x_d is on the circle again.
+    primes = [t - law.h for t, _, _, p in steps[n_steps:] if p]
+    on = [math.dist(x, clock.position((s - t0_ns) * 1e-9)[1]) for s, x in desired
+          if after <= s <= t_end_ns and not (primes and primes[0] <= (s - ctrl._epoch_ns)
+                                             * 1e-9 + ctrl._latency <= primes[-1] + 2.0)]
+    assert max(on, default=0.0) < 1e-6, (max(on), len(primes), ctrl.counts())
     cmds = h.commands[n0:]
     vmax, amax = law.config.max_joint_velocity, law.config.max_joint_acceleration
     assert max(abs(v) for c in cmds for v in c) <= vmax
     assert worst_acceleration_ratio(steps[n_steps:], amax, law.h) <= 2.0
-    # holding the last point
-    p_end = ref.knots.position(ref.end)
-    assert h.until(lambda: math.dist(ctrl._pose.x, p_end) < 2e-4, DEADLINE)
+    # holding the last point (where the trajectory's stop ends: a re-prime after the end
+    # rejoins it, and keeps only the knots of the last 4 s)
+    assert h.until(lambda: math.dist(ctrl._pose.x, p_end) < 2e-4, DEADLINE), (
+        math.dist(ctrl._pose.x, p_end), ctrl.last_step and ctrl.last_step.x_d, p_end,
+        ref.knots.P[-1], ctrl.state(), ctrl.counts())
 
     # bad trajectories: dropped, counted, the reference kept
-    knots = ref.knots
+    end = ref.end
     x = ctrl._pose.x
     good = [(0.0, x, None, None), (1.0, (x[0], x[1] + 0.01), None, None)]
     far = [(0.0, (x[0] + 0.5, x[1]), None, None), (1.0, (x[0] + 0.5, x[1]), None, None)]
@@ -316,7 +349,7 @@ def test_trajectory_reference_follows_the_20_hz_circle_and_drops_bad_ones(h):  #
     keys = tuple(bad)
     assert h.until(lambda: all(ctrl._counts[f'reference_trajectory.{k}'] == 1 for k in keys)), \
         {k: ctrl._counts[f'reference_trajectory.{k}'] for k in keys}
-    assert ref.knots is knots
+    assert ref.end == end and math.dist(ref.knots.P[-1], p_end) < 1e-12   # (re-primes rejoin it)
     assert h.until(lambda: all(any(kv.key == f'rejected.reference_trajectory.{k}'
                                    and kv.value == '1' for s in h.diag for kv in s.values)
                                for k in keys), DEADLINE)

@@ -268,3 +268,31 @@ def test_start_lead_in_blend_and_hold_keep_every_command_within_the_joint_limits
     xd = np.array(run.x_d)
     dv = np.abs(np.diff(xd, 2, axis=0)) / law.h ** 2
     assert np.max(dv) < 1.0 * 1.5          # |x_d''| within reference_max_accel (+ margin)
+
+
+def test_a_re_prime_from_rest_away_from_q_ini_ramps_the_null_space_term_in():
+    """k_null (Eq. 26c's K for a streamed reference) starts from 0 at each re-prime.
+
+    The arm stops 2.2 s into the 20 Hz circle (a stall past the driver's timeout), its
+    joints 0.05-0.74 rad from q_ini; at full K the restart from rest stepped the command by
+    3.2 times the acceleration limit (the live reference test failed on it in CI).
+    """
+    from adaptive_tracker.core.params import PAPER_Q_INI
+    from adaptive_tracker.core.paths import make_path
+    from adaptive_tracker.sim.references import paper_law, run_loop, sampled_path
+    path = make_path('circle')
+    ref = TrajectoryReference(2, 0.5, 2.0, 0.1)
+    law = paper_law(ref, 500.0)
+    ref.replace(0.0, *sampled_path(path, law.config.smooth_start_duration, 20.0,
+                                   2 * path.period, 'pv'))
+
+    def stop(law, q):            # the arm stood still: the node holds the law
+        law.hold()
+        return [0.0] * law.model.n
+    k = 1100
+    run = run_loop(law, PAPER_Q_INI, k * law.h + 1.0, events={k: stop})
+    assert max(abs(a - b) for a, b in zip(run.q[k], PAPER_Q_INI)) > 0.5   # far from home
+    u = np.array(run.u[k:])
+    changes = np.r_[np.max(np.abs(u[0])), np.max(np.abs(np.diff(u, axis=0)), axis=1)]
+    assert np.max(changes) <= 0.5 * law.config.max_joint_acceleration * law.h, np.max(changes)
+    assert law._K == law.config.k_null       # and at full gain after the ramp

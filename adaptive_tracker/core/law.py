@@ -62,7 +62,7 @@ from adaptive_tracker.core.kinematics import (
     refresh_stale_kernels,
     SerialArm,
 )
-from adaptive_tracker.core.paths import Path, PathClock
+from adaptive_tracker.core.paths import Path, PathClock, ramp_rate
 from adaptive_tracker.core.plant import servo_step
 from adaptive_tracker.core.reference import Approach, approach_duration, min_jerk
 
@@ -1309,7 +1309,10 @@ class AdaptiveLaw:
         # re-prime where K > 0 the null-space motion ramps in with the path speed, like
         # x_dot_d, instead of jumping (docs/derivation.md, section 8)
         if c.repeatability and not self.path.periodic:
-            K = c.k_null             # no period for Eq. (27): a constant null-space gain
+            # no period for Eq. (27): a constant null-space gain, ramped in from each
+            # (re-)prime with the smooth start's shape (at full gain a re-prime from rest
+            # stepped the command by K |q_ini - q|: 2-3 times the acceleration limit)
+            K = c.k_null * ramp_rate(t + 0.5 * self.h - clock.t0, self._ramp())
         elif c.repeatability:
             phase, rate = clock.path.cycle(0.5 * (tau + tau_next))
             K = repeat_weight(phase, self.path.period, c.k_max) \

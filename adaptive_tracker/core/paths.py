@@ -560,7 +560,7 @@ class PathClock:
         if elapsed >= D:
             return self.tau(t), 1.0, 0.0
         k = math.pi / D
-        return self.tau(t), 0.5 * (1.0 - math.cos(k * elapsed)), 0.5 * k * math.sin(k * elapsed)
+        return self.tau(t), ramp_rate(elapsed, D), 0.5 * k * math.sin(k * elapsed)
 
     def position(self, t: float) -> Tuple[float, Vec]:
         """Return (tau, x_d) at clock time t; p of the last tau is reused (ticks repeat it)."""
@@ -576,6 +576,18 @@ class PathClock:
         p, dp, ddp = self.path.evaluate(tau)
         return (tau, p, tuple(d * td for d in dp),
                 tuple(dd * td * td + d * tdd for d, dd in zip(dp, ddp)))
+
+
+def ramp_rate(elapsed: float, duration: float) -> float:
+    """Return the smooth start's d tau/dt = (1 - cos(pi t / D)) / 2 at ``elapsed`` = t - t0.
+
+    0 before t0, 1 from D on (and for D = 0: no ramp).
+    """
+    if elapsed >= duration:
+        return 1.0
+    if elapsed <= 0.0:
+        return 0.0
+    return 0.5 * (1.0 - math.cos(math.pi * elapsed / duration))
 
 
 def ramp_peak_acceleration(duration: float) -> float:
