@@ -16,6 +16,7 @@ import re
 import signal
 import subprocess
 import sys
+import textwrap
 
 import pytest
 
@@ -137,6 +138,43 @@ def test_processes_stop_on_sigterm(loop):
     _stop(procs['controller'], signal.SIGTERM)
     assert rec.spin_until(lambda: not any(rec.record.command), 10.0), rec.record.command
     _stop(procs['plant'], signal.SIGTERM)
+
+
+def test_a_tool_killed_with_sigterm_stops_its_nodes_frozen_ones_too(installed, tmp_path):
+    """A live tool's nodes run in process groups of their own: SIGTERM to the tool (a CI
+    runner's cancel, ``kill``) used to end it at once and leave them running, one frozen by
+    the freeze tool for good. Now its finally blocks stop them."""
+    script = tmp_path / 'tool.py'
+    script.write_text(textwrap.dedent(f"""
+        import signal, sys, time
+        from pathlib import Path
+        from adaptive_tracker.tools import demo
+        procs = [demo.start_node('plant', demo.find_params_file('paper_setup.yaml'),
+                                 {int(os.environ['ROS_DOMAIN_ID'])}, Path({str(tmp_path)!r}))]
+        try:
+            procs[0].send(signal.SIGSTOP)          # as the freeze tool holds a node
+            print(procs[0].popen.pid, flush=True)
+            time.sleep(120)
+        finally:
+            demo.stop_nodes(procs)
+            print('stopped', flush=True)
+    """))
+    tool = subprocess.Popen([sys.executable, str(script)], cwd=REPO, stdout=subprocess.PIPE,
+                            text=True)
+    node = None
+    try:
+        node = int(tool.stdout.readline())
+        os.kill(node, 0)                            # the node runs (frozen)
+        tool.send_signal(signal.SIGTERM)
+        assert tool.wait(60) == 128 + signal.SIGTERM
+        assert tool.stdout.read().strip() == 'stopped'
+        with pytest.raises(ProcessLookupError):     # gone (and reaped by the tool)
+            os.kill(node, 0)
+    finally:
+        if tool.poll() is None:
+            tool.kill()
+        with contextlib.suppress(ProcessLookupError, TypeError):   # (a failed run's node)
+            os.killpg(node, signal.SIGKILL)
 
 
 def test_main_job_live_loop_agrees_with_offline_simulator(installed, tmp_path):

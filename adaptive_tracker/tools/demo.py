@@ -37,6 +37,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -121,9 +122,14 @@ class NodeProcess:
             pass
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> Tuple[Optional[int], float]:
-        """Signal the group, wait up to ``timeout`` s; return (exit code or None, seconds)."""
+        """Signal the group, wait up to ``timeout`` s; return (exit code or None, seconds).
+
+        A group the caller froze (SIGSTOP, the freeze tool) is continued first: it could not
+        act on ``sig`` before.
+        """
         t0 = time.monotonic()
         if self.popen.poll() is None:
+            self.send(signal.SIGCONT)
             self.send(sig)
         try:
             code = self.popen.wait(timeout)
@@ -157,6 +163,22 @@ def node_tails(procs: Sequence[NodeProcess]) -> str:
     return '\n'.join(f'--- {p.name} (exit {p.popen.poll()}) ---\n{p.tail()}' for p in procs)
 
 
+def _on_terminate(signum, frame):
+    raise SystemExit(128 + signum)
+
+
+def _terminate_unwinds() -> None:
+    """Make SIGTERM unwind this process (SystemExit), so the finally blocks stop its nodes.
+
+    Python's default for SIGTERM ends the process at once: a tool killed that way left its
+    node processes running, one of them frozen by the freeze tool. Only where SIGTERM has
+    its default action, and from the main thread (where signal handlers live).
+    """
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _on_terminate)
+
+
 def start_node(executable: str, params_file: Path, domain: int, log_dir: Path,
                extra_args: Sequence[str] = (), nice: int = 0, label: str = '') -> NodeProcess:
     """Start a node executable with ``--ros-args --params-file params_file``.
@@ -166,6 +188,7 @@ def start_node(executable: str, params_file: Path, domain: int, log_dir: Path,
     process's priority.
     """
     label = label or executable
+    _terminate_unwinds()
     log = log_dir / f'{label}.log'
     cmd = node_command(executable) + ['--ros-args', '--params-file', str(params_file),
                                       *extra_args]
