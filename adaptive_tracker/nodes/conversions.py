@@ -182,24 +182,16 @@ class JointHistory:
         self._h.append((t_ns, q, qdot))
 
     def at(self, t_ns: int) -> Tuple[Tuple[float, ...], Tuple[float, ...]]:
-        """Return (q, qdot) at ``t_ns``; the history must not be empty."""
-        h = self._h
-        newer = None
-        for sample in reversed(h):
-            if sample[0] <= t_ns:
-                t0, q0, v0 = sample
-                if t0 == t_ns:
-                    return q0, v0
-                if newer is None:           # after the newest: extrapolate
-                    dt = (t_ns - t0) * 1e-9
-                    return tuple([qi + vi * dt for qi, vi in zip(q0, v0)]), v0
-                t1, q1, v1 = newer
-                w = (t_ns - t0) / (t1 - t0)
-                return tuple([a + w * (b - a) for a, b in zip(q0, q1)]), v1
-            newer = sample
-        t1, q1, v1 = h[0]                   # before the oldest: extrapolate back
-        dt = (t_ns - t1) * 1e-9
-        return tuple([qi + vi * dt for qi, vi in zip(q1, v1)]), v1
+        """Return (q, qdot) at ``t_ns``; the history must not be empty.
+
+        Between two joint states :meth:`pair`'s; outside them extrapolated from the nearer end.
+        """
+        paired = self.pair(t_ns)
+        if paired is not None:
+            return paired[0], paired[1]
+        t, q, v = self._h[-1] if t_ns > self._h[-1][0] else self._h[0]
+        dt = (t_ns - t) * 1e-9
+        return tuple([qi + vi * dt for qi, vi in zip(q, v)]), v
 
     def pair(self, t_ns: int):
         """Return (q, qdot, bound) at ``t_ns`` between two joint states, or None outside them.
