@@ -1,6 +1,7 @@
 """An uncalibrated sensor (issue 25): its stamp error and its frame, in the sensor model, the
 tip filter (core/fusion.py, docs/derivation.md section 13) and the closed loop offline."""
 
+import json
 import math
 
 import numpy as np
@@ -170,3 +171,84 @@ def test_what_the_data_do_not_single_out_is_held_at_the_nominal():
     f.estimate_frame = f.estimate_stamp = False
     f._hold()
     assert f.frame is f.M and np.array_equal(f.theta_used, f.theta[:4])
+
+
+def _per_period(tr, periods):
+    T = simulate.make_path('circle').period
+    return [max(math.hypot(*e) for e, s in zip(tr.e, tr.s) if max(k * T, 1e-9) <= s < (k + 1) * T)
+            for k in range(periods)]
+
+
+@pytest.mark.parametrize('frame, changes', [
+    (SensorFrame(-0.01), dict(estimate_stamp_error=True)),
+    (SensorFrame(0.0, (0.05, 0.0), (0.0, 0.0, YAW3)),
+     dict(estimate_sensor_frame=True, estimate_stamp_error=True))])
+def test_a_restart_from_the_estimate_file_starts_calibrated(frame, changes, tmp_path):
+    """Issue 25's estimate_file target: a restart's first period within 1.2x the converged
+    error. The file keeps a_hat and the calibration (core/estimate.py); the restarted
+    filter starts from them (TipFilter.seed). With a_hat alone the filter learns the
+    calibration again: 7.9 mm in the first period of the second case."""
+    from adaptive_tracker.core import estimate
+    from adaptive_tracker.core.law import AdaptiveLaw
+    cfg = LawConfig(sensor_fusion=True, **changes)
+    first = simulate.run('circle', rate_hz=500.0, config=cfg, smooth_start=True, periods=4,
+                         sensor_frame=frame)
+    converged = _per_period(first, 4)[-1]
+    cal = first.calibration
+    data = estimate.encode_estimate(first.a_hat[-1], 'robot', calibration=estimate.Calibration(
+        tuple(map(tuple, cal.rotation.tolist())), cal.stamp_error))
+    path = tmp_path / 'estimate.json'
+    path.write_bytes(data)
+    a_hat, stored = estimate.read_estimate_file(path, 'robot', len(first.a_hat[-1]))
+
+    class Restarted(AdaptiveLaw):      # what the controller does with the file at start-up
+        def __init__(self, *args, **kw):
+            super().__init__(*args, **kw)
+            self.set_a_hat(a_hat)
+            self.fusion.seed(stored.rotation, stored.stamp_error)
+    again = simulate.run('circle', rate_hz=500.0, config=cfg, smooth_start=True, periods=1,
+                         sensor_frame=frame, law_class=Restarted)
+    first_period = _per_period(again, 1)[0]
+    print(f'\nconverged {converged * 1e3:.4f} mm; restarted, first period '
+          f'{first_period * 1e3:.4f} mm')
+    assert first_period <= 1.2 * converged
+
+
+def test_a_seed_must_be_a_rotation_and_a_stamp_error_within_the_bound():
+    f = TipFilter(2, 4)
+    f.configure(estimate_frame=True, estimate_stamp=True, max_stamp_error=0.05)
+    R = frame_matrix(2, (0.0, 0.0, YAW3)).T
+    with pytest.raises(ValueError, match='orthonormal'):
+        f.seed(2.0 * R, 0.0)
+    with pytest.raises(ValueError, match='orthonormal'):
+        f.seed(np.eye(3), 0.0)
+    with pytest.raises(ValueError, match='within'):
+        f.seed(R, 0.06)
+    f.seed(R, -0.01)
+    assert np.allclose(f.calibration().rotation, R) and f.stamp_error == -0.01
+    f.configure(estimate_frame=True, estimate_stamp=True, max_stamp_error=0.05)
+    assert f.stamp_error == -0.01          # the same parameters: the seed stays
+    f.configure(estimate_frame=True, estimate_stamp=False, max_stamp_error=0.05)
+    assert f.stamp_error == 0.0 and np.allclose(f.calibration().rotation, np.eye(2))
+
+
+def test_the_estimate_file_keeps_the_calibration_and_refuses_a_bad_one(tmp_path):
+    from adaptive_tracker.core import estimate
+    R = frame_matrix(3, (0.1, -0.2, 0.3)).T
+    cal = estimate.Calibration(tuple(map(tuple, R.tolist())), -0.012)
+    path = tmp_path / 'estimate.json'
+    estimate.write_estimate(path, [0.3, 0.3], 'robot', calibration=cal)
+    a, back = estimate.read_estimate_file(path, 'robot', 2)
+    assert a == [0.3, 0.3] and np.allclose(back.rotation, R) and back.stamp_error == -0.012
+    estimate.write_estimate(path, [0.3, 0.3], 'robot')     # an arm without a sensor model
+    assert estimate.read_estimate_file(path, 'robot', 2) == ([0.3, 0.3], None)
+    bad = json.loads(estimate.encode_estimate([0.3, 0.3], 'robot', calibration=cal))
+    bad['calibration']['rotation'][0][0] = -bad['calibration']['rotation'][0][0]
+    del bad['sha256']
+    bad['sha256'] = estimate._checksum(bad)
+    path.write_text(json.dumps(bad))
+    with pytest.raises(estimate.EstimateRefused, match='orthonormal'):
+        estimate.read_estimate_file(path, 'robot', 2)
+    with pytest.raises(ValueError, match='reflection'):
+        estimate.encode_estimate([0.3], 'robot', calibration=estimate.Calibration(
+            ((1.0, 0.0), (0.0, -1.0)), 0.0))

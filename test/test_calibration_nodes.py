@@ -3,10 +3,12 @@
 In-process kinematic plant (as test_monitor_rate.py); counts of messages, never wall-clock.
 """
 
+import json
 import math
 
 from geometry_msgs.msg import PoseStamped
 import numpy as np
+import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -59,7 +61,7 @@ def test_plant_publishes_ee_pose_in_the_sensor_frame_with_the_stamp_error(ctx):
         executor.shutdown()
 
 
-def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx):
+def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import TransformStamped
 
@@ -83,6 +85,7 @@ def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx):
         ControllerNode(context=ctx, parameter_overrides=[
             Parameter('command_claim_wait', value=0.0),
             Parameter('estimate_stamp_error', value=True),
+            Parameter('estimate_file', value=str(tmp_path / 'estimate.json')),
             Parameter('sensor_fusion', value=True)])]
     for n in nodes:
         executor.add_node(n)
@@ -99,6 +102,20 @@ def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx):
         assert spin_until(executor, lambda: abs(float(diags[-1]['stamp_error_ms']) + 10.0)
                           < 1.0, DEADLINE), diags[-1]
         assert nodes[1]._law.status is Status.TRACKING and nodes[1]._law.n_outliers == 0
+        # estimate_file keeps the calibration with a_hat; a restart starts from both
+        nodes[1].on_shutdown()
+        learnt = nodes[1]._law.fusion.stamp_error
+        stored = json.loads((tmp_path / 'estimate.json').read_text())
+        assert stored['calibration']['stamp_error'] == pytest.approx(learnt, abs=1e-12)
+        assert stored['a_hat'] == pytest.approx(nodes[1]._law.a_hat, abs=1e-12)
+        again = ControllerNode(context=ctx, parameter_overrides=[
+            Parameter('command_claim_wait', value=0.0), Parameter('autostart', value=False),
+            Parameter('estimate_stamp_error', value=True), Parameter('sensor_fusion', value=True),
+            Parameter('estimate_file', value=str(tmp_path / 'estimate.json'))])
+        nodes.append(again)
+        again.trigger_configure()
+        assert again._law.fusion.stamp_error == pytest.approx(learnt, abs=1e-12)
+        assert again._law.a_hat == pytest.approx(stored['a_hat'], abs=1e-12)
     finally:
         for n in reversed(nodes + [probe]):
             n.destroy_node()

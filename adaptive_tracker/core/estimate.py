@@ -7,7 +7,10 @@ takes the file's estimate instead of the nominal one, if the file is whole and w
 for the same robot model.
 
 Format: one JSON object, ``{"format": FORMAT, "robot": <fingerprint>, "a_hat": [...],
-"written": <unix time>, "sha256": <of the canonical JSON of the other fields>}``.
+"written": <unix time>, "sha256": <of the canonical JSON of the other fields>}``, and, when
+the tip filter learns the sensor's calibration (issue 25), ``"calibration": {"rotation":
+[[...]], "stamp_error": <s>}``: the sensor frame's rotation in the base (m x m) and the
+stamp error, from which a restart's filter starts (``TipFilter.seed``).
 
 * Written atomically (:func:`write_estimate`): to a temporary file in the same directory,
   flushed and fsync'ed, renamed over the old file, and the directory fsync'ed. A reader
@@ -32,7 +35,7 @@ from pathlib import Path
 import tempfile
 import threading
 import time
-from typing import Any, Callable, Dict, Optional, Sequence
+from typing import Any, Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 
 FORMAT = 'adaptive_tracker.estimate/1'
 WRITE_PERIOD = 5.0     # s between writes while tracking
@@ -59,26 +62,79 @@ def _checksum(payload: Dict[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+class Calibration(NamedTuple):
+    """The sensor's calibration kept in the file.
+
+    rotation: m x m, the sensor frame's axes in the base; stamp_error: s.
+    """
+
+    rotation: Tuple[Tuple[float, ...], ...]
+    stamp_error: float
+
+
+def check_calibration(cal) -> Calibration:
+    """Return ``cal`` (a Calibration or its JSON dict) checked; raise ValueError why not.
+
+    A rotation is a square matrix of 2 or 3 rows, orthonormal to 1e-6 with determinant +1.
+    """
+    if isinstance(cal, dict):
+        if set(cal) != {'rotation', 'stamp_error'}:
+            raise ValueError(f'calibration needs rotation and stamp_error, got {sorted(cal)}')
+        cal = Calibration(cal['rotation'], cal['stamp_error'])
+    R, d = cal.rotation, cal.stamp_error
+    try:
+        rows = [[float(v) for v in row] for row in R]
+    except (TypeError, ValueError):
+        raise ValueError('calibration rotation is not a matrix of numbers') from None
+    if isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d):
+        raise ValueError(f'calibration stamp_error must be a finite number, got {d!r}')
+    m = len(rows)
+    if m not in (2, 3) or any(len(r) != m for r in rows) or \
+            not all(math.isfinite(v) for r in rows for v in r):
+        raise ValueError('calibration rotation must be a finite 2 x 2 or 3 x 3 matrix')
+    for i in range(m):
+        for j in range(m):
+            dot = sum(rows[k][i] * rows[k][j] for k in range(m))
+            if abs(dot - (i == j)) > 1e-6:
+                raise ValueError('calibration rotation is not orthonormal')
+    det = rows[0][0] * rows[1][1] - rows[0][1] * rows[1][0] if m == 2 else (
+        rows[0][0] * (rows[1][1] * rows[2][2] - rows[1][2] * rows[2][1])
+        - rows[0][1] * (rows[1][0] * rows[2][2] - rows[1][2] * rows[2][0])
+        + rows[0][2] * (rows[1][0] * rows[2][1] - rows[1][1] * rows[2][0]))
+    if det < 0.0:
+        raise ValueError('calibration rotation is a reflection (determinant -1)')
+    return Calibration(tuple(tuple(r) for r in rows), float(d))
+
+
 def encode_estimate(a_hat: Sequence[float], fingerprint: str,
-                    written: Optional[float] = None) -> bytes:
-    """Return the file's bytes for ``a_hat`` (m) estimated on the robot ``fingerprint``."""
+                    written: Optional[float] = None,
+                    calibration: Optional[Calibration] = None) -> bytes:
+    """Return the file's bytes for ``a_hat`` (m) estimated on the robot ``fingerprint``.
+
+    ``calibration``: the sensor's, kept too while the tip filter learns it.
+    """
     a = [float(v) for v in a_hat]
     if not a or not all(math.isfinite(v) for v in a):
         raise ValueError(f'a_hat must be a non-empty list of finite numbers, got {a}')
     payload = {'format': FORMAT, 'robot': fingerprint, 'a_hat': a,
                'written': time.time() if written is None else float(written)}
+    if calibration is not None:
+        cal = check_calibration(calibration)
+        payload['calibration'] = {'rotation': [list(r) for r in cal.rotation],
+                                  'stamp_error': cal.stamp_error}
     payload['sha256'] = _checksum(payload)
     return (json.dumps(payload, indent=1) + '\n').encode()
 
 
-def write_estimate(path: Path, a_hat: Sequence[float], fingerprint: str) -> None:
+def write_estimate(path: Path, a_hat: Sequence[float], fingerprint: str,
+                   calibration: Optional[Calibration] = None) -> None:
     """Write the estimate file atomically (tmp + fsync + rename + directory fsync).
 
     Raises OSError (a full disk: ``ENOSPC``) with the temporary file removed and the old
     file, if any, untouched.
     """
     path = Path(path)
-    data = encode_estimate(a_hat, fingerprint)
+    data = encode_estimate(a_hat, fingerprint, calibration=calibration)
     fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
     try:
         with os.fdopen(fd, 'wb') as f:
@@ -104,6 +160,17 @@ def read_estimate(path: Path, fingerprint: str, n: int) -> Optional[list]:
 
     Raises EstimateRefused naming the reason for a file that is not whole, not this
     format, not for this robot (``fingerprint``) or not n finite numbers.
+    """
+    stored = read_estimate_file(path, fingerprint, n)
+    return None if stored is None else stored[0]
+
+
+def read_estimate_file(path: Path, fingerprint: str,
+                       n: int) -> Optional[Tuple[list, Optional[Calibration]]]:
+    """Return (a_hat, calibration or None) from the estimate file; None if there is none.
+
+    As :func:`read_estimate`; a calibration that is not a rotation and a finite stamp
+    error refuses the whole file too.
     """
     path = Path(path)
     try:
@@ -136,7 +203,13 @@ def read_estimate(path: Path, fingerprint: str, n: int) -> Optional[list]:
     if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                for v in a):
         raise EstimateRefused(f'{path}: a_hat has non-finite or non-numeric entries')
-    return [float(v) for v in a]
+    cal = data.get('calibration')
+    if cal is not None:
+        try:
+            cal = check_calibration(cal)
+        except (ValueError, TypeError) as err:
+            raise EstimateRefused(f'{path}: {err}') from None
+    return [float(v) for v in a], cal
 
 
 class EstimateWriter:
@@ -160,16 +233,20 @@ class EstimateWriter:
         self._thread = threading.Thread(target=self._run, name='estimate_writer', daemon=True)
         self._thread.start()
 
-    def submit(self, a_hat: Sequence[float]) -> None:
-        """Queue ``a_hat`` for writing (no-op after a failure or close)."""
+    def submit(self, a_hat: Sequence[float], calibration: Optional[Calibration] = None) -> None:
+        """Queue ``a_hat`` (and ``calibration``) for writing (no-op after a failure or close)."""
         with self._cond:
             if self.error is None and not self._closed:
-                self._pending = list(a_hat)
+                self._pending = (list(a_hat), calibration)
                 self._cond.notify()
 
-    def _write_one(self, a: list) -> None:
+    def _write_one(self, item) -> None:
+        a, cal = item
         try:
-            self._write(self.path, a, self.fingerprint)
+            if cal is None:
+                self._write(self.path, a, self.fingerprint)
+            else:
+                self._write(self.path, a, self.fingerprint, calibration=cal)
             self.writes += 1
         except (OSError, ValueError) as err:
             self.error = f'writing {self.path} failed: {err}; stopped writing'
@@ -185,7 +262,8 @@ class EstimateWriter:
             if self.error is None:
                 self._write_one(a)
 
-    def close(self, last: Optional[Sequence[float]] = None, timeout: float = 5.0) -> None:
+    def close(self, last: Optional[Sequence[float]] = None, timeout: float = 5.0,
+              calibration: Optional[Calibration] = None) -> None:
         """Stop the thread; write ``last`` (if given and no failure so far) synchronously."""
         with self._cond:
             self._closed = True
@@ -193,4 +271,4 @@ class EstimateWriter:
             self._cond.notify()
         self._thread.join(timeout)
         if last is not None and self.error is None:
-            self._write_one(list(last))
+            self._write_one((list(last), calibration))

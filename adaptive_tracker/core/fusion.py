@@ -199,6 +199,27 @@ class TipFilter:
                             or not np.allclose(R0, np.eye(self.m)))
         self.reset()
 
+    def seed(self, rotation, stamp_error: float) -> None:
+        """Start from a stored calibration (``estimate_file``) instead of the nominal one.
+
+        ``rotation``: m x m, the sensor frame's axes in the base (:meth:`calibration`'s);
+        ``stamp_error`` (s) within max_stamp_error. The seed takes the nominal's place as
+        the prior's centre and as what the law is held at until the data single out a
+        change (``_hold``), so a restart starts calibrated; only what is estimated is
+        seeded. The next :meth:`configure` with other values returns to the nominal.
+        """
+        R = np.asarray(rotation, dtype=float)
+        if R.shape != (self.m, self.m) or not np.allclose(R.T @ R, np.eye(self.m), atol=1e-6):
+            raise ValueError(f'a seed rotation must be an orthonormal {self.m} x {self.m} matrix')
+        if not (math.isfinite(stamp_error) and abs(stamp_error) <= self.max_stamp_error):
+            raise ValueError(f'a seed stamp error must be within +-{self.max_stamp_error} s, '
+                             f'got {stamp_error!r}')
+        if self.estimate_frame:
+            self.R0 = R.T.copy()
+        if self.estimate_stamp:
+            self.stamp_nominal = float(stamp_error)
+        self.reset()
+
     def reset(self) -> None:
         """Forget every estimate (a new arm, a reset of a_hat)."""
         self.t: Optional[float] = None           # the last accepted sample's time

@@ -643,16 +643,43 @@ class ControllerNode(LifecycleNode):
         fingerprint = self._fingerprint(v)
         log = self.get_logger()
         try:
-            a = estimate.read_estimate(path, fingerprint, self._law.model.l)
+            stored = estimate.read_estimate_file(path, fingerprint, self._law.model.l)
         except estimate.EstimateRefused as err:
             log.warning(f'estimate_file refused, starting from a_nominal: {err}')
-            a = None
-        if a is not None:
+            stored = None
+        if stored is not None:
+            a, cal = stored
             self._law.set_a_hat(a)
             log.info(f'estimate_file {path}: starting from a_hat {self._law.a_hat} m')
+            if cal is not None and self._learns_calibration():
+                try:      # issue 25: the sensor's calibration too, where the filter learns it
+                    self._law.fusion.seed(cal.rotation, cal.stamp_error)
+                    R = np.eye(3)
+                    R[:len(cal.rotation), :len(cal.rotation)] = cal.rotation
+                    rpy = ', '.join(f'{math.degrees(v):.4f}' for v in matrix_rpy(R))
+                    log.info(f'estimate_file {path}: starting from the sensor calibration '
+                             f'of the file: stamp error {cal.stamp_error * 1e3:.3f} ms, '
+                             f'frame rpy {rpy} deg')
+                except ValueError as err:
+                    log.warning(f'estimate_file: calibration not taken ({err}); starting '
+                                'from the nominal')
         elif not Path(path).exists():
             log.info(f'estimate_file {path}: none yet, starting from a_nominal')
         return estimate.EstimateWriter(Path(path), fingerprint)
+
+    def _learns_calibration(self) -> bool:
+        """Return whether the tip filter estimates the sensor's frame or stamp error (issue 25)."""
+        c = self._law.config
+        return c.sensor_fusion and (c.estimate_sensor_frame or c.estimate_stamp_error)
+
+    def _stored_calibration(self) -> Optional[estimate.Calibration]:
+        """Return the calibration to keep in estimate_file: the filter's, while it learns it."""
+        f = self._law.fusion
+        if not (self._learns_calibration() and f.primed):
+            return None
+        cal = f.calibration()
+        return estimate.Calibration(tuple(map(tuple, cal.rotation.tolist())),
+                                    float(cal.stamp_error))
 
     def _on_estimate_timer(self) -> None:
         """Hand a_hat to the writer thread (a slow or full disk never delays a tick)."""
@@ -665,7 +692,7 @@ class ControllerNode(LifecycleNode):
                 self.get_logger().error(f'estimate_file: {w.error}')
             return
         if self._law.status is Status.TRACKING:
-            w.submit(self._law.a_hat)
+            w.submit(self._law.a_hat, self._stored_calibration())
 
     def _config(self, values) -> LawConfig:
         """LawConfig of the values, the velocity limit at most the robot's slowest joint."""
@@ -1367,7 +1394,8 @@ class ControllerNode(LifecycleNode):
             return
         w, self._estimate = self._estimate, None
         tracked = self._last is not None
-        w.close(self._law.a_hat if tracked else None)
+        w.close(self._law.a_hat if tracked else None,
+                calibration=self._stored_calibration() if tracked else None)
         if w.error:
             self.get_logger().error(f'estimate_file: {w.error}')
         elif tracked:
