@@ -44,3 +44,15 @@ def ctx():
         yield context
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def h(ctx):
+    """Yield test_nodes.Harness: the node tests' in-process executor with a probe node."""
+    from test_nodes import Harness  # lazily: rclpy and the nodes (ctx imports them too)
+
+    harness = Harness(ctx)
+    try:
+        yield harness
+    finally:
+        harness.close()

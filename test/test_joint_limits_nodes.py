@@ -6,7 +6,7 @@ import math
 from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from test_nodes import controller, DEADLINE, h, plant, set_params  # noqa: F401
+from test_nodes import controller, DEADLINE, plant, set_params
 
 from adaptive_tracker.core.robots import load_robot
 from adaptive_tracker.nodes.controller import NodeState
@@ -24,7 +24,7 @@ def _target(node, x):
     return msg
 
 
-def test_pose_reference_into_a_limit_stops_short_warns_and_resumes(h):  # noqa: F811
+def test_pose_reference_into_a_limit_stops_short_warns_and_resumes(h):
     """The target moves 0.5 m in and down towards the base: panda_joint4 (or another) is held
     at its margin with joint_limit at WARN, the plant (fault on a limit) never faults, and
     the arm tracks again once the target is back."""
@@ -60,7 +60,7 @@ def test_pose_reference_into_a_limit_stops_short_warns_and_resumes(h):  # noqa: 
     assert ctrl.state() is NodeState.RUNNING
 
 
-def test_live_path_change_that_needs_a_margin_is_refused(h):  # noqa: F811
+def test_live_path_change_that_needs_a_margin_is_refused(h):
     """The Panda from issue 26's first row: a horizontal circle that would take joint 6
     into its margin is refused with the joint, the path time and the distance."""
     q0 = [0.0, 0.3, 0.0, -0.25, 0.0, 0.6, 0.785]
@@ -82,7 +82,7 @@ def test_live_path_change_that_needs_a_margin_is_refused(h):  # noqa: F811
     assert ctrl.law.path is before
 
 
-def test_panda_from_issue_row_one_on_a_fault_plant_never_faults(h):  # noqa: F811
+def test_panda_from_issue_row_one_on_a_fault_plant_never_faults(h):
     """Issue 26's live target: the Panda from the first row's start on the kinematic plant
     with joint_limit_behaviour fault and the row's 0.10 m tool, unknown to the controller.
     The row's horizontal circle (r 0.12 m, T pi s) is refused before anything moves; a path

@@ -14,21 +14,12 @@ from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 import pytest
 from std_srvs.srv import SetBool
-from test_nodes import controller, DEADLINE, finite_and_bounded, Harness, plant, running
+from test_nodes import controller, DEADLINE, finite_and_bounded, plant, running
 
 from adaptive_tracker.core.law import Status
 from adaptive_tracker.nodes.controller import ControllerNode, NodeState
 
 NODE = '/adaptive_tracker'
-
-
-@pytest.fixture
-def h(ctx):
-    harness = Harness(ctx)
-    try:
-        yield harness
-    finally:
-        harness.close()
 
 
 def change(h, transition: int) -> bool:

@@ -97,15 +97,6 @@ class Harness:
         self.executor.shutdown()
 
 
-@pytest.fixture
-def h(ctx):
-    harness = Harness(ctx)
-    try:
-        yield harness
-    finally:
-        harness.close()
-
-
 def controller(h, **overrides):
     # One process, one DDS participant: the graph is complete at once, so the start-up watch
     # for other commanders (command_claim_wait) has nothing to wait for.

@@ -8,7 +8,7 @@ import pytest
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_msgs.msg import Float64MultiArray
-from test_nodes import controller, DEADLINE, finite_and_bounded, h, plant, running, set_params  # noqa: F401
+from test_nodes import controller, DEADLINE, finite_and_bounded, plant, running, set_params
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from adaptive_tracker.core.law import Status
@@ -75,7 +75,7 @@ def worst_acceleration_ratio(steps, amax, period):
     return ratio
 
 
-def test_live_path_change_approaches_and_tracks_and_bad_shapes_change_nothing(h):  # noqa: F811
+def test_live_path_change_approaches_and_tracks_and_bad_shapes_change_nothing(h):
     ctrl = controller(h)
     plant(h)
     seen = []
@@ -134,7 +134,7 @@ def _target(node, x, frame='base_link', stamp_ns=None):
     return msg
 
 
-def test_pose_reference_follows_targets_and_drops_bad_ones(h):  # noqa: F811
+def test_pose_reference_follows_targets_and_drops_bad_ones(h):
     ctrl = controller(h, reference='pose')
     plant(h)
     assert h.until(lambda: ctrl.state() is NodeState.RUNNING and ctrl.last_step is not None)
@@ -161,7 +161,7 @@ def test_pose_reference_follows_targets_and_drops_bad_ones(h):  # noqa: F811
     assert finite_and_bounded(h.commands)
 
 
-def test_pose_reference_holds_the_arm_until_the_first_target_judged_against_the_arm(h):  # noqa: F811,E501
+def test_pose_reference_holds_the_arm_until_the_first_target_judged_against_the_arm(h):  # noqa: E501
     """Issue 27 (1): no made-up target at the base origin before the first one arrives."""
     ctrl = controller(h, reference='pose')
     pub = h.probe.create_publisher(PoseStamped, 'reference_pose', 10)
@@ -203,7 +203,7 @@ def test_pose_reference_holds_the_arm_until_the_first_target_judged_against_the_
     assert finite_and_bounded(h.commands)
 
 
-def test_trajectory_reference_holds_the_arm_and_judges_the_first_against_it(h):  # noqa: F811
+def test_trajectory_reference_holds_the_arm_and_judges_the_first_against_it(h):
     """Issue 27 (1) for ``reference: trajectory``: before the first, the arm is held."""
     ctrl = controller(h, reference='trajectory')
     pub = h.probe.create_publisher(MultiDOFJointTrajectory, 'reference_trajectory', 10)
@@ -258,7 +258,7 @@ def _trajectory(node, points, frame='base_link', stamp_ns=0):
     return msg
 
 
-def test_trajectory_reference_follows_the_20_hz_circle_and_drops_bad_ones(h):  # noqa: F811
+def test_trajectory_reference_follows_the_20_hz_circle_and_drops_bad_ones(h):
     ctrl = controller(h, reference='trajectory', reference_max_speed=0.5,
                       reference_max_accel=2.0)
     plant(h)

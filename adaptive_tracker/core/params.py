@@ -323,7 +323,7 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'computed from', 'Hz', 0.0, 2000.0),
     # restarts (tracker issue 14, core/estimate.py)
     P('estimate_file', '', 'File that keeps a_hat across restarts, and the sensor '
-      "calibration the tip filter learns (estimate_sensor_frame, estimate_stamp_error): "
+      'calibration the tip filter learns (estimate_sensor_frame, estimate_stamp_error): '
       'written atomically every 5 s and on shutdown, read at start-up if it was written for '
       'the same robot model (a corrupt or mismatched file is refused with a warning); empty: '
       'off, start from a_nominal and the nominal calibration', read_only=True),
