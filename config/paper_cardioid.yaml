@@ -52,6 +52,7 @@ adaptive_tracker:
     k3: 50.0
     gamma: 10.0
     k_max: 10.0
+    k_return: 2.0
     lam: 40.0
     adaptation: true
     repeatability: true

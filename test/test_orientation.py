@@ -14,12 +14,18 @@ import pytest
 from adaptive_tracker.core import orientation as o
 from adaptive_tracker.core.joint_speeds import robot_law_options
 from adaptive_tracker.core.kinematics import DHArm, PANDA_DH, PlanarArm
-from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LawError
+from adaptive_tracker.core.law import (
+    AdaptiveLaw,
+    LawConfig,
+    LawError,
+    repeat_weight,
+    return_weight,
+)
 from adaptive_tracker.core.paths import make_path
 from adaptive_tracker.core.reference import PoseReference
 from adaptive_tracker.core.robots import load_robot
 from adaptive_tracker.sim import scenario
-from adaptive_tracker.sim.simulate import run_scenario
+from adaptive_tracker.sim.simulate import run_scenario, scenario_trace
 from adaptive_tracker.sim.tool_orientation import UrdfOrientation
 
 ROBOTS = ('panda', 'ur5')
@@ -206,6 +212,68 @@ def test_task_pose_meets_the_issue_targets_offline(key):
     assert r['repeatability_term'] is (key[0] == 'panda')
     assert all(v <= lim for v, lim in zip(r['peak_joint_speed_rad_s'],
                                           r['joint_speed_limit_rad_s']))
+    if key[0] == 'panda':       # the issue's return target (the UR5's is reported only)
+        assert max(r['q_return_each_period_rad']) <= 2e-3
+
+
+def test_return_weight_is_continuous_and_takes_the_self_motion_to_zero_at_t():
+    """ds/dt = -K s + f with K of Eq. (27) plus the time-to-go part (derivation 14.5)."""
+    T, k_max, c = math.pi, 10.0, 2.0
+    assert return_weight(0.3 * T, T, c) == 0.0 and return_weight(0.5 * T, T, c) == 0.0
+    assert return_weight(0.5 * T + 1e-9, T, c) < 1e-7           # continuous at T/2
+    assert return_weight(T - 0.01, T, c) == pytest.approx(c / 0.01 - 2 * c / T)
+    assert return_weight(2 * T - 0.01, T, c) == return_weight(T - 0.01, T, c)
+    assert return_weight(0.9 * T, T, 0.0) == 0.0
+
+    def end(c, h=1e-5):           # from s = 0.5 at 0.6 T, a forcing that ends with the task
+        s, t = 0.5, 0.6 * T
+        while t < T - 0.5 * h:
+            tm = t + 0.5 * h
+            K = repeat_weight(tm, T, k_max) + min(return_weight(tm, T, c), 1.0 / h)
+            s += h * (-K * s + 0.3 * (T - tm))
+            t += h
+        return abs(s)
+    # Eq. (27) alone: exponential decay, never zero at T; with c: (T - t)^c, and the forcing's
+    # share F (T - t) / (c - 1) goes to zero with it
+    assert end(0.0) > 1e-3
+    assert end(2.0) < 1e-8
+
+
+def test_the_self_motion_eq_27_leaves_on_the_panda_circle():
+    """derivation 14.5's figures: s = n(q)^T (q - q_ini) along the stacked J's null vector."""
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    tr, _ = scenario_trace(sc, 500.0, periods=1, task={'task': 'pose', 'k_return': 0.0})
+    robot = sc.robot
+    T, q_ini = sc.path().period, np.array(robot.q_ini)
+
+    def s_at(frac):
+        k = next(i for i, s in enumerate(tr.s) if s >= frac * T - 1e-9)
+        q = np.array(tr.q[k])
+        J = np.vstack([robot.arm.jacobian(q, tr.a_hat[k]), 0.1 * o.angular_jacobian(robot.arm, q)])
+        n = np.linalg.svd(J)[2][-1]
+        return abs(n @ (q - q_ini)), np.linalg.norm(q - q_ini)
+    (s_half, _), (s_peak, _), (s_end, d_end) = s_at(0.5), s_at(0.625), s_at(1.0 - 1e-6)
+    print('s at T/2 %.3f, 0.625 T %.3f, T %.2e of |q - q_ini| %.2e' % (s_half, s_peak, s_end,
+                                                                     d_end))
+    assert 0.25 < s_half < s_peak and s_peak > 0.4
+    assert s_end > 0.95 * d_end > 2e-3            # what is left at T is the self-motion
+
+
+def test_time_to_go_return_closes_the_period_where_eq_27_alone_does_not():
+    """Panda circle, task pose, hold: the return at T, 2T and the command's step at T."""
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    old = run_scenario(sc, 500.0, periods=2, task={'task': 'pose', 'k_return': 0.0})
+    new = run_scenario(sc, 500.0, periods=2, task={'task': 'pose'})
+    print('return', old['q_return_each_period_rad'], new['q_return_each_period_rad'],
+          'command step', old['peak_command_acceleration_rad_s2'],
+          new['peak_command_acceleration_rad_s2'])
+    assert min(old['q_return_each_period_rad']) > 3e-3           # Eq. (27) alone: 3.2e-3
+    assert max(new['q_return_each_period_rad']) < 1e-4
+    # Eq. (27)'s K drops from K_max to 0 at NT with the self-motion not yet home: a step of
+    # the command (11.6 rad/s^2); with the return the self-motion's velocity is ~0 there
+    assert old['peak_command_acceleration_rad_s2'] > 10.0
+    assert new['peak_command_acceleration_rad_s2'] < 3.0
+    assert new['max_e_after_T_mm'] <= 0.15 and new['max_orientation_error_mrad'] <= 0.5
 
 
 def test_task_position_keeps_todays_figures_and_the_tool_turns():

@@ -88,6 +88,7 @@ class LawConfig:
     k3: float = 50.0
     gamma: float = 10.0
     k_max: float = 10.0
+    k_return: float = 2.0
     lam: float = 40.0
     adaptation: bool = True
     repeatability: bool = True
@@ -224,6 +225,21 @@ def repeat_weight(tau: float, period: float, k_max: float) -> float:
     if phase < 0.5 * period:
         return 0.0
     return k_max * (1.0 - math.cos(math.pi * (phase - 0.5 * period) / period))
+
+
+def return_weight(tau: float, period: float, c: float) -> float:
+    """Task pose: the time-to-go part of K, c (1 / (T - phase) - 2 / T) in the second half.
+
+    Zero in the first half and at T/2 (K stays continuous), c / (T - phase) near the period
+    end: the self-motion left then decays as (T - phase)^c and is back at q_ini at T, its
+    velocity too for c > 1 (docs/derivation.md, section 14.5). Infinite at T itself: the
+    caller caps K h at 1.
+    """
+    phase = tau % period
+    if c == 0.0 or phase < 0.5 * period:
+        return 0.0
+    left = period - phase
+    return c * (1.0 / left - 2.0 / period) if left > 0.0 else math.inf
 
 
 class ErrorModel:
@@ -1315,8 +1331,14 @@ class AdaptiveLaw:
             K = c.k_null * ramp_rate(t + 0.5 * self.h - clock.t0, self._ramp())
         elif c.repeatability:
             phase, rate = clock.path.cycle(0.5 * (tau + tau_next))
-            K = repeat_weight(phase, self.path.period, c.k_max) \
-                * clock.rates(t + 0.5 * self.h)[1] * rate
+            scale = clock.rates(t + 0.5 * self.h)[1] * rate
+            K = repeat_weight(phase, self.path.period, c.k_max) * scale
+            if self._orient is not None and c.k_return > 0.0:
+                # the time-to-go return (section 14.5), K h at most 1: one tick's null-space
+                # step then lands on q_ini, never beyond it
+                back = return_weight(phase, self.path.period, c.k_return) * scale
+                if back > 0.0:
+                    K = max(K, min(K + back, 1.0 / self.h))
             if self._k_fade[0]:    # after a path change: the old K fades out, min-jerk
                 k_old, span = self._k_fade
                 u_f = (t + 0.5 * self.h - clock.t0) / span

@@ -809,6 +809,11 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
     a_hat = m['a_hat']
     errs = [a_hat[i] - theta[i] for i in obs]
     peak_speed = [max(abs(u[j]) for u in tr.u) for j in range(r.n)]
+    # the command's largest change per second from one tick to the next (Eq. 27's step at
+    # each period end shows here)
+    peak_accel = max((max(abs(b - a) for a, b in zip(u0, u1)) / (t1 - t0)
+                      for u0, u1, t0, t1 in zip(tr.u, tr.u[1:], tr.t, tr.t[1:]) if t1 > t0),
+                     default=0.0)
     return {
         'robot': r.name, 'path': path.name, 'rate_hz': rate_hz, 'adaptation': adaptation,
         'plant': 'kinematic' if physics is None else 'mujoco',
@@ -829,6 +834,7 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
         'param_names': list(r.param_names),
         'unobservable': list(r.structure.unobservable),
         'peak_joint_speed_rad_s': peak_speed,
+        'peak_command_acceleration_rad_s2': peak_accel,
         'joint_speed_limit_rad_s': sc.speed_limits(),
         'config': str(sc.file.name),
         'sensor_frame': None if sensor_frame is None else sensor_frame._asdict(),
