@@ -19,6 +19,7 @@ from adaptive_tracker.core.law import (
     LawConfig,
     LawError,
     repeat_weight,
+    RETURN_STEP,
     return_weight,
 )
 from adaptive_tracker.core.paths import make_path
@@ -229,7 +230,7 @@ def test_return_weight_is_continuous_and_takes_the_self_motion_to_zero_at_t():
         s, t = 0.5, 0.6 * T
         while t < T - 0.5 * h:
             tm = t + 0.5 * h
-            K = repeat_weight(tm, T, k_max) + min(return_weight(tm, T, c), 1.0 / h)
+            K = repeat_weight(tm, T, k_max) + min(return_weight(tm, T, c), RETURN_STEP / h)
             s += h * (-K * s + 0.3 * (T - tm))
             t += h
         return abs(s)
@@ -285,6 +286,33 @@ def test_task_position_keeps_todays_figures_and_the_tool_turns():
     assert round(r['max_e_last_period_mm'], 4) == 0.0504
     assert f'{r["q_return_rad"]:.2e}' == '2.27e-03'
     assert r['max_tool_rotation_from_start_deg'] == pytest.approx(22.1, abs=0.05)
+
+
+def test_time_to_go_return_keeps_with_late_ticks():
+    """30 % of the ticks 2-4 periods long (a loaded machine): the return is still made."""
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    robot = sc.robot
+    arm, theta = sc.truth
+    law = AdaptiveLaw(robot.arm, sc.path(), robot.nominal, robot.q_ini,
+                      replace(sc.config(), task='pose'), 500.0, **sc.law_options())
+    h, T = 1.0 / 500.0, sc.path().period
+    rng = np.random.default_rng(1)
+    q, u, t, hist = list(robot.q_ini), [0.0] * robot.n, 0.0, []
+    while not hist or hist[-1][0] < 2 * T + 0.05:
+        res = law.step(t, q, u, arm.fk(q, theta))
+        u = list(res.qdot_cmd)
+        hist.append((res.path_time, list(q)))
+        dt = h * (1 + (rng.random() < 0.3) * rng.integers(1, 4))
+        q = [a + b * dt for a, b in zip(q, u)]
+        t += dt
+    back = []
+    for n in (1, 2):        # q at the path time nT, between the ticks around it
+        k = next(i for i, (s, _) in enumerate(hist) if s >= n * T)
+        (s0, q0), (s1, q1) = hist[k - 1], hist[k]
+        w = (n * T - s0) / (s1 - s0)
+        back.append(math.dist([a + w * (b - a) for a, b in zip(q0, q1)], robot.q_ini))
+    print('return with late ticks', back)
+    assert max(back) < 5e-4                 # Eq. (27) alone: 3e-3 here
 
 
 def _loop(robot_name, path_name, cfg, seconds, change=None, tool_rotation=None):

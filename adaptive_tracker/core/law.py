@@ -209,6 +209,9 @@ LIMIT_ADAPT_HOLD = 0.5              # s
 # (anti-windup, same section). Off by default: measured, it slows the arm's way round a limit
 # through its other joints (`python -m adaptive_tracker.sim.limits --windup`, section 12).
 LIMIT_ANTI_WINDUP = False
+# task pose's time-to-go return (docs/derivation.md, section 14.5): K h at most this, so the
+# null-space step of a tick held up to 3 periods (a late tick) still shrinks the self-motion
+RETURN_STEP = 0.5
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -233,7 +236,7 @@ def return_weight(tau: float, period: float, c: float) -> float:
     Zero in the first half and at T/2 (K stays continuous), c / (T - phase) near the period
     end: the self-motion left then decays as (T - phase)^c and is back at q_ini at T, its
     velocity too for c > 1 (docs/derivation.md, section 14.5). Infinite at T itself: the
-    caller caps K h at 1.
+    caller caps K h at RETURN_STEP.
     """
     phase = tau % period
     if c == 0.0 or phase < 0.5 * period:
@@ -1334,11 +1337,12 @@ class AdaptiveLaw:
             scale = clock.rates(t + 0.5 * self.h)[1] * rate
             K = repeat_weight(phase, self.path.period, c.k_max) * scale
             if self._orient is not None and c.k_return > 0.0:
-                # the time-to-go return (section 14.5), K h at most 1: one tick's null-space
-                # step then lands on q_ini, never beyond it
+                # the time-to-go return (section 14.5), K h at most RETURN_STEP: one tick's
+                # null-space step never goes past q_ini, a tick up to 1 / RETURN_STEP + 1
+                # periods long included
                 back = return_weight(phase, self.path.period, c.k_return) * scale
                 if back > 0.0:
-                    K = max(K, min(K + back, 1.0 / self.h))
+                    K = max(K, min(K + back, RETURN_STEP / self.h))
             if self._k_fade[0]:    # after a path change: the old K fades out, min-jerk
                 k_old, span = self._k_fade
                 u_f = (t + 0.5 * self.h - clock.t0) / span

@@ -258,7 +258,7 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     P('k_max', 10.0, 'Peak repeatability weight K_max of Eq. (27)', '1/s', 0.0, 1e3),
     P('k_return', 2.0, 'task pose: time-to-go weight c of the return to q_ini, added to '
       "Eq. (27)'s K over the second half of each period as c (1/(T - phase) - 2/T), K h at "
-      'most 1: the null-space motion and its velocity are back at q_ini at each period end '
+      'most 0.5: the null-space motion and its velocity are back at q_ini at each period end '
       '(docs/derivation.md, section 14.5). 0: Eq. (27) alone; task position: not used', '',
       0.0, 100.0),
     P('lam', 40.0, 'Filter constant lambda of Eqs. (4), (12)', '1/s', 1e-3, 1e4),
