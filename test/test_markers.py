@@ -3,6 +3,7 @@
 import math
 
 from geometry_msgs.msg import PoseStamped
+import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
@@ -10,10 +11,14 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker, MarkerArray
 
+from adaptive_tracker.core import orientation as o
 from adaptive_tracker.core import params
+from adaptive_tracker.core.robots import load_robot
+from adaptive_tracker.nodes import markers
 from adaptive_tracker.nodes.controller import ControllerNode
 from adaptive_tracker.nodes.kinematic_plant import PlantNode
 from adaptive_tracker.nodes.support import make_executor
+from adaptive_tracker.sim import scenario
 from rosutil import spin_until
 
 DEADLINE = 60.0
@@ -109,6 +114,7 @@ def test_trace_and_arm_come_from_the_measurements_and_a_hat(loop):
 
     assert spin_until(executor, drawn_with_a_published_a_hat, DEADLINE)
     assert len(arm) == len(params.DEFAULT_JOINTS) + 1 and (arm[0].x, arm[0].y) == (0.0, 0.0)
+    assert not {m.ns for m in msg.markers} & set(markers.ORIENTATION_NAMESPACES)  # task position
     joints = by_ns(msg, 'estimated_arm', Marker.SPHERE_LIST).points
     assert [(p.x, p.y) for p in arm] == [(p.x, p.y) for p in joints]
     # trace and tip are measured positions: the probe saw each, or (the plant's reliable
@@ -125,3 +131,54 @@ def test_trace_and_arm_come_from_the_measurements_and_a_hat(loop):
     assert off(tip) < 2e-3
     # (how far the arm's end is from the tip is the estimate's error, not the markers': it
     # was 15 cm once early in a run on the loaded machine, so it is not asserted)
+
+
+def test_triad_draws_the_frame_axes_from_the_origin():
+    """x red, y green, z blue, AXIS_LENGTH long along R's columns."""
+    R = o.exp((0.3, -0.2, 1.1))
+    m = markers.triad('desired_orientation', (0.1, 0.2, 0.3), R)
+    assert m.type == Marker.LINE_LIST and len(m.points) == 6 == len(m.colors)
+    for k in range(3):
+        a, b = m.points[2 * k], m.points[2 * k + 1]
+        assert (a.x, a.y, a.z) == (0.1, 0.2, 0.3)
+        axis = np.array((b.x - a.x, b.y - a.y, b.z - a.z)) / markers.AXIS_LENGTH
+        assert np.allclose(axis, R[:, k], atol=1e-12)
+        c = m.colors[2 * k]
+        assert max(range(3), key=lambda i: (c.r, c.g, c.b)[i]) == k
+    assert m.colors[0].a == markers.TRIAD_ALPHA['desired_orientation'] < 1.0
+
+
+def test_task_pose_draws_the_tool_and_the_desired_orientation(loop, tmp_path):
+    """Panda circle, task pose, hold: the tool's triad at the tip is R(q), R_d's at x_d."""
+    executor, probe, got, add = loop
+    extra = tmp_path / 'pose.yaml'
+    extra.write_text('adaptive_tracker:\n  ros__parameters:\n    task: pose\n'
+                     '    command_claim_wait: 0.0\n')
+    base = str(scenario.config_file('panda', 'circle'))
+    add(PlantNode(context=executor.context, cli_args=['--ros-args', '--params-file', base]))
+    ctrl = add(ControllerNode(context=executor.context, cli_args=[
+        '--ros-args', '--params-file', base, '--params-file', str(extra)]))
+    robot = load_robot('panda')
+    R0 = o.rotation(robot.arm, robot.q_ini)
+
+    def drawn():
+        return got and {'tool_orientation', 'desired_orientation'} <= {
+            m.ns for m in got[-1].markers} and ctrl.law.status.value == 'tracking'
+
+    assert spin_until(executor, drawn, DEADLINE), 'no orientation triads on ~/markers'
+    msg = got[-1]
+
+    def frame(m):
+        p = m.points
+        return (np.array((p[0].x, p[0].y, p[0].z)),
+                np.column_stack([(np.array((p[2 * k + 1].x, p[2 * k + 1].y, p[2 * k + 1].z))
+                                  - np.array((p[2 * k].x, p[2 * k].y, p[2 * k].z)))
+                                 / markers.AXIS_LENGTH for k in range(3)]))
+    tip, R_tool = frame(by_ns(msg, 'tool_orientation'))
+    xd, R_d = frame(by_ns(msg, 'desired_orientation'))
+    pos = by_ns(msg, 'measured_tip').pose.position
+    assert np.allclose(tip, (pos.x, pos.y, pos.z), atol=1e-12)      # at the measured tip
+    assert np.allclose(R_tool.T @ R_tool, np.eye(3), atol=1e-9)     # a rotation
+    assert o.angle_between(R_d, R0) < 1e-9                          # hold: the start's
+    assert o.angle_between(R_tool, R0) < 1e-3                       # the tool holds it
+    assert math.dist(xd, tip) < 5e-3                                # x_d near the tip

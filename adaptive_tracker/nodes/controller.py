@@ -1330,12 +1330,26 @@ class ControllerNode(LifecycleNode):
         if not self._enabled or self._pub_markers.get_subscription_count() == 0:
             return
         pose, res = self._pose, self._last
-        arm = ()
+        arm, turn = (), {}
         if pose is not None and res is not None and len(self._js_history):
             # drawn with the a_hat the monitor topic published (monitor_rate_hz)
             a_hat = res.a_hat if self._a_shown is None else self._a_shown
-            arm = (self._js_history.at(pose.stamp_ns)[0], a_hat, pose.x)
-        self._pub_markers.publish(self._markers.build(self._clock_ros.now().to_msg(), *arm))
+            q = self._js_history.at(pose.stamp_ns)[0]
+            arm = (q, a_hat, pose.x)
+            ref = self._law.orientation_reference
+            if ref is not None and ref.active:
+                # task pose: the tool's orientation and R_d at the pose's stamp, as e_o has them
+                t_x = (pose.stamp_ns - self._epoch_ns) * 1e-9
+                xd = self._law.desired(t_x)
+                M = self._law.sensor_frame
+                if M is not None:
+                    xd = tuple((M @ np.asarray(xd)).tolist())
+                tool = (orientation.quaternion_matrix(pose.orientation)
+                        if self._measured_orientation and pose.orientation is not None
+                        else orientation.rotation(self._law.model, q))
+                turn = dict(tool=tool, desired=(xd, ref.at(t_x)))
+        self._pub_markers.publish(self._markers.build(self._clock_ros.now().to_msg(), *arm,
+                                                      **turn))
 
     def _on_diagnostics(self) -> None:
         msg = DiagnosticArray()

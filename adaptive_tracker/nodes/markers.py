@@ -10,6 +10,11 @@ namespace:
   angles (LINE_STRIP base to tip, spheres at the joints);
 * ``measured_tip``: the measured end-effector position (SPHERE). Its distance to the end of
   ``estimated_arm`` is the model error fk(q, a_hat) - x that the estimate leaves.
+* with ``task: pose`` (issue 28), two triads (LINE_LIST, the frame's x, y, z axes in red,
+  green, blue, :data:`AXIS_LENGTH` long): ``tool_orientation`` at the measured tip, the
+  tool's orientation the law uses (R(q) of the joints, or ee_pose's with
+  ``orientation_source: measured``), and ``desired_orientation`` at x_d, R_d, translucent.
+  Their angle is the orientation error of ``tracking_error``'s last three entries.
 
 Building a marker costs about 3 us per point in rclpy (construction plus the type check of
 the ``points`` setter), so the path strip is built once and the trace keeps ready Point
@@ -32,6 +37,10 @@ TRACE_SAMPLES = 150    # points of the measured trace over one period
 LINE_WIDTH = 0.002     # m
 SPHERE = 0.008         # m, diameter of the joint and tip spheres
 NAMESPACES = ('desired_path', 'measured_trace', 'estimated_arm', 'measured_tip')
+ORIENTATION_NAMESPACES = ('tool_orientation', 'desired_orientation')   # task pose
+AXIS_LENGTH = 0.05     # m, each axis of an orientation triad
+AXIS_COLORS = ((0.9, 0.1, 0.1), (0.1, 0.75, 0.1), (0.1, 0.3, 0.9))     # x, y, z
+TRIAD_ALPHA = {'tool_orientation': 1.0, 'desired_orientation': 0.45}
 COLORS = {'desired_path': (0.2, 0.7, 0.2, 1.0), 'measured_trace': (0.1, 0.3, 0.9, 1.0),
           'estimated_arm': (1.0, 0.55, 0.0, 1.0), 'measured_tip': (0.9, 0.1, 0.1, 1.0)}
 
@@ -55,6 +64,26 @@ def marker(ns: str, kind: int, pts: List[Point], scale: float) -> Marker:
     m.scale = Vector3(x=scale, y=scale, z=scale)
     m.color = ColorRGBA(**dict(zip('rgba', COLORS[ns])))
     m.points = pts
+    return m
+
+
+def triad(ns: str, origin: Sequence[float], R, length: float = AXIS_LENGTH) -> Marker:
+    """Return a LINE_LIST of the frame R's axes from ``origin``: x red, y green, z blue.
+
+    ``R``: 3 x 3, its columns the frame's axes in frame_id (a rotation matrix).
+    """
+    m = Marker(ns=ns, id=0, type=Marker.LINE_LIST, action=Marker.ADD)
+    m.pose.orientation.w = 1.0
+    m.scale = Vector3(x=LINE_WIDTH, y=LINE_WIDTH, z=LINE_WIDTH)
+    o = [float(v) for v in origin]
+    pts, colors = [], []
+    for k in range(3):
+        end = [o[i] + length * float(R[i][k]) for i in range(3)]
+        pts += [Point(x=o[0], y=o[1], z=o[2]), Point(x=end[0], y=end[1], z=end[2])]
+        c = ColorRGBA(**dict(zip('rgba', (*AXIS_COLORS[k], TRIAD_ALPHA[ns]))))
+        colors += [c, c]
+    m.points, m.colors = pts, colors
+    m.color = colors[0]
     return m
 
 
@@ -94,8 +123,13 @@ class LoopMarkers:
 
     def build(self, stamp, q: Optional[Sequence[float]] = None,
               a_hat: Optional[Sequence[float]] = None,
-              x: Optional[Sequence[float]] = None) -> MarkerArray:
-        """Return the markers stamped ``stamp``; the arm and tip need q, a_hat and x."""
+              x: Optional[Sequence[float]] = None, tool=None,
+              desired: Optional[Tuple[Sequence[float], object]] = None) -> MarkerArray:
+        """Return the markers stamped ``stamp``; the arm and tip need q, a_hat and x.
+
+        task pose: ``tool`` the tool's orientation (3 x 3) at the tip x, ``desired`` (x_d,
+        R_d); each triad is drawn only when given.
+        """
         out = [self._path,
                marker('measured_trace', Marker.LINE_STRIP, self.trace.points(), LINE_WIDTH)]
         if q is not None and a_hat is not None and x is not None:
@@ -107,6 +141,10 @@ class LoopMarkers:
             tip = marker('measured_tip', Marker.SPHERE, [], SPHERE)
             tip.pose.position = points([x])[0]
             out.append(tip)
+            if tool is not None:
+                out.append(triad('tool_orientation', x, tool))
+        if desired is not None:
+            out.append(triad('desired_orientation', *desired))
         header = Header(stamp=stamp, frame_id=self.frame_id)
         for m in out:
             m.header = header
