@@ -466,3 +466,83 @@ def test_orientation_check_on_a_synthetic_recording_with_known_figures(tmp_path)
     assert out['max_orientation_error_last_period_mrad'] == pytest.approx(1.0, abs=1e-9)
     assert out['peak_orientation_error_mrad'] == pytest.approx(2.0, abs=1e-9)
     assert out['max_e_after_T_mm'] == pytest.approx(0.1, abs=1e-9)
+
+
+# ---------------------------------------------------------------- reference_trajectory
+def test_orientation_trajectory_passes_its_points_within_the_speed_and_joins_c1():
+    """C2 spline of log(R_0^T R_k): through each point, from R_d's own rate, at rest at the end."""
+    from adaptive_tracker.core.trajectory import TrajectoryRejected
+    rng = np.random.default_rng(5)
+    R0 = _random_rotations(rng, 1)[0]
+    w0 = np.array((0.05, -0.02, 0.03))
+    times = [1.5, 2.5, 4.0]
+    Rs = [R0 @ o.exp(v) for v in ((0.1, 0.0, 0.05), (0.2, -0.1, 0.1), (0.25, -0.15, 0.3))]
+    traj = o.OrientationTrajectory(1.0, R0, w0, [0.5] + times, [R0] + Rs, 0.5)  # 0.5: before t0
+    for tk, Rk in zip(times, Rs):
+        assert o.angle_between(traj.at(tk), Rk) < 1e-12
+    assert o.angle_between(traj.at(1.0), R0) < 1e-12 and o.angle_between(traj.at(0.2), R0) == 0
+    assert o.angle_between(traj.at(9.0), Rs[-1]) < 1e-12
+    assert o.angle_between(traj.last, Rs[-1]) < 1e-12
+
+    def rate(t, d=1e-5):
+        return o.log(traj.at(t + d) @ traj.at(t - d).T) / (2 * d)
+    assert np.allclose(rate(1.0 + 2e-6, 1e-6), w0, atol=1e-5)   # joins with R_d's rate
+    assert np.linalg.norm(rate(4.0 - 1e-4)) < 1e-3               # at rest at the last point
+    speeds = [np.linalg.norm(rate(t)) for t in np.linspace(1.0 + 1e-4, 4.0 - 1e-4, 400)]
+    assert max(speeds) <= traj.peak * (1 + 1e-6) and traj.peak <= 0.5
+    with pytest.raises(TrajectoryRejected) as err:               # too fast for 0.1 rad/s
+        o.OrientationTrajectory(1.0, R0, w0, times, Rs, 0.1)
+    assert err.value.kind.value == 'over_limits'
+    with pytest.raises(TrajectoryRejected) as err:     # 180 deg from R_0: which way round?
+        o.OrientationTrajectory(1.0, R0, w0, [2.0, 30.0], [R0 @ o.exp((2.0, 0, 0)),
+                                                          R0 @ o.exp((0, 0, math.pi))], 10.0)
+    assert err.value.kind.value == 'bad_orientation'
+    with pytest.raises(TrajectoryRejected) as err:               # nothing after t0
+        o.OrientationTrajectory(5.0, R0, w0, times, Rs, 0.5)
+    assert err.value.kind.value == 'empty'
+
+
+def test_a_trajectory_carries_its_orientations_through_the_law():
+    """reference: trajectory with task pose: R_d passes each point's orientation at its time.
+
+    The Panda with its true offsets and the unknown tool; the tip moves 4 cm while the tool
+    turns 0.3 rad over 3 s; the tool (yourdfpy's FK) follows R_d, the tip x_d.
+    """
+    from adaptive_tracker.core.trajectory import TrajectoryReference, TrajectoryRejected
+    robot = load_robot('panda')
+    arm, theta = robot.true_arm([0.31788, 0.2965, 0.09394, -0.06301, 0.37088, 0.07377,
+                                 0.12528], 0.1)
+    checker = UrdfOrientation.of_robot(robot)
+    ref = TrajectoryReference(3, 0.2, 1.0, 0.1)
+    law = AdaptiveLaw(robot.arm, ref, robot.nominal, robot.q_ini, LawConfig(task='pose'),
+                      500.0, **robot_law_options(robot, 0.3))
+    R0 = o.rotation(robot.arm, robot.q_ini)
+    q, u, t, h = list(robot.q_ini), [0.0] * 7, 0.0, 0.002
+    x0 = np.array(arm.fk(q, theta))
+    times = [1.0, 2.0, 3.5]
+    pts = [x0 + d for d in ((0.01, 0.0, 0.0), (0.03, 0.01, -0.01), (0.03, 0.02, -0.02))]
+    Rs = [o.exp(v) @ R0 for v in ((0.05, 0.0, 0.0), (0.15, 0.1, 0.0), (0.2, 0.2, 0.1))]
+    seen, worst = {}, 0.0
+    while t < 5.0:
+        if abs(t - 0.4) < 1e-6:
+            with pytest.raises(TrajectoryRejected):      # 0.3 rad in 0.1 s: over 0.2 rad/s
+                law.orientation_trajectory(t, [0.5, 0.6], [o.quaternion(R0),
+                                                           o.quaternion(Rs[-1])])
+            planned = law.orientation_trajectory(t, times, [o.quaternion(R) for R in Rs])
+            ref.replace(t, times, pts)
+            law.follow_orientation(planned)
+        res = law.step(t, q, u, arm.fk(q, theta))
+        R_d = o.quaternion_matrix(res.q_d)
+        for tk, Rk in zip(times, Rs):
+            if abs(t - tk) < 1e-6:
+                seen[tk] = o.angle_between(R_d, Rk)
+        if t > 0.4:
+            worst = max(worst, o.angle_between(checker.rotation(q), R_d))
+        u = list(res.qdot_cmd)
+        q = [a + b * h for a, b in zip(q, u)]
+        t += h
+    print('R_d at the points', seen, 'tool against R_d %.3g mrad' % (worst * 1e3))
+    assert len(seen) == 3 and max(seen.values()) < 1e-9
+    assert worst < 1e-3                                     # the tool follows within 1 mrad
+    assert o.angle_between(checker.rotation(q), Rs[-1]) < 1e-4
+    assert math.dist(arm.fk(q, theta), pts[-1]) < 1e-4

@@ -183,3 +183,65 @@ def test_live_orientation_parameters_are_applied_or_refused_with_a_reason(ctx, t
         ex.shutdown()
         for n in (plant, ctrl, probe):
             n.destroy_node()
+
+
+def test_a_reference_trajectory_turns_the_tool_through_its_orientations(ctx, tmp_path):
+    """reference: trajectory with task pose: the points' rotations; bad ones counted."""
+    from builtin_interfaces.msg import Duration
+    from geometry_msgs.msg import Transform
+    from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+    plant_args, ctrl_args = _args(tmp_path, 'panda', 'circle', [
+        'task: pose', 'reference: trajectory', 'command_claim_wait: 0.0'])
+    plant = PlantNode(context=ctx, cli_args=plant_args)
+    ctrl = ControllerNode(context=ctx, cli_args=ctrl_args)
+    listen = Listener(ctx)
+    pub = listen.node.create_publisher(MultiDOFJointTrajectory, 'reference_trajectory', 10)
+    ex = make_executor(ctx)
+    for n in (plant, ctrl, listen.node):
+        ex.add_node(n)
+    robot = load_robot('panda')
+    checker = UrdfOrientation.of_robot(robot)
+    R0 = checker.rotation(robot.q_ini)
+    turns = [o.exp(v) @ R0 for v in ((0.05, 0.0, 0.0), (0.1, 0.05, 0.0), (0.1, 0.1, 0.05))]
+
+    def trajectory(quats):
+        msg = MultiDOFJointTrajectory()
+        msg.header.frame_id = 'base_link'        # stamp 0: from now
+        msg.joint_names = ['tip']
+        x = ctrl._pose.x
+        for k, quat in enumerate(quats):
+            pt = MultiDOFJointTrajectoryPoint()
+            tr = Transform()
+            tr.translation.x, tr.translation.y, tr.translation.z = (
+                x[0] + 0.005 * (k + 1), x[1], x[2])
+            tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = quat
+            pt.transforms = [tr]
+            pt.time_from_start = Duration(sec=k + 1)
+            msg.points.append(pt)
+        return msg
+    try:
+        assert spin_until(ex, lambda: ctrl.last_step is not None and listen.js
+                          and pub.get_subscription_count() > 0, 30.0)
+        # some points with a rotation and one all zero: dropped, counted, nothing changed
+        pub.publish(trajectory([o.quaternion(turns[0]), (0.0, 0.0, 0.0, 0.0)]))
+        assert spin_until(
+            ex, lambda: ctrl._counts['reference_trajectory.bad_orientation'] == 1, 20.0)
+        assert ctrl.law.path.end == -math.inf
+        pub.publish(trajectory([o.quaternion(R) for R in turns]))
+        assert spin_until(ex, lambda: ctrl.law.path.end > -math.inf, 20.0), 'not taken'
+        # desired_pose carries R_d to the last point's; the tool (yourdfpy) follows it there
+        assert spin_until(ex, lambda: o.angle_between(
+            o.quaternion_matrix(_quat(listen.desired[-1])), turns[-1]) < 1e-9, 60.0)
+        assert spin_until(ex, lambda: o.angle_between(
+            checker.rotation(listen.js[-1].position), turns[-1]) < 1e-3, 60.0)
+        # tracking_error's orientation entries once R_d holds the last point
+        n = len(listen.errors)
+        assert spin_until(ex, lambda: len(listen.errors) >= n + 10, 20.0)
+        worst = max(np.linalg.norm(e[3:]) for e in listen.errors[n:])
+        print(f'|e_o| after the last point <= {worst * 1e3:.4f} mrad')
+        assert worst < 1e-3
+    finally:
+        ex.shutdown()
+        for n in (plant, ctrl, listen.node):
+            n.destroy_node()

@@ -65,6 +65,8 @@ from adaptive_tracker.core.kinematics import (
 from adaptive_tracker.core.paths import Path, PathClock, ramp_rate
 from adaptive_tracker.core.plant import servo_step
 from adaptive_tracker.core.reference import Approach, approach_duration, min_jerk
+from adaptive_tracker.core.trajectory import Kind as TrajectoryKind
+from adaptive_tracker.core.trajectory import TrajectoryRejected
 
 
 class LawError(ValueError):
@@ -726,6 +728,7 @@ class AdaptiveLaw:
         # task: pose (core/orientation.py): R_d(t), the held start orientation, ee_pose's
         self._orient: Optional[orientation.OrientationReference] = None
         self._R_hold = self._R_meas = self._R_target = None
+        self._R_traj = None       # reference_trajectory's (times, rotations), for a re-prime
         self.set_config(config)
         self.reset()
 
@@ -835,6 +838,58 @@ class AdaptiveLaw:
         self._R_target = R
         if self._orient.active and self._primed:
             self._orient.set_goal(R, self._t_prev)
+
+    def orientation_trajectory(self, t_start: float, times: Sequence[float],
+                               quats: Sequence[Sequence[float]]):
+        """Plan R_d through timed orientations (reference_trajectory, task pose); not taken yet.
+
+        ``times``: law times of the points, ``quats`` their (x, y, z, w). From R_d at
+        t_r = max(t_start, the newest time R_d was asked for) with its angular velocity
+        (orientation.OrientationTrajectory). Returns the plan for :meth:`follow_orientation`
+        (None while not tracking: the points are taken when tracking starts). Raises
+        trajectory.TrajectoryRejected (bad_orientation, over_limits, empty), nothing changed.
+        """
+        if self._orient is None:
+            raise LawError('an orientation trajectory needs task pose')
+        try:
+            Rs = [_orientation.quaternion_matrix(qk) for qk in quats]
+        except (_orientation.OrientationError, TypeError, ValueError) as err:
+            raise TrajectoryRejected(TrajectoryKind.BAD_ORIENTATION, str(err)) from None
+        if len(Rs) != len(times):
+            raise TrajectoryRejected(TrajectoryKind.BAD_ORIENTATION,
+                                     f'{len(Rs)} orientations for {len(times)} points')
+        if not (self._orient.active and self._primed):
+            return (list(times), Rs, None)
+        t_r = max(float(t_start), self._t_prev + self.h)
+        plan = _orientation.OrientationTrajectory(
+            t_r, self._orient.at(t_r), self._orient.angular_velocity(t_r), times, Rs,
+            self.config.reference_max_angular_speed)
+        return (list(times), Rs, plan)
+
+    def follow_orientation(self, planned) -> None:
+        """Take what :meth:`orientation_trajectory` planned: R_d follows it to its last point.
+
+        Its last orientation is then the goal, in place of orientation_reference's, until a
+        reset (as a streamed reference_pose's); a re-prime joins the rest of it from the tool.
+        """
+        times, Rs, plan = planned
+        self._R_traj = (times, Rs)
+        self._R_target = Rs[-1]
+        if plan is not None:
+            self._orient.follow(plan)
+
+    def _rejoin_orientation(self, t: float, R_now) -> None:
+        """After a (re-)prime: the rest of the trajectory's orientations from the tool, at rest.
+
+        Nothing left after t, or the rest too fast from here: the min-jerk turn to its last
+        point that the prime planned stays.
+        """
+        times, Rs = self._R_traj
+        try:
+            self._orient.follow(_orientation.OrientationTrajectory(
+                t, R_now, np.zeros(3), times, Rs, self.config.reference_max_angular_speed))
+        except TrajectoryRejected:
+            pass
 
     def _orientation_goal(self, R_from, c: LawConfig):
         """Return the goal orientation of ``orientation_reference``; R_from: where R_d is."""
@@ -1083,7 +1138,7 @@ class AdaptiveLaw:
         self._homing = False
         self.fusion.reset()
         self._t_sample = -math.inf
-        self._R_hold = self._R_target = None
+        self._R_hold = self._R_target = self._R_traj = None
         self.status = Status.WAITING
 
     def hold(self) -> None:
@@ -1305,6 +1360,8 @@ class AdaptiveLaw:
                 R_now = self._tool_rotation(q, q_m)
                 self._orient.set_goal(self._orientation_goal(R_now, self.config), t,
                                       start=R_now)
+                if self._R_traj is not None:
+                    self._rejoin_orientation(t, R_now)
             tau, x_d, xdot_d, _ = clock.evaluate(t)
             self._u[:] = qdot
             self._qdot_model = list(qdot)       # the arm's velocity now, and the plan's last

@@ -40,6 +40,7 @@ from adaptive_tracker.core.kinematics import (
     refresh_stale_kernels,
     TRANSLATE,
 )
+from adaptive_tracker.core.trajectory import Kind, Knots, LIMIT_TOLERANCE, TrajectoryRejected
 
 #: the orientation references of ``orientation_reference``
 REFERENCES = ('hold', 'fixed', 'path')
@@ -348,6 +349,7 @@ class OrientationReference:
         self._start = np.eye(3)
         self._phi0 = np.zeros(3)
         self._t0, self._duration = 0.0, 0.0
+        self._traj: Optional[OrientationTrajectory] = None
 
     @property
     def active(self) -> bool:
@@ -357,6 +359,7 @@ class OrientationReference:
     def set_goal(self, goal, t: float, start=None) -> float:
         """Turn from ``start`` (default: the reference at t) to ``goal``; return the duration."""
         R0 = self.at(t) if start is None else np.array(start, dtype=float)
+        self._traj = None
         self.goal = np.array(goal, dtype=float)
         self._start = R0
         self._phi0 = log(self.goal @ R0.T)
@@ -369,6 +372,8 @@ class OrientationReference:
         """Return R_d(t)."""
         if self.goal is None:
             raise OrientationError('the orientation reference has no goal yet')
+        if self._traj is not None:
+            return self._traj.at(t)
         if self._duration <= 0.0 or t >= self._t0 + self._duration:
             return self.goal
         s = _min_jerk((t - self._t0) / self._duration)
@@ -377,11 +382,107 @@ class OrientationReference:
     def shift(self, offset: float) -> None:
         """Move the plan's times by ``offset`` (a jump of the caller's clock)."""
         self._t0 += offset
+        if self._traj is not None:
+            self._traj.shift(offset)
+
+    def follow(self, traj: 'OrientationTrajectory') -> None:
+        """Take R_d(t) from a timed trajectory (built from this reference) until a new goal."""
+        self._traj = traj
+        self.goal = traj.last
+
+    @property
+    def following(self) -> Optional['OrientationTrajectory']:
+        """The trajectory R_d follows, or None."""
+        return self._traj
+
+    def angular_velocity(self, t: float, dt: float = 1e-4) -> np.ndarray:
+        """Return R_d's angular velocity at t (base frame), a central difference."""
+        return log(self.at(t + dt) @ self.at(t - dt).T) / (2.0 * dt)
 
     @property
     def turning(self) -> bool:
         """Whether the last planned turn has a duration (not necessarily still running)."""
         return self._duration > 0.0
+
+
+class OrientationTrajectory:
+    """R_d(t) through timed orientations (``reference_trajectory`` with task pose), C2.
+
+    Built at law time t0 from the reference R_0 = R_d(t0) and its angular velocity w0: the
+    rotation vectors phi_k = log(R_0^T R_k) of the points after t0, a cubic spline through
+    (t0, 0), (t_k, phi_k), C2, leaving t0 with phi' = R_0^T w0 (R_d's own rate: no kink where
+    it joins) and at rest at the last point, which R_d then holds: R_d(t) = R_0 Exp(phi(t)).
+    The tool turns at |J_r(phi) phi'| <= |phi'| (the right Jacobian of SO(3) has norm 1), so
+    the spline's |phi'| within ``max_angular_speed`` keeps R_d within it: a trajectory over
+    it is refused (core/trajectory.TrajectoryRejected, over_limits). Each point is taken the
+    short way round from R_0 (log), so one trajectory turns less than 180 deg from where it
+    starts; a point 180 deg away (no shorter way) is refused (bad_orientation).
+    """
+
+    def __init__(self, t0: float, R0, w0, times: Sequence[float], rotations,
+                 max_angular_speed: float):
+        self.R0 = np.array(R0, dtype=float)
+        keep = [k for k, tk in enumerate(times) if tk > t0]
+        if not keep:
+            raise TrajectoryRejected(Kind.EMPTY, 'no orientation after the replacement time')
+        t = np.array([t0] + [float(times[k]) for k in keep])
+        P = np.zeros((len(t), 3))
+        for i, k in enumerate(keep):
+            P[i + 1] = log(self.R0.T @ np.asarray(rotations[k], dtype=float))
+            if np.linalg.norm(P[i + 1]) > math.pi - 1e-6:
+                raise TrajectoryRejected(Kind.BAD_ORIENTATION, (
+                    f'point {k} is {math.degrees(np.linalg.norm(P[i + 1])):.1f} deg from the '
+                    'orientation reference: less than 180 deg in one trajectory'))
+        V, A = _spline(t, P, self.R0.T @ np.asarray(w0, dtype=float))
+        self.knots = Knots(t, P, V, A)
+        peak = self.knots.peaks()[0]
+        if peak > max_angular_speed * (1.0 + LIMIT_TOLERANCE):
+            raise TrajectoryRejected(Kind.OVER_LIMITS, (
+                f'peak angular speed {peak:.4g} rad/s over reference_max_angular_speed '
+                f'{max_angular_speed:g}'))
+        self.peak = peak
+        self.last = self.R0 @ exp(P[-1])
+
+    def at(self, t: float) -> np.ndarray:
+        """Return R_d(t) (before t0: R_0; after the last point: that point)."""
+        return self.R0 @ exp(self.knots.position(t))
+
+    def shift(self, offset: float) -> None:
+        """Move the knots' times by ``offset``."""
+        k = self.knots
+        self.knots = type(k)(k.t + offset, k.P, k.V, k.A)
+
+
+def _spline(t: np.ndarray, P: np.ndarray, v0: np.ndarray):
+    """Return the knot slopes and second derivatives of the C2 cubic spline through (t, P).
+
+    Slope v0 at the first knot and 0 at the last: trajectory.clamped_spline with a start slope.
+    """
+    N = len(t)
+    V = np.zeros_like(P)
+    A = np.zeros_like(P)
+    V[0] = v0
+    h = np.diff(t)
+    if N > 2:
+        n = N - 2
+        M = np.zeros((n, n))
+        rhs = np.zeros((n, P.shape[1]))
+        for r in range(n):
+            k = r + 1
+            M[r, r] = 2.0 * (1.0 / h[k - 1] + 1.0 / h[k])
+            if r > 0:
+                M[r, r - 1] = 1.0 / h[k - 1]
+            if r < n - 1:
+                M[r, r + 1] = 1.0 / h[k]
+            rhs[r] = 3.0 * ((P[k] - P[k - 1]) / h[k - 1] ** 2 + (P[k + 1] - P[k]) / h[k] ** 2)
+        rhs[0] -= V[0] / h[0]
+        V[1:-1] = np.linalg.solve(M, rhs)
+    for k in range(N - 1):
+        d = P[k + 1] - P[k]
+        A[k] = (6.0 * d - h[k] * (4.0 * V[k] + 2.0 * V[k + 1])) / h[k] ** 2
+    d = P[-1] - P[-2]
+    A[-1] = (-6.0 * d + h[-1] * (2.0 * V[-2] + 4.0 * V[-1])) / h[-1] ** 2
+    return V, A
 
 
 def plane_normal(path) -> Optional[np.ndarray]:

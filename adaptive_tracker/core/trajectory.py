@@ -56,6 +56,7 @@ class Kind(enum.Enum):
     JUMP = 'jump'
     EMPTY = 'empty'
     WRONG_JOINT_COUNT = 'wrong_joint_count'
+    BAD_ORIENTATION = 'bad_orientation'      # task pose: not unit quaternions, a turn > pi
 
 
 class TrajectoryRejected(ValueError):

@@ -109,6 +109,7 @@ from adaptive_tracker.nodes.conversions import (
     PoseReader,
     read_orientation,
     read_trajectory,
+    read_trajectory_orientations,
     Reject,
     set_orientation,
     set_stamp,
@@ -833,7 +834,15 @@ class ControllerNode(LifecycleNode):
                 # not tracking yet: the reference is the arm, at rest (the jump is from it)
                 ref.restart(self._pose.x, (0.0,) * self._robot.m,
                             (now_ns - self._epoch_ns) * 1e-9)
-            ref.replace(t_start, [t_start + d for d in offsets], pos, vel, acc)
+            times = [t_start + d for d in offsets]
+            turn = None
+            if self._law.orientation_reference is not None:     # task pose: orientations
+                quats = read_trajectory_orientations(msg)
+                if quats is not None:      # checked (speed, turn) before anything changes
+                    turn = self._law.orientation_trajectory(t_start, times, quats)
+            ref.replace(t_start, times, pos, vel, acc)
+            if turn is not None:
+                self._law.follow_orientation(turn)
         except TrajectoryRejected as err:
             self._counts[f'reference_trajectory.{err.kind.value}'] += 1
             self._window['rejected'] += 1

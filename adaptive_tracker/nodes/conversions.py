@@ -321,3 +321,24 @@ def read_trajectory(msg, frame_id: str, m: int):
     vel = vel if all(v is not None for v in vel) else None
     acc = acc if vel is not None and all(a is not None for a in acc) else None
     return stamp, offsets, pos, vel, acc
+
+
+def read_trajectory_orientations(msg):
+    """Return the points' transforms[0].rotation as (x, y, z, w) each, or None.
+
+    None when every rotation is all zero (the position only, as for reference_pose). Raise
+    TrajectoryRejected (bad_orientation) for some set and some not, or one not finite or not
+    of norm 1 within 1e-3.
+    """
+    quats = [(r.x, r.y, r.z, r.w) for r in (p.transforms[0].rotation for p in msg.points)]
+    unset = [q == (0.0, 0.0, 0.0, 0.0) for q in quats]
+    if all(unset):
+        return None
+    if any(unset):
+        raise TrajectoryRejected(Kind.BAD_ORIENTATION, 'some points have an orientation and '
+                                 'some are all zero: all or none')
+    for k, q in enumerate(quats):
+        if not all(map(math.isfinite, q)) or abs(math.sqrt(sum(c * c for c in q)) - 1.0) > 1e-3:
+            raise TrajectoryRejected(Kind.BAD_ORIENTATION,
+                                     f'point {k}: rotation {q} is not a unit quaternion')
+    return quats
