@@ -546,3 +546,43 @@ def test_a_trajectory_carries_its_orientations_through_the_law():
     assert worst < 1e-3                                     # the tool follows within 1 mrad
     assert o.angle_between(checker.rotation(q), Rs[-1]) < 1e-4
     assert math.dist(arm.fk(q, theta), pts[-1]) < 1e-4
+
+
+def test_the_joint_limit_stage_keeps_the_orientation_rows():
+    """Panda circle, task pose, joint 3's lower limit moved into the path (-0.40 rad).
+
+    The stage re-solves the stacked task with the bounded joint fixed (derivation 14.6):
+    the joint stops at its band, the tool stays on R_d (the position-only re-solve lost
+    264 mrad here), the tip within the issue's live bound.
+    """
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    robot = sc.robot
+    arm, theta = sc.truth
+    opts = sc.law_options()
+    lo, hi = (list(v) for v in opts['joint_limits'])
+    lo[2] = -0.40
+    opts['joint_limits'] = (tuple(lo), tuple(hi))
+    law = AdaptiveLaw(robot.arm, sc.path(), robot.nominal, robot.q_ini,
+                      replace(sc.config(), task='pose'), 500.0, **opts)
+    checker = UrdfOrientation.of_robot(robot)
+    h, T = 0.002, sc.path().period
+    q, u, t = list(robot.q_ini), [0.0] * 7, 0.0
+    acted, worst_o, worst_e, q3 = 0, 0.0, 0.0, math.inf
+    while t < 2 * T:
+        x = arm.fk(q, theta)
+        res = law.step(t, q, u, x)
+        u = list(res.qdot_cmd)
+        acted += bool(law.limit_code)
+        worst_o = max(worst_o, o.angle_between(checker.rotation(q), o.quaternion_matrix(res.q_d)))
+        if res.path_time >= T:
+            worst_e = max(worst_e, math.dist(x, res.x_d))
+        q3 = min(q3, q[2])
+        q = [a + b * h for a, b in zip(q, u)]
+        t += h
+    band = lo[2] + law.config.joint_limit_margin
+    print('limit stage on %d ticks; orientation <= %.4f mrad; position after T %.4f mm; '
+          'q3 >= %.5f (band %.3f)' % (acted, worst_o * 1e3, worst_e * 1e3, q3, band))
+    assert acted > 100
+    assert q3 >= band - 1e-9
+    assert worst_o < 2e-3
+    assert worst_e < 5e-4

@@ -178,7 +178,7 @@ def limit_check(q, u, band, prm):
 
 @jit
 def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, push, held,
-                  cut):
+                  cut, extra):
     """Bound the law's command ``u`` (in place) by the joints' position limits; return a code.
 
     ``q`` the joints at the tick, ``u_prev`` the command held before (J_hat at the period's
@@ -189,6 +189,9 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
     at a bound (0 otherwise), ``cut`` (m) the task velocity the bounds take away,
     delta = J_hat u - J_hat u_wanted (0 unless TASK_CUT). Returns AVOIDING | BOUNDED |
     TASK_CUT bits (0: the law's command is untouched).
+    ``extra`` (k x n, k = 0 with task position): rows of the task below J_hat's, at q_mid,
+    whose velocities are v's last k entries (task pose: w_o J_o and w_o omega_cmd, so the
+    re-solve keeps the orientation rows too; docs/derivation.md, section 14.6).
     """
     h, a_max, vmax, mu_max, threshold, k_lim, zone, ahead = (prm[0], prm[1], prm[2], prm[3],
                                                              prm[4], prm[5], prm[6], prm[7])
@@ -225,8 +228,16 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
     for j in range(n):
         q_mid[j] = q[j] + 0.5 * h * u_prev[j]
         w[j] = K * (q_ini[j] - q_mid[j]) + push[j]
+    mp = m - extra.shape[0]
+    Jp = np.empty((mp, n))
+    chain_jacobian(chain, q_mid, a_hat, Jp)
     J = np.empty((m, n))
-    chain_jacobian(chain, q_mid, a_hat, J)
+    for i in range(mp):
+        for j in range(n):
+            J[i, j] = Jp[i, j]
+    for i in range(m - mp):
+        for j in range(n):
+            J[mp + i, j] = extra[i, j]
     free = np.ones(n, dtype=np.bool_)
     fixed = np.zeros(n)
     trial = u.copy()
@@ -341,7 +352,8 @@ class LimitStage:
         """Run the kernel on the command ``u`` (in place); return and keep its code.
 
         ``v`` is the task velocity, or a callable that returns it (computed only when the
-        stage acts: most ticks it does not).
+        stage acts: most ticks it does not); either may instead give (v, extra): the task's
+        velocities stacked and the rows below J_hat's (task pose, ``limit_command``).
         """
         self._q[:] = q
         self._vmax = prm[2]
@@ -355,12 +367,18 @@ class LimitStage:
             self.code = 0
             self._quiet = True
             return 0
-        v = np.asarray(v() if callable(v) else v, dtype=float)
+        v = v() if callable(v) else v
+        if isinstance(v, tuple):
+            v, extra = v
+        else:
+            extra = np.zeros((0, self.n))
+        v = np.asarray(v, dtype=float)
         if self.cut.shape[0] != v.shape[0]:
             self.cut = np.zeros(v.shape[0])
         self._quiet = False
         self.code = limit_command(chain, a_hat, self._q, u_prev, u, v, K, q_ini, self.band,
-                                  prm, self.bounds, self.push, self.held, self.cut)
+                                  prm, self.bounds, self.push, self.held, self.cut,
+                                  np.ascontiguousarray(extra, dtype=float))
         return self.code
 
     def clamp(self, u: Sequence[float]) -> Tuple[list, bool]:

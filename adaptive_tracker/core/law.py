@@ -1434,7 +1434,7 @@ class AdaptiveLaw:
         if pose:
             sigma, saturated, e_o, q_d = self._pose_stage(t, q, q_m, u_prev, x_d, x_d_next, K)
         if limits is not None:
-            self._limit_stage(q, u_prev, x_d, x_d_next, K, t)
+            self._limit_stage(q, u_prev, x_d, x_d_next, K, t, q_m if pose else None)
         if prime or dt_m > NEW_MEASUREMENT:
             self._t_m = t_m
         self._primed = True
@@ -1455,7 +1455,7 @@ class AdaptiveLaw:
                           tuple(self._a_hat.tolist()), V, K, tau, tuple(x_d), saturated,
                           sigma, self.status, e_o, q_d)
 
-    def _limit_stage(self, q, u_prev, x_d, x_d_next, K, t) -> None:
+    def _limit_stage(self, q, u_prev, x_d, x_d_next, K, t, q_m=None) -> None:
         """Bound the tick's command by the joint limits (core/joint_limits.py, in place).
 
         v is the task velocity of the tick's reference model, as ``_tick`` computed it. A
@@ -1466,7 +1466,11 @@ class AdaptiveLaw:
         g = self._gains
 
         def v():
-            return (np.subtract(x_d_next, x_d) + g[8] * self._e + g[9] * self._dx_hat) / self.h
+            v_p = (np.subtract(x_d_next, x_d) + g[8] * self._e + g[9] * self._dx_hat) / self.h
+            if q_m is None:
+                return v_p
+            # task pose: the orientation rows too, as the pose stage solved them (section 14.6)
+            return self._orientation_rows(t, q, q_m, u_prev, v_p)
         code = self._limits.apply(self.model.chain, self._a_hat, q, u_prev, self._u, v, K,
                                   self._q_home, self._limit_prm)
         if code & joint_limits.TASK_CUT:
@@ -1475,7 +1479,19 @@ class AdaptiveLaw:
             # i21 e + i22 dx_hat = J_hat u h - dx_d (else Eq. 17' winds dx_hat up to
             # -(c0 / c1) e while the arm is held: a lurch when the limit lets go)
             if LIMIT_ANTI_WINDUP:
-                self._dx_hat += (self.h / g[9]) * self._limits.cut
+                self._dx_hat += (self.h / g[9]) * self._limits.cut[:self.model.m]
+
+    def _orientation_rows(self, t, q, q_m, u_prev, v_p):
+        """Return (v, rows): [v_p; w_o omega_cmd] and w_o J_o(q_mid), the pose stage's rows."""
+        ref, prm = self._orient, self._pose_prm
+        alpha, weight = prm[0], prm[1]
+        R = self._tool_rotation(q, q_m)
+        phi, omega = np.empty(3), np.empty(3)
+        orientation.orientation_rate(R, ref.at(t), ref.at(t + self.h), alpha, self.h, phi,
+                                     omega)
+        q_mid = np.asarray(q, dtype=float) + 0.5 * self.h * np.asarray(u_prev)
+        rows = weight * orientation.angular_jacobian(self.model, q_mid)
+        return np.concatenate((v_p, weight * omega)), rows
 
     @property
     def limit_code(self) -> int:
