@@ -228,3 +228,29 @@ def test_simulate_robot_json_runs_the_mujoco_plant(capsys):
     on = next(r for r in rows if r['adaptation'])
     assert on['plant'] == 'mujoco' and on['velocity_loop_hz'] == DEFAULT_VELOCITY_LOOP_HZ
     assert on['max_e_after_T_mm'] < 1.0
+
+
+@pytest.mark.parametrize('name', ['panda', 'ur5'])
+def test_the_simulated_tool_orientation_is_the_urdf_one_and_the_models(name):
+    """Issue 28 on the physics plant: MuJoCo's tip site turns as yourdfpy's FK and R(q) say.
+
+    The site's frame (the truth arm's chain built as bodies, core/physics.py) against the
+    shipped URDF parsed by yourdfpy, and against the chain rotation the plants publish in
+    ee_pose (orientation.rotation of the true arm), at 20 random poses.
+    """
+    from adaptive_tracker.core import orientation as o
+    from adaptive_tracker.sim import scenario
+    from adaptive_tracker.sim.simulate import scenario_physics
+    from adaptive_tracker.sim.tool_orientation import UrdfOrientation
+    sc = scenario.Scenario.load(scenario.config_file(name, 'circle'))
+    physics = scenario_physics(sc, 100.0)
+    checker = UrdfOrientation.of_robot(sc.robot)
+    rng = np.random.default_rng(3)
+    worst_urdf = worst_model = 0.0
+    for _ in range(20):
+        q = np.array(sc.robot.q_ini) + rng.uniform(-0.5, 0.5, sc.robot.n)
+        physics.set_q(q)
+        R = physics.tip_rotation
+        worst_urdf = max(worst_urdf, o.angle_between(R, checker.rotation(q)))
+        worst_model = max(worst_model, o.angle_between(R, o.rotation(sc.truth[0], q)))
+    assert worst_urdf < 1e-9 and worst_model < 1e-9, (worst_urdf, worst_model)

@@ -306,6 +306,11 @@ class PhysicsArm:
             return tuple(self._good_x[:self.arm.m].tolist())
         return tuple(self.data.site_xpos[self._site][:self.arm.m].tolist())
 
+    @property
+    def tip_rotation(self) -> np.ndarray:
+        """The tip site's orientation (3 x 3, its axes in the base frame): the tool's."""
+        return self.data.site_xmat[self._site].reshape(3, 3).copy()
+
     def tip_jacobian(self) -> np.ndarray:
         """Return the tip site's translational Jacobian, arm.m x n, columns in joint order."""
         jacp = np.zeros((3, self.model.nv))
