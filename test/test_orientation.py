@@ -586,3 +586,16 @@ def test_the_joint_limit_stage_keeps_the_orientation_rows():
     assert q3 >= band - 1e-9
     assert worst_o < 2e-3
     assert worst_e < 5e-4
+
+
+def test_the_home_follows_a_turn_of_the_reference():
+    """orientation_reference path turns the tool 30 deg: q_ini is out of reach; Eq. (23)'s
+    home becomes the pose at the first period start after the turn, and the joints return
+    to it each period (derivation 14.6)."""
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    r = run_scenario(sc, 500.0, periods=4, task={'task': 'pose', 'orientation_reference': 'path'})
+    q_ini, home = r['q_return_each_period_rad'], r['q_return_home_each_period_rad']
+    print('against q_ini', q_ini, 'against the home', home)
+    assert min(q_ini[1:]) > 0.4                    # the turned tool: not back at q_ini
+    assert home[0] == q_ini[0] and home[1] == q_ini[1]     # the turn (4.9 s) is not over
+    assert max(home[2:]) < 5e-4                    # moved at 2T: back to it at 3T, 4T

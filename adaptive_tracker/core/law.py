@@ -729,6 +729,10 @@ class AdaptiveLaw:
         self._orient: Optional[orientation.OrientationReference] = None
         self._R_hold = self._R_meas = self._R_target = None
         self._R_traj = None       # reference_trajectory's (times, rotations), for a re-prime
+        # Eq. (23)'s home after a turn of R_d (section 14.6): the turns it has followed, and
+        # the phase of the last tick while one waits for the next period's start
+        self._home_turns = 0
+        self._home_phase = None
         self.set_config(config)
         self.reset()
 
@@ -941,6 +945,11 @@ class AdaptiveLaw:
         return sigma, saturated, tuple(e_o.tolist()), orientation.quaternion(R_d)
 
     @property
+    def home(self) -> Tuple[float, ...]:
+        """Eq. (23)'s home, the joints the repeatability term returns to (q_ini until moved)."""
+        return tuple(self._q_home.tolist())
+
+    @property
     def orientation_reference(self) -> Optional[orientation.OrientationReference]:
         """R_d(t) with task: pose (None with task: position)."""
         return self._orient
@@ -1139,6 +1148,9 @@ class AdaptiveLaw:
         self.fusion.reset()
         self._t_sample = -math.inf
         self._R_hold = self._R_target = self._R_traj = None
+        # the turns planned so far were from before: q_ini is the home again
+        self._home_turns = 0 if self._orient is None else self._orient.turns
+        self._home_phase = None
         self.status = Status.WAITING
 
     def hold(self) -> None:
@@ -1412,6 +1424,8 @@ class AdaptiveLaw:
         pose = self._orient is not None
         if pose and self.model.n <= 6:
             K = 0.0       # a 6-D task on 6 joints leaves no null space for Eq. (26c)
+        elif pose and not prime:
+            self._follow_home(t, q, tau)
         self._K = K
         dt_m = 0.0 if prime else t_m - self._t_m
         inputs = np.array((*q, *q_m, *x_m, *x_d, *x_d_next, *x_d_m, *xdot_d, e21, e22, dt_m,
@@ -1454,6 +1468,30 @@ class AdaptiveLaw:
         return StepResult(tuple(u), tuple(self._e.tolist()), tuple(self._dx_hat.tolist()),
                           tuple(self._a_hat.tolist()), V, K, tau, tuple(x_d), saturated,
                           sigma, self.status, e_o, q_d)
+
+    def _follow_home(self, t, q, tau) -> None:
+        """Move Eq. (23)'s home to the arm after a turn of R_d (task pose; section 14.6).
+
+        q_ini is a pose of the orientation it started with: after R_d turned, the
+        self-motion cannot come back to it. Once the turn is over the home becomes the pose
+        at the next period start (a streamed reference, no period: at once), the pose the
+        repeatability term pulled nearest q_ini.
+        """
+        ref = self._orient
+        if ref.turns == self._home_turns or t < ref.end:
+            self._home_phase = None
+            return
+        back = 0.0
+        if self.path.periodic:
+            phase = self._path_clock.path.cycle(tau)[0] % self.path.period
+            last, self._home_phase = self._home_phase, phase
+            if last is None or phase >= last:
+                return               # not at a period start yet
+            # the arm at the period start itself: moved back by the command held since
+            rate = (tau - self._tau) / (t - self._t_prev) if t > self._t_prev else 0.0
+            back = phase / rate if rate > 0.0 else 0.0
+        self._q_home[:] = np.asarray(q, dtype=float) - back * self._u
+        self._home_turns, self._home_phase = ref.turns, None
 
     def _limit_stage(self, q, u_prev, x_d, x_d_next, K, t, q_m=None) -> None:
         """Bound the tick's command by the joint limits (core/joint_limits.py, in place).

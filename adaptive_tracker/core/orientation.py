@@ -350,6 +350,8 @@ class OrientationReference:
         self._phi0 = np.zeros(3)
         self._t0, self._duration = 0.0, 0.0
         self._traj: Optional[OrientationTrajectory] = None
+        #: counts the plans that turn R_d (a turn or a trajectory): the law's home follows
+        self.turns = 0
 
     @property
     def active(self) -> bool:
@@ -366,6 +368,8 @@ class OrientationReference:
         self._t0 = float(t)
         angle = float(np.linalg.norm(self._phi0))
         self._duration = 1.875 * angle / self.max_angular_speed if angle > 0.0 else 0.0
+        if self._duration > 0.0:
+            self.turns += 1
         return self._duration
 
     def at(self, t: float) -> np.ndarray:
@@ -389,6 +393,14 @@ class OrientationReference:
         """Take R_d(t) from a timed trajectory (built from this reference) until a new goal."""
         self._traj = traj
         self.goal = traj.last
+        self.turns += 1
+
+    @property
+    def end(self) -> float:
+        """The time from which R_d holds still (the end of the turn or of the trajectory)."""
+        if self._traj is not None:
+            return float(self._traj.knots.t[-1])
+        return self._t0 + self._duration
 
     @property
     def following(self) -> Optional['OrientationTrajectory']:

@@ -59,6 +59,7 @@ class Trace:
     limit_ticks: int = 0          # ticks on which the joint-limit stage acted
     sigma_min: float = math.inf   # the smallest sigma_min of the law's Jacobian (stacked: pose)
     saturated_ticks: int = 0      # commands scaled to max_joint_velocity
+    home: List[tuple] = field(default_factory=list)  # Eq. (23)'s home the law returns to
 
 
 def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
@@ -192,6 +193,9 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         tr.V.append(law.lyapunov(res.e, res.dx_hat, a_true))
         tr.K.append(res.K)
         tr.q_d.append(res.q_d)
+        home = getattr(law, 'home', None)     # (the numpy oracle of sim/reference.py has none)
+        if home is not None:
+            tr.home.append(home)
         if law.limit_code:
             tr.limit_ticks += 1
         tr.sigma_min = min(tr.sigma_min, res.sigma_min)
@@ -264,18 +268,21 @@ def metrics(tr: Trace, period: float, q_ini: Sequence[float], a_true: Sequence[f
     after = [v for v, s in zip(en, tr.s) if s >= period - 1e-9]
     n_end = max(int(round(tr.s[-1] / period)), 1)
     last = [v for v, s in zip(en, tr.s) if s >= (n_end - 1) * period - 1e-9] or [math.nan]
-    q_err = []
+    q_err, q_home = [], []
     for n in range(1, int(round(tr.s[-1] / period + 1e-6)) + 1):
         k = next(i for i, s in enumerate(tr.s) if s >= n * period - 1e-9)
         # q is linear within a period (held command): interpolate to s = NT exactly
         w = 0.0 if k == 0 else (n * period - tr.s[k - 1]) / (tr.s[k] - tr.s[k - 1])
         q_nt = [a + w * (b - a) for a, b in zip(tr.q[k - 1], tr.q[k])]
         q_err.append(math.dist(q_nt, q_ini))
+        if tr.home:          # against the home the law had then (task pose: moved by a turn)
+            q_home.append(math.dist(q_nt, tr.home[k - 1]))
     a = tr.a_hat[-1]
     return {
         'max_ex': max(abs(e[0]) for e in tr.e), 'max_ey': max(abs(e[1]) for e in tr.e),
         'max_e': max(en), 'max_e_after': max(after) if after else float('nan'),
         'rms_e': math.sqrt(sum(v * v for v in en) / len(en)), 'q_err_NT': q_err,
+        'q_err_home_NT': q_home,
         'max_e_last': max(last), 'rms_e_last': math.sqrt(sum(v * v for v in last) / len(last)),
         'a_hat': tuple(a), 'a_err': math.dist(a, a_true),
         'max_qdot': max(max(abs(v) for v in u) for u in tr.u),
@@ -788,8 +795,10 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
 
     ``max_e_after_T_mm``: max |e| once the path time passed T; ``max_e_last_period_mm``: in
     the last period; ``peak_e_mm``: the whole run; ``q_return_rad``: |q(NT) - q_ini| at the
-    end (N = periods); ``theta_err_observable_m``: the Euclidean norm of theta_hat - theta
-    over the observable parameters at the end (``theta_err_max_m`` their largest entry).
+    end (N = periods), ``q_return_home_each_period_rad`` against Eq. (23)'s home the law had
+    then (q_ini unless task pose moved it after a turn); ``theta_err_observable_m``: the
+    Euclidean norm of theta_hat - theta over the observable parameters at the end
+    (``theta_err_max_m`` their largest entry).
     ``velocity_loop_hz``: run the MuJoCo plant with that velocity loop (``plant`` and
     ``velocity_loop_hz`` in the record). Raises ScenarioError, before anything runs, if
     the path needs too much joint speed.
@@ -828,6 +837,7 @@ def run_scenario(sc: scenario.Scenario, rate_hz: float, adaptation: bool = True,
         'sensor': None if sensor is None else sensor._asdict(), 'sensor_fusion': fusion,
         'q_return_rad': m['q_err_NT'][-1],
         'q_return_each_period_rad': list(m['q_err_NT']),
+        'q_return_home_each_period_rad': list(m['q_err_home_NT']),
         'theta_err_observable_m': math.sqrt(sum(v * v for v in errs)),
         'theta_err_max_m': max(abs(v) for v in errs),
         'theta_hat': list(a_hat), 'theta_true': list(theta),
