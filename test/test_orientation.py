@@ -340,7 +340,7 @@ def _loop(robot_name, path_name, cfg, seconds, change=None, tool_rotation=None):
         u = list(res.qdot_cmd)
         err = math.dist(x, res.x_d)
         out.append((t, err, o.angle_between(R_true, o.quaternion_matrix(res.q_d)),
-                    max(map(abs, u)), R_true))
+                    max(map(abs, u)), R_true, u))
         q = [a + b * h for a, b in zip(q, u)]
         t += h
     return out, law
@@ -365,6 +365,10 @@ def test_a_20_degree_step_of_orientation_rpy_while_tracking():
     print('step: max |e| %.4f mm, max |u| %.3f rad/s, final %.4f mrad' % (
         max(r[1] for r in after) * 1e3, max(r[3] for r in out), out[-1][2] * 1e3))
     assert max(r[3] for r in out) <= vmax
+    accel = max(max(abs(a - b) for a, b in zip(r0[5], r1[5])) / (r1[0] - r0[0])
+                for r0, r1 in zip(out, out[1:]))
+    print('step: the command changes by at most %.2f rad/s^2' % accel)
+    assert accel <= law.config.max_joint_acceleration
     # the default reference_max_angular_speed (0.2 rad/s): the tool's length, unobservable
     # while the orientation was held, shows while it turns (0.5 rad/s: 1.3 mm)
     assert max(r[1] for r in after) < 1e-3
