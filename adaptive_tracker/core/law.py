@@ -65,6 +65,8 @@ from adaptive_tracker.core.kinematics import (
 from adaptive_tracker.core.paths import Path, PathClock, ramp_rate
 from adaptive_tracker.core.plant import servo_step
 from adaptive_tracker.core.reference import Approach, approach_duration, min_jerk
+from adaptive_tracker.core.trajectory import Kind as TrajectoryKind
+from adaptive_tracker.core.trajectory import TrajectoryRejected
 
 
 class LawError(ValueError):
@@ -88,6 +90,7 @@ class LawConfig:
     k3: float = 50.0
     gamma: float = 10.0
     k_max: float = 10.0
+    k_return: float = 2.0
     lam: float = 40.0
     adaptation: bool = True
     repeatability: bool = True
@@ -208,6 +211,9 @@ LIMIT_ADAPT_HOLD = 0.5              # s
 # (anti-windup, same section). Off by default: measured, it slows the arm's way round a limit
 # through its other joints (`python -m adaptive_tracker.sim.limits --windup`, section 12).
 LIMIT_ANTI_WINDUP = False
+# task pose's time-to-go return (docs/derivation.md, section 14.5): K h at most this, so the
+# null-space step of a tick held up to 3 periods (a late tick) still shrinks the self-motion
+RETURN_STEP = 0.5
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -224,6 +230,21 @@ def repeat_weight(tau: float, period: float, k_max: float) -> float:
     if phase < 0.5 * period:
         return 0.0
     return k_max * (1.0 - math.cos(math.pi * (phase - 0.5 * period) / period))
+
+
+def return_weight(tau: float, period: float, c: float) -> float:
+    """Task pose: the time-to-go part of K, c (1 / (T - phase) - 2 / T) in the second half.
+
+    Zero in the first half and at T/2 (K stays continuous), c / (T - phase) near the period
+    end: the self-motion left then decays as (T - phase)^c and is back at q_ini at T, its
+    velocity too for c > 1 (docs/derivation.md, section 14.5). Infinite at T itself: the
+    caller caps K h at RETURN_STEP.
+    """
+    phase = tau % period
+    if c == 0.0 or phase < 0.5 * period:
+        return 0.0
+    left = period - phase
+    return c * (1.0 / left - 2.0 / period) if left > 0.0 else math.inf
 
 
 class ErrorModel:
@@ -707,6 +728,11 @@ class AdaptiveLaw:
         # task: pose (core/orientation.py): R_d(t), the held start orientation, ee_pose's
         self._orient: Optional[orientation.OrientationReference] = None
         self._R_hold = self._R_meas = self._R_target = None
+        self._R_traj = None       # reference_trajectory's (times, rotations), for a re-prime
+        # Eq. (23)'s home after a turn of R_d (section 14.6): the turns it has followed, and
+        # the phase of the last tick while one waits for the next period's start
+        self._home_turns = 0
+        self._home_phase = None
         self.set_config(config)
         self.reset()
 
@@ -817,6 +843,58 @@ class AdaptiveLaw:
         if self._orient.active and self._primed:
             self._orient.set_goal(R, self._t_prev)
 
+    def orientation_trajectory(self, t_start: float, times: Sequence[float],
+                               quats: Sequence[Sequence[float]]):
+        """Plan R_d through timed orientations (reference_trajectory, task pose); not taken yet.
+
+        ``times``: law times of the points, ``quats`` their (x, y, z, w). From R_d at
+        t_r = max(t_start, the newest time R_d was asked for) with its angular velocity
+        (orientation.OrientationTrajectory). Returns the plan for :meth:`follow_orientation`
+        (None while not tracking: the points are taken when tracking starts). Raises
+        trajectory.TrajectoryRejected (bad_orientation, over_limits, empty), nothing changed.
+        """
+        if self._orient is None:
+            raise LawError('an orientation trajectory needs task pose')
+        try:
+            Rs = [_orientation.quaternion_matrix(qk) for qk in quats]
+        except (_orientation.OrientationError, TypeError, ValueError) as err:
+            raise TrajectoryRejected(TrajectoryKind.BAD_ORIENTATION, str(err)) from None
+        if len(Rs) != len(times):
+            raise TrajectoryRejected(TrajectoryKind.BAD_ORIENTATION,
+                                     f'{len(Rs)} orientations for {len(times)} points')
+        if not (self._orient.active and self._primed):
+            return (list(times), Rs, None)
+        t_r = max(float(t_start), self._t_prev + self.h)
+        plan = _orientation.OrientationTrajectory(
+            t_r, self._orient.at(t_r), self._orient.angular_velocity(t_r), times, Rs,
+            self.config.reference_max_angular_speed)
+        return (list(times), Rs, plan)
+
+    def follow_orientation(self, planned) -> None:
+        """Take what :meth:`orientation_trajectory` planned: R_d follows it to its last point.
+
+        Its last orientation is then the goal, in place of orientation_reference's, until a
+        reset (as a streamed reference_pose's); a re-prime joins the rest of it from the tool.
+        """
+        times, Rs, plan = planned
+        self._R_traj = (times, Rs)
+        self._R_target = Rs[-1]
+        if plan is not None:
+            self._orient.follow(plan)
+
+    def _rejoin_orientation(self, t: float, R_now) -> None:
+        """After a (re-)prime: the rest of the trajectory's orientations from the tool, at rest.
+
+        Nothing left after t, or the rest too fast from here: the min-jerk turn to its last
+        point that the prime planned stays.
+        """
+        times, Rs = self._R_traj
+        try:
+            self._orient.follow(_orientation.OrientationTrajectory(
+                t, R_now, np.zeros(3), times, Rs, self.config.reference_max_angular_speed))
+        except TrajectoryRejected:
+            pass
+
     def _orientation_goal(self, R_from, c: LawConfig):
         """Return the goal orientation of ``orientation_reference``; R_from: where R_d is."""
         if self._R_target is not None:         # a streamed target's own orientation
@@ -865,6 +943,11 @@ class AdaptiveLaw:
         if code:
             raise LawError('the pose Jacobian is singular and damping is 0')
         return sigma, saturated, tuple(e_o.tolist()), orientation.quaternion(R_d)
+
+    @property
+    def home(self) -> Tuple[float, ...]:
+        """Eq. (23)'s home, the joints the repeatability term returns to (q_ini until moved)."""
+        return tuple(self._q_home.tolist())
 
     @property
     def orientation_reference(self) -> Optional[orientation.OrientationReference]:
@@ -1064,7 +1147,10 @@ class AdaptiveLaw:
         self._homing = False
         self.fusion.reset()
         self._t_sample = -math.inf
-        self._R_hold = self._R_target = None
+        self._R_hold = self._R_target = self._R_traj = None
+        # the turns planned so far were from before: q_ini is the home again
+        self._home_turns = 0 if self._orient is None else self._orient.turns
+        self._home_phase = None
         self.status = Status.WAITING
 
     def hold(self) -> None:
@@ -1286,6 +1372,8 @@ class AdaptiveLaw:
                 R_now = self._tool_rotation(q, q_m)
                 self._orient.set_goal(self._orientation_goal(R_now, self.config), t,
                                       start=R_now)
+                if self._R_traj is not None:
+                    self._rejoin_orientation(t, R_now)
             tau, x_d, xdot_d, _ = clock.evaluate(t)
             self._u[:] = qdot
             self._qdot_model = list(qdot)       # the arm's velocity now, and the plan's last
@@ -1315,8 +1403,15 @@ class AdaptiveLaw:
             K = c.k_null * ramp_rate(t + 0.5 * self.h - clock.t0, self._ramp())
         elif c.repeatability:
             phase, rate = clock.path.cycle(0.5 * (tau + tau_next))
-            K = repeat_weight(phase, self.path.period, c.k_max) \
-                * clock.rates(t + 0.5 * self.h)[1] * rate
+            scale = clock.rates(t + 0.5 * self.h)[1] * rate
+            K = repeat_weight(phase, self.path.period, c.k_max) * scale
+            if self._orient is not None and c.k_return > 0.0:
+                # the time-to-go return (section 14.5), K h at most RETURN_STEP: one tick's
+                # null-space step never goes past q_ini, a tick up to 1 / RETURN_STEP + 1
+                # periods long included
+                back = return_weight(phase, self.path.period, c.k_return) * scale
+                if back > 0.0:
+                    K = max(K, min(K + back, RETURN_STEP / self.h))
             if self._k_fade[0]:    # after a path change: the old K fades out, min-jerk
                 k_old, span = self._k_fade
                 u_f = (t + 0.5 * self.h - clock.t0) / span
@@ -1329,6 +1424,8 @@ class AdaptiveLaw:
         pose = self._orient is not None
         if pose and self.model.n <= 6:
             K = 0.0       # a 6-D task on 6 joints leaves no null space for Eq. (26c)
+        elif pose and not prime:
+            self._follow_home(t, q, tau)
         self._K = K
         dt_m = 0.0 if prime else t_m - self._t_m
         inputs = np.array((*q, *q_m, *x_m, *x_d, *x_d_next, *x_d_m, *xdot_d, e21, e22, dt_m,
@@ -1351,7 +1448,7 @@ class AdaptiveLaw:
         if pose:
             sigma, saturated, e_o, q_d = self._pose_stage(t, q, q_m, u_prev, x_d, x_d_next, K)
         if limits is not None:
-            self._limit_stage(q, u_prev, x_d, x_d_next, K, t)
+            self._limit_stage(q, u_prev, x_d, x_d_next, K, t, q_m if pose else None)
         if prime or dt_m > NEW_MEASUREMENT:
             self._t_m = t_m
         self._primed = True
@@ -1372,7 +1469,31 @@ class AdaptiveLaw:
                           tuple(self._a_hat.tolist()), V, K, tau, tuple(x_d), saturated,
                           sigma, self.status, e_o, q_d)
 
-    def _limit_stage(self, q, u_prev, x_d, x_d_next, K, t) -> None:
+    def _follow_home(self, t, q, tau) -> None:
+        """Move Eq. (23)'s home to the arm after a turn of R_d (task pose; section 14.6).
+
+        q_ini is a pose of the orientation it started with: after R_d turned, the
+        self-motion cannot come back to it. Once the turn is over the home becomes the pose
+        at the next period start (a streamed reference, no period: at once), the pose the
+        repeatability term pulled nearest q_ini.
+        """
+        ref = self._orient
+        if ref.turns == self._home_turns or t < ref.end:
+            self._home_phase = None
+            return
+        back = 0.0
+        if self.path.periodic:
+            phase = self._path_clock.path.cycle(tau)[0] % self.path.period
+            last, self._home_phase = self._home_phase, phase
+            if last is None or phase >= last:
+                return               # not at a period start yet
+            # the arm at the period start itself: moved back by the command held since
+            rate = (tau - self._tau) / (t - self._t_prev) if t > self._t_prev else 0.0
+            back = phase / rate if rate > 0.0 else 0.0
+        self._q_home[:] = np.asarray(q, dtype=float) - back * self._u
+        self._home_turns, self._home_phase = ref.turns, None
+
+    def _limit_stage(self, q, u_prev, x_d, x_d_next, K, t, q_m=None) -> None:
         """Bound the tick's command by the joint limits (core/joint_limits.py, in place).
 
         v is the task velocity of the tick's reference model, as ``_tick`` computed it. A
@@ -1383,7 +1504,11 @@ class AdaptiveLaw:
         g = self._gains
 
         def v():
-            return (np.subtract(x_d_next, x_d) + g[8] * self._e + g[9] * self._dx_hat) / self.h
+            v_p = (np.subtract(x_d_next, x_d) + g[8] * self._e + g[9] * self._dx_hat) / self.h
+            if q_m is None:
+                return v_p
+            # task pose: the orientation rows too, as the pose stage solved them (section 14.6)
+            return self._orientation_rows(t, q, q_m, u_prev, v_p)
         code = self._limits.apply(self.model.chain, self._a_hat, q, u_prev, self._u, v, K,
                                   self._q_home, self._limit_prm)
         if code & joint_limits.TASK_CUT:
@@ -1392,7 +1517,19 @@ class AdaptiveLaw:
             # i21 e + i22 dx_hat = J_hat u h - dx_d (else Eq. 17' winds dx_hat up to
             # -(c0 / c1) e while the arm is held: a lurch when the limit lets go)
             if LIMIT_ANTI_WINDUP:
-                self._dx_hat += (self.h / g[9]) * self._limits.cut
+                self._dx_hat += (self.h / g[9]) * self._limits.cut[:self.model.m]
+
+    def _orientation_rows(self, t, q, q_m, u_prev, v_p):
+        """Return (v, rows): [v_p; w_o omega_cmd] and w_o J_o(q_mid), the pose stage's rows."""
+        ref, prm = self._orient, self._pose_prm
+        alpha, weight = prm[0], prm[1]
+        R = self._tool_rotation(q, q_m)
+        phi, omega = np.empty(3), np.empty(3)
+        orientation.orientation_rate(R, ref.at(t), ref.at(t + self.h), alpha, self.h, phi,
+                                     omega)
+        q_mid = np.asarray(q, dtype=float) + 0.5 * self.h * np.asarray(u_prev)
+        rows = weight * orientation.angular_jacobian(self.model, q_mid)
+        return np.concatenate((v_p, weight * omega)), rows
 
     @property
     def limit_code(self) -> int:

@@ -109,6 +109,7 @@ from adaptive_tracker.nodes.conversions import (
     PoseReader,
     read_orientation,
     read_trajectory,
+    read_trajectory_orientations,
     Reject,
     set_orientation,
     set_stamp,
@@ -860,7 +861,15 @@ class ControllerNode(LifecycleNode):
                 # not tracking yet: the reference is the arm, at rest (the jump is from it)
                 ref.restart(self._pose.x, (0.0,) * self._robot.m,
                             (now_ns - self._epoch_ns) * 1e-9)
-            ref.replace(t_start, [t_start + d for d in offsets], pos, vel, acc)
+            times = [t_start + d for d in offsets]
+            turn = None
+            if self._law.orientation_reference is not None:     # task pose: orientations
+                quats = read_trajectory_orientations(msg)
+                if quats is not None:      # checked (speed, turn) before anything changes
+                    turn = self._law.orientation_trajectory(t_start, times, quats)
+            ref.replace(t_start, times, pos, vel, acc)
+            if turn is not None:
+                self._law.follow_orientation(turn)
         except TrajectoryRejected as err:
             self._counts[f'reference_trajectory.{err.kind.value}'] += 1
             self._window['rejected'] += 1
@@ -1357,12 +1366,26 @@ class ControllerNode(LifecycleNode):
         if not self._enabled or self._pub_markers.get_subscription_count() == 0:
             return
         pose, res = self._pose, self._last
-        arm = ()
+        arm, turn = (), {}
         if pose is not None and res is not None and len(self._js_history):
             # drawn with the a_hat the monitor topic published (monitor_rate_hz)
             a_hat = res.a_hat if self._a_shown is None else self._a_shown
-            arm = (self._js_history.at(pose.stamp_ns)[0], a_hat, pose.x)
-        self._pub_markers.publish(self._markers.build(self._clock_ros.now().to_msg(), *arm))
+            q = self._js_history.at(pose.stamp_ns)[0]
+            arm = (q, a_hat, pose.x)
+            ref = self._law.orientation_reference
+            if ref is not None and ref.active:
+                # task pose: the tool's orientation and R_d at the pose's stamp, as e_o has them
+                t_x = (pose.stamp_ns - self._epoch_ns) * 1e-9
+                xd = self._law.desired(t_x)
+                M = self._law.sensor_frame
+                if M is not None:
+                    xd = tuple((M @ np.asarray(xd)).tolist())
+                tool = (orientation.quaternion_matrix(pose.orientation)
+                        if self._measured_orientation and pose.orientation is not None
+                        else orientation.rotation(self._law.model, q))
+                turn = dict(tool=tool, desired=(xd, ref.at(t_x)))
+        self._pub_markers.publish(self._markers.build(self._clock_ros.now().to_msg(), *arm,
+                                                      **turn))
 
     def _on_diagnostics(self) -> None:
         msg = DiagnosticArray()
