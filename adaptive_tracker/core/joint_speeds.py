@@ -10,6 +10,17 @@ the path is refused naming the joint. The margin is for what the true arm and th
 add: on issue 7's Panda circle the adapting run on the true arm commanded 1.07 rad/s on its
 fastest joint (panda_joint2) against the nominal run's 0.95 (+12 %), and up to 1.7x on a slow
 one (panda_joint6, 0.81 against 0.47 rad/s, a third of its limit).
+
+The same run judges the joints' positions (issue 26: a path that needs a joint inside
+``joint_limit_margin``, with ``LIMIT_CHECK_MARGIN`` of room, is refused). Where the law's
+parameter box lets a parameter grow beyond its nominal (``a_upper_extra``: a tool of up to
+``tool_bound`` the nominal model does not have), the run is made a second time with every
+such parameter at the top of its room, the far end of what the true arm may be: a path is
+refused if that arm needs a joint inside the margin, or cannot follow the path while the
+nominal one can (it passes a singular pose, or the path leaves its reach). Issue 26's UR5
+(a 0.10 m tool) tracked two paths the nominal arm follows 0.2 rad from any limit and far
+from a singular pose 5.2 mm (held at a margin) and 39 mm (through a singular pose) off;
+docs/results.md.
 """
 
 from dataclasses import replace
@@ -40,6 +51,19 @@ class SpeedCheck(NamedTuple):
     unchecked: Optional[str]   # why the speeds could not be judged (accepted, say so)
     peak: Tuple[float, ...]    # rad/s per joint, of the nominal run
     limit: Optional['LimitNeed'] = None   # the joint nearest its limit in the nominal run
+    sigma_min: float = math.inf   # m, the least sigma_min(J) of the nominal run
+    tool: Optional['NominalRun'] = None   # the run with the tool at the top of its room
+
+
+class NominalRun(NamedTuple):
+    """What the check's run of the law on its own model gives (:func:`_nominal_run`)."""
+
+    peak: List[float]          # rad/s per joint, over the second period
+    where: List[float]         # s, the path time of each peak
+    error: float               # m, max |e| over the second period
+    need: Optional['LimitNeed']   # the joint nearest its limit (None: no limits given)
+    sigma_min: float           # m, the least sigma_min(J) of the whole run
+    error_time: float          # s, the path time of max |e|
 
 
 class LimitNeed(NamedTuple):
@@ -63,7 +87,7 @@ def path_joint_speeds(model: SerialArm, theta: Sequence[float], path: Path,
 def _nominal_run(model: SerialArm, theta: Sequence[float], path: Path,
                  q_ini: Sequence[float], config: LawConfig, rate_hz: float,
                  law_options: Optional[Dict] = None
-                 ) -> Tuple[List[float], List[float], float, Optional['LimitNeed']]:
+                 ) -> NominalRun:
     """Return (peak |q_dot_j| per joint, the path time of each peak, max |e|) over a period.
 
     The law itself (``config``, adaptation off, no velocity limit) runs on an arm that is its
@@ -76,6 +100,7 @@ def _nominal_run(model: SerialArm, theta: Sequence[float], path: Path,
     nominal arm's own tracking error: small unless the path leaves its reach. With the
     joints' position limits in ``law_options``, the fourth value is the LimitNeed of the whole
     run (the joint nearest its limit, or the first one the limit stage held), else None.
+    Then the least sigma_min(J) of the whole run and the path time of max |e|.
     """
     # unlimited: the run measures what the path asks for, not what the limit lets through;
     # the nominal model's own orientation (no sensor here) with task pose
@@ -92,19 +117,22 @@ def _nominal_run(model: SerialArm, theta: Sequence[float], path: Path,
     # limit is the unlimited run's artefact, not a need of the path
     vmax, a = config.max_joint_velocity, config.max_joint_acceleration
     braking = config.joint_limit_margin + vmax * h + vmax * vmax / (2.0 * a)
-    need = None
+    need, sigma, error_time = None, math.inf, 0.0
     while True:
         res = law.step(t, q, u, model.fk(q, theta))
         u = list(res.qdot_cmd)
+        sigma = min(sigma, res.sigma_min)
         if limits is not None:
             need = _nearer(need, law, q, limits, res.path_time, braking)
         if res.path_time >= start:
             for j, v in enumerate(u):
                 if abs(v) > peak[j]:
                     peak[j], where[j] = abs(v), res.path_time % path.period
-            error = max(error, math.sqrt(sum(e * e for e in res.e)))
+            e = math.sqrt(sum(e * e for e in res.e))
+            if e > error:
+                error, error_time = e, res.path_time % path.period
         if res.path_time >= end:
-            return peak, where, error, need
+            return NominalRun(peak, where, error, need, sigma, error_time)
         q = [qi + ui * h for qi, ui in zip(q, u)]
         t += h
 
@@ -146,27 +174,35 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
     the path the peak is. If the nominal model cannot follow the path itself (its error
     above ``NOMINAL_TRACKS``: the paper's cardioid leaves the reach of the nominal planar
     arm, which the adapted one follows), its speeds say nothing: the path is accepted, with
-    ``unchecked`` saying why.
+    ``unchecked`` saying why. Where ``law_options`` give parameters room above their nominal
+    (``a_upper_extra``: the tool), a path the nominal model follows is also judged with
+    them at the top of it (the module's doc): limits, and whether that arm follows it.
     """
-    peak, where, error, need = _nominal_run(model, theta, path, q_ini, config, rate_hz,
-                                            law_options)
-    if need is not None:
-        room = config.joint_limit_margin + LIMIT_CHECK_MARGIN
-        if need.held or need.distance < room:
-            side = 'upper' if need.upper else 'lower'
-            how = (f'is held by the limit stage {need.distance:.3g} rad from its {side} limit'
-                   if need.held else f'comes {need.distance:.3g} rad from its {side} limit')
-            why = (f'the path needs joint {joint_names[need.joint]} inside its limit margin: '
-                   f'it {how} at path time '
-                   f'{need.path_time:.3g} s of T = {path.period:.3g} s; the check keeps '
-                   f'{room:.3g} rad (joint_limit_margin {config.joint_limit_margin:g} + '
-                   f'{LIMIT_CHECK_MARGIN:g}): move, shrink or turn the path, or start from '
-                   'another pose')
-            return SpeedCheck(why, None, tuple(peak), need)
-    if error > NOMINAL_TRACKS:
+    run = _nominal_run(model, theta, path, q_ini, config, rate_hz, law_options)
+    why = _limit_refusal(run.need, path, config, joint_names, '')
+    if why:
+        return SpeedCheck(why, None, tuple(run.peak), run.need, run.sigma_min)
+    if run.error > NOMINAL_TRACKS:
         return SpeedCheck(None, f'joint speeds not checked: the nominal model itself misses '
-                          f'the path by up to {error * 1e3:.3g} mm (out of its reach?)',
-                          tuple(peak), need)
+                          f'the path by up to {run.error * 1e3:.3g} mm (out of its reach?)',
+                          tuple(run.peak), run.need, run.sigma_min)
+    extra = tuple((law_options or {}).get('a_upper_extra') or ())
+    tool = None
+    if any(e > 0.0 for e in extra):
+        top = [a + e for a, e in zip(theta, extra)]
+        tool = _nominal_run(model, top, path, q_ini, config, rate_hz, law_options)
+        room = max(extra)
+        what = f'with the tool {room:g} m longer (tool_bound) '
+        why = _limit_refusal(tool.need, path, config, joint_names, what)
+        if not why and tool.error > NOMINAL_TRACKS:
+            why = (f'{what}the arm misses the path by {tool.error * 1e3:.3g} mm at path time '
+                   f'{tool.error_time:.3g} s of T = {path.period:.3g} s (sigma_min(J) down to '
+                   f'{tool.sigma_min * 1e3:.3g} mm; the nominal model follows it within '
+                   f'{run.error * 1e3:.3g} mm): a singular pose or out of reach for a longer '
+                   'tool; move, shrink or turn the path, or start from another pose')
+        if why:
+            return SpeedCheck(why, None, tuple(run.peak), run.need, run.sigma_min, tool)
+    peak, where = run.peak, run.where
     worst = None
     for j, (v, lim) in enumerate(zip(peak, limits)):
         if not math.isfinite(v) or v * margin > lim:
@@ -174,13 +210,32 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
             if worst is None or ratio > worst[0]:
                 worst = (ratio, j)
     if worst is None:
-        return SpeedCheck(None, None, tuple(peak), need)
+        return SpeedCheck(None, None, tuple(peak), run.need, run.sigma_min, tool)
     j = worst[1]
     why = (f'the path needs {peak[j]:.3g} rad/s of joint {joint_names[j]} at path time '
            f'{where[j]:.3g} s of T = {path.period:.3g} s; with the margin x{margin:g} that is '
            f'above its limit {limits[j]:.3g} rad/s: slow the path (path_omega), shrink it '
            '(path_size) or move it')
-    return SpeedCheck(why, None, tuple(peak), need)
+    return SpeedCheck(why, None, tuple(peak), run.need, run.sigma_min, tool)
+
+
+def _limit_refusal(need: Optional[LimitNeed], path: Path, config: LawConfig,
+                   joint_names: Sequence[str], what: str) -> Optional[str]:
+    """Return why a run's LimitNeed refuses the path (``what``: the arm it ran), or None."""
+    if need is None:
+        return None
+    room = config.joint_limit_margin + LIMIT_CHECK_MARGIN
+    if not (need.held or need.distance < room):
+        return None
+    side = 'upper' if need.upper else 'lower'
+    how = (f'is held by the limit stage {need.distance:.3g} rad from its {side} limit'
+           if need.held else f'comes {need.distance:.3g} rad from its {side} limit')
+    return (f'{what}the path needs joint {joint_names[need.joint]} inside its limit margin: '
+            f'it {how} at path time '
+            f'{need.path_time:.3g} s of T = {path.period:.3g} s; the check keeps '
+            f'{room:.3g} rad (joint_limit_margin {config.joint_limit_margin:g} + '
+            f'{LIMIT_CHECK_MARGIN:g}): move, shrink or turn the path, or start from '
+            'another pose')
 
 
 def robot_law_options(robot, tool_bound: float) -> Dict[str, object]:

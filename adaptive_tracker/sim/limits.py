@@ -19,7 +19,8 @@ its default) and without it (0); each time the start-up path check (core/joint_s
 speeds and positions) judges it first, and the case is run whatever its verdict, so that
 the hard bound is tested on the refused ones too.
 
-Per mode it prints: how many cases the check refuses (for speed, for a limit); how many
+Per mode it prints: how many cases the check refuses (for speed, for a limit, for the reach
+of the arm with the tool at the top of tool_bound: core/joint_speeds.py); how many
 reach a margin (a joint within ``REACHED`` of its margin), how many pass a limit; the
 commands that drive a joint into its margin (from inside the band to past its edge, or
 further out from past it); how many the check accepts without judging them (the nominal arm
@@ -224,6 +225,7 @@ def summarize(rows: Sequence[Dict]) -> Dict:
         'refused_for_limit': sum('limit margin' in why for why in refused),
         'refused_for_speed': sum('rad/s' in why and 'limit margin' not in why
                                  for why in refused),
+        'refused_for_reach': sum('misses the path' in why for why in refused),
         'reach_margin': sum(r['reached_margin'] for r in rows),
         'pass_limit': sum(r['passed_limit'] for r in rows),
         'margin_commands': sum(r['margin_commands'] for r in rows),
@@ -247,6 +249,7 @@ def format_report(rep: Dict) -> str:
     keys = [('refused by the path check', 'refused'),
             ('  of them for a limit', 'refused_for_limit'),
             ('  for speed', 'refused_for_speed'),
+            ('  for reach with a longer tool', 'refused_for_reach'),
             ('reach a margin (all cases run)', 'reach_margin'),
             ('pass a limit', 'pass_limit'),
             ('commands into a margin', 'margin_commands'),

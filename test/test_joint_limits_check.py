@@ -1,0 +1,66 @@
+"""Issue 26's path check with the tool at the top of tool_bound, and the avoidance push's
+default, on cases of the benchmark (`python -m adaptive_tracker.sim.limits --robot ur5
+--cases 200 --seed 26`; docs/results.md)."""
+
+import random
+
+import pytest
+
+from adaptive_tracker.core.joint_speeds import check_path_speeds, robot_law_options
+from adaptive_tracker.core.law import LawConfig
+from adaptive_tracker.core.robots import load_robot
+from adaptive_tracker.sim import limits
+
+UR5 = load_robot('ur5')
+
+
+def ur5_case(k: int) -> dict:
+    """Case k of the UR5 benchmark, seed 26."""
+    rng = random.Random(26)
+    drawn = [limits.draw_case(UR5, rng, LawConfig().joint_limit_margin) for _ in range(k + 1)]
+    return drawn[-1]
+
+
+def check(case: dict, tool_bound: float):
+    cfg = limits.law_config(UR5, True)
+    return check_path_speeds(UR5.arm, UR5.nominal, limits.case_path(case), case['q0'], cfg,
+                             limits.RATE_HZ, [min(v, cfg.max_joint_velocity)
+                                              for v in UR5.qdot_max], UR5.joint_names,
+                             law_options=robot_law_options(UR5, tool_bound))
+
+
+@pytest.mark.parametrize('k, reason', [
+    (30, 'misses the path'),        # through a singular pose with a longer tool: 39 mm lost
+    (189, 'limit margin'),          # held at a margin with a longer tool: 5.2 mm lost
+])
+def test_check_refuses_what_a_longer_tool_cannot_track(k, reason):
+    """The nominal arm follows both paths 0.2 rad or more from any limit; the arm with the
+    tool at the top of tool_bound cannot: refused, saying so; without the tool's room
+    (tool_bound 0) they pass, as they did before."""
+    case = ur5_case(k)
+    verdict = check(case, limits.TOOL_BOUND)
+    assert verdict.refused and reason in verdict.refused, verdict.refused
+    assert 'tool' in verdict.refused and 'path time' in verdict.refused
+    assert verdict.tool is not None and verdict.limit.distance > 0.2
+    loose = check(case, 0.0)
+    assert loose.refused is None and loose.unchecked is None and loose.tool is None
+
+
+def test_check_accepts_a_path_the_longer_tool_follows_too():
+    case = ur5_case(3)             # 0.64 rad from any limit, sigma_min >= 0.17 m
+    verdict = check(case, limits.TOOL_BOUND)
+    assert verdict.refused is None and verdict.unchecked is None
+    assert verdict.tool is not None and verdict.tool.error <= 1e-3
+
+
+def test_default_push_completes_a_margin_case_the_old_gain_did_not():
+    """UR5 case 178: without the push a joint reaches its margin; the default push (120 /s)
+    keeps it out and tracks, the former default (20 /s) did not keep it out."""
+    case = ur5_case(178)
+    without = limits.run_case(UR5, case, limits.law_config(UR5, False), check=False)
+    assert without['reached_margin']
+    done = limits.run_case(UR5, case, limits.law_config(UR5, True), check=False)
+    assert done['completed'], done
+    assert done['margin_commands'] == 0 and not done['passed_limit']
+    old = limits.run_case(UR5, case, limits.law_config(UR5, True, gain=20.0), check=False)
+    assert old['reached_margin'] and not old['completed']
