@@ -43,7 +43,7 @@ adaptive_tracker:
     approach_distance: 0.01
     max_joint_acceleration: 20.0
     joint_limit_margin: 0.05
-    joint_limit_gain: 20.0
+    joint_limit_gain: 120.0
     joint_limit_zone: 0.05
     command_claim_wait: 4.0
     autostart: true

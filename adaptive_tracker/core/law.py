@@ -104,7 +104,7 @@ class LawConfig:
     approach_distance: float = 0.01
     max_joint_acceleration: float = 20.0
     joint_limit_margin: float = 0.05
-    joint_limit_gain: float = 20.0
+    joint_limit_gain: float = 120.0
     joint_limit_zone: float = 0.05
     sensor_fusion: bool = True
     sensor_noise: float = 0.0

@@ -228,7 +228,7 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'max_joint_acceleration and the task re-solved with the other joints; a joint inside '
       'the margin may only move back. The start-up and live path checks refuse a path that '
       'needs a joint there', 'rad', 0.0, 0.5),
-    P('joint_limit_gain', 20.0, 'Weight k_lim of the null-space push away from a joint limit, '
+    P('joint_limit_gain', 120.0, 'Weight k_lim of the null-space push away from a joint limit, '
       'next to the repeatability term of Eq. (26c): k_lim (zone - d)^2 / zone at a distance '
       'd < joint_limit_zone from the margin; 0: no avoidance', '1/s', 0.0, 1e3),
     P('joint_limit_zone', 0.05, 'Width of the zone beyond joint_limit_margin in which the '
