@@ -448,6 +448,9 @@ def main(argv: Optional[List[str]] = None) -> int:
                         'JSON row')
     parser.add_argument('--k-max', type=float, default=None,
                         help="with --case: Eq. (27)'s k_max (default: its default)")
+    parser.add_argument('--anti-windup', action='store_true',
+                        help="the law's Delta x_hat back-calculation on a cut on "
+                        '(law.LIMIT_ANTI_WINDUP; default off)')
     parser.add_argument('--windup', action='store_true',
                         help='instead: the anti-windup cases (docs/derivation.md, section 12)')
     args = parser.parse_args(argv)
@@ -455,6 +458,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         if args.lookahead < 0:
             parser.error('--lookahead must be >= 0')
         joint_limits.LOOKAHEAD = args.lookahead
+    if args.anti_windup:
+        from adaptive_tracker.core import law as law_module
+        law_module.LIMIT_ANTI_WINDUP = True
     if args.windup:
         for row in windup_report():
             print(json.dumps(row) if args.json else
