@@ -95,13 +95,11 @@ class FreezeResult:
         return self.natural_hold > DISTURBED or self.late_command
 
 
-def moved_again(applied, sent_before: Sequence[Sequence[float]], t_stop: int) -> bool:
-    """Return True if the stopped arm moved again on a command sent before the freeze.
+def moved_again(applied, u_last, t_stop: int) -> bool:
+    """Return True if the stopped arm moved again on ``u_last``, sent before the freeze.
 
     The applied velocity, zero after ``t_stop`` (the arm stopped at its timeout), becomes
-    one of ``sent_before`` again: that command, applied late. ``sent_before``: the commands
-    that may have been the last sent before the freeze (the recorder's last before it and,
-    with the controller frozen, those it received during it).
+    ``u_last`` again: that command, applied late.
     """
     stopped = False
     for t, u in applied:
@@ -110,7 +108,7 @@ def moved_again(applied, sent_before: Sequence[Sequence[float]], t_stop: int) ->
         if not any(u):
             stopped = True
         elif stopped:
-            return any(all(abs(a - b) < 1e-9 for a, b in zip(u, c)) for c in sent_before)
+            return u_last is not None and all(abs(a - b) < 1e-9 for a, b in zip(u, u_last))
     return False
 
 
@@ -120,15 +118,14 @@ def cases(targets: Sequence[str] = tuple(TARGETS),
     return [(t, d) for t in targets for d in durations]
 
 
-def freeze(procs: Dict[str, NodeProcess], target: str, seconds: float,
-           wait=time.sleep) -> float:
-    """SIGSTOP the processes of ``target``, ``wait(seconds)``, SIGCONT; return the time held."""
+def freeze(procs: Dict[str, NodeProcess], target: str, seconds: float) -> float:
+    """SIGSTOP the processes of ``target``, sleep ``seconds``, SIGCONT; return the time held."""
     group = [procs[n] for n in TARGETS[target]]
     for p in group:
         p.send(signal.SIGSTOP)
     t0 = time.monotonic()
     try:
-        wait(seconds)
+        time.sleep(seconds)
     finally:
         for p in reversed(group):
             p.send(signal.SIGCONT)
@@ -169,11 +166,7 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
             i0, j0, k0 = len(r.desired), len(r.velocities), len(r.commands)
             s0 = rec.path_time()
             t_stop = time.time_ns()
-            # the recorder spins meanwhile: with the controller frozen, what it receives
-            # was sent before the freeze (the last commands were still in flight)
-            frozen = freeze(procs, target, seconds,
-                            wait=lambda s: rec.spin_until(lambda: False, s))
-            k1 = len(r.commands)
+            frozen = freeze(procs, target, seconds)
             t_cont = time.time_ns()
             reach(s0 + settle, f'after freezing the {target} for {seconds:g} s')
             errors = errors_at_equal_stamps(r, i0)
@@ -191,8 +184,7 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
                 max((max(map(abs, u)) for _, u in r.commands[k0:]), default=0.0),
                 ratio(worst), worst[1], worst[2], len(errors),
                 longest_hold(applied, skip), attempt,
-                moved_again(applied, [u for _, u in r.commands[max(k0 - 1, 0):(
-                    k1 if 'controller' in TARGETS[target] else k0)]], t_stop))
+                moved_again(applied, r.commands[k0 - 1][1] if k0 else None, t_stop))
             out.append(result)
             if not result.disturbed:
                 break
