@@ -40,7 +40,13 @@ from adaptive_tracker.core.kinematics import (
     refresh_stale_kernels,
     TRANSLATE,
 )
-from adaptive_tracker.core.trajectory import Kind, Knots, LIMIT_TOLERANCE, TrajectoryRejected
+from adaptive_tracker.core.trajectory import (
+    clamped_spline,
+    Kind,
+    Knots,
+    LIMIT_TOLERANCE,
+    TrajectoryRejected,
+)
 
 #: the orientation references of ``orientation_reference``
 REFERENCES = ('hold', 'fixed', 'path')
@@ -445,7 +451,7 @@ class OrientationTrajectory:
                 raise TrajectoryRejected(Kind.BAD_ORIENTATION, (
                     f'point {k} is {math.degrees(np.linalg.norm(P[i + 1])):.1f} deg from the '
                     'orientation reference: less than 180 deg in one trajectory'))
-        V, A = _spline(t, P, self.R0.T @ np.asarray(w0, dtype=float))
+        V, A = clamped_spline(t, P, self.R0.T @ np.asarray(w0, dtype=float))
         self.knots = Knots(t, P, V, A)
         peak = self.knots.peaks()[0]
         if peak > max_angular_speed * (1.0 + LIMIT_TOLERANCE):
@@ -463,38 +469,6 @@ class OrientationTrajectory:
         """Move the knots' times by ``offset``."""
         k = self.knots
         self.knots = type(k)(k.t + offset, k.P, k.V, k.A)
-
-
-def _spline(t: np.ndarray, P: np.ndarray, v0: np.ndarray):
-    """Return the knot slopes and second derivatives of the C2 cubic spline through (t, P).
-
-    Slope v0 at the first knot and 0 at the last: trajectory.clamped_spline with a start slope.
-    """
-    N = len(t)
-    V = np.zeros_like(P)
-    A = np.zeros_like(P)
-    V[0] = v0
-    h = np.diff(t)
-    if N > 2:
-        n = N - 2
-        M = np.zeros((n, n))
-        rhs = np.zeros((n, P.shape[1]))
-        for r in range(n):
-            k = r + 1
-            M[r, r] = 2.0 * (1.0 / h[k - 1] + 1.0 / h[k])
-            if r > 0:
-                M[r, r - 1] = 1.0 / h[k - 1]
-            if r < n - 1:
-                M[r, r + 1] = 1.0 / h[k]
-            rhs[r] = 3.0 * ((P[k] - P[k - 1]) / h[k - 1] ** 2 + (P[k + 1] - P[k]) / h[k] ** 2)
-        rhs[0] -= V[0] / h[0]
-        V[1:-1] = np.linalg.solve(M, rhs)
-    for k in range(N - 1):
-        d = P[k + 1] - P[k]
-        A[k] = (6.0 * d - h[k] * (4.0 * V[k] + 2.0 * V[k + 1])) / h[k] ** 2
-    d = P[-1] - P[-2]
-    A[-1] = (-6.0 * d + h[-1] * (2.0 * V[-2] + 4.0 * V[-1])) / h[-1] ** 2
-    return V, A
 
 
 def plane_normal(path) -> Optional[np.ndarray]:

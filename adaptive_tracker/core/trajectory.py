@@ -125,13 +125,20 @@ def estimate_accels(t: np.ndarray, P: np.ndarray, V: np.ndarray) -> np.ndarray:
     return A
 
 
-def clamped_spline(t: np.ndarray, P: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-    """Return knot velocities and accelerations of the C2 cubic spline at rest at both ends."""
+def clamped_spline(t: np.ndarray, P: np.ndarray,
+                   v0: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
+    """Return knot velocities and accelerations of the C2 cubic spline at rest at both ends.
+
+    ``v0``: the slope at the first knot instead of rest (the orientation's spline starts
+    with R_d's rate).
+    """
     N = len(t)
     V = np.zeros_like(P)
     A = np.zeros_like(P)
     if N < 2:
         return V, A
+    if v0 is not None:
+        V[0] = v0
     h = np.diff(t)
     if N > 2:
         n = N - 2       # unknown slopes of the interior knots
@@ -145,6 +152,7 @@ def clamped_spline(t: np.ndarray, P: np.ndarray) -> Tuple[np.ndarray, np.ndarray
             if r < n - 1:
                 M[r, r + 1] = 1.0 / h[k]
             rhs[r] = 3.0 * ((P[k] - P[k - 1]) / h[k - 1] ** 2 + (P[k + 1] - P[k]) / h[k] ** 2)
+        rhs[0] -= V[0] / h[0]    # the known first slope (0 at rest)
         V[1:-1] = np.linalg.solve(M, rhs)
     for k in range(N - 1):       # a cubic's second derivative at the start of each segment
         d = P[k + 1] - P[k]
