@@ -264,6 +264,28 @@ def chain_param_matrix(chain, q, phi):
 
 
 @jit
+def scaled_command(J, z, w, vmax, u):
+    """Set u = J^T z + w (z = (J J^T + mu^2 I)^-1 (v - J w)), scaled as a whole into vmax.
+
+    Return whether it was scaled. The law's step (26a)-(26c) and task pose's share it.
+    """
+    n = J.shape[1]
+    peak = 0.0
+    for j in range(n):
+        acc = 0.0
+        for i in range(J.shape[0]):
+            acc += J[i, j] * z[i]
+        u[j] = acc + w[j]
+        peak = max(peak, abs(u[j]))
+    if peak <= vmax:
+        return False
+    scale = vmax / peak
+    for j in range(n):
+        u[j] *= scale
+    return True
+
+
+@jit
 def chain_jacobian(chain, q, a, J):
     """J(q, a) into J (m x n): column j = w_j x (sum of the lengths after joint j), w_j its axis.
 

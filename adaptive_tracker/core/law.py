@@ -60,6 +60,7 @@ from adaptive_tracker.core.kinematics import (
     jit,
     ModelError,
     refresh_stale_kernels,
+    scaled_command,
     SerialArm,
 )
 from adaptive_tracker.core.paths import Path, PathClock, ramp_rate
@@ -508,19 +509,7 @@ def _command(chain, gains, a_hat, q, u, q_ini, K, v):
         for i in range(m):
             G[i, i] += mu2
     _cholesky_solve(G, rhs)
-    peak = 0.0
-    for j in range(n):
-        acc = 0.0
-        for i in range(m):
-            acc += J_hat[i, j] * rhs[i]
-        u[j] = acc + w[j]
-        peak = max(peak, abs(u[j]))
-    saturated = peak > vmax
-    if saturated:
-        scale = vmax / peak
-        for j in range(n):
-            u[j] *= scale
-    return sigma, saturated, OK
+    return sigma, scaled_command(J_hat, rhs, w, vmax, u), OK
 
 
 @jit

@@ -38,6 +38,7 @@ from adaptive_tracker.core.kinematics import (
     chain_jacobian,
     jit,
     refresh_stale_kernels,
+    scaled_command,
     TRANSLATE,
 )
 from adaptive_tracker.core.trajectory import (
@@ -235,19 +236,7 @@ def pose_kernel(chain, a_hat, q, u_prev, q_ini, K, v_p, R_d, R_d_next, C, prm, u
             G[i, i] += mu2
     if not _solve_spd(G, rhs):
         return sigma, False, 1
-    peak = 0.0
-    for j in range(n):
-        acc = 0.0
-        for i in range(6):
-            acc += J[i, j] * rhs[i]
-        u[j] = acc + w[j]
-        peak = max(peak, abs(u[j]))
-    saturated = peak > vmax
-    if saturated:
-        scale = vmax / peak
-        for j in range(n):
-            u[j] *= scale
-    return sigma, saturated, 0
+    return sigma, scaled_command(J, rhs, w, vmax, u), 0
 
 
 # The kernels inline kinematics' frame helpers and call joint_limits' small linear algebra:
