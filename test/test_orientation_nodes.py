@@ -5,6 +5,7 @@ In-process plant and controller on config/panda_circle.yaml (the true offsets, t
 an FK not the project's (sim/tool_orientation.py, yourdfpy's URDF).
 """
 
+import contextlib
 import math
 
 from geometry_msgs.msg import PoseStamped
@@ -36,6 +37,29 @@ def _args(tmp_path, robot, path, lines):
     base = str(scenario.config_file(robot, path))
     return (['--ros-args', '--params-file', base],
             ['--ros-args', '--params-file', base, '--params-file', str(extra)])
+
+
+@contextlib.contextmanager
+def _panda_streamed(ctx, tmp_path, reference, msg_type):
+    """Yield (ctrl, listen, pub, ex): the Panda with task pose and ``reference`` (pose or
+    trajectory), tracking, and a publisher of ``reference_<reference>`` matched."""
+    plant_args, ctrl_args = _args(tmp_path, 'panda', 'circle', [
+        'task: pose', f'reference: {reference}', 'command_claim_wait: 0.0'])
+    plant = PlantNode(context=ctx, cli_args=plant_args)
+    ctrl = ControllerNode(context=ctx, cli_args=ctrl_args)
+    listen = Listener(ctx)
+    pub = listen.node.create_publisher(msg_type, f'reference_{reference}', 10)
+    ex = make_executor(ctx)
+    for n in (plant, ctrl, listen.node):
+        ex.add_node(n)
+    try:
+        assert spin_until(ex, lambda: ctrl.last_step is not None and listen.js
+                          and pub.get_subscription_count() > 0, 30.0)
+        yield ctrl, listen, pub, ex
+    finally:
+        ex.shutdown()
+        for n in (plant, ctrl, listen.node):
+            n.destroy_node()
 
 
 class Listener:
@@ -104,22 +128,10 @@ def test_ur5_task_pose_logs_that_the_repeatability_term_is_off(ctx, tmp_path):
 
 def test_a_reference_pose_turns_the_tool_to_its_orientation(ctx, tmp_path):
     """reference: pose with task pose: the target's quaternion, a bad one counted."""
-    plant_args, ctrl_args = _args(tmp_path, 'panda', 'circle', [
-        'task: pose', 'reference: pose', 'command_claim_wait: 0.0'])
-    plant = PlantNode(context=ctx, cli_args=plant_args)
-    ctrl = ControllerNode(context=ctx, cli_args=ctrl_args)
-    listen = Listener(ctx)
-    pub = listen.node.create_publisher(PoseStamped, 'reference_pose', 10)
-    ex = make_executor(ctx)
-    for n in (plant, ctrl, listen.node):
-        ex.add_node(n)
     robot = load_robot('panda')
     checker = UrdfOrientation.of_robot(robot)
     goal = o.exp((0.15, 0.0, 0.0)) @ checker.rotation(robot.q_ini)
-    try:
-        assert spin_until(ex, lambda: ctrl.last_step is not None and listen.js
-                          and pub.get_subscription_count() > 0, 30.0)
-
+    with _panda_streamed(ctx, tmp_path, 'pose', PoseStamped) as (ctrl, listen, pub, ex):
         def target(quat):
             msg = PoseStamped()
             msg.header.frame_id = 'base_link'
@@ -135,10 +147,6 @@ def test_a_reference_pose_turns_the_tool_to_its_orientation(ctx, tmp_path):
         pub.publish(target(o.quaternion(goal)))
         assert spin_until(ex, lambda: o.angle_between(
             checker.rotation(listen.js[-1].position), goal) < 1e-3, 60.0)
-    finally:
-        ex.shutdown()
-        for n in (plant, ctrl, listen.node):
-            n.destroy_node()
 
 
 def test_live_orientation_parameters_are_applied_or_refused_with_a_reason(ctx, tmp_path):
@@ -191,25 +199,15 @@ def test_a_reference_trajectory_turns_the_tool_through_its_orientations(ctx, tmp
     from geometry_msgs.msg import Transform
     from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
-    plant_args, ctrl_args = _args(tmp_path, 'panda', 'circle', [
-        'task: pose', 'reference: trajectory', 'command_claim_wait: 0.0'])
-    plant = PlantNode(context=ctx, cli_args=plant_args)
-    ctrl = ControllerNode(context=ctx, cli_args=ctrl_args)
-    listen = Listener(ctx)
-    pub = listen.node.create_publisher(MultiDOFJointTrajectory, 'reference_trajectory', 10)
-    ex = make_executor(ctx)
-    for n in (plant, ctrl, listen.node):
-        ex.add_node(n)
     robot = load_robot('panda')
     checker = UrdfOrientation.of_robot(robot)
     R0 = checker.rotation(robot.q_ini)
     turns = [o.exp(v) @ R0 for v in ((0.05, 0.0, 0.0), (0.1, 0.05, 0.0), (0.1, 0.1, 0.05))]
 
-    def trajectory(quats):
+    def trajectory(quats, x):
         msg = MultiDOFJointTrajectory()
         msg.header.frame_id = 'base_link'        # stamp 0: from now
         msg.joint_names = ['tip']
-        x = ctrl._pose.x
         for k, quat in enumerate(quats):
             pt = MultiDOFJointTrajectoryPoint()
             tr = Transform()
@@ -220,15 +218,14 @@ def test_a_reference_trajectory_turns_the_tool_through_its_orientations(ctx, tmp
             pt.time_from_start = Duration(sec=k + 1)
             msg.points.append(pt)
         return msg
-    try:
-        assert spin_until(ex, lambda: ctrl.last_step is not None and listen.js
-                          and pub.get_subscription_count() > 0, 30.0)
+    with _panda_streamed(ctx, tmp_path, 'trajectory', MultiDOFJointTrajectory) as (
+            ctrl, listen, pub, ex):
         # some points with a rotation and one all zero: dropped, counted, nothing changed
-        pub.publish(trajectory([o.quaternion(turns[0]), (0.0, 0.0, 0.0, 0.0)]))
+        pub.publish(trajectory([o.quaternion(turns[0]), (0.0, 0.0, 0.0, 0.0)], ctrl._pose.x))
         assert spin_until(
             ex, lambda: ctrl._counts['reference_trajectory.bad_orientation'] == 1, 20.0)
         assert ctrl.law.path.end == -math.inf
-        pub.publish(trajectory([o.quaternion(R) for R in turns]))
+        pub.publish(trajectory([o.quaternion(R) for R in turns], ctrl._pose.x))
         assert spin_until(ex, lambda: ctrl.law.path.end > -math.inf, 20.0), 'not taken'
         # desired_pose carries R_d to the last point's; the tool (yourdfpy) follows it there
         assert spin_until(ex, lambda: o.angle_between(
@@ -241,7 +238,3 @@ def test_a_reference_trajectory_turns_the_tool_through_its_orientations(ctx, tmp
         worst = max(np.linalg.norm(e[3:]) for e in listen.errors[n:])
         print(f'|e_o| after the last point <= {worst * 1e3:.4f} mrad')
         assert worst < 1e-3
-    finally:
-        ex.shutdown()
-        for n in (plant, ctrl, listen.node):
-            n.destroy_node()
