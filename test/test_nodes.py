@@ -787,6 +787,12 @@ def test_sparse_joint_states_drop_no_exact_pose_as_an_outlier(ctx):
         node.destroy_node()
 
 
+def _moving_commands(sent):
+    """Return the non-zero commands of ``sent`` and the largest joint change between each two."""
+    moving = [c for c in sent if any(c)]
+    return moving, [max(abs(a - b) for a, b in zip(c, d)) for c, d in zip(moving, moving[1:])]
+
+
 @pytest.mark.parametrize('order', ['old joints first', 'pose first', 'old pose'])
 def test_a_controller_freeze_with_the_filter_gives_no_lurch(ctx, order):
     """Issue 24: the controller frozen 200 ms while the plant runs on (the arm coasts 50 ms,
@@ -810,8 +816,7 @@ def test_a_controller_freeze_with_the_filter_gives_no_lurch(ctx, order):
             (node._on_pose if isinstance(msg, PoseStamped) else node._on_joint_state)(msg)
             tick()
         run(800)
-        moving = [c for c in sent[n:] if any(c)]
-        steps = [max(abs(a - b) for a, b in zip(c, d)) for c, d in zip(moving, moving[1:])]
+        moving, steps = _moving_commands(sent[n:])
         print(f'{order}: first command {max(map(abs, moving[0])):.4f} rad/s, largest change '
               f'{max(steps):.4f} rad/s, largest |e| reported {max(errors[k:]) * 1e3:.3f} mm, '
               f'outliers {node.counts()["rejected.ee_pose.outlier"]}')
@@ -842,8 +847,7 @@ def test_a_command_that_reaches_a_stopped_arm_late_after_a_freeze_gives_no_lurch
         arm['t_u'] = now_ns                        # the held command again, received now
         run(20, ticking=False)
         run(800)
-        moving = [c for c in sent[n:] if any(c)]
-        steps = [max(abs(a - b) for a, b in zip(c, d)) for c, d in zip(moving, moving[1:])]
+        moving, steps = _moving_commands(sent[n:])
         print(f'fusion {fusion}: largest command {max(max(map(abs, c)) for c in moving):.3f} '
               f'rad/s, largest change {max(steps):.4f} rad/s at {steps.index(max(steps))}, '
               f'stalls {node.counts()["arm_stalls"]}')
