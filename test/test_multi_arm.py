@@ -123,16 +123,19 @@ def _stub_launch(monkeypatch):
     return made, Node
 
 
-def test_launch_file_builds_the_arm_nodes(monkeypatch):
-    made, node_cls = _stub_launch(monkeypatch)
-    spec = importlib.util.spec_from_file_location('multi_arm_launch',
-                                                  REPO / 'launch' / 'multi_arm.launch.py')
+def _launch_actions(name):
+    """Return the actions of launch/``name``'s description and its arguments' defaults."""
+    spec = importlib.util.spec_from_file_location(name.replace('.', '_'), REPO / 'launch' / name)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    ld = module.generate_launch_description()
-    actions = ld.args[0]
-    declared = {a.args[0]: a.kwargs['default_value'] for a in actions
-                if type(a).__name__ == 'DeclareLaunchArgument'}
+    actions = module.generate_launch_description().args[0]
+    return actions, {a.args[0]: a.kwargs['default_value'] for a in actions
+                     if type(a).__name__ == 'DeclareLaunchArgument'}
+
+
+def test_launch_file_builds_the_arm_nodes(monkeypatch):
+    made, node_cls = _stub_launch(monkeypatch)
+    actions, declared = _launch_actions('multi_arm.launch.py')
     assert declared['arms'] == '2'
     assert declared['params_file'] == str(REPO / 'config' / 'paper_setup.yaml')
     opaque, = [a for a in actions if type(a).__name__ == 'OpaqueFunction']
@@ -161,13 +164,7 @@ def test_launch_file_builds_the_arm_nodes(monkeypatch):
 
 def test_single_loop_launch_file_passes_autostart_to_the_controller(monkeypatch):
     made, node_cls = _stub_launch(monkeypatch)
-    spec = importlib.util.spec_from_file_location('loop_launch',
-                                                  REPO / 'launch' / 'adaptive_tracker.launch.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    actions = module.generate_launch_description().args[0]
-    declared = {a.args[0]: a.kwargs['default_value'] for a in actions
-                if type(a).__name__ == 'DeclareLaunchArgument'}
+    actions, declared = _launch_actions('adaptive_tracker.launch.py')
     assert declared['autostart'] == 'true'
     nodes = {n.kwargs['name']: n for n in actions if isinstance(n, node_cls)}
     _, extra = nodes['adaptive_tracker'].kwargs['parameters']
