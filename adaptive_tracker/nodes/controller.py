@@ -160,6 +160,19 @@ JOINT_HISTORY = 512   # joint states kept: q at the instant of a pose up to 0.5 
 CALIBRATION_PARENT = 'base_link'
 
 
+def _rotation3(R) -> np.ndarray:
+    """Return a planar (2 x 2) or spatial rotation as 3 x 3 (a planar one about z)."""
+    R = np.asarray(R, dtype=float)
+    out = np.eye(3)
+    out[:R.shape[0], :R.shape[1]] = R
+    return out
+
+
+def _rpy_deg(R) -> str:
+    """Return the rotation's URDF roll, pitch, yaw in degrees, as /diagnostics shows them."""
+    return ', '.join(f'{math.degrees(v):.4f}' for v in matrix_rpy(_rotation3(R)))
+
+
 def rotation_quaternion(R) -> Tuple[float, float, float, float]:
     """Return (x, y, z, w) of the rotation matrix R (Shepperd's method)."""
     t = R[0, 0] + R[1, 1] + R[2, 2]
@@ -655,12 +668,9 @@ class ControllerNode(LifecycleNode):
             if cal is not None and self._learns_calibration():
                 try:      # issue 25: the sensor's calibration too, where the filter learns it
                     self._law.fusion.seed(cal.rotation, cal.stamp_error)
-                    R = np.eye(3)
-                    R[:len(cal.rotation), :len(cal.rotation)] = cal.rotation
-                    rpy = ', '.join(f'{math.degrees(v):.4f}' for v in matrix_rpy(R))
                     log.info(f'estimate_file {path}: starting from the sensor calibration '
                              f'of the file: stamp error {cal.stamp_error * 1e3:.3f} ms, '
-                             f'frame rpy {rpy} deg')
+                             f'frame rpy {_rpy_deg(cal.rotation)} deg')
                 except ValueError as err:
                     log.warning(f'estimate_file: calibration not taken ({err}); starting '
                                 'from the nominal')
@@ -1101,9 +1111,7 @@ class ControllerNode(LifecycleNode):
         cal = self._law.fusion.calibration()
         msg = self._cal_msg
         set_stamp(msg.header.stamp, stamp_ns)
-        R = np.eye(3)
-        R[:cal.rotation.shape[0], :cal.rotation.shape[1]] = cal.rotation
-        qx, qy, qz, qw = rotation_quaternion(R)
+        qx, qy, qz, qw = rotation_quaternion(_rotation3(cal.rotation))
         r = msg.transform.rotation
         r.x, r.y, r.z, r.w = qx, qy, qz, qw
         self._pub_cal.publish(msg)
@@ -1324,14 +1332,11 @@ class ControllerNode(LifecycleNode):
         f = self._law.fusion
         if f.calibrating:
             cal = f.calibration()
-            R = np.eye(3)
-            R[:cal.rotation.shape[0], :cal.rotation.shape[1]] = cal.rotation
             learnt = ', '.join(f'{n} {"learnt" if k else "held"}'
                                for n, k in zip(('roll', 'pitch', 'yaw')[-f.nw:] + ('stamp',),
                                                cal.learnt))
             values['stamp_error_ms'] = f'{cal.stamp_error * 1e3:.3f}'
-            values['sensor_frame_rpy_deg'] = ', '.join(
-                f'{math.degrees(v):.4f}' for v in matrix_rpy(R))
+            values['sensor_frame_rpy_deg'] = _rpy_deg(cal.rotation)
             values['sensor_calibration'] = learnt
         values['scheduler'] = getattr(self, 'scheduler', 'SCHED_OTHER')
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
