@@ -37,6 +37,8 @@ import threading
 import time
 from typing import Any, Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 
+import numpy as np
+
 FORMAT = 'adaptive_tracker.estimate/1'
 WRITE_PERIOD = 5.0     # s between writes while tracking
 
@@ -92,16 +94,10 @@ def check_calibration(cal) -> Calibration:
     if m not in (2, 3) or any(len(r) != m for r in rows) or \
             not all(math.isfinite(v) for r in rows for v in r):
         raise ValueError('calibration rotation must be a finite 2 x 2 or 3 x 3 matrix')
-    for i in range(m):
-        for j in range(m):
-            dot = sum(rows[k][i] * rows[k][j] for k in range(m))
-            if abs(dot - (i == j)) > 1e-6:
-                raise ValueError('calibration rotation is not orthonormal')
-    det = rows[0][0] * rows[1][1] - rows[0][1] * rows[1][0] if m == 2 else (
-        rows[0][0] * (rows[1][1] * rows[2][2] - rows[1][2] * rows[2][1])
-        - rows[0][1] * (rows[1][0] * rows[2][2] - rows[1][2] * rows[2][0])
-        + rows[0][2] * (rows[1][0] * rows[2][1] - rows[1][1] * rows[2][0]))
-    if det < 0.0:
+    M = np.array(rows)
+    if np.max(np.abs(M.T @ M - np.eye(m))) > 1e-6:
+        raise ValueError('calibration rotation is not orthonormal')
+    if np.linalg.det(M) < 0.0:
         raise ValueError('calibration rotation is a reflection (determinant -1)')
     return Calibration(tuple(tuple(r) for r in rows), float(d))
 
