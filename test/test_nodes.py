@@ -859,6 +859,39 @@ def test_a_command_that_reaches_a_stopped_arm_late_after_a_freeze_gives_no_lurch
     finally:
         node.destroy_node()
 
+@pytest.mark.parametrize('fusion', [True, False])
+def test_a_tick_frozen_before_it_publishes_sends_nothing_for_an_instant_long_past(ctx, fusion):
+    """Live under load (the freeze test, one 400 ms freeze in about 30): the SIGSTOP fell in
+    a tick after it read the clock and before it published. After SIGCONT the arm, stopped
+    at its 50 ms timeout, got the command computed 400 ms before and went from rest to 0.59
+    rad/s at once. A command later than arm_command_timeout is not sent: the law re-primes
+    from the arm as it stands."""
+    node, sent, run, _, _ = _fake_clock_loop(ctx, sensor_fusion=fusion)
+    step = node._law.step
+
+    def frozen_step(*args, **kwargs):
+        out = step(*args, **kwargs)
+        del node._law.step                         # once
+        run(400, controller=False)                 # the plant runs on, the controller stands
+        return out
+    try:
+        run(1500)
+        assert node.state() is NodeState.RUNNING
+        n = len(sent)
+        cruise = max(map(abs, sent[-1]))
+        node._law.step = frozen_step
+        run(800)
+        moving, steps = _moving_commands(sent[n:])
+        print(f'fusion {fusion}: cruise {cruise:.3f} rad/s; after the freeze first command '
+              f'{max(map(abs, moving[0])):.4f} rad/s, largest change {max(steps):.4f} rad/s')
+        assert cruise > 0.3
+        assert node.counts()['late_commands_dropped'] == 1
+        assert max(map(abs, moving[0])) < 0.05 and max(steps) < 0.1
+        assert finite_and_bounded(sent[n:])
+    finally:
+        node.destroy_node()
+
+
 # -------------------------------------------------------------------------- property
 names = st.lists(st.sampled_from(JOINTS + ('joint5', '')), min_size=0, max_size=6)
 numbers = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.floats(-4.0, 4.0)

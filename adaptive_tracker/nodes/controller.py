@@ -39,6 +39,10 @@ Timing policy (README, "Nodes"):
   they cannot tell). If it did, the law steps through the gap; if it stopped,
   ``law.hold()`` and the law re-primes where the arm is; until a sample can tell, the tick
   is skipped.
+* A tick that itself stood still longer than ``arm_command_timeout`` after reading the
+  clock (frozen between its step and its publish) sends nothing: its command is for an
+  instant the arm's driver has given up on. ``law.hold()``, counted as
+  ``late_commands_dropped``.
 * After every re-prime (start, stale data, a stall), :class:`~adaptive_tracker.core.resume.
   ResumeWatch` checks that the joint states show the arm executing the commands; if not (a
   restarted driver whose command subscription has not matched yet), zero command and
@@ -511,6 +515,7 @@ class ControllerNode(LifecycleNode):
         self._n_ticks = self._n_late = self._n_saturated = 0
         self._n_stale = self._n_clock_jumps = self._n_held = self._n_stalls = 0
         self._n_restarted = 0      # stalls after which the arm moved on a late command
+        self._n_dropped_late = 0   # commands not sent: their tick stalled before publishing
         self._window = {'rejected': 0, 'saturated': 0, 'max_gap': 0.0, 'stalls': 0,
                         'mismatch': ''}
         self._limits_seen = LimitWindow()
@@ -1032,6 +1037,16 @@ class ControllerNode(LifecycleNode):
             self._on_outlier()
             if self._state is NodeState.HALTED:
                 return
+        if self._now_ns() - t_ns > self._stall.arm_command_timeout * 1e9:
+            # This tick stood still after it read the clock (SIGSTOP, a GC pause, starvation):
+            # the arm's driver has dropped the held command since, and this command, for an
+            # instant long past, would restart the stopped arm at the old speed (0 to 0.59
+            # rad/s live after a 400 ms freeze). Not sent: the law re-primes from the arm.
+            self._n_dropped_late += 1
+            self._law.hold()
+            self._stopped_ns = self._now_ns()
+            self._t_monitor = -math.inf
+            return
         if priming:
             self._resume.start(t)
         self._state = NodeState.RUNNING
@@ -1241,6 +1256,7 @@ class ControllerNode(LifecycleNode):
                     'ticks_without_new_pose': self._n_held,
                     'clock_jumps_back': self._n_clock_jumps, 'arm_stalls': self._n_stalls,
                     'arm_moved_after_stall': self._n_restarted,
+                    'late_commands_dropped': self._n_dropped_late,
                     'unobeyed_resumes': self._n_unobeyed})
         return out
 

@@ -22,8 +22,10 @@ prints, from the freeze over ``SETTLE`` s of path time:
 import argparse
 from dataclasses import dataclass
 import math
+import os
 from pathlib import Path
 import signal
+import subprocess
 import sys
 import time
 from typing import Dict, List, Sequence, Tuple
@@ -212,7 +214,8 @@ def diagnostics_line(rec: Recorder) -> str:
     """Return the controller's newest diagnostics counters of timing, one line."""
     for name, (_, message, values) in rec.record.diagnostics.items():
         if name.startswith('adaptive_tracker'):
-            keys = ('late_ticks', 'stale_events', 'arm_stalls', 'clock_jumps_back')
+            keys = ('late_ticks', 'stale_events', 'arm_stalls', 'arm_moved_after_stall',
+                    'late_commands_dropped', 'clock_jumps_back')
             return f'controller: {message}; ' + ', '.join(
                 f'{k} {values[k]}' for k in keys if k in values)
     return 'controller: no diagnostics received'
@@ -232,6 +235,8 @@ def main(argv=None) -> int:
     ap.add_argument('--domain', type=int, default=None)
     ap.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
                     help='a controller parameter, e.g. -p sensor_fusion:=true (repeatable)')
+    ap.add_argument('--cpu-hogs', type=int, default=0, metavar='N',
+                    help='N busy processes (nice 5) beside the loop: a loaded machine')
     args = ap.parse_args(argv)
     targets = args.targets.split(',')
     if any(t not in TARGETS for t in targets):
@@ -248,7 +253,14 @@ def main(argv=None) -> int:
         print(format_results(results, a_max, period))
         print(diagnostics_line(rec))
         return 0
-    return run_tool('freeze', args.domain, body)
+    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'],
+                             preexec_fn=lambda: os.nice(5)) for _ in range(args.cpu_hogs)]
+    try:
+        return run_tool('freeze', args.domain, body)
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
 
 
 def start(rec: Recorder, domain: int, log_dir: Path, procs: List[NodeProcess],
