@@ -63,7 +63,7 @@ adaptive_tracker:
     smooth_start_duration: 0.5
     max_joint_velocity: 5.0
     measurement_timeout: 0.05
-    sensor_fusion: false
+    sensor_fusion: true
     sensor_noise: 0.0
     sensor_outlier_gate: 6.0
     sensor_frame_rpy: [0.0, 0.0, 0.0]

@@ -272,9 +272,9 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     P('measurement_timeout', 0.05, 'A joint state older than this stops the arm (and a pose '
       'older than it, with sensor_fusion off)', 's', 1e-3, 10.0),
     # the task-space sensor (issue 24, core/fusion.py)
-    P('sensor_fusion', False, 'Act on the tip estimate that fuses joints, model and ee_pose '
-      '(docs/derivation.md, section 11): set it for any sensor but an exact one; off: on each '
-      'raw ee_pose sample (off by default for now: README, A real task-space sensor)'),
+    P('sensor_fusion', True, 'Act on the tip estimate that fuses joints, model and ee_pose '
+      '(docs/derivation.md, section 11); off: on each raw ee_pose sample, as the paper (for '
+      'an exact sensor only)'),
     P('sensor_noise', 0.0, "The sensor's noise sigma per axis, as its datasheet gives it; the "
       'filter uses the larger of this and its online estimate (0: the estimate alone)', 'm',
       0.0, 0.1),

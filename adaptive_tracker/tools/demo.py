@@ -511,11 +511,10 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         try:
             keyed = ('-p', f'command_key_file:={key_file}') if key_file else ()
             sensed = ('-p', f'sensor:={sensor}') if sensor else ()
-            fused = ('-p', 'sensor_fusion:=true') if sensor else ()
             start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive,
                        plant=plant, plant_args=keyed + sensed,
                        controller_args=(('--params-file', str(overlay)) if overlay else ()) +
-                       keyed + fused)
+                       keyed)
         except LoopError as err:
             for p in procs:
                 say(f'--- {p.name} output (exit {p.popen.poll()}) ---\n{p.tail()}')
