@@ -105,6 +105,42 @@ def test_a_stamp_in_the_future_is_learnt_as_well():
     assert tr.calibration.stamp_error == pytest.approx(0.02, abs=1e-3)
 
 
+def test_a_sample_stamped_after_the_newest_joints_is_fused_once():
+    """A stamp in the future of the joints (stamps late by more than the latency) clamps the
+    sample's time to the newest joint state, which grows every tick: the sample was fused
+    again at each tick until the next one (the mocap preset 20 ms late: each 4 times)."""
+    from adaptive_tracker.core import params
+    from adaptive_tracker.core.kinematics import PlanarArm
+    from adaptive_tracker.core.law import AdaptiveLaw
+    model = PlanarArm(4)
+    law = AdaptiveLaw(model, make_path('circle'), params.PAPER_A_NOMINAL, params.PAPER_Q_INI,
+                      LawConfig(estimate_stamp_error=True), 500.0)
+    calls = []
+    update = law.fusion.update
+    law.fusion.update = lambda *a, **k: calls.append(a[0]) or update(*a, **k)
+    q = list(params.PAPER_Q_INI)
+    x = model.fk(q, params.PAPER_A_TRUE)
+    for k in range(4):                     # one sample stamped 15 ms ahead, seen at 4 ticks
+        t = 0.002 * k
+        law.step(t, q, [0.0] * 4, x, t_q=t, t_x=0.015)
+    assert len(calls) == 1
+    law.step(0.008, q, [0.0] * 4, x, t_q=0.008, t_x=0.0233)     # the next sample
+    assert len(calls) == 2
+
+
+def test_stamps_later_than_the_latency_are_learnt_with_a_sensor_of_its_own_rate():
+    """The mocap preset (120 Hz, 5 ms, 0.1 mm), stamps 20 ms late: 15 ms after the sample
+    arrives. Before the sample was fused once per tick: 444 mm, the estimate stuck at
+    10.9 ms."""
+    from adaptive_tracker.core.sensor import PRESETS
+    periods = 4
+    tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(estimate_stamp_error=True),
+                      smooth_start=True, periods=periods, sensor_frame=SensorFrame(0.02),
+                      sensor=PRESETS['mocap'])
+    assert _per_period(tr, periods)[-1] < 0.1e-3
+    assert tr.calibration.stamp_error == pytest.approx(0.02, abs=1e-3)
+
+
 def test_sensor_frame_rotation_is_learnt_and_the_path_tracked_in_it():
     """Sensor frame turned 3 deg about z and shifted 5 cm: the path is given in it."""
     frame = SensorFrame(0.0, (0.05, 0.0), (0.0, 0.0, YAW3))

@@ -1285,8 +1285,13 @@ class AdaptiveLaw:
         """
         f, (mdim, _, l) = self.fusion, self._dims  # noqa: E741
         phi = np.empty((mdim, l))
-        if t_m > self._t_sample + NEW_MEASUREMENT:         # a sample not seen before
-            self._t_sample = t_m
+        # a sample not seen before, by its own stamp: one stamped after the newest joints
+        # (a stamp error, issue 25) has t_m clamped to t_q, which grows every tick, and was
+        # fused again at each (mocap, 20 ms late: 4 times; the residuals' second
+        # differences of the repeats are 0, the noise estimate collapsed, the EKF diverged)
+        key = t_m if stamp is None else stamp
+        if key > self._t_sample + NEW_MEASUREMENT:
+            self._t_sample = key
             offset = 0.0 if stamp is None else stamp - t_m
             if f.stamp_error and f.calibrating:
                 # the joints of the instant the sample is believed taken (stamp - delta), by
