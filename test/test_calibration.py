@@ -178,6 +178,24 @@ def test_frame_and_stamp_learnt_together_on_the_circle():
     assert tr.calibration.stamp_error == pytest.approx(-0.01, abs=1e-3)
 
 
+def test_the_start_splits_the_turn_from_the_stamp_error_with_a_noisy_sensor():
+    """Both estimated on the circle, the mocap preset, stamps 10 ms early: at constant speed
+    a turn and a stamp error are the same residual, and only the start tells them apart.
+    While the lengths were uncertain the EKF learnt little from it (the linearisation's
+    error swamps 0.1 mm of noise), and later data split it: -6.5 ms and a 0.40 deg turn,
+    1.55 mm. The start's samples are now fitted again once the linearisation is trusted,
+    paired with the joints of their stamp less the new delta (TipFilter._replay)."""
+    from adaptive_tracker.core.sensor import PRESETS
+    periods = 4
+    tr = simulate.run('circle', rate_hz=500.0,
+                      config=LawConfig(estimate_stamp_error=True, estimate_sensor_frame=True),
+                      smooth_start=True, periods=periods, sensor_frame=SensorFrame(-0.01),
+                      sensor=PRESETS['mocap'])
+    assert _per_period(tr, periods)[-1] < 0.15e-3
+    assert tr.calibration.stamp_error == pytest.approx(-0.01, abs=0.5e-3)
+    assert math.degrees(rotation_angle(tr.calibration.rotation, np.eye(2))) < 0.05
+
+
 def test_what_the_data_do_not_single_out_is_held_at_the_nominal():
     """TipFilter._hold: in the calibration's covariance eigenvectors, a change from the
     nominal within 3 sigmas is held (the law gets the nominal there), a larger one kept."""

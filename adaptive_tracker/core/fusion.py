@@ -93,6 +93,12 @@ EXCITE_RATIO = 1e-3
 SIGNIFICANT = 3.0
 #: s: the step of the central difference that gives Phi_dot from q_dot
 PHI_DOT_STEP = 1e-3
+#: the samples kept for the replay of the start (TipFilter._replay), at most; and the
+#: passes of it (each a Gauss-Newton step of the start's batch problem)
+REPLAY_MAX = 4000
+REPLAY_PASSES = 2
+#: s: the start is replayed only if the linearisation is trusted within this time
+REPLAY_SPAN = 10.0
 
 
 def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -120,6 +126,14 @@ def rotvec_matrix(w) -> np.ndarray:
     if th < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * K @ K
+
+
+def _rotvec(R) -> np.ndarray:
+    """Return w with exp([w]x) = R (the inverse of :func:`rotvec_matrix`, angles below pi)."""
+    R = np.asarray(R, dtype=float)
+    th = math.acos(max(-1.0, min(1.0, 0.5 * (np.trace(R) - 1.0))))
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return v if th < 1e-9 else v * (th / math.sin(th))
 
 
 def rotation_angle(R1, R2) -> float:
@@ -178,6 +192,9 @@ class TipFilter:
         self.gate = gate
         self.held = tuple(held)
         self.nw = 1 if m == 2 else 3
+        #: (stamp, delta) -> (Phi, Phi_dot, offset) of the joints at stamp - delta, or None:
+        #: set by a caller that keeps the joint states of the start (_replay)
+        self.repair = None
         self.configure(frame_rpy, estimate_frame, stamp_error, estimate_stamp,
                        max_stamp_error)
 
@@ -242,6 +259,20 @@ class TipFilter:
         self.b = np.zeros(self.m)  # the sample's share of the estimate at its instant
         self._pair_var = 0.0      # m^2: the last sample's pairing with its joints
         self._msd, self._n_blend = 0.0, 0   # mean square of z - p at the samples, per axis
+        # the start's samples for _replay: (dt, z, phi, phi_dot, offset, pair_var, walk_c);
+        # None once replayed (or not replayed: one estimate alone, or too many samples)
+        self._buffer = [] if (self.calibrating and self.estimate_frame
+                              and self.estimate_stamp) else None
+        self._prior = None                  # (theta, P, M, t) at the first sample
+
+    def drop_replay(self) -> None:
+        """Give up the start's replay (the caller's clock jumped: stamps and joints apart)."""
+        self._buffer = None
+
+    @property
+    def replaying(self) -> bool:
+        """Whether the start's samples are kept for a replay (the caller keeps its joints)."""
+        return self._buffer is not None
 
     @property
     def _n(self) -> int:
@@ -313,7 +344,8 @@ class TipFilter:
         return x + self.theta[l:l + m] + self.b
 
     def update(self, t: float, z, phi, a_prior, sigma_a, phi_dot=None,
-               offset: float = 0.0, joint_var: float = 0.0, pair_var: float = 0.0) -> Update:
+               offset: float = 0.0, joint_var: float = 0.0, pair_var: float = 0.0,
+               stamp: Optional[float] = None) -> Update:
         """Weigh the sample z taken at ``t`` at joints q with Phi(q) = ``phi``.
 
         The first sample places the model: a = ``a_prior`` with sigma ``sigma_a`` (the law's
@@ -332,7 +364,7 @@ class TipFilter:
         m = self.m
         if self.calibrating:
             return self._update_calibrating(t, z, phi, a_prior, sigma_a, phi_dot, offset,
-                                            pair_var)
+                                            pair_var, stamp)
         if self.theta is None:
             a0 = np.array(a_prior, dtype=float)
             self.theta = np.concatenate((a0, z - phi @ a0))
@@ -381,7 +413,7 @@ class TipFilter:
         self.b = (v_model / (v_model + v_sensor)) * r
 
     def _update_calibrating(self, t, z, phi, a_prior, sigma_a, phi_dot, offset,
-                            pair_var=0.0) -> Update:
+                            pair_var=0.0, stamp=None) -> Update:
         """Run the EKF step of the module docstring's calibration (numpy)."""
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
         n = self._n
@@ -398,6 +430,9 @@ class TipFilter:
                                    if self.estimate_stamp else 0.0]))
             var[list(self.held)] = 0.0
             self.P = np.diag(var)
+            self._prior = (self.theta.copy(), self.P.copy(), self.M.copy(), t)
+            if self._buffer is not None:
+                self._buffer.append((0.0, z, phi, phi_dot, offset, pair_var, 0.0, stamp))
             self._accept(t, z, B, 0.0, 0.0, self.R, phi)
             return Update(True, 0.0)
         dt = max(t - self.t, 0.0)
@@ -468,9 +503,91 @@ class TipFilter:
             lim = self.max_stamp_error
             th[-1] = min(max(th[-1], -lim), lim)
             self.stamp_error = float(th[-1])
+        if self._buffer is not None:
+            self._buffer.append((dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp))
+            if len(self._buffer) > REPLAY_MAX or t - self._prior[3] > REPLAY_SPAN:
+                self._buffer = None          # not fitted within it: the EKF's estimate
+            elif warm and nl <= self.R:
+                self._replay()
+        if warm or self.sensor_noise > 0.0:
             self._hold()
         self._accept(t, z, B, excess, d2, R, phi)
         return Update(True, distance)
+
+    def _replay(self) -> None:
+        """Fit the start again, linearised where the EKF has arrived; forget the buffer.
+
+        While the lengths are uncertain the linearisation's error (``_nonlinear``) swamps
+        the noise, so the EKF learns little from the start, and the start (the speed's
+        change) is what tells a turn from a stamp error on a circle (w = omega delta): the
+        combination was then split by later, weaker data (mocap, 10 ms early, both
+        estimated: -6.5 ms and a 0.40 deg turn). Once that error is below the noise, the
+        buffered samples are filtered again from the prior, by the linear filter of the
+        model linearised at the current estimate (a Gauss-Newton step of the batch
+        problem; REPLAY_PASSES of them), with the same walks and the current noise.
+        """
+        l, m, nw = self.l, self.m, self.nw  # noqa: E741
+        n = self._n
+        buf, self._buffer = self._buffer, None
+        th0, P0, M0, _ = self._prior
+        for _ in range(REPLAY_PASSES):
+            th_lin, M_lin, P_lin = self.theta.copy(), self.M.copy(), self.P.copy()
+            a, c, delta = th_lin[:l], th_lin[l:l + m], th_lin[-1]
+            Rd = M0 @ M_lin.T          # the prior's rotation against M_lin
+            x = th0 - th_lin
+            if m == 2:
+                x[l + m] = math.atan2(Rd[1, 0], Rd[0, 0])
+            else:
+                x[l + m:l + m + 3] = _rotvec(Rd)
+            P = P0.copy()
+            held = np.diag(P0) <= 0.0
+            idx = np.arange(n)
+            ci = np.arange(l, l + m)
+            for dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp in buf:
+                again = None if (self.repair is None or stamp is None) else \
+                    self.repair(stamp, delta)
+                if again is not None:      # paired again with the joints of stamp - delta
+                    phi, phi_dot, offset = again
+                walk = np.zeros(n)
+                walk[:l] = THETA_WALK * dt
+                walk[l + m:l + m + nw] = W_WALK * dt
+                walk[-1] = STAMP_WALK * dt
+                walk[held] = 0.0
+                P[idx, idx] += walk
+                P[ci, ci] += walk_c
+                B = phi + (offset - delta) * phi_dot
+                y = M_lin @ (B @ a)
+                H = np.zeros((m, n))
+                H[:, :l] = M_lin @ B
+                H[:, l:l + m] = np.eye(m)
+                if m == 2:
+                    H[:, l + m] = (-y[1], y[0])
+                else:
+                    H[:, l + m:l + m + 3] = -np.array([[0.0, -y[2], y[1]], [y[2], 0.0, -y[0]],
+                                                       [-y[1], y[0], 0.0]])
+                H[:, -1] = -M_lin @ (phi_dot @ a)
+                nu = z - (y + c) - H @ x
+                PH = P @ H.T
+                S = H @ PH
+                S[np.arange(m), np.arange(m)] += (self.R + pair_var
+                                                  + self._nonlinear(P_lin, y, H[:, :l],
+                                                                    phi_dot, a))
+                K = np.linalg.solve(S, PH.T).T
+                x = x + K @ nu
+                P = P - K @ PH.T
+                P = 0.5 * (P + P.T)
+            th = th_lin + x
+            dw = th[l + m:l + m + nw].copy()
+            th[l + m:l + m + nw] = 0.0
+            if m == 2:
+                cw, sw = math.cos(dw[0]), math.sin(dw[0])
+                self.M = np.array([[cw, -sw], [sw, cw]]) @ M_lin
+            else:
+                self.M = rotvec_matrix(dw) @ M_lin
+            lim = self.max_stamp_error
+            th[-1] = min(max(th[-1], -lim), lim)
+            self.theta, self.P = th, P
+            self.stamp_error = float(th[-1])
 
     def _hold(self) -> None:
         """Set the estimate the law is given: the EKF's, with what is not significant held.

@@ -710,6 +710,8 @@ class AdaptiveLaw:
         self._lag_skip, self._lag_since = 0, None
         self._lag_forget = math.exp(-LAG_EVERY * self.h / LAG_MEMORY)
         self.fusion = TipFilter(model.m, model.l, held=held_params)   # core/fusion.py
+        self.fusion.repair = self._repair
+        self._start_joints = []     # (t, q) of the joint states while the filter replays
         self.last_update: Optional[Update] = None   # what the newest sample did
         self.n_outliers = 0
         self._t_sample = -math.inf                # the newest sample's time
@@ -1135,6 +1137,7 @@ class AdaptiveLaw:
         self._k_fade = (0.0, 0.0)
         self._homing = False
         self.fusion.reset()
+        self._start_joints = []
         self._t_sample = -math.inf
         self._R_hold = self._R_target = self._R_traj = None
         # the turns planned so far were from before: q_ini is the home again
@@ -1285,6 +1288,12 @@ class AdaptiveLaw:
         """
         f, (mdim, _, l) = self.fusion, self._dims  # noqa: E741
         phi = np.empty((mdim, l))
+        sj = self._start_joints
+        if f.replaying:
+            if not sj or t_q > sj[-1][0]:
+                sj.append((t_q, np.array(q, dtype=float)))
+        elif sj:
+            self._start_joints = []
         # a sample not seen before, by its own stamp: one stamped after the newest joints
         # (a stamp error, issue 25) has t_m clamped to t_q, which grows every tick, and was
         # fused again at each (mocap, 20 ms late: 4 times; the residuals' second
@@ -1328,7 +1337,7 @@ class AdaptiveLaw:
                     pair_var = float(np.sum(JJ * np.square(q_error))) / (3.0 * mdim)
             upd = f.update(t_m, x, phi, self._a_hat,
                            [max(0.5 * b * a, 1e-3) for a in self.a_nominal], phi_dot,
-                           offset, joint_var=joint_var, pair_var=pair_var)
+                           offset, joint_var=joint_var, pair_var=pair_var, stamp=stamp)
             self.last_update = upd
             if not upd.accepted:
                 self.n_outliers += 1
@@ -1337,6 +1346,37 @@ class AdaptiveLaw:
         if self._sensor_frame() is not None:
             x_hat = f.to_base(x_hat)
         return x_hat.tolist(), t_q, q
+
+    def _repair(self, stamp, delta):
+        """Return (Phi, Phi_dot, offset) of the joint states at stamp - delta, or None.
+
+        From the joint states kept while the tip filter buffers the start (its replay,
+        core/fusion.TipFilter._replay): linear between two, q_dot the interval's slope.
+        """
+        sj = self._start_joints
+        t = stamp - delta
+        if len(sj) < 2 or not sj[0][0] <= t:
+            return None
+        lo, hi = 0, len(sj) - 1
+        if t >= sj[-1][0]:
+            lo, hi = hi - 1, hi
+            t = sj[-1][0]
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if sj[mid][0] <= t:
+                lo = mid
+            else:
+                hi = mid
+        (t0, q0), (t1, q1) = sj[lo], sj[hi]
+        qdot = (q1 - q0) / (t1 - t0)
+        qa = q0 + (t - t0) * qdot
+        mdim, _, l = self._dims  # noqa: E741
+        phi, p1, p0 = (np.empty((mdim, l)) for _ in range(3))
+        chain_param_matrix(self.model.chain, qa, phi)
+        hs = PHI_DOT_STEP * qdot
+        chain_param_matrix(self.model.chain, qa + hs, p1)
+        chain_param_matrix(self.model.chain, qa - hs, p0)
+        return phi, (p1 - p0) / (2.0 * PHI_DOT_STEP), stamp - t
 
     def _command_at(self, t, default):
         """Return the joint velocity command held at ``t`` (``default`` before the first)."""
@@ -1572,6 +1612,8 @@ class AdaptiveLaw:
             self._orient.shift(offset)
         if self.fusion.t is not None:
             self.fusion.t += offset
+        self.fusion.drop_replay()        # the start's stamps and joints no longer line up
+        self._start_joints = []
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 
