@@ -46,8 +46,11 @@ filter); :meth:`TipFilter.calibration` reports what is learnt (sigma below half 
 and ``excited`` what the recent motion excites. On a circle at constant speed a turn about
 its normal and a stamp error look alike (w x r = delta omega x r): only the speed's changes
 (the smooth start) tell them apart, so the two are not yet estimated together by default.
-The law is given the estimate with what is not significant held at the nominal
-(:meth:`TipFilter._hold`; planar arms only for now).
+With both estimated the start's samples are kept and fitted again once the linearisation is
+trusted, each paired anew with the joints of its stamp less the new delta
+(:meth:`TipFilter._replay`, ``repair`` the caller's joints). The law is given the estimate
+with what is not significant held at the nominal (:meth:`TipFilter._hold`; planar arms only
+for now).
 """
 
 import math
