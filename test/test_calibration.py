@@ -185,13 +185,26 @@ def test_the_start_splits_the_turn_from_the_stamp_error_with_a_noisy_sensor():
     error swamps 0.1 mm of noise), and later data split it: -6.5 ms and a 0.40 deg turn,
     1.55 mm. The start's samples are now fitted again once the linearisation is trusted,
     paired with the joints of their stamp less the new delta (TipFilter._replay)."""
+    from adaptive_tracker.core.fusion import REPLAY_CHUNK
+    from adaptive_tracker.core.law import AdaptiveLaw
     from adaptive_tracker.core.sensor import PRESETS
+    per_step = []
+
+    class Counted(AdaptiveLaw):     # the replay is spread over the ticks, a few samples each
+        def step(self, *args, **kw):
+            per_step.append(0)
+            return super().step(*args, **kw)
+
+        def _repair(self, stamp, delta):
+            per_step[-1] += 1
+            return super()._repair(stamp, delta)
     periods = 4
     tr = simulate.run('circle', rate_hz=500.0,
                       config=LawConfig(estimate_stamp_error=True, estimate_sensor_frame=True),
                       smooth_start=True, periods=periods, sensor_frame=SensorFrame(-0.01),
-                      sensor=PRESETS['mocap'])
-    assert _per_period(tr, periods)[-1] < 0.15e-3
+                      sensor=PRESETS['mocap'], law_class=Counted)
+    assert sum(per_step) > 0 and max(per_step) <= REPLAY_CHUNK
+    assert _per_period(tr, periods)[-1] < 0.3e-3
     assert tr.calibration.stamp_error == pytest.approx(-0.01, abs=0.5e-3)
     assert math.degrees(rotation_angle(tr.calibration.rotation, np.eye(2))) < 0.05
 

@@ -100,6 +100,8 @@ PHI_DOT_STEP = 1e-3
 #: passes of it (each a Gauss-Newton step of the start's batch problem)
 REPLAY_MAX = 4000
 REPLAY_PASSES = 2
+#: samples replayed per sample taken (each 0.1-0.35 ms on the 2-vCPU VM)
+REPLAY_CHUNK = 4
 #: s: the start is replayed only if the linearisation is trusted within this time
 REPLAY_SPAN = 10.0
 
@@ -262,15 +264,20 @@ class TipFilter:
         self.b = np.zeros(self.m)  # the sample's share of the estimate at its instant
         self._pair_var = 0.0      # m^2: the last sample's pairing with its joints
         self._msd, self._n_blend = 0.0, 0   # mean square of z - p at the samples, per axis
-        # the start's samples for _replay: (dt, z, phi, phi_dot, offset, pair_var, walk_c);
-        # None once replayed (or not replayed: one estimate alone, or too many samples)
-        self._buffer = [] if (self.calibrating and self.estimate_frame
-                              and self.estimate_stamp) else None
+        # the start's samples for _replay: (dt, z, phi, phi_dot, offset, pair_var, walk_c,
+        # stamp); None once replayed, or not replayed: too many samples, or one estimate
+        # alone on a planar arm (there it did not pay: the ideal 3 deg turn 0.043 -> 0.051
+        # mm; the Panda's frame alone it did: calibrated 0.053 -> 0.037 mm)
+        self._buffer = [] if (self.calibrating and self.estimate_frame and (
+            self.estimate_stamp or self.m == 3)) else None
         self._prior = None                  # (theta, P, M, t) at the first sample
+        self._rp = None          # a replay's pass under way: [next, x, P, theta, M, P_lin]
+        self._rp_result = None   # the last pass's (theta, M, P)
+        self._rp_passes = 0
 
     def drop_replay(self) -> None:
         """Give up the start's replay (the caller's clock jumped: stamps and joints apart)."""
-        self._buffer = None
+        self._buffer = self._rp = self._rp_result = None
 
     @property
     def replaying(self) -> bool:
@@ -438,6 +445,8 @@ class TipFilter:
                 self._buffer.append((0.0, z, phi, phi_dot, offset, pair_var, 0.0, stamp))
             self._accept(t, z, B, 0.0, 0.0, self.R, phi)
             return Update(True, 0.0)
+        if self._buffer is not None and (self._rp is not None or self._rp_result is not None):
+            self._replay()      # under way: a chunk for every sample, taken or gated
         dt = max(t - self.t, 0.0)
         R = self.R + pair_var
         warm = self._n_noise >= NOISE_WARMUP
@@ -508,8 +517,10 @@ class TipFilter:
             self.stamp_error = float(th[-1])
         if self._buffer is not None:
             self._buffer.append((dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp))
-            if len(self._buffer) > REPLAY_MAX or t - self._prior[3] > REPLAY_SPAN:
-                self._buffer = None          # not fitted within it: the EKF's estimate
+            if self._rp is not None or self._rp_result is not None:
+                pass                              # under way: it catches up, let it end
+            elif len(self._buffer) > REPLAY_MAX or t - self._prior[3] > REPLAY_SPAN:
+                self._buffer = None               # not trusted within it: the EKF's estimate
             elif warm and nl <= self.R:
                 self._replay()
         if warm or self.sensor_noise > 0.0:
@@ -518,7 +529,7 @@ class TipFilter:
         return Update(True, distance)
 
     def _replay(self) -> None:
-        """Fit the start again, linearised where the EKF has arrived; forget the buffer.
+        """Fit the start again, linearised where the EKF has arrived, REPLAY_CHUNK samples a call.
 
         While the lengths are uncertain the linearisation's error (``_nonlinear``) swamps
         the noise, so the EKF learns little from the start, and the start (the speed's
@@ -527,70 +538,83 @@ class TipFilter:
         estimated: -6.5 ms and a 0.40 deg turn). Once that error is below the noise, the
         buffered samples are filtered again from the prior, by the linear filter of the
         model linearised at the current estimate (a Gauss-Newton step of the batch
-        problem; REPLAY_PASSES of them), with the same walks and the current noise.
+        problem; REPLAY_PASSES of them), each paired anew with the joints of its stamp less
+        the linearisation's delta (``repair``), with the same walks and the current noise.
+        A few samples per call, so that a control tick is not held up: the samples taken
+        meanwhile join the buffer, and the result replaces the EKF's state once a pass has
+        caught up with them all.
         """
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
         n = self._n
-        buf, self._buffer = self._buffer, None
-        th0, P0, M0, _ = self._prior
-        for _ in range(REPLAY_PASSES):
-            th_lin, M_lin, P_lin = self.theta.copy(), self.M.copy(), self.P.copy()
-            a, c, delta = th_lin[:l], th_lin[l:l + m], th_lin[-1]
+        buf = self._buffer
+        rp = self._rp
+        if rp is None:                      # a pass begins, linearised at the estimate
+            th_lin = self.theta.copy() if self._rp_result is None else self._rp_result[0]
+            M_lin = self.M.copy() if self._rp_result is None else self._rp_result[1]
+            P_lin = self.P.copy() if self._rp_result is None else self._rp_result[2]
+            th0, P0, M0, _ = self._prior
             Rd = M0 @ M_lin.T          # the prior's rotation against M_lin
             x = th0 - th_lin
+            x[l + m:l + m + nw] = (math.atan2(Rd[1, 0], Rd[0, 0]),) if m == 2 else _rotvec(Rd)
+            rp = self._rp = [0, x, P0.copy(), th_lin, M_lin, P_lin]
+        k, x, P, th_lin, M_lin, P_lin = rp
+        a, c, delta = th_lin[:l], th_lin[l:l + m], th_lin[-1]
+        held = np.diag(self._prior[1]) <= 0.0
+        idx, ci, mi = np.arange(n), np.arange(l, l + m), np.arange(m)
+        R = self.R
+        stop = min(len(buf), k + REPLAY_CHUNK)
+        for dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp in buf[k:stop]:
+            again = None if (self.repair is None or stamp is None) else \
+                self.repair(stamp, delta)
+            if again is not None:      # paired again with the joints of stamp - delta
+                phi, phi_dot, offset = again
+            walk = np.zeros(n)
+            walk[:l] = THETA_WALK * dt
+            walk[l + m:l + m + nw] = W_WALK * dt
+            walk[-1] = STAMP_WALK * dt
+            walk[held] = 0.0
+            P[idx, idx] += walk
+            P[ci, ci] += walk_c
+            B = phi + (offset - delta) * phi_dot
+            MB = M_lin @ B
+            y = MB @ a
+            H = np.zeros((m, n))
+            H[:, :l] = MB
+            H[:, l:l + m] = np.eye(m)
             if m == 2:
-                x[l + m] = math.atan2(Rd[1, 0], Rd[0, 0])
+                H[:, l + m] = (-y[1], y[0])
             else:
-                x[l + m:l + m + 3] = _rotvec(Rd)
-            P = P0.copy()
-            held = np.diag(P0) <= 0.0
-            idx = np.arange(n)
-            ci = np.arange(l, l + m)
-            for dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp in buf:
-                again = None if (self.repair is None or stamp is None) else \
-                    self.repair(stamp, delta)
-                if again is not None:      # paired again with the joints of stamp - delta
-                    phi, phi_dot, offset = again
-                walk = np.zeros(n)
-                walk[:l] = THETA_WALK * dt
-                walk[l + m:l + m + nw] = W_WALK * dt
-                walk[-1] = STAMP_WALK * dt
-                walk[held] = 0.0
-                P[idx, idx] += walk
-                P[ci, ci] += walk_c
-                B = phi + (offset - delta) * phi_dot
-                y = M_lin @ (B @ a)
-                H = np.zeros((m, n))
-                H[:, :l] = M_lin @ B
-                H[:, l:l + m] = np.eye(m)
-                if m == 2:
-                    H[:, l + m] = (-y[1], y[0])
-                else:
-                    H[:, l + m:l + m + 3] = -np.array([[0.0, -y[2], y[1]], [y[2], 0.0, -y[0]],
-                                                       [-y[1], y[0], 0.0]])
-                H[:, -1] = -M_lin @ (phi_dot @ a)
-                nu = z - (y + c) - H @ x
-                PH = P @ H.T
-                S = H @ PH
-                S[np.arange(m), np.arange(m)] += (self.R + pair_var
-                                                  + self._nonlinear(P_lin, y, H[:, :l],
-                                                                    phi_dot, a))
-                K = np.linalg.solve(S, PH.T).T
-                x = x + K @ nu
-                P = P - K @ PH.T
-                P = 0.5 * (P + P.T)
-            th = th_lin + x
-            dw = th[l + m:l + m + nw].copy()
-            th[l + m:l + m + nw] = 0.0
-            if m == 2:
-                cw, sw = math.cos(dw[0]), math.sin(dw[0])
-                self.M = np.array([[cw, -sw], [sw, cw]]) @ M_lin
-            else:
-                self.M = rotvec_matrix(dw) @ M_lin
-            lim = self.max_stamp_error
-            th[-1] = min(max(th[-1], -lim), lim)
-            self.theta, self.P = th, P
-            self.stamp_error = float(th[-1])
+                H[:, l + m:l + m + 3] = -np.array([[0.0, -y[2], y[1]], [y[2], 0.0, -y[0]],
+                                                   [-y[1], y[0], 0.0]])
+            H[:, -1] = -M_lin @ (phi_dot @ a)
+            nu = z - (y + c) - H @ x
+            PH = P @ H.T
+            S = H @ PH
+            S[mi, mi] += R + pair_var + self._nonlinear(P_lin, y, MB, phi_dot, a)
+            K = np.linalg.solve(S, PH.T).T
+            x = x + K @ nu
+            P = P - K @ PH.T
+            P = 0.5 * (P + P.T)
+        rp[0], rp[1], rp[2] = stop, x, P
+        if stop < len(buf):
+            return
+        th = th_lin + x                   # the pass has caught up: its result
+        dw = th[l + m:l + m + nw].copy()
+        th[l + m:l + m + nw] = 0.0
+        if m == 2:
+            cw, sw = math.cos(dw[0]), math.sin(dw[0])
+            M = np.array([[cw, -sw], [sw, cw]]) @ M_lin
+        else:
+            M = rotvec_matrix(dw) @ M_lin
+        lim = self.max_stamp_error
+        th[-1] = min(max(th[-1], -lim), lim)
+        self._rp, self._rp_result = None, (th, M, P)
+        self._rp_passes += 1
+        if self._rp_passes < REPLAY_PASSES:
+            return
+        self.theta, self.P, self.M = th, P, M
+        self.stamp_error = float(th[-1])
+        self._buffer = self._rp_result = None
 
     def _hold(self) -> None:
         """Set the estimate the law is given: the EKF's, with what is not significant held.

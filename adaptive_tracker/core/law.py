@@ -33,6 +33,7 @@ stamps) and packs the result.  Path time, the time along x_d, is ``tau``
 (core/paths.PathClock); ``s`` is only the paper's s = Delta x_hat + k1 e.
 """
 
+import bisect
 import collections
 from dataclasses import dataclass, fields, replace
 import enum
@@ -711,7 +712,8 @@ class AdaptiveLaw:
         self._lag_forget = math.exp(-LAG_EVERY * self.h / LAG_MEMORY)
         self.fusion = TipFilter(model.m, model.l, held=held_params)   # core/fusion.py
         self.fusion.repair = self._repair
-        self._start_joints = []     # (t, q) of the joint states while the filter replays
+        # the joint states' times and Phi(q) while the tip filter keeps the start (_repair)
+        self._start_joints = ([], [])
         self.last_update: Optional[Update] = None   # what the newest sample did
         self.n_outliers = 0
         self._t_sample = -math.inf                # the newest sample's time
@@ -1137,7 +1139,7 @@ class AdaptiveLaw:
         self._k_fade = (0.0, 0.0)
         self._homing = False
         self.fusion.reset()
-        self._start_joints = []
+        self._start_joints = ([], [])
         self._t_sample = -math.inf
         self._R_hold = self._R_target = self._R_traj = None
         # the turns planned so far were from before: q_ini is the home again
@@ -1288,12 +1290,6 @@ class AdaptiveLaw:
         """
         f, (mdim, _, l) = self.fusion, self._dims  # noqa: E741
         phi = np.empty((mdim, l))
-        sj = self._start_joints
-        if f.replaying:
-            if not sj or t_q > sj[-1][0]:
-                sj.append((t_q, np.array(q, dtype=float)))
-        elif sj:
-            self._start_joints = []
         # a sample not seen before, by its own stamp: one stamped after the newest joints
         # (a stamp error, issue 25) has t_m clamped to t_q, which grows every tick, and was
         # fused again at each (mocap, 20 ms late: 4 times; the residuals' second
@@ -1342,6 +1338,13 @@ class AdaptiveLaw:
             if not upd.accepted:
                 self.n_outliers += 1
         chain_param_matrix(self.model.chain, np.array(q, dtype=float), phi)
+        ts, phis = self._start_joints
+        if f.replaying:
+            if not ts or t_q > ts[-1]:
+                ts.append(t_q)
+                phis.append(phi.copy())
+        elif ts:
+            self._start_joints = ([], [])
         x_hat = f.estimate(phi)
         if self._sensor_frame() is not None:
             x_hat = f.to_base(x_hat)
@@ -1350,33 +1353,19 @@ class AdaptiveLaw:
     def _repair(self, stamp, delta):
         """Return (Phi, Phi_dot, offset) of the joint states at stamp - delta, or None.
 
-        From the joint states kept while the tip filter buffers the start (its replay,
-        core/fusion.TipFilter._replay): linear between two, q_dot the interval's slope.
+        From the joint states kept while the tip filter keeps the start (its replay,
+        core/fusion.TipFilter._replay): Phi linear between two, Phi_dot their slope (a
+        velocity-driven arm's q_dot is constant between them); past the newest, the newest.
         """
-        sj = self._start_joints
+        ts, phis = self._start_joints
         t = stamp - delta
-        if len(sj) < 2 or not sj[0][0] <= t:
+        if len(ts) < 2 or t < ts[0]:
             return None
-        lo, hi = 0, len(sj) - 1
-        if t >= sj[-1][0]:
-            lo, hi = hi - 1, hi
-            t = sj[-1][0]
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if sj[mid][0] <= t:
-                lo = mid
-            else:
-                hi = mid
-        (t0, q0), (t1, q1) = sj[lo], sj[hi]
-        qdot = (q1 - q0) / (t1 - t0)
-        qa = q0 + (t - t0) * qdot
-        mdim, _, l = self._dims  # noqa: E741
-        phi, p1, p0 = (np.empty((mdim, l)) for _ in range(3))
-        chain_param_matrix(self.model.chain, qa, phi)
-        hs = PHI_DOT_STEP * qdot
-        chain_param_matrix(self.model.chain, qa + hs, p1)
-        chain_param_matrix(self.model.chain, qa - hs, p0)
-        return phi, (p1 - p0) / (2.0 * PHI_DOT_STEP), stamp - t
+        k = min(max(bisect.bisect_right(ts, t), 1), len(ts) - 1)
+        t = min(t, ts[-1])
+        t0, t1 = ts[k - 1], ts[k]
+        rate = (phis[k] - phis[k - 1]) / (t1 - t0)
+        return phis[k - 1] + (t - t0) * rate, rate, stamp - t
 
     def _command_at(self, t, default):
         """Return the joint velocity command held at ``t`` (``default`` before the first)."""
@@ -1613,7 +1602,7 @@ class AdaptiveLaw:
         if self.fusion.t is not None:
             self.fusion.t += offset
         self.fusion.drop_replay()        # the start's stamps and joints no longer line up
-        self._start_joints = []
+        self._start_joints = ([], [])
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 
