@@ -46,8 +46,11 @@ filter); :meth:`TipFilter.calibration` reports what is learnt (sigma below half 
 and ``excited`` what the recent motion excites. On a circle at constant speed a turn about
 its normal and a stamp error look alike (w x r = delta omega x r): only the speed's changes
 (the smooth start) tell them apart, so the two are not yet estimated together by default.
-The law is given the estimate with what is not significant held at the nominal
-(:meth:`TipFilter._hold`; planar arms only for now).
+With both estimated the start's samples are kept and fitted again once the linearisation is
+trusted, each paired anew with the joints of its stamp less the new delta
+(:meth:`TipFilter._replay`, ``repair`` the caller's joints). The law is given the estimate
+with what is not significant held at the nominal (:meth:`TipFilter._hold`; planar arms only
+for now).
 """
 
 import math
@@ -93,6 +96,14 @@ EXCITE_RATIO = 1e-3
 SIGNIFICANT = 3.0
 #: s: the step of the central difference that gives Phi_dot from q_dot
 PHI_DOT_STEP = 1e-3
+#: the samples kept for the replay of the start (TipFilter._replay), at most; and the
+#: passes of it (each a Gauss-Newton step of the start's batch problem)
+REPLAY_MAX = 4000
+REPLAY_PASSES = 2
+#: samples replayed per sample taken (each 0.1-0.35 ms on the 2-vCPU VM)
+REPLAY_CHUNK = 4
+#: s: the start is replayed only if the linearisation is trusted within this time
+REPLAY_SPAN = 10.0
 
 
 def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -120,6 +131,14 @@ def rotvec_matrix(w) -> np.ndarray:
     if th < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + math.sin(th) / th * K + (1.0 - math.cos(th)) / th ** 2 * K @ K
+
+
+def _rotvec(R) -> np.ndarray:
+    """Return w with exp([w]x) = R (the inverse of :func:`rotvec_matrix`, angles below pi)."""
+    R = np.asarray(R, dtype=float)
+    th = math.acos(max(-1.0, min(1.0, 0.5 * (np.trace(R) - 1.0))))
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return v if th < 1e-9 else v * (th / math.sin(th))
 
 
 def rotation_angle(R1, R2) -> float:
@@ -178,6 +197,9 @@ class TipFilter:
         self.gate = gate
         self.held = tuple(held)
         self.nw = 1 if m == 2 else 3
+        #: (stamp, delta) -> (Phi, Phi_dot, offset) of the joints at stamp - delta, or None:
+        #: set by a caller that keeps the joint states of the start (_replay)
+        self.repair = None
         self.configure(frame_rpy, estimate_frame, stamp_error, estimate_stamp,
                        max_stamp_error)
 
@@ -242,6 +264,25 @@ class TipFilter:
         self.b = np.zeros(self.m)  # the sample's share of the estimate at its instant
         self._pair_var = 0.0      # m^2: the last sample's pairing with its joints
         self._msd, self._n_blend = 0.0, 0   # mean square of z - p at the samples, per axis
+        # the start's samples for _replay: (dt, z, phi, phi_dot, offset, pair_var, walk_c,
+        # stamp); None once replayed, or not replayed: too many samples, or one estimate
+        # alone on a planar arm (there it did not pay: the ideal 3 deg turn 0.043 -> 0.051
+        # mm; the Panda's frame alone it did: calibrated 0.053 -> 0.037 mm)
+        self._buffer = [] if (self.calibrating and self.estimate_frame and (
+            self.estimate_stamp or self.m == 3)) else None
+        self._prior = None                  # (theta, P, M, t) at the first sample
+        self._rp = None          # a replay's pass under way: [next, x, P, theta, M, P_lin]
+        self._rp_result = None   # the last pass's (theta, M, P)
+        self._rp_passes = 0
+
+    def drop_replay(self) -> None:
+        """Give up the start's replay (the caller's clock jumped: stamps and joints apart)."""
+        self._buffer = self._rp = self._rp_result = None
+
+    @property
+    def replaying(self) -> bool:
+        """Whether the start's samples are kept for a replay (the caller keeps its joints)."""
+        return self._buffer is not None
 
     @property
     def _n(self) -> int:
@@ -313,7 +354,8 @@ class TipFilter:
         return x + self.theta[l:l + m] + self.b
 
     def update(self, t: float, z, phi, a_prior, sigma_a, phi_dot=None,
-               offset: float = 0.0, joint_var: float = 0.0, pair_var: float = 0.0) -> Update:
+               offset: float = 0.0, joint_var: float = 0.0, pair_var: float = 0.0,
+               stamp: Optional[float] = None) -> Update:
         """Weigh the sample z taken at ``t`` at joints q with Phi(q) = ``phi``.
 
         The first sample places the model: a = ``a_prior`` with sigma ``sigma_a`` (the law's
@@ -332,7 +374,7 @@ class TipFilter:
         m = self.m
         if self.calibrating:
             return self._update_calibrating(t, z, phi, a_prior, sigma_a, phi_dot, offset,
-                                            pair_var)
+                                            pair_var, stamp)
         if self.theta is None:
             a0 = np.array(a_prior, dtype=float)
             self.theta = np.concatenate((a0, z - phi @ a0))
@@ -381,7 +423,7 @@ class TipFilter:
         self.b = (v_model / (v_model + v_sensor)) * r
 
     def _update_calibrating(self, t, z, phi, a_prior, sigma_a, phi_dot, offset,
-                            pair_var=0.0) -> Update:
+                            pair_var=0.0, stamp=None) -> Update:
         """Run the EKF step of the module docstring's calibration (numpy)."""
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
         n = self._n
@@ -398,8 +440,13 @@ class TipFilter:
                                    if self.estimate_stamp else 0.0]))
             var[list(self.held)] = 0.0
             self.P = np.diag(var)
+            self._prior = (self.theta.copy(), self.P.copy(), self.M.copy(), t)
+            if self._buffer is not None:
+                self._buffer.append((0.0, z, phi, phi_dot, offset, pair_var, 0.0, stamp))
             self._accept(t, z, B, 0.0, 0.0, self.R, phi)
             return Update(True, 0.0)
+        if self._buffer is not None and (self._rp is not None or self._rp_result is not None):
+            self._replay()      # under way: a chunk for every sample, taken or gated
         dt = max(t - self.t, 0.0)
         R = self.R + pair_var
         warm = self._n_noise >= NOISE_WARMUP
@@ -468,9 +515,106 @@ class TipFilter:
             lim = self.max_stamp_error
             th[-1] = min(max(th[-1], -lim), lim)
             self.stamp_error = float(th[-1])
+        if self._buffer is not None:
+            self._buffer.append((dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp))
+            if self._rp is not None or self._rp_result is not None:
+                pass                              # under way: it catches up, let it end
+            elif len(self._buffer) > REPLAY_MAX or t - self._prior[3] > REPLAY_SPAN:
+                self._buffer = None               # not trusted within it: the EKF's estimate
+            elif warm and nl <= self.R:
+                self._replay()
+        if warm or self.sensor_noise > 0.0:
             self._hold()
         self._accept(t, z, B, excess, d2, R, phi)
         return Update(True, distance)
+
+    def _replay(self) -> None:
+        """Fit the start again, linearised where the EKF has arrived, REPLAY_CHUNK samples a call.
+
+        While the lengths are uncertain the linearisation's error (``_nonlinear``) swamps
+        the noise, so the EKF learns little from the start, and the start (the speed's
+        change) is what tells a turn from a stamp error on a circle (w = omega delta): the
+        combination was then split by later, weaker data (mocap, 10 ms early, both
+        estimated: -6.5 ms and a 0.40 deg turn). Once that error is below the noise, the
+        buffered samples are filtered again from the prior, by the linear filter of the
+        model linearised at the current estimate (a Gauss-Newton step of the batch
+        problem; REPLAY_PASSES of them), each paired anew with the joints of its stamp less
+        the linearisation's delta (``repair``), with the same walks and the current noise.
+        A few samples per call, so that a control tick is not held up: the samples taken
+        meanwhile join the buffer, and the result replaces the EKF's state once a pass has
+        caught up with them all.
+        """
+        l, m, nw = self.l, self.m, self.nw  # noqa: E741
+        n = self._n
+        buf = self._buffer
+        rp = self._rp
+        if rp is None:                      # a pass begins, linearised at the estimate
+            th_lin = self.theta.copy() if self._rp_result is None else self._rp_result[0]
+            M_lin = self.M.copy() if self._rp_result is None else self._rp_result[1]
+            P_lin = self.P.copy() if self._rp_result is None else self._rp_result[2]
+            th0, P0, M0, _ = self._prior
+            Rd = M0 @ M_lin.T          # the prior's rotation against M_lin
+            x = th0 - th_lin
+            x[l + m:l + m + nw] = (math.atan2(Rd[1, 0], Rd[0, 0]),) if m == 2 else _rotvec(Rd)
+            rp = self._rp = [0, x, P0.copy(), th_lin, M_lin, P_lin]
+        k, x, P, th_lin, M_lin, P_lin = rp
+        a, c, delta = th_lin[:l], th_lin[l:l + m], th_lin[-1]
+        held = np.diag(self._prior[1]) <= 0.0
+        idx, ci, mi = np.arange(n), np.arange(l, l + m), np.arange(m)
+        R = self.R
+        stop = min(len(buf), k + REPLAY_CHUNK)
+        for dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp in buf[k:stop]:
+            again = None if (self.repair is None or stamp is None) else \
+                self.repair(stamp, delta)
+            if again is not None:      # paired again with the joints of stamp - delta
+                phi, phi_dot, offset = again
+            walk = np.zeros(n)
+            walk[:l] = THETA_WALK * dt
+            walk[l + m:l + m + nw] = W_WALK * dt
+            walk[-1] = STAMP_WALK * dt
+            walk[held] = 0.0
+            P[idx, idx] += walk
+            P[ci, ci] += walk_c
+            B = phi + (offset - delta) * phi_dot
+            MB = M_lin @ B
+            y = MB @ a
+            H = np.zeros((m, n))
+            H[:, :l] = MB
+            H[:, l:l + m] = np.eye(m)
+            if m == 2:
+                H[:, l + m] = (-y[1], y[0])
+            else:
+                H[:, l + m:l + m + 3] = -np.array([[0.0, -y[2], y[1]], [y[2], 0.0, -y[0]],
+                                                   [-y[1], y[0], 0.0]])
+            H[:, -1] = -M_lin @ (phi_dot @ a)
+            nu = z - (y + c) - H @ x
+            PH = P @ H.T
+            S = H @ PH
+            S[mi, mi] += R + pair_var + self._nonlinear(P_lin, y, MB, phi_dot, a)
+            K = np.linalg.solve(S, PH.T).T
+            x = x + K @ nu
+            P = P - K @ PH.T
+            P = 0.5 * (P + P.T)
+        rp[0], rp[1], rp[2] = stop, x, P
+        if stop < len(buf):
+            return
+        th = th_lin + x                   # the pass has caught up: its result
+        dw = th[l + m:l + m + nw].copy()
+        th[l + m:l + m + nw] = 0.0
+        if m == 2:
+            cw, sw = math.cos(dw[0]), math.sin(dw[0])
+            M = np.array([[cw, -sw], [sw, cw]]) @ M_lin
+        else:
+            M = rotvec_matrix(dw) @ M_lin
+        lim = self.max_stamp_error
+        th[-1] = min(max(th[-1], -lim), lim)
+        self._rp, self._rp_result = None, (th, M, P)
+        self._rp_passes += 1
+        if self._rp_passes < REPLAY_PASSES:
+            return
+        self.theta, self.P, self.M = th, P, M
+        self.stamp_error = float(th[-1])
+        self._buffer = self._rp_result = None
 
     def _hold(self) -> None:
         """Set the estimate the law is given: the EKF's, with what is not significant held.

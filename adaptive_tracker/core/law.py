@@ -33,6 +33,7 @@ stamps) and packs the result.  Path time, the time along x_d, is ``tau``
 (core/paths.PathClock); ``s`` is only the paper's s = Delta x_hat + k1 e.
 """
 
+import bisect
 import collections
 from dataclasses import dataclass, fields, replace
 import enum
@@ -710,6 +711,9 @@ class AdaptiveLaw:
         self._lag_skip, self._lag_since = 0, None
         self._lag_forget = math.exp(-LAG_EVERY * self.h / LAG_MEMORY)
         self.fusion = TipFilter(model.m, model.l, held=held_params)   # core/fusion.py
+        self.fusion.repair = self._repair
+        # the joint states' times and Phi(q) while the tip filter keeps the start (_repair)
+        self._start_joints = ([], [])
         self.last_update: Optional[Update] = None   # what the newest sample did
         self.n_outliers = 0
         self._t_sample = -math.inf                # the newest sample's time
@@ -1135,6 +1139,7 @@ class AdaptiveLaw:
         self._k_fade = (0.0, 0.0)
         self._homing = False
         self.fusion.reset()
+        self._start_joints = ([], [])
         self._t_sample = -math.inf
         self._R_hold = self._R_target = self._R_traj = None
         # the turns planned so far were from before: q_ini is the home again
@@ -1285,8 +1290,13 @@ class AdaptiveLaw:
         """
         f, (mdim, _, l) = self.fusion, self._dims  # noqa: E741
         phi = np.empty((mdim, l))
-        if t_m > self._t_sample + NEW_MEASUREMENT:         # a sample not seen before
-            self._t_sample = t_m
+        # a sample not seen before, by its own stamp: one stamped after the newest joints
+        # (a stamp error, issue 25) has t_m clamped to t_q, which grows every tick, and was
+        # fused again at each (mocap, 20 ms late: 4 times; the residuals' second
+        # differences of the repeats are 0, the noise estimate collapsed, the EKF diverged)
+        key = t_m if stamp is None else stamp
+        if key > self._t_sample + NEW_MEASUREMENT:
+            self._t_sample = key
             offset = 0.0 if stamp is None else stamp - t_m
             if f.stamp_error and f.calibrating:
                 # the joints of the instant the sample is believed taken (stamp - delta), by
@@ -1323,15 +1333,39 @@ class AdaptiveLaw:
                     pair_var = float(np.sum(JJ * np.square(q_error))) / (3.0 * mdim)
             upd = f.update(t_m, x, phi, self._a_hat,
                            [max(0.5 * b * a, 1e-3) for a in self.a_nominal], phi_dot,
-                           offset, joint_var=joint_var, pair_var=pair_var)
+                           offset, joint_var=joint_var, pair_var=pair_var, stamp=stamp)
             self.last_update = upd
             if not upd.accepted:
                 self.n_outliers += 1
         chain_param_matrix(self.model.chain, np.array(q, dtype=float), phi)
+        ts, phis = self._start_joints
+        if f.replaying:
+            if not ts or t_q > ts[-1]:
+                ts.append(t_q)
+                phis.append(phi.copy())
+        elif ts:
+            self._start_joints = ([], [])
         x_hat = f.estimate(phi)
         if self._sensor_frame() is not None:
             x_hat = f.to_base(x_hat)
         return x_hat.tolist(), t_q, q
+
+    def _repair(self, stamp, delta):
+        """Return (Phi, Phi_dot, offset) of the joint states at stamp - delta, or None.
+
+        From the joint states kept while the tip filter keeps the start (its replay,
+        core/fusion.TipFilter._replay): Phi linear between two, Phi_dot their slope (a
+        velocity-driven arm's q_dot is constant between them); past the newest, the newest.
+        """
+        ts, phis = self._start_joints
+        t = stamp - delta
+        if len(ts) < 2 or t < ts[0]:
+            return None
+        k = min(max(bisect.bisect_right(ts, t), 1), len(ts) - 1)
+        t = min(t, ts[-1])
+        t0, t1 = ts[k - 1], ts[k]
+        rate = (phis[k] - phis[k - 1]) / (t1 - t0)
+        return phis[k - 1] + (t - t0) * rate, rate, stamp - t
 
     def _command_at(self, t, default):
         """Return the joint velocity command held at ``t`` (``default`` before the first)."""
@@ -1567,6 +1601,8 @@ class AdaptiveLaw:
             self._orient.shift(offset)
         if self.fusion.t is not None:
             self.fusion.t += offset
+        self.fusion.drop_replay()        # the start's stamps and joints no longer line up
+        self._start_joints = ([], [])
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 
