@@ -859,9 +859,10 @@ def test_a_command_that_reaches_a_stopped_arm_late_after_a_freeze_gives_no_lurch
     finally:
         node.destroy_node()
 
+
 @pytest.mark.parametrize('fusion', [True, False])
 def test_a_tick_frozen_before_it_publishes_sends_nothing_for_an_instant_long_past(ctx, fusion):
-    """Live under load (the freeze test, one 400 ms freeze in about 30): the SIGSTOP fell in
+    """Live under load (1 of 12 freezes of 400 ms, `freeze --cpu-hogs 2`): the SIGSTOP fell in
     a tick after it read the clock and before it published. After SIGCONT the arm, stopped
     at its 50 ms timeout, got the command computed 400 ms before and went from rest to 0.59
     rad/s at once. A command later than arm_command_timeout is not sent: the law re-primes
