@@ -182,6 +182,48 @@ def test_sns_keeps_the_task_with_the_redundancy():
     assert stage.report().bounded == (3,)
 
 
+def test_the_laws_own_velocity_saturation_is_no_limit():
+    """A command the law scaled to max_joint_velocity (its fastest joint one rounding above
+    it), every joint far from its zone: the stage leaves it alone (no bound, no cut: a cut
+    would hold the adaptation, LIMIT_ADAPT_HOLD, for a saturation)."""
+    robot = PANDA
+    stage = LimitStage(robot.q_min, robot.q_max, MARGIN, 20.0, 120.0, 0.05)
+    vmax = 0.4
+    q = np.array(robot.q_ini)
+    J = np.array(robot.arm.jacobian(q.tolist(), robot.nominal))
+    u = np.linalg.pinv(J) @ np.array([0.3, -0.1, 0.2])
+    u *= vmax / np.max(np.abs(u))
+    u[np.argmax(np.abs(u))] = np.nextafter(vmax, np.inf) * np.sign(u[np.argmax(np.abs(u))])
+    before = u.copy()
+    code = stage.apply(robot.arm.chain, np.array(robot.nominal), q, np.zeros(7), u, J @ u,
+                       0.0, q.copy(), stage.prm(H, vmax, 0.01, 0.05))
+    assert code == 0 and stage.report().bounded == ()
+    np.testing.assert_array_equal(u, before)
+
+
+def test_a_saturated_law_far_from_its_limits_cuts_nothing():
+    """The Panda on a circle too fast for max_joint_velocity 0.4 rad/s, 0.5 rad or more from
+    every limit: most ticks saturated, none counted as held or cut by a limit."""
+    arm, theta = PANDA.true_arm(None, 0.1)
+    q0 = list(PANDA.q_ini)
+    path = make_path('circle', center=(0.0, 0.0, 0.0), size=0.15, omega=2.0 * math.pi / 1.5,
+                     rpy=(0.3, 0.2, 0.1), start='current').anchor(arm.fk(q0, theta))
+    law = AdaptiveLaw(PANDA.arm, path, PANDA.nominal, q0, LawConfig(max_joint_velocity=0.4),
+                      500.0, **robot_law_options(PANDA, 0.3))
+    q, u = np.array(q0), np.zeros(7)
+    saturated, limited = 0, 0
+    lo, hi = np.array(PANDA.q_min), np.array(PANDA.q_max)
+    for k in range(750):
+        res = law.step(k * H, q.tolist(), u.tolist(), arm.fk(q.tolist(), theta))
+        u = np.array(res.qdot_cmd)
+        saturated += bool(res.saturated)
+        limited += bool(law.limit_code & (joint_limits.BOUNDED | joint_limits.TASK_CUT))
+        assert np.min(np.minimum(q - lo, hi - q)) > 0.3
+        q = q + u * H
+    assert saturated > 500
+    assert limited == 0
+
+
 def test_avoidance_pushes_away_inside_its_zone_only():
     robot = PANDA
     stage = LimitStage(robot.q_min, robot.q_max, MARGIN, 20.0, 5.0, 0.15)

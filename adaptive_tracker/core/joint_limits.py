@@ -29,7 +29,7 @@ from typing import NamedTuple, Sequence, Tuple
 import numpy as np
 
 from adaptive_tracker.core import kinematics
-from adaptive_tracker.core.kinematics import chain_jacobian, jit, refresh_stale_kernels
+from adaptive_tracker.core.kinematics import chain_jacobian, inline, jit, refresh_stale_kernels
 
 #: What a tick of the stage did (a bit mask, ``LimitStage.code``).
 AVOIDING = 1       # the null-space push was active on some joint
@@ -37,6 +37,10 @@ BOUNDED = 2        # a joint's command was held at its bound (SNS)
 TASK_CUT = 4       # the task velocity could not be met by the joints left free
 #: A task velocity change larger than this (m/s, about 0.02 um per 1 kHz tick) counts as a cut.
 TASK_TOLERANCE = 1e-5
+#: The stage's velocity bound away from a limit is max_joint_velocity with this relative slack:
+#: the law scales its command to that speed itself (Eq. 26 saturated), and the rounding of
+#: the scaling (a joint at vmax (1 + 1e-16)) is not a position bound to act on.
+VMAX_SLACK = 1e-9
 #: Limits farther than this (rad) are none (a continuous joint; inf would poison sqrt).
 NO_LIMIT = 1e6
 #: Prm array of the kernel, in this order.
@@ -155,6 +159,14 @@ def _resolve(J, v, w, fixed, free, mu_max, threshold, u):
     return True
 
 
+@inline
+def _outside(u, lo, hi, vmax, slack):
+    """Return how far u is outside [lo, hi] (0: inside); at the bound +-vmax, past its slack."""
+    over_lo = lo - u - (slack if lo <= -vmax else 0.0)
+    over_hi = u - hi - (slack if hi >= vmax else 0.0)
+    return max(over_lo, over_hi, 0.0)
+
+
 @jit
 def limit_check(q, u, band, prm):
     """Return 1 if the stage must act on ``u`` (a joint in its zone or past a bound), else 0.
@@ -162,6 +174,7 @@ def limit_check(q, u, band, prm):
     The fast path of every tick: a pass over the joints, nothing allocated.
     """
     h, a_max, vmax, k_lim, zone, ahead = prm[0], prm[1], prm[2], prm[5], prm[6], prm[7]
+    cap = vmax * (1.0 + VMAX_SLACK)
     reach = zone if k_lim > 0.0 else 0.0
     for j in range(q.shape[0]):
         d_lo, d_hi = q[j] - band[0, j], band[1, j] - q[j]
@@ -170,8 +183,8 @@ def limit_check(q, u, band, prm):
             d_hi -= ahead * max(u[j], 0.0)
         if d_lo < reach or d_hi < reach:
             return 1
-        if u[j] > min(vmax, stop_speed(d_hi, a_max, h)) or \
-                -u[j] > min(vmax, stop_speed(d_lo, a_max, h)):
+        if u[j] > min(cap, stop_speed(d_hi, a_max, h)) or \
+                -u[j] > min(cap, stop_speed(d_lo, a_max, h)):
             return 1
     return 0
 
@@ -196,6 +209,7 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
     h, a_max, vmax, mu_max, threshold, k_lim, zone, ahead = (prm[0], prm[1], prm[2], prm[3],
                                                              prm[4], prm[5], prm[6], prm[7])
     n, m = q.shape[0], v.shape[0]
+    slack = vmax * VMAX_SLACK
     code = 0
     recompute = False
     for j in range(n):
@@ -217,7 +231,7 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
         if p != 0.0:
             recompute = True
             code |= AVOIDING
-        if u[j] < bounds[0, j] or u[j] > bounds[1, j]:
+        if _outside(u[j], bounds[0, j], bounds[1, j], vmax, slack) > 0.0:
             recompute = True
     for i in range(m):
         cut[i] = 0.0
@@ -257,7 +271,7 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
         worst, excess = -1, 0.0
         for j in range(n):
             if free[j]:
-                over = max(bounds[0, j] - trial[j], trial[j] - bounds[1, j])
+                over = _outside(trial[j], bounds[0, j], bounds[1, j], vmax, slack)
                 if over > excess:
                     worst, excess = j, over
         if worst < 0:
@@ -269,15 +283,10 @@ def limit_command(chain, a_hat, q, u_prev, u, v, K, q_ini, band, prm, bounds, pu
         if not _resolve(J, wanted, w, fixed, free, mu_max, threshold, trial):
             break
     for j in range(n):                             # the guarantee, whatever happened above
-        if trial[j] < bounds[0, j]:
-            trial[j] = bounds[0, j]
+        if _outside(trial[j], bounds[0, j], bounds[1, j], vmax, slack) > 0.0:
             code |= BOUNDED
             held[j] = 1
-        elif trial[j] > bounds[1, j]:
-            trial[j] = bounds[1, j]
-            code |= BOUNDED
-            held[j] = 1
-        u[j] = trial[j]
+        u[j] = min(max(trial[j], bounds[0, j]), bounds[1, j])
     size = 0.0
     for i in range(m):
         acc = -wanted[i]
