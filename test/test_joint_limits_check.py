@@ -64,3 +64,24 @@ def test_default_push_completes_a_margin_case_the_old_gain_did_not():
     assert done['margin_commands'] == 0 and not done['passed_limit']
     old = limits.run_case(UR5, case, limits.law_config(UR5, True, gain=20.0), check=False)
     assert old['reached_margin'] and not old['completed']
+
+
+@pytest.mark.parametrize('flag', [True, False])
+def test_anti_windup_flag_runs_the_cases_with_the_reset(monkeypatch, capsys, flag):
+    """`sim.limits --anti-windup` runs the law with LIMIT_ANTI_WINDUP on (docs/results.md's
+    "anti-windup" figures come from it); without it, the law's default (off)."""
+    import json
+
+    from adaptive_tracker.core import law as law_module
+    monkeypatch.setattr(law_module, 'LIMIT_ANTI_WINDUP', False)   # restored after the test
+    seen = []
+
+    def run_case(robot, case, config, check=True):
+        seen.append(law_module.LIMIT_ANTI_WINDUP)
+        return {'mode': len(seen)}
+    monkeypatch.setattr(limits, 'run_case', run_case)
+    argv = ['--robot', 'ur5', '--cases', '2', '--seed', '26', '--case', '1']
+    assert limits.main(argv + (['--anti-windup'] if flag else [])) == 0
+    assert seen == [flag, flag]            # both modes, with and without the push
+    row = json.loads(capsys.readouterr().out)
+    assert row['case'] == 1 and row['without'] == {'mode': 1} and row['with_'] == {'mode': 2}
