@@ -20,7 +20,10 @@ refused if that arm needs a joint inside the margin, or cannot follow the path w
 nominal one can (it passes a singular pose, or the path leaves its reach). Issue 26's UR5
 (a 0.10 m tool) tracked two paths the nominal arm follows 0.2 rad from any limit and far
 from a singular pose 5.2 mm (held at a margin) and 39 mm (through a singular pose) off;
-docs/results.md.
+docs/results.md. A path the nominal model misses (its speeds say nothing) is still judged
+with the longer tool: refused if that arm needs a joint inside the margin, or misses the
+path too (neither end of the tool's room follows it: issue 26's benchmark lost every such
+path, by 46-407 mm); accepted with a warning only if that arm follows it.
 """
 
 from dataclasses import replace
@@ -175,17 +178,14 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
     above ``NOMINAL_TRACKS``: the paper's cardioid leaves the reach of the nominal planar
     arm, which the adapted one follows), its speeds say nothing: the path is accepted, with
     ``unchecked`` saying why. Where ``law_options`` give parameters room above their nominal
-    (``a_upper_extra``: the tool), a path the nominal model follows is also judged with
-    them at the top of it (the module's doc): limits, and whether that arm follows it.
+    (``a_upper_extra``: the tool), the path is also judged with them at the top of it (the
+    module's doc): limits, and whether that arm follows it; a path neither that arm nor the
+    nominal model follows is refused as out of reach.
     """
     run = _nominal_run(model, theta, path, q_ini, config, rate_hz, law_options)
     why = _limit_refusal(run.need, path, config, joint_names, '')
     if why:
         return SpeedCheck(why, None, tuple(run.peak), run.need, run.sigma_min)
-    if run.error > NOMINAL_TRACKS:
-        return SpeedCheck(None, f'joint speeds not checked: the nominal model itself misses '
-                          f'the path by up to {run.error * 1e3:.3g} mm (out of its reach?)',
-                          tuple(run.peak), run.need, run.sigma_min)
     extra = tuple((law_options or {}).get('a_upper_extra') or ())
     tool = None
     if any(e > 0.0 for e in extra):
@@ -194,7 +194,16 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
         room = max(extra)
         what = f'with the tool {room:g} m longer (tool_bound) '
         why = _limit_refusal(tool.need, path, config, joint_names, what)
-        if not why and tool.error > NOMINAL_TRACKS:
+        if not why and tool.error > NOMINAL_TRACKS and run.error > NOMINAL_TRACKS:
+            # neither end of the tool's room follows the path: no arm the law may meet does
+            why = (f'the path is out of reach: the nominal model misses the path by '
+                   f'{run.error * 1e3:.3g} mm at path time {run.error_time:.3g} s and, '
+                   f'{what.strip()}, the arm misses it by {tool.error * 1e3:.3g} mm at path time '
+                   f'{tool.error_time:.3g} s of T = {path.period:.3g} s (sigma_min(J) down '
+                   f'to {run.sigma_min * 1e3:.3g} and {tool.sigma_min * 1e3:.3g} mm): a '
+                   'singular pose or out of reach; move, shrink or turn the path, or start '
+                   'from another pose')
+        elif not why and tool.error > NOMINAL_TRACKS:
             why = (f'{what}the arm misses the path by {tool.error * 1e3:.3g} mm at path time '
                    f'{tool.error_time:.3g} s of T = {path.period:.3g} s (sigma_min(J) down to '
                    f'{tool.sigma_min * 1e3:.3g} mm; the nominal model follows it within '
@@ -202,6 +211,10 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
                    'tool; move, shrink or turn the path, or start from another pose')
         if why:
             return SpeedCheck(why, None, tuple(run.peak), run.need, run.sigma_min, tool)
+    if run.error > NOMINAL_TRACKS:
+        return SpeedCheck(None, f'joint speeds not checked: the nominal model itself misses '
+                          f'the path by up to {run.error * 1e3:.3g} mm (out of its reach?)',
+                          tuple(run.peak), run.need, run.sigma_min, tool)
     peak, where = run.peak, run.where
     worst = None
     for j, (v, lim) in enumerate(zip(peak, limits)):
