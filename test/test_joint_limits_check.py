@@ -85,3 +85,25 @@ def test_anti_windup_flag_runs_the_cases_with_the_reset(monkeypatch, capsys, fla
     assert seen == [flag, flag]            # both modes, with and without the push
     row = json.loads(capsys.readouterr().out)
     assert row['case'] == 1 and row['without'] == {'mode': 1} and row['with_'] == {'mode': 2}
+
+
+def test_check_refuses_a_path_neither_end_of_the_tool_room_follows():
+    """UR5 case 45: the nominal model misses the path by 35 mm and the arm with the tool at
+    the top of tool_bound by 37 mm (a singular pose on the way, 1.27 rad from any limit);
+    the 0.10 m tool between them lost it by 46 mm while the check let it through unjudged.
+    Refused now, naming both misses; with no tool room the former warning stays."""
+    case = ur5_case(45)
+    verdict = check(case, limits.TOOL_BOUND)
+    assert verdict.refused and 'out of reach' in verdict.refused, verdict.refused
+    assert 'misses the path' in verdict.refused and 'path time' in verdict.refused
+    assert verdict.tool is not None and verdict.tool.error > 1e-3
+    loose = check(case, 0.0)
+    assert loose.refused is None and 'not checked' in loose.unchecked
+
+
+def test_check_warns_on_a_path_only_the_longer_tool_follows():
+    """UR5 case 48: the nominal model misses the path by 6.5 mm, the arm with the longer tool
+    follows it: accepted with the warning (the true 0.10 m tool tracks it within 0.06 mm)."""
+    verdict = check(ur5_case(48), limits.TOOL_BOUND)
+    assert verdict.refused is None and 'not checked' in verdict.unchecked
+    assert verdict.tool is not None and verdict.tool.error <= 1e-3
