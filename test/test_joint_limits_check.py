@@ -107,3 +107,13 @@ def test_check_warns_on_a_path_only_the_longer_tool_follows():
     verdict = check(ur5_case(48), limits.TOOL_BOUND)
     assert verdict.refused is None and 'not checked' in verdict.unchecked
     assert verdict.tool is not None and verdict.tool.error <= 1e-3
+
+
+def test_check_refuses_a_path_the_middle_of_the_tool_room_misses():
+    """UR5 case 92: the nominal model misses the path by 128 mm, the arm with the tool 0.3 m
+    longer follows it, the arm with it 0.15 m longer misses it by 46 mm (the true 0.10 m tool
+    lost it by 84 mm): refused, naming the middle of the room."""
+    verdict = check(ur5_case(92), limits.TOOL_BOUND)
+    assert verdict.refused and 'out of reach for part of the room' in verdict.refused
+    assert '0.15 m longer' in verdict.refused and 'path time' in verdict.refused
+    assert verdict.tool is not None and verdict.tool.error <= 1e-3

@@ -23,7 +23,10 @@ from a singular pose 5.2 mm (held at a margin) and 39 mm (through a singular pos
 docs/results.md. A path the nominal model misses (its speeds say nothing) is still judged
 with the longer tool: refused if that arm needs a joint inside the margin, or misses the
 path too (neither end of the tool's room follows it: issue 26's benchmark lost every such
-path, by 46-407 mm); accepted with a warning only if that arm follows it.
+path, by 46-407 mm), and, if that arm follows it, judged again with the tool at the middle
+of its room (the ends do not bound the range: the nominal model misses UR5 case 92's path
+by 128 mm, the arm with the tool 0.3 m longer follows it, with 0.15 m it misses it by 46 mm;
+the true 0.10 m tool lost it by 84 mm); accepted with a warning only if both follow it.
 """
 
 from dataclasses import replace
@@ -209,6 +212,20 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
                    f'{tool.sigma_min * 1e3:.3g} mm; the nominal model follows it within '
                    f'{run.error * 1e3:.3g} mm): a singular pose or out of reach for a longer '
                    'tool; move, shrink or turn the path, or start from another pose')
+        if not why and run.error > NOMINAL_TRACKS:
+            # the path needs some tool: the reach of the tools between is judged at the middle
+            half = [a + 0.5 * e for a, e in zip(theta, extra)]
+            mid = _nominal_run(model, half, path, q_ini, config, rate_hz, law_options)
+            what = f'with the tool {0.5 * room:g} m longer (half of tool_bound) '
+            why = _limit_refusal(mid.need, path, config, joint_names, what)
+            if not why and mid.error > NOMINAL_TRACKS:
+                why = (f'the path is out of reach for part of the room of the tool: {what}the '
+                       f'arm misses the path by {mid.error * 1e3:.3g} mm at path time '
+                       f'{mid.error_time:.3g} s of T = {path.period:.3g} s (sigma_min(J) down '
+                       f'to {mid.sigma_min * 1e3:.3g} mm; the nominal model misses it by '
+                       f'{run.error * 1e3:.3g} mm, with the tool {room:g} m longer the arm '
+                       'follows it): move, shrink or turn the path, or start from another '
+                       'pose')
         if why:
             return SpeedCheck(why, None, tuple(run.peak), run.need, run.sigma_min, tool)
     if run.error > NOMINAL_TRACKS:

@@ -249,7 +249,7 @@ def format_report(rep: Dict) -> str:
     keys = [('refused by the path check', 'refused'),
             ('  of them for a limit', 'refused_for_limit'),
             ('  for speed', 'refused_for_speed'),
-            ('  for reach with a longer tool', 'refused_for_reach'),
+            ("  for reach (the tool's room)", 'refused_for_reach'),
             ('reach a margin (all cases run)', 'reach_margin'),
             ('pass a limit', 'pass_limit'),
             ('commands into a margin', 'margin_commands'),
