@@ -19,8 +19,9 @@ its default) and without it (0); each time the start-up path check (core/joint_s
 speeds and positions) judges it first, and the case is run whatever its verdict, so that
 the hard bound is tested on the refused ones too.
 
-Per mode it prints: how many cases the check refuses (for speed, for a limit, for the reach
-of the arm with the tool at the top of tool_bound: core/joint_speeds.py); how many
+Per mode it prints: how many cases the check refuses (for speed, for a limit, for reach: the
+arm with the tool at the top of tool_bound, or, where the nominal arm misses the path, at its
+middle, cannot follow it; core/joint_speeds.py); how many
 reach a margin (a joint within ``REACHED`` of its margin), how many pass a limit; the
 commands that drive a joint into its margin (from inside the band to past its edge, or
 further out from past it); how many the check accepts without judging them (the nominal arm
