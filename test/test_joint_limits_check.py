@@ -90,7 +90,7 @@ def test_anti_windup_flag_runs_the_cases_with_the_reset(monkeypatch, capsys, fla
 def test_check_refuses_a_path_neither_end_of_the_tool_room_follows():
     """UR5 case 45: the nominal model misses the path by 35 mm and the arm with the tool at
     the top of tool_bound by 37 mm (a singular pose on the way, 1.27 rad from any limit);
-    the 0.10 m tool between them lost it by 46 mm while the check let it through unjudged.
+    the 0.10 m tool between them lost it by 63 mm while the check let it through unjudged.
     Refused now, naming both misses; with no tool room the former warning stays."""
     case = ur5_case(45)
     verdict = check(case, limits.TOOL_BOUND)
@@ -112,7 +112,7 @@ def test_check_warns_on_a_path_only_the_longer_tool_follows():
 def test_check_refuses_a_path_the_middle_of_the_tool_room_misses():
     """UR5 case 92: the nominal model misses the path by 128 mm, the arm with the tool 0.3 m
     longer follows it, the arm with it 0.15 m longer misses it by 46 mm (the true 0.10 m tool
-    lost it by 84 mm): refused, naming the middle of the room."""
+    lost it by 163 mm): refused, naming the middle of the room."""
     verdict = check(ur5_case(92), limits.TOOL_BOUND)
     assert verdict.refused and 'out of reach for part of the room' in verdict.refused
     assert '0.15 m longer' in verdict.refused and 'path time' in verdict.refused

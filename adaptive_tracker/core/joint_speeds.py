@@ -23,10 +23,10 @@ from a singular pose 5.2 mm (held at a margin) and 39 mm (through a singular pos
 docs/results.md. A path the nominal model misses (its speeds say nothing) is still judged
 with the longer tool: refused if that arm needs a joint inside the margin, or misses the
 path too (neither end of the tool's room follows it: issue 26's benchmark lost every such
-path, by 46-407 mm), and, if that arm follows it, judged again with the tool at the middle
+path, by 63-447 mm), and, if that arm follows it, judged again with the tool at the middle
 of its room (the ends do not bound the range: the nominal model misses UR5 case 92's path
 by 128 mm, the arm with the tool 0.3 m longer follows it, with 0.15 m it misses it by 46 mm;
-the true 0.10 m tool lost it by 84 mm); accepted with a warning only if both follow it.
+the true 0.10 m tool lost it by 163 mm); accepted with a warning only if both follow it.
 """
 
 from dataclasses import replace
