@@ -893,6 +893,51 @@ def test_a_tick_frozen_before_it_publishes_sends_nothing_for_an_instant_long_pas
         node.destroy_node()
 
 
+def test_poses_stamped_just_after_each_joint_state_are_fused(ctx):
+    """A sensor (or a relay stamping with now) whose every pose is stamped 0.3 ms after a
+    joint state: at each tick the newest pose is newer than the newest joint state, so it
+    waits for the next one, and the next pose replaced it first. The filter never primed:
+    no command for 30 s (seen live in test_no_command_before_joint_state_and_pose). The
+    pose the joints bracket is fused now."""
+    node = ControllerNode(context=ctx, parameter_overrides=[
+        Parameter('command_claim_wait', value=0.0)])
+    sent = []
+    node._pub_cmd.publish = lambda msg: sent.append(tuple(msg.data))
+    node._pub_cmd.check()
+    now = [node._epoch_ns]
+    node._now_ns = lambda: now[0]
+    q, u = list(Q_INI), (0.0,) * 4
+    try:
+        assert node._law.config.sensor_fusion          # the default
+        for k in range(3000):                          # 3 s: a joint state and a pose a ms
+            for dt_ns in (300_000, 700_000):
+                q = [a + b * dt_ns * 1e-9 for a, b in zip(q, u)]
+                now[0] += dt_ns
+                if dt_ns == 300_000:                   # the pose, 0.3 ms after the joints
+                    pose = good_pose(node, q)
+                    set_stamp(pose.header.stamp, now[0])
+                    node._on_pose(pose)
+                    if k % 2:
+                        n = len(sent)
+                        node._on_tick()
+                        if len(sent) > n:
+                            u = sent[-1]
+                else:
+                    js = good_joint_state(node, q)
+                    js.velocity = list(u)
+                    set_stamp(js.header.stamp, now[0])
+                    node._on_joint_state(js)
+        counts = node.counts()
+        print(f'ticks {counts["ticks"]}, without a new pose {counts["ticks_without_new_pose"]}, '
+              f'commands {len(sent)}, state {node.state().name}')
+        assert node.state() is NodeState.RUNNING
+        assert any(any(c) for c in sent)
+        assert counts['ticks_without_new_pose'] < 0.1 * counts['ticks']
+        assert finite_and_bounded(sent)
+    finally:
+        node.destroy_node()
+
+
 # -------------------------------------------------------------------------- property
 names = st.lists(st.sampled_from(JOINTS + ('joint5', '')), min_size=0, max_size=6)
 numbers = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.floats(-4.0, 4.0)

@@ -64,13 +64,14 @@ the control thread, read at start-up when it was written for the same robot mode
 """
 
 from array import array
+import collections
 import copy
 from dataclasses import replace
 import enum
 import math
 from pathlib import Path
 import time
-from typing import Dict, NamedTuple, Optional, Tuple
+from typing import Deque, Dict, NamedTuple, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TransformStamped
@@ -157,6 +158,7 @@ REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST, depth=10)
 LATE_TICK = 1.5  # a tick later than this many periods counts as late in the diagnostics
 JOINT_HISTORY = 512   # joint states kept: q at the instant of a pose up to 0.5 s old at 1 kHz
+POSE_BUFFER = 16      # poses kept: a pose waits for a joint state newer than it
 
 
 
@@ -484,6 +486,9 @@ class ControllerNode(LifecycleNode):
         self._js_history = JointHistory(JOINT_HISTORY)
         self._joints_received: Optional[float] = None   # s, receipt of the newest joint state
         self._pose: Optional[PoseSample] = None
+        # the newest poses: one stamped after the newest joint state waits for a newer one,
+        # and must not be lost to the next pose meanwhile (_pose_to_fuse)
+        self._poses: Deque[PoseSample] = collections.deque(maxlen=POSE_BUFFER)
         self._t_step = -math.inf   # law time of the last step
         self._stopped_ns = -1      # stamp of the last stop: a re-prime needs a newer sample
         self._rest_ns = -1         # a stall's re-prime: the arm known at rest from this stamp
@@ -907,6 +912,7 @@ class ControllerNode(LifecycleNode):
                 self._reject('ee_pose', err)
                 return
         self._pose = PoseSample(x, received, t_ns, quat)
+        self._poses.append(self._pose)
         self._sensor.add(received, (now_ns - t_ns) * 1e-9)
         self._markers.trace.add(t_ns, x)
 
@@ -936,6 +942,7 @@ class ControllerNode(LifecycleNode):
             # stale until samples of the new time line arrive: zeros meanwhile
             self._joints_received = -math.inf
             self._pose = pose._replace(received=-math.inf)
+            self._poses.clear()
             self._stop()
             return
         if not self._enabled or self._state is NodeState.HALTED:
@@ -966,6 +973,8 @@ class ControllerNode(LifecycleNode):
         # the stop: one taken before it shows the arm as it was, and desired_pose would be
         # stamped before the restarted path clock (a 20-62 mm report, a lurch once).
         js_ns = self._js_history.newest_ns()
+        if fused and pose.stamp_ns > js_ns:
+            pose = self._pose_to_fuse(js_ns, pose)
         if min(pose.stamp_ns, js_ns) < self._stopped_ns and \
                 self._law.status is not Status.TRACKING:
             return     # taken before the stop (queued behind a stall): it shows a moving arm
@@ -1134,6 +1143,20 @@ class ControllerNode(LifecycleNode):
     def _zero_msg(self) -> Float64MultiArray:
         self._cmd.data = self._zero
         return self._cmd
+
+    def _pose_to_fuse(self, js_ns: int, newest: PoseSample) -> PoseSample:
+        """Return the newest pose not after the joint state ``js_ns`` and not fused yet.
+
+        A pose stamped after the newest joint state is paired once a newer joint state
+        comes; a sensor that stamps each pose just after a joint state (a relay stamping
+        with now) would otherwise have it replaced by the next pose first, every time: the
+        filter would never prime, or never be corrected again. ``newest`` if none.
+        """
+        t_fused = self._epoch_ns + self._t_step * 1e9
+        for sample in reversed(self._poses):
+            if sample.stamp_ns <= js_ns:
+                return sample if sample.stamp_ns > t_fused else newest
+        return newest
 
     def _stop(self) -> None:
         """Zero command; the law holds and re-primes, on the path where the arm is, on new data."""
