@@ -141,6 +141,33 @@ def _rotvec(R) -> np.ndarray:
     return v if th < 1e-9 else v * (th / math.sin(th))
 
 
+
+def _calibration_walk(n: int, l: int, m: int, nw: int, dt: float, held) -> np.ndarray:  # noqa: E741
+    """Return the random walk's variance over ``dt``, the diagonal over theta = (a, c, w, delta).
+
+    The lengths', the rotation's and the stamp error's walks; ``held`` (a mask) stays zero.
+    """
+    walk = np.zeros(n)
+    walk[:l] = THETA_WALK * dt
+    walk[l + m:l + m + nw] = W_WALK * dt
+    walk[-1] = STAMP_WALK * dt
+    walk[held] = 0.0
+    return walk
+
+
+def _calibration_jacobian(n: int, l: int, m: int, MB, y, Mphi_dot_a) -> np.ndarray:  # noqa: E741
+    """Return H = [M B, I, -[y]x, -M Phi_dot a] of the calibrating model (section 13)."""
+    H = np.zeros((m, n))
+    H[:, :l] = MB
+    H[:, l:l + m] = np.eye(m)
+    if m == 2:
+        H[:, l + m] = (-y[1], y[0])
+    else:
+        H[:, l + m:l + m + 3] = -np.array([[0.0, -y[2], y[1]], [y[2], 0.0, -y[0]],
+                                           [-y[1], y[0], 0.0]])
+    H[:, -1] = -Mphi_dot_a
+    return H
+
 def rotation_angle(R1, R2) -> float:
     """Return the angle (rad) of R1^T R2: how far apart two rotations are."""
     R = np.asarray(R1, dtype=float).T @ np.asarray(R2, dtype=float)
@@ -454,31 +481,20 @@ class TipFilter:
         a, c, delta = th[:l], th[l:l + m], th[-1]
         Pp = self.P.copy()
         idx = np.arange(n)
-        walk = np.zeros(n)
-        walk[:l] = THETA_WALK * dt
-        walk[l + m:l + m + nw] = W_WALK * dt
-        walk[-1] = STAMP_WALK * dt
-        walk[np.diag(Pp) <= 0.0] = 0.0            # held: zero variance stays zero
-        Pp[idx, idx] += walk
+        # held: zero variance stays zero
+        Pp[idx, idx] += _calibration_walk(n, l, m, nw, dt, np.diag(Pp) <= 0.0)
         B = phi + (offset - delta) * phi_dot
+        MB = M @ B
         y = M @ (B @ a)
         nu = z - (y + c)
         d = (phi - self._phi) @ a
         d2 = float(d @ d)
-        H = np.zeros((m, n))
-        H[:, :l] = M @ B
-        H[:, l:l + m] = np.eye(m)
-        if m == 2:
-            H[:, l + m] = (-y[1], y[0])
-        else:
-            H[:, l + m:l + m + 3] = -np.array([[0.0, -y[2], y[1]], [y[2], 0.0, -y[0]],
-                                               [-y[1], y[0], 0.0]])
-        H[:, -1] = -M @ (phi_dot @ a)
+        H = _calibration_jacobian(n, l, m, MB, y, M @ (phi_dot @ a))
         PH = Pp @ H.T
         S = H @ PH
         trace = float(np.trace(S))
         walk_c = self.rho2 * d2 + Q_WALK * dt
-        nl = self._nonlinear(Pp, y, M @ B, phi_dot, a)
+        nl = self._nonlinear(Pp, y, MB, phi_dot, a)
         S[np.arange(m), np.arange(m)] += walk_c + R + nl
         try:
             L = np.linalg.cholesky(S)
@@ -568,25 +584,12 @@ class TipFilter:
                 self.repair(stamp, delta)
             if again is not None:      # paired again with the joints of stamp - delta
                 phi, phi_dot, offset = again
-            walk = np.zeros(n)
-            walk[:l] = THETA_WALK * dt
-            walk[l + m:l + m + nw] = W_WALK * dt
-            walk[-1] = STAMP_WALK * dt
-            walk[held] = 0.0
-            P[idx, idx] += walk
+            P[idx, idx] += _calibration_walk(n, l, m, nw, dt, held)
             P[ci, ci] += walk_c
             B = phi + (offset - delta) * phi_dot
             MB = M_lin @ B
             y = MB @ a
-            H = np.zeros((m, n))
-            H[:, :l] = MB
-            H[:, l:l + m] = np.eye(m)
-            if m == 2:
-                H[:, l + m] = (-y[1], y[0])
-            else:
-                H[:, l + m:l + m + 3] = -np.array([[0.0, -y[2], y[1]], [y[2], 0.0, -y[0]],
-                                                   [-y[1], y[0], 0.0]])
-            H[:, -1] = -M_lin @ (phi_dot @ a)
+            H = _calibration_jacobian(n, l, m, MB, y, M_lin @ (phi_dot @ a))
             nu = z - (y + c) - H @ x
             PH = P @ H.T
             S = H @ PH
