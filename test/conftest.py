@@ -21,7 +21,8 @@ if os.environ.get('CI'):
 #: Fixtures that put a test on DDS or a live loop; those tests (and the modules listed) run in
 #: a second, serial pass of scripts/test, alone on the machine, after the offline ones ran on
 #: both cores: a live loop shares no core with another test.
-LIVE_FIXTURES = frozenset({'ctx', 'installed', 'loop', 'private_loop', 'recorder_exe'})
+LIVE_FIXTURES = frozenset({'ctx', 'installed', 'loop', 'private_loop', 'recorder',
+                           'recorder_exe'})
 LIVE_MODULES = frozenset({'test_two_hosts'})
 
 
