@@ -53,6 +53,7 @@ adaptive_tracker:
     gamma: 10.0
     k_max: 10.0
     k_return: 2.0
+    return_tolerance: 0.005
     lam: 40.0
     adaptation: true
     repeatability: true

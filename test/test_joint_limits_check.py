@@ -2,6 +2,7 @@
 default, on cases of the benchmark (`python -m adaptive_tracker.sim.limits --robot ur5
 --cases 200 --seed 26`; docs/results.md)."""
 
+from dataclasses import replace
 import random
 
 import pytest
@@ -87,33 +88,61 @@ def test_anti_windup_flag_runs_the_cases_with_the_reset(monkeypatch, capsys, fla
     assert row['case'] == 1 and row['without'] == {'mode': 1} and row['with_'] == {'mode': 2}
 
 
-def test_check_refuses_a_path_neither_end_of_the_tool_room_follows():
-    """UR5 case 45: the nominal model misses the path by 35 mm and the arm with the tool at
-    the top of tool_bound by 37 mm (a singular pose on the way, 1.27 rad from any limit);
-    the 0.10 m tool between them lost it by 63 mm while the check let it through unjudged.
-    Refused now, naming both misses; with no tool room the former warning stays."""
-    case = ur5_case(45)
+@pytest.mark.parametrize('k', [
+    45,    # misses it by 35 mm, the 0.3 m longer tool too: the true 0.10 m tool lost it by 63 mm
+    48,    # misses it by 6.5 mm, a longer tool follows it (the true one within 0.06 mm)
+    92,    # misses it by 128 mm, the 0.3 m longer tool follows, 0.15 m misses (163 mm lost)
+])
+def test_check_refuses_a_path_the_nominal_model_misses_on_an_arm_with_tool_room(k):
+    """UR5 cases the nominal model misses: the check, which cannot know the tool, refused
+    some, let others through with a warning, and lost 5 of the latter in the benchmark; it
+    now refuses them all, naming the miss and the tool's room; with no tool room the
+    former warning stays (the planar cardioid's)."""
+    case = ur5_case(k)
     verdict = check(case, limits.TOOL_BOUND)
-    assert verdict.refused and 'out of reach' in verdict.refused, verdict.refused
+    assert verdict.refused and 'out of reach of the nominal model' in verdict.refused, \
+        verdict.refused
     assert 'misses the path' in verdict.refused and 'path time' in verdict.refused
-    assert verdict.tool is not None and verdict.tool.error > 1e-3
+    assert 'tool_bound 0.3 m' in verdict.refused and verdict.unchecked is None
     loose = check(case, 0.0)
     assert loose.refused is None and 'not checked' in loose.unchecked
 
 
-def test_check_warns_on_a_path_only_the_longer_tool_follows():
-    """UR5 case 48: the nominal model misses the path by 6.5 mm, the arm with the longer tool
-    follows it: accepted with the warning (the true 0.10 m tool tracks it within 0.06 mm)."""
-    verdict = check(ur5_case(48), limits.TOOL_BOUND)
-    assert verdict.refused is None and 'not checked' in verdict.unchecked
-    assert verdict.tool is not None and verdict.tool.error <= 1e-3
+def test_a_self_motion_left_at_a_period_end_turns_on_the_time_to_go_return(monkeypatch):
+    """UR5 case 154: tracked within 0.015 mm, but Eq. (27)'s K_max lags the self-motion: the
+    joints end each period 0.029 rad from q0 (return_tolerance out of reach: Eq. (27)
+    alone). With the default tolerance the period end at T turns on the time-to-go return
+    (docs/derivation.md, 14.6): home at 2T, the tracking as before."""
+    monkeypatch.setattr(limits, 'PERIODS', 2)
+    case = ur5_case(154)
+    cfg = limits.law_config(UR5, True)
+    old = limits.run_case(UR5, case, replace(cfg, return_tolerance=10.0), check=False)
+    new = limits.run_case(UR5, case, cfg, check=False)
+    print(old['q_return_per_period_rad'], new['q_return_per_period_rad'],
+          old['max_e_after_T_mm'], new['max_e_after_T_mm'])
+    assert min(old['q_return_per_period_rad']) > 0.025 and not old['time_to_go_return']
+    assert new['q_return_per_period_rad'][0] > 0.025        # T: Eq. (27) alone until then
+    assert new['q_return_per_period_rad'][1] < 1e-3 and new['time_to_go_return']
+    assert new['max_e_after_T_mm'] < 0.05 and new['margin_commands'] == 0
 
 
-def test_check_refuses_a_path_the_middle_of_the_tool_room_misses():
-    """UR5 case 92: the nominal model misses the path by 128 mm, the arm with the tool 0.3 m
-    longer follows it, the arm with it 0.15 m longer misses it by 46 mm (the true 0.10 m tool
-    lost it by 163 mm): refused, naming the middle of the room."""
-    verdict = check(ur5_case(92), limits.TOOL_BOUND)
-    assert verdict.refused and 'out of reach for part of the room' in verdict.refused
-    assert '0.15 m longer' in verdict.refused and 'path time' in verdict.refused
-    assert verdict.tool is not None and verdict.tool.error <= 1e-3
+def test_the_task_error_of_a_return_does_not_turn_it_on():
+    """Panda circle, adaptation off: 8 mm off the path, the joints end the period 0.019 rad
+    from q_ini, nearly all of it the task error's; the self-motion N (q - q_ini) is within
+    return_tolerance, so Eq. (27) stays alone (docs/results.md's rows are unchanged)."""
+    from adaptive_tracker.core.law import AdaptiveLaw
+    from adaptive_tracker.sim import scenario
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    robot, (arm, theta) = sc.robot, sc.truth
+    law = AdaptiveLaw(robot.arm, sc.path(), robot.nominal, robot.q_ini,
+                      replace(sc.config(), adaptation=False), 250.0, **sc.law_options())
+    h, T = 1.0 / 250.0, sc.path().period
+    q, u, t = list(robot.q_ini), [0.0] * robot.n, 0.0
+    while law.period_return[0] is None:
+        res = law.step(t, q, u, arm.fk(q, theta))
+        u = list(res.qdot_cmd)
+        q = [a + b * h for a, b in zip(q, u)]
+        t += h
+    (full, self_motion), on = law.period_return
+    assert res.path_time == pytest.approx(T, abs=2 * h)
+    assert full > 0.018 and self_motion < LawConfig().return_tolerance and not on

@@ -1083,3 +1083,25 @@ def test_sim_time_pause_and_jumps_give_no_lurch(h):
         assert err <= 1e-3, label
         assert ratio < 1.0, label
         assert vmax <= VMAX, label
+
+
+@pytest.mark.parametrize('tolerance', [0.005, 0.0])
+def test_diagnostics_report_the_joints_return_at_each_period_end(ctx, tolerance):
+    """Task position: 'none' before the first period end; after it (the paper circle's T = pi
+    s, past the smooth start) |q - q_ini| and its self-motion part. The paper's arm comes back
+    within the default return_tolerance: Eq. (27) alone; with 0 the time-to-go return is on."""
+    node, _, run, _, _ = _fake_clock_loop(ctx, return_tolerance=tolerance)
+    try:
+        run(1000)
+        values = {kv.key: kv.value for kv in node.diagnostic_status().values}
+        assert values['period_end_return_rad'] == 'none'
+        assert values['time_to_go_return'] == 'false'
+        run(3000)
+        values = {kv.key: kv.value for kv in node.diagnostic_status().values}
+        full = float(values['period_end_return_rad'])
+        self_motion = float(values['period_end_self_motion_rad'])
+        print(values['path_time_s'], full, self_motion, values['time_to_go_return'])
+        assert 0.0 < self_motion <= full < 5e-3
+        assert values['time_to_go_return'] == str(tolerance == 0.0).lower()
+    finally:
+        node.destroy_node()

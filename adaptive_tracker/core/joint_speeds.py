@@ -20,13 +20,13 @@ refused if that arm needs a joint inside the margin, or cannot follow the path w
 nominal one can (it passes a singular pose, or the path leaves its reach). Issue 26's UR5
 (a 0.10 m tool) tracked two paths the nominal arm follows 0.2 rad from any limit and far
 from a singular pose 5.2 mm (held at a margin) and 39 mm (through a singular pose) off;
-docs/results.md. A path the nominal model misses (its speeds say nothing) is still judged
-with the longer tool: refused if that arm needs a joint inside the margin, or misses the
-path too (neither end of the tool's room follows it: issue 26's benchmark lost every such
-path, by 63-447 mm), and, if that arm follows it, judged again with the tool at the middle
-of its room (the ends do not bound the range: the nominal model misses UR5 case 92's path
-by 128 mm, the arm with the tool 0.3 m longer follows it, with 0.15 m it misses it by 46 mm;
-the true 0.10 m tool lost it by 163 mm); accepted with a warning only if both follow it.
+docs/results.md. A path the nominal model misses (its speeds say nothing) is refused on
+such an arm: the nominal model is the bottom of the tool's room, an arm the law may meet,
+and where between the bottom and the top the true tool must lie for the path to be followed
+differs from path to path (issue 26's benchmark: of the 17 such paths that a longer tool
+follows, both at the middle and the top of the room, the true 0.10 m tool lost 5, by 1-212
+mm, and tracked 12, docs/results.md). On an arm without such room (the paper's planar arm,
+whose cardioid leaves the nominal lengths' reach) it is accepted with a warning, as before.
 """
 
 from dataclasses import replace
@@ -180,10 +180,10 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
     the path the peak is. If the nominal model cannot follow the path itself (its error
     above ``NOMINAL_TRACKS``: the paper's cardioid leaves the reach of the nominal planar
     arm, which the adapted one follows), its speeds say nothing: the path is accepted, with
-    ``unchecked`` saying why. Where ``law_options`` give parameters room above their nominal
-    (``a_upper_extra``: the tool), the path is also judged with them at the top of it (the
-    module's doc): limits, and whether that arm follows it; a path neither that arm nor the
-    nominal model follows is refused as out of reach.
+    ``unchecked`` saying why; where ``law_options`` give parameters room above their
+    nominal (``a_upper_extra``: the tool) it is refused instead, and a path the nominal model
+    follows is judged with them at the top of it too (the module's doc): limits, and whether
+    that arm follows it.
     """
     run = _nominal_run(model, theta, path, q_ini, config, rate_hz, law_options)
     why = _limit_refusal(run.need, path, config, joint_names, '')
@@ -192,40 +192,27 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
     extra = tuple((law_options or {}).get('a_upper_extra') or ())
     tool = None
     if any(e > 0.0 for e in extra):
+        room = max(extra)
+        if run.error > NOMINAL_TRACKS:
+            # the nominal model is an arm the law may meet (the tool's room starts at 0): a
+            # path it cannot follow is not guaranteed, whatever a longer tool does
+            why = (f'the path is out of reach of the nominal model: it misses the path by '
+                   f'{run.error * 1e3:.3g} mm at path time {run.error_time:.3g} s of T = '
+                   f'{path.period:.3g} s (sigma_min(J) down to {run.sigma_min * 1e3:.3g} mm). '
+                   f"Only part of the tool's room (tool_bound {room:g} m) might follow it, and "
+                   "the check cannot know the true tool: give the model the tool's length, "
+                   'or move, shrink or turn the path, or start from another pose')
+            return SpeedCheck(why, None, tuple(run.peak), run.need, run.sigma_min)
         top = [a + e for a, e in zip(theta, extra)]
         tool = _nominal_run(model, top, path, q_ini, config, rate_hz, law_options)
-        room = max(extra)
         what = f'with the tool {room:g} m longer (tool_bound) '
         why = _limit_refusal(tool.need, path, config, joint_names, what)
-        if not why and tool.error > NOMINAL_TRACKS and run.error > NOMINAL_TRACKS:
-            # neither end of the tool's room follows the path: no arm the law may meet does
-            why = (f'the path is out of reach: the nominal model misses the path by '
-                   f'{run.error * 1e3:.3g} mm at path time {run.error_time:.3g} s and, '
-                   f'{what.strip()}, the arm misses it by {tool.error * 1e3:.3g} mm at path time '
-                   f'{tool.error_time:.3g} s of T = {path.period:.3g} s (sigma_min(J) down '
-                   f'to {run.sigma_min * 1e3:.3g} and {tool.sigma_min * 1e3:.3g} mm): a '
-                   'singular pose or out of reach; move, shrink or turn the path, or start '
-                   'from another pose')
-        elif not why and tool.error > NOMINAL_TRACKS:
+        if not why and tool.error > NOMINAL_TRACKS:
             why = (f'{what}the arm misses the path by {tool.error * 1e3:.3g} mm at path time '
                    f'{tool.error_time:.3g} s of T = {path.period:.3g} s (sigma_min(J) down to '
                    f'{tool.sigma_min * 1e3:.3g} mm; the nominal model follows it within '
                    f'{run.error * 1e3:.3g} mm): a singular pose or out of reach for a longer '
                    'tool; move, shrink or turn the path, or start from another pose')
-        if not why and run.error > NOMINAL_TRACKS:
-            # the path needs some tool: the reach of the tools between is judged at the middle
-            half = [a + 0.5 * e for a, e in zip(theta, extra)]
-            mid = _nominal_run(model, half, path, q_ini, config, rate_hz, law_options)
-            what = f'with the tool {0.5 * room:g} m longer (half of tool_bound) '
-            why = _limit_refusal(mid.need, path, config, joint_names, what)
-            if not why and mid.error > NOMINAL_TRACKS:
-                why = (f'the path is out of reach for part of the room of the tool: {what}the '
-                       f'arm misses the path by {mid.error * 1e3:.3g} mm at path time '
-                       f'{mid.error_time:.3g} s of T = {path.period:.3g} s (sigma_min(J) down '
-                       f'to {mid.sigma_min * 1e3:.3g} mm; the nominal model misses it by '
-                       f'{run.error * 1e3:.3g} mm, with the tool {room:g} m longer the arm '
-                       'follows it): move, shrink or turn the path, or start from another '
-                       'pose')
         if why:
             return SpeedCheck(why, None, tuple(run.peak), run.need, run.sigma_min, tool)
     if run.error > NOMINAL_TRACKS:

@@ -93,6 +93,7 @@ class LawConfig:
     gamma: float = 10.0
     k_max: float = 10.0
     k_return: float = 2.0
+    return_tolerance: float = 5e-3
     lam: float = 40.0
     adaptation: bool = True
     repeatability: bool = True
@@ -701,6 +702,9 @@ class AdaptiveLaw:
         self._homing = False     # an approach runs: its end pose becomes the home of Eq. (23)
         self._K = 0.0            # the last K of Eq. (27)
         self._k_fade = (0.0, 0.0)   # (K, duration): a path change fades the old K out
+        # task position: the return at the last period end, the last tick's (cycle time, q),
+        # whether a self-motion past return_tolerance added the time-to-go return (sec. 15)
+        self._return_seen, self._cycle, self._return_on = None, None, False
         self._hist = collections.deque(maxlen=HISTORY)   # (start time, command) sent
         self._path_clock = PathClock(path)
         self.config = None
@@ -997,6 +1001,7 @@ class AdaptiveLaw:
         self._floating = getattr(path, 'start', 'center') == 'current'
         self._tau = 0.0
         self._resume = False
+        self._return_seen, self._cycle, self._return_on = None, None, False
         if self.status is Status.TRACKING:
             self.status = Status.WAITING
             self._k_fade = (self._K, 0.0)    # the moving arm's null-space motion fades out
@@ -1010,6 +1015,7 @@ class AdaptiveLaw:
     def _start_reference(self, t: float, q, qdot, x: np.ndarray, tau0: float) -> None:
         """Start x_d at clock time t: the path from tau0, or an approach to it (issue 11)."""
         clock, c = self._path_clock, self.config
+        self._cycle = None     # a period end is one the law has run through
         if not self.path.periodic:    # a streamed reference starts at the arm, moving with it
             J = np.empty((self.model.m, self.model.n))
             chain_jacobian(self.model.chain, np.array(q, dtype=float), self._a_hat, J)
@@ -1138,6 +1144,7 @@ class AdaptiveLaw:
         self._resume = False
         self._k_fade = (0.0, 0.0)
         self._homing = False
+        self._return_seen, self._cycle, self._return_on = None, None, False
         self.fusion.reset()
         self._start_joints = ([], [])
         self._t_sample = -math.inf
@@ -1374,6 +1381,45 @@ class AdaptiveLaw:
                 return default if start == -math.inf else u
         return default
 
+    def _watch_return(self, clock, tau, q) -> None:
+        """Task position: turn on the time-to-go return past ``return_tolerance``.
+
+        At each period end a self-motion N (q - home) above it adds the time-to-go return
+        of section 14.5 from then on (docs/derivation.md, section 15). N = I - J_hat^+ J_hat
+        at q: the part of the return that null-space motion can make; the rest is the task
+        error's (adaptation off: 8 mm off the path, 0.019 rad). The switch is made at the
+        period's start, where the term is zero until T/2: K stays continuous. It stays on
+        until the path changes or the law is reset.
+        """
+        cyc = clock.path.cycle(tau)[0]
+        q = np.asarray(q, dtype=float)
+        last, self._cycle = self._cycle, (cyc, q)
+        if cyc < 0.0 or last is None:
+            return
+        T = self.path.period
+        end = math.floor(cyc / T) * T
+        if not last[0] < end <= cyc:
+            return
+        # q is linear over a tick (one command held): q at the period end itself, not at the
+        # tick after it (100 Hz on the Panda circle: 8 ms late, 1.2e-3 rad more)
+        q_end = last[1] + (end - last[0]) / (cyc - last[0]) * (q - last[1])
+        back = q_end - self._q_home
+        J = np.empty((self.model.m, self.model.n))
+        chain_jacobian(self.model.chain, q_end, self._a_hat, J)
+        s = back - np.linalg.pinv(J) @ (J @ back)
+        self._return_seen = (float(np.linalg.norm(back)), float(np.linalg.norm(s)))
+        if self._return_seen[1] > self.config.return_tolerance:
+            self._return_on = True
+
+    @property
+    def period_return(self) -> Tuple[Optional[Tuple[float, float]], bool]:
+        """Task position: the last period end's return and whether the time-to-go one is on.
+
+        ((|q - home|, |N (q - home)|) at the last period end (rad), or None before one;
+        whether the time-to-go return is on since a self-motion past ``return_tolerance``).
+        """
+        return self._return_seen, self._return_on
+
     def _compute(self, t, q, qdot, q_m, x_m, t_m, prime, dt) -> StepResult:
         """Gather the path's values and the error model's for ``_tick``; store; report."""
         clock = self._path_clock
@@ -1428,7 +1474,9 @@ class AdaptiveLaw:
             phase, rate = clock.path.cycle(0.5 * (tau + tau_next))
             scale = clock.rates(t + 0.5 * self.h)[1] * rate
             K = repeat_weight(phase, self.path.period, c.k_max) * scale
-            if self._orient is not None and c.k_return > 0.0:
+            if self._orient is None and not prime:
+                self._watch_return(clock, tau, q)
+            if (self._orient is not None or self._return_on) and c.k_return > 0.0:
                 # the time-to-go return (section 14.5), K h at most RETURN_STEP: one tick's
                 # null-space step never goes past q_ini, a tick up to 1 / RETURN_STEP + 1
                 # periods long included

@@ -259,8 +259,14 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     P('k_return', 2.0, 'task pose: time-to-go weight c of the return to q_ini, added to '
       "Eq. (27)'s K over the second half of each period as c (1/(T - phase) - 2/T), K h at "
       'most 0.5: the null-space motion and its velocity are back at q_ini at each period end '
-      '(docs/derivation.md, section 14.5). 0: Eq. (27) alone; task position: not used', '',
+      '(docs/derivation.md, section 14.5). Task position: only from a period end at which '
+      'the self-motion was past return_tolerance. 0: Eq. (27) alone', '',
       0.0, 100.0),
+    P('return_tolerance', 0.005, 'task position: a period end with a self-motion N (q - '
+      'q_ini) above this (N the null-space projector of J_hat) turns on the time-to-go '
+      'return of k_return for the rest of the path (Eq. (27) alone lags the self-motion by '
+      'about its speed / K_max; docs/derivation.md, section 15); reported in /diagnostics',
+      'rad', 0.0, 10.0),
     P('lam', 40.0, 'Filter constant lambda of Eqs. (4), (12)', '1/s', 1e-3, 1e4),
     P('adaptation', True, 'Update a_hat by Eq. (26d); off holds a_hat'),
     P('repeatability', True, 'Null-space return to q_ini, Eqs. (26c), (27)'),

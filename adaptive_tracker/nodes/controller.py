@@ -1348,6 +1348,10 @@ class ControllerNode(LifecycleNode):
                 'path_time_s': f'{res.path_time:.6g}',
                 'repeat_weight_K': f'{res.K:.6g}',
             })
+        seen, back = self._law.period_return
+        values['period_end_return_rad'] = 'none' if seen is None else f'{seen[0]:.3g}'
+        values['period_end_self_motion_rad'] = 'none' if seen is None else f'{seen[1]:.3g}'
+        values['time_to_go_return'] = str(back).lower()    # derivation section 15
         values['actuator_lag_s'] = f'{self._law.actuator_lag:.6g}'       # planned for
         values['actuator_lag_estimate_s'] = f'{self._law.actuator_lag_estimate:.6g}'
         values.update({k: str(v) for k, v in self.counts().items()})

@@ -156,6 +156,7 @@ def run_case(robot: Robot, case: Dict, config: LawConfig, check: bool = True) ->
                 'passed_limit': past > 0, 'margin_commands': into_margin,
                 'held_ticks': held_ticks, 'min_sigma': sigma_min, 'saturated_ticks': saturated,
                 'worst_path_time': t_worst, 'q_return_per_period_rad': returns,
+                'time_to_go_return': law.period_return[1],
                 'completed': (not reached) and e_after <= COMPLETED_ERROR})
     return out
 
