@@ -4,6 +4,7 @@ default, on cases of the benchmark (`python -m adaptive_tracker.sim.limits --rob
 
 from dataclasses import replace
 import random
+import re
 
 import pytest
 
@@ -42,6 +43,9 @@ def test_check_refuses_what_a_longer_tool_cannot_track(k, reason):
     verdict = check(case, limits.TOOL_BOUND)
     assert verdict.refused and reason in verdict.refused, verdict.refused
     assert 'tool' in verdict.refused and 'path time' in verdict.refused
+    # the time within the period (the check's run spans two after the smooth start)
+    at = re.search(r'path time ([0-9.e+-]+) s of T = ([0-9.e+-]+) s', verdict.refused)
+    assert at and float(at.group(1)) <= float(at.group(2)), verdict.refused
     assert verdict.tool is not None and verdict.limit.distance > 0.2
     loose = check(case, 0.0)
     assert loose.refused is None and loose.unchecked is None and loose.tool is None

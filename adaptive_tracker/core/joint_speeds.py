@@ -247,9 +247,11 @@ def _limit_refusal(need: Optional[LimitNeed], path: Path, config: LawConfig,
     side = 'upper' if need.upper else 'lower'
     how = (f'is held by the limit stage {need.distance:.3g} rad from its {side} limit'
            if need.held else f'comes {need.distance:.3g} rad from its {side} limit')
+    # the run spans two periods after the smooth start: the time within its period
+    k, into = divmod(need.path_time, path.period)
     return (f'{what}the path needs joint {joint_names[need.joint]} inside its limit margin: '
-            f'it {how} at path time '
-            f'{need.path_time:.3g} s of T = {path.period:.3g} s; the check keeps '
+            f'it {how} at path time {into:.3g} s of T = {path.period:.3g} s (period '
+            f'{int(k) + 1}); the check keeps '
             f'{room:.3g} rad (joint_limit_margin {config.joint_limit_margin:g} + '
             f'{LIMIT_CHECK_MARGIN:g}): move, shrink or turn the path, or start from '
             'another pose')
