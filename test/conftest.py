@@ -18,19 +18,18 @@ if os.environ.get('CI'):
     settings.load_profile('ci')
 
 
-#: Fixtures that put a test on DDS or a live loop; those tests (and the modules listed) run in
-#: a second, serial pass of scripts/test, alone on the machine, after the offline ones ran on
-#: both cores: a live loop shares no core with another test.
+#: Fixtures that put a test on DDS or a live loop; those tests (and the ones marked ``live``
+#: themselves: test_two_hosts.py's loop, started by a tool) run in a second, serial pass of
+#: scripts/test, alone on the machine, after the offline ones ran on both cores: a live loop
+#: shares no core with another test.
 LIVE_FIXTURES = frozenset({'ctx', 'installed', 'loop', 'private_loop', 'recorder',
                            'recorder_exe'})
-LIVE_MODULES = frozenset({'test_two_hosts'})
 
 
 def pytest_collection_modifyitems(config, items):
     """Mark every live test ``live`` (``-m live`` / ``-m 'not live'``)."""
     for item in items:
-        if LIVE_FIXTURES.intersection(item.fixturenames) or \
-                item.module.__name__.rsplit('.', 1)[-1] in LIVE_MODULES:
+        if LIVE_FIXTURES.intersection(item.fixturenames):
             item.add_marker(pytest.mark.live)
 
 

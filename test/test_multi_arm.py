@@ -173,6 +173,7 @@ def test_single_loop_launch_file_passes_autostart_to_the_controller(monkeypatch)
     assert len(nodes['kinematic_plant'].kwargs['parameters']) == 1
 
 
+@pytest.mark.live     # node processes (no live fixture): in the serial pass, conftest.py
 def test_two_arms_track_in_their_namespaces(tmp_path):
     """N = 2 at 250 Hz, two periods: each arm under 1 mm after T unless stopped by a stall."""
     domain = int(os.environ['ROS_DOMAIN_ID'])

@@ -30,6 +30,9 @@ REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
 CIRCLE = make_path('circle')
 EXIT_BOUND = 10.0
+#: ADAPTIVE_TRACKER_LONG_TESTS=1: the freeze test's long version (every case of
+#: tools/freeze.py); CI runs the short one, with the same bounds.
+LONG_TESTS = os.environ.get('ADAPTIVE_TRACKER_LONG_TESTS', '') not in ('', '0')
 
 
 def _installed_root():
@@ -522,14 +525,23 @@ def test_managed_bring_up_through_the_lifecycle_services(installed, tmp_path):
         rec.close()
 
 
+#: The freezes of the CI run, one a period: every duration of the controller (the target of
+#: most of the lurches found: 100, 200 and 400 ms), and for the plant and both the shortest
+#: (below command_timeout: stepped through) and the longest, with both's 200 ms (a 6.9 mm
+#: lurch once, README). ADAPTIVE_TRACKER_LONG_TESTS=1 runs all 15 of ``freeze.cases()``,
+#: as ``python -m adaptive_tracker.tools.freeze`` does.
+CI_FREEZES = [('controller', d) for d in freeze.DURATIONS] + [
+    ('plant', 0.03), ('plant', 0.4), ('both', 0.03), ('both', 0.2), ('both', 0.4)]
+
+
 def test_frozen_controller_plant_or_both_do_not_lurch(private_loop):
     """Issue 15: SIGSTOP for 30-400 ms of the controller, the plant, and both, while tracking.
 
-    One freeze a period, at 0.3 T (tools/freeze.py says why), measured over 0.75 s of path
+    One freeze a period, at 0.3 T (tools/freeze.py says why), measured over 0.6 s of path
     time after it: |ee_pose - desired_pose| at equal stamps <= 1 mm, no applied velocity or
     command above max_joint_velocity, and no change of the applied velocity larger than the
     smooth start's acceleration allows over the time it took. Waits are on the path time;
-    nothing asserts wall-clock time.
+    nothing asserts wall-clock time. The cases: CI_FREEZES (all with LONG_TESTS).
     """
     rec, procs = private_loop
     rec.timer = observer.PathTimer(CIRCLE)
@@ -537,13 +549,15 @@ def test_frozen_controller_plant_or_both_do_not_lurch(private_loop):
     assert rec.spin_until(lambda: rec.path_time() > 0.0, 60.0), procs['controller'].tail()
     vmax = LawConfig().max_joint_velocity
     a_max = smooth_start_acceleration(config=LawConfig(), rate_hz=500.0)
-    results = freeze.run_freezes(rec, procs, freeze.cases(), a_max, 1.0 / 500.0)
+    todo = freeze.cases() if LONG_TESTS else CI_FREEZES
+    results = freeze.run_freezes(rec, procs, todo, a_max, 1.0 / 500.0)
     rec.spin_until(lambda: False, 1.2)                    # one more diagnostics message
     print(freeze.format_results(results, a_max, 1.0 / 500.0))
     print(freeze.diagnostics_line(rec))
     measured = {}
     for r in results:                                     # the last attempt of each case
         measured[r.target, r.seconds] = r
+    assert set(measured) == set(todo)
     for r in measured.values():
         case = f'{r.target} frozen {r.frozen * 1e3:.0f} ms'
         assert not r.disturbed, f'{case}: the machine stalled the loop in every attempt too'

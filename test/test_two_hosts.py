@@ -135,6 +135,7 @@ def test_profile_is_udp_only_with_both_hosts_as_initial_peers():
     assert peers == [two_hosts.PLANT_ADDR, two_hosts.CTRL_ADDR]
 
 
+@pytest.mark.live         # the tool's loop: in the serial pass (conftest.py)
 @pytest.mark.skipif(two_hosts.can_run() is not None,
                     reason=f'two hosts need root and ip netns: {two_hosts.can_run()}')
 def test_two_hosts_track_stop_when_the_link_is_pulled_and_resume(tmp_path):
