@@ -20,13 +20,14 @@ speeds and positions) judges it first, and the case is run whatever its verdict,
 the hard bound is tested on the refused ones too.
 
 Per mode it prints: how many cases the check refuses (for speed, for a limit, for reach: the
-arm with the tool at the top of tool_bound, or, where the nominal arm misses the path, at its
-middle, cannot follow it; core/joint_speeds.py); how many
+nominal arm misses the path, or the arm with the tool at the top of tool_bound cannot follow
+it; core/joint_speeds.py); how many
 reach a margin (a joint within ``REACHED`` of its margin), how many pass a limit; the
 commands that drive a joint into its margin (from inside the band to past its edge, or
 further out from past it); how many the check accepts without judging them (the nominal arm
-itself misses the path by more than 1 mm: out of its reach, accepted with a warning as the
-paper's cardioid is) and how they fare; and, over the accepted cases it judged, the max
+itself misses the path by more than 1 mm on an arm without tool room, accepted with a
+warning as the paper's cardioid is; none on these robots) and how they fare; and, over the
+accepted cases it judged, the max
 error after T (true tip against x_d) and the joint return |q(3T) - q0|. Then: of the
 cases that reach a margin without avoidance, how many are completed with it (max error after
 T within ``COMPLETED_ERROR``, no margin reached).
