@@ -67,7 +67,9 @@ def cardioid(s, center=(0.6, 0.2), r=0.1, omega=2.0):
 @pytest.mark.parametrize('overrides, curve', [
     ({}, circle),
     ({'path': 'cardioid', 'path_center': [0.6, 0.2], 'path_size': 0.1}, cardioid),
-    ({'path_center': [0.1, -0.2], 'path_size': 0.05, 'path_omega': 4.0},
+    # k_return 0: the time-to-go return of this fast circle by the base asks 17 rad/s near T
+    # (refused at start, derivation section 15); the strip is what is tested here
+    ({'path_center': [0.1, -0.2], 'path_size': 0.05, 'path_omega': 4.0, 'k_return': 0.0},
      lambda s: circle(s, (0.1, -0.2), 0.05, 4.0)),
 ])
 def test_path_strip_is_one_period_of_the_configured_path(loop, overrides, curve):

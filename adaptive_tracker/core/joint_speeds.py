@@ -42,6 +42,7 @@ SPEED_MARGIN = 1.25        # needed speed x this must be within the limit
 # leaves its reach, the nominal lengths being off), its speeds say nothing about the arm's.
 NOMINAL_TRACKS = 1e-3      # m
 UNLIMITED = 100.0          # rad/s: the top of max_joint_velocity's range
+RETURN_OFF = 10.0          # rad: the top of return_tolerance's range, Eq. (27) alone
 
 
 # The joints of the check's nominal run must keep this much farther from a limit than
@@ -70,6 +71,7 @@ class NominalRun(NamedTuple):
     need: Optional['LimitNeed']   # the joint nearest its limit (None: no limits given)
     sigma_min: float           # m, the least sigma_min(J) of the whole run
     error_time: float          # s, the path time of max |e|
+    returned: bool = False     # the time-to-go return (task position) came on in the run
 
 
 class LimitNeed(NamedTuple):
@@ -94,6 +96,24 @@ def _nominal_run(model: SerialArm, theta: Sequence[float], path: Path,
                  q_ini: Sequence[float], config: LawConfig, rate_hz: float,
                  law_options: Optional[Dict] = None
                  ) -> NominalRun:
+    """Return :func:`_run_once`'s run; Eq. (27) alone's where the time-to-go return missed.
+
+    A fast path leaves the nominal run's self-motion past return_tolerance; the return's
+    null-space speed near T then made the nominal arm miss the paper circle at path_omega 40
+    by 1.48 mm, which let its speeds through unjudged (docs/derivation.md, section 15). Such
+    a run judges the path by Eq. (27) alone, as before the return existed.
+    """
+    run = _run_once(model, theta, path, q_ini, config, rate_hz, law_options)
+    if run.error > NOMINAL_TRACKS and run.returned:
+        run = _run_once(model, theta, path, q_ini, replace(config, return_tolerance=RETURN_OFF),
+                        rate_hz, law_options)
+    return run
+
+
+def _run_once(model: SerialArm, theta: Sequence[float], path: Path,
+              q_ini: Sequence[float], config: LawConfig, rate_hz: float,
+              law_options: Optional[Dict] = None
+              ) -> NominalRun:
     """Return (peak |q_dot_j| per joint, the path time of each peak, max |e|) over a period.
 
     The law itself (``config``, adaptation off, no velocity limit) runs on an arm that is its
@@ -138,7 +158,8 @@ def _nominal_run(model: SerialArm, theta: Sequence[float], path: Path,
             if e > error:
                 error, error_time = e, res.path_time % path.period
         if res.path_time >= end:
-            return NominalRun(peak, where, error, need, sigma, error_time)
+            return NominalRun(peak, where, error, need, sigma, error_time,
+                              law.period_return[1])
         q = [qi + ui * h for qi, ui in zip(q, u)]
         t += h
 
@@ -233,6 +254,9 @@ def check_path_speeds(model: SerialArm, theta: Sequence[float], path: Path,
            f'{where[j]:.3g} s of T = {path.period:.3g} s; with the margin x{margin:g} that is '
            f'above its limit {limits[j]:.3g} rad/s: slow the path (path_omega), shrink it '
            '(path_size) or move it')
+    if run.returned:
+        why += ('; the time-to-go return to q_ini (return_tolerance, k_return) came on in the '
+                "check's run: k_return 0 keeps Eq. (27) alone")
     return SpeedCheck(why, None, tuple(peak), run.need, run.sigma_min, tool)
 
 
