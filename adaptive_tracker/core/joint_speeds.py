@@ -42,7 +42,6 @@ SPEED_MARGIN = 1.25        # needed speed x this must be within the limit
 # leaves its reach, the nominal lengths being off), its speeds say nothing about the arm's.
 NOMINAL_TRACKS = 1e-3      # m
 UNLIMITED = 100.0          # rad/s: the top of max_joint_velocity's range
-RETURN_OFF = 10.0          # rad: the top of return_tolerance's range, Eq. (27) alone
 
 
 # The joints of the check's nominal run must keep this much farther from a limit than
@@ -105,8 +104,9 @@ def _nominal_run(model: SerialArm, theta: Sequence[float], path: Path,
     """
     run = _run_once(model, theta, path, q_ini, config, rate_hz, law_options)
     if run.error > NOMINAL_TRACKS and run.returned:
-        run = _run_once(model, theta, path, q_ini, replace(config, return_tolerance=RETURN_OFF),
-                        rate_hz, law_options)
+        # k_return 0: Eq. (27) alone (what the refusal of such a path tells the user to set)
+        run = _run_once(model, theta, path, q_ini, replace(config, k_return=0.0), rate_hz,
+                        law_options)
     return run
 
 
