@@ -102,3 +102,27 @@ def test_command_line_without_parameters_says_what_to_give(tmp_path):
         assert analyze.main([str(tmp_path), '--params', str(CONFIG)]) == 0   # a directory
     assert f'analyze: figure {tmp_path / "noparams.png"}' in out.getvalue()
     assert (tmp_path / 'noparams.png').stat().st_size > 10_000
+
+
+def test_path_times_of_a_grown_record_continue_the_last_call_with_the_same_times():
+    """observer.path_times reuses its last call's times for a record that only grew (the
+    table, then the figure): each result equals a fresh PathTimer's over the whole record."""
+    from adaptive_tracker.tools import observer
+
+    t0 = 1_700_000_000 * 10**9
+    run = [(t0 + k * 2_000_000, CIRCLE.position(0.002 * k)) for k in range(1500)]
+
+    def fresh(desired, path=CIRCLE):
+        timer = observer.PathTimer(path)
+        return [timer.update(t, xd) for t, xd in desired]
+
+    head = observer.path_times(CIRCLE, run[:1000])
+    assert head == fresh(run[:1000])
+    assert observer.path_times(make_path('circle'), run) == fresh(run)     # an equal path
+    assert observer.path_times(CIRCLE, run) == fresh(run)                  # the same again
+    changed = run[:500] + [(t, (x + 1e-3, y)) for t, (x, y) in run[500:1000]]
+    assert observer.path_times(CIRCLE, changed) == fresh(changed)          # not a growth
+    fast = make_path('circle', omega=4.0)                                  # another path
+    assert observer.path_times(CIRCLE, run) == fresh(run)
+    assert observer.path_times(fast, run) == fresh(run, fast) != fresh(run)
+    assert abs(head[-1] - 0.002 * 999) < 1e-6

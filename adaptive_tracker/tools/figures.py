@@ -25,6 +25,11 @@ from typing import Dict, Optional, Sequence
 from adaptive_tracker.core.law import repeat_weight
 from adaptive_tracker.tools.observer import loop_path, path_times, Record
 
+#: The subplot margins of the figure (fractions of its 12 x 12.5 in): what tight_layout gave
+#: for the paper circle's run (left 0.063, right 0.935, bottom 0.047, top 0.946, wspace 0.127,
+#: hspace 0.248), with room for tick labels a digit longer.
+LAYOUT = dict(left=0.07, right=0.93, bottom=0.05, top=0.94, wspace=0.17, hspace=0.26)
+
 
 def _in_plane(path):
     """Return p -> its coordinates in the path's plane (u1, u2 from its centre; x, y if planar)."""
@@ -151,7 +156,9 @@ def write_run_figure(file: Path, rec: Record, ctrl: Dict[str, object],
     for a in ax.flat[:-1]:
         a.grid(alpha=0.3)
     fig.suptitle(title)
-    fig.tight_layout()
+    # Fixed margins, not tight_layout (which draws the figure once more to measure it: 1.4 s
+    # of a 3.7 s figure): tight_layout's own on this figure, a little wider for longer labels.
+    fig.subplots_adjust(**LAYOUT)
     file = Path(file)
     file.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(file, dpi=90)

@@ -9,6 +9,7 @@ use it; it imports rclpy lazily so that the metrics run on a plain record too.
 
 from dataclasses import dataclass, field
 import math
+import threading
 import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -71,10 +72,39 @@ class PathTimer:
         return s
 
 
+#: The last :func:`path_times` call: (path, its samples, their times, the timer after them).
+_path_times_last: Optional[tuple] = None
+_path_times_lock = threading.Lock()
+
+
 def path_times(path, desired: Sequence[Tuple[int, Tuple[float, float]]]) -> List[float]:
-    """Return the path time of every (stamp, x_d) sample, in order."""
-    timer = PathTimer(path)
-    return [timer.update(t, xd) for t, xd in desired]
+    """Return the path time of every (stamp, x_d) sample, in order.
+
+    The timer is sequential, so samples that begin with those of the last call (on an equal
+    path) continue from where it ended: the same times, computed once. The demo's table and
+    its figure, and analyze's check, table and figure, each timed the whole run (2-5 s of
+    the figure's 6-12 s on a 2-3 period run).
+    """
+    global _path_times_last
+    desired = list(desired)
+    with _path_times_lock:
+        last = _path_times_last
+        if last is not None and len(desired) >= len(last[1]) and _same(path, last[0]) \
+                and desired[:len(last[1])] == last[1]:
+            _, done, times, timer = last
+        else:
+            done, times, timer = [], [], PathTimer(path)
+        times = times + [timer.update(t, xd) for t, xd in desired[len(done):]]
+        _path_times_last = (path, desired, times, timer)
+        return list(times)
+
+
+def _same(a, b) -> bool:
+    """Return whether paths ``a`` and ``b`` are equal (frozen dataclasses: field by field)."""
+    try:
+        return a is b or bool(a == b)
+    except (TypeError, ValueError):      # a field without a plain truth value (an array)
+        return False
 
 
 def loop_path(ctrl: Dict[str, object], desired=()):
