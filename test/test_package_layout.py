@@ -10,6 +10,8 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
+from rosutil import install_differences
+
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
 EXECUTABLES = ('simulate', 'controller', 'plant', 'physics_plant', 'demo', 'recorder',
@@ -98,7 +100,18 @@ def _imported_top_level(path):
 
 @pytest.fixture(scope='module')
 def install_dir(tmp_path_factory):
-    """colcon-build the package from the repo into a temporary build/install/log base."""
+    """The colcon install of the repo: scripts/test's own, else a build into a temporary base.
+
+    scripts/test runs scripts/bootstrap, whose colcon build (the same command but for the
+    bases: build/, install/ of the repo) it names in ADAPTIVE_TRACKER_BOOTSTRAP_INSTALL; that
+    install is checked when it still holds the tree's files (in a fresh clone, as CI runs,
+    it is a first build like the one below). Any other run builds its own: 30 s alone, 100 s
+    beside the other xdist worker, a second build of the same tree in CI.
+    """
+    built = os.environ.get('ADAPTIVE_TRACKER_BOOTSTRAP_INSTALL')
+    if built and Path(built) == REPO / 'install' and \
+            not install_differences(REPO, Path(built) / PKG, PKG):
+        return Path(built)
     colcon = shutil.which('colcon') or str(Path(sys.executable).with_name('colcon'))
     base = tmp_path_factory.mktemp('colcon')
     cmd = [colcon, '--log-base', str(base / 'log'), 'build',

@@ -25,6 +25,7 @@ from adaptive_tracker.core.law import LawConfig
 from adaptive_tracker.core.paths import make_path
 from adaptive_tracker.sim.simulate import smooth_start_acceleration
 from adaptive_tracker.tools import analyze, demo, freeze, intrusion, observer
+from rosutil import install_differences
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = 'adaptive_tracker'
@@ -41,15 +42,7 @@ def _installed_root():
 
 
 def _stale_files(prefix):
-    site = prefix / 'lib' / f'python{sys.version_info[0]}.{sys.version_info[1]}' / \
-        'site-packages' / PKG
-    pairs = [(src, site / src.relative_to(REPO / PKG)) for src in (REPO / PKG).rglob('*.py')]
-    pairs += [(src, prefix / 'share' / PKG / 'config' / src.name)
-              for src in (REPO / 'config').glob('*.yaml')]
-    pairs += [(src, prefix / 'share' / PKG / 'config' / 'robots' / src.name)
-              for src in (REPO / 'config' / 'robots').glob('*')]
-    return [str(src.relative_to(REPO)) for src, dst in pairs
-            if not dst.is_file() or dst.read_bytes() != src.read_bytes()]
+    return install_differences(REPO, prefix, PKG)
 
 
 @pytest.fixture(scope='module')
