@@ -112,7 +112,8 @@ def test_a_killed_controller_stops_the_simulated_arm(recorder, tmp_path):
     try:
         demo.start_loop(rec, demo.find_params_file('paper_setup.yaml'),
                         int(os.environ['ROS_DOMAIN_ID']), tmp_path, procs, exclusive=False,
-                        plant='physics_plant')
+                        plant='physics_plant',     # the only commander: no claim to wait for
+                        controller_args=('-p', 'command_claim_wait:=0.0'))
         ctrl, plant = procs
         rec.timer = observer.PathTimer(CIRCLE)
         assert rec.call_enable(True, 30.0)

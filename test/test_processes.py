@@ -34,6 +34,18 @@ EXIT_BOUND = 10.0
 #: ADAPTIVE_TRACKER_LONG_TESTS=1: the freeze test's long version (every case of
 #: tools/freeze.py); CI runs the short one, with the same bounds.
 LONG_TESTS = os.environ.get('ADAPTIVE_TRACKER_LONG_TESTS', '') not in ('', '0')
+#: The controller of a test that is not about the one-commander rule commands once enabled:
+#: its session's domain holds no other commander (the live pass runs one test at a time), so
+#: command_claim_wait (4 s after configure in paper_setup.yaml) would only delay its first
+#: command (by 1.7 s after the loop came up). The rule's tests keep the file's wait.
+NO_CLAIM = ('-p', 'command_claim_wait:=0.0')
+
+
+def _no_claim_overlay(tmp_path):
+    """A controller overlay for the demo (its --params): NO_CLAIM as a parameter file."""
+    overlay = tmp_path / 'no_claim_wait.yaml'
+    overlay.write_text('adaptive_tracker:\n  ros__parameters:\n    command_claim_wait: 0.0\n')
+    return overlay
 
 
 def _installed_root():
@@ -74,7 +86,7 @@ def _loop(tmp_path, namespace=''):
     procs = []
     try:
         demo.start_loop(rec, demo.find_params_file('paper_setup.yaml'), domain, tmp_path,
-                        procs, exclusive=False, namespace=namespace)
+                        procs, exclusive=False, namespace=namespace, controller_args=NO_CLAIM)
         yield rec, {p.name: p for p in procs}
     except demo.LoopError as err:
         pytest.fail(f'{err}\n' + '\n'.join(f'--- {p.name} ---\n{p.tail()}' for p in procs))
@@ -191,7 +203,8 @@ def test_a_30_hz_camera_with_30_ms_latency_closes_the_loop(installed, tmp_path):
     """
     out = io.StringIO()
     code = demo.run_demo('circle', 3, int(os.environ['ROS_DOMAIN_ID']), tmp_path, 120.0,
-                         out=out, exclusive=False, sensor='camera')
+                         out=out, exclusive=False, sensor='camera',
+                         overlay=_no_claim_overlay(tmp_path))
     text = out.getvalue()
     print(text)
     assert code == 0, text
@@ -211,7 +224,8 @@ def test_main_job_records_the_run_and_analyze_prints_its_table(installed, tmp_pa
     """Two periods with --record: the recorder process, then analyze on its file."""
     out = io.StringIO()
     demo.run_demo('circle', 2, int(os.environ['ROS_DOMAIN_ID']), tmp_path, 120.0, out=out,
-                  exclusive=False, record_dir=tmp_path / 'rec')
+                  exclusive=False, record_dir=tmp_path / 'rec',
+                  overlay=_no_claim_overlay(tmp_path))
     text = out.getvalue()
     print(text)        # tracking is not asserted here: the test above does, without recorder
     assert '[ok] recorder exits with code 0 on SIGINT and finishes' in text
@@ -472,7 +486,8 @@ def test_managed_bring_up_through_the_lifecycle_services(installed, tmp_path):
     procs = []
     try:
         procs.append(demo.start_node('controller', config, domain, tmp_path,
-                                     ('-p', 'autostart:=false', '-p', 'monitor_rate_hz:=0.0')))
+                                     ('-p', 'autostart:=false', '-p', 'monitor_rate_hz:=0.0',
+                                      *NO_CLAIM)))
         procs.append(demo.start_node('plant', config, domain, tmp_path))
         life = Lifecycle(rec)
         assert life.state() == 'unconfigured', procs[0].tail()
