@@ -29,7 +29,7 @@ import re
 import warnings
 
 import pytest
-from test_processes import installed  # noqa: F401  (the fixture: install/ up to date)
+from test_processes import _no_claim_overlay, installed  # noqa: F401  (installed: a fixture)
 
 from adaptive_tracker.tools import demo
 
@@ -53,7 +53,7 @@ def test_panda_live_loop_tracks_the_tilted_circle_and_stops_cleanly(installed, t
         out, log_dir = io.StringIO(), tmp_path / f'attempt{attempt}'
         log_dir.mkdir()
         code = demo.run_demo('panda', 2, int(os.environ['ROS_DOMAIN_ID']), log_dir, 120.0,
-                             out=out, exclusive=False)
+                             out=out, exclusive=False, overlay=_no_claim_overlay(log_dir))
         text = out.getvalue()
         print(f'--- attempt {attempt} ---\n{text}')
         assert 'panda_circle.yaml' in text
