@@ -100,7 +100,9 @@ def test_trace_and_arm_come_from_the_measurements_and_a_hat(loop):
         PoseStamped, 'ee_pose', lambda m: poses.add((m.pose.position.x, m.pose.position.y)),
         DEEP)
     add(PlantNode(context=executor.context))
-    add(ControllerNode(context=executor.context))
+    # the only commander: no 4 s watch for another (command_claim_wait) before the loop runs
+    add(ControllerNode(context=executor.context, parameter_overrides=[
+        Parameter('command_claim_wait', value=0.0)]))
 
     def traced():
         return got and len(by_ns(got[-1], 'measured_trace').points) >= 50 and any(

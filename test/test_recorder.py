@@ -79,9 +79,10 @@ def loop(ctx, tmp_path):
     lp.observer = Recorder(probe, executor)
     lp.observer.timer = PathTimer(CIRCLE)
     lp.plant = add(PlantNode(context=ctx))
-    # every tick's monitor topics, as the demo records them (monitor_rate_hz 0)
+    # every tick's monitor topics, as the demo records them (monitor_rate_hz 0); the only
+    # commander: command_claim_wait 0 (the default's 4 s watch would only delay the loop)
     lp.controller = add(ControllerNode(context=ctx, parameter_overrides=[
-        Parameter('monitor_rate_hz', value=0.0)]))
+        Parameter('monitor_rate_hz', value=0.0), Parameter('command_claim_wait', value=0.0)]))
     try:
         yield lp
     finally:
