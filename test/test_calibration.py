@@ -178,6 +178,39 @@ def test_frame_and_stamp_learnt_together_on_the_circle():
     assert tr.calibration.stamp_error == pytest.approx(-0.01, abs=1e-3)
 
 
+def test_a_hat_takes_the_tip_filters_lengths_where_they_are_significant(monkeypatch):
+    """Both estimated, stamps 20 ms late: while the calibration is unknown the tracking error
+    holds its share too, and (26d) bent a_hat by it (1.8 mm off at the end; 4.9 mm and 0.062
+    mm in the 4th period before the start held the law at the nominal). The filter fits its
+    lengths with the calibration; where they are learnt and a_hat is significantly off them,
+    a_hat takes them (AdaptiveLaw._pull_a)."""
+    from adaptive_tracker.core import law, params
+    tr, on = _planar(SensorFrame(0.02), estimate_sensor_frame=True, estimate_stamp_error=True)
+    assert on < 0.01e-3
+    assert math.dist(tr.a_hat[-1], params.PAPER_A_TRUE) < 0.2e-3        # 0.04 mm
+    monkeypatch.setattr(law, 'PULL_LEARNT', 0.0)           # no direction counts as learnt
+    tr, _ = _planar(SensorFrame(0.02), estimate_sensor_frame=True, estimate_stamp_error=True)
+    assert math.dist(tr.a_hat[-1], params.PAPER_A_TRUE) > 1e-3          # 1.8 mm
+
+
+def test_the_panda_learns_a_tilted_frame_and_a_stamp_error_without_a_lurch(capsys):
+    """Issue 25's spatial targets: the Panda circle at 500 Hz, the frame turned 3 deg about
+    (1, 1, 1) and shifted 5 cm, both estimated: 0.05 mm in the 4th period, the turn within
+    0.05 deg. A new estimate of the frame is a change of the law's coordinates, not a
+    motion (AdaptiveLaw._follow_frame): before, the EKF's frame moved up to 0.2 deg a tick,
+    (26d) read it as a tip velocity and the command accelerated at 2175 rad/s^2; the replay's
+    3 deg step, with x_d of the old frame, put 20 mm into e for a tick (915 rad/s^2)."""
+    simulate.main(['--robot', 'panda', '--path', 'circle', '--rate', '500', '--periods', '4',
+                   '--sensor-frame-rpy', '0.0302', '0.0302', '0.0302',
+                   '--sensor-frame-xyz', '0.05', '0', '0', '--estimate-sensor-frame',
+                   '--estimate-stamp-error', '--json'])
+    row, = [r for r in map(json.loads, capsys.readouterr().out.splitlines()) if r['adaptation']]
+    assert row['max_e_last_period_mm'] < 0.05
+    assert row['sensor_frame_error_deg'] < 0.05
+    assert abs(row['stamp_error_estimate_ms']) < 1.0
+    assert row['peak_command_acceleration_rad_s2'] < 50.0     # the ideal sensor's, stamp only: 8
+
+
 def test_the_start_splits_the_turn_from_the_stamp_error_with_a_noisy_sensor():
     """Both estimated on the circle, the mocap preset, stamps 10 ms early: at constant speed
     a turn and a stamp error are the same residual, and only the start tells them apart.
@@ -211,7 +244,8 @@ def test_the_start_splits_the_turn_from_the_stamp_error_with_a_noisy_sensor():
 
 def test_what_the_data_do_not_single_out_is_held_at_the_nominal():
     """TipFilter._hold: in the calibration's covariance eigenvectors, a change from the
-    nominal within 3 sigmas is held (the law gets the nominal there), a larger one kept."""
+    nominal within 3 sigmas is held (the law gets the nominal there), a larger one kept;
+    while the start is kept for its replay, all of it is held."""
     f = TipFilter(2, 2, estimate_frame=True, estimate_stamp=True)
     scale = np.array([W_PRIOR, 0.5 * f.max_stamp_error])
     v1, v2 = np.array([1.0, 1.0]) / math.sqrt(2.0), np.array([1.0, -1.0]) / math.sqrt(2.0)
@@ -226,6 +260,9 @@ def test_what_the_data_do_not_single_out_is_held_at_the_nominal():
         f._hold()
         return np.array([math.atan2(f.frame[1, 0], f.frame[0, 0]), f.theta_used[0]])
 
+    assert f.replaying                       # the start is kept: everything is held
+    assert np.allclose(used(10e-3 * v1 + 0.1 * v2), 0.0)
+    f.drop_replay()                          # the start is over
     got = used(10e-3 * v1 + 0.1 * v2)        # 10 sigmas along v1, 1 sigma along v2
     assert got[0] == pytest.approx(10e-3 / math.sqrt(2.0) * W_PRIOR, rel=1e-6)
     assert got[1] == 0.0                     # no correlation with the lengths: untouched

@@ -49,8 +49,9 @@ its normal and a stamp error look alike (w x r = delta omega x r): only the spee
 With both estimated the start's samples are kept and fitted again once the linearisation is
 trusted, each paired anew with the joints of its stamp less the new delta
 (:meth:`TipFilter._replay`, ``repair`` the caller's joints). The law is given the estimate
-with what is not significant held at the nominal (:meth:`TipFilter._hold`; planar arms only
-for now).
+with what is not significant held at the nominal (:meth:`TipFilter._hold`), and the nominal
+itself while the start is kept for its replay, the sample then weighed against the model's tip
+(:meth:`TipFilter._blend_calibrating`).
 """
 
 import math
@@ -104,6 +105,9 @@ REPLAY_PASSES = 2
 REPLAY_CHUNK = 4
 #: s: the start is replayed only if the linearisation is trusted within this time
 REPLAY_SPAN = 10.0
+#: m: the replay begins once the linearisation's error is below the noise or this (an ideal
+#: sensor's R_FLOOR asked 1 um: the Panda's start kept 10.8 s, into the 4th period)
+REPLAY_TRUST = 1e-5
 
 
 def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -537,12 +541,36 @@ class TipFilter:
                 pass                              # under way: it catches up, let it end
             elif len(self._buffer) > REPLAY_MAX or t - self._prior[3] > REPLAY_SPAN:
                 self._buffer = None               # not trusted within it: the EKF's estimate
-            elif warm and nl <= self.R:
+            elif warm and nl <= max(self.R, REPLAY_TRUST ** 2):
                 self._replay()
         if warm or self.sensor_noise > 0.0:
             self._hold()
+        if self._buffer is not None:
+            self._blend_calibrating(z, B, H, nl)
+        else:
+            self.b = np.zeros(m)
         self._accept(t, z, B, excess, d2, R, phi)
         return Update(True, distance)
+
+    def _blend_calibrating(self, z, B, H, nl) -> None:
+        """``_blend`` for the EKF: the law's tip at the sample against the sample.
+
+        The model's tip is the law's, ``frame`` B a + c of ``theta_used``; its variance the
+        fit's, H P H^T, and the linearisation's ``nl``. Without it an ideal sensor's samples
+        were not the estimate while the calibration was uncertain: the law followed the
+        model's tip, up to 5 mm off the samples on the Panda's tilted turn, and (26d) took
+        that for a model error (a_hat from bound to bound, docs/derivation.md, section 13).
+        """
+        l, m = self.l, self.m  # noqa: E741
+        th = self.theta if self.theta_used is None else self.theta_used
+        r = z - (self.frame @ (B @ th[:l]) + th[l:l + m])
+        self._msd += (float(r @ r) / m - self._msd) / min(self._n_blend + 1, NOISE_SPAN)
+        self._n_blend += 1
+        est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
+        v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR) + self._pair_var
+        v_model = max(float(np.trace(H @ self.P @ H.T)) / m + nl + self.joint_var,
+                      self._msd - v_sensor)
+        self.b = (v_model / (v_model + v_sensor)) * r
 
     def _replay(self) -> None:
         """Fit the start again, linearised where the EKF has arrived, REPLAY_CHUNK samples a call.
@@ -635,26 +663,26 @@ class TipFilter:
         speed the turn about its normal and the stamp error explain the samples alike after
         the start: their combination keeps the sigma the start left, and its wander is a
         time error of the tip estimate (mocap preset, both estimated: 0.168 mm against
-        0.044): held at the nominal until the data single it out.
+        0.044): held at the nominal until the data single it out. While the start is kept
+        for its replay everything is held: the EKF's estimate is not yet to be trusted (the
+        Panda's calibrated circle, frame estimated: a 1.7 deg turn 3 sigma out at 1.3 s).
         """
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
         self.theta_used = self.theta[:l + m].copy()
         on = np.array([self.estimate_frame] * nw + [self.estimate_stamp])
-        if not on.any() or m == 3:
-            # a spatial arm: not yet. Held there, the Panda's calibrated circle with the frame
-            # estimated went from 0.053 mm to 38 mm (the EKF's turn 3.7 deg off; 19 mm with
-            # (a, c) not conditioned), not found: it gets the EKF's estimate as before
+        keep = self._buffer is not None         # the start, until its replay is in
+        if not on.any():
             self.frame = self.M
             return
         scale = np.concatenate((np.full(nw, W_PRIOR), [0.5 * self.max_stamp_error]))[on]
         Rd = self.M @ self.R0.T
-        w = np.array([math.atan2(Rd[1, 0], Rd[0, 0])])
+        w = np.array([math.atan2(Rd[1, 0], Rd[0, 0])]) if m == 2 else _rotvec(Rd)
         d = np.concatenate((w, [self.theta[-1] - self.stamp_nominal]))[on] / scale
         cal = np.arange(l + m, self._n)[on]
         Pc = self.P[np.ix_(cal, cal)]
         lam, V = np.linalg.eigh(0.5 * (Pc + Pc.T) / np.outer(scale, scale))
         z = (V.T @ d) / np.sqrt(np.maximum(lam, 1e-300))
-        held = np.abs(z) <= SIGNIFICANT
+        held = (np.abs(z) <= SIGNIFICANT) | keep
         delta = -(V[:, held] @ (V.T @ d)[held]) * scale     # the change held back
         dc = np.zeros(nw + 1)
         dc[on] = delta
@@ -662,8 +690,11 @@ class TipFilter:
             self.theta_used += self.P[:l + m, cal] @ np.linalg.solve(Pc, delta)
         except np.linalg.LinAlgError:
             pass
-        cw, sw = math.cos(dc[0]), math.sin(dc[0])
-        self.frame = np.array([[cw, -sw], [sw, cw]]) @ self.M
+        if m == 2:
+            cw, sw = math.cos(dc[0]), math.sin(dc[0])
+            self.frame = np.array([[cw, -sw], [sw, cw]]) @ self.M
+        else:
+            self.frame = rotvec_matrix(dc[:nw]) @ self.M
 
     def _excitation(self, H, var, dt) -> None:
         """Book the sample's information on the estimated calibration and set ``excited``.

@@ -217,6 +217,14 @@ LIMIT_ANTI_WINDUP = False
 # task pose's time-to-go return (docs/derivation.md, section 14.5): K h at most this, so the
 # null-space step of a tick held up to 3 periods (a late tick) still shrinks the self-motion
 RETURN_STEP = 0.5
+# A calibrating tip filter's lengths pull (26d)'s a_hat (docs/derivation.md, section 13):
+# a direction of a_theta whose sigma is below PULL_LEARNT of its prior, and from which a_hat
+# is more than PULL_SIGNIFICANT of those sigmas away, is taken over, min-jerk over PULL_SPAN;
+# the test is made every PULL_EVERY.
+PULL_LEARNT = 0.05
+PULL_SIGNIFICANT = 6.0
+PULL_SPAN = 0.2                     # s
+PULL_EVERY = 0.1                    # s
 # Cyclic Jacobi sweeps for sigma_min(J_hat): convergence is quadratic, a 3 x 3 needs 4-5.
 JACOBI_SWEEPS = 16
 
@@ -721,6 +729,8 @@ class AdaptiveLaw:
         self.last_update: Optional[Update] = None   # what the newest sample did
         self.n_outliers = 0
         self._t_sample = -math.inf                # the newest sample's time
+        self._a_pull, self._pull_next = None, -math.inf   # (_pull_a)
+        self._frame_seen = None                   # the sensor frame of the state (_follow_frame)
         self._joint_noise = JointNoise(model.n)   # the joint states' own noise
         # task: pose (core/orientation.py): R_d(t), the held start orientation, ee_pose's
         self._orient: Optional[orientation.OrientationReference] = None
@@ -1148,6 +1158,8 @@ class AdaptiveLaw:
         self.fusion.reset()
         self._start_joints = ([], [])
         self._t_sample = -math.inf
+        self._a_pull, self._pull_next = None, -math.inf
+        self._frame_seen = None
         self._R_hold = self._R_target = self._R_traj = None
         # the turns planned so far were from before: q_ini is the home again
         self._home_turns = 0 if self._orient is None else self._orient.turns
@@ -1352,10 +1364,77 @@ class AdaptiveLaw:
                 phis.append(phi.copy())
         elif ts:
             self._start_joints = ([], [])
+        if f.calibrating and self.config.adaptation:
+            self._pull_a(t_q)
         x_hat = f.estimate(phi)
         if self._sensor_frame() is not None:
             x_hat = f.to_base(x_hat)
+            self._follow_frame(f.frame)
         return x_hat.tolist(), t_q, q
+
+    def _follow_frame(self, F) -> None:
+        """Carry the law's base-axes state into a new estimate of the sensor frame.
+
+        The law acts on x_hat_b = F^T x_hat and p_b = F^T p. A new F is a change of the
+        coordinates, not a motion: the state that holds base-axes vectors from before (e,
+        Delta x_hat, the low-passed x of Eq. (4)) is mapped by F_new^T F_old with it.
+        Unmapped, a turn of F by dF read as a motion |dF| |x| of the tip: on the Panda's
+        tilted turn the EKF's F moved up to 0.2 deg a tick (1.7 mm at 0.5 m), Eq. (4)'s y
+        took it for a velocity, (26d) drove a_hat from bound to bound and the command
+        accelerated at 2000 rad/s^2 (docs/derivation.md, section 13).
+        """
+        seen = self._frame_seen
+        self._frame_seen = F.copy()
+        if seen is None or not self._primed or np.array_equal(seen, F):
+            return
+        R = F.T @ seen
+        for v in (self._e, self._dx_hat, self._x_low):
+            v[:] = R @ v
+        self._path_clock.forget()      # x_d = F^T p of the old F (3 deg: 20 mm for a tick)
+
+    def _pull_a(self, t) -> None:
+        """Pull a_hat to the calibrating tip filter's lengths where they are significant.
+
+        (26d) adapts a_hat from the tracking error, and while the calibration is unknown
+        (the start) that error holds the frame's and the stamp's share too: a_hat is bent
+        by it and takes periods to come back (planar, 20 ms late, both estimated: 24 mm
+        off after 3 s, the filter's a_theta 0.00 mm). The filter's lengths are fitted
+        with the calibration. In the eigenvectors of their covariance, a component with
+        sigma below PULL_LEARNT of its prior and a_hat's difference over PULL_SIGNIFICANT
+        sigma is taken over, min-jerk over PULL_SPAN, so the command stays smooth; every
+        step of it brings each such component of a_hat nearer the truth while the truth is
+        within half that distance of a_theta (docs/derivation.md, section 13: V does not
+        increase).
+        """
+        a_hat = self._a_hat
+        pull = self._a_pull
+        if pull is not None:
+            t0, delta, done = pull
+            u = min(max((t - t0) / PULL_SPAN, 0.0), 1.0)
+            frac = min_jerk(u)[0]
+            a_hat += (frac - done) * delta
+            np.clip(a_hat, self._box[0], self._box[1], out=a_hat)
+            self._a_pull = None if u >= 1.0 else (t0, delta, frac)
+            return
+        f = self.fusion
+        if f.replaying or not f.primed or t < self._pull_next:
+            return
+        self._pull_next = t + PULL_EVERY
+        l = self.model.l  # noqa: E741
+        free = np.flatnonzero(np.diag(f.P)[:l] > 0.0)
+        if not free.size:
+            return
+        th = f.theta if f.theta_used is None else f.theta_used
+        b = self.config.a_bound_ratio
+        prior = min(max(0.5 * b * self.a_nominal[i], 1e-3) for i in free)
+        lam, vec = np.linalg.eigh(f.P[np.ix_(free, free)])
+        sig = np.sqrt(np.maximum(lam, 0.0))
+        d = vec.T @ (th[free] - a_hat[free])
+        take = (sig < PULL_LEARNT * prior) & (np.abs(d) > PULL_SIGNIFICANT * sig)
+        if take.any():
+            delta = np.zeros(l)
+            delta[free] = vec[:, take] @ d[take]
+            self._a_pull = (t, delta, 0.0)
 
     def _repair(self, stamp, delta):
         """Return (Phi, Phi_dot, offset) of the joint states at stamp - delta, or None.

@@ -534,6 +534,10 @@ class PathClock:
         self.path, self.duration = path, float(duration)
         self._last = (math.nan, None)
 
+    def forget(self) -> None:
+        """Drop the reused p(tau): the path's positions changed (a new sensor frame)."""
+        self._last = (math.nan, None)
+
     def restart(self, t0: float, tau0: float) -> None:
         """Start the ramp again at clock time t0, from path time tau0."""
         self.t0, self.tau0 = t0, tau0

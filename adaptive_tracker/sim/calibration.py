@@ -6,16 +6,18 @@ sensor otherwise (``--sensor PRESET``: that preset's rate, latency and noise); f
 sensor error the true tip (in the sensor frame) against the path in the last period
 (max, mm), |a_hat - a| at the end (mm), the stamp error's estimate (ms) and the angle between
 the estimated and the true frame (deg), with the calibration's estimation off and on.
+``--timing``: the law's step time with the estimation off and on, side by side.
 """
 
 import argparse
 import math
 import sys
+import time
 from typing import Dict, List, Optional, Tuple
 
 from adaptive_tracker.core import params
 from adaptive_tracker.core.fusion import frame_matrix, rotation_angle
-from adaptive_tracker.core.law import LawConfig
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
 from adaptive_tracker.core.sensor import PRESETS, SensorFrame, SensorSpec
 from adaptive_tracker.sim import simulate
 
@@ -54,14 +56,42 @@ def case(frame: SensorFrame, periods: int = 4, sensor: Optional[SensorSpec] = No
             'angle': rotation_angle(cal.rotation, frame_matrix(2, frame.rpy))}
 
 
+def step_times(sensor: Optional[SensorSpec] = None, periods: int = 2,
+               **changes) -> Tuple[float, float]:
+    """Time the law's step on a calibrated sensor's run; return its median and p99 (s)."""
+    times: List[float] = []
+
+    class Timed(AdaptiveLaw):
+        def step(self, *args, **kw):
+            t0 = time.perf_counter()
+            out = super().step(*args, **kw)
+            times.append(time.perf_counter() - t0)
+            return out
+    simulate.run('circle', rate_hz=500.0, config=LawConfig(**changes), smooth_start=True,
+                 periods=periods, sensor_frame=SensorFrame(), sensor=sensor, law_class=Timed)
+    times.sort()
+    return times[len(times) // 2], times[int(0.99 * len(times))]
+
+
 def main(argv=None) -> int:
     """Print the table."""
     ap = argparse.ArgumentParser(prog='calibration', description=__doc__.split('\n')[0])
     ap.add_argument('--periods', type=int, default=4)
     ap.add_argument('--sensor', choices=tuple(PRESETS), default='ideal',
                     help='the sensor preset (rate, latency, noise; default ideal)')
+    ap.add_argument('--timing', action='store_true',
+                    help="instead: time the law's step with the estimation off, the stamp "
+                    'estimated and both, side by side (calibrated sensor, 2 periods)')
     args = ap.parse_args(argv)
     spec = None if args.sensor == 'ideal' else PRESETS[args.sensor]
+    if args.timing:
+        print(f"Paper planar arm, circle, 500 Hz, {args.sensor} sensor (calibrated): the law's "
+              'step (ms), median and 99th percentile, in one run of each')
+        for label, on in (('estimation off', {}),
+                          ('stamp estimated', {'estimate_stamp_error': True}), ('both', BOTH)):
+            med, p99 = step_times(spec, **on)
+            print(f'{label}: {med * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms', flush=True)
+        return 0
     print(f'Paper planar arm, circle, 500 Hz, LawConfig() defaults, smooth start, '
           f'{args.sensor} sensor, '
           f'{args.periods} periods: max true error in the last period (mm), |a_hat - a| (mm); '
