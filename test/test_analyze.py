@@ -126,3 +126,28 @@ def test_path_times_of_a_grown_record_continue_the_last_call_with_the_same_times
     assert observer.path_times(CIRCLE, run) == fresh(run)
     assert observer.path_times(fast, run) == fresh(run, fast) != fresh(run)
     assert abs(head[-1] - 0.002 * 999) < 1e-6
+
+
+def test_live_metrics_judge_the_true_tip_in_the_sensor_frame_at_the_stamps():
+    """Issue 25's live table: the path is in the sensor frame, ee_pose_true in the base, and
+    a stamp error puts desired_pose's stamps between the plant's ticks. A tip exactly on the
+    path is 0 mm off once taken into the frame and interpolated at the stamps."""
+    from adaptive_tracker.core.fusion import frame_matrix
+    from adaptive_tracker.core.sensor import SensorFrame
+    from adaptive_tracker.tools.observer import live_metrics, Record
+    path = make_path('circle')
+    frame = SensorFrame(-0.01, (0.05, 0.0), (0.0, 0.0, math.radians(3.0)))
+    R = frame_matrix(2, frame.rpy)
+    rec = Record()
+    for k in range(3200):                       # the plant's ticks, 1 ms, the truth in the base
+        x = path.position(k * 1e-3)
+        xb = R @ x + frame.xyz[:2]
+        rec.truth[k * 1_000_000] = (float(xb[0]), float(xb[1]), 0.0)
+    for k in range(1, 3100, 2):                 # the stamps, 10 ms off the ticks' grid + 0.4 ms
+        t = k * 1_000_000 + 400_000
+        rec.desired.append((t, tuple(path.position(t * 1e-9)) + (0.0,)))
+    m = live_metrics(rec, path, params.PAPER_Q_INI, None, 1, truth_frame=frame)
+    assert m['samples'] == len(rec.desired)
+    assert m['max_e'] < 1e-6                    # the chord of 1 ms of the circle
+    with pytest.raises(RuntimeError, match='no desired_pose sample matched'):
+        live_metrics(rec, path, params.PAPER_Q_INI, None, 1)     # base frame, exact stamps

@@ -51,7 +51,8 @@ trusted, each paired anew with the joints of its stamp less the new delta
 (:meth:`TipFilter._replay`, ``repair`` the caller's joints). The law is given the estimate
 with what is not significant held at the nominal (:meth:`TipFilter._hold`), and the nominal
 itself while the start is kept for its replay, the sample then weighed against the model's tip
-(:meth:`TipFilter._blend_calibrating`).
+(:meth:`TipFilter._blend_calibrating`) and gated by WARMUP_GATE alone (the EKF's S is not
+trusted yet either).
 """
 
 import math
@@ -508,7 +509,10 @@ class TipFilter:
         distance = float(math.sqrt(max(float(w @ w), 0.0)))
         nu2 = float(nu @ nu)
         excess = nu2 / m - trace / m - R
-        gate = self.gate if warm else -WARMUP_GATE
+        # while the start is kept the EKF's own S is not trusted either: it had a turn 7.6
+        # deg off at 0.06 deg sigma (UR5, 3 deg about (1, -1, 1), stamps 10 ms early) and
+        # gated every sample after; then only a sample WARMUP_GATE off is an outlier
+        gate = self.gate if warm and self._buffer is None else -WARMUP_GATE
         if (gate > 0.0 and distance > gate) or (gate < 0.0 and nu2 > gate * gate):
             self.consecutive_outliers += 1
             return Update(False, distance)

@@ -41,7 +41,7 @@ import threading
 import time
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
-from adaptive_tracker.core.sensor import PRESETS
+from adaptive_tracker.core.sensor import PRESETS, SensorFrame
 from adaptive_tracker.tools.figures import write_figure
 from adaptive_tracker.tools.observer import live_metrics, loop_path, PathTimer, Recorder
 
@@ -243,13 +243,14 @@ def format_comparison(live: Dict, offline: Dict) -> str:
 
 
 def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: int,
-                    scenario=None, sensor=None) -> Dict:
+                    scenario=None, sensor=None, sensor_frame=None) -> Dict:
     """Run the offline simulator with the running nodes' parameters.
 
     ``scenario`` (a :class:`adaptive_tracker.sim.scenario.Scenario`, read from the same
     parameter file the nodes run on): issue 7's spatial case, at the controller's rate.
     A ``plant`` with ``velocity_loop_hz`` is the physics plant's: the simulator then runs
-    the same MuJoCo arm (``simulate --plant mujoco``). ``sensor``: a SensorSpec for ee_pose.
+    the same MuJoCo arm (``simulate --plant mujoco``). ``sensor``: a SensorSpec for ee_pose;
+    ``sensor_frame``: its errors (core/sensor.SensorFrame).
     """
     from adaptive_tracker.core.law import LawConfig
     from adaptive_tracker.sim.simulate import run_case
@@ -264,14 +265,15 @@ def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: 
         scenario = replace(scenario, controller={
             **scenario.controller, **{k: v for k, v in ctrl.items() if k in law}})
         return scenario_trace(scenario, ctrl['rate_hz'], periods=periods, physics=physics,
-                              sensor=sensor, fusion=bool(ctrl.get('sensor_fusion', True)))[1]
+                              sensor=sensor, fusion=bool(ctrl.get('sensor_fusion', True)),
+                              sensor_frame=sensor_frame)[1]
     cfg = LawConfig.from_params(ctrl)
     path = loop_path(ctrl)
     return run_case(ctrl['path'], path=path, config=cfg, adapt=cfg.adaptation,
                     repeat=cfg.repeatability, smooth_start=cfg.smooth_start,
                     rate_hz=ctrl['rate_hz'], periods=periods, a_true=plant['a_true'],
                     a_nominal=ctrl['a_nominal'], q_ini=ctrl['q_ini'], physics=physics,
-                    sensor=sensor)
+                    sensor=sensor, sensor_frame=sensor_frame)
 
 
 def physics_of(plant: Dict[str, object], scenario=None):
@@ -302,7 +304,9 @@ CONTROLLER_KEYS = ('rate_hz', 'joint_names', 'a_nominal', 'q_ini', 'path', 'path
                    'adaptation', 'repeatability', 'smooth_start', 'smooth_start_duration',
                    'max_joint_velocity', 'damping', 'singular_threshold', 'a_bound_ratio',
                    'actuator_time_constant', 'estimate_actuator_lag', 'sensor_fusion',
-                   'sensor_noise', 'sensor_outlier_gate')
+                   'sensor_noise', 'sensor_outlier_gate', 'sensor_frame_rpy',
+                   'estimate_sensor_frame', 'sensor_stamp_error', 'estimate_stamp_error',
+                   'max_stamp_error')
 PLANT_KEYS = ('a_true', 'q0', 'rate_hz')
 PHYSICS_KEYS = PLANT_KEYS + ('robot', 'tool', 'velocity_loop_hz', 'physics_timestep',
                              'joint_damping', 'joint_armature', 'link_density', 'link_radius',
@@ -455,7 +459,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
              out=sys.stdout, exclusive: bool = True, record_dir: Optional[Path] = None,
              plant: str = 'plant', render: Optional[Path] = None,
              overlay: Optional[Path] = None, key_file: Optional[Path] = None,
-             sensor: Optional[str] = None) -> int:
+             sensor: Optional[str] = None, sensor_frame: Optional[SensorFrame] = None,
+             calibration: Sequence[str] = ()) -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
     ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
@@ -468,7 +473,10 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     in MuJoCo (:mod:`adaptive_tracker.tools.render`; the physics plant only). ``key_file``:
     signed commands, the file as ``command_key_file`` of controller and plant. ``sensor``:
     the plant's ``sensor`` preset (core/sensor.py); the table is then of the true tip
-    (``ee_pose_true``) and the offline column runs the same sensor.
+    (``ee_pose_true``) and the offline column runs the same sensor. ``sensor_frame``: the
+    plant's sensor errors (issue 25: stamp error, the frame's pose in the base), the table of
+    the true tip in that frame; ``calibration``: the controller's estimates turned on
+    (``estimate_sensor_frame``, ``estimate_stamp_error``); the offline column runs both.
     """
     def say(text=''):
         print(text, file=out, flush=True)
@@ -511,10 +519,15 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         try:
             keyed = ('-p', f'command_key_file:={key_file}') if key_file else ()
             sensed = ('-p', f'sensor:={sensor}') if sensor else ()
+            if sensor_frame is not None:
+                sensed += ('-p', f'sensor_stamp_error:={sensor_frame.stamp_error!r}',
+                           '-p', f'sensor_frame_xyz:={list(map(float, sensor_frame.xyz))}',
+                           '-p', f'sensor_frame_rpy:={list(map(float, sensor_frame.rpy))}')
+            estimated = tuple(a for name in calibration for a in ('-p', f'{name}:=true'))
             start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive,
                        plant=plant, plant_args=keyed + sensed,
                        controller_args=(('--params-file', str(overlay)) if overlay else ()) +
-                       keyed)
+                       keyed + estimated)
         except LoopError as err:
             for p in procs:
                 say(f'--- {p.name} output (exit {p.popen.poll()}) ---\n{p.tail()}')
@@ -551,17 +564,21 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
             return 1
         rec.spin_until(lambda: False, 0.2)   # the last messages of the final tick
         path = loop_path(ctrl, rec.record.desired)
-        live = live_metrics(rec.record, path, ctrl['q_ini'], a_true, periods, end=end)
+        live = live_metrics(rec.record, path, ctrl['q_ini'], a_true, periods, end=end,
+                            truth_frame=sensor_frame)
         say(f'demo: {periods} periods in {wall:.2f} s of wall time; {live["samples"]} '
             f'controller steps matched to plant samples')
         say('demo: offline simulator, same parameters ...')
         offline = offline_metrics(ctrl, plant_params, periods, scenario,
-                                  PRESETS[sensor] if sensor else None)
+                                  PRESETS[sensor] if sensor else None, sensor_frame)
         say()
         say(f'Live loop (two processes over DDS) vs offline simulator: {path_name}, '
             f'{periods} periods' + (', physics plant (MuJoCo)' if plant == 'physics_plant'
                                     else '')
-            + (f'; sensor {sensor}: the true tip against x_d' if sensor else ''))
+            + (f'; sensor {sensor}' if sensor else '')
+            + (f'; sensor frame {sensor_frame}, estimated: {", ".join(calibration) or "none"}'
+               if sensor_frame is not None else '')
+            + ('; the true tip against x_d' if sensor or sensor_frame is not None else ''))
         table = format_comparison(live, offline)
         say(table)
         figure = write_figure(log_dir / 'run.png', rec.record, ctrl, a_true, periods,
@@ -691,6 +708,17 @@ def main(argv=None) -> int:
     ap.add_argument('--sensor', choices=tuple(PRESETS), default=None,
                     help="the plant's ee_pose from this sensor class (core/sensor.py); the "
                     'table is then of the true tip (ee_pose_true)')
+    ap.add_argument('--sensor-stamp-error', type=float, default=0.0, metavar='S',
+                    help="the plant's sensor stamps S s off the true instant (issue 25)")
+    ap.add_argument('--sensor-frame-rpy', type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                    metavar=('R', 'P', 'Y'), help="the plant's sensor frame turned so in the "
+                    'base (rad; the path is given in it); the table is of the true tip')
+    ap.add_argument('--sensor-frame-xyz', type=float, nargs='+', default=(0.0, 0.0, 0.0),
+                    metavar='X', help="the plant's sensor frame's origin in the base (m)")
+    ap.add_argument('--estimate-sensor-frame', action='store_true',
+                    help='the controller learns the sensor frame (estimate_sensor_frame)')
+    ap.add_argument('--estimate-stamp-error', action='store_true',
+                    help='the controller learns the stamp error (estimate_stamp_error)')
     ap.add_argument('--arms', type=int, metavar='N',
                     help='N loops at once, each plant and controller in its namespace /arm1 ... '
                     '/armN (tools/multi_arm.py, launch/multi_arm.launch.py); prints each arm')
@@ -713,6 +741,13 @@ def main(argv=None) -> int:
         if args.render.suffix.lower() != '.png':
             ap.error('--render writes a PNG strip (FILE.png): a video would need an encoder '
                      '(ffmpeg) the project does not pin')
+    frame = SensorFrame(args.sensor_stamp_error, tuple(args.sensor_frame_xyz),
+                        tuple(args.sensor_frame_rpy))
+    calibration = tuple(name for name, on in (
+        ('estimate_sensor_frame', args.estimate_sensor_frame),
+        ('estimate_stamp_error', args.estimate_stamp_error)) if on)
+    if args.arms is not None and (calibration or not frame.exact):
+        ap.error('--arms runs the config file alone: no sensor errors or estimates')
     domain = pick_domain() if args.domain is None else args.domain
     out = args.out or Path('runs') / f'{args.path}-{time.strftime("%Y%m%d-%H%M%S")}'
     out.mkdir(parents=True, exist_ok=True)
@@ -725,7 +760,8 @@ def main(argv=None) -> int:
                         render=args.render,
                         overlay=args.params.resolve() if args.params else None,
                         key_file=args.key.resolve() if args.key else None,
-                        sensor=args.sensor)
+                        sensor=args.sensor,
+                        sensor_frame=None if frame.exact else frame, calibration=calibration)
     except KeyboardInterrupt:
         print('demo: interrupted; nodes stopped', file=sys.stderr)
         return 130

@@ -7,6 +7,7 @@ figures of :func:`adaptive_tracker.sim.simulate.metrics`. The live demo and the 
 use it; it imports rclpy lazily so that the metrics run on a plain record too.
 """
 
+import bisect
 from dataclasses import dataclass, field
 import math
 import threading
@@ -366,7 +367,7 @@ class Recorder:
 
 # --------------------------------------------------------------------------- metrics
 def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Sequence[float]],
-                 periods: int, end: Optional[float] = None) -> Dict[str, object]:
+                 periods: int, end: Optional[float] = None, truth_frame=None) -> Dict[str, object]:
     """Return the metrics of ``simulate.metrics`` from a live record.
 
     Each ``desired_pose`` sample (stamp, x_d) is paired with the ``ee_pose`` of the same
@@ -375,7 +376,10 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
     the one of that tick, so a run measured live and its recording give the same figures.
     ``a_true`` None: the truth is unknown and ``a_err`` is nan. With ``ee_pose_true`` in
     the record (the plant's sensor is not exact) the error is the true tip's, not the
-    sensor's; ``max_e_last`` and ``rms_e_last`` are of the last period.
+    sensor's; ``max_e_last`` and ``rms_e_last`` are of the last period. ``truth_frame``: the
+    plant's sensor frame (core/sensor.SensorFrame, issue 25): the path is given there, and
+    the true tip (in the base) is taken into it; with a stamp error, interpolated at the
+    stamp (x_d is the path at the stamp: both at one instant of the shared clock).
     """
     T = path.period
     s_all = path_times(path, rec.desired)
@@ -386,6 +390,12 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
         desired, s_all = desired[:k_end + 1], s_all[:k_end + 1]
         a = next((v for k, v in reversed(rec.a_hats) if k <= k_end), a)
     tips = rec.truth or rec.pose
+    if truth_frame is not None and rec.truth:
+        m = len(path.position(0.0))
+        tips = {t: truth_frame.apply(x[:m]) + tuple(x[m:]) for t, x in tips.items()}
+        if truth_frame.stamp_error:
+            # a stamp is not a plant tick's instant: the truth between the two around it
+            tips = _interpolated(tips, [t for t, _ in desired])
     samples = [(s, tips[t], xd) for (t, xd), s in zip(desired, s_all) if t in tips]
     if not samples:
         raise RuntimeError('no desired_pose sample matched an ee_pose stamp')
@@ -413,6 +423,21 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
         'samples': len(samples), 'desired_samples': len(desired),
         'path_time': s_all[-1],
     }
+
+
+def _interpolated(samples: Dict[int, Tuple[float, ...]], stamps: Sequence[int]):
+    """Return {stamp: the samples' position at it, linear between the two around it}."""
+    ts = sorted(samples)
+    out = {}
+    for t in stamps:
+        k = bisect.bisect_left(ts, t)
+        if k < len(ts) and ts[k] == t:
+            out[t] = samples[t]
+        elif 0 < k < len(ts):
+            t0, t1 = ts[k - 1], ts[k]
+            w = (t - t0) / (t1 - t0)
+            out[t] = tuple(a + w * (b - a) for a, b in zip(samples[t0], samples[t1]))
+    return out
 
 
 def errors_at_equal_stamps(rec: Record, start: int = 0) -> List[float]:
