@@ -193,22 +193,27 @@ def test_a_hat_takes_the_tip_filters_lengths_where_they_are_significant(monkeypa
     assert math.dist(tr.a_hat[-1], params.PAPER_A_TRUE) > 1e-3          # 1.8 mm
 
 
-def test_the_panda_learns_a_tilted_frame_and_a_stamp_error_without_a_lurch(capsys):
-    """Issue 25's spatial targets: the Panda circle at 500 Hz, the frame turned 3 deg about
-    (1, 1, 1) and shifted 5 cm, both estimated: 0.05 mm in the 4th period, the turn within
-    0.05 deg. A new estimate of the frame is a change of the law's coordinates, not a
-    motion (AdaptiveLaw._follow_frame): before, the EKF's frame moved up to 0.2 deg a tick,
-    (26d) read it as a tip velocity and the command accelerated at 2175 rad/s^2; the replay's
-    3 deg step, with x_d of the old frame, put 20 mm into e for a tick (915 rad/s^2)."""
-    simulate.main(['--robot', 'panda', '--path', 'circle', '--rate', '500', '--periods', '4',
-                   '--sensor-frame-rpy', '0.0302', '0.0302', '0.0302',
-                   '--sensor-frame-xyz', '0.05', '0', '0', '--estimate-sensor-frame',
+@pytest.mark.parametrize('robot, rpy, stamp', [
+    ('panda', (0.0302, 0.0302, 0.0302), 0.0), ('ur5', (0.0302, -0.0302, 0.0302), -0.01)])
+def test_a_spatial_arm_learns_a_tilted_frame_and_a_stamp_error_without_a_lurch(
+        robot, rpy, stamp, capsys):
+    """Issue 25's spatial targets: the circle at 500 Hz, the frame turned 3 deg about a tilted
+    axis and shifted 5 cm, both estimated: 0.05 mm in the 4th period, the turn within 0.05
+    deg, the stamp within 1 ms. A new estimate of the frame is a change of the law's
+    coordinates, not a motion (AdaptiveLaw._follow_frame): before, the EKF's frame moved up to
+    0.2 deg a tick on the Panda, (26d) read it as a tip velocity and the command accelerated at
+    2175 rad/s^2; the replay's 3 deg step, with x_d of the old frame, put 20 mm into e for a
+    tick (915 rad/s^2). The UR5's start EKF locked its turn 7.6 deg off and gated every sample
+    after (17 mm): 8 gated in a row now reopen the calibration's prior (KEEP_OUTLIERS)."""
+    simulate.main(['--robot', robot, '--path', 'circle', '--rate', '500', '--periods', '4',
+                   '--sensor-frame-rpy', *map(str, rpy), '--sensor-frame-xyz', '0.05', '0', '0',
+                   '--sensor-stamp-error', str(stamp), '--estimate-sensor-frame',
                    '--estimate-stamp-error', '--json'])
     row, = [r for r in map(json.loads, capsys.readouterr().out.splitlines()) if r['adaptation']]
     assert row['max_e_last_period_mm'] < 0.05
     assert row['sensor_frame_error_deg'] < 0.05
-    assert abs(row['stamp_error_estimate_ms']) < 1.0
-    assert row['peak_command_acceleration_rad_s2'] < 50.0     # the ideal sensor's, stamp only: 8
+    assert abs(row['stamp_error_estimate_ms'] - 1e3 * stamp) < 1.0
+    assert row['peak_command_acceleration_rad_s2'] < 50.0     # the stamp alone, Panda: 8
 
 
 def test_the_start_splits_the_turn_from_the_stamp_error_with_a_noisy_sensor():

@@ -51,8 +51,8 @@ trusted, each paired anew with the joints of its stamp less the new delta
 (:meth:`TipFilter._replay`, ``repair`` the caller's joints). The law is given the estimate
 with what is not significant held at the nominal (:meth:`TipFilter._hold`), and the nominal
 itself while the start is kept for its replay, the sample then weighed against the model's tip
-(:meth:`TipFilter._blend_calibrating`) and gated by WARMUP_GATE alone (the EKF's S is not
-trusted yet either).
+(:meth:`TipFilter._blend_calibrating`); KEEP_OUTLIERS gated in a row then reopen the
+calibration's prior (the EKF is inconsistent, not the sensor wrong).
 """
 
 import math
@@ -109,6 +109,8 @@ REPLAY_SPAN = 10.0
 #: m: the replay begins once the linearisation's error is below the noise or this (an ideal
 #: sensor's R_FLOOR asked 1 um: the Panda's start kept 10.8 s, into the 4th period)
 REPLAY_TRUST = 1e-5
+#: gated samples in a row while the start is kept that reopen the calibration's prior
+KEEP_OUTLIERS = 8
 
 
 def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -455,7 +457,7 @@ class TipFilter:
         self.b = (v_model / (v_model + v_sensor)) * r
 
     def _update_calibrating(self, t, z, phi, a_prior, sigma_a, phi_dot, offset,
-                            pair_var=0.0, stamp=None) -> Update:
+                            pair_var=0.0, stamp=None, again=False) -> Update:
         """Run the EKF step of the module docstring's calibration (numpy)."""
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
         n = self._n
@@ -509,12 +511,18 @@ class TipFilter:
         distance = float(math.sqrt(max(float(w @ w), 0.0)))
         nu2 = float(nu @ nu)
         excess = nu2 / m - trace / m - R
-        # while the start is kept the EKF's own S is not trusted either: it had a turn 7.6
-        # deg off at 0.06 deg sigma (UR5, 3 deg about (1, -1, 1), stamps 10 ms early) and
-        # gated every sample after; then only a sample WARMUP_GATE off is an outlier
-        gate = self.gate if warm and self._buffer is None else -WARMUP_GATE
+        gate = self.gate if warm else -WARMUP_GATE
         if (gate > 0.0 and distance > gate) or (gate < 0.0 and nu2 > gate * gate):
             self.consecutive_outliers += 1
+            if self._buffer is not None and self.consecutive_outliers >= KEEP_OUTLIERS \
+                    and not again:
+                # the start's EKF is inconsistent, not the sensor: its turn 7.6 deg off at
+                # 0.06 deg sigma (UR5, 3 deg about (1, -1, 1), 10 ms early) gated every
+                # sample after; the calibration's variances grow by the prior's
+                cal = np.arange(l + m, n)
+                self.P[cal, cal] += np.diag(self._prior[1])[cal]
+                return self._update_calibrating(t, z, phi, a_prior, sigma_a, phi_dot,
+                                                offset, pair_var, stamp, again=True)
             return Update(False, distance)
         self.consecutive_outliers = 0
         ci = np.arange(l, l + m)
