@@ -1381,7 +1381,7 @@ class AdaptiveLaw:
         Unmapped, a turn of F by dF read as a motion |dF| |x| of the tip: on the Panda's
         tilted turn the EKF's F moved up to 0.2 deg a tick (1.7 mm at 0.5 m), Eq. (4)'s y
         took it for a velocity, (26d) drove a_hat from bound to bound and the command
-        accelerated at 2000 rad/s^2 (docs/derivation.md, section 13).
+        accelerated at 2175 rad/s^2 (docs/derivation.md, section 13).
         """
         seen = self._frame_seen
         self._frame_seen = F.copy()
@@ -1401,10 +1401,10 @@ class AdaptiveLaw:
         off after 3 s, the filter's a_theta 0.00 mm). The filter's lengths are fitted
         with the calibration. In the eigenvectors of their covariance, a component with
         sigma below PULL_LEARNT of its prior and a_hat's difference over PULL_SIGNIFICANT
-        sigma is taken over, min-jerk over PULL_SPAN, so the command stays smooth; every
-        step of it brings each such component of a_hat nearer the truth while the truth is
-        within half that distance of a_theta (docs/derivation.md, section 13: V does not
-        increase).
+        sigma is taken over, min-jerk over PULL_SPAN, so the command stays smooth. While
+        the truth is within 3 of those sigmas of a_theta, each such component's distance to
+        it never exceeds its value at the pull's start and ends lower (docs/derivation.md,
+        section 13: V is not raised).
         """
         a_hat = self._a_hat
         pull = self._a_pull
