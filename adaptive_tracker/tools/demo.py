@@ -578,7 +578,7 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
             + (f'; sensor {sensor}' if sensor else '')
             + (f'; sensor frame {sensor_frame}, estimated: {", ".join(calibration) or "none"}'
                if sensor_frame is not None else '')
-            + ('; the true tip against x_d' if sensor or sensor_frame is not None else ''))
+            + (': the true tip against x_d' if sensor or sensor_frame is not None else ''))
         table = format_comparison(live, offline)
         say(table)
         figure = write_figure(log_dir / 'run.png', rec.record, ctrl, a_true, periods,
