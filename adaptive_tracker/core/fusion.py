@@ -443,17 +443,20 @@ class TipFilter:
         sample wins): noisy joints never make an exact sensor worse.
         """
         l, m = self.l, self.m  # noqa: E741
-        p = phi @ self.theta[:l] + self.theta[l:]
-        r = z - p
+        H = np.concatenate((phi, np.eye(m)), axis=1)
+        self._weigh(z - (phi @ self.theta[:l] + self.theta[l:]),
+                    float(np.trace(H @ self.P @ H.T)) / m)
+
+    def _weigh(self, r, v_fit) -> None:
+        """Set b from the residual r = z - p and the model's variance per axis ``v_fit``."""
+        m = self.m
         self._msd += (float(r @ r) / m - self._msd) / min(self._n_blend + 1, NOISE_SPAN)
         self._n_blend += 1
-        H = np.concatenate((phi, np.eye(m)), axis=1)
         est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
         v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR) + self._pair_var
         # the model's own variance, or what the mean square of z - p shows beyond the
         # sensor's, whichever is larger (the fit's covariance misses unmodelled effects)
-        v_model = max(float(np.trace(H @ self.P @ H.T)) / m + self.joint_var,
-                      self._msd - v_sensor)
+        v_model = max(v_fit + self.joint_var, self._msd - v_sensor)
         self.b = (v_model / (v_model + v_sensor)) * r
 
     def _update_calibrating(self, t, z, phi, a_prior, sigma_a, phi_dot, offset,
@@ -575,14 +578,8 @@ class TipFilter:
         """
         l, m = self.l, self.m  # noqa: E741
         th = self.theta if self.theta_used is None else self.theta_used
-        r = z - (self.frame @ (B @ th[:l]) + th[l:l + m])
-        self._msd += (float(r @ r) / m - self._msd) / min(self._n_blend + 1, NOISE_SPAN)
-        self._n_blend += 1
-        est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
-        v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR) + self._pair_var
-        v_model = max(float(np.trace(H @ self.P @ H.T)) / m + nl + self.joint_var,
-                      self._msd - v_sensor)
-        self.b = (v_model / (v_model + v_sensor)) * r
+        self._weigh(z - (self.frame @ (B @ th[:l]) + th[l:l + m]),
+                    float(np.trace(H @ self.P @ H.T)) / m + nl)
 
     def _replay(self) -> None:
         """Fit the start again, linearised where the EKF has arrived, REPLAY_CHUNK samples a call.

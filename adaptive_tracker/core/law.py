@@ -1337,7 +1337,6 @@ class AdaptiveLaw:
                 chain_param_matrix(self.model.chain, qa + hs, p1)
                 chain_param_matrix(self.model.chain, qa - hs, p0)
                 phi_dot = (p1 - p0) / (2.0 * PHI_DOT_STEP)
-            b = self.config.a_bound_ratio
             var_q = self._joint_noise.variance
             joint_var = pair_var = 0.0
             pair = q_error is not None and max(q_error) > 0.0
@@ -1350,8 +1349,7 @@ class AdaptiveLaw:
                     joint_var = float(np.sum(JJ * var_q)) / mdim
                 if pair:      # an error uniform within +-bound: variance bound^2 / 3
                     pair_var = float(np.sum(JJ * np.square(q_error))) / (3.0 * mdim)
-            upd = f.update(t_m, x, phi, self._a_hat,
-                           [max(0.5 * b * a, 1e-3) for a in self.a_nominal], phi_dot,
+            upd = f.update(t_m, x, phi, self._a_hat, self._length_sigmas(), phi_dot,
                            offset, joint_var=joint_var, pair_var=pair_var, stamp=stamp)
             self.last_update = upd
             if not upd.accepted:
@@ -1392,6 +1390,11 @@ class AdaptiveLaw:
             v[:] = R @ v
         self._path_clock.forget()      # x_d = F^T p of the old F (3 deg: 20 mm for a tick)
 
+    def _length_sigmas(self) -> List[float]:
+        """Return the tip filter's prior sigma of each length (m): half its projection box."""
+        b = self.config.a_bound_ratio
+        return [max(0.5 * b * a, 1e-3) for a in self.a_nominal]
+
     def _pull_a(self, t) -> None:
         """Pull a_hat to the calibrating tip filter's lengths where they are significant.
 
@@ -1425,8 +1428,8 @@ class AdaptiveLaw:
         if not free.size:
             return
         th = f.theta if f.theta_used is None else f.theta_used
-        b = self.config.a_bound_ratio
-        prior = min(max(0.5 * b * self.a_nominal[i], 1e-3) for i in free)
+        sigmas = self._length_sigmas()
+        prior = min(sigmas[i] for i in free)
         lam, vec = np.linalg.eigh(f.P[np.ix_(free, free)])
         sig = np.sqrt(np.maximum(lam, 0.0))
         d = vec.T @ (th[free] - a_hat[free])
