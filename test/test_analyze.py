@@ -151,3 +151,21 @@ def test_live_metrics_judge_the_true_tip_in_the_sensor_frame_at_the_stamps():
     assert m['max_e'] < 1e-6                    # the chord of 1 ms of the circle
     with pytest.raises(RuntimeError, match='no desired_pose sample matched'):
         live_metrics(rec, path, params.PAPER_Q_INI, None, 1)     # base frame, exact stamps
+
+
+def test_demo_baseline_judges_the_run_against_the_calibrated_live_loop():
+    """demo --baseline (issue 25): the live loop has a floor the offline simulator does not
+    (late ticks); the run with sensor errors is put against the same loop on a calibrated
+    sensor, its ratio of the last period's max printed, with both runs' late ticks."""
+    from adaptive_tracker.tools.demo import format_baseline
+
+    def metrics(last):
+        return {'max_e_after': 2 * last, 'max_e_last': last, 'rms_e_last': last / 3,
+                'a_err': 1e-3}
+    run = {'live': metrics(0.3e-3), 'offline': metrics(1e-6), 'late_ticks': (150, 6000)}
+    base = {'live': metrics(0.2e-3), 'offline': metrics(5e-6), 'late_ticks': None}
+    text = format_baseline(run, base)
+    assert 'calibrated live loop: 1.50x' in text
+    assert '150 / 6000' in text
+    row = next(line for line in text.splitlines() if line.startswith('max |e| last period'))
+    assert [float(v) for v in row.split()[-4:]] == [0.3, 0.2, 0.001, 0.005]

@@ -242,6 +242,32 @@ def format_comparison(live: Dict, offline: Dict) -> str:
     return format_table({'live': live, 'offline': offline})
 
 
+def format_baseline(run: Dict, base: Dict) -> str:
+    """Render ``--baseline``'s summary: the run with sensor errors against the calibrated loop.
+
+    The live loop's error has a floor that the offline simulator does not (late ticks, the
+    transport); the run is judged against the same loop on a calibrated sensor with the
+    estimation off, measured right after it on the same machine.
+    """
+    cols = {'live': run['live'], 'live, calibrated': base['live'],
+            'offline': run['offline'], 'offline, calibrated': base['offline']}
+    lines = [f'{"":22}' + ''.join(f' {c:>20}' for c in cols)]
+    for key, label in (('max_e_after', 'max |e| after T [mm]'),
+                       ('max_e_last', 'max |e| last period [mm]'),
+                       ('rms_e_last', 'RMS |e| last period [mm]')):
+        lines.append(f'{label:22}' + ''.join(f' {m[key] * 1e3:20.4f}' for m in cols.values()))
+    lines.append(f'{"|a_hat - a| [mm]":22}' +
+                 ''.join(f' {m["a_err"] * 1e3:20.4f}' for m in cols.values()))
+    late = [r.get('late_ticks') for r in (run, base)]
+    lines.append(f'{"late ticks / ticks":22}' + ''.join(
+        f' {"-" if v is None else f"{v[0]} / {v[1]}":>20}' for v in late))
+    floor = base['live']['max_e_last']
+    ratio = run['live']['max_e_last'] / floor if floor > 0.0 else math.inf
+    lines.append(f'live last period against the calibrated live loop: {ratio:.2f}x')
+    return 'Baseline (issue 25): the run with sensor errors and the calibrated loop\n' + \
+        '\n'.join(lines)
+
+
 def offline_metrics(ctrl: Dict[str, object], plant: Dict[str, object], periods: int,
                     scenario=None, sensor=None, sensor_frame=None) -> Dict:
     """Run the offline simulator with the running nodes' parameters.
@@ -460,7 +486,7 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
              plant: str = 'plant', render: Optional[Path] = None,
              overlay: Optional[Path] = None, key_file: Optional[Path] = None,
              sensor: Optional[str] = None, sensor_frame: Optional[SensorFrame] = None,
-             calibration: Sequence[str] = ()) -> int:
+             calibration: Sequence[str] = (), results: Optional[Dict] = None) -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
     ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
@@ -477,6 +503,7 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     plant's sensor errors (issue 25: stamp error, the frame's pose in the base), the table of
     the true tip in that frame; ``calibration``: the controller's estimates turned on
     (``estimate_sensor_frame``, ``estimate_stamp_error``); the offline column runs both.
+    ``results``: if given, gets the live and offline metrics and the controller's late ticks.
     """
     def say(text=''):
         print(text, file=out, flush=True)
@@ -582,13 +609,17 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
         table = format_comparison(live, offline)
         say(table)
         figure = write_figure(log_dir / 'run.png', rec.record, ctrl, a_true, periods,
-                              f'Live run: {path_name}, {periods} periods', table)
+                              f'Live run: {path_name}, {periods} periods', table,
+                              truth_frame=sensor_frame)
         say(f'demo: figure {figure}')
         if render is not None:
             say(render_run(render, rec.record, plant_params, path, log_dir, path_name,
                            scenario))
         diag = next((v for k, v in rec.record.diagnostics.items()
                      if k.startswith('adaptive_tracker')), None)
+        if results is not None:
+            results.update(live=live, offline=offline, late_ticks=None if diag is None else
+                           (diag[2].get('late_ticks'), diag[2].get('ticks')))
         if diag is not None:
             d = diag[2]
             say(f'controller diagnostics: {diag[1]}; ticks {d.get("ticks")}, late '
@@ -719,6 +750,10 @@ def main(argv=None) -> int:
                     help='the controller learns the sensor frame (estimate_sensor_frame)')
     ap.add_argument('--estimate-stamp-error', action='store_true',
                     help='the controller learns the stamp error (estimate_stamp_error)')
+    ap.add_argument('--baseline', action='store_true',
+                    help='with sensor errors: then run the same loop on a calibrated sensor '
+                    'with the estimation off, and print the live figures of both side by '
+                    "side: the live loop's own floor on this machine (issue 25)")
     ap.add_argument('--arms', type=int, metavar='N',
                     help='N loops at once, each plant and controller in its namespace /arm1 ... '
                     '/armN (tools/multi_arm.py, launch/multi_arm.launch.py); prints each arm')
@@ -748,20 +783,34 @@ def main(argv=None) -> int:
         ('estimate_stamp_error', args.estimate_stamp_error)) if on)
     if args.arms is not None and (calibration or not frame.exact):
         ap.error('--arms runs the config file alone: no sensor errors or estimates')
+    if args.baseline and (frame.exact and not calibration or args.arms is not None):
+        ap.error('--baseline compares a run with sensor errors or estimates to the calibrated '
+                 'loop without them: give --sensor-* or --estimate-* (and no --arms)')
     domain = pick_domain() if args.domain is None else args.domain
     out = args.out or Path('runs') / f'{args.path}-{time.strftime("%Y%m%d-%H%M%S")}'
     out.mkdir(parents=True, exist_ok=True)
     if args.arms is not None:
         return run_many(args.path, args.arms, args.periods, domain, out, args.deadline)
+    options = dict(plant='physics_plant' if args.physics else 'plant',
+                   overlay=args.params.resolve() if args.params else None,
+                   key_file=args.key.resolve() if args.key else None, sensor=args.sensor)
     try:
-        return run_demo(args.path, args.periods, domain, out, args.deadline,
-                        record_dir=args.record,
-                        plant='physics_plant' if args.physics else 'plant',
-                        render=args.render,
-                        overlay=args.params.resolve() if args.params else None,
-                        key_file=args.key.resolve() if args.key else None,
-                        sensor=args.sensor,
-                        sensor_frame=None if frame.exact else frame, calibration=calibration)
+        first: Dict = {}
+        code = run_demo(args.path, args.periods, domain, out, args.deadline,
+                        record_dir=args.record, render=args.render,
+                        sensor_frame=None if frame.exact else frame, calibration=calibration,
+                        results=first, **options)
+        if not args.baseline or code != 0 and not first:
+            return code
+        print('\ndemo: the baseline: the same loop, sensor calibrated, estimation off ...',
+              flush=True)
+        base: Dict = {}
+        (out / 'baseline').mkdir(exist_ok=True)
+        code_base = run_demo(args.path, args.periods, domain, out / 'baseline', args.deadline,
+                             results=base, **options)
+        if base:
+            print(format_baseline(first, base))
+        return code or code_base
     except KeyboardInterrupt:
         print('demo: interrupted; nodes stopped', file=sys.stderr)
         return 130

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Dict, Optional, Sequence
 
 from adaptive_tracker.core.law import repeat_weight
-from adaptive_tracker.tools.observer import loop_path, path_times, Record
+from adaptive_tracker.tools.observer import judged_tips, loop_path, path_times, Record
 
 #: The subplot margins of the figure (fractions of its 12 x 12.5 in): what tight_layout gave
 #: for the paper circle's run (left 0.063, right 0.935, bottom 0.047, top 0.946, wspace 0.127,
@@ -42,11 +42,13 @@ def _in_plane(path):
 
 def write_run_figure(file: Path, rec: Record, ctrl: Dict[str, object],
                      a_true: Optional[Sequence[float]], periods: int, title: str,
-                     table: str = '') -> Path:
+                     table: str = '', truth_frame=None) -> Path:
     """Write the six-panel figure of ``rec`` to ``file`` (PNG); return ``file``.
 
     ``ctrl`` holds the controller's parameters (path, q_ini, k_max, repeatability,
-    max_joint_velocity); ``table`` is printed in panel (f).
+    max_joint_velocity); ``table`` is printed in panel (f). The tip drawn is the one the
+    table judges (observer.judged_tips: the true tip where the record has it, in the
+    plant's sensor frame ``truth_frame``).
     """
     import matplotlib
     matplotlib.use('Agg')
@@ -73,8 +75,10 @@ def write_run_figure(file: Path, rec: Record, ctrl: Dict[str, object],
     a = ax[0, 0]
     ref = [flat(path.position(k * T / 400)) for k in range(401)]
     a.plot([p[0] for p in ref], [p[1] for p in ref], color='0.6', lw=4, label='desired')
-    meas = [flat(rec.pose[stamp]) for stamp, _ in rec.desired[:k_end + 1] if stamp in rec.pose]
-    a.plot([p[0] for p in meas], [p[1] for p in meas], 'C0', lw=1, label='measured')
+    tips = judged_tips(rec, len(path.position(0.0)), truth_frame)
+    meas = [flat(tips[stamp]) for stamp, _ in rec.desired[:k_end + 1] if stamp in tips]
+    a.plot([p[0] for p in meas], [p[1] for p in meas], 'C0', lw=1,
+           label='true tip' if rec.truth else 'measured')
     if meas:
         a.plot(*meas[0], 'ko', ms=4, label='start')
     a.set_aspect('equal', adjustable='datalim')
@@ -86,11 +90,12 @@ def write_run_figure(file: Path, rec: Record, ctrl: Dict[str, object],
     te, en = [], []
     for k in range(k_end + 1):
         stamp, xd = rec.desired[k]
-        x = rec.pose.get(stamp)
+        x = tips.get(stamp)
         if x is not None:
             te.append(t[k])
             en.append(max(math.dist(x, xd) * 1e3, 1e-6))
-    a.semilogy(te, en, 'C0', lw=0.8, label='|e| = |x - x_d|')
+    a.semilogy(te, en, 'C0', lw=0.8,
+               label='|e| = |x_true - x_d|' if rec.truth else '|e| = |x - x_d|')
     for n, tn in enumerate(t_ends, 1):
         if tn is not None:
             a.axvline(tn, color='k', lw=1.5 if n == 1 else 0.6, ls='-' if n == 1 else ':',

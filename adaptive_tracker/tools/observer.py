@@ -389,13 +389,7 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
         k_end = next((k for k, s in enumerate(s_all) if s >= end - 1e-9), len(s_all) - 1)
         desired, s_all = desired[:k_end + 1], s_all[:k_end + 1]
         a = next((v for k, v in reversed(rec.a_hats) if k <= k_end), a)
-    tips = rec.truth or rec.pose
-    if truth_frame is not None and rec.truth:
-        m = len(path.position(0.0))
-        tips = {t: truth_frame.apply(x[:m]) + tuple(x[m:]) for t, x in tips.items()}
-        if truth_frame.stamp_error:
-            # a stamp is not a plant tick's instant: the truth between the two around it
-            tips = _interpolated(tips, [t for t, _ in desired])
+    tips = judged_tips(rec, len(path.position(0.0)), truth_frame)
     samples = [(s, tips[t], xd) for (t, xd), s in zip(desired, s_all) if t in tips]
     if not samples:
         raise RuntimeError('no desired_pose sample matched an ee_pose stamp')
@@ -423,6 +417,22 @@ def live_metrics(rec: Record, path, q_ini: Sequence[float], a_true: Optional[Seq
         'samples': len(samples), 'desired_samples': len(desired),
         'path_time': s_all[-1],
     }
+
+
+def judged_tips(rec: Record, m: int, truth_frame=None) -> Dict[int, Tuple[float, ...]]:
+    """Return {desired_pose stamp or ee_pose stamp: the tip the error is judged by}.
+
+    The true tip (``ee_pose_true``) where the record has it, else ``ee_pose``; with
+    ``truth_frame`` (:func:`live_metrics`) the true tip taken into the sensor frame, and
+    with a stamp error interpolated at the ``desired_pose`` stamps.
+    """
+    tips = rec.truth or rec.pose
+    if truth_frame is not None and rec.truth:
+        tips = {t: truth_frame.apply(x[:m]) + tuple(x[m:]) for t, x in tips.items()}
+        if truth_frame.stamp_error:
+            # a stamp is not a plant tick's instant: the truth between the two around it
+            tips = _interpolated(tips, [t for t, _ in rec.desired])
+    return tips
 
 
 def _interpolated(samples: Dict[int, Tuple[float, ...]], stamps: Sequence[int]):
