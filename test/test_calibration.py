@@ -20,6 +20,7 @@ from adaptive_tracker.core.law import LawConfig, LawError
 from adaptive_tracker.core.paths import make_path
 from adaptive_tracker.core.sensor import Sensor, SensorFrame, SensorSpec
 from adaptive_tracker.sim import simulate
+from adaptive_tracker.sim.calibration import OFF
 
 YAW3 = math.radians(3.0)
 
@@ -74,8 +75,8 @@ def test_sensor_frame_path_turns_the_path_and_anchors_where_the_arm_is():
 
 def _planar(frame, **changes):
     periods = 4
-    tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(**changes), smooth_start=True,
-                      periods=periods, sensor_frame=frame)
+    tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(**{**OFF, **changes}),
+                      smooth_start=True, periods=periods, sensor_frame=frame)
     T = simulate.make_path('circle').period
     last = [math.hypot(*e) for e, s in zip(tr.e, tr.s) if s >= (periods - 1) * T - 1e-9]
     return tr, max(last)

@@ -129,9 +129,11 @@ def _run_once(model: SerialArm, theta: Sequence[float], path: Path,
     Then the least sigma_min(J) of the whole run and the path time of max |e|.
     """
     # unlimited: the run measures what the path asks for, not what the limit lets through;
-    # the nominal model's own orientation (no sensor here) with task pose
+    # no sensor here: the nominal model's own orientation with task pose, and no
+    # calibration to learn (its EKF would only cost: 4x a step)
     cfg = replace(config, adaptation=False, max_joint_velocity=UNLIMITED,
-                  orientation_source='model')
+                  orientation_source='model', estimate_sensor_frame=False,
+                  estimate_stamp_error=False)
     law = AdaptiveLaw(model, path, theta, q_ini, cfg, rate_hz, **(law_options or {}))
     h = 1.0 / rate_hz
     q, u, t = [float(v) for v in q_ini], [0.0] * model.n, 0.0

@@ -154,10 +154,12 @@ class LawConfig:
         """Return the setup of Sec. 4.1, with ``changes``.
 
         No smooth start, no approach (the law starts from where the arm is, however far:
-        approach_distance at the top of its range), and estimate bounds wide enough (90 %)
-        never to act: the paper's start transient pulls a_hat_1, a_hat_2 down to 0.06 m.
+        approach_distance at the top of its range), estimate bounds wide enough (90 %)
+        never to act (the paper's start transient pulls a_hat_1, a_hat_2 down to 0.06 m),
+        and the sensor's calibration not estimated (the paper's sensor is exact).
         """
-        return replace(cls(smooth_start=False, a_bound_ratio=0.9, approach_distance=10.0),
+        return replace(cls(smooth_start=False, a_bound_ratio=0.9, approach_distance=10.0,
+                           estimate_sensor_frame=False, estimate_stamp_error=False),
                        **changes)
 
 

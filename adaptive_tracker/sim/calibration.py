@@ -23,6 +23,8 @@ from adaptive_tracker.sim import simulate
 
 YAW3 = math.radians(3.0)
 BOTH = {'estimate_sensor_frame': True, 'estimate_stamp_error': True}
+#: what "estimation off" is, whatever LawConfig's defaults
+OFF = {'estimate_sensor_frame': False, 'estimate_stamp_error': False}
 #: (label, sensor error, what the law estimates when on)
 CASES: List[Tuple[str, SensorFrame, Dict[str, bool]]] = [
     ('calibrated, frame estimated', SensorFrame(), {'estimate_sensor_frame': True}),
@@ -46,8 +48,8 @@ def case(frame: SensorFrame, periods: int = 4, sensor: Optional[SensorSpec] = No
     ``stamp`` the stamp error's estimate (s), ``angle`` the frame's error (rad); ``sensor``
     the sensor's rate, latency and noise (None: ideal).
     """
-    tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(**changes), smooth_start=True,
-                      periods=periods, sensor_frame=frame, sensor=sensor)
+    tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(**{**OFF, **changes}),
+                      smooth_start=True, periods=periods, sensor_frame=frame, sensor=sensor)
     T = simulate.make_path('circle').period
     last = [math.hypot(*e) for e, s in zip(tr.e, tr.s) if s >= (periods - 1) * T - 1e-9]
     cal = tr.calibration
@@ -67,8 +69,9 @@ def step_times(sensor: Optional[SensorSpec] = None, periods: int = 2,
             out = super().step(*args, **kw)
             times.append(time.perf_counter() - t0)
             return out
-    simulate.run('circle', rate_hz=500.0, config=LawConfig(**changes), smooth_start=True,
-                 periods=periods, sensor_frame=SensorFrame(), sensor=sensor, law_class=Timed)
+    simulate.run('circle', rate_hz=500.0, config=LawConfig(**{**OFF, **changes}),
+                 smooth_start=True, periods=periods, sensor_frame=SensorFrame(), sensor=sensor,
+                 law_class=Timed)
     times.sort()
     return times[len(times) // 2], times[int(0.99 * len(times))]
 
