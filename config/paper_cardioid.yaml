@@ -165,7 +165,7 @@ recorder:
   ros__parameters:
     output: .
     topics: ['joint_states', 'ee_pose', 'joint_velocity_commands', 'link_length_estimate',
-             'tracking_error', 'desired_pose', '/diagnostics']
+             'tracking_error', 'desired_pose', '/diagnostics', 'ee_pose_true']
     max_file_size_mb: 0.0
     compression: zstd
     flush_period: 1.0

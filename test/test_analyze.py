@@ -23,14 +23,23 @@ DQ = 1e-3                  # rad, |q - q_ini| at every sample
 DA = 2e-3                  # m, |a_hat - a_true|
 
 
-def synthetic(path: Path, attach: bool = True) -> Path:
-    """1.1 periods at 100 Hz of the loop's messages, as the controller orders them."""
-    sink = McapSink(path, attachments={'params.yaml': CONFIG.read_bytes()} if attach else {})
+def synthetic(path: Path, attach: bool = True, config: bytes = b'', truth_frame=None) -> Path:
+    """1.1 periods at 100 Hz of the loop's messages, as the controller orders them.
+
+    ``truth_frame``: a plant whose sensor frame is that (issue 25): ee_pose_true is the true
+    tip, in the base, E off x_d in the sensor frame; ee_pose is the sensor's, 1 mm off.
+    """
+    sink = McapSink(path, attachments={'params.yaml': config or CONFIG.read_bytes()}
+                    if attach else {})
     types = {'/joint_states': 'sensor_msgs/msg/JointState',
              '/ee_pose': 'geometry_msgs/msg/PoseStamped',
              '/joint_velocity_commands': 'std_msgs/msg/Float64MultiArray',
              '/link_length_estimate': 'std_msgs/msg/Float64MultiArray',
              '/desired_pose': 'geometry_msgs/msg/PoseStamped'}
+    if truth_frame is not None:
+        types['/ee_pose_true'] = 'geometry_msgs/msg/PoseStamped'
+        from adaptive_tracker.core.fusion import frame_matrix
+        R = frame_matrix(2, truth_frame.rpy)
     for topic, type_name in types.items():
         sink.add_channel(topic, type_name)
     q = [params.PAPER_Q_INI[0] + DQ] + list(params.PAPER_Q_INI[1:])
@@ -45,6 +54,13 @@ def synthetic(path: Path, attach: bool = True) -> Path:
             m.header.stamp.sec, m.header.stamp.nanosec = divmod(t, 10**9)
         pose.pose.position.x, pose.pose.position.y = xd[0] + E[0], xd[1] + E[1]
         desired.pose.position.x, desired.pose.position.y = xd
+        if truth_frame is not None:
+            pose.pose.position.x += 1e-3
+            true = PoseStamped()
+            true.header.stamp = pose.header.stamp
+            xb = R @ (xd[0] + E[0], xd[1] + E[1]) + truth_frame.xyz[:2]
+            true.pose.position.x, true.pose.position.y = float(xb[0]), float(xb[1])
+            sink.write('/ee_pose_true', serialize_message(true), t + 999, t + 999)
         for i, (topic, msg) in enumerate((
                 ('/joint_states', js), ('/ee_pose', pose),
                 ('/joint_velocity_commands', Float64MultiArray(data=[0.1] * 4)),
@@ -169,3 +185,28 @@ def test_demo_baseline_judges_the_run_against_the_calibrated_live_loop():
     assert '150 / 6000' in text
     row = next(line for line in text.splitlines() if line.startswith('max |e| last period'))
     assert [float(v) for v in row.split()[-4:]] == [0.3, 0.2, 0.001, 0.005]
+
+
+def test_a_recording_of_a_sensor_frame_run_is_judged_by_the_true_tip_in_that_frame(tmp_path):
+    """The demo's live table is of the true tip in the plant's sensor frame; so is analyze's
+    of the run's recording: ee_pose_true is recorded, and the frame comes from the plant's
+    section of the attached parameter file (demo.with_sensor writes it there). Before, the
+    recording's table was of the sensor's samples: here 1 mm off, the truth 0.1 mm."""
+    import yaml
+    from adaptive_tracker.core.sensor import SensorFrame
+    from adaptive_tracker.tools.demo import with_sensor
+    frame = SensorFrame(0.0, (0.05, 0.0, 0.0), (0.0, 0.0, math.radians(3.0)))
+    written = with_sensor(CONFIG, tmp_path, 'mocap', frame, ('estimate_sensor_frame',))
+    assert '&id' not in written.read_text()          # no YAML alias: rcl refuses them
+    data = yaml.safe_load(written.read_text())
+    assert data['kinematic_plant']['ros__parameters']['sensor'] == 'mocap'
+    assert data['adaptive_tracker']['ros__parameters']['estimate_sensor_frame'] is True
+    file = synthetic(tmp_path / 's.mcap', config=written.read_bytes(), truth_frame=frame)
+    m, rec, info = analyze.analyze([file])
+    assert info['truth_frame'] == frame and len(rec.truth) == len(rec.desired)
+    for key in ('max_ex', 'max_e', 'max_e_after'):
+        assert m[key] == pytest.approx(E[0], rel=1e-6), key
+    notes = []
+    m, _, _ = analyze.analyze([synthetic(tmp_path / 'n.mcap', config=written.read_bytes())],
+                              say=notes.append)       # the frame, but no truth recorded
+    assert m['max_e'] == pytest.approx(E[0], rel=1e-6) and 'no ee_pose_true' in notes[0]

@@ -123,7 +123,7 @@ def test_live_loop_recording_reads_back_with_every_topic_schema_count_and_stamp(
     by_topic = {}
     for m in read_ros2_messages(str(lp.path)):
         by_topic.setdefault(m.channel.topic, []).append(m)
-    assert set(by_topic) == set(SCHEMAS)
+    assert set(by_topic) == set(SCHEMAS) - {'/ee_pose_true'}   # an ideal sensor: no truth
     for topic, msgs in by_topic.items():
         assert {m.schema.name for m in msgs} == {SCHEMAS[topic]}, topic
         assert {m.channel.message_encoding for m in msgs} == {'cdr'}

@@ -455,7 +455,7 @@ GATE_PARAMS: Sequence[ParamSpec] = (
 
 #: The loop's topics, relative like the nodes' own names (a namespace moves them all).
 LOOP_TOPICS = ('joint_states', 'ee_pose', 'joint_velocity_commands', 'link_length_estimate',
-               'tracking_error', 'desired_pose', '/diagnostics')
+               'tracking_error', 'desired_pose', '/diagnostics', 'ee_pose_true')
 
 RECORDER_PARAMS: Sequence[ParamSpec] = (
     P('output', '.', 'MCAP file to write (a name ending in .mcap), or a directory, created if '

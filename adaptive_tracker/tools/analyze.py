@@ -11,8 +11,11 @@ evaluated. It then writes the figure of :mod:`adaptive_tracker.tools.figures`.
 The controller's parameters (path, q_ini, k_max, ...) come from ``--params FILE``, else from
 the parameter file attached to the recording (the recorder's ``params_file``, which the demo
 sets). The true lengths, for |a_hat - a|: ``--a-true``, else ``kinematic_plant.a_true`` of
-that parameter file (the simulated plant's), else unknown. A file the recorder could not
-finish (killed) is read up to its last complete chunk after a warning.
+that parameter file (the simulated plant's), else unknown. A simulated plant whose sensor
+is not exact publishes the true tip too (``ee_pose_true``): the table is then of it, as the
+demo's is, taken into the plant's sensor frame (``sensor_stamp_error``, ``sensor_frame_xyz``,
+``sensor_frame_rpy`` of its section of the parameter file, issue 25). A file the recorder
+could not finish (killed) is read up to its last complete chunk after a warning.
 """
 
 import argparse
@@ -24,11 +27,14 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import yaml
 
 from adaptive_tracker.core import params
+from adaptive_tracker.core.sensor import SensorFrame
 from adaptive_tracker.tools.observer import live_metrics, loop_path, path_times, Record
 from adaptive_tracker.tools.recording import read_recording, Recording, RecordingError
 
 TOPICS = ('desired_pose', 'ee_pose', 'joint_states', 'link_length_estimate',
-          'joint_velocity_commands')
+          'joint_velocity_commands', 'ee_pose_true')
+#: recorded only where the plant's sensor is not exact
+OPTIONAL = ('ee_pose_true', '/diagnostics')
 
 
 class AnalyzeError(ValueError):
@@ -44,8 +50,12 @@ def node_section(data: dict, node: str) -> Optional[dict]:
     return None
 
 
-def loop_parameters(text: str, source: str) -> Tuple[Dict[str, object], Optional[tuple]]:
-    """Return (controller parameters over the table's defaults, a_true or None) of a YAML."""
+def loop_parameters(text: str, source: str
+                    ) -> Tuple[Dict[str, object], Optional[tuple], Optional[SensorFrame]]:
+    """Return (controller parameters, a_true or None, the plant's sensor frame or None).
+
+    The controller's over the table's defaults; the sensor frame None where it is exact.
+    """
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
@@ -66,9 +76,15 @@ def loop_parameters(text: str, source: str) -> Tuple[Dict[str, object], Optional
         if why:
             raise AnalyzeError(f'{source}: {why}')
         ctrl[name] = value
-    plant = node_section(data, 'kinematic_plant') or {}
+    plant = node_section(data, 'kinematic_plant') or node_section(data, 'physics_plant') or {}
     a_true = tuple(float(v) for v in plant['a_true']) if 'a_true' in plant else None
-    return ctrl, a_true
+    try:
+        frame = SensorFrame(float(plant.get('sensor_stamp_error', 0.0)),
+                            tuple(float(v) for v in plant.get('sensor_frame_xyz', (0.0,) * 3)),
+                            tuple(float(v) for v in plant.get('sensor_frame_rpy', (0.0,) * 3)))
+    except (TypeError, ValueError) as err:
+        raise AnalyzeError(f"{source}: the plant's sensor frame: {err}") from None
+    return ctrl, a_true, None if frame.exact else frame
 
 
 def topic(namespace: str, name: str) -> str:
@@ -83,6 +99,7 @@ def fill_record(recording: Recording, namespace: str,
                 joint_names: Sequence[str]) -> Tuple[Record, Dict[str, int]]:
     """Return the observer Record of the loop's topics under ``namespace``, and the counts."""
     fill = {'desired_pose': Record.add_desired, 'ee_pose': Record.add_pose,
+            'ee_pose_true': Record.add_truth,
             'joint_states': lambda r, m: r.add_joints(m, joint_names),
             'link_length_estimate': Record.add_a_hat,
             'joint_velocity_commands': Record.add_command, '/diagnostics': Record.add_diagnostics}
@@ -94,7 +111,8 @@ def fill_record(recording: Recording, namespace: str,
         if fn is not None:
             fn(rec, m.msg)
             counts[m.topic] += 1
-    missing = [t for t, n in counts.items() if n == 0 and t != '/diagnostics']
+    missing = [t for t, n in counts.items()
+               if n == 0 and t not in [topic(namespace, o) for o in OPTIONAL]]
     if missing:
         have = ', '.join(sorted(recording.channels)) or 'no topic at all'
         raise AnalyzeError(f'the recording has no message on {", ".join(missing)} (it has '
@@ -137,7 +155,7 @@ def analyze(files: Sequence[Path], params_file: Optional[Path] = None,
     else:
         raise AnalyzeError('the recording has no parameter file attached (recorder parameter '
                            'params_file): give the one the controller ran with, --params FILE')
-    ctrl, plant_a = loop_parameters(text, source)
+    ctrl, plant_a, frame = loop_parameters(text, source)
     truth, truth_from = None, 'unknown'
     if a_true is not None:
         truth, truth_from = tuple(a_true), '--a-true'
@@ -154,9 +172,13 @@ def analyze(files: Sequence[Path], params_file: Optional[Path] = None,
     elif periods > complete:
         say(f'analyze: WARNING: the recording holds {int(complete)} complete periods, '
             f'not {periods}')
-    m = live_metrics(rec, path, ctrl['q_ini'], truth, periods, end=periods * path.period)
+    if frame is not None and not rec.truth:
+        say(f"analyze: WARNING: {source} gives the plant's sensor {frame}, but the recording "
+            "has no ee_pose_true: the table is of the sensor's samples")
+    m = live_metrics(rec, path, ctrl['q_ini'], truth, periods, end=periods * path.period,
+                     truth_frame=frame)
     info = {'ctrl': ctrl, 'a_true': truth, 'a_true_from': truth_from, 'periods': periods,
-            'counts': counts, 'params_from': source, 'path': path}
+            'counts': counts, 'params_from': source, 'path': path, 'truth_frame': frame}
     return m, rec, info
 
 
@@ -205,7 +227,7 @@ def main(argv=None) -> int:
         out = out / f'{files[0].stem}.png'
     figure = write_figure(out, rec, ctrl, info['a_true'], periods,
                           f'Recorded run {files[0].name}: {ctrl["path"]}, {periods} periods',
-                          table)
+                          table, truth_frame=info['truth_frame'])
     print(f'analyze: figure {figure}')
     return 0
 

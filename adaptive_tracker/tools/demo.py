@@ -390,6 +390,37 @@ def with_physics_section(params_file: Path, log_dir: Path) -> Path:
     return out
 
 
+def with_sensor(params_file: Path, log_dir: Path, sensor: Optional[str],
+                sensor_frame: Optional[SensorFrame], calibration: Sequence[str]) -> Path:
+    """Return a copy of ``params_file`` in ``log_dir`` with the plants' sensor and its errors.
+
+    ``sensor`` (a preset) and ``sensor_frame`` go into each plant's section, the estimates
+    turned on (``calibration``) into the controller's: in the file rather than as command
+    line overrides, so that the file a recording carries (the recorder's ``params_file``)
+    tells ``analyze`` what the plant's sensor was.
+    """
+    import yaml
+
+    data = yaml.safe_load(params_file.read_text())
+    plant = {}
+    if sensor:
+        plant['sensor'] = sensor
+    if sensor_frame is not None:
+        plant.update(sensor_stamp_error=float(sensor_frame.stamp_error),
+                     sensor_frame_xyz=[float(v) for v in sensor_frame.xyz],
+                     sensor_frame_rpy=[float(v) for v in sensor_frame.rpy])
+    for node in ('kinematic_plant', 'physics_plant'):
+        if node in data:
+            # a copy each: safe_dump would write a YAML alias, which rcl refuses
+            data[node]['ros__parameters'].update(copy.deepcopy(plant))
+    data['adaptive_tracker']['ros__parameters'].update({name: True for name in calibration})
+    out = log_dir / params_file.name
+    out.write_text(f'# {params_file} with the demo\'s sensor {sensor or "ideal"}, '
+                   f'{sensor_frame or "exact"}; estimated: {", ".join(calibration) or "none"}\n'
+                   + yaml.safe_dump(data, sort_keys=False))
+    return out
+
+
 def load_scenario(params_file: Path):
     """Return the Scenario of a parameter file of issue 7's (a robot and its truth), or None.
 
@@ -512,6 +543,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     scenario = load_scenario(params_file)
     if plant == 'physics_plant':
         params_file = with_physics_section(params_file, log_dir)
+    if sensor or sensor_frame is not None or calibration:
+        params_file = with_sensor(params_file, log_dir, sensor, sensor_frame, calibration)
     say(f'demo: {path_name}, {periods} periods; ROS_DOMAIN_ID={domain}, '
         f'RMW {os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp (default)")}')
     say(f'demo: parameters {params_file}' + (f', controller overlay {overlay}' if overlay else ''))
@@ -545,16 +578,10 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                 return 1
         try:
             keyed = ('-p', f'command_key_file:={key_file}') if key_file else ()
-            sensed = ('-p', f'sensor:={sensor}') if sensor else ()
-            if sensor_frame is not None:
-                sensed += ('-p', f'sensor_stamp_error:={sensor_frame.stamp_error!r}',
-                           '-p', f'sensor_frame_xyz:={list(map(float, sensor_frame.xyz))}',
-                           '-p', f'sensor_frame_rpy:={list(map(float, sensor_frame.rpy))}')
-            estimated = tuple(a for name in calibration for a in ('-p', f'{name}:=true'))
             start_loop(rec, params_file, domain, log_dir, procs, exclusive=exclusive,
-                       plant=plant, plant_args=keyed + sensed,
+                       plant=plant, plant_args=keyed,
                        controller_args=(('--params-file', str(overlay)) if overlay else ()) +
-                       keyed + estimated)
+                       keyed)
         except LoopError as err:
             for p in procs:
                 say(f'--- {p.name} output (exit {p.popen.poll()}) ---\n{p.tail()}')

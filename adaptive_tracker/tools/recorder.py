@@ -54,6 +54,7 @@ from adaptive_tracker.tools.recording import McapSink, RecordingError, schema_te
 KNOWN_TYPES = {
     'joint_states': 'sensor_msgs/msg/JointState',
     'ee_pose': 'geometry_msgs/msg/PoseStamped',
+    'ee_pose_true': 'geometry_msgs/msg/PoseStamped',   # a simulated sensor's plant: the truth
     'joint_velocity_commands': 'std_msgs/msg/Float64MultiArray',
     'link_length_estimate': 'std_msgs/msg/Float64MultiArray',
     'tracking_error': 'std_msgs/msg/Float64MultiArray',
