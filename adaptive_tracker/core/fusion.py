@@ -247,10 +247,10 @@ class TipFilter:
         if getattr(self, '_cal_config', None) == new:
             return
         self._cal_config = new
-        self.R0 = R0
+        self.R0 = np.ascontiguousarray(R0)   # the kernels take C-ordered arrays
         self.estimate_frame, self.estimate_stamp = new[1], new[3]
         self.stamp_nominal, self.max_stamp_error = new[2], new[4]
-        #: the EKF of the calibration runs (numpy) instead of the compiled linear filter
+        #: the EKF of the calibration runs (_calibrating) instead of the linear filter
         self.calibrating = (self.estimate_frame or self.estimate_stamp or new[2] != 0.0
                             or not np.allclose(R0, np.eye(self.m)))
         self.reset()
@@ -461,7 +461,7 @@ class TipFilter:
 
     def _update_calibrating(self, t, z, phi, a_prior, sigma_a, phi_dot, offset,
                             pair_var=0.0, stamp=None, again=False) -> Update:
-        """Run the EKF step of the module docstring's calibration (numpy)."""
+        """Run the EKF step of the module docstring's calibration."""
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
         n = self._n
         phi_dot = np.zeros_like(phi) if phi_dot is None else np.asarray(phi_dot, dtype=float)
@@ -487,35 +487,22 @@ class TipFilter:
         dt = max(t - self.t, 0.0)
         R = self.R + pair_var
         warm = self._n_noise >= NOISE_WARMUP
-        th, M = self.theta, self.M
-        a, c, delta = th[:l], th[l:l + m], th[-1]
-        Pp = self.P.copy()
-        idx = np.arange(n)
-        # held: zero variance stays zero
-        Pp[idx, idx] += _calibration_walk(n, l, m, nw, dt, np.diag(Pp) <= 0.0)
-        B = phi + (offset - delta) * phi_dot
-        MB = M @ B
-        y = M @ (B @ a)
-        nu = z - (y + c)
-        d = (phi - self._phi) @ a
-        d2 = float(d @ d)
-        H = _calibration_jacobian(n, l, m, MB, y, M @ (phi_dot @ a))
-        PH = Pp @ H.T
-        S = H @ PH
-        trace = float(np.trace(S))
-        walk_c = self.rho2 * d2 + Q_WALK * dt
-        nl = self._nonlinear(Pp, y, MB, phi_dot, a)
-        S[np.arange(m), np.arange(m)] += walk_c + R + nl
-        try:
-            L = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError:
+        fit = warm or self.sensor_noise > 0.0
+        # the EKF's predict, gate and update (_calibrating, compiled): the walks (held: zero
+        # variance stays zero), B = Phi + (s_k - delta) Phi_dot, H = [M B, I, -[y]x,
+        # -M Phi_dot a], S = H P H^T + (rho^2 |d|^2 + q_w dt + R + nl) I with nl the
+        # linearisation's (_nonlinear), nu^T S^-1 nu by Cholesky, the gain K = P H^T S^-1;
+        # the rotation's update folded into M (w back to 0), delta within max_stamp_error
+        B, H = np.empty((m, l)), np.empty((m, n))
+        M_new, out = np.empty((m, m)), np.empty(6)
+        _calibrating(self.theta, self.P, self.M, phi, phi_dot, self._phi, z, float(offset), dt,
+                     self.rho2, R, self.gate if warm else -WARMUP_GATE, fit,
+                     self.max_stamp_error, nw, B, H, M_new, out)
+        status, distance, excess = out[0], float(out[1]), float(out[2])
+        d2, nl, walk_c = float(out[3]), float(out[4]), float(out[5])
+        if status < 0.0:                         # S not positive definite
             return Update(False, math.inf)
-        w = np.linalg.solve(L, nu)
-        distance = float(math.sqrt(max(float(w @ w), 0.0)))
-        nu2 = float(nu @ nu)
-        excess = nu2 / m - trace / m - R
-        gate = self.gate if warm else -WARMUP_GATE
-        if (gate > 0.0 and distance > gate) or (gate < 0.0 and nu2 > gate * gate):
+        if status == 0.0:                        # gated
             self.consecutive_outliers += 1
             if self._buffer is not None and self.consecutive_outliers >= KEEP_OUTLIERS \
                     and not again:
@@ -528,28 +515,10 @@ class TipFilter:
                                                 offset, pair_var, stamp, again=True)
             return Update(False, distance)
         self.consecutive_outliers = 0
-        ci = np.arange(l, l + m)
-        Pp[ci, ci] += walk_c
-        PH[ci, np.arange(m)] += walk_c
-        if not (warm or self.sensor_noise > 0.0):
-            th[l:l + m] += nu
-            self.P = Pp
-        else:
-            K = np.linalg.solve(S, PH.T).T
+        if fit:
             self._excitation(H, 2.0 * R, dt)
-            P = Pp - K @ PH.T
-            th += K @ nu
-            self.P = 0.5 * (P + P.T)
-            dw = th[l + m:l + m + nw].copy()        # the rotation: onto M, w back to 0
-            th[l + m:l + m + nw] = 0.0
-            if m == 2:
-                cw, sw = math.cos(dw[0]), math.sin(dw[0])
-                self.M = np.array([[cw, -sw], [sw, cw]]) @ M
-            else:
-                self.M = rotvec_matrix(dw) @ M
-            lim = self.max_stamp_error
-            th[-1] = min(max(th[-1], -lim), lim)
-            self.stamp_error = float(th[-1])
+            self.M = M_new
+            self.stamp_error = float(self.theta[-1])
         if self._buffer is not None:
             self._buffer.append((dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp))
             if self._rp is not None or self._rp_result is not None:
@@ -576,10 +545,10 @@ class TipFilter:
         model's tip, up to 5 mm off the samples on the Panda's tilted turn, and (26d) took
         that for a model error (a_hat from bound to bound, docs/derivation.md, section 13).
         """
-        l, m = self.l, self.m  # noqa: E741
         th = self.theta if self.theta_used is None else self.theta_used
-        self._weigh(z - (self.frame @ (B @ th[:l]) + th[l:l + m]),
-                    float(np.trace(H @ self.P @ H.T)) / m + nl)
+        r = np.empty(self.m)            # z - (F B a + c), and tr(H P H^T)
+        trace = _blend_terms(z, B, self.frame, th, H, self.P, r)
+        self._weigh(r, trace / self.m + nl)
 
     def _replay(self) -> None:
         """Fit the start again, linearised where the EKF has arrived, REPLAY_CHUNK samples a call.
@@ -598,7 +567,6 @@ class TipFilter:
         caught up with them all.
         """
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
-        n = self._n
         buf = self._buffer
         rp = self._rp
         if rp is None:                      # a pass begins, linearised at the estimate
@@ -611,9 +579,8 @@ class TipFilter:
             x[l + m:l + m + nw] = (math.atan2(Rd[1, 0], Rd[0, 0]),) if m == 2 else _rotvec(Rd)
             rp = self._rp = [0, x, P0.copy(), th_lin, M_lin, P_lin]
         k, x, P, th_lin, M_lin, P_lin = rp
-        a, c, delta = th_lin[:l], th_lin[l:l + m], th_lin[-1]
+        delta = th_lin[-1]
         held = np.diag(self._prior[1]) <= 0.0
-        idx, ci, mi = np.arange(n), np.arange(l, l + m), np.arange(m)
         R = self.R
         stop = min(len(buf), k + REPLAY_CHUNK)
         for dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp in buf[k:stop]:
@@ -621,20 +588,10 @@ class TipFilter:
                 self.repair(stamp, delta)
             if again is not None:      # paired again with the joints of stamp - delta
                 phi, phi_dot, offset = again
-            P[idx, idx] += _calibration_walk(n, l, m, nw, dt, held)
-            P[ci, ci] += walk_c
-            B = phi + (offset - delta) * phi_dot
-            MB = M_lin @ B
-            y = MB @ a
-            H = _calibration_jacobian(n, l, m, MB, y, M_lin @ (phi_dot @ a))
-            nu = z - (y + c) - H @ x
-            PH = P @ H.T
-            S = H @ PH
-            S[mi, mi] += R + pair_var + self._nonlinear(P_lin, y, MB, phi_dot, a)
-            K = np.linalg.solve(S, PH.T).T
-            x = x + K @ nu
-            P = P - K @ PH.T
-            P = 0.5 * (P + P.T)
+            # compiled (_replay_step): the walks, H of the model linearised at th_lin
+            # and M_lin, nu = z - h(th_lin) - H x, the linear filter's update of x and P
+            _replay_step(x, P, held, float(dt), float(walk_c), z, phi, phi_dot, float(offset),
+                         R + pair_var, th_lin, M_lin, P_lin)
         rp[0], rp[1], rp[2] = stop, x, P
         if stop < len(buf):
             return
@@ -656,6 +613,16 @@ class TipFilter:
         self.stamp_error = float(th[-1])
         self._buffer = self._rp_result = None
 
+    def _cal_weights(self):
+        """Return (on, scale, scale * on) of (w, delta): estimated, and the prior sigmas."""
+        key = (self.estimate_frame, self.estimate_stamp, self.max_stamp_error)
+        if getattr(self, '_cal_key', None) != key:
+            nw = self.nw
+            on = np.array([self.estimate_frame] * nw + [self.estimate_stamp])
+            scale = np.concatenate((np.full(nw, W_PRIOR), [0.5 * self.max_stamp_error]))
+            self._cal_key, self._cal_w = key, (on, scale, scale * on)
+        return self._cal_w
+
     def _hold(self) -> None:
         """Set the estimate the law is given: the EKF's, with what is not significant held.
 
@@ -676,34 +643,18 @@ class TipFilter:
         for its replay everything is held: the EKF's estimate is not yet to be trusted (the
         Panda's calibrated circle, frame estimated: a 1.7 deg turn 3 sigma out at 1.3 s).
         """
-        l, m, nw = self.l, self.m, self.nw  # noqa: E741
-        self.theta_used = self.theta[:l + m].copy()
-        on = np.array([self.estimate_frame] * nw + [self.estimate_stamp])
-        keep = self._buffer is not None         # the start, until its replay is in
+        l, m = self.l, self.m  # noqa: E741
+        on, scale, _ = self._cal_weights()
         if not on.any():
+            self.theta_used = self.theta[:l + m].copy()
             self.frame = self.M
             return
-        scale = np.concatenate((np.full(nw, W_PRIOR), [0.5 * self.max_stamp_error]))[on]
-        Rd = self.M @ self.R0.T
-        w = np.array([math.atan2(Rd[1, 0], Rd[0, 0])]) if m == 2 else _rotvec(Rd)
-        d = np.concatenate((w, [self.theta[-1] - self.stamp_nominal]))[on] / scale
-        cal = np.arange(l + m, self._n)[on]
-        Pc = self.P[np.ix_(cal, cal)]
-        lam, V = np.linalg.eigh(0.5 * (Pc + Pc.T) / np.outer(scale, scale))
-        z = (V.T @ d) / np.sqrt(np.maximum(lam, 1e-300))
-        held = (np.abs(z) <= SIGNIFICANT) | keep
-        delta = -(V[:, held] @ (V.T @ d)[held]) * scale     # the change held back
-        dc = np.zeros(nw + 1)
-        dc[on] = delta
-        try:
-            self.theta_used += self.P[:l + m, cal] @ np.linalg.solve(Pc, delta)
-        except np.linalg.LinAlgError:
-            pass
-        if m == 2:
-            cw, sw = math.cos(dc[0]), math.sin(dc[0])
-            self.frame = np.array([[cw, -sw], [sw, cw]]) @ self.M
-        else:
-            self.frame = rotvec_matrix(dc[:nw]) @ self.M
+        # compiled (_hold_kernel): d the change from the nominal in prior units, eigh of
+        # the scaled P_cal, the components within SIGNIFICANT sigmas (all while the start
+        # is kept for its replay) held back; (a, c) follow by P_((a,c),cal) P_cal^-1 Delta
+        self.theta_used, self.frame = np.empty(l + m), np.empty((m, m))
+        _hold_kernel(self.theta, self.P, self.M, self.R0, on, scale, float(self.stamp_nominal),
+                     self._buffer is not None, l, self.theta_used, self.frame)
 
     def _excitation(self, H, var, dt) -> None:
         """Book the sample's information on the estimated calibration and set ``excited``.
@@ -721,18 +672,15 @@ class TipFilter:
         the speed changes (the smooth start).
         """
         l, m, nw = self.l, self.m, self.nw  # noqa: E741
-        on = np.array([self.estimate_frame] * nw + [self.estimate_stamp])
-        scale = np.concatenate((np.full(nw, W_PRIOR), [0.5 * self.max_stamp_error]))
-        Hc = H[:, l + m:] * scale * on
-        prev, self._h_cal = self._h_cal, Hc
-        if prev is None:
-            return
-        dH = Hc - prev
-        self._info = math.exp(-dt / EXCITE_MEMORY) * self._info + dH.T @ dH / var
-        lam, V = np.linalg.eigh(self._info)
-        weak = (lam <= EXCITE_MIN) | (lam <= EXCITE_RATIO * max(float(lam[-1]), 0.0))
-        share = (V[:, weak] ** 2).sum(axis=1)
-        self.excited = tuple(bool(o and s < 0.5) for o, s in zip(on, share))
+        on, _, scale_on = self._cal_weights()
+        prev, self._h_cal = self._h_cal, np.empty((m, nw + 1))
+        share = np.empty(nw + 1)
+        # compiled (_excite): Hc = H's calibration columns scaled, W forgotten and dH^T dH /
+        # var added, eigh(W), the weak directions' share of each axis
+        _excite(H, l + m, scale_on, self._h_cal if prev is None else prev, prev is not None,
+                self._info, math.exp(-dt / EXCITE_MEMORY), float(var), self._h_cal, share)
+        if prev is not None:
+            self.excited = tuple(bool(o and s < 0.5) for o, s in zip(on, share))
 
     def _nonlinear(self, P, y, MB, phi_dot, a) -> float:
         """Return the variance of what the linearisation leaves out, per axis.
@@ -742,14 +690,10 @@ class TipFilter:
         calibration is uncertain, it keeps the first steps from trusting the linear model
         too far.
         """
-        l, m, nw = self.l, self.m, self.nw  # noqa: E741
-        d = np.diag(P)
-        sw2 = float(np.max(d[l + m:l + m + nw]))
-        sd = math.sqrt(max(float(d[-1]), 0.0))
-        sa = math.sqrt(max(float(np.max(d[:l])), 0.0)) if l else 0.0
-        ny = float(np.linalg.norm(y))
-        return ((0.5 * sw2 * ny) ** 2 + sw2 * (float(np.linalg.norm(MB)) * sa) ** 2
-                + (sd * float(np.linalg.norm(phi_dot)) * sa) ** 2)
+        return _nonlinear_var(P, np.ascontiguousarray(y, dtype=float),
+                              np.ascontiguousarray(MB, dtype=float),
+                              np.ascontiguousarray(phi_dot, dtype=float), self.l, self.m,
+                              self.nw)
 
     def _accept(self, t, z, phi, excess, d2, R, phi_now=None) -> None:
         """Book a taken sample: the rho^2 fit and the noise estimate.
@@ -765,12 +709,11 @@ class TipFilter:
         if len(self._last) == 2:
             (z0, p0), (z1, p1) = self._last
             a = self.theta[:self.l]
-            if self.calibrating:
-                M = self.M
-                dd = (z - M @ (phi @ a)) - 2.0 * (z1 - M @ (p1 @ a)) + (z0 - M @ (p0 @ a))
+            if self.calibrating:        # (z - M B a) - 2 (z1 - M B1 a) + (z0 - M B0 a)
+                sample = _second_difference(self.M, a, z, phi, z1, p1, z0, p0) / (6.0 * self.m)
             else:
                 dd = (z - phi @ a) - 2.0 * (z1 - p1 @ a) + (z0 - p0 @ a)   # c cancels
-            sample = float(dd @ dd) / (6.0 * self.m)
+                sample = float(dd @ dd) / (6.0 * self.m)
             if self._n_noise >= NOISE_WARMUP:       # a huge one (a missed outlier) is capped
                 sample = min(sample, 9.0 * self._var_noise + R_FLOOR)
                 self._var_noise += (sample - self._var_noise) / NOISE_SPAN
@@ -905,6 +848,467 @@ def _cho_solve(L, b):
             acc -= L[k, i] * x[k]
         x[i] = acc / L[i, i]
     return x
+
+
+# The calibrating EKF's arithmetic (section 13), compiled: in numpy its many small products
+# cost 0.6-0.7 ms a sample against the law's 0.14 ms step (python -m
+# adaptive_tracker.sim.calibration --timing). TipFilter keeps the control flow.
+
+@jit
+def _walk(P, held, l, m, nw, dt):  # noqa: E741
+    """Add the random walks of a, w and delta over ``dt`` to P's diagonal, not where ``held``.
+
+    _calibration_walk's diagonal; held[i]: P[i, i] stays (a held variance stays zero).
+    """
+    n = P.shape[0]
+    for i in range(n):
+        if held[i]:
+            continue
+        if i < l:
+            P[i, i] += THETA_WALK * dt
+        elif l + m <= i < l + m + nw:
+            P[i, i] += W_WALK * dt
+        elif i == n - 1:
+            P[i, i] += STAMP_WALK * dt
+
+
+@jit
+def _nonlinear_var(P, y, MB, phi_dot, l, m, nw):  # noqa: E741
+    """TipFilter._nonlinear: the variance the linearisation leaves out, per axis."""
+    sw2 = P[l + m, l + m]
+    for i in range(l + m + 1, l + m + nw):
+        sw2 = max(sw2, P[i, i])
+    sd = math.sqrt(max(P[-1, -1], 0.0))
+    sa = 0.0
+    if l:
+        amax = P[0, 0]
+        for i in range(1, l):
+            amax = max(amax, P[i, i])
+        sa = math.sqrt(max(amax, 0.0))
+    ny = math.sqrt(np.sum(y * y))
+    nmb = math.sqrt(np.sum(MB * MB))
+    npd = math.sqrt(np.sum(phi_dot * phi_dot))
+    return (0.5 * sw2 * ny) ** 2 + sw2 * (nmb * sa) ** 2 + (sd * npd * sa) ** 2
+
+
+@jit
+def _mv(A, x):
+    """Return A x (loops: numba's @ would need SciPy's BLAS)."""
+    y = np.empty(A.shape[0])
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * x[j]
+        y[i] = acc
+    return y
+
+
+@jit
+def _mm(A, B):
+    """Return A B."""
+    C = np.empty((A.shape[0], B.shape[1]))
+    for i in range(A.shape[0]):
+        for j in range(B.shape[1]):
+            acc = 0.0
+            for k in range(A.shape[1]):
+                acc += A[i, k] * B[k, j]
+            C[i, j] = acc
+    return C
+
+
+@jit
+def _mmt(A, B):
+    """Return A B^T."""
+    C = np.empty((A.shape[0], B.shape[0]))
+    for i in range(A.shape[0]):
+        for j in range(B.shape[0]):
+            acc = 0.0
+            for k in range(A.shape[1]):
+                acc += A[i, k] * B[j, k]
+            C[i, j] = acc
+    return C
+
+
+@jit
+def _jacobian(MB, y, Mphi_dot_a, n, H):  # noqa: N803
+    """Set H = [M B, I, -[y]x, -M Phi_dot a] (_calibration_jacobian)."""
+    m, l = MB.shape  # noqa: E741
+    H[:, :] = 0.0
+    H[:, :l] = MB
+    for k in range(m):
+        H[k, l + k] = 1.0
+        H[k, n - 1] = -Mphi_dot_a[k]
+    c = l + m
+    if m == 2:
+        H[0, c], H[1, c] = -y[1], y[0]
+    else:
+        H[0, c + 1], H[0, c + 2] = y[2], -y[1]
+        H[1, c], H[1, c + 2] = -y[2], y[0]
+        H[2, c], H[2, c + 1] = y[1], -y[0]
+
+
+@jit
+def _turn(dw, M, out):
+    """Set out = R(dw) M: exp([dw]x) (Rodrigues) for m = 3, the angle dw[0] about z for 2."""
+    m = M.shape[0]
+    if m == 2:
+        cw, sw = math.cos(dw[0]), math.sin(dw[0])
+        R = np.array([[cw, -sw], [sw, cw]])
+    else:
+        th = math.sqrt(dw[0] * dw[0] + dw[1] * dw[1] + dw[2] * dw[2])
+        K = np.array([[0.0, -dw[2], dw[1]], [dw[2], 0.0, -dw[0]], [-dw[1], dw[0], 0.0]])
+        if th < 1e-12:
+            R = np.eye(3) + K
+        else:
+            R = np.eye(3) + math.sin(th) / th * K + _mm((1.0 - math.cos(th)) / th ** 2 * K, K)
+    for i in range(m):
+        for j in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += R[i, k] * M[k, j]
+            out[i, j] = acc
+
+
+@jit
+def _eigh(A):
+    """Return the eigenvalues (ascending) and eigenvectors (columns) of a small symmetric A.
+
+    Cyclic Jacobi (as joint_limits._min_eig), to convergence.
+    """
+    n = A.shape[0]
+    A = A.copy()
+    V = np.eye(n)
+    for _ in range(64):
+        off = 0.0
+        diag = 0.0
+        for i in range(n):
+            diag += A[i, i] * A[i, i]
+            for j in range(i + 1, n):
+                off += A[i, j] * A[i, j]
+        if off <= 1e-40 * diag:
+            break
+        for p in range(n):
+            for r in range(p + 1, n):
+                if A[p, r] == 0.0:
+                    continue
+                theta = (A[r, r] - A[p, p]) / (2.0 * A[p, r])
+                if abs(theta) > 1e150:
+                    t = 0.5 / theta
+                else:
+                    t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(n):
+                    akp, akr = A[k, p], A[k, r]
+                    A[k, p], A[k, r] = c * akp - s * akr, s * akp + c * akr
+                for k in range(n):
+                    apk, ark = A[p, k], A[r, k]
+                    A[p, k], A[r, k] = c * apk - s * ark, s * apk + c * ark
+                for k in range(n):
+                    vkp, vkr = V[k, p], V[k, r]
+                    V[k, p], V[k, r] = c * vkp - s * vkr, s * vkp + c * vkr
+    lam = np.empty(n)
+    for i in range(n):
+        lam[i] = A[i, i]
+    order = np.argsort(lam, kind='mergesort')
+    return lam[order], V[:, order]
+
+
+@jit
+def _lu_solve(A, b):
+    """Return (x, True) with A x = b, or (b, False) if A is singular (a pivot exactly 0).
+
+    Gaussian elimination with partial pivoting, as np.linalg.solve (LAPACK's gesv).
+    """
+    n = A.shape[0]
+    U = A.copy()
+    x = b.copy()
+    for j in range(n):
+        p = j
+        for i in range(j + 1, n):
+            if abs(U[i, j]) > abs(U[p, j]):
+                p = i
+        if U[p, j] == 0.0:
+            return b, False
+        if p != j:
+            for k in range(n):
+                U[j, k], U[p, k] = U[p, k], U[j, k]
+            x[j], x[p] = x[p], x[j]
+        for i in range(j + 1, n):
+            f = U[i, j] / U[j, j]
+            for k in range(j + 1, n):
+                U[i, k] -= f * U[j, k]
+            x[i] -= f * x[j]
+    for i in range(n - 1, -1, -1):
+        acc = x[i]
+        for k in range(i + 1, n):
+            acc -= U[i, k] * x[k]
+        x[i] = acc / U[i, i]
+    return x, True
+
+
+@jit
+def _calibrating(theta, P, M, phi, phi_dot, phi_prev, z, offset, dt, rho2, R, gate, fit,
+                 max_stamp_error, nw, B, H, M_new, out):
+    """TipFilter._update_calibrating's EKF step (section 13); theta, P in place if taken.
+
+    B = Phi + (s_k - delta) Phi_dot, H of the sample, M_new = exp([dw]x) M once fitted.
+    out = (1 taken, 0 gated, -1 S not positive definite; distance in sigmas, excess, |d|^2,
+    the linearisation's variance nl, c's walk).
+    """
+    m, l = phi.shape  # noqa: E741
+    n = theta.shape[0]
+    Pp = P.copy()
+    held = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        held[i] = Pp[i, i] <= 0.0         # held: zero variance stays zero
+    _walk(Pp, held, l, m, nw, dt)
+    a = theta[:l]
+    s = offset - theta[n - 1]
+    for k in range(m):
+        for j in range(l):
+            B[k, j] = phi[k, j] + s * phi_dot[k, j]
+    MB = _mm(M, B)
+    y = _mv(M, _mv(B, a))
+    _jacobian(MB, y, _mv(M, _mv(phi_dot, a)), n, H)
+    nu = np.empty(m)
+    d2 = 0.0
+    for k in range(m):
+        nu[k] = z[k] - (y[k] + theta[l + k])
+        acc = 0.0
+        for j in range(l):
+            acc += (phi[k, j] - phi_prev[k, j]) * a[j]
+        d2 += acc * acc
+    PH = np.empty((n, m))              # P H^T
+    for i in range(n):
+        for k in range(m):
+            acc = 0.0
+            for j in range(n):
+                acc += Pp[i, j] * H[k, j]
+            PH[i, k] = acc
+    S = np.empty((m, m))
+    trace = 0.0
+    for k1 in range(m):
+        for k2 in range(m):
+            acc = 0.0
+            for j in range(n):
+                acc += H[k1, j] * PH[j, k2]
+            S[k1, k2] = acc
+        trace += S[k1, k1]
+    walk_c = rho2 * d2 + Q_WALK * dt
+    nl = _nonlinear_var(Pp, y, MB, phi_dot, l, m, nw)
+    for k in range(m):
+        S[k, k] += walk_c + R + nl
+    out[3], out[4], out[5] = d2, nl, walk_c
+    L = np.zeros((m, m))               # Cholesky, or S not positive definite
+    for i in range(m):
+        for j in range(i + 1):
+            acc = S[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                if not acc > 0.0:
+                    out[0], out[1] = -1.0, math.inf
+                    return
+                L[i, i] = math.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+    w2 = 0.0                           # |L^-1 nu|^2 = nu^T S^-1 nu
+    w = np.empty(m)
+    nu2 = 0.0
+    for i in range(m):
+        acc = nu[i]
+        for k in range(i):
+            acc -= L[i, k] * w[k]
+        w[i] = acc / L[i, i]
+        w2 += w[i] * w[i]
+        nu2 += nu[i] * nu[i]
+    distance = math.sqrt(max(w2, 0.0))
+    out[1], out[2] = distance, nu2 / m - trace / m - R
+    if (gate > 0.0 and distance > gate) or (gate < 0.0 and nu2 > gate * gate):
+        out[0] = 0.0
+        return
+    out[0] = 1.0
+    for k in range(m):                 # c's walk
+        Pp[l + k, l + k] += walk_c
+        PH[l + k, k] += walk_c
+    if not fit:
+        for k in range(m):
+            theta[l + k] += nu[k]
+        P[:, :] = Pp
+        return
+    K = np.empty((n, m))               # K = P H^T S^-1
+    for i in range(n):
+        K[i, :] = _cho_solve(L, PH[i, :].copy())
+    theta += _mv(K, nu)
+    Q = Pp - _mmt(K, PH)
+    for i in range(n):                 # symmetrised
+        for j in range(n):
+            P[i, j] = 0.5 * (Q[i, j] + Q[j, i])
+    dw = theta[l + m:l + m + nw].copy()     # the rotation: onto M, w back to 0
+    theta[l + m:l + m + nw] = 0.0
+    _turn(dw, M, M_new)
+    theta[n - 1] = min(max(theta[n - 1], -max_stamp_error), max_stamp_error)
+
+
+@jit
+def _excite(H, lm, scale_on, prev, has_prev, info, decay, var, Hc, share):
+    """Run TipFilter._excitation's arithmetic.
+
+    Hc: H's calibration columns, scaled; if ``has_prev``, info (in place) forgotten by
+    ``decay`` plus dH^T dH / var, and share the weak directions' share of each axis.
+    """
+    m, nc = Hc.shape
+    for k in range(m):
+        for j in range(nc):
+            Hc[k, j] = H[k, lm + j] * scale_on[j]
+    if not has_prev:
+        return
+    dH = Hc - prev
+    info[:, :] = decay * info + _mm(dH.T, dH) / var
+    lam, V = _eigh(info)
+    top = max(lam[-1], 0.0)
+    for i in range(nc):
+        acc = 0.0
+        for j in range(nc):
+            if lam[j] <= EXCITE_MIN or lam[j] <= EXCITE_RATIO * top:
+                acc += V[i, j] ** 2
+        share[i] = acc
+
+
+
+@jit
+def _rotvec3(R):
+    """_rotvec: w with exp([w]x) = R."""
+    th = math.acos(max(-1.0, min(1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0))))
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return v if th < 1e-9 else v * (th / math.sin(th))
+
+
+@jit
+def _hold_kernel(theta, P, M, R0, on, scale_all, stamp_nominal, keep, l, theta_used,  # noqa: E741
+                 frame):
+    """TipFilter._hold's arithmetic: theta_used and frame for the law."""
+    m = M.shape[0]
+    n = theta.shape[0]
+    nw = n - l - m - 1
+    Rd = _mmt(M, R0)
+    dall = np.empty(nw + 1)
+    if m == 2:
+        dall[0] = math.atan2(Rd[1, 0], Rd[0, 0])
+    else:
+        dall[:3] = _rotvec3(Rd)
+    dall[nw] = theta[n - 1] - stamp_nominal
+    nc = 0
+    for i in range(nw + 1):
+        nc += on[i]
+    sel = np.empty(nc, dtype=np.int64)     # the estimated of (w, delta)
+    k = 0
+    for i in range(nw + 1):
+        if on[i]:
+            sel[k] = i
+            k += 1
+    scale = scale_all[sel]
+    d = dall[sel] / scale
+    cal = sel + (l + m)
+    Pc = np.empty((nc, nc))
+    for i in range(nc):
+        for j in range(nc):
+            Pc[i, j] = P[cal[i], cal[j]]
+    A = np.empty((nc, nc))
+    for i in range(nc):
+        for j in range(nc):
+            A[i, j] = 0.5 * (Pc[i, j] + Pc[j, i]) / (scale[i] * scale[j])
+    lam, V = _eigh(A)
+    vd = _mv(V.T, d)
+    delta = np.zeros(nc)                  # the change held back
+    for c in range(nc):
+        if keep or abs(vd[c] / math.sqrt(max(lam[c], 1e-300))) <= SIGNIFICANT:
+            for i in range(nc):
+                delta[i] += V[i, c] * vd[c]
+    for i in range(nc):
+        delta[i] = -delta[i] * scale[i]
+    dc = np.zeros(nw + 1)
+    for i in range(nc):
+        dc[sel[i]] = delta[i]
+    theta_used[:] = theta[:l + m]
+    sol, ok = _lu_solve(Pc, delta)
+    if ok:
+        for i in range(l + m):
+            acc = 0.0
+            for j in range(nc):
+                acc += P[i, cal[j]] * sol[j]
+            theta_used[i] += acc
+    _turn(dc[:nw], M, frame)
+
+
+@jit
+def _replay_step(x, P, held, dt, walk_c, z, phi, phi_dot, offset, R, th_lin, M_lin, P_lin):
+    """Run one sample of TipFilter._replay: x = theta - th_lin and P in place.
+
+    The linear filter of the model linearised at (th_lin, M_lin); ``R``: the noise and the
+    pairing's variance.
+    """
+    m, l = phi.shape  # noqa: E741
+    n = x.shape[0]
+    nw = n - l - m - 1
+    _walk(P, held, l, m, nw, dt)
+    for k in range(m):
+        P[l + k, l + k] += walk_c
+    a = th_lin[:l]
+    s = offset - th_lin[n - 1]
+    B = phi + s * phi_dot
+    MB = _mm(M_lin, B)
+    y = _mv(MB, a)
+    H = np.empty((m, n))
+    _jacobian(MB, y, _mv(M_lin, _mv(phi_dot, a)), n, H)
+    Hx = _mv(H, x)
+    nu = np.empty(m)
+    for k in range(m):
+        nu[k] = z[k] - (y[k] + th_lin[l + k]) - Hx[k]
+    PH = _mmt(P, H)
+    S = _mm(H, PH)
+    nl = _nonlinear_var(P_lin, y, MB, phi_dot, l, m, nw)
+    for k in range(m):
+        S[k, k] += R + nl
+    L = _cholesky(S)
+    K = np.empty((n, m))               # K = P H^T S^-1
+    for i in range(n):
+        K[i, :] = _cho_solve(L, PH[i, :].copy())
+    x += _mv(K, nu)
+    Q = P - _mmt(K, PH)
+    for i in range(n):
+        for j in range(n):
+            P[i, j] = 0.5 * (Q[i, j] + Q[j, i])
+
+
+
+@jit
+def _second_difference(M, a, z, phi, z1, p1, z0, p0):
+    """Return |dd|^2, dd = (z - M phi a) - 2 (z1 - M p1 a) + (z0 - M p0 a) (TipFilter._accept)."""
+    u, v, w = _mv(M, _mv(phi, a)), _mv(M, _mv(p1, a)), _mv(M, _mv(p0, a))
+    acc = 0.0
+    for k in range(z.shape[0]):
+        d = ((z[k] - u[k]) - 2.0 * (z1[k] - v[k])) + (z0[k] - w[k])
+        acc += d * d
+    return acc
+
+
+@jit
+def _blend_terms(z, B, F, th, H, P, r):
+    """Set r = z - (F B a + c), (a, c) = th; return tr(H P H^T) (TipFilter._blend_calibrating)."""
+    m, l = B.shape  # noqa: E741
+    x = _mv(F, _mv(B, th[:l]))
+    for k in range(m):
+        r[k] = z[k] - (x[k] + th[l + k])
+    HP = _mm(H, P)
+    trace = 0.0
+    for k in range(m):
+        acc = 0.0
+        for j in range(H.shape[1]):
+            acc += HP[k, j] * H[k, j]
+        trace += acc
+    return trace
 
 
 class SensorFramePath(Path):

@@ -1801,6 +1801,17 @@ def compile_kernels() -> None:
             law.step(0.01, q, q, x, t_q=0.005, t_x=0.005)
             law.lyapunov(x, x)
     PositionHighPass(1.0, [0.0]).update([1.0], 0.01)
+    # the calibrating tip filter (core/fusion.py, issue 25), planar and spatial tip: its EKF
+    # step, hold, excitation, blend and noise kernels from the 2nd and 3rd samples on the
+    # model (a sensor_noise fits at once), and a chunk of the start's replay
+    for m, l in ((2, 3), (3, 4)):  # noqa: E741
+        f = TipFilter(m, l, sensor_noise=1e-3, estimate_frame=True, estimate_stamp=True)
+        a = [0.2] * l
+        for k in range(3):
+            phi = np.full((m, l), 1.0 + 0.1 * k)
+            f.update(0.01 * k, phi @ np.array(a) + 0.01, phi, a, [0.05] * l,
+                     np.full((m, l), 0.1), 0.0, stamp=0.01 * k)
+        f._replay()
     # task pose (core/orientation.py): its kernels through the pose law's step
     arm = DHArm([0.0, 1.0, -1.0, 1.0, -1.0, 1.0], [0.3, 0.2, 0.1, 0.1, 0.1, 0.1],
                 [0.1, 0.0, 0.1, 0.0, 0.1, 0.0])
