@@ -6,7 +6,8 @@ sensor otherwise (``--sensor PRESET``: that preset's rate, latency and noise); f
 sensor error the true tip (in the sensor frame) against the path in the last period
 (max, mm), |a_hat - a| at the end (mm), the stamp error's estimate (ms) and the angle between
 the estimated and the true frame (deg), with the calibration's estimation off and on.
-``--timing``: the law's step time with the estimation off and on, side by side.
+``--timing``: the law's step time with the estimation off and on, side by side, and with both
+estimated the time of one sample of the start's replay (``TipFilter._replay``).
 """
 
 import argparse
@@ -16,7 +17,7 @@ import time
 from typing import Dict, List, Optional, Tuple
 
 from adaptive_tracker.core import params
-from adaptive_tracker.core.fusion import frame_matrix, rotation_angle
+from adaptive_tracker.core.fusion import frame_matrix, REPLAY_CHUNK, rotation_angle
 from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
 from adaptive_tracker.core.sensor import PRESETS, SensorFrame, SensorSpec
 from adaptive_tracker.sim import simulate
@@ -57,11 +58,30 @@ def case(frame: SensorFrame, periods: int = 4, sensor: Optional[SensorSpec] = No
 
 
 def step_times(sensor: Optional[SensorSpec] = None, periods: int = 2,
-               **changes) -> Tuple[float, float]:
-    """Time the law's step on a calibrated sensor's run; return its median and p99 (s)."""
+               **changes) -> Tuple[float, float, Optional[float]]:
+    """Time the law's step on a calibrated sensor's run; return its median and p99 (s).
+
+    And the median time of a replayed sample (s; None if the start was not replayed): a
+    call of ``TipFilter._replay`` over the samples it went through.
+    """
     times: List[float] = []
+    replayed: List[float] = []
 
     class Timed(AdaptiveLaw):
+        def __init__(self, *args, **kw):
+            super().__init__(*args, **kw)
+            f = self.fusion
+            replay = f._replay
+
+            def timed():
+                k0 = 0 if f._rp is None else f._rp[0]
+                n = min(len(f._buffer), k0 + REPLAY_CHUNK) - k0
+                t0 = time.perf_counter()
+                replay()
+                if n > 0:
+                    replayed.append((time.perf_counter() - t0) / n)
+            f._replay = timed
+
         def step(self, *args, **kw):
             t0 = time.perf_counter()
             out = super().step(*args, **kw)
@@ -70,7 +90,9 @@ def step_times(sensor: Optional[SensorSpec] = None, periods: int = 2,
     simulate.run('circle', rate_hz=500.0, config=LawConfig(**changes), smooth_start=True,
                  periods=periods, sensor_frame=SensorFrame(), sensor=sensor, law_class=Timed)
     times.sort()
-    return times[len(times) // 2], times[int(0.99 * len(times))]
+    replayed.sort()
+    return (times[len(times) // 2], times[int(0.99 * len(times))],
+            replayed[len(replayed) // 2] if replayed else None)
 
 
 def main(argv=None) -> int:
@@ -89,8 +111,9 @@ def main(argv=None) -> int:
               'step (ms), median and 99th percentile, in one run of each')
         for label, on in (('estimation off', {}),
                           ('stamp estimated', {'estimate_stamp_error': True}), ('both', BOTH)):
-            med, p99 = step_times(spec, **on)
-            print(f'{label}: {med * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms', flush=True)
+            med, p99, rp = step_times(spec, **on)
+            print(f'{label}: {med * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms' + (
+                '' if rp is None else f'; a replayed sample {rp * 1e3:.3f} ms'), flush=True)
         return 0
     print(f'Paper planar arm, circle, 500 Hz, LawConfig() defaults, smooth start, '
           f'{args.sensor} sensor, '
