@@ -102,7 +102,8 @@ PHI_DOT_STEP = 1e-3
 #: passes of it (each a Gauss-Newton step of the start's batch problem)
 REPLAY_MAX = 4000
 REPLAY_PASSES = 2
-#: samples replayed per sample taken (each 0.1-0.35 ms on the 2-vCPU VM)
+#: samples replayed per sample taken (each 0.1-0.35 ms on the 2-vCPU VM in numpy, 0.013-0.017
+#: ms compiled: python -m adaptive_tracker.sim.calibration --timing)
 REPLAY_CHUNK = 4
 #: s: the start is replayed only if the linearisation is trusted within this time
 REPLAY_SPAN = 10.0
@@ -851,8 +852,11 @@ def _cho_solve(L, b):
 
 
 # The calibrating EKF's arithmetic (section 13), compiled: in numpy its many small products
-# cost 0.6-0.7 ms a sample against the law's 0.14 ms step (python -m
-# adaptive_tracker.sim.calibration --timing). TipFilter keeps the control flow.
+# made the law's step 0.55-0.63 ms against 0.12-0.18 ms with the estimation off (python -m
+# adaptive_tracker.sim.calibration --timing, docs/performance.md (a2)). TipFilter keeps the
+# control flow (the start's buffer, the KEEP_OUTLIERS retry, the replay's scheduling and its
+# ``repair``). No SciPy: numba's np.linalg and @ need it, so products, eigh (cyclic Jacobi)
+# and solve (LU with partial pivoting, as LAPACK's gesv) are written out.
 
 @jit
 def _walk(P, held, l, m, nw, dt):  # noqa: E741
