@@ -149,33 +149,6 @@ def _rotvec(R) -> np.ndarray:
     return v if th < 1e-9 else v * (th / math.sin(th))
 
 
-
-def _calibration_walk(n: int, l: int, m: int, nw: int, dt: float, held) -> np.ndarray:  # noqa: E741
-    """Return the random walk's variance over ``dt``, the diagonal over theta = (a, c, w, delta).
-
-    The lengths', the rotation's and the stamp error's walks; ``held`` (a mask) stays zero.
-    """
-    walk = np.zeros(n)
-    walk[:l] = THETA_WALK * dt
-    walk[l + m:l + m + nw] = W_WALK * dt
-    walk[-1] = STAMP_WALK * dt
-    walk[held] = 0.0
-    return walk
-
-
-def _calibration_jacobian(n: int, l: int, m: int, MB, y, Mphi_dot_a) -> np.ndarray:  # noqa: E741
-    """Return H = [M B, I, -[y]x, -M Phi_dot a] of the calibrating model (section 13)."""
-    H = np.zeros((m, n))
-    H[:, :l] = MB
-    H[:, l:l + m] = np.eye(m)
-    if m == 2:
-        H[:, l + m] = (-y[1], y[0])
-    else:
-        H[:, l + m:l + m + 3] = -np.array([[0.0, -y[2], y[1]], [y[2], 0.0, -y[0]],
-                                           [-y[1], y[0], 0.0]])
-    H[:, -1] = -Mphi_dot_a
-    return H
-
 def rotation_angle(R1, R2) -> float:
     """Return the angle (rad) of R1^T R2: how far apart two rotations are."""
     R = np.asarray(R1, dtype=float).T @ np.asarray(R2, dtype=float)
@@ -492,7 +465,7 @@ class TipFilter:
         # the EKF's predict, gate and update (_calibrating, compiled): the walks (held: zero
         # variance stays zero), B = Phi + (s_k - delta) Phi_dot, H = [M B, I, -[y]x,
         # -M Phi_dot a], S = H P H^T + (rho^2 |d|^2 + q_w dt + R + nl) I with nl the
-        # linearisation's (_nonlinear), nu^T S^-1 nu by Cholesky, the gain K = P H^T S^-1;
+        # linearisation's (_nonlinear_var), nu^T S^-1 nu by Cholesky, the gain K = P H^T S^-1;
         # the rotation's update folded into M (w back to 0), delta within max_stamp_error
         B, H = np.empty((m, l)), np.empty((m, n))
         M_new, out = np.empty((m, m)), np.empty(6)
@@ -554,7 +527,7 @@ class TipFilter:
     def _replay(self) -> None:
         """Fit the start again, linearised where the EKF has arrived, REPLAY_CHUNK samples a call.
 
-        While the lengths are uncertain the linearisation's error (``_nonlinear``) swamps
+        While the lengths are uncertain the linearisation's error (``_nonlinear_var``) swamps
         the noise, so the EKF learns little from the start, and the start (the speed's
         change) is what tells a turn from a stamp error on a circle (w = omega delta): the
         combination was then split by later, weaker data (mocap, 10 ms early, both
@@ -682,19 +655,6 @@ class TipFilter:
                 self._info, math.exp(-dt / EXCITE_MEMORY), float(var), self._h_cal, share)
         if prev is not None:
             self.excited = tuple(bool(o and s < 0.5) for o, s in zip(on, share))
-
-    def _nonlinear(self, P, y, MB, phi_dot, a) -> float:
-        """Return the variance of what the linearisation leaves out, per axis.
-
-        The second-order terms of the rotation (sigma_w^2 |y| / 2) and the products w a and
-        delta a (sigma_w |M B| sigma_a, sigma_delta |Phi_dot| sigma_a). Large while the
-        calibration is uncertain, it keeps the first steps from trusting the linear model
-        too far.
-        """
-        return _nonlinear_var(P, np.ascontiguousarray(y, dtype=float),
-                              np.ascontiguousarray(MB, dtype=float),
-                              np.ascontiguousarray(phi_dot, dtype=float), self.l, self.m,
-                              self.nw)
 
     def _accept(self, t, z, phi, excess, d2, R, phi_now=None) -> None:
         """Book a taken sample: the rho^2 fit and the noise estimate.
@@ -860,9 +820,10 @@ def _cho_solve(L, b):
 
 @jit
 def _walk(P, held, l, m, nw, dt):  # noqa: E741
-    """Add the random walks of a, w and delta over ``dt`` to P's diagonal, not where ``held``.
+    """Add the random walks over ``dt`` to P's diagonal over theta = (a, c, w, delta).
 
-    _calibration_walk's diagonal; held[i]: P[i, i] stays (a held variance stays zero).
+    The lengths', the rotation's and the stamp error's walks (c's, rho^2 |d|^2 + q_w dt, is
+    the caller's); where ``held``, P[i, i] stays (a held variance stays zero).
     """
     n = P.shape[0]
     for i in range(n):
@@ -878,7 +839,13 @@ def _walk(P, held, l, m, nw, dt):  # noqa: E741
 
 @jit
 def _nonlinear_var(P, y, MB, phi_dot, l, m, nw):  # noqa: E741
-    """TipFilter._nonlinear: the variance the linearisation leaves out, per axis."""
+    """Return the variance of what the linearisation leaves out, per axis.
+
+    The second-order terms of the rotation (sigma_w^2 |y| / 2) and the products w a and
+    delta a (sigma_w |M B| sigma_a, sigma_delta |Phi_dot| sigma_a). Large while the
+    calibration is uncertain, it keeps the first steps from trusting the linear model too
+    far.
+    """
     sw2 = P[l + m, l + m]
     for i in range(l + m + 1, l + m + nw):
         sw2 = max(sw2, P[i, i])
@@ -935,7 +902,7 @@ def _mmt(A, B):
 
 @jit
 def _jacobian(MB, y, Mphi_dot_a, n, H):  # noqa: N803
-    """Set H = [M B, I, -[y]x, -M Phi_dot a] (_calibration_jacobian)."""
+    """Set H = [M B, I, -[y]x, -M Phi_dot a], the calibrating model's (section 13)."""
     m, l = MB.shape  # noqa: E741
     H[:, :] = 0.0
     H[:, :l] = MB
