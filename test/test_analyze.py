@@ -193,6 +193,7 @@ def test_a_recording_of_a_sensor_frame_run_is_judged_by_the_true_tip_in_that_fra
     section of the attached parameter file (demo.with_sensor writes it there). Before, the
     recording's table was of the sensor's samples: here 1 mm off, the truth 0.1 mm."""
     import yaml
+
     from adaptive_tracker.core.sensor import SensorFrame
     from adaptive_tracker.tools.demo import with_sensor
     frame = SensorFrame(0.0, (0.05, 0.0, 0.0), (0.0, 0.0, math.radians(3.0)))
