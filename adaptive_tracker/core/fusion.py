@@ -453,7 +453,9 @@ class TipFilter:
             self.P = np.diag(var)
             self._prior = (self.theta.copy(), self.P.copy(), self.M.copy(), t)
             if self._buffer is not None:
-                self._buffer.append((0.0, z, phi, phi_dot, offset, pair_var, 0.0, stamp))
+                # copies: the caller may reuse its arrays (the law's Phi becomes the tick's)
+                self._buffer.append((0.0, z.copy(), phi.copy(), phi_dot.copy(), offset,
+                                     pair_var, 0.0, stamp))
             self._accept(t, z, B, 0.0, 0.0, self.R, phi)
             return Update(True, 0.0)
         if self._buffer is not None and (self._rp is not None or self._rp_result is not None):
@@ -494,7 +496,8 @@ class TipFilter:
             self.M = M_new
             self.stamp_error = float(self.theta[-1])
         if self._buffer is not None:
-            self._buffer.append((dt, z, phi, phi_dot, offset, pair_var, walk_c, stamp))
+            self._buffer.append((dt, z.copy(), phi.copy(), phi_dot.copy(), offset, pair_var,
+                                 walk_c, stamp))
             if self._rp is not None or self._rp_result is not None:
                 pass                              # under way: it catches up, let it end
             elif len(self._buffer) > REPLAY_MAX or t - self._prior[3] > REPLAY_SPAN:
