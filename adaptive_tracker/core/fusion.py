@@ -102,9 +102,11 @@ PHI_DOT_STEP = 1e-3
 #: passes of it (each a Gauss-Newton step of the start's batch problem)
 REPLAY_MAX = 4000
 REPLAY_PASSES = 2
-#: samples replayed per sample taken (each 0.1-0.35 ms on the 2-vCPU VM in numpy, 0.013-0.017
-#: ms compiled: python -m adaptive_tracker.sim.calibration --timing)
-REPLAY_CHUNK = 4
+#: samples replayed per sample taken (each 0.013-0.017 ms compiled, 0.1-0.35 ms in numpy, on
+#: the 2-vCPU VM: python -m adaptive_tracker.sim.calibration --timing); 4 in numpy, where the
+#: replay's end came into the first period's tail (the Panda, stamps 10 ms early: 9.27 mm
+#: after the first period against 0.002 mm now)
+REPLAY_CHUNK = 16
 #: s: the start is replayed only if the linearisation is trusted within this time
 REPLAY_SPAN = 10.0
 #: m: the replay begins once the linearisation's error is below the noise or this (an ideal
