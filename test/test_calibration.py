@@ -366,3 +366,24 @@ def test_the_estimate_file_keeps_the_calibration_and_refuses_a_bad_one(tmp_path)
     with pytest.raises(ValueError, match='reflection'):
         estimate.encode_estimate([0.3], 'robot', calibration=estimate.Calibration(
             ((1.0, 0.0), (0.0, -1.0)), 0.0))
+
+
+def test_a_stamp_error_and_a_servo_lag_are_told_apart():
+    """Issue 25, item 5: a stamp error and an actuator lag can look alike, but the law learns
+    them from different data: the servo's time constant from the joints' velocity against
+    the commands sent (estimate_actuator_lag), the stamp error from the pose against the
+    joints. A 10 Hz servo (T = 15.92 ms) and stamps 10 ms early, both estimated: each estimate
+    is its own truth (python -m adaptive_tracker.sim.calibration --lag, every combination of
+    0/10/20 Hz and 0/-10/+20 ms). With the lag not estimated the stamp is still learnt; only
+    the tracking pays for the unplanned lag."""
+    from adaptive_tracker.sim.calibration import lag_case
+    r = lag_case(10.0, -0.01)
+    assert abs(r['stamp'] + 0.01) < 1e-4
+    assert r['lag'] == pytest.approx(1.0 / (2 * math.pi * 10.0), rel=0.02)
+    assert r['max'] < 0.05e-3
+    assert abs(lag_case(10.0, 0.0)['stamp']) < 1e-4          # a servo is no stamp error
+    assert lag_case(0.0, -0.01)['lag'] == 0.0                # nor a stamp error a servo
+    tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(
+        estimate_sensor_frame=True, estimate_stamp_error=True, estimate_actuator_lag=False),
+        smooth_start=True, periods=4, sensor_frame=SensorFrame(-0.01), servo_hz=10.0)
+    assert abs(tr.calibration.stamp_error + 0.01) < 1e-4

@@ -8,6 +8,9 @@ sensor error the true tip (in the sensor frame) against the path in the last per
 the estimated and the true frame (deg), with the calibration's estimation off and on.
 ``--timing``: the law's step time with the estimation off and on, side by side, and with both
 estimated the time of one sample of the start's replay (``TipFilter._replay``).
+``--lag``: issue 25's interplay with the servo-lag estimate: a first-order joint velocity
+loop (``servo_hz``) and a stamp error together, both calibration estimates and
+``estimate_actuator_lag`` on; each estimate against its truth.
 """
 
 import argparse
@@ -59,6 +62,28 @@ def case(frame: SensorFrame, periods: int = 4, sensor: Optional[SensorSpec] = No
             'angle': rotation_angle(cal.rotation, frame_matrix(2, frame.rpy))}
 
 
+def lag_case(servo_hz: float, stamp_error: float, periods: int = 4) -> Dict[str, float]:
+    """Run the circle with a servo of ``servo_hz`` (0: none) and the stamp error; return both.
+
+    The last period's max (m), the stamp error's estimate (s), the servo time constant's (s).
+    The two are learnt from different data: the lag from the joints' velocity against the
+    commands sent (AdaptiveLaw._identify), the stamp from the pose against the joints.
+    """
+    lag = []
+
+    class Watched(AdaptiveLaw):
+        def step(self, *args, **kw):
+            out = super().step(*args, **kw)
+            lag.append(self.actuator_lag_estimate)
+            return out
+    tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(**BOTH), smooth_start=True,
+                      periods=periods, sensor_frame=SensorFrame(stamp_error), servo_hz=servo_hz,
+                      law_class=Watched)
+    T = simulate.make_path('circle').period
+    last = [math.hypot(*e) for e, s in zip(tr.e, tr.s) if s >= (periods - 1) * T - 1e-9]
+    return {'max': max(last), 'stamp': tr.calibration.stamp_error, 'lag': lag[-1]}
+
+
 def step_times(sensor: Optional[SensorSpec] = None, periods: int = 2,
                **changes) -> Tuple[float, float, Optional[float]]:
     """Time the law's step on a calibrated sensor's run; return its median and p99 (s).
@@ -104,11 +129,28 @@ def main(argv=None) -> int:
     ap.add_argument('--periods', type=int, default=4)
     ap.add_argument('--sensor', choices=tuple(PRESETS), default='ideal',
                     help='the sensor preset (rate, latency, noise; default ideal)')
+    ap.add_argument('--lag', action='store_true',
+                    help='instead: the stamp error against the servo-lag estimate, a servo of '
+                    '0, 10 and 20 Hz with stamps 0, 10 ms early and 20 ms late (both '
+                    'estimated, estimate_actuator_lag on)')
     ap.add_argument('--timing', action='store_true',
                     help="instead: time the law's step with the estimation off, the stamp "
                     'estimated and both, side by side (calibrated sensor, 2 periods)')
     args = ap.parse_args(argv)
     spec = None if args.sensor == 'ideal' else PRESETS[args.sensor]
+    if args.lag:
+        print(f'Paper planar arm, circle, 500 Hz, ideal sensor, {args.periods} periods, both '
+              'estimated and estimate_actuator_lag: max true error in the last period (mm), '
+              'the stamp error estimate (ms), the servo time constant estimate (ms)')
+        print('| servo | stamp error | last period | stamp estimate | time constant estimate '
+              '|\n|---|---|---|---|---|')
+        for hz in (0.0, 10.0, 20.0):
+            for stamp in (0.0, -0.01, 0.02):
+                r = lag_case(hz, stamp, args.periods)
+                truth = f'{hz:g} Hz (T {1e3 / (2 * math.pi * hz):.2f} ms)' if hz else 'none'
+                print(f'| {truth} | {stamp * 1e3:+.0f} ms | {r["max"] * 1e3:.4f} | '
+                      f'{r["stamp"] * 1e3:+.3f} ms | {r["lag"] * 1e3:.2f} ms |', flush=True)
+        return 0
     if args.timing:
         print(f"Paper planar arm, circle, 500 Hz, {args.sensor} sensor (calibrated): the law's "
               'step (ms), median and 99th percentile, in one run of each')
