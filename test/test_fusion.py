@@ -3,6 +3,8 @@
 import math
 import random
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import numpy as np
 import pytest
 
@@ -150,3 +152,24 @@ def test_noisy_joints_never_make_an_exact_sensor_worse():
                        faults=f)
     (p_on, r_on), (p_off, r_off) = _third_period(on, T), _third_period(off, T)
     assert p_on < 1.2 * p_off and r_on < 1.2 * r_off
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 8), st.integers(-10, 0), st.integers(0, 2**32 - 1))
+def test_the_kernels_eigh_and_solve_agree_with_numpy(n, scale, seed):
+    """The calibrating filter's compiled eigh (cyclic Jacobi) and solve (LU with partial
+    pivoting), written out because numba's np.linalg needs SciPy: against numpy on symmetric
+    matrices of the sizes and the scales its covariances have (1e-10 to 1)."""
+    from adaptive_tracker.core.fusion import _eigh, _lu_solve
+    rng = np.random.default_rng(seed)
+    B = rng.uniform(-1.0, 1.0, (n, n)) * 10.0 ** scale
+    A = B @ B.T + 1e-3 * 10.0 ** (2 * scale) * np.eye(n)      # a covariance: SPD
+    lam, V = _eigh(A)
+    assert np.allclose(lam, np.linalg.eigvalsh(A), rtol=1e-9, atol=1e-12 * np.abs(lam).max())
+    assert np.allclose(V.T @ V, np.eye(n), atol=1e-12)
+    assert np.allclose(V @ np.diag(lam) @ V.T, A, rtol=0.0, atol=1e-12 * np.abs(A).max())
+    b = rng.uniform(-1.0, 1.0, n)
+    x, ok = _lu_solve(A, b)
+    assert ok and np.allclose(x, np.linalg.solve(A, b), rtol=1e-7, atol=0.0)
+    A[:, 0] = 0.0                                                 # singular: reported
+    assert not _lu_solve(A, b)[1]
