@@ -205,3 +205,35 @@ def test_demo_refuses_bad_arms_arguments(argv, message, capsys):
     with pytest.raises(SystemExit) as err:
         demo.main(argv)
     assert err.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_node_that_does_not_stop_leaves_its_stacks_in_its_log(tmp_path):
+    """A node that does not exit on SIGINT (the one arm1 controller in a CI run that did not
+    within 10 s) is killed, but first run_node's SIGUSR1 handler (faulthandler) writes every
+    thread's stack into its log: the next such failure shows where it hung."""
+    import signal
+    import subprocess
+    import time
+
+    from adaptive_tracker.tools.demo import NodeProcess
+    log = tmp_path / 'stuck.log'
+    code = ('import faulthandler, signal, sys, time\n'
+            'faulthandler.register(signal.SIGUSR1, all_threads=True)\n'
+            'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+            'def stuck_in_shutdown():\n'
+            '    print("up", flush=True)\n'
+            '    time.sleep(60)\n'
+            'stuck_in_shutdown()\n')
+    with open(log, 'w') as out:
+        popen = subprocess.Popen([sys.executable, '-c', code], stdout=out,
+                                 stderr=subprocess.STDOUT, start_new_session=True)
+    node = NodeProcess('stuck', popen, log)
+    try:
+        deadline = time.monotonic() + 30.0      # up, its handler set: a condition, polled
+        while 'up' not in node.tail() and popen.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert node.stop(signal.SIGINT, 0.5)[0] is None       # ignores SIGINT: still up
+    finally:
+        node.kill()
+    assert popen.poll() is not None
+    assert 'in stuck_in_shutdown' in node.tail()

@@ -22,6 +22,7 @@ Scheduling
 """
 
 from array import array
+import faulthandler
 import os
 import signal
 from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence
@@ -311,6 +312,9 @@ def run_node(make_node: Callable[[], Any], args=None, *, logger_name: str) -> in
     0 after a signal or a shutdown transition, 1 if the node refused its configuration.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    # SIGUSR1 writes every thread's stack to stderr: what a process that does not stop is
+    # doing (tools dump a hung node's stacks into its log before they kill it)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     stop = StopFlag()
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     node = None

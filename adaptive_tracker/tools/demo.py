@@ -138,10 +138,20 @@ class NodeProcess:
         return code, time.monotonic() - t0
 
     def kill(self) -> None:
-        """SIGKILL the group if it still runs (clean-up path)."""
+        """SIGKILL the group if it still runs (clean-up path), its stacks dumped first."""
         if self.popen.poll() is None:
+            self.dump_stacks()
             self.send(signal.SIGKILL)
             self.popen.wait(10)
+
+    def dump_stacks(self, settle: float = 1.0) -> None:
+        """Have a running node write its threads' stacks into its log (SIGUSR1, run_node)."""
+        if self.popen.poll() is None:
+            self.send(signal.SIGUSR1)
+            try:
+                self.popen.wait(settle)
+            except subprocess.TimeoutExpired:
+                pass
 
     def tail(self, lines: int = 30) -> str:
         """Return the last lines of the process output."""

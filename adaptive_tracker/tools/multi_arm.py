@@ -316,7 +316,9 @@ def run_arms(arms: int, rate_hz: float, periods: int, domain: int, log_dir: Path
                     codes[p.name] = p.popen.wait(10.0)
                 except subprocess.TimeoutExpired:
                     codes[p.name] = None
-                p.kill()
+                p.kill()                     # a hung one writes its stacks into its log first
+                if codes[p.name] is None:
+                    result.setdefault('hung', {})[p.name] = p.tail(40)
         result['exit_codes'] = codes
         obs.close()
         floor.send_signal(signal.SIGINT)
@@ -376,4 +378,6 @@ def format_result(r: Dict, offline_after: Optional[float] = None) -> str:
     bad = {k: v for k, v in r.get('exit_codes', {}).items() if v != 0}
     if bad or r.get('died'):
         lines.append(f'  processes that died or did not exit 0: {bad or r["died"]}')
+    for name, tail in r.get('hung', {}).items():
+        lines.append(f'  {name} did not exit within 10 s of SIGINT; its log ends:\n{tail}')
     return '\n'.join(lines)
