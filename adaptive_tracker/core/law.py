@@ -782,6 +782,8 @@ class AdaptiveLaw:
                                   c.max_stamp_error)
         except ValueError as err:
             raise LawError(str(err)) from None
+        if self.fusion.calibrating:
+            warm_kernels()        # their first call loads them (0.4 s): not in a control tick
         if self.fusion.calibrating != was or self.config is None:
             # the path in the base's axes or not (section 13): re-primed where the arm is
             self._template, self.path = self._framed(self._template), self._framed(self.path)
@@ -1780,6 +1782,33 @@ class AdaptiveLaw:
         return out
 
 
+_WARM = []     # warm_kernels ran in this process
+
+
+def warm_kernels() -> None:
+    """Run the calibrating tip filter's kernels once in this process (core/fusion.py).
+
+    Planar and spatial tip: its EKF step, hold, excitation, blend and noise kernels from the
+    2nd and 3rd samples on the model (a sensor_noise fits at once), and a chunk of the
+    start's replay. Their first call loads them from numba's cache, 0.4 s in all: in a
+    control tick that was a stall, and the live loop with the stamp estimated halted on 10
+    outliers in a row in about half the runs of
+    test_calibration_nodes.py::test_controller_publishes_its_calibration_estimate_and_diagnoses_it
+    (the law configures it at once, when the estimation is turned on).
+    """
+    if _WARM:
+        return
+    for m, l in ((2, 3), (3, 4)):  # noqa: E741
+        f = TipFilter(m, l, sensor_noise=1e-3, estimate_frame=True, estimate_stamp=True)
+        a = [0.2] * l
+        for k in range(3):
+            phi = np.full((m, l), 1.0 + 0.1 * k)
+            f.update(0.01 * k, phi @ np.array(a) + 0.01, phi, a, [0.05] * l,
+                     np.full((m, l), 0.1), 0.0, stamp=0.01 * k)
+        f._replay()
+    _WARM.append(True)
+
+
 def compile_kernels() -> None:
     """Run every compiled kernel once, so numba compiles it or loads it from its cache.
 
@@ -1803,17 +1832,7 @@ def compile_kernels() -> None:
             law.step(0.01, q, q, x, t_q=0.005, t_x=0.005)
             law.lyapunov(x, x)
     PositionHighPass(1.0, [0.0]).update([1.0], 0.01)
-    # the calibrating tip filter (core/fusion.py, issue 25), planar and spatial tip: its EKF
-    # step, hold, excitation, blend and noise kernels from the 2nd and 3rd samples on the
-    # model (a sensor_noise fits at once), and a chunk of the start's replay
-    for m, l in ((2, 3), (3, 4)):  # noqa: E741
-        f = TipFilter(m, l, sensor_noise=1e-3, estimate_frame=True, estimate_stamp=True)
-        a = [0.2] * l
-        for k in range(3):
-            phi = np.full((m, l), 1.0 + 0.1 * k)
-            f.update(0.01 * k, phi @ np.array(a) + 0.01, phi, a, [0.05] * l,
-                     np.full((m, l), 0.1), 0.0, stamp=0.01 * k)
-        f._replay()
+    warm_kernels()
     # task pose (core/orientation.py): its kernels through the pose law's step
     arm = DHArm([0.0, 1.0, -1.0, 1.0, -1.0, 1.0], [0.3, 0.2, 0.1, 0.1, 0.1, 0.1],
                 [0.1, 0.0, 0.1, 0.0, 0.1, 0.0])
