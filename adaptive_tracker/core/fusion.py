@@ -937,12 +937,7 @@ def _turn(dw, M, out):
             R = np.eye(3) + K
         else:
             R = np.eye(3) + math.sin(th) / th * K + _mm((1.0 - math.cos(th)) / th ** 2 * K, K)
-    for i in range(m):
-        for j in range(m):
-            acc = 0.0
-            for k in range(m):
-                acc += R[i, k] * M[k, j]
-            out[i, j] = acc
+    out[:, :] = _mm(R, M)
 
 
 @jit
