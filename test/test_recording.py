@@ -134,7 +134,8 @@ def test_a_cut_file_reads_up_to_its_last_complete_chunk_and_says_so(tmp_path):
     full = read_recording([tmp_path / 'full.mcap']).messages
     cut = tmp_path / 'cut.mcap'
     counts = []
-    for n in list(range(0, 64, 7)) + list(range(64, len(data), max(1, len(data) // 80))):
+    tail = list(range(len(data) - 8, len(data)))          # inside the closing magic
+    for n in list(range(0, 64, 7)) + list(range(64, len(data), max(1, len(data) // 80))) + tail:
         cut.write_bytes(data[:n])
         rec = read_recording([cut])
         assert len(rec.unfinished) == 1 and 'was not finished' in rec.unfinished[0]

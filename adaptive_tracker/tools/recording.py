@@ -288,7 +288,10 @@ def _read_one(path: Path, rec: Recording, keep: Callable[[str], bool]) -> None:
             except InvalidMagic:
                 raise RecordingError(f'{path} is not an MCAP file') from None
             except TRUNCATED:
-                break                    # the file ends inside a record: keep what came before
+                # The file ends inside a record, or inside the magic after the footer: keep
+                # what came before, and call it unfinished either way.
+                done = False
+                break
             except Exception as err:
                 # Anything else from the library means damaged bytes: flipped bytes in a test
                 # file gave a chunk CRC mismatch, zstd and lz4 frame errors, a huge length.
