@@ -387,3 +387,51 @@ def test_a_stamp_error_and_a_servo_lag_are_told_apart():
         estimate_sensor_frame=True, estimate_stamp_error=True, estimate_actuator_lag=False),
         smooth_start=True, periods=4, sensor_frame=SensorFrame(-0.01), servo_hz=10.0)
     assert abs(tr.calibration.stamp_error + 0.01) < 1e-4
+
+
+def test_a_run_is_judged_against_the_path_as_given_whatever_frame_the_law_believes():
+    # The law is told a sensor frame turned 2.9 deg about z; the sensor's frame is the base.
+    # Its x_d is M^T p, the path in the base axes of what it believes: the judge must take
+    # the true tip against p itself (the Panda's eight, both estimated, read 20 mm).
+    from adaptive_tracker.core import params
+    from adaptive_tracker.core.kinematics import chain_param_matrix
+    from adaptive_tracker.core.law import AdaptiveLaw
+
+    laws, seen = [], []
+
+    class Recording(AdaptiveLaw):
+        def __init__(self, *args, **kw):
+            super().__init__(*args, **kw)
+            laws.append(self)
+
+        def step(self, *args, **kw):
+            res = super().step(*args, **kw)
+            seen.append((self.path.sensor_position(res.path_time), res.x_d))
+            return res
+
+    tr = simulate.run('circle', rate_hz=500.0, config=LawConfig(sensor_frame_rpy=(0, 0, 0.05)),
+                      smooth_start=True, periods=1, law_class=Recording)
+    chain = laws[0].model.chain
+    phi = np.empty((2, len(params.PAPER_A_TRUE)))
+    worst = believed = 0.0
+    for e, q, (p, x_d) in zip(tr.e, tr.q, seen):
+        chain_param_matrix(chain, np.array(q, dtype=float), phi)
+        x = phi @ np.array(params.PAPER_A_TRUE)
+        worst = max(worst, float(np.linalg.norm(np.array(e) - (x - np.array(p)))))
+        believed = max(believed, math.dist(p, x_d))
+    assert believed > 0.02                   # the law's path is turned in its base axes
+    assert worst < 1e-12
+
+
+def test_both_estimated_keep_issue_7s_targets_with_the_unknown_tool():
+    # The tip filter's prior on the flange offset reaches the tool's room (tool_bound): from
+    # a_bound_ratio alone the 0.10 m tool was 4.4 sigma off, and the start's EKF took it for
+    # a 23 ms stamp error and a 4 deg turn at an exact sensor (peak 6.0 mm).
+    from adaptive_tracker.sim import scenario
+    from adaptive_tracker.sim.calibration import BOTH
+    from adaptive_tracker.sim.simulate import run_scenario
+
+    sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
+    r = run_scenario(sc, 500.0, periods=2, calibration=BOTH)
+    assert r['peak_e_mm'] <= 1.1 and r['max_e_after_T_mm'] <= 0.25      # test_scenario's
+    assert abs(r['stamp_error_estimate_ms']) < 0.01 and r['sensor_frame_error_deg'] < 0.01

@@ -181,10 +181,13 @@ def run(path_name: str = 'circle', *, adapt: bool = True, repeat: bool = True,
         xd = res.x_d
         tr.t.append(t)
         tr.s.append(res.path_time)
-        if not frame.exact:      # both in the sensor's frame, where the path is given
+        # both in the sensor's frame, where the path is given: res.x_d is M^T p, the path in
+        # the base axes of the law's estimate M, and an exact frame's estimated 0.85 deg off
+        # read as 20 mm of error (the Panda's eight, 1 kHz, both estimated)
+        if not frame.exact:
             x = frame.apply(x)
-            xd = law.path.sensor_position(res.path_time) \
-                if hasattr(law.path, 'sensor_position') else xd
+        if hasattr(law.path, 'sensor_position'):
+            xd = law.path.sensor_position(res.path_time)
         tr.e.append(tuple(xi - xdi for xi, xdi in zip(x, xd)))   # true error, not measured
         tr.q.append(list(q))
         tr.u.append(res.qdot_cmd)
