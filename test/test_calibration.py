@@ -180,18 +180,19 @@ def test_frame_and_stamp_learnt_together_on_the_circle():
 
 
 def test_a_hat_takes_the_tip_filters_lengths_where_they_are_significant(monkeypatch):
-    """Both estimated, stamps 20 ms late: while the calibration is unknown the tracking error
-    holds its share too, and (26d) bent a_hat by it (1.8 mm off at the end; 4.9 mm and 0.062
-    mm in the 4th period before the start held the law at the nominal). The filter fits its
-    lengths with the calibration; where they are learnt and a_hat is significantly off them,
-    a_hat takes them (AdaptiveLaw._pull_a)."""
+    """Both estimated, stamps 10 ms early: while the calibration is unknown (the start, the
+    law at the nominal) the tracking error holds its share too, and (26d) bent a_hat by it
+    (7.6 mm off at the end, 0.097 mm in the 4th period; 20 ms late bent it by 1.8 mm until
+    the start's blend took the sample where the law with the estimation off does, 0.49 mm
+    since). The filter fits its lengths with the calibration; where they are learnt and
+    a_hat is significantly off them, a_hat takes them (AdaptiveLaw._pull_a)."""
     from adaptive_tracker.core import law, params
-    tr, on = _planar(SensorFrame(0.02), estimate_sensor_frame=True, estimate_stamp_error=True)
+    tr, on = _planar(SensorFrame(-0.01), estimate_sensor_frame=True, estimate_stamp_error=True)
     assert on < 0.01e-3
-    assert math.dist(tr.a_hat[-1], params.PAPER_A_TRUE) < 0.2e-3        # 0.04 mm
+    assert math.dist(tr.a_hat[-1], params.PAPER_A_TRUE) < 0.2e-3        # 0.039 mm
     monkeypatch.setattr(law, 'PULL_LEARNT', 0.0)           # no direction counts as learnt
-    tr, _ = _planar(SensorFrame(0.02), estimate_sensor_frame=True, estimate_stamp_error=True)
-    assert math.dist(tr.a_hat[-1], params.PAPER_A_TRUE) > 1e-3          # 1.8 mm
+    tr, _ = _planar(SensorFrame(-0.01), estimate_sensor_frame=True, estimate_stamp_error=True)
+    assert math.dist(tr.a_hat[-1], params.PAPER_A_TRUE) > 1e-3          # 7.6 mm
 
 
 @pytest.mark.parametrize('robot, rpy, stamp', [

@@ -98,9 +98,11 @@ EXCITE_RATIO = 1e-3
 SIGNIFICANT = 3.0
 #: s: the step of the central difference that gives Phi_dot from q_dot
 PHI_DOT_STEP = 1e-3
-#: the samples kept for the replay of the start (TipFilter._replay), at most; and the
-#: passes of it (each a Gauss-Newton step of the start's batch problem)
-REPLAY_MAX = 4000
+#: the samples kept for the replay of the start (TipFilter._replay), at most: REPLAY_SPAN at
+#: up to 1.2 kHz (4000 cut the Panda's eight at 1 kHz at 4 s, before the linearisation was
+#: trusted: the EKF's own estimate, 2.3 deg and 4.7 ms off at an exact sensor, was kept);
+#: and the passes of it (each a Gauss-Newton step of the start's batch problem)
+REPLAY_MAX = 12000
 REPLAY_PASSES = 2
 #: samples replayed per sample taken (each 0.013-0.017 ms compiled, 0.1-0.35 ms in numpy, on
 #: the 2-vCPU VM: python -m adaptive_tracker.sim.calibration --timing); 4 in numpy, where the
@@ -509,7 +511,16 @@ class TipFilter:
         if warm or self.sensor_noise > 0.0:
             self._hold()
         if self._buffer is not None:
-            self._blend_calibrating(z, B, H, nl)
+            # The law's tip at the sample is taken where the law with the estimation off
+            # takes it, at the joints of min(stamp - nominal delta, t), not at the EKF's
+            # delta_hat: that wanders while the lengths are far off (the Panda's eight with
+            # the unknown tool, an exact sensor: 38 ms, the estimate v delta_hat = 4 mm off).
+            # phi is at t_j = stamp - offset; a stamp after t has the joints of t (20 ms late
+            # without latency needs no estimate; the nominal's own delta lagged it 2 mm).
+            t_j = t - offset if stamp is None else stamp - offset
+            t_off = min(t - self.stamp_nominal if stamp is None else stamp - self.stamp_nominal,
+                        t)
+            self._blend_calibrating(z, phi + (t_off - t_j) * phi_dot, H, nl)
         else:
             self.b = np.zeros(m)
         self._accept(t, z, B, excess, d2, R, phi)
