@@ -1397,14 +1397,18 @@ class AdaptiveLaw:
     def _length_sigmas(self) -> List[float]:
         """Return the tip filter's prior sigma of each length (m): half its box's reach.
 
-        The reach is the box's larger side from the nominal: with an unknown tool
-        (``a_upper_extra``) the upper one. Without the tool's room the Panda's flange offset
-        (0.107 m nominal, 0.225 true with the 0.10 m tool) was 4.4 sigma off its prior, and
-        with both calibrations estimated the start's EKF explained the tool by a stamp error
-        and a turn: 23 ms and 4 deg at an exact sensor, and 6 mm of error in the first period.
+        Calibrating, the reach is the box's larger side from the nominal: with an unknown
+        tool (``a_upper_extra``) the upper one. Without the tool's room the Panda's flange
+        offset (0.107 m nominal, 0.225 true with the 0.10 m tool) was 4.4 sigma off its
+        prior, and with both calibrations estimated the start's EKF explained the tool by a
+        stamp error and a turn: 23 ms and 4 deg at an exact sensor, 6 mm of error in the
+        first period. The linear filter keeps a_bound_ratio's half (with the tool's room the
+        Panda's camera circle fitted its parameters worse, 2.31 -> 2.54 mm, and the mocap's
+        3rd period moved by 0.001 mm).
         """
         b = self.config.a_bound_ratio
-        return [max(0.5 * (b * a + x), 1e-3) for a, x in zip(self.a_nominal, self.a_upper_extra)]
+        room = self.a_upper_extra if self.fusion.calibrating else (0.0,) * len(self.a_nominal)
+        return [max(0.5 * (b * a + x), 1e-3) for a, x in zip(self.a_nominal, room)]
 
     def _pull_a(self, t) -> None:
         """Pull a_hat to the calibrating tip filter's lengths where they are significant.

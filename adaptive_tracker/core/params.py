@@ -292,9 +292,9 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
       'against the base, roll, pitch, yaw (fixed axes, URDF rpy); planar arm: yaw only. '
       'ee_pose and the path are in the sensor frame', 'rad', -2 * math.pi, 2 * math.pi),
     P('estimate_sensor_frame', False, "Learn the sensor frame's rotation online from "
-      'sensor_frame_rpy (with sensor_fusion). Best with estimate_stamp_error: the start tells '
-      "a turn about the path's normal from a stamp error, and on a spatial arm the frame "
-      'alone can settle on a wrong turn'),
+      'sensor_frame_rpy (with sensor_fusion). Best with estimate_stamp_error: on a circle at '
+      "constant speed a turn about the path's normal and a stamp error look alike, and the "
+      "start's change of speed tells them apart"),
     P('sensor_stamp_error', 0.0, "Nominal error of ee_pose's stamps: the stamp is the true "
       'sampling instant plus this (negative: the sample is younger than its stamp says)', 's',
       -0.5, 0.5),
