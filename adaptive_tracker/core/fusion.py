@@ -45,14 +45,15 @@ never excites keeps its prior variance (a Kalman gain along it is zero in the li
 filter); :meth:`TipFilter.calibration` reports what is learnt (sigma below half its prior)
 and ``excited`` what the recent motion excites. On a circle at constant speed a turn about
 its normal and a stamp error look alike (w x r = delta omega x r): only the speed's changes
-(the smooth start) tell them apart, so the two are not yet estimated together by default.
+(the smooth start) tell them apart: estimate the two together.
 With both estimated the start's samples are kept and fitted again once the linearisation is
 trusted, each paired anew with the joints of its stamp less the new delta
 (:meth:`TipFilter._replay`, ``repair`` the caller's joints). The law is given the estimate
 with what is not significant held at the nominal (:meth:`TipFilter._hold`), and the nominal
 itself while the start is kept for its replay, the sample then weighed against the model's tip
-(:meth:`TipFilter._blend_calibrating`); KEEP_OUTLIERS gated in a row then reopen the
-calibration's prior (the EKF is inconsistent, not the sensor wrong).
+at the joints the law with the estimation off pairs it with (:meth:`TipFilter._blend_calibrating`):
+the start runs as it does with the estimation off. KEEP_OUTLIERS gated in a row then reopen
+the calibration's prior (the EKF is inconsistent, not the sensor wrong).
 """
 
 import math
