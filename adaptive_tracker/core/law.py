@@ -1794,6 +1794,8 @@ class AdaptiveLaw:
 
 
 _WARM = []     # warm_kernels ran in this process
+#: the sensor's calibration not estimated: the tip filter is the linear one of section 11
+LINEAR_FILTER = {'estimate_sensor_frame': False, 'estimate_stamp_error': False}
 
 
 def warm_kernels() -> None:
@@ -1836,9 +1838,11 @@ def compile_kernels() -> None:
         arm.regressor(q, q)
         arm.jacobian_dot(q, q, a)
         x = arm.fk(q, a)
-        # with and without the joint-limit stage (core/joint_limits.py: its kernels too)
+        # with and without the joint-limit stage (core/joint_limits.py: its kernels too); the
+        # linear tip filter whatever the defaults (warm_kernels drives the calibrating one)
         for limits in (None, ([-3.0] * arm.n, [3.0] * arm.n)):
-            law = AdaptiveLaw(arm, path, a, q, LawConfig(), 100.0, joint_limits=limits)
+            law = AdaptiveLaw(arm, path, a, q, LawConfig(**LINEAR_FILTER), 100.0,
+                              joint_limits=limits)
             law.step(0.0, q, q, x)
             law.step(0.01, q, q, x, t_q=0.005, t_x=0.005)
             law.lyapunov(x, x)
@@ -1850,7 +1854,7 @@ def compile_kernels() -> None:
     q, a = [0.3] * arm.n, list(arm.lengths)
     x = arm.fk(q, a)
     law = AdaptiveLaw(arm, TiltedCircle((0.3, 0.0, 0.1), 0.05, 1.0), a, q,
-                      LawConfig(task='pose'), 100.0)
+                      LawConfig(task='pose', **LINEAR_FILTER), 100.0)
     law.step(0.0, q, [0.0] * arm.n, x)
     law.step(0.01, q, [0.0] * arm.n, x)
     orientation.log(orientation.exp([0.1, 0.2, 0.3]))
