@@ -63,3 +63,26 @@ def test_a_command_from_before_a_freeze_applied_late_is_told_from_the_re_prime()
     assert moved_again(before + [(200 * ms, u), (201 * ms, u)], u, 10 * ms)
     assert not moved_again(before + [(200 * ms, (0.01, 0.0))], u, 10 * ms)
     assert not moved_again([(k * ms, u) for k in range(300)], u, 10 * ms)    # never stopped
+
+
+def test_the_plants_burst_after_its_freeze_is_timed_from_the_freeze():
+    """tools/freeze.resumed_over_freeze: a plant stopped 30 ms (SIGSTOP at 10 ms) takes the
+    commands queued meanwhile in a burst, two old ones at 41 and 42 ms and the newest at 43:
+    that change took the freeze's time, not the burst's 2 ms; the changes before and after
+    keep theirs."""
+    from adaptive_tracker.tools.freeze import resumed_over_freeze
+    from adaptive_tracker.tools.observer import velocity_changes
+    ms = 1_000_000
+    applied = [(0, (0.100,)), (2 * ms, (0.101,)), (4 * ms, (0.102,)), (8 * ms, (0.103,)),
+               (41 * ms, (0.104,)), (42 * ms, (0.110,)), (43 * ms, (0.128,)),
+               (45 * ms, (0.128,)), (47 * ms, (0.129,))]
+    raw = velocity_changes(applied, 0.002, 0.05)
+    assert max(du / dt for _, du, dt in raw) == pytest.approx(0.018 / 0.002)   # the burst
+    changes = resumed_over_freeze(raw, applied, 10 * ms, 40 * ms, 0.002)
+    resumed = [c for c in changes if 40 * ms < applied[c[0]][0] <= 45 * ms]
+    assert len(resumed) == 1 and applied[resumed[0][0]][0] == 43 * ms
+    assert resumed[0][1] == pytest.approx(0.025) and resumed[0][2] == pytest.approx(0.035)
+    later = [c for c in raw if applied[c[0]][0] > 45 * ms]
+    assert later and [c for c in changes if applied[c[0]][0] > 45 * ms] == later
+    assert [c for c in changes if applied[c[0]][0] < 10 * ms] == \
+        [c for c in raw if applied[c[0]][0] < 10 * ms]

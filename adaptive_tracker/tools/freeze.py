@@ -114,6 +114,32 @@ def moved_again(applied, u_last, t_stop: int) -> bool:
     return False
 
 
+def resumed_over_freeze(changes, applied, t_stop: int, t_cont: int, period: float):
+    """Return ``changes`` with the plant's burst after its freeze taken as one change.
+
+    A stopped plant takes the commands queued meanwhile in a burst after SIGCONT: its first
+    samples show old ones, the next, 1-2 ms later, the newest, while the controller sent
+    them over the whole freeze (a 30 ms plant freeze at 0.3 T: 0.024 rad/s in 2.1 ms, 1.10
+    times a_max per tick, in one CI run of three; the circle's own change over 30 ms). The
+    changes seen in the first two periods after the resume become one, from the last sample
+    before the freeze to the last of them: the commands' change over the freeze against
+    a_max over it. Every other change keeps its own. Samples after the freeze's middle are
+    the resumed plant's (none come while it is stopped).
+    """
+    mid = (t_stop + t_cont) // 2
+    first = next((k for k, (t, _) in enumerate(applied) if t >= mid), None)
+    if not first:
+        return list(changes)
+    end = applied[first][0] + int(2 * period * 1e9)
+    burst = [c for c in changes if mid <= applied[c[0]][0] <= end]
+    if not burst:
+        return list(changes)
+    (t0, u0), (j, _, _) = applied[first - 1], burst[-1]
+    t1, u1 = applied[j]
+    merged = (j, max(abs(a - b) for a, b in zip(u1, u0)), (t1 - t0) * 1e-9)
+    return [c for c in changes if c not in burst] + [merged]
+
+
 def cases(targets: Sequence[str] = tuple(TARGETS),
           durations: Sequence[float] = DURATIONS) -> List[Tuple[str, float]]:
     """Return the (target, seconds) freezes in the order they run."""
@@ -174,6 +200,8 @@ def run_freezes(rec: Recorder, procs: Dict[str, NodeProcess], todo: Sequence[Tup
             errors = errors_at_equal_stamps(r, i0)
             applied = r.velocities[max(j0 - 1, 0):]
             changes = velocity_changes(applied, period, COMMAND_TIMEOUT)
+            if 'plant' in TARGETS[target]:
+                changes = resumed_over_freeze(changes, applied, t_stop, t_cont, period)
             # per controller tick, as the issue asks: two commands closer than one period
             # (a tick delayed behind the freeze, then the next on time) count as one tick
             def ratio(change):
