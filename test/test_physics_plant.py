@@ -175,6 +175,8 @@ def test_a_physics_failure_stops_the_simulation_reports_error_and_publishes_zero
                 pub.publish(Float64MultiArray(data=[1.0, -1.0, 1.0, -1.0]))
             return plant.physics.failure is not None
         assert spin_until(executor, send, 30.0)
+        # a joint state published before the failure may still be on its way (one CI run)
+        t_fail = plant.get_clock().now().nanoseconds
         n = len(rec.record.velocities)
         assert spin_until(executor, lambda: send() and len(rec.record.velocities) > n + 50 and
                           any('physics_failure' in v[2]
@@ -185,7 +187,8 @@ def test_a_physics_failure_stops_the_simulation_reports_error_and_publishes_zero
         print(f'physics failure: {message}')
         assert level == b'\x02' and 'physics failure, simulation stopped' in message
         assert values['physics_failure'] == plant.physics.failure
-        assert all(qd == (0.0,) * 4 for _, qd in rec.record.velocities[n:])
+        after = [qd for t, qd in rec.record.velocities[n:] if t > t_fail]
+        assert len(after) > 40 and all(qd == (0.0,) * 4 for qd in after)
         assert _all_samples_finite(rec)
         q = list(rec.record.joints.values())
         assert q[-1] == q[-50]                                  # the arm is held
