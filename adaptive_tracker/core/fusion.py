@@ -518,10 +518,9 @@ class TipFilter:
             # the unknown tool, an exact sensor: 38 ms, the estimate v delta_hat = 4 mm off).
             # phi is at t_j = stamp - offset; a stamp after t has the joints of t (20 ms late
             # without latency needs no estimate; the nominal's own delta lagged it 2 mm).
-            t_j = t - offset if stamp is None else stamp - offset
-            t_off = min(t - self.stamp_nominal if stamp is None else stamp - self.stamp_nominal,
-                        t)
-            self._blend_calibrating(z, phi + (t_off - t_j) * phi_dot, H, nl)
+            s = t if stamp is None else stamp
+            self._blend_calibrating(
+                z, phi + (min(s - self.stamp_nominal, t) - (s - offset)) * phi_dot, H, nl)
         else:
             self.b = np.zeros(m)
         self._accept(t, z, B, excess, d2, R, phi)
