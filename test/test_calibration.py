@@ -165,6 +165,25 @@ def test_a_calibrated_sensor_costs_nothing_with_the_calibration_estimated():
     assert math.degrees(rotation_angle(tr.calibration.rotation, np.eye(2))) < 0.05
 
 
+@pytest.mark.parametrize('changes', [{'estimate_stamp_error': True},
+                                     {**OFF, 'estimate_sensor_frame': True,
+                                      'estimate_stamp_error': True}], ids=['stamp', 'both'])
+def test_noisy_joints_leave_an_exact_sensors_calibration_at_its_truth(changes):
+    """0.1 mrad of joint noise, an exact sensor every tick (the paper's cardioid, 1 kHz).
+
+    Before, the start's replay took Phi_dot from the slope of two measured Phi, the noise
+    over a tick that the sample's residual shares (both: 1.2 mm, delta_hat 1.3 ms); and the
+    lengths were fitted on the joints' noise before the arm moved (the stamp alone: a_theta
+    to 0.04 m, delta_hat to the bound, the arm 1.2 m off)."""
+    T = make_path('cardioid').period
+    tr = simulate.run('cardioid', smooth_start=True, config=LawConfig(**{**OFF, **changes}),
+                      faults=simulate.Faults(noise_joint_std=1e-4))
+    after = max(math.hypot(*e) for e, t in zip(tr.e, tr.t) if t >= T)
+    assert after < 0.3e-3
+    assert abs(tr.calibration.stamp_error) < 0.1e-3
+    assert rotation_angle(tr.calibration.rotation, np.eye(2)) < math.radians(0.01)
+
+
 def test_frame_and_stamp_learnt_together_on_the_circle():
     """Both estimated (the smooth start tells the turn from the stamp error): 3 deg and
     5 cm, and -10 ms, each within the issue's 0.05 mm, 0.05 deg and 1 ms."""

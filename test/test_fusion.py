@@ -142,16 +142,21 @@ def test_every_outlier_is_counted_offline():
     assert tr.sensor_outliers > 5 and tr.outliers == tr.sensor_outliers
 
 
-def test_noisy_joints_never_make_an_exact_sensor_worse():
-    """0.1 mrad of joint noise, an exact pose every tick: the sample wins at its instant."""
+@pytest.mark.parametrize('path,rms', [('circle', 1.2), ('cardioid', 1.4)])
+def test_noisy_joints_never_make_an_exact_sensor_worse(path, rms):
+    """0.1 mrad of joint noise, an exact pose every tick: the sample wins at its instant.
+
+    The cardioid: before the fit waited for the arm to move (fusion.MOTION_OVER_NOISE), the
+    start's joint noise pulled the lengths to 0 and the loop ran 0.75 m off. Its RMS keeps a
+    share of the joints' noise, 0.0040 against 0.0030 mm (the peak 0.0145 against 0.0124)."""
     from adaptive_tracker.sim.simulate import Faults
-    T = simulate.make_path('circle').period
+    T = simulate.make_path(path).period
     f = Faults(noise_joint_std=1e-4)
-    on = simulate.run('circle', config=LawConfig(), smooth_start=True, faults=f)
-    off = simulate.run('circle', config=LawConfig(sensor_fusion=False), smooth_start=True,
+    on = simulate.run(path, config=LawConfig(), smooth_start=True, faults=f)
+    off = simulate.run(path, config=LawConfig(sensor_fusion=False), smooth_start=True,
                        faults=f)
     (p_on, r_on), (p_off, r_off) = _third_period(on, T), _third_period(off, T)
-    assert p_on < 1.2 * p_off and r_on < 1.2 * r_off
+    assert p_on < 1.2 * p_off and r_on < rms * r_off
 
 
 @settings(max_examples=60, deadline=None)

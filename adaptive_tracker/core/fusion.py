@@ -117,6 +117,11 @@ REPLAY_SPAN = 10.0
 REPLAY_TRUST = 1e-5
 #: gated samples in a row while the start is kept that reopen the calibration's prior
 KEEP_OUTLIERS = 8
+#: the model is fitted once the tip has moved this many sigmas of the joints' noise: before,
+#: the variation of Phi(q) is the joints' noise, which the residual carries too (errors in
+#: the variables), and the fit took it for the lengths: 0.1 mrad on the paper's cardioid at
+#: 1 kHz pulled a_theta to 0.04 m and less in 0.12 s (docs/derivation.md, section 11)
+MOTION_OVER_NOISE = 30.0
 
 
 def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -277,6 +282,7 @@ class TipFilter:
         self.b = np.zeros(self.m)  # the sample's share of the estimate at its instant
         self._pair_var = 0.0      # m^2: the last sample's pairing with its joints
         self._msd, self._n_blend = 0.0, 0   # mean square of z - p at the samples, per axis
+        self._phi0 = None          # Phi at the first sample, until the tip has moved
         # the start's samples for _replay: (dt, z, phi, phi_dot, offset, pair_var, walk_c,
         # stamp); None once replayed, or not replayed: too many samples, or one estimate
         # alone on a planar arm (there it did not pay: the ideal 3 deg turn 0.043 -> 0.051
@@ -391,6 +397,7 @@ class TipFilter:
         if self.theta is None:
             a0 = np.array(a_prior, dtype=float)
             self.theta = np.concatenate((a0, z - phi @ a0))
+            self._phi0 = phi.copy()
             var = np.concatenate((np.asarray(sigma_a, dtype=float) ** 2,
                                   np.full(m, C_PRIOR ** 2)))
             var[list(self.held)] = 0.0
@@ -403,7 +410,7 @@ class TipFilter:
         out = np.empty(4)
         _kalman(self.theta, self.P, phi, self._phi, z, THETA_WALK * dt, self.rho2,
                 Q_WALK * dt, R, self.gate if warm else -WARMUP_GATE,
-                warm or self.sensor_noise > 0.0, out)
+                (warm or self.sensor_noise > 0.0) and self._moved(phi), out)
         accepted, distance, excess, d2 = out[0] != 0.0, out[1], out[2], out[3]
         if not accepted:
             self.consecutive_outliers += 1
@@ -412,6 +419,24 @@ class TipFilter:
         self._accept(t, z, phi, excess, d2, R)
         self._blend(z, phi)
         return Update(True, distance)
+
+    def _moved(self, phi) -> bool:
+        """Whether the tip has moved MOTION_OVER_NOISE sigmas of the joints' noise (latched).
+
+        Before, Phi(q)'s variation is the joints' noise n: the residual holds -J n of the
+        same n, and the fit's gain on the lengths turns it into a_theta -> 0 (the errors in
+        the variables' attenuation); the offset then takes the tip and the model is garbage
+        once the arm moves (every sample gated). With exact joints the first move opens it;
+        before the joints' noise is known (``joint_var`` 0) it is not held.
+        """
+        if self._phi0 is None or self.joint_var <= 0.0:
+            return True
+        moved = np.asarray(phi) - self._phi0
+        a = self.theta[:self.l]
+        if float(np.sum((moved @ a) ** 2)) <= MOTION_OVER_NOISE ** 2 * self.m * self.joint_var:
+            return False
+        self._phi0 = None
+        return True
 
     def _blend(self, z, phi) -> None:
         """At the sample's instant, weigh the model's tip and the sample by their variances.
@@ -448,6 +473,7 @@ class TipFilter:
             a0 = np.array(a_prior, dtype=float)
             B = phi + (offset - self.stamp_error) * phi_dot
             self.theta = np.concatenate((a0, z - self.M @ (B @ a0), np.zeros(nw + 1)))
+            self._phi0 = phi.copy()
             self.theta[-1] = self.stamp_error
             var = np.concatenate((np.asarray(sigma_a, dtype=float) ** 2,
                                   np.full(m, C_PRIOR ** 2),
@@ -468,7 +494,7 @@ class TipFilter:
         dt = max(t - self.t, 0.0)
         R = self.R + pair_var
         warm = self._n_noise >= NOISE_WARMUP
-        fit = warm or self.sensor_noise > 0.0
+        fit = (warm or self.sensor_noise > 0.0) and self._moved(phi)
         # the EKF's predict, gate and update (_calibrating, compiled): the walks (held: zero
         # variance stays zero), B = Phi + (s_k - delta) Phi_dot, H = [M B, I, -[y]x,
         # -M Phi_dot a], S = H P H^T + (rho^2 |d|^2 + q_w dt + R + nl) I with nl the
@@ -521,6 +547,15 @@ class TipFilter:
             s = t if stamp is None else stamp
             self._blend_calibrating(
                 z, phi + (min(s - self.stamp_nominal, t) - (s - offset)) * phi_dot, H, nl)
+        elif self.joint_var > 0.0:
+            # after the start the sample's share is the joints' noise's alone (0 with exact
+            # joints, as before): 0.1 mrad on the cardioid, both estimated, b = 0 left the
+            # law on the model's noisy tip, 0.13 mm against 0.015 with the linear filter
+            th = self.theta if self.theta_used is None else self.theta_used
+            r = z - (self.frame @ (B @ th[:l]) + th[l:l + m])
+            est = self._var_noise if warm else 0.0
+            v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR) + pair_var
+            self.b = (self.joint_var / (self.joint_var + v_sensor)) * r
         else:
             self.b = np.zeros(m)
         self._accept(t, z, B, excess, d2, R, phi)

@@ -727,7 +727,7 @@ class AdaptiveLaw:
         self.fusion = TipFilter(model.m, model.l, held=held_params)   # core/fusion.py
         self.fusion.repair = self._repair
         # the joint states' times and Phi(q) while the tip filter keeps the start (_repair)
-        self._start_joints = ([], [])
+        self._start_joints = ([], [], [])
         self.last_update: Optional[Update] = None   # what the newest sample did
         self.n_outliers = 0
         self._t_sample = -math.inf                # the newest sample's time
@@ -1160,7 +1160,7 @@ class AdaptiveLaw:
         self._homing = False
         self._return_seen, self._cycle, self._return_on = None, None, False
         self.fusion.reset()
-        self._start_joints = ([], [])
+        self._start_joints = ([], [], [])
         self._t_sample = -math.inf
         self._a_pull, self._pull_next = None, -math.inf
         self._frame_seen = None
@@ -1289,7 +1289,7 @@ class AdaptiveLaw:
             self._joint_noise.add(t_q, q)
             x, t_m, q_m = self._fuse(x, t_m, q_m, q, t_q, t_m if t_x is None else t_x,
                                      qdot if qdot_x is None else qdot_x, joints_at,
-                                     q_x_error)
+                                     q_x_error, qdot)
         try:
             out = self._compute(t, q_now, qdot, q_m, x, t_m, prime, None if prime else dt)
         except (OverflowError, ZeroDivisionError, ValueError) as err:
@@ -1302,14 +1302,15 @@ class AdaptiveLaw:
 
     # ---------------------------------------------------------------- internals
     def _fuse(self, x, t_m, q_m, q, t_q, stamp=None, qdot_m=None, joints_at=None,
-              q_error=None):
+              q_error=None, qdot=None):
         """Weigh a new sample in the tip filter; return its estimate (x, t_q, q) at ``t_q``.
 
         The filter's model (core/fusion.py) gives the tip at the newest joint state, the
         instant ``t_q``: a sample seen before, or dropped, changes nothing. With a sensor
         frame (section 13) the estimate is returned in the base's axes, M^T x_hat, as the
         path is (``_framed``); ``stamp`` is the sample's own stamp (t_m may be clamped to
-        the newest joints), ``qdot_m`` the joint velocity at t_m (Phi_dot for the stamp).
+        the newest joints), ``qdot_m`` the joint velocity at t_m (Phi_dot for the stamp),
+        ``qdot`` the measured one at t_q.
         """
         f, (mdim, _, l) = self.fusion, self._dims  # noqa: E741
         phi = np.empty((mdim, l))
@@ -1335,12 +1336,8 @@ class AdaptiveLaw:
             qa = np.array(q_m, dtype=float)
             chain_param_matrix(self.model.chain, qa, phi)
             phi_dot = None
-            if f.calibrating and qdot_m is not None:       # central difference along q_dot
-                hs = PHI_DOT_STEP * np.array(qdot_m, dtype=float)
-                p1, p0 = np.empty_like(phi), np.empty_like(phi)
-                chain_param_matrix(self.model.chain, qa + hs, p1)
-                chain_param_matrix(self.model.chain, qa - hs, p0)
-                phi_dot = (p1 - p0) / (2.0 * PHI_DOT_STEP)
+            if f.calibrating and qdot_m is not None:
+                phi_dot = self._phi_dot(qa, qdot_m)
             var_q = self._joint_noise.variance
             joint_var = pair_var = 0.0
             pair = q_error is not None and max(q_error) > 0.0
@@ -1359,13 +1356,16 @@ class AdaptiveLaw:
             if not upd.accepted:
                 self.n_outliers += 1
         chain_param_matrix(self.model.chain, np.array(q, dtype=float), phi)
-        ts, phis = self._start_joints
+        ts, phis, rates = self._start_joints
         if f.replaying:
             if not ts or t_q > ts[-1]:
                 ts.append(t_q)
                 phis.append(phi.copy())
+                # the measured velocity: a servo's lag is in it, not in the command
+                rates.append(self._phi_dot(np.array(q, dtype=float),
+                                           [0.0] * self.model.n if qdot is None else qdot))
         elif ts:
-            self._start_joints = ([], [])
+            self._start_joints = ([], [], [])
         if f.calibrating and self.config.adaptation:
             self._pull_a(t_q)
         x_hat = f.estimate(phi)
@@ -1458,18 +1458,30 @@ class AdaptiveLaw:
         """Return (Phi, Phi_dot, offset) of the joint states at stamp - delta, or None.
 
         From the joint states kept while the tip filter keeps the start (its replay,
-        core/fusion.TipFilter._replay): Phi linear between two, Phi_dot their slope (a
-        velocity-driven arm's q_dot is constant between them); past the newest, the newest.
+        core/fusion.TipFilter._replay): in the interval [t_k-1, t_k) that holds the instant,
+        Phi_dot is that of the joint velocity measured at t_k (a velocity-driven arm's: the
+        command held over the interval), and Phi is Phi(q_k-1) moved along it; past the
+        newest, the newest. Not the slope of two
+        measured Phi: with noisy joints that is the noise over a tick, (n_k - n_k-1) / h,
+        and its n_k is the sample's own residual's: 1e-4 rad at 1 kHz biased delta_hat by
+        milliseconds, and the paper's cardioid ran 1.2 m off (docs/derivation.md, section 13).
         """
-        ts, phis = self._start_joints
+        ts, phis, rates = self._start_joints
         t = stamp - delta
         if len(ts) < 2 or t < ts[0]:
             return None
         k = min(max(bisect.bisect_right(ts, t), 1), len(ts) - 1)
         t = min(t, ts[-1])
-        t0, t1 = ts[k - 1], ts[k]
-        rate = (phis[k] - phis[k - 1]) / (t1 - t0)
-        return phis[k - 1] + (t - t0) * rate, rate, stamp - t
+        return phis[k - 1] + (t - ts[k - 1]) * rates[k], rates[k], stamp - t
+
+    def _phi_dot(self, q: np.ndarray, qdot) -> np.ndarray:
+        """Return dPhi/dt at joints q moving at ``qdot``: a central difference along it."""
+        hs = PHI_DOT_STEP * np.array(qdot, dtype=float)
+        m, l = self._dims[0], self._dims[2]  # noqa: E741
+        p1, p0 = np.empty((m, l)), np.empty((m, l))
+        chain_param_matrix(self.model.chain, q + hs, p1)
+        chain_param_matrix(self.model.chain, q - hs, p0)
+        return (p1 - p0) / (2.0 * PHI_DOT_STEP)
 
     def _command_at(self, t, default):
         """Return the joint velocity command held at ``t`` (``default`` before the first)."""
@@ -1747,7 +1759,7 @@ class AdaptiveLaw:
         if self.fusion.t is not None:
             self.fusion.t += offset
         self.fusion.drop_replay()        # the start's stamps and joints no longer line up
-        self._start_joints = ([], [])
+        self._start_joints = ([], [], [])
         self._hist = collections.deque(((ts + offset, u) for ts, u in self._hist),
                                        maxlen=self._hist.maxlen)
 
