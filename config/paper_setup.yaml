@@ -68,9 +68,9 @@ adaptive_tracker:
     sensor_noise: 0.0
     sensor_outlier_gate: 6.0
     sensor_frame_rpy: [0.0, 0.0, 0.0]
-    estimate_sensor_frame: false
+    estimate_sensor_frame: true
     sensor_stamp_error: 0.0
-    estimate_stamp_error: false
+    estimate_stamp_error: true
     max_stamp_error: 0.05
     sensor_outlier_limit: 10
     pose_timeout: 0.2

@@ -197,7 +197,7 @@ def test_a_recording_of_a_sensor_frame_run_is_judged_by_the_true_tip_in_that_fra
     from adaptive_tracker.core.sensor import SensorFrame
     from adaptive_tracker.tools.demo import with_sensor
     frame = SensorFrame(0.0, (0.05, 0.0, 0.0), (0.0, 0.0, math.radians(3.0)))
-    written = with_sensor(CONFIG, tmp_path, 'mocap', frame, ('estimate_sensor_frame',))
+    written = with_sensor(CONFIG, tmp_path, 'mocap', frame, {'estimate_sensor_frame': True})
     assert '&id' not in written.read_text()          # no YAML alias: rcl refuses them
     data = yaml.safe_load(written.read_text())
     assert data['kinematic_plant']['ros__parameters']['sensor'] == 'mocap'

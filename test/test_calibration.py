@@ -184,6 +184,23 @@ def test_noisy_joints_leave_an_exact_sensors_calibration_at_its_truth(changes):
     assert rotation_angle(tr.calibration.rotation, np.eye(2)) < math.radians(0.01)
 
 
+def test_a_start_never_trusted_starts_the_calibration_over():
+    """The open waypoint path: 4 s of motion, then at rest, a calibrated ideal sensor, both
+    estimated. The linearisation was never trusted within REPLAY_SPAN, and the EKF's own frame
+    (1.64 deg off at 0.086 deg sigma) was handed to the law at 10 s: the tip 17 mm off, at
+    rest. Now the calibration starts over at the nominal (TipFilter._reopen)."""
+    from adaptive_tracker.core.params import PAPER_Q_INI
+    from adaptive_tracker.sim import references
+    path = make_path('waypoints', center=(0.0, 0.0), start='current', duration=4.0,
+                     closed=False)
+    law = references.paper_law(path, 500.0)
+    run = references.run_loop(law, PAPER_Q_INI, 12.0)
+    assert max(e for e, t in zip(run.e, run.t) if t > 6.0) < 0.01e-3
+    cal = law.fusion.calibration()
+    assert rotation_angle(cal.rotation, np.eye(2)) < math.radians(0.01)
+    assert abs(cal.stamp_error) < 0.1e-3
+
+
 def test_frame_and_stamp_learnt_together_on_the_circle():
     """Both estimated (the smooth start tells the turn from the stamp error): 3 deg and
     5 cm, and -10 ms, each within the issue's 0.05 mm, 0.05 deg and 1 ms."""
@@ -310,7 +327,7 @@ def _per_period(tr, periods):
 
 
 @pytest.mark.parametrize('frame, changes', [
-    (SensorFrame(-0.01), dict(estimate_stamp_error=True)),
+    (SensorFrame(-0.01), dict(estimate_stamp_error=True, estimate_sensor_frame=False)),
     (SensorFrame(0.0, (0.05, 0.0), (0.0, 0.0, YAW3)),
      dict(estimate_sensor_frame=True, estimate_stamp_error=True))])
 def test_a_restart_from_the_estimate_file_starts_calibrated(frame, changes, tmp_path):

@@ -85,6 +85,7 @@ def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx, tmp
         ControllerNode(context=ctx, parameter_overrides=[
             Parameter('command_claim_wait', value=0.0),
             Parameter('estimate_stamp_error', value=True),
+            Parameter('estimate_sensor_frame', value=False),
             Parameter('estimate_file', value=str(tmp_path / 'estimate.json')),
             Parameter('sensor_fusion', value=True)])]
     for n in nodes:
@@ -111,6 +112,7 @@ def test_controller_publishes_its_calibration_estimate_and_diagnoses_it(ctx, tmp
         again = ControllerNode(context=ctx, parameter_overrides=[
             Parameter('command_claim_wait', value=0.0), Parameter('autostart', value=False),
             Parameter('estimate_stamp_error', value=True), Parameter('sensor_fusion', value=True),
+            Parameter('estimate_sensor_frame', value=False),
             Parameter('estimate_file', value=str(tmp_path / 'estimate.json'))])
         nodes.append(again)
         again.trigger_configure()

@@ -11,7 +11,7 @@ import pytest
 from adaptive_tracker.core import params
 from adaptive_tracker.core.fusion import TipFilter
 from adaptive_tracker.core.kinematics import PlanarArm
-from adaptive_tracker.core.law import LawConfig
+from adaptive_tracker.core.law import LawConfig, LINEAR_FILTER
 from adaptive_tracker.core.sensor import PRESETS, resolve, Sensor, SensorSpec
 from adaptive_tracker.sim import simulate
 
@@ -128,18 +128,29 @@ def test_the_arm_moves_better_than_the_sensor_sees(preset, bound):
 
 
 def test_fusion_changes_nothing_with_an_ideal_sensor():
+    """The linear filter (issue 24) is the raw samples' law; the calibrating one (issue 25's
+    defaults) is no worse: it also learns the tool's lengths (0.0006 against 0.011 mm)."""
     T = simulate.make_path('circle').period
-    on = simulate.run('circle', rate_hz=500, config=LawConfig(), smooth_start=True)
+    on = simulate.run('circle', rate_hz=500, config=LawConfig(**LINEAR_FILTER),
+                      smooth_start=True)
     off = simulate.run('circle', rate_hz=500, config=LawConfig(sensor_fusion=False),
                        smooth_start=True)
     assert _third_period(on, T) == pytest.approx(_third_period(off, T), rel=0.02)
+    cal = simulate.run('circle', rate_hz=500, config=LawConfig(), smooth_start=True)
+    assert _third_period(cal, T)[0] <= 1.02 * _third_period(off, T)[0]
 
 
-def test_every_outlier_is_counted_offline():
+@pytest.mark.parametrize('calibration', [LINEAR_FILTER, {}], ids=['linear', 'calibrating'])
+def test_every_outlier_is_counted_offline(calibration):
+    """The calibrating filter's start: its S holds the linearisation's variance, and 3 of 25
+    wrong detections got through it, the first period 22.8 mm against 2.2 (linear); the
+    linear filter's gate beside it (TipFilter._gate_start) drops them: 5.3 mm."""
     spec = PRESETS['camera']._replace(outlier_rate=0.05, outlier_size=0.03)
-    tr = simulate.run('circle', rate_hz=500, config=LawConfig(), smooth_start=True,
-                      sensor=spec)
+    tr = simulate.run('circle', rate_hz=500, config=LawConfig(**calibration),
+                      smooth_start=True, sensor=spec)
     assert tr.sensor_outliers > 5 and tr.outliers == tr.sensor_outliers
+    T = simulate.make_path('circle').period
+    assert max(math.hypot(*e) for e, s in zip(tr.e, tr.s) if s < T) < 6e-3
 
 
 @pytest.mark.parametrize('path,rms', [('circle', 1.2), ('cardioid', 1.4)])
@@ -152,7 +163,7 @@ def test_noisy_joints_never_make_an_exact_sensor_worse(path, rms):
     from adaptive_tracker.sim.simulate import Faults
     T = simulate.make_path(path).period
     f = Faults(noise_joint_std=1e-4)
-    on = simulate.run(path, config=LawConfig(), smooth_start=True, faults=f)
+    on = simulate.run(path, config=LawConfig(**LINEAR_FILTER), smooth_start=True, faults=f)
     off = simulate.run(path, config=LawConfig(sensor_fusion=False), smooth_start=True,
                        faults=f)
     (p_on, r_on), (p_off, r_off) = _third_period(on, T), _third_period(off, T)

@@ -282,9 +282,9 @@ def test_task_position_keeps_todays_figures_and_the_tool_turns():
     sc = scenario.Scenario.load(scenario.config_file('panda', 'circle'))
     r = run_scenario(sc, 500.0)
     assert r['task'] == 'position' and r['max_orientation_error_mrad'] is None
-    assert round(r['max_e_after_T_mm'], 4) == 0.0986
-    assert round(r['max_e_last_period_mm'], 4) == 0.0504
-    assert f'{r["q_return_rad"]:.2e}' == '2.27e-03'
+    assert round(r['max_e_after_T_mm'], 4) == 0.0949
+    assert round(r['max_e_last_period_mm'], 4) == 0.0030
+    assert f'{r["q_return_rad"]:.2e}' == '2.30e-03'
     assert r['max_tool_rotation_from_start_deg'] == pytest.approx(22.1, abs=0.05)
 
 

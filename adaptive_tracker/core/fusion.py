@@ -122,6 +122,9 @@ KEEP_OUTLIERS = 8
 #: the variables), and the fit took it for the lengths: 0.1 mrad on the paper's cardioid at
 #: 1 kHz pulled a_theta to 0.04 m and less in 0.12 s (docs/derivation.md, section 11)
 MOTION_OVER_NOISE = 30.0
+#: m: the least innovation the start's outlier gate drops (TipFilter._gate_start; a wrong
+#: detection is centimetres off, what an unknown calibration leaves a few millimetres)
+START_GATE = 0.01
 
 
 def rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -293,10 +296,13 @@ class TipFilter:
         self._rp = None          # a replay's pass under way: [next, x, P, theta, M, P_lin]
         self._rp_result = None   # the last pass's (theta, M, P)
         self._rp_passes = 0
+        # the start's outlier gate: the linear filter of section 11 beside the EKF (_gate_start)
+        self._shadow: Optional['TipFilter'] = None
+        self._restart = False     # the start was never trusted: reset at the next sample
 
     def drop_replay(self) -> None:
         """Give up the start's replay (the caller's clock jumped: stamps and joints apart)."""
-        self._buffer = self._rp = self._rp_result = None
+        self._buffer = self._rp = self._rp_result = self._shadow = None
 
     @property
     def replaying(self) -> bool:
@@ -386,6 +392,8 @@ class TipFilter:
         states (docs/derivation.md, section 11, "The pose's joints"): it weakens this sample
         alone, in the gate and the blend.
         """
+        if self._restart:
+            self.reset()
         self.joint_var = joint_var
         self._pair_var = pair_var
         z = np.asarray(z, dtype=float)
@@ -488,7 +496,13 @@ class TipFilter:
                 self._buffer.append((0.0, z.copy(), phi.copy(), phi_dot.copy(), offset,
                                      pair_var, 0.0, stamp))
             self._accept(t, z, B, 0.0, 0.0, self.R, phi)
+            self._shadow = TipFilter(m, l, max(self.sensor_noise, START_GATE / self.gate),
+                                     self.gate, self.held)
+            self._gate_start(t, z, phi, a_prior, sigma_a, phi_dot, offset, pair_var, stamp)
             return Update(True, 0.0)
+        gated = self._gate_start(t, z, phi, a_prior, sigma_a, phi_dot, offset, pair_var, stamp)
+        if gated is not None:
+            return gated
         if self._buffer is not None and (self._rp is not None or self._rp_result is not None):
             self._replay()      # under way: a chunk for every sample, taken or gated
         dt = max(t - self.t, 0.0)
@@ -532,7 +546,7 @@ class TipFilter:
             if self._rp is not None or self._rp_result is not None:
                 pass                              # under way: it catches up, let it end
             elif len(self._buffer) > REPLAY_MAX or t - self._prior[3] > REPLAY_SPAN:
-                self._buffer = None               # not trusted within it: the EKF's estimate
+                self._reopen()                    # not trusted within it: start over
             elif warm and nl <= max(self.R, REPLAY_TRUST ** 2):
                 self._replay()
         if warm or self.sensor_noise > 0.0:
@@ -560,6 +574,51 @@ class TipFilter:
             self.b = np.zeros(m)
         self._accept(t, z, B, excess, d2, R, phi)
         return Update(True, distance)
+
+    def _reopen(self) -> None:
+        """Start the filter over at the next sample: the start was not trusted within REPLAY_SPAN.
+
+        The EKF's own estimate is not one to hand on then: it is the estimate of a
+        linearisation never trusted. The open waypoint path (4 s of motion, then at rest)
+        never brought the linearisation's variance under (10 um)^2, and at 10 s its frame,
+        1.64 deg off at 0.086 deg sigma on a calibrated sensor, was handed to the law: the
+        tip 17 mm off, at rest. Keeping the lengths and the offset fitted meanwhile and
+        reopening only the calibration learnt the same 1.64 deg again from them: the offset
+        had taken up the turn. So all of it starts over (the law's a_hat carries the
+        lengths), and the law stays at the nominal until a start is replayed.
+        """
+        self._restart = True
+
+    def _gate_start(self, t, z, phi, a_prior, sigma_a, phi_dot, offset, pair_var, stamp):
+        """During the start, the linear filter's verdict on the sample: Update if gated, or None.
+
+        While the calibration and the lengths are uncertain, the EKF's S holds the
+        linearisation's variance (up to 11 mm on the paper's start) and a wrong detection
+        3 cm off is 2-4 of its sigmas: the camera preset with 5 % outliers took 3 of 25,
+        the first period 22.8 mm against 2.2 with the linear filter, which took none. That
+        filter (section 11: its rho^2 takes what a stamp error or a turn leaves unexplained)
+        runs beside the EKF for REPLAY_SPAN on what it gets with the estimation off: the
+        sample in the nominal frame's base axes, paired as _blend_calibrating's start pairs
+        it (at the EKF's own M and delta_hat, which wander meanwhile, it gated 251 of an
+        outlier-free camera's samples); with a sensor noise of at least START_GATE / gate,
+        so that it gates only what is centimetres off (at the ideal sensor's noise it took
+        the turn's and the stamp error's millimetres for outliers: 14.5 mm with stamps 10 ms
+        early); a sample it gates is an outlier of the EKF's too.
+        """
+        sh = self._shadow
+        if sh is None:
+            return None
+        if sh.t is not None and t - self._prior[3] > REPLAY_SPAN:
+            self._shadow = None
+            return None
+        s = t if stamp is None else stamp
+        B = phi + (min(s - self.stamp_nominal, t) - (s - offset)) * phi_dot
+        upd = sh.update(t, self.R0.T @ z, B, a_prior, sigma_a, joint_var=self.joint_var,
+                        pair_var=pair_var)
+        if upd.accepted:
+            return None
+        self.consecutive_outliers += 1
+        return upd
 
     def _blend_calibrating(self, z, B, H, nl) -> None:
         """``_blend`` for the EKF: the law's tip at the sample against the sample.

@@ -116,9 +116,9 @@ class LawConfig:
     sensor_noise: float = 0.0
     sensor_outlier_gate: float = 6.0
     sensor_frame_rpy: Tuple[float, ...] = (0.0, 0.0, 0.0)
-    estimate_sensor_frame: bool = False
+    estimate_sensor_frame: bool = True
     sensor_stamp_error: float = 0.0
-    estimate_stamp_error: bool = False
+    estimate_stamp_error: bool = True
     max_stamp_error: float = 0.05
     task: str = 'position'
     orientation_reference: str = 'hold'
@@ -219,6 +219,8 @@ LIMIT_ANTI_WINDUP = False
 # task pose's time-to-go return (docs/derivation.md, section 14.5): K h at most this, so the
 # null-space step of a tick held up to 3 periods (a late tick) still shrinks the self-motion
 RETURN_STEP = 0.5
+# s: the time-to-go return's K fades out over this after the period end (min-jerk)
+RETURN_FADE = 0.05
 # A calibrating tip filter's lengths pull (26d)'s a_hat (docs/derivation.md, section 13):
 # a direction of a_theta whose sigma is below PULL_LEARNT of its prior, and from which a_hat
 # is more than PULL_SIGNIFICANT of those sigmas away, is taken over, min-jerk over PULL_SPAN;
@@ -715,6 +717,7 @@ class AdaptiveLaw:
         # task position: the return at the last period end, the last tick's (cycle time, q),
         # whether a self-motion past return_tolerance added the time-to-go return (sec. 15)
         self._return_seen, self._cycle, self._return_on = None, None, False
+        self._return_tail = None   # (K, t): the time-to-go return's last K, faded after T
         self._hist = collections.deque(maxlen=HISTORY)   # (start time, command) sent
         self._path_clock = PathClock(path)
         self.config = None
@@ -1016,6 +1019,7 @@ class AdaptiveLaw:
         self._tau = 0.0
         self._resume = False
         self._return_seen, self._cycle, self._return_on = None, None, False
+        self._return_tail = None   # (K, t): the time-to-go return's last K, faded after T
         if self.status is Status.TRACKING:
             self.status = Status.WAITING
             self._k_fade = (self._K, 0.0)    # the moving arm's null-space motion fades out
@@ -1159,6 +1163,7 @@ class AdaptiveLaw:
         self._k_fade = (0.0, 0.0)
         self._homing = False
         self._return_seen, self._cycle, self._return_on = None, None, False
+        self._return_tail = None   # (K, t): the time-to-go return's last K, faded after T
         self.fusion.reset()
         self._start_joints = ([], [], [])
         self._t_sample = -math.inf
@@ -1592,6 +1597,18 @@ class AdaptiveLaw:
                 back = return_weight(phase, self.path.period, c.k_return) * scale
                 if back > 0.0:
                     K = max(K, min(K + back, RETURN_STEP / self.h))
+                    self._return_tail = (K, t)
+                elif self._return_tail is not None:
+                    # past the period end: K h at RETURN_STEP, cut to 0, stepped the command
+                    # by K N (q - home) of what the last ticks left (the Panda's 20 deg
+                    # orientation step: 6.2 rad/s^2, 22 with the sensor's calibration
+                    # estimated); faded out min-jerk over RETURN_FADE instead
+                    k_old, t_old = self._return_tail
+                    u_f = max(t - t_old, 0.0) / RETURN_FADE
+                    if u_f >= 1.0:
+                        self._return_tail = None
+                    else:
+                        K = max(K, k_old * (1.0 - min_jerk(u_f)[0]))
             if self._k_fade[0]:    # after a path change: the old K fades out, min-jerk
                 k_old, span = self._k_fade
                 u_f = (t + 0.5 * self.h - clock.t0) / span

@@ -291,14 +291,14 @@ CONTROLLER_PARAMS: Sequence[ParamSpec] = (
     P('sensor_frame_rpy', (0.0, 0.0, 0.0), "Nominal rotation of the sensor's frame (frame_id) "
       'against the base, roll, pitch, yaw (fixed axes, URDF rpy); planar arm: yaw only. '
       'ee_pose and the path are in the sensor frame', 'rad', -2 * math.pi, 2 * math.pi),
-    P('estimate_sensor_frame', False, "Learn the sensor frame's rotation online from "
+    P('estimate_sensor_frame', True, "Learn the sensor frame's rotation online from "
       'sensor_frame_rpy (with sensor_fusion). Best with estimate_stamp_error: on a circle at '
       "constant speed a turn about the path's normal and a stamp error look alike, and the "
       "start's change of speed tells them apart"),
     P('sensor_stamp_error', 0.0, "Nominal error of ee_pose's stamps: the stamp is the true "
       'sampling instant plus this (negative: the sample is younger than its stamp says)', 's',
       -0.5, 0.5),
-    P('estimate_stamp_error', False, 'Learn the stamp error online from sensor_stamp_error, '
+    P('estimate_stamp_error', True, 'Learn the stamp error online from sensor_stamp_error, '
       'within max_stamp_error (with sensor_fusion); see estimate_sensor_frame'),
     P('max_stamp_error', 0.05, 'Bound of the estimated stamp error, +-', 's', 1e-4, 0.5),
     P('sensor_outlier_limit', 10, 'This many outliers in a row stop the arm with ERROR (the '

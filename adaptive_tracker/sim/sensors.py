@@ -3,7 +3,9 @@
 ``python -m adaptive_tracker.sim.sensors [--rate HZ] [--path circle|cardioid]``: the paper's
 planar arm with the law's defaults (``LawConfig()``), smooth start, 3 periods; for each sensor
 the true tip against x_d in the 3rd period (max and RMS) and |a_hat - a| at the end, with the
-law on the raw samples (``sensor_fusion`` off) and on the tip filter's estimate.
+law on the raw samples (``sensor_fusion`` off), on the linear tip filter's estimate (the
+sensor's calibration not estimated, section 11) and on the defaults' (both estimated,
+section 13).
 """
 
 import argparse
@@ -12,7 +14,7 @@ import sys
 from typing import Dict, List, Tuple
 
 from adaptive_tracker.core import params
-from adaptive_tracker.core.law import LawConfig
+from adaptive_tracker.core.law import LawConfig, LINEAR_FILTER
 from adaptive_tracker.core.sensor import PRESETS, SensorSpec
 from adaptive_tracker.sim import simulate
 
@@ -26,9 +28,10 @@ CASES: List[Tuple[str, SensorSpec]] = [
 
 
 def case(spec: SensorSpec, fusion: bool, path: str = 'circle', rate_hz: float = 500.0,
-         periods: int = 3) -> Dict[str, float]:
+         periods: int = 3, **changes) -> Dict[str, float]:
     """Run one case; return max and RMS true error in the last period (m), |a_hat - a| (m)."""
-    tr = simulate.run(path, rate_hz=rate_hz, config=LawConfig(sensor_fusion=fusion),
+    tr = simulate.run(path, rate_hz=rate_hz,
+                      config=LawConfig(sensor_fusion=fusion, **changes),
                       smooth_start=True, periods=periods, sensor=spec)
     T = simulate.make_path(path).period
     last = [math.hypot(*e) for e, s in zip(tr.e, tr.s) if s >= (periods - 1) * T - 1e-9]
@@ -45,16 +48,17 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     print(f'Paper planar arm, {args.path}, {args.rate:g} Hz, LawConfig() defaults, smooth start, '
           '3 periods: true error in the 3rd period max / RMS (mm), |a_hat - a| (mm)')
-    print('| sensor | raw samples | tip filter |\n|---|---|---|')
+    print('| sensor | raw samples | tip filter, estimation off | tip filter, defaults |\n'
+          '|---|---|---|---|')
     for label, spec in CASES:
         cells = []
-        for fusion in (False, True):
-            r = case(spec, fusion, args.path, args.rate)
+        for fusion, changes in ((False, {}), (True, LINEAR_FILTER), (True, {})):
+            r = case(spec, fusion, args.path, args.rate, **changes)
             cell = f'{r["max"] * 1e3:.3f} / {r["rms"] * 1e3:.4f}, {r["a_err"] * 1e3:.2f}'
             if r['made']:
                 cell += f' ({r["dropped"]} of {r["made"]} dropped)'
             cells.append(cell)
-        print(f'| {label} | {cells[0]} | {cells[1]} |', flush=True)
+        print(f'| {label} | {" | ".join(cells)} |', flush=True)
     return 0
 
 

@@ -39,13 +39,16 @@ import sys
 import tempfile
 import threading
 import time
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from types import MappingProxyType
+from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from adaptive_tracker.core.sensor import PRESETS, SensorFrame
 from adaptive_tracker.tools.figures import write_figure
 from adaptive_tracker.tools.observer import live_metrics, loop_path, PathTimer, Recorder
 
 REPO = Path(__file__).resolve().parents[2]
+#: the controller's estimates of the sensor's calibration (issue 25), --estimate-*
+CALIBRATION = ('estimate_sensor_frame', 'estimate_stamp_error')
 PKG = 'adaptive_tracker'
 CONFIGS = {'circle': 'paper_setup.yaml', 'cardioid': 'paper_cardioid.yaml',
            # issue 7's scenario: a spatial arm, wrong offsets, an unknown 0.10 m tool
@@ -400,12 +403,17 @@ def with_physics_section(params_file: Path, log_dir: Path) -> Path:
     return out
 
 
+def _named(calibration: Mapping[str, object]) -> str:
+    """Return the estimates that are on, by name, or 'off'."""
+    return ', '.join(n for n, on in calibration.items() if on) or 'off'
+
+
 def with_sensor(params_file: Path, log_dir: Path, sensor: Optional[str],
-                sensor_frame: Optional[SensorFrame], calibration: Sequence[str]) -> Path:
+                sensor_frame: Optional[SensorFrame], calibration: Mapping[str, bool]) -> Path:
     """Return a copy of ``params_file`` in ``log_dir`` with the plants' sensor and its errors.
 
     ``sensor`` (a preset) and ``sensor_frame`` go into each plant's section, the estimates
-    turned on (``calibration``) into the controller's: in the file rather than as command
+    named (``calibration``, on or off) into the controller's: in the file rather than as command
     line overrides, so that the file a recording carries (the recorder's ``params_file``)
     tells ``analyze`` what the plant's sensor was.
     """
@@ -423,10 +431,11 @@ def with_sensor(params_file: Path, log_dir: Path, sensor: Optional[str],
         if node in data:
             # a copy each: safe_dump would write a YAML alias, which rcl refuses
             data[node]['ros__parameters'].update(copy.deepcopy(plant))
-    data['adaptive_tracker']['ros__parameters'].update({name: True for name in calibration})
+    data['adaptive_tracker']['ros__parameters'].update(
+        {name: bool(on) for name, on in calibration.items()})
     out = log_dir / params_file.name
     out.write_text(f'# {params_file} with the demo\'s sensor {sensor or "ideal"}, '
-                   f'{sensor_frame or "exact"}; estimated: {", ".join(calibration) or "none"}\n'
+                   f'{sensor_frame or "exact"}; estimation: {_named(calibration)}\n'
                    + yaml.safe_dump(data, sort_keys=False))
     return out
 
@@ -527,7 +536,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
              plant: str = 'plant', render: Optional[Path] = None,
              overlay: Optional[Path] = None, key_file: Optional[Path] = None,
              sensor: Optional[str] = None, sensor_frame: Optional[SensorFrame] = None,
-             calibration: Sequence[str] = (), results: Optional[Dict] = None) -> int:
+             calibration: Mapping[str, bool] = MappingProxyType({}),
+             results: Optional[Dict] = None) -> int:
     """Run the live loop and print the comparison; return the exit code (0: all checks ok).
 
     ``log_dir`` gets the node logs and the figure; ``record_dir`` (if given) the recording.
@@ -542,8 +552,9 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
     the plant's ``sensor`` preset (core/sensor.py); the table is then of the true tip
     (``ee_pose_true``) and the offline column runs the same sensor. ``sensor_frame``: the
     plant's sensor errors (issue 25: stamp error, the frame's pose in the base), the table of
-    the true tip in that frame; ``calibration``: the controller's estimates turned on
-    (``estimate_sensor_frame``, ``estimate_stamp_error``); the offline column runs both.
+    the true tip in that frame; ``calibration``: the controller's estimates set on or off
+    (``estimate_sensor_frame``, ``estimate_stamp_error``; the file's where not named); the
+    offline column runs the controller's.
     ``results``: if given, gets the live and offline metrics and the controller's late ticks.
     """
     def say(text=''):
@@ -640,7 +651,8 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
             f'{periods} periods' + (', physics plant (MuJoCo)' if plant == 'physics_plant'
                                     else '')
             + (f'; sensor {sensor}' if sensor else '')
-            + (f'; sensor frame {sensor_frame}, estimated: {", ".join(calibration) or "none"}'
+            + (f'; sensor frame {sensor_frame}, estimation: '
+               f'{_named({n: ctrl.get(n) for n in CALIBRATION})}'
                if sensor_frame is not None else '')
             + (': the true tip against x_d' if sensor or sensor_frame is not None else ''))
         table = format_comparison(live, offline)
@@ -783,10 +795,12 @@ def main(argv=None) -> int:
                     'base (rad; the path is given in it); the table is of the true tip')
     ap.add_argument('--sensor-frame-xyz', type=float, nargs='+', default=(0.0, 0.0, 0.0),
                     metavar='X', help="the plant's sensor frame's origin in the base (m)")
-    ap.add_argument('--estimate-sensor-frame', action='store_true',
-                    help='the controller learns the sensor frame (estimate_sensor_frame)')
-    ap.add_argument('--estimate-stamp-error', action='store_true',
-                    help='the controller learns the stamp error (estimate_stamp_error)')
+    ap.add_argument('--estimate-sensor-frame', action=argparse.BooleanOptionalAction,
+                    default=None, help='the controller learns the sensor frame '
+                    "(estimate_sensor_frame; default the file's)")
+    ap.add_argument('--estimate-stamp-error', action=argparse.BooleanOptionalAction,
+                    default=None, help='the controller learns the stamp error '
+                    "(estimate_stamp_error; default the file's)")
     ap.add_argument('--baseline', action='store_true',
                     help='with sensor errors: then run the same loop on a calibrated sensor '
                     'with the estimation off, and print the live figures of both side by '
@@ -815,9 +829,9 @@ def main(argv=None) -> int:
                      '(ffmpeg) the project does not pin')
     frame = SensorFrame(args.sensor_stamp_error, tuple(args.sensor_frame_xyz),
                         tuple(args.sensor_frame_rpy))
-    calibration = tuple(name for name, on in (
-        ('estimate_sensor_frame', args.estimate_sensor_frame),
-        ('estimate_stamp_error', args.estimate_stamp_error)) if on)
+    calibration = {name: on for name, on in (
+        (CALIBRATION[0], args.estimate_sensor_frame),
+        (CALIBRATION[1], args.estimate_stamp_error)) if on is not None}
     if args.arms is not None and (calibration or not frame.exact):
         ap.error('--arms runs the config file alone: no sensor errors or estimates')
     if args.baseline and (frame.exact and not calibration or args.arms is not None):
@@ -844,7 +858,8 @@ def main(argv=None) -> int:
         base: Dict = {}
         (out / 'baseline').mkdir(exist_ok=True)
         code_base = run_demo(args.path, args.periods, domain, out / 'baseline', args.deadline,
-                             results=base, **options)
+                             calibration=dict.fromkeys(CALIBRATION, False), results=base,
+                             **options)
         if base:
             print(format_baseline(first, base))
         return code or code_base
