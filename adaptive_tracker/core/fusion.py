@@ -305,6 +305,11 @@ class TipFilter:
         self._buffer = self._rp = self._rp_result = self._shadow = None
 
     @property
+    def start_time(self) -> Optional[float]:
+        """The instant of the first sample of the filter's start (None before one)."""
+        return None if self._prior is None else self._prior[3]
+
+    @property
     def replaying(self) -> bool:
         """Whether the start's samples are kept for a replay (the caller keeps its joints)."""
         return self._buffer is not None

@@ -1363,6 +1363,11 @@ class AdaptiveLaw:
         chain_param_matrix(self.model.chain, np.array(q, dtype=float), phi)
         ts, phis, rates = self._start_joints
         if f.replaying:
+            t0 = f.start_time
+            if ts and t0 is not None and ts[0] < t0 - 1.0:
+                # the filter started over (TipFilter._reopen): the old start's joints go
+                k = bisect.bisect_left(ts, t0 - 1.0)
+                del ts[:k], phis[:k], rates[:k]
             if not ts or t_q > ts[-1]:
                 ts.append(t_q)
                 phis.append(phi.copy())
