@@ -188,7 +188,7 @@ def test_a_start_never_trusted_starts_the_calibration_over():
     """The open waypoint path: 4 s of motion, then at rest, a calibrated ideal sensor, both
     estimated. The linearisation was never trusted within REPLAY_SPAN, and the EKF's own frame
     (1.64 deg off at 0.086 deg sigma) was handed to the law at 10 s: the tip 17 mm off, at
-    rest. Now the calibration starts over at the nominal (TipFilter._reopen)."""
+    rest. Now the filter starts over, the law held at the nominal (TipFilter._reopen)."""
     from adaptive_tracker.core.params import PAPER_Q_INI
     from adaptive_tracker.sim import references
     path = make_path('waypoints', center=(0.0, 0.0), start='current', duration=4.0,

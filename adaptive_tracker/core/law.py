@@ -1471,10 +1471,10 @@ class AdaptiveLaw:
         core/fusion.TipFilter._replay): in the interval [t_k-1, t_k) that holds the instant,
         Phi_dot is that of the joint velocity measured at t_k (a velocity-driven arm's: the
         command held over the interval), and Phi is Phi(q_k-1) moved along it; past the
-        newest, the newest. Not the slope of two
-        measured Phi: with noisy joints that is the noise over a tick, (n_k - n_k-1) / h,
-        and its n_k is the sample's own residual's: 1e-4 rad at 1 kHz biased delta_hat by
-        milliseconds, and the paper's cardioid ran 1.2 m off (docs/derivation.md, section 13).
+        newest, the newest. Not the slope of two measured Phi: with noisy joints that is the
+        noise over a tick, (n_k - n_k-1) / h, and its n_k is the sample's own residual's:
+        1e-4 rad at 1 kHz biased delta_hat by 1.3 ms, and the paper's cardioid was 1.2 mm off
+        after the first period, both estimated (docs/derivation.md, section 13).
         """
         ts, phis, rates = self._start_joints
         t = stamp - delta
