@@ -99,7 +99,8 @@ def test_live_path_change_approaches_and_tracks_and_bad_shapes_change_nothing(h)
     n0, n_steps = len(h.commands), len(steps)
     ok, = set_params(h, client, [Parameter('path', value='figure_eight')])
     assert ok.successful, ok.reason
-    assert isinstance(law.path, PlanePath) and law.path.name == 'figure_eight'
+    chosen = getattr(law.path, 'inner', law.path)   # the sensor frame's wrapper (issue 25)
+    assert isinstance(chosen, PlanePath) and chosen.name == 'figure_eight'
     assert h.until(lambda: law.approach is not None), 'no approach started'
     approach = law.approach
     assert approach.length > 0.05

@@ -505,9 +505,11 @@ class TipFilter:
                                      self.gate, self.held)
             self._gate_start(t, z, phi, a_prior, sigma_a, phi_dot, offset, pair_var, stamp)
             return Update(True, 0.0)
-        gated = self._gate_start(t, z, phi, a_prior, sigma_a, phi_dot, offset, pair_var, stamp)
-        if gated is not None:
-            return gated
+        if not again:
+            gated = self._gate_start(t, z, phi, a_prior, sigma_a, phi_dot, offset, pair_var,
+                                     stamp)
+            if gated is not None:
+                return gated
         if self._buffer is not None and (self._rp is not None or self._rp_result is not None):
             self._replay()      # under way: a chunk for every sample, taken or gated
         dt = max(t - self.t, 0.0)
@@ -530,6 +532,14 @@ class TipFilter:
             return Update(False, math.inf)
         if status == 0.0:                        # gated
             self.consecutive_outliers += 1
+            if self._buffer is None and self._shadow is not None and \
+                    self.consecutive_outliers >= KEEP_OUTLIERS:
+                # after the start the EKF gated what the linear filter beside it took, in a
+                # row: the EKF is inconsistent, not the sensor (live, a path change's
+                # approach on an ideal sensor: 10 in a row 2930 sigmas off, the arm halted;
+                # its calibration's variances reopened, still 18.9 sigmas): it starts over
+                self._reopen()
+                return Update(False, distance)
             if self._buffer is not None and self.consecutive_outliers >= KEEP_OUTLIERS \
                     and not again:
                 # the start's EKF is inconsistent, not the sensor: its turn 7.6 deg off at
@@ -602,19 +612,18 @@ class TipFilter:
         3 cm off is 2-4 of its sigmas: the camera preset with 5 % outliers took 3 of 25,
         the first period 22.8 mm against 2.2 with the linear filter, which took none. That
         filter (section 11: its rho^2 takes what a stamp error or a turn leaves unexplained)
-        runs beside the EKF for REPLAY_SPAN on what it gets with the estimation off: the
+        runs beside the EKF, the whole run, on what it gets with the estimation off: the
         sample in the nominal frame's base axes, paired as _blend_calibrating's start pairs
         it (at the EKF's own M and delta_hat, which wander meanwhile, it gated 251 of an
         outlier-free camera's samples); with a sensor noise of at least START_GATE / gate,
         so that it gates only what is centimetres off (at the ideal sensor's noise it took
         the turn's and the stamp error's millimetres for outliers: 14.5 mm with stamps 10 ms
-        early); a sample it gates is an outlier of the EKF's too.
+        early); a sample it gates is an outlier of the EKF's too, and KEEP_OUTLIERS in a row
+        that it takes and the EKF gates after the start make the EKF the inconsistent one:
+        the filter starts over (_reopen).
         """
         sh = self._shadow
         if sh is None:
-            return None
-        if sh.t is not None and t - self._prior[3] > REPLAY_SPAN:
-            self._shadow = None
             return None
         s = t if stamp is None else stamp
         B = phi + (min(s - self.stamp_nominal, t) - (s - offset)) * phi_dot
