@@ -464,13 +464,26 @@ class TipFilter:
         self._weigh(z - (phi @ self.theta[:l] + self.theta[l:]),
                     float(np.trace(H @ self.P @ H.T)) / m)
 
+    def _sensor_var(self) -> float:
+        """Return the sample's variance per axis: the residuals' noise less the joints', paired."""
+        est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
+        return max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR) + self._pair_var
+
+    def _nominal_pairing(self, t, phi, phi_dot, offset, stamp):
+        """Return B at the joints where the law with the estimation off pairs the sample.
+
+        That is min(stamp - nominal delta, t); phi is at t_j = stamp - offset (``stamp`` None:
+        t). A stamp after t has the joints of t.
+        """
+        s = t if stamp is None else stamp
+        return phi + (min(s - self.stamp_nominal, t) - (s - offset)) * phi_dot
+
     def _weigh(self, r, v_fit) -> None:
         """Set b from the residual r = z - p and the model's variance per axis ``v_fit``."""
         m = self.m
         self._msd += (float(r @ r) / m - self._msd) / min(self._n_blend + 1, NOISE_SPAN)
         self._n_blend += 1
-        est = self._var_noise if self._n_noise >= NOISE_WARMUP else 0.0
-        v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR) + self._pair_var
+        v_sensor = self._sensor_var()
         # the model's own variance, or what the mean square of z - p shows beyond the
         # sensor's, whichever is larger (the fit's covariance misses unmodelled effects)
         v_model = max(v_fit + self.joint_var, self._msd - v_sensor)
@@ -571,20 +584,17 @@ class TipFilter:
             # takes it, at the joints of min(stamp - nominal delta, t), not at the EKF's
             # delta_hat: that wanders while the lengths are far off (the Panda's eight with
             # the unknown tool, an exact sensor: 38 ms, the estimate v delta_hat = 4 mm off).
-            # phi is at t_j = stamp - offset; a stamp after t has the joints of t (20 ms late
-            # without latency needs no estimate; the nominal's own delta lagged it 2 mm).
-            s = t if stamp is None else stamp
+            # A stamp after t has the joints of t (20 ms late without latency needs no
+            # estimate; the nominal's own delta lagged it 2 mm).
             self._blend_calibrating(
-                z, phi + (min(s - self.stamp_nominal, t) - (s - offset)) * phi_dot, H, nl)
+                z, self._nominal_pairing(t, phi, phi_dot, offset, stamp), H, nl)
         elif self.joint_var > 0.0:
             # after the start the sample's share is the joints' noise's alone (0 with exact
             # joints, as before): 0.1 mrad on the cardioid, both estimated, b = 0 left the
             # law on the model's noisy tip, 0.13 mm against 0.015 with the linear filter
             th = self.theta if self.theta_used is None else self.theta_used
             r = z - (self.frame @ (B @ th[:l]) + th[l:l + m])
-            est = self._var_noise if warm else 0.0
-            v_sensor = max(self.sensor_noise ** 2, est - self.joint_var, R_FLOOR) + pair_var
-            self.b = (self.joint_var / (self.joint_var + v_sensor)) * r
+            self.b = (self.joint_var / (self.joint_var + self._sensor_var())) * r
         else:
             self.b = np.zeros(m)
         self._accept(t, z, B, excess, d2, R, phi)
@@ -625,8 +635,7 @@ class TipFilter:
         sh = self._shadow
         if sh is None:
             return None
-        s = t if stamp is None else stamp
-        B = phi + (min(s - self.stamp_nominal, t) - (s - offset)) * phi_dot
+        B = self._nominal_pairing(t, phi, phi_dot, offset, stamp)
         upd = sh.update(t, self.R0.T @ z, B, a_prior, sigma_a, joint_var=self.joint_var,
                         pair_var=pair_var)
         if upd.accepted:

@@ -1829,7 +1829,7 @@ class AdaptiveLaw:
 
 _WARM = []     # warm_kernels ran in this process
 #: the sensor's calibration not estimated: the tip filter is the linear one of section 11
-LINEAR_FILTER = {'estimate_sensor_frame': False, 'estimate_stamp_error': False}
+LINEAR_FILTER = {name: False for name, _ in _params.CALIBRATION_ESTIMATES}
 
 
 def warm_kernels() -> None:

@@ -514,6 +514,29 @@ def markdown_table(table: Sequence[ParamSpec]) -> str:
     return '\n'.join(rows)
 
 
+#: the sensor calibration's estimates (issue 25), and what each learns
+CALIBRATION_ESTIMATES = (('estimate_sensor_frame', 'the sensor frame'),
+                         ('estimate_stamp_error', 'the stamp error'))
+
+
+def add_estimate_flags(parser, learner: str) -> None:
+    """Add --[no-]estimate-sensor-frame and --[no-]estimate-stamp-error to an argparse parser.
+
+    Each is None unless given (the parameter file's value); ``learner`` begins the help.
+    """
+    import argparse
+    for name, what in CALIBRATION_ESTIMATES:
+        parser.add_argument('--' + name.replace('_', '-'),
+                            action=argparse.BooleanOptionalAction, default=None,
+                            help=f"{learner} learns {what} ({name}; default the file's)")
+
+
+def estimate_flags(args) -> dict:
+    """Return the estimates add_estimate_flags' flags named, {parameter: on}."""
+    return {name: getattr(args, name) for name, _ in CALIBRATION_ESTIMATES
+            if getattr(args, name) is not None}
+
+
 def write_readme(path) -> bool:
     """Replace each node's table in ``path``'s "## Parameters" section; True if it changed."""
     import pathlib

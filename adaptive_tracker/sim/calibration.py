@@ -21,14 +21,14 @@ from typing import Dict, List, Optional, Tuple
 
 from adaptive_tracker.core import params
 from adaptive_tracker.core.fusion import frame_matrix, REPLAY_CHUNK, rotation_angle
-from adaptive_tracker.core.law import AdaptiveLaw, LawConfig
+from adaptive_tracker.core.law import AdaptiveLaw, LawConfig, LINEAR_FILTER
 from adaptive_tracker.core.sensor import PRESETS, SensorFrame, SensorSpec
 from adaptive_tracker.sim import simulate
 
 YAW3 = math.radians(3.0)
 BOTH = {'estimate_sensor_frame': True, 'estimate_stamp_error': True}
 #: what "estimation off" is, whatever LawConfig's defaults
-OFF = {'estimate_sensor_frame': False, 'estimate_stamp_error': False}
+OFF = LINEAR_FILTER
 #: (label, sensor error, what the law estimates when on)
 CASES: List[Tuple[str, SensorFrame, Dict[str, bool]]] = [
     ('calibrated, frame estimated', SensorFrame(), {'estimate_sensor_frame': True}),

@@ -625,12 +625,7 @@ def main(argv=None) -> int:
                     'rad (URDF rpy; planar: yaw only); ee_pose and the path are in it')
     ap.add_argument('--sensor-frame-xyz', type=float, nargs='+', default=None, metavar='X',
                     help="the sensor frame's origin in the base, m (2 or 3 entries)")
-    ap.add_argument('--estimate-sensor-frame', action=argparse.BooleanOptionalAction,
-                    default=None, help="with --robot: the law learns the sensor frame "
-                    "(estimate_sensor_frame; default the file's)")
-    ap.add_argument('--estimate-stamp-error', action=argparse.BooleanOptionalAction,
-                    default=None, help="with --robot: the law learns the stamp error "
-                    "(estimate_stamp_error; default the file's)")
+    params.add_estimate_flags(ap, 'with --robot: the law')
     ap.add_argument('--task', choices=('position', 'pose'), default=None,
                     help="with --robot: what the law tracks (task; default the file's, "
                     "position): pose adds the tool's orientation (docs/derivation.md, "
@@ -655,9 +650,7 @@ def main(argv=None) -> int:
                                         tuple(args.sensor_frame_rpy))
         if not math.isfinite(args.sensor_stamp_error) or abs(args.sensor_stamp_error) > 0.5:
             raise ValueError('--sensor-stamp-error must be within +-0.5 s')
-        args.calibration = {k: v for k, v in (
-            ('estimate_sensor_frame', args.estimate_sensor_frame),
-            ('estimate_stamp_error', args.estimate_stamp_error)) if v is not None}
+        args.calibration = params.estimate_flags(args)
     except ValueError as err:
         ap.error(str(err))
     for flag in ('velocity_loop_hz', 'physics_timestep'):

@@ -42,13 +42,13 @@ import time
 from types import MappingProxyType
 from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
+from adaptive_tracker.core.law import LINEAR_FILTER
+from adaptive_tracker.core.params import add_estimate_flags, estimate_flags
 from adaptive_tracker.core.sensor import PRESETS, SensorFrame
 from adaptive_tracker.tools.figures import write_figure
 from adaptive_tracker.tools.observer import live_metrics, loop_path, PathTimer, Recorder
 
 REPO = Path(__file__).resolve().parents[2]
-#: the controller's estimates of the sensor's calibration (issue 25), --estimate-*
-CALIBRATION = ('estimate_sensor_frame', 'estimate_stamp_error')
 PKG = 'adaptive_tracker'
 CONFIGS = {'circle': 'paper_setup.yaml', 'cardioid': 'paper_cardioid.yaml',
            # issue 7's scenario: a spatial arm, wrong offsets, an unknown 0.10 m tool
@@ -652,7 +652,7 @@ def run_demo(path_name: str, periods: int, domain: int, log_dir: Path, deadline_
                                     else '')
             + (f'; sensor {sensor}' if sensor else '')
             + (f'; sensor frame {sensor_frame}, estimation: '
-               f'{_named({n: ctrl.get(n) for n in CALIBRATION})}'
+               f'{_named({n: ctrl.get(n) for n in LINEAR_FILTER})}'
                if sensor_frame is not None else '')
             + (': the true tip against x_d' if sensor or sensor_frame is not None else ''))
         table = format_comparison(live, offline)
@@ -795,12 +795,7 @@ def main(argv=None) -> int:
                     'base (rad; the path is given in it); the table is of the true tip')
     ap.add_argument('--sensor-frame-xyz', type=float, nargs='+', default=(0.0, 0.0, 0.0),
                     metavar='X', help="the plant's sensor frame's origin in the base (m)")
-    ap.add_argument('--estimate-sensor-frame', action=argparse.BooleanOptionalAction,
-                    default=None, help='the controller learns the sensor frame '
-                    "(estimate_sensor_frame; default the file's)")
-    ap.add_argument('--estimate-stamp-error', action=argparse.BooleanOptionalAction,
-                    default=None, help='the controller learns the stamp error '
-                    "(estimate_stamp_error; default the file's)")
+    add_estimate_flags(ap, 'the controller')
     ap.add_argument('--baseline', action='store_true',
                     help='with sensor errors: then run the same loop on a calibrated sensor '
                     'with the estimation off, and print the live figures of both side by '
@@ -829,9 +824,7 @@ def main(argv=None) -> int:
                      '(ffmpeg) the project does not pin')
     frame = SensorFrame(args.sensor_stamp_error, tuple(args.sensor_frame_xyz),
                         tuple(args.sensor_frame_rpy))
-    calibration = {name: on for name, on in (
-        (CALIBRATION[0], args.estimate_sensor_frame),
-        (CALIBRATION[1], args.estimate_stamp_error)) if on is not None}
+    calibration = estimate_flags(args)
     if args.arms is not None and (calibration or not frame.exact):
         ap.error('--arms runs the config file alone: no sensor errors or estimates')
     if args.baseline and (frame.exact and not calibration or args.arms is not None):
@@ -858,7 +851,7 @@ def main(argv=None) -> int:
         base: Dict = {}
         (out / 'baseline').mkdir(exist_ok=True)
         code_base = run_demo(args.path, args.periods, domain, out / 'baseline', args.deadline,
-                             calibration=dict.fromkeys(CALIBRATION, False), results=base,
+                             calibration=LINEAR_FILTER, results=base,
                              **options)
         if base:
             print(format_baseline(first, base))
